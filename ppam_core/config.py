@@ -1,0 +1,326 @@
+"""The experiment configuration: one pydantic schema for TOML files, the CLI, the API and the UI.
+
+Keys and defaults follow DESIGN.md and SPEC.md; every numeric field carries the range the
+physics allows, and an unknown key is refused by name.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class TrajectoryConfig(_Section):
+    kind: Literal["sine", "chirp"] = Field("sine", description="desired trajectory shape")
+    amplitude_deg: float = Field(5.0, ge=0.0, le=20.0, description="sine amplitude (deg)")
+    offset_deg: float = Field(0.0, ge=-15.0, le=15.0, description="centre of the motion (deg)")
+    frequency_hz: float = Field(2.0, ge=0.1, le=4.0, description="frequency; chirp start (Hz)")
+    frequency_end_hz: float = Field(2.0, ge=0.1, le=4.0, description="chirp end frequency (Hz)")
+    sweep_s: float = Field(5.0, ge=0.1, le=600.0, description="chirp sweep time (s)")
+    release_s: float | None = Field(
+        None, ge=0.0, le=600.0, description="free oscillation: close every valve from this time (s)"
+    )
+    initial_angle_deg: float = Field(
+        0.0, ge=-30.0, le=30.0, description="rest angle the smooth initial trajectory starts from (deg)"
+    )
+    approach_s: float = Field(
+        0.0, ge=0.0, le=10.0, description="duration of the smooth initial trajectory; 0 = none (s)"
+    )
+    hold_s: float = Field(0.0, ge=0.0, le=10.0, description="hold at the start point after it (s)")
+    approach_ps_nm: float = Field(
+        30.0, ge=1.0, le=60.0, description="stiffness parameter during approach and hold (Nm)"
+    )
+
+    @model_validator(mode="after")
+    def _within_joint_range(self) -> TrajectoryConfig:
+        reach = abs(self.offset_deg) + self.amplitude_deg
+        if reach > 30.0:
+            raise ValueError(
+                f"trajectory.offset_deg + trajectory.amplitude_deg = {reach:g} deg: "
+                "must stay within [0, 30] deg (muscle contraction 5-35 %)"
+            )
+        return self
+
+
+class RunConfig(_Section):
+    duration_s: float = Field(6.0, ge=0.1, le=600.0, description="acquisition time (s)")
+
+
+class EnergyConfig(_Section):
+    start_s: float = Field(2.0, ge=0.0, le=600.0, description="energy accounting starts here (s)")
+
+
+class BangBangConfig(_Section):
+    """Pressure reaction levels (Figure 3.2) in mbar; `table` picks Table 4.1 or 4.4."""
+
+    table: Literal["4.1", "4.4", "custom"] = Field(
+        "4.1", description="4.1 = simulation levels, 4.4 = pressure-dependent physical levels"
+    )
+    a_mbar: float = Field(-120.0, ge=-1000.0, le=0.0, description="open all exhausts below")
+    b_mbar: float = Field(-60.0, ge=-1000.0, le=0.0, description="open one exhaust pair below")
+    c_mbar: float = Field(-50.0, ge=-1000.0, le=0.0, description="close exhausts above")
+    d_mbar: float = Field(50.0, ge=0.0, le=1000.0, description="close inlets below")
+    e_mbar: float = Field(60.0, ge=0.0, le=1000.0, description="open one inlet above")
+    f_mbar: float = Field(120.0, ge=0.0, le=1000.0, description="open both inlets above")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> BangBangConfig:
+        lv = [self.a_mbar, self.b_mbar, self.c_mbar, self.d_mbar, self.e_mbar, self.f_mbar]
+        if any(x > y for x, y in zip(lv, lv[1:], strict=False)) or self.c_mbar >= self.d_mbar:
+            raise ValueError(
+                "controller.bangbang levels must satisfy a <= b <= c < d <= e <= f (mbar), got "
+                + ", ".join(f"{k}={v:g}" for k, v in zip("abcdef", lv, strict=True))
+            )
+        return self
+
+
+class ControllerConfig(_Section):
+    ps_mode: Literal["constant", "calculated", "online"] = Field(
+        "constant", description="stiffness parameter mode (SPEC section 8)"
+    )
+    ps_nm: float = Field(20.0, ge=1.0, le=60.0, description="constant stiffness parameter (Nm)")
+    ps_min_nm: float = Field(6.0, ge=0.0, le=60.0, description="online p_s lower clamp (Nm)")
+    ps_max_nm: float = Field(40.0, ge=1.0, le=80.0, description="online p_s upper clamp (Nm)")
+    kp: float = Field(400.0, ge=0.0, le=10000.0, description="proportional gain (1/s^2)")
+    kd: float = Field(40.0, ge=0.0, le=500.0, description="derivative gain (1/s)")
+    ki: float = Field(0.0, ge=0.0, le=50000.0, description="integral gain (1/s^3)")
+    sample_time_s: float = Field(0.002, ge=0.001, le=0.01, description="controller period (s)")
+    pressure_max_bar: float = Field(
+        3.0, ge=0.5, le=3.0, description="desired gauge pressure clamp (bar); 3.0 = 4 bar abs"
+    )
+    velocity_cutoff_hz: float = Field(
+        10.0, ge=0.5, le=100.0, description="velocity low-pass cut-off (Hz), non-ideal sensors"
+    )
+    bangbang: BangBangConfig = Field(default_factory=BangBangConfig)
+
+    @model_validator(mode="after")
+    def _ps_clamp_ordered(self) -> ControllerConfig:
+        if self.ps_min_nm >= self.ps_max_nm:
+            raise ValueError(
+                f"controller.ps_min_nm ({self.ps_min_nm:g}) must be below "
+                f"controller.ps_max_nm ({self.ps_max_nm:g})"
+            )
+        return self
+
+
+class DiscConfig(_Section):
+    name: str = Field(..., min_length=1, max_length=40)
+    mass_kg: float = Field(..., ge=0.0, le=10.0)
+    mounted: bool = True
+
+
+def _default_discs() -> list[DiscConfig]:
+    # The lab's colour-marked dumbbell discs, centering rings and bolt (§2.2.3); they sum to
+    # the thesis's m1 = 5.327 kg.
+    items = [
+        ("red disc A", 1.250), ("red disc B", 1.250),
+        ("blue disc A", 0.750), ("blue disc B", 0.750),
+        ("yellow disc A", 0.500), ("yellow disc B", 0.500),
+        ("centering rings (4)", 0.180), ("bolt and nuts", 0.147),
+    ]
+    return [DiscConfig(name=n, mass_kg=m) for n, m in items]
+
+
+class PendulumConfig(_Section):
+    m1_kg: float = Field(5.327, ge=0.0, le=20.0, description="point mass at the link end (kg)")
+    l1_m: float = Field(0.40, ge=0.05, le=1.0, description="distance of m1 to the pivot (m)")
+    m2_kg: float = Field(1.483, ge=0.0, le=10.0, description="link mass (kg)")
+    l2_m: float = Field(0.45, ge=0.05, le=1.0, description="link length (m)")
+    i2_kgm2: float = Field(0.0362, ge=0.0, le=1.0, description="link inertia about its CoG")
+    alpha: float = Field(0.769, ge=0.0, le=1.0, description="link CoG at alpha*l2")
+    friction_nms: float = Field(0.0, ge=0.0, le=5.0, description="viscous friction (Nm s/rad)")
+    inverted: bool = Field(False, description="inverted pendulum (gravity destabilises)")
+    discs: list[DiscConfig] = Field(default_factory=_default_discs, max_length=32)
+    other_masses_kg: float = Field(0.0, ge=0.0, le=10.0, description="extra mass at l1 (kg)")
+
+
+class JointConfig(_Section):
+    b_mm: float = Field(40.0, ge=10.0, le=100.0, description="base point offset b_i (mm)")
+    lb_mm: float = Field(350.0, ge=100.0, le=600.0, description="pivot height l_b (mm)")
+    d_mm: float = Field(30.0, ge=10.0, le=80.0, description="leverage arm d_i (mm)")
+    alpha_deg: float = Field(60.0, ge=10.0, le=85.0, description="leverage angle alpha_i (deg)")
+    eps_c_pct: float = Field(19.0, ge=5.0, le=35.0, description="contraction at theta = 0 (%)")
+
+
+class MuscleConfig(_Section):
+    l0_mm: float = Field(110.0, ge=50.0, le=300.0, description="muscle full length l0 (mm)")
+
+
+class PneumaticsConfig(_Section):
+    polytropic_n: float = Field(1.4, ge=1.0, le=1.4, description="polytropic exponent")
+    dead_volume_ml: float = Field(0.0, ge=0.0, le=50.0, description="fittings and tubing (ml)")
+    valve_c: float = Field(
+        25.0, ge=1.0, le=200.0, description="ISO 6358 conductance per valve (Std.l/min/bar)"
+    )
+    valve_b: float = Field(0.30, ge=0.05, le=0.6, description="ISO 6358 critical pressure ratio")
+    supply_bar_abs: float = Field(7.0, ge=2.0, le=10.0, description="supply pressure (bar abs)")
+    atm_bar_abs: float = Field(1.0, ge=0.8, le=1.1, description="atmospheric pressure (bar abs)")
+    valve_delay_s: float = Field(0.001, ge=0.0, le=0.005, description="valve switching delay (s)")
+
+
+class ModelConfig(_Section):
+    pendulum: PendulumConfig = Field(default_factory=PendulumConfig)
+    joint: JointConfig = Field(default_factory=JointConfig)
+    muscle: MuscleConfig = Field(default_factory=MuscleConfig)
+    pneumatics: PneumaticsConfig = Field(default_factory=PneumaticsConfig)
+
+
+class SensorsConfig(_Section):
+    ideal: bool = Field(True, description="true angle and velocity (thesis simulation)")
+    encoder_counts_per_rev: int = Field(4096, ge=256, le=1_048_576)
+
+
+class DeviationConfig(_Section):
+    """Fractional errors of the controller's model against the plant (§3.4.1, §4.2.1.1)."""
+
+    inertia: float = Field(0.0, ge=-0.5, le=0.5, description="error on D")
+    cog: float = Field(0.0, ge=-0.5, le=0.5, description="error on the centres of gravity")
+    mass: float = Field(0.0, ge=-0.5, le=0.5, description="error on the masses")
+    force: float = Field(0.0, ge=-0.5, le=0.5, description="error on the muscle force function")
+
+
+class ExperimentConfig(_Section):
+    trajectory: TrajectoryConfig = Field(default_factory=TrajectoryConfig)
+    run: RunConfig = Field(default_factory=RunConfig)
+    energy: EnergyConfig = Field(default_factory=EnergyConfig)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    model: ModelConfig = Field(default_factory=ModelConfig)
+    sensors: SensorsConfig = Field(default_factory=SensorsConfig)
+    deviation: DeviationConfig = Field(default_factory=DeviationConfig)
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> ExperimentConfig:
+        if self.energy.start_s >= self.run.duration_s:
+            raise ValueError(
+                f"energy.start_s ({self.energy.start_s:g} s) must be below "
+                f"run.duration_s ({self.run.duration_s:g} s)"
+            )
+        if self.model.pneumatics.valve_delay_s >= self.controller.sample_time_s:
+            raise ValueError(
+                f"model.pneumatics.valve_delay_s ({self.model.pneumatics.valve_delay_s:g} s) "
+                f"must be below controller.sample_time_s ({self.controller.sample_time_s:g} s)"
+            )
+        ratio = self.controller.sample_time_s / PLANT_STEP_S
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"controller.sample_time_s ({self.controller.sample_time_s:g} s) must be a "
+                f"multiple of the plant step {PLANT_STEP_S * 1e6:g} us"
+            )
+        return self
+
+
+PLANT_STEP_S = 50e-6  # SPEC §6: RK4 step
+
+
+class ConfigError(ValueError):
+    """A configuration problem, phrased as `key = value: what is allowed`."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__("; ".join(problems))
+
+
+def _field_range(loc: tuple[Any, ...]) -> str:
+    model: Any = ExperimentConfig
+    info = None
+    for part in loc:
+        if not isinstance(part, str) or not hasattr(model, "model_fields"):
+            return ""
+        info = model.model_fields.get(part)
+        if info is None:
+            return ""
+        model = info.annotation
+    if info is None:
+        return ""
+    lo = hi = None
+    for meta in info.metadata:
+        lo = getattr(meta, "ge", lo)
+        hi = getattr(meta, "le", hi)
+    if lo is None and hi is None:
+        return ""
+    return f"allowed range [{'-inf' if lo is None else lo:g}, {'inf' if hi is None else hi:g}]"
+
+
+def describe_validation_error(exc: ValidationError) -> list[str]:
+    problems = []
+    for err in exc.errors():
+        loc = tuple(err["loc"])
+        key = ".".join(str(p) for p in loc)
+        if err["type"] == "extra_forbidden":
+            problems.append(f"unknown key '{key}'")
+            continue
+        msg = err["msg"].removeprefix("Value error, ")
+        rng = _field_range(loc)
+        value = err.get("input")
+        shown = "" if isinstance(value, dict) else f" = {value!r}"
+        prefix = f"{key}{shown}: " if key else ""
+        problems.append(f"{prefix}{msg}" + (f" ({rng})" if rng else ""))
+    return problems
+
+
+def deep_merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def parse_set(assignment: str) -> dict[str, Any]:
+    """`a.b.c=value` → {"a": {"b": {"c": value}}}; the value is read as TOML, else as text."""
+    key, sep, raw = assignment.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise ConfigError([f"--set '{assignment}': expected dotted.key=value"])
+    raw = raw.strip()
+    try:
+        value: Any = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError([f"{key} = {raw}: must be a finite number"])
+    tree: dict[str, Any] = {}
+    node = tree
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+    return tree
+
+
+def build_config(
+    base: dict[str, Any] | None = None, overrides: list[dict[str, Any]] | None = None
+) -> ExperimentConfig:
+    data: dict[str, Any] = dict(base or {})
+    for update in overrides or []:
+        data = deep_merge(data, update)
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(describe_validation_error(exc)) from None
+
+
+def load_config(
+    toml_text: str | None = None, sets: list[str] | None = None
+) -> ExperimentConfig:
+    base: dict[str, Any] = {}
+    if toml_text is not None:
+        try:
+            base = tomllib.loads(toml_text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError([f"config file: {exc}"]) from None
+    return build_config(base, [parse_set(s) for s in sets or []])
+
+
+def with_updates(config: ExperimentConfig, update: dict[str, Any]) -> ExperimentConfig:
+    """A new config with a partial nested update applied; the original is left untouched."""
+    return build_config(config.model_dump(), [update])

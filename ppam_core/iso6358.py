@@ -1,0 +1,35 @@
+"""Valve mass flow in the ISO 6358 form (3.18) with a laminar blend near equal pressures."""
+
+import math
+
+from numba import njit
+
+T_REF_K = 293.0
+LAMINAR_RATIO = 0.999  # above this pressure ratio the flow is linear in (1 - ratio), SPEC §5
+
+
+@njit(cache=True, inline="always")
+def _subsonic_factor(ratio: float, b: float) -> float:
+    q = (ratio - b) / (1.0 - b)
+    return math.sqrt(max(0.0, 1.0 - q * q))
+
+
+@njit(cache=True)
+def valve_mass_flow_kg_s(
+    p_up_pa: float, t_up_k: float, p_down_pa: float, c_m3_s_pa: float, b: float, rho0_kg_m3: float
+) -> float:
+    """Mass flow through one valve from upstream to downstream (3.18a/b); 0 when p_up <= p_down."""
+    if p_up_pa <= p_down_pa:
+        return 0.0
+    choked = c_m3_s_pa * p_up_pa * rho0_kg_m3 * math.sqrt(T_REF_K / t_up_k)
+    ratio = p_down_pa / p_up_pa
+    if ratio < b:
+        return choked
+    if ratio <= LAMINAR_RATIO:
+        return choked * _subsonic_factor(ratio, b)
+    # The subsonic law has an infinite slope at ratio -> 1; a linear blend keeps RK4 stable.
+    return choked * _subsonic_factor(LAMINAR_RATIO, b) * (1.0 - ratio) / (1.0 - LAMINAR_RATIO)
+
+
+def std_l_min_bar_to_m3_s_pa(c_std_l_min_bar: float) -> float:
+    return c_std_l_min_bar * 1e-3 / 60.0 / 1e5

@@ -1,0 +1,129 @@
+"""The pendulum plant: joint mechanics + muscle pneumatics, fixed-step RK4 at 50 us (§3.4.4)."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from ppam_core.joint import JointParams, muscle_geometry
+from ppam_core.pneumatics import (
+    R_AIR,
+    PneumaticParams,
+    exergy_rates_w,
+    muscle_flows,
+    open_valve_counts,
+    pressure_rate_pa_s,
+)
+
+# State vector layout
+THETA, OMEGA, P1, P2, M1, M2 = 0, 1, 2, 3, 4, 5
+AIR_IN1, AIR_EX1, AIR_IN2, AIR_EX2 = 6, 7, 8, 9  # accumulated kg
+EXERGY_IN1, EXERGY_EX1, EXERGY_IN2, EXERGY_EX2 = 10, 11, 12, 13  # accumulated J
+STATE_SIZE = 14
+
+
+class PlantParams(NamedTuple):
+    joint: JointParams
+    pneu: PneumaticParams
+    inertia_kgm2: float
+    gravity_moment_nm: float
+    friction_nms: float
+
+
+@njit(cache=True, inline="always")
+def joint_torque_nm(p1_bar: float, p2_bar: float, t1: float, t2: float) -> float:
+    """(2.5): restoring muscle torque."""
+    return p1_bar * t1 - p2_bar * t2
+
+
+@njit(cache=True)
+def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
+    theta, omega = y[THETA], y[OMEGA]
+    atm = prm.pneu.atm_pa
+    _, t1, _, v1, dv1 = muscle_geometry(theta, prm.joint, 1)
+    _, t2, _, v2, dv2 = muscle_geometry(theta, prm.joint, 2)
+    torque = joint_torque_nm((y[P1] - atm) * 1e-5, (y[P2] - atm) * 1e-5, t1, t2)
+    dy[THETA] = omega
+    # SPEC §1: D theta'' = -T - M_g sin(theta) - c_f theta'
+    dy[OMEGA] = (-torque - prm.gravity_moment_nm * math.sin(theta) - prm.friction_nms * omega) / prm.inertia_kgm2
+    for k in range(2):
+        muscle = k + 1
+        v = v1 if k == 0 else v2
+        dv = (dv1 if k == 0 else dv2) * omega
+        p = y[P1 + k]
+        n_in, n_ex = open_valve_counts(signals, muscle)
+        m_in, m_ex, temp = muscle_flows(prm.pneu, p, y[M1 + k], v, n_in, n_ex)
+        dy[P1 + k] = pressure_rate_pa_s(prm.pneu, p, temp, v, dv, m_in, m_ex)
+        dy[M1 + k] = m_in - m_ex  # (3.20)
+        x_in, x_out = exergy_rates_w(prm.pneu, p, temp, m_in, m_ex)
+        dy[AIR_IN1 + 2 * k] = m_in
+        dy[AIR_EX1 + 2 * k] = m_ex
+        dy[EXERGY_IN1 + 2 * k] = x_in
+        dy[EXERGY_EX1 + 2 * k] = x_out
+
+
+@njit(cache=True)
+def rk4_step(y, signals, prm: PlantParams, dt_s: float, work) -> None:
+    k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
+    plant_rhs(y, signals, prm, k1)
+    for i in range(STATE_SIZE):
+        tmp[i] = y[i] + 0.5 * dt_s * k1[i]
+    plant_rhs(tmp, signals, prm, k2)
+    for i in range(STATE_SIZE):
+        tmp[i] = y[i] + 0.5 * dt_s * k2[i]
+    plant_rhs(tmp, signals, prm, k3)
+    for i in range(STATE_SIZE):
+        tmp[i] = y[i] + dt_s * k3[i]
+    plant_rhs(tmp, signals, prm, k4)
+    for i in range(STATE_SIZE):
+        y[i] += dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True)
+def advance(y, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm: PlantParams, work) -> None:
+    """Integrate n_steps; the valves follow `active` for delay_steps, then `pending` (SPEC §5 delay).
+
+    On return `active` holds `pending`: the command now in effect.
+    """
+    for step in range(n_steps):
+        if step == delay_steps:
+            active[:] = pending
+        rk4_step(y, active, prm, dt_s, work)
+    if delay_steps >= n_steps:
+        active[:] = pending
+
+
+def initial_state(prm: PlantParams, theta_rad: float, p1_bar: float, p2_bar: float) -> np.ndarray:
+    """At rest at theta with the given gauge pressures; air masses from the ideal gas law at 293 K."""
+    y = np.zeros(STATE_SIZE)
+    y[THETA] = theta_rad
+    atm = prm.pneu.atm_pa
+    for k in range(2):
+        volume = muscle_geometry(theta_rad, prm.joint, k + 1)[3]
+        pressure = atm + (p1_bar if k == 0 else p2_bar) * 1e5
+        y[P1 + k] = pressure
+        y[M1 + k] = pressure * volume / (R_AIR * 293.0)
+    return y
+
+
+class Plant:
+    """The plant with its state, driven by the 8 valve signals; used by SimRig and tests."""
+
+    def __init__(self, prm: PlantParams, y0: np.ndarray, step_s: float, valve_delay_s: float):
+        self.prm = prm
+        self.y = y0.astype(np.float64).copy()
+        self.step_s = step_s
+        self.delay_steps = int(round(valve_delay_s / step_s))
+        self.active = np.zeros(8, dtype=np.int64)
+        self.t_s = 0.0
+        self._work = np.zeros((5, STATE_SIZE))
+
+    def advance(self, signals: np.ndarray, duration_s: float) -> None:
+        """Issue `signals` now and integrate for duration_s (they take effect after the delay)."""
+        n_steps = int(round(duration_s / self.step_s))
+        pending = np.asarray(signals, dtype=np.int64)
+        advance(self.y, self.active, pending, self.delay_steps, n_steps, self.step_s, self.prm, self._work)
+        self.t_s += n_steps * self.step_s

@@ -1,0 +1,74 @@
+"""Muscle thermodynamics (§3.4.3, eqs 3.17-3.20) and the valve groups of SPEC §5."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from numba import njit
+
+from ppam_core.iso6358 import valve_mass_flow_kg_s
+
+R_AIR = 287.0  # J/(kg K)
+RHO0 = 1.185  # kg/m^3, standard conditions of ISO 6358
+T_ATM_K = 293.0
+
+
+class PneumaticParams(NamedTuple):
+    n: float
+    valve_c_m3_s_pa: float
+    valve_b: float
+    supply_pa: float
+    atm_pa: float
+    t_supply_k: float
+
+
+@njit(cache=True, inline="always")
+def muscle_flows(
+    pp: PneumaticParams, p_pa: float, m_kg: float, v_m3: float, n_inlets: float, n_exhausts: float
+) -> tuple[float, float, float]:
+    """(m_dot_in, m_dot_ex, air temperature) for one muscle with the given open-valve counts."""
+    temp = p_pa * v_m3 / (m_kg * R_AIR)  # (3.19)
+    m_in = 0.0
+    m_ex = 0.0
+    if n_inlets > 0.0:
+        m_in = n_inlets * valve_mass_flow_kg_s(
+            pp.supply_pa, pp.t_supply_k, p_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0
+        )
+    if n_exhausts > 0.0:
+        m_ex = n_exhausts * valve_mass_flow_kg_s(
+            p_pa, temp, pp.atm_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0
+        )
+    return m_in, m_ex, temp
+
+
+@njit(cache=True, inline="always")
+def pressure_rate_pa_s(
+    pp: PneumaticParams, p_pa: float, temp_k: float, v_m3: float, dv_m3_s: float,
+    m_in: float, m_ex: float,
+) -> float:
+    """(3.17): polytropic pressure change from inflow, outflow and volume change."""
+    return pp.n / v_m3 * (R_AIR * pp.t_supply_k * m_in - R_AIR * temp_k * m_ex - p_pa * dv_m3_s)
+
+
+@njit(cache=True, inline="always")
+def exergy_rates_w(pp: PneumaticParams, p_pa: float, temp_k: float, m_in: float, m_ex: float) -> tuple[float, float]:
+    """Isothermal exergy of the air taken from the supply and of the air vented (3.24-3.25)."""
+    x_in = m_in * R_AIR * T_ATM_K * math.log(pp.supply_pa / pp.atm_pa)
+    x_out = m_ex * R_AIR * temp_k * math.log(p_pa / pp.atm_pa) if m_ex > 0.0 else 0.0
+    return x_in, x_out
+
+
+# Electrical signals per muscle (SPEC §5): inlet A, inlet B, exhaust pair A, exhaust pair B.
+SIGNALS = ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")
+SIGNALS_PER_MUSCLE = 4
+VALVES_PER_EXHAUST_SIGNAL = 2
+
+
+@njit(cache=True, inline="always")
+def open_valve_counts(signals, muscle: int) -> tuple[float, float]:
+    """(inlets open, exhausts open) of muscle 1 or 2 from the 8 valve signals."""
+    base = (muscle - 1) * 4
+    n_in = float(signals[base] + signals[base + 1])
+    n_ex = 2.0 * float(signals[base + 2] + signals[base + 3])
+    return n_in, n_ex

@@ -1,0 +1,157 @@
+"""Offline simulation: the controller and the plant in one compiled loop, as fast as possible."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ppam_core import plant as pl
+from ppam_core.config import ExperimentConfig
+from ppam_core.controller import (
+    O_OMEGA_DES,
+    O_P1_DES,
+    O_P2_DES,
+    O_PS,
+    O_THETA_DES,
+    O_TORQUE_DES,
+    OUT_SIZE,
+    STATE_SIZE,
+    ControllerParams,
+    controller_step,
+    holding_pressures_bar,
+)
+from ppam_core.energy import EnergySummary, summarise
+from ppam_core.joint import muscle_geometry
+from ppam_core.params import ResolvedParams, resolve
+from ppam_core.plant import PlantParams, joint_torque_nm
+from ppam_core.trajectory import periods_between
+
+COLUMNS = (
+    "t_s", "theta_rad", "omega_rad_s", "theta_des_rad", "omega_des_rad_s",
+    "p1_bar", "p2_bar", "p1_des_bar", "p2_des_bar", "ps_nm", "torque_des_nm", "torque_nm",
+    "m1_inlet_a", "m1_inlet_b", "m1_exhaust_a", "m1_exhaust_b",
+    "m2_inlet_a", "m2_inlet_b", "m2_exhaust_a", "m2_exhaust_b",
+)
+COL = {name: i for i, name in enumerate(COLUMNS)}
+SIGNAL_COLUMNS = slice(COL["m1_inlet_a"], COL["m2_exhaust_b"] + 1)
+ACCUMULATORS = slice(pl.AIR_IN1, pl.EXERGY_EX2 + 1)
+
+
+@njit(cache=True)
+def quantise_angle(theta: float, counts_per_rev: int) -> float:
+    step = 2.0 * math.pi / counts_per_rev
+    return math.floor(theta / step + 0.5) * step
+
+
+@njit(cache=True)
+def simulate_kernel(
+    pp: PlantParams, cp: ControllerParams, y, n_samples: int, substeps: int, delay_steps: int,
+    step_s: float, counts_per_rev: int, quantise: bool, rec, acc,
+) -> None:
+    """Sample-and-hold loop (§3.4.4). rec: (n_samples, len(COLUMNS)); acc: accumulators per sample."""
+    cs = np.zeros(STATE_SIZE)
+    out = np.zeros(OUT_SIZE)
+    signals = np.zeros(8, dtype=np.int64)
+    active = np.zeros(8, dtype=np.int64)
+    work = np.zeros((5, pl.STATE_SIZE))
+    atm_bar = pp.pneu.atm_pa * 1e-5
+    for k in range(n_samples):
+        t = k * cp.sample_time_s
+        theta = y[pl.THETA]
+        measured = quantise_angle(theta, counts_per_rev) if quantise else theta
+        p1 = y[pl.P1] * 1e-5
+        p2 = y[pl.P2] * 1e-5
+        controller_step(cp, cs, t, measured, y[pl.OMEGA], p1, p2, out, signals)
+        _, t1, _, _, _ = muscle_geometry(theta, pp.joint, 1)
+        _, t2, _, _, _ = muscle_geometry(theta, pp.joint, 2)
+        r = rec[k]
+        r[0] = t
+        r[1] = theta
+        r[2] = y[pl.OMEGA]
+        r[3] = out[O_THETA_DES]
+        r[4] = out[O_OMEGA_DES]
+        r[5] = p1 - atm_bar
+        r[6] = p2 - atm_bar
+        r[7] = out[O_P1_DES]
+        r[8] = out[O_P2_DES]
+        r[9] = out[O_PS]
+        r[10] = out[O_TORQUE_DES]
+        r[11] = joint_torque_nm(p1 - atm_bar, p2 - atm_bar, t1, t2)
+        for j in range(8):
+            r[12 + j] = signals[j]
+        for j in range(8):
+            acc[k, j] = y[pl.AIR_IN1 + j]
+        pl.advance(y, active, signals, delay_steps, substeps, step_s, pp, work)
+    for j in range(8):
+        acc[n_samples, j] = y[pl.AIR_IN1 + j]
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    config: ExperimentConfig
+    records: np.ndarray  # (samples, len(COLUMNS))
+    accumulators: np.ndarray  # (samples + 1, 8) air kg and exergy J at each sample's start
+    energy: EnergySummary
+    rms_error_deg: float
+    max_error_deg: float
+    ps_mean_nm: float
+
+    def column(self, name: str) -> np.ndarray:
+        return self.records[:, COL[name]]
+
+    def summary(self) -> dict:
+        return {
+            "energy": self.energy.as_dict(),
+            "tracking": {"rms_error_deg": self.rms_error_deg, "max_error_deg": self.max_error_deg},
+            "ps": {"mean_nm": self.ps_mean_nm},
+        }
+
+
+def initial_plant_state(cfg: ExperimentConfig, rp: ResolvedParams) -> np.ndarray:
+    """At rest at the trajectory's start, pressures at the delta-p values holding it (SPEC §6)."""
+    tp = rp.controller.trajectory
+    theta0 = tp.initial_rad if tp.approach_s > 0.0 else tp.offset_rad + tp.amplitude_rad
+    p1, p2 = holding_pressures_bar(rp.controller, theta0)
+    return pl.initial_state(rp.plant, theta0, p1, p2)
+
+
+def evaluate(
+    cfg: ExperimentConfig, records: np.ndarray, accumulators: np.ndarray, sample_time_s: float
+) -> tuple[EnergySummary, float, float, float]:
+    """Energy, tracking and p_s figures over the accounting window t >= energy.start_s."""
+    t = records[:, COL["t_s"]]
+    start = int(np.searchsorted(t, cfg.energy.start_s - 1e-12))
+    end_t = t[-1] + sample_time_s
+    tp = resolve_trajectory(cfg)
+    periods = periods_between(tp, t[start], end_t)
+    increments = accumulators[-1] - accumulators[start]
+    energy = summarise(periods, increments, records[start:, SIGNAL_COLUMNS], sample_time_s)
+    err = np.degrees(records[start:, COL["theta_des_rad"]] - records[start:, COL["theta_rad"]])
+    rms = float(np.sqrt(np.mean(err**2))) if err.size else 0.0
+    mx = float(np.max(np.abs(err))) if err.size else 0.0
+    ps_mean = float(np.mean(records[start:, COL["ps_nm"]])) if err.size else 0.0
+    return energy, rms, mx, ps_mean
+
+
+def resolve_trajectory(cfg: ExperimentConfig):
+    from ppam_core.params import trajectory_params
+
+    return trajectory_params(cfg)
+
+
+def simulate(cfg: ExperimentConfig) -> SimulationResult:
+    rp = resolve(cfg)
+    ts = cfg.controller.sample_time_s
+    n = int(round(cfg.run.duration_s / ts))
+    y = initial_plant_state(cfg, rp)
+    rec = np.zeros((n, len(COLUMNS)))
+    acc = np.zeros((n + 1, 8))
+    simulate_kernel(
+        rp.plant, rp.controller, y, n, rp.substeps, rp.delay_steps, rp.step_s,
+        cfg.sensors.encoder_counts_per_rev, not cfg.sensors.ideal, rec, acc,
+    )
+    energy, rms, mx, ps_mean = evaluate(cfg, rec, acc, ts)
+    return SimulationResult(cfg, rec, acc, energy, rms, mx, ps_mean)
