@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from numba import njit
-
 from ppam_core.config import BangBangConfig
+from ppam_core.jit import kernel
 
 TABLE_4_4_SWITCH_BAR_ABS = 2.5
 
@@ -32,7 +31,7 @@ def levels_from_config(cfg: BangBangConfig) -> BangBangLevels:
     return BangBangLevels(to_bar[0], to_bar[1], TABLE_4_4_SWITCH_BAR_ABS)  # type: ignore[arg-type]
 
 
-@njit(cache=True)
+@kernel()
 def bangbang_update(
     p_err_bar: float, p_meas_abs_bar: float, inlets: int, exhausts: int, lv: BangBangLevels
 ) -> tuple[int, int]:
@@ -57,7 +56,7 @@ def bangbang_update(
     return inlets, exhausts
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def write_signals(signals, muscle: int, inlets: int, exhausts: int) -> None:
     """Open-valve counts to the muscle's 4 signals (inlet A, inlet B, exhaust pair A, pair B)."""
     base = (muscle - 1) * 4

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from ppam_core.jit import kernel
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def required_torque_nm(
     inertia_hat: float, gravity_moment_hat: float, theta: float, accel_ff: float
 ) -> float:
@@ -15,7 +15,7 @@ def required_torque_nm(
     return -(inertia_hat * accel_ff + gravity_moment_hat * math.sin(theta))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def servo_acceleration(
     kp: float, kd: float, ki: float, theta_des: float, omega_des: float, accel_des: float,
     theta: float, omega: float, error_integral: float,
@@ -24,13 +24,13 @@ def servo_acceleration(
     return accel_des + kd * (omega_des - omega) + kp * (theta_des - theta) + ki * error_integral
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def delta_p_bar(torque_nm: float, t1: float, t2: float) -> float:
     """(3.8)."""
     return torque_nm / (t1 + t2)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def desired_pressures_bar(ps_nm: float, dp_bar: float, t1: float, t2: float, p_max_bar: float) -> tuple[float, float]:
     """(3.6) clamped to [0, p_max] gauge."""
     p1 = min(max(ps_nm / t1 + dp_bar, 0.0), p_max_bar)

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from ppam_core.bangbang import BangBangLevels, bangbang_update, write_signals
 from ppam_core.computed_torque import (
@@ -20,6 +19,7 @@ from ppam_core.computed_torque import (
     required_torque_nm,
     servo_acceleration,
 )
+from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry
 from ppam_core.stiffness import required_stiffness, slope_matched_ps
 from ppam_core.trajectory import TrajectoryParams, desired, in_motion
@@ -60,7 +60,7 @@ O_THETA_DES, O_OMEGA_DES, O_P1_DES, O_P2_DES, O_PS, O_TORQUE_DES, O_OMEGA_USED =
 OUT_SIZE = 7
 
 
-@njit(cache=True)
+@kernel()
 def stiffness_parameter_nm(cp: ControllerParams, t: float, theta: float, torque: float) -> float:
     if not in_motion(cp.trajectory, t):
         return cp.approach_ps_nm
@@ -72,7 +72,7 @@ def stiffness_parameter_nm(cp: ControllerParams, t: float, theta: float, torque:
     return min(max(0.5 * (ps1 + ps2), cp.ps_min_nm), cp.ps_max_nm)
 
 
-@njit(cache=True)
+@kernel()
 def controller_step(
     cp: ControllerParams, cs, t: float, theta: float, omega: float,
     p1_abs_bar: float, p2_abs_bar: float, out, signals,
@@ -114,7 +114,7 @@ def controller_step(
     out[O_OMEGA_USED] = vel
 
 
-@njit(cache=True)
+@kernel()
 def holding_pressures_bar(cp: ControllerParams, theta: float) -> tuple[float, float]:
     """Delta-p pressures that hold the pendulum at rest at theta against gravity (SPEC §6)."""
     torque = required_torque_nm(cp.inertia_hat, cp.gravity_moment_hat, theta, 0.0)

@@ -2,19 +2,19 @@
 
 import math
 
-from numba import njit
+from ppam_core.jit import kernel
 
 T_REF_K = 293.0
 LAMINAR_RATIO = 0.999  # above this pressure ratio the flow is linear in (1 - ratio), SPEC §5
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _subsonic_factor(ratio: float, b: float) -> float:
     q = (ratio - b) / (1.0 - b)
     return math.sqrt(max(0.0, 1.0 - q * q))
 
 
-@njit(cache=True)
+@kernel()
 def valve_mass_flow_kg_s(
     p_up_pa: float, t_up_k: float, p_down_pa: float, c_m3_s_pa: float, b: float, rho0_kg_m3: float
 ) -> float:

@@ -8,8 +8,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from numba import njit
-
+from ppam_core.jit import kernel
 from ppam_core.muscle import (
     force_function,
     force_function_slope,
@@ -34,7 +33,7 @@ class JointParams(NamedTuple):
     dead_volume_m3: float
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _rod(theta: float, jp: JointParams, muscle: int) -> tuple[float, float, float]:
     """|B_iD_i| and its first two angle derivatives (2.6, 2.7); r_i = |d|B_iD_i|/dtheta| (2.10)."""
     if muscle == 1:
@@ -57,7 +56,7 @@ def _rod(theta: float, jp: JointParams, muscle: int) -> tuple[float, float, floa
     return length, dlen, ddlen
 
 
-@njit(cache=True)
+@kernel(inline="always")
 def muscle_geometry(theta: float, jp: JointParams, muscle: int) -> tuple[float, float, float, float, float]:
     """(eps %, t Nm/bar, dt/dtheta, V m^3, dV/dtheta) of muscle 1 or 2 at joint angle theta."""
     length, dlen, ddlen = _rod(theta, jp, muscle)
@@ -83,7 +82,7 @@ def central_rod_length_m(b_m: float, lb_m: float, d_m: float, alpha_rad: float) 
     return math.hypot(b_m - d_m * math.sin(alpha_rad), lb_m + d_m * math.cos(alpha_rad))
 
 
-@njit(cache=True)
+@kernel()
 def closed_muscle_pressure_bar(
     p0_bar: float, v0_m3: float, v_m3: float, n: float, p_atm_bar: float
 ) -> float:
@@ -91,7 +90,7 @@ def closed_muscle_pressure_bar(
     return (p_atm_bar + p0_bar) * (v0_m3 / v_m3) ** n - p_atm_bar
 
 
-@njit(cache=True)
+@kernel()
 def closed_joint_stiffness(
     theta: float, jp: JointParams, n: float, p_atm_bar: float,
     p1_0_bar: float, p2_0_bar: float, v1_0_m3: float, v2_0_m3: float,

@@ -6,8 +6,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry
 from ppam_core.pneumatics import (
     R_AIR,
@@ -33,13 +33,13 @@ class PlantParams(NamedTuple):
     friction_nms: float
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def joint_torque_nm(p1_bar: float, p2_bar: float, t1: float, t2: float) -> float:
     """(2.5): restoring muscle torque."""
     return p1_bar * t1 - p2_bar * t2
 
 
-@njit(cache=True)
+@kernel()
 def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
     theta, omega = y[THETA], y[OMEGA]
     atm = prm.pneu.atm_pa
@@ -65,7 +65,7 @@ def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
         dy[EXERGY_EX1 + 2 * k] = x_out
 
 
-@njit(cache=True)
+@kernel()
 def rk4_step(y, signals, prm: PlantParams, dt_s: float, work) -> None:
     k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
     plant_rhs(y, signals, prm, k1)
@@ -82,7 +82,7 @@ def rk4_step(y, signals, prm: PlantParams, dt_s: float, work) -> None:
         y[i] += dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@njit(cache=True)
+@kernel()
 def advance(y, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm: PlantParams, work) -> None:
     """Integrate n_steps; the valves follow `active` for delay_steps, then `pending` (SPEC §5 delay).
 

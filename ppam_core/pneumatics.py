@@ -5,9 +5,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from numba import njit
-
 from ppam_core.iso6358 import valve_mass_flow_kg_s
+from ppam_core.jit import kernel
 
 R_AIR = 287.0  # J/(kg K)
 RHO0 = 1.185  # kg/m^3, standard conditions of ISO 6358
@@ -23,7 +22,7 @@ class PneumaticParams(NamedTuple):
     t_supply_k: float
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def muscle_flows(
     pp: PneumaticParams, p_pa: float, m_kg: float, v_m3: float, n_inlets: float, n_exhausts: float
 ) -> tuple[float, float, float]:
@@ -42,7 +41,7 @@ def muscle_flows(
     return m_in, m_ex, temp
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def pressure_rate_pa_s(
     pp: PneumaticParams, p_pa: float, temp_k: float, v_m3: float, dv_m3_s: float,
     m_in: float, m_ex: float,
@@ -51,10 +50,10 @@ def pressure_rate_pa_s(
     return pp.n / v_m3 * (R_AIR * pp.t_supply_k * m_in - R_AIR * temp_k * m_ex - p_pa * dv_m3_s)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def exergy_rates_w(pp: PneumaticParams, p_pa: float, temp_k: float, m_in: float, m_ex: float) -> tuple[float, float]:
     """Isothermal exergy of the air taken from the supply and of the air vented (3.24-3.25)."""
-    x_in = m_in * R_AIR * T_ATM_K * math.log(pp.supply_pa / pp.atm_pa)
+    x_in = m_in * R_AIR * T_ATM_K * math.log(pp.supply_pa / pp.atm_pa) if m_in > 0.0 else 0.0
     x_out = m_ex * R_AIR * temp_k * math.log(p_pa / pp.atm_pa) if m_ex > 0.0 else 0.0
     return x_in, x_out
 
@@ -65,7 +64,7 @@ SIGNALS_PER_MUSCLE = 4
 VALVES_PER_EXHAUST_SIGNAL = 2
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def open_valve_counts(signals, muscle: int) -> tuple[float, float]:
     """(inlets open, exhausts open) of muscle 1 or 2 from the 8 valve signals."""
     base = (muscle - 1) * 4

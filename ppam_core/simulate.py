@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig
@@ -24,6 +23,7 @@ from ppam_core.controller import (
     holding_pressures_bar,
 )
 from ppam_core.energy import EnergySummary, summarise
+from ppam_core.jit import kernel
 from ppam_core.joint import muscle_geometry
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.plant import PlantParams, joint_torque_nm
@@ -40,13 +40,13 @@ SIGNAL_COLUMNS = slice(COL["m1_inlet_a"], COL["m2_exhaust_b"] + 1)
 ACCUMULATORS = slice(pl.AIR_IN1, pl.EXERGY_EX2 + 1)
 
 
-@njit(cache=True)
+@kernel()
 def quantise_angle(theta: float, counts_per_rev: int) -> float:
     step = 2.0 * math.pi / counts_per_rev
     return math.floor(theta / step + 0.5) * step
 
 
-@njit(cache=True)
+@kernel()
 def simulate_kernel(
     pp: PlantParams, cp: ControllerParams, y, n_samples: int, substeps: int, delay_steps: int,
     step_s: float, counts_per_rev: int, quantise: bool, rec, acc,

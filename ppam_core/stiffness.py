@@ -5,20 +5,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from ppam_core.computed_torque import delta_p_bar, required_torque_nm
+from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, closed_joint_stiffness, muscle_geometry
 from ppam_core.trajectory import TrajectoryParams, desired
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def required_stiffness(inertia_hat: float, gravity_moment_hat: float, omega: float, theta_des: float) -> float:
     """K-tilde = D-hat omega^2 - M_g-hat cos(theta-tilde): (4.5) with SPEC's signs, cot term dropped."""
     return inertia_hat * omega * omega - gravity_moment_hat * math.cos(theta_des)
 
 
-@njit(cache=True)
+@kernel()
 def slope_matched_ps(
     jp: JointParams, n: float, p_atm_bar: float, theta: float, torque_nm: float, stiffness: float
 ) -> tuple[float, float]:
@@ -35,7 +35,7 @@ def slope_matched_ps(
     return ps1, ps2
 
 
-@njit(cache=True)
+@kernel()
 def calculated_ps_nm(
     jp: JointParams, n: float, p_atm_bar: float, inertia_hat: float, gravity_moment_hat: float,
     tp: TrajectoryParams, t_start_s: float, span_s: float, points: int,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from numba import njit
+from ppam_core.jit import kernel
 
 SINE, CHIRP = 0, 1
 
@@ -23,7 +23,7 @@ class TrajectoryParams(NamedTuple):
     release_s: float  # inf = never
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _phase(tp: TrajectoryParams, t: float) -> tuple[float, float, float]:
     """Phase, its rate (the instantaneous angular frequency) and its acceleration."""
     if tp.kind == SINE:
@@ -36,7 +36,7 @@ def _phase(tp: TrajectoryParams, t: float) -> tuple[float, float, float]:
     return end + 2.0 * math.pi * tp.f1_hz * (t - tp.sweep_s), 2.0 * math.pi * tp.f1_hz, 0.0
 
 
-@njit(cache=True)
+@kernel()
 def desired(tp: TrajectoryParams, t: float) -> tuple[float, float, float, float]:
     """(theta, theta_dot, theta_ddot, omega): the desired motion and its angular frequency.
 
@@ -61,7 +61,7 @@ def desired(tp: TrajectoryParams, t: float) -> tuple[float, float, float, float]
     return tp.offset_rad + a * c, -a * s * dphi, -a * (c * dphi * dphi + s * ddphi), dphi
 
 
-@njit(cache=True)
+@kernel()
 def in_motion(tp: TrajectoryParams, t: float) -> bool:
     return t >= tp.approach_s + tp.hold_s
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from numba import njit
+from ppam_core.jit import kernel
 
 
 class FilterCoefficients(NamedTuple):
@@ -23,6 +23,6 @@ def lowpass_coefficients(cutoff_hz: float, sample_time_s: float) -> FilterCoeffi
     return FilterCoefficients(1.0 / (k + 1.0), 1.0 / (k + 1.0), (1.0 - k) / (k + 1.0))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def filter_step(fc: FilterCoefficients, x: float, x_prev: float, y_prev: float) -> float:
     return fc.b1 * x + fc.b0 * x_prev - fc.a0 * y_prev

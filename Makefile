@@ -1,0 +1,34 @@
+# PPAM Lab: `make run` and `make test` each do all set-up on a fresh machine.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: setup system-deps run test bench lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e ".[test]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+system-deps:
+	./scripts/system-deps.sh
+
+run: setup
+	$(BIN)/ppam simulate
+
+lint: setup
+	$(BIN)/ruff check .
+
+test: setup system-deps
+	$(BIN)/ruff check .
+	$(BIN)/pytest -q -p no:cacheprovider
+
+bench: setup
+	$(BIN)/pytest -q tests/bench --benchmark-enable --benchmark-only
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,44 @@
+"""Writing runs and simulations to files: CSV time series, the resolved config as TOML, JSON."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from ppam_core.config import ExperimentConfig
+
+
+def config_toml(cfg: ExperimentConfig) -> str:
+    return tomli_w.dumps(cfg.model_dump(exclude_none=True))
+
+
+def csv_text(columns: tuple[str, ...] | list[str], rows: np.ndarray) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([f"{v:.9g}" for v in row])
+    return buf.getvalue()
+
+
+def write_result_dir(
+    out_dir: Path, cfg: ExperimentConfig, columns: tuple[str, ...], rows: np.ndarray, summary: dict[str, Any]
+) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = {
+        "data.csv": csv_text(columns, rows),
+        "config.toml": config_toml(cfg),
+        "summary.json": json.dumps(summary, indent=2),
+    }
+    paths = []
+    for name, text in files.items():
+        path = out_dir / name
+        path.write_text(text)
+        paths.append(path)
+    return paths
