@@ -184,6 +184,7 @@ class DeviationConfig(_Section):
     cog: float = Field(0.0, ge=-0.5, le=0.5, description="error on the centres of gravity")
     mass: float = Field(0.0, ge=-0.5, le=0.5, description="error on the masses")
     force: float = Field(0.0, ge=-0.5, le=0.5, description="error on the muscle force function")
+    ps: float = Field(0.0, ge=-0.5, le=0.5, description="error on the online stiffness parameter p_s (Figure 4.14)")
 
 
 class ExperimentConfig(_Section):

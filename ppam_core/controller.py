@@ -50,6 +50,7 @@ class ControllerParams(NamedTuple):
     p_atm_bar: float
     release_s: float
     trajectory: TrajectoryParams
+    ps_online_scale: float = 1.0  # 1 + deviation.ps: a deliberate error on the online p_s (Figure 4.14)
 
 
 # Controller state layout
@@ -69,7 +70,7 @@ def stiffness_parameter_nm(cp: ControllerParams, t: float, theta: float, torque:
     theta_d, _, _, omega = desired(cp.trajectory, t)
     k = required_stiffness(cp.inertia_hat, cp.gravity_moment_hat, omega, theta_d)
     ps1, ps2 = slope_matched_ps(cp.joint_hat, cp.n, cp.p_atm_bar, theta, torque, k)
-    return min(max(0.5 * (ps1 + ps2), cp.ps_min_nm), cp.ps_max_nm)
+    return min(max(cp.ps_online_scale * 0.5 * (ps1 + ps2), cp.ps_min_nm), cp.ps_max_nm)
 
 
 @kernel()

@@ -90,7 +90,7 @@ def controller_params(cfg: ExperimentConfig) -> ControllerParams:
         levels=levels_from_config(c.bangbang), inertia_hat=est.inertia_kgm2,
         gravity_moment_hat=est.gravity_moment_nm, joint_hat=joint_params(cfg, 1.0 + cfg.deviation.force),
         n=cfg.model.pneumatics.polytropic_n, p_atm_bar=cfg.model.pneumatics.atm_bar_abs,
-        release_s=tp.release_s, trajectory=tp,
+        release_s=tp.release_s, trajectory=tp, ps_online_scale=1.0 + cfg.deviation.ps,
     )
 
 
