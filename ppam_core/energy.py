@@ -52,7 +52,7 @@ def valve_open_seconds(signals: np.ndarray, sample_time_s: float) -> tuple[float
     `signals` is (samples, 8); an exhaust signal drives a pair of valves, so it counts twice.
     """
     s = signals.astype(np.float64).sum(axis=0) * sample_time_s
-    return s[0] + s[1], 2.0 * (s[2] + s[3]), s[4] + s[5], 2.0 * (s[6] + s[7])
+    return float(s[0] + s[1]), float(2.0 * (s[2] + s[3])), float(s[4] + s[5]), float(2.0 * (s[6] + s[7]))
 
 
 def summarise(

@@ -24,8 +24,10 @@ class JointParams(NamedTuple):
     lb_m: float
     d1_m: float
     d2_m: float
-    alpha1_rad: float
-    alpha2_rad: float
+    sin_alpha1: float
+    cos_alpha1: float
+    sin_alpha2: float
+    cos_alpha2: float
     eps_c_pct: float
     length_c1_m: float  # |B1D1| at theta_c = 0
     length_c2_m: float
@@ -34,18 +36,23 @@ class JointParams(NamedTuple):
 
 
 @kernel(inline="always")
-def _rod(theta: float, jp: JointParams, muscle: int) -> tuple[float, float, float]:
-    """|B_iD_i| and its first two angle derivatives (2.6, 2.7); r_i = |d|B_iD_i|/dtheta| (2.10)."""
+def _rod(sin_theta: float, cos_theta: float, jp: JointParams, muscle: int) -> tuple[float, float, float]:
+    """|B_iD_i| and its first two angle derivatives (2.6, 2.7); r_i = |d|B_iD_i|/dtheta| (2.10).
+
+    Takes sin/cos of theta so the plant evaluates the trigonometry once for both muscles.
+    """
     if muscle == 1:
-        s = math.sin(jp.alpha1_rad - theta)
-        c = math.cos(jp.alpha1_rad - theta)
+        sa, ca = jp.sin_alpha1, jp.cos_alpha1
+        s = sa * cos_theta - ca * sin_theta  # sin(alpha1 - theta)
+        c = ca * cos_theta + sa * sin_theta
         x = jp.b1_m - jp.d1_m * s
         y = jp.lb_m + jp.d1_m * c
         dx, dy = jp.d1_m * c, jp.d1_m * s
         ddx, ddy = jp.d1_m * s, -jp.d1_m * c
     else:
-        s = math.sin(jp.alpha2_rad + theta)
-        c = math.cos(jp.alpha2_rad + theta)
+        sa, ca = jp.sin_alpha2, jp.cos_alpha2
+        s = sa * cos_theta + ca * sin_theta  # sin(alpha2 + theta)
+        c = ca * cos_theta - sa * sin_theta
         x = jp.d2_m * s - jp.b2_m
         y = jp.lb_m + jp.d2_m * c
         dx, dy = jp.d2_m * c, -jp.d2_m * s
@@ -57,9 +64,10 @@ def _rod(theta: float, jp: JointParams, muscle: int) -> tuple[float, float, floa
 
 
 @kernel(inline="always")
-def muscle_geometry(theta: float, jp: JointParams, muscle: int) -> tuple[float, float, float, float, float]:
-    """(eps %, t Nm/bar, dt/dtheta, V m^3, dV/dtheta) of muscle 1 or 2 at joint angle theta."""
-    length, dlen, ddlen = _rod(theta, jp, muscle)
+def muscle_geometry_sc(
+    sin_theta: float, cos_theta: float, jp: JointParams, muscle: int
+) -> tuple[float, float, float, float, float]:
+    length, dlen, ddlen = _rod(sin_theta, cos_theta, jp, muscle)
     length_c = jp.length_c1_m if muscle == 1 else jp.length_c2_m
     # (2.11) with the printed "+" corrected: contraction falls as the rod lengthens.
     eps = jp.eps_c_pct + (length_c - length) / jp.l0_m * 100.0
@@ -76,6 +84,12 @@ def muscle_geometry(theta: float, jp: JointParams, muscle: int) -> tuple[float, 
     vol = l03_m3 * volume_function(eps) + jp.dead_volume_m3
     dvol = l03_m3 * volume_function_slope(eps) * deps
     return eps, t, dt, vol, dvol
+
+
+@kernel(inline="always")
+def muscle_geometry(theta: float, jp: JointParams, muscle: int) -> tuple[float, float, float, float, float]:
+    """(eps %, t Nm/bar, dt/dtheta, V m^3, dV/dtheta) of muscle 1 or 2 at joint angle theta."""
+    return muscle_geometry_sc(math.sin(theta), math.cos(theta), jp, muscle)
 
 
 def central_rod_length_m(b_m: float, lb_m: float, d_m: float, alpha_rad: float) -> float:

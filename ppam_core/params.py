@@ -25,8 +25,9 @@ def joint_params(cfg: ExperimentConfig, force_scale: float = 1.0) -> JointParams
     b, lb, d, alpha = j.b_mm * 1e-3, j.lb_mm * 1e-3, j.d_mm * 1e-3, math.radians(j.alpha_deg)
     lc = central_rod_length_m(b, lb, d, alpha)  # symmetric design: both rods equal at theta_c
     return JointParams(
-        l0_m=m.l0_mm * 1e-3, b1_m=b, b2_m=b, lb_m=lb, d1_m=d, d2_m=d, alpha1_rad=alpha,
-        alpha2_rad=alpha, eps_c_pct=j.eps_c_pct, length_c1_m=lc, length_c2_m=lc,
+        l0_m=m.l0_mm * 1e-3, b1_m=b, b2_m=b, lb_m=lb, d1_m=d, d2_m=d,
+        sin_alpha1=math.sin(alpha), cos_alpha1=math.cos(alpha), sin_alpha2=math.sin(alpha),
+        cos_alpha2=math.cos(alpha), eps_c_pct=j.eps_c_pct, length_c1_m=lc, length_c2_m=lc,
         force_scale=force_scale, dead_volume_m3=cfg.model.pneumatics.dead_volume_ml * 1e-6,
     )
 

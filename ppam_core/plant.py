@@ -8,7 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ppam_core.jit import kernel
-from ppam_core.joint import JointParams, muscle_geometry
+from ppam_core.joint import JointParams, muscle_geometry, muscle_geometry_sc
 from ppam_core.pneumatics import (
     R_AIR,
     PneumaticParams,
@@ -39,30 +39,34 @@ def joint_torque_nm(p1_bar: float, p2_bar: float, t1: float, t2: float) -> float
     return p1_bar * t1 - p2_bar * t2
 
 
-@kernel()
+@kernel(inline="always")
+def _muscle_rates(y, dy, k: int, v: float, dv_m3_s: float, n_in: float, n_ex: float, pneu: PneumaticParams) -> None:
+    p = y[P1 + k]
+    m_in, m_ex, temp = muscle_flows(pneu, p, y[M1 + k], v, n_in, n_ex)
+    dy[P1 + k] = pressure_rate_pa_s(pneu, p, temp, v, dv_m3_s, m_in, m_ex)
+    dy[M1 + k] = m_in - m_ex  # (3.20)
+    x_in, x_out = exergy_rates_w(pneu, p, temp, m_in, m_ex)
+    dy[AIR_IN1 + 2 * k] = m_in
+    dy[AIR_EX1 + 2 * k] = m_ex
+    dy[EXERGY_IN1 + 2 * k] = x_in
+    dy[EXERGY_EX1 + 2 * k] = x_out
+
+
+@kernel(inline="always")
 def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
     theta, omega = y[THETA], y[OMEGA]
     atm = prm.pneu.atm_pa
-    _, t1, _, v1, dv1 = muscle_geometry(theta, prm.joint, 1)
-    _, t2, _, v2, dv2 = muscle_geometry(theta, prm.joint, 2)
+    sin_t, cos_t = math.sin(theta), math.cos(theta)
+    _, t1, _, v1, dv1 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 1)
+    _, t2, _, v2, dv2 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 2)
     torque = joint_torque_nm((y[P1] - atm) * 1e-5, (y[P2] - atm) * 1e-5, t1, t2)
     dy[THETA] = omega
     # SPEC §1: D theta'' = -T - M_g sin(theta) - c_f theta'
-    dy[OMEGA] = (-torque - prm.gravity_moment_nm * math.sin(theta) - prm.friction_nms * omega) / prm.inertia_kgm2
-    for k in range(2):
-        muscle = k + 1
-        v = v1 if k == 0 else v2
-        dv = (dv1 if k == 0 else dv2) * omega
-        p = y[P1 + k]
-        n_in, n_ex = open_valve_counts(signals, muscle)
-        m_in, m_ex, temp = muscle_flows(prm.pneu, p, y[M1 + k], v, n_in, n_ex)
-        dy[P1 + k] = pressure_rate_pa_s(prm.pneu, p, temp, v, dv, m_in, m_ex)
-        dy[M1 + k] = m_in - m_ex  # (3.20)
-        x_in, x_out = exergy_rates_w(prm.pneu, p, temp, m_in, m_ex)
-        dy[AIR_IN1 + 2 * k] = m_in
-        dy[AIR_EX1 + 2 * k] = m_ex
-        dy[EXERGY_IN1 + 2 * k] = x_in
-        dy[EXERGY_EX1 + 2 * k] = x_out
+    dy[OMEGA] = (-torque - prm.gravity_moment_nm * sin_t - prm.friction_nms * omega) / prm.inertia_kgm2
+    n_in1, n_ex1 = open_valve_counts(signals, 1)
+    n_in2, n_ex2 = open_valve_counts(signals, 2)
+    _muscle_rates(y, dy, 0, v1, dv1 * omega, n_in1, n_ex1, prm.pneu)
+    _muscle_rates(y, dy, 1, v2, dv2 * omega, n_in2, n_ex2, prm.pneu)
 
 
 @kernel()

@@ -1,0 +1,63 @@
+"""The `ppam` CLI as a user runs it: a real subprocess."""
+
+import csv
+import json
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+PPAM = [sys.executable, "-m", "server.cli"]
+QUANTITIES = ("air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms")
+
+
+def run(*args):
+    return subprocess.run([*PPAM, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_simulate_json_has_the_design_keys():
+    proc = run("simulate", "--json", "--set", "run.duration_s=3")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["energy"]["periods"] == pytest.approx(2.0)
+    for q in QUANTITIES:
+        assert set(doc["energy"]["per_period"][q]) >= {"muscle1", "muscle2", "total"}
+    assert set(doc["tracking"]) >= {"rms_error_deg", "max_error_deg"}
+    assert doc["ps"]["mean_nm"] == pytest.approx(20.0)
+
+
+def test_simulate_prints_a_readable_energy_table():
+    proc = run("simulate", "--set", "run.duration_s=3")
+    assert proc.returncode == 0
+    assert "Exergy inlet (J)" in proc.stdout and "Muscle 1" in proc.stdout
+
+
+def test_simulate_out_writes_csv_and_resolved_config(tmp_path):
+    proc = run("simulate", "--out", str(tmp_path), "--set", "run.duration_s=1", "--set", "energy.start_s=0.5")
+    assert proc.returncode == 0, proc.stderr
+    with open(tmp_path / "data.csv") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][:2] == ["t_s", "theta_rad"]
+    assert len(rows) == 1 + 500
+    config = tomllib.loads((tmp_path / "config.toml").read_text())
+    assert config["run"]["duration_s"] == 1.0 and config["controller"]["kp"] == 400.0
+
+
+def test_stiffness_json():
+    proc = run("stiffness", "--json", "--set", "trajectory.frequency_hz=1.5")
+    assert json.loads(proc.stdout)["ps_nm"] == pytest.approx(14.0, rel=0.02)
+
+
+def test_bad_value_exits_2_naming_the_key_and_range_and_prints_nothing_on_stdout():
+    proc = run("simulate", "--json", "--set", "controller.sample_time_s=0.5")
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert "controller.sample_time_s" in proc.stderr and "[0.001, 0.01]" in proc.stderr
+
+
+def test_config_file(tmp_path):
+    path = tmp_path / "exp.toml"
+    path.write_text("[trajectory]\nfrequency_hz = 1.75\n")
+    proc = run("stiffness", "--json", "--config", str(path))
+    assert json.loads(proc.stdout)["ps_nm"] == pytest.approx(23.7, rel=0.02)

@@ -1,0 +1,97 @@
+"""Invariants of the plant (SPEC §§5-6): air mass, energy, and an independent integrator."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import quad, solve_ivp
+
+from ppam_core import plant as pl
+from ppam_core.config import PLANT_STEP_S
+from ppam_core.joint import closed_muscle_pressure_bar, muscle_geometry
+from ppam_core.params import plant_params
+from ppam_core.plant import Plant, initial_state, plant_rhs
+
+CLOSED = np.zeros(8, dtype=np.int64)
+
+
+def _holding_state(cfg, theta_rad=0.0, omega_rad_s=0.0, ps_nm=20.0):
+    prm = plant_params(cfg)
+    t1 = muscle_geometry(theta_rad, prm.joint, 1)[1]
+    t2 = muscle_geometry(theta_rad, prm.joint, 2)[1]
+    y = initial_state(prm, theta_rad, ps_nm / t1, ps_nm / t2)
+    y[pl.OMEGA] = omega_rad_s
+    return prm, y
+
+
+def test_air_mass_is_constant_with_valves_closed(default_config):
+    prm, y = _holding_state(default_config, omega_rad_s=1.5)
+    plant = Plant(prm, y, PLANT_STEP_S, 0.001)
+    masses = plant.y[[pl.M1, pl.M2]].copy()
+    pressures = plant.y[[pl.P1, pl.P2]].copy()
+    plant.advance(CLOSED, 0.2)
+    assert not np.allclose(plant.y[[pl.P1, pl.P2]], pressures)  # it moved and compressed
+    assert np.array_equal(plant.y[[pl.M1, pl.M2]], masses)
+
+
+def _closed_energy(prm, y0, y):
+    """1/2 D w^2 + M_g (1 - cos th) + int_0^th T(s) ds, T from P V^n = const (2.13)."""
+    atm = prm.pneu.atm_pa * 1e-5
+    n = prm.pneu.n
+    th0 = y0[pl.THETA]
+    v10 = muscle_geometry(th0, prm.joint, 1)[3]
+    v20 = muscle_geometry(th0, prm.joint, 2)[3]
+    p10, p20 = y0[pl.P1] * 1e-5 - atm, y0[pl.P2] * 1e-5 - atm
+
+    def torque(s):
+        _, t1, _, v1, _ = muscle_geometry(s, prm.joint, 1)
+        _, t2, _, v2, _ = muscle_geometry(s, prm.joint, 2)
+        return closed_muscle_pressure_bar(p10, v10, v1, n, atm) * t1 - closed_muscle_pressure_bar(p20, v20, v2, n, atm) * t2
+
+    th = y[pl.THETA]
+    spring = quad(torque, 0.0, th, epsabs=1e-13, epsrel=1e-13)[0]
+    return 0.5 * prm.inertia_kgm2 * y[pl.OMEGA] ** 2 + prm.gravity_moment_nm * (1 - math.cos(th)) + spring
+
+
+def test_frictionless_closed_oscillation_conserves_energy_over_10_s(default_config):
+    prm, y0 = _holding_state(default_config, omega_rad_s=1.5)
+    plant = Plant(prm, y0, PLANT_STEP_S, 0.001)
+    e0 = _closed_energy(prm, y0, plant.y)
+    worst = 0.0
+    amplitude = 0.0
+    for _ in range(100):
+        plant.advance(CLOSED, 0.1)
+        amplitude = max(amplitude, abs(plant.y[pl.THETA]))
+        worst = max(worst, abs(_closed_energy(prm, y0, plant.y) - e0) / e0)
+    assert plant.t_s == pytest.approx(10.0)
+    assert amplitude > math.radians(3)  # a real oscillation, not a pendulum at rest
+    assert worst < 1e-6
+
+
+def _rk4_vs_dop853(prm, y0, signals, duration_s):
+    plant = Plant(prm, y0, PLANT_STEP_S, 0.0)
+    plant.advance(signals, duration_s)
+
+    def rhs(_t, y):
+        dy = np.zeros_like(y)
+        plant_rhs(y, signals, prm, dy)
+        return dy
+
+    ref = solve_ivp(rhs, (0.0, duration_s), y0, method="DOP853", rtol=1e-10, atol=1e-12)
+    assert ref.success
+    return plant.y, ref.y[:, -1]
+
+
+def test_rk4_agrees_with_dop853_with_valves_closed(default_config):
+    prm, y0 = _holding_state(default_config, theta_rad=math.radians(5), ps_nm=16.0)
+    ours, ref = _rk4_vs_dop853(prm, y0, CLOSED, 1.0)
+    assert abs(ours[pl.THETA] - ref[pl.THETA]) < 1e-4
+
+
+def test_rk4_agrees_with_dop853_with_valves_open(default_config):
+    prm, y0 = _holding_state(default_config, ps_nm=20.0)
+    signals = np.array([1, 0, 0, 0, 0, 0, 1, 0], dtype=np.int64)  # fill muscle 1, vent muscle 2
+    ours, ref = _rk4_vs_dop853(prm, y0, signals, 0.3)
+    assert abs(ours[pl.THETA] - y0[pl.THETA]) > math.radians(5)  # the valves really drove it
+    assert abs(ours[pl.THETA] - ref[pl.THETA]) < 1e-4
+    assert ours[pl.P1] == pytest.approx(ref[pl.P1], rel=1e-5)
