@@ -1,3 +1,4 @@
 """Registry of further `ppam` subcommands (studies, rig, dashboard), each added by its issue."""
 
 REGISTER: list = []
+from server.cli_study import register as _study; REGISTER.append(_study)  # noqa: E402, E702, I001

@@ -1,0 +1,121 @@
+"""Fan a study's simulations out over whatever executor the caller hands in.
+
+A study never creates processes itself (ppam_core owns no global state); it receives one of
+- `None`: run in this process, in order (tests, tiny studies);
+- a `concurrent.futures.Executor` (e.g. `ProcessPoolExecutor`);
+- a Dask `distributed.Client` (recognised by its `gather` method);
+- any `map`-like callable `mapper(fn, iterable) -> iterable` (e.g. builtin `map`).
+
+Tasks are grouped into chunks so that one pickled round trip carries many ~45 ms simulations;
+results come back in task order whatever the executor, so a study's output does not depend on
+scheduling.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, as_completed
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+ProgressFn = Callable[[int, int], None]  # (tasks just finished, tasks in this batch)
+
+# Enough chunks per worker that a slow chunk does not leave the other cores idle at the end,
+# few enough that pickling and scheduling stay negligible.
+CHUNKS_PER_WORKER = 4
+
+
+def _run_chunk(fn: Callable[[T], R], chunk: Sequence[T]) -> list[R]:
+    return [fn(item) for item in chunk]
+
+
+def worker_count(executor: Any) -> int:
+    """How many tasks the executor can run at once (1 when it cannot tell)."""
+    if executor is None:
+        return 1
+    workers = getattr(executor, "_max_workers", None)  # concurrent.futures pools
+    if isinstance(workers, int) and workers > 0:
+        return workers
+    ncores = getattr(executor, "nthreads", None)  # distributed.Client: {worker: threads}
+    if callable(ncores):
+        try:
+            return max(1, sum(ncores().values()))
+        except Exception:  # a client that cannot reach its scheduler fails later, with its own error
+            return 1
+    return 1
+
+
+def chunked(items: Sequence[T], chunk_size: int) -> list[list[T]]:
+    return [list(items[i : i + chunk_size]) for i in range(0, len(items), chunk_size)]
+
+
+def default_chunk_size(n_tasks: int, workers: int) -> int:
+    return max(1, math.ceil(n_tasks / (workers * CHUNKS_PER_WORKER)))
+
+
+def map_tasks(
+    executor: Any,
+    fn: Callable[[T], R],
+    items: Sequence[T],
+    progress: ProgressFn | None = None,
+    chunk_size: int | None = None,
+) -> list[R]:
+    """[fn(item) for item in items], computed on `executor`, in the order of `items`.
+
+    `fn` must be a module-level function (picklable by reference) so that worker processes and
+    Dask workers import it; numba kernels then load from the on-disk cache instead of compiling.
+    """
+    items = list(items)
+    if not items:
+        return []
+    size = chunk_size or default_chunk_size(len(items), worker_count(executor))
+    chunks = chunked(items, size)
+    total = len(items)
+
+    def report(n_done: int) -> None:
+        if progress is not None:
+            progress(n_done, total)
+
+    results: list[list[R] | None] = [None] * len(chunks)
+
+    if executor is None:
+        for i, chunk in enumerate(chunks):
+            results[i] = _run_chunk(fn, chunk)
+            report(len(chunk))
+    elif hasattr(executor, "gather") and hasattr(executor, "submit"):
+        from distributed import as_completed as dask_as_completed
+
+        # pure=False: identical chunks (e.g. repeated configs) must still each run and return.
+        futures = [executor.submit(_run_chunk, fn, chunk, pure=False) for chunk in chunks]
+        index = {f.key: i for i, f in enumerate(futures)}
+        for future in dask_as_completed(futures):
+            i = index[future.key]
+            results[i] = future.result()
+            report(len(chunks[i]))
+    elif isinstance(executor, Executor):
+        futures = {executor.submit(_run_chunk, fn, chunk): i for i, chunk in enumerate(chunks)}
+        for future in as_completed(futures):
+            i = futures[future]
+            results[i] = future.result()
+            report(len(chunks[i]))
+    elif callable(executor):
+        for i, out in enumerate(executor(_ChunkRunner(fn), chunks)):
+            results[i] = list(out)
+            report(len(chunks[i]))
+    else:
+        raise TypeError(f"executor must be None, a concurrent.futures Executor, a dask Client or a map function, "
+                        f"got {type(executor).__name__}")
+    return [r for chunk_results in results for r in (chunk_results or [])]
+
+
+class _ChunkRunner:
+    """`_run_chunk` with `fn` bound, picklable for map functions that ship work to processes."""
+
+    def __init__(self, fn: Callable[[Any], Any]):
+        self.fn = fn
+
+    def __call__(self, chunk: Sequence[Any]) -> list[Any]:
+        return _run_chunk(self.fn, chunk)
