@@ -25,6 +25,7 @@ from ppam_core.controller import (
 from ppam_core.energy import EnergySummary, summarise
 from ppam_core.jit import kernel
 from ppam_core.joint import muscle_geometry
+from ppam_core.muscle import USABLE_CONTRACTION_PCT
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.plant import PlantParams, joint_torque_nm
 from ppam_core.trajectory import periods_between
@@ -102,12 +103,34 @@ class SimulationResult:
     def column(self, name: str) -> np.ndarray:
         return self.records[:, COL[name]]
 
+    def warnings(self) -> list[str]:
+        theta = self.column("theta_rad")
+        return extrapolation_warnings(self.config, float(theta.min()), float(theta.max()))
+
     def summary(self) -> dict:
         return {
             "energy": self.energy.as_dict(),
             "tracking": {"rms_error_deg": self.rms_error_deg, "max_error_deg": self.max_error_deg},
             "ps": {"mean_nm": self.ps_mean_nm},
+            "warnings": self.warnings(),
         }
+
+
+def extrapolation_warnings(cfg: ExperimentConfig, theta_min_rad: float, theta_max_rad: float) -> list[str]:
+    """The force and volume fits hold for 5-35 % contraction (SPEC §2); say when a run left that."""
+    from ppam_core.params import joint_params
+
+    jp = joint_params(cfg)
+    lo, hi = USABLE_CONTRACTION_PCT
+    out = []
+    for muscle in (1, 2):
+        eps = [muscle_geometry(th, jp, muscle)[0] for th in (theta_min_rad, theta_max_rad)]
+        if min(eps) < lo or max(eps) > hi:
+            out.append(
+                f"muscle {muscle} contraction reached {min(eps):.1f}-{max(eps):.1f} %: outside the "
+                f"{lo:g}-{hi:g} % range of the force and volume fits, the model is extrapolating"
+            )
+    return out
 
 
 def initial_plant_state(cfg: ExperimentConfig, rp: ResolvedParams) -> np.ndarray:

@@ -42,6 +42,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from server.export import write_result_dir
 
         write_result_dir(args.out, cfg, COLUMNS, result.records, summary)
+    for warning in summary["warnings"]:
+        print(f"ppam: warning: {warning}", file=sys.stderr)
     _emit(args, summary, energy_table(summary))
     return 0
 

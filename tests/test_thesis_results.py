@@ -65,3 +65,10 @@ def test_free_oscillation_closes_every_valve_after_release():
     signals = result.records[after][:, 12:20]
     assert signals.sum() == 0
     assert result.energy.table(False)["air_in_mg"]["total"] == 0.0
+
+
+def test_leaving_the_fitted_contraction_range_is_reported():
+    calm = simulate(load_config(sets=["run.duration_s=3"]))
+    assert calm.warnings() == []
+    wide = simulate(load_config(sets=["run.duration_s=3", "trajectory.amplitude_deg=10", "model.joint.eps_c_pct=30"]))
+    assert any("extrapolating" in w for w in wide.warnings())
