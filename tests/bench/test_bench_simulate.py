@@ -13,7 +13,8 @@ def test_bench_simulate_6_s_experiment(benchmark):
     cfg = load_config()
     simulate(cfg)  # warm-up: compile or load the cached kernels
     result = benchmark.pedantic(simulate, args=(cfg,), rounds=20, iterations=1)
-    benchmark.extra_info["real_time_factor"] = cfg.run.duration_s / benchmark.stats.stats.median
+    if benchmark.stats is not None:  # None under --benchmark-disable (make test runs it once)
+        benchmark.extra_info["real_time_factor"] = cfg.run.duration_s / benchmark.stats.stats.median
     assert result.energy.periods == 8.0
 
 
