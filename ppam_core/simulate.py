@@ -165,11 +165,13 @@ def resolve_trajectory(cfg: ExperimentConfig):
     return trajectory_params(cfg)
 
 
-def simulate(cfg: ExperimentConfig) -> SimulationResult:
+def simulate(cfg: ExperimentConfig, initial_state: np.ndarray | None = None) -> SimulationResult:
+    """`initial_state` (plant state vector) replaces the default start of SPEC §6 when given,
+    e.g. closed muscles displaced from their equilibrium (Figure 4.4)."""
     rp = resolve(cfg)
     ts = cfg.controller.sample_time_s
     n = int(round(cfg.run.duration_s / ts))
-    y = initial_plant_state(cfg, rp)
+    y = initial_plant_state(cfg, rp) if initial_state is None else np.array(initial_state, dtype=np.float64)
     rec = np.zeros((n, len(COLUMNS)))
     acc = np.zeros((n + 1, 8))
     simulate_kernel(

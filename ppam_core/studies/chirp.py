@@ -21,6 +21,11 @@ from ppam_core.studies.thesis import CHIRP_CONSTANT_PS_NM
 
 START_HZ = 1.5
 END_HZ = 2.0
+# The thesis's Figure 4.9 finds the constant 21 Nm (its 1.75 Hz p_s) fitting around t = 2.2-3 s
+# and needing 4 exhausts above 1.92 Hz: a sweep of about 5 s, shown over about 6 s.
+SWEEP_S = 5.0
+DURATION_S = 6.0
+ENERGY_START_S = 0.5  # count the whole sweep but the first settling half second
 PS_ERRORS = (-0.2, -0.1, 0.1, 0.2)  # deliberate fractional errors on the online p_s (Figure 4.14)
 REFERENCE_CURVE_POINTS = 11  # calculated constant p_s of pure sines across the sweep (Figure 4.13)
 
@@ -65,7 +70,9 @@ class ChirpResult:
 
 def chirp_config(base: ExperimentConfig, ps_mode: str, ps_error: float = 0.0) -> ExperimentConfig:
     return with_updates(base, {
-        "trajectory": {"kind": "chirp", "frequency_hz": START_HZ, "frequency_end_hz": END_HZ},
+        "trajectory": {"kind": "chirp", "frequency_hz": START_HZ, "frequency_end_hz": END_HZ, "sweep_s": SWEEP_S},
+        "run": {"duration_s": DURATION_S},
+        "energy": {"start_s": ENERGY_START_S},
         "controller": {"ps_mode": ps_mode, "ps_nm": CHIRP_CONSTANT_PS_NM},
         "deviation": {"ps": ps_error},
     })
@@ -109,7 +116,7 @@ def run_chirp(
     curve = [(float(f), calculated_ps_for(with_updates(sine_base, {"trajectory": {"frequency_hz": float(f)}})))
              for f in frequencies]
     return ChirpResult(
-        start_hz=START_HZ, end_hz=END_HZ, sweep_s=tasks[0].config.trajectory.sweep_s, cases=cases,
+        start_hz=START_HZ, end_hz=END_HZ, sweep_s=SWEEP_S, cases=cases,
         exhaust_ratio_constant_over_online=_ratio(const.per_period["valve_out_ms"]["total"],
                                                   online.per_period["valve_out_ms"]["total"]),
         inlet_ratio_constant_over_online=_ratio(const.per_period["valve_in_ms"]["total"],

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig
+from ppam_core.controller import holding_pressures_bar
+from ppam_core.joint import muscle_geometry
+from ppam_core.params import resolve
 from ppam_core.simulate import COLUMNS, simulate
 
 
@@ -14,6 +19,27 @@ from ppam_core.simulate import COLUMNS, simulate
 class SimTask:
     config: ExperimentConfig
     keep_records: bool = False  # the whole time series; only the few runs that are plotted need it
+    # Figure 4.4: muscles closed at their equilibrium (theta = 0) pressures, then the pendulum is
+    # moved to the trajectory's start and let go; otherwise SPEC §6's start (held at rest there).
+    displaced_closed_start: bool = False
+
+
+def displaced_closed_state(cfg: ExperimentConfig) -> np.ndarray:
+    """Plant state after closing both muscles at theta = 0 and moving slowly to offset + amplitude.
+
+    The pressures are the delta-p unit's at the hanging equilibrium (p_s / t_i, no gravity torque
+    to hold). The move is slow, so isothermal: P_i V_i stays constant, the air mass is conserved
+    and still at 293 K, which is what `plant.initial_state` assumes.
+    """
+    rp = resolve(cfg)
+    theta0 = math.radians(cfg.trajectory.offset_deg + cfg.trajectory.amplitude_deg)
+    atm_bar = cfg.model.pneumatics.atm_bar_abs
+    gauge = []
+    for muscle, p_eq in zip((1, 2), holding_pressures_bar(rp.controller, 0.0), strict=True):
+        v_eq = muscle_geometry(0.0, rp.plant.joint, muscle)[3]
+        v0 = muscle_geometry(theta0, rp.plant.joint, muscle)[3]
+        gauge.append((atm_bar + p_eq) * v_eq / v0 - atm_bar)
+    return pl.initial_state(rp.plant, theta0, gauge[0], gauge[1])
 
 
 @dataclass(frozen=True)
@@ -38,7 +64,8 @@ class SimPoint:
 
 def run_simulation(task: SimTask) -> SimPoint:
     """Module-level so that process pools and Dask workers import it by reference."""
-    result = simulate(task.config)
+    start = displaced_closed_state(task.config) if task.displaced_closed_start else None
+    result = simulate(task.config, initial_state=start)
     table = result.energy.table(per_period=True)
     per_period = {q: {k: float(v) for k, v in row.items()} for q, row in table.items()}
     return SimPoint(

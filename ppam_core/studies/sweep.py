@@ -59,7 +59,7 @@ def ps_grid_nm(start_nm: float, stop_nm: float, step_nm: float) -> list[float]:
     if stop_nm < start_nm:
         raise ValueError(f"p_s range stop ({stop_nm:g}) is below its start ({start_nm:g})")
     count = int(math.floor((stop_nm - start_nm) / step_nm + 1e-9)) + 1
-    return [round(start_nm + i * step_nm, 9) for i in range(count)]
+    return [float(round(start_nm + i * step_nm, 9)) for i in range(count)]
 
 
 def sweep_config(base: ExperimentConfig, frequency_hz: float, ps_nm: float) -> ExperimentConfig:

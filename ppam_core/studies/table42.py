@@ -2,7 +2,8 @@
 
 A 2 Hz, 5 deg sine is tracked with a constant p_s of 16 and of 32 Nm; per period of the
 regime we report air mass, exergy and valve action per muscle. The same two p_s are also
-released at rest with every valve closed (Figure 4.4) to show the closed-muscle oscillation.
+closed at their equilibrium pressures, displaced to +5 deg and let go (Figure 4.4) to show the
+closed-muscle oscillation.
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ def tracked_config(base: ExperimentConfig, ps_nm: float) -> ExperimentConfig:
 
 
 def free_config(base: ExperimentConfig, ps_nm: float) -> ExperimentConfig:
-    """At rest at +5 deg with the delta-p pressures of p_s, every valve closed from t = 0."""
+    """Every valve closed from t = 0; the run starts from `displaced_closed_state` (Figure 4.4)."""
     cfg = tracked_config(base, ps_nm)
     return with_updates(cfg, {
         "trajectory": {"release_s": 0.0, "approach_s": 0.0, "hold_s": 0.0},
@@ -85,7 +86,7 @@ def run_table42(
 ) -> Table42Result:
     ps_values = [float(p) for p in ps_values_nm]
     tasks = [SimTask(tracked_config(base, ps), keep_records=True) for ps in ps_values]
-    tasks += [SimTask(free_config(base, ps), keep_records=True) for ps in ps_values]
+    tasks += [SimTask(free_config(base, ps), keep_records=True, displaced_closed_start=True) for ps in ps_values]
     points: list[SimPoint] = map_tasks(executor, run_simulation, tasks, progress, chunk_size=1)
     tracked, free = points[: len(ps_values)], points[len(ps_values) :]
     cases = [

@@ -1,0 +1,221 @@
+"""The studies of chapter 4.2 (issue 3): what the thesis concludes must hold for our model too.
+
+Real simulations with small grids, so the file runs in well under a minute.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+from ppam_core.config import load_config
+from ppam_core.simulate import COLUMNS
+from ppam_core.studies.chirp import run_chirp
+from ppam_core.studies.executor import default_chunk_size, map_tasks
+from ppam_core.studies.free_oscillation import measured_frequency_hz, run_free_oscillation
+from ppam_core.studies.robustness import run_robustness
+from ppam_core.studies.sweep import ps_grid_nm, run_sweep
+from ppam_core.studies.table42 import run_table42
+
+
+@pytest.fixture(scope="module")
+def base():
+    return load_config()
+
+
+@pytest.fixture(scope="module")
+def sweep_2hz_and_175hz(base):
+    return run_sweep(base, [1.75, 2.0], ps_grid_nm(18, 40, 2))
+
+
+# ---- sweep (Figure 4.8, Table 4.3) ----------------------------------------------------------
+
+def test_ps_grid_includes_its_stop_value():
+    assert ps_grid_nm(6, 52, 1) == [float(p) for p in range(6, 53)]
+    assert ps_grid_nm(30, 31, 0.5) == [30.0, 30.5, 31.0]
+
+
+@pytest.mark.parametrize("start, stop, step", [(6, 52, 0), (10, 5, 1), (6, 52, -1)])
+def test_ps_grid_refuses_an_empty_or_endless_range(start, stop, step):
+    with pytest.raises(ValueError):
+        ps_grid_nm(start, stop, step)
+
+
+def test_sweep_minimum_exergy_lies_near_calculated_ps(sweep_2hz_and_175hz):
+    for fs in sweep_2hz_and_175hz.frequencies:
+        # grid step 2 Nm: the optimum must be one of the grid points next to OUR calculated p_s
+        assert abs(fs.ps_optimal_exergy_nm - fs.ps_calculated_nm) <= 2.0, fs.frequency_hz
+        assert abs(fs.ps_optimal_valve_nm - fs.ps_calculated_nm) <= 2.0, fs.frequency_hz
+
+
+def test_sweep_optimal_ps_rises_with_frequency(sweep_2hz_and_175hz):
+    low, high = sweep_2hz_and_175hz.frequencies
+    assert low.frequency_hz < high.frequency_hz
+    assert low.ps_optimal_exergy_nm < high.ps_optimal_exergy_nm
+    assert low.ps_calculated_nm < high.ps_calculated_nm
+
+
+def test_sweep_exergy_at_optimum_is_several_times_below_the_grid_edges(sweep_2hz_and_175hz):
+    for fs in sweep_2hz_and_175hz.frequencies:
+        exergy = [r.exergy_in_j for r in fs.rows]
+        assert min(exergy) * 3 < max(exergy[0], exergy[-1])
+
+
+def test_sweep_json_has_the_design_shape(sweep_2hz_and_175hz):
+    doc = sweep_2hz_and_175hz.to_json()
+    assert set(doc) == {"frequencies"}
+    for entry in doc["frequencies"]:
+        assert {"frequency_hz", "ps_calculated_nm", "ps_optimal_exergy_nm", "ps_optimal_valve_nm", "rows"} <= set(entry)
+        assert [r["ps_nm"] for r in entry["rows"]] == ps_grid_nm(18, 40, 2)
+        row = entry["rows"][0]
+        assert row["valve_total_ms"] == pytest.approx(row["valve_in_ms"] + row["valve_out_ms"])
+        assert all(isinstance(v, float) for v in row.values())
+
+
+# ---- executors --------------------------------------------------------------------------------
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_map_tasks_keeps_order_and_reports_every_task_on_each_kind_of_executor():
+    items = list(range(23))
+    expected = [x * x for x in items]
+    seen: list[tuple[int, int]] = []
+    assert map_tasks(None, _square, items, lambda n, total: seen.append((n, total)), chunk_size=5) == expected
+    assert sum(n for n, _ in seen) == 23 and {t for _, t in seen} == {23}
+    assert map_tasks(map, _square, items, chunk_size=4) == expected
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        assert map_tasks(pool, _square, items) == expected
+    assert map_tasks(None, _square, []) == []
+
+
+def test_map_tasks_refuses_an_object_that_cannot_run_tasks():
+    with pytest.raises(TypeError, match="executor"):
+        map_tasks(42, _square, [1, 2])
+
+
+def test_chunks_give_each_worker_several_pieces_of_work():
+    assert default_chunk_size(235, 2) == 30  # 8 chunks for 2 workers
+    assert default_chunk_size(3, 8) == 1
+
+
+def test_sweep_is_identical_on_a_process_pool_and_in_process(base):
+    grid = ps_grid_nm(30, 36, 3)
+    serial = run_sweep(base, [2.0, 2.25], grid)
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        pooled = run_sweep(base, [2.0, 2.25], grid, pool)
+    assert pooled.to_json() == serial.to_json()
+
+
+# ---- table 4.2 ----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def table42(base):
+    return run_table42(base)
+
+
+def test_table_4_2_air_and_exergy_totals_within_15_percent_of_the_thesis(table42):
+    for case in table42.cases:
+        for quantity in ("air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j"):
+            assert case.per_period[quantity]["total"] == pytest.approx(case.thesis[quantity]["total"], rel=0.15), (
+                case.ps_nm, quantity)
+
+
+def test_table_4_2_suitable_stiffness_cuts_inlet_exergy_and_valve_action(table42):
+    soft, stiff = table42.cases
+    assert (soft.ps_nm, stiff.ps_nm) == (16.0, 32.0)
+    for quantity in ("exergy_in_j", "valve_in_ms", "valve_out_ms"):
+        assert soft.per_period[quantity]["total"] > 4 * stiff.per_period[quantity]["total"], quantity
+
+
+def test_table_4_2_muscles_add_up_to_the_total(table42):
+    for case in table42.cases:
+        for row in case.per_period.values():
+            assert row["muscle1"] + row["muscle2"] == pytest.approx(row["total"])
+
+
+def test_closed_muscles_at_32_nm_oscillate_near_2_hz_and_at_16_nm_well_below(table42):
+    """Figure 4.4: with every valve closed the p_s = 32 Nm swing is close to the 2 Hz target."""
+    freq = {}
+    for ps, rec in table42.free_records.items():
+        t, theta = rec[:, 0], rec[:, 1]
+        freq[ps], _ = measured_frequency_hz(t, theta, periods=1)
+    assert freq[32.0] == pytest.approx(2.0, abs=0.1)
+    assert freq[16.0] < 1.7
+
+
+# ---- chirp (Figures 4.9, 4.11-4.14) ---------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def chirp(base):
+    return run_chirp(base, ps_errors=(-0.2, 0.2))
+
+
+def test_online_ps_cuts_exhaust_valve_action_several_times_on_a_chirp(chirp):
+    assert chirp.exhaust_ratio_constant_over_online > 3.0
+
+
+def test_online_ps_rises_with_the_trajectory_frequency_as_in_figure_4_13(chirp):
+    ps = chirp.records["online"][:, COLUMNS.index("ps_nm")]
+    t = chirp.records["online"][:, COLUMNS.index("t_s")]
+    early = ps[(t > 0.5) & (t < 1.0)].mean()
+    late = ps[(t > 4.5) & (t < 5.0)].mean()
+    assert late > early + 10.0
+    # and it follows the calculated constant p_s of pure sines at the instantaneous frequency
+    f_ref, ps_ref = np.array(chirp.sine_ps_curve).T
+    assert early == pytest.approx(np.interp(1.5 + 0.5 * 0.75 / 5.0, f_ref, ps_ref), rel=0.1)
+
+
+def test_a_wrong_online_ps_increases_valve_action_as_in_figure_4_14(chirp):
+    exact = chirp.case("online").accumulated
+    for label in ("online -20 %", "online +20 %"):
+        wrong = chirp.case(label).accumulated
+        assert wrong["valve_out_ms"]["total"] > 2 * exact["valve_out_ms"]["total"], label
+
+
+# ---- robustness (Figures 4.1-4.3) ------------------------------------------------------------
+
+def test_tracking_copes_with_a_deviating_model(base):
+    result = run_robustness(base)
+    perfect, erroneous = result.cases
+    assert erroneous.deviation == {"inertia": 0.10, "cog": 0.075, "mass": 0.05, "force": 0.05}
+    for case in result.cases:
+        assert case.rms_error_deg < 0.5 and case.max_error_deg < 1.0, case.label
+    # Figure 4.2: the force-function error widens the gap between required and applied torque
+    assert erroneous.torque_rms_gap_nm > perfect.torque_rms_gap_nm
+    # the torque split is exact: model part + servo part = required torque
+    rec = result.records["perfect model"]
+    parts = result.torque_parts["perfect model"]
+    assert np.allclose(parts.model_nm + parts.servo_nm, rec[:, COLUMNS.index("torque_des_nm")])
+
+
+# ---- free oscillation (Figure 4.21) -----------------------------------------------------------
+
+def test_measured_frequency_of_a_pure_sine_is_exact():
+    t = np.arange(0.0, 3.0, 0.002)
+    theta = 0.01 + 0.05 * np.sin(2 * np.pi * 1.7 * t + 0.3)
+    freq, amplitude_deg = measured_frequency_hz(t, theta)
+    assert freq == pytest.approx(1.7, rel=1e-3)
+    assert amplitude_deg == pytest.approx(math.degrees(0.05), rel=1e-3)
+
+
+def test_measured_frequency_is_nan_without_two_periods():
+    t = np.arange(0.0, 0.5, 0.002)
+    assert math.isnan(measured_frequency_hz(t, np.sin(2 * np.pi * t))[0])
+
+
+def test_free_oscillation_matches_the_linearised_prediction_and_rises_with_ps(base):
+    result = run_free_oscillation(base, ps_values_nm=(10.0, 19.0, 30.0), release_s=3.0, plotted_ps_nm=(19.0,))
+    measured = [c.measured_hz for c in result.cases]
+    assert measured == sorted(measured)
+    for case in result.cases:
+        assert case.measured_hz == pytest.approx(case.linearised_hz, rel=0.02), case.ps_nm
+    assert set(result.records) == {19.0}
+    # released at the p_s calculated for the 1.75 Hz trajectory, it swings at about 1.75 Hz
+    at_calc = run_free_oscillation(base, ps_values_nm=(round(result.ps_calculated_nm, 1),), release_s=3.0,
+                                   plotted_ps_nm=())
+    assert at_calc.cases[0].measured_hz == pytest.approx(1.75, rel=0.02)
