@@ -1,0 +1,121 @@
+"""Where every signal is wired: the channel map, read from a TOML file (SPEC §11).
+
+Two maps ship with the package: `thesis_at_mio_16e_10` (the thesis's wiring: AI6/AI7 NRSE,
+a counter with hardware up/down, DIO lines without DIO6 plus AO0 used as a 0/5 V line) and
+`modern_x_series` (angular-encoder counter channel, X4, index re-zero; supply, vent, e-stop).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from hardware.rig import SIGNAL_NAMES
+from ppam_core.config import ConfigError, describe_validation_error
+
+MAPS_DIR = Path(__file__).parent / "channel_maps"
+DEFAULT_MAP = "thesis_at_mio_16e_10"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class EncoderMap(_Strict):
+    kind: Literal["count_edges", "angular"] = Field(..., description="count_edges = counter with hardware up/down")
+    counter: str = "ctr0"
+    source_terminal: str | None = None  # count_edges: the CLK input
+    direction_terminal: str | None = None  # count_edges: the UP/DOWN input
+    decoding: Literal["X1", "X2", "X4"] = "X4"
+    pulses_per_rev: int = Field(1024, ge=1, le=1_000_000)
+    counts_per_rev: int = Field(4096, ge=1, le=4_000_000)
+    counter_bits: Literal[24, 32] = 32  # the register width: negative counts wrap around it
+    z_index: bool = False
+    z_index_count: int = 0
+
+    @model_validator(mode="after")
+    def _count_edges_terminals(self) -> EncoderMap:
+        if self.kind == "count_edges" and not self.direction_terminal:
+            raise ValueError("encoder.direction_terminal is required for kind = 'count_edges' (hardware up/down)")
+        return self
+
+
+class PressureChannel(_Strict):
+    muscle: Literal[1, 2]
+    channel: str
+    terminal: Literal["NRSE", "RSE", "DIFF"] = "NRSE"
+    range_min_v: float = 0.0
+    range_max_v: float = 10.0
+    valid_min_v: float = Field(0.4, description="below: open wire or dead sensor")
+    valid_max_v: float = Field(9.5, description="above: short or saturated amplifier")
+    offset_v: float = Field(0.25, description="nominal volts at 0 bar abs (until calibrated)")
+    sensitivity_v_per_bar: float = Field(0.7, gt=0.0, description="nominal volts per bar (until calibrated)")
+
+
+class OutputLine(_Strict):
+    kind: Literal["do", "ao"] = "do"
+    line: str
+    on_v: float = 5.0  # ao used as a digital line
+    off_v: float = 0.0
+
+
+class EstopLine(_Strict):
+    line: str
+    active_low: bool = True  # a normally-closed contact reads 1 when all is well
+
+
+class ChannelMap(_Strict):
+    name: str
+    device: str = "Dev1"
+    encoder: EncoderMap
+    pressure: tuple[PressureChannel, PressureChannel]
+    valves: dict[str, OutputLine]
+    supply: OutputLine | None = None
+    vent: OutputLine | None = None
+    estop: EstopLine | None = None
+
+    @model_validator(mode="after")
+    def _complete(self) -> ChannelMap:
+        missing = [s for s in SIGNAL_NAMES if s not in self.valves]
+        extra = [s for s in self.valves if s not in SIGNAL_NAMES]
+        if missing or extra:
+            raise ValueError(f"valves must map exactly {', '.join(SIGNAL_NAMES)}"
+                             + (f"; missing {missing}" if missing else "") + (f"; unknown {extra}" if extra else ""))
+        if sorted(p.muscle for p in self.pressure) != [1, 2]:
+            raise ValueError("pressure must list muscle 1 and muscle 2 once each")
+        return self
+
+    def pressure_for(self, muscle: int) -> PressureChannel:
+        return next(p for p in self.pressure if p.muscle == muscle)
+
+    def qualified(self, name: str) -> str:
+        """'ai6' -> 'Dev1/ai6'; names that already carry a device or a '/' terminal pass through."""
+        if name.startswith("/") or name.startswith(self.device + "/"):
+            return name
+        return f"{self.device}/{name}"
+
+
+def parse_channel_map(toml_text: str) -> ChannelMap:
+    try:
+        data = tomllib.loads(toml_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([f"channel map: {exc}"]) from None
+    try:
+        return ChannelMap.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError([f"channel map: {p}" for p in describe_validation_error(exc)]) from None
+
+
+def load_channel_map(name_or_path: str | Path = DEFAULT_MAP) -> ChannelMap:
+    """A shipped map by name (see MAPS_DIR) or a TOML file by path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = MAPS_DIR / f"{name_or_path}.toml"
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError([f"channel map {name_or_path}: {exc.strerror}"]) from None
+    return parse_channel_map(text)

@@ -1,0 +1,168 @@
+"""Software interlocks around every rig (SPEC §11; thesis §2.3.5's safety board in software).
+
+- desired pressure clamped to 4 bar abs (in the controller's parameters);
+- trip on a measured 4.5 bar abs, the e-stop (input or operator), a pressure sensor out of its
+  electrical range (open wire, short), an encoder jump or an angle outside the joint's range,
+  repeated loop overruns, a stalled loop (watchdog) or a lost parent process;
+- a trip closes the inlets, opens every exhaust, closes supply, opens vent, and latches until
+  reset (refused while the cause is still present);
+- no muscle ever has an inlet and an exhaust open together: enforced on every write.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hardware.rig import SAFE_SIGNALS
+
+CLAMP_PRESSURE_BAR_ABS = 4.0
+TRIP_PRESSURE_BAR_ABS = 4.5
+
+
+class InterlockTripped(RuntimeError):
+    """An action refused because the interlock is latched (reset first)."""
+
+
+def clamped_controller_params(cp, clamp_bar_abs: float = CLAMP_PRESSURE_BAR_ABS):
+    """The controller's desired-pressure clamp no higher than clamp_bar_abs absolute (gauge limit
+    = clamp - P_atm), whatever the configuration says."""
+    return cp._replace(p_max_bar=min(cp.p_max_bar, clamp_bar_abs - cp.p_atm_bar))
+
+
+def enforce_exclusive(signals: np.ndarray) -> int:
+    """Close the inlets of any muscle whose inlet and exhaust are both commanded open (the safe
+    side wins); returns how many muscles needed it (0 for a correct controller)."""
+    corrected = 0
+    for base in (0, 4):
+        if (signals[base] or signals[base + 1]) and (signals[base + 2] or signals[base + 3]):
+            signals[base] = 0
+            signals[base + 1] = 0
+            corrected += 1
+    return corrected
+
+
+@dataclass(frozen=True)
+class InterlockLimits:
+    trip_pressure_bar_abs: float = TRIP_PRESSURE_BAR_ABS
+    valid_volts: tuple[tuple[float, float], tuple[float, float]] = ((0.4, 9.5), (0.4, 9.5))
+    angle_limit_rad: float = math.radians(40.0)  # the joint's mechanical range (contraction 5-35 % ~ +-35 deg)
+    max_encoder_step_counts: int = 40  # per tick; ~31 rad/s at 2 ms and 4096 counts/rev
+    overrun_limit: int = 5  # this many missed deadlines ...
+    overrun_window_ticks: int = 250  # ... within this many ticks trip the loop
+
+
+@dataclass
+class TripRecord:
+    reason: str
+    detail: dict = field(default_factory=dict)
+    wall_time_s: float = 0.0
+
+
+class Interlock:
+    """Latched software interlock. check() runs on every tick in the loop thread; trip() may be
+    called from any thread (watchdog, command handler)."""
+
+    def __init__(self, limits: InterlockLimits | None = None):
+        self.limits = limits or InterlockLimits()
+        self._lock = threading.Lock()
+        self._trip: TripRecord | None = None
+        self.trip_count = 0  # bumps on every new latch; the loop logs one event per bump
+        self._miss_ticks = np.full(self.limits.overrun_limit, -(10**12), dtype=np.int64)
+        self._miss_i = 0
+        self._last_count: int | None = None
+        self._estop_input = False
+        self._last_p_max_bar_abs = 0.0
+        self._last_volts_bad = False
+        self.corrections = 0  # inlet+exhaust conflicts removed on writes
+
+    # -- state ---------------------------------------------------------------------------
+    @property
+    def tripped(self) -> bool:
+        return self._trip is not None
+
+    @property
+    def trip_record(self) -> TripRecord | None:
+        return self._trip
+
+    def trip(self, reason: str, **detail) -> bool:
+        """Latch the safe state; True if this call latched it (the first cause is kept)."""
+        with self._lock:
+            if self._trip is not None:
+                return False
+            self._trip = TripRecord(reason, detail, time.time())
+            self.trip_count += 1
+            return True
+
+    def reset(self) -> None:
+        """Unlatch; refused while the e-stop input is held or a measured cause persists."""
+        with self._lock:
+            if self._estop_input:
+                raise InterlockTripped("reset refused: the e-stop input is still active")
+            if self._last_p_max_bar_abs >= self.limits.trip_pressure_bar_abs:
+                raise InterlockTripped(
+                    f"reset refused: a muscle still reads {self._last_p_max_bar_abs:.2f} bar abs "
+                    f">= {self.limits.trip_pressure_bar_abs} bar abs")
+            if self._last_volts_bad:
+                raise InterlockTripped("reset refused: a pressure sensor is still out of its electrical range")
+            self._trip = None
+            self._miss_i = 0
+            self._miss_ticks[:] = -(10**12)
+            self._last_count = None
+
+    def rebase_encoder(self) -> None:
+        """Forget the previous count (after an index re-zero or between runs)."""
+        self._last_count = None
+
+    # -- per-tick checks -----------------------------------------------------------------
+    def check(self, p1_abs_bar: float, p2_abs_bar: float, volts: np.ndarray, estop_input: bool,
+              encoder_count: int, theta_rad: float) -> bool:
+        """Check one tick's measurements; returns True when the interlock is (now) tripped."""
+        lim = self.limits
+        self._estop_input = estop_input
+        bad = not (lim.valid_volts[0][0] <= volts[0] <= lim.valid_volts[0][1]) or \
+            not (lim.valid_volts[1][0] <= volts[1] <= lim.valid_volts[1][1])
+        self._last_volts_bad = bad
+        self._last_p_max_bar_abs = max(p1_abs_bar, p2_abs_bar) if not bad else 0.0
+        step = 0 if self._last_count is None else abs(encoder_count - self._last_count)
+        self._last_count = encoder_count
+        if self._trip is not None:
+            return True
+        if estop_input:
+            self.trip("estop_input")
+        elif bad:
+            self.trip("sensor_range", volts=[float(volts[0]), float(volts[1])],
+                      valid_volts=[list(lim.valid_volts[0]), list(lim.valid_volts[1])])
+        elif max(p1_abs_bar, p2_abs_bar) >= lim.trip_pressure_bar_abs:
+            self.trip("overpressure", p1_bar_abs=p1_abs_bar, p2_bar_abs=p2_abs_bar,
+                      limit_bar_abs=lim.trip_pressure_bar_abs)
+        elif step > lim.max_encoder_step_counts:
+            self.trip("encoder_jump", step_counts=int(step), limit_counts=lim.max_encoder_step_counts)
+        elif abs(theta_rad) > lim.angle_limit_rad:
+            self.trip("angle_range", theta_deg=math.degrees(theta_rad),
+                      limit_deg=math.degrees(lim.angle_limit_rad))
+        return self._trip is not None
+
+    def note_overrun(self, tick: int) -> bool:
+        """Record a missed deadline at `tick`; trips after overrun_limit misses within the window."""
+        lim = self.limits
+        self._miss_ticks[self._miss_i] = tick
+        self._miss_i = (self._miss_i + 1) % lim.overrun_limit
+        oldest = self._miss_ticks[self._miss_i]  # the miss overrun_limit misses ago
+        if tick - oldest < lim.overrun_window_ticks:
+            self.trip("overrun", misses=lim.overrun_limit, window_ticks=lim.overrun_window_ticks)
+        return self._trip is not None
+
+    # -- outputs -------------------------------------------------------------------------
+    def gate(self, commanded: np.ndarray, out: np.ndarray) -> tuple[bool, bool]:
+        """Fill `out` with what may be written for `commanded`; returns (supply, vent)."""
+        if self._trip is not None:
+            out[:] = SAFE_SIGNALS
+            return False, True
+        out[:] = commanded
+        self.corrections += enforce_exclusive(out)
+        return True, False

@@ -1,0 +1,82 @@
+"""The one hardware interface at the signal level (in the spirit of ros2_control's hardware
+interface): read the raw inputs, write the valve signals, go safe, close.
+
+Every rig — simulated or a DAQ card — speaks counts and volts; turning them into an angle and
+pressures (encoder zero, calibration) and deciding what is safe (interlocks) happen above it,
+identically for all rigs.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+N_SIGNALS = 8
+SIGNAL_NAMES = (
+    "m1_inlet_a", "m1_inlet_b", "m1_exhaust_a", "m1_exhaust_b",
+    "m2_inlet_a", "m2_inlet_b", "m2_exhaust_a", "m2_exhaust_b",
+)
+N_PRESSURE_CHANNELS = 2  # muscle 1, muscle 2
+# The safe state (SPEC §11, safety board): inlets closed, every exhaust open.
+SAFE_SIGNALS = (0, 0, 1, 1, 0, 0, 1, 1)
+
+
+def signal_index(muscle: int, signal: str) -> int:
+    """Index in the 8-signal vector of `signal` (inlet_a|inlet_b|exhaust_a|exhaust_b) of muscle 1|2."""
+    name = f"m{muscle}_{signal}"
+    if name not in SIGNAL_NAMES:
+        raise ValueError(f"no valve signal '{signal}' on muscle {muscle}: muscle in 1|2, signal in "
+                         "inlet_a|inlet_b|exhaust_a|exhaust_b")
+    return SIGNAL_NAMES.index(name)
+
+
+@dataclass(slots=True)
+class RigReading:
+    """One read of the raw inputs. Rigs refill one instance per tick (no allocation in the loop).
+
+    omega_rad_s is NaN unless the rig really knows the velocity (only the simulated rig does;
+    it is what `sensors.ideal = true` means there).
+    """
+
+    timestamp_s: float = 0.0
+    encoder_count: int = 0
+    ai_volts: np.ndarray = field(default_factory=lambda: np.zeros(N_PRESSURE_CHANNELS))
+    estop: bool = False
+    omega_rad_s: float = math.nan
+
+
+class Rig(ABC):
+    """read -> (controller) -> write, once per tick; go_safe from any thread at any time."""
+
+    backend: str = "abstract"
+    measures_velocity: bool = False  # only a simulated rig knows the true velocity
+    counts_per_rev: int = 4096
+
+    def configure_period(self, period_s: float) -> None:  # noqa: B027 - optional hook
+        """The loop's tick period; a simulated rig advances its plant by it on each write."""
+
+    def prepare_run(self, cfg) -> None:  # noqa: B027 - optional hook
+        """Called before each experiment with its ExperimentConfig (a simulated rig resets its plant)."""
+
+    @abstractmethod
+    def read(self) -> RigReading:
+        """Sample the encoder, the pressure channels and the e-stop input now."""
+
+    @abstractmethod
+    def write(self, signals: np.ndarray, supply: bool, vent: bool) -> None:
+        """Set the 8 valve signals (0/1) and, where mapped, the supply and vent valves."""
+
+    @abstractmethod
+    def go_safe(self) -> None:
+        """Inlets closed, every exhaust open, supply closed, vent open. Must be thread-safe."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Go safe and release the hardware."""
+
+    def accumulators(self) -> np.ndarray | None:
+        """Measured air (kg) and exergy (J) so far in the plant layout, or None (then estimated)."""
+        return None

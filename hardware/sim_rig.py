@@ -1,0 +1,176 @@
+"""SimRig: the ppam_core plant behind encoder counts and sensor volts, with fault injection.
+
+Sim time is tied to the loop's tick: every write() issues the valve signals and advances the
+plant by the loop period (they take effect after the configured 1 ms valve delay, as in the
+offline simulator), and read() samples the state the plant has reached. So a run on the
+simulated rig is the offline simulation seen through a data-acquisition card: quantised angle,
+per-channel offset/sensitivity and seeded noise on the pressures. Same seed, same run.
+
+Fault hooks (for the interlock and reliability tests): stuck-open or stuck-closed valve
+signals, an open-wire pressure sensor, encoder miscounts (a jump), a leak per muscle, a held
+e-stop input and a one-off stall of the next read.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hardware.interlock import enforce_exclusive
+from hardware.rig import N_SIGNALS, SAFE_SIGNALS, Rig, RigReading
+from ppam_core import plant as pl
+from ppam_core.config import ExperimentConfig
+from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
+from ppam_core.params import ResolvedParams, resolve
+from ppam_core.simulate import initial_plant_state
+from ppam_core.valve_model import apply_leak
+
+NOISE_BLOCK = 65536  # noise samples drawn at once, so no tick allocates
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """The amplified CPC100AFC: volts = offset + sensitivity * p_abs_bar + noise."""
+
+    offset_v: float = 0.25
+    sensitivity_v_per_bar: float = 0.7
+    noise_v: float = 0.002  # ~3 mbar rms, well inside the sensor's 20 mbar accuracy
+
+
+OPEN_WIRE_V = 0.02  # an NRSE input with its signal wire cut sits near the sense ground
+
+
+@dataclass
+class SimRigFaults:
+    stuck_open: set[int] = field(default_factory=set)  # signal indices forced open
+    stuck_closed: set[int] = field(default_factory=set)  # signal indices that never open
+    open_wire: set[int] = field(default_factory=set)  # muscles (1, 2) whose sensor wire is cut
+    encoder_offset_counts: int = 0  # accumulated miscounts added to every read
+    leak_c_std_l_min_bar: list[float] = field(default_factory=lambda: [0.0, 0.0])  # per muscle
+    estop_input: bool = False
+    stall_next_read_s: float = 0.0  # the next read() blocks this long (a stalled driver)
+
+    def any_valve(self) -> bool:
+        return bool(self.stuck_open or self.stuck_closed)
+
+
+class SimRig(Rig):
+    backend = "sim"
+    measures_velocity = True
+
+    def __init__(self, cfg: ExperimentConfig | None = None, seed: int = 0,
+                 sensors: tuple[SensorModel, SensorModel] = (SensorModel(), SensorModel()),
+                 period_s: float = 0.002):
+        self.seed = seed
+        self.sensors = sensors
+        self.faults = SimRigFaults()
+        self.period_s = period_s
+        self._lock = threading.Lock()  # go_safe may come from the watchdog thread
+        self._commanded = np.zeros(N_SIGNALS, dtype=np.int64)
+        self._effective = np.zeros(N_SIGNALS, dtype=np.int64)
+        self._safe = np.array(SAFE_SIGNALS, dtype=np.int64)
+        self._reading = RigReading()
+        self.supply = False
+        self.vent = True
+        self.closed = False
+        self.prepare_run(cfg or ExperimentConfig())
+
+    # -- set-up ---------------------------------------------------------------------------
+    def prepare_run(self, cfg: ExperimentConfig, rp: ResolvedParams | None = None) -> None:
+        """The plant of this configuration at the experiment's initial state (SPEC §6); the noise
+        restarts from the seed, so the same configuration gives the same run."""
+        rp = rp or resolve(cfg)
+        self.counts_per_rev = cfg.sensors.encoder_counts_per_rev
+        self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
+        self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, cfg.model.pneumatics.valve_delay_s)
+        self._rng = np.random.default_rng(self.seed)
+        self._noise = np.empty((NOISE_BLOCK, 2))
+        self._refill_noise()
+
+    def configure_period(self, period_s: float) -> None:
+        self.period_s = period_s
+
+    def _refill_noise(self) -> None:
+        self._noise[:, 0] = self._rng.normal(0.0, self.sensors[0].noise_v, NOISE_BLOCK)
+        self._noise[:, 1] = self._rng.normal(0.0, self.sensors[1].noise_v, NOISE_BLOCK)
+        self._noise_i = 0
+
+    # -- the Rig interface -----------------------------------------------------------------
+    def read(self) -> RigReading:
+        if self.faults.stall_next_read_s > 0.0:
+            stall, self.faults.stall_next_read_s = self.faults.stall_next_read_s, 0.0
+            time.sleep(stall)
+        y = self.plant.y
+        r = self._reading
+        r.timestamp_s = self.plant.t_s
+        r.encoder_count = int(math.floor(y[pl.THETA] / self._rad_per_count + 0.5)) + self.faults.encoder_offset_counts
+        if self._noise_i >= NOISE_BLOCK:
+            self._refill_noise()
+        i = self._noise_i
+        self._noise_i = i + 1
+        s1, s2 = self.sensors
+        r.ai_volts[0] = s1.offset_v + s1.sensitivity_v_per_bar * y[pl.P1] * 1e-5 + self._noise[i, 0]
+        r.ai_volts[1] = s2.offset_v + s2.sensitivity_v_per_bar * y[pl.P2] * 1e-5 + self._noise[i, 1]
+        if self.faults.open_wire:
+            for muscle in self.faults.open_wire:
+                r.ai_volts[muscle - 1] = OPEN_WIRE_V
+        r.estop = self.faults.estop_input
+        r.omega_rad_s = y[pl.OMEGA]
+        return r
+
+    def write(self, signals: np.ndarray, supply: bool, vent: bool) -> None:
+        with self._lock:
+            self._commanded[:] = signals
+            enforce_exclusive(self._commanded)
+            self.supply, self.vent = supply, vent
+            self._advance()
+
+    def go_safe(self) -> None:
+        """Latch the safe outputs now; the plant sees them from the next advance on (sim time
+        only moves with the loop's ticks)."""
+        with self._lock:
+            self._commanded[:] = self._safe
+            self.supply, self.vent = False, True
+
+    def close(self) -> None:
+        self.go_safe()
+        self.closed = True
+
+    def accumulators(self) -> np.ndarray:
+        return self.plant.y[pl.AIR_IN1:pl.EXERGY_EX2 + 1]
+
+    # -- plant ------------------------------------------------------------------------------
+    def _advance(self) -> None:
+        eff = self._effective
+        eff[:] = self._commanded
+        f = self.faults
+        if f.any_valve():
+            for i in f.stuck_open:
+                eff[i] = 1
+            for i in f.stuck_closed:
+                eff[i] = 0
+        if not self.supply:  # the 3/2 supply valve is closed: inlets have no source
+            eff[0] = eff[1] = eff[4] = eff[5] = 0
+        if self.vent:  # the depressurising valve, modelled as a full exhaust set per muscle
+            eff[2] = eff[3] = eff[6] = eff[7] = 1
+        self.plant.advance(eff, self.period_s)
+        c1, c2 = f.leak_c_std_l_min_bar
+        if c1 > 0.0 or c2 > 0.0:
+            apply_leak(self.plant.y, self.plant.prm.pneu, self.plant.prm.joint,
+                       std_l_min_bar_to_m3_s_pa(c1), std_l_min_bar_to_m3_s_pa(c2), self.period_s)
+
+    # -- calibration reference ---------------------------------------------------------------
+    def hold_reference_pressures(self, p1_abs_bar: float, p2_abs_bar: float) -> None:
+        """Put both muscles at known pressures, as the lab's reference regulator and gauge do
+        for a calibration (air mass from the ideal gas law at 293 K)."""
+        with self._lock:
+            y = self.plant.y
+            for k, p_bar in enumerate((p1_abs_bar, p2_abs_bar)):
+                volume = pl.muscle_geometry(y[pl.THETA], self.plant.prm.joint, k + 1)[3]
+                y[pl.P1 + k] = p_bar * 1e5
+                y[pl.M1 + k] = p_bar * 1e5 * volume / (pl.R_AIR * 293.0)
+            y[pl.OMEGA] = 0.0

@@ -1,0 +1,397 @@
+"""The real-time loop: read -> convert -> interlocks -> controller step -> write -> record.
+
+- Fixed period (2 ms default, 1-10 ms allowed), deadline scheduling: sleep until SPIN_NS
+  before the deadline, then spin on time.perf_counter_ns (time.sleep alone overshoots by
+  50-100 us on Linux).
+- No garbage collection inside a run (gc.collect() before, gc.disable() during), a short
+  GIL switch interval so the store and telemetry threads cannot hold the loop up, and no
+  per-tick allocation beyond Python floats: rows go into a preallocated array.
+- Every tick's lateness (its start minus its deadline) and compute time (read to write) are
+  kept; a missed deadline is a tick that ends after the next one should have started.
+- A watchdog thread trips the interlock (and puts the rig in the safe state itself) when the
+  loop stops beating.
+- The controller object is ppam_core's `Controller`, the one the offline simulator runs.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+
+from hardware.calibration import Calibration
+from hardware.interlock import Interlock
+from hardware.rig import SAFE_SIGNALS, Rig
+from ppam_core.controller import (
+    O_OMEGA_DES,
+    O_OMEGA_USED,
+    O_P1_DES,
+    O_P2_DES,
+    O_PS,
+    O_THETA_DES,
+    O_TORQUE_DES,
+    Controller,
+)
+from ppam_core.joint import muscle_geometry
+from ppam_core.params import ResolvedParams
+from ppam_core.simulate import COLUMNS
+from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
+from server.storage import N_EXTRA
+
+DEFAULT_PERIOD_S = 0.002
+MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
+SPIN_NS = 250_000  # spin the last 250 us before each deadline
+CHUNK_S = 0.1  # rows handed to storage at least every 100 ms of data
+TELEMETRY_HZ = 50.0
+JITTER_BINS_US = (0, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, math.inf)
+SWITCH_INTERVAL_S = 1e-4
+
+
+def check_period(period_s: float) -> None:
+    if not MIN_PERIOD_S - 1e-12 <= period_s <= MAX_PERIOD_S + 1e-12:
+        raise ValueError(f"loop period {period_s:g} s outside [{MIN_PERIOD_S:g}, {MAX_PERIOD_S:g}] s")
+
+
+class DeadlineClock:
+    """Ticks every period_ns from start(): sleep, then spin to the deadline."""
+
+    def __init__(self, period_s: float, spin_ns: int = SPIN_NS):
+        self.period_ns = int(round(period_s * 1e9))
+        self.spin_ns = spin_ns
+        self.deadline_ns = 0
+        self.rebased = 0
+
+    def start(self) -> None:
+        self.deadline_ns = time.perf_counter_ns() + self.period_ns
+
+    def wait(self) -> int:
+        """Block until the current deadline; returns the lateness (ns) of the wake-up."""
+        deadline = self.deadline_ns
+        remaining = deadline - time.perf_counter_ns()
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) * 1e-9)
+        now = time.perf_counter_ns()
+        while now < deadline:
+            now = time.perf_counter_ns()
+        return now - deadline
+
+    def advance(self, now_ns: int) -> None:
+        """Next deadline; more than a period behind (an overrun) the schedule restarts from now
+        instead of firing a burst of late ticks."""
+        self.deadline_ns += self.period_ns
+        if now_ns > self.deadline_ns + self.period_ns:
+            self.deadline_ns = now_ns + self.period_ns
+            self.rebased += 1
+
+
+@dataclass
+class LoopTiming:
+    period_s: float
+    lateness_ns: np.ndarray
+    compute_ns: np.ndarray
+    missed: np.ndarray  # bool per tick
+    ticks: int = 0
+
+    @classmethod
+    def allocate(cls, period_s: float, capacity: int) -> LoopTiming:
+        return cls(period_s, np.zeros(capacity, np.int64), np.zeros(capacity, np.int64), np.zeros(capacity, bool))
+
+    def summary(self) -> dict:
+        n = self.ticks
+        late = self.lateness_ns[:n] * 1e-9
+        comp = self.compute_ns[:n] * 1e-9
+        counts, _ = np.histogram(late * 1e6, bins=np.array(JITTER_BINS_US, dtype=float))
+        missed = int(self.missed[:n].sum())
+
+        def q(a: np.ndarray, p: float) -> float:
+            return float(np.percentile(a, p)) if a.size else 0.0
+
+        return {
+            "period_s": self.period_s, "ticks": n, "missed": missed,
+            "missed_fraction": missed / n if n else 0.0,
+            "jitter_p50_s": q(late, 50), "jitter_p99_s": q(late, 99),
+            "jitter_max_s": float(late.max()) if n else 0.0,
+            "compute_p50_s": q(comp, 50), "compute_p99_s": q(comp, 99),
+            "compute_max_s": float(comp.max()) if n else 0.0,
+            "jitter_histogram": {"edges_us": [b if math.isfinite(b) else None for b in JITTER_BINS_US],
+                                 "counts": counts.astype(int).tolist()},
+        }
+
+
+@contextmanager
+def realtime_section():
+    """gc collected then disabled, short GIL switch interval; both restored afterwards."""
+    gc_was = gc.isenabled()
+    switch = sys.getswitchinterval()
+    gc.collect()
+    gc.disable()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(switch)
+        if gc_was:
+            gc.enable()
+
+
+class Heartbeat:
+    """The loop's last beat, read by the watchdog (a plain int store is atomic under the GIL)."""
+
+    def __init__(self) -> None:
+        self.ns = time.perf_counter_ns()
+        self.armed_timeout_ns = 0  # 0 = not watched
+
+    def beat(self) -> None:
+        self.ns = time.perf_counter_ns()
+
+    def arm(self, timeout_s: float) -> None:
+        self.ns = time.perf_counter_ns()
+        self.armed_timeout_ns = int(timeout_s * 1e9)
+
+    def disarm(self) -> None:
+        self.armed_timeout_ns = 0
+
+
+class Watchdog(threading.Thread):
+    """Trips the interlock and puts the rig in the safe state if the armed loop stops beating."""
+
+    def __init__(self, heartbeat: Heartbeat, interlock: Interlock, rig: Rig,
+                 on_trip: Callable[[float], None] | None = None, check_s: float = 0.005):
+        super().__init__(name="ppam-watchdog", daemon=True)
+        self.heartbeat, self.interlock, self.rig = heartbeat, interlock, rig
+        self.on_trip = on_trip
+        self.check_s = check_s
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.wait(self.check_s):
+            timeout = self.heartbeat.armed_timeout_ns
+            if not timeout:
+                continue
+            stalled = time.perf_counter_ns() - self.heartbeat.ns
+            if stalled > timeout:
+                if self.interlock.trip("watchdog", stalled_ms=stalled * 1e-6):
+                    try:
+                        self.rig.go_safe()
+                    finally:
+                        if self.on_trip:
+                            self.on_trip(stalled * 1e-9)
+                self.heartbeat.disarm()
+
+    def stop(self) -> None:
+        self._stop_event.set()
+
+
+class Measurement:
+    """One tick's converted inputs (refilled in place)."""
+
+    __slots__ = ("t_s", "count", "theta_rad", "omega_rad_s", "p1_abs_bar", "p2_abs_bar", "volts", "estop", "tripped")
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+        self.count = 0
+        self.theta_rad = 0.0
+        self.omega_rad_s = math.nan
+        self.p1_abs_bar = self.p2_abs_bar = 0.0
+        self.volts = np.zeros(2)
+        self.estop = False
+        self.tripped = False
+
+
+class RigIO:
+    """The rig seen through calibration, the encoder zero and the interlock: measure() then
+    apply(signals), once per tick, for runs, valve tests and the idle monitor alike."""
+
+    def __init__(self, rig: Rig, interlock: Interlock, calibration: Calibration, zero_count: int = 0):
+        self.rig, self.interlock = rig, interlock
+        self.set_calibration(calibration)
+        self.zero_count = zero_count
+        self.m = Measurement()
+        self.out = np.zeros(8, dtype=np.int64)
+        self.closed_signals = np.zeros(8, dtype=np.int64)
+        self.safe_signals = np.array(SAFE_SIGNALS, dtype=np.int64)
+        self.supply = False
+        self.vent = True
+
+    def set_calibration(self, calibration: Calibration) -> None:
+        self.calibration = calibration
+        c1, c2 = calibration.muscle1, calibration.muscle2
+        self._o1, self._s1 = c1.offset_v, c1.sensitivity_v_per_bar
+        self._o2, self._s2 = c2.offset_v, c2.sensitivity_v_per_bar
+
+    def measure(self) -> Measurement:
+        r = self.rig.read()
+        m = self.m
+        m.t_s = r.timestamp_s
+        m.count = r.encoder_count
+        m.theta_rad = (r.encoder_count - self.zero_count) * (2.0 * math.pi / self.rig.counts_per_rev)
+        m.omega_rad_s = r.omega_rad_s
+        v = r.ai_volts
+        m.volts[0] = v[0]
+        m.volts[1] = v[1]
+        m.p1_abs_bar = (v[0] - self._o1) / self._s1
+        m.p2_abs_bar = (v[1] - self._o2) / self._s2
+        m.estop = r.estop
+        m.tripped = self.interlock.check(m.p1_abs_bar, m.p2_abs_bar, m.volts, r.estop, r.encoder_count, m.theta_rad)
+        return m
+
+    def apply(self, commanded: np.ndarray) -> np.ndarray:
+        """Write the gated signals (safe state if tripped, no inlet+exhaust); returns them."""
+        self.supply, self.vent = self.interlock.gate(commanded, self.out)
+        self.rig.write(self.out, self.supply, self.vent)
+        return self.out
+
+
+@dataclass
+class LoopOutcome:
+    ticks: int
+    end: str  # completed | stopped | tripped | failed
+    records: np.ndarray  # (ticks, len(COLUMNS))
+    accumulators: np.ndarray  # (ticks + 1, 8), zero at the start
+    timing: LoopTiming
+    error: str | None = None
+
+
+ChunkSink = Callable[[int, int, np.ndarray, np.ndarray], None]  # (chunk index, tick0, rows, extra)
+TelemetrySink = Callable[[dict], None]
+
+
+def chunk_ticks(period_s: float) -> int:
+    return max(1, int(math.floor(CHUNK_S / period_s + 1e-9)))
+
+
+def run_experiment(
+    io: RigIO, controller: Controller, rp: ResolvedParams, n_ticks: int, *,
+    on_chunk: ChunkSink, on_telemetry: TelemetrySink | None = None,
+    stop: threading.Event | None = None, heartbeat: Heartbeat | None = None,
+    run_id: int | None = None,
+) -> LoopOutcome:
+    """Run one experiment of n_ticks at the controller's sample time through the rig."""
+    period_s = rp.controller.sample_time_s
+    check_period(period_s)
+    rig = io.rig
+    rig.configure_period(period_s)
+    stop = stop or threading.Event()
+    hb = heartbeat or Heartbeat()
+    timing = LoopTiming.allocate(period_s, n_ticks)
+    rows = np.zeros((n_ticks, len(COLUMNS)))
+    extra = np.zeros((n_ticks, N_EXTRA))
+    acc_now = np.zeros(8)
+    rig_acc = rig.accumulators()
+    acc0 = None if rig_acc is None else rig_acc.copy()
+    per_chunk = chunk_ticks(period_s)
+    per_telemetry = max(1, int(round(1.0 / (TELEMETRY_HZ * period_s))))
+    joint = rp.plant.joint
+    pneu = rp.plant.pneu
+    atm_bar = pneu.atm_pa * 1e-5
+    out = controller.out
+    _warm_up(rp, rows, joint, pneu)
+    clock = DeadlineClock(period_s)
+    end, error = "completed", None
+    k = 0
+    chunk_i, chunk_start = 0, 0
+    watchdog_timeout_s = max(0.05, 20 * period_s)
+    with realtime_section():
+        hb.arm(watchdog_timeout_s)
+        clock.start()
+        try:
+            while k < n_ticks:
+                lateness = clock.wait()
+                t0 = time.perf_counter_ns()
+                m = io.measure()
+                t = k * period_s
+                if m.tripped or stop.is_set():
+                    written = io.apply(io.safe_signals if m.tripped else io.closed_signals)
+                    end = "tripped" if m.tripped else "stopped"
+                else:
+                    signals = controller.step(t, m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar)
+                    written = io.apply(signals)
+                t1 = time.perf_counter_ns()
+                hb.ns = t1
+                timing.lateness_ns[k] = lateness
+                timing.compute_ns[k] = t1 - t0
+                if t1 > clock.deadline_ns + clock.period_ns:
+                    timing.missed[k] = True
+                    io.interlock.note_overrun(k)
+                # record (after the write: it is not time-critical)
+                r = rows[k]
+                p1g = m.p1_abs_bar - atm_bar
+                p2g = m.p2_abs_bar - atm_bar
+                r[0] = t
+                r[1] = m.theta_rad
+                r[2] = out[O_OMEGA_USED]
+                r[3] = out[O_THETA_DES]
+                r[4] = out[O_OMEGA_DES]
+                r[5] = p1g
+                r[6] = p2g
+                r[7] = out[O_P1_DES]
+                r[8] = out[O_P2_DES]
+                r[9] = out[O_PS]
+                r[10] = out[O_TORQUE_DES]
+                r[12:20] = written
+                if acc0 is not None:
+                    np.subtract(rig_acc, acc0, out=acc_now)
+                else:
+                    accumulate_estimated_flows(pneu, m.p1_abs_bar * 1e5, m.p2_abs_bar * 1e5, written, period_s, acc_now)
+                e = extra[k]
+                e[:8] = acc_now
+                e[8] = lateness * 1e-9
+                e[9] = (t1 - t0) * 1e-9
+                k += 1
+                timing.ticks = k
+                if k - chunk_start >= per_chunk:
+                    _fill_torque(rows, chunk_start, k, joint)
+                    on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
+                    chunk_i, chunk_start = chunk_i + 1, k
+                if on_telemetry is not None and k % per_telemetry == 0:
+                    on_telemetry(telemetry_message(rows[k - 1], run_id, k, m, joint))
+                if end != "completed":
+                    break
+                clock.advance(time.perf_counter_ns())
+        except Exception as exc:  # every error path ends in the safe state
+            end, error = "failed", f"{type(exc).__name__}: {exc}"
+            io.interlock.trip("loop_error", error=error)
+            rig.go_safe()
+        finally:
+            hb.disarm()
+    if k > chunk_start:
+        _fill_torque(rows, chunk_start, k, joint)
+        on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
+    acc = np.vstack([np.zeros((1, 8)), extra[:k, :8]])
+    return LoopOutcome(k, end, rows[:k], acc, timing, error)
+
+
+def _fill_torque(rows: np.ndarray, a: int, b: int, joint) -> None:
+    block = rows[a:b]
+    fill_joint_torque_nm(block[:, 1], block[:, 5], block[:, 6], joint, block[:, 11])
+
+
+def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
+    """Load every compiled kernel the loop calls before the first deadline (a first call reads
+    the on-disk cache: milliseconds)."""
+    scratch = Controller(rp.controller)
+    scratch.step(0.0, 0.0, 0.0, 2.0, 2.0)
+    if rows.shape[0]:
+        tmp = np.zeros((1, rows.shape[1]))
+        _fill_torque(tmp, 0, 1, joint)
+    accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(8, dtype=np.int64), 0.002, np.zeros(8))
+
+
+def telemetry_message(row: np.ndarray, run_id: int | None, tick: int, m: Measurement, joint) -> dict:
+    """The decimated live sample (~50 Hz) sent to the web process; see ControllerClient."""
+    t1 = muscle_geometry(row[1], joint, 1)[1]
+    t2 = muscle_geometry(row[1], joint, 2)[1]
+    return {
+        "kind": "telemetry", "run_id": run_id, "tick": tick, "t_s": float(row[0]),
+        "theta_deg": math.degrees(row[1]), "theta_des_deg": math.degrees(row[3]),
+        "p1_bar": float(row[5]), "p2_bar": float(row[6]), "p1_des_bar": float(row[7]), "p2_des_bar": float(row[8]),
+        "ps_nm": float(row[9]), "torque_des_nm": float(row[10]), "torque_nm": float(row[5] * t1 - row[6] * t2),
+        "signals": [int(x) for x in row[12:20]], "tripped": bool(m.tripped),
+    }

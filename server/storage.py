@@ -1,0 +1,262 @@
+"""Run storage in SQLite (WAL): a run is its configuration + its samples + its events, kept
+together (Bluesky's run documents in miniature).
+
+Tables
+- runs(id, created, ended, backend, config JSON, versions JSON, status, summary JSON, loop JSON)
+  with status in queued|running|done|aborted|failed;
+- samples(run_id, chunk, tick0, n, data BLOB, extra BLOB): one row per chunk of <= 100 ms of
+  ticks. `data` is the chunk's (n, len(COLUMNS)) float64 array in ppam_core.simulate.COLUMNS
+  layout; `extra` is (n, len(EXTRA_COLUMNS)): the air/exergy accumulators at the end of each
+  tick (plant layout, zero at the run's start) and the tick's timing;
+- events(id, run_id or NULL for rig-level events, t_s, wall, kind, detail JSON).
+
+Only the controller process writes (through StoreWriter, one thread, one transaction per
+chunk); any process may read at the same time (WAL). `RunStore.read_samples(id)` returns the
+whole run as one array.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ppam_core.simulate import COLUMNS
+
+DB_FILE = "runs.sqlite"
+STATUSES = ("queued", "running", "done", "aborted", "failed")
+ACCUMULATOR_COLUMNS = ("air_in1_kg", "air_ex1_kg", "air_in2_kg", "air_ex2_kg",
+                       "exergy_in1_j", "exergy_ex1_j", "exergy_in2_j", "exergy_ex2_j")
+EXTRA_COLUMNS = ACCUMULATOR_COLUMNS + ("lateness_s", "compute_s")
+N_COLUMNS, N_EXTRA = len(COLUMNS), len(EXTRA_COLUMNS)
+
+SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS runs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    created TEXT NOT NULL,
+    ended TEXT,
+    backend TEXT NOT NULL,
+    config TEXT NOT NULL,
+    versions TEXT NOT NULL,
+    status TEXT NOT NULL CHECK (status IN {STATUSES!r}),
+    summary TEXT,
+    loop TEXT
+);
+CREATE TABLE IF NOT EXISTS samples (
+    run_id INTEGER NOT NULL REFERENCES runs(id),
+    chunk INTEGER NOT NULL,
+    tick0 INTEGER NOT NULL,
+    n INTEGER NOT NULL,
+    data BLOB NOT NULL,
+    extra BLOB NOT NULL,
+    PRIMARY KEY (run_id, chunk)
+);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    run_id INTEGER REFERENCES runs(id),
+    t_s REAL,
+    wall TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    detail TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS events_run ON events(run_id);
+"""
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime()) + f".{int(time.time() * 1000) % 1000:03d}"
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    id: int
+    created: str
+    ended: str | None
+    backend: str
+    config: dict
+    versions: dict
+    status: str
+    summary: dict | None
+    loop: dict | None
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class EventRecord:
+    id: int
+    run_id: int | None
+    t_s: float | None
+    wall: str
+    kind: str
+    detail: dict
+
+
+@dataclass(frozen=True)
+class RunExtras:
+    accumulators: np.ndarray  # (n + 1, 8): at the start of tick 0 (zero) and after every tick
+    lateness_s: np.ndarray  # (n,) tick start minus its deadline
+    compute_s: np.ndarray  # (n,) read -> write time
+
+
+class RunStore:
+    """One SQLite connection. Open it read-only in any process that only reads (the web)."""
+
+    def __init__(self, path: Path | str, readonly: bool = False):
+        self.path = Path(path)
+        self.readonly = readonly
+        if readonly:
+            self._db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, check_same_thread=False, timeout=5.0)
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._db = sqlite3.connect(self.path, check_same_thread=False, timeout=5.0)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            # NORMAL in WAL: a commit survives a process crash; a power cut may lose the last
+            # commits but never corrupts the database.
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.executescript(SCHEMA)
+            self._db.commit()
+
+    @classmethod
+    def in_dir(cls, data_dir: Path | str, readonly: bool = False) -> RunStore:
+        return cls(Path(data_dir) / DB_FILE, readonly=readonly)
+
+    def close(self) -> None:
+        self._db.close()
+
+    # -- runs ---------------------------------------------------------------------------------
+    def create_run(self, config: dict, versions: dict, backend: str, status: str = "queued") -> int:
+        cur = self._db.execute(
+            "INSERT INTO runs (created, backend, config, versions, status) VALUES (?, ?, ?, ?, ?)",
+            (_now(), backend, json.dumps(config), json.dumps(versions), status),
+        )
+        self._db.commit()
+        return int(cur.lastrowid)
+
+    def set_status(self, run_id: int, status: str, summary: dict | None = None, loop: dict | None = None) -> None:
+        if status not in STATUSES:
+            raise ValueError(f"run status '{status}' not in {STATUSES}")
+        ended = _now() if status in ("done", "aborted", "failed") else None
+        self._db.execute(
+            "UPDATE runs SET status = ?, ended = COALESCE(?, ended), summary = COALESCE(?, summary), "
+            "loop = COALESCE(?, loop) WHERE id = ?",
+            (status, ended, None if summary is None else json.dumps(summary),
+             None if loop is None else json.dumps(loop), run_id),
+        )
+        self._db.commit()
+
+    def get_run(self, run_id: int) -> RunRecord | None:
+        row = self._db.execute(
+            "SELECT id, created, ended, backend, config, versions, status, summary, loop FROM runs WHERE id = ?",
+            (run_id,),
+        ).fetchone()
+        return None if row is None else _run(row)
+
+    def list_runs(self, limit: int = 100) -> list[RunRecord]:
+        rows = self._db.execute(
+            "SELECT id, created, ended, backend, config, versions, status, summary, loop FROM runs "
+            "ORDER BY id DESC LIMIT ?", (limit,),
+        ).fetchall()
+        return [_run(r) for r in rows]
+
+    def abort_unfinished(self, reason: str) -> list[int]:
+        """Runs left queued/running by a process that died: aborted, with an event saying why."""
+        ids = [r[0] for r in self._db.execute("SELECT id FROM runs WHERE status IN ('queued', 'running')")]
+        for run_id in ids:
+            self._db.execute("UPDATE runs SET status = 'aborted', ended = ? WHERE id = ?", (_now(), run_id))
+            self._insert_event(run_id, None, "aborted", {"reason": reason})
+        self._db.commit()
+        return ids
+
+    # -- samples --------------------------------------------------------------------------------
+    def append_chunk(self, run_id: int, chunk: int, tick0: int, rows: np.ndarray, extra: np.ndarray) -> None:
+        """One chunk of ticks in one transaction."""
+        n = rows.shape[0]
+        if rows.shape != (n, N_COLUMNS) or extra.shape != (n, N_EXTRA):
+            raise ValueError(f"chunk shapes {rows.shape}, {extra.shape}: expected (n, {N_COLUMNS}), (n, {N_EXTRA})")
+        self._db.execute(
+            "INSERT INTO samples (run_id, chunk, tick0, n, data, extra) VALUES (?, ?, ?, ?, ?, ?)",
+            (run_id, chunk, tick0, n, np.ascontiguousarray(rows, dtype="<f8").tobytes(),
+             np.ascontiguousarray(extra, dtype="<f8").tobytes()),
+        )
+        self._db.commit()
+
+    def _chunks(self, run_id: int, col: str, width: int) -> np.ndarray:
+        blobs = [r[0] for r in self._db.execute(f"SELECT {col} FROM samples WHERE run_id = ? ORDER BY chunk", (run_id,))]
+        if not blobs:
+            return np.zeros((0, width))
+        return np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
+
+    def read_samples(self, run_id: int) -> np.ndarray:
+        """The run's samples, (ticks, len(COLUMNS)), columns as in ppam_core.simulate.COLUMNS."""
+        return self._chunks(run_id, "data", N_COLUMNS)
+
+    def read_extras(self, run_id: int) -> RunExtras:
+        ex = self._chunks(run_id, "extra", N_EXTRA)
+        acc = np.vstack([np.zeros((1, 8)), ex[:, :8]])
+        return RunExtras(acc, ex[:, 8].copy(), ex[:, 9].copy())
+
+    def sample_count(self, run_id: int) -> int:
+        row = self._db.execute("SELECT COALESCE(SUM(n), 0) FROM samples WHERE run_id = ?", (run_id,)).fetchone()
+        return int(row[0])
+
+    # -- events ----------------------------------------------------------------------------------
+    def _insert_event(self, run_id: int | None, t_s: float | None, kind: str, detail: dict[str, Any]) -> None:
+        self._db.execute(
+            "INSERT INTO events (run_id, t_s, wall, kind, detail) VALUES (?, ?, ?, ?, ?)",
+            (run_id, t_s, _now(), kind, json.dumps(detail, default=_jsonable)),
+        )
+
+    def add_event(self, run_id: int | None, t_s: float | None, kind: str, detail: dict[str, Any] | None = None) -> None:
+        self._insert_event(run_id, t_s, kind, detail or {})
+        self._db.commit()
+
+    def events(self, run_id: int | None) -> list[EventRecord]:
+        if run_id is None:
+            rows = self._db.execute("SELECT id, run_id, t_s, wall, kind, detail FROM events WHERE run_id IS NULL ORDER BY id")
+        else:
+            rows = self._db.execute("SELECT id, run_id, t_s, wall, kind, detail FROM events WHERE run_id = ? ORDER BY id",
+                                    (run_id,))
+        return [EventRecord(r[0], r[1], r[2], r[3], r[4], json.loads(r[5])) for r in rows]
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
+
+
+def _run(row: tuple) -> RunRecord:
+    return RunRecord(
+        int(row[0]), row[1], row[2], row[3], json.loads(row[4]), json.loads(row[5]), row[6],
+        None if row[7] is None else json.loads(row[7]), None if row[8] is None else json.loads(row[8]),
+    )
+
+
+class StoreWriter:
+    """The controller process's single writer: every database write runs, in order, on one
+    background thread, so the real-time loop only hands over a chunk (sqlite releases the GIL
+    while it writes)."""
+
+    def __init__(self, path: Path | str):
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppam-store")
+        self.store: RunStore = self._pool.submit(RunStore, path).result()
+
+    def submit(self, method: str, *args: Any) -> Future:
+        return self._pool.submit(getattr(self.store, method), *args)
+
+    def call(self, method: str, *args: Any, timeout: float = 10.0) -> Any:
+        return self.submit(method, *args).result(timeout)
+
+    def close(self) -> None:
+        self._pool.submit(self.store.close)
+        self._pool.shutdown(wait=True)
