@@ -9,13 +9,14 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from ppam_core.simulate import COLUMNS
-from ppam_core.studies.chirp import ChirpResult, instantaneous_frequency_hz
+from ppam_core.studies.chirp import ENERGY_START_S, ChirpResult, instantaneous_frequency_hz
 from ppam_core.studies.free_oscillation import FreeOscillationResult
 from ppam_core.studies.robustness import RobustnessResult
 from ppam_core.studies.sweep import SweepResult
 from ppam_core.studies.table42 import FREQUENCY_HZ, Table42Result
 
 DPI = 110
+CLAMP_MARK_FRACTION = 0.05  # sweep points where the pressure limit shaped the result
 
 
 def col(records: np.ndarray, name: str) -> np.ndarray:
@@ -92,6 +93,9 @@ def sweep_figure(result: SweepResult, path: Path) -> Path:
         (line,) = ax_x.plot(ps, [r.exergy_in_j for r in fs.rows], marker=".", label=f"{fs.frequency_hz:g} Hz")
         ax_v.plot(ps, [r.valve_total_ms for r in fs.rows], marker=".", color=line.get_color(),
                   label=f"{fs.frequency_hz:g} Hz")
+        clamped = [r for r in fs.rows if r.pressure_clamped_fraction > CLAMP_MARK_FRACTION]
+        ax_x.plot([r.ps_nm for r in clamped], [r.exergy_in_j for r in clamped], "x", color="k", ms=4)
+        ax_v.plot([r.ps_nm for r in clamped], [r.valve_total_ms for r in clamped], "x", color="k", ms=4)
         for ax in (ax_x, ax_v):
             ax.axvline(fs.ps_calculated_nm, color=line.get_color(), ls=":", lw=1)
     ax_x.set_ylabel("inlet exergy per period (J)")
@@ -100,7 +104,8 @@ def sweep_figure(result: SweepResult, path: Path) -> Path:
     for ax in (ax_x, ax_v):
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-    ax_x.set_title("Energy consumption and valve action against p_s (dotted: calculated p_s)")
+    ax_x.set_title("Energy and valve action against p_s (dotted: calculated p_s; "
+                 "x: desired pressure at the 4 bar abs clamp)", fontsize=10)
     return _save(fig, path)
 
 
@@ -197,9 +202,10 @@ def chirp_figures(result: ChirpResult, out: Path) -> list[Path]:
         rec = result.records[case.label]
         t = col(rec, "t_s")
         ts = t[1] - t[0]
+        counted = t >= ENERGY_START_S  # the accounting window of the table, without the start transient
         for ax, which in ((ax_in, 0), (ax_out, 1)):
             opened = sum(valve_counts(rec, m)[which] for m in (1, 2))
-            ax.plot(t, np.cumsum(opened) * ts * 1e3, label=case.label)
+            ax.plot(t[counted], np.cumsum(opened[counted]) * ts * 1e3, label=case.label)
     ax_in.set_ylabel("accumulated inlet valve action (ms)")
     ax_out.set_ylabel("accumulated exhaust valve action (ms)")
     ax_out.set_xlabel("time (s)")

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 from ppam_core.config import load_config
+from ppam_core.joint import muscle_geometry
+from ppam_core.params import joint_params
 from ppam_core.simulate import COLUMNS
 from ppam_core.studies.chirp import run_chirp
 from ppam_core.studies.executor import default_chunk_size, map_tasks
@@ -62,6 +64,16 @@ def test_sweep_exergy_at_optimum_is_several_times_below_the_grid_edges(sweep_2hz
     for fs in sweep_2hz_and_175hz.frequencies:
         exergy = [r.exergy_in_j for r in fs.rows]
         assert min(exergy) * 3 < max(exergy[0], exergy[-1])
+
+
+def test_sweep_at_2_25_hz_runs_into_the_4_bar_clamp_before_the_calculated_ps(base):
+    """Our calculated p_s at 2.25 Hz (47.6 Nm) needs a mean gauge pressure above 3 bar: the
+    delta-p unit clamps, so the measured optimum sits lower, where the clamp starts to bite."""
+    fs = run_sweep(base, [2.25], [38.0, 42.0, 46.0]).frequencies[0]
+    clamped = [r.pressure_clamped_fraction for r in fs.rows]
+    assert clamped[0] == 0.0 and clamped[0] < clamped[1] < clamped[2]
+    t1_nm_per_bar = muscle_geometry(0.0, joint_params(base), 1)[1]
+    assert fs.ps_calculated_nm / t1_nm_per_bar > base.controller.pressure_max_bar  # mean pressure alone
 
 
 def test_sweep_json_has_the_design_shape(sweep_2hz_and_175hz):

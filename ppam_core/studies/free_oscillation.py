@@ -8,6 +8,7 @@ natural frequency at the delta-p pressures of that p_s (SPEC §8).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -131,5 +132,5 @@ def _run_and_measure(task: SimTask) -> tuple[SimPoint, float, float]:
     after = t >= task.config.trajectory.release_s
     measured, amplitude = measured_frequency_hz(t[after], pt.column("theta_rad")[after])
     if not task.keep_records:
-        pt = SimPoint(pt.periods, pt.per_period, pt.rms_error_deg, pt.max_error_deg, pt.ps_mean_nm, None)
+        pt = dataclasses.replace(pt, records=None)
     return pt, measured, amplitude

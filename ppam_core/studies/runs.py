@@ -51,6 +51,7 @@ class SimPoint:
     rms_error_deg: float
     max_error_deg: float
     ps_mean_nm: float
+    clamped_fraction: float  # share of accounted samples with a desired pressure at the clamp
     records: np.ndarray | None = field(default=None, repr=False)  # (samples, len(COLUMNS))
 
     def total(self, quantity: str) -> float:
@@ -71,5 +72,21 @@ def run_simulation(task: SimTask) -> SimPoint:
     return SimPoint(
         periods=float(result.energy.periods), per_period=per_period,
         rms_error_deg=float(result.rms_error_deg), max_error_deg=float(result.max_error_deg),
-        ps_mean_nm=float(result.ps_mean_nm), records=result.records if task.keep_records else None,
+        ps_mean_nm=float(result.ps_mean_nm), clamped_fraction=clamped_fraction(result.records, task.config),
+        records=result.records if task.keep_records else None,
     )
+
+
+def clamped_fraction(records: np.ndarray, cfg: ExperimentConfig) -> float:
+    """How often the delta-p unit asked for the 4 bar abs limit (SPEC §7) in the accounting window.
+
+    Above it the stiffness the p_s asks for cannot be set, so energy figures stop meaning
+    "how well p_s fits the natural dynamics".
+    """
+    t = records[:, COLUMNS.index("t_s")]
+    window = records[t >= cfg.energy.start_s]
+    if window.size == 0:
+        return 0.0
+    limit = cfg.controller.pressure_max_bar - 1e-9
+    hit = (window[:, COLUMNS.index("p1_des_bar")] >= limit) | (window[:, COLUMNS.index("p2_des_bar")] >= limit)
+    return float(np.mean(hit))

@@ -33,6 +33,7 @@ class SweepRow:
     valve_out_ms: float
     valve_total_ms: float
     rms_error_deg: float
+    pressure_clamped_fraction: float  # share of samples where the desired pressure hit 4 bar abs
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ def run_sweep(
                 exergy_in_j=pt.total("exergy_in_j"), exergy_out_j=pt.total("exergy_out_j"),
                 valve_in_ms=pt.total("valve_in_ms"), valve_out_ms=pt.total("valve_out_ms"),
                 valve_total_ms=pt.total("valve_in_ms") + pt.total("valve_out_ms"),
-                rms_error_deg=pt.rms_error_deg,
+                rms_error_deg=pt.rms_error_deg, pressure_clamped_fraction=pt.clamped_fraction,
             ))
         sweeps.append(FrequencySweep(
             frequency_hz=float(f),
