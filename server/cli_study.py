@@ -46,7 +46,10 @@ def parse_range(text: str) -> tuple[float, float, float]:
 def open_executor(workers: int | None, dask_address: str | None) -> Iterator[Any]:
     """A Dask client when an address is given, else a process pool (None = in-process for 1 worker)."""
     if dask_address:
-        from distributed import Client
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ConfigError([f"--dask {dask_address}: needs dask[distributed] (pip install -e '.[cluster]')"]) from None
 
         client = Client(dask_address)
         try:
@@ -66,20 +69,23 @@ def open_executor(workers: int | None, dask_address: str | None) -> Iterator[Any
 
 @contextmanager
 def progress_bar(name: str) -> Iterator[Callable[[int, int], None]]:
+    """tqdm on stderr, created when the study announces how many simulations it runs."""
     from tqdm import tqdm
 
-    bar = tqdm(desc=f"study {name}", unit="sim", file=sys.stderr, dynamic_ncols=True)
+    bars: list[tqdm] = []
 
     def update(n_done: int, total: int) -> None:
-        if bar.total != total:  # the study knows its size only once it has built its tasks
-            bar.total = total
-            bar.refresh()
-        bar.update(n_done)
+        if not bars or bars[-1].total != total:
+            if bars:
+                bars[-1].close()
+            bars.append(tqdm(total=total, desc=f"study {name}", unit="sim", file=sys.stderr, dynamic_ncols=True))
+        bars[-1].update(n_done)
 
     try:
         yield update
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
 
 
 def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, executor: Any, progress) -> Any:

@@ -80,6 +80,7 @@ def map_tasks(
             progress(n_done, total)
 
     results: list[list[R] | None] = [None] * len(chunks)
+    report(0)  # announce the batch size before the first (possibly slow) chunk returns
 
     if executor is None:
         for i, chunk in enumerate(chunks):
