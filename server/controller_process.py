@@ -59,7 +59,7 @@ from typing import Any
 
 from ppam_core.config import ConfigError
 from server.controller_service import ControllerService, Refused
-from server.valve_test import TestRefused, TestTripped
+from server.valve_test import ProcedureRefused, ProcedureTripped
 
 TELEMETRY_QUEUE_SIZE = 1000
 PARENT_CHECK_S = 0.1
@@ -162,7 +162,7 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
 def _error(exc: BaseException) -> dict:
     if isinstance(exc, ConfigError):
         return {"type": "ConfigError", "message": str(exc), "problems": exc.problems}
-    if isinstance(exc, Refused | TestRefused | TestTripped):
+    if isinstance(exc, Refused | ProcedureRefused | ProcedureTripped):
         return {"type": "Refused", "message": str(exc)}
     return {"type": "ControllerError", "message": f"{type(exc).__name__}: {exc}"}
 
@@ -311,8 +311,9 @@ class ControllerClient:
     def stop_run(self, timeout_s: float = 10.0) -> bool:
         return bool(self._call("stop_run", {}, timeout_s))
 
-    def estop(self, timeout_s: float = 10.0) -> None:
-        self._call("estop", {}, timeout_s)
+    def estop(self, source: str = "operator", timeout_s: float = 10.0) -> None:
+        """`source` names who pressed it in the run's events (the web process passes the session)."""
+        self._call("estop", {"source": source}, timeout_s)
 
     def reset(self, timeout_s: float = 10.0) -> None:
         self._call("reset", {}, timeout_s)

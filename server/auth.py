@@ -1,0 +1,161 @@
+"""Who may change things: the operator token, login sessions and the FastAPI dependencies.
+
+One secret, the operator token: from `PPAM_TOKEN`, else read from (or generated into) the data
+directory's `token` file (mode 0600) and printed at start. The REST API takes it as
+`Authorization: Bearer <token>`; the login page trades it for a random session id in an
+HttpOnly, SameSite=Strict cookie, which the browser then sends with page loads, REST calls and
+the relayed viser websocket (whose URL cannot carry a token: viser drops the query string).
+Every comparison of a presented secret is constant-time (hmac.compare_digest).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import ipaddress
+import os
+import secrets
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from fastapi import HTTPException, Request, WebSocket, status
+
+TOKEN_ENV = "PPAM_TOKEN"
+TOKEN_FILE = "token"
+COOKIE_NAME = "ppam_session"
+SESSION_TTL_S = 12 * 3600.0  # one lab day
+MIN_TOKEN_CHARS = 16
+
+
+@dataclass(frozen=True)
+class OperatorToken:
+    value: str
+    source: str  # "env" | "file" | "generated"
+
+
+def resolve_token(data_dir: Path, environ: dict[str, str] | None = None) -> OperatorToken:
+    env = os.environ if environ is None else environ
+    value = env.get(TOKEN_ENV, "").strip()
+    if value:
+        if len(value) < MIN_TOKEN_CHARS:
+            raise ValueError(f"{TOKEN_ENV} must be at least {MIN_TOKEN_CHARS} characters")
+        return OperatorToken(value, "env")
+    path = data_dir / TOKEN_FILE
+    if path.is_file():
+        stored = path.read_text().strip()
+        if len(stored) >= MIN_TOKEN_CHARS:
+            return OperatorToken(stored, "file")
+    data_dir.mkdir(parents=True, exist_ok=True)
+    value = secrets.token_urlsafe(24)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(value + "\n")
+    return OperatorToken(value, "generated")
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bind(host: str, token: OperatorToken) -> None:
+    """Refuse to listen beyond this machine with a token nobody chose (it was only printed here)."""
+    if not is_loopback(host) and token.source != "env":
+        raise SystemExit(
+            f"ppam serve: refusing to bind {host} (not loopback) without an explicit token: "
+            f"set {TOKEN_ENV} to a secret of at least {MIN_TOKEN_CHARS} characters"
+        )
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is asking: `id` names them in the lease and the audit log, never the secret itself."""
+
+    kind: str  # "bearer" | "session"
+    id: str
+
+
+class SessionStore:
+    """Server-side sessions: the cookie holds a random id, the store its expiry."""
+
+    def __init__(self, ttl_s: float = SESSION_TTL_S):
+        self._ttl_s = ttl_s
+        self._expiry: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def create(self) -> str:
+        sid = secrets.token_urlsafe(32)
+        with self._lock:
+            self._expiry[sid] = time.monotonic() + self._ttl_s
+        return sid
+
+    def valid(self, sid: str | None) -> bool:
+        if not sid:
+            return False
+        now = time.monotonic()
+        with self._lock:
+            # constant-time against every live id: the lookup itself must not leak prefixes
+            match = None
+            for known, expires in self._expiry.items():
+                if hmac.compare_digest(known.encode(), sid.encode()):
+                    match = (known, expires)
+            if match is None:
+                return False
+            if match[1] < now:
+                del self._expiry[match[0]]
+                return False
+            return True
+
+    def revoke(self, sid: str | None) -> None:
+        with self._lock:
+            self._expiry.pop(sid or "", None)
+
+
+def session_principal(sid: str) -> Principal:
+    # A short digest, so the audit log can tell sessions apart without storing usable ids.
+    return Principal("session", "session-" + hashlib.sha256(sid.encode()).hexdigest()[:10])
+
+
+class Authenticator:
+    def __init__(self, token: OperatorToken, sessions: SessionStore | None = None):
+        self.token = token
+        self.sessions = sessions or SessionStore()
+
+    def token_matches(self, candidate: str) -> bool:
+        return hmac.compare_digest(candidate.encode(), self.token.value.encode())
+
+    def principal(self, headers: dict[str, str] | object, cookies: dict[str, str]) -> Principal | None:
+        auth = headers.get("authorization", "")  # type: ignore[union-attr]
+        scheme, _, value = auth.partition(" ")
+        if scheme.lower() == "bearer" and value and self.token_matches(value.strip()):
+            return Principal("bearer", "api-token")
+        sid = cookies.get(COOKIE_NAME)
+        if sid and self.sessions.valid(sid):
+            return session_principal(sid)
+        return None
+
+
+def _authenticator(conn: Request | WebSocket) -> Authenticator:
+    return conn.app.state.auth
+
+
+def require_principal(request: Request) -> Principal:
+    """FastAPI dependency: the caller's identity, or 401 before anything happens."""
+    who = _authenticator(request).principal(request.headers, request.cookies)
+    if who is None:
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            detail="authentication required: send 'Authorization: Bearer <token>' or log in at /login",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    return who
+
+
+def websocket_principal(ws: WebSocket) -> Principal | None:
+    return _authenticator(ws).principal(ws.headers, ws.cookies)

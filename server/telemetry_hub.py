@@ -1,0 +1,136 @@
+"""Fan-out of the controller's decimated telemetry inside the web process.
+
+The controller publishes ~50 Hz messages (rt_loop.telemetry_message during a run, the idle
+monitor's between runs). The hub keeps the latest message, a rolling window of the current
+run for the live plots, and a bounded queue per websocket subscriber that drops the oldest
+message when a viewer falls behind: a slow browser never slows the hub, let alone the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+WINDOW_S = 10.0  # what the live plots show
+MAX_RATE_HZ = 100.0  # ring capacity headroom over the 50 Hz stream
+SUBSCRIBER_QUEUE = 256  # ~5 s of telemetry per viewer before the oldest is dropped
+
+# Channels of the live window, in the order of `window()` arrays.
+WINDOW_CHANNELS = (
+    "t_s", "theta_des_deg", "theta_deg", "p1_des_bar", "p1_bar", "p2_des_bar", "p2_bar",
+    "torque_des_nm", "torque_nm", "ps_nm", "m1_inlets", "m1_exhausts", "m2_inlets", "m2_exhausts",
+)
+
+
+def _row(msg: dict[str, Any]) -> list[float]:
+    s = msg.get("signals") or [0] * 8
+    nan = float("nan")
+    return [
+        float(msg.get("t_s", nan)), float(msg.get("theta_des_deg", nan)), float(msg.get("theta_deg", nan)),
+        float(msg.get("p1_des_bar", nan)), float(msg.get("p1_bar", nan)), float(msg.get("p2_des_bar", nan)),
+        float(msg.get("p2_bar", nan)), float(msg.get("torque_des_nm", nan)), float(msg.get("torque_nm", nan)),
+        float(msg.get("ps_nm", nan)), float(s[0] + s[1]), float(s[2] + s[3]), float(s[4] + s[5]), float(s[6] + s[7]),
+    ]
+
+
+class _Subscriber:
+    def __init__(self, loop: asyncio.AbstractEventLoop):
+        self.loop = loop
+        self.queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=SUBSCRIBER_QUEUE)
+        self.dropped = 0
+
+    def offer(self, msg: dict[str, Any]) -> None:  # runs on the subscriber's event loop
+        if self.queue.full():
+            self.queue.get_nowait()
+            self.dropped += 1
+        self.queue.put_nowait(msg)
+
+
+class TelemetryHub:
+    def __init__(self, window_s: float = WINDOW_S):
+        self._lock = threading.Lock()
+        self._capacity = int(window_s * MAX_RATE_HZ)
+        self._window: deque[list[float]] = deque(maxlen=self._capacity)
+        self._window_run: int | None = None
+        self._latest: dict[str, Any] | None = None
+        self._latest_status: dict[str, Any] | None = None
+        self._subscribers: set[_Subscriber] = set()
+        self._listeners: list[Callable[[dict[str, Any]], None]] = []
+        self._arrivals: deque[float] = deque(maxlen=200)
+        self.received = 0
+
+    # -- input (any thread) ----------------------------------------------------------------------
+    def publish(self, msg: dict[str, Any]) -> None:
+        kind = msg.get("kind")
+        with self._lock:
+            if kind == "telemetry":
+                self.received += 1
+                self._arrivals.append(time.monotonic())
+                self._latest = msg
+                run_id = msg.get("run_id")
+                if run_id is not None:
+                    if run_id != self._window_run:
+                        self._window.clear()
+                        self._window_run = run_id
+                    self._window.append(_row(msg))
+            elif kind == "status":
+                self._latest_status = msg
+            subscribers = list(self._subscribers)
+            listeners = list(self._listeners)
+        for sub in subscribers:
+            try:
+                sub.loop.call_soon_threadsafe(sub.offer, msg)
+            except RuntimeError:  # its loop has closed; unsubscribe() will follow
+                pass
+        for fn in listeners:
+            fn(msg)
+
+    # -- output ------------------------------------------------------------------------------------
+    def add_listener(self, fn: Callable[[dict[str, Any]], None]) -> None:
+        """Called on the publishing thread for every message: keep it short."""
+        with self._lock:
+            self._listeners.append(fn)
+
+    def subscribe(self) -> _Subscriber:
+        sub = _Subscriber(asyncio.get_running_loop())
+        with self._lock:
+            self._subscribers.add(sub)
+        return sub
+
+    def unsubscribe(self, sub: _Subscriber) -> None:
+        with self._lock:
+            self._subscribers.discard(sub)
+
+    @property
+    def latest(self) -> dict[str, Any] | None:
+        return self._latest
+
+    @property
+    def latest_status(self) -> dict[str, Any] | None:
+        return self._latest_status
+
+    def window(self) -> tuple[int | None, np.ndarray]:
+        """(run id, array (samples, len(WINDOW_CHANNELS))) of the current or last run."""
+        with self._lock:
+            rows = list(self._window)
+            run_id = self._window_run
+        arr = np.array(rows, dtype=np.float64) if rows else np.zeros((0, len(WINDOW_CHANNELS)))
+        return run_id, arr
+
+    def rate_hz(self) -> float:
+        """Arrival rate over the last ~200 messages (0 when the stream is silent for 1 s)."""
+        with self._lock:
+            a = list(self._arrivals)
+        if len(a) < 2 or time.monotonic() - a[-1] > 1.0:
+            return 0.0
+        return (len(a) - 1) / (a[-1] - a[0])
+
+    def subscriber_count(self) -> int:
+        with self._lock:
+            return len(self._subscribers)

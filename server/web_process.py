@@ -1,0 +1,78 @@
+"""The web process of `ppam serve`, put together: the controller process (spawned and kept
+alive), the telemetry hub, the lab service, the viser dashboard and the FastAPI app.
+
+A supervisor thread restarts the controller process if it dies (kill -9, crash): the new one
+marks the dead one's unfinished runs `aborted` and the service carries on; health shows the
+new controller_pid.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from fastapi import FastAPI
+
+from server.app import create_app
+from server.auth import Authenticator, OperatorToken
+from server.controller_process import ControllerClient, ControllerUnavailable
+from server.controller_service import Refused
+from server.dashboard import Dashboard
+from server.relay import ViserRelay, ViserSessions
+from server.telemetry_hub import TelemetryHub
+from server.web_service import LabService
+
+log = logging.getLogger("ppam.web")
+SUPERVISE_S = 0.5
+
+
+@dataclass
+class WebProcess:
+    app: FastAPI
+    service: LabService
+    client: ControllerClient
+    dashboard: Dashboard | None
+    restarts: int = 0
+    _stop: threading.Event | None = None
+
+    def supervise(self) -> None:
+        self._stop = threading.Event()
+        threading.Thread(target=self._supervisor, name="ppam-supervisor", daemon=True).start()
+
+    def _supervisor(self) -> None:
+        assert self._stop is not None
+        while not self._stop.wait(SUPERVISE_S):
+            if not self.client.alive():
+                log.warning("controller process ended: starting a new one")
+                try:
+                    self.client.start()
+                    self.restarts += 1
+                except Exception:  # noqa: BLE001 - try again next round
+                    log.exception("controller restart failed")
+
+    def close(self) -> None:
+        if self._stop is not None:
+            self._stop.set()
+        if self.dashboard is not None:
+            self.dashboard.stop()
+        self.client.shutdown()
+        self.service.close()
+
+
+def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
+                      seed: int = 0) -> WebProcess:
+    data_dir.mkdir(parents=True, exist_ok=True)
+    client = ControllerClient(backend=backend, data_dir=data_dir, seed=seed).start()
+    hub = TelemetryHub()
+    client.add_listener(hub.publish)
+    service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(ControllerUnavailable,))
+    sessions = ViserSessions()
+    dashboard = Dashboard(service, sessions) if with_dashboard else None
+    relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
+    app = create_app(service, Authenticator(token), relay)
+    wp = WebProcess(app, service, client, dashboard)
+    service.health_extras = lambda: {"controller_restarts": wp.restarts}
+    wp.supervise()
+    return wp
