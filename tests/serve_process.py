@@ -1,0 +1,86 @@
+"""Start `ppam serve` as a real subprocess on a free loopback port with its own data directory
+(used by the API and browser tests), and stop it (and its controller process) afterwards."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+
+TOKEN = "test-operator-token-0123456789"
+STARTUP_S = 90.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Served:
+    url: str
+    data_dir: Path
+    proc: subprocess.Popen
+    log_path: Path
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+
+def start_serve(data_dir: Path, token: str | None = TOKEN) -> Served:
+    port = free_port()
+    env = dict(os.environ)
+    env.pop("PPAM_TOKEN", None)
+    if token is not None:
+        env["PPAM_TOKEN"] = token
+    log_path = data_dir.parent / f"serve-{port}.log"
+    fh = log_path.open("w")
+    exe = Path(sys.executable).with_name("ppam")
+    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir)],
+                            stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + STARTUP_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"ppam serve exited with {proc.returncode}:\n{log_path.read_text()}")
+        try:
+            if httpx.get(url + "/api/health", timeout=2.0).status_code == 200:
+                return Served(url, data_dir, proc, log_path)
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.25)
+    stop_serve(Served(url, data_dir, proc, log_path))
+    raise RuntimeError(f"ppam serve did not answer within {STARTUP_S} s:\n{log_path.read_text()}")
+
+
+def stop_serve(served: Served) -> None:
+    """SIGTERM (uvicorn shuts down, the web process stops its controller); then the group, by id."""
+    proc = served.proc
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(20.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5.0)
+    try:  # the controller process is in the same session: make sure nothing outlives the test
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def wait_status(client: httpx.Client, run_id: int, statuses: tuple[str, ...], timeout_s: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        run = client.get(f"/api/runs/{run_id}").json()
+        if run["status"] in statuses or time.monotonic() > deadline:
+            return run
+        time.sleep(0.1)

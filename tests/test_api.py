@@ -1,0 +1,266 @@
+"""The HTTP API against a real `ppam serve` (uvicorn on loopback, simulated rig, controller
+process), with httpx: auth, validation, runs and downloads, e-stop latch, valve test, lease,
+telemetry websocket, relay authentication, size limit, no CORS."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import time
+
+import httpx
+import pytest
+import scipy.io
+import websockets
+from serve_process import TOKEN, Served, start_serve, stop_serve, wait_status
+
+from ppam_core.simulate import COLUMNS
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
+    s = start_serve(tmp_path_factory.mktemp("serve") / "data")
+    yield s
+    stop_serve(s)
+
+
+@pytest.fixture()
+def api(served: Served) -> httpx.Client:
+    with httpx.Client(base_url=served.url, timeout=30.0) as c:
+        yield c
+
+
+@pytest.fixture()
+def op(served: Served) -> httpx.Client:
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
+        c.post("/api/lease", json={"force": True})
+        c.post("/api/reset")
+        yield c
+
+
+def run_count(api: httpx.Client) -> int:
+    return len(api.get("/api/runs").json())
+
+
+def test_health_names_backend_and_controller(api: httpx.Client) -> None:
+    h = api.get("/api/health").json()
+    assert h["status"] == "ok" and h["backend"] == "sim"
+    assert isinstance(h["controller_pid"], int) and h["controller_pid"] != h["web_pid"]
+    assert h["controller"]["state"] in ("idle", "tripped")
+
+
+@pytest.mark.parametrize(("method", "path", "body"), [
+    ("POST", "/api/runs", {}), ("PUT", "/api/config", {}), ("PATCH", "/api/config", {"run": {"duration_s": 9}}),
+    ("POST", "/api/runs/1/stop", None), ("POST", "/api/estop", None), ("POST", "/api/reset", None),
+    ("POST", "/api/valve-test", {"muscle": 1, "signal": "inlet_a"}), ("POST", "/api/gains", {"kp": 1, "kd": 1, "ki": 0}),
+    ("POST", "/api/lease", {"force": True}),
+])
+def test_changes_need_the_token(api: httpx.Client, method: str, path: str, body: dict | None) -> None:
+    before_runs, before_cfg = run_count(api), api.get("/api/config").json()
+    before_state = api.get("/api/health").json()["controller"]["state"]
+    for headers in ({}, {"Authorization": "Bearer wrong-token-wrong-token"}, {"Authorization": TOKEN}):
+        r = api.request(method, path, json=body, headers=headers)
+        assert r.status_code == 401, (method, path, headers, r.text)
+    assert run_count(api) == before_runs
+    assert api.get("/api/config").json() == before_cfg
+    assert api.get("/api/health").json()["controller"]["state"] == before_state
+
+
+def test_bad_input_is_422_naming_field_and_range_and_nothing_starts(api: httpx.Client, op: httpx.Client) -> None:
+    before = run_count(api)
+    r = op.post("/api/runs", json={"trajectory": {"frequency_hz": 9.0}})
+    assert r.status_code == 422
+    assert "trajectory.frequency_hz" in r.text and "[0.1, 4]" in r.text
+    r = op.post("/api/runs", json={"trajectory": {"frequency": 2.0}})
+    assert r.status_code == 422 and "unknown key 'trajectory.frequency'" in r.text
+    r = op.post("/api/runs", json={"controller": {"sample_time_s": 0.5}})
+    assert r.status_code == 422 and "controller.sample_time_s" in r.text and "[0.001, 0.01]" in r.text
+    r = op.post("/api/valve-test", json={"muscle": 3, "signal": "inlet_a"})
+    assert r.status_code == 422 and "muscle" in r.text
+    r = op.patch("/api/config", json={"model": {"pneumatics": {"supply_bar_abs": 50}}})
+    assert r.status_code == 422 and "model.pneumatics.supply_bar_abs" in r.text
+    assert run_count(api) == before
+    assert api.get("/api/config").json()["model"]["pneumatics"]["supply_bar_abs"] == 7.0
+
+
+def test_config_patch_put_roundtrip(api: httpx.Client, op: httpx.Client) -> None:
+    r = op.patch("/api/config", json={"trajectory": {"amplitude_deg": 4.0}})
+    assert r.status_code == 200 and r.json()["trajectory"]["amplitude_deg"] == 4.0
+    assert api.get("/api/config").json()["trajectory"]["amplitude_deg"] == 4.0
+    r = op.put("/api/config", json={"run": {"duration_s": 6.0}})
+    assert r.status_code == 200
+    cfg = api.get("/api/config").json()
+    assert cfg["trajectory"]["amplitude_deg"] == 5.0 and cfg["run"]["duration_s"] == 6.0  # PUT replaces
+    assert "properties" in api.get("/api/config/schema").json()
+
+
+def test_run_to_done_with_summary_and_downloads(api: httpx.Client, op: httpx.Client) -> None:
+    r = op.post("/api/runs", json={"trajectory": {"frequency_hz": 2.0}, "run": {"duration_s": 2.0},
+                                   "energy": {"start_s": 1.0}})
+    assert r.status_code == 201, r.text
+    run_id = r.json()["id"]
+    assert op.post("/api/runs", json={}).status_code == 409  # one run at a time
+    run = wait_status(api, run_id, ("done", "aborted", "failed"))
+    assert run["status"] == "done", run
+    assert run["summary"]["energy"]["per_period"]["exergy_in_j"]["total"] > 0
+    assert run["config"]["trajectory"]["frequency_hz"] == 2.0
+    assert any(e["kind"] == "start" for e in run["events"])
+    assert run["samples"] == 1000  # 2 s at 2 ms: every tick stored
+    assert run_id in [x["id"] for x in api.get("/api/runs").json()]
+
+    csv = api.get(f"/api/runs/{run_id}/data.csv")
+    assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
+    lines = csv.text.strip().splitlines()
+    assert lines[0].split(",") == list(COLUMNS) and len(lines) == 1001
+
+    mat = scipy.io.loadmat(io.BytesIO(api.get(f"/api/runs/{run_id}/data.mat").content), squeeze_me=True,
+                           struct_as_record=False)
+    assert mat["theta_rad"].shape == (1000,)
+    assert mat["config"].trajectory.frequency_hz == 2.0
+
+    pdf = api.get(f"/api/runs/{run_id}/report.pdf")
+    assert pdf.status_code == 200 and pdf.content.startswith(b"%PDF")
+    rep = api.get(f"/api/runs/{run_id}/report.json").json()
+    assert rep["run"]["id"] == run_id and rep["summary"]["tracking"]["rms_error_deg"] >= 0
+    assert api.get("/api/runs/999999").status_code == 404
+
+
+def test_stop_ends_the_run(api: httpx.Client, op: httpx.Client) -> None:
+    run_id = op.post("/api/runs", json={"run": {"duration_s": 30.0}}).json()["id"]
+    wait_status(api, run_id, ("running",))
+    assert op.post(f"/api/runs/{run_id}/stop").status_code == 200
+    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)
+    assert run["status"] == "done" and run["samples"] < 15000
+    assert any(e["kind"] == "operator_stop" for e in run["events"])
+    assert op.post(f"/api/runs/{run_id}/stop").status_code == 409
+
+
+def test_estop_latches_until_reset(api: httpx.Client, op: httpx.Client) -> None:
+    run_id = op.post("/api/runs", json={"run": {"duration_s": 30.0}}).json()["id"]
+    wait_status(api, run_id, ("running",))
+    assert op.post("/api/estop").status_code == 200
+    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)
+    assert run["status"] == "aborted"
+    assert api.get("/api/health").json()["controller"]["state"] == "tripped"
+    before = run_count(api)
+    assert op.post("/api/runs", json={}).status_code == 409
+    assert run_count(api) == before
+    assert op.post("/api/reset").status_code == 200
+    assert api.get("/api/health").json()["controller"]["state"] == "idle"
+    # the aborted run still downloads, with the energy of its recorded part
+    assert api.get(f"/api/runs/{run_id}/data.csv").status_code == 200
+    estops = [e for e in api.get(f"/api/runs/{run_id}").json()["events"] if e["kind"] == "estop"]
+    assert estops and estops[0]["detail"]["source"] == "api-token"
+
+
+def test_valve_test_reports_slope_and_verdict(op: httpx.Client) -> None:
+    r = op.post("/api/valve-test", json={"muscle": 1, "signal": "inlet_a"})
+    assert r.status_code == 200, r.text
+    res = r.json()
+    assert res["pass"] is True
+    assert res["pressure_slope_bar_s"] > 0 and res["expected_slope_bar_s"] > 0
+    assert len(res["samples"]["t_s"]) == len(res["samples"]["p_bar_abs"]) > 10
+
+
+def test_gains_change(api: httpx.Client, op: httpx.Client) -> None:
+    r = op.post("/api/gains", json={"kp": 500, "kd": 45, "ki": 0})
+    assert r.status_code == 200, r.text
+    assert api.get("/api/config").json()["controller"]["kp"] == 500
+    assert op.post("/api/gains", json={"kp": -1, "kd": 45, "ki": 0}).status_code == 422
+
+
+def test_one_operator_holds_the_lease(served: Served, api: httpx.Client, op: httpx.Client) -> None:
+    with httpx.Client(base_url=served.url, timeout=30.0) as browser:
+        assert browser.post("/login", data={"token": TOKEN}).status_code in (200, 303)
+        r = browser.post("/api/lease", json={"force": True})
+        assert r.status_code == 200 and r.json()["holder"].startswith("session-")
+        refused = op.patch("/api/config", json={"run": {"duration_s": 7.0}})
+        assert refused.status_code == 409 and "observer" in refused.text
+        assert api.get("/api/config").json()["run"]["duration_s"] != 7.0
+        # the e-stop is never leased
+        assert op.post("/api/estop").status_code == 200
+        assert browser.post("/api/reset").status_code == 200
+        assert browser.delete("/api/lease").json()["released"] is True
+    assert op.post("/api/lease").status_code == 200
+
+
+def test_login_page_and_dashboard_need_the_session(served: Served) -> None:
+    with httpx.Client(base_url=served.url, timeout=30.0) as c:
+        r = c.get("/", follow_redirects=False)
+        assert r.status_code == 303 and r.headers["location"] == "/login"
+        assert "Operator token" in c.get("/login").text
+        bad = c.post("/login", data={"token": "nope"}, follow_redirects=False)
+        assert bad.status_code == 401 and "ppam_session" not in bad.headers.get("set-cookie", "")
+        ok = c.post("/login", data={"token": TOKEN}, follow_redirects=False)
+        assert ok.status_code == 303
+        cookie = ok.headers["set-cookie"]
+        assert "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
+        page = c.get("/")
+        assert page.status_code == 200 and "<html" in page.text.lower()
+
+
+def test_relay_websocket_needs_the_cookie_and_passes_the_subprotocol(served: Served) -> None:
+    import viser
+
+    ws_url = served.url.replace("http://", "ws://") + "/"
+    proto = f"viser-v{viser.__version__}"
+
+    async def attempt(cookie: str | None) -> str | None:
+        headers = {"Cookie": f"ppam_session={cookie}"} if cookie else {}
+        try:
+            async with websockets.connect(ws_url, subprotocols=[proto], additional_headers=headers, open_timeout=10) as ws:
+                await asyncio.wait_for(ws.recv(), 10)  # viser sends its initial state
+                return ws.subprotocol
+        except (websockets.InvalidStatus, websockets.ConnectionClosed):
+            return None
+
+    assert asyncio.run(attempt(None)) is None
+    assert asyncio.run(attempt("forged-session-id")) is None
+    with httpx.Client(base_url=served.url) as c:
+        sid = c.post("/login", data={"token": TOKEN}, follow_redirects=False).cookies["ppam_session"]
+    assert asyncio.run(attempt(sid)) == proto
+
+
+def test_telemetry_websocket_streams_decimated_samples(served: Served, api: httpx.Client, op: httpx.Client) -> None:
+    ws_url = served.url.replace("http://", "ws://") + "/ws/telemetry"
+    run_id = op.post("/api/runs", json={"run": {"duration_s": 4.0}}).json()["id"]
+
+    async def collect(seconds: float) -> list[dict]:
+        out = []
+        async with websockets.connect(ws_url) as ws:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                out.append(json.loads(await asyncio.wait_for(ws.recv(), 5)))
+        return out
+
+    wait_status(api, run_id, ("running",))
+    msgs = asyncio.run(collect(2.0))
+    samples = [m for m in msgs if m["kind"] == "telemetry" and m.get("run_id") == run_id]
+    assert len(samples) >= 40, len(samples)  # ~50 Hz during a run
+    for key in ("t_s", "theta_deg", "theta_des_deg", "p1_bar", "p2_bar", "p1_des_bar", "p2_des_bar", "ps_nm",
+                "torque_nm", "torque_des_nm", "signals", "tripped"):
+        assert key in samples[-1]
+    ts = [m["t_s"] for m in samples]
+    assert ts == sorted(ts)
+    wait_status(api, run_id, ("done", "aborted", "failed"))
+
+
+def test_oversized_body_is_refused(op: httpx.Client) -> None:
+    big = {"trajectory": {"kind": "sine"}, "padding": "x" * (300 * 1024)}
+    assert op.post("/api/runs", json=big).status_code == 413
+
+
+def test_no_cors_and_openapi(api: httpx.Client) -> None:
+    r = api.options("/api/runs", headers={"Origin": "http://evil.example", "Access-Control-Request-Method": "POST"})
+    assert "access-control-allow-origin" not in r.headers
+    r = api.get("/api/health", headers={"Origin": "http://evil.example"})
+    assert "access-control-allow-origin" not in r.headers
+    spec = api.get("/openapi.json").json()
+    for path in ("/api/health", "/api/config", "/api/runs", "/api/runs/{run_id}", "/api/runs/{run_id}/data.csv",
+                 "/api/runs/{run_id}/data.mat", "/api/runs/{run_id}/report.pdf", "/api/runs/{run_id}/report.json",
+                 "/api/runs/{run_id}/stop", "/api/estop", "/api/reset", "/api/valve-test"):
+        assert path in spec["paths"], path
+    assert api.get("/docs").status_code == 200
