@@ -14,7 +14,7 @@ from typing import Any
 
 from ppam_core.config import ConfigError
 
-LOOP_KEYS = ("period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s")
+LOOP_KEYS = ("period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
 
 
 def _rig_options(p: argparse.ArgumentParser) -> None:

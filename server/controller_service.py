@@ -40,7 +40,7 @@ from ppam_core.params import ResolvedParams, resolve
 from ppam_core.simulate import evaluate
 from server.rt_loop import Heartbeat, LoopOutcome, RigIO, Watchdog, run_experiment
 from server.storage import StoreWriter
-from server.valve_test import LeakTestPlan, TestRefused, TestTripped, ValveTestPlan, run_leak_test, run_valve_test
+from server.valve_test import LeakTestPlan, ProcedureRefused, ProcedureTripped, ValveTestPlan, run_leak_test, run_valve_test
 
 IDLE_PERIOD_S = 0.02
 STATES = ("idle", "running", "tripped")
@@ -271,7 +271,7 @@ class ControllerService:
                 result = self._execute(job)
                 job.future.set_result(result)
             except BaseException as exc:  # noqa: BLE001 - reported to the caller, rig made safe
-                if not isinstance(exc, TestRefused | Refused | TestTripped | ValueError):
+                if not isinstance(exc, ProcedureRefused | Refused | ProcedureTripped | ValueError):
                     self.interlock.trip("job_error", error=f"{type(exc).__name__}: {exc}")
                     self.rig.go_safe()
                 if job.kind == "run":
@@ -369,10 +369,12 @@ class ControllerService:
                 w.submit("add_event", run_id, t_end, "trip", {"reason": rec.reason, **rec.detail})
         status = {"completed": "done", "stopped": "done", "tripped": "aborted", "failed": "failed"}[outcome.end]
         summary = None
-        if outcome.ticks > 0:
+        if outcome.ticks > 0 and t_end > cfg.energy.start_s + cfg.controller.sample_time_s:
             energy, rms, mx, ps_mean = evaluate(cfg, outcome.records, outcome.accumulators, cfg.controller.sample_time_s)
             summary = {"energy": energy.as_dict(), "tracking": {"rms_error_deg": rms, "max_error_deg": mx},
                        "ps": {"mean_nm": ps_mean}, "ticks": outcome.ticks, "end": outcome.end}
+        else:  # ended before the energy accounting window: no energy figures
+            summary = {"energy": None, "tracking": None, "ps": None, "ticks": outcome.ticks, "end": outcome.end}
         if outcome.end == "stopped":
             w.submit("add_event", run_id, t_end, "operator_stop", {})
         if outcome.error:

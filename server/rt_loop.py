@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import sys
 import threading
 import time
@@ -52,6 +53,7 @@ CHUNK_S = 0.1  # rows handed to storage at least every 100 ms of data
 TELEMETRY_HZ = 50.0
 JITTER_BINS_US = (0, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, math.inf)
 SWITCH_INTERVAL_S = 1e-4
+DEFAULT_RT_PRIORITY = 20
 
 
 def check_period(period_s: float) -> None:
@@ -98,6 +100,7 @@ class LoopTiming:
     compute_ns: np.ndarray
     missed: np.ndarray  # bool per tick
     ticks: int = 0
+    scheduler: str = "SCHED_OTHER"
 
     @classmethod
     def allocate(cls, period_s: float, capacity: int) -> LoopTiming:
@@ -114,7 +117,7 @@ class LoopTiming:
             return float(np.percentile(a, p)) if a.size else 0.0
 
         return {
-            "period_s": self.period_s, "ticks": n, "missed": missed,
+            "period_s": self.period_s, "ticks": n, "missed": missed, "scheduler": self.scheduler,
             "missed_fraction": missed / n if n else 0.0,
             "jitter_p50_s": q(late, 50), "jitter_p99_s": q(late, 99),
             "jitter_max_s": float(late.max()) if n else 0.0,
@@ -125,17 +128,43 @@ class LoopTiming:
         }
 
 
+def rt_priority() -> int:
+    """SCHED_FIFO priority for the loop thread: $PPAM_RT_PRIORITY, default 20; 0 = do not ask."""
+    try:
+        return max(0, min(99, int(os.environ.get("PPAM_RT_PRIORITY", DEFAULT_RT_PRIORITY))))
+    except ValueError:
+        return 0
+
+
 @contextmanager
 def realtime_section():
-    """gc collected then disabled, short GIL switch interval; both restored afterwards."""
+    """gc collected then disabled, short GIL switch interval, and (where the OS allows it) the
+    calling thread on SCHED_FIFO: on a shared machine this is what keeps the p99 wake-up
+    lateness in microseconds rather than hundreds of them. Everything is restored afterwards.
+    Yields the scheduling policy obtained ("SCHED_FIFO <prio>" or "SCHED_OTHER")."""
     gc_was = gc.isenabled()
     switch = sys.getswitchinterval()
     gc.collect()
     gc.disable()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    policy = "SCHED_OTHER"
+    previous = None
+    prio = rt_priority()
+    if prio and hasattr(os, "sched_setscheduler"):
+        try:
+            previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0 = this thread
+            policy = f"SCHED_FIFO {prio}"
+        except (OSError, PermissionError):
+            previous = None  # not permitted: run at normal priority
     try:
-        yield
+        yield policy
     finally:
+        if previous is not None:
+            try:
+                os.sched_setscheduler(0, previous[0], previous[1])
+            except OSError:
+                pass
         sys.setswitchinterval(switch)
         if gc_was:
             gc.enable()
@@ -298,7 +327,8 @@ def run_experiment(
     k = 0
     chunk_i, chunk_start = 0, 0
     watchdog_timeout_s = max(0.05, 20 * period_s)
-    with realtime_section():
+    with realtime_section() as policy:
+        timing.scheduler = policy
         hb.arm(watchdog_timeout_s)
         clock.start()
         try:

@@ -29,11 +29,11 @@ from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_
 from server.rt_loop import DeadlineClock, Heartbeat, Measurement, RigIO, check_period
 
 
-class TestRefused(RuntimeError):
+class ProcedureRefused(RuntimeError):
     """The test would be unsafe or cannot run now; nothing was done."""
 
 
-class TestTripped(RuntimeError):
+class ProcedureTripped(RuntimeError):
     """The interlock tripped during the test (the rig is in the safe state)."""
 
 
@@ -83,10 +83,10 @@ class _Ticker:
         if m.tripped:
             self.io.apply(self.io.safe_signals)
             rec = self.io.interlock.trip_record
-            raise TestTripped(f"interlock tripped during the test: {rec.reason if rec else '?'}")
+            raise ProcedureTripped(f"interlock tripped during the test: {rec.reason if rec else '?'}")
         if self.stop.is_set():
             self.io.apply(self.io.closed_signals)
-            raise TestRefused("test stopped")
+            raise ProcedureRefused("test stopped")
         self.io.apply(signals)
         self.hb.beat()
         self.clock.advance(self.hb.ns)
@@ -122,7 +122,7 @@ def _preset(tk: _Ticker, targets_bar_abs: tuple[float, float], band_bar: float =
         if settled >= 10:
             return
         tk.tick(sig)
-    raise TestRefused(f"could not reach the start pressures {targets_bar_abs} bar abs within {timeout_s:g} s "
+    raise ProcedureRefused(f"could not reach the start pressures {targets_bar_abs} bar abs within {timeout_s:g} s "
                       f"(now {tk.io.m.p1_abs_bar:.2f}, {tk.io.m.p2_abs_bar:.2f}): supply or valves?")
 
 
@@ -150,18 +150,18 @@ def check_valve_plan(rp: ResolvedParams, plan: ValveTestPlan, theta_rad: float,
     """The pressure the plan would end at by the model; refused if past the limit."""
     signal_index(plan.muscle, plan.signal)  # validates muscle and signal
     if plan.pulses < 1 or plan.pulse_s <= 0 or plan.gap_s < 0:
-        raise TestRefused("valve test: pulses >= 1, pulse_s > 0 and gap_s >= 0 are required")
+        raise ProcedureRefused("valve test: pulses >= 1, pulse_s > 0 and gap_s >= 0 are required")
     p0 = plan.start_pressure()
     atm = rp.plant.pneu.atm_pa * 1e-5
     if not atm + 0.2 <= p0 <= limit_bar_abs:
-        raise TestRefused(f"valve test start pressure {p0:g} bar abs outside [{atm + 0.2:g}, {limit_bar_abs:g}] bar abs")
+        raise ProcedureRefused(f"valve test start pressure {p0:g} bar abs outside [{atm + 0.2:g}, {limit_bar_abs:g}] bar abs")
     # step the model through the pulses (the slope falls as the muscle fills)
     p = p0
     dt = 1e-3
     for _ in range(int(round(plan.pulses * plan.pulse_s / dt))):
         p += expected_slope_bar_s(rp, plan, p, theta_rad) * dt
     if p > limit_bar_abs:
-        raise TestRefused(f"valve test would reach {p:.2f} bar abs > {limit_bar_abs:g} bar abs: "
+        raise ProcedureRefused(f"valve test would reach {p:.2f} bar abs > {limit_bar_abs:g} bar abs: "
                           "use fewer or shorter pulses or a lower start pressure")
     return p
 
@@ -171,7 +171,7 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
     idx = signal_index(plan.muscle, plan.signal)
     m0 = io.measure()
     if m0.tripped:
-        raise TestTripped("interlock tripped: reset first")
+        raise ProcedureTripped("interlock tripped: reset first")
     predicted_end = check_valve_plan(rp, plan, m0.theta_rad)
     tk = _Ticker(io, period_s, stop, heartbeat)
     try:
@@ -234,9 +234,9 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
 def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: float,
                   stop: threading.Event, heartbeat: Heartbeat) -> dict:
     if not 1.2 <= plan.fill_bar_abs <= CLAMP_PRESSURE_BAR_ABS:
-        raise TestRefused(f"leak test fill pressure {plan.fill_bar_abs:g} bar abs outside [1.2, {CLAMP_PRESSURE_BAR_ABS:g}]")
+        raise ProcedureRefused(f"leak test fill pressure {plan.fill_bar_abs:g} bar abs outside [1.2, {CLAMP_PRESSURE_BAR_ABS:g}]")
     if io.measure().tripped:
-        raise TestTripped("interlock tripped: reset first")
+        raise ProcedureTripped("interlock tripped: reset first")
     tk = _Ticker(io, period_s, stop, heartbeat)
     log: list[tuple[float, float, float, float]] = []
     try:

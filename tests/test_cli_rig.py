@@ -1,0 +1,45 @@
+"""`ppam run`, `ppam valve-test`, `ppam calibrate` with the JSON of DESIGN.md."""
+
+import json
+import subprocess
+import sys
+
+from server.storage import RunStore
+
+
+def ppam(*args, data):
+    proc = subprocess.run([sys.executable, "-m", "server.cli", *args, "--data", str(data), "--json"],
+                          capture_output=True, text=True, timeout=120)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_ppam_run_prints_the_simulate_keys_loop_and_run_id(tmp_path):
+    rc, out, err = ppam("run", "--set", "run.duration_s=1.5", "--set", "energy.start_s=0.5", data=tmp_path)
+    assert rc == 0, err
+    doc = json.loads(out)
+    assert {"energy", "tracking", "ps", "loop", "run_id"} <= set(doc)
+    assert set(doc["energy"]["per_period"]) == {"air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j",
+                                                 "valve_in_ms", "valve_out_ms"}
+    assert {"period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s"} <= set(doc["loop"])
+    assert doc["loop"]["ticks"] == 750
+    assert RunStore.in_dir(tmp_path, readonly=True).get_run(doc["run_id"]).status == "done"
+
+
+def test_ppam_valve_test_reports_slopes_and_verdict(tmp_path):
+    rc, out, err = ppam("valve-test", "--muscle", "1", "--signal", "exhaust_a", "--pulses", "2", data=tmp_path)
+    doc = json.loads(out)
+    assert rc == 0 and doc["pass"] is True, err
+    assert doc["pressure_slope_bar_s"] < 0 and doc["expected_slope_bar_s"] < 0
+
+
+def test_ppam_calibrate_writes_the_fit_and_residuals(tmp_path):
+    rc, out, err = ppam("calibrate", "--pressures", "1,2,3", "--samples", "20", data=tmp_path)
+    assert rc == 0, err
+    doc = json.loads(out)
+    assert (tmp_path / "calibration.json").exists()
+    assert len(doc["channels"]["muscle1"]["residuals_bar"]) == 3
+
+
+def test_nidaq_backend_without_driver_is_a_clear_error(tmp_path):
+    rc, out, err = ppam("run", "--backend", "nidaq", data=tmp_path)
+    assert rc == 2 and "nidaqmx" in err and out == ""

@@ -1,0 +1,129 @@
+"""The controller process: commands, telemetry, the e-stop latch, and a lost parent (real
+processes, real SQLite files)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from ppam_core.config import ConfigError
+from server.controller_process import ControllerClient, wait_for
+from server.controller_service import Refused
+from server.storage import RunStore
+
+SHORT_RUN = {"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}}
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    data = tmp_path_factory.mktemp("data")
+    c = ControllerClient("sim", data).start()
+    yield c
+    c.shutdown()
+
+
+def ended(client, run_id):
+    rec = RunStore.in_dir(client.data_dir, readonly=True).get_run(run_id)
+    return rec is not None and rec.status in ("done", "aborted", "failed")
+
+
+def test_a_run_is_stored_with_its_samples_summary_and_loop_figures(client):
+    assert client.health()["state"] == "idle" and client.health()["pid"] == client.pid
+    sub = client.subscribe()
+    run_id = client.start_run(SHORT_RUN)
+    assert wait_for(lambda: ended(client, run_id), 20)
+    store = RunStore.in_dir(client.data_dir, readonly=True)
+    rec = store.get_run(run_id)
+    assert rec.status == "done" and rec.config["run"]["duration_s"] == 1.0
+    assert store.read_samples(run_id).shape == (500, 20)
+    assert rec.loop["ticks"] == 500 and "jitter_p99_s" in rec.loop
+    assert rec.summary["energy"]["periods"] == pytest.approx(1.0)
+    msgs = []
+    while not sub.empty():
+        msgs.append(sub.get())
+    run_telemetry = [m for m in msgs if m["kind"] == "telemetry" and m["run_id"] == run_id]
+    assert 30 <= len(run_telemetry) <= 60  # ~50 Hz for 1 s
+    assert {"theta_deg", "p1_bar", "p2_des_bar", "signals", "ps_nm"} <= set(run_telemetry[0])
+    assert any(m["kind"] == "status" and m["event"] == "started" for m in msgs)
+    assert [e.kind for e in store.events(run_id)][0] == "start"
+
+
+def test_bad_config_is_refused_by_name_and_nothing_starts(client):
+    with pytest.raises(ConfigError, match="trajectory.frequency_hz"):
+        client.start_run({"trajectory": {"frequency_hz": 99}})
+    assert client.health()["state"] == "idle"
+
+
+def test_estop_latches_until_reset_and_is_an_event(client):
+    run_id = client.start_run({"run": {"duration_s": 5.0}})
+    time.sleep(0.3)
+    with pytest.raises(Refused, match="busy"):
+        client.valve_test(1, "inlet_a")  # refused while a run is active
+    client.estop()
+    assert client.health()["state"] == "tripped"
+    assert wait_for(lambda: ended(client, run_id), 5)
+    store = RunStore.in_dir(client.data_dir, readonly=True)
+    assert store.get_run(run_id).status == "aborted"
+    assert "trip" in [e.kind for e in store.events(run_id)]
+    with pytest.raises(Refused, match="reset first"):
+        client.start_run(SHORT_RUN)
+    client.reset()
+    assert client.health()["state"] == "idle"
+
+
+def test_gains_change_and_valve_test_answers_through_the_process(client):
+    assert client.set_gains(300, 30, 0)["kp"] == 300
+    with pytest.raises(ConfigError):
+        client.set_gains(-1, 30, 0)
+    r = client.valve_test(2, "inlet_a", pulses=2)
+    assert r["pass"] and {"pressure_slope_bar_s", "expected_slope_bar_s"} <= set(r)
+
+
+PARENT = textwrap.dedent("""
+    import json, sys, time
+    from server.controller_process import ControllerClient
+    if __name__ == "__main__":
+        c = ControllerClient("sim", sys.argv[1]).start()
+        run_id = c.start_run({"run": {"duration_s": 30.0}})
+        time.sleep(0.5)
+        print(json.dumps({"pid": c.pid, "run_id": run_id}), flush=True)
+        time.sleep(60)
+""")
+
+
+def test_when_the_parent_dies_the_controller_vents_aborts_the_run_and_exits_within_1_s(tmp_path):
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT)
+    parent = subprocess.Popen([sys.executable, str(script), str(tmp_path)], stdout=subprocess.PIPE, text=True,
+                              cwd=os.path.dirname(os.path.dirname(__file__)))
+    try:
+        info = json.loads(parent.stdout.readline())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(5)
+        t_kill = time.monotonic()
+        store = RunStore.in_dir(tmp_path, readonly=True)
+        assert wait_for(lambda: store.get_run(info["run_id"]).status == "aborted", 1.0)
+        assert time.monotonic() - t_kill <= 1.0
+        assert wait_for(lambda: not _alive(info["pid"]), 5)
+        trip = [e for e in store.events(info["run_id"]) if e.kind == "trip"]
+        assert trip and trip[0].detail["reason"] == "estop" and trip[0].detail["source"] == "parent_lost"
+        assert store.sample_count(info["run_id"]) > 0
+    finally:
+        parent.kill()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is not alive
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False

@@ -1,0 +1,74 @@
+"""Valve and leak tests on the simulated rig against the ISO 6358 expectation."""
+
+import threading
+
+import pytest
+
+from hardware.calibration import nominal_calibration
+from hardware.channel_map import load_channel_map
+from hardware.interlock import Interlock
+from hardware.sim_rig import SimRig
+from ppam_core.config import load_config
+from ppam_core.iso6358 import valve_mass_flow_kg_s
+from ppam_core.params import resolve
+from ppam_core.pneumatics import R_AIR, RHO0
+from ppam_core.valve_model import expected_pressure_slope_pa_s, muscle_volume_m3
+from server.rt_loop import Heartbeat, RigIO
+from server.valve_test import LeakTestPlan, ProcedureRefused, ValveTestPlan, check_valve_plan, run_leak_test, run_valve_test
+
+CFG = load_config()
+RP = resolve(CFG)
+
+
+def sim_io():
+    rig = SimRig(CFG)
+    return rig, RigIO(rig, Interlock(), nominal_calibration(load_channel_map()))
+
+
+def valve(io, muscle, signal, **plan):
+    return run_valve_test(io, RP, ValveTestPlan(muscle, signal, **plan), 0.002, threading.Event(), Heartbeat())
+
+
+def test_expected_slope_is_n_r_t_mdot_over_v_for_a_closed_muscle_filling():
+    pn = RP.plant.pneu
+    v, _ = muscle_volume_m3(0.0, RP.plant.joint, 1)
+    mdot = valve_mass_flow_kg_s(pn.supply_pa, 293.0, 2e5, pn.valve_c_m3_s_pa, pn.valve_b, RHO0)
+    assert expected_pressure_slope_pa_s(pn, 2e5, v, 0.0, 1.0, 0.0) == pytest.approx(pn.n * R_AIR * 293.0 * mdot / v)
+
+
+@pytest.mark.parametrize("muscle,signal", [(1, "inlet_a"), (2, "inlet_b"), (1, "exhaust_b"), (2, "exhaust_a")])
+def test_a_healthy_valve_passes(muscle, signal):
+    _, io = sim_io()
+    r = valve(io, muscle, signal, pulses=3)
+    assert r["pass"], r["ratio"]
+    assert (r["pressure_slope_bar_s"] > 0) == signal.startswith("inlet")
+    assert len(r["samples"]["t_s"]) == len(r["samples"]["p_bar_abs"]) > 0
+
+
+def test_a_valve_that_does_not_open_fails():
+    rig, io = sim_io()
+    rig.faults.stuck_closed.add(1)  # muscle 1 inlet B
+    r = valve(io, 1, "inlet_b", pulses=3)
+    assert not r["pass"] and abs(r["pressure_slope_bar_s"]) < 0.3 * abs(r["expected_slope_bar_s"])
+
+
+def test_a_test_that_would_pass_the_pressure_limit_is_refused_before_any_pulse():
+    rig, io = sim_io()
+    with pytest.raises(ProcedureRefused, match="would reach"):
+        valve(io, 1, "inlet_a", pulses=20, pulse_s=0.05, start_bar_abs=3.5)
+    assert rig.plant.t_s == 0.0  # nothing ran
+    with pytest.raises(ProcedureRefused):
+        check_valve_plan(RP, ValveTestPlan(1, "inlet_a", start_bar_abs=4.2), 0.0)
+    with pytest.raises(ValueError):
+        check_valve_plan(RP, ValveTestPlan(3, "inlet_a"), 0.0)
+
+
+def test_leak_test_passes_a_tight_rig_and_finds_a_leak():
+    rig, io = sim_io()
+    plan = LeakTestPlan(hold_s=1.0)
+    tight = run_leak_test(io, RP, plan, 0.002, threading.Event(), Heartbeat())
+    assert tight["pass"]
+    rig.faults.leak_c_std_l_min_bar = [0.0, 0.5]
+    leaky = run_leak_test(io, RP, plan, 0.002, threading.Event(), Heartbeat())
+    assert not leaky["pass"] and leaky["muscle1"]["pass"] and not leaky["muscle2"]["pass"]
+    assert leaky["muscle2"]["decay_bar_s"] > 3 * plan.tolerance_bar_s
