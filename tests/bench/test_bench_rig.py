@@ -33,6 +33,9 @@ def test_bench_rig_loop_2ms(benchmark):
                "max_energy_deviation_pct": 100 * max(abs(v) for v in deviation.values())}
     benchmark.extra_info.update(figures)
     print(json.dumps(figures))
-    assert loop["jitter_p99_s"] <= 200e-6
-    assert loop["missed_fraction"] <= 0.001
     assert max(abs(v) for v in deviation.values()) <= 0.05
+    if not benchmark.disabled:
+        # Timing targets are judged by `make bench` only: under `make test` other suites share
+        # the two cores, and a timing figure there says nothing about the loop.
+        assert loop["jitter_p99_s"] <= 200e-6
+        assert loop["missed_fraction"] <= 0.001

@@ -29,4 +29,5 @@ def test_bench_full_sweep_cli_within_20_s(benchmark, tmp_path):
     doc = benchmark.pedantic(once, rounds=3, iterations=1)
     assert sum(len(f["rows"]) for f in doc["frequencies"]) == 235
     assert (tmp_path / "fig_4_8_sweep.png").exists()
-    assert min(walls) <= TARGET_S, f"sweep took {min(walls):.1f} s wall"
+    if not benchmark.disabled:  # the wall-time target is judged by `make bench` only
+        assert min(walls) <= TARGET_S, f"sweep took {min(walls):.1f} s wall"
