@@ -1,0 +1,22 @@
+# PPAM Lab service image: the dashboard on the simulated rig by default.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PPAM_DATA=/data \
+    NUMBA_CACHE_DIR=/var/cache/ppam-numba
+
+WORKDIR /opt/ppam
+COPY pyproject.toml README.md ./
+COPY ppam_core ./ppam_core
+COPY hardware ./hardware
+COPY server ./server
+COPY web ./web
+RUN pip install ".[cluster]" \
+    # compile the numba kernels once at build time so the container starts warm
+    && ppam simulate --json --set run.duration_s=0.5 --set energy.start_s=0 > /dev/null
+
+VOLUME ["/data"]
+EXPOSE 8000
+# Binding beyond loopback needs an explicit PPAM_TOKEN (the service refuses to start without it).
+CMD ["ppam", "serve", "--backend", "sim", "--host", "0.0.0.0", "--port", "8000", "--data", "/data"]
