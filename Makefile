@@ -18,7 +18,7 @@ system-deps:
 	./scripts/system-deps.sh
 
 run: setup
-	$(BIN)/ppam simulate
+	$(BIN)/ppam serve --backend sim
 
 lint: setup
 	$(BIN)/ruff check .

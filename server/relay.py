@@ -143,5 +143,5 @@ class ViserRelay:
         await upstream.close()
         try:
             await ws.close()
-        except RuntimeError:  # already closed by the browser
+        except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
             pass

@@ -10,6 +10,7 @@ the status, run history and configuration mirror at STATUS_HZ.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import io
 import logging
@@ -57,8 +58,9 @@ class Dashboard:
         self.valves = ValveTestTab(self.ctx, tabs.add_tab("Valve Test"))
         self.study = StudyTab(self.ctx, tabs.add_tab("Study"))
         self.scene = PendulumScene(self.server, service.config)
-        self.server.on_client_connect(self._connected)
-        self.server.on_client_disconnect(self._disconnected)
+        # viser's infra-level hooks (private attribute, pinned viser version): see _connected
+        self.server._websock_server.on_client_connect(self._connected)
+        self.server._websock_server.on_client_disconnect(self._disconnected)
         self._stop = threading.Event()
         self._config_seen = service.config
         self._last_state: tuple[Any, Any] = (None, None)
@@ -70,26 +72,18 @@ class Dashboard:
     def port(self) -> int:
         return self.server.get_port()
 
-    def _connected(self, client: Any) -> None:
-        who = self.sessions.bind(client.client_id)
-        if who is None:
+    async def _connected(self, conn: Any) -> None:
+        """At the websocket handshake (viser's own on_client_connect waits for the first camera
+        message, too late for the relay, which waits for this claim before it answers the browser)."""
+        if self.sessions.bind(conn.client_id) is None:
             # Not through the relay (someone on this machine found the loopback port): no access.
-            log.warning("viser client %s did not come through the relay: closing it", client.client_id)
-            client.add_notification("Not allowed", "Open the dashboard through the PPAM Lab address and log in.",
-                                    color="red")
-            threading.Timer(0.2, self._kick, args=(client.client_id,)).start()
+            log.warning("viser client %s did not come through the relay: closing it", conn.client_id)
+            live = self.server._websock_server._live_connections.get(conn.client_id)
+            if live is not None:
+                asyncio.get_running_loop().create_task(live.close(1008, "open the dashboard through PPAM Lab"))
 
-    def _kick(self, client_id: int) -> None:
-        conn = self.server._websock_server._live_connections.get(client_id)  # viser has no public close()
-        if conn is not None:
-            import asyncio
-
-            loop = self.server._websock_server._background_event_loop
-            if loop is not None:
-                asyncio.run_coroutine_threadsafe(conn.close(1008, "use the relay"), loop)
-
-    def _disconnected(self, client: Any) -> None:
-        self.sessions.forget(client.client_id)
+    def _disconnected(self, conn: Any) -> None:
+        self.sessions.forget(conn.client_id)
 
     def _updater(self) -> None:
         period = 1.0 / REFRESH_HZ

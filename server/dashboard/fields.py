@@ -10,6 +10,7 @@ every input again and validates the whole configuration, so no half-typed value 
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -70,6 +71,7 @@ class BoundField:
         self.form, self.handle, self.key, self.scale = form, handle, key, scale
         self.on_applied = on_applied
         self._timer: threading.Timer | None = None
+        self._edited_at = -1e9
         handle.on_update(self._changed)
 
     def config_value(self) -> Any:
@@ -88,6 +90,9 @@ class BoundField:
         return nest(self.key, self.config_value())
 
     def mirror(self, cfg: ExperimentConfig) -> None:
+        # leave an input alone while someone is typing in it (its own apply is still to come)
+        if time.monotonic() - self._edited_at < 3 * DEBOUNCE_S:
+            return
         want = self.display(cfg)
         if self.handle.value != want:
             self.handle.value = want  # programmatic: its callback sees client None and ignores it
@@ -95,6 +100,7 @@ class BoundField:
     def _changed(self, event: Any) -> None:
         if event.client is None:
             return
+        self._edited_at = time.monotonic()
         if self._timer is not None:
             self._timer.cancel()
         self._timer = threading.Timer(DEBOUNCE_S, self.form.apply, args=(self, event))

@@ -155,4 +155,4 @@ class PlottingTab:
             name, body = f"run{run_id}_report.pdf", report_pdf(doc)
         else:
             name, body = f"run{run_id}_report.json", report_json_text(doc).encode()
-        event.client.send_file_download(name, body)
+        event.client.send_file_download(name, body, save_immediately=True)

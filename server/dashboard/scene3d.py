@@ -50,6 +50,9 @@ class PendulumScene:
                                                                            dtype=np.uint8), thickness=0.012)
         self.angle_label = scene.add_label("/label", "0.0 deg", position=(0.0, 0.0, 0.12))
         scene.configure_environment_map(None)  # no HDRI download: the lab may be offline
+        server.initial_camera.position = (0.35, -1.1, 0.05)
+        server.initial_camera.look_at = (0.0, 0.0, -0.18)
+        server.initial_camera.up = (0.0, 0.0, 1.0)
 
     def _muscle_points(self, theta_rad: float) -> np.ndarray:
         b, lb, d, a = self.b_m, self.lb_m, self.d_m, self.alpha_rad

@@ -36,23 +36,22 @@ def parse_frequencies(text: str) -> list[float]:
 
 
 def curves(result: SweepResult, quantity: str) -> tuple[tuple[np.ndarray, ...], list[float]]:
-    """uPlot data: x = the p_s grid plus each calculated p_s (twice, for a vertical marker);
-    one curve per frequency (gaps at the marker x) and one marker series per frequency."""
-    grid = [r.ps_nm for r in result.frequencies[0].rows]
+    """uPlot data: x = the p_s grid plus each calculated p_s (twice); one curve per frequency,
+    and one marker per frequency that follows its curve except for a vertical line from 0 to
+    the top of the plot at the calculated p_s (uPlot's auto-range breaks on NaN gaps)."""
+    grid = np.array([r.ps_nm for r in result.frequencies[0].rows])
     marks = [f.ps_calculated_nm for f in result.frequencies]
-    x = np.array(sorted(grid + marks + marks))
-    ys: list[np.ndarray] = []
+    x = np.sort(np.concatenate([grid, marks, marks]))
     top = max(getattr(r, quantity) for f in result.frequencies for r in f.rows)
-    for f in result.frequencies:
-        by_ps = {r.ps_nm: getattr(r, quantity) for r in f.rows}
-        ys.append(np.array([by_ps.get(v, np.nan) for v in x]))
-    for f in result.frequencies:
-        y = np.full(x.shape, np.nan)
+    curves_y = [np.interp(x, grid, [getattr(r, quantity) for r in f.rows]) for f in result.frequencies]
+    markers = []
+    for f, y in zip(result.frequencies, curves_y, strict=True):
+        m = y.copy()
         idx = np.flatnonzero(np.isclose(x, f.ps_calculated_nm))[:2]
         if idx.size == 2:
-            y[idx[0]], y[idx[1]] = 0.0, top
-        ys.append(y)
-    return (x, *ys), marks
+            m[idx[0]], m[idx[1]] = 0.0, top
+        markers.append(m)
+    return (x, *curves_y, *markers), marks
 
 
 class StudyTab:
@@ -119,7 +118,7 @@ class StudyTab:
 
         def series(unit: str) -> tuple:
             out = [uplot.Series(label="p_s (Nm)")]
-            out += [uplot.Series(label=f"{lab} ({unit})", stroke=COLOURS[i], width=1.5, spanGaps=True)
+            out += [uplot.Series(label=f"{lab} ({unit})", stroke=COLOURS[i], width=1.5)
                     for i, lab in enumerate(labels)]
             out += [uplot.Series(label=f"calculated p_s {lab}", stroke=COLOURS[i], width=1.0, dash=(4.0, 4.0))
                     for i, lab in enumerate(labels)]

@@ -1,0 +1,147 @@
+"""The dashboard in headless Debian Chromium (Playwright), through the real `ppam serve`: log
+in, a bad field refused by name and range, set the trajectory frequency, start a run, watch the
+live plot move, e-stop it, reset, run a valve test, download the energy report. Screenshots go
+to test-artifacts/ (gitignored)."""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from serve_process import TOKEN, Served, start_serve, stop_serve, wait_status
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
+    s = start_serve(tmp_path_factory.mktemp("browser") / "data")
+    yield s
+    stop_serve(s)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.fail("Debian chromium is missing: run scripts/system-deps.sh (make test does)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield b
+        b.close()
+
+
+def shot(page, name: str) -> None:
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
+
+
+def canvas_png(page, title: str) -> bytes:
+    """The pixels of the uPlot chart titled `title`."""
+    heading = page.locator(".u-title", has_text=re.compile(f"^{re.escape(title)}$"))
+    return page.locator(".uplot").filter(has=heading).first.screenshot()
+
+
+def test_operator_session_end_to_end(served: Served, browser, tmp_path: Path) -> None:
+    api = httpx.Client(base_url=served.url, timeout=30.0)
+    page = browser.new_page(viewport={"width": 1500, "height": 1100}, accept_downloads=True)
+    page.set_default_timeout(30_000)
+
+    # log in
+    page.goto(served.url + "/")
+    assert page.url.endswith("/login")
+    page.get_by_label("Operator token").fill("not-the-token")
+    page.get_by_role("button", name="Log in").click()
+    page.get_by_role("alert").filter(has_text="not the operator token").wait_for()
+    page.get_by_label("Operator token").fill(TOKEN)
+    t0 = time.monotonic()
+    page.get_by_role("button", name="Log in").click()
+    page.get_by_role("button", name="EMERGENCY STOP").wait_for()
+    page.get_by_text("Connected").wait_for()
+    print(f"dashboard usable {time.monotonic() - t0:.2f} s after login")
+    shot(page, "01_control")
+
+    # a bad value is refused by name and range; the configuration keeps the old one
+    page.get_by_role("tab", name="Trajectory").click()
+    freq = page.get_by_label("Frequency (Hz)", exact=True)
+    freq.fill("9")
+    page.get_by_text(re.compile(r"trajectory\.frequency_hz = 9.*\[0\.1, 4\]")).first.wait_for()
+    assert api.get("/api/config").json()["trajectory"]["frequency_hz"] == 2.0
+    shot(page, "02_bad_frequency")
+
+    # set the frequency and a long enough duration; the preview and the config follow
+    freq.fill("1.5")
+    page.get_by_label("Duration (s)", exact=True).fill("30")
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        cfg = api.get("/api/config").json()
+        if cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 30:
+            break
+        time.sleep(0.2)
+    assert cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 30
+    shot(page, "03_trajectory_preview")
+
+    # start; the live angle plot moves
+    page.get_by_role("tab", name="Control").click()
+    page.get_by_role("button", name="Start", exact=True).click()
+    page.get_by_text("Run started").first.wait_for()
+    run_id = api.get("/api/runs").json()[0]["id"]
+    assert wait_status(api, run_id, ("running",))["status"] == "running"
+    page.get_by_role("tab", name="Plotting").click()
+    page.get_by_text(re.compile(rf"Run {run_id}: t = \d")).wait_for()
+    first = canvas_png(page, "Angle")
+    time.sleep(1.0)
+    second = canvas_png(page, "Angle")
+    assert first != second, "the live angle plot did not change in 1 s"
+    shot(page, "04_live_plots")
+
+    # the emergency stop ends it (aborted) and latches
+    page.get_by_role("button", name="EMERGENCY STOP").click()
+    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)
+    assert run["status"] == "aborted"
+    assert run["config"]["trajectory"]["frequency_hz"] == 1.5
+    page.get_by_text(re.compile(r"State:\s*tripped")).wait_for()
+    shot(page, "05_estop")
+    page.get_by_role("button", name="Reset").click()
+    page.get_by_text(re.compile(r"State:\s*idle")).wait_for()
+    assert api.get("/api/health").json()["controller"]["state"] == "idle"
+
+    # valve test: verdict and pressure response
+    page.get_by_role("tab", name="Valve Test").click()
+    page.get_by_role("button", name="Start valve test").click()
+    page.get_by_text(re.compile(r"PASS: muscle 1 inlet_a|FAIL: muscle 1 inlet_a")).wait_for()
+    assert page.get_by_text("PASS: muscle 1 inlet_a").count() == 1
+    shot(page, "06_valve_test")
+
+    # download the energy report of the run
+    page.get_by_role("tab", name="Plotting").click()
+    page.get_by_role("button", name="Refresh list").click()
+    with page.expect_download() as dl:
+        page.get_by_role("button", name="Download report (PDF)").click()
+    path = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(path)
+    assert dl.value.suggested_filename == f"run{run_id}_report.pdf"
+    assert path.read_bytes().startswith(b"%PDF")
+    # a small stiffness sweep from the UI: curves and the calculated p_s in the table
+    page.get_by_role("tab", name="Study").click()
+    page.get_by_label("p_s from (Nm)").fill("20")
+    page.get_by_label("p_s to (Nm)").fill("40")
+    page.get_by_label("p_s step (Nm)").fill("10")
+    page.get_by_role("button", name="Run stiffness sweep").click()
+    page.get_by_text("least exergy at").wait_for(timeout=90_000)
+    page.locator(".u-title", has_text="Inlet exergy per period").wait_for()
+    shot(page, "07_study")
+
+    page.get_by_role("tab", name="Plotting").click()
+    shot(page, "08_dashboard")
+    page.close()
+    api.close()

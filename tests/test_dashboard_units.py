@@ -1,0 +1,86 @@
+"""Dashboard pieces that need no browser: config field metadata, the study plot data, the
+telemetry hub window, the lease, token handling and bind refusal."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from ppam_core.studies.sweep import FrequencySweep, SweepResult, SweepRow
+from server.auth import OperatorToken, check_bind, resolve_token
+from server.dashboard.fields import field_info, nest
+from server.dashboard.study_tab import curves, parse_frequencies
+from server.lease import ControlLease, LeaseHeld
+from server.telemetry_hub import TelemetryHub
+from server.web_service import Invalid
+
+
+def test_field_info_reads_schema_ranges() -> None:
+    desc, lo, hi = field_info("trajectory.frequency_hz")
+    assert (lo, hi) == (0.1, 4.0) and "Hz" in desc
+    assert nest("a.b.c", 1) == {"a": {"b": {"c": 1}}}
+
+
+def test_study_curves_mark_the_calculated_ps() -> None:
+    rows = [SweepRow(ps_nm=ps, air_in_mg=0, air_out_mg=0, exergy_in_j=e, exergy_out_j=0, valve_in_ms=0, valve_out_ms=0,
+                     valve_total_ms=v, rms_error_deg=0, pressure_clamped_fraction=0)
+            for ps, e, v in ((10, 5.0, 30), (20, 3.0, 20), (30, 4.0, 25))]
+    res = SweepResult([FrequencySweep(2.0, 17.5, 20.0, 20.0, rows)])
+    (x, curve, marker), marks = curves(res, "exergy_in_j")
+    assert marks == [17.5] and np.all(np.diff(x) >= 0) and np.isfinite(curve).all()
+    at = np.flatnonzero(x == 17.5)
+    assert list(marker[at]) == [0.0, 5.0]  # vertical line from 0 to the top
+    assert curve[at[0]] == pytest.approx(3.5)
+
+
+def test_parse_frequencies_names_the_range() -> None:
+    assert parse_frequencies("1.5, 2") == [1.5, 2.0]
+    with pytest.raises(Invalid, match=r"\[0.1, 4\]"):
+        parse_frequencies("9")
+    with pytest.raises(Invalid):
+        parse_frequencies("a,b")
+
+
+def test_hub_window_follows_the_current_run() -> None:
+    hub = TelemetryHub()
+    for k in range(5):
+        hub.publish({"kind": "telemetry", "run_id": 1, "t_s": k * 0.02, "theta_deg": k, "signals": [1, 0, 0, 0, 0, 0, 1, 1]})
+    run_id, w = hub.window()
+    assert run_id == 1 and w.shape[0] == 5 and w[-1, 2] == 4
+    hub.publish({"kind": "telemetry", "run_id": None, "t_s": 9.0, "theta_deg": 1.0})  # idle: not in the window
+    hub.publish({"kind": "telemetry", "run_id": 2, "t_s": 0.0, "theta_deg": 0.0})
+    run_id, w = hub.window()
+    assert run_id == 2 and w.shape[0] == 1
+
+
+def test_lease_one_holder_until_idle_or_forced() -> None:
+    now = [0.0]
+    lease = ControlLease(ttl_s=10.0, clock=lambda: now[0])
+    lease.require("a")
+    with pytest.raises(LeaseHeld, match="observer"):
+        lease.require("b")
+    now[0] = 11.0
+    lease.require("b")  # lapsed
+    assert lease.acquire("a", force=True) and lease.state().holder == "a"
+    assert not lease.release("b") and lease.release("a")
+
+
+def test_token_generated_private_and_reused(tmp_path) -> None:
+    t = resolve_token(tmp_path, environ={})
+    assert t.source == "generated" and len(t.value) >= 16
+    assert stat.S_IMODE(os.stat(tmp_path / "token").st_mode) == 0o600
+    again = resolve_token(tmp_path, environ={})
+    assert again.value == t.value and again.source == "file"
+    assert resolve_token(tmp_path, environ={"PPAM_TOKEN": "x" * 20}).source == "env"
+    with pytest.raises(ValueError):
+        resolve_token(tmp_path, environ={"PPAM_TOKEN": "short"})
+
+
+def test_non_loopback_bind_needs_an_explicit_token() -> None:
+    check_bind("127.0.0.1", OperatorToken("x" * 20, "generated"))
+    check_bind("0.0.0.0", OperatorToken("x" * 20, "env"))
+    with pytest.raises(SystemExit, match="PPAM_TOKEN"):
+        check_bind("0.0.0.0", OperatorToken("x" * 20, "generated"))
