@@ -76,10 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extensions() -> list:
-    """Commands that live in other modules register themselves here (studies, rig, server)."""
-    from server import cli_extensions
+    """Commands that live in their own modules (each imports its heavy parts only when run)."""
+    from server.cli_rig import register as rig
+    from server.cli_serve import register as serve
+    from server.cli_study import register as study
 
-    return cli_extensions.REGISTER
+    return [study, rig, serve]
 
 
 def main(argv: list[str] | None = None) -> int:
