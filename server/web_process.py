@@ -73,6 +73,9 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
     app = create_app(service, Authenticator(token), relay)
     wp = WebProcess(app, service, client, dashboard)
-    service.health_extras = lambda: {"controller_restarts": wp.restarts}
+    service.health_extras = lambda: {
+        "controller_restarts": wp.restarts,
+        "dashboard_plot_updates": dashboard.refreshes if dashboard is not None else None,
+    }
     wp.supervise()
     return wp

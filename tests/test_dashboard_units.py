@@ -32,7 +32,7 @@ def test_study_curves_mark_the_calculated_ps() -> None:
     (x, curve, marker), marks = curves(res, "exergy_in_j")
     assert marks == [17.5] and np.all(np.diff(x) >= 0) and np.isfinite(curve).all()
     at = np.flatnonzero(x == 17.5)
-    assert list(marker[at]) == [0.0, 5.0]  # vertical line from 0 to the top
+    assert list(marker[at]) == [3.5, 0.0, 5.0, 3.5]  # on the curve, a vertical line from 0 to the top
     assert curve[at[0]] == pytest.approx(3.5)
 
 

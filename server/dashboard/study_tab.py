@@ -36,20 +36,21 @@ def parse_frequencies(text: str) -> list[float]:
 
 
 def curves(result: SweepResult, quantity: str) -> tuple[tuple[np.ndarray, ...], list[float]]:
-    """uPlot data: x = the p_s grid plus each calculated p_s (twice); one curve per frequency,
+    """uPlot data: x = the p_s grid plus each calculated p_s; one curve per frequency,
     and one marker per frequency that follows its curve except for a vertical line from 0 to
     the top of the plot at the calculated p_s (uPlot's auto-range breaks on NaN gaps)."""
     grid = np.array([r.ps_nm for r in result.frequencies[0].rows])
     marks = [f.ps_calculated_nm for f in result.frequencies]
-    x = np.sort(np.concatenate([grid, marks, marks]))
+    # each calculated p_s four times: along the curve, down to 0, up to the top, back to the curve
+    x = np.sort(np.concatenate([grid, *([marks] * 4)]))
     top = max(getattr(r, quantity) for f in result.frequencies for r in f.rows)
     curves_y = [np.interp(x, grid, [getattr(r, quantity) for r in f.rows]) for f in result.frequencies]
     markers = []
     for f, y in zip(result.frequencies, curves_y, strict=True):
         m = y.copy()
-        idx = np.flatnonzero(np.isclose(x, f.ps_calculated_nm))[:2]
-        if idx.size == 2:
-            m[idx[0]], m[idx[1]] = 0.0, top
+        idx = np.flatnonzero(np.isclose(x, f.ps_calculated_nm))
+        if idx.size >= 4:
+            m[idx[1]], m[idx[2]] = 0.0, top
         markers.append(m)
     return (x, *curves_y, *markers), marks
 
