@@ -52,7 +52,7 @@ def test_cluster_profile_has_a_scheduler_and_two_workers():
 
 def test_dockerfile_installs_the_cluster_extra_and_exposes_the_port():
     text = (ROOT / "Dockerfile").read_text()
-    assert 'pip install ".[cluster]"' in text
+    assert 'pip install -e ".[cluster]"' in text  # editable: web/ assets are found beside the code
     assert "EXPOSE 8000" in text and 'VOLUME ["/data"]' in text
     for folder in ("ppam_core", "hardware", "server", "web"):
         assert f"COPY {folder} ./{folder}" in text
