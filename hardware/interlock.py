@@ -4,6 +4,11 @@
 - trip on a measured 4.5 bar abs, the e-stop (input or operator), a pressure sensor out of its
   electrical range (open wire, short), an encoder jump or an angle outside the joint's range,
   repeated loop overruns, a stalled loop (watchdog) or a lost parent process;
+- an encoder jump is a count step between two checks larger than the joint can move at
+  `max_joint_speed_rad_s` in the time between them: the longer of the tick period the owner
+  declares (`set_tick_period`: the run's sample time, the idle monitor's 20 ms) and the wall
+  time since the previous check, plus two counts of quantisation slack. So a 2 ms run and the 20 ms
+  idle monitor after it are judged by the same physical speed, never by a fixed count;
 - a trip closes the inlets, opens every exhaust, closes supply, opens vent, and latches until
   reset (refused while the cause is still present);
 - no muscle ever has an inlet and an exhaust open together: enforced on every write.
@@ -22,6 +27,7 @@ from hardware.rig import SAFE_SIGNALS
 
 CLAMP_PRESSURE_BAR_ABS = 4.0
 TRIP_PRESSURE_BAR_ABS = 4.5
+DEFAULT_TICK_PERIOD_S = 0.002
 
 
 class InterlockTripped(RuntimeError):
@@ -51,7 +57,10 @@ class InterlockLimits:
     trip_pressure_bar_abs: float = TRIP_PRESSURE_BAR_ABS
     valid_volts: tuple[tuple[float, float], tuple[float, float]] = ((0.4, 9.5), (0.4, 9.5))
     angle_limit_rad: float = math.radians(40.0)  # the joint's mechanical range (contraction 5-35 % ~ +-35 deg)
-    max_encoder_step_counts: int = 40  # per tick; ~31 rad/s at 2 ms and 4096 counts/rev
+    # fastest plausible joint speed: ~3x the fastest trajectory allowed (20 deg at 4 Hz: 8.8 rad/s)
+    max_joint_speed_rad_s: float = 25.0
+    encoder_counts_per_rev: int = 4096
+    encoder_slack_counts: int = 2  # quantisation of the two counts compared
     overrun_limit: int = 5  # this many missed deadlines ...
     overrun_window_ticks: int = 250  # ... within this many ticks trip the loop
 
@@ -75,6 +84,8 @@ class Interlock:
         self._miss_ticks = np.full(self.limits.overrun_limit, -(10**12), dtype=np.int64)
         self._miss_i = 0
         self._last_count: int | None = None
+        self._last_count_ns = 0  # time.perf_counter_ns() of the check that read _last_count
+        self._tick_period_s = DEFAULT_TICK_PERIOD_S
         self._estop_input = False
         self._last_p_max_bar_abs = 0.0
         self._last_volts_bad = False
@@ -118,6 +129,16 @@ class Interlock:
         """Forget the previous count (after an index re-zero or between runs)."""
         self._last_count = None
 
+    def set_tick_period(self, period_s: float) -> None:
+        """The period at which check() will now be called (run sample time, idle monitor)."""
+        self._tick_period_s = float(period_s)
+
+    def encoder_step_limit_counts(self, dt_s: float) -> float:
+        """The largest count step the joint can make in dt_s at max_joint_speed_rad_s."""
+        lim = self.limits
+        return lim.max_joint_speed_rad_s * dt_s * lim.encoder_counts_per_rev / (2.0 * math.pi) \
+            + lim.encoder_slack_counts
+
     # -- per-tick checks -----------------------------------------------------------------
     def check(self, p1_abs_bar: float, p2_abs_bar: float, volts: np.ndarray, estop_input: bool,
               encoder_count: int, theta_rad: float) -> bool:
@@ -128,8 +149,14 @@ class Interlock:
             not (lim.valid_volts[1][0] <= volts[1] <= lim.valid_volts[1][1])
         self._last_volts_bad = bad
         self._last_p_max_bar_abs = max(p1_abs_bar, p2_abs_bar) if not bad else 0.0
-        step = 0 if self._last_count is None else abs(encoder_count - self._last_count)
+        now_ns = time.perf_counter_ns()
+        if self._last_count is None:
+            step, dt_s = 0, self._tick_period_s
+        else:
+            step = abs(encoder_count - self._last_count)
+            dt_s = max(self._tick_period_s, (now_ns - self._last_count_ns) * 1e-9)
         self._last_count = encoder_count
+        self._last_count_ns = now_ns
         if self._trip is not None:
             return True
         if estop_input:
@@ -140,8 +167,9 @@ class Interlock:
         elif max(p1_abs_bar, p2_abs_bar) >= lim.trip_pressure_bar_abs:
             self.trip("overpressure", p1_bar_abs=p1_abs_bar, p2_bar_abs=p2_abs_bar,
                       limit_bar_abs=lim.trip_pressure_bar_abs)
-        elif step > lim.max_encoder_step_counts:
-            self.trip("encoder_jump", step_counts=int(step), limit_counts=lim.max_encoder_step_counts)
+        elif step and step > self.encoder_step_limit_counts(dt_s):
+            self.trip("encoder_jump", step_counts=int(step), limit_counts=self.encoder_step_limit_counts(dt_s),
+                      dt_s=dt_s, max_joint_speed_rad_s=lim.max_joint_speed_rad_s)
         elif abs(theta_rad) > lim.angle_limit_rad:
             self.trip("angle_range", theta_deg=math.degrees(theta_rad),
                       limit_deg=math.degrees(lim.angle_limit_rad))

@@ -24,7 +24,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ import numpy as np
 
 from hardware.calibration import Calibration, load_calibration, nominal_calibration
 from hardware.channel_map import ChannelMap, load_channel_map
-from hardware.interlock import Interlock, InterlockTripped, clamped_controller_params
+from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params
 from hardware.rig import Rig
 from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from ppam_core.controller import Controller
@@ -89,7 +89,7 @@ class ControllerService:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.emit = emit or (lambda msg: None)
         self.channel_map = channel_map or load_channel_map()
-        self.interlock = Interlock()
+        self.interlock = Interlock(InterlockLimits(encoder_counts_per_rev=rig.counts_per_rev))
         self.calibration: Calibration = load_calibration(self.data_dir, nominal_calibration(self.channel_map))
         self.io = RigIO(rig, self.interlock, self.calibration)
         self.writer = StoreWriter(self.data_dir / "runs.sqlite")
@@ -293,6 +293,7 @@ class ControllerService:
     def _idle_tick(self) -> None:
         try:
             self.rig.configure_period(self.idle_period_s)
+            self.interlock.set_tick_period(self.idle_period_s)
             m = self.io.measure()
             self.io.apply(self.io.safe_signals if m.tripped else self.io.closed_signals)
         except Exception as exc:  # noqa: BLE001 - a failing rig trips and stays safe
@@ -319,6 +320,7 @@ class ControllerService:
             return self._execute_run(job.args["cfg"], job.args["rp"], job.args["run_id"])
         rp = resolve(self._config)
         period = self._config.controller.sample_time_s
+        self.interlock.set_tick_period(period)
         if job.kind == "valve_test":
             result = run_valve_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
             self._log_event("valve_test", {k: v for k, v in result.items() if k != "samples"})
@@ -331,6 +333,7 @@ class ControllerService:
             n = int(job.args["samples"])
             acc = np.zeros(2)
             self.rig.configure_period(self.idle_period_s)
+            self.interlock.set_tick_period(self.idle_period_s)
             for _ in range(n):
                 m = self.io.measure()
                 self.io.apply(self.io.closed_signals)
@@ -344,6 +347,9 @@ class ControllerService:
         rp = ResolvedParams(rp.plant, clamped_controller_params(rp.controller), rp.step_s, rp.substeps, rp.delay_steps)
         self.rig.prepare_run(cfg)
         self.interlock.rebase_encoder()
+        self.interlock.set_tick_period(cfg.controller.sample_time_s)
+        if self.interlock.limits.encoder_counts_per_rev != self.rig.counts_per_rev:  # sensors.encoder_counts_per_rev
+            self.interlock.limits = replace(self.interlock.limits, encoder_counts_per_rev=self.rig.counts_per_rev)
         controller = Controller(rp.controller)
         self._controller = controller
         n_ticks = int(round(cfg.run.duration_s / cfg.controller.sample_time_s))
