@@ -409,8 +409,10 @@ def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
     scratch = Controller(rp.controller)
     scratch.step(0.0, 0.0, 0.0, 2.0, 2.0)
     if rows.shape[0]:
-        tmp = np.zeros((1, rows.shape[1]))
-        _fill_torque(tmp, 0, 1, joint)
+        # Two rows: a one-row block's column views count as contiguous and would compile a
+        # different specialisation from the loop's strided ones (a first-chunk stall).
+        tmp = np.zeros((2, rows.shape[1]))
+        _fill_torque(tmp, 0, 2, joint)
     accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(8, dtype=np.int64), 0.002, np.zeros(8))
 
 
