@@ -289,9 +289,14 @@ def parse_set(assignment: str) -> dict[str, Any]:
         value = raw
     if isinstance(value, float) and not math.isfinite(value):
         raise ConfigError([f"{key} = {raw}: must be a finite number"])
+    return nest(key, value)
+
+
+def nest(dotted_key: str, value: Any) -> dict[str, Any]:
+    """`("a.b.c", v)` → {"a": {"b": {"c": v}}}: a partial config from one dotted key."""
     tree: dict[str, Any] = {}
     node = tree
-    parts = key.split(".")
+    parts = dotted_key.split(".")
     for part in parts[:-1]:
         node = node.setdefault(part, {})
     node[parts[-1]] = value

@@ -16,7 +16,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from ppam_core.config import ExperimentConfig
+from ppam_core.config import ExperimentConfig, deep_merge, nest
 from server.dashboard.context import DashboardContext
 
 DEBOUNCE_S = 0.6
@@ -42,25 +42,6 @@ def get_key(cfg: BaseModel, dotted: str) -> Any:
     for part in dotted.split("."):
         node = getattr(node, part)
     return node
-
-
-def nest(dotted: str, value: Any) -> dict[str, Any]:
-    tree: dict[str, Any] = {}
-    node = tree
-    parts = dotted.split(".")
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-    node[parts[-1]] = value
-    return tree
-
-
-def merge(into: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
-    for k, v in update.items():
-        if isinstance(v, dict) and isinstance(into.get(k), dict):
-            merge(into[k], v)
-        else:
-            into[k] = v
-    return into
 
 
 class BoundField:
@@ -146,11 +127,11 @@ class Form:
     def partial(self, extra: list[dict[str, Any]] | None = None) -> dict[str, Any]:
         out: dict[str, Any] = {}
         for f in self.fields:
-            merge(out, f.partial())
+            out = deep_merge(out, f.partial())
         for provide in self.providers:
-            merge(out, provide())
+            out = deep_merge(out, provide())
         for e in extra or []:
-            merge(out, e)
+            out = deep_merge(out, e)
         return out
 
     def apply(self, field: BoundField, event: Any) -> None:
