@@ -103,6 +103,8 @@ def test_stuck_open_inlet_trips_on_the_tick_the_measured_pressure_crosses_4_5_ba
     over = np.flatnonzero(p.max(axis=1) >= TRIP_PRESSURE_BAR_ABS)
     assert over.size, "the pressure never reached the trip level"
     trip_tick = rows.shape[0] - 1  # the loop ends on the tick that tripped
+    print(f"FIGURE stuck_inlet fault_tick={INJECT_TICK} first_tick_over={over[0]} trip_tick={trip_tick} "
+          f"p_trip={p[trip_tick].max():.4f} p_before={p[trip_tick - 1].max():.4f}")
     assert trip_tick - over[0] <= 1  # the figure in docs/reliability.md (measured: 0 ticks)
     assert over[0] > INJECT_TICK  # it tripped on the pressure, not before the fault
     detail = assert_tripped_safe_and_latched(faulty, rec, rows, events, "overpressure")
@@ -163,6 +165,7 @@ def test_a_stalled_rig_read_trips_the_watchdog_and_the_run_ends_safe(faulty):
     assert rows.shape[0] - 1 == INJECT_TICK  # the stalled tick is the last one
     detail = assert_tripped_safe_and_latched(faulty, rec, rows, events, "watchdog")
     assert 50 <= detail["stalled_ms"] < 300
+    print(f"FIGURE watchdog stalled_ms={detail['stalled_ms']:.1f}")
 
 
 @pytest.mark.parametrize("sample_time_s", [0.002, 0.01])
@@ -175,6 +178,7 @@ def test_the_fastest_allowed_runs_and_the_idle_monitor_after_them_never_trip_the
     assert rec["status"] == "done" and not [e for e in events if e.kind == "trip"]
     top_speed = np.abs(np.diff(rows[:, COL["theta_rad"]])).max() / sample_time_s
     assert top_speed < faulty.svc.interlock.limits.max_joint_speed_rad_s / 2
+    print(f"FIGURE fastest_run sample_time_s={sample_time_s} top_speed_rad_s={top_speed:.2f}")
     time.sleep(0.5)  # 25 idle ticks
     assert faulty.svc.state == "idle", faulty.svc.interlock.trip_record
 
@@ -186,6 +190,8 @@ def test_leak_test_finds_a_leaky_muscle_and_passes_a_tight_rig_and_both_are_even
     leaky = faulty.svc.leak_test(hold_s=1.0)
     assert not leaky["pass"] and leaky["muscle1"]["pass"] and not leaky["muscle2"]["pass"]
     assert leaky["muscle2"]["decay_bar_s"] > 3 * leaky["tolerance_bar_s"]
+    print(f"FIGURE leak tight={max(tight['muscle1']['decay_bar_s'], tight['muscle2']['decay_bar_s']):.4f} "
+          f"leaky={leaky['muscle2']['decay_bar_s']:.4f} tolerance={leaky['tolerance_bar_s']}")
     assert wait_for(lambda: len([e for e in faulty.store.events(None) if e.kind == "leak_test"]) == 2, 5)
     logged = [e.detail for e in faulty.store.events(None) if e.kind == "leak_test"]
     assert [d["pass"] for d in logged] == [True, False]
