@@ -8,11 +8,89 @@ from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for false)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class _Open(BaseModel):
+    """A response that documents its main keys and may carry more."""
+
+    model_config = ConfigDict(extra="allow")
 
 
 class RunCreated(BaseModel):
     id: int
+
+
+RUN_STATUS = Literal["queued", "running", "done", "aborted", "failed"]
+
+
+class RunView(_Open):
+    id: int
+    created: str
+    ended: str | None
+    backend: str
+    status: RUN_STATUS
+    summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended)")
+    loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")
+
+
+class Event(_Open):
+    t_s: float | None = Field(None, description="time into the run (s), if the loop logged it")
+    wall: str = Field(..., description="wall-clock time")
+    kind: str = Field(..., description="start, operator_stop, estop, reset, trip, audit, aborted, ...")
+    detail: dict[str, Any] = Field(..., description="what happened; operator actions name `who` (audit) "
+                                                    "or `source` (estop)")
+
+
+class RunDetail(RunView):
+    config: dict[str, Any]
+    samples: int = Field(..., description="ticks stored")
+    events: list[Event]
+
+
+class RunStopping(BaseModel):
+    stopping: int
+
+
+class Estopped(BaseModel):
+    state: Literal["tripped"]
+
+
+class ResetDone(BaseModel):
+    state: Literal["idle"]
+
+
+class GainsResult(_Open):
+    kp: float
+    kd: float
+    ki: float
+    applied_to_run: bool
+
+
+class ValveTestResult(_Open):
+    muscle: int
+    signal: str
+    pressure_slope_bar_s: float
+    expected_slope_bar_s: float
+    ratio: float | None = None
+    model_config = ConfigDict(extra="allow", populate_by_name=True)
+    passed: bool = Field(..., alias="pass", serialization_alias="pass")
+    samples: dict[str, Any]
+
+
+class LeaseView(BaseModel):
+    holder: str | None
+    remaining_s: float
+
+
+class LeaseTaken(BaseModel):
+    holder: str
+
+
+class LeaseReleased(BaseModel):
+    released: bool
 
 
 class ValveTestBody(_Strict):
@@ -34,7 +112,7 @@ class LeaseBody(_Strict):
 
 
 class Message(BaseModel):
-    detail: str | list[str]
+    detail: str | list[str] = Field(..., description="what is wrong; for 422 one item per problem, naming the key")
 
 
 class Health(BaseModel):

@@ -20,7 +20,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fastapi import HTTPException, Request, WebSocket, status
+from fastapi import Depends, HTTPException, Request, WebSocket, status
+from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
 
 TOKEN_ENV = "PPAM_TOKEN"
 TOKEN_FILE = "token"
@@ -145,8 +146,17 @@ def _authenticator(conn: Request | WebSocket) -> Authenticator:
     return conn.app.state.auth
 
 
-def require_principal(request: Request) -> Principal:
-    """FastAPI dependency: the caller's identity, or 401 before anything happens."""
+# Declared so that OpenAPI (and /docs' "Authorize") shows how to authenticate; the check itself
+# is `Authenticator.principal` (constant-time), whichever of the two is presented.
+bearer_scheme = HTTPBearer(auto_error=False, description="the operator token: `Authorization: Bearer <token>`")
+cookie_scheme = APIKeyCookie(name=COOKIE_NAME, auto_error=False, description="the session cookie set by POST /login")
+
+
+def require_principal(request: Request,
+                      _bearer: HTTPAuthorizationCredentials | None = Depends(bearer_scheme),  # noqa: B008
+                      _cookie: str | None = Depends(cookie_scheme)) -> Principal:  # noqa: B008
+    """FastAPI dependency: the caller's identity, or 401 before anything happens (the app's
+    AuthFirstRoute calls it with the request alone, before the body is read)."""
     who = _authenticator(request).principal(request.headers, request.cookies)
     if who is None:
         raise HTTPException(

@@ -33,18 +33,26 @@ class BodySizeLimit:
                     return
         seen = 0
         started = False
+        refused = False
 
         async def limited_receive() -> dict:
-            nonlocal seen
+            # The app may catch what we raise here (FastAPI turns any body-reading error into its
+            # own 400), so the 413 is sent from here, at once, and the app's answer is dropped.
+            nonlocal seen, refused
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
+                    if not started and not refused:
+                        refused = True
+                        await self._refuse(send)
                     raise _TooLarge
             return message
 
         async def tracking_send(message: dict) -> None:
             nonlocal started
+            if refused:
+                return
             if message["type"] == "http.response.start":
                 started = True
             await send(message)
@@ -52,7 +60,7 @@ class BodySizeLimit:
         try:
             await self.app(scope, limited_receive, tracking_send)
         except _TooLarge:
-            if not started:
+            if not started and not refused:
                 await self._refuse(send)
 
     async def _refuse(self, send: Any) -> None:

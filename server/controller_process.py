@@ -22,7 +22,9 @@ ControllerClient API (thread-safe; any number of threads may call it at once)
   `estop() -> None`, `reset() -> None`, `set_gains(kp, kd, ki) -> dict`,
   `valve_test(muscle, signal, **plan) -> dict` (plan: pulses, pulse_s, gap_s, start_bar_abs,
   tolerance), `leak_test(**plan) -> dict` (fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
-  `health() -> dict`, `shutdown()` (safe state, run aborted, process joined).
+  `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
+  as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
+  `shutdown()` (safe state, run aborted, process joined).
 - Errors: `ConfigError` (bad config: .problems name key and range; HTTP 422), `Refused` (not
   allowed now: tripped, busy, unsafe test; HTTP 409), `ControllerUnavailable` (process dead or
   not answering; HTTP 503), `ControllerError` (anything else, message included).
@@ -119,6 +121,7 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
     commands: dict[str, Callable[..., Any]] = {
         "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
         "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
+        "audit": svc.audit,
         "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0]},
     }
     long_running = {"valve_test", "leak_test"}
@@ -329,6 +332,10 @@ class ControllerClient:
 
     def health(self, timeout_s: float = 5.0) -> dict:
         return self._call("health", {}, timeout_s)
+
+    def audit(self, kind: str, detail: dict, run_id: int | None = None, timeout_s: float = 5.0) -> int | None:
+        """Store an operator action as an event (this process is not a database writer)."""
+        return self._call("audit", {"kind": kind, "detail": detail, "run_id": run_id}, timeout_s)
 
     # -- telemetry ------------------------------------------------------------------------------------
     def subscribe(self, maxlen: int = 500) -> queue.Queue:

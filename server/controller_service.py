@@ -232,6 +232,13 @@ class ControllerService:
         self._log_event("set_gains", {"kp": c.kp, "kd": c.kd, "ki": c.ki})
         return {"kp": c.kp, "kd": c.kd, "ki": c.ki, "applied_to_run": ctl is not None}
 
+    def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None:
+        """Store an operator action written by the web process (the only writer is this process):
+        into run `run_id`, else the active run, else as a rig-level event. Returns the run id used."""
+        rid = self._run_id if run_id is None else int(run_id)
+        self.writer.call("add_event", rid, None, str(kind), dict(detail))
+        return rid
+
     def valve_test(self, muscle: int, signal: str, timeout: float = 30.0, **plan: Any) -> dict:
         return self._test("valve_test", ValveTestPlan(muscle=muscle, signal=signal, **plan), timeout)
 

@@ -2,6 +2,11 @@
 the current configuration, runs (through the controller process), valve tests, the e-stop,
 run documents for downloads, the control lease and the audit trail.
 
+Audit: every operator action (config change, lease take-over, start, stop, reset, gains,
+valve test) is sent to the controller process, the only database writer, as an `audit` event
+`{"action", "who", ...}`: into the active run's events, or rig-level (GET /api/events) when no
+run is active. The e-stop is audited by the controller itself (`estop` event, `source` = who).
+
 Errors are typed so that each front end phrases them its own way (HTTP status, notification):
 `Invalid` (422, lists the problems naming field and range), `Conflict` (409), `NotFound`
 (404), `LeaseHeld` (409, from server.lease).
@@ -18,7 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from ppam_core.config import ConfigError, ExperimentConfig, build_config, with_updates
+from pydantic import ValidationError
+
+from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
 from server.auth import Principal
 from server.export import config_toml
 from server.lease import ControlLease, LeaseHeld
@@ -59,6 +66,7 @@ class Controller(Protocol):
     def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
     def health(self) -> dict: ...
+    def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
 
 
 @dataclass(frozen=True)
@@ -110,31 +118,72 @@ class LabService:
     def config(self) -> ExperimentConfig:
         return self._config
 
-    def preview_update(self, partial: dict[str, Any]) -> ExperimentConfig:
+    @staticmethod
+    def validate(document: dict[str, Any], strict: bool = False) -> ExperimentConfig:
+        """A whole configuration document, validated; `strict` (the HTTP API) takes JSON types as
+        they are: no "2.0" strings for numbers, no 0/1 for booleans."""
+        if not isinstance(document, dict):
+            raise Invalid([f"the configuration must be a JSON object, not {type(document).__name__}"])
+        try:
+            if not strict:
+                return build_config(document)
+            return ExperimentConfig.model_validate(document, strict=True)
+        except ConfigError as exc:
+            raise Invalid(exc.problems) from None
+        except ValidationError as exc:
+            raise Invalid(describe_validation_error(exc)) from None
+
+    def preview_update(self, partial: dict[str, Any], strict: bool = False) -> ExperimentConfig:
         """The current config with `partial` applied, validated; nothing is changed."""
-        try:
-            return with_updates(self._config, partial)
-        except ConfigError as exc:
-            raise Invalid(exc.problems) from None
+        if not isinstance(partial, dict):
+            raise Invalid([f"the configuration must be a JSON object, not {type(partial).__name__}"])
+        return self.validate(deep_merge(self._config.model_dump(), partial), strict)
 
-    def update_config(self, partial: dict[str, Any], who: Principal) -> ExperimentConfig:
+    def update_config(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> ExperimentConfig:
         self._require_lease(who)
         with self._lock:
-            cfg = self.preview_update(partial)
+            old = self._config
+            cfg = self.preview_update(partial, strict)
+            self._save_config(cfg)  # first the file: if it fails, nothing has changed
             self._config = cfg
-            self._save_config(cfg)
+        self._audit_config("config_patch", old, cfg, who)
         return cfg
 
-    def replace_config(self, document: dict[str, Any], who: Principal) -> ExperimentConfig:
+    def replace_config(self, document: dict[str, Any], who: Principal, strict: bool = False) -> ExperimentConfig:
         self._require_lease(who)
-        try:
-            cfg = build_config(document)
-        except ConfigError as exc:
-            raise Invalid(exc.problems) from None
+        cfg = self.validate(document, strict)
         with self._lock:
-            self._config = cfg
+            old = self._config
             self._save_config(cfg)
+            self._config = cfg
+        self._audit_config("config_put", old, cfg, who)
         return cfg
+
+    def _audit_config(self, action: str, old: ExperimentConfig, new: ExperimentConfig, who: Principal) -> None:
+        changed = config_changes(old.model_dump(mode="json"), new.model_dump(mode="json"))
+        if changed:
+            self.audit(action, who, changed=changed)
+
+    # -- audit --------------------------------------------------------------------------------------
+    def audit(self, action: str, who: Principal, run_id: int | None = None, **detail: Any) -> None:
+        """Best effort: an audit that cannot be written (controller restarting) is logged here and
+        never undoes or blocks the action it describes."""
+        write = getattr(self.controller, "audit", None)
+        if write is None:
+            return
+        try:
+            write("audit", {"action": action, "who": who.id, **detail}, run_id=run_id)
+        except Exception as exc:  # noqa: BLE001
+            log.warning("audit %s by %s not stored: %s", action, who.id, exc)
+
+    def take_lease(self, who: Principal, force: bool = False) -> str:
+        """Take (or renew) the control lease; `force` takes it over from its holder (audited)."""
+        before = self.lease.state().holder
+        if not self.lease.acquire(who.id, force=force):
+            self.lease.require(who.id)  # raises LeaseHeld naming the holder
+        if before is not None and before != who.id:
+            self.audit("lease_takeover", who, previous_holder=before)
+        return who.id
 
     # -- control ------------------------------------------------------------------------------------
     def _require_lease(self, who: Principal) -> None:
@@ -150,13 +199,14 @@ class LabService:
         except self._unavailable as exc:
             raise Unavailable(str(exc)) from None
 
-    def start_run(self, partial: dict[str, Any], who: Principal) -> int:
+    def start_run(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> int:
         """Validate the current config + `partial` completely before anything starts."""
         self._require_lease(who)
-        cfg = self.preview_update(partial)
-        run_id = self._call(self.controller.start_run, cfg.model_dump(mode="json"))
+        cfg = self.preview_update(partial, strict)
+        run_id = int(self._call(self.controller.start_run, cfg.model_dump(mode="json")))
         log.info("run %s started by %s", run_id, who.id)
-        return int(run_id)
+        self.audit("start_run", who, run_id=run_id, overrides=partial)
+        return run_id
 
     def stop_run(self, run_id: int, who: Principal) -> None:
         self._require_lease(who)
@@ -165,6 +215,7 @@ class LabService:
             raise Conflict(f"run {run_id} is {rec['status']}, not running")
         if not self._call(self.controller.stop_run):
             raise Conflict(f"run {run_id} is not running")
+        self.audit("stop_run", who, run_id=run_id)
 
     def estop(self, who: Principal) -> None:
         """Not leased: anybody logged in may stop the rig."""
@@ -173,12 +224,14 @@ class LabService:
     def reset(self, who: Principal) -> None:
         self._require_lease(who)
         self._call(self.controller.reset)
+        self.audit("reset", who)
 
     def set_gains(self, kp: float, kd: float, ki: float, who: Principal) -> dict:
         """Into the running controller now, and into the configuration for the next run."""
         self._require_lease(who)
         self.preview_update({"controller": {"kp": kp, "kd": kd, "ki": ki}})
         result = self._call(self.controller.set_gains, kp, kd, ki)
+        self.audit("set_gains", who, kp=kp, kd=kd, ki=ki, applied_to_run=bool(result.get("applied_to_run")))
         self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
         return result
 
@@ -190,6 +243,8 @@ class LabService:
         except ValueError as exc:  # e.g. a signal name the rig does not have
             raise Invalid([str(exc)]) from None
         self.last_valve_test = result
+        self.audit("valve_test", who, muscle=req.muscle, signal=req.signal, pulses=req.pulses,
+                   pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
         return result
 
     # -- reading ------------------------------------------------------------------------------------
@@ -248,6 +303,15 @@ class LabService:
                               for e in st.events(run_id)]
         return view
 
+    def rig_events(self, limit: int = 100) -> list[dict]:
+        """The newest `limit` rig-level events (those written while no run was active), oldest first."""
+        st = self.store()
+        if st is None:
+            return []
+        with self._store_lock:
+            events = st.events(None)[-limit:]
+        return [{"t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail} for e in events]
+
     def run_document(self, run_id: int) -> RunDocument:
         st = self.store()
         doc = None
@@ -263,6 +327,19 @@ class LabService:
             if self._store is not None:
                 self._store.close()
                 self._store = None
+
+
+def config_changes(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
+    """{dotted key: [old, new]} for every leaf that differs (lists compared whole)."""
+    out: dict[str, list] = {}
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        name = f"{prefix}{key}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            out.update(config_changes(a, b, name + "."))
+        elif a != b:
+            out[name] = [a, b]
+    return out
 
 
 def _run_view(rec: dict, with_config: bool) -> dict:

@@ -264,3 +264,71 @@ def test_no_cors_and_openapi(api: httpx.Client) -> None:
                  "/api/runs/{run_id}/stop", "/api/estop", "/api/reset", "/api/valve-test"):
         assert path in spec["paths"], path
     assert api.get("/docs").status_code == 200
+
+
+# -- bad input: refused whole, nothing half-applied ------------------------------------------------------------
+def _config_file(served: Served) -> str:
+    path = served.data_dir / "config.toml"
+    return path.read_text() if path.exists() else ""
+
+
+@pytest.mark.parametrize(("method", "path"), [("PATCH", "/api/config"), ("PUT", "/api/config"), ("POST", "/api/runs")])
+@pytest.mark.parametrize("body", [
+    {"run": {"duration_s": 3.0}, "trajectory": {"frequency_hz": 9.0}},  # one valid key, one out of range
+    {"run": {"duration_s": 3.0}, "trajectory": {"frequency": 2.0}},  # one valid, one unknown
+    {"run": {"duration_s": "3.0"}},  # a number as text: the API takes JSON types as they are
+    {"sensors": {"ideal": 0}},  # 0 is not false
+    {"run": {"duration_s": 3.0}, "energy": {"start_s": 5.0}},  # each in range, together not
+    {"model": {"pendulum": {"discs": [{"name": "x", "mass_kg": 99}]}}},
+])
+def test_a_refused_change_changes_nothing(served: Served, api: httpx.Client, op: httpx.Client, method: str,
+                                          path: str, body: dict) -> None:
+    before_cfg, before_file, before_runs = api.get("/api/config").json(), _config_file(served), run_count(api)
+    r = op.request(method, path, json=body)
+    assert r.status_code == 422, r.text
+    assert all(isinstance(p, str) for p in r.json()["detail"])
+    assert api.get("/api/config").json() == before_cfg
+    assert _config_file(served) == before_file
+    assert run_count(api) == before_runs
+    assert api.get("/api/health").json()["controller"]["run_id"] is None
+
+
+@pytest.mark.parametrize("raw", [
+    b'{"run": {"duration_s": 3', b"[1, 2]", b"42", b'"text"', b"\xff\xfe not utf-8",
+    b'{"run": {"duration_s": NaN}}', b'{"run": {"duration_s": Infinity}}', b"[" * 100_000 + b"]" * 100_000,
+    b'{"a":' * 20_000 + b"1" + b"}" * 20_000,
+])
+def test_malformed_bodies_are_422_never_5xx(api: httpx.Client, op: httpx.Client, raw: bytes) -> None:
+    before_cfg, before_runs = api.get("/api/config").json(), run_count(api)
+    for method, path in (("PATCH", "/api/config"), ("PUT", "/api/config"), ("POST", "/api/runs"),
+                         ("POST", "/api/gains"), ("POST", "/api/valve-test"), ("POST", "/api/lease")):
+        r = op.request(method, path, content=raw, headers={"Content-Type": "application/json"})
+        assert r.status_code == 422, (method, path, raw[:40], r.status_code, r.text[:200])
+    assert api.get("/api/config").json() == before_cfg and run_count(api) == before_runs
+
+
+def test_a_run_partial_is_for_that_run_only(api: httpx.Client, op: httpx.Client) -> None:
+    before = api.get("/api/config").json()
+    r = op.post("/api/runs", json={"run": {"duration_s": 0.3}, "energy": {"start_s": 0.1},
+                                   "trajectory": {"amplitude_deg": 3.0}})
+    assert r.status_code == 201, r.text
+    run = wait_status(api, r.json()["id"], ("done", "aborted", "failed"))
+    assert run["config"]["trajectory"]["amplitude_deg"] == 3.0
+    assert api.get("/api/config").json() == before
+
+
+def test_oversized_bodies_change_nothing(served: Served, api: httpx.Client, op: httpx.Client) -> None:
+    before_cfg, before_file = api.get("/api/config").json(), _config_file(served)
+    big = {"run": {"duration_s": 3.0}, "padding": "x" * (300 * 1024)}
+    assert op.patch("/api/config", json=big).status_code == 413
+    assert op.put("/api/config", json=big).status_code == 413
+
+    def chunks():  # streamed without Content-Length: counted as it arrives
+        yield b'{"run": {"duration_s": 3.0}, "padding": "'
+        for _ in range(40):
+            yield b"x" * 8192
+        yield b'"}'
+
+    r = op.patch("/api/config", content=chunks(), headers={"Content-Type": "application/json"})
+    assert r.status_code == 413
+    assert api.get("/api/config").json() == before_cfg and _config_file(served) == before_file

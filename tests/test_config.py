@@ -103,3 +103,138 @@ def test_set_of_any_unknown_controller_key_is_refused(key):
         return
     with pytest.raises(ConfigError, match=f"unknown key 'controller.{key}'"):
         load_config(sets=[f"controller.{key}=1"])
+
+
+# -- every field bounded; hypothesis over whole partial documents, TOML round trip, the CLI's --set ------------
+def _leaf_fields(model=ExperimentConfig, prefix=""):
+    """(dotted key, FieldInfo, annotation) of every leaf field, discs' items included."""
+    import typing
+
+    from pydantic import BaseModel
+
+    for name, info in model.model_fields.items():
+        ann = info.annotation
+        args = typing.get_args(ann)
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            yield from _leaf_fields(ann, f"{prefix}{name}.")
+        elif typing.get_origin(ann) is list:
+            yield f"{prefix}{name}", info, ann
+            if args and isinstance(args[0], type) and issubclass(args[0], BaseModel):
+                yield from _leaf_fields(args[0], f"{prefix}{name}[].")
+        else:
+            yield f"{prefix}{name}", info, ann
+
+
+def _bounds(info):
+    lo = hi = max_len = None
+    for meta in info.metadata:
+        lo = getattr(meta, "ge", lo)
+        hi = getattr(meta, "le", hi)
+        max_len = getattr(meta, "max_length", max_len)
+    return lo, hi, max_len
+
+
+def test_every_numeric_field_has_a_physical_range_and_every_text_or_list_a_length():
+    import typing
+
+    unbounded = []
+    for key, info, ann in _leaf_fields():
+        kinds = set(typing.get_args(ann)) | {ann}
+        lo, hi, max_len = _bounds(info)
+        if kinds & {int, float} and (lo is None or hi is None):
+            unbounded.append(key)
+        if (str in kinds or typing.get_origin(ann) is list) and max_len is None:
+            unbounded.append(key)
+    assert unbounded == []
+
+
+NUMERIC = {key: _bounds(info)[:2] for key, info, ann in _leaf_fields()
+           if ann in (float, int, float | None) and "[]" not in key}
+
+
+def _names(problem: str, key: str) -> bool:
+    """A problem names `key` itself, or (a cross-field rule) its section and its field."""
+    section, _, field = key.rpartition(".")
+    return key in problem or (section in problem and field.split("_")[0] in problem)
+
+
+def _nest(key, value):
+    tree: dict = {}
+    node = tree
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+    return tree
+
+
+json_values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6), st.booleans(),
+                        st.none(), st.text(max_size=8), st.lists(st.integers(), max_size=2))
+
+
+@given(items=st.lists(st.tuples(st.sampled_from(sorted(NUMERIC)), json_values), min_size=1, max_size=4))
+def test_any_partial_document_is_applied_whole_or_refused_naming_its_keys(items):
+    from ppam_core.config import build_config, deep_merge
+
+    doc: dict = {}
+    for key, value in items:
+        doc = deep_merge(doc, _nest(key, value))
+    try:
+        cfg = build_config(doc)
+    except ConfigError as exc:
+        named = [p for p in exc.problems if any(_names(p, k) for k, _ in items)]
+        assert named, exc.problems  # each refusal names a key the document set (or a rule naming it)
+        return
+    dumped = cfg.model_dump()
+    for key, (lo, hi) in NUMERIC.items():
+        node = dumped
+        for part in key.split("."):
+            node = node[part]
+        if node is not None:
+            assert lo <= node <= hi, (key, node)
+
+
+@given(amplitude=st.floats(0, 15), frequency=st.floats(0.1, 4), kp=st.floats(0, 10000), ideal=st.booleans(),
+       kind=st.sampled_from(["sine", "chirp"]), duration=st.floats(2.5, 600), supply=st.floats(2, 10))
+def test_valid_configs_survive_the_toml_round_trip(amplitude, frequency, kp, ideal, kind, duration, supply):
+    from ppam_core.config import build_config
+    from server.export import config_toml
+
+    cfg = build_config({"trajectory": {"amplitude_deg": amplitude, "frequency_hz": frequency, "kind": kind},
+                        "controller": {"kp": kp}, "sensors": {"ideal": ideal}, "run": {"duration_s": duration},
+                        "model": {"pneumatics": {"supply_bar_abs": supply}}})
+    assert load_config(config_toml(cfg)) == cfg
+
+
+@given(key=st.sampled_from(sorted(NUMERIC)), value=st.floats(allow_nan=False, allow_infinity=False, width=32))
+def test_cli_set_through_the_parser_applies_or_names_key_and_range(key, value):
+    import contextlib
+    import io
+
+    from server.cli import _config, build_parser, main
+
+    args = build_parser().parse_args(["stiffness", "--set", f"{key}={value!r}"])
+    lo, hi = NUMERIC[key]
+    try:
+        cfg = _config(args)
+    except ConfigError as exc:
+        assert any(_names(p, key) for p in exc.problems), exc.problems
+        if not lo <= value <= hi:  # out of range: the message gives the range, and the CLI exits 2
+            assert any(f"[{lo:g}, {hi:g}]" in p for p in exc.problems), exc.problems
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                assert main(["stiffness", "--set", f"{key}={value!r}"]) == 2
+            assert f"configuration error: {key}" in err.getvalue()
+        return
+    node = cfg.model_dump()
+    for part in key.split("."):
+        node = node[part]
+    assert lo <= value <= hi and node == pytest.approx(value)
+
+
+@given(text=st.text(max_size=30))
+def test_cli_set_of_any_text_is_a_config_or_a_config_error(text):
+    try:
+        load_config(sets=[text])
+    except ConfigError:
+        pass

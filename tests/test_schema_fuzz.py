@@ -1,0 +1,80 @@
+"""schemathesis against the OpenAPI schema of a real `ppam serve` (simulated rig), with the
+operator token so that generated requests reach the handlers: no 5xx, every answer's status
+is documented and its body matches the documented response model, the content types match.
+
+Bounded: a few examples per operation (positive and negative generation), runs kept short by
+the server's configuration (0.5 s) so that a generated `POST /api/runs {}` ends quickly. The
+valve test is left out (a schema-valid plan may pulse for up to 24 s; its validation is tested
+in test_api / test_security), and so is the telemetry websocket (not an HTTP operation).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import httpx
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, settings
+from schemathesis.specs.openapi.checks import positive_data_acceptance
+from serve_process import TOKEN, start_serve, stop_serve
+
+from server.app import CONFIG_BODY_OPERATIONS
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+# PPAM_FUZZ_EXAMPLES=200 for a deeper, randomised run by hand; make test: 12, derandomised
+EXAMPLES = int(os.environ.get("PPAM_FUZZ_EXAMPLES", "12"))
+DEEP = "PPAM_FUZZ_EXAMPLES" in os.environ
+SHORT_RUNS = {"run": {"duration_s": 0.5}, "energy": {"start_s": 0.1}}
+
+
+@pytest.fixture(scope="module")
+def fuzz_server(tmp_path_factory: pytest.TempPathFactory):
+    s = start_serve(tmp_path_factory.mktemp("fuzz") / "data")
+    with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
+        assert c.put("/api/config", json=SHORT_RUNS).status_code == 200
+        run_id = c.post("/api/runs", json={}).json()["id"]  # one finished run, so downloads have data
+        for _ in range(100):
+            if c.get(f"/api/runs/{run_id}").json()["status"] != "running":
+                break
+            time.sleep(0.1)
+    yield s
+    stop_serve(s)
+
+
+def _static_openapi() -> dict:
+    """The app's schema without a server (the routes only; nothing is called). The test below
+    checks that the live server publishes the same document."""
+    from server.app import create_app
+    from server.auth import Authenticator, OperatorToken
+
+    return create_app(None, Authenticator(OperatorToken(TOKEN, "env"))).openapi()  # type: ignore[arg-type]
+
+
+SPEC = _static_openapi()
+schema = schemathesis.openapi.from_dict(SPEC).exclude(path="/api/valve-test")
+
+
+def test_live_schema_is_the_one_fuzzed(fuzz_server) -> None:
+    assert httpx.get(fuzz_server.url + "/openapi.json").json() == SPEC
+
+
+@schema.parametrize()
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=not DEEP)
+def test_api_conforms_to_its_schema(case, fuzz_server) -> None:
+    excluded = []
+    if (case.path, case.method.lower()) in CONFIG_BODY_OPERATIONS:
+        # JSON Schema cannot say "energy.start_s < run.duration_s" and the other cross-field
+        # rules (documented in the body's description): a schema-valid config may get 422.
+        excluded.append(positive_data_acceptance)
+        if isinstance(case.body, dict) and isinstance(case.body.get("run", {}), dict):
+            run = dict(case.body.get("run", {}))
+            if isinstance(run.get("duration_s", 0.5), int | float):
+                run["duration_s"] = min(run.get("duration_s", 0.5), 1.0)  # no long runs here
+            case.body = {**case.body, "run": run}
+    response = case.call_and_validate(base_url=fuzz_server.url, headers=AUTH, timeout=30, excluded_checks=excluded)
+    assert response.status_code < 500, response.text
+    if case.method == "PUT" and case.path == "/api/config" and response.status_code == 200:
+        # keep generated runs short: a PUT of {} restores the 6 s default duration
+        httpx.put(fuzz_server.url + "/api/config", json=SHORT_RUNS, headers=AUTH, timeout=30)
