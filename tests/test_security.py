@@ -1,0 +1,193 @@
+"""Security of `ppam serve` beyond test_api's token checks: credentials checked before the body is
+read, constant-time comparison, the bind rules at start, the dashboard websocket's cookie and
+Origin checks, one lease holder, and the audit trail of operator actions in the run's events."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+import websockets
+from serve_process import TOKEN, Served, free_port, start_serve, stop_serve, wait_status
+
+from server import auth as auth_mod
+from server.auth import Authenticator, OperatorToken, SessionStore
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+CHANGING = [("POST", "/api/runs"), ("PUT", "/api/config"), ("PATCH", "/api/config"), ("POST", "/api/runs/{run_id}/stop"),
+            ("POST", "/api/estop"), ("POST", "/api/reset"), ("POST", "/api/valve-test"), ("POST", "/api/gains"),
+            ("POST", "/api/lease"), ("DELETE", "/api/lease")]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
+    s = start_serve(tmp_path_factory.mktemp("security") / "data")
+    yield s
+    stop_serve(s)
+
+
+@pytest.fixture()
+def api(served: Served) -> httpx.Client:
+    with httpx.Client(base_url=served.url, timeout=30.0) as c:
+        yield c
+
+
+@pytest.fixture()
+def op(served: Served) -> httpx.Client:
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
+        c.post("/api/lease", json={"force": True})
+        c.post("/api/reset")
+        yield c
+
+
+def test_every_changing_route_of_the_app_needs_the_principal(served: Served) -> None:
+    """No route that changes anything slips through: the schema's non-GET operations are exactly
+    the list above, and each declares the bearer/cookie security and a 401."""
+    spec = httpx.get(served.url + "/openapi.json").json()
+    ops = sorted((m.upper(), p) for p, item in spec["paths"].items() for m in item if m != "get")
+    assert ops == sorted(CHANGING)
+    for method, path in CHANGING:
+        op = spec["paths"][path][method.lower()]
+        assert "401" in op["responses"] and op.get("security"), (method, path)
+
+
+@pytest.mark.parametrize(("method", "path"), CHANGING)
+@pytest.mark.parametrize("body", [b'{"not json', b"\xff\xfe", b"[]", b'{"muscle": 7, "unknown": 1}'])
+def test_unauthenticated_is_401_before_the_body_is_parsed(api: httpx.Client, method: str, path: str, body: bytes) -> None:
+    before = (api.get("/api/config").json(), len(api.get("/api/runs").json()), api.get("/api/lease").json()["holder"])
+    state = api.get("/api/health").json()["controller"]["state"]
+    for headers in ({}, {"Authorization": "Bearer " + TOKEN[:-1]}, {"Authorization": "Basic " + TOKEN},
+                    {"Cookie": "ppam_session=forged"}):
+        r = api.request(method, path.format(run_id=1), content=body, headers={"Content-Type": "application/json", **headers})
+        assert r.status_code == 401, (method, path, headers, r.status_code, r.text)
+        assert r.headers.get("www-authenticate") == "Bearer"
+    after = (api.get("/api/config").json(), len(api.get("/api/runs").json()), api.get("/api/lease").json()["holder"])
+    assert after == before and api.get("/api/health").json()["controller"]["state"] == state
+
+
+def test_unauthenticated_oversized_body_is_refused_without_being_read(api: httpx.Client) -> None:
+    r = api.post("/api/runs", content=b"x" * (300 * 1024), headers={"Content-Type": "application/json"})
+    assert r.status_code in (401, 413)
+
+
+def test_comparisons_are_constant_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = []
+    real = auth_mod.hmac.compare_digest
+
+    def spy(a, b):
+        calls.append((a, b))
+        return real(a, b)
+
+    monkeypatch.setattr(auth_mod.hmac, "compare_digest", spy)
+    a = Authenticator(OperatorToken(TOKEN, "env"), SessionStore())
+    assert a.principal({"authorization": f"Bearer {TOKEN}"}, {}) is not None
+    assert a.principal({"authorization": "Bearer nope"}, {}) is None
+    sid = a.sessions.create()
+    assert a.principal({}, {"ppam_session": sid}) is not None
+    assert a.principal({}, {"ppam_session": sid[:-1]}) is None
+    assert len(calls) >= 4  # every presented secret went through hmac.compare_digest
+    assert all(isinstance(x, bytes) for pair in calls for x in pair)
+
+
+def test_default_bind_is_loopback() -> None:
+    from server.cli import build_parser
+
+    assert build_parser().parse_args(["serve"]).host == "127.0.0.1"
+
+
+@pytest.mark.parametrize("token_env", [None, "short", "file"])
+def test_binding_beyond_loopback_without_an_explicit_token_is_refused(tmp_path: Path, token_env: str | None) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "PPAM_TOKEN"}
+    data = tmp_path / "data"
+    if token_env == "short":
+        env["PPAM_TOKEN"] = "short"
+    if token_env == "file":  # a token in the data dir was generated, not chosen: still refused
+        data.mkdir()
+        (data / "token").write_text("generated-token-generated-token\n")
+    exe = Path(sys.executable).with_name("ppam")
+    t0 = time.monotonic()
+    r = subprocess.run([str(exe), "serve", "--host", "0.0.0.0", "--port", str(free_port()), "--data", str(data)],
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0
+    assert "PPAM_TOKEN" in r.stderr + r.stdout
+    assert time.monotonic() - t0 < 30  # refused at start, before a controller is spawned
+
+
+def test_dashboard_websocket_needs_the_cookie_and_this_origin(served: Served) -> None:
+    import viser
+
+    ws_url = served.url.replace("http://", "ws://") + "/"
+    proto = f"viser-v{viser.__version__}"
+    with httpx.Client(base_url=served.url) as c:
+        sid = c.post("/login", data={"token": TOKEN}, follow_redirects=False).cookies["ppam_session"]
+
+    async def attempt(headers: dict) -> bool:
+        try:
+            async with websockets.connect(ws_url, subprotocols=[proto], additional_headers=headers, open_timeout=10) as ws:
+                await asyncio.wait_for(ws.recv(), 10)
+                return True
+        except (websockets.InvalidStatus, websockets.ConnectionClosed, TimeoutError):
+            return False
+
+    assert not asyncio.run(attempt({}))
+    assert not asyncio.run(attempt({"Authorization": "Bearer " + TOKEN[::-1]}))
+    assert not asyncio.run(attempt({"Cookie": f"ppam_session={sid}", "Origin": "http://evil.example"}))
+    assert asyncio.run(attempt({"Cookie": f"ppam_session={sid}", "Origin": served.url}))
+
+
+def test_no_cors_headers_even_for_credentialed_preflight(api: httpx.Client) -> None:
+    r = api.options("/api/estop", headers={"Origin": "http://evil.example", "Access-Control-Request-Method": "POST",
+                                           "Access-Control-Request-Headers": "authorization"})
+    assert not any(h.startswith("access-control-") for h in r.headers)
+
+
+def _audits(events: list[dict], action: str) -> list[dict]:
+    return [e["detail"] for e in events if e["kind"] == "audit" and e["detail"].get("action") == action]
+
+
+def test_operator_actions_are_audited_in_the_run_and_rig_events(served: Served, api: httpx.Client, op: httpx.Client) -> None:
+    # between runs: config change and valve test are rig-level events
+    assert op.patch("/api/config", json={"trajectory": {"amplitude_deg": 4.5}}).status_code == 200
+    assert op.post("/api/valve-test", json={"muscle": 2, "signal": "exhaust_a", "pulses": 2}).status_code == 200
+    rig = api.get("/api/events").json()
+    patch = _audits(rig, "config_patch")[-1]
+    assert patch["who"] == "api-token" and patch["changed"]["trajectory.amplitude_deg"][1] == 4.5
+    vt = _audits(rig, "valve_test")[-1]
+    assert vt["who"] == "api-token" and (vt["muscle"], vt["signal"]) == (2, "exhaust_a")
+
+    # during a run: start, gains, a lease take-over by a browser session, its stop
+    run_id = op.post("/api/runs", json={"run": {"duration_s": 30.0}, "controller": {"kp": 420}}).json()["id"]
+    wait_status(api, run_id, ("running",))
+    assert op.post("/api/gains", json={"kp": 450, "kd": 40, "ki": 0}).status_code == 200
+    with httpx.Client(base_url=served.url, timeout=30.0) as browser:
+        browser.post("/login", data={"token": TOKEN})
+        assert browser.post(f"/api/runs/{run_id}/stop").status_code == 409  # an observer until it takes over
+        taken = browser.post("/api/lease", json={"force": True})
+        assert taken.status_code == 200
+        session = taken.json()["holder"]
+        assert op.post(f"/api/runs/{run_id}/stop").status_code == 409  # now the token is the observer
+        assert browser.post(f"/api/runs/{run_id}/stop").status_code == 200
+        run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)
+        assert op.post("/api/estop").status_code == 200  # never leased
+        assert browser.post("/api/reset").status_code == 200
+        browser.delete("/api/lease")
+    time.sleep(0.3)
+    events = api.get(f"/api/runs/{run_id}").json()["events"]
+    start = _audits(events, "start_run")
+    assert start and start[0]["who"] == "api-token" and start[0]["overrides"]["controller"]["kp"] == 420
+    gains = _audits(events, "set_gains")
+    assert gains and gains[0]["who"] == "api-token" and gains[0]["kp"] == 450 and gains[0]["applied_to_run"] is True
+    takeover = _audits(events, "lease_takeover")
+    assert takeover and takeover[0]["who"] == session and takeover[0]["previous_holder"] == "api-token"
+    stop = _audits(events, "stop_run")
+    assert stop and stop[0]["who"] == session
+    assert any(e["kind"] == "operator_stop" for e in events) and run["status"] == "done"
+    rig = api.get("/api/events").json()
+    assert any(e["kind"] == "estop" and e["detail"]["source"] == "api-token" for e in rig)
+    assert _audits(rig, "reset")[-1]["who"] == session
