@@ -49,7 +49,7 @@ from server.storage import N_EXTRA
 DEFAULT_PERIOD_S = 0.002
 MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
 SPIN_NS = 250_000  # spin the last 250 us before each deadline
-CHUNK_S = 0.1  # rows handed to storage at least every 100 ms of data
+CHUNK_S = 0.09  # rows handed to storage every 90 ms of data: with the commit time, a crash loses <= 100 ms
 TELEMETRY_HZ = 50.0
 JITTER_BINS_US = (0, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, math.inf)
 SWITCH_INTERVAL_S = 1e-4

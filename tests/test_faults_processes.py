@@ -31,13 +31,14 @@ from ppam_core.simulate import COL, COLUMNS
 from server.controller_process import ControllerClient, wait_for
 from server.export import csv_text
 from server.mat_export import mat_bytes
+from server.rt_loop import chunk_ticks
 from server.run_document import load_run_document
 from server.storage import RunStore
 
 REPO = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.002
-CHUNK_S = 0.1  # rt_loop.CHUNK_S: rows reach the store at least every 100 ms of data
-CHUNK_TICKS = 50
+LOSS_BOUND_S = 0.1  # issue 6: data up to <= 100 ms before the kill
+CHUNK_TICKS = chunk_ticks(PERIOD_S)
 SIG = slice(COL["m1_inlet_a"], COL["m1_inlet_a"] + 8)
 LONG_RUN = {"run": {"duration_s": 30.0}}
 SHORT_RUN = {"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}}
@@ -69,7 +70,7 @@ def test_kill_9_of_the_controller_mid_run_loses_at_most_100_ms_and_the_next_run_
         sub = client.subscribe(maxlen=5000)
         run_id = client.start_run(LONG_RUN)
         old_pid = client.pid
-        # kill late in a chunk, 40 of its 50 ticks done (telemetry comes every 10 ticks, after
+        # kill late in a chunk, 40 of its 45 ticks done (telemetry comes every 10 ticks, after
         # that tick's chunk hand-over): the worst phase the telemetry can pin down in run time
         last, taken = latest_run_telemetry(sub, run_id, 1.0, tick_mod=(CHUNK_TICKS, 40))
         os.kill(old_pid, signal.SIGKILL)
@@ -85,7 +86,7 @@ def test_kill_9_of_the_controller_mid_run_loses_at_most_100_ms_and_the_next_run_
         loss_s = t_kill - rows[-1, COL["t_s"]]
         print(f"FIGURE kill9 loss_s={loss_s:.4f} (+{(killed - taken) * 1e3:.1f} ms from telemetry to kill) "
               f"stored_ticks={rows.shape[0]} t_kill={t_kill:.3f}")
-        assert loss_s <= CHUNK_S + 1e-9
+        assert loss_s <= LOSS_BOUND_S + 1e-9
         assert rows.shape[0] % CHUNK_TICKS == 0  # only whole chunks, no torn one
         extras = store.read_extras(run_id)
         assert extras.accumulators.shape == (rows.shape[0] + 1, 8)

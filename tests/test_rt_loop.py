@@ -47,8 +47,9 @@ def test_loop_on_noise_free_sim_rig_reproduces_the_offline_simulation():
 def test_samples_are_handed_over_in_chunks_of_at_most_100_ms():
     cfg = load_config(sets=SHORT)
     out, chunks, _ = loop_on_sim_rig(cfg)
-    assert chunk_ticks(0.002) == 50 and chunk_ticks(0.01) == 10
-    assert all(rows.shape[0] <= 50 for _, _, rows, _ in chunks)
+    # 90 ms of data per chunk leaves the commit time inside the 100 ms loss bound
+    assert chunk_ticks(0.002) == 45 and chunk_ticks(0.01) == 9
+    assert all(rows.shape[0] <= 45 for _, _, rows, _ in chunks)
     assert [c[0] for c in chunks] == list(range(len(chunks)))
     assert np.array_equal(np.vstack([c[2] for c in chunks]), out.records)
     assert out.timing.summary()["ticks"] == out.ticks
