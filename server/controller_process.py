@@ -199,7 +199,10 @@ class ControllerClient:
         tq = self._ctx.Queue(TELEMETRY_QUEUE_SIZE)
         ready: Future = Future()
         with self._plock:
-            self._pending = {0: ready}
+            stale, self._pending = self._pending, {0: ready}
+        for fut in stale.values():  # calls to the previous process that it will never answer
+            if not fut.done():
+                fut.set_exception(ControllerUnavailable("the controller process ended"))
         proc = self._ctx.Process(
             target=controller_main, name="ppam-controller", daemon=True,
             args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid()),
@@ -260,6 +263,8 @@ class ControllerClient:
             else:
                 fut.set_exception(_raise_from(payload))
         with self._plock:  # the process is gone: nobody will answer
+            if gen != self._generation:
+                return  # start() has already replaced (and failed) this process's pending calls
             pending, self._pending = self._pending, {}
         for fut in pending.values():
             if not fut.done():

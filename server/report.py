@@ -45,7 +45,7 @@ def report_json_text(doc: RunDocument) -> str:
 
 def energy_rows(summary: dict[str, Any] | None) -> list[tuple[str, float, float, float]]:
     """(label, muscle 1, muscle 2, total) per period, in Table 4.2's order."""
-    if not summary:
+    if not summary or not summary.get("energy"):  # e.g. a run aborted before energy.start_s
         return []
     per = summary["energy"]["per_period"]
     return [(label, per[q]["muscle1"], per[q]["muscle2"], per[q]["total"]) for q, label in LABELS.items()]
@@ -67,7 +67,7 @@ def _summary_page(pdf: PdfPages, doc: RunDocument) -> None:
         f"Duration {cfg.run.duration_s:g} s, energy accounted from {cfg.energy.start_s:g} s",
     ]
     s = doc.summary
-    if s:
+    if s and s.get("energy") and s.get("tracking"):  # a run aborted early has {"energy": None, ...}
         t = s["tracking"]
         lines += [
             "",
