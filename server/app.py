@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from collections import OrderedDict
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -340,7 +341,28 @@ def _download(body: bytes, media_type: str, filename: str) -> Response:
     return Response(body, media_type=media_type, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 
 
+class _EncodedOnce:
+    """Every viewer gets the same message object from the hub: serialise it once, not once per
+    viewer (50 viewers at 50 Hz would otherwise be 2500 json.dumps a second in the web process)."""
+
+    def __init__(self, size: int = 512):
+        self._cache: OrderedDict[int, tuple[dict, str]] = OrderedDict()
+        self._size = size
+
+    def __call__(self, msg: dict) -> str:
+        hit = self._cache.get(id(msg))
+        if hit is not None and hit[0] is msg:  # the entry keeps msg alive, so its id is not reused
+            return hit[1]
+        text = json.dumps(msg)
+        self._cache[id(msg)] = (msg, text)
+        if len(self._cache) > self._size:
+            self._cache.popitem(last=False)
+        return text
+
+
 def _telemetry(app: FastAPI, svc: LabService) -> None:
+    encode = _EncodedOnce()  # used from the event loop's thread only
+
     @app.websocket("/ws/telemetry")
     async def telemetry(ws: WebSocket) -> None:
         """Read-only stream of the controller's decimated telemetry, one JSON object per message."""
@@ -348,10 +370,10 @@ def _telemetry(app: FastAPI, svc: LabService) -> None:
         sub = svc.hub.subscribe()
         try:
             if svc.hub.latest_status is not None:
-                await ws.send_text(json.dumps(svc.hub.latest_status))
+                await ws.send_text(encode(svc.hub.latest_status))
             while True:
                 msg = await sub.queue.get()
-                await ws.send_text(json.dumps(msg))
+                await ws.send_text(encode(msg))
         except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
             pass
         finally:

@@ -116,13 +116,14 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
     except BaseException as exc:  # noqa: BLE001 - report and leave; nothing is running yet
         send((0, False, _error(exc)))
         return
-    send((0, True, {"pid": os.getpid(), "stale_runs_aborted": svc.stale_runs_aborted}))
+    locked = lock_memory()
+    send((0, True, {"pid": os.getpid(), "stale_runs_aborted": svc.stale_runs_aborted, "memory_locked": locked}))
 
     commands: dict[str, Callable[..., Any]] = {
         "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
         "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
         "audit": svc.audit,
-        "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0]},
+        "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked},
     }
     long_running = {"valve_test", "leak_test"}
 
@@ -160,6 +161,21 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
             svc.estop(source="parent_lost")
         svc.shutdown(reason)
         telemetry_q.close()
+
+
+def lock_memory() -> bool:
+    """mlockall(MCL_CURRENT) once everything is loaded: the interpreter, numpy/numba code and the
+    compiled kernels stay resident. Without it the kernel may page out cold file-backed pages
+    (this VM's DAMON "pageout" scheme does, proactively) and the next tick that touches one waits
+    for a major page fault: 45 ms compute ticks and watchdog trips under tests/test_load.py.
+    Best effort: False where not permitted (no CAP_IPC_LOCK and a small RLIMIT_MEMLOCK)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.mlockall(1) == 0  # MCL_CURRENT
+    except (OSError, AttributeError):
+        return False
 
 
 def _error(exc: BaseException) -> dict:
