@@ -61,7 +61,9 @@ class InterlockLimits:
     max_joint_speed_rad_s: float = 25.0
     encoder_counts_per_rev: int = 4096
     encoder_slack_counts: int = 2  # quantisation of the two counts compared
-    overrun_limit: int = 5  # this many missed deadlines ...
+    # Sustained overruns (4 % of 0.5 s at 2 ms) trip the loop; a lone burst of late wake-ups from
+    # the host does not: a stall is the watchdog's job, and overpressure has its own trip.
+    overrun_limit: int = 10  # this many missed deadlines ...
     overrun_window_ticks: int = 250  # ... within this many ticks trip the loop
 
 

@@ -33,7 +33,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
             print(f"Operator token ({where}): {token.value}", flush=True)
         print(f"API docs: http://{host_shown}:{args.port}/docs   controller pid {wp.client.pid}", flush=True)
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
-                    proxy_headers=False, server_header=False)
+                    proxy_headers=False, server_header=False,
+                    ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves
     finally:
         wp.close()
     return 0

@@ -158,7 +158,7 @@ def test_50_viewers_and_20_pollers_for_60_s_during_a_run(tmp_path: Path) -> None
 
     assert run["status"] == "done", run
     assert run["samples"] == expected and loop["ticks"] == expected
-    assert loop["missed"] <= 0.001 * expected  # late ticks are still stored; 5 in 250 would trip "overrun"
+    assert loop["missed"] <= 0.001 * expected  # late ticks are still stored; 10 in 250 would trip "overrun"
     assert loop["jitter_p99_s"] <= 500e-6
     assert errors == []
     assert min(counts) >= 0.8 * LOAD_S * 50, counts
