@@ -90,6 +90,8 @@ class SimRig(Rig):
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.empty((NOISE_BLOCK, 2))
         self._refill_noise()
+        # Compile the leak kernel here, not on the first leaking tick inside a watched loop.
+        apply_leak(self.plant.y.copy(), rp.plant.pneu, rp.plant.joint, 0.0, 0.0, self.period_s)
 
     def configure_period(self, period_s: float) -> None:
         self.period_s = period_s
