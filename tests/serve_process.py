@@ -15,6 +15,7 @@ from pathlib import Path
 import httpx
 
 TOKEN = "test-operator-token-0123456789"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
 STARTUP_S = 90.0
 
 

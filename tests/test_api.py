@@ -17,28 +17,12 @@ from serve_process import TOKEN, Served, start_serve, stop_serve, wait_status
 
 from ppam_core.simulate import COLUMNS
 
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
-
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
     s = start_serve(tmp_path_factory.mktemp("serve") / "data")
     yield s
     stop_serve(s)
-
-
-@pytest.fixture()
-def api(served: Served) -> httpx.Client:
-    with httpx.Client(base_url=served.url, timeout=30.0) as c:
-        yield c
-
-
-@pytest.fixture()
-def op(served: Served) -> httpx.Client:
-    with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
-        c.post("/api/lease", json={"force": True})
-        c.post("/api/reset")
-        yield c
 
 
 def run_count(api: httpx.Client) -> int:

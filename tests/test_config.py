@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ppam_core.config import ConfigError, ExperimentConfig, load_config, parse_set, with_updates
+from ppam_core.config import ConfigError, ExperimentConfig, load_config, nest, parse_set, with_updates
 
 DESIGN_KEYS = [
     "trajectory.kind", "trajectory.amplitude_deg", "trajectory.offset_deg", "trajectory.frequency_hz",
@@ -158,15 +158,6 @@ def _names(problem: str, key: str) -> bool:
     return key in problem or (section in problem and field.split("_")[0] in problem)
 
 
-def _nest(key, value):
-    tree: dict = {}
-    node = tree
-    parts = key.split(".")
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-    node[parts[-1]] = value
-    return tree
-
 
 json_values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6), st.booleans(),
                         st.none(), st.text(max_size=8), st.lists(st.integers(), max_size=2))
@@ -178,7 +169,7 @@ def test_any_partial_document_is_applied_whole_or_refused_naming_its_keys(items)
 
     doc: dict = {}
     for key, value in items:
-        doc = deep_merge(doc, _nest(key, value))
+        doc = deep_merge(doc, nest(key, value))
     try:
         cfg = build_config(doc)
     except ConfigError as exc:

@@ -19,7 +19,6 @@ from serve_process import TOKEN, Served, free_port, start_serve, stop_serve, wai
 from server import auth as auth_mod
 from server.auth import Authenticator, OperatorToken, SessionStore
 
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
 CHANGING = [("POST", "/api/runs"), ("PUT", "/api/config"), ("PATCH", "/api/config"), ("POST", "/api/runs/{run_id}/stop"),
             ("POST", "/api/estop"), ("POST", "/api/reset"), ("POST", "/api/valve-test"), ("POST", "/api/gains"),
             ("POST", "/api/lease"), ("DELETE", "/api/lease")]
@@ -30,20 +29,6 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
     s = start_serve(tmp_path_factory.mktemp("security") / "data")
     yield s
     stop_serve(s)
-
-
-@pytest.fixture()
-def api(served: Served) -> httpx.Client:
-    with httpx.Client(base_url=served.url, timeout=30.0) as c:
-        yield c
-
-
-@pytest.fixture()
-def op(served: Served) -> httpx.Client:
-    with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
-        c.post("/api/lease", json={"force": True})
-        c.post("/api/reset")
-        yield c
 
 
 def test_every_changing_route_of_the_app_needs_the_principal(served: Served) -> None:
