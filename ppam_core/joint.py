@@ -92,6 +92,19 @@ def muscle_geometry(theta: float, jp: JointParams, muscle: int) -> tuple[float, 
     return muscle_geometry_sc(math.sin(theta), math.cos(theta), jp, muscle)
 
 
+def attachment_points_m(theta_rad: float, jp: JointParams) -> tuple[tuple[float, float], ...]:
+    """(B1, D1, B2, D2) as (x, y) relative to the pivot R, y up (2.6-2.9): for drawing the joint."""
+    s, c = math.sin(theta_rad), math.cos(theta_rad)
+    sin1 = jp.sin_alpha1 * c - jp.cos_alpha1 * s  # sin(alpha1 - theta)
+    cos1 = jp.cos_alpha1 * c + jp.sin_alpha1 * s
+    sin2 = jp.sin_alpha2 * c + jp.cos_alpha2 * s  # sin(alpha2 + theta)
+    cos2 = jp.cos_alpha2 * c - jp.sin_alpha2 * s
+    return (
+        (-jp.b1_m, -jp.lb_m), (-jp.d1_m * sin1, jp.d1_m * cos1),
+        (jp.b2_m, -jp.lb_m), (jp.d2_m * sin2, jp.d2_m * cos2),
+    )
+
+
 def central_rod_length_m(b_m: float, lb_m: float, d_m: float, alpha_rad: float) -> float:
     return math.hypot(b_m - d_m * math.sin(alpha_rad), lb_m + d_m * math.cos(alpha_rad))
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ppam_core.joint import closed_joint_stiffness, closed_muscle_pressure_bar, muscle_geometry
+from ppam_core.joint import attachment_points_m, closed_joint_stiffness, closed_muscle_pressure_bar, muscle_geometry
 from ppam_core.pendulum import inertia_from_free_period_kgm2, mounted_mass_kg, pendulum_model
 
 ANGLES = np.radians(np.linspace(-35.0, 35.0, 141))
@@ -91,3 +91,13 @@ def test_free_period_gives_back_the_inertia(default_config):
     pm = pendulum_model(default_config.model.pendulum)
     period = 2 * math.pi * math.sqrt(pm.inertia_kgm2 / pm.gravity_moment_nm)
     assert inertia_from_free_period_kgm2(period, pm.gravity_moment_nm) == pytest.approx(pm.inertia_kgm2, rel=1e-12)
+
+
+def test_drawn_attachment_points_span_the_modelled_rod_lengths(joint):
+    lc = joint.length_c1_m
+    for th in ANGLES[::10]:
+        b1, d1, b2, d2 = attachment_points_m(th, joint)
+        for (b, d), m in (((b1, d1), 1), ((b2, d2), 2)):
+            eps = muscle_geometry(th, joint, m)[0]
+            length = math.dist(b, d)
+            assert eps == pytest.approx(joint.eps_c_pct + (lc - length) / joint.l0_m * 100, rel=1e-12)

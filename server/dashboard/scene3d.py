@@ -14,6 +14,8 @@ import numpy as np
 import viser
 
 from ppam_core.config import ExperimentConfig
+from ppam_core.joint import attachment_points_m
+from ppam_core.params import joint_params
 
 P_FULL_BAR = 3.0  # gauge pressure drawn fully red
 
@@ -36,6 +38,7 @@ class PendulumScene:
         p, j = cfg.model.pendulum, cfg.model.joint
         self.b_m, self.lb_m, self.d_m = j.b_mm * 1e-3, j.lb_mm * 1e-3, j.d_mm * 1e-3
         self.alpha_rad = math.radians(j.alpha_deg)
+        self.joint = joint_params(cfg)
         scene.add_box("/base", dimensions=(2.4 * self.b_m + 0.05, 0.06, 0.02), color=(90, 90, 90),
                       position=(0.0, 0.0, -self.lb_m - 0.01))
         scene.add_icosphere("/pivot", radius=0.012, color=(30, 30, 30))
@@ -55,10 +58,8 @@ class PendulumScene:
         server.initial_camera.up = (0.0, 0.0, 1.0)
 
     def _muscle_points(self, theta_rad: float) -> np.ndarray:
-        b, lb, d, a = self.b_m, self.lb_m, self.d_m, self.alpha_rad
-        d1 = (-d * math.sin(a - theta_rad), d * math.cos(a - theta_rad))
-        d2 = (d * math.sin(a + theta_rad), d * math.cos(a + theta_rad))
-        return np.array([[[-b, 0.0, -lb], [d1[0], 0.0, d1[1]]], [[b, 0.0, -lb], [d2[0], 0.0, d2[1]]]], dtype=np.float32)
+        b1, d1, b2, d2 = attachment_points_m(theta_rad, self.joint)
+        return np.array([[[x, 0.0, y] for x, y in (b1, d1)], [[x, 0.0, y] for x, y in (b2, d2)]], dtype=np.float32)
 
     def update(self, theta_deg: float, p1_bar: float, p2_bar: float) -> None:
         th = math.radians(theta_deg)
