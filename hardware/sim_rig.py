@@ -26,6 +26,7 @@ from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig
 from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
 from ppam_core.params import ResolvedParams, resolve
+from ppam_core.pneumatics import ideal_gas_mass_kg
 from ppam_core.simulate import initial_plant_state
 from ppam_core.valve_model import apply_leak
 
@@ -174,5 +175,5 @@ class SimRig(Rig):
             for k, p_bar in enumerate((p1_abs_bar, p2_abs_bar)):
                 volume = pl.muscle_geometry(y[pl.THETA], self.plant.prm.joint, k + 1)[3]
                 y[pl.P1 + k] = p_bar * 1e5
-                y[pl.M1 + k] = p_bar * 1e5 * volume / (pl.R_AIR * 293.0)
+                y[pl.M1 + k] = ideal_gas_mass_kg(p_bar * 1e5, volume)
             y[pl.OMEGA] = 0.0

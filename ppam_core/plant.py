@@ -10,9 +10,9 @@ import numpy as np
 from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry, muscle_geometry_sc
 from ppam_core.pneumatics import (
-    R_AIR,
     PneumaticParams,
     exergy_rates_w,
+    ideal_gas_mass_kg,
     muscle_flows,
     open_valve_counts,
     pressure_rate_pa_s,
@@ -109,7 +109,7 @@ def initial_state(prm: PlantParams, theta_rad: float, p1_bar: float, p2_bar: flo
         volume = muscle_geometry(theta_rad, prm.joint, k + 1)[3]
         pressure = atm + (p1_bar if k == 0 else p2_bar) * 1e5
         y[P1 + k] = pressure
-        y[M1 + k] = pressure * volume / (R_AIR * 293.0)
+        y[M1 + k] = ideal_gas_mass_kg(pressure, volume)
     return y
 
 

@@ -58,6 +58,11 @@ def exergy_rates_w(pp: PneumaticParams, p_pa: float, temp_k: float, m_in: float,
     return x_in, x_out
 
 
+def ideal_gas_mass_kg(p_pa: float, v_m3: float, temp_k: float = T_ATM_K) -> float:
+    """Air mass from the perfect gas law (3.19 solved for m), 293 K unless told."""
+    return p_pa * v_m3 / (R_AIR * temp_k)
+
+
 # Electrical signals per muscle (SPEC §5): inlet A, inlet B, exhaust pair A, exhaust pair B.
 SIGNALS = ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")
 SIGNALS_PER_MUSCLE = 4

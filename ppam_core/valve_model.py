@@ -108,4 +108,4 @@ def fill_joint_torque_nm(theta_rad, p1_bar, p2_bar, jp: JointParams, out) -> Non
     for i in range(theta_rad.shape[0]):
         _, t1, _, _, _ = muscle_geometry(theta_rad[i], jp, 1)
         _, t2, _, _, _ = muscle_geometry(theta_rad[i], jp, 2)
-        out[i] = p1_bar[i] * t1 - p2_bar[i] * t2
+        out[i] = pl.joint_torque_nm(p1_bar[i], p2_bar[i], t1, t2)

@@ -42,6 +42,7 @@ from ppam_core.controller import (
 )
 from ppam_core.joint import muscle_geometry
 from ppam_core.params import ResolvedParams
+from ppam_core.plant import joint_torque_nm
 from ppam_core.simulate import COLUMNS
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.storage import N_EXTRA
@@ -414,6 +415,7 @@ def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
         tmp = np.zeros((2, rows.shape[1]))
         _fill_torque(tmp, 0, 2, joint)
     accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(8, dtype=np.int64), 0.002, np.zeros(8))
+    joint_torque_nm(0.0, 0.0, 1.0, 1.0)  # telemetry_message calls it from Python
 
 
 def telemetry_message(row: np.ndarray, run_id: int | None, tick: int, m: Measurement, joint) -> dict:
@@ -424,6 +426,6 @@ def telemetry_message(row: np.ndarray, run_id: int | None, tick: int, m: Measure
         "kind": "telemetry", "run_id": run_id, "tick": tick, "t_s": float(row[0]),
         "theta_deg": math.degrees(row[1]), "theta_des_deg": math.degrees(row[3]),
         "p1_bar": float(row[5]), "p2_bar": float(row[6]), "p1_des_bar": float(row[7]), "p2_des_bar": float(row[8]),
-        "ps_nm": float(row[9]), "torque_des_nm": float(row[10]), "torque_nm": float(row[5] * t1 - row[6] * t2),
+        "ps_nm": float(row[9]), "torque_des_nm": float(row[10]), "torque_nm": float(joint_torque_nm(row[5], row[6], t1, t2)),
         "signals": [int(x) for x in row[12:20]], "tripped": bool(m.tripped),
     }
