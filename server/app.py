@@ -190,21 +190,14 @@ def _errors(app: FastAPI) -> None:
     async def _invalid(_: Request, exc: Invalid) -> JSONResponse:
         return JSONResponse({"detail": exc.problems}, 422)
 
-    @app.exception_handler(Conflict)
-    async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
+    def _as_status(code: int):
+        async def handler(_: Request, exc: Exception) -> JSONResponse:
+            return JSONResponse({"detail": str(exc)}, code)
+        return handler
 
-    @app.exception_handler(LeaseHeld)
-    async def _lease(_: Request, exc: LeaseHeld) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status.HTTP_409_CONFLICT)
-
-    @app.exception_handler(Unavailable)
-    async def _unavailable(_: Request, exc: Unavailable) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status.HTTP_503_SERVICE_UNAVAILABLE)
-
-    @app.exception_handler(NotFound)
-    async def _missing(_: Request, exc: NotFound) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status.HTTP_404_NOT_FOUND)
+    for error, code in ((Conflict, status.HTTP_409_CONFLICT), (LeaseHeld, status.HTTP_409_CONFLICT),
+                        (Unavailable, status.HTTP_503_SERVICE_UNAVAILABLE), (NotFound, status.HTTP_404_NOT_FOUND)):
+        app.add_exception_handler(error, _as_status(code))
 
 
 def _api(app: FastAPI, svc: LabService) -> None:

@@ -46,10 +46,12 @@ class WebProcess:
         while not self._stop.wait(SUPERVISE_S):
             if not self.client.alive():
                 log.warning("controller process ended: starting a new one")
+                # counted before start(): health must never show the new pid with the old count
+                self.restarts += 1
                 try:
                     self.client.start()
-                    self.restarts += 1
                 except Exception:  # noqa: BLE001 - try again next round
+                    self.restarts -= 1
                     log.exception("controller restart failed")
 
     def close(self) -> None:
