@@ -48,6 +48,14 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
+def _label_axes(ax: Axes, xlabel: str, ylabel: str) -> None:
+    """The thesis-style finish of a single plot: labelled axes with units, light grid, legend."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+
+
 def _pressure_axes(ax: Axes, rec: np.ndarray, muscle: int, label_prefix: str = "") -> None:
     t = col(rec, "t_s")
     ax.plot(t, col(rec, f"p{muscle}_bar"), label=f"{label_prefix}actual p{muscle}")
@@ -120,10 +128,7 @@ def table42_figures(result: Table42Result, out: Path) -> list[Path]:
         ax.plot(col(rec, "t_s"), np.degrees(col(rec, "theta_rad")), label=f"closed muscles, p_s = {ps:g} Nm")
     rec = next(iter(result.free_records.values()))
     ax.plot(col(rec, "t_s"), np.degrees(col(rec, "theta_des_rad")), "k--", label=f"desired {FREQUENCY_HZ:g} Hz sine")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("joint angle θ (deg)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    _label_axes(ax, "time (s)", "joint angle θ (deg)")
     ax.set_title("Figure 4.4: unactuated oscillation with closed muscles")
     paths.append(_save(fig, out / "fig_4_4_closed_muscles.png"))
 
@@ -190,10 +195,7 @@ def chirp_figures(result: ChirpResult, out: Path) -> list[Path]:
     f_ref, ps_ref = zip(*result.sine_ps_curve, strict=True)
     ax.plot(f_ref, ps_ref, "ko-", label="calculated constant p_s of a pure sine (3.13)")
     ax.axhline(result.cases[0].ps_mean_nm, color="tab:red", ls="--", label=const_label)
-    ax.set_xlabel("trajectory frequency (Hz)")
-    ax.set_ylabel("stiffness parameter p_s (Nm)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    _label_axes(ax, "trajectory frequency (Hz)", "stiffness parameter p_s (Nm)")
     ax.set_title("Figure 4.13: p_s against the frequency of the imposed trajectory")
     paths.append(_save(fig, out / "fig_4_13_ps_vs_frequency.png"))
 
@@ -228,10 +230,7 @@ def robustness_figures(result: RobustnessResult, out: Path) -> list[Path]:
         w = window(rec, t_from, t_to)
         ax.plot(col(w, "t_s"), np.degrees(col(w, "theta_rad")), label=label)
     ax.plot(col(w, "t_s"), np.degrees(col(w, "theta_des_rad")), "k--", label="desired")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("joint angle θ (deg)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    _label_axes(ax, "time (s)", "joint angle θ (deg)")
     ax.set_title("Figure 4.1: joint angle for perfect and erroneous model estimations")
     paths.append(_save(fig, out / "fig_4_1_angle.png"))
 
@@ -270,10 +269,7 @@ def free_oscillation_figures(result: FreeOscillationResult, out: Path) -> list[P
         w = window(rec, result.release_s - 1.0, rec[-1, 0])
         ax.plot(col(w, "t_s"), np.degrees(col(w, "theta_rad")), label=f"p_s = {ps:g} Nm")
     ax.axvline(result.release_s, color="k", ls=":", lw=1, label="muscles closed")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("joint angle θ (deg)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    _label_axes(ax, "time (s)", "joint angle θ (deg)")
     ax.set_title(f"Figure 4.21: uncontrolled oscillation after {result.release_s:g} s of control "
                  f"({result.trajectory_hz:g} Hz trajectory)")
     paths.append(_save(fig, out / "fig_4_21_free_oscillation.png"))
@@ -287,10 +283,7 @@ def free_oscillation_figures(result: FreeOscillationResult, out: Path) -> list[P
         ax.plot(*zip(*rig, strict=True), "k^", label="thesis, physical pendulum (Figure 4.21)")
     ax.axhline(result.trajectory_hz, color="grey", ls=":", lw=1)
     ax.axvline(result.ps_calculated_nm, color="grey", ls=":", lw=1, label="calculated p_s (3.13)")
-    ax.set_xlabel("stiffness parameter p_s (Nm)")
-    ax.set_ylabel("free oscillation frequency (Hz)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    _label_axes(ax, "stiffness parameter p_s (Nm)", "free oscillation frequency (Hz)")
     ax.set_title("Free oscillation frequency against p_s")
     paths.append(_save(fig, out / "fig_free_oscillation_frequency.png"))
     return paths
