@@ -11,8 +11,7 @@ COPY pyproject.toml README.md ./
 COPY ppam_core ./ppam_core
 COPY hardware ./hardware
 COPY server ./server
-COPY web ./web
-RUN pip install -e ".[cluster]" \
+RUN pip install ".[cluster]" \
     # compile the numba kernels once at build time so the container starts warm
     && ppam simulate --json --set run.duration_s=0.5 --set energy.start_s=0 > /dev/null
 

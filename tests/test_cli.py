@@ -8,7 +8,7 @@ import tomllib
 
 import pytest
 
-PPAM = [sys.executable, "-m", "server.cli"]
+PPAM = [sys.executable, "-m", "server.cli.main"]
 QUANTITIES = ("air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms")
 
 

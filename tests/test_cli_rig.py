@@ -4,11 +4,11 @@ import json
 import subprocess
 import sys
 
-from server.storage import RunStore
+from server.runs.storage import RunStore
 
 
 def ppam(*args, data):
-    proc = subprocess.run([sys.executable, "-m", "server.cli", *args, "--data", str(data), "--json"],
+    proc = subprocess.run([sys.executable, "-m", "server.cli.main", *args, "--data", str(data), "--json"],
                           capture_output=True, text=True, timeout=120)
     return proc.returncode, proc.stdout, proc.stderr
 

@@ -15,7 +15,7 @@ def _env(tmp_path):
 
 def test_first_run_with_an_empty_jit_cache_completes_without_a_trip(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "server.cli", "run", "--json", "--set", "run.duration_s=0.5", "--set", "energy.start_s=0.1"],
+        [sys.executable, "-m", "server.cli.main", "run", "--json", "--set", "run.duration_s=0.5", "--set", "energy.start_s=0.1"],
         env=_env(tmp_path), capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
@@ -28,11 +28,11 @@ SESSION = textwrap.dedent("""
     import json, sys
     from hardware.sim_rig import SimRig
     from ppam_core.config import load_config
-    from server.controller_service import ControllerService
+    from server.control.rig_service import RigService
 
     cfg = load_config(sets=["run.duration_s=0.3", "energy.start_s=0.1"])
     rig = SimRig(cfg)
-    svc = ControllerService(rig, sys.argv[1]).start()
+    svc = RigService(rig, sys.argv[1]).start()
     try:
         out = {"valve": svc.valve_test(1, "inlet_a")["pass"]}
         rig.faults.leak_c_std_l_min_bar = [0.5, 0.0]

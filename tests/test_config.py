@@ -189,7 +189,7 @@ def test_any_partial_document_is_applied_whole_or_refused_naming_its_keys(items)
        kind=st.sampled_from(["sine", "chirp"]), duration=st.floats(2.5, 600), supply=st.floats(2, 10))
 def test_valid_configs_survive_the_toml_round_trip(amplitude, frequency, kp, ideal, kind, duration, supply):
     from ppam_core.config import build_config
-    from server.export import config_toml
+    from server.runs.export import config_toml
 
     cfg = build_config({"trajectory": {"amplitude_deg": amplitude, "frequency_hz": frequency, "kind": kind},
                         "controller": {"kp": kp}, "sensors": {"ideal": ideal}, "run": {"duration_s": duration},
@@ -202,7 +202,7 @@ def test_cli_set_through_the_parser_applies_or_names_key_and_range(key, value):
     import contextlib
     import io
 
-    from server.cli import _config, build_parser, main
+    from server.cli.main import _config, build_parser, main
 
     args = build_parser().parse_args(["stiffness", "--set", f"{key}={value!r}"])
     lo, hi = NUMERIC[key]

@@ -12,9 +12,9 @@ import time
 import pytest
 
 from ppam_core.config import ConfigError
-from server.controller_process import ControllerClient, wait_for
-from server.controller_service import Refused
-from server.storage import RunStore
+from server.control.rig_process import RigClient, wait_for
+from server.control.rig_service import Refused
+from server.runs.storage import RunStore
 
 SHORT_RUN = {"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}}
 
@@ -22,7 +22,7 @@ SHORT_RUN = {"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}}
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
     data = tmp_path_factory.mktemp("data")
-    c = ControllerClient("sim", data).start()
+    c = RigClient("sim", data).start()
     yield c
     c.shutdown()
 
@@ -86,9 +86,9 @@ def test_gains_change_and_valve_test_answers_through_the_process(client):
 
 PARENT = textwrap.dedent("""
     import json, sys, time
-    from server.controller_process import ControllerClient
+    from server.control.rig_process import RigClient
     if __name__ == "__main__":
-        c = ControllerClient("sim", sys.argv[1]).start()
+        c = RigClient("sim", sys.argv[1]).start()
         run_id = c.start_run({"run": {"duration_s": 30.0}})
         time.sleep(0.5)
         print(json.dumps({"pid": c.pid, "run_id": run_id}), flush=True)

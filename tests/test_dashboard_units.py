@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from ppam_core.studies.sweep import FrequencySweep, SweepResult, SweepRow
-from server.auth import OperatorToken, check_bind, resolve_token
-from server.dashboard.fields import field_info, nest
-from server.dashboard.study_tab import curves, parse_frequencies
-from server.lease import ControlLease, LeaseHeld
-from server.telemetry_hub import TelemetryHub
-from server.web_service import Invalid
+from server.web.auth import OperatorToken, check_bind, resolve_token
+from server.web.dashboard.fields import field_info, nest
+from server.web.dashboard.study_tab import curves, parse_frequencies
+from server.web.lab_service import Invalid
+from server.web.lease import ControlLease, LeaseHeld
+from server.web.telemetry_hub import TelemetryHub
 
 
 def test_field_info_reads_schema_ranges() -> None:

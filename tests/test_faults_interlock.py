@@ -37,7 +37,7 @@ def test_a_step_beyond_the_joint_speed_trips_at_2_ms_but_not_at_the_20_ms_idle_m
     assert fast.trip_record.reason == "encoder_jump"
     assert fast.trip_record.detail["step_counts"] == step and fast.trip_record.detail["dt_s"] >= 0.002
     idle = Interlock()
-    idle.set_tick_period(0.02)  # what ControllerService declares for the idle monitor
+    idle.set_tick_period(0.02)  # what RigService declares for the idle monitor
     assert not check(idle, 1000)
     assert not check(idle, 1000 + step)
     assert not check(idle, 1000 + 2 * step)

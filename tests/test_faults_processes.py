@@ -1,5 +1,5 @@
 """Process faults (issue 6): `kill -9` of the controller process mid-run, and the death of the
-process that owns the ControllerClient (the web process) mid-run. Real processes, real SQLite
+process that owns the RigClient (the web process) mid-run. Real processes, real SQLite
 files in tmp_path; every figure is taken from the stored data and the run time of the last
 telemetry received before the kill, not from wall-clock races.
 
@@ -28,12 +28,12 @@ import pytest
 
 from hardware.rig import SAFE_SIGNALS
 from ppam_core.simulate import COL, COLUMNS
-from server.controller_process import ControllerClient, wait_for
-from server.export import csv_text
-from server.mat_export import mat_bytes
-from server.rt_loop import chunk_ticks
-from server.run_document import load_run_document
-from server.storage import RunStore
+from server.control.rig_process import RigClient, wait_for
+from server.control.rt_loop import chunk_ticks
+from server.runs.document import load_run_document
+from server.runs.export import csv_text
+from server.runs.mat_export import mat_bytes
+from server.runs.storage import RunStore
 
 REPO = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.002
@@ -65,7 +65,7 @@ def assert_contiguous(rows: np.ndarray) -> None:
 
 
 def test_kill_9_of_the_controller_mid_run_loses_at_most_100_ms_and_the_next_run_completes(tmp_path):
-    client = ControllerClient("sim", tmp_path).start()
+    client = RigClient("sim", tmp_path).start()
     try:
         sub = client.subscribe(maxlen=5000)
         run_id = client.start_run(LONG_RUN)
@@ -118,9 +118,9 @@ def test_kill_9_of_the_controller_mid_run_loses_at_most_100_ms_and_the_next_run_
 
 PARENT = textwrap.dedent("""
     import json, sys
-    from server.controller_process import ControllerClient
+    from server.control.rig_process import RigClient
     if __name__ == "__main__":
-        c = ControllerClient("sim", sys.argv[1]).start()
+        c = RigClient("sim", sys.argv[1]).start()
         sub = c.subscribe(maxlen=5000)
         run_id = c.start_run(json.loads(sys.argv[2]))
         print(json.dumps({"pid": c.pid, "run_id": run_id}), flush=True)

@@ -1,4 +1,4 @@
-"""Faults on the simulated rig during a run, through the whole ControllerService (loop thread,
+"""Faults on the simulated rig during a run, through the whole RigService (loop thread,
 idle monitor, interlock, store): each fault is injected at a fixed tick from inside the loop
 (the telemetry callback runs on the loop thread), so when it strikes is deterministic, and every
 figure is read back from the stored samples and events (real SQLite file in tmp_path).
@@ -23,9 +23,9 @@ from hardware.sim_rig import SimRig, SimRigFaults
 from ppam_core.config import build_config
 from ppam_core.params import resolve
 from ppam_core.simulate import COL, COLUMNS
-from server.controller_process import wait_for
-from server.controller_service import ControllerService, Refused
-from server.storage import RunStore
+from server.control.rig_process import wait_for
+from server.control.rig_service import Refused, RigService
+from server.runs.storage import RunStore
 
 SIG = slice(COL["m1_inlet_a"], COL["m1_inlet_a"] + 8)
 RUN = {"run": {"duration_s": 2.0}, "energy": {"start_s": 1.0}}
@@ -34,12 +34,12 @@ ATM_BAR = resolve(build_config(RUN)).plant.pneu.atm_pa * 1e-5
 
 
 class FaultyRig:
-    """A ControllerService on a SimRig whose faults are set on the loop thread at a given tick."""
+    """A RigService on a SimRig whose faults are set on the loop thread at a given tick."""
 
     def __init__(self, data_dir):
         self.rig = SimRig()
         self._pending: dict[int, object] = {}
-        self.svc = ControllerService(self.rig, data_dir, emit=self._emit).start()
+        self.svc = RigService(self.rig, data_dir, emit=self._emit).start()
         self.store = RunStore.in_dir(data_dir, readonly=True)
 
     def _emit(self, msg: dict) -> None:

@@ -9,10 +9,10 @@ from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
 from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params, enforce_exclusive
 from hardware.rig import SAFE_SIGNALS
+from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
 from ppam_core.config import load_config
 from ppam_core.params import resolve
-from server.rt_loop import RigIO
 
 OK_VOLTS = np.array([1.5, 1.5])
 

@@ -4,7 +4,7 @@ database. Nothing gets a chance to clean up. Afterwards the database opens, pass
 `PRAGMA integrity_check`, every run reads (record, samples, extras, events), and the next
 controller to open the data directory marks the unfinished run aborted.
 
-Two trees in turn on one data directory: a script owning a ControllerClient (the web process's
+Two trees in turn on one data directory: a script owning a RigClient (the web process's
 shape: parent + controller child), then `ppam run` (one process). What SIGKILL cannot show is
 the loss of the OS page cache in a real power cut; with WAL and synchronous=NORMAL that may
 drop the last commits but does not corrupt the database (SQLite's guarantee, not tested here).
@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from ppam_core.simulate import COL
-from server.controller_process import ControllerClient, wait_for
-from server.storage import DB_FILE, RunStore
+from server.control.rig_process import RigClient, wait_for
+from server.runs.storage import DB_FILE, RunStore
 
 REPO = Path(__file__).resolve().parents[1]
 PPAM = Path(sys.executable).with_name("ppam")
@@ -33,10 +33,10 @@ MIN_TICKS_BEFORE_CUT = 250  # 0.5 s of the run stored
 
 OWNER = textwrap.dedent("""
     import json, sys, time
-    from server.controller_process import ControllerClient, wait_for
-    from server.storage import RunStore
+    from server.control.rig_process import RigClient, wait_for
+    from server.runs.storage import RunStore
     if __name__ == "__main__":
-        c = ControllerClient("sim", sys.argv[1]).start()
+        c = RigClient("sim", sys.argv[1]).start()
         store = RunStore.in_dir(sys.argv[1], readonly=True)
         done_id = c.start_run({"run": {"duration_s": 0.4}, "energy": {"start_s": 0.2}})
         wait_for(lambda: store.get_run(done_id).status == "done", 20)
@@ -106,7 +106,7 @@ def assert_database_opens_and_every_run_reads(data_dir: Path) -> dict[int, str]:
 
 def test_power_cut_of_the_whole_process_tree_mid_run_leaves_a_database_that_opens_and_reads(tmp_path):
     data = tmp_path / "data"
-    # 1. a script owning a ControllerClient (+ its controller child): one run done, one cut
+    # 1. a script owning a RigClient (+ its controller child): one run done, one cut
     script = tmp_path / "owner.py"
     script.write_text(OWNER)
     owner = subprocess.Popen([sys.executable, str(script), str(data)], stdout=subprocess.PIPE, text=True,
@@ -137,8 +137,8 @@ def test_power_cut_of_the_whole_process_tree_mid_run_leaves_a_database_that_open
     statuses = assert_database_opens_and_every_run_reads(data)
     assert statuses == {info["done_id"]: "done", cut: "aborted", cut2: "running"}
 
-    # 3. a fresh ControllerClient on the same data directory marks the unfinished run aborted
-    client = ControllerClient("sim", data).start()
+    # 3. a fresh RigClient on the same data directory marks the unfinished run aborted
+    client = RigClient("sim", data).start()
     try:
         assert client.health()["state"] == "idle"
         store = RunStore.in_dir(data, readonly=True)

@@ -11,9 +11,9 @@ import scipy.io
 
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.simulate import COLUMNS, simulate
-from server.mat_export import mat_bytes
-from server.report import energy_rows, report_json, report_pdf
-from server.run_document import RunDocument, summary_of_recorded
+from server.runs.document import RunDocument, summary_of_recorded
+from server.runs.mat_export import mat_bytes
+from server.runs.report import energy_rows, report_json, report_pdf
 
 
 @pytest.fixture(scope="module")

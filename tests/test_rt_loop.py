@@ -9,12 +9,13 @@ import pytest
 from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
 from hardware.interlock import Interlock
+from hardware.rig_io import RigIO
 from hardware.sim_rig import SensorModel, SimRig
 from ppam_core.config import load_config
 from ppam_core.controller import Controller
 from ppam_core.params import resolve
 from ppam_core.simulate import COL, simulate
-from server.rt_loop import DeadlineClock, Heartbeat, RigIO, Watchdog, check_period, chunk_ticks, run_experiment
+from server.control.rt_loop import DeadlineClock, Heartbeat, Watchdog, check_period, chunk_ticks, run_experiment
 
 SHORT = ["run.duration_s=1.5", "energy.start_s=0.5"]
 

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, settings
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 from serve_process import TOKEN, start_serve, stop_serve
 
-from server.app import CONFIG_BODY_OPERATIONS
+from server.web.app import CONFIG_BODY_OPERATIONS
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 # PPAM_FUZZ_EXAMPLES=200 for a deeper, randomised run by hand; make test: 12, derandomised
@@ -46,8 +46,8 @@ def fuzz_server(tmp_path_factory: pytest.TempPathFactory):
 def _static_openapi() -> dict:
     """The app's schema without a server (the routes only; nothing is called). The test below
     checks that the live server publishes the same document."""
-    from server.app import create_app
-    from server.auth import Authenticator, OperatorToken
+    from server.web.app import create_app
+    from server.web.auth import Authenticator, OperatorToken
 
     return create_app(None, Authenticator(OperatorToken(TOKEN, "env"))).openapi()  # type: ignore[arg-type]
 

@@ -16,8 +16,8 @@ import pytest
 import websockets
 from serve_process import TOKEN, Served, free_port, start_serve, stop_serve, wait_status
 
-from server import auth as auth_mod
-from server.auth import Authenticator, OperatorToken, SessionStore
+from server.web import auth as auth_mod
+from server.web.auth import Authenticator, OperatorToken, SessionStore
 
 CHANGING = [("POST", "/api/runs"), ("PUT", "/api/config"), ("PATCH", "/api/config"), ("POST", "/api/runs/{run_id}/stop"),
             ("POST", "/api/estop"), ("POST", "/api/reset"), ("POST", "/api/valve-test"), ("POST", "/api/gains"),
@@ -81,7 +81,7 @@ def test_comparisons_are_constant_time(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_default_bind_is_loopback() -> None:
-    from server.cli import build_parser
+    from server.cli.main import build_parser
 
     assert build_parser().parse_args(["serve"]).host == "127.0.0.1"
 

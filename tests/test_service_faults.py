@@ -23,7 +23,7 @@ import websockets
 from serve_process import TOKEN, start_serve, stop_serve, wait_status
 
 from ppam_core.simulate import COLUMNS
-from server.storage import RunStore
+from server.runs.storage import RunStore
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 PERIOD_S = 0.002

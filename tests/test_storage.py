@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ppam_core.simulate import COLUMNS
-from server.storage import N_EXTRA, RunStore
+from server.runs.storage import N_EXTRA, RunStore
 
 
 def test_database_is_in_wal_mode_and_a_run_keeps_config_versions_status(tmp_path):

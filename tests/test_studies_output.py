@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from server.cli import main
+from server.cli.main import main
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

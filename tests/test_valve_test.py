@@ -7,14 +7,22 @@ import pytest
 from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
 from hardware.interlock import Interlock
+from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
 from ppam_core.config import load_config
 from ppam_core.iso6358 import valve_mass_flow_kg_s
 from ppam_core.params import resolve
 from ppam_core.pneumatics import R_AIR, RHO0
 from ppam_core.valve_model import expected_pressure_slope_pa_s, muscle_volume_m3
-from server.rt_loop import Heartbeat, RigIO
-from server.valve_test import LeakTestPlan, ProcedureRefused, ValveTestPlan, check_valve_plan, run_leak_test, run_valve_test
+from server.control.rt_loop import Heartbeat
+from server.control.valve_test import (
+    LeakTestPlan,
+    ProcedureRefused,
+    ValveTestPlan,
+    check_valve_plan,
+    run_leak_test,
+    run_valve_test,
+)
 
 CFG = load_config()
 RP = resolve(CFG)

@@ -8,7 +8,7 @@ import tempfile
 from hardware.sim_rig import SimRig
 from ppam_core.config import load_config
 from ppam_core.simulate import simulate
-from server.controller_service import ControllerService
+from server.control.rig_service import RigService
 
 QUANTITIES = ("air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms")
 
@@ -17,7 +17,7 @@ def test_bench_rig_loop_2ms(benchmark):
     cfg = load_config(sets=["run.duration_s=10", "energy.start_s=2"])
     ref = simulate(cfg).summary()
     with tempfile.TemporaryDirectory() as d:
-        svc = ControllerService(SimRig(cfg), d).start()
+        svc = RigService(SimRig(cfg), d).start()
         try:
             def once():
                 return svc.wait_run(svc.start_run(cfg), timeout=60)

@@ -19,7 +19,7 @@ def test_bench_simulate_6_s_experiment(benchmark):
 
 
 def test_bench_warm_cli_start(benchmark):
-    cmd = [sys.executable, "-m", "server.cli", "simulate", "--json"]
+    cmd = [sys.executable, "-m", "server.cli.main", "simulate", "--json"]
     subprocess.run(cmd, check=True, capture_output=True)  # populate the JIT cache
 
     def once():

@@ -11,7 +11,7 @@ import sys
 import time
 
 SWEEP = [
-    sys.executable, "-m", "server.cli", "study", "sweep",
+    sys.executable, "-m", "server.cli.main", "study", "sweep",
     "--frequencies", "1.5,1.6,1.75,2,2.25", "--ps-range", "6:52:1", "--json",
 ]
 TARGET_S = 20.0

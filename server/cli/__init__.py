@@ -1,0 +1,1 @@
+"""The `ppam` command line: one module per command group, text tables."""

@@ -1,0 +1,99 @@
+"""The `ppam` command line. It wires configuration to ppam_core, hardware and the server."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from ppam_core.config import ConfigError, ExperimentConfig, load_config
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help="experiment configuration (TOML)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (repeatable)")
+    p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+
+
+def _config(args: argparse.Namespace) -> ExperimentConfig:
+    text = None
+    if args.config is not None:
+        try:
+            text = args.config.read_text()
+        except OSError as exc:
+            raise ConfigError([f"--config {args.config}: {exc.strerror}"]) from None
+    return load_config(text, args.set)
+
+
+def _emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
+    print(json.dumps(doc) if args.json else text)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from ppam_core.simulate import COLUMNS, simulate
+    from server.runs.tables import energy_table
+
+    cfg = _config(args)
+    result = simulate(cfg)
+    summary = result.summary()
+    if args.out is not None:
+        from server.runs.export import write_result_dir
+
+        write_result_dir(args.out, cfg, COLUMNS, result.records, summary)
+    for warning in summary["warnings"]:
+        print(f"ppam: warning: {warning}", file=sys.stderr)
+    _emit(args, summary, energy_table(summary))
+    return 0
+
+
+def cmd_stiffness(args: argparse.Namespace) -> int:
+    from ppam_core.params import calculated_ps_for
+
+    cfg = _config(args)
+    ps = calculated_ps_for(cfg)
+    _emit(args, {"ps_nm": ps}, f"Calculated stiffness parameter p_s (3.13): {ps:.2f} Nm")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ppam", description="PPAM Lab: pendulum simulator, rig controller and dashboard")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="simulate one experiment offline and print its energy table")
+    _common(p)
+    p.add_argument("--out", type=Path, help="write data.csv, config.toml and summary.json here")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("stiffness", help="the calculated constant p_s (SPEC section 8) for the trajectory")
+    _common(p)
+    p.set_defaults(func=cmd_stiffness)
+
+    for register in _extensions():
+        register(sub, _common)
+    return parser
+
+
+def _extensions() -> list:
+    """Commands that live in their own modules (each imports its heavy parts only when run)."""
+    from server.cli.main.rig import register as rig
+    from server.cli.main.serve import register as serve
+    from server.cli.main.study import register as study
+
+    return [study, rig, serve]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        for problem in exc.problems:
+            print(f"ppam: configuration error: {problem}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,162 @@
+"""`ppam run`, `ppam valve-test`, `ppam calibrate`: the rig from the command line, no web UI.
+
+They drive a RigService in this process (the same loop, interlocks and store that the
+controller process runs under `ppam serve`). Data goes to --data, else $PPAM_DATA, else ./data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from ppam_core.config import ConfigError
+
+LOOP_KEYS = ("period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
+
+
+def _rig_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", choices=("sim", "nidaq"), default="sim", help="simulated rig or NI-DAQmx card")
+    p.add_argument("--data", type=Path, default=None, help="data directory (default $PPAM_DATA or ./data)")
+    p.add_argument("--channel-map", default=None, help="channel map name or TOML path (nidaq backend)")
+    p.add_argument("--seed", type=int, default=0, help="simulated rig noise seed")
+
+
+def _data_dir(args: argparse.Namespace) -> Path:
+    from server.control.rig_service import data_dir_default
+
+    return args.data if args.data is not None else data_dir_default()
+
+
+def _service(args: argparse.Namespace):
+    from hardware.channel_map import DEFAULT_MAP, load_channel_map
+    from hardware.factory import make_rig
+    from server.control.rig_service import RigService
+
+    rig = make_rig(args.backend, args.channel_map, args.seed)
+    return RigService(rig, _data_dir(args), channel_map=load_channel_map(args.channel_map or DEFAULT_MAP)).start()
+
+
+def _rig_errors(fn):
+    """A backend that cannot start (no NI driver, no device) is a message and exit code 2."""
+    def wrapped(args: argparse.Namespace) -> int:
+        from hardware.nidaq_rig import NidaqUnavailable
+
+        try:
+            return fn(args)
+        except NidaqUnavailable as exc:
+            print(f"ppam: {exc}", file=sys.stderr)
+            return 2
+    return wrapped
+
+
+def _print(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
+    print(json.dumps(doc) if args.json else text)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from server.cli.main import _config
+    from server.runs.tables import energy_table
+
+    cfg = _config(args)
+    svc = _service(args)
+    try:
+        run_id = svc.start_run(cfg)
+        rec = svc.wait_run(run_id, timeout=cfg.run.duration_s * 3 + 30)
+    finally:
+        svc.shutdown()
+    summary = rec["summary"] or {}
+    doc = {k: summary[k] for k in ("energy", "tracking", "ps") if k in summary}
+    doc["loop"] = {k: rec["loop"][k] for k in LOOP_KEYS} if rec["loop"] else None
+    doc["run_id"] = run_id
+    doc["status"] = rec["status"]
+    loop = doc["loop"] or {}
+    text = (energy_table(doc) if "energy" in doc else "") + (
+        f"\nrun {run_id}: {rec['status']}; loop {loop.get('ticks')} ticks at {loop.get('period_s', 0) * 1e3:g} ms, "
+        f"missed {loop.get('missed')}, jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us, "
+        f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us")
+    _print(args, doc, text)
+    return 0 if rec["status"] == "done" else 1
+
+
+def cmd_valve_test(args: argparse.Namespace) -> int:
+    from server.cli.main import _config
+    from server.control.rig_service import Refused
+
+    cfg = _config(args)
+    plan: dict[str, Any] = {"pulses": args.pulses, "pulse_s": args.pulse_ms * 1e-3, "gap_s": args.gap_ms * 1e-3,
+                            "tolerance": args.tolerance}
+    if args.start_bar_abs is not None:
+        plan["start_bar_abs"] = args.start_bar_abs
+    svc = _service(args)
+    try:
+        svc._config = cfg  # the model the expectation is computed with
+        result = svc.valve_test(args.muscle, args.signal, **plan)
+    except Refused as exc:
+        print(f"ppam: valve test refused: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        svc.shutdown()
+    doc = {k: v for k, v in result.items() if k != "samples"}
+    text = (f"muscle {args.muscle} {args.signal}: measured {doc['pressure_slope_bar_s']:.3f} bar/s, expected "
+            f"{doc['expected_slope_bar_s']:.3f} bar/s (ratio {doc['ratio']:.3f}, tolerance {doc['tolerance']:g}): "
+            + ("PASS" if doc["pass"] else "FAIL"))
+    _print(args, doc, text)
+    return 0 if doc["pass"] else 1
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from hardware.calibration import collect_calibration, save_calibration
+    from hardware.factory import make_rig
+
+    pressures = [float(x) for x in args.pressures.split(",") if x.strip()]
+    rig = make_rig(args.backend, args.channel_map, args.seed)
+    try:
+        if args.backend == "sim":
+            def reference(p_bar_abs: float) -> None:
+                rig.hold_reference_pressures(p_bar_abs, p_bar_abs)
+        else:
+            def reference(p_bar_abs: float) -> None:
+                input(f"Set both muscles to {p_bar_abs:g} bar abs on the reference gauge, then press Enter: ")
+        fits = collect_calibration(rig, pressures, reference, args.samples)
+    except ValueError as exc:
+        raise ConfigError([f"calibrate: {exc}"]) from None
+    finally:
+        rig.close()
+    path = save_calibration(_data_dir(args), fits, args.backend)
+    doc = {"path": str(path), "channels": {f"muscle{f.muscle}": {
+        "offset_v": f.calibration.offset_v, "sensitivity_v_per_bar": f.calibration.sensitivity_v_per_bar,
+        "residuals_bar": list(f.residuals_bar), "max_abs_residual_bar": f.max_abs_residual_bar} for f in fits}}
+    lines = [f"calibration written to {path}"] + [
+        f"  muscle {f.muscle}: V = {f.calibration.offset_v:.4f} V + {f.calibration.sensitivity_v_per_bar:.4f} V/bar * p; "
+        f"max residual {f.max_abs_residual_bar * 1e3:.1f} mbar" for f in fits]
+    _print(args, doc, "\n".join(lines))
+    return 0
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("run", help="run one experiment through the real-time loop (no web UI)")
+    common(p)
+    _rig_options(p)
+    p.set_defaults(func=_rig_errors(cmd_run))
+
+    p = sub.add_parser("valve-test", help="pulse one valve signal and compare the pressure slope with ISO 6358")
+    common(p)
+    _rig_options(p)
+    p.add_argument("--muscle", type=int, choices=(1, 2), required=True)
+    p.add_argument("--signal", choices=("inlet_a", "inlet_b", "exhaust_a", "exhaust_b"), required=True)
+    p.add_argument("--pulses", type=int, default=5)
+    p.add_argument("--pulse-ms", type=float, default=20.0)
+    p.add_argument("--gap-ms", type=float, default=80.0)
+    p.add_argument("--start-bar-abs", type=float, default=None, help="default 1.5 (inlet) / 3.0 (exhaust)")
+    p.add_argument("--tolerance", type=float, default=0.25, help="allowed relative slope error")
+    p.set_defaults(func=_rig_errors(cmd_valve_test))
+
+    p = sub.add_parser("calibrate", help="fit each pressure channel's volts against known pressures")
+    common(p)
+    _rig_options(p)
+    p.add_argument("--pressures", default="1.0,1.5,2.0,2.5,3.0,3.5,4.0", help="known pressures, bar abs")
+    p.add_argument("--samples", type=int, default=100, help="readings averaged per pressure")
+    p.set_defaults(func=_rig_errors(cmd_calibrate))

@@ -1,0 +1,158 @@
+"""`ppam study NAME`: the thesis's simulation experiments (chapter 4.2), one command each.
+
+The CLI only wires things up: configuration from --config/--set, an executor (process pool or
+Dask client), a tqdm progress bar on stderr, and the writers of server.studies.output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from ppam_core.config import ConfigError, ExperimentConfig
+
+STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation")
+
+
+def parse_float_list(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got '{text}'") from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
+
+
+def parse_range(text: str) -> tuple[float, float, float]:
+    parts = text.split(":")
+    try:
+        start, stop, step = (float(p) for p in parts)
+    except ValueError:  # wrong count or not numbers
+        raise argparse.ArgumentTypeError(f"expected START:STOP:STEP (Nm), got '{text}'") from None
+    if step <= 0 or stop < start:
+        raise argparse.ArgumentTypeError(f"'{text}': need STEP > 0 and STOP >= START")
+    return start, stop, step
+
+
+@contextmanager
+def open_executor(workers: int | None, dask_address: str | None) -> Iterator[Any]:
+    """A Dask client when an address is given, else a process pool (None = in-process for 1 worker)."""
+    if dask_address:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ConfigError([f"--dask {dask_address}: needs dask[distributed] (pip install -e '.[cluster]')"]) from None
+
+        client = Client(dask_address)
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = workers or os.cpu_count() or 1
+    if n == 1:
+        yield None
+        return
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=n) as pool:
+        yield pool
+
+
+@contextmanager
+def progress_bar(name: str) -> Iterator[Callable[[int, int], None]]:
+    """tqdm on stderr, created when the study announces how many simulations it runs."""
+    from tqdm import tqdm
+
+    bars: list[tqdm] = []
+
+    def update(n_done: int, total: int) -> None:
+        if not bars or bars[-1].total != total:
+            if bars:
+                bars[-1].close()
+            bars.append(tqdm(total=total, desc=f"study {name}", unit="sim", file=sys.stderr, dynamic_ncols=True))
+        bars[-1].update(n_done)
+
+    try:
+        yield update
+    finally:
+        for bar in bars:
+            bar.close()
+
+
+def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, executor: Any, progress) -> Any:
+    if name == "sweep":
+        from ppam_core.studies.sweep import DEFAULT_FREQUENCIES_HZ, DEFAULT_PS_RANGE_NM, ps_grid_nm, run_sweep
+
+        frequencies = args.frequencies or list(DEFAULT_FREQUENCIES_HZ)
+        ps_values = ps_grid_nm(*(args.ps_range or DEFAULT_PS_RANGE_NM))
+        return run_sweep(cfg, frequencies, ps_values, executor, progress)
+    if name == "table-4.2":
+        from ppam_core.studies.table42 import run_table42
+
+        return run_table42(cfg, executor=executor, progress=progress)
+    if name == "chirp":
+        from ppam_core.studies.chirp import run_chirp
+
+        return run_chirp(cfg, executor=executor, progress=progress)
+    if name == "robustness":
+        from ppam_core.studies.robustness import run_robustness
+
+        return run_robustness(cfg, executor=executor, progress=progress)
+    from ppam_core.studies.free_oscillation import DEFAULT_PS_NM, run_free_oscillation
+
+    return run_free_oscillation(cfg, ps_values_nm=args.ps_values or DEFAULT_PS_NM, executor=executor,
+                                progress=progress)
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from server.cli.main import _config
+    from server.studies.output import json_document, markdown, write_study
+
+    cfg = _config(args)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError([f"--workers {args.workers}: must be at least 1"])
+    started = time.perf_counter()
+    with open_executor(args.workers, args.dask) as executor, progress_bar(args.name) as progress:
+        try:
+            result = run_named_study(args.name, args, cfg, executor, progress)
+        except ValueError as exc:
+            if isinstance(exc, ConfigError):
+                raise
+            raise ConfigError([str(exc)]) from None
+    written = write_study(args.name, result, args.out) if args.out is not None else []
+    elapsed_s = time.perf_counter() - started
+    if args.json:
+        print(json.dumps(json_document(result)))
+    else:
+        print(markdown(result))
+        if written:
+            print(f"\nwrote {len(written)} files to {args.out}")
+    print(f"study {args.name}: {elapsed_s:.1f} s wall", file=sys.stderr)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction, common: Callable[[argparse.ArgumentParser], None]) -> None:
+    p = sub.add_parser("study", help="reproduce a simulation study of the thesis (chapter 4.2)",
+                       description="Run one of the thesis's simulation studies; figures, JSON and a "
+                                   "Markdown comparison with the thesis go to --out DIR.")
+    common(p)
+    p.add_argument("name", choices=STUDY_NAMES, help="which study")
+    p.add_argument("--out", type=Path, help="write NAME.json, NAME.md and the PNG figures here")
+    p.add_argument("--workers", type=int, help="worker processes (default: all cores; 1 = in this process)")
+    p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask distributed scheduler, e.g. tcp://host:8786")
+    p.add_argument("--frequencies", type=parse_float_list, metavar="F1,F2,...",
+                   help="sweep: trajectory frequencies (Hz), default 1.5,1.75,2,2.25")
+    p.add_argument("--ps-range", type=parse_range, metavar="START:STOP:STEP",
+                   help="sweep: constant p_s grid in Nm, STOP included (default 6:52:1)")
+    p.add_argument("--ps-values", type=parse_float_list, metavar="P1,P2,...",
+                   help="free-oscillation: the p_s values (Nm) to release from")
+    p.set_defaults(func=cmd_study)

@@ -1,0 +1,416 @@
+"""The controller process (owns the rig) and `RigClient`, its handle in the web process.
+
+    client = RigClient(backend="sim", data_dir="data").start()   # spawns, waits for ready
+    run_id = client.start_run({"trajectory": {"frequency_hz": 2.0}, "run": {"duration_s": 4}})
+    for msg in client.telemetry(timeout_s=5):      # decimated ~50 Hz telemetry + status messages
+        ...
+    client.stop_run(); client.estop(); client.reset()
+    client.valve_test(1, "inlet_a")  # -> {"pressure_slope_bar_s", "expected_slope_bar_s", "pass", ...}
+    client.health()                  # -> {"state", "pid", "backend", "run_id", "trip", "loop", ...}
+    client.shutdown()
+
+RigClient API (thread-safe; any number of threads may call it at once)
+- `RigClient(backend="sim"|"nidaq", data_dir=Path, channel_map=None|name|path, seed=0,
+  idle_period_s=0.02)`; `.start(timeout_s=60) -> self` spawns the process and waits for its
+  "ready" message (a warm start takes ~1-3 s: the compiled kernels load from numba's cache).
+  Call `.start()` again after the process died (e.g. kill -9): it spawns a fresh one, which
+  marks the dead one's unfinished runs `aborted`.
+- `.pid -> int | None`, `.alive() -> bool`.
+- Commands (each returns when the process has answered; `timeout_s` keyword, default 10 s):
+  `start_run(config: dict) -> int` (partial nested config; the run is stored `queued` then
+  `running`; read its data and summary from `RunStore`), `stop_run() -> bool`,
+  `estop() -> None`, `reset() -> None`, `set_gains(kp, kd, ki) -> dict`,
+  `valve_test(muscle, signal, **plan) -> dict` (plan: pulses, pulse_s, gap_s, start_bar_abs,
+  tolerance), `leak_test(**plan) -> dict` (fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
+  `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
+  as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
+  `shutdown()` (safe state, run aborted, process joined).
+- Errors: `ConfigError` (bad config: .problems name key and range; HTTP 422), `Refused` (not
+  allowed now: tripped, busy, unsafe test; HTTP 409), `RigUnavailable` (process dead or
+  not answering; HTTP 503), `RigError` (anything else, message included).
+- Telemetry: `.telemetry(timeout_s=None)` yields messages until the timeout passes without one
+  (None: forever); `.subscribe(maxlen=500) -> queue.Queue` for a consumer of its own (oldest
+  dropped when full); `.add_listener(callback)` calls callback(msg) on the client's reader
+  thread (keep it short). Messages:
+  `{"kind": "telemetry", "run_id": int|None, "tick": int|None, "t_s", "theta_deg",
+    "theta_des_deg", "p1_bar", "p2_bar", "p1_des_bar", "p2_des_bar" (gauge bar), "ps_nm",
+    "torque_des_nm", "torque_nm", "signals": [8 ints], "tripped": bool}` at ~50 Hz during a run
+  (idle: theta_deg, p1_bar, p2_bar, signals, tripped, state at 1/idle_period_s);
+  `{"kind": "status", "state": "idle"|"running"|"tripped", "activity", "run_id", "event", ...}`
+  on every change (queued, started, run_ended, estop, reset, trip, ...).
+
+The process: one command pipe (requests with ids, answered out of order so a long valve test
+does not hold up health()), one bounded telemetry queue (the loop never blocks on it: when it
+is full, telemetry is dropped and counted). If the parent process disappears (pipe closed or
+re-parented) it trips the interlock (safe state: vented), ends the run `aborted`, and exits,
+within ~0.2 s of noticing (it checks every 0.1 s).
+"""
+
+from __future__ import annotations
+
+import itertools
+import multiprocessing as mp
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any
+
+from hardware.factory import make_rig
+from ppam_core.config import ConfigError
+from server.control.rig_service import Refused, RigService
+from server.control.valve_test import ProcedureRefused, ProcedureTripped
+
+TELEMETRY_QUEUE_SIZE = 1000
+PARENT_CHECK_S = 0.1
+
+
+class RigUnavailable(RuntimeError):
+    pass
+
+
+class RigError(RuntimeError):
+    pass
+
+
+# -- the process ------------------------------------------------------------------------------------
+def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map: str | None, seed: int,
+                    idle_period_s: float, parent_pid: int) -> None:
+    send_lock = threading.Lock()
+    dropped = [0]
+
+    def send(msg: tuple) -> None:
+        with send_lock:
+            try:
+                conn.send(msg)
+            except (OSError, EOFError, BrokenPipeError):
+                pass
+
+    def emit(msg: dict) -> None:
+        try:
+            telemetry_q.put_nowait(msg)
+        except queue.Full:
+            dropped[0] += 1
+
+    try:
+        from hardware.channel_map import DEFAULT_MAP, load_channel_map
+
+        rig = make_rig(backend, channel_map, seed)
+        svc = RigService(rig, Path(data_dir), emit=emit, channel_map=load_channel_map(channel_map or DEFAULT_MAP),
+                                idle_period_s=idle_period_s).start()
+    except BaseException as exc:  # noqa: BLE001 - report and leave; nothing is running yet
+        send((0, False, _error(exc)))
+        return
+    locked = lock_memory()
+    send((0, True, {"pid": os.getpid(), "stale_runs_aborted": svc.stale_runs_aborted, "memory_locked": locked}))
+
+    commands: dict[str, Callable[..., Any]] = {
+        "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
+        "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
+        "audit": svc.audit,
+        "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked},
+    }
+    long_running = {"valve_test", "leak_test"}
+
+    def answer(req_id: int, fn: Callable[..., Any], kwargs: dict) -> None:
+        try:
+            send((req_id, True, fn(**kwargs)))
+        except BaseException as exc:  # noqa: BLE001 - every error goes back to the caller
+            send((req_id, False, _error(exc)))
+
+    reason = "shutdown"
+    try:
+        while True:
+            if os.getppid() != parent_pid:
+                reason = "parent_lost"
+                break
+            try:
+                if not conn.poll(PARENT_CHECK_S):
+                    continue
+                req_id, name, kwargs = conn.recv()
+            except (EOFError, OSError):
+                reason = "parent_lost"  # the parent's end of the pipe is gone
+                break
+            if name == "shutdown":
+                send((req_id, True, None))
+                break
+            fn = commands.get(name)
+            if fn is None:
+                send((req_id, False, {"type": "RigError", "message": f"unknown command '{name}'"}))
+            elif name in long_running:
+                threading.Thread(target=answer, args=(req_id, fn, kwargs), daemon=True).start()
+            else:
+                answer(req_id, fn, kwargs)
+    finally:
+        if reason == "parent_lost":
+            svc.estop(source="parent_lost")
+        svc.shutdown(reason)
+        telemetry_q.close()
+
+
+def lock_memory() -> bool:
+    """mlockall(MCL_CURRENT) once everything is loaded: the interpreter, numpy/numba code and the
+    compiled kernels stay resident. Without it the kernel may page out cold file-backed pages
+    (this VM's DAMON "pageout" scheme does, proactively) and the next tick that touches one waits
+    for a major page fault: 45 ms compute ticks and watchdog trips under tests/test_load.py.
+    Best effort: False where not permitted (no CAP_IPC_LOCK and a small RLIMIT_MEMLOCK)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.mlockall(1) == 0  # MCL_CURRENT
+    except (OSError, AttributeError):
+        return False
+
+
+def _error(exc: BaseException) -> dict:
+    if isinstance(exc, ConfigError):
+        return {"type": "ConfigError", "message": str(exc), "problems": exc.problems}
+    if isinstance(exc, Refused | ProcedureRefused | ProcedureTripped):
+        return {"type": "Refused", "message": str(exc)}
+    return {"type": "RigError", "message": f"{type(exc).__name__}: {exc}"}
+
+
+# -- the client -------------------------------------------------------------------------------------
+class RigClient:
+    def __init__(self, backend: str = "sim", data_dir: Path | str = "data", channel_map: str | None = None,
+                 seed: int = 0, idle_period_s: float = 0.02):
+        self.backend, self.data_dir = backend, Path(data_dir)
+        self.channel_map, self.seed, self.idle_period_s = channel_map, seed, idle_period_s
+        self._ctx = mp.get_context("spawn")  # no fork of a threaded web process
+        self._proc = None
+        self._conn = None
+        self._tq = None
+        self._ids = itertools.count(1)
+        self._pending: dict[int, Future] = {}
+        self._plock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._subscribers: list[queue.Queue] = []
+        self._listeners: list[Callable[[dict], None]] = []
+        self._slock = threading.Lock()
+        self._generation = 0
+
+    # -- lifecycle ------------------------------------------------------------------------------------
+    def start(self, timeout_s: float = 60.0) -> RigClient:
+        if self.alive():
+            return self
+        self._generation += 1
+        gen = self._generation
+        parent, child = self._ctx.Pipe(duplex=True)
+        tq = self._ctx.Queue(TELEMETRY_QUEUE_SIZE)
+        ready: Future = Future()
+        with self._plock:
+            stale, self._pending = self._pending, {0: ready}
+        for fut in stale.values():  # calls to the previous process that it will never answer
+            if not fut.done():
+                fut.set_exception(RigUnavailable("the controller process ended"))
+        proc = self._ctx.Process(
+            target=controller_main, name="ppam-controller", daemon=True,
+            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid()),
+        )
+        proc.start()
+        child.close()
+        self._proc, self._conn, self._tq = proc, parent, tq
+        threading.Thread(target=self._read_replies, args=(parent, gen), name="ppam-client-replies", daemon=True).start()
+        threading.Thread(target=self._read_telemetry, args=(tq, gen), name="ppam-client-telemetry", daemon=True).start()
+        try:
+            ready.result(timeout_s)
+        except Exception:
+            self._kill()
+            raise
+        return self
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        if self._proc is None:
+            return
+        if self.alive():
+            try:
+                self._call("shutdown", {}, timeout_s)
+            except (RigUnavailable, RigError):
+                pass
+            self._proc.join(timeout_s)
+        self._kill()
+
+    def _kill(self) -> None:
+        proc = self._proc
+        if proc is not None and proc.is_alive():
+            proc.terminate()
+            proc.join(5.0)
+        if self._conn is not None:
+            self._conn.close()
+        self._proc = None
+        self._generation += 1  # stops this process's reader threads
+
+    # -- plumbing -------------------------------------------------------------------------------------
+    def _read_replies(self, conn, gen: int) -> None:
+        while gen == self._generation:
+            try:
+                req_id, ok, payload = conn.recv()
+            except (EOFError, OSError):
+                break
+            with self._plock:
+                fut = self._pending.pop(req_id, None)
+            if fut is None:
+                continue
+            if ok:
+                fut.set_result(payload)
+            else:
+                fut.set_exception(_raise_from(payload))
+        with self._plock:  # the process is gone: nobody will answer
+            if gen != self._generation:
+                return  # start() has already replaced (and failed) this process's pending calls
+            pending, self._pending = self._pending, {}
+        for fut in pending.values():
+            if not fut.done():
+                fut.set_exception(RigUnavailable("the controller process ended"))
+
+    def _read_telemetry(self, tq, gen: int) -> None:
+        while gen == self._generation:
+            try:
+                msg = tq.get(timeout=0.2)
+            except queue.Empty:
+                if self._proc is None or not self._proc.is_alive():
+                    if tq.empty():
+                        break
+                continue
+            except (EOFError, OSError, ValueError):
+                break
+            with self._slock:
+                subs, listeners = list(self._subscribers), list(self._listeners)
+            for q in subs:
+                _put_dropping_oldest(q, msg)
+            for cb in listeners:
+                try:
+                    cb(msg)
+                except Exception:  # noqa: BLE001 - a bad listener must not stop telemetry
+                    pass
+
+    def _call(self, name: str, kwargs: dict, timeout_s: float = 10.0) -> Any:
+        if not self.alive():
+            raise RigUnavailable("the controller process is not running (start() it)")
+        req_id = next(self._ids)
+        fut: Future = Future()
+        with self._plock:
+            self._pending[req_id] = fut
+        try:
+            with self._send_lock:
+                self._conn.send((req_id, name, kwargs))
+        except (OSError, BrokenPipeError) as exc:
+            with self._plock:
+                self._pending.pop(req_id, None)
+            raise RigUnavailable(f"the controller process is not reachable: {exc}") from None
+        try:
+            return fut.result(timeout_s)
+        except TimeoutError:
+            with self._plock:
+                self._pending.pop(req_id, None)
+            raise RigUnavailable(f"no answer to '{name}' within {timeout_s:g} s") from None
+
+    # -- commands -------------------------------------------------------------------------------------
+    def start_run(self, config: dict | None = None, timeout_s: float = 10.0) -> int:
+        return int(self._call("start_run", {"config": config or {}}, timeout_s))
+
+    def stop_run(self, timeout_s: float = 10.0) -> bool:
+        return bool(self._call("stop_run", {}, timeout_s))
+
+    def estop(self, source: str = "operator", timeout_s: float = 10.0) -> None:
+        """`source` names who pressed it in the run's events (the web process passes the session)."""
+        self._call("estop", {"source": source}, timeout_s)
+
+    def reset(self, timeout_s: float = 10.0) -> None:
+        self._call("reset", {}, timeout_s)
+
+    def set_gains(self, kp: float, kd: float, ki: float, timeout_s: float = 10.0) -> dict:
+        return self._call("set_gains", {"kp": kp, "kd": kd, "ki": ki}, timeout_s)
+
+    def valve_test(self, muscle: int, signal: str, timeout_s: float = 60.0, **plan: Any) -> dict:
+        return self._call("valve_test", {"muscle": muscle, "signal": signal, **plan}, timeout_s)
+
+    def leak_test(self, timeout_s: float = 60.0, **plan: Any) -> dict:
+        return self._call("leak_test", plan, timeout_s)
+
+    def health(self, timeout_s: float = 5.0) -> dict:
+        return self._call("health", {}, timeout_s)
+
+    def audit(self, kind: str, detail: dict, run_id: int | None = None, timeout_s: float = 5.0) -> int | None:
+        """Store an operator action as an event (this process is not a database writer)."""
+        return self._call("audit", {"kind": kind, "detail": detail, "run_id": run_id}, timeout_s)
+
+    # -- telemetry ------------------------------------------------------------------------------------
+    def subscribe(self, maxlen: int = 500) -> queue.Queue:
+        q: queue.Queue = queue.Queue(maxlen)
+        with self._slock:
+            self._subscribers.append(q)
+        return q
+
+    def unsubscribe(self, q: queue.Queue) -> None:
+        with self._slock:
+            if q in self._subscribers:
+                self._subscribers.remove(q)
+
+    def add_listener(self, callback: Callable[[dict], None]) -> None:
+        with self._slock:
+            self._listeners.append(callback)
+
+    def remove_listener(self, callback: Callable[[dict], None]) -> None:
+        with self._slock:
+            if callback in self._listeners:
+                self._listeners.remove(callback)
+
+    def telemetry(self, timeout_s: float | None = None) -> Iterator[dict]:
+        q = self.subscribe()
+        try:
+            while True:
+                try:
+                    yield q.get(timeout=timeout_s)
+                except queue.Empty:
+                    return
+        finally:
+            self.unsubscribe(q)
+
+    def __enter__(self) -> RigClient:
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.shutdown()
+
+
+def _put_dropping_oldest(q: queue.Queue, msg: dict) -> None:
+    while True:
+        try:
+            q.put_nowait(msg)
+            return
+        except queue.Full:
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                pass
+
+
+def _raise_from(payload: dict) -> Exception:
+    kind, message = payload.get("type"), payload.get("message", "")
+    if kind == "ConfigError":
+        return ConfigError(payload.get("problems") or [message])
+    if kind == "Refused":
+        return Refused(message)
+    return RigError(message)
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+    """Poll until predicate() or the timeout; used by callers waiting on run status."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()

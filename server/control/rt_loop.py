@@ -1,0 +1,371 @@
+"""The real-time loop: read -> convert -> interlocks -> controller step -> write -> record.
+
+- Fixed period (2 ms default, 1-10 ms allowed), deadline scheduling: sleep until SPIN_NS
+  before the deadline, then spin on time.perf_counter_ns (time.sleep alone overshoots by
+  50-100 us on Linux).
+- No garbage collection inside a run (gc.collect() before, gc.disable() during), a short
+  GIL switch interval so the store and telemetry threads cannot hold the loop up, and no
+  per-tick allocation beyond Python floats: rows go into a preallocated array.
+- Every tick's lateness (its start minus its deadline) and compute time (read to write) are
+  kept; a missed deadline is a tick that ends after the next one should have started.
+- A watchdog thread trips the interlock (and puts the rig in the safe state itself) when the
+  loop stops beating.
+- The controller object is ppam_core's `Controller`, the one the offline simulator runs.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+
+from hardware.interlock import Interlock
+from hardware.rig import Rig
+from hardware.rig_io import Measurement, RigIO
+from ppam_core.controller import (
+    O_OMEGA_DES,
+    O_OMEGA_USED,
+    O_P1_DES,
+    O_P2_DES,
+    O_PS,
+    O_THETA_DES,
+    O_TORQUE_DES,
+    Controller,
+)
+from ppam_core.joint import muscle_geometry
+from ppam_core.params import ResolvedParams
+from ppam_core.plant import joint_torque_nm
+from ppam_core.simulate import COLUMNS
+from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
+from server.runs.storage import N_EXTRA
+
+DEFAULT_PERIOD_S = 0.002
+MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
+SPIN_NS = 250_000  # spin the last 250 us before each deadline
+CHUNK_S = 0.09  # rows handed to storage every 90 ms of data: with the commit time, a crash loses <= 100 ms
+TELEMETRY_HZ = 50.0
+JITTER_BINS_US = (0, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, math.inf)
+SWITCH_INTERVAL_S = 1e-4
+DEFAULT_RT_PRIORITY = 20
+
+
+def check_period(period_s: float) -> None:
+    if not MIN_PERIOD_S - 1e-12 <= period_s <= MAX_PERIOD_S + 1e-12:
+        raise ValueError(f"loop period {period_s:g} s outside [{MIN_PERIOD_S:g}, {MAX_PERIOD_S:g}] s")
+
+
+class DeadlineClock:
+    """Ticks every period_ns from start(): sleep, then spin to the deadline."""
+
+    def __init__(self, period_s: float, spin_ns: int = SPIN_NS):
+        self.period_ns = int(round(period_s * 1e9))
+        self.spin_ns = spin_ns
+        self.deadline_ns = 0
+        self.rebased = 0
+
+    def start(self) -> None:
+        self.deadline_ns = time.perf_counter_ns() + self.period_ns
+
+    def wait(self) -> int:
+        """Block until the current deadline; returns the lateness (ns) of the wake-up."""
+        deadline = self.deadline_ns
+        remaining = deadline - time.perf_counter_ns()
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) * 1e-9)
+        now = time.perf_counter_ns()
+        while now < deadline:
+            now = time.perf_counter_ns()
+        return now - deadline
+
+    def advance(self, now_ns: int) -> None:
+        """Next deadline; more than a period behind (an overrun) the schedule restarts from now
+        instead of firing a burst of late ticks."""
+        self.deadline_ns += self.period_ns
+        if now_ns > self.deadline_ns + self.period_ns:
+            self.deadline_ns = now_ns + self.period_ns
+            self.rebased += 1
+
+
+@dataclass
+class LoopTiming:
+    period_s: float
+    lateness_ns: np.ndarray
+    compute_ns: np.ndarray
+    missed: np.ndarray  # bool per tick
+    ticks: int = 0
+    scheduler: str = "SCHED_OTHER"
+
+    @classmethod
+    def allocate(cls, period_s: float, capacity: int) -> LoopTiming:
+        return cls(period_s, np.zeros(capacity, np.int64), np.zeros(capacity, np.int64), np.zeros(capacity, bool))
+
+    def summary(self) -> dict:
+        n = self.ticks
+        late = self.lateness_ns[:n] * 1e-9
+        comp = self.compute_ns[:n] * 1e-9
+        counts, _ = np.histogram(late * 1e6, bins=np.array(JITTER_BINS_US, dtype=float))
+        missed = int(self.missed[:n].sum())
+
+        def q(a: np.ndarray, p: float) -> float:
+            return float(np.percentile(a, p)) if a.size else 0.0
+
+        return {
+            "period_s": self.period_s, "ticks": n, "missed": missed, "scheduler": self.scheduler,
+            "missed_fraction": missed / n if n else 0.0,
+            "jitter_p50_s": q(late, 50), "jitter_p99_s": q(late, 99),
+            "jitter_max_s": float(late.max()) if n else 0.0,
+            "compute_p50_s": q(comp, 50), "compute_p99_s": q(comp, 99),
+            "compute_max_s": float(comp.max()) if n else 0.0,
+            "jitter_histogram": {"edges_us": [b if math.isfinite(b) else None for b in JITTER_BINS_US],
+                                 "counts": counts.astype(int).tolist()},
+        }
+
+
+def rt_priority() -> int:
+    """SCHED_FIFO priority for the loop thread: $PPAM_RT_PRIORITY, default 20; 0 = do not ask."""
+    try:
+        return max(0, min(99, int(os.environ.get("PPAM_RT_PRIORITY", DEFAULT_RT_PRIORITY))))
+    except ValueError:
+        return 0
+
+
+@contextmanager
+def realtime_section():
+    """gc collected then disabled, short GIL switch interval, and (where the OS allows it) the
+    calling thread on SCHED_FIFO: on a shared machine this is what keeps the p99 wake-up
+    lateness in microseconds rather than hundreds of them. Everything is restored afterwards.
+    Yields the scheduling policy obtained ("SCHED_FIFO <prio>" or "SCHED_OTHER")."""
+    gc_was = gc.isenabled()
+    switch = sys.getswitchinterval()
+    gc.collect()
+    gc.disable()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    policy = "SCHED_OTHER"
+    previous = None
+    prio = rt_priority()
+    if prio and hasattr(os, "sched_setscheduler"):
+        try:
+            previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0 = this thread
+            policy = f"SCHED_FIFO {prio}"
+        except (OSError, PermissionError):
+            previous = None  # not permitted: run at normal priority
+    try:
+        yield policy
+    finally:
+        if previous is not None:
+            try:
+                os.sched_setscheduler(0, previous[0], previous[1])
+            except OSError:
+                pass
+        sys.setswitchinterval(switch)
+        if gc_was:
+            gc.enable()
+
+
+class Heartbeat:
+    """The loop's last beat, read by the watchdog (a plain int store is atomic under the GIL)."""
+
+    def __init__(self) -> None:
+        self.ns = time.perf_counter_ns()
+        self.armed_timeout_ns = 0  # 0 = not watched
+
+    def beat(self) -> None:
+        self.ns = time.perf_counter_ns()
+
+    def arm(self, timeout_s: float) -> None:
+        self.ns = time.perf_counter_ns()
+        self.armed_timeout_ns = int(timeout_s * 1e9)
+
+    def disarm(self) -> None:
+        self.armed_timeout_ns = 0
+
+
+class Watchdog(threading.Thread):
+    """Trips the interlock and puts the rig in the safe state if the armed loop stops beating."""
+
+    def __init__(self, heartbeat: Heartbeat, interlock: Interlock, rig: Rig,
+                 on_trip: Callable[[float], None] | None = None, check_s: float = 0.005):
+        super().__init__(name="ppam-watchdog", daemon=True)
+        self.heartbeat, self.interlock, self.rig = heartbeat, interlock, rig
+        self.on_trip = on_trip
+        self.check_s = check_s
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.wait(self.check_s):
+            timeout = self.heartbeat.armed_timeout_ns
+            if not timeout:
+                continue
+            stalled = time.perf_counter_ns() - self.heartbeat.ns
+            if stalled > timeout:
+                if self.interlock.trip("watchdog", stalled_ms=stalled * 1e-6):
+                    try:
+                        self.rig.go_safe()
+                    finally:
+                        if self.on_trip:
+                            self.on_trip(stalled * 1e-9)
+                self.heartbeat.disarm()
+
+    def stop(self) -> None:
+        self._stop_event.set()
+
+
+@dataclass
+class LoopOutcome:
+    ticks: int
+    end: str  # completed | stopped | tripped | failed
+    records: np.ndarray  # (ticks, len(COLUMNS))
+    accumulators: np.ndarray  # (ticks + 1, 8), zero at the start
+    timing: LoopTiming
+    error: str | None = None
+
+
+ChunkSink = Callable[[int, int, np.ndarray, np.ndarray], None]  # (chunk index, tick0, rows, extra)
+TelemetrySink = Callable[[dict], None]
+
+
+def chunk_ticks(period_s: float) -> int:
+    return max(1, int(math.floor(CHUNK_S / period_s + 1e-9)))
+
+
+def run_experiment(
+    io: RigIO, controller: Controller, rp: ResolvedParams, n_ticks: int, *,
+    on_chunk: ChunkSink, on_telemetry: TelemetrySink | None = None,
+    stop: threading.Event | None = None, heartbeat: Heartbeat | None = None,
+    run_id: int | None = None,
+) -> LoopOutcome:
+    """Run one experiment of n_ticks at the controller's sample time through the rig."""
+    period_s = rp.controller.sample_time_s
+    check_period(period_s)
+    rig = io.rig
+    rig.configure_period(period_s)
+    stop = stop or threading.Event()
+    hb = heartbeat or Heartbeat()
+    timing = LoopTiming.allocate(period_s, n_ticks)
+    rows = np.zeros((n_ticks, len(COLUMNS)))
+    extra = np.zeros((n_ticks, N_EXTRA))
+    acc_now = np.zeros(8)
+    rig_acc = rig.accumulators()
+    acc0 = None if rig_acc is None else rig_acc.copy()
+    per_chunk = chunk_ticks(period_s)
+    per_telemetry = max(1, int(round(1.0 / (TELEMETRY_HZ * period_s))))
+    joint = rp.plant.joint
+    pneu = rp.plant.pneu
+    atm_bar = pneu.atm_pa * 1e-5
+    out = controller.out
+    _warm_up(rp, rows, joint, pneu)
+    clock = DeadlineClock(period_s)
+    end, error = "completed", None
+    k = 0
+    chunk_i, chunk_start = 0, 0
+    watchdog_timeout_s = max(0.05, 20 * period_s)
+    with realtime_section() as policy:
+        timing.scheduler = policy
+        hb.arm(watchdog_timeout_s)
+        clock.start()
+        try:
+            while k < n_ticks:
+                lateness = clock.wait()
+                t0 = time.perf_counter_ns()
+                m = io.measure()
+                t = k * period_s
+                if m.tripped or stop.is_set():
+                    written = io.apply(io.safe_signals if m.tripped else io.closed_signals)
+                    end = "tripped" if m.tripped else "stopped"
+                else:
+                    signals = controller.step(t, m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar)
+                    written = io.apply(signals)
+                t1 = time.perf_counter_ns()
+                hb.ns = t1
+                timing.lateness_ns[k] = lateness
+                timing.compute_ns[k] = t1 - t0
+                if t1 > clock.deadline_ns + clock.period_ns:
+                    timing.missed[k] = True
+                    io.interlock.note_overrun(k)
+                # record (after the write: it is not time-critical)
+                r = rows[k]
+                p1g = m.p1_abs_bar - atm_bar
+                p2g = m.p2_abs_bar - atm_bar
+                r[0] = t
+                r[1] = m.theta_rad
+                r[2] = out[O_OMEGA_USED]
+                r[3] = out[O_THETA_DES]
+                r[4] = out[O_OMEGA_DES]
+                r[5] = p1g
+                r[6] = p2g
+                r[7] = out[O_P1_DES]
+                r[8] = out[O_P2_DES]
+                r[9] = out[O_PS]
+                r[10] = out[O_TORQUE_DES]
+                r[12:20] = written
+                if acc0 is not None:
+                    np.subtract(rig_acc, acc0, out=acc_now)
+                else:
+                    accumulate_estimated_flows(pneu, m.p1_abs_bar * 1e5, m.p2_abs_bar * 1e5, written, period_s, acc_now)
+                e = extra[k]
+                e[:8] = acc_now
+                e[8] = lateness * 1e-9
+                e[9] = (t1 - t0) * 1e-9
+                k += 1
+                timing.ticks = k
+                if k - chunk_start >= per_chunk:
+                    _fill_torque(rows, chunk_start, k, joint)
+                    on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
+                    chunk_i, chunk_start = chunk_i + 1, k
+                if on_telemetry is not None and k % per_telemetry == 0:
+                    on_telemetry(telemetry_message(rows[k - 1], run_id, k, m, joint))
+                if end != "completed":
+                    break
+                clock.advance(time.perf_counter_ns())
+        except Exception as exc:  # every error path ends in the safe state
+            end, error = "failed", f"{type(exc).__name__}: {exc}"
+            io.interlock.trip("loop_error", error=error)
+            rig.go_safe()
+        finally:
+            hb.disarm()
+    if k > chunk_start:
+        _fill_torque(rows, chunk_start, k, joint)
+        on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
+    acc = np.vstack([np.zeros((1, 8)), extra[:k, :8]])
+    return LoopOutcome(k, end, rows[:k], acc, timing, error)
+
+
+def _fill_torque(rows: np.ndarray, a: int, b: int, joint) -> None:
+    block = rows[a:b]
+    fill_joint_torque_nm(block[:, 1], block[:, 5], block[:, 6], joint, block[:, 11])
+
+
+def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
+    """Load every compiled kernel the loop calls before the first deadline (a first call reads
+    the on-disk cache: milliseconds)."""
+    scratch = Controller(rp.controller)
+    scratch.step(0.0, 0.0, 0.0, 2.0, 2.0)
+    if rows.shape[0]:
+        # Two rows: a one-row block's column views count as contiguous and would compile a
+        # different specialisation from the loop's strided ones (a first-chunk stall).
+        tmp = np.zeros((2, rows.shape[1]))
+        _fill_torque(tmp, 0, 2, joint)
+    accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(8, dtype=np.int64), 0.002, np.zeros(8))
+    joint_torque_nm(0.0, 0.0, 1.0, 1.0)  # telemetry_message calls it from Python
+
+
+def telemetry_message(row: np.ndarray, run_id: int | None, tick: int, m: Measurement, joint) -> dict:
+    """The decimated live sample (~50 Hz) sent to the web process; see RigClient."""
+    t1 = muscle_geometry(row[1], joint, 1)[1]
+    t2 = muscle_geometry(row[1], joint, 2)[1]
+    return {
+        "kind": "telemetry", "run_id": run_id, "tick": tick, "t_s": float(row[0]),
+        "theta_deg": math.degrees(row[1]), "theta_des_deg": math.degrees(row[3]),
+        "p1_bar": float(row[5]), "p2_bar": float(row[6]), "p1_des_bar": float(row[7]), "p2_des_bar": float(row[8]),
+        "ps_nm": float(row[9]), "torque_des_nm": float(row[10]), "torque_nm": float(joint_torque_nm(row[5], row[6], t1, t2)),
+        "signals": [int(x) for x in row[12:20]], "tripped": bool(m.tripped),
+    }

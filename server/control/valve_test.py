@@ -1,0 +1,266 @@
+"""The Valves Test of the thesis's GUI, made quantitative, and a leak test.
+
+Valve test: both muscles are brought to a start pressure (low for an inlet, high for an
+exhaust), then one signal of one muscle is pulsed (default 5 x 20 ms on, 80 ms off). During
+each pulse the measured pressure slope (a least-squares line through the samples taken while
+the valve is fully open) is compared with the ISO 6358 model's expectation at the measured
+pressure and volume (eq 3.17, volume change from the measured angle): pass when the mean
+measured slope is within `tolerance` of the mean expected one.
+
+Leak test: both muscles filled, every valve closed; the decay of P (V/V0)^n (constant for a
+tight closed muscle however the pendulum swings) is the leak, in bar/s at the start volume.
+
+Both are refused while a run is active (by the caller) and when the plan would take a muscle
+past the 4 bar abs clamp; they stop at the clamp if the model was optimistic.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from hardware.interlock import CLAMP_PRESSURE_BAR_ABS
+from hardware.rig import signal_index
+from hardware.rig_io import Measurement, RigIO
+from ppam_core.params import ResolvedParams
+from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3
+from server.control.rt_loop import DeadlineClock, Heartbeat, check_period
+
+
+class ProcedureRefused(RuntimeError):
+    """The test would be unsafe or cannot run now; nothing was done."""
+
+
+class ProcedureTripped(RuntimeError):
+    """The interlock tripped during the test (the rig is in the safe state)."""
+
+
+@dataclass(frozen=True)
+class ValveTestPlan:
+    muscle: int
+    signal: str  # inlet_a | inlet_b | exhaust_a | exhaust_b
+    pulses: int = 5
+    pulse_s: float = 0.02
+    gap_s: float = 0.08
+    start_bar_abs: float | None = None  # default 1.5 (inlet) / 3.0 (exhaust)
+    tolerance: float = 0.25
+
+    @property
+    def is_inlet(self) -> bool:
+        return self.signal.startswith("inlet")
+
+    def start_pressure(self) -> float:
+        if self.start_bar_abs is not None:
+            return self.start_bar_abs
+        return 1.5 if self.is_inlet else 3.0
+
+
+@dataclass(frozen=True)
+class LeakTestPlan:
+    fill_bar_abs: float = 2.5
+    settle_s: float = 0.3
+    hold_s: float = 2.0
+    tolerance_bar_s: float = 0.02
+
+
+class _Ticker:
+    """Deadline-scheduled ticks through the guarded rig, with the watchdog's heartbeat."""
+
+    def __init__(self, io: RigIO, period_s: float, stop: threading.Event, heartbeat: Heartbeat):
+        check_period(period_s)
+        self.io, self.period_s, self.stop, self.hb = io, period_s, stop, heartbeat
+        io.rig.configure_period(period_s)
+        self.clock = DeadlineClock(period_s)
+        self.clock.start()
+        self.hb.arm(max(0.05, 20 * period_s))
+        self.k = 0
+
+    def tick(self, signals: np.ndarray) -> Measurement:
+        self.clock.wait()
+        m = self.io.measure()
+        if m.tripped:
+            self.io.apply(self.io.safe_signals)
+            rec = self.io.interlock.trip_record
+            raise ProcedureTripped(f"interlock tripped during the test: {rec.reason if rec else '?'}")
+        if self.stop.is_set():
+            self.io.apply(self.io.closed_signals)
+            raise ProcedureRefused("test stopped")
+        self.io.apply(signals)
+        self.hb.beat()
+        self.clock.advance(self.hb.ns)
+        self.k += 1
+        return m
+
+    def close(self) -> None:
+        self.hb.disarm()
+
+
+def _preset(tk: _Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 0.03, timeout_s: float = 4.0) -> None:
+    """Bring both muscles to the target absolute pressures with a simple three-level bang-bang."""
+    sig = np.zeros(8, dtype=np.int64)
+    settled = 0
+    for _ in range(int(timeout_s / tk.period_s)):
+        m = tk.io.m if tk.k else tk.io.measure()
+        sig[:] = 0
+        ok = True
+        for k, p in enumerate((m.p1_abs_bar, m.p2_abs_bar)):
+            err = targets_bar_abs[k] - p
+            base = 4 * k
+            if err > 0.15:
+                sig[base] = sig[base + 1] = 1
+            elif err > band_bar:
+                sig[base] = 1
+            elif err < -0.15:
+                sig[base + 2] = sig[base + 3] = 1
+            elif err < -band_bar:
+                sig[base + 2] = 1
+            if abs(err) > band_bar:
+                ok = False
+        settled = settled + 1 if ok else 0
+        if settled >= 10:
+            return
+        tk.tick(sig)
+    raise ProcedureRefused(f"could not reach the start pressures {targets_bar_abs} bar abs within {timeout_s:g} s "
+                      f"(now {tk.io.m.p1_abs_bar:.2f}, {tk.io.m.p2_abs_bar:.2f}): supply or valves?")
+
+
+def _hold(tk: _Ticker, duration_s: float, log: list | None = None) -> None:
+    closed = tk.io.closed_signals
+    for _ in range(max(1, int(round(duration_s / tk.period_s)))):
+        m = tk.tick(closed)
+        if log is not None:
+            log.append((tk.k * tk.period_s, m.theta_rad, m.p1_abs_bar, m.p2_abs_bar))
+
+
+def _slope(t: np.ndarray, y: np.ndarray) -> float:
+    return float(np.polyfit(t, y, 1)[0]) if t.size >= 2 else math.nan
+
+
+def expected_slope_bar_s(rp: ResolvedParams, plan: ValveTestPlan, p_abs_bar: float, theta_rad: float,
+                         omega_rad_s: float = 0.0) -> float:
+    v, dv = muscle_volume_m3(theta_rad, rp.plant.joint, plan.muscle)
+    n_in, n_ex = (1.0, 0.0) if plan.is_inlet else (0.0, 2.0)  # one inlet, or one exhaust pair
+    return expected_pressure_slope_pa_s(rp.plant.pneu, p_abs_bar * 1e5, v, dv * omega_rad_s, n_in, n_ex) * 1e-5
+
+
+def check_valve_plan(rp: ResolvedParams, plan: ValveTestPlan, theta_rad: float,
+                     limit_bar_abs: float = CLAMP_PRESSURE_BAR_ABS) -> float:
+    """The pressure the plan would end at by the model; refused if past the limit."""
+    signal_index(plan.muscle, plan.signal)  # validates muscle and signal
+    if plan.pulses < 1 or plan.pulse_s <= 0 or plan.gap_s < 0:
+        raise ProcedureRefused("valve test: pulses >= 1, pulse_s > 0 and gap_s >= 0 are required")
+    p0 = plan.start_pressure()
+    atm = rp.plant.pneu.atm_pa * 1e-5
+    if not atm + 0.2 <= p0 <= limit_bar_abs:
+        raise ProcedureRefused(f"valve test start pressure {p0:g} bar abs outside [{atm + 0.2:g}, {limit_bar_abs:g}] bar abs")
+    # step the model through the pulses (the slope falls as the muscle fills)
+    p = p0
+    dt = 1e-3
+    for _ in range(int(round(plan.pulses * plan.pulse_s / dt))):
+        p += expected_slope_bar_s(rp, plan, p, theta_rad) * dt
+    if p > limit_bar_abs:
+        raise ProcedureRefused(f"valve test would reach {p:.2f} bar abs > {limit_bar_abs:g} bar abs: "
+                          "use fewer or shorter pulses or a lower start pressure")
+    return p
+
+
+def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s: float,
+                   stop: threading.Event, heartbeat: Heartbeat) -> dict:
+    idx = signal_index(plan.muscle, plan.signal)
+    m0 = io.measure()
+    if m0.tripped:
+        raise ProcedureTripped("interlock tripped: reset first")
+    predicted_end = check_valve_plan(rp, plan, m0.theta_rad)
+    tk = _Ticker(io, period_s, stop, heartbeat)
+    try:
+        p0 = plan.start_pressure()
+        _preset(tk, (p0, p0))
+        _hold(tk, 0.1)
+        on_ticks = max(3, int(round(plan.pulse_s / period_s)))
+        off_ticks = max(1, int(round(plan.gap_s / period_s)))
+        pulse = np.zeros(8, dtype=np.int64)
+        pulse[idx] = 1
+        closed = io.closed_signals
+        log_t, log_theta, log_p, log_sig = [], [], [], []
+        windows = []
+        stopped_at_limit = False
+        for _ in range(plan.pulses):
+            start = len(log_t)
+            for j in range(on_ticks + off_ticks):
+                is_on = j < on_ticks and not stopped_at_limit
+                m = tk.tick(pulse if is_on else closed)
+                p = m.p1_abs_bar if plan.muscle == 1 else m.p2_abs_bar
+                log_t.append(tk.k * period_s)
+                log_theta.append(m.theta_rad)
+                log_p.append(p)
+                log_sig.append(1 if is_on else 0)
+                if p >= CLAMP_PRESSURE_BAR_ABS:
+                    stopped_at_limit = True
+            # samples taken while the valve was fully open: the ones after the first command
+            # tick (valve delay < one period) up to the tick after the last command
+            windows.append((start + 1, start + on_ticks + 1))
+            if stopped_at_limit:
+                break
+        _hold(tk, 0.05)
+    finally:
+        tk.close()
+    t = np.array(log_t)
+    th = np.array(log_theta)
+    p = np.array(log_p)
+    omega = np.gradient(th, t) if t.size > 1 else np.zeros_like(t)
+    pulses = []
+    for a, b in windows:
+        b = min(b, t.size)
+        if b - a < 2:
+            continue
+        measured = _slope(t[a:b], p[a:b])
+        expected = float(np.mean([expected_slope_bar_s(rp, plan, p[i], th[i], omega[i]) for i in range(a, b)]))
+        pulses.append({"slope_bar_s": measured, "expected_bar_s": expected})
+    measured = float(np.mean([x["slope_bar_s"] for x in pulses])) if pulses else math.nan
+    expected = float(np.mean([x["expected_bar_s"] for x in pulses])) if pulses else math.nan
+    ratio = measured / expected if pulses and expected != 0.0 else math.nan
+    passed = bool(math.isfinite(ratio) and abs(ratio - 1.0) <= plan.tolerance and not stopped_at_limit)
+    return {
+        "muscle": plan.muscle, "signal": plan.signal, "pressure_slope_bar_s": measured,
+        "expected_slope_bar_s": expected, "ratio": ratio, "tolerance": plan.tolerance, "pass": passed,
+        "start_bar_abs": plan.start_pressure(), "predicted_end_bar_abs": predicted_end,
+        "stopped_at_limit": stopped_at_limit, "pulses": pulses,
+        "samples": {"t_s": t.tolist(), "p_bar_abs": p.tolist(), "signal": log_sig},
+    }
+
+
+def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: float,
+                  stop: threading.Event, heartbeat: Heartbeat) -> dict:
+    if not 1.2 <= plan.fill_bar_abs <= CLAMP_PRESSURE_BAR_ABS:
+        raise ProcedureRefused(f"leak test fill pressure {plan.fill_bar_abs:g} bar abs outside [1.2, {CLAMP_PRESSURE_BAR_ABS:g}]")
+    if io.measure().tripped:
+        raise ProcedureTripped("interlock tripped: reset first")
+    tk = _Ticker(io, period_s, stop, heartbeat)
+    log: list[tuple[float, float, float, float]] = []
+    try:
+        _preset(tk, (plan.fill_bar_abs, plan.fill_bar_abs))
+        _hold(tk, plan.settle_s)
+        _hold(tk, plan.hold_s, log)
+    finally:
+        tk.close()
+    a = np.array(log)
+    t, th = a[:, 0], a[:, 1]
+    n = rp.plant.pneu.n
+    result: dict = {"fill_bar_abs": plan.fill_bar_abs, "hold_s": plan.hold_s, "tolerance_bar_s": plan.tolerance_bar_s}
+    passed = True
+    for muscle in (1, 2):
+        p = a[:, 1 + muscle]
+        v0 = muscle_volume_m3(th[0], rp.plant.joint, muscle)[0]
+        q = np.array([closed_muscle_invariant_pa(p[i] * 1e5, muscle_volume_m3(th[i], rp.plant.joint, muscle)[0], v0, n)
+                      for i in range(t.size)]) * 1e-5
+        decay = -_slope(t, q)
+        ok = decay <= plan.tolerance_bar_s
+        passed = passed and ok
+        result[f"muscle{muscle}"] = {"decay_bar_s": decay, "start_bar_abs": float(p[0]), "end_bar_abs": float(p[-1]),
+                                     "pass": bool(ok)}
+    result["pass"] = bool(passed)
+    result["samples"] = {"t_s": t.tolist(), "p1_bar_abs": a[:, 2].tolist(), "p2_bar_abs": a[:, 3].tolist()}
+    return result

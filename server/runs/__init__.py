@@ -1,0 +1,1 @@
+"""Stored runs: SQLite storage, the run document, CSV/MAT exports, reports."""

@@ -1,0 +1,1 @@
+"""The web process: FastAPI app, auth, lease, viser relay, telemetry hub, dashboard."""

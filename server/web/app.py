@@ -1,0 +1,415 @@
+"""The public FastAPI application of the web process: REST API, telemetry websocket, login
+page and the relayed viser dashboard, all on one port (DESIGN.md, "HTTP").
+
+Reads are open to anyone who can reach the port (observers); every request that changes
+anything depends on `require_principal` (bearer token or session cookie) and, except the
+e-stop, on holding the control lease. The routes are `AuthFirstRoute`s: the credentials are
+checked before the body is read or parsed, so an unauthenticated request gets 401 whatever it
+carries (never a 422 that would reveal what the body should look like). No CORS middleware:
+browsers on other origins cannot call the API with the operator's cookie (SameSite=Strict) nor
+read its answers.
+
+Every documented status has a response model (schemathesis checks the answers against them):
+401/409/413/422/503 are `Message` (`detail` a string or a list of strings naming the key).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections import OrderedDict
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import Body, Depends, FastAPI, Form, Query, Request, WebSocket, WebSocketDisconnect, status
+from fastapi import Path as PathParam
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.routing import APIRoute
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from ppam_core.config import ExperimentConfig
+from server.runs.export import csv_text
+from server.runs.mat_export import mat_bytes
+from server.runs.report import report_json, report_pdf
+from server.web.auth import COOKIE_NAME, SESSION_TTL_S, Authenticator, Principal, require_principal
+from server.web.body_limit import BodySizeLimit
+from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable, ValveTestRequest
+from server.web.lease import LeaseHeld
+from server.web.relay import ViserRelay, viser_index_html
+from server.web.schemas import (
+    PARTIAL_CONFIG_EXAMPLE,
+    Estopped,
+    Event,
+    GainsBody,
+    GainsResult,
+    Health,
+    LeaseBody,
+    LeaseReleased,
+    LeaseTaken,
+    LeaseView,
+    Message,
+    ResetDone,
+    RunCreated,
+    RunDetail,
+    RunStopping,
+    RunView,
+    ValveTestBody,
+    ValveTestResult,
+)
+
+WEB_DIR = Path(__file__).resolve().parent / "static"
+MAX_BODY_BYTES = 256 * 1024  # a full configuration is ~3 kB
+
+Operator = Annotated[Principal, Depends(require_principal)]
+PartialConfig = Annotated[dict[str, Any], Body(
+    description="partial configuration as nested JSON (keys as in GET /api/config); "
+                "unknown keys and out-of-range values are refused with 422",
+    examples=[PARTIAL_CONFIG_EXAMPLE],
+)]
+MAX_RUN_ID = 2**62  # SQLite integers are 64-bit: larger ids cannot exist (and must not overflow)
+RunId = Annotated[int, PathParam(ge=0, le=MAX_RUN_ID, description="run id (GET /api/runs)")]
+
+
+def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    text = {401: "no or wrong token / session", 404: "no such run", 409: "not now: busy, e-stop latched, "
+            "or the control lease is held by someone else", 413: "request body over 256 KiB",
+            422: "bad input: each item names the key, the value and the allowed range",
+            503: "the controller process is not answering (it is being restarted)"}
+    return {c: {"model": Message, "description": text[c]} for c in codes}
+
+
+# what a state-changing endpoint may answer besides success
+CONTROL = _responses(401, 409, 413, 422, 503)
+RUN_READ = _responses(404, 422)
+
+
+class AuthFirstRoute(APIRoute):
+    """An APIRoute whose endpoint depends on `require_principal` checks the credentials before
+    FastAPI reads and parses the body (FastAPI parses the body before solving dependencies)."""
+
+    def get_route_handler(self):  # noqa: ANN201 - starlette's handler type
+        handler = super().get_route_handler()
+        if not _needs_principal(self.dependant):
+            return handler
+
+        async def checked(request: Request) -> Response:
+            require_principal(request)  # HTTPException 401 before anything is read
+            return await handler(request)
+
+        return checked
+
+
+def _needs_principal(dependant: Any) -> bool:
+    return any(d.call is require_principal or _needs_principal(d) for d in dependant.dependencies)
+
+
+def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | None = None,
+               secure_cookie: bool = False) -> FastAPI:
+    app = FastAPI(
+        title="PPAM Lab", version="1.0",
+        description="Configure experiments on the PPAM pendulum, run them, watch them live, test valves, "
+                    "download data and energy reports. State-changing requests need "
+                    "`Authorization: Bearer <token>` or the dashboard's session cookie.",
+    )
+    app.router.route_class = AuthFirstRoute
+    app.state.auth = auth
+    app.state.service = service
+    app.add_middleware(BodySizeLimit, max_bytes=MAX_BODY_BYTES)
+    _errors(app)
+    _api(app, service)
+    _telemetry(app, service)
+    _pages(app, auth, relay, secure_cookie)
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    return app
+
+
+CONFIG_BODY_OPERATIONS = (("/api/config", "put"), ("/api/config", "patch"), ("/api/runs", "post"))
+CONFIG_COMPONENT_PREFIX = "ConfigIn."
+
+
+def _openapi(app: FastAPI) -> dict:
+    """FastAPI's schema, with the configuration bodies documented as what they are: the
+    configuration's own (input) JSON schema, every key optional, unknown keys refused, ranges
+    given. Cross-field rules (energy.start_s < run.duration_s, |offset| + amplitude <= 30 deg,
+    the sample time a multiple of 50 us, ordered bang-bang levels) are in the descriptions
+    and answered with 422."""
+    if app.openapi_schema is not None:
+        return app.openapi_schema
+    from fastapi.openapi.utils import get_openapi
+
+    spec = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+    cfg = ExperimentConfig.model_json_schema(ref_template="#/components/schemas/" + CONFIG_COMPONENT_PREFIX + "{model}")
+    components = spec.setdefault("components", {}).setdefault("schemas", {})
+    for name, sub in cfg.pop("$defs", {}).items():
+        components[CONFIG_COMPONENT_PREFIX + name] = sub
+    cfg["description"] = CONFIG_BODY_TEXT
+    components[CONFIG_COMPONENT_PREFIX + "ExperimentConfig"] = cfg
+    ref = {"$ref": "#/components/schemas/" + CONFIG_COMPONENT_PREFIX + "ExperimentConfig"}
+    for path, method in CONFIG_BODY_OPERATIONS:
+        op = spec["paths"][path][method]
+        op["requestBody"] = {"required": True, "content": {"application/json": {
+            "schema": ref, "examples": {"partial": {"value": PARTIAL_CONFIG_EXAMPLE}}}}}
+    app.openapi_schema = spec
+    return spec
+
+
+CONFIG_BODY_TEXT = (
+    "A configuration as nested JSON; every key is optional (PUT: missing keys take their defaults; PATCH and "
+    "POST /api/runs: missing keys keep the current values). Unknown keys and out-of-range values are refused "
+    "with 422 naming the key and range, as are the cross-field rules: energy.start_s < run.duration_s, "
+    "|trajectory.offset_deg| + trajectory.amplitude_deg <= 30, model.pneumatics.valve_delay_s < "
+    "controller.sample_time_s, controller.sample_time_s a multiple of 50 us, controller.ps_min_nm < ps_max_nm, "
+    "bang-bang levels a <= b <= c < d <= e <= f."
+)
+
+
+def _errors(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def _request_invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": request_problems(exc)}, 422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+        if exc.status_code == status.HTTP_400_BAD_REQUEST:
+            # FastAPI's "error parsing the body" (e.g. not UTF-8): bad input is 422 throughout
+            return JSONResponse({"detail": [f"body: {exc.detail} (expected a UTF-8 JSON document)"]}, 422)
+        if exc.status_code == status.HTTP_405_METHOD_NOT_ALLOWED:
+            # Starlette names the methods of the first route with this path; list all of them
+            allowed: set[str] = set()
+            for route in app.router.routes:
+                methods = getattr(route, "methods", None)
+                regex = getattr(route, "path_regex", None)
+                if methods and regex is not None and regex.match(request.url.path):
+                    allowed |= set(methods)
+            exc = StarletteHTTPException(exc.status_code, exc.detail, headers={"Allow": ", ".join(sorted(allowed))})
+        return await http_exception_handler(request, exc)
+
+    @app.exception_handler(Invalid)
+    async def _invalid(_: Request, exc: Invalid) -> JSONResponse:
+        return JSONResponse({"detail": exc.problems}, 422)
+
+    def _as_status(code: int):
+        async def handler(_: Request, exc: Exception) -> JSONResponse:
+            return JSONResponse({"detail": str(exc)}, code)
+        return handler
+
+    for error, code in ((Conflict, status.HTTP_409_CONFLICT), (LeaseHeld, status.HTTP_409_CONFLICT),
+                        (Unavailable, status.HTTP_503_SERVICE_UNAVAILABLE), (NotFound, status.HTTP_404_NOT_FOUND)):
+        app.add_exception_handler(error, _as_status(code))
+
+
+def _api(app: FastAPI, svc: LabService) -> None:
+    # Controller calls block (a valve test takes ~1 s): run them in the threadpool (def, not async def).
+
+    @app.get("/api/health", response_model=Health, tags=["service"])
+    def health() -> dict:
+        """Backend, web and controller pids, the controller's state and loop health, telemetry rate."""
+        return svc.health()
+
+    @app.get("/api/config", response_model=ExperimentConfig, tags=["config"])
+    def get_config() -> dict:
+        """The configuration the next run starts from (the schema is at /api/config/schema)."""
+        return svc.config.model_dump(mode="json")
+
+    @app.get("/api/config/schema", tags=["config"])
+    def config_schema() -> dict:
+        return ExperimentConfig.model_json_schema()
+
+    @app.put("/api/config", response_model=ExperimentConfig, tags=["config"], responses=CONTROL)
+    def put_config(who: Operator, document: PartialConfig) -> dict:
+        """Replace the configuration; keys left out take their defaults."""
+        return svc.replace_config(document, who, strict=True).model_dump(mode="json")
+
+    @app.patch("/api/config", response_model=ExperimentConfig, tags=["config"], responses=CONTROL)
+    def patch_config(who: Operator, partial: PartialConfig) -> dict:
+        """Change some keys of the configuration, keep the others."""
+        return svc.update_config(partial, who, strict=True).model_dump(mode="json")
+
+    @app.post("/api/runs", status_code=201, response_model=RunCreated, tags=["runs"], responses=CONTROL)
+    def start_run(who: Operator, partial: PartialConfig) -> dict:
+        """Start a run from the configuration with `partial` applied (for this run only).
+        409 while a run or test is active or the e-stop is latched."""
+        return {"id": svc.start_run(partial, who, strict=True)}
+
+    @app.get("/api/runs", response_model=list[RunView], tags=["runs"], responses=_responses(422))
+    def list_runs(limit: Annotated[int, Query(ge=1, le=1000, description="at most this many, newest first")] = 100,
+                  ) -> list[dict]:
+        return svc.list_runs(limit)
+
+    @app.get("/api/runs/{run_id}", response_model=RunDetail, tags=["runs"], responses=RUN_READ)
+    def get_run(run_id: RunId) -> dict:
+        """Status (queued|running|done|aborted|failed), config, events, and the energy summary when ended."""
+        return svc.get_run(run_id)
+
+    @app.post("/api/runs/{run_id}/stop", response_model=RunStopping, tags=["runs"],
+              responses={**CONTROL, **_responses(404)})
+    def stop_run(run_id: RunId, who: Operator) -> dict:
+        svc.stop_run(run_id, who)
+        return {"stopping": run_id}
+
+    @app.get("/api/runs/{run_id}/data.csv", tags=["downloads"], response_class=Response,
+             responses={200: {"content": {"text/csv": {}}}, **RUN_READ})
+    def data_csv(run_id: RunId) -> Response:
+        doc = svc.run_document(run_id)
+        return _download(csv_text(doc.columns, doc.rows).encode(), "text/csv", f"run{run_id}.csv")
+
+    @app.get("/api/runs/{run_id}/data.mat", tags=["downloads"], response_class=Response,
+             responses={200: {"content": {"application/x-matlab-data": {}}}, **RUN_READ})
+    def data_mat(run_id: RunId) -> Response:
+        return _download(mat_bytes(svc.run_document(run_id)), "application/x-matlab-data", f"run{run_id}.mat")
+
+    @app.get("/api/runs/{run_id}/report.pdf", tags=["downloads"], response_class=Response,
+             responses={200: {"content": {"application/pdf": {}}}, **RUN_READ})
+    def report_pdf_route(run_id: RunId) -> Response:
+        return _download(report_pdf(svc.run_document(run_id)), "application/pdf", f"run{run_id}_report.pdf")
+
+    @app.get("/api/runs/{run_id}/report.json", tags=["downloads"], response_class=Response,
+             responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}, **RUN_READ})
+    def report_json_route(run_id: RunId) -> Response:
+        body = json.dumps(report_json(svc.run_document(run_id)), default=float, allow_nan=False).encode()
+        return _download(body, "application/json", f"run{run_id}_report.json")
+
+    @app.post("/api/estop", response_model=Estopped, tags=["control"], responses=_responses(401, 413, 422, 503))
+    def estop(who: Operator) -> dict:
+        """Latch the safe state now (inlets closed, exhausts open, supply off). Needs no lease."""
+        svc.estop(who)
+        return {"state": "tripped"}
+
+    @app.post("/api/reset", response_model=ResetDone, tags=["control"], responses=CONTROL)
+    def reset(who: Operator) -> dict:
+        """Unlatch the e-stop/interlock; 409 while its cause persists."""
+        svc.reset(who)
+        return {"state": "idle"}
+
+    @app.post("/api/gains", response_model=GainsResult, tags=["control"], responses=CONTROL)
+    def set_gains(who: Operator, body: GainsBody) -> dict:
+        """PID gains, applied to a running controller at once and kept for the next runs."""
+        return svc.set_gains(body.kp, body.kd, body.ki, who)
+
+    @app.post("/api/valve-test", response_model=ValveTestResult, tags=["control"], responses=CONTROL)
+    def valve_test(who: Operator, body: ValveTestBody) -> dict:
+        """Pulse one valve signal of one muscle; the pressure slope against the ISO 6358 model, with verdict."""
+        return svc.valve_test(ValveTestRequest(body.muscle, body.signal, body.pulses, body.pulse_s, body.gap_s), who)
+
+    @app.get("/api/lease", response_model=LeaseView, tags=["control"])
+    def get_lease() -> dict:
+        st = svc.lease.state()
+        return {"holder": st.holder, "remaining_s": st.remaining_s}
+
+    @app.post("/api/lease", response_model=LeaseTaken, tags=["control"], responses=_responses(401, 409, 413, 422))
+    def take_lease(who: Operator, body: LeaseBody | None = None) -> dict:
+        """Take the control lease (renew it if yours); `force` takes it over from its holder (audited)."""
+        return {"holder": svc.take_lease(who, force=bool(body and body.force))}
+
+    @app.delete("/api/lease", response_model=LeaseReleased, tags=["control"], responses=_responses(401, 413))
+    def release_lease(who: Operator) -> dict:
+        return {"released": svc.lease.release(who.id)}
+
+    @app.get("/api/events", response_model=list[Event], tags=["service"], responses=_responses(422))
+    def rig_events(limit: Annotated[int, Query(ge=1, le=1000, description="the newest this many")] = 100,
+                   ) -> list[dict]:
+        """Rig-level events (no run active): the audit of operator actions between runs, e.g. config
+        changes, lease take-overs, resets, valve tests. A run's own events are in GET /api/runs/{id}."""
+        return svc.rig_events(limit)
+
+
+def request_problems(exc: RequestValidationError) -> list[str]:
+    """FastAPI's validation errors as the API's other 422s: `key = value: message` strings."""
+    out = []
+    for err in exc.errors():
+        loc = [str(p) for p in err.get("loc", ()) if p not in ("body",)]
+        key = ".".join(loc) or "body"
+        if err.get("type") == "extra_forbidden":
+            out.append(f"unknown key '{key}'")
+            continue
+        value = err.get("input")
+        shown = "" if isinstance(value, dict | list) or value is None else f" = {value!r}"[:120]
+        out.append(f"{key}{shown}: {err.get('msg', 'invalid')}")
+    return out
+
+
+def _download(body: bytes, media_type: str, filename: str) -> Response:
+    return Response(body, media_type=media_type, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+
+
+class _EncodedOnce:
+    """Every viewer gets the same message object from the hub: serialise it once, not once per
+    viewer (50 viewers at 50 Hz would otherwise be 2500 json.dumps a second in the web process)."""
+
+    def __init__(self, size: int = 512):
+        self._cache: OrderedDict[int, tuple[dict, str]] = OrderedDict()
+        self._size = size
+
+    def __call__(self, msg: dict) -> str:
+        hit = self._cache.get(id(msg))
+        if hit is not None and hit[0] is msg:  # the entry keeps msg alive, so its id is not reused
+            return hit[1]
+        text = json.dumps(msg)
+        self._cache[id(msg)] = (msg, text)
+        if len(self._cache) > self._size:
+            self._cache.popitem(last=False)
+        return text
+
+
+def _telemetry(app: FastAPI, svc: LabService) -> None:
+    encode = _EncodedOnce()  # used from the event loop's thread only
+
+    @app.websocket("/ws/telemetry")
+    async def telemetry(ws: WebSocket) -> None:
+        """Read-only stream of the controller's decimated telemetry, one JSON object per message."""
+        await ws.accept()
+        sub = svc.hub.subscribe()
+        try:
+            if svc.hub.latest_status is not None:
+                await ws.send_text(encode(svc.hub.latest_status))
+            while True:
+                msg = await sub.queue.get()
+                await ws.send_text(encode(msg))
+        except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
+            pass
+        finally:
+            svc.hub.unsubscribe(sub)
+
+
+def _login_page(error: str = "") -> str:
+    return (WEB_DIR / "login.html").read_text().replace("{{error}}", error)
+
+
+def _pages(app: FastAPI, auth: Authenticator, relay: ViserRelay | None, secure_cookie: bool) -> None:
+    @app.get("/login", response_class=HTMLResponse, include_in_schema=False)
+    def login_form() -> HTMLResponse:
+        return HTMLResponse(_login_page())
+
+    @app.post("/login", include_in_schema=False)
+    def login(token: Annotated[str, Form()] = "") -> Response:
+        if not auth.token_matches(token.strip()):
+            return HTMLResponse(_login_page("That token is not the operator token."), status.HTTP_401_UNAUTHORIZED)
+        sid = auth.sessions.create()
+        resp = RedirectResponse("/", status.HTTP_303_SEE_OTHER)
+        resp.set_cookie(COOKIE_NAME, sid, max_age=int(SESSION_TTL_S), httponly=True, samesite="strict",
+                        secure=secure_cookie, path="/")
+        return resp
+
+    @app.post("/logout", include_in_schema=False)
+    def logout(request: Request) -> Response:
+        auth.sessions.revoke(request.cookies.get(COOKIE_NAME))
+        resp = RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
+        resp.delete_cookie(COOKIE_NAME, path="/")
+        return resp
+
+    @app.get("/", include_in_schema=False)
+    def dashboard(request: Request) -> Response:
+        if auth.principal(request.headers, request.cookies) is None:
+            return RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
+        if relay is None:
+            return HTMLResponse("<p>The dashboard is not running in this process.</p>", status.HTTP_503_SERVICE_UNAVAILABLE)
+        return HTMLResponse(viser_index_html(), headers={"Cache-Control": "no-store"})
+
+    @app.websocket("/")
+    async def dashboard_socket(ws: WebSocket) -> None:
+        if relay is None:
+            await ws.close(code=1011)
+            return
+        await relay.serve(ws)

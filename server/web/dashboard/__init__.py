@@ -1,0 +1,134 @@
+"""The viser dashboard (replacing the thesis's Visual C++ GUI, §2.4): safety bar above five
+tabs (Control, Model, Trajectory, Plotting, Valve Test) and a Study tab, a 3D pendulum view.
+
+viser listens on 127.0.0.1 on an ephemeral port (never public: it has no authentication); the
+FastAPI process relays it (server/web/relay.py). One updater thread refreshes the live plots and the
+3D view at REFRESH_HZ by assigning whole `plot.data` tuples inside `server.atomic()` (queued
+updates of one property replace each other, so slow browsers do not accumulate a backlog), and
+the status, run history and configuration mirror at STATUS_HZ.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import logging
+import threading
+import time
+from typing import Any
+
+import viser
+
+from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.control_tab import ControlTab
+from server.web.dashboard.fields import Form
+from server.web.dashboard.model_tab import ModelTab
+from server.web.dashboard.plotting_tab import PlottingTab
+from server.web.dashboard.safety_bar import SafetyBar
+from server.web.dashboard.scene3d import PendulumScene
+from server.web.dashboard.study_tab import StudyTab
+from server.web.dashboard.trajectory_tab import TrajectoryTab
+from server.web.dashboard.valve_tab import ValveTestTab
+from server.web.lab_service import LabService
+from server.web.relay import ViserSessions
+
+log = logging.getLogger("ppam.dashboard")
+REFRESH_HZ = 25.0
+STATUS_HZ = 2.0
+
+
+class Dashboard:
+    def __init__(self, service: LabService, sessions: ViserSessions | None = None):
+        self.sessions = sessions or ViserSessions()
+        # viser prints its own (private, loopback) address; nobody should open that one.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.server.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False,
+                                        titlebar_content=None)
+        self.ctx = DashboardContext(self.server, service, self.sessions)
+        self.form = Form(self.ctx)
+        gui = self.server.gui
+        self.safety = SafetyBar(self.ctx)
+        tabs = gui.add_tab_group()
+        self.control = ControlTab(self.ctx, self.form, tabs.add_tab("Control"))
+        self.model = ModelTab(self.ctx, self.form, tabs.add_tab("Model"))
+        self.trajectory = TrajectoryTab(self.ctx, self.form, tabs.add_tab("Trajectory"))
+        self.plotting = PlottingTab(self.ctx, tabs.add_tab("Plotting"))
+        self.valves = ValveTestTab(self.ctx, tabs.add_tab("Valve Test"))
+        self.study = StudyTab(self.ctx, tabs.add_tab("Study"))
+        self.scene = PendulumScene(self.server, service.config)
+        # viser's infra-level hooks (private attribute, pinned viser version): see _connected
+        self.server._websock_server.on_client_connect(self._connected)
+        self.server._websock_server.on_client_disconnect(self._disconnected)
+        self._stop = threading.Event()
+        self._config_seen = service.config
+        self._last_state: tuple[Any, Any] = (None, None)
+        self.refreshes = 0
+        self._thread = threading.Thread(target=self._updater, name="ppam-dashboard", daemon=True)
+        self._thread.start()
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    async def _connected(self, conn: Any) -> None:
+        """At the websocket handshake (viser's own on_client_connect waits for the first camera
+        message, too late for the relay, which waits for this claim before it answers the browser)."""
+        if self.sessions.bind(conn.client_id) is None:
+            # Not through the relay (someone on this machine found the loopback port): no access.
+            log.warning("viser client %s did not come through the relay: closing it", conn.client_id)
+            live = self.server._websock_server._live_connections.get(conn.client_id)
+            if live is not None:
+                asyncio.get_running_loop().create_task(live.close(1008, "open the dashboard through PPAM Lab"))
+
+    def _disconnected(self, conn: Any) -> None:
+        self.sessions.forget(conn.client_id)
+
+    def _updater(self) -> None:
+        period = 1.0 / REFRESH_HZ
+        status_every = max(1, int(REFRESH_HZ / STATUS_HZ))
+        i = 0
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self._refresh_live()
+                if i % status_every == 0:
+                    self._refresh_status()
+            except Exception:  # noqa: BLE001 - keep the dashboard alive whatever one refresh did
+                log.exception("dashboard refresh failed")
+            i += 1
+            next_t += period
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+            next_t = max(next_t, time.monotonic() - period)
+
+    def _refresh_live(self) -> None:
+        if self.plotting.update_live():
+            self.refreshes += 1
+        latest = self.ctx.service.hub.latest
+        if latest is not None:
+            self.scene.update(float(latest.get("theta_deg", 0.0)), float(latest.get("p1_bar", 0.0)),
+                              float(latest.get("p2_bar", 0.0)))
+
+    def _refresh_status(self) -> None:
+        health = self.ctx.service.health()
+        self.safety.refresh(health)
+        ctl = health.get("controller", {})
+        state = (ctl.get("state"), ctl.get("run_id"))
+        if state != self._last_state:
+            self._last_state = state
+            self.plotting.refresh_history()
+            if ctl.get("run_id") is None:
+                self.control.run_status.content = "No run active."
+            else:
+                self.control.run_status.content = f"Run **{ctl['run_id']}** is {ctl.get('state')}."
+        cfg = self.ctx.service.config
+        if cfg is not self._config_seen:  # changed by the REST API or another browser
+            self._config_seen = cfg
+            self.form.mirror()
+            self.ctx.config_changed()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.server.stop()

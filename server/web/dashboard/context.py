@@ -1,0 +1,74 @@
+"""What every dashboard tab needs: the viser server, the lab service, who a browser is, and
+one way to run an operator action so that any refusal becomes a notification in that browser."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import viser
+
+from server.web.auth import Principal
+from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable
+from server.web.lease import LeaseHeld
+from server.web.relay import ViserSessions
+
+log = logging.getLogger("ppam.dashboard")
+
+
+@dataclass
+class DashboardContext:
+    server: viser.ViserServer
+    service: LabService
+    sessions: ViserSessions
+    # callbacks run after the configuration changed (from the UI or the REST API)
+    config_listeners: list[Callable[[], None]] = field(default_factory=list)
+    _busy: set[str] = field(default_factory=set)
+    _busy_lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def who(self, event: Any) -> Principal | None:
+        return None if event.client_id is None else self.sessions.principal_of(event.client_id)
+
+    @staticmethod
+    def notify(client: Any, title: str, body: str, color: str = "blue", seconds: float | None = 6.0) -> None:
+        if client is not None:
+            client.add_notification(title, body, color=color, auto_close_seconds=seconds, with_close_button=True)
+
+    def act(self, event: Any, title: str, fn: Callable[[Principal], Any], once: str | None = None) -> Any:
+        """Run `fn(principal)` for the browser behind `event`; refusals become a red notification
+        naming what to fix, and nothing else happens. `once`: refuse a second concurrent press."""
+        client = event.client
+        who = self.who(event)
+        if who is None:
+            self.notify(client, title, "This browser is not logged in: reload the page and log in.", "red")
+            return None
+        if once is not None:
+            with self._busy_lock:
+                if once in self._busy:
+                    self.notify(client, title, "Already in progress.", "yellow", 3.0)
+                    return None
+                self._busy.add(once)
+        try:
+            return fn(who)
+        except Invalid as exc:
+            self.notify(client, f"{title}: invalid input", "\n".join(exc.problems), "red", 15.0)
+        except (Conflict, LeaseHeld, NotFound, Unavailable) as exc:
+            self.notify(client, f"{title}: refused", str(exc), "red", 10.0)
+        except Exception as exc:  # noqa: BLE001 - a dashboard callback must not die silently
+            log.exception("%s failed", title)
+            self.notify(client, f"{title}: failed", f"{type(exc).__name__}: {exc}", "red", 15.0)
+        finally:
+            if once is not None:
+                with self._busy_lock:
+                    self._busy.discard(once)
+        return None
+
+    def config_changed(self) -> None:
+        for fn in list(self.config_listeners):
+            try:
+                fn()
+            except Exception:  # noqa: BLE001
+                log.exception("config listener failed")

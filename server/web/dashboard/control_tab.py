@@ -1,0 +1,118 @@
+"""Control tab (thesis Figure 2.21): start/stop, sample and acquisition time, PID gains (live
+during a run), p_s mode and value with the calculated p_s (3.13) shown, bang-bang levels and
+the velocity filter. The e-stop and reset live above the tabs (server/web/dashboard/safety_bar.py)."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from ppam_core.params import calculated_ps_for
+from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.fields import DEBOUNCE_S, Form
+
+PS_MODES = ("constant", "calculated", "online")
+BANGBANG_TABLES = ("4.1", "4.4", "custom")
+
+
+class ControlTab:
+    def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
+        self.ctx, self.form = ctx, form
+        gui = ctx.server.gui
+        with tab:
+            with gui.add_folder("Run"):
+                self.start = gui.add_button("Start", color="green", hint="validate every field, then start a run")
+                self.stop = gui.add_button("Stop", hint="end the active run now (valves closed)")
+                self.run_status = gui.add_markdown("No run yet.")
+                form.number(gui, "Sample time (ms)", "controller.sample_time_s", scale=1e3, unit="ms", step=0.05)
+                form.number(gui, "Acquisition time (s)", "run.duration_s", unit="s", step=0.5)
+                form.number(gui, "Energy from (s)", "energy.start_s", unit="s", step=0.5)
+            with gui.add_folder("PID gains (live)"):
+                self.kp = gui.add_number("kp (1/s^2)", float(ctx.service.config.controller.kp), step=10.0,
+                                         hint="controller.kp [0, 10000]; applied to a running controller at once")
+                self.kd = gui.add_number("kd (1/s)", float(ctx.service.config.controller.kd), step=1.0,
+                                         hint="controller.kd [0, 500]")
+                self.ki = gui.add_number("ki (1/s^3)", float(ctx.service.config.controller.ki), step=10.0,
+                                         hint="controller.ki [0, 50000]")
+            with gui.add_folder("Stiffness parameter p_s"):
+                form.dropdown(gui, "p_s mode", "controller.ps_mode", PS_MODES, on_applied=self.refresh_calculated)
+                form.number(gui, "p_s (Nm)", "controller.ps_nm", unit="Nm", step=0.5)
+                self.calculated = gui.add_markdown("")
+                form.number(gui, "Online p_s min (Nm)", "controller.ps_min_nm", unit="Nm")
+                form.number(gui, "Online p_s max (Nm)", "controller.ps_max_nm", unit="Nm")
+            with gui.add_folder("Bang-bang levels (mbar)", expand_by_default=False):
+                form.dropdown(gui, "Level table", "controller.bangbang.table", BANGBANG_TABLES)
+                for letter in "abcdef":
+                    form.number(gui, f"Level {letter} (mbar)", f"controller.bangbang.{letter}_mbar", unit="mbar", step=5.0)
+            with gui.add_folder("Velocity filter", expand_by_default=False):
+                form.checkbox(gui, "Ideal sensors (true velocity)", "sensors.ideal")
+                form.number(gui, "Velocity cut-off (Hz)", "controller.velocity_cutoff_hz", unit="Hz")
+        self._gains_timer: threading.Timer | None = None
+        for h in (self.kp, self.kd, self.ki):
+            h.on_update(self._gains_changed)
+        self.start.on_click(self._start)
+        self.stop.on_click(self._stop)
+        ctx.config_listeners.append(self.refresh_calculated)
+        ctx.config_listeners.append(self._mirror_gains)
+        self.refresh_calculated()
+
+    # -- actions ---------------------------------------------------------------------------------
+    def _start(self, event: Any) -> None:
+        def do(who: Any) -> None:
+            self.form.apply_all(who, [self._gains_partial()])
+            run_id = self.ctx.service.start_run({}, who)
+            self.run_status.content = f"Run **{run_id}** started."
+            self.ctx.notify(event.client, "Run started", f"Run {run_id} is running.", "green", 4.0)
+
+        self.ctx.act(event, "Start", do, once="start")
+
+    def _stop(self, event: Any) -> None:
+        def do(who: Any) -> None:
+            run_id = self.ctx.service.active_run_id()
+            if run_id is None:
+                self.ctx.notify(event.client, "Stop", "No run is active.", "yellow", 4.0)
+                return
+            self.ctx.service.stop_run(run_id, who)
+            self.ctx.notify(event.client, "Stop", f"Run {run_id} is stopping.", "blue", 4.0)
+
+        self.ctx.act(event, "Stop", do)
+
+    def _gains_partial(self) -> dict:
+        return {"controller": {"kp": self.kp.value, "kd": self.kd.value, "ki": self.ki.value}}
+
+    def _gains_changed(self, event: Any) -> None:
+        if event.client is None:
+            return
+        if self._gains_timer is not None:
+            self._gains_timer.cancel()
+
+        def apply() -> None:
+            def do(who: Any) -> None:
+                out = self.ctx.service.set_gains(float(self.kp.value), float(self.kd.value), float(self.ki.value), who)
+                if out.get("applied_to_run"):
+                    self.ctx.notify(event.client, "PID gains", "Applied to the running controller.", "green", 3.0)
+                self.ctx.config_changed()
+
+            self.ctx.act(event, "PID gains", do)
+
+        self._gains_timer = threading.Timer(DEBOUNCE_S, apply)
+        self._gains_timer.daemon = True
+        self._gains_timer.start()
+
+    # -- views -------------------------------------------------------------------------------------
+    def _mirror_gains(self) -> None:
+        c = self.ctx.service.config.controller
+        for handle, value in ((self.kp, c.kp), (self.kd, c.kd), (self.ki, c.ki)):
+            if handle.value != value:
+                handle.value = value
+
+    def refresh_calculated(self) -> None:
+        cfg = self.ctx.service.config
+        try:
+            ps = calculated_ps_for(cfg)
+            text = f"Calculated p_s (3.13) for this trajectory: **{ps:.2f} Nm**"
+        except Exception as exc:  # noqa: BLE001 - show why rather than nothing
+            text = f"Calculated p_s unavailable: {exc}"
+        if cfg.controller.ps_mode == "calculated":
+            text += " (used by the next run)"
+        self.calculated.content = text

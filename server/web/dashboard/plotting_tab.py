@@ -1,0 +1,158 @@
+"""Plotting tab: live uPlot plots of the current run (angle, each muscle's pressure with valve
+actions, torque, p_s), the run history with downloads (CSV, MAT, PDF and JSON report) and the
+energy table of the last run."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import viser.uplot as uplot
+
+from server.runs.export import csv_text
+from server.runs.mat_export import mat_bytes
+from server.runs.report import energy_rows, report_json_text, report_pdf
+from server.web.dashboard.context import DashboardContext
+from server.web.telemetry_hub import WINDOW_CHANNELS
+
+C = {name: i for i, name in enumerate(WINDOW_CHANNELS)}
+EMPTY = np.zeros(2)
+
+
+def _series(label: str, stroke: str, scale: str = "y", dash: list[float] | None = None) -> uplot.Series:
+    s = uplot.Series(label=label, stroke=stroke, width=1.5, scale=scale)
+    if dash:
+        s["dash"] = tuple(dash)
+    return s
+
+
+def _axes(right_label: str | None = None) -> tuple:
+    axes: list[uplot.Axis] = [uplot.Axis(), uplot.Axis(scale="y")]
+    if right_label:
+        axes.append(uplot.Axis(scale="v", side=1, label=right_label, grid={"show": False}))
+    return tuple(axes)
+
+
+def energy_markdown(run: dict | None) -> str:
+    if not run:
+        return "No finished run yet."
+    summary = run.get("summary")
+    rows = energy_rows(summary)
+    if not rows:
+        return f"Run {run['id']} ({run['status']}): no energy summary."
+    lines = [f"**Run {run['id']}** ({run['status']}), per period ({summary['energy']['periods']:.2f} periods)", "",
+             "| | Muscle 1 | Muscle 2 | Total |", "|---|---:|---:|---:|"]
+    lines += [f"| {label} | {m1:.2f} | {m2:.2f} | {tot:.2f} |" for label, m1, m2, tot in rows]
+    tr = summary["tracking"]
+    lines += ["", f"Tracking RMS {tr['rms_error_deg']:.3f} deg, max {tr['max_error_deg']:.3f} deg; "
+                  f"mean p_s {summary['ps']['mean_nm']:.2f} Nm"]
+    loop = run.get("loop")
+    if loop:
+        lines.append(f"Loop: {loop.get('ticks')} ticks, {loop.get('missed')} missed, "
+                     f"jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us")
+    return "\n".join(lines)
+
+
+class PlottingTab:
+    def __init__(self, ctx: DashboardContext, tab: Any):
+        self.ctx = ctx
+        gui = ctx.server.gui
+        opts = {"aspect": 2.2, "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
+                                          "v": uplot.Scale(auto=False, range=(-2.5, 2.5))}}
+        with tab:
+            with gui.add_folder("Live (last 10 s)"):
+                self.live_text = gui.add_markdown("Waiting for a run.")
+                self.angle = gui.add_uplot(
+                    (EMPTY,) * 3, (uplot.Series(label="t (s)"), _series("desired (deg)", "#1f77b4", dash=[6, 4]),
+                                   _series("actual (deg)", "#d62728")),
+                    title="Angle", axes=_axes(), **opts)
+                self.muscles = []
+                for m in (1, 2):
+                    self.muscles.append(gui.add_uplot(
+                        (EMPTY,) * 5,
+                        (uplot.Series(label="t (s)"), _series("desired (bar)", "#1f77b4", dash=[6, 4]),
+                         _series("measured (bar)", "#d62728"), _series("inlets open", "#2ca02c", "v"),
+                         _series("exhausts open (neg.)", "#9467bd", "v")),
+                        title=f"Muscle {m} pressure and valve actions", axes=_axes("valves"), **opts))
+                self.torque = gui.add_uplot(
+                    (EMPTY,) * 3, (uplot.Series(label="t (s)"), _series("computed (Nm)", "#1f77b4", dash=[6, 4]),
+                                   _series("muscles (Nm)", "#d62728")),
+                    title="Torque", axes=_axes(), **opts)
+                self.ps = gui.add_uplot(
+                    (EMPTY,) * 2, (uplot.Series(label="t (s)"), _series("p_s (Nm)", "#ff7f0e")),
+                    title="Stiffness parameter p_s", axes=_axes(), **opts)
+            with gui.add_folder("Run history"):
+                self.runs = gui.add_dropdown("Run", ("(none)",), initial_value="(none)")
+                self.refresh_button = gui.add_button("Refresh list")
+                self.dl_csv = gui.add_button("Download CSV")
+                self.dl_mat = gui.add_button("Download MAT")
+                self.dl_pdf = gui.add_button("Download report (PDF)")
+                self.dl_json = gui.add_button("Download report (JSON)")
+            with gui.add_folder("Energy of the last run"):
+                self.energy = gui.add_markdown("No finished run yet.")
+        self._run_ids: dict[str, int] = {}
+        self._plotted = (None, -1, 0.0)
+        self.refresh_button.on_click(lambda _e: self.refresh_history())
+        self.runs.on_update(self._selected)
+        self.dl_csv.on_click(lambda e: self._download(e, "csv"))
+        self.dl_mat.on_click(lambda e: self._download(e, "mat"))
+        self.dl_pdf.on_click(lambda e: self._download(e, "pdf"))
+        self.dl_json.on_click(lambda e: self._download(e, "json"))
+        self.refresh_history()
+
+    # -- live ----------------------------------------------------------------------------------------
+    def update_live(self) -> bool:
+        """Push the hub's window into the plots if it moved; True when it did."""
+        run_id, w = self.ctx.service.hub.window()
+        n = w.shape[0]
+        last_t = float(w[-1, 0]) if n else 0.0
+        key = (run_id, n, last_t)
+        if n < 2 or key == self._plotted:
+            return False
+        self._plotted = key
+        t = w[:, C["t_s"]]
+        with self.ctx.server.atomic():
+            self.angle.data = (t, w[:, C["theta_des_deg"]], w[:, C["theta_deg"]])
+            for m, plot in zip((1, 2), self.muscles, strict=True):
+                plot.data = (t, w[:, C[f"p{m}_des_bar"]], w[:, C[f"p{m}_bar"]], w[:, C[f"m{m}_inlets"]],
+                             -w[:, C[f"m{m}_exhausts"]])
+            self.torque.data = (t, w[:, C["torque_des_nm"]], w[:, C["torque_nm"]])
+            self.ps.data = (t, w[:, C["ps_nm"]])
+            self.live_text.content = f"Run **{run_id}**: t = {last_t:.2f} s"
+        return True
+
+    # -- history -------------------------------------------------------------------------------------
+    def refresh_history(self) -> None:
+        runs = self.ctx.service.list_runs(50)
+        labels = {f"run {r['id']} · {r['status']} · {r['created'][:19]}": r["id"] for r in runs}
+        self._run_ids = labels
+        options = tuple(labels) or ("(none)",)
+        if tuple(self.runs.options) != options:
+            self.runs.options = options
+            self.runs.value = options[0]
+        finished = next((r for r in runs if r["status"] in ("done", "aborted", "failed")), None)
+        self.energy.content = energy_markdown(finished)
+
+    def _selected(self, _event: Any) -> None:
+        run_id = self._run_ids.get(self.runs.value)
+        if run_id is not None:
+            try:
+                self.energy.content = energy_markdown(self.ctx.service.get_run(run_id))
+            except Exception as exc:  # noqa: BLE001
+                self.energy.content = f"Run {run_id}: {exc}"
+
+    def _download(self, event: Any, kind: str) -> None:
+        run_id = self._run_ids.get(self.runs.value)
+        if run_id is None:
+            self.ctx.notify(event.client, "Download", "No run selected.", "yellow", 4.0)
+            return
+        doc = self.ctx.service.run_document(run_id)
+        if kind == "csv":
+            name, body = f"run{run_id}.csv", csv_text(doc.columns, doc.rows).encode()
+        elif kind == "mat":
+            name, body = f"run{run_id}.mat", mat_bytes(doc)
+        elif kind == "pdf":
+            name, body = f"run{run_id}_report.pdf", report_pdf(doc)
+        else:
+            name, body = f"run{run_id}_report.json", report_json_text(doc).encode()
+        event.client.send_file_download(name, body, save_immediately=True)

@@ -1,0 +1,352 @@
+"""What the web process can do, in one place, for both the REST API and the viser dashboard:
+the current configuration, runs (through the controller process), valve tests, the e-stop,
+run documents for downloads, the control lease and the audit trail.
+
+Audit: every operator action (config change, lease take-over, start, stop, reset, gains,
+valve test) is sent to the controller process, the only database writer, as an `audit` event
+`{"action", "who", ...}`: into the active run's events, or rig-level (GET /api/events) when no
+run is active. The e-stop is audited by the controller itself (`estop` event, `source` = who).
+
+Errors are typed so that each front end phrases them its own way (HTTP status, notification):
+`Invalid` (422, lists the problems naming field and range), `Conflict` (409), `NotFound`
+(404), `LeaseHeld` (409, from server.web.lease).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from pydantic import ValidationError
+
+from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
+from server.runs.document import RunDocument, load_run_document
+from server.runs.export import config_toml
+from server.runs.storage import DB_FILE, RunStore
+from server.web.auth import Principal
+from server.web.lease import ControlLease, LeaseHeld
+from server.web.telemetry_hub import TelemetryHub
+
+log = logging.getLogger("ppam.web")
+CONFIG_FILE = "config.toml"
+__all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "Unavailable"]
+
+
+class Invalid(Exception):
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__("; ".join(problems))
+
+
+class Conflict(Exception):
+    pass
+
+
+class NotFound(Exception):
+    pass
+
+
+class Unavailable(Exception):
+    """The controller process is not answering (HTTP 503); the supervisor restarts it."""
+
+
+class Controller(Protocol):
+    """The controller process as the web process sees it (server.control.rig_process.RigClient)."""
+
+    def start_run(self, config: dict) -> int: ...
+    def stop_run(self) -> bool: ...
+    def estop(self, source: str = "operator") -> None: ...
+    def reset(self) -> None: ...
+    def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
+    def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
+    def health(self) -> dict: ...
+    def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
+
+
+@dataclass(frozen=True)
+class ValveTestRequest:
+    muscle: int
+    signal: str
+    pulses: int = 5
+    pulse_s: float = 0.02
+    gap_s: float = 0.08
+
+
+class LabService:
+    def __init__(self, data_dir: Path, controller: Controller, backend: str, hub: TelemetryHub | None = None,
+                 lease: ControlLease | None = None, refused: tuple[type[BaseException], ...] = (),
+                 unavailable: tuple[type[BaseException], ...] = ()):
+        self.data_dir = Path(data_dir)
+        self.controller = controller
+        self.backend = backend
+        self.hub = hub or TelemetryHub()
+        self.lease = lease or ControlLease()
+        # the controller's "not now" exception types (e.g. controller_service.Refused) -> 409
+        self._refused = refused
+        self._unavailable = unavailable  # e.g. controller_process.RigUnavailable -> 503
+        self._lock = threading.Lock()
+        self._config = self._load_config()
+        self._store: RunStore | None = None
+        self._store_lock = threading.Lock()
+        self.last_valve_test: dict | None = None
+        self.health_extras: Callable[[], dict] | None = None  # e.g. the supervisor's restart count
+
+    # -- configuration ----------------------------------------------------------------------------
+    def _load_config(self) -> ExperimentConfig:
+        path = self.data_dir / CONFIG_FILE
+        if not path.is_file():
+            return ExperimentConfig()
+        try:
+            return build_config(tomllib.loads(path.read_text()))
+        except (ConfigError, tomllib.TOMLDecodeError) as exc:
+            log.warning("ignoring %s (%s); starting from the defaults", path, exc)
+            return ExperimentConfig()
+
+    def _save_config(self, cfg: ExperimentConfig) -> None:
+        path = self.data_dir / CONFIG_FILE
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(config_toml(cfg))
+        os.replace(tmp, path)  # atomic: a crash leaves the old or the new file, never half
+
+    @property
+    def config(self) -> ExperimentConfig:
+        return self._config
+
+    @staticmethod
+    def validate(document: dict[str, Any], strict: bool = False) -> ExperimentConfig:
+        """A whole configuration document, validated; `strict` (the HTTP API) takes JSON types as
+        they are: no "2.0" strings for numbers, no 0/1 for booleans."""
+        if not isinstance(document, dict):
+            raise Invalid([f"the configuration must be a JSON object, not {type(document).__name__}"])
+        try:
+            if not strict:
+                return build_config(document)
+            return ExperimentConfig.model_validate(document, strict=True)
+        except ConfigError as exc:
+            raise Invalid(exc.problems) from None
+        except ValidationError as exc:
+            raise Invalid(describe_validation_error(exc)) from None
+
+    def preview_update(self, partial: dict[str, Any], strict: bool = False) -> ExperimentConfig:
+        """The current config with `partial` applied, validated; nothing is changed."""
+        if not isinstance(partial, dict):
+            raise Invalid([f"the configuration must be a JSON object, not {type(partial).__name__}"])
+        return self.validate(deep_merge(self._config.model_dump(), partial), strict)
+
+    def update_config(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> ExperimentConfig:
+        self._require_lease(who)
+        with self._lock:
+            old = self._config
+            cfg = self.preview_update(partial, strict)
+            self._save_config(cfg)  # first the file: if it fails, nothing has changed
+            self._config = cfg
+        self._audit_config("config_patch", old, cfg, who)
+        return cfg
+
+    def replace_config(self, document: dict[str, Any], who: Principal, strict: bool = False) -> ExperimentConfig:
+        self._require_lease(who)
+        cfg = self.validate(document, strict)
+        with self._lock:
+            old = self._config
+            self._save_config(cfg)
+            self._config = cfg
+        self._audit_config("config_put", old, cfg, who)
+        return cfg
+
+    def _audit_config(self, action: str, old: ExperimentConfig, new: ExperimentConfig, who: Principal) -> None:
+        changed = config_changes(old.model_dump(mode="json"), new.model_dump(mode="json"))
+        if changed:
+            self.audit(action, who, changed=changed)
+
+    # -- audit --------------------------------------------------------------------------------------
+    def audit(self, action: str, who: Principal, run_id: int | None = None, **detail: Any) -> None:
+        """Best effort: an audit that cannot be written (controller restarting) is logged here and
+        never undoes or blocks the action it describes."""
+        write = getattr(self.controller, "audit", None)
+        if write is None:
+            return
+        try:
+            write("audit", {"action": action, "who": who.id, **detail}, run_id=run_id)
+        except Exception as exc:  # noqa: BLE001
+            log.warning("audit %s by %s not stored: %s", action, who.id, exc)
+
+    def take_lease(self, who: Principal, force: bool = False) -> str:
+        """Take (or renew) the control lease; `force` takes it over from its holder (audited)."""
+        before = self.lease.state().holder
+        if not self.lease.acquire(who.id, force=force):
+            self.lease.require(who.id)  # raises LeaseHeld naming the holder
+        if before is not None and before != who.id:
+            self.audit("lease_takeover", who, previous_holder=before)
+        return who.id
+
+    # -- control ------------------------------------------------------------------------------------
+    def _require_lease(self, who: Principal) -> None:
+        self.lease.require(who.id)
+
+    def _call(self, fn, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except ConfigError as exc:
+            raise Invalid(exc.problems) from None
+        except self._refused as exc:
+            raise Conflict(str(exc)) from None
+        except self._unavailable as exc:
+            raise Unavailable(str(exc)) from None
+
+    def start_run(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> int:
+        """Validate the current config + `partial` completely before anything starts."""
+        self._require_lease(who)
+        cfg = self.preview_update(partial, strict)
+        run_id = int(self._call(self.controller.start_run, cfg.model_dump(mode="json")))
+        log.info("run %s started by %s", run_id, who.id)
+        self.audit("start_run", who, run_id=run_id, overrides=partial)
+        return run_id
+
+    def stop_run(self, run_id: int, who: Principal) -> None:
+        self._require_lease(who)
+        rec = self.get_run(run_id)
+        if rec["status"] not in ("queued", "running") or self.active_run_id() != run_id:
+            raise Conflict(f"run {run_id} is {rec['status']}, not running")
+        if not self._call(self.controller.stop_run):
+            raise Conflict(f"run {run_id} is not running")
+        self.audit("stop_run", who, run_id=run_id)
+
+    def estop(self, who: Principal) -> None:
+        """Not leased: anybody logged in may stop the rig."""
+        self._call(self.controller.estop, source=who.id)
+
+    def reset(self, who: Principal) -> None:
+        self._require_lease(who)
+        self._call(self.controller.reset)
+        self.audit("reset", who)
+
+    def set_gains(self, kp: float, kd: float, ki: float, who: Principal) -> dict:
+        """Into the running controller now, and into the configuration for the next run."""
+        self._require_lease(who)
+        self.preview_update({"controller": {"kp": kp, "kd": kd, "ki": ki}})
+        result = self._call(self.controller.set_gains, kp, kd, ki)
+        self.audit("set_gains", who, kp=kp, kd=kd, ki=ki, applied_to_run=bool(result.get("applied_to_run")))
+        self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
+        return result
+
+    def valve_test(self, req: ValveTestRequest, who: Principal) -> dict:
+        self._require_lease(who)
+        try:
+            result = self._call(self.controller.valve_test, req.muscle, req.signal, pulses=req.pulses,
+                                pulse_s=req.pulse_s, gap_s=req.gap_s)
+        except ValueError as exc:  # e.g. a signal name the rig does not have
+            raise Invalid([str(exc)]) from None
+        self.last_valve_test = result
+        self.audit("valve_test", who, muscle=req.muscle, signal=req.signal, pulses=req.pulses,
+                   pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
+        return result
+
+    # -- reading ------------------------------------------------------------------------------------
+    def health(self) -> dict:
+        try:
+            ctl = self.controller.health()
+            ok = True
+        except Exception as exc:  # noqa: BLE001 - health must answer whatever the controller does
+            ctl, ok = {"error": f"{type(exc).__name__}: {exc}"}, False
+        lease = self.lease.state()
+        return {
+            "status": "ok" if ok else "degraded",
+            "backend": self.backend,
+            "web_pid": os.getpid(),
+            "controller_pid": ctl.get("pid"),
+            "controller": ctl,
+            "telemetry": {"rate_hz": round(self.hub.rate_hz(), 2), "received": self.hub.received,
+                          "websocket_viewers": self.hub.subscriber_count()},
+            "lease": {"holder": lease.holder, "remaining_s": round(lease.remaining_s, 1)},
+            **(self.health_extras() if self.health_extras else {}),
+        }
+
+    def active_run_id(self) -> int | None:
+        try:
+            rid = self.controller.health().get("run_id")
+        except Exception:  # noqa: BLE001
+            return None
+        return None if rid is None else int(rid)
+
+    def store(self) -> RunStore | None:
+        """Read-only: the controller process is the only writer (it creates the file)."""
+        with self._store_lock:
+            if self._store is None and (self.data_dir / DB_FILE).exists():
+                self._store = RunStore.in_dir(self.data_dir, readonly=True)
+            return self._store
+
+    def list_runs(self, limit: int = 100) -> list[dict]:
+        st = self.store()
+        if st is None:
+            return []
+        with self._store_lock:
+            return [_run_view(r.as_dict(), with_config=False) for r in st.list_runs(limit)]
+
+    def get_run(self, run_id: int) -> dict:
+        st = self.store()
+        rec = None
+        if st is not None:
+            with self._store_lock:
+                rec = st.get_run(run_id)
+        if rec is None:
+            raise NotFound(f"no run {run_id}")
+        view = _run_view(rec.as_dict(), with_config=True)
+        with self._store_lock:
+            view["samples"] = st.sample_count(run_id)
+            view["events"] = [{"t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail}
+                              for e in st.events(run_id)]
+        return view
+
+    def rig_events(self, limit: int = 100) -> list[dict]:
+        """The newest `limit` rig-level events (those written while no run was active), oldest first."""
+        st = self.store()
+        if st is None:
+            return []
+        with self._store_lock:
+            events = st.events(None)[-limit:]
+        return [{"t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail} for e in events]
+
+    def run_document(self, run_id: int) -> RunDocument:
+        st = self.store()
+        doc = None
+        if st is not None:
+            with self._store_lock:
+                doc = load_run_document(st, run_id)
+        if doc is None:
+            raise NotFound(f"no run {run_id}")
+        return doc
+
+    def close(self) -> None:
+        with self._store_lock:
+            if self._store is not None:
+                self._store.close()
+                self._store = None
+
+
+def config_changes(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
+    """{dotted key: [old, new]} for every leaf that differs (lists compared whole)."""
+    out: dict[str, list] = {}
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        name = f"{prefix}{key}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            out.update(config_changes(a, b, name + "."))
+        elif a != b:
+            out[name] = [a, b]
+    return out
+
+
+def _run_view(rec: dict, with_config: bool) -> dict:
+    view = {k: rec[k] for k in ("id", "created", "ended", "backend", "status")}
+    if rec["status"] in ("done", "aborted", "failed"):
+        view["summary"] = rec.get("summary")
+        view["loop"] = rec.get("loop")
+    if with_config:
+        view["config"] = rec["config"]
+    return view
