@@ -25,6 +25,7 @@ lint: setup
 
 test: setup system-deps
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 	$(BIN)/pytest -q -p no:cacheprovider
 
 bench: setup

@@ -15,8 +15,7 @@ from pathlib import Path
 
 from fastapi import FastAPI
 
-from server.control.rig_process import RigClient, RigUnavailable
-from server.control.rig_service import Refused
+from server.control.rig_process import Refused, RigClient, RigUnavailable
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken
 from server.web.dashboard import Dashboard
