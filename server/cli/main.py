@@ -77,9 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extensions() -> list:
     """Commands that live in their own modules (each imports its heavy parts only when run)."""
-    from server.cli.main.rig import register as rig
-    from server.cli.main.serve import register as serve
-    from server.cli.main.study import register as study
+    from server.cli.rig import register as rig
+    from server.cli.serve import register as serve
+    from server.cli.study import register as study
 
     return [study, rig, serve]
 
