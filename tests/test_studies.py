@@ -111,7 +111,7 @@ def test_map_tasks_refuses_an_object_that_cannot_run_tasks():
 
 
 def test_chunks_give_each_worker_several_pieces_of_work():
-    assert default_chunk_size(235, 2) == 30  # 8 chunks for 2 workers
+    assert default_chunk_size(235, 2) == 15  # 16 chunks for 2 workers
     assert default_chunk_size(3, 8) == 1
 
 

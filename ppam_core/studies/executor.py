@@ -6,6 +6,10 @@ A study never creates processes itself (ppam_core owns no global state); it rece
 - a Dask `distributed.Client` (recognised by its `gather` method);
 - any `map`-like callable `mapper(fn, iterable) -> iterable` (e.g. builtin `map`).
 
+An executor may also say that a batch is too small to be worth shipping (`runs_inline(n_chunks)`
+true): then it runs here, in order. The CLI's pool does that until its workers exist, so a
+one-simulation study costs what `ppam simulate` costs instead of a pool start-up.
+
 Tasks are grouped into chunks so that one pickled round trip carries many ~45 ms simulations;
 results come back in task order whatever the executor, so a study's output does not depend on
 scheduling.
@@ -23,9 +27,10 @@ R = TypeVar("R")
 
 ProgressFn = Callable[[int, int], None]  # (tasks just finished, tasks in this batch)
 
-# Enough chunks per worker that a slow chunk does not leave the other cores idle at the end,
-# few enough that pickling and scheduling stay negligible.
-CHUNKS_PER_WORKER = 4
+# Enough chunks per worker that the last one does not leave the other cores idle for long (a
+# chunk of the 235-run sweep is ~15 x 25 ms), few enough that pickling and scheduling (a few ms
+# per chunk) stay negligible.
+CHUNKS_PER_WORKER = 8
 
 
 def _run_chunk(fn: Callable[[T], R], chunk: Sequence[T]) -> list[R]:
@@ -82,7 +87,8 @@ def map_tasks(
     results: list[list[R] | None] = [None] * len(chunks)
     report(0)  # announce the batch size before the first (possibly slow) chunk returns
 
-    if executor is None:
+    runs_inline = getattr(executor, "runs_inline", None)
+    if executor is None or (callable(runs_inline) and runs_inline(len(chunks))):
         for i, chunk in enumerate(chunks):
             results[i] = _run_chunk(fn, chunk)
             report(len(chunk))

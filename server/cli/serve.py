@@ -6,14 +6,13 @@ import argparse
 import logging
 from pathlib import Path
 
-from server.web.auth import check_bind, resolve_token
-
 DEFAULT_DATA = Path("data")
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from server.web.auth import check_bind, resolve_token  # FastAPI: only this command pays its import
     from server.web.process import build_web_process
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")

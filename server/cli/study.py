@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -17,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ppam_core.config import ConfigError, ExperimentConfig
+from server.cli.executors import open_executor
 
 STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation")
 
@@ -40,31 +40,6 @@ def parse_range(text: str) -> tuple[float, float, float]:
     if step <= 0 or stop < start:
         raise argparse.ArgumentTypeError(f"'{text}': need STEP > 0 and STOP >= START")
     return start, stop, step
-
-
-@contextmanager
-def open_executor(workers: int | None, dask_address: str | None) -> Iterator[Any]:
-    """A Dask client when an address is given, else a process pool (None = in-process for 1 worker)."""
-    if dask_address:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise ConfigError([f"--dask {dask_address}: needs dask[distributed] (pip install -e '.[cluster]')"]) from None
-
-        client = Client(dask_address)
-        try:
-            yield client
-        finally:
-            client.close()
-        return
-    n = workers or os.cpu_count() or 1
-    if n == 1:
-        yield None
-        return
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        yield pool
 
 
 @contextmanager
@@ -118,8 +93,6 @@ def cmd_study(args: argparse.Namespace) -> int:
     from server.studies.output import json_document, markdown, write_study
 
     cfg = _config(args)
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError([f"--workers {args.workers}: must be at least 1"])
     started = time.perf_counter()
     with open_executor(args.workers, args.dask) as executor, progress_bar(args.name) as progress:
         try:
