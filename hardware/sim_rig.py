@@ -9,6 +9,10 @@ per-channel offset/sensitivity and seeded noise on the pressures. Same seed, sam
 Fault hooks (for the interlock and reliability tests): stuck-open or stuck-closed valve
 signals, an open-wire pressure sensor, encoder miscounts (a jump), a leak per muscle, a held
 e-stop input and a one-off stall of the next read.
+
+With a `PlantTruth` (`--truth TRUTH.toml`) the plant runs the truth's model values instead of
+the configured ones; the run's controller, its initial pressures (the delta-p unit's, computed
+with the configured model) and everything the service reports keep the configured model.
 """
 
 from __future__ import annotations
@@ -25,9 +29,10 @@ from hardware.rig import N_SIGNALS, SAFE_SIGNALS, Rig, RigReading
 from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig
 from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
-from ppam_core.params import ResolvedParams, resolve
+from ppam_core.params import ResolvedParams, plant_params, resolve
 from ppam_core.pneumatics import ideal_gas_mass_kg
 from ppam_core.simulate import initial_plant_state
+from ppam_core.truth import PlantTruth
 from ppam_core.valve_model import apply_leak
 
 NOISE_BLOCK = 65536  # noise samples drawn at once, so no tick allocates
@@ -65,8 +70,9 @@ class SimRig(Rig):
 
     def __init__(self, cfg: ExperimentConfig | None = None, seed: int = 0,
                  sensors: tuple[SensorModel, SensorModel] = (SensorModel(), SensorModel()),
-                 period_s: float = 0.002):
+                 period_s: float = 0.002, truth: PlantTruth | None = None):
         self.seed = seed
+        self.truth = truth
         self.sensors = sensors
         self.faults = SimRigFaults()
         self.period_s = period_s
@@ -85,9 +91,14 @@ class SimRig(Rig):
         """The plant of this configuration at the experiment's initial state (SPEC §6); the noise
         restarts from the seed, so the same configuration gives the same run."""
         rp = rp or resolve(cfg)
+        valve_delay_s = cfg.model.pneumatics.valve_delay_s
+        if self.truth is not None:
+            plant_cfg = self.truth.plant_config(cfg)
+            rp = ResolvedParams(plant_params(plant_cfg), rp.controller, rp.step_s, rp.substeps, rp.delay_steps)
+            valve_delay_s = plant_cfg.model.pneumatics.valve_delay_s
         self.counts_per_rev = cfg.sensors.encoder_counts_per_rev
         self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
-        self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, cfg.model.pneumatics.valve_delay_s)
+        self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, valve_delay_s)
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.empty((NOISE_BLOCK, 2))
         self._refill_noise()

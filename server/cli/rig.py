@@ -22,6 +22,28 @@ def _rig_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, default=None, help="data directory (default $PPAM_DATA or ./data)")
     p.add_argument("--channel-map", default=None, help="channel map name or TOML path (nidaq backend)")
     p.add_argument("--seed", type=int, default=0, help="simulated rig noise seed")
+    truth_option(p)
+
+
+def truth_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--truth", type=Path, default=None, metavar="TRUTH.toml",
+                   help="sim backend: [model.*] values the simulated rig's plant uses instead of the configured "
+                        "model (hidden from the controller and the API; runs record its sha256)")
+
+
+def load_truth(args: argparse.Namespace):
+    """The --truth file, validated like a configuration (exit 2 naming the key on a bad one)."""
+    from ppam_core.truth import parse_truth
+
+    if args.truth is None:
+        return None
+    if args.backend != "sim":
+        raise ConfigError([f"--truth needs --backend sim (a card's plant is the real rig), got --backend {args.backend}"])
+    try:
+        text = args.truth.read_text()
+    except OSError as exc:
+        raise ConfigError([f"--truth {args.truth}: {exc.strerror}"]) from None
+    return parse_truth(text, f"--truth {args.truth}")
 
 
 def _data_dir(args: argparse.Namespace) -> Path:
@@ -35,7 +57,7 @@ def _service(args: argparse.Namespace):
     from hardware.factory import make_rig
     from server.control.rig_service import RigService
 
-    rig = make_rig(args.backend, args.channel_map, args.seed)
+    rig = make_rig(args.backend, args.channel_map, args.seed, load_truth(args))
     return RigService(rig, _data_dir(args), channel_map=load_channel_map(args.channel_map or DEFAULT_MAP)).start()
 
 
@@ -112,7 +134,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from hardware.factory import make_rig
 
     pressures = [float(x) for x in args.pressures.split(",") if x.strip()]
-    rig = make_rig(args.backend, args.channel_map, args.seed)
+    rig = make_rig(args.backend, args.channel_map, args.seed, load_truth(args))
     try:
         if args.backend == "sim":
             def reference(p_bar_abs: float) -> None:

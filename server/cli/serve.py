@@ -6,12 +6,15 @@ import argparse
 import logging
 from pathlib import Path
 
+from server.cli.rig import truth_option
+
 DEFAULT_DATA = Path("data")
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from server.cli.rig import load_truth
     from server.web.auth import check_bind, resolve_token  # FastAPI: only this command pays its import
     from server.web.process import build_web_process
 
@@ -20,7 +23,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     data_dir = Path(args.data)
     token = resolve_token(data_dir)
     check_bind(args.host, token)
-    wp = build_web_process(data_dir, args.backend, token)
+    wp = build_web_process(data_dir, args.backend, token, truth=load_truth(args))
     try:
         host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
         where = {"env": "from PPAM_TOKEN", "file": f"from {data_dir / 'token'}",
@@ -45,4 +48,5 @@ def register(sub: argparse._SubParsersAction, common) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; others need PPAM_TOKEN)")
     p.add_argument("--port", type=int, default=8000, help="public port (default 8000)")
     p.add_argument("--data", default=str(DEFAULT_DATA), help="data directory: runs, config, token (default ./data)")
+    truth_option(p)
     p.set_defaults(func=cmd_serve)

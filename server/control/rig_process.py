@@ -11,7 +11,8 @@
 
 RigClient API (thread-safe; any number of threads may call it at once)
 - `RigClient(backend="sim"|"nidaq", data_dir=Path, channel_map=None|name|path, seed=0,
-  idle_period_s=0.02)`; `.start(timeout_s=60) -> self` spawns the process and waits for its
+  idle_period_s=0.02, truth=None|PlantTruth)` (truth: the simulated rig's hidden plant model);
+  `.start(timeout_s=60) -> self` spawns the process and waits for its
   "ready" message (a warm start takes ~1-3 s: the compiled kernels load from numba's cache).
   Call `.start()` again after the process died (e.g. kill -9): it spawns a fresh one, which
   marks the dead one's unfinished runs `aborted`.
@@ -61,6 +62,7 @@ from typing import Any
 
 from hardware.factory import make_rig
 from ppam_core.config import ConfigError
+from ppam_core.truth import PlantTruth
 from server.control.rig_service import Refused, RigService
 from server.control.valve_test import ProcedureRefused, ProcedureTripped
 
@@ -78,7 +80,7 @@ class RigError(RuntimeError):
 
 # -- the process ------------------------------------------------------------------------------------
 def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map: str | None, seed: int,
-                    idle_period_s: float, parent_pid: int) -> None:
+                    idle_period_s: float, parent_pid: int, truth: PlantTruth | None = None) -> None:
     send_lock = threading.Lock()
     dropped = [0]
 
@@ -98,7 +100,7 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
     try:
         from hardware.channel_map import DEFAULT_MAP, load_channel_map
 
-        rig = make_rig(backend, channel_map, seed)
+        rig = make_rig(backend, channel_map, seed, truth)
         svc = RigService(rig, Path(data_dir), emit=emit, channel_map=load_channel_map(channel_map or DEFAULT_MAP),
                                 idle_period_s=idle_period_s).start()
     except BaseException as exc:  # noqa: BLE001 - report and leave; nothing is running yet
@@ -177,8 +179,8 @@ def _error(exc: BaseException) -> dict:
 # -- the client -------------------------------------------------------------------------------------
 class RigClient:
     def __init__(self, backend: str = "sim", data_dir: Path | str = "data", channel_map: str | None = None,
-                 seed: int = 0, idle_period_s: float = 0.02):
-        self.backend, self.data_dir = backend, Path(data_dir)
+                 seed: int = 0, idle_period_s: float = 0.02, truth: PlantTruth | None = None):
+        self.backend, self.data_dir, self.truth = backend, Path(data_dir), truth
         self.channel_map, self.seed, self.idle_period_s = channel_map, seed, idle_period_s
         self._ctx = mp.get_context("spawn")  # no fork of a threaded web process
         self._proc = None
@@ -209,7 +211,8 @@ class RigClient:
                 fut.set_exception(RigUnavailable("the controller process ended"))
         proc = self._ctx.Process(
             target=controller_main, name="ppam-controller", daemon=True,
-            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid()),
+            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid(),
+                  self.truth),
         )
         proc.start()
         child.close()

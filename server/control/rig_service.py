@@ -102,6 +102,9 @@ class RigService:
         self.io = RigIO(rig, self.interlock, self.calibration)
         self.writer = StoreWriter(self.data_dir / "runs.sqlite")
         self.versions = versions()
+        truth = getattr(rig, "truth", None)
+        if truth is not None:  # the simulated rig's hidden plant: runs record which one, never its values
+            self.versions["sim_truth_sha256"] = truth.sha256
         self.idle_period_s = idle_period_s
         self.heartbeat = Heartbeat()
         self.watchdog = Watchdog(self.heartbeat, self.interlock, rig, on_trip=self._watchdog_tripped)

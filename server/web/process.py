@@ -15,6 +15,7 @@ from pathlib import Path
 
 from fastapi import FastAPI
 
+from ppam_core.truth import PlantTruth
 from server.control.rig_process import Refused, RigClient, RigUnavailable
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken
@@ -63,9 +64,9 @@ class WebProcess:
 
 
 def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
-                      seed: int = 0) -> WebProcess:
+                      seed: int = 0, truth: PlantTruth | None = None) -> WebProcess:
     data_dir.mkdir(parents=True, exist_ok=True)
-    client = RigClient(backend=backend, data_dir=data_dir, seed=seed).start()
+    client = RigClient(backend=backend, data_dir=data_dir, seed=seed, truth=truth).start()
     hub = TelemetryHub()
     client.add_listener(hub.publish)
     service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,))
