@@ -165,10 +165,15 @@ def resolve_trajectory(cfg: ExperimentConfig):
     return trajectory_params(cfg)
 
 
-def simulate(cfg: ExperimentConfig, initial_state: np.ndarray | None = None) -> SimulationResult:
+def simulate(
+    cfg: ExperimentConfig, initial_state: np.ndarray | None = None, plant: PlantParams | None = None
+) -> SimulationResult:
     """`initial_state` (plant state vector) replaces the default start of SPEC §6 when given,
-    e.g. closed muscles displaced from their equilibrium (Figure 4.4)."""
+    e.g. closed muscles displaced from their equilibrium (Figure 4.4). `plant` replaces the
+    configured plant (a hidden truth, issue 12): the controller keeps the configured model."""
     rp = resolve(cfg)
+    if plant is not None:
+        rp = ResolvedParams(plant, rp.controller, rp.step_s, rp.substeps, rp.delay_steps)
     ts = cfg.controller.sample_time_s
     n = int(round(cfg.run.duration_s / ts))
     y = initial_plant_state(cfg, rp) if initial_state is None else np.array(initial_state, dtype=np.float64)

@@ -1,0 +1,139 @@
+"""`ppam identify`: estimate model parameters from recorded runs (or CSV files) by replaying
+their valve commands through the plant (ppam_core.identification)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ppam_core.config import ConfigError, ExperimentConfig, build_config, parse_set
+from ppam_core.identification.record import CHANNELS, Record, record_from_columns
+
+
+def parse_bounds(text: str) -> tuple[str, tuple[float, float]]:
+    key, sep, rng = text.partition("=")
+    lo, sep2, hi = rng.partition(":")
+    try:
+        if not sep or not sep2:
+            raise ValueError
+        return key.strip(), (float(lo), float(hi))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected KEY=LO:HI, got '{text}'") from None
+
+
+def _run_records(args: argparse.Namespace, needs: tuple[str, ...]) -> list[Record]:
+    from server.cli.rig import _data_dir
+    from server.runs.storage import COLUMNS, DB_FILE, RunStore
+
+    data = _data_dir(args)
+    if not (data / DB_FILE).exists():
+        raise ConfigError([f"--data {data}: no {DB_FILE} there (no recorded runs)"])
+    store = RunStore.in_dir(data, readonly=True)
+    try:
+        records = []
+        for run_id in args.run:
+            run = store.get_run(run_id)
+            if run is None:
+                raise ConfigError([f"--run {run_id}: no such run in {data}"])
+            cfg = build_config(run.config, [parse_set(s) for s in args.set])
+            rows = store.read_samples(run_id)
+            records.append(record_from_columns(f"run {run_id}", COLUMNS, rows, cfg, needs))
+        return records
+    finally:
+        store.close()
+
+
+def _csv_records(args: argparse.Namespace, cfg: ExperimentConfig, needs: tuple[str, ...]) -> list[Record]:
+    records = []
+    for path in args.csv:
+        try:
+            with path.open(newline="") as f:
+                reader = csv.reader(f)
+                header = next(reader, [])
+                rows = np.array([[float(x) for x in row] for row in reader if row], dtype=np.float64)
+        except OSError as exc:
+            raise ConfigError([f"--csv {path}: {exc.strerror}"]) from None
+        except ValueError as exc:
+            raise ConfigError([f"--csv {path}: not a numeric table ({exc})"]) from None
+        if rows.ndim != 2 or rows.shape[0] == 0 or rows.shape[1] != len(header):
+            raise ConfigError([f"--csv {path}: expected a header row and rows of {len(header)} numbers"])
+        records.append(record_from_columns(str(path), header, rows, cfg, needs))
+    return records
+
+
+def _progress() -> tuple[Callable[[int, int], None], Callable[[], None]]:
+    from tqdm import tqdm
+
+    bar = tqdm(desc="identify", unit="replay", file=sys.stderr, dynamic_ncols=True)
+    return (lambda n, _total: bar.update(n)), bar.close
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from ppam_core.identification.fit import identify
+    from ppam_core.identification.menu import entry_for, parse_keys
+    from server.cli.executors import open_executor
+    from server.cli.main import _config
+
+    entries = parse_keys(args.params)
+    bounds = {}
+    for key, rng in args.bounds:
+        entry_for(key)
+        if key not in {e.key for e in entries}:
+            raise ConfigError([f"--bounds {key}: not among --params"])
+        bounds[key] = rng
+    if bool(args.run) == bool(args.csv):
+        raise ConfigError(["give --run ID (recorded runs) or --csv FILE, not both and not neither"])
+    needs = CHANNELS + ("valves",)
+    if args.run:
+        records = _run_records(args, needs)
+        base = _config(args) if args.config is not None else records[0].config
+    else:
+        base = _config(args)
+        records = _csv_records(args, base, needs)
+    update, close = _progress()
+    try:
+        with open_executor(args.workers, args.dask) as executor:
+            result = identify(records, entries, base, bounds, executor, update)
+    finally:
+        close()
+    doc = result.as_dict()
+    if args.out is not None:
+        from server.studies.identification_output import write_identification
+
+        write_identification(args.out, base, records, result)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        from server.studies.identification_output import markdown
+
+        print(markdown(result))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction, common: Callable[[argparse.ArgumentParser], None]) -> None:
+    from ppam_core.identification.menu import menu_text
+
+    p = sub.add_parser(
+        "identify", help="estimate model parameters from recorded runs (replay + least squares)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Replay the recorded valve commands through the plant and fit the model to the measured "
+                    "angle and pressures.\n\nIdentifiable parameters (--params KEY,KEY,...; default bounds):\n"
+                    + menu_text())
+    common(p)
+    p.add_argument("--run", type=int, action="append", default=[], metavar="ID", help="a recorded run (repeatable)")
+    p.add_argument("--data", type=Path, default=None, help="data directory of the runs (default $PPAM_DATA or ./data)")
+    p.add_argument("--csv", type=Path, action="append", default=[], metavar="FILE",
+                   help="a data.csv (ppam simulate --out, or a run's export); the model from --config/--set")
+    p.add_argument("--params", required=True, metavar="KEY,KEY,...", help="the parameters to estimate")
+    p.add_argument("--bounds", type=parse_bounds, action="append", default=[], metavar="KEY=LO:HI",
+                   help="search bounds of one parameter (must contain its nominal value)")
+    p.add_argument("--out", type=Path, help="write identified.toml, identification.json, .md and figures here")
+    p.add_argument("--workers", type=int, help="worker processes (default: all cores; 1 = in this process)")
+    p.add_argument("--dask", metavar="ADDRESS", help="run the replays on a Dask scheduler")
+    p.set_defaults(func=cmd_identify)
