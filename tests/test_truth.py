@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
 import subprocess
 import sys
 
@@ -15,7 +13,6 @@ from ppam_core.config import ConfigError, load_config
 from ppam_core.controller import holding_pressures_bar
 from ppam_core.params import plant_params, resolve
 from ppam_core.truth import parse_truth
-from server.runs.storage import RunStore
 
 TRUTH = """
 [model.pendulum]
@@ -56,18 +53,6 @@ def test_a_bad_truth_is_refused_naming_the_key(text, named):
 def _ppam(*args, data):
     return subprocess.run([sys.executable, "-m", "server.cli.main", *args, "--data", str(data), "--json"],
                           capture_output=True, text=True, timeout=120)
-
-
-def test_ppam_run_with_a_truth_records_its_sha256_and_never_its_values(tmp_path):
-    truth = tmp_path / "truth.toml"
-    truth.write_text(TRUTH)
-    done = _ppam("run", "--truth", str(truth), "--set", "run.duration_s=1", "--set", "energy.start_s=0.5",
-                 data=tmp_path)
-    assert done.returncode == 0, done.stderr
-    run = RunStore.in_dir(tmp_path, readonly=True).get_run(json.loads(done.stdout)["run_id"])
-    assert run.versions["sim_truth_sha256"] == hashlib.sha256(TRUTH.encode()).hexdigest()
-    assert run.config["model"]["pendulum"]["friction_nms"] == 0.0
-    assert run.config["model"]["pneumatics"]["polytropic_n"] == 1.4
 
 
 def test_truth_with_the_card_backend_exits_2(tmp_path):

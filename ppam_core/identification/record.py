@@ -13,7 +13,7 @@ from ppam_core.config import ConfigError, ExperimentConfig
 
 SIGNAL_NAMES = tuple(f"m{m}_{s}" for m in (1, 2) for s in ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b"))
 CHANNELS = ("t_s", "theta_rad", "p1_bar", "p2_bar")
-WINDOW_S = 0.2  # multiple shooting: each window restarts from the measured state
+WINDOW_S = 0.5  # multiple shooting: each window restarts from the measured state
 MIN_WINDOWS = 3
 # Pressure sensor floor (SPEC §11: CPC100AFC ~20 mbar accuracy, ~3 mbar noise on our channels);
 # a measured noise below it would only mean the channel was quiet.
