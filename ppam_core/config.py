@@ -10,7 +10,7 @@ import math
 import tomllib
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 
 class _Section(BaseModel):
@@ -69,6 +69,14 @@ class BangBangConfig(_Section):
     d_mbar: float = Field(50.0, ge=0.0, le=1000.0, description="close inlets below")
     e_mbar: float = Field(60.0, ge=0.0, le=1000.0, description="open one inlet above")
     f_mbar: float = Field(120.0, ge=0.0, le=1000.0, description="open both inlets above")
+
+    @field_validator("table", mode="before")
+    @classmethod
+    def _table_name(cls, value: object) -> object:
+        # `--set controller.bangbang.table=4.4` reads 4.4 as a TOML number: the table's name is meant.
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return f"{value:g}"
+        return value
 
     @model_validator(mode="after")
     def _ordered(self) -> BangBangConfig:

@@ -61,3 +61,20 @@ def test_config_file(tmp_path):
     path.write_text("[trajectory]\nfrequency_hz = 1.75\n")
     proc = run("stiffness", "--json", "--config", str(path))
     assert json.loads(proc.stdout)["ps_nm"] == pytest.approx(23.7, rel=0.02)
+
+
+def test_bangbang_table_4_4_is_set_by_name_from_the_command_line(tmp_path):
+    proc = run("simulate", "--set", "controller.bangbang.table=4.4", "--set", "run.duration_s=1",
+               "--set", "energy.start_s=0", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    resolved = tomllib.loads((tmp_path / "config.toml").read_text())
+    assert resolved["controller"]["bangbang"]["table"] == "4.4"
+
+
+def test_a_bad_environment_value_is_one_line_and_exit_status_2_not_a_traceback(tmp_path):
+    env = {"PATH": "/usr/bin:/bin", "PPAM_TOKEN": "short"}
+    proc = subprocess.run([*PPAM, "serve", "--data", str(tmp_path)], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "PPAM_TOKEN" in lines[0] and "16" in lines[0], proc.stderr

@@ -52,9 +52,9 @@ def test_cluster_profile_has_a_scheduler_and_two_workers():
 
 def test_dockerfile_installs_the_cluster_extra_and_exposes_the_port():
     text = (ROOT / "Dockerfile").read_text()
-    assert 'pip install -e ".[cluster]"' in text  # editable: web/ assets are found beside the code
+    assert 'pip install ".[cluster]"' in text  # not editable: the web assets are package data
     assert "EXPOSE 8000" in text and 'VOLUME ["/data"]' in text
-    for folder in ("ppam_core", "hardware", "server", "web"):
+    for folder in ("ppam_core", "hardware", "server"):
         assert f"COPY {folder} ./{folder}" in text
         assert (ROOT / folder).is_dir()
     assert dockerfile_cmd() == compose()["services"]["ppam"]["command"]

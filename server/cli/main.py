@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,11 @@ def _config(args: argparse.Namespace) -> ExperimentConfig:
         except OSError as exc:
             raise ConfigError([f"--config {args.config}: {exc.strerror}"]) from None
     return load_config(text, args.set)
+
+
+def data_dir(arg: Path | str | None) -> Path:
+    """The data directory: --data, else $PPAM_DATA, else ./data."""
+    return Path(arg) if arg is not None else Path(os.environ.get("PPAM_DATA", "./data"))
 
 
 def _emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
@@ -92,6 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         for problem in exc.problems:
             print(f"ppam: configuration error: {problem}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
+        # Bad input from the environment or the file system: one line, not a traceback.
+        if os.environ.get("PPAM_DEBUG"):
+            raise
+        print(f"ppam {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
 

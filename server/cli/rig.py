@@ -25,9 +25,9 @@ def _rig_options(p: argparse.ArgumentParser) -> None:
 
 
 def _data_dir(args: argparse.Namespace) -> Path:
-    from server.control.rig_service import data_dir_default
+    from server.cli.main import data_dir
 
-    return args.data if args.data is not None else data_dir_default()
+    return data_dir(args.data)
 
 
 def _service(args: argparse.Namespace):

@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-from pathlib import Path
 
+from server.cli.main import data_dir
 from server.web.auth import check_bind, resolve_token
-
-DEFAULT_DATA = Path("data")
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -18,14 +16,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)
-    data_dir = Path(args.data)
-    token = resolve_token(data_dir)
+    data = data_dir(args.data)
+    token = resolve_token(data)
     check_bind(args.host, token)
-    wp = build_web_process(data_dir, args.backend, token)
+    wp = build_web_process(data, args.backend, token)
     try:
         host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
-        where = {"env": "from PPAM_TOKEN", "file": f"from {data_dir / 'token'}",
-                 "generated": f"generated into {data_dir / 'token'}"}[token.source]
+        where = {"env": "from PPAM_TOKEN", "file": f"from {data / 'token'}",
+                 "generated": f"generated into {data / 'token'}"}[token.source]
         print(f"PPAM Lab dashboard ({args.backend} rig): open http://{host_shown}:{args.port}/", flush=True)
         if token.source == "env":
             print(f"Operator token: {where}", flush=True)
@@ -45,5 +43,5 @@ def register(sub: argparse._SubParsersAction, common) -> None:
     p.add_argument("--backend", choices=("sim", "nidaq"), default="sim", help="rig backend (default: sim)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; others need PPAM_TOKEN)")
     p.add_argument("--port", type=int, default=8000, help="public port (default 8000)")
-    p.add_argument("--data", default=str(DEFAULT_DATA), help="data directory: runs, config, token (default ./data)")
+    p.add_argument("--data", default=None, help="data directory: runs, config, token (default $PPAM_DATA or ./data)")
     p.set_defaults(func=cmd_serve)

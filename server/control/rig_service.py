@@ -84,10 +84,6 @@ class _Job:
     future: Future = field(default_factory=Future)
 
 
-def data_dir_default() -> Path:
-    return Path(os.environ.get("PPAM_DATA", "./data"))
-
-
 class RigService:
     def __init__(self, rig: Rig, data_dir: Path | str, emit: Callable[[dict], None] | None = None,
                  channel_map: ChannelMap | None = None, idle_period_s: float = IDLE_PERIOD_S):
