@@ -13,8 +13,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from hardware.rig import SIGNAL_NAMES
 from ppam_core.config import ConfigError, describe_validation_error
+from ppam_core.signals import SIGNAL_NAMES
 
 MAPS_DIR = Path(__file__).parent / "channel_maps"
 DEFAULT_MAP = "thesis_at_mio_16e_10"

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hardware.rig import SAFE_SIGNALS
+from ppam_core.signals import SAFE_SIGNALS, open_valve_counts, write_valve_counts
 
 CLAMP_PRESSURE_BAR_ABS = 4.0
 TRIP_PRESSURE_BAR_ABS = 4.5
@@ -44,10 +44,10 @@ def enforce_exclusive(signals: np.ndarray) -> int:
     """Close the inlets of any muscle whose inlet and exhaust are both commanded open (the safe
     side wins); returns how many muscles needed it (0 for a correct controller)."""
     corrected = 0
-    for base in (0, 4):
-        if (signals[base] or signals[base + 1]) and (signals[base + 2] or signals[base + 3]):
-            signals[base] = 0
-            signals[base + 1] = 0
+    for muscle in (1, 2):
+        n_in, n_ex = open_valve_counts(signals, muscle)
+        if n_in and n_ex:
+            write_valve_counts(signals, muscle, 0, int(n_ex))
             corrected += 1
     return corrected
 

@@ -20,7 +20,8 @@ import numpy as np
 
 from hardware.channel_map import ChannelMap, OutputLine
 from hardware.interlock import enforce_exclusive
-from hardware.rig import N_SIGNALS, SAFE_SIGNALS, SIGNAL_NAMES, Rig, RigReading
+from hardware.rig import Rig, RigReading
+from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS, SIGNAL_NAMES
 
 
 class NidaqUnavailable(RuntimeError):

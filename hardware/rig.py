@@ -14,23 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-N_SIGNALS = 8
-SIGNAL_NAMES = (
-    "m1_inlet_a", "m1_inlet_b", "m1_exhaust_a", "m1_exhaust_b",
-    "m2_inlet_a", "m2_inlet_b", "m2_exhaust_a", "m2_exhaust_b",
-)
 N_PRESSURE_CHANNELS = 2  # muscle 1, muscle 2
-# The safe state (SPEC §11, safety board): inlets closed, every exhaust open.
-SAFE_SIGNALS = (0, 0, 1, 1, 0, 0, 1, 1)
-
-
-def signal_index(muscle: int, signal: str) -> int:
-    """Index in the 8-signal vector of `signal` (inlet_a|inlet_b|exhaust_a|exhaust_b) of muscle 1|2."""
-    name = f"m{muscle}_{signal}"
-    if name not in SIGNAL_NAMES:
-        raise ValueError(f"no valve signal '{signal}' on muscle {muscle}: muscle in 1|2, signal in "
-                         "inlet_a|inlet_b|exhaust_a|exhaust_b")
-    return SIGNAL_NAMES.index(name)
 
 
 @dataclass(slots=True)

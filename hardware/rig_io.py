@@ -10,7 +10,8 @@ import numpy as np
 
 from hardware.calibration import Calibration
 from hardware.interlock import Interlock
-from hardware.rig import SAFE_SIGNALS, Rig
+from hardware.rig import Rig
+from ppam_core.signals import SAFE_SIGNALS
 
 
 class Measurement:

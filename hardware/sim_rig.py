@@ -21,12 +21,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hardware.interlock import enforce_exclusive
-from hardware.rig import N_SIGNALS, SAFE_SIGNALS, Rig, RigReading
+from hardware.rig import Rig, RigReading
 from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig
 from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.pneumatics import ideal_gas_mass_kg
+from ppam_core.signals import EXHAUST_SIGNALS, INLET_SIGNALS, N_SIGNALS, SAFE_SIGNALS
 from ppam_core.simulate import initial_plant_state
 from ppam_core.valve_model import apply_leak
 
@@ -157,9 +158,9 @@ class SimRig(Rig):
             for i in f.stuck_closed:
                 eff[i] = 0
         if not self.supply:  # the 3/2 supply valve is closed: inlets have no source
-            eff[0] = eff[1] = eff[4] = eff[5] = 0
+            eff[list(INLET_SIGNALS)] = 0
         if self.vent:  # the depressurising valve, modelled as a full exhaust set per muscle
-            eff[2] = eff[3] = eff[6] = eff[7] = 1
+            eff[list(EXHAUST_SIGNALS)] = 1
         self.plant.advance(eff, self.period_s)
         c1, c2 = f.leak_c_std_l_min_bar
         if c1 > 0.0 or c2 > 0.0:

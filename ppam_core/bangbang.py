@@ -54,13 +54,3 @@ def bangbang_update(
     elif p_err_bar > c:
         exhausts = 0
     return inlets, exhausts
-
-
-@kernel(inline="always")
-def write_signals(signals, muscle: int, inlets: int, exhausts: int) -> None:
-    """Open-valve counts to the muscle's 4 signals (inlet A, inlet B, exhaust pair A, pair B)."""
-    base = (muscle - 1) * 4
-    signals[base] = 1 if inlets >= 1 else 0
-    signals[base + 1] = 1 if inlets >= 2 else 0
-    signals[base + 2] = 1 if exhausts >= 2 else 0
-    signals[base + 3] = 1 if exhausts >= 4 else 0

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ppam_core.bangbang import BangBangLevels, bangbang_update, write_signals
+from ppam_core.bangbang import BangBangLevels, bangbang_update
 from ppam_core.computed_torque import (
     delta_p_bar,
     desired_pressures_bar,
@@ -21,6 +21,7 @@ from ppam_core.computed_torque import (
 )
 from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry
+from ppam_core.signals import write_valve_counts
 from ppam_core.stiffness import required_stiffness, slope_matched_ps
 from ppam_core.trajectory import TrajectoryParams, desired, in_motion
 from ppam_core.velocity_filter import FilterCoefficients, filter_step
@@ -104,8 +105,8 @@ def controller_step(
         in1, ex1 = bangbang_update(p1_d - (p1_abs_bar - cp.p_atm_bar), p1_abs_bar, int(cs[S_IN1]), int(cs[S_EX1]), cp.levels)
         in2, ex2 = bangbang_update(p2_d - (p2_abs_bar - cp.p_atm_bar), p2_abs_bar, int(cs[S_IN2]), int(cs[S_EX2]), cp.levels)
     cs[S_IN1], cs[S_EX1], cs[S_IN2], cs[S_EX2] = in1, ex1, in2, ex2
-    write_signals(signals, 1, in1, ex1)
-    write_signals(signals, 2, in2, ex2)
+    write_valve_counts(signals, 1, in1, ex1)
+    write_valve_counts(signals, 2, in2, ex2)
     out[O_THETA_DES] = theta_d
     out[O_OMEGA_DES] = omega_d
     out[O_P1_DES] = p1_d

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ppam_core.signals import valve_counts_of
+
 QUANTITIES = ("air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms")
 
 
@@ -51,8 +53,10 @@ def valve_open_seconds(signals: np.ndarray, sample_time_s: float) -> tuple[float
 
     `signals` is (samples, 8); an exhaust signal drives a pair of valves, so it counts twice.
     """
-    s = signals.astype(np.float64).sum(axis=0) * sample_time_s
-    return float(s[0] + s[1]), float(2.0 * (s[2] + s[3])), float(s[4] + s[5]), float(2.0 * (s[6] + s[7]))
+    s = signals.astype(np.float64)
+    (in1, ex1), (in2, ex2) = valve_counts_of(s, 1), valve_counts_of(s, 2)
+    return (float(in1.sum() * sample_time_s), float(ex1.sum() * sample_time_s),
+            float(in2.sum() * sample_time_s), float(ex2.sum() * sample_time_s))
 
 
 def summarise(

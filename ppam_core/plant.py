@@ -14,9 +14,9 @@ from ppam_core.pneumatics import (
     exergy_rates_w,
     ideal_gas_mass_kg,
     muscle_flows,
-    open_valve_counts,
     pressure_rate_pa_s,
 )
+from ppam_core.signals import open_valve_counts
 
 # State vector layout
 THETA, OMEGA, P1, P2, M1, M2 = 0, 1, 2, 3, 4, 5

@@ -61,18 +61,3 @@ def exergy_rates_w(pp: PneumaticParams, p_pa: float, temp_k: float, m_in: float,
 def ideal_gas_mass_kg(p_pa: float, v_m3: float, temp_k: float = T_ATM_K) -> float:
     """Air mass from the perfect gas law (3.19 solved for m), 293 K unless told."""
     return p_pa * v_m3 / (R_AIR * temp_k)
-
-
-# Electrical signals per muscle (SPEC §5): inlet A, inlet B, exhaust pair A, exhaust pair B.
-SIGNALS = ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")
-SIGNALS_PER_MUSCLE = 4
-VALVES_PER_EXHAUST_SIGNAL = 2
-
-
-@kernel(inline="always")
-def open_valve_counts(signals, muscle: int) -> tuple[float, float]:
-    """(inlets open, exhausts open) of muscle 1 or 2 from the 8 valve signals."""
-    base = (muscle - 1) * 4
-    n_in = float(signals[base] + signals[base + 1])
-    n_ex = 2.0 * float(signals[base + 2] + signals[base + 3])
-    return n_in, n_ex

@@ -28,13 +28,13 @@ from ppam_core.joint import muscle_geometry
 from ppam_core.muscle import USABLE_CONTRACTION_PCT
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.plant import PlantParams, joint_torque_nm
+from ppam_core.signals import SIGNAL_NAMES
 from ppam_core.trajectory import periods_between
 
 COLUMNS = (
     "t_s", "theta_rad", "omega_rad_s", "theta_des_rad", "omega_des_rad_s",
     "p1_bar", "p2_bar", "p1_des_bar", "p2_des_bar", "ps_nm", "torque_des_nm", "torque_nm",
-    "m1_inlet_a", "m1_inlet_b", "m1_exhaust_a", "m1_exhaust_b",
-    "m2_inlet_a", "m2_inlet_b", "m2_exhaust_a", "m2_exhaust_b",
+    *SIGNAL_NAMES,
 )
 COL = {name: i for i, name in enumerate(COLUMNS)}
 SIGNAL_COLUMNS = slice(COL["m1_inlet_a"], COL["m2_exhaust_b"] + 1)

@@ -10,6 +10,7 @@ from ppam_core.iso6358 import valve_mass_flow_kg_s
 from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry
 from ppam_core.pneumatics import R_AIR, RHO0, T_ATM_K, PneumaticParams, exergy_rates_w, pressure_rate_pa_s
+from ppam_core.signals import open_valve_counts
 
 
 def expected_pressure_slope_pa_s(
@@ -80,9 +81,7 @@ def accumulate_estimated_flows(
     assumed at 293 K (the same layout as the plant's accumulators)."""
     for k in range(2):
         p = p1_abs_pa if k == 0 else p2_abs_pa
-        base = 4 * k
-        n_in = float(signals[base] + signals[base + 1])
-        n_ex = 2.0 * float(signals[base + 2] + signals[base + 3])
+        n_in, n_ex = open_valve_counts(signals, k + 1)
         m_in = 0.0
         m_ex = 0.0
         if n_in > 0.0:

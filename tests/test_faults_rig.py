@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 from hardware.interlock import TRIP_PRESSURE_BAR_ABS
-from hardware.rig import SAFE_SIGNALS
 from hardware.sim_rig import SimRig, SimRigFaults
 from ppam_core.config import build_config
 from ppam_core.params import resolve
+from ppam_core.signals import SAFE_SIGNALS
 from ppam_core.simulate import COL, COLUMNS
 from server.control.rig_process import wait_for
 from server.control.rig_service import Refused, RigService

@@ -8,11 +8,11 @@ import pytest
 from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
 from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params, enforce_exclusive
-from hardware.rig import SAFE_SIGNALS
 from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
 from ppam_core.config import load_config
 from ppam_core.params import resolve
+from ppam_core.signals import SAFE_SIGNALS
 
 OK_VOLTS = np.array([1.5, 1.5])
 

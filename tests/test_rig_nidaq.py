@@ -9,8 +9,8 @@ from doubles.fake_nidaqmx import CountDirection, EncoderType, FakeNidaqmx, Termi
 
 from hardware.channel_map import load_channel_map, parse_channel_map
 from hardware.nidaq_rig import NidaqRig
-from hardware.rig import SAFE_SIGNALS
 from ppam_core.config import ConfigError
+from ppam_core.signals import SAFE_SIGNALS
 
 
 def thesis_rig():

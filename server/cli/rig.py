@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ppam_core.config import ConfigError
+from ppam_core.signals import SIGNAL_KINDS
 
 LOOP_KEYS = ("period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
 
@@ -146,7 +147,7 @@ def register(sub, common) -> None:
     common(p)
     _rig_options(p)
     p.add_argument("--muscle", type=int, choices=(1, 2), required=True)
-    p.add_argument("--signal", choices=("inlet_a", "inlet_b", "exhaust_a", "exhaust_b"), required=True)
+    p.add_argument("--signal", choices=SIGNAL_KINDS, required=True)
     p.add_argument("--pulses", type=int, default=5)
     p.add_argument("--pulse-ms", type=float, default=20.0)
     p.add_argument("--gap-ms", type=float, default=80.0)

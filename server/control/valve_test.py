@@ -23,9 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from hardware.interlock import CLAMP_PRESSURE_BAR_ABS
-from hardware.rig import signal_index
 from hardware.rig_io import Measurement, RigIO
+from ppam_core.bangbang import BangBangLevels, bangbang_update
 from ppam_core.params import ResolvedParams
+from ppam_core.signals import signal_index, write_valve_counts
 from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3
 from server.control.rt_loop import DeadlineClock, Heartbeat, check_period
 
@@ -99,24 +100,20 @@ class _Ticker:
 
 
 def _preset(tk: _Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 0.03, timeout_s: float = 4.0) -> None:
-    """Bring both muscles to the target absolute pressures with a simple three-level bang-bang."""
+    """Bring both muscles to the target absolute pressures with the bang-bang of Figure 3.2,
+    its levels set to the band (one valve group within 0.15 bar, both beyond)."""
+    levels = BangBangLevels((-0.15, -band_bar, -band_bar, band_bar, band_bar, 0.15),
+                            (-0.15, -band_bar, -band_bar, band_bar, band_bar, 0.15), math.inf)
     sig = np.zeros(8, dtype=np.int64)
+    counts = [(0, 0), (0, 0)]
     settled = 0
     for _ in range(int(timeout_s / tk.period_s)):
         m = tk.io.m if tk.k else tk.io.measure()
-        sig[:] = 0
         ok = True
         for k, p in enumerate((m.p1_abs_bar, m.p2_abs_bar)):
             err = targets_bar_abs[k] - p
-            base = 4 * k
-            if err > 0.15:
-                sig[base] = sig[base + 1] = 1
-            elif err > band_bar:
-                sig[base] = 1
-            elif err < -0.15:
-                sig[base + 2] = sig[base + 3] = 1
-            elif err < -band_bar:
-                sig[base + 2] = 1
+            counts[k] = bangbang_update(err, p, counts[k][0], counts[k][1], levels)
+            write_valve_counts(sig, k + 1, counts[k][0], counts[k][1])
             if abs(err) > band_bar:
                 ok = False
         settled = settled + 1 if ok else 0

@@ -8,7 +8,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from ppam_core.simulate import COLUMNS
+from ppam_core.signals import valve_counts_of
+from ppam_core.simulate import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.studies.chirp import ENERGY_START_S, ChirpResult, instantaneous_frequency_hz
 from ppam_core.studies.free_oscillation import FreeOscillationResult
 from ppam_core.studies.robustness import RobustnessResult
@@ -25,10 +26,7 @@ def col(records: np.ndarray, name: str) -> np.ndarray:
 
 def valve_counts(records: np.ndarray, muscle: int) -> tuple[np.ndarray, np.ndarray]:
     """Open inlet valves (0-2) and open exhaust valves (0, 2, 4; a signal drives a pair)."""
-    m = f"m{muscle}_"
-    inlets = col(records, m + "inlet_a") + col(records, m + "inlet_b")
-    exhausts = 2.0 * (col(records, m + "exhaust_a") + col(records, m + "exhaust_b"))
-    return inlets, exhausts
+    return valve_counts_of(records[:, SIGNAL_COLUMNS], muscle)
 
 
 def window(records: np.ndarray, t_from_s: float, t_to_s: float) -> np.ndarray:

@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from ppam_core.signals import SignalKind
+
 
 class _Strict(BaseModel):
     """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for false)."""
@@ -95,7 +97,7 @@ class LeaseReleased(BaseModel):
 
 class ValveTestBody(_Strict):
     muscle: Literal[1, 2] = Field(..., description="muscle 1 or 2")
-    signal: Literal["inlet_a", "inlet_b", "exhaust_a", "exhaust_b"] = Field(..., description="valve signal to pulse")
+    signal: SignalKind = Field(..., description="valve signal to pulse")
     pulses: int = Field(5, ge=1, le=20, description="number of pulses")
     pulse_s: float = Field(0.02, ge=0.006, le=0.2, description="valve open time per pulse (s)")
     gap_s: float = Field(0.08, ge=0.01, le=1.0, description="closed time between pulses (s)")

@@ -10,11 +10,10 @@ import numpy as np
 import viser.uplot as uplot
 from pydantic import ValidationError
 
+from ppam_core.signals import SIGNAL_KINDS
 from server.web.dashboard.context import DashboardContext
 from server.web.lab_service import Invalid, ValveTestRequest
 from server.web.schemas import ValveTestBody
-
-SIGNALS = ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")
 
 
 def verdict_markdown(r: dict) -> str:
@@ -37,7 +36,7 @@ class ValveTestTab:
         gui = ctx.server.gui
         with tab:
             self.muscle = gui.add_dropdown("Muscle", ("1", "2"), initial_value="1")
-            self.signal = gui.add_dropdown("Valve signal", SIGNALS, initial_value="inlet_a")
+            self.signal = gui.add_dropdown("Valve signal", SIGNAL_KINDS, initial_value="inlet_a")
             self.pulses = gui.add_number("Pulses", 5, step=1, hint="1-20 pulses")
             self.pulse_ms = gui.add_number("Pulse length (ms)", 20.0, step=1.0, hint="valve open per pulse, 6-200 ms")
             self.gap_ms = gui.add_number("Gap (ms)", 80.0, step=5.0, hint="closed between pulses, 10-1000 ms")
