@@ -27,6 +27,10 @@ class TrajectoryConfig(_Section):
     release_s: float | None = Field(
         None, ge=0.0, le=600.0, description="free oscillation: close every valve from this time (s)"
     )
+    release_valves: Literal["closed", "vented"] = Field(
+        "closed", description="free oscillation with the muscles closed (n, dead volume show) or vented "
+                              "(exhausts open: inertia and friction alone)"
+    )
     initial_angle_deg: float = Field(
         0.0, ge=-30.0, le=30.0, description="rest angle the smooth initial trajectory starts from (deg)"
     )

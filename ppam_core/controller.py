@@ -52,6 +52,7 @@ class ControllerParams(NamedTuple):
     release_s: float
     trajectory: TrajectoryParams
     ps_online_scale: float = 1.0  # 1 + deviation.ps: a deliberate error on the online p_s (Figure 4.14)
+    release_vent: bool = False  # after release_s: exhausts open (vented) instead of every valve closed
 
 
 # Controller state layout
@@ -99,8 +100,9 @@ def controller_step(
     _, t2, _, _, _ = muscle_geometry(theta, cp.joint_hat, 2)
     ps = stiffness_parameter_nm(cp, t, theta, torque)
     p1_d, p2_d = desired_pressures_bar(ps, delta_p_bar(torque, t1, t2), t1, t2, cp.p_max_bar)
-    if t >= cp.release_s:
-        in1 = ex1 = in2 = ex2 = 0  # free oscillation: every valve closed
+    if t >= cp.release_s:  # free oscillation: every valve closed, or the muscles vented
+        in1 = in2 = 0
+        ex1 = ex2 = 4 if cp.release_vent else 0
     else:
         in1, ex1 = bangbang_update(p1_d - (p1_abs_bar - cp.p_atm_bar), p1_abs_bar, int(cs[S_IN1]), int(cs[S_EX1]), cp.levels)
         in2, ex2 = bangbang_update(p2_d - (p2_abs_bar - cp.p_atm_bar), p2_abs_bar, int(cs[S_IN2]), int(cs[S_EX2]), cp.levels)

@@ -92,6 +92,7 @@ def controller_params(cfg: ExperimentConfig) -> ControllerParams:
         gravity_moment_hat=est.gravity_moment_nm, joint_hat=joint_params(cfg, 1.0 + cfg.deviation.force),
         n=cfg.model.pneumatics.polytropic_n, p_atm_bar=cfg.model.pneumatics.atm_bar_abs,
         release_s=tp.release_s, trajectory=tp, ps_online_scale=1.0 + cfg.deviation.ps,
+        release_vent=cfg.trajectory.release_valves == "vented",
     )
 
 

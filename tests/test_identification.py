@@ -3,7 +3,7 @@ data cannot separate, refuse bad input by name.
 
 The records come from the plant running a hidden truth under the nominal controller, seen through
 non-ideal sensors (4096-count encoder, filtered velocity in the controller, 3 mbar noise and a
-12-bit converter on the pressures). The expected values are the truth's, set by hand below.
+12-bit converter on the pressures; tests/truth_records.py). The expected values are the truth's, set by hand there.
 """
 
 from __future__ import annotations
@@ -16,39 +16,15 @@ import sys
 
 import numpy as np
 import pytest
+from truth_records import ENCODER_RAD, TRUTH, as_record, measured_rows
 
 from ppam_core.config import load_config
 from ppam_core.identification.fit import identify
 from ppam_core.identification.menu import parse_keys, with_values
-from ppam_core.identification.record import Record
-from ppam_core.params import plant_params
-from ppam_core.simulate import COL, COLUMNS, simulate
+from ppam_core.simulate import COL, COLUMNS
 from server.cli.main import main
 from server.runs.export import csv_text
 from server.runs.storage import RunStore
-
-TRUTH = {"model.pendulum.m1_kg": 5.327 * 1.08, "model.pendulum.friction_nms": 0.08,
-         "model.pneumatics.polytropic_n": 1.25, "model.pneumatics.dead_volume_ml": 12.0}
-ENCODER_RAD = 2.0 * math.pi / 4096
-PRESSURE_LSB_BAR = 20.0 / 4096 / 0.7  # 12 bits over +-10 V, 0.7 V/bar (hardware.sim_rig.SensorModel)
-
-
-def measured_rows(sets: list[str], truth: dict[str, float], seed: int = 1):
-    cfg = load_config(None, sets)
-    plant_cfg = with_values(cfg, truth)
-    rows = simulate(cfg, plant=plant_params(plant_cfg)).records.copy()
-    rng = np.random.default_rng(seed)
-    rows[:, COL["theta_rad"]] = np.floor(rows[:, COL["theta_rad"]] / ENCODER_RAD + 0.5) * ENCODER_RAD
-    for c in ("p1_bar", "p2_bar"):
-        noisy = rows[:, COL[c]] + rng.normal(0.0, 0.003, rows.shape[0])
-        rows[:, COL[c]] = np.round(noisy / PRESSURE_LSB_BAR) * PRESSURE_LSB_BAR
-    return cfg, rows
-
-
-def as_record(name: str, cfg, rows: np.ndarray) -> Record:
-    return Record(name, cfg, rows[:, COL["t_s"]].copy(), rows[:, COL["theta_rad"]].copy(), rows[:, COL["p1_bar"]].copy(),
-                  rows[:, COL["p2_bar"]].copy(), rows[:, COL["m1_inlet_a"]:COL["m2_exhaust_b"] + 1].astype(np.int64))
-
 
 TRACKING = ["run.duration_s=2", "energy.start_s=0.5", "sensors.ideal=false"]
 

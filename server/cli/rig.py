@@ -79,11 +79,28 @@ def _print(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
     print(json.dumps(doc) if args.json else text)
 
 
+# Recordings that give `ppam identify` well-conditioned data (issue 12): each a run with these
+# settings under the configuration (--config and --set still apply on top).
+PROCEDURES: dict[str, tuple[dict, str]] = {
+    "tracking": ({"run": {"duration_s": 10.0}},
+                 "the configured trajectory: m1, friction, n and the valves together"),
+    "closed-oscillation": ({"trajectory": {"amplitude_deg": 10.0, "release_s": 2.0, "release_valves": "closed"},
+                            "run": {"duration_s": 5.0}, "energy": {"start_s": 1.0}},
+                           "2 s of tracking, then every valve closed: the muscles' polytropic stiffness (n, dead volume)"),
+    "vented-oscillation": ({"trajectory": {"amplitude_deg": 10.0, "frequency_hz": 0.8, "release_s": 1.0,
+                                           "release_valves": "vented"},
+                            "run": {"duration_s": 6.0}, "energy": {"start_s": 0.5}},
+                           "1 s of tracking, then the muscles vented: inertia and friction alone (sealed muscles "
+                           "stiffen the joint, so only vented ones show D)"),
+}
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from server.cli.main import _config
     from server.runs.tables import energy_table
 
-    cfg = _config(args)
+    procedure = getattr(args, "procedure", None)
+    cfg = _config(args) if procedure is None else _procedure_config(args, PROCEDURES[procedure][0])
     svc = _service(args)
     try:
         run_id = svc.start_run(cfg)
@@ -102,6 +119,23 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us")
     _print(args, doc, text)
     return 0 if rec["status"] == "done" else 1
+
+
+def _procedure_config(args: argparse.Namespace, preset: dict):
+    """The procedure's settings under the user's: --config file, then --set, win over the preset."""
+    import tomllib
+
+    from ppam_core.config import build_config, parse_set
+
+    layers = []
+    if args.config is not None:
+        try:
+            layers.append(tomllib.loads(args.config.read_text()))
+        except OSError as exc:
+            raise ConfigError([f"--config {args.config}: {exc.strerror}"]) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError([f"--config {args.config}: {exc}"]) from None
+    return build_config(preset, layers + [parse_set(s) for s in args.set])
 
 
 def cmd_valve_test(args: argparse.Namespace) -> int:
@@ -163,6 +197,17 @@ def register(sub, common) -> None:
     p = sub.add_parser("run", help="run one experiment through the real-time loop (no web UI)")
     common(p)
     _rig_options(p)
+    p.set_defaults(func=_rig_errors(cmd_run))
+
+    p = sub.add_parser(
+        "procedure", help="record an identification procedure on the rig (then: ppam identify --run ID)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Record a run that gives ppam identify well-conditioned data:\n" + "\n".join(
+            f"  {name}: {text}" for name, (_, text) in PROCEDURES.items())
+        + "\nValve tests of single valves: ppam valve-test.")
+    common(p)
+    _rig_options(p)
+    p.add_argument("procedure", choices=tuple(PROCEDURES), help="which procedure")
     p.set_defaults(func=_rig_errors(cmd_run))
 
     p = sub.add_parser("valve-test", help="pulse one valve signal and compare the pressure slope with ISO 6358")
