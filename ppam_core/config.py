@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -236,25 +236,47 @@ class ConfigError(ValueError):
         super().__init__("; ".join(problems))
 
 
-def _field_range(loc: tuple[Any, ...]) -> str:
+class FieldRange(NamedTuple):
+    description: str
+    ge: float | None
+    le: float | None
+
+
+def field_range(loc: str | tuple[Any, ...]) -> FieldRange | None:
+    """Description and bounds of a config key (dotted or a validation error's loc), from the
+    schema; None when loc names no field."""
     model: Any = ExperimentConfig
     info = None
-    for part in loc:
+    for part in loc.split(".") if isinstance(loc, str) else loc:
         if not isinstance(part, str) or not hasattr(model, "model_fields"):
-            return ""
+            return None
         info = model.model_fields.get(part)
         if info is None:
-            return ""
+            return None
         model = info.annotation
     if info is None:
-        return ""
+        return None
     lo = hi = None
     for meta in info.metadata:
         lo = getattr(meta, "ge", lo)
         hi = getattr(meta, "le", hi)
-    if lo is None and hi is None:
+    return FieldRange(info.description or "", lo, hi)
+
+
+def schema_field(dotted: str, default: Any = ...) -> Any:
+    """A pydantic Field with the bounds and description of a config key, for request bodies and
+    forms that take one key on its own (their range is the config's, never a copy)."""
+    rng = field_range(dotted)
+    if rng is None:
+        raise KeyError(dotted)
+    return Field(default, ge=rng.ge, le=rng.le, description=rng.description)
+
+
+def _field_range(loc: tuple[Any, ...]) -> str:
+    rng = field_range(loc)
+    if rng is None or (rng.ge is None and rng.le is None):
         return ""
-    return f"allowed range [{'-inf' if lo is None else lo:g}, {'inf' if hi is None else hi:g}]"
+    return f"allowed range [{'-inf' if rng.ge is None else rng.ge:g}, {'inf' if rng.le is None else rng.le:g}]"
 
 
 def describe_validation_error(exc: ValidationError) -> list[str]:

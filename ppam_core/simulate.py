@@ -38,7 +38,6 @@ COLUMNS = (
 )
 COL = {name: i for i, name in enumerate(COLUMNS)}
 SIGNAL_COLUMNS = slice(COL["m1_inlet_a"], COL["m2_exhaust_b"] + 1)
-ACCUMULATORS = slice(pl.AIR_IN1, pl.EXERGY_EX2 + 1)
 
 
 @kernel()
@@ -148,8 +147,9 @@ def evaluate(
     t = records[:, COL["t_s"]]
     start = int(np.searchsorted(t, cfg.energy.start_s - 1e-12))
     end_t = t[-1] + sample_time_s
-    tp = resolve_trajectory(cfg)
-    periods = periods_between(tp, t[start], end_t)
+    from ppam_core.params import trajectory_params  # params imports this module
+
+    periods = periods_between(trajectory_params(cfg), t[start], end_t)
     increments = accumulators[-1] - accumulators[start]
     energy = summarise(periods, increments, records[start:, SIGNAL_COLUMNS], sample_time_s)
     err = np.degrees(records[start:, COL["theta_des_rad"]] - records[start:, COL["theta_rad"]])
@@ -157,12 +157,6 @@ def evaluate(
     mx = float(np.max(np.abs(err))) if err.size else 0.0
     ps_mean = float(np.mean(records[start:, COL["ps_nm"]])) if err.size else 0.0
     return energy, rms, mx, ps_mean
-
-
-def resolve_trajectory(cfg: ExperimentConfig):
-    from ppam_core.params import trajectory_params
-
-    return trajectory_params(cfg)
 
 
 def simulate(cfg: ExperimentConfig, initial_state: np.ndarray | None = None) -> SimulationResult:

@@ -3,8 +3,6 @@ closed-muscle invariants and flow estimates from measured pressures. Pure functi
 
 from __future__ import annotations
 
-import math
-
 from ppam_core import plant as pl
 from ppam_core.iso6358 import valve_mass_flow_kg_s
 from ppam_core.jit import kernel
@@ -95,9 +93,17 @@ def accumulate_estimated_flows(
         acc[4 + 2 * k + 1] += x_out * dt_s
 
 
-def pressure_after_s(p_abs_pa: float, slope_pa_s: float, duration_s: float) -> float:
-    """Linear extrapolation used to refuse a valve test that would pass the pressure limit."""
-    return p_abs_pa + slope_pa_s * duration_s if math.isfinite(slope_pa_s) else math.inf
+def pressure_after_s(
+    pneu: PneumaticParams, p_abs_pa: float, volume_m3: float, open_s: float, n_inlets: float, n_exhausts: float,
+    step_s: float = 1e-3,
+) -> float:
+    """Pressure of a muscle at constant volume after its valves were open for open_s (3.17 with
+    3.18 flows, explicit Euler at step_s): a valve test is refused before it starts when this
+    passes the pressure limit (the slope falls as the muscle fills, so a linear guess overshoots)."""
+    p = p_abs_pa
+    for _ in range(int(round(open_s / step_s))):
+        p += expected_pressure_slope_pa_s(pneu, p, volume_m3, 0.0, n_inlets, n_exhausts) * step_s
+    return p
 
 
 @kernel()

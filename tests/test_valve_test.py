@@ -3,6 +3,7 @@
 import threading
 
 import pytest
+from pydantic import ValidationError
 
 from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
@@ -14,15 +15,9 @@ from ppam_core.iso6358 import valve_mass_flow_kg_s
 from ppam_core.params import resolve
 from ppam_core.pneumatics import R_AIR, RHO0
 from ppam_core.valve_model import expected_pressure_slope_pa_s, muscle_volume_m3
+from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rt_loop import Heartbeat
-from server.control.valve_test import (
-    LeakTestPlan,
-    ProcedureRefused,
-    ValveTestPlan,
-    check_valve_plan,
-    run_leak_test,
-    run_valve_test,
-)
+from server.control.valve_test import ProcedureRefused, check_valve_plan, run_leak_test, run_valve_test
 
 CFG = load_config()
 RP = resolve(CFG)
@@ -34,7 +29,7 @@ def sim_io():
 
 
 def valve(io, muscle, signal, **plan):
-    return run_valve_test(io, RP, ValveTestPlan(muscle, signal, **plan), 0.002, threading.Event(), Heartbeat())
+    return run_valve_test(io, RP, ValveTestPlan(muscle=muscle, signal=signal, **plan), 0.002, threading.Event(), Heartbeat())
 
 
 def test_expected_slope_is_n_r_t_mdot_over_v_for_a_closed_muscle_filling():
@@ -66,9 +61,16 @@ def test_a_test_that_would_pass_the_pressure_limit_is_refused_before_any_pulse()
         valve(io, 1, "inlet_a", pulses=20, pulse_s=0.05, start_bar_abs=3.5)
     assert rig.plant.t_s == 0.0  # nothing ran
     with pytest.raises(ProcedureRefused):
-        check_valve_plan(RP, ValveTestPlan(1, "inlet_a", start_bar_abs=4.2), 0.0)
-    with pytest.raises(ValueError):
-        check_valve_plan(RP, ValveTestPlan(3, "inlet_a"), 0.0)
+        check_valve_plan(RP, ValveTestPlan(muscle=1, signal="inlet_a", start_bar_abs=4.0), 0.0)
+
+
+@pytest.mark.parametrize("bad", [{"muscle": 3}, {"muscle": True}, {"muscle": 1.0}, {"pulses": 21}, {"pulses": True},
+                                 {"signal": "exhaust_c"}, {"start_bar_abs": 4.2}])
+def test_a_plan_outside_its_ranges_or_of_the_wrong_type_is_refused_naming_the_field(bad):
+    plan = {"muscle": 1, "signal": "inlet_a", **bad}
+    with pytest.raises(ValidationError) as exc:
+        ValveTestPlan(**plan)
+    assert next(iter(bad)) in str(exc.value)
 
 
 def test_leak_test_passes_a_tight_rig_and_finds_a_leak():

@@ -12,8 +12,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from ppam_core.config import ConfigError
 from ppam_core.signals import SIGNAL_KINDS
+from server.control.plans import ValveTestPlan
 
 LOOP_KEYS = ("period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
 
@@ -87,14 +90,16 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
     from server.control.rig_service import Refused
 
     cfg = _config(args)
-    plan: dict[str, Any] = {"pulses": args.pulses, "pulse_s": args.pulse_ms * 1e-3, "gap_s": args.gap_ms * 1e-3,
-                            "tolerance": args.tolerance}
-    if args.start_bar_abs is not None:
-        plan["start_bar_abs"] = args.start_bar_abs
+    try:
+        plan = ValveTestPlan(muscle=args.muscle, signal=args.signal, pulses=args.pulses, pulse_s=args.pulse_ms * 1e-3,
+                             gap_s=args.gap_ms * 1e-3, start_bar_abs=args.start_bar_abs, tolerance=args.tolerance)
+    except ValidationError as exc:
+        raise ConfigError([f"valve test {'.'.join(map(str, e['loc']))} = {e.get('input')!r}: {e['msg']}"
+                           for e in exc.errors()]) from None
     svc = _service(args)
     try:
-        svc._config = cfg  # the model the expectation is computed with
-        result = svc.valve_test(args.muscle, args.signal, **plan)
+        result = svc.valve_test(plan.muscle, plan.signal, config=cfg,
+                                **plan.model_dump(exclude={"muscle", "signal"}, exclude_none=True))
     except Refused as exc:
         print(f"ppam: valve test refused: {exc}", file=sys.stderr)
         return 3
@@ -148,11 +153,12 @@ def register(sub, common) -> None:
     _rig_options(p)
     p.add_argument("--muscle", type=int, choices=(1, 2), required=True)
     p.add_argument("--signal", choices=SIGNAL_KINDS, required=True)
-    p.add_argument("--pulses", type=int, default=5)
-    p.add_argument("--pulse-ms", type=float, default=20.0)
-    p.add_argument("--gap-ms", type=float, default=80.0)
-    p.add_argument("--start-bar-abs", type=float, default=None, help="default 1.5 (inlet) / 3.0 (exhaust)")
-    p.add_argument("--tolerance", type=float, default=0.25, help="allowed relative slope error")
+    f = ValveTestPlan.model_fields
+    p.add_argument("--pulses", type=int, default=f["pulses"].default, help=f["pulses"].description)
+    p.add_argument("--pulse-ms", type=float, default=f["pulse_s"].default * 1e3, help="valve open time per pulse (ms)")
+    p.add_argument("--gap-ms", type=float, default=f["gap_s"].default * 1e3, help="closed time between pulses (ms)")
+    p.add_argument("--start-bar-abs", type=float, default=None, help=f["start_bar_abs"].description)
+    p.add_argument("--tolerance", type=float, default=f["tolerance"].default, help=f["tolerance"].description)
     p.set_defaults(func=_rig_errors(cmd_valve_test))
 
     p = sub.add_parser("calibrate", help="fit each pressure channel's volts against known pressures")

@@ -362,11 +362,6 @@ class RigClient:
         with self._slock:
             self._listeners.append(callback)
 
-    def remove_listener(self, callback: Callable[[dict], None]) -> None:
-        with self._slock:
-            if callback in self._listeners:
-                self._listeners.remove(callback)
-
     def telemetry(self, timeout_s: float | None = None) -> Iterator[dict]:
         q = self.subscribe()
         try:

@@ -39,19 +39,17 @@ from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.simulate import evaluate
+from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, run_experiment
 from server.control.valve_test import (
-    LeakTestPlan,
     ProcedureRefused,
     ProcedureTripped,
-    ValveTestPlan,
     run_leak_test,
     run_valve_test,
 )
 from server.runs.storage import StoreWriter
 
 IDLE_PERIOD_S = 0.02
-STATES = ("idle", "running", "tripped")
 
 
 class Refused(RuntimeError):
@@ -243,11 +241,13 @@ class RigService:
         self.writer.call("add_event", rid, None, str(kind), dict(detail))
         return rid
 
-    def valve_test(self, muscle: int, signal: str, timeout: float = 30.0, **plan: Any) -> dict:
-        return self._test("valve_test", ValveTestPlan(muscle=muscle, signal=signal, **plan), timeout)
+    def valve_test(self, muscle: int, signal: str, timeout: float = 30.0, config: ExperimentConfig | None = None,
+                   **plan: Any) -> dict:
+        """`config` (default: the last run's) is the model the expected slope is computed with."""
+        return self._test("valve_test", ValveTestPlan(muscle=muscle, signal=signal, **plan), timeout, config)
 
-    def leak_test(self, timeout: float = 30.0, **plan: Any) -> dict:
-        return self._test("leak_test", LeakTestPlan(**plan), timeout)
+    def leak_test(self, timeout: float = 30.0, config: ExperimentConfig | None = None, **plan: Any) -> dict:
+        return self._test("leak_test", LeakTestPlan(**plan), timeout, config)
 
     def read_channels(self, samples: int = 50) -> dict:
         """Mean volts of both pressure channels over `samples` idle ticks (for calibration)."""
@@ -257,8 +257,8 @@ class RigService:
         self.calibration = calibration
         self.io.set_calibration(calibration)
 
-    def _test(self, kind: str, plan: Any, timeout: float) -> dict:
-        return self._submit(kind, {"plan": plan}, kind).result(timeout)
+    def _test(self, kind: str, plan: Any, timeout: float, config: ExperimentConfig | None = None) -> dict:
+        return self._submit(kind, {"plan": plan, "config": config}, kind).result(timeout)
 
     def _submit(self, kind: str, args: dict, activity: str) -> Future:
         with self._lock:
@@ -329,8 +329,9 @@ class RigService:
     def _execute(self, job: _Job) -> Any:
         if job.kind == "run":
             return self._execute_run(job.args["cfg"], job.args["rp"], job.args["run_id"])
-        rp = resolve(self._config)
-        period = self._config.controller.sample_time_s
+        cfg = job.args.get("config") or self._config
+        rp = resolve(cfg)
+        period = cfg.controller.sample_time_s
         self.interlock.set_tick_period(period)
         if job.kind == "valve_test":
             result = run_valve_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)

@@ -47,7 +47,6 @@ from ppam_core.simulate import COLUMNS
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.runs.storage import N_EXTRA
 
-DEFAULT_PERIOD_S = 0.002
 MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
 SPIN_NS = 250_000  # spin the last 250 us before each deadline
 CHUNK_S = 0.09  # rows handed to storage every 90 ms of data: with the commit time, a crash loses <= 100 ms

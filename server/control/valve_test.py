@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,8 +25,9 @@ from hardware.interlock import CLAMP_PRESSURE_BAR_ABS
 from hardware.rig_io import Measurement, RigIO
 from ppam_core.bangbang import BangBangLevels, bangbang_update
 from ppam_core.params import ResolvedParams
-from ppam_core.signals import signal_index, write_valve_counts
-from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3
+from ppam_core.signals import N_SIGNALS, open_valve_counts, signal_index, write_valve_counts
+from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3, pressure_after_s
+from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rt_loop import DeadlineClock, Heartbeat, check_period
 
 
@@ -37,34 +37,6 @@ class ProcedureRefused(RuntimeError):
 
 class ProcedureTripped(RuntimeError):
     """The interlock tripped during the test (the rig is in the safe state)."""
-
-
-@dataclass(frozen=True)
-class ValveTestPlan:
-    muscle: int
-    signal: str  # inlet_a | inlet_b | exhaust_a | exhaust_b
-    pulses: int = 5
-    pulse_s: float = 0.02
-    gap_s: float = 0.08
-    start_bar_abs: float | None = None  # default 1.5 (inlet) / 3.0 (exhaust)
-    tolerance: float = 0.25
-
-    @property
-    def is_inlet(self) -> bool:
-        return self.signal.startswith("inlet")
-
-    def start_pressure(self) -> float:
-        if self.start_bar_abs is not None:
-            return self.start_bar_abs
-        return 1.5 if self.is_inlet else 3.0
-
-
-@dataclass(frozen=True)
-class LeakTestPlan:
-    fill_bar_abs: float = 2.5
-    settle_s: float = 0.3
-    hold_s: float = 2.0
-    tolerance_bar_s: float = 0.02
 
 
 class _Ticker:
@@ -139,25 +111,25 @@ def _slope(t: np.ndarray, y: np.ndarray) -> float:
 def expected_slope_bar_s(rp: ResolvedParams, plan: ValveTestPlan, p_abs_bar: float, theta_rad: float,
                          omega_rad_s: float = 0.0) -> float:
     v, dv = muscle_volume_m3(theta_rad, rp.plant.joint, plan.muscle)
-    n_in, n_ex = (1.0, 0.0) if plan.is_inlet else (0.0, 2.0)  # one inlet, or one exhaust pair
-    return expected_pressure_slope_pa_s(rp.plant.pneu, p_abs_bar * 1e5, v, dv * omega_rad_s, n_in, n_ex) * 1e-5
+    return expected_pressure_slope_pa_s(rp.plant.pneu, p_abs_bar * 1e5, v, dv * omega_rad_s, *_open_counts(plan)) * 1e-5
+
+
+def _open_counts(plan: ValveTestPlan) -> tuple[float, float]:
+    """(inlets, exhausts) open while the plan's signal is on: one inlet, or one exhaust pair."""
+    signals = np.zeros(N_SIGNALS, dtype=np.int64)
+    signals[signal_index(plan.muscle, plan.signal)] = 1
+    return open_valve_counts(signals, plan.muscle)
 
 
 def check_valve_plan(rp: ResolvedParams, plan: ValveTestPlan, theta_rad: float,
                      limit_bar_abs: float = CLAMP_PRESSURE_BAR_ABS) -> float:
     """The pressure the plan would end at by the model; refused if past the limit."""
-    signal_index(plan.muscle, plan.signal)  # validates muscle and signal
-    if plan.pulses < 1 or plan.pulse_s <= 0 or plan.gap_s < 0:
-        raise ProcedureRefused("valve test: pulses >= 1, pulse_s > 0 and gap_s >= 0 are required")
     p0 = plan.start_pressure()
     atm = rp.plant.pneu.atm_pa * 1e-5
     if not atm + 0.2 <= p0 <= limit_bar_abs:
         raise ProcedureRefused(f"valve test start pressure {p0:g} bar abs outside [{atm + 0.2:g}, {limit_bar_abs:g}] bar abs")
-    # step the model through the pulses (the slope falls as the muscle fills)
-    p = p0
-    dt = 1e-3
-    for _ in range(int(round(plan.pulses * plan.pulse_s / dt))):
-        p += expected_slope_bar_s(rp, plan, p, theta_rad) * dt
+    volume = muscle_volume_m3(theta_rad, rp.plant.joint, plan.muscle)[0]
+    p = pressure_after_s(rp.plant.pneu, p0 * 1e5, volume, plan.pulses * plan.pulse_s, *_open_counts(plan)) * 1e-5
     if p > limit_bar_abs:
         raise ProcedureRefused(f"valve test would reach {p:.2f} bar abs > {limit_bar_abs:g} bar abs: "
                           "use fewer or shorter pulses or a lower start pressure")

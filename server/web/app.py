@@ -30,12 +30,13 @@ from fastapi.routing import APIRoute
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ppam_core.config import ExperimentConfig
+from server.control.plans import ValveTestPlan
 from server.runs.export import csv_text
 from server.runs.mat_export import mat_bytes
 from server.runs.report import report_json, report_pdf
 from server.web.auth import COOKIE_NAME, SESSION_TTL_S, Authenticator, Principal, require_principal
 from server.web.body_limit import BodySizeLimit
-from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable, ValveTestRequest
+from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable
 from server.web.lease import LeaseHeld
 from server.web.relay import ViserRelay, viser_index_html
 from server.web.schemas import (
@@ -55,7 +56,6 @@ from server.web.schemas import (
     RunDetail,
     RunStopping,
     RunView,
-    ValveTestBody,
     ValveTestResult,
 )
 
@@ -115,7 +115,6 @@ def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | Non
     )
     app.router.route_class = AuthFirstRoute
     app.state.auth = auth
-    app.state.service = service
     app.add_middleware(BodySizeLimit, max_bytes=MAX_BODY_BYTES)
     _errors(app)
     _api(app, service)
@@ -289,9 +288,9 @@ def _api(app: FastAPI, svc: LabService) -> None:
         return svc.set_gains(body.kp, body.kd, body.ki, who)
 
     @app.post("/api/valve-test", response_model=ValveTestResult, tags=["control"], responses=CONTROL)
-    def valve_test(who: Operator, body: ValveTestBody) -> dict:
+    def valve_test(who: Operator, body: ValveTestPlan) -> dict:
         """Pulse one valve signal of one muscle; the pressure slope against the ISO 6358 model, with verdict."""
-        return svc.valve_test(ValveTestRequest(body.muscle, body.signal, body.pulses, body.pulse_s, body.gap_s), who)
+        return svc.valve_test(body, who)
 
     @app.get("/api/lease", response_model=LeaseView, tags=["control"])
     def get_lease() -> dict:

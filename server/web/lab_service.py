@@ -19,13 +19,13 @@ import os
 import threading
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
+from server.control.plans import ValveTestPlan
 from server.runs.document import RunDocument, load_run_document
 from server.runs.export import config_toml
 from server.runs.storage import DB_FILE, RunStore
@@ -67,15 +67,6 @@ class Controller(Protocol):
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
     def health(self) -> dict: ...
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
-
-
-@dataclass(frozen=True)
-class ValveTestRequest:
-    muscle: int
-    signal: str
-    pulses: int = 5
-    pulse_s: float = 0.02
-    gap_s: float = 0.08
 
 
 class LabService:
@@ -235,11 +226,11 @@ class LabService:
         self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
         return result
 
-    def valve_test(self, req: ValveTestRequest, who: Principal) -> dict:
+    def valve_test(self, req: ValveTestPlan, who: Principal) -> dict:
         self._require_lease(who)
         try:
-            result = self._call(self.controller.valve_test, req.muscle, req.signal, pulses=req.pulses,
-                                pulse_s=req.pulse_s, gap_s=req.gap_s)
+            result = self._call(self.controller.valve_test, req.muscle, req.signal,
+                                **req.model_dump(exclude={"muscle", "signal"}, exclude_none=True))
         except ValueError as exc:  # e.g. a signal name the rig does not have
             raise Invalid([str(exc)]) from None
         self.last_valve_test = result

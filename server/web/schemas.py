@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from ppam_core.signals import SignalKind
+from ppam_core.config import schema_field
 
 
 class _Strict(BaseModel):
@@ -95,18 +95,10 @@ class LeaseReleased(BaseModel):
     released: bool
 
 
-class ValveTestBody(_Strict):
-    muscle: Literal[1, 2] = Field(..., description="muscle 1 or 2")
-    signal: SignalKind = Field(..., description="valve signal to pulse")
-    pulses: int = Field(5, ge=1, le=20, description="number of pulses")
-    pulse_s: float = Field(0.02, ge=0.006, le=0.2, description="valve open time per pulse (s)")
-    gap_s: float = Field(0.08, ge=0.01, le=1.0, description="closed time between pulses (s)")
-
-
 class GainsBody(_Strict):
-    kp: float = Field(..., ge=0.0, le=10000.0, description="proportional gain (1/s^2)")
-    kd: float = Field(..., ge=0.0, le=500.0, description="derivative gain (1/s)")
-    ki: float = Field(..., ge=0.0, le=50000.0, description="integral gain (1/s^3)")
+    kp: float = schema_field("controller.kp")
+    kd: float = schema_field("controller.kd")
+    ki: float = schema_field("controller.ki")
 
 
 class LeaseBody(_Strict):

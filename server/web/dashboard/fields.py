@@ -16,7 +16,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from ppam_core.config import ExperimentConfig, deep_merge, nest
+from ppam_core.config import ExperimentConfig, deep_merge, field_range, nest
 from server.web.dashboard.context import DashboardContext
 
 DEBOUNCE_S = 0.6
@@ -24,17 +24,10 @@ DEBOUNCE_S = 0.6
 
 def field_info(dotted: str) -> tuple[str, float | None, float | None]:
     """(description, ge, le) of a dotted config key, from the pydantic schema."""
-    model: Any = ExperimentConfig
-    info = None
-    for part in dotted.split("."):
-        info = model.model_fields[part]
-        model = info.annotation
-    assert info is not None
-    lo = hi = None
-    for meta in info.metadata:
-        lo = getattr(meta, "ge", lo)
-        hi = getattr(meta, "le", hi)
-    return info.description or "", lo, hi
+    rng = field_range(dotted)
+    if rng is None:
+        raise KeyError(dotted)
+    return rng.description, rng.ge, rng.le
 
 
 def get_key(cfg: BaseModel, dotted: str) -> Any:

@@ -11,9 +11,9 @@ import viser.uplot as uplot
 from pydantic import ValidationError
 
 from ppam_core.signals import SIGNAL_KINDS
+from server.control.plans import ValveTestPlan
 from server.web.dashboard.context import DashboardContext
-from server.web.lab_service import Invalid, ValveTestRequest
-from server.web.schemas import ValveTestBody
+from server.web.lab_service import Invalid
 
 
 def verdict_markdown(r: dict) -> str:
@@ -30,6 +30,15 @@ def verdict_markdown(r: dict) -> str:
     return "\n\n".join(lines)
 
 
+def _plan_number(gui: Any, label: str, key: str, scale: float, step: float) -> Any:
+    """A number input whose default, range and hint are the valve-test plan's (scaled for display)."""
+    info = ValveTestPlan.model_fields[key]
+    lo = next(m.ge for m in info.metadata if hasattr(m, "ge")) * scale
+    hi = next(m.le for m in info.metadata if hasattr(m, "le")) * scale
+    return gui.add_number(label, info.default * scale, min=lo, max=hi, step=step,
+                          hint=f"{info.description}, {lo:g}-{hi:g}")
+
+
 class ValveTestTab:
     def __init__(self, ctx: DashboardContext, tab: Any):
         self.ctx = ctx
@@ -37,9 +46,9 @@ class ValveTestTab:
         with tab:
             self.muscle = gui.add_dropdown("Muscle", ("1", "2"), initial_value="1")
             self.signal = gui.add_dropdown("Valve signal", SIGNAL_KINDS, initial_value="inlet_a")
-            self.pulses = gui.add_number("Pulses", 5, step=1, hint="1-20 pulses")
-            self.pulse_ms = gui.add_number("Pulse length (ms)", 20.0, step=1.0, hint="valve open per pulse, 6-200 ms")
-            self.gap_ms = gui.add_number("Gap (ms)", 80.0, step=5.0, hint="closed between pulses, 10-1000 ms")
+            self.pulses = _plan_number(gui, "Pulses", "pulses", 1.0, step=1)
+            self.pulse_ms = _plan_number(gui, "Pulse length (ms)", "pulse_s", 1e3, step=1.0)
+            self.gap_ms = _plan_number(gui, "Gap (ms)", "gap_s", 1e3, step=5.0)
             self.start = gui.add_button("Start valve test", hint="refused while a run is active or the e-stop is latched")
             self.verdict = gui.add_markdown("No test yet.")
             self.plot = gui.add_uplot(
@@ -53,15 +62,14 @@ class ValveTestTab:
             )
         self.start.on_click(self._start)
 
-    def request(self) -> ValveTestRequest:
+    def request(self) -> ValveTestPlan:
         try:
-            body = ValveTestBody(muscle=int(self.muscle.value), signal=self.signal.value, pulses=int(self.pulses.value),
+            return ValveTestPlan(muscle=int(self.muscle.value), signal=self.signal.value, pulses=int(self.pulses.value),
                                  pulse_s=float(self.pulse_ms.value) / 1e3, gap_s=float(self.gap_ms.value) / 1e3)
         except ValidationError as exc:
             names = {"pulses": "Pulses", "pulse_s": "Pulse length", "gap_s": "Gap"}
             raise Invalid([f"{names.get(str(e['loc'][0]), e['loc'][0])} ({e['loc'][0]} = {e.get('input')!r}): {e['msg']}"
                            for e in exc.errors()]) from None
-        return ValveTestRequest(body.muscle, body.signal, body.pulses, body.pulse_s, body.gap_s)
 
     def _start(self, event: Any) -> None:
         def do(who: Any) -> None:
