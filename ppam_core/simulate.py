@@ -10,12 +10,6 @@ import numpy as np
 from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig
 from ppam_core.controller import (
-    O_OMEGA_DES,
-    O_P1_DES,
-    O_P2_DES,
-    O_PS,
-    O_THETA_DES,
-    O_TORQUE_DES,
     OUT_SIZE,
     STATE_SIZE,
     ControllerParams,
@@ -28,16 +22,8 @@ from ppam_core.joint import muscle_geometry
 from ppam_core.muscle import USABLE_CONTRACTION_PCT
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.plant import PlantParams, joint_torque_nm
-from ppam_core.signals import SIGNAL_NAMES
+from ppam_core.records import COL, COLUMNS, SIGNAL_COLUMNS, fill_record
 from ppam_core.trajectory import periods_between
-
-COLUMNS = (
-    "t_s", "theta_rad", "omega_rad_s", "theta_des_rad", "omega_des_rad_s",
-    "p1_bar", "p2_bar", "p1_des_bar", "p2_des_bar", "ps_nm", "torque_des_nm", "torque_nm",
-    *SIGNAL_NAMES,
-)
-COL = {name: i for i, name in enumerate(COLUMNS)}
-SIGNAL_COLUMNS = slice(COL["m1_inlet_a"], COL["m2_exhaust_b"] + 1)
 
 
 @kernel()
@@ -67,21 +53,8 @@ def simulate_kernel(
         controller_step(cp, cs, t, measured, y[pl.OMEGA], p1, p2, out, signals)
         _, t1, _, _, _ = muscle_geometry(theta, pp.joint, 1)
         _, t2, _, _, _ = muscle_geometry(theta, pp.joint, 2)
-        r = rec[k]
-        r[0] = t
-        r[1] = theta
-        r[2] = y[pl.OMEGA]
-        r[3] = out[O_THETA_DES]
-        r[4] = out[O_OMEGA_DES]
-        r[5] = p1 - atm_bar
-        r[6] = p2 - atm_bar
-        r[7] = out[O_P1_DES]
-        r[8] = out[O_P2_DES]
-        r[9] = out[O_PS]
-        r[10] = out[O_TORQUE_DES]
-        r[11] = joint_torque_nm(p1 - atm_bar, p2 - atm_bar, t1, t2)
-        for j in range(8):
-            r[12 + j] = signals[j]
+        fill_record(rec[k], t, theta, y[pl.OMEGA], p1 - atm_bar, p2 - atm_bar,
+                    joint_torque_nm(p1 - atm_bar, p2 - atm_bar, t1, t2), out, signals)
         for j in range(8):
             acc[k, j] = y[pl.AIR_IN1 + j]
         pl.advance(y, active, signals, delay_steps, substeps, step_s, pp, work)

@@ -15,7 +15,7 @@ import scipy.io
 import websockets
 from serve_process import TOKEN, Served, start_serve, stop_serve, wait_status
 
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS
 
 
 @pytest.fixture(scope="module")

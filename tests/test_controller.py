@@ -11,7 +11,8 @@ from ppam_core.config import BangBangConfig, load_config
 from ppam_core.controller import Controller
 from ppam_core.params import resolve, trajectory_params
 from ppam_core.plant import OMEGA, P1, P2, THETA, Plant
-from ppam_core.simulate import COL, initial_plant_state, simulate
+from ppam_core.records import COL, SIGNAL_COLUMNS
+from ppam_core.simulate import initial_plant_state, simulate
 from ppam_core.trajectory import desired, periods_between
 from ppam_core.velocity_filter import lowpass_coefficients
 
@@ -123,7 +124,7 @@ def test_controller_object_with_plant_reproduces_the_offline_simulation():
         # Same kernels, compiled in two contexts: agreement to rounding, identical valve signals.
         assert theta == pytest.approx(row[COL["theta_rad"]], rel=1e-9, abs=1e-12)
         assert ctrl.output().p1_des_bar == pytest.approx(row[COL["p1_des_bar"]], rel=1e-9, abs=1e-12)
-        assert list(signals) == list(row[12:20])
+        assert list(signals) == list(row[SIGNAL_COLUMNS])
         plant.advance(signals, ts)
 
 

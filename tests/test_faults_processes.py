@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ppam_core.records import COL, COLUMNS
 from ppam_core.signals import SAFE_SIGNALS
-from ppam_core.simulate import COL, COLUMNS
 from server.control.rig_process import RigClient, wait_for
 from server.control.rt_loop import chunk_ticks
 from server.runs.document import load_run_document

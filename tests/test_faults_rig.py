@@ -21,8 +21,8 @@ from hardware.interlock import TRIP_PRESSURE_BAR_ABS
 from hardware.sim_rig import SimRig, SimRigFaults
 from ppam_core.config import build_config
 from ppam_core.params import resolve
+from ppam_core.records import COL, COLUMNS
 from ppam_core.signals import SAFE_SIGNALS
-from ppam_core.simulate import COL, COLUMNS
 from server.control.rig_process import wait_for
 from server.control.rig_service import Refused, RigService
 from server.runs.storage import RunStore

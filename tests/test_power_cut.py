@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ppam_core.simulate import COL
+from ppam_core.records import COL
 from server.control.rig_process import RigClient, wait_for
 from server.runs.storage import DB_FILE, RunStore
 

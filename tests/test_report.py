@@ -10,7 +10,8 @@ import pytest
 import scipy.io
 
 from ppam_core.config import ExperimentConfig, with_updates
-from ppam_core.simulate import COLUMNS, simulate
+from ppam_core.records import COLUMNS
+from ppam_core.simulate import simulate
 from server.runs.document import RunDocument, summary_of_recorded
 from server.runs.mat_export import mat_bytes
 from server.runs.report import energy_rows, report_json, report_pdf

@@ -14,7 +14,8 @@ from hardware.sim_rig import SensorModel, SimRig
 from ppam_core.config import load_config
 from ppam_core.controller import Controller
 from ppam_core.params import resolve
-from ppam_core.simulate import COL, simulate
+from ppam_core.records import COL
+from ppam_core.simulate import simulate
 from server.control.rt_loop import DeadlineClock, Heartbeat, Watchdog, check_period, chunk_ticks, run_experiment
 
 SHORT = ["run.duration_s=1.5", "energy.start_s=0.5"]

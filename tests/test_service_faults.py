@@ -22,7 +22,7 @@ import scipy.io
 import websockets
 from serve_process import TOKEN, start_serve, stop_serve, wait_status
 
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS
 from server.runs.storage import RunStore
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

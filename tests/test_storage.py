@@ -5,7 +5,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS
 from server.runs.storage import N_EXTRA, RunStore
 
 
@@ -61,3 +61,37 @@ def test_runs_left_running_by_a_dead_process_are_marked_aborted(tmp_path):
     assert again.get_run(a).status == "aborted" and again.get_run(b).status == "done"
     assert again.events(a)[0].detail == {"reason": "controller died"}
     assert [r.id for r in again.list_runs()] == [b, a]
+
+
+def test_a_run_keeps_its_column_layout_and_an_older_layout_reads_into_todays(tmp_path):
+    from ppam_core.records import COL, LEGACY_COLUMNS
+
+    store = RunStore.in_dir(tmp_path)
+    new_id = store.create_run({}, {}, "sim")
+    assert store.stored_columns(new_id) == COLUMNS
+    # a run recorded before layouts were kept: 20 columns, the one velocity column was the controller's
+    old_id = store.create_run({}, {}, "sim")
+    store._db.execute("UPDATE runs SET columns = NULL WHERE id = ?", (old_id,))
+    legacy = np.arange(3 * len(LEGACY_COLUMNS), dtype=float).reshape(3, len(LEGACY_COLUMNS))
+    store._db.execute("INSERT INTO samples (run_id, chunk, tick0, n, data, extra) VALUES (?, 0, 0, 3, ?, ?)",
+                      (old_id, legacy.astype("<f8").tobytes(), np.zeros((3, N_EXTRA)).astype("<f8").tobytes()))
+    store._db.commit()
+    rows = store.read_samples(old_id)
+    assert rows.shape == (3, len(COLUMNS))
+    assert np.array_equal(rows[:, COL["omega_used_rad_s"]], legacy[:, 2])
+    assert np.all(np.isnan(rows[:, COL["omega_rad_s"]]))  # the true velocity was not recorded then
+    assert np.array_equal(rows[:, COL["m2_exhaust_b"]], legacy[:, -1])
+
+
+def test_a_stored_config_that_no_longer_validates_is_read_as_stored_and_flagged(tmp_path):
+    from server.runs.document import load_run_document
+
+    store = RunStore.in_dir(tmp_path)
+    stored = {"trajectory": {"frequency_hz": 1.75, "retired_key": 3}, "controller": {"kp": 250.0, "ps_nm": 999.0}}
+    run_id = store.create_run(stored, {}, "sim")
+    doc = load_run_document(store, run_id)
+    assert doc.config.trajectory.frequency_hz == 1.75 and doc.config.controller.kp == 250.0  # kept as stored
+    assert doc.config_stored == stored
+    assert len(doc.config_problems) == 2
+    assert any("trajectory.retired_key" in p for p in doc.config_problems)
+    assert any("controller.ps_nm = 999.0" in p and "older version" in p for p in doc.config_problems)

@@ -14,7 +14,7 @@ import pytest
 from ppam_core.config import load_config
 from ppam_core.joint import muscle_geometry
 from ppam_core.params import joint_params
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS
 from ppam_core.studies.chirp import run_chirp
 from ppam_core.studies.executor import default_chunk_size, map_tasks
 from ppam_core.studies.free_oscillation import measured_frequency_hz, run_free_oscillation

@@ -3,6 +3,7 @@
 import pytest
 
 from ppam_core.config import load_config
+from ppam_core.records import SIGNAL_COLUMNS
 from ppam_core.simulate import simulate
 
 # Table 4.2, per period, total of both muscles.
@@ -62,7 +63,7 @@ def test_calculated_mode_uses_the_calculated_ps():
 def test_free_oscillation_closes_every_valve_after_release():
     result = simulate(load_config(sets=["trajectory.release_s=3.0", "run.duration_s=5", "energy.start_s=3.0"]))
     after = result.column("t_s") >= 3.0
-    signals = result.records[after][:, 12:20]
+    signals = result.records[after][:, SIGNAL_COLUMNS]
     assert signals.sum() == 0
     assert result.energy.table(False)["air_in_mg"]["total"] == 0.0
 

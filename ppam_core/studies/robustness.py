@@ -17,7 +17,7 @@ import numpy as np
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.params import trajectory_params
 from ppam_core.pendulum import estimated_model
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS
 from ppam_core.studies.executor import ProgressFn, map_tasks
 from ppam_core.studies.runs import SimPoint, SimTask, run_simulation
 from ppam_core.studies.thesis import ROBUSTNESS_DEVIATION

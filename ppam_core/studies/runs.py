@@ -12,7 +12,8 @@ from ppam_core.config import ExperimentConfig
 from ppam_core.controller import holding_pressures_bar
 from ppam_core.joint import muscle_geometry
 from ppam_core.params import resolve
-from ppam_core.simulate import COLUMNS, simulate
+from ppam_core.records import COLUMNS
+from ppam_core.simulate import simulate
 
 
 @dataclass(frozen=True)

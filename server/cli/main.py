@@ -38,7 +38,8 @@ def _emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from ppam_core.simulate import COLUMNS, simulate
+    from ppam_core.records import COLUMNS
+    from ppam_core.simulate import simulate
     from server.runs.tables import energy_table
 
     cfg = _config(args)

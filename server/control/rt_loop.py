@@ -30,20 +30,12 @@ import numpy as np
 from hardware.interlock import Interlock
 from hardware.rig import Rig
 from hardware.rig_io import Measurement, RigIO
-from ppam_core.controller import (
-    O_OMEGA_DES,
-    O_OMEGA_USED,
-    O_P1_DES,
-    O_P2_DES,
-    O_PS,
-    O_THETA_DES,
-    O_TORQUE_DES,
-    Controller,
-)
+from ppam_core import records as rec
+from ppam_core.controller import OUT_SIZE, Controller
 from ppam_core.joint import muscle_geometry
 from ppam_core.params import ResolvedParams
 from ppam_core.plant import joint_torque_nm
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS, fill_record
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.runs.storage import N_EXTRA
 
@@ -291,21 +283,8 @@ def run_experiment(
                     timing.missed[k] = True
                     io.interlock.note_overrun(k)
                 # record (after the write: it is not time-critical)
-                r = rows[k]
-                p1g = m.p1_abs_bar - atm_bar
-                p2g = m.p2_abs_bar - atm_bar
-                r[0] = t
-                r[1] = m.theta_rad
-                r[2] = out[O_OMEGA_USED]
-                r[3] = out[O_THETA_DES]
-                r[4] = out[O_OMEGA_DES]
-                r[5] = p1g
-                r[6] = p2g
-                r[7] = out[O_P1_DES]
-                r[8] = out[O_P2_DES]
-                r[9] = out[O_PS]
-                r[10] = out[O_TORQUE_DES]
-                r[12:20] = written
+                fill_record(rows[k], t, m.theta_rad, m.omega_rad_s, m.p1_abs_bar - atm_bar, m.p2_abs_bar - atm_bar,
+                            math.nan, out, written)
                 if acc0 is not None:
                     np.subtract(rig_acc, acc0, out=acc_now)
                 else:
@@ -340,7 +319,7 @@ def run_experiment(
 
 def _fill_torque(rows: np.ndarray, a: int, b: int, joint) -> None:
     block = rows[a:b]
-    fill_joint_torque_nm(block[:, 1], block[:, 5], block[:, 6], joint, block[:, 11])
+    fill_joint_torque_nm(block[:, rec.THETA], block[:, rec.P1], block[:, rec.P2], joint, block[:, rec.TORQUE])
 
 
 def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
@@ -353,18 +332,21 @@ def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
         # different specialisation from the loop's strided ones (a first-chunk stall).
         tmp = np.zeros((2, rows.shape[1]))
         _fill_torque(tmp, 0, 2, joint)
+        fill_record(tmp[0], 0.0, 0.0, math.nan, 0.0, 0.0, math.nan, np.zeros(OUT_SIZE), np.zeros(8, dtype=np.int64))
     accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(8, dtype=np.int64), 0.002, np.zeros(8))
     joint_torque_nm(0.0, 0.0, 1.0, 1.0)  # telemetry_message calls it from Python
 
 
 def telemetry_message(row: np.ndarray, run_id: int | None, tick: int, m: Measurement, joint) -> dict:
     """The decimated live sample (~50 Hz) sent to the web process; see RigClient."""
-    t1 = muscle_geometry(row[1], joint, 1)[1]
-    t2 = muscle_geometry(row[1], joint, 2)[1]
+    t1 = muscle_geometry(row[rec.THETA], joint, 1)[1]
+    t2 = muscle_geometry(row[rec.THETA], joint, 2)[1]
     return {
-        "kind": "telemetry", "run_id": run_id, "tick": tick, "t_s": float(row[0]),
-        "theta_deg": math.degrees(row[1]), "theta_des_deg": math.degrees(row[3]),
-        "p1_bar": float(row[5]), "p2_bar": float(row[6]), "p1_des_bar": float(row[7]), "p2_des_bar": float(row[8]),
-        "ps_nm": float(row[9]), "torque_des_nm": float(row[10]), "torque_nm": float(joint_torque_nm(row[5], row[6], t1, t2)),
-        "signals": [int(x) for x in row[12:20]], "tripped": bool(m.tripped),
+        "kind": "telemetry", "run_id": run_id, "tick": tick, "t_s": float(row[rec.T_S]),
+        "theta_deg": math.degrees(row[rec.THETA]), "theta_des_deg": math.degrees(row[rec.THETA_DES]),
+        "p1_bar": float(row[rec.P1]), "p2_bar": float(row[rec.P2]),
+        "p1_des_bar": float(row[rec.P1_DES]), "p2_des_bar": float(row[rec.P2_DES]),
+        "ps_nm": float(row[rec.PS]), "torque_des_nm": float(row[rec.TORQUE_DES]),
+        "torque_nm": float(joint_torque_nm(row[rec.P1], row[rec.P2], t1, t2)),
+        "signals": [int(x) for x in row[rec.SIGNAL_COLUMNS]], "tripped": bool(m.tripped),
     }

@@ -8,13 +8,16 @@ e-stopped run still says what the recorded part cost.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
-from ppam_core.config import ConfigError, ExperimentConfig, build_config
-from ppam_core.simulate import COLUMNS, evaluate
+from ppam_core.config import ExperimentConfig
+from ppam_core.records import COLUMNS
+from ppam_core.simulate import evaluate
 
 
 @dataclass(frozen=True)
@@ -32,6 +35,9 @@ class RunDocument:
     compute_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     events: list[dict[str, Any]] = field(default_factory=list)
     columns: tuple[str, ...] = COLUMNS
+    stored_columns: tuple[str, ...] = COLUMNS  # the layout it was recorded in
+    config_stored: dict[str, Any] = field(default_factory=dict)  # exactly as stored
+    config_problems: list[str] = field(default_factory=list)  # keys today's schema no longer takes
 
     def column(self, name: str) -> np.ndarray:
         return self.rows[:, self.columns.index(name)]
@@ -57,10 +63,7 @@ def load_run_document(store: Any, run_id: int) -> RunDocument | None:
     rec = store.get_run(run_id)
     if rec is None:
         return None
-    try:
-        cfg = build_config(rec.config)
-    except ConfigError:  # a run stored by an older schema: show it with today's defaults
-        cfg = ExperimentConfig()
+    cfg, problems = config_as_stored(rec.config)
     rows = store.read_samples(run_id)
     extras = store.read_extras(run_id)
     summary = rec.summary
@@ -71,5 +74,31 @@ def load_run_document(store: Any, run_id: int) -> RunDocument | None:
     return RunDocument(
         id=rec.id, status=rec.status, backend=rec.backend, created=rec.created, ended=rec.ended,
         config=cfg, rows=rows, summary=summary, loop=rec.loop, lateness_s=extras.lateness_s,
-        compute_s=extras.compute_s, events=events,
+        compute_s=extras.compute_s, events=events, stored_columns=store.stored_columns(run_id),
+        config_stored=rec.config, config_problems=problems,
     )
+
+
+def config_as_stored(stored: dict[str, Any]) -> tuple[ExperimentConfig, list[str]]:
+    """The stored configuration read with today's schema. A run stored by an older version may
+    hold keys the schema no longer takes: those keys (only) fall back to today's defaults, and
+    each is reported (`key = value: why`), never silently replaced."""
+    doc = json.loads(json.dumps(stored))
+    problems: list[str] = []
+    for _ in range(50):
+        try:
+            return ExperimentConfig.model_validate(doc), problems
+        except ValidationError as exc:
+            for err in exc.errors():
+                loc = [p for p in err["loc"] if isinstance(p, str)]
+                node = doc
+                for part in loc[:-1]:
+                    node = node.get(part, {}) if isinstance(node, dict) else {}
+                if isinstance(node, dict) and loc and loc[-1] in node:
+                    value = node.pop(loc[-1])
+                    problems.append(f"{'.'.join(loc)} = {value!r}: {err['msg']} (stored by an older version; "
+                                    "today's default used)")
+                elif not loc:  # the document as a whole is unreadable
+                    problems.append(f"configuration: {err['msg']} (stored by an older version; defaults used)")
+                    return ExperimentConfig(), problems
+    return ExperimentConfig(), problems

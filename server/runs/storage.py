@@ -2,11 +2,12 @@
 together (Bluesky's run documents in miniature).
 
 Tables
-- runs(id, created, ended, backend, config JSON, versions JSON, status, summary JSON, loop JSON)
-  with status in queued|running|done|aborted|failed;
+- runs(id, created, ended, backend, config JSON, versions JSON, status, summary JSON, loop JSON,
+  columns JSON) with status in queued|running|done|aborted|failed; `columns` names the run's
+  sample columns with their units (ppam_core.records), so a run keeps its own layout;
 - samples(run_id, chunk, tick0, n, data BLOB, extra BLOB): one row per chunk of <= 100 ms of
-  ticks. `data` is the chunk's (n, len(COLUMNS)) float64 array in ppam_core.simulate.COLUMNS
-  layout; `extra` is (n, len(EXTRA_COLUMNS)): the air/exergy accumulators at the end of each
+  ticks. `data` is the chunk's (n, len(columns)) float64 array in the run's column layout;
+  `extra` is (n, len(EXTRA_COLUMNS)): the air/exergy accumulators at the end of each
   tick (plant layout, zero at the run's start) and the tick's timing;
 - events(id, run_id or NULL for rig-level events, t_s, wall, kind, detail JSON).
 
@@ -27,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMN_SPECS, COLUMNS, LEGACY_COLUMNS, to_current_layout
 
 DB_FILE = "runs.sqlite"
 STATUSES = ("queued", "running", "done", "aborted", "failed")
@@ -46,7 +47,8 @@ CREATE TABLE IF NOT EXISTS runs (
     versions TEXT NOT NULL,
     status TEXT NOT NULL CHECK (status IN {STATUSES!r}),
     summary TEXT,
-    loop TEXT
+    loop TEXT,
+    columns TEXT
 );
 CREATE TABLE IF NOT EXISTS samples (
     run_id INTEGER NOT NULL REFERENCES runs(id),
@@ -122,6 +124,8 @@ class RunStore:
             # commits but never corrupts the database.
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.executescript(SCHEMA)
+            if "columns" not in {r[1] for r in self._db.execute("PRAGMA table_info(runs)")}:
+                self._db.execute("ALTER TABLE runs ADD COLUMN columns TEXT")  # a database from before layouts were kept
             self._db.commit()
 
     @classmethod
@@ -134,8 +138,9 @@ class RunStore:
     # -- runs ---------------------------------------------------------------------------------
     def create_run(self, config: dict, versions: dict, backend: str, status: str = "queued") -> int:
         cur = self._db.execute(
-            "INSERT INTO runs (created, backend, config, versions, status) VALUES (?, ?, ?, ?, ?)",
-            (_now(), backend, json.dumps(config), json.dumps(versions), status),
+            "INSERT INTO runs (created, backend, config, versions, status, columns) VALUES (?, ?, ?, ?, ?, ?)",
+            (_now(), backend, json.dumps(config), json.dumps(versions), status,
+             json.dumps([{"name": c.name, "unit": c.unit} for c in COLUMN_SPECS])),
         )
         self._db.commit()
         return int(cur.lastrowid)
@@ -194,9 +199,18 @@ class RunStore:
             return np.zeros((0, width))
         return np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
 
+    def stored_columns(self, run_id: int) -> tuple[str, ...]:
+        """The column names the run was recorded with (older runs: the legacy layout)."""
+        row = self._db.execute("SELECT columns FROM runs WHERE id = ?", (run_id,)).fetchone()
+        if row is None or row[0] is None:
+            return LEGACY_COLUMNS
+        return tuple(c["name"] for c in json.loads(row[0]))
+
     def read_samples(self, run_id: int) -> np.ndarray:
-        """The run's samples, (ticks, len(COLUMNS)), columns as in ppam_core.simulate.COLUMNS."""
-        return self._chunks(run_id, "data", N_COLUMNS)
+        """The run's samples, (ticks, len(COLUMNS)), in today's ppam_core.records layout whatever
+        layout the run was recorded in."""
+        stored = self.stored_columns(run_id)
+        return to_current_layout(self._chunks(run_id, "data", len(stored)), stored)
 
     def read_extras(self, run_id: int) -> RunExtras:
         ex = self._chunks(run_id, "extra", N_EXTRA)

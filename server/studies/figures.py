@@ -8,8 +8,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.signals import valve_counts_of
-from ppam_core.simulate import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.studies.chirp import ENERGY_START_S, ChirpResult, instantaneous_frequency_hz
 from ppam_core.studies.free_oscillation import FreeOscillationResult
 from ppam_core.studies.robustness import RobustnessResult
