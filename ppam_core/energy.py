@@ -28,19 +28,29 @@ class MuscleTotals:
         }
 
 
+# Air drawn in from the atmosphere through an open exhaust (SPEC §5): reported on its own, in
+# neither air in nor air out, with no exergy. Known where the plant is simulated.
+AIR_DRAWN = "air_drawn_mg"
+
+
 @dataclass(frozen=True)
 class EnergySummary:
     periods: float
     muscle1: MuscleTotals
     muscle2: MuscleTotals
+    air_drawn_kg: tuple[float, float] | None = None  # (muscle 1, muscle 2), None when not known
 
     def table(self, per_period: bool) -> dict[str, dict[str, float]]:
         scale = 1.0 / self.periods if per_period and self.periods > 0 else 1.0
         m1, m2 = self.muscle1.as_report_units(), self.muscle2.as_report_units()
-        return {
+        out = {
             q: {"muscle1": m1[q] * scale, "muscle2": m2[q] * scale, "total": (m1[q] + m2[q]) * scale}
             for q in QUANTITIES
         }
+        if self.air_drawn_kg is not None:
+            d1, d2 = (x * 1e6 * scale for x in self.air_drawn_kg)
+            out[AIR_DRAWN] = {"muscle1": d1, "muscle2": d2, "total": d1 + d2}
+        return out
 
     def as_dict(self) -> dict:
         return {"periods": self.periods, "per_period": self.table(True), "accumulated": self.table(False)}
@@ -56,13 +66,17 @@ def valve_open_seconds(signals: np.ndarray, sample_time_s: float) -> tuple[float
 
 
 def summarise(
-    periods: float, air_and_exergy: np.ndarray, signals: np.ndarray, sample_time_s: float
+    periods: float, air_and_exergy: np.ndarray, signals: np.ndarray, sample_time_s: float,
+    air_drawn_kg: np.ndarray | None = None,
 ) -> EnergySummary:
-    """`air_and_exergy` = increments (air_in1, air_ex1, air_in2, air_ex2, x_in1, x_ex1, x_in2, x_ex2)."""
+    """`air_and_exergy` = increments (air_in1, air_ex1, air_in2, air_ex2, x_in1, x_ex1, x_in2, x_ex2);
+    `air_drawn_kg` = increments (muscle 1, muscle 2) of the air drawn in, when known."""
     a = air_and_exergy
     vi1, vo1, vi2, vo2 = valve_open_seconds(signals, sample_time_s)
+    drawn = None if air_drawn_kg is None else (float(air_drawn_kg[0]), float(air_drawn_kg[1]))
     return EnergySummary(
         periods,
         MuscleTotals(float(a[0]), float(a[1]), float(a[4]), float(a[5]), vi1, vo1),
         MuscleTotals(float(a[2]), float(a[3]), float(a[6]), float(a[7]), vi2, vo2),
+        drawn,
     )

@@ -22,7 +22,8 @@ from ppam_core.pneumatics import (
 THETA, OMEGA, P1, P2, M1, M2 = 0, 1, 2, 3, 4, 5
 AIR_IN1, AIR_EX1, AIR_IN2, AIR_EX2 = 6, 7, 8, 9  # accumulated kg
 EXERGY_IN1, EXERGY_EX1, EXERGY_IN2, EXERGY_EX2 = 10, 11, 12, 13  # accumulated J
-STATE_SIZE = 14
+AIR_DRAWN1, AIR_DRAWN2 = 14, 15  # accumulated kg drawn in from the atmosphere through an exhaust
+STATE_SIZE = 16
 
 
 class PlantParams(NamedTuple):
@@ -47,7 +48,8 @@ def _muscle_rates(y, dy, k: int, v: float, dv_m3_s: float, n_in: float, n_ex: fl
     dy[M1 + k] = m_in - m_ex  # (3.20)
     x_in, x_out = exergy_rates_w(pneu, p, temp, m_in, m_ex)
     dy[AIR_IN1 + 2 * k] = m_in
-    dy[AIR_EX1 + 2 * k] = m_ex
+    dy[AIR_EX1 + 2 * k] = max(m_ex, 0.0)
+    dy[AIR_DRAWN1 + k] = max(-m_ex, 0.0)  # neither air in nor air out (SPEC §5)
     dy[EXERGY_IN1 + 2 * k] = x_in
     dy[EXERGY_EX1 + 2 * k] = x_out
 

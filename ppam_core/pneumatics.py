@@ -23,22 +23,29 @@ class PneumaticParams(NamedTuple):
 
 
 @kernel(inline="always")
+def exhaust_mass_flow_kg_s(pp: PneumaticParams, p_pa: float, temp_k: float, n_exhausts: float) -> float:
+    """Flow out through the open exhausts (SPEC §5): positive to the atmosphere, negative when
+    the muscle is below it and air comes in (the atmosphere upstream, at T_atm)."""
+    if n_exhausts <= 0.0:
+        return 0.0
+    if p_pa >= pp.atm_pa:
+        return n_exhausts * valve_mass_flow_kg_s(p_pa, temp_k, pp.atm_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0)
+    return -n_exhausts * valve_mass_flow_kg_s(pp.atm_pa, T_ATM_K, p_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0)
+
+
+@kernel(inline="always")
 def muscle_flows(
     pp: PneumaticParams, p_pa: float, m_kg: float, v_m3: float, n_inlets: float, n_exhausts: float
 ) -> tuple[float, float, float]:
-    """(m_dot_in, m_dot_ex, air temperature) for one muscle with the given open-valve counts."""
+    """(m_dot_in, m_dot_ex, air temperature) for one muscle with the given open-valve counts;
+    m_dot_ex < 0 is air drawn in through an exhaust."""
     temp = p_pa * v_m3 / (m_kg * R_AIR)  # (3.19)
     m_in = 0.0
-    m_ex = 0.0
-    if n_inlets > 0.0:
+    if n_inlets > 0.0:  # the supply is always upstream of an inlet
         m_in = n_inlets * valve_mass_flow_kg_s(
             pp.supply_pa, pp.t_supply_k, p_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0
         )
-    if n_exhausts > 0.0:
-        m_ex = n_exhausts * valve_mass_flow_kg_s(
-            p_pa, temp, pp.atm_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0
-        )
-    return m_in, m_ex, temp
+    return m_in, exhaust_mass_flow_kg_s(pp, p_pa, temp, n_exhausts), temp
 
 
 @kernel(inline="always")
@@ -46,13 +53,16 @@ def pressure_rate_pa_s(
     pp: PneumaticParams, p_pa: float, temp_k: float, v_m3: float, dv_m3_s: float,
     m_in: float, m_ex: float,
 ) -> float:
-    """(3.17): polytropic pressure change from inflow, outflow and volume change."""
-    return pp.n / v_m3 * (R_AIR * pp.t_supply_k * m_in - R_AIR * temp_k * m_ex - p_pa * dv_m3_s)
+    """(3.17): polytropic pressure change from inflow, outflow and volume change. Air leaving
+    carries the muscle's temperature; air drawn in through an exhaust (m_ex < 0) T_atm's."""
+    t_ex = temp_k if m_ex > 0.0 else T_ATM_K
+    return pp.n / v_m3 * (R_AIR * pp.t_supply_k * m_in - R_AIR * t_ex * m_ex - p_pa * dv_m3_s)
 
 
 @kernel(inline="always")
 def exergy_rates_w(pp: PneumaticParams, p_pa: float, temp_k: float, m_in: float, m_ex: float) -> tuple[float, float]:
-    """Isothermal exergy of the air taken from the supply and of the air vented (3.24-3.25)."""
+    """Isothermal exergy of the air taken from the supply and of the air vented (3.24-3.25);
+    air drawn in from the atmosphere carries none (SPEC §5)."""
     x_in = m_in * R_AIR * T_ATM_K * math.log(pp.supply_pa / pp.atm_pa) if m_in > 0.0 else 0.0
     x_out = m_ex * R_AIR * temp_k * math.log(p_pa / pp.atm_pa) if m_ex > 0.0 else 0.0
     return x_in, x_out

@@ -47,12 +47,21 @@ def quantise_angle(theta: float, counts_per_rev: int) -> float:
     return math.floor(theta / step + 0.5) * step
 
 
+@kernel(inline="always")
+def _store_accumulators(y, acc_row, drawn_row) -> None:
+    for j in range(8):
+        acc_row[j] = y[pl.AIR_IN1 + j]
+    drawn_row[0] = y[pl.AIR_DRAWN1]
+    drawn_row[1] = y[pl.AIR_DRAWN2]
+
+
 @kernel()
 def simulate_kernel(
     pp: PlantParams, cp: ControllerParams, y, n_samples: int, substeps: int, delay_steps: int,
-    step_s: float, counts_per_rev: int, quantise: bool, rec, acc,
+    step_s: float, counts_per_rev: int, quantise: bool, rec, acc, drawn,
 ) -> None:
-    """Sample-and-hold loop (§3.4.4). rec: (n_samples, len(COLUMNS)); acc: accumulators per sample."""
+    """Sample-and-hold loop (§3.4.4). rec: (n_samples, len(COLUMNS)); acc, drawn: accumulators
+    and air drawn in per sample."""
     cs = np.zeros(STATE_SIZE)
     out = np.zeros(OUT_SIZE)
     signals = np.zeros(8, dtype=np.int64)
@@ -83,11 +92,10 @@ def simulate_kernel(
         r[11] = joint_torque_nm(p1 - atm_bar, p2 - atm_bar, t1, t2)
         for j in range(8):
             r[12 + j] = signals[j]
-        for j in range(8):
-            acc[k, j] = y[pl.AIR_IN1 + j]
+        _store_accumulators(y, acc[k], drawn[k])
         pl.advance(y, active, signals, delay_steps, substeps, step_s, pp, work)
-    for j in range(8):
-        acc[n_samples, j] = y[pl.AIR_IN1 + j]
+    _store_accumulators(y, acc[n_samples], drawn[n_samples])
+
 
 
 @dataclass(frozen=True)
@@ -95,6 +103,7 @@ class SimulationResult:
     config: ExperimentConfig
     records: np.ndarray  # (samples, len(COLUMNS))
     accumulators: np.ndarray  # (samples + 1, 8) air kg and exergy J at each sample's start
+    air_drawn_kg: np.ndarray  # (samples + 1, 2) air drawn in through the exhausts, per muscle
     energy: EnergySummary
     rms_error_deg: float
     max_error_deg: float
@@ -142,16 +151,19 @@ def initial_plant_state(cfg: ExperimentConfig, rp: ResolvedParams) -> np.ndarray
 
 
 def evaluate(
-    cfg: ExperimentConfig, records: np.ndarray, accumulators: np.ndarray, sample_time_s: float
+    cfg: ExperimentConfig, records: np.ndarray, accumulators: np.ndarray, sample_time_s: float,
+    air_drawn_kg: np.ndarray | None = None,
 ) -> tuple[EnergySummary, float, float, float]:
-    """Energy, tracking and p_s figures over the accounting window t >= energy.start_s."""
+    """Energy, tracking and p_s figures over the accounting window t >= energy.start_s
+    (`air_drawn_kg` like `accumulators`, when known)."""
     t = records[:, COL["t_s"]]
     start = int(np.searchsorted(t, cfg.energy.start_s - 1e-12))
     end_t = t[-1] + sample_time_s
     tp = resolve_trajectory(cfg)
     periods = periods_between(tp, t[start], end_t)
     increments = accumulators[-1] - accumulators[start]
-    energy = summarise(periods, increments, records[start:, SIGNAL_COLUMNS], sample_time_s)
+    drawn = None if air_drawn_kg is None else air_drawn_kg[-1] - air_drawn_kg[start]
+    energy = summarise(periods, increments, records[start:, SIGNAL_COLUMNS], sample_time_s, drawn)
     err = np.degrees(records[start:, COL["theta_des_rad"]] - records[start:, COL["theta_rad"]])
     rms = float(np.sqrt(np.mean(err**2))) if err.size else 0.0
     mx = float(np.max(np.abs(err))) if err.size else 0.0
@@ -174,9 +186,10 @@ def simulate(cfg: ExperimentConfig, initial_state: np.ndarray | None = None) -> 
     y = initial_plant_state(cfg, rp) if initial_state is None else np.array(initial_state, dtype=np.float64)
     rec = np.zeros((n, len(COLUMNS)))
     acc = np.zeros((n + 1, 8))
+    drawn = np.zeros((n + 1, 2))
     simulate_kernel(
         rp.plant, rp.controller, y, n, rp.substeps, rp.delay_steps, rp.step_s,
-        cfg.sensors.encoder_counts_per_rev, not cfg.sensors.ideal, rec, acc,
+        cfg.sensors.encoder_counts_per_rev, not cfg.sensors.ideal, rec, acc, drawn,
     )
-    energy, rms, mx, ps_mean = evaluate(cfg, rec, acc, ts)
-    return SimulationResult(cfg, rec, acc, energy, rms, mx, ps_mean)
+    energy, rms, mx, ps_mean = evaluate(cfg, rec, acc, ts, drawn)
+    return SimulationResult(cfg, rec, acc, drawn, energy, rms, mx, ps_mean)

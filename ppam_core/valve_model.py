@@ -9,7 +9,15 @@ from ppam_core import plant as pl
 from ppam_core.iso6358 import valve_mass_flow_kg_s
 from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry
-from ppam_core.pneumatics import R_AIR, RHO0, T_ATM_K, PneumaticParams, exergy_rates_w, pressure_rate_pa_s
+from ppam_core.pneumatics import (
+    R_AIR,
+    RHO0,
+    T_ATM_K,
+    PneumaticParams,
+    exergy_rates_w,
+    exhaust_mass_flow_kg_s,
+    pressure_rate_pa_s,
+)
 
 
 def expected_pressure_slope_pa_s(
@@ -25,9 +33,7 @@ def expected_pressure_slope_pa_s(
     m_in = n_inlets * valve_mass_flow_kg_s(
         pneu.supply_pa, pneu.t_supply_k, p_abs_pa, pneu.valve_c_m3_s_pa, pneu.valve_b, RHO0
     )
-    m_ex = n_exhausts * valve_mass_flow_kg_s(
-        p_abs_pa, t_muscle_k, pneu.atm_pa, pneu.valve_c_m3_s_pa, pneu.valve_b, RHO0
-    )
+    m_ex = exhaust_mass_flow_kg_s(pneu, p_abs_pa, t_muscle_k, n_exhausts)  # < 0 below atmosphere
     return float(pressure_rate_pa_s(pneu, p_abs_pa, t_muscle_k, volume_m3, dvolume_m3_s, m_in, m_ex))
 
 
@@ -49,24 +55,31 @@ def closed_muscle_invariant_pa(p_abs_pa: float, volume_m3: float, reference_volu
 def apply_leak(
     y, pneu: PneumaticParams, jp: JointParams, leak1_c_m3_s_pa: float, leak2_c_m3_s_pa: float, dt_s: float
 ) -> None:
-    """Let each muscle's air escape to atmosphere through an orifice of the given ISO 6358
-    conductance for dt_s (operator splitting after the plant step; the remaining gas expands
-    polytropically in the unchanged volume)."""
+    """Let air pass between each muscle and the atmosphere through an orifice of the given
+    ISO 6358 conductance for dt_s, either way (SPEC §5; operator splitting after the plant step).
+    Out: the remaining gas expands polytropically in the unchanged volume. In (a muscle below
+    the atmosphere): air at T_atm, the pressure rises by (3.17) at constant volume. Neither
+    overshoots the atmosphere."""
     for k in range(2):
         c = leak1_c_m3_s_pa if k == 0 else leak2_c_m3_s_pa
         if c <= 0.0:
             continue
         p = y[pl.P1 + k]
         m = y[pl.M1 + k]
-        if p <= pneu.atm_pa or m <= 0.0:
+        if p == pneu.atm_pa or m <= 0.0:
             continue
         volume = muscle_geometry(y[pl.THETA], jp, k + 1)[3]
-        temp_k = p * volume / (m * R_AIR)  # (3.19)
-        dm = valve_mass_flow_kg_s(p, temp_k, pneu.atm_pa, c, pneu.valve_b, RHO0) * dt_s
-        dm = min(dm, 0.5 * m)
-        m_new = m - dm
-        y[pl.M1 + k] = m_new
-        y[pl.P1 + k] = max(pneu.atm_pa, p * (m_new / m) ** pneu.n)
+        if p > pneu.atm_pa:
+            temp_k = p * volume / (m * R_AIR)  # (3.19)
+            dm = valve_mass_flow_kg_s(p, temp_k, pneu.atm_pa, c, pneu.valve_b, RHO0) * dt_s
+            dm = min(dm, 0.5 * m)
+            m_new = m - dm
+            y[pl.M1 + k] = m_new
+            y[pl.P1 + k] = max(pneu.atm_pa, p * (m_new / m) ** pneu.n)
+        else:
+            dm = valve_mass_flow_kg_s(pneu.atm_pa, T_ATM_K, p, c, pneu.valve_b, RHO0) * dt_s
+            y[pl.M1 + k] = m + dm
+            y[pl.P1 + k] = min(pneu.atm_pa, p + pneu.n * R_AIR * T_ATM_K * dm / volume)
 
 
 @kernel()
@@ -84,14 +97,13 @@ def accumulate_estimated_flows(
         n_in = float(signals[base] + signals[base + 1])
         n_ex = 2.0 * float(signals[base + 2] + signals[base + 3])
         m_in = 0.0
-        m_ex = 0.0
         if n_in > 0.0:
             m_in = n_in * valve_mass_flow_kg_s(pneu.supply_pa, pneu.t_supply_k, p, pneu.valve_c_m3_s_pa, pneu.valve_b, RHO0)
-        if n_ex > 0.0:
-            m_ex = n_ex * valve_mass_flow_kg_s(p, T_ATM_K, pneu.atm_pa, pneu.valve_c_m3_s_pa, pneu.valve_b, RHO0)
-        x_in, x_out = exergy_rates_w(pneu, max(p, pneu.atm_pa), T_ATM_K, m_in, m_ex)
+        m_ex = exhaust_mass_flow_kg_s(pneu, p, T_ATM_K, n_ex)
+        x_in, x_out = exergy_rates_w(pneu, p, T_ATM_K, m_in, m_ex)
         acc[2 * k] += m_in * dt_s
-        acc[2 * k + 1] += m_ex * dt_s
+        # air drawn in (m_ex < 0) is in neither air in nor air out (SPEC §5); this layout has no slot for it
+        acc[2 * k + 1] += max(m_ex, 0.0) * dt_s
         acc[4 + 2 * k] += x_in * dt_s
         acc[4 + 2 * k + 1] += x_out * dt_s
 

@@ -25,6 +25,9 @@ def test_simulate_json_has_the_design_keys():
         assert set(doc["energy"]["per_period"][q]) >= {"muscle1", "muscle2", "total"}
     assert set(doc["tracking"]) >= {"rms_error_deg", "max_error_deg"}
     assert doc["ps"]["mean_nm"] == pytest.approx(20.0)
+    # SPEC §5: air drawn in through an exhaust, on its own beside the Table 4.2 quantities
+    drawn = doc["energy"]["per_period"]["air_drawn_mg"]
+    assert drawn["total"] == pytest.approx(drawn["muscle1"] + drawn["muscle2"]) and drawn["total"] >= 0.0
 
 
 def test_simulate_prints_a_readable_energy_table():

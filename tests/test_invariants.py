@@ -95,3 +95,39 @@ def test_rk4_agrees_with_dop853_with_valves_open(default_config):
     assert abs(ours[pl.THETA] - y0[pl.THETA]) > math.radians(5)  # the valves really drove it
     assert abs(ours[pl.THETA] - ref[pl.THETA]) < 1e-4
     assert ours[pl.P1] == pytest.approx(ref[pl.P1], rel=1e-5)
+
+
+VENT = np.array([0, 0, 1, 1, 0, 0, 1, 1], dtype=np.int64)  # the safe state: every exhaust open
+
+
+def test_vented_muscles_return_within_5_mbar_of_atmospheric_within_1_s(default_config):
+    """SPEC §5 (a valve passes air both ways): vented during a swing, each muscle is pushed
+    below the atmosphere as it expands; air drawn back in through the exhausts brings it to
+    within 5 mbar of atmospheric within 1 s and keeps it there."""
+    prm, y0 = _holding_state(default_config, omega_rad_s=1.5, ps_nm=20.0)
+    atm = prm.pneu.atm_pa
+    plant = Plant(prm, y0, PLANT_STEP_S, 0.001)
+    plant.advance(VENT, 1.0)
+    worst = 0.0
+    for _ in range(100):  # the next second, the pendulum still swinging
+        plant.advance(VENT, 0.01)
+        worst = max(worst, float(np.max(np.abs(plant.y[[pl.P1, pl.P2]] - atm))))
+    assert worst < 500.0
+    assert plant.y[pl.AIR_DRAWN1] > 0.0 and plant.y[pl.AIR_DRAWN2] > 0.0
+
+
+def test_air_drawn_in_through_an_exhaust_is_neither_air_in_nor_air_out(default_config):
+    """A muscle held below the atmosphere with one exhaust pair open fills from it at T_atm:
+    the mass rises by exactly the drawn-in air, nothing is counted as air in, air out or exergy."""
+    prm, y0 = _holding_state(default_config, ps_nm=20.0)
+    volume = muscle_geometry(0.0, prm.joint, 1)[3]
+    y0[pl.P1] = 0.8e5
+    y0[pl.M1] = 0.8e5 * volume / (287.0 * 293.0)
+    plant = Plant(prm, y0, PLANT_STEP_S, 0.0)
+    plant.y[pl.OMEGA] = 0.0
+    signals = np.array([0, 0, 1, 0, 0, 0, 0, 0], dtype=np.int64)
+    plant.advance(signals, 0.005)  # short: the pendulum barely moves
+    y = plant.y
+    assert y[pl.P1] > 0.8e5
+    assert y[pl.M1] - y0[pl.M1] == pytest.approx(y[pl.AIR_DRAWN1], rel=1e-9)
+    assert y[pl.AIR_IN1] == 0.0 and y[pl.AIR_EX1] == 0.0 and y[pl.EXERGY_EX1] == 0.0

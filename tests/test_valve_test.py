@@ -9,11 +9,13 @@ from hardware.channel_map import load_channel_map
 from hardware.interlock import Interlock
 from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
+from ppam_core import plant as pl
 from ppam_core.config import load_config
 from ppam_core.iso6358 import valve_mass_flow_kg_s
 from ppam_core.params import resolve
+from ppam_core.plant import initial_state
 from ppam_core.pneumatics import R_AIR, RHO0
-from ppam_core.valve_model import expected_pressure_slope_pa_s, muscle_volume_m3
+from ppam_core.valve_model import apply_leak, expected_pressure_slope_pa_s, muscle_volume_m3
 from server.control.rt_loop import Heartbeat
 from server.control.valve_test import (
     LeakTestPlan,
@@ -42,6 +44,31 @@ def test_expected_slope_is_n_r_t_mdot_over_v_for_a_closed_muscle_filling():
     v, _ = muscle_volume_m3(0.0, RP.plant.joint, 1)
     mdot = valve_mass_flow_kg_s(pn.supply_pa, 293.0, 2e5, pn.valve_c_m3_s_pa, pn.valve_b, RHO0)
     assert expected_pressure_slope_pa_s(pn, 2e5, v, 0.0, 1.0, 0.0) == pytest.approx(pn.n * R_AIR * 293.0 * mdot / v)
+
+
+def test_an_open_exhaust_on_a_muscle_below_the_atmosphere_fills_it_from_the_atmosphere():
+    """SPEC §5: the atmosphere upstream at T_atm, the same ISO 6358 law (3.18) the other way."""
+    pn = RP.plant.pneu
+    v, _ = muscle_volume_m3(0.0, RP.plant.joint, 1)
+    mdot = valve_mass_flow_kg_s(pn.atm_pa, 293.0, 0.8e5, pn.valve_c_m3_s_pa, pn.valve_b, RHO0)
+    assert mdot > 0.0
+    assert expected_pressure_slope_pa_s(pn, 0.8e5, v, 0.0, 0.0, 2.0) == pytest.approx(pn.n * R_AIR * 293.0 * 2 * mdot / v)
+
+
+@pytest.mark.parametrize("p_start_pa", [0.8e5, 1.5e5])
+def test_a_leak_moves_a_muscle_towards_the_atmosphere_from_either_side(p_start_pa):
+    y = initial_state(RP.plant, 0.0, 0.0, 0.0)
+    v, _ = muscle_volume_m3(0.0, RP.plant.joint, 1)
+    y[pl.P1] = p_start_pa
+    y[pl.M1] = p_start_pa * v / (R_AIR * 293.0)
+    c = RP.plant.pneu.valve_c_m3_s_pa * 0.2  # a large leak: a fifth of a valve
+    gaps = []
+    for _ in range(2000):
+        apply_leak(y, RP.plant.pneu, RP.plant.joint, c, 0.0, 1e-3)
+        gaps.append(abs(y[pl.P1] - RP.plant.pneu.atm_pa))
+    assert gaps[-1] < 0.1 * abs(p_start_pa - RP.plant.pneu.atm_pa)
+    assert all(b <= a for a, b in zip(gaps, gaps[1:], strict=False))  # monotone, never past it
+    assert (y[pl.P1] - RP.plant.pneu.atm_pa) * (p_start_pa - RP.plant.pneu.atm_pa) >= 0.0
 
 
 @pytest.mark.parametrize("muscle,signal", [(1, "inlet_a"), (2, "inlet_b"), (1, "exhaust_b"), (2, "exhaust_a")])

@@ -11,6 +11,7 @@ LABELS = {
     "exergy_out_j": "Exergy outlet (J)",
     "valve_in_ms": "Inlet valve action (ms)",
     "valve_out_ms": "Outlet valve action (ms)",
+    "air_drawn_mg": "Air drawn in, exhaust (mg)",  # known where the plant is simulated
 }
 
 
@@ -19,6 +20,8 @@ def energy_table(summary: dict[str, Any]) -> str:
     lines = [f"Per period ({energy['periods']:.2f} periods in the accounting window)", ""]
     lines.append(f"{'':26}{'Muscle 1':>11}{'Muscle 2':>11}{'Total':>11}")
     for key, label in LABELS.items():
+        if key not in energy["per_period"]:
+            continue
         row = energy["per_period"][key]
         lines.append(f"{label:26}{row['muscle1']:11.2f}{row['muscle2']:11.2f}{row['total']:11.2f}")
     tr = summary["tracking"]

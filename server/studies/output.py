@@ -56,7 +56,7 @@ def table42_markdown(result: Table42Result) -> str:
         for q, label in LABELS.items():
             row = [label]
             for m in ("muscle1", "muscle2", "total"):
-                thesis = case.thesis[q][m] if case.thesis else None
+                thesis = case.thesis[q][m] if case.thesis and q in case.thesis else None
                 row += [_num(case.per_period[q][m]), _num(thesis), _pct(case.per_period[q][m], thesis)]
             rows.append(row)
         header = ["per period"] + [f"{m} {w}" for m in ("muscle 1", "muscle 2", "total")
