@@ -47,9 +47,7 @@ class RigIO:
 
     def set_calibration(self, calibration: Calibration) -> None:
         self.calibration = calibration
-        c1, c2 = calibration.muscle1, calibration.muscle2
-        self._o1, self._s1 = c1.offset_v, c1.sensitivity_v_per_bar
-        self._o2, self._s2 = c2.offset_v, c2.sensitivity_v_per_bar
+        self._c1, self._c2 = calibration.muscle1, calibration.muscle2
 
     def measure(self) -> Measurement:
         r = self.rig.read()
@@ -61,8 +59,8 @@ class RigIO:
         v = r.ai_volts
         m.volts[0] = v[0]
         m.volts[1] = v[1]
-        m.p1_abs_bar = (v[0] - self._o1) / self._s1
-        m.p2_abs_bar = (v[1] - self._o2) / self._s2
+        m.p1_abs_bar = self._c1.bar_abs(v[0])
+        m.p2_abs_bar = self._c2.bar_abs(v[1])
         m.estop = r.estop
         m.tripped = self.interlock.check(m.p1_abs_bar, m.p2_abs_bar, m.volts, r.estop, r.encoder_count, m.theta_rad)
         return m

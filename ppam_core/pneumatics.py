@@ -23,6 +23,14 @@ class PneumaticParams(NamedTuple):
 
 
 @kernel(inline="always")
+def inlet_mass_flow_kg_s(pp: PneumaticParams, p_pa: float, n_inlets: float) -> float:
+    """Flow in through the open inlets (3.18): the supply is always upstream of an inlet."""
+    if n_inlets <= 0.0:
+        return 0.0
+    return n_inlets * valve_mass_flow_kg_s(pp.supply_pa, pp.t_supply_k, p_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0)
+
+
+@kernel(inline="always")
 def exhaust_mass_flow_kg_s(pp: PneumaticParams, p_pa: float, temp_k: float, n_exhausts: float) -> float:
     """Flow out through the open exhausts (SPEC §5): positive to the atmosphere, negative when
     the muscle is below it and air comes in (the atmosphere upstream, at T_atm)."""
@@ -40,12 +48,7 @@ def muscle_flows(
     """(m_dot_in, m_dot_ex, air temperature) for one muscle with the given open-valve counts;
     m_dot_ex < 0 is air drawn in through an exhaust."""
     temp = p_pa * v_m3 / (m_kg * R_AIR)  # (3.19)
-    m_in = 0.0
-    if n_inlets > 0.0:  # the supply is always upstream of an inlet
-        m_in = n_inlets * valve_mass_flow_kg_s(
-            pp.supply_pa, pp.t_supply_k, p_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0
-        )
-    return m_in, exhaust_mass_flow_kg_s(pp, p_pa, temp, n_exhausts), temp
+    return inlet_mass_flow_kg_s(pp, p_pa, n_inlets), exhaust_mass_flow_kg_s(pp, p_pa, temp, n_exhausts), temp
 
 
 @kernel(inline="always")

@@ -14,6 +14,7 @@ from ppam_core.pneumatics import (
     PneumaticParams,
     exergy_rates_w,
     exhaust_mass_flow_kg_s,
+    inlet_mass_flow_kg_s,
     pressure_rate_pa_s,
 )
 from ppam_core.signals import open_valve_counts
@@ -29,9 +30,7 @@ def expected_pressure_slope_pa_s(
     filling (or venting) slope n r T m_dot / V that a valve test compares against. The air
     temperature in the muscle is not measured: T_sup (293 K) is the thesis's assumption.
     """
-    m_in = n_inlets * valve_mass_flow_kg_s(
-        pneu.supply_pa, pneu.t_supply_k, p_abs_pa, pneu.valve_c_m3_s_pa, pneu.valve_b, RHO0
-    )
+    m_in = inlet_mass_flow_kg_s(pneu, p_abs_pa, n_inlets)
     m_ex = exhaust_mass_flow_kg_s(pneu, p_abs_pa, t_muscle_k, n_exhausts)  # < 0 below atmosphere
     return float(pressure_rate_pa_s(pneu, p_abs_pa, t_muscle_k, volume_m3, dvolume_m3_s, m_in, m_ex))
 
@@ -93,9 +92,7 @@ def accumulate_estimated_flows(
     for k in range(2):
         p = p1_abs_pa if k == 0 else p2_abs_pa
         n_in, n_ex = open_valve_counts(signals, k + 1)
-        m_in = 0.0
-        if n_in > 0.0:
-            m_in = n_in * valve_mass_flow_kg_s(pneu.supply_pa, pneu.t_supply_k, p, pneu.valve_c_m3_s_pa, pneu.valve_b, RHO0)
+        m_in = inlet_mass_flow_kg_s(pneu, p, n_in)
         m_ex = exhaust_mass_flow_kg_s(pneu, p, T_ATM_K, n_ex)
         x_in, x_out = exergy_rates_w(pneu, p, T_ATM_K, m_in, m_ex)
         acc[2 * k] += m_in * dt_s

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ppam_core.computed_torque import required_torque_nm
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.params import trajectory_params
 from ppam_core.pendulum import estimated_model
@@ -73,7 +74,8 @@ def torque_parts(cfg: ExperimentConfig, records: np.ndarray) -> TorqueParts:
     t = records[:, COLUMNS.index("t_s")]
     theta = records[:, COLUMNS.index("theta_rad")]
     accel_des = np.array([desired(tp, float(ti))[2] for ti in t])
-    model = -(est.inertia_kgm2 * accel_des + est.gravity_moment_nm * np.sin(theta))
+    model = np.array([required_torque_nm(est.inertia_kgm2, est.gravity_moment_nm, float(th), float(a))
+                      for th, a in zip(theta, accel_des, strict=True)])
     servo = records[:, COLUMNS.index("torque_des_nm")] - model
     return TorqueParts(model, servo)
 
