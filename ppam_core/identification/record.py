@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ppam_core.config import ConfigError, ExperimentConfig
+from ppam_core.signals import SIGNAL_NAMES
 
-SIGNAL_NAMES = tuple(f"m{m}_{s}" for m in (1, 2) for s in ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b"))
 CHANNELS = ("t_s", "theta_rad", "p1_bar", "p2_bar")
 WINDOW_S = 0.5  # multiple shooting: each window restarts from the measured state
 MIN_WINDOWS = 3
