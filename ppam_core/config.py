@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from typing import Any, Literal, NamedTuple
+from typing import Annotated, Any, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -175,6 +175,15 @@ class PneumaticsConfig(_Section):
     supply_bar_abs: float = Field(7.0, ge=2.0, le=10.0, description="supply pressure (bar abs)")
     atm_bar_abs: float = Field(1.0, ge=0.8, le=1.1, description="atmospheric pressure (bar abs)")
     valve_delay_s: float = Field(0.001, ge=0.0, le=0.005, description="valve switching delay (s)")
+    valve_c_scale: list[Annotated[float, Field(ge=0.0, le=2.0)]] = Field(
+        default_factory=lambda: [1.0] * 8, min_length=8, max_length=8,
+        description="per valve signal (m1 inlet a, inlet b, exhaust a, exhaust b, then m2): conductance / valve_c, "
+                    "0-2 (a weak or partly blocked valve < 1)",
+    )
+    leak_c: list[Annotated[float, Field(ge=0.0, le=20.0)]] = Field(
+        default_factory=lambda: [0.0, 0.0], min_length=2, max_length=2,
+        description="leak per muscle to the atmosphere, ISO 6358 conductance 0-20 (Std.l/min/bar)",
+    )
 
 
 class ModelConfig(_Section):

@@ -42,7 +42,9 @@ def pneumatic_params(cfg: ExperimentConfig) -> PneumaticParams:
 
 def plant_params(cfg: ExperimentConfig) -> PlantParams:
     pm = pendulum_model(cfg.model.pendulum)
-    return PlantParams(joint_params(cfg), pneumatic_params(cfg), pm.inertia_kgm2, pm.gravity_moment_nm, pm.friction_nms)
+    pn = cfg.model.pneumatics
+    return PlantParams(joint_params(cfg), pneumatic_params(cfg), pm.inertia_kgm2, pm.gravity_moment_nm, pm.friction_nms,
+                       tuple(float(c) for c in pn.valve_c_scale), (pn.leak_c[0] / pn.valve_c, pn.leak_c[1] / pn.valve_c))
 
 
 def trajectory_params(cfg: ExperimentConfig) -> TrajectoryParams:

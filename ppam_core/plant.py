@@ -16,7 +16,7 @@ from ppam_core.pneumatics import (
     muscle_flows,
     pressure_rate_pa_s,
 )
-from ppam_core.signals import open_valve_counts
+from ppam_core.signals import conductance_weighted_counts
 
 # State vector layout
 THETA, OMEGA, P1, P2, M1, M2 = 0, 1, 2, 3, 4, 5
@@ -32,6 +32,10 @@ class PlantParams(NamedTuple):
     inertia_kgm2: float
     gravity_moment_nm: float
     friction_nms: float
+    valve_c_scale: tuple[float, ...] = (1.0,) * 8  # per valve signal: conductance / nominal C
+    # A leak per muscle as an always-open orifice to the atmosphere, in nominal exhaust valves
+    # (leak C / valve C): the same ISO 6358 flow, both ways (SPEC §5), counted as air out.
+    leak_valves: tuple[float, float] = (0.0, 0.0)
 
 
 @kernel(inline="always")
@@ -65,10 +69,10 @@ def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
     dy[THETA] = omega
     # SPEC §1: D theta'' = -T - M_g sin(theta) - c_f theta'
     dy[OMEGA] = (-torque - prm.gravity_moment_nm * sin_t - prm.friction_nms * omega) / prm.inertia_kgm2
-    n_in1, n_ex1 = open_valve_counts(signals, 1)
-    n_in2, n_ex2 = open_valve_counts(signals, 2)
-    _muscle_rates(y, dy, 0, v1, dv1 * omega, n_in1, n_ex1, prm.pneu)
-    _muscle_rates(y, dy, 1, v2, dv2 * omega, n_in2, n_ex2, prm.pneu)
+    n_in1, n_ex1 = conductance_weighted_counts(signals, prm.valve_c_scale, 1)
+    n_in2, n_ex2 = conductance_weighted_counts(signals, prm.valve_c_scale, 2)
+    _muscle_rates(y, dy, 0, v1, dv1 * omega, n_in1, n_ex1 + prm.leak_valves[0], prm.pneu)
+    _muscle_rates(y, dy, 1, v2, dv2 * omega, n_in2, n_ex2 + prm.leak_valves[1], prm.pneu)
 
 
 @kernel()

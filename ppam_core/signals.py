@@ -49,6 +49,17 @@ def open_valve_counts(signals, muscle: int) -> tuple[float, float]:
 
 
 @kernel(inline="always")
+def conductance_weighted_counts(signals, c_scale, muscle: int) -> tuple[float, float]:
+    """`open_valve_counts` with each signal's valves weighted by their conductance relative to
+    the nominal C (model.pneumatics.valve_c_scale): the flow of (3.18) is linear in C, so a weak
+    valve is a fractional valve. All factors 1 gives exactly `open_valve_counts`."""
+    base = (muscle - 1) * SIGNALS_PER_MUSCLE
+    n_in = signals[base + INLET_A] * c_scale[base + INLET_A] + signals[base + INLET_B] * c_scale[base + INLET_B]
+    n_ex = 2.0 * (signals[base + EXHAUST_A] * c_scale[base + EXHAUST_A] + signals[base + EXHAUST_B] * c_scale[base + EXHAUST_B])
+    return n_in, n_ex
+
+
+@kernel(inline="always")
 def write_valve_counts(signals, muscle: int, inlets: int, exhausts: int) -> None:
     """Open-valve counts (inlets 0-2, exhausts 0/2/4) to the muscle's 4 signals."""
     base = (muscle - 1) * SIGNALS_PER_MUSCLE

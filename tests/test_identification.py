@@ -40,16 +40,17 @@ def _within(est, truth: float, rel: float) -> None:
     assert abs(est.value - truth) <= 3.0 * est.stderr, (est.key, est.value, est.stderr, truth)
 
 
-def test_identify_recovers_mass_friction_and_polytropic_exponent_of_a_hidden_truth(tracking):
+def test_identify_recovers_mass_friction_exponent_and_a_weak_valve_of_a_hidden_truth(tracking):
     cfg, rec = tracking
     base = with_values(cfg, {"model.pneumatics.dead_volume_ml": 12.0})  # measured apart (see the next test)
-    keys = "model.pendulum.m1_kg,model.pendulum.friction_nms,model.pneumatics.polytropic_n"
+    keys = "model.pendulum.m1_kg,model.pendulum.friction_nms,model.pneumatics.polytropic_n,model.pneumatics.valve_c_scale[2]"
     result = identify([rec], parse_keys(keys), base)
     est = {p.key: p for p in result.parameters}
     assert all(p.identifiable for p in result.parameters), result.warnings
     _within(est["model.pendulum.m1_kg"], TRUTH["model.pendulum.m1_kg"], 0.02)
     _within(est["model.pneumatics.polytropic_n"], TRUTH["model.pneumatics.polytropic_n"], 0.03)
     _within(est["model.pendulum.friction_nms"], TRUTH["model.pendulum.friction_nms"], 0.20)
+    _within(est["model.pneumatics.valve_c_scale[2]"], TRUTH["model.pneumatics.valve_c_scale[2]"], 0.05)
     # the fit explains the record down to the sensors: angle within ~2 encoder counts, pressures ~noise
     assert result.rms_after["theta_deg"] < 2 * math.degrees(ENCODER_RAD)
     assert result.rms_after["p1_bar"] < 0.006 < result.rms_before["p1_bar"]
@@ -59,7 +60,9 @@ def test_polytropic_exponent_and_dead_volume_from_tracking_alone_are_flagged_as_
     # Closed or filling, a muscle's pressure moves with n / (V + V_dead): over a tracking run's
     # small volume swing only that combination shows (dP/P = -n dV / (V + V_dead), eq 2.13).
     cfg, rec = tracking
-    result = identify([rec], parse_keys("model.pneumatics.polytropic_n,model.pneumatics.dead_volume_ml"), cfg)
+    others = {k: v for k, v in TRUTH.items() if k not in ("model.pneumatics.polytropic_n", "model.pneumatics.dead_volume_ml")}
+    keys = "model.pneumatics.polytropic_n,model.pneumatics.dead_volume_ml"
+    result = identify([rec], parse_keys(keys), with_values(cfg, others))
     assert not any(p.identifiable for p in result.parameters)
     assert all(p.stderr == math.inf for p in result.parameters)
     assert any("polytropic_n" in w and "dead_volume_ml" in w for w in result.warnings)
@@ -78,6 +81,7 @@ def test_identify_cli_writes_an_identified_toml_that_config_accepts(capsys, tmp_
     out = tmp_path / "out"
     rc = main(["identify", "--csv", str(csv_file), *(x for k in TRACKING for x in ("--set", k)),
                "--set", "model.pneumatics.polytropic_n=1.25", "--set", "model.pneumatics.dead_volume_ml=12",
+               "--set", "model.pneumatics.valve_c_scale=[1,1,0.75,1,1,1,1,1]", "--set", "model.pendulum.friction_nms=0.08",
                "--params", "model.pendulum.m1_kg", "--workers", "1", "--json", "--out", str(out)])
     captured = capsys.readouterr()
     assert rc == 0, captured.err

@@ -18,7 +18,8 @@ from ppam_core.params import plant_params
 from ppam_core.simulate import COL, simulate
 
 TRUTH = {"model.pendulum.m1_kg": 5.327 * 1.08, "model.pendulum.friction_nms": 0.08,
-         "model.pneumatics.polytropic_n": 1.25, "model.pneumatics.dead_volume_ml": 12.0}
+         "model.pneumatics.polytropic_n": 1.25, "model.pneumatics.dead_volume_ml": 12.0,
+         "model.pneumatics.valve_c_scale[2]": 0.75}  # muscle 1's exhaust pair A: weak (partly blocked)
 ENCODER_RAD = 2.0 * math.pi / 4096
 PRESSURE_LSB_BAR = 20.0 / 4096 / 0.7  # 12 bits over +-10 V, 0.7 V/bar (hardware.sim_rig.SensorModel)
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ppam_core.config import ConfigError, ExperimentConfig, _field_range, build_config
+from ppam_core.signals import SIGNAL_NAMES
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,12 @@ MENU: dict[str, MenuEntry] = {e.key: e for e in (
     MenuEntry("model.pneumatics.valve_c", (5.0, 80.0), "Std.l/min/bar", "ISO 6358 conductance per valve",
               PRESSURES_AND_VALVES),
     MenuEntry("model.pneumatics.valve_b", (0.05, 0.6), "", "ISO 6358 critical pressure ratio", PRESSURES_AND_VALVES),
+    *(MenuEntry(f"model.pneumatics.valve_c_scale[{i}]", (0.2, 1.5), "", f"conductance of valve signal {i} "
+                f"({name}) / valve_c", PRESSURES_AND_VALVES) for i, name in enumerate(SIGNAL_NAMES)),
+    MenuEntry("model.pneumatics.leak_c", (0.0, 5.0), "Std.l/min/bar", "the same leak on both muscles",
+              PRESSURES_AND_VALVES),
+    *(MenuEntry(f"model.pneumatics.leak_c[{i}]", (0.0, 5.0), "Std.l/min/bar", f"leak of muscle {i + 1}",
+                PRESSURES_AND_VALVES) for i in range(2)),
 )}
 
 _INDEXED = re.compile(r"^(?P<base>[a-z0-9_.]+)\[(?P<index>\d+)\]$")
@@ -75,39 +82,48 @@ def parse_keys(text: str) -> list[MenuEntry]:
     return [entry_for(k) for k in keys]
 
 
+def _split(key: str) -> tuple[list[str], int | None]:
+    m = _INDEXED.match(key)
+    return (m.group("base").split("."), int(m.group("index"))) if m else (key.split("."), None)
+
+
 def config_value(cfg: ExperimentConfig, key: str) -> float:
+    """The key's value; a list-valued key without an index (leak_c: both muscles) gives its first."""
+    parts, index = _split(key)
     node: Any = cfg
-    for part in key.split("."):
+    for part in parts:
         node = getattr(node, part)
+    if isinstance(node, list):
+        node = node[index or 0]
     return float(node)
 
 
-def nested_update(values: dict[str, float]) -> dict[str, Any]:
-    """{dotted key: value} -> a partial nested config."""
-    tree: dict[str, Any] = {}
-    for key, value in values.items():
-        node = tree
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    return tree
-
-
 def with_values(cfg: ExperimentConfig, values: dict[str, float]) -> ExperimentConfig:
-    return build_config(cfg.model_dump(), [nested_update(values)])
+    """A copy of cfg with the dotted keys set (`key[i]` one element, a bare list key every element)."""
+    data = cfg.model_dump()
+    for key, value in values.items():
+        parts, index = _split(key)
+        node = data
+        for part in parts[:-1]:
+            node = node[part]
+        current = node[parts[-1]]
+        if isinstance(current, list):
+            node[parts[-1]] = [value if index is None or i == index else v for i, v in enumerate(current)]
+        else:
+            node[parts[-1]] = value
+    return build_config(data)
 
 
 def check_bounds(entry: MenuEntry, bounds: tuple[float, float], nominal: float) -> None:
     lo, hi = bounds
-    allowed = _field_range(tuple(entry.key.split(".")))
+    allowed = _field_range(tuple(_split(entry.key)[0])) or "schema range"
     if not lo < hi:
         raise ConfigError([f"--bounds {entry.key}={lo:g}:{hi:g}: the lower bound must be below the upper"])
     if not lo <= nominal <= hi:
         raise ConfigError([f"--bounds {entry.key}={lo:g}:{hi:g}: exclude the nominal value {nominal:g} "
                            "(the fit starts from it)"])
     try:
-        build_config({}, [nested_update({entry.key: lo}), ])
-        build_config({}, [nested_update({entry.key: hi})])
+        with_values(ExperimentConfig(), {entry.key: lo})
+        with_values(ExperimentConfig(), {entry.key: hi})
     except ConfigError:
         raise ConfigError([f"--bounds {entry.key}={lo:g}:{hi:g}: outside the key's {allowed}"]) from None

@@ -1,4 +1,5 @@
-"""Identification speed (issue 12): 5 parameters from one 10 s record <= 60 s wall on 2 cores,
+"""Identification speed (issue 12): 5 parameters (m1, friction, n, dead volume, the weak valve's
+C) from one 10 s record <= 60 s wall on 2 cores,
 replays in parallel over the command's worker pool. Run with `make bench`; the figure goes to
 docs/performance.md. Under `make test` it is skipped (a minute of CPU that checks nothing the
 identification tests do not)."""
@@ -16,7 +17,7 @@ from server.cli.executors import WorkerPool
 
 TARGET_S = 60.0
 KEYS = ("model.pendulum.m1_kg,model.pendulum.friction_nms,model.pneumatics.polytropic_n,"
-        "model.pneumatics.dead_volume_ml,model.pneumatics.valve_c")
+        "model.pneumatics.dead_volume_ml,model.pneumatics.valve_c_scale[2]")
 
 
 def test_bench_identify_5_parameters_from_a_10_s_run(benchmark):
