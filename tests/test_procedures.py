@@ -8,7 +8,8 @@ import numpy as np
 
 from ppam_core.config import load_config
 from ppam_core.simulate import COL, simulate
-from server.cli.rig import PROCEDURES, _procedure_config
+from server.cli.rig import _procedure_config
+from server.control.procedures import PROCEDURES
 
 
 def test_vented_release_opens_every_exhaust_and_closes_the_inlets():

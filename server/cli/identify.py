@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ppam_core.config import ConfigError, ExperimentConfig, build_config, parse_set
+from ppam_core.config import ConfigError, ExperimentConfig
 from ppam_core.identification.record import CHANNELS, Record, record_from_columns
 
 
@@ -29,24 +29,9 @@ def parse_bounds(text: str) -> tuple[str, tuple[float, float]]:
 
 def _run_records(args: argparse.Namespace, needs: tuple[str, ...]) -> list[Record]:
     from server.cli.rig import _data_dir
-    from server.runs.storage import COLUMNS, DB_FILE, RunStore
+    from server.runs.identification_records import run_records
 
-    data = _data_dir(args)
-    if not (data / DB_FILE).exists():
-        raise ConfigError([f"--data {data}: no {DB_FILE} there (no recorded runs)"])
-    store = RunStore.in_dir(data, readonly=True)
-    try:
-        records = []
-        for run_id in args.run:
-            run = store.get_run(run_id)
-            if run is None:
-                raise ConfigError([f"--run {run_id}: no such run in {data}"])
-            cfg = build_config(run.config, [parse_set(s) for s in args.set])
-            rows = store.read_samples(run_id)
-            records.append(record_from_columns(f"run {run_id}", COLUMNS, rows, cfg, needs))
-        return records
-    finally:
-        store.close()
+    return run_records(_data_dir(args), args.run, args.set, needs)
 
 
 def _csv_records(args: argparse.Namespace, cfg: ExperimentConfig, needs: tuple[str, ...]) -> list[Record]:

@@ -82,24 +82,9 @@ def _print(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
     print(json.dumps(doc) if args.json else text)
 
 
-# Recordings that give `ppam identify` well-conditioned data (issue 12): each a run with these
-# settings under the configuration (--config and --set still apply on top).
-PROCEDURES: dict[str, tuple[dict, str]] = {
-    "tracking": ({"run": {"duration_s": 10.0}},
-                 "the configured trajectory: m1, friction, n and the valves together"),
-    "closed-oscillation": ({"trajectory": {"amplitude_deg": 10.0, "release_s": 2.0, "release_valves": "closed"},
-                            "run": {"duration_s": 5.0}, "energy": {"start_s": 1.0}},
-                           "2 s of tracking, then every valve closed: the muscles' polytropic stiffness (n, dead volume)"),
-    "vented-oscillation": ({"trajectory": {"amplitude_deg": 10.0, "frequency_hz": 0.8, "release_s": 1.0,
-                                           "release_valves": "vented"},
-                            "run": {"duration_s": 6.0}, "energy": {"start_s": 0.5}},
-                           "1 s of tracking, then the muscles vented: inertia and friction alone (sealed muscles "
-                           "stiffen the joint, so only vented ones show D)"),
-}
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     from server.cli.main import _config
+    from server.control.procedures import PROCEDURES
     from server.runs.tables import energy_table
 
     procedure = getattr(args, "procedure", None)
@@ -203,6 +188,8 @@ def register(sub, common) -> None:
     common(p)
     _rig_options(p)
     p.set_defaults(func=_rig_errors(cmd_run))
+
+    from server.control.procedures import PROCEDURES
 
     p = sub.add_parser(
         "procedure", help="record an identification procedure on the rig (then: ppam identify --run ID)",

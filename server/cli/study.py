@@ -18,7 +18,7 @@ from typing import Any
 from ppam_core.config import ConfigError, ExperimentConfig
 from server.cli.executors import open_executor
 
-STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation")
+STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation", "identification")
 
 
 def parse_float_list(text: str) -> list[float]:
@@ -93,6 +93,10 @@ def cmd_study(args: argparse.Namespace) -> int:
     from server.studies.output import json_document, markdown, write_study
 
     cfg = _config(args)
+    if args.name == "identification":
+        return _identification_study(args, cfg)
+    if args.truth is not None:
+        raise ConfigError(["--truth: only the identification study takes a hidden truth"])
     started = time.perf_counter()
     with open_executor(args.workers, args.dask) as executor, progress_bar(args.name) as progress:
         try:
@@ -113,6 +117,32 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _identification_study(args: argparse.Namespace, cfg: ExperimentConfig) -> int:
+    from ppam_core.truth import parse_truth
+    from server.studies.identification_study import run_identification_study, write_study_output
+
+    if args.truth is None or args.out is None:
+        raise ConfigError(["study identification needs --truth TRUTH.toml (the simulated rig's plant) and --out DIR"])
+    try:
+        truth = parse_truth(args.truth.read_text(), f"--truth {args.truth}")
+    except OSError as exc:
+        raise ConfigError([f"--truth {args.truth}: {exc.strerror}"]) from None
+    started = time.perf_counter()
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open_executor(args.workers, args.dask) as executor, progress_bar(args.name) as progress:
+        result, comparison, ids = run_identification_study(truth, cfg, args.out, executor, progress)
+    write_study_output(args.out, result, comparison, ids)
+    doc = {"runs": ids, "identification": result.as_dict(), "comparison": comparison.to_json()}
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        from server.studies.identification_study import comparison_markdown
+
+        print(comparison_markdown(comparison))
+    print(f"study identification: {time.perf_counter() - started:.1f} s wall", file=sys.stderr)
+    return 0
+
+
 def register(sub: argparse._SubParsersAction, common: Callable[[argparse.ArgumentParser], None]) -> None:
     p = sub.add_parser("study", help="reproduce a simulation study of the thesis (chapter 4.2)",
                        description="Run one of the thesis's simulation studies; figures, JSON and a "
@@ -128,4 +158,6 @@ def register(sub: argparse._SubParsersAction, common: Callable[[argparse.Argumen
                    help="sweep: constant p_s grid in Nm, STOP included (default 6:52:1)")
     p.add_argument("--ps-values", type=parse_float_list, metavar="P1,P2,...",
                    help="free-oscillation: the p_s values (Nm) to release from")
+    p.add_argument("--truth", type=Path, metavar="TRUTH.toml",
+                   help="identification: the simulated rig's hidden [model.*] values")
     p.set_defaults(func=cmd_study)
