@@ -46,6 +46,7 @@ class SensorModel:
     offset_v: float = 0.25
     sensitivity_v_per_bar: float = 0.7
     noise_v: float = 0.002  # ~3 mbar rms, well inside the sensor's 20 mbar accuracy
+    adc_lsb_v: float = 0.0  # converter step; 20 / 4096 = the AT-MIO-16E-10's 12 bits on +-10 V (0 = ideal)
 
 
 OPEN_WIRE_V = 0.02  # an NRSE input with its signal wire cut sits near the sense ground
@@ -130,6 +131,10 @@ class SimRig(Rig):
         s1, s2 = self.sensors
         r.ai_volts[0] = s1.offset_v + s1.sensitivity_v_per_bar * y[pl.P1] * 1e-5 + self._noise[i, 0]
         r.ai_volts[1] = s2.offset_v + s2.sensitivity_v_per_bar * y[pl.P2] * 1e-5 + self._noise[i, 1]
+        if s1.adc_lsb_v > 0.0:
+            r.ai_volts[0] = round(r.ai_volts[0] / s1.adc_lsb_v) * s1.adc_lsb_v
+        if s2.adc_lsb_v > 0.0:
+            r.ai_volts[1] = round(r.ai_volts[1] / s2.adc_lsb_v) * s2.adc_lsb_v
         if self.faults.open_wire:
             for muscle in self.faults.open_wire:
                 r.ai_volts[muscle - 1] = OPEN_WIRE_V

@@ -1,7 +1,9 @@
-"""`ppam study identification --truth TRUTH.toml --out DIR` (issue 12 §3): record the procedures
-on the simulated rig with that hidden truth (non-ideal sensors: encoder counts, filtered velocity,
-noisy pressures), identify the model from those runs, and compare nominal, identified and truth
-models in the controller of the truth rig (ppam_core.studies.model_comparison).
+"""`ppam study identification --truth TRUTH.toml --out DIR` (issue 12 §3).
+
+Record the procedures on the simulated rig with that hidden truth (non-ideal sensors: 4096
+encoder counts, filtered velocity, 3 mbar noise and a 12-bit converter on the pressures),
+identify the model from those runs, and compare nominal, identified and truth models in the
+controller of the truth rig (ppam_core.studies.model_comparison).
 
 The rig's runs stay in DIR/rig-data (runs.sqlite): `ppam identify --run ID --data DIR/rig-data`
 repeats the fit.
@@ -31,17 +33,20 @@ SENSORS = {"sensors": {"ideal": False}}
 
 
 def record_procedures(truth: PlantTruth, base: ExperimentConfig, data_dir: Path, seed: int = 0) -> list[int]:
-    from hardware.sim_rig import SimRig
+    from hardware.sim_rig import SensorModel, SimRig
     from server.control.rig_service import RigService
 
-    svc = RigService(SimRig(seed=seed, truth=truth), data_dir).start()
+    twelve_bit = SensorModel(adc_lsb_v=20.0 / 4096)
+    svc = RigService(SimRig(seed=seed, truth=truth, sensors=(twelve_bit, twelve_bit)), data_dir).start()
     ids = []
     try:
         for name in RECORDED:
             cfg = build_config(PROCEDURES[name][0], [base.model_dump(exclude={"run", "trajectory", "energy"}), SENSORS])
             run_id = svc.start_run(cfg)
             rec = svc.wait_run(run_id, timeout=cfg.run.duration_s * 3 + 30)
-            if rec["status"] != "done":
+            # An aborted run keeps the data up to its trip (e.g. the overrun interlock on a loaded
+            # machine): identification uses what was recorded, and refuses it only if too short.
+            if rec["status"] not in ("done", "aborted"):
                 raise RuntimeError(f"procedure {name} (run {run_id}) ended {rec['status']}")
             ids.append(run_id)
     finally:
