@@ -30,6 +30,7 @@ RECORDED = ("tracking", "closed-oscillation")
 KEYS = ",".join(["model.pendulum.m1_kg", "model.pendulum.friction_nms", "model.pneumatics.polytropic_n",
                  "model.pneumatics.dead_volume_ml", *(f"model.pneumatics.valve_c_scale[{i}]" for i in range(8))])
 SENSORS = {"sensors": {"ideal": False}}
+ATTEMPTS = 3
 
 
 def record_procedures(truth: PlantTruth, base: ExperimentConfig, data_dir: Path, seed: int = 0) -> list[int]:
@@ -42,13 +43,20 @@ def record_procedures(truth: PlantTruth, base: ExperimentConfig, data_dir: Path,
     try:
         for name in RECORDED:
             cfg = build_config(PROCEDURES[name][0], [base.model_dump(exclude={"run", "trajectory", "energy"}), SENSORS])
-            run_id = svc.start_run(cfg)
-            rec = svc.wait_run(run_id, timeout=cfg.run.duration_s * 3 + 30)
-            # An aborted run keeps the data up to its trip (e.g. the overrun interlock on a loaded
-            # machine): identification uses what was recorded, and refuses it only if too short.
-            if rec["status"] not in ("done", "aborted"):
-                raise RuntimeError(f"procedure {name} (run {run_id}) ended {rec['status']}")
-            ids.append(run_id)
+            for _attempt in range(ATTEMPTS):
+                run_id = svc.start_run(cfg)
+                rec = svc.wait_run(run_id, timeout=cfg.run.duration_s * 3 + 30)
+                if rec["status"] == "aborted":
+                    svc.reset()  # unlatch the trip (its cause, a late tick, is gone) before the next run
+                # An aborted run keeps its data up to the trip (on a loaded machine the overrun
+                # interlock may stop it): use it when most of the procedure was recorded, else retry.
+                if rec["status"] == "done" or (rec["status"] == "aborted" and rec["loop"]
+                                               and rec["loop"]["ticks"] * cfg.controller.sample_time_s
+                                               >= 0.8 * cfg.run.duration_s):
+                    ids.append(run_id)
+                    break
+            else:
+                raise RuntimeError(f"procedure {name}: {ATTEMPTS} runs ended before 80 % of it was recorded")
     finally:
         svc.shutdown()
     return ids
