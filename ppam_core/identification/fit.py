@@ -8,7 +8,8 @@ forward differences, its columns evaluated as one batch of parameter sets on the
 Uncertainty from the Jacobian at the optimum: cov = s^2 (J^T J)^-1 with s^2 the residual
 variance per degree of freedom (so a misfit model widens its own error bars); correlations
 from cov. A parameter is flagged when the data cannot separate it: a near-null direction of
-the column-normalised Jacobian, or a correlation of 0.98 or more with another parameter.
+the column-normalised Jacobian, or a standard error above a quarter of its value (a pair correlated
+at 0.98 or more is named either way).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from ppam_core.studies.executor import map_tasks, worker_count
 CHANNEL_NAMES = ("theta_deg", "p1_bar", "p2_bar")
 NULL_DIRECTION = 1e-3  # singular value ratio of the normalised Jacobian below which data cannot tell
 CORRELATED = 0.98
+VAGUE = 0.25  # a standard error above this share of the value (or of a tenth of the bounds) says nothing
 DIFF_STEP = 1e-6  # forward-difference step on the scaled parameters (the replay is smooth in them)
 OFFSET_STEP = 1e-4
 
@@ -315,12 +317,23 @@ def _uncertainty(
             idx = np.flatnonzero(good)
             corr[np.ix_(idx, idx)] = corr_g
     keys = [e.key for e in entries]
+    # A correlated pair is still determined when the records are rich enough: its errors are
+    # inflated, and it is the size of those errors that says whether the values mean anything.
+    vague = np.zeros(p, dtype=bool)
+    for i in range(p):
+        typical = max(abs(float(values[i])), 0.1 * (bounds[i][1] - bounds[i][0]))
+        vague[i] = not weak[i] and std[i] > VAGUE * typical
     for i in range(p):
         for j in range(i + 1, p):
             if math.isfinite(corr[i, j]) and abs(corr[i, j]) >= CORRELATED:
-                weak[i] = weak[j] = True
-                warnings.append(f"{keys[i]} and {keys[j]} are correlated {corr[i, j]:+.3f}: the data cannot "
-                                "separate them; fix one, or add a record that excites them differently")
+                if vague[i] or vague[j]:
+                    weak[i] = weak[j] = True
+                    warnings.append(f"{keys[i]} and {keys[j]} are correlated {corr[i, j]:+.3f}: the data cannot "
+                                    "separate them; fix one, or add a record that excites them differently")
+                else:
+                    warnings.append(f"{keys[i]} and {keys[j]} are correlated {corr[i, j]:+.3f}: determined, but "
+                                    "their errors are inflated by it")
+    weak |= vague
     if np.any(norms == 0.0):
         for i in np.flatnonzero(norms == 0.0):
             warnings.append(f"{keys[i]}: the records do not depend on it at all")
