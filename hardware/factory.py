@@ -12,7 +12,14 @@ def make_rig(backend: str, channel_map: str | None, seed: int) -> Rig:
         return SimRig(seed=seed)
     if backend == "nidaq":
         from hardware.channel_map import DEFAULT_MAP, load_channel_map
-        from hardware.nidaq_rig import NidaqRig
+        from hardware.nidaq_rig import NidaqRig, import_nidaqmx
+        from hardware.owner_lock import device_lock
 
-        return NidaqRig(load_channel_map(channel_map or DEFAULT_MAP))
+        cm = load_channel_map(channel_map or DEFAULT_MAP)
+        claim = device_lock(cm.device).acquire()  # one process per NI device (raises InUse)
+        try:
+            return NidaqRig(cm, import_nidaqmx(), claim=claim)
+        except BaseException:
+            claim.release()
+            raise
     raise ValueError(f"backend '{backend}': expected sim or nidaq")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,6 +93,9 @@ class Interlock:
         self._last_p_max_bar_abs = 0.0
         self._last_volts_bad = False
         self.corrections = 0  # inlet+exhaust conflicts removed on writes
+        # called (outside the lock, on the tripping thread) with each new latch: the owner keeps
+        # it durably (server/control/latch.py); it must not block the loop
+        self.on_latch: Callable[[TripRecord], None] | None = None
 
     # -- state ---------------------------------------------------------------------------
     @property
@@ -107,9 +111,11 @@ class Interlock:
         with self._lock:
             if self._trip is not None:
                 return False
-            self._trip = TripRecord(reason, detail, time.time())
+            self._trip = rec = TripRecord(reason, detail, time.time())
             self.trip_count += 1
-            return True
+        if self.on_latch is not None:
+            self.on_latch(rec)
+        return True
 
     def reset(self) -> None:
         """Unlatch; refused while the e-stop input is held or a measured cause persists."""

@@ -20,6 +20,7 @@ import numpy as np
 
 from hardware.channel_map import ChannelMap, OutputLine
 from hardware.interlock import enforce_exclusive
+from hardware.owner_lock import OwnerLock
 from hardware.rig import N_SIGNALS, SAFE_SIGNALS, SIGNAL_NAMES, Rig, RigReading
 
 
@@ -39,8 +40,11 @@ def import_nidaqmx() -> ModuleType:
 class NidaqRig(Rig):
     backend = "nidaq"
 
-    def __init__(self, channel_map: ChannelMap, nidaqmx_module: ModuleType | None = None):
+    def __init__(self, channel_map: ChannelMap, nidaqmx_module: ModuleType | None = None,
+                 claim: OwnerLock | None = None):
+        """`claim`: the device's owner lock (hardware.owner_lock.device_lock), released on close."""
         self.map = channel_map
+        self._claim = claim
         self.counts_per_rev = channel_map.encoder.counts_per_rev
         self._nx = nidaqmx_module or import_nidaqmx()
         self._lock = threading.Lock()
@@ -190,6 +194,8 @@ class NidaqRig(Rig):
                 except Exception:  # noqa: BLE001
                     pass
             self._tasks.clear()
+            if self._claim is not None:
+                self._claim.release()
 
 
 def _now_s() -> float:

@@ -8,7 +8,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hardware.owner_lock import InUse
 from ppam_core.config import ConfigError, ExperimentConfig, load_config
+from server.datadir import StartRefused
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -77,11 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extensions() -> list:
     """Commands that live in their own modules (each imports its heavy parts only when run)."""
+    from server.cli.db import register as db
     from server.cli.rig import register as rig
     from server.cli.serve import register as serve
     from server.cli.study import register as study
 
-    return [study, rig, serve]
+    return [study, rig, serve, db]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,6 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         for problem in exc.problems:
             print(f"ppam: configuration error: {problem}", file=sys.stderr)
+        return 2
+    except (StartRefused, InUse) as exc:  # data directory in use or damaged, bad config.toml, device taken
+        print(f"ppam: {exc}", file=sys.stderr)
         return 2
 
 

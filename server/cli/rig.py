@@ -108,10 +108,20 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
+    from server.datadir import claim_data_dir
+
+    pressures = [float(x) for x in args.pressures.split(",") if x.strip()]
+    owner = claim_data_dir(_data_dir(args))  # the calibration belongs to this directory's rig
+    try:
+        return _calibrate(args, pressures)
+    finally:
+        owner.release()
+
+
+def _calibrate(args: argparse.Namespace, pressures: list[float]) -> int:
     from hardware.calibration import collect_calibration, save_calibration
     from hardware.factory import make_rig
 
-    pressures = [float(x) for x in args.pressures.split(",") if x.strip()]
     rig = make_rig(args.backend, args.channel_map, args.seed)
     try:
         if args.backend == "sim":

@@ -52,6 +52,7 @@ import itertools
 import multiprocessing as mp
 import os
 import queue
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -60,9 +61,12 @@ from pathlib import Path
 from typing import Any
 
 from hardware.factory import make_rig
+from hardware.owner_lock import InUse
 from ppam_core.config import ConfigError
 from server.control.rig_service import Refused, RigService
 from server.control.valve_test import ProcedureRefused, ProcedureTripped
+from server.datadir import StartRefused
+from server.runs.storage import StorageError
 
 TELEMETRY_QUEUE_SIZE = 1000
 PARENT_CHECK_S = 0.1
@@ -78,7 +82,10 @@ class RigError(RuntimeError):
 
 # -- the process ------------------------------------------------------------------------------------
 def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map: str | None, seed: int,
-                    idle_period_s: float, parent_pid: int) -> None:
+                    idle_period_s: float, parent_pid: int, claim: bool = True) -> None:
+    # Ctrl-C reaches the whole process group: the parent decides when this process ends (it
+    # sends "shutdown"), so the run ends through one path, never by a KeyboardInterrupt here.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     send_lock = threading.Lock()
     dropped = [0]
 
@@ -99,8 +106,12 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
         from hardware.channel_map import DEFAULT_MAP, load_channel_map
 
         rig = make_rig(backend, channel_map, seed)
-        svc = RigService(rig, Path(data_dir), emit=emit, channel_map=load_channel_map(channel_map or DEFAULT_MAP),
-                                idle_period_s=idle_period_s).start()
+        try:
+            svc = RigService(rig, Path(data_dir), emit=emit, channel_map=load_channel_map(channel_map or DEFAULT_MAP),
+                             idle_period_s=idle_period_s, claim=claim).start()
+        except BaseException:
+            rig.close()
+            raise
     except BaseException as exc:  # noqa: BLE001 - report and leave; nothing is running yet
         send((0, False, _error(exc)))
         return
@@ -171,14 +182,22 @@ def _error(exc: BaseException) -> dict:
         return {"type": "ConfigError", "message": str(exc), "problems": exc.problems}
     if isinstance(exc, Refused | ProcedureRefused | ProcedureTripped):
         return {"type": "Refused", "message": str(exc)}
+    if isinstance(exc, StorageError):
+        return {"type": "StorageError", "message": str(exc)}
+    if isinstance(exc, StartRefused | InUse):
+        return {"type": "StartRefused", "message": str(exc)}
     return {"type": "RigError", "message": f"{type(exc).__name__}: {exc}"}
 
 
 # -- the client -------------------------------------------------------------------------------------
 class RigClient:
+    """`claim`: the controller process takes the data directory's owner lock; False when this
+    process holds it already (`ppam serve`, so that a restarted controller never races a second
+    service for the directory)."""
+
     def __init__(self, backend: str = "sim", data_dir: Path | str = "data", channel_map: str | None = None,
-                 seed: int = 0, idle_period_s: float = 0.02):
-        self.backend, self.data_dir = backend, Path(data_dir)
+                 seed: int = 0, idle_period_s: float = 0.02, claim: bool = True):
+        self.backend, self.data_dir, self.claim = backend, Path(data_dir), claim
         self.channel_map, self.seed, self.idle_period_s = channel_map, seed, idle_period_s
         self._ctx = mp.get_context("spawn")  # no fork of a threaded web process
         self._proc = None
@@ -209,7 +228,8 @@ class RigClient:
                 fut.set_exception(RigUnavailable("the controller process ended"))
         proc = self._ctx.Process(
             target=controller_main, name="ppam-controller", daemon=True,
-            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid()),
+            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid(),
+                  self.claim),
         )
         proc.start()
         child.close()
@@ -403,6 +423,10 @@ def _raise_from(payload: dict) -> Exception:
         return ConfigError(payload.get("problems") or [message])
     if kind == "Refused":
         return Refused(message)
+    if kind == "StorageError":
+        return StorageError(message)
+    if kind == "StartRefused":
+        return StartRefused(message)
     return RigError(message)
 
 

@@ -19,11 +19,13 @@ import math
 import os
 import platform
 import queue
+import shutil
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -32,13 +34,14 @@ import numpy as np
 
 from hardware.calibration import Calibration, load_calibration, nominal_calibration
 from hardware.channel_map import ChannelMap, load_channel_map
-from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params
+from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, TripRecord, clamped_controller_params
 from hardware.rig import Rig
 from hardware.rig_io import RigIO
 from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.simulate import evaluate
+from server.control.latch import NOT_STORED, clear_latch, load_latch, save_latch
 from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, run_experiment
 from server.control.valve_test import (
     LeakTestPlan,
@@ -48,7 +51,8 @@ from server.control.valve_test import (
     run_leak_test,
     run_valve_test,
 )
-from server.runs.storage import StoreWriter
+from server.datadir import claim_data_dir
+from server.runs.storage import StorageError, StoreWriter, estimated_run_bytes
 
 IDLE_PERIOD_S = 0.02
 STATES = ("idle", "running", "tripped")
@@ -84,27 +88,51 @@ class _Job:
     future: Future = field(default_factory=Future)
 
 
+def trip_cause(rec: TripRecord | None) -> str:
+    """The latch's cause for a message: "estop, source=api-token, kept from before a restart"."""
+    if rec is None:
+        return "?"
+    parts = [rec.reason] + [f"{k}={rec.detail[k]}" for k in ("source", "error") if k in rec.detail]
+    if rec.detail.get("restored"):
+        parts.append("latched before this service started; POST /api/reset clears it")
+    return ", ".join(parts)
+
+
 def data_dir_default() -> Path:
     return Path(os.environ.get("PPAM_DATA", "./data"))
 
 
 class RigService:
+    """`claim`: take the data directory's owner lock for the service's life (server/datadir.py);
+    False only where the parent process holds it (the controller process of `ppam serve`)."""
+
     def __init__(self, rig: Rig, data_dir: Path | str, emit: Callable[[dict], None] | None = None,
-                 channel_map: ChannelMap | None = None, idle_period_s: float = IDLE_PERIOD_S):
+                 channel_map: ChannelMap | None = None, idle_period_s: float = IDLE_PERIOD_S,
+                 claim: bool = True):
         self.rig = rig
         self.backend = rig.backend
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
+        self._owner = claim_data_dir(self.data_dir) if claim else None
+        try:
+            self._open(emit, channel_map, idle_period_s)
+        except BaseException:
+            if self._owner is not None:
+                self._owner.release()
+            raise
+
+    def _open(self, emit: Callable[[dict], None] | None, channel_map: ChannelMap | None,
+              idle_period_s: float) -> None:
         self.emit = emit or (lambda msg: None)
         self.channel_map = channel_map or load_channel_map()
-        self.interlock = Interlock(InterlockLimits(encoder_counts_per_rev=rig.counts_per_rev))
+        self.interlock = Interlock(InterlockLimits(encoder_counts_per_rev=self.rig.counts_per_rev))
         self.calibration: Calibration = load_calibration(self.data_dir, nominal_calibration(self.channel_map))
-        self.io = RigIO(rig, self.interlock, self.calibration)
-        self.writer = StoreWriter(self.data_dir / "runs.sqlite")
+        self.io = RigIO(self.rig, self.interlock, self.calibration)
+        self.writer = StoreWriter(self.data_dir / "runs.sqlite", on_failure=self._storage_failed)
         self.versions = versions()
         self.idle_period_s = idle_period_s
         self.heartbeat = Heartbeat()
-        self.watchdog = Watchdog(self.heartbeat, self.interlock, rig, on_trip=self._watchdog_tripped)
+        self.watchdog = Watchdog(self.heartbeat, self.interlock, self.rig, on_trip=self._watchdog_tripped)
         self._jobs: queue.Queue[_Job] = queue.Queue()
         self._lock = threading.Lock()
         self._activity: str | None = None
@@ -119,6 +147,13 @@ class RigService:
         self._thread = threading.Thread(target=self._rt_main, name="ppam-rt", daemon=True)
         stale = self.writer.call("abort_unfinished", "controller process restarted (the previous one died)")
         self.stale_runs_aborted = stale
+        # the latch outlives the process: start tripped with the stored cause, until reset
+        stored = load_latch(self.data_dir)
+        if stored is not None:
+            self.interlock.trip(stored["reason"], **stored["detail"], restored=True,
+                                latched_wall_time_s=stored["wall_time_s"], latched_run_id=stored["run_id"])
+        self._latch_io = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppam-latch")
+        self.interlock.on_latch = self._store_latch
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> RigService:
@@ -131,6 +166,9 @@ class RigService:
         if self._shutdown.is_set():
             return
         if self._activity is not None:
+            if self._activity == "run":
+                t_s = self.heartbeat.tick * self._config.controller.sample_time_s
+                self.writer.submit("add_event", self._run_id, t_s, "shutdown", {"reason": reason, "pid": os.getpid()})
             self.interlock.trip(reason)
         self._stop_run.set()
         self._shutdown.set()
@@ -142,6 +180,9 @@ class RigService:
         finally:
             self.rig.close()
             self.writer.close()
+            self._latch_io.shutdown(wait=True)
+            if self._owner is not None:
+                self._owner.release()
 
     # -- state -------------------------------------------------------------------------------------
     @property
@@ -158,11 +199,26 @@ class RigService:
             "run_id": self._run_id,
             "trip": None if rec is None else {"reason": rec.reason, "detail": rec.detail, "wall_time_s": rec.wall_time_s},
             "loop": self._last_loop, "calibration": self.calibration.source,
+            "storage": self.storage_health(),
             "channel_map": self.channel_map.name if self.backend == "nidaq" else None,
             "uptime_s": time.time() - self._started,
             "last": {"theta_deg": math.degrees(m.theta_rad), "p1_bar_abs": m.p1_abs_bar, "p2_bar_abs": m.p2_abs_bar,
                      "estop_input": bool(m.estop)},
         }
+
+    def storage_health(self) -> dict:
+        w = self.writer
+        try:
+            free = shutil.disk_usage(self.data_dir).free
+        except OSError:
+            free = None
+        return {"state": "ok" if w.failure is None else "error", "error": w.failure,
+                "pending_writes": w.pending_writes, "dropped_chunks": w.dropped_chunks, "free_bytes": free}
+
+    def _refuse_if_storage_failed(self) -> None:
+        if self.writer.failure is not None:
+            raise StorageError(f"the data directory {self.data_dir} cannot be written ({self.writer.failure}); "
+                               "free some space: what is kept in memory is written then")
 
     def _status(self, event: str, **extra: Any) -> None:
         self.emit({"kind": "status", "state": self.state, "activity": self._activity, "run_id": self._run_id,
@@ -170,8 +226,7 @@ class RigService:
 
     def _refuse_if_busy(self) -> None:
         if self.interlock.tripped:
-            rec = self.interlock.trip_record
-            raise Refused(f"interlock tripped ({rec.reason if rec else '?'}): reset first")
+            raise Refused(f"interlock tripped ({trip_cause(self.interlock.trip_record)}): reset first")
         if self._activity is not None or not self._jobs.empty():
             raise Refused(f"busy ({self._activity or 'queued job'}): stop it first")
 
@@ -183,7 +238,9 @@ class RigService:
             raise ConfigError(["sensors.ideal = true: this rig measures no velocity; set sensors.ideal = false "
                                "(the controller then differentiates and filters the encoder angle)"])
         with self._lock:
+            self._refuse_if_storage_failed()
             self._refuse_if_busy()
+            self._refuse_if_it_cannot_fit(cfg)
             rp = resolve(cfg)
             run_id = self.writer.call("create_run", cfg.model_dump(mode="json"), self.versions, self.backend, "queued")
             self._activity = "run"
@@ -193,6 +250,15 @@ class RigService:
             self._jobs.put(job)
         self._status("queued")
         return run_id
+
+    def _refuse_if_it_cannot_fit(self, cfg: ExperimentConfig) -> None:
+        ticks = int(round(cfg.run.duration_s / cfg.controller.sample_time_s))
+        need = estimated_run_bytes(ticks)
+        free = shutil.disk_usage(self.data_dir).free
+        if need > free:
+            raise StorageError(f"the run would not fit: {ticks} ticks need about {need / 1e6:.1f} MB and "
+                               f"{self.data_dir} has {free / 1e6:.1f} MB free (shorten run.duration_s or raise "
+                               "controller.sample_time_s, or free some space)")
 
     def wait_run(self, run_id: int, timeout: float | None = None) -> dict:
         """Block until the run has ended; returns its record (dict)."""
@@ -217,14 +283,22 @@ class RigService:
         if self.interlock.trip("estop", source=source):
             self.rig.go_safe()
             self._log_event("estop", {"source": source})
+        self._latch_io.submit(lambda: None).result(5.0)  # the latch is on disk before we answer
         self._status("estop")
 
     def reset(self) -> None:
-        """Unlatch the interlock; refused (Refused) while its cause persists."""
-        try:
-            self.interlock.reset()
-        except InterlockTripped as exc:
-            raise Refused(str(exc)) from None
+        """Unlatch the interlock (and its stored copy); refused (Refused) while its cause persists
+        or while a run or test is active (a reset is not a way to end one)."""
+        with self._lock:
+            if self._activity is not None:
+                what = f"run {self._run_id}" if self._activity == "run" else f"a {self._activity}"
+                raise Refused(f"reset refused: {what} is active (stop it first)")
+            self._refuse_if_storage_failed()
+            try:
+                self.interlock.reset()
+            except InterlockTripped as exc:
+                raise Refused(str(exc)) from None
+        self._latch_io.submit(clear_latch, self.data_dir).result(5.0)
         self._last_trip_count = self.interlock.trip_count
         self._log_event("reset", {})
         self._status("reset")
@@ -233,12 +307,18 @@ class RigService:
         """Change the PID gains, during a run too; ranges as in controller.kp/kd/ki."""
         c = build_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}).controller
         ctl = self._controller
+        t_s = tick = None
         if ctl is not None:
             ctl.set_gains(c.kp, c.kd, c.ki)
+            # the first tick to run with them (give or take the one in progress): the run's record
+            # of the gains actually used (docs/reliability.md, "gain changes")
+            tick = self.heartbeat.tick
+            t_s = tick * self._config.controller.sample_time_s
         self._config = self._config.model_copy(update={"controller": self._config.controller.model_copy(
             update={"kp": c.kp, "kd": c.kd, "ki": c.ki})})
-        self._log_event("set_gains", {"kp": c.kp, "kd": c.kd, "ki": c.ki})
-        return {"kp": c.kp, "kd": c.kd, "ki": c.ki, "applied_to_run": ctl is not None}
+        detail = {"kp": c.kp, "kd": c.kd, "ki": c.ki} | ({} if tick is None else {"tick": tick})
+        self.writer.submit("add_event", self._run_id, t_s, "set_gains", detail)
+        return {"kp": c.kp, "kd": c.kd, "ki": c.ki, "applied_to_run": ctl is not None, "t_s": t_s}
 
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None:
         """Store an operator action written by the web process (the only writer is this process):
@@ -266,6 +346,7 @@ class RigService:
 
     def _submit(self, kind: str, args: dict, activity: str) -> Future:
         with self._lock:
+            self._refuse_if_storage_failed()
             self._refuse_if_busy()
             self._activity = activity
             job = _Job(kind, args)
@@ -389,19 +470,46 @@ class RigService:
             if rec is not None:
                 w.submit("add_event", run_id, t_end, "trip", {"reason": rec.reason, **rec.detail})
         status = {"completed": "done", "stopped": "done", "tripped": "aborted", "failed": "failed"}[outcome.end]
+        trip = self.interlock.trip_record
+        if outcome.end == "tripped" and trip is not None and trip.reason == "storage_error":
+            status = "failed"  # not the rig's fault: the run could not be recorded
+        samples = w.call("sample_count", run_id)  # after every chunk: the writer runs in order
+        # who ended it: completed | stopped (operator) | failed (loop error) | the trip's reason
+        # (estop, shutdown, storage_error, overpressure, watchdog, ...)
+        ended_by = trip.reason if outcome.end == "tripped" and trip is not None else outcome.end
         summary = None
         if outcome.ticks > 0 and t_end > cfg.energy.start_s + cfg.controller.sample_time_s:
             energy, rms, mx, ps_mean = evaluate(cfg, outcome.records, outcome.accumulators, cfg.controller.sample_time_s)
             summary = {"energy": energy.as_dict(), "tracking": {"rms_error_deg": rms, "max_error_deg": mx},
-                       "ps": {"mean_nm": ps_mean}, "ticks": outcome.ticks, "end": outcome.end}
+                       "ps": {"mean_nm": ps_mean}, "ticks": outcome.ticks, "samples": samples, "end": outcome.end,
+                       "ended_by": ended_by}
         else:  # ended before the energy accounting window: no energy figures
-            summary = {"energy": None, "tracking": None, "ps": None, "ticks": outcome.ticks, "end": outcome.end}
+            summary = {"energy": None, "tracking": None, "ps": None, "ticks": outcome.ticks, "samples": samples,
+                       "end": outcome.end, "ended_by": ended_by}
         if outcome.end == "stopped":
             w.submit("add_event", run_id, t_end, "operator_stop", {})
         if outcome.error:
             w.submit("add_event", run_id, t_end, "error", {"error": outcome.error})
         w.call("set_status", run_id, status, summary, loop)
         return {"run_id": run_id, "status": status, "summary": summary, "loop": loop}
+
+    def _storage_failed(self, error: str) -> None:
+        """StoreWriter.on_failure (on the writer thread): the run cannot be recorded, so it ends
+        now, in the safe state; its status (`failed`) and events wait in memory for space."""
+        if self.interlock.trip("storage_error", error=error, data_dir=str(self.data_dir)):
+            self.rig.go_safe()
+        self._status("trip", reason="storage_error")
+
+    def _store_latch(self, rec: TripRecord) -> None:
+        """Interlock.on_latch: on the latch thread, so the tripping thread (the loop) never waits."""
+        if rec.reason not in NOT_STORED:
+            self._latch_io.submit(self._save_latch, rec, self._run_id)
+
+    def _save_latch(self, rec: TripRecord, run_id: int | None) -> None:
+        try:
+            save_latch(self.data_dir, rec, run_id)
+        except OSError as exc:  # e.g. a full disk: the latch still holds in memory
+            print(f"ppam: the latch ({rec.reason}) could not be stored: {exc}", file=sys.stderr, flush=True)
 
     def _watchdog_tripped(self, stalled_s: float) -> None:
         self._status("trip", reason="watchdog", stalled_s=stalled_s)

@@ -177,12 +177,14 @@ class Heartbeat:
     def __init__(self) -> None:
         self.ns = time.perf_counter_ns()
         self.armed_timeout_ns = 0  # 0 = not watched
+        self.tick = 0  # ticks completed in the current run (run time = tick x period)
 
     def beat(self) -> None:
         self.ns = time.perf_counter_ns()
 
     def arm(self, timeout_s: float) -> None:
         self.ns = time.perf_counter_ns()
+        self.tick = 0
         self.armed_timeout_ns = int(timeout_s * 1e9)
 
     def disarm(self) -> None:
@@ -317,6 +319,7 @@ def run_experiment(
                 e[9] = (t1 - t0) * 1e-9
                 k += 1
                 timing.ticks = k
+                hb.tick = k
                 if k - chunk_start >= per_chunk:
                     _fill_torque(rows, chunk_start, k, joint)
                     on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())

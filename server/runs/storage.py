@@ -13,13 +13,21 @@ Tables
 Only the controller process writes (through StoreWriter, one thread, one transaction per
 chunk); any process may read at the same time (WAL). `RunStore.read_samples(id)` returns the
 whole run as one array.
+
+A write that fails (a full disk, an I/O error) puts the writer in the failed state: its owner is
+told at once (the rig service trips, so the run ends in the safe state), samples are dropped
+from then on, and status changes and events are kept in memory, in order, and written when the
+disk takes them again (retried every RETRY_S, then a `storage_recovered` event ends the state).
 """
 
 from __future__ import annotations
 
 import json
 import sqlite3
+import sys
+import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from ppam_core.simulate import COLUMNS
+from server.datadir import StartRefused
 
 DB_FILE = "runs.sqlite"
 STATUSES = ("queued", "running", "done", "aborted", "failed")
@@ -35,6 +44,23 @@ ACCUMULATOR_COLUMNS = ("air_in1_kg", "air_ex1_kg", "air_in2_kg", "air_ex2_kg",
                        "exergy_in1_j", "exergy_ex1_j", "exergy_in2_j", "exergy_ex2_j")
 EXTRA_COLUMNS = ACCUMULATOR_COLUMNS + ("lateness_s", "compute_s")
 N_COLUMNS, N_EXTRA = len(COLUMNS), len(EXTRA_COLUMNS)
+WRITES = frozenset({"create_run", "set_status", "add_event", "abort_unfinished", "append_chunk"})
+KEPT = frozenset({"set_status", "add_event"})  # never dropped: kept in memory until the disk takes them
+STORAGE_ERRORS = (sqlite3.OperationalError, OSError)  # full disk, I/O error, file too large
+RETRY_S = 1.0
+# Disk use of a run, per tick: the sample and extra columns as float64 (240 B), plus SQLite's
+# pages and the WAL's frames around them: measured 1.07x on a 10 s run at 2 ms, 1.25x allowed.
+STORED_BYTES_PER_VALUE = 8 * 1.25
+RUN_MARGIN_BYTES = 256 * 1024  # events, status, the run's row
+
+
+class StorageError(RuntimeError):
+    """The data directory cannot be written (full disk, I/O error): HTTP 507."""
+
+
+def estimated_run_bytes(ticks: int) -> int:
+    """What a run of `ticks` ticks adds to the data directory (checked against the free space)."""
+    return int(ticks * (N_COLUMNS + N_EXTRA) * STORED_BYTES_PER_VALUE + RUN_MARGIN_BYTES)
 
 SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS runs (
@@ -67,6 +93,31 @@ CREATE TABLE IF NOT EXISTS events (
 );
 CREATE INDEX IF NOT EXISTS events_run ON events(run_id);
 """
+
+
+def check_database(path: Path) -> list[str]:
+    """`PRAGMA quick_check` of an existing database (plus "not a database" and the like): the
+    problems found, [] when it is sound or does not exist yet. Reads the whole file once (about
+    0.1 s per 100 MB)."""
+    if not Path(path).exists():
+        return []
+    try:
+        db = sqlite3.connect(path, timeout=5.0)  # read-write: a WAL left by a crash is replayed as on any open
+        try:
+            rows = [r[0] for r in db.execute("PRAGMA quick_check(20)")]
+        finally:
+            db.close()
+    except sqlite3.DatabaseError as exc:
+        return [f"{type(exc).__name__}: {exc}"]
+    return [] if rows == ["ok"] else rows
+
+
+def damaged_message(path: Path, problems: list[str]) -> str:
+    data_dir = Path(path).parent
+    shown = "; ".join(problems[:3]) + (f" (and {len(problems) - 3} more)" if len(problems) > 3 else "")
+    return (f"{path} is damaged (PRAGMA quick_check: {shown}). Nothing was started. To recover: stop every "
+            f"ppam process on {data_dir}, then run `ppam db recover --data {data_dir}`: it moves the damaged "
+            f"file aside and copies the runs that still read into a fresh {DB_FILE}.")
 
 
 def _now() -> str:
@@ -116,6 +167,9 @@ class RunStore:
             self._db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, check_same_thread=False, timeout=5.0)
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+            problems = check_database(self.path)
+            if problems:
+                raise StartRefused(damaged_message(self.path, problems))
             self._db = sqlite3.connect(self.path, check_same_thread=False, timeout=5.0)
             self._db.execute("PRAGMA journal_mode=WAL")
             # NORMAL in WAL: a commit survives a process crash; a power cut may lose the last
@@ -140,10 +194,12 @@ class RunStore:
         self._db.commit()
         return int(cur.lastrowid)
 
-    def set_status(self, run_id: int, status: str, summary: dict | None = None, loop: dict | None = None) -> None:
+    def set_status(self, run_id: int, status: str, summary: dict | None = None, loop: dict | None = None,
+                   wall: str | None = None) -> None:
+        """`wall`: when it happened, if that was earlier than now (a write kept through a full disk)."""
         if status not in STATUSES:
             raise ValueError(f"run status '{status}' not in {STATUSES}")
-        ended = _now() if status in ("done", "aborted", "failed") else None
+        ended = (wall or _now()) if status in ("done", "aborted", "failed") else None
         self._db.execute(
             "UPDATE runs SET status = ?, ended = COALESCE(?, ended), summary = COALESCE(?, summary), "
             "loop = COALESCE(?, loop) WHERE id = ?",
@@ -208,15 +264,20 @@ class RunStore:
         return int(row[0])
 
     # -- events ----------------------------------------------------------------------------------
-    def _insert_event(self, run_id: int | None, t_s: float | None, kind: str, detail: dict[str, Any]) -> None:
+    def _insert_event(self, run_id: int | None, t_s: float | None, kind: str, detail: dict[str, Any],
+                      wall: str | None = None) -> None:
         self._db.execute(
             "INSERT INTO events (run_id, t_s, wall, kind, detail) VALUES (?, ?, ?, ?, ?)",
-            (run_id, t_s, _now(), kind, json.dumps(detail, default=_jsonable)),
+            (run_id, t_s, wall or _now(), kind, json.dumps(detail, default=_jsonable)),
         )
 
-    def add_event(self, run_id: int | None, t_s: float | None, kind: str, detail: dict[str, Any] | None = None) -> None:
-        self._insert_event(run_id, t_s, kind, detail or {})
+    def add_event(self, run_id: int | None, t_s: float | None, kind: str, detail: dict[str, Any] | None = None,
+                  wall: str | None = None) -> None:
+        self._insert_event(run_id, t_s, kind, detail or {}, wall)
         self._db.commit()
+
+    def rollback(self) -> None:
+        self._db.rollback()
 
     def events(self, run_id: int | None) -> list[EventRecord]:
         if run_id is None:
@@ -245,18 +306,99 @@ def _run(row: tuple) -> RunRecord:
 class StoreWriter:
     """The controller process's single writer: every database write runs, in order, on one
     background thread, so the real-time loop only hands over a chunk (sqlite releases the GIL
-    while it writes)."""
+    while it writes). `on_failure(error)` is called (on that thread) when writing starts failing."""
 
-    def __init__(self, path: Path | str):
+    def __init__(self, path: Path | str, on_failure: Callable[[str], None] | None = None):
+        self.path = Path(path)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppam-store")
         self.store: RunStore = self._pool.submit(RunStore, path).result()
+        self.on_failure = on_failure
+        self.failure: str | None = None  # the first error of the current failed state
+        self.dropped_chunks = 0
+        self._backlog: list[tuple[str, tuple, dict]] = []  # writer thread only
+        self._closed = threading.Event()
+
+    @property
+    def pending_writes(self) -> int:
+        return len(self._backlog)
 
     def submit(self, method: str, *args: Any) -> Future:
-        return self._pool.submit(getattr(self.store, method), *args)
+        return self._pool.submit(self._do, method, args)
 
     def call(self, method: str, *args: Any, timeout: float = 10.0) -> Any:
         return self.submit(method, *args).result(timeout)
 
+    def _do(self, method: str, args: tuple) -> Any:
+        fn = getattr(self.store, method)
+        if method not in WRITES:
+            return fn(*args)
+        if method in KEPT and self._backlog:  # keep the order: behind what is already waiting
+            self._keep(method, args)
+            self._flush()
+            return None
+        if method == "append_chunk" and self.failure is not None:
+            self.dropped_chunks += 1
+            raise StorageError(f"{self.path}: not written ({self.failure})")
+        try:
+            return fn(*args)
+        except STORAGE_ERRORS as exc:
+            self.store.rollback()
+            self._failed(f"{type(exc).__name__}: {exc}")
+            if method in KEPT:
+                self._keep(method, args)
+                return None
+            if method == "append_chunk":
+                self.dropped_chunks += 1
+            raise StorageError(f"{self.path}: {exc}") from None
+
+    def _keep(self, method: str, args: tuple) -> None:
+        self._backlog.append((method, args, {"wall": _now()}))  # stamped now, written later
+
+    def _failed(self, error: str) -> None:
+        if self.failure is not None:
+            return
+        self.failure = error
+        threading.Thread(target=self._retry, name="ppam-store-retry", daemon=True).start()
+        if self.on_failure is not None:
+            self.on_failure(error)
+
+    def _flush(self) -> bool:
+        while self._backlog:
+            method, args, kwargs = self._backlog[0]
+            try:
+                getattr(self.store, method)(*args, **kwargs)
+            except STORAGE_ERRORS:
+                self.store.rollback()
+                return False
+            self._backlog.pop(0)
+        return True
+
+    def _recover(self) -> bool:
+        """Write what was kept, then a probe event; True (state cleared) when both went in."""
+        if not self._flush():
+            return False
+        try:
+            self.store.add_event(None, None, "storage_recovered", {"error": self.failure,
+                                                                    "dropped_chunks": self.dropped_chunks})
+        except STORAGE_ERRORS:
+            self.store.rollback()
+            return False
+        self.failure = None
+        return True
+
+    def _retry(self) -> None:
+        while not self._closed.wait(RETRY_S):
+            try:
+                if self._pool.submit(self._recover).result():
+                    return
+            except RuntimeError:  # the pool is shut down
+                return
+
     def close(self) -> None:
+        self._closed.set()
+        self._pool.submit(self._flush)
         self._pool.submit(self.store.close)
         self._pool.shutdown(wait=True)
+        if self._backlog:
+            print(f"ppam: {len(self._backlog)} run status/event writes could not be stored in {self.path} "
+                  f"({self.failure})", file=sys.stderr, flush=True)

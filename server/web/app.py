@@ -35,7 +35,15 @@ from server.runs.mat_export import mat_bytes
 from server.runs.report import report_json, report_pdf
 from server.web.auth import COOKIE_NAME, SESSION_TTL_S, Authenticator, Principal, require_principal
 from server.web.body_limit import BodySizeLimit
-from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable, ValveTestRequest
+from server.web.lab_service import (
+    Conflict,
+    Invalid,
+    LabService,
+    NotFound,
+    StorageFailed,
+    Unavailable,
+    ValveTestRequest,
+)
 from server.web.lease import LeaseHeld
 from server.web.relay import ViserRelay, viser_index_html
 from server.web.schemas import (
@@ -76,12 +84,14 @@ def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     text = {401: "no or wrong token / session", 404: "no such run", 409: "not now: busy, e-stop latched, "
             "or the control lease is held by someone else", 413: "request body over 256 KiB",
             422: "bad input: each item names the key, the value and the allowed range",
-            503: "the controller process is not answering (it is being restarted)"}
+            503: "the controller process is not answering (it is being restarted)",
+            507: "the data directory cannot be written (disk full), or the run would not fit in its free space; "
+                 "nothing was changed"}
     return {c: {"model": Message, "description": text[c]} for c in codes}
 
 
 # what a state-changing endpoint may answer besides success
-CONTROL = _responses(401, 409, 413, 422, 503)
+CONTROL = _responses(401, 409, 413, 422, 503, 507)
 RUN_READ = _responses(404, 422)
 
 
@@ -196,7 +206,8 @@ def _errors(app: FastAPI) -> None:
         return handler
 
     for error, code in ((Conflict, status.HTTP_409_CONFLICT), (LeaseHeld, status.HTTP_409_CONFLICT),
-                        (Unavailable, status.HTTP_503_SERVICE_UNAVAILABLE), (NotFound, status.HTTP_404_NOT_FOUND)):
+                        (Unavailable, status.HTTP_503_SERVICE_UNAVAILABLE), (NotFound, status.HTTP_404_NOT_FOUND),
+                        (StorageFailed, status.HTTP_507_INSUFFICIENT_STORAGE)):
         app.add_exception_handler(error, _as_status(code))
 
 

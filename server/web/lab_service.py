@@ -26,6 +26,7 @@ from typing import Any, Protocol
 from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
+from server.datadir import StartRefused, atomic_write_text
 from server.runs.document import RunDocument, load_run_document
 from server.runs.export import config_toml
 from server.runs.storage import DB_FILE, RunStore
@@ -35,7 +36,7 @@ from server.web.telemetry_hub import TelemetryHub
 
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
-__all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "Unavailable"]
+__all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "StorageFailed", "Unavailable"]
 
 
 class Invalid(Exception):
@@ -50,6 +51,10 @@ class Conflict(Exception):
 
 class NotFound(Exception):
     pass
+
+
+class StorageFailed(Exception):
+    """The data directory cannot be written (a full disk): HTTP 507, nothing changed."""
 
 
 class Unavailable(Exception):
@@ -81,7 +86,8 @@ class ValveTestRequest:
 class LabService:
     def __init__(self, data_dir: Path, controller: Controller, backend: str, hub: TelemetryHub | None = None,
                  lease: ControlLease | None = None, refused: tuple[type[BaseException], ...] = (),
-                 unavailable: tuple[type[BaseException], ...] = ()):
+                 unavailable: tuple[type[BaseException], ...] = (),
+                 storage_failed: tuple[type[BaseException], ...] = ()):
         self.data_dir = Path(data_dir)
         self.controller = controller
         self.backend = backend
@@ -90,7 +96,9 @@ class LabService:
         # the controller's "not now" exception types (e.g. controller_service.Refused) -> 409
         self._refused = refused
         self._unavailable = unavailable  # e.g. controller_process.RigUnavailable -> 503
+        self._storage_failed = storage_failed  # e.g. storage.StorageError (a full disk) -> 507
         self._lock = threading.Lock()
+        self.storage_error: str | None = None  # the last config write failed (cleared by the next success)
         self._config = self._load_config()
         self._store: RunStore | None = None
         self._store_lock = threading.Lock()
@@ -99,20 +107,30 @@ class LabService:
 
     # -- configuration ----------------------------------------------------------------------------
     def _load_config(self) -> ExperimentConfig:
+        """The operator's config.toml, or the defaults when there is none. A file that does not
+        validate is never replaced by defaults (the next change would overwrite the operator's
+        file): the service refuses to start, naming the file, the key and the allowed range."""
         path = self.data_dir / CONFIG_FILE
         if not path.is_file():
             return ExperimentConfig()
         try:
             return build_config(tomllib.loads(path.read_text()))
-        except (ConfigError, tomllib.TOMLDecodeError) as exc:
-            log.warning("ignoring %s (%s); starting from the defaults", path, exc)
-            return ExperimentConfig()
+        except (ConfigError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            problems = exc.problems if isinstance(exc, ConfigError) else [f"not valid TOML: {exc}"]
+            backup = path.with_name(path.name + ".bak")
+            hint = f" (the previous version is {backup})" if backup.is_file() else ""
+            raise StartRefused(f"{path}: " + "; ".join(problems) + f". Fix the file{hint}, or move it "
+                               "away to start from the defaults.") from None
 
     def _save_config(self, cfg: ExperimentConfig) -> None:
-        path = self.data_dir / CONFIG_FILE
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(config_toml(cfg))
-        os.replace(tmp, path)  # atomic: a crash leaves the old or the new file, never half
+        """Atomically and durably, keeping the previous file as config.toml.bak; a write that
+        fails (a full disk) changes nothing and answers 507."""
+        try:
+            atomic_write_text(self.data_dir / CONFIG_FILE, config_toml(cfg), backup=True)
+        except OSError as exc:
+            self.storage_error = f"{self.data_dir / CONFIG_FILE}: {exc.strerror or exc}"
+            raise StorageFailed(f"the configuration was not changed: {self.storage_error}") from None
+        self.storage_error = None
 
     @property
     def config(self) -> ExperimentConfig:
@@ -198,6 +216,8 @@ class LabService:
             raise Conflict(str(exc)) from None
         except self._unavailable as exc:
             raise Unavailable(str(exc)) from None
+        except self._storage_failed as exc:
+            raise StorageFailed(str(exc)) from None
 
     def start_run(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> int:
         """Validate the current config + `partial` completely before anything starts."""
@@ -255,8 +275,12 @@ class LabService:
         except Exception as exc:  # noqa: BLE001 - health must answer whatever the controller does
             ctl, ok = {"error": f"{type(exc).__name__}: {exc}"}, False
         lease = self.lease.state()
+        ctl_storage = (ctl.get("storage") or {}).get("state")
+        storage = "error" if self.storage_error or ctl_storage == "error" else ctl_storage or "unknown"
         return {
             "status": "ok" if ok else "degraded",
+            "storage": storage,
+            "storage_error": self.storage_error or (ctl.get("storage") or {}).get("error"),
             "backend": self.backend,
             "web_pid": os.getpid(),
             "controller_pid": ctl.get("pid"),
@@ -342,8 +366,19 @@ def config_changes(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
     return out
 
 
+def ended_by(rec: dict) -> str | None:
+    """What ended a finished run: `completed`, `stopped` (an operator), `failed` (a loop error),
+    a trip's reason (`estop`, `shutdown`, `storage_error`, `overpressure`, ...), or
+    `controller_lost` for a run its controller process never finished (killed, power cut)."""
+    if rec["status"] not in ("done", "aborted", "failed"):
+        return None
+    summary = rec.get("summary") or {}
+    return summary.get("ended_by") or summary.get("end") or "controller_lost"
+
+
 def _run_view(rec: dict, with_config: bool) -> dict:
     view = {k: rec[k] for k in ("id", "created", "ended", "backend", "status")}
+    view["ended_by"] = ended_by(rec)
     if rec["status"] in ("done", "aborted", "failed"):
         view["summary"] = rec.get("summary")
         view["loop"] = rec.get("loop")

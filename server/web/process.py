@@ -15,7 +15,9 @@ from pathlib import Path
 
 from fastapi import FastAPI
 
-from server.control.rig_process import Refused, RigClient, RigUnavailable
+from hardware.owner_lock import OwnerLock
+from server.control.rig_process import Refused, RigClient, RigUnavailable, StorageError
+from server.datadir import claim_data_dir
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken
 from server.web.dashboard import Dashboard
@@ -33,6 +35,7 @@ class WebProcess:
     service: LabService
     client: RigClient
     dashboard: Dashboard | None
+    owner: OwnerLock | None = None  # the data directory's lock, held for this process's life
     restarts: int = 0
     _stop: threading.Event | None = None
 
@@ -60,20 +63,30 @@ class WebProcess:
             self.dashboard.stop()
         self.client.shutdown()
         self.service.close()
+        if self.owner is not None:
+            self.owner.release()
 
 
 def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
                       seed: int = 0) -> WebProcess:
-    data_dir.mkdir(parents=True, exist_ok=True)
-    client = RigClient(backend=backend, data_dir=data_dir, seed=seed).start()
-    hub = TelemetryHub()
+    """Refuses (StartRefused) before anything runs when the data directory is in use or its
+    config.toml does not validate, and when the controller cannot start on it (damaged runs.sqlite)."""
+    owner = claim_data_dir(data_dir)  # this process owns it; its controller processes work under it
+    try:
+        client = RigClient(backend=backend, data_dir=data_dir, seed=seed, claim=False)
+        hub = TelemetryHub()
+        service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,),
+                             storage_failed=(StorageError,))
+        client.start()
+    except BaseException:
+        owner.release()
+        raise
     client.add_listener(hub.publish)
-    service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,))
     sessions = ViserSessions()
     dashboard = Dashboard(service, sessions) if with_dashboard else None
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
     app = create_app(service, Authenticator(token), relay)
-    wp = WebProcess(app, service, client, dashboard)
+    wp = WebProcess(app, service, client, dashboard, owner)
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,
         "dashboard_plot_updates": dashboard.refreshes if dashboard is not None else None,

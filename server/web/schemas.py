@@ -32,6 +32,9 @@ class RunView(_Open):
     ended: str | None
     backend: str
     status: RUN_STATUS
+    ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
+                                 "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
+                                 "null while queued or running")
     summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended)")
     loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")
 
