@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
+import sys
 from pathlib import Path
 
 from server.web.auth import check_bind, resolve_token
 
 DEFAULT_DATA = Path("data")
+GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to close on shutdown
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -32,12 +35,33 @@ def cmd_serve(args: argparse.Namespace) -> int:
         else:
             print(f"Operator token ({where}): {token.value}", flush=True)
         print(f"API docs: http://{host_shown}:{args.port}/docs   controller pid {wp.client.pid}", flush=True)
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, _stopped)
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
-                    proxy_headers=False, server_header=False,
+                    proxy_headers=False, server_header=False, timeout_graceful_shutdown=GRACEFUL_S,
                     ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves
+    except ServiceStopped as stop:
+        print(f"ppam serve: {signal.Signals(stop.signum).name}: shutting down (a run in progress ends aborted)",
+              file=sys.stderr, flush=True)
     finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)  # a second Ctrl-C must not cut the shutdown short
         wp.close()
     return 0
+
+
+class ServiceStopped(Exception):
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stopped(signum: int, frame: object) -> None:
+    """SIGTERM/SIGINT after uvicorn's graceful stop: uvicorn re-raises the signal it caught once it
+    has restored the previous handler, which was the default (die at once: no run ended, the
+    controller left to notice its parent gone, the queues' semaphores leaked). This handler turns
+    it into an exception, so `wp.close()` ends the run (`shutdown` event) and stops the controller."""
+    raise ServiceStopped(signum)
 
 
 def register(sub: argparse._SubParsersAction, common) -> None:
