@@ -132,6 +132,16 @@ class LabService:
             raise StorageFailed(f"the configuration was not changed: {self.storage_error}") from None
         self.storage_error = None
 
+    def _probe_storage(self) -> None:
+        """After a failed config write: is the directory writable again? (a small durable write)"""
+        probe = self.data_dir / ".write-probe"
+        try:
+            atomic_write_text(probe, "ok\n")
+            probe.unlink()
+        except OSError:
+            return
+        self.storage_error = None
+
     @property
     def config(self) -> ExperimentConfig:
         return self._config
@@ -275,6 +285,8 @@ class LabService:
         except Exception as exc:  # noqa: BLE001 - health must answer whatever the controller does
             ctl, ok = {"error": f"{type(exc).__name__}: {exc}"}, False
         lease = self.lease.state()
+        if self.storage_error is not None:
+            self._probe_storage()
         ctl_storage = (ctl.get("storage") or {}).get("state")
         storage = "error" if self.storage_error or ctl_storage == "error" else ctl_storage or "unknown"
         return {
