@@ -16,6 +16,7 @@ import websockets
 from serve_process import TOKEN, Served, start_serve, stop_serve, wait_status
 
 from ppam_core.simulate import COLUMNS
+from server.runs.export import GAIN_COLUMNS
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +99,7 @@ def test_run_to_done_with_summary_and_downloads(api: httpx.Client, op: httpx.Cli
     csv = api.get(f"/api/runs/{run_id}/data.csv")
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
     lines = csv.text.strip().splitlines()
-    assert lines[0].split(",") == list(COLUMNS) and len(lines) == 1001
+    assert lines[0].split(",") == list(COLUMNS) + list(GAIN_COLUMNS) and len(lines) == 1001
 
     mat = scipy.io.loadmat(io.BytesIO(api.get(f"/api/runs/{run_id}/data.mat").content), squeeze_me=True,
                            struct_as_record=False)

@@ -1,4 +1,9 @@
-"""Writing runs and simulations to files: CSV time series, the resolved config as TOML, JSON."""
+"""Writing runs and simulations to files: CSV time series, the resolved config as TOML, JSON.
+
+A run's exports carry the PID gains in force at every tick (columns kp, kd, ki after
+ppam_core.simulate.COLUMNS): the run's configured gains from t = 0, then each `set_gains`
+event of the run from its run time `t_s` on (docs/reliability.md, "gain changes"). The column
+helpers work on any block of rows, so a streamed export adds them chunk by chunk."""
 
 from __future__ import annotations
 
@@ -12,6 +17,9 @@ import numpy as np
 import tomli_w
 
 from ppam_core.config import ExperimentConfig
+from server.runs.document import RunDocument
+
+GAIN_COLUMNS = ("kp", "kd", "ki")
 
 
 def config_toml(cfg: ExperimentConfig) -> str:
@@ -25,6 +33,34 @@ def csv_text(columns: tuple[str, ...] | list[str], rows: np.ndarray) -> str:
     for row in rows:
         writer.writerow([f"{v:.9g}" for v in row])
     return buf.getvalue()
+
+
+def gain_schedule(cfg: ExperimentConfig, events: list[dict[str, Any]]) -> np.ndarray:
+    """(changes, 4): run time t_s and kp, kd, ki from then on; first row the configured gains at 0."""
+    c = cfg.controller
+    rows = [(0.0, c.kp, c.kd, c.ki)]
+    for e in events:
+        if e.get("kind") == "set_gains" and e.get("t_s") is not None:
+            d = e["detail"]
+            rows.append((float(e["t_s"]), float(d["kp"]), float(d["kd"]), float(d["ki"])))
+    sched = np.array(rows)
+    return sched[np.argsort(sched[:, 0], kind="stable")]
+
+
+def gains_at(schedule: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """(n, 3): the gains in force at each time (a change at t applies from the tick at t on)."""
+    i = np.searchsorted(schedule[:, 0], np.asarray(t_s) + 1e-9, side="right") - 1
+    return schedule[np.maximum(i, 0), 1:]
+
+
+def with_gains(rows: np.ndarray, schedule: np.ndarray) -> np.ndarray:
+    """A block of sample rows (t_s first) with kp, kd, ki appended."""
+    return np.hstack([rows, gains_at(schedule, rows[:, 0])])
+
+
+def run_csv(doc: RunDocument) -> str:
+    """The run's CSV download: the sample columns, then kp, kd, ki."""
+    return csv_text(tuple(doc.columns) + GAIN_COLUMNS, with_gains(doc.rows, gain_schedule(doc.config, doc.events)))
 
 
 def write_result_dir(

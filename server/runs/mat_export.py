@@ -1,6 +1,7 @@
 """MAT-file export of one run (scipy.io.savemat, MATLAB 5 format: MATLAB and Octave read it).
 
-One variable per channel (column vectors named as the CSV columns), the configuration twice:
+One variable per channel (column vectors named as the CSV columns, kp/kd/ki included), `gains`
+(one row per change: t_s, kp, kd, ki), the configuration twice:
 `config_toml` (text, exact) and `config` (a struct of structs, for `config.trajectory.frequency_hz`
 in MATLAB), plus `summary` when the run has one and `run_id`/`status`.
 """
@@ -15,7 +16,7 @@ import numpy as np
 import scipy.io
 
 from server.runs.document import RunDocument
-from server.runs.export import config_toml
+from server.runs.export import GAIN_COLUMNS, config_toml, gain_schedule, gains_at
 
 
 def _matlab_struct(value: Any) -> Any:
@@ -36,6 +37,11 @@ def _matlab_struct(value: Any) -> Any:
 
 def mat_bytes(doc: RunDocument) -> bytes:
     variables: dict[str, Any] = {name: doc.column(name).reshape(-1, 1) for name in doc.columns}
+    schedule = gain_schedule(doc.config, doc.events)
+    gains = gains_at(schedule, doc.rows[:, 0])
+    for i, name in enumerate(GAIN_COLUMNS):
+        variables[name] = gains[:, i].reshape(-1, 1)
+    variables["gains"] = schedule
     variables["config_toml"] = config_toml(doc.config)
     variables["config"] = _matlab_struct(doc.config.model_dump(exclude_none=True))
     variables["run_id"] = doc.id

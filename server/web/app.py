@@ -30,7 +30,7 @@ from fastapi.routing import APIRoute
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ppam_core.config import ExperimentConfig
-from server.runs.export import csv_text
+from server.runs.export import run_csv
 from server.runs.mat_export import mat_bytes
 from server.runs.report import report_json, report_pdf
 from server.web.auth import COOKIE_NAME, SESSION_TTL_S, Authenticator, Principal, require_principal
@@ -264,7 +264,7 @@ def _api(app: FastAPI, svc: LabService) -> None:
              responses={200: {"content": {"text/csv": {}}}, **RUN_READ})
     def data_csv(run_id: RunId) -> Response:
         doc = svc.run_document(run_id)
-        return _download(csv_text(doc.columns, doc.rows).encode(), "text/csv", f"run{run_id}.csv")
+        return _download(run_csv(doc).encode(), "text/csv", f"run{run_id}.csv")
 
     @app.get("/api/runs/{run_id}/data.mat", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"application/x-matlab-data": {}}}, **RUN_READ})

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import viser.uplot as uplot
 
-from server.runs.export import csv_text
+from server.runs.export import run_csv
 from server.runs.mat_export import mat_bytes
 from server.runs.report import energy_rows, report_json_text, report_pdf
 from server.web.dashboard.context import DashboardContext
@@ -148,7 +148,7 @@ class PlottingTab:
             return
         doc = self.ctx.service.run_document(run_id)
         if kind == "csv":
-            name, body = f"run{run_id}.csv", csv_text(doc.columns, doc.rows).encode()
+            name, body = f"run{run_id}.csv", run_csv(doc).encode()
         elif kind == "mat":
             name, body = f"run{run_id}.mat", mat_bytes(doc)
         elif kind == "pdf":
