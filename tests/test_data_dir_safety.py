@@ -44,11 +44,28 @@ SIG = slice(COL["m1_inlet_a"], COL["m1_inlet_a"] + 8)
 SHORT_RUN = {"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}}
 
 
+class Service:
+    """The module's `ppam serve` on one data directory; the latch test restarts it (a new Served)."""
+
+    def __init__(self, data_dir: Path):
+        self.data_dir = data_dir
+        self.served = start_serve(data_dir)
+
+    def restart(self) -> None:
+        stop_serve(self.served)
+        self.served = start_serve(self.data_dir)
+
+
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
-    s = start_serve(tmp_path_factory.mktemp("datadir") / "data")
-    yield s
-    stop_serve(s)
+def service(tmp_path_factory: pytest.TempPathFactory) -> Service:
+    svc = Service(tmp_path_factory.mktemp("datadir") / "data")
+    yield svc
+    stop_serve(svc.served)
+
+
+@pytest.fixture()
+def served(service: Service) -> Served:
+    return service.served
 
 
 @pytest.fixture()
@@ -98,7 +115,8 @@ def test_a_mid_run_gain_change_is_a_timed_event_and_in_the_exports_and_reset_dur
     kp0 = op.get("/api/config").json()["controller"]["kp"]
     run_id = op.post("/api/runs", json={"run": {"duration_s": 3.0}, "energy": {"start_s": 0.5}}).json()["id"]
     wait_status(op, run_id, ("running",))
-    time.sleep(0.5)
+    while op.get(f"/api/runs/{run_id}").json()["samples"] < 100:  # the loop is ticking (0.2 s in)
+        time.sleep(0.05)
     gains = op.post("/api/gains", json={"kp": kp0 + 200.0, "kd": 45.0, "ki": 1.0})
     assert gains.status_code == 200 and gains.json()["applied_to_run"] is True
     reset = op.post("/api/reset")
@@ -153,55 +171,49 @@ def test_config_rewrites_keep_a_backup_and_a_bad_config_toml_refuses_to_start(
     assert not (bad / "runs.sqlite").exists()  # refused before any controller started
 
 
-def test_the_estop_latch_survives_kill_9_of_the_controller_and_a_restart_of_ppam_serve(tmp_path: Path) -> None:
-    data = tmp_path / "data"
-    s = start_serve(data)
-    try:
-        with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
-            c.post("/api/lease", json={})
-            pid0 = c.get("/api/health").json()["controller_pid"]
-            assert c.post("/api/estop").status_code == 200
-            os.kill(pid0, signal.SIGKILL)
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
-                h = c.get("/api/health").json()
-                if h["status"] == "ok" and h["controller_pid"] not in (None, pid0):
-                    break
-                time.sleep(0.1)
-            assert h["controller"]["state"] == "tripped" and h["controller"]["trip"]["reason"] == "estop"
-            assert h["controller"]["trip"]["detail"]["restored"] is True
-            refused = c.post("/api/runs", json=SHORT_RUN)
-            assert refused.status_code == 409 and "estop" in refused.json()["detail"]
-    finally:
-        stop_serve(s)
+def test_the_estop_latch_survives_kill_9_of_the_controller_and_a_restart_of_ppam_serve(service: Service) -> None:
+    s = service.served
+    with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
+        c.post("/api/lease", json={"force": True})
+        pid0 = c.get("/api/health").json()["controller_pid"]
+        assert c.post("/api/estop").status_code == 200
+        os.kill(pid0, signal.SIGKILL)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            h = c.get("/api/health").json()
+            if h["status"] == "ok" and h["controller_pid"] not in (None, pid0):
+                break
+            time.sleep(0.1)
+        assert h["controller"]["state"] == "tripped" and h["controller"]["trip"]["reason"] == "estop"
+        assert h["controller"]["trip"]["detail"]["restored"] is True
+        refused = c.post("/api/runs", json=SHORT_RUN)
+        assert refused.status_code == 409 and "estop" in refused.json()["detail"]
+        runs_before = len(c.get("/api/runs").json())
 
-    s = start_serve(data)  # the whole service restarted on the same directory
-    try:
-        with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
-            c.post("/api/lease", json={})
-            h = c.get("/api/health").json()["controller"]
-            assert h["state"] == "tripped" and h["trip"]["reason"] == "estop"
-            assert h["trip"]["detail"]["source"] == "api-token"
-            refused = c.post("/api/runs", json=SHORT_RUN)
-            assert refused.status_code == 409 and "estop, source=api-token" in refused.json()["detail"]
-            assert c.get("/api/runs").json() == []  # nothing ran
-            assert c.post("/api/reset").status_code == 200
-            assert not (data / "latch.json").exists()
-            audit = [e for e in c.get("/api/events").json() if e["kind"] == "audit"]
-            assert audit[-1]["detail"]["action"] == "reset" and audit[-1]["detail"]["who"] == "api-token"
-            done = wait_status(c, c.post("/api/runs", json=SHORT_RUN).json()["id"], ("done", "aborted", "failed"))
-            assert done["status"] == "done"
-    finally:
-        stop_serve(s)
+    service.restart()  # the whole service, on the same directory
+    s = service.served
+    with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
+        c.post("/api/lease", json={})
+        h = c.get("/api/health").json()["controller"]
+        assert h["state"] == "tripped" and h["trip"]["reason"] == "estop"
+        assert h["trip"]["detail"]["source"] == "api-token"
+        refused = c.post("/api/runs", json=SHORT_RUN)
+        assert refused.status_code == 409 and "estop, source=api-token" in refused.json()["detail"]
+        assert len(c.get("/api/runs").json()) == runs_before  # nothing ran
+        assert c.post("/api/reset").status_code == 200
+        assert not (service.data_dir / "latch.json").exists()
+        audit = [e for e in c.get("/api/events").json() if e["kind"] == "audit"]
+        assert audit[-1]["detail"]["action"] == "reset" and audit[-1]["detail"]["who"] == "api-token"
+        assert c.get("/api/health").json()["controller"]["state"] == "idle"
 
 
 def test_sigterm_of_ppam_serve_mid_run_ends_the_run_aborted_with_a_shutdown_event(op: httpx.Client,
                                                                                   served: Served) -> None:
     """Last in this module: it stops the module's service."""
-    op.post("/api/reset")
     run_id = op.post("/api/runs", json={"run": {"duration_s": 30.0}}).json()["id"]
     wait_status(op, run_id, ("running",))
-    time.sleep(1.0)
+    while op.get(f"/api/runs/{run_id}").json()["samples"] < 250:  # 0.5 s into the run
+        time.sleep(0.05)
     served.proc.send_signal(signal.SIGTERM)
     rc = served.proc.wait(30)
     log = served.log()
@@ -219,4 +231,4 @@ def test_sigterm_of_ppam_serve_mid_run_ends_the_run_aborted_with_a_shutdown_even
     assert rec.summary["samples"] == rows.shape[0]
     shutdown_t = next(e.t_s for e in events if e.kind == "shutdown")
     print(f"FIGURE SIGTERM mid-run: exit {rc}, run aborted ended_by=shutdown at t_s = {shutdown_t:.3f} s, "
-          f"{rows.shape[0]} samples, last valve signals {tuple(rows[-1, SIG].astype(int))}")
+          f"{rows.shape[0]} samples, last valve signals {rows[-1, SIG].astype(int).tolist()}")

@@ -31,12 +31,20 @@ def _data_dir(args: argparse.Namespace) -> Path:
 
 
 def _service(args: argparse.Namespace):
-    from hardware.channel_map import DEFAULT_MAP, load_channel_map
-    from hardware.factory import make_rig
-    from server.control.rig_service import RigService
+    from server.datadir import claim_data_dir
 
-    rig = make_rig(args.backend, args.channel_map, args.seed)
-    return RigService(rig, _data_dir(args), channel_map=load_channel_map(args.channel_map or DEFAULT_MAP)).start()
+    owner = claim_data_dir(_data_dir(args))  # first: a directory in use is refused before the rig loads
+    try:
+        from hardware.channel_map import DEFAULT_MAP, load_channel_map
+        from hardware.factory import make_rig
+        from server.control.rig_service import RigService
+
+        rig = make_rig(args.backend, args.channel_map, args.seed)
+        return RigService(rig, _data_dir(args), channel_map=load_channel_map(args.channel_map or DEFAULT_MAP),
+                          claim=owner).start()
+    except BaseException:
+        owner.release()
+        raise
 
 
 def _rig_errors(fn):

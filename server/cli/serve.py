@@ -8,6 +8,7 @@ import signal
 import sys
 from pathlib import Path
 
+from server.datadir import claim_data_dir
 from server.web.auth import check_bind, resolve_token
 
 DEFAULT_DATA = Path("data")
@@ -15,16 +16,15 @@ GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to clos
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    data_dir = Path(args.data)
+    owner = claim_data_dir(data_dir)  # first: a directory in use is refused at once
+    try:
+        wp, token = _start(args, data_dir, owner)
+    except BaseException:
+        owner.release()
+        raise
     import uvicorn
 
-    from server.web.process import build_web_process
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    logging.getLogger("websockets").setLevel(logging.WARNING)
-    data_dir = Path(args.data)
-    token = resolve_token(data_dir)
-    check_bind(args.host, token)
-    wp = build_web_process(data_dir, args.backend, token)
     try:
         host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
         where = {"env": "from PPAM_TOKEN", "file": f"from {data_dir / 'token'}",
@@ -48,6 +48,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
             signal.signal(sig, signal.SIG_IGN)  # a second Ctrl-C must not cut the shutdown short
         wp.close()
     return 0
+
+
+def _start(args: argparse.Namespace, data_dir: Path, owner):
+    from server.web.process import build_web_process
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.getLogger("websockets").setLevel(logging.WARNING)
+    token = resolve_token(data_dir)
+    check_bind(args.host, token)
+    return build_web_process(data_dir, args.backend, token, owner=owner), token
 
 
 class ServiceStopped(Exception):

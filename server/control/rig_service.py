@@ -35,6 +35,7 @@ import numpy as np
 from hardware.calibration import Calibration, load_calibration, nominal_calibration
 from hardware.channel_map import ChannelMap, load_channel_map
 from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, TripRecord, clamped_controller_params
+from hardware.owner_lock import OwnerLock
 from hardware.rig import Rig
 from hardware.rig_io import RigIO
 from ppam_core.config import ConfigError, ExperimentConfig, build_config
@@ -103,17 +104,19 @@ def data_dir_default() -> Path:
 
 
 class RigService:
-    """`claim`: take the data directory's owner lock for the service's life (server/datadir.py);
-    False only where the parent process holds it (the controller process of `ppam serve`)."""
+    """`claim`: True takes the data directory's owner lock for the service's life
+    (server/datadir.py); an OwnerLock already taken (by the CLI, before it loads the rig) is
+    adopted and released at shutdown; False only where the parent process holds it (the
+    controller process of `ppam serve`)."""
 
     def __init__(self, rig: Rig, data_dir: Path | str, emit: Callable[[dict], None] | None = None,
                  channel_map: ChannelMap | None = None, idle_period_s: float = IDLE_PERIOD_S,
-                 claim: bool = True):
+                 claim: bool | OwnerLock = True):
         self.rig = rig
         self.backend = rig.backend
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        self._owner = claim_data_dir(self.data_dir) if claim else None
+        self._owner = claim if isinstance(claim, OwnerLock) else claim_data_dir(self.data_dir) if claim else None
         try:
             self._open(emit, channel_map, idle_period_s)
         except BaseException:

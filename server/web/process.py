@@ -68,10 +68,12 @@ class WebProcess:
 
 
 def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
-                      seed: int = 0) -> WebProcess:
+                      seed: int = 0, owner: OwnerLock | None = None) -> WebProcess:
     """Refuses (StartRefused) before anything runs when the data directory is in use or its
-    config.toml does not validate, and when the controller cannot start on it (damaged runs.sqlite)."""
-    owner = claim_data_dir(data_dir)  # this process owns it; its controller processes work under it
+    config.toml does not validate, and when the controller cannot start on it (damaged runs.sqlite).
+    `owner`: the directory's lock if the caller took it already; this process owns the directory,
+    its controller processes work under it."""
+    owner = owner or claim_data_dir(data_dir)
     try:
         client = RigClient(backend=backend, data_dir=data_dir, seed=seed, claim=False)
         hub = TelemetryHub()
