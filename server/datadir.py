@@ -19,6 +19,11 @@ from hardware.owner_lock import InUse, OwnerLock
 LOCK_FILE = "ppam.lock"
 
 
+def data_dir_default() -> Path:
+    """--data, else $PPAM_DATA, else ./data"""
+    return Path(os.environ.get("PPAM_DATA", "./data"))
+
+
 class StartRefused(RuntimeError):
     """The service cannot start on this data directory (in use, a damaged database, a bad
     config.toml); the message says why and what to do. The CLI exits 2."""

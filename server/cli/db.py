@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def cmd_db(args: argparse.Namespace) -> int:
-    from server.control.rig_service import data_dir_default
+    from server.datadir import data_dir_default
     from server.runs.storage import DB_FILE, check_database, damaged_message
 
     data_dir = args.data if args.data is not None else data_dir_default()

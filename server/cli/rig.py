@@ -25,7 +25,7 @@ def _rig_options(p: argparse.ArgumentParser) -> None:
 
 
 def _data_dir(args: argparse.Namespace) -> Path:
-    from server.control.rig_service import data_dir_default
+    from server.datadir import data_dir_default
 
     return args.data if args.data is not None else data_dir_default()
 

@@ -99,8 +99,6 @@ def trip_cause(rec: TripRecord | None) -> str:
     return ", ".join(parts)
 
 
-def data_dir_default() -> Path:
-    return Path(os.environ.get("PPAM_DATA", "./data"))
 
 
 class RigService:

@@ -109,7 +109,10 @@ def check_database(path: Path) -> list[str]:
             db.close()
     except sqlite3.DatabaseError as exc:
         return [f"{type(exc).__name__}: {exc}"]
-    return [] if rows == ["ok"] else rows
+    if rows == ["ok"]:
+        return []
+    lines = [line.strip() for row in rows for line in str(row).splitlines()]
+    return [line for line in lines if line and not line.startswith("***")]
 
 
 def damaged_message(path: Path, problems: list[str]) -> str:

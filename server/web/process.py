@@ -17,7 +17,8 @@ from fastapi import FastAPI
 
 from hardware.owner_lock import OwnerLock
 from server.control.rig_process import Refused, RigClient, RigUnavailable, StorageError
-from server.datadir import claim_data_dir
+from server.datadir import StartRefused, claim_data_dir
+from server.runs.storage import DB_FILE, check_database, damaged_message
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken
 from server.web.dashboard import Dashboard
@@ -79,6 +80,10 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
         hub = TelemetryHub()
         service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,),
                              storage_failed=(StorageError,))
+        db = data_dir / DB_FILE
+        problems = check_database(db)  # before a controller is spawned (it checks again, for itself)
+        if problems:
+            raise StartRefused(damaged_message(db, problems))
         client.start()
     except BaseException:
         owner.release()
