@@ -168,7 +168,11 @@ def test_kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> None:
             run = api.get(f"/api/runs/{run_id}").json()
             assert run["status"] == "aborted" and run["samples"] == samples
             _check_downloads(api, run_id, samples)
-            assert api.get("/api/health").json()["controller"]["state"] == "idle"
+            # the controller's parent_lost e-stop is latched in the data directory: the new
+            # service starts tripped with that cause until an operator resets it
+            ctl = api.get("/api/health").json()["controller"]
+            assert ctl["state"] == "tripped" and ctl["trip"]["reason"] == "estop"
+            assert ctl["trip"]["detail"]["source"] == "parent_lost" and ctl["trip"]["detail"]["restored"]
         print(f"FIGURE service kill -9 web: run aborted (stored) {ended_s * 1e3:.0f} ms after the kill, "
               f"controller exited after {exited_s * 1e3:.0f} ms, {samples} samples intact after restart")
     finally:
