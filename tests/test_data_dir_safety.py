@@ -34,8 +34,8 @@ import scipy.io
 from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_status
 
 from hardware.owner_lock import device_lock
-from hardware.rig import SAFE_SIGNALS
-from ppam_core.simulate import COL
+from ppam_core.records import COL
+from ppam_core.signals import SAFE_SIGNALS
 from server.runs.export import GAIN_COLUMNS
 from server.runs.storage import RunStore
 

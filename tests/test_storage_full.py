@@ -23,7 +23,7 @@ import pytest
 import websockets
 from serve_process import AUTH, start_serve, stop_serve, wait_status
 
-from hardware.rig import SAFE_SIGNALS
+from ppam_core.signals import SAFE_SIGNALS
 
 FS_BYTES = 4 * 1024 * 1024
 RUN = {"run": {"duration_s": 10.0}, "controller": {"sample_time_s": 0.005}}  # 2000 ticks, ~0.7 MB

@@ -8,10 +8,10 @@ from pathlib import Path
 
 
 def cmd_db(args: argparse.Namespace) -> int:
-    from server.datadir import data_dir_default
+    from server.cli.main import data_dir as resolve_data_dir
     from server.runs.storage import DB_FILE, check_database, damaged_message
 
-    data_dir = args.data if args.data is not None else data_dir_default()
+    data_dir = resolve_data_dir(args.data)
     path = data_dir / DB_FILE
     if args.action == "check":
         problems = check_database(path)

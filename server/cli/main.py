@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -29,12 +30,18 @@ def _config(args: argparse.Namespace) -> ExperimentConfig:
     return load_config(text, args.set)
 
 
+def data_dir(arg: Path | str | None) -> Path:
+    """The data directory: --data, else $PPAM_DATA, else ./data."""
+    return Path(arg) if arg is not None else Path(os.environ.get("PPAM_DATA", "./data"))
+
+
 def _emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
     print(json.dumps(doc) if args.json else text)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from ppam_core.simulate import COLUMNS, simulate
+    from ppam_core.records import COLUMNS
+    from ppam_core.simulate import simulate
     from server.runs.tables import energy_table
 
     cfg = _config(args)
@@ -98,6 +105,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except (StartRefused, InUse) as exc:  # data directory in use or damaged, bad config.toml, device taken
         print(f"ppam: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
+        # Bad input from the environment or the file system: one line, not a traceback.
+        if os.environ.get("PPAM_DEBUG"):
+            raise
+        print(f"ppam {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
 

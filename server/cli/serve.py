@@ -8,18 +8,18 @@ import signal
 import sys
 from pathlib import Path
 
+from server.cli.main import data_dir
 from server.datadir import claim_data_dir
 from server.web.auth import check_bind, resolve_token
 
-DEFAULT_DATA = Path("data")
 GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to close on shutdown
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    data_dir = Path(args.data)
-    owner = claim_data_dir(data_dir)  # first: a directory in use is refused at once
+    data = data_dir(args.data)
+    owner = claim_data_dir(data)  # first: a directory in use is refused at once
     try:
-        wp, token = _start(args, data_dir, owner)
+        wp, token = _start(args, data, owner)
     except BaseException:
         owner.release()
         raise
@@ -27,8 +27,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     try:
         host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
-        where = {"env": "from PPAM_TOKEN", "file": f"from {data_dir / 'token'}",
-                 "generated": f"generated into {data_dir / 'token'}"}[token.source]
+        where = {"env": "from PPAM_TOKEN", "file": f"from {data / 'token'}",
+                 "generated": f"generated into {data / 'token'}"}[token.source]
         print(f"PPAM Lab dashboard ({args.backend} rig): open http://{host_shown}:{args.port}/", flush=True)
         if token.source == "env":
             print(f"Operator token: {where}", flush=True)
@@ -50,14 +50,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _start(args: argparse.Namespace, data_dir: Path, owner):
+def _start(args: argparse.Namespace, data: Path, owner):
     from server.web.process import build_web_process
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)
-    token = resolve_token(data_dir)
+    token = resolve_token(data)
     check_bind(args.host, token)
-    return build_web_process(data_dir, args.backend, token, owner=owner), token
+    return build_web_process(data, args.backend, token, owner=owner), token
 
 
 class ServiceStopped(Exception):
@@ -79,5 +79,5 @@ def register(sub: argparse._SubParsersAction, common) -> None:
     p.add_argument("--backend", choices=("sim", "nidaq"), default="sim", help="rig backend (default: sim)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; others need PPAM_TOKEN)")
     p.add_argument("--port", type=int, default=8000, help="public port (default 8000)")
-    p.add_argument("--data", default=str(DEFAULT_DATA), help="data directory: runs, config, token (default ./data)")
+    p.add_argument("--data", default=None, help="data directory: runs, config, token (default $PPAM_DATA or ./data)")
     p.set_defaults(func=cmd_serve)
