@@ -139,6 +139,7 @@ class RigService:
         self._controller: Controller | None = None
         self._config = ExperimentConfig()
         self._last_loop: dict | None = None
+        self._last_result: dict | None = None  # the last run's outcome, as returned by its job
         self._last_trip_count = 0
         self._started = time.time()
         self._thread = threading.Thread(target=self._rt_main, name="ppam-rt", daemon=True)
@@ -264,6 +265,9 @@ class RigService:
             rec = self.writer.call("get_run", run_id)
             if rec is not None and rec.status in ("done", "aborted", "failed") and self._run_id != run_id:
                 return rec.as_dict()
+            ended = self._last_result
+            if ended is not None and ended["run_id"] == run_id and self._run_id != run_id:
+                return {**(rec.as_dict() if rec else {}), **ended}  # ended, its record not yet on disk (full)
             if deadline is not None and time.monotonic() > deadline:
                 raise TimeoutError(f"run {run_id} still {rec.status if rec else 'unknown'} after {timeout} s")
             time.sleep(0.02)
@@ -491,7 +495,8 @@ class RigService:
         if outcome.error:
             w.submit("add_event", run_id, t_end, "error", {"error": outcome.error})
         w.call("set_status", run_id, status, summary, loop)
-        return {"run_id": run_id, "status": status, "summary": summary, "loop": loop}
+        self._last_result = {"run_id": run_id, "status": status, "summary": summary, "loop": loop}
+        return self._last_result
 
     def _storage_failed(self, error: str) -> None:
         """StoreWriter.on_failure (on the writer thread): the run cannot be recorded, so it ends
