@@ -88,7 +88,7 @@ class _Job:
 
 
 def trip_cause(rec: TripRecord | None) -> str:
-    """The latch's cause for a message: "estop, source=api-token, kept from before a restart"."""
+    """The latch's cause for a message, e.g. "estop, source=api-token, latched before this service started; ..."."""
     if rec is None:
         return "?"
     parts = [rec.reason] + [f"{k}={rec.detail[k]}" for k in ("source", "error") if k in rec.detail]
@@ -465,6 +465,10 @@ class RigService:
             self.io, controller, rp, n_ticks, on_chunk=on_chunk, on_telemetry=self.emit,
             stop=self._stop_run, heartbeat=self.heartbeat, run_id=run_id,
         )
+        with self._lock:  # the loop has ended: the rig is free before its record is written, so
+            self._activity = None  # whoever sees the run ended in the database may reset at once
+            self._controller = None
+            self._run_id = None
         loop = outcome.timing.summary()
         self._last_loop = loop
         t_end = outcome.ticks * cfg.controller.sample_time_s
