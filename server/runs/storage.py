@@ -49,9 +49,11 @@ WRITES = frozenset({"create_run", "set_status", "add_event", "abort_unfinished",
 KEPT = frozenset({"set_status", "add_event"})  # never dropped: kept in memory until the disk takes them
 STORAGE_ERRORS = (sqlite3.OperationalError, OSError)  # full disk, I/O error, file too large
 RETRY_S = 1.0
-# Disk use of a run, per tick: the sample and extra columns as float64, plus SQLite's
-# pages and the WAL's frames around them: measured 1.07x on a 10 s run at 2 ms, 1.25x allowed.
+# Disk use of a run: its sample and extra columns as float64, in SQLite pages: the database
+# grew by 1.13x the raw bytes (measured: 3842 ticks, 0.95 MB raw, +1.08 MB), 1.25x allowed.
+# While it runs, the WAL holds the newest pages on top, up to the auto-checkpoint (1000 pages).
 STORED_BYTES_PER_VALUE = 8 * 1.25
+WAL_MAX_BYTES = 1000 * 4096 + 256 * 1024
 RUN_MARGIN_BYTES = 256 * 1024  # events, status, the run's row
 
 
@@ -61,7 +63,8 @@ class StorageError(RuntimeError):
 
 def estimated_run_bytes(ticks: int) -> int:
     """What a run of `ticks` ticks adds to the data directory (checked against the free space)."""
-    return int(ticks * (N_COLUMNS + N_EXTRA) * STORED_BYTES_PER_VALUE + RUN_MARGIN_BYTES)
+    data = ticks * (N_COLUMNS + N_EXTRA) * STORED_BYTES_PER_VALUE
+    return int(data + min(data, WAL_MAX_BYTES) + RUN_MARGIN_BYTES)
 
 SCHEMA = f"""
 CREATE TABLE IF NOT EXISTS runs (
