@@ -12,7 +12,6 @@ from pathlib import Path
 
 from server.runs.storage import DB_FILE, RunStore, check_database
 
-RUN_COLUMNS = "id, created, ended, backend, config, versions, status, summary, loop"
 SAMPLE_COLUMNS = "run_id, chunk, tick0, n, data, extra"
 EVENT_COLUMNS = "run_id, t_s, wall, kind, detail"
 
@@ -28,9 +27,17 @@ def _readable_ids(db: sqlite3.Connection) -> list[int]:
     return ids
 
 
-def _copy_run(old: sqlite3.Connection, new: sqlite3.Connection, run_id: int) -> bool:
+def _run_columns(old: sqlite3.Connection, new: sqlite3.Connection) -> str:
+    """The runs table's columns both files have (an older file may lack newer ones)."""
+    def names(db: sqlite3.Connection) -> list[str]:
+        return [r[1] for r in db.execute("PRAGMA table_info(runs)")]
+    have = set(names(old))
+    return ", ".join(c for c in names(new) if c in have)
+
+
+def _copy_run(old: sqlite3.Connection, new: sqlite3.Connection, run_id: int, run_columns: str) -> bool:
     try:
-        run = old.execute(f"SELECT {RUN_COLUMNS} FROM runs WHERE id = ?", (run_id,)).fetchone()
+        run = old.execute(f"SELECT {run_columns} FROM runs WHERE id = ?", (run_id,)).fetchone()
         samples = old.execute(f"SELECT {SAMPLE_COLUMNS} FROM samples WHERE run_id = ? ORDER BY chunk", (run_id,)).fetchall()
         events = old.execute(f"SELECT {EVENT_COLUMNS} FROM events WHERE run_id = ? ORDER BY id", (run_id,)).fetchall()
     except sqlite3.DatabaseError:
@@ -38,7 +45,7 @@ def _copy_run(old: sqlite3.Connection, new: sqlite3.Connection, run_id: int) -> 
     if run is None:
         return False
     with new:
-        new.execute(f"INSERT INTO runs ({RUN_COLUMNS}) VALUES ({', '.join('?' * 9)})", run)
+        new.execute(f"INSERT INTO runs ({run_columns}) VALUES ({', '.join('?' * len(run))})", run)
         new.executemany(f"INSERT INTO samples ({SAMPLE_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?)", samples)
         new.executemany(f"INSERT INTO events ({EVENT_COLUMNS}) VALUES (?, ?, ?, ?, ?)", events)
     return True
@@ -74,7 +81,11 @@ def recover_database(data_dir: Path) -> dict:
     new = sqlite3.connect(path, timeout=5.0)
     try:
         listed = _readable_ids(old)
-        recovered = [rid for rid in listed if _copy_run(old, new, rid)]
+        try:
+            run_columns = _run_columns(old, new)
+        except sqlite3.DatabaseError:  # the schema itself does not read: nothing to copy
+            listed, run_columns = [], ""
+        recovered = [rid for rid in listed if _copy_run(old, new, rid, run_columns)]
         rig_events = _copy_rig_events(old, new)
     finally:
         old.close()
