@@ -85,7 +85,7 @@ def test_a_full_disk_fails_the_run_at_once_keeps_its_record_and_answers_507(smal
 
             run_id = c.post("/api/runs", json=RUN).json()["id"]
             wait_status(c, run_id, ("running",))
-            while c.get(f"/api/runs/{run_id}").json()["samples"] < 100:
+            while (stored_at_fill := c.get(f"/api/runs/{run_id}").json()["samples"]) < 100:
                 time.sleep(0.05)
             filled = fill(small_fs)
             h, ended_s = wait_health(c, lambda h: h["controller"]["activity"] is None)
@@ -119,8 +119,12 @@ def test_a_full_disk_fails_the_run_at_once_keeps_its_record_and_answers_507(smal
             nxt = wait_status(c, c.post("/api/runs", json={"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}})
                               .json()["id"], ("done", "aborted", "failed"))
             assert nxt["status"] == "done"
-            print(f"FIGURE full disk: filled with {filled / 1e6:.2f} MB; run ended {ended_s * 1e3:.0f} ms (wall, "
-                  f"polled) after; stored {run['samples']} of {run['summary']['ticks']} ticks; storage ok "
-                  f"{recovered_s:.1f} s after the space returned")
+            # run time from the fill to the trip, at most: the fill began after `stored_at_fill` ticks
+            # were stored (and the loop is at most one 90 ms chunk ahead of the store)
+            late_s = trips[0]["t_s"] - stored_at_fill * RUN["controller"]["sample_time_s"]
+            print(f"FIGURE full disk: filled with {filled / 1e6:.2f} MB after {stored_at_fill} stored ticks; trip "
+                  f"at run time {trips[0]['t_s']:.3f} s (<= {late_s * 1e3:.0f} ms of run time after the fill); "
+                  f"controller idle {ended_s * 1e3:.0f} ms (wall, polled) after; stored {run['samples']} of "
+                  f"{run['summary']['ticks']} ticks; storage ok {recovered_s:.1f} s after the space returned")
     finally:
         stop_serve(s)
