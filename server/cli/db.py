@@ -16,7 +16,7 @@ def cmd_db(args: argparse.Namespace) -> int:
     if args.action == "check":
         problems = check_database(path)
         doc = {"database": str(path), "exists": path.exists(), "ok": not problems, "problems": problems}
-        text = f"{path}: ok" if not problems else damaged_message(path, problems)
+        text = f"{path}: ok" if not problems else damaged_message(path, problems, refused=False)
         print(json.dumps(doc) if args.json else text)
         return 0 if not problems else 1
     from server.datadir import claim_data_dir

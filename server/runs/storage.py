@@ -120,10 +120,12 @@ def check_database(path: Path) -> list[str]:
     return [line for line in lines if line and not line.startswith("***")]
 
 
-def damaged_message(path: Path, problems: list[str]) -> str:
+def damaged_message(path: Path, problems: list[str], refused: bool = True) -> str:
+    """What is wrong and how to recover; `refused`: said by a service that did not start."""
     data_dir = Path(path).parent
     shown = "; ".join(problems[:3]) + (f" (and {len(problems) - 3} more)" if len(problems) > 3 else "")
-    return (f"{path} is damaged (PRAGMA quick_check: {shown}). Nothing was started. To recover: stop every "
+    return (f"{path} is damaged (PRAGMA quick_check: {shown}).{' Nothing was started.' if refused else ''} "
+            f"To recover: stop every "
             f"ppam process on {data_dir}, then run `ppam db recover --data {data_dir}`: it moves the damaged "
             f"file aside and copies the runs that still read into a fresh {DB_FILE}.")
 

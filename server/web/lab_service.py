@@ -250,10 +250,10 @@ class LabService:
     def set_gains(self, kp: float, kd: float, ki: float, who: Principal) -> dict:
         """Into the running controller now, and into the configuration for the next run."""
         self._require_lease(who)
-        self.preview_update({"controller": {"kp": kp, "kd": kd, "ki": ki}})
+        # the file first: on a full disk this answers 507 before the running controller has changed
+        self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
         result = self._call(self.controller.set_gains, kp, kd, ki)
         self.audit("set_gains", who, kp=kp, kd=kd, ki=ki, applied_to_run=bool(result.get("applied_to_run")))
-        self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
         return result
 
     def valve_test(self, req: ValveTestPlan, who: Principal) -> dict:
