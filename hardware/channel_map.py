@@ -1,8 +1,10 @@
 """Where every signal is wired: the channel map, read from a TOML file (SPEC §11).
 
 Two maps ship with the package: `thesis_at_mio_16e_10` (the thesis's wiring: AI6/AI7 NRSE,
-a counter with hardware up/down, DIO lines without DIO6 plus AO0 used as a 0/5 V line) and
-`modern_x_series` (angular-encoder counter channel, X4, index re-zero; supply, vent, e-stop).
+a counter with hardware up/down, DIO lines without DIO6 plus AO0 used as a 0/5 V line; the
+AT-MIO-16E-10 itself is an ISA card that NI-DAQmx does not drive, so this map documents the
+wiring, software-timed) and `modern_x_series` (a PCIe-63xx X-series card, hardware-timed single
+point: angular-encoder counter channel, X4, index re-zero; supply, vent, e-stop).
 """
 
 from __future__ import annotations
@@ -70,6 +72,10 @@ class EstopLine(_Strict):
 class ChannelMap(_Strict):
     name: str
     device: str = "Dev1"
+    # hwtsp: the card's sample clock paces the loop (PCIe/PXIe X-series); software: on-demand I/O
+    # paced by the loop's own deadline clock (USB X-series and devices without HWTSP)
+    timing: Literal["hwtsp", "software"] = "hwtsp"
+    sample_clock: str | None = Field(None, description="what the counter and outputs follow (default /<device>/ai/SampleClock)")
     encoder: EncoderMap
     pressure: tuple[PressureChannel, PressureChannel]
     valves: dict[str, OutputLine]
@@ -87,6 +93,10 @@ class ChannelMap(_Strict):
         if sorted(p.muscle for p in self.pressure) != [1, 2]:
             raise ValueError("pressure must list muscle 1 and muscle 2 once each")
         return self
+
+    @property
+    def sample_clock_source(self) -> str:
+        return self.sample_clock or f"/{self.device}/ai/SampleClock"
 
     def pressure_for(self, muscle: int) -> PressureChannel:
         return next(p for p in self.pressure if p.muscle == muscle)

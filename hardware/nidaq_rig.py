@@ -1,12 +1,28 @@
-"""NidaqRig: the rig on an NI-DAQmx card through the `nidaqmx` package (optional extra `nidaq`).
+"""NidaqRig: the rig on an NI-DAQmx card through NI's `nidaqmx` package (1.x).
 
-Tasks (software-timed, one sample per tick, read at the start of every control period as in
-the thesis §2.3.4): analog input (both pressure channels), counter input (encoder), digital
-output (the valve lines and, where mapped, supply and vent), analog output (an AO used as a
-0/5 V digital line, the thesis's DAC0OUT) and digital input (the e-stop contact).
+Tasks: analog input (both pressure channels), counter input (encoder), digital output (the
+8 valve lines), analog output (an AO used as a 0/5 V digital line, the thesis's DAC0OUT),
+and two static tasks: the supply and vent valves (written only when they change, and on
+every go_safe) and the e-stop input.
 
-`nidaqmx` is imported lazily so the rest of the lab runs without NI's driver; tests pass a
-double of the module (tests/doubles/fake_nidaqmx.py).
+Timing (the channel map's `timing`):
+- "hwtsp" (default; PCIe/PXIe X-series): during a run or a valve test the AI task runs
+  hardware-timed single point at the loop's rate and the counter, valve DO and AO tasks are
+  clocked from its sample clock (`/Dev1/ai/SampleClock`). The card paces the loop:
+  `wait_for_sample()` blocks in the driver until the next sample is in, and a read that comes
+  after the following clock edge is a missed sample the driver reports (DAQmx -209800).
+  Between runs (the idle monitor) every task is on-demand (software-timed).
+- "software" (USB X-series, or any device without HWTSP): on-demand reads and writes paced
+  by the loop's own deadline clock.
+
+Per tick: one AI read, one counter read, one DO write, plus one AO write and one e-stop read
+where mapped — all through the stream readers/writers with shape checks off (a shape check is
+a driver query per call).
+
+Every driver error becomes a `NidaqError` of one line: the channel (or task) and NI's message
+with its status code. Without NI's driver, `NidaqUnavailable`. `nidaqmx` is imported lazily so
+the rest of the lab runs without it; tests pass the real package with its C layer replaced by
+a recorder (tests/doubles/fake_nidaqmx.py).
 """
 
 from __future__ import annotations
@@ -14,6 +30,7 @@ from __future__ import annotations
 import importlib
 import math
 import threading
+import time
 from types import ModuleType
 
 import numpy as np
@@ -22,18 +39,37 @@ from hardware.channel_map import ChannelMap, OutputLine
 from hardware.interlock import enforce_exclusive
 from hardware.rig import N_SIGNALS, SAFE_SIGNALS, SIGNAL_NAMES, Rig, RigReading
 
+NEEDS_DAQMX = ("the nidaq backend needs NI-DAQmx: NI's driver (ni.com/downloads, Linux or Windows) and its "
+               "Python package (pip install -e '.[nidaq]')")
+# DAQmx status codes of a hardware-timed read or wait that came after the next sample clock
+LATE_CODES = frozenset({-209800, -209802, -201027, -200843})
+MAX_LATE_RETRIES = 3  # then the loop cannot keep up: an error (the loop trips, the rig goes safe)
 
-class NidaqUnavailable(RuntimeError):
-    pass
+
+class NidaqError(RuntimeError):
+    """A driver error in one line: what it concerned, NI's message and the DAQmx status code."""
+
+
+class NidaqUnavailable(NidaqError):
+    """NI's driver or its Python package is not installed."""
 
 
 def import_nidaqmx() -> ModuleType:
     try:
-        return importlib.import_module("nidaqmx")
+        module = importlib.import_module("nidaqmx")
+        for sub in ("constants", "errors", "stream_readers", "stream_writers"):
+            importlib.import_module(f"nidaqmx.{sub}")
     except ImportError as exc:
-        raise NidaqUnavailable(
-            "the nidaq backend needs NI's nidaqmx package and driver: pip install -e '.[nidaq]'"
-        ) from exc
+        raise NidaqUnavailable(NEEDS_DAQMX) from exc
+    return module
+
+
+def driver_message(exc: BaseException) -> str:
+    """NI's message on one line: its first paragraph (the rest repeats task, channel and code)."""
+    text = str(exc).strip()
+    first = " ".join(text.split("\n\n", 1)[0].split())
+    code = getattr(exc, "error_code", None)
+    return f"{first} (DAQmx {code})" if code is not None else first
 
 
 class NidaqRig(Rig):
@@ -41,6 +77,7 @@ class NidaqRig(Rig):
 
     def __init__(self, channel_map: ChannelMap, nidaqmx_module: ModuleType | None = None):
         self.map = channel_map
+        self.timing = channel_map.timing
         self.counts_per_rev = channel_map.encoder.counts_per_rev
         self._nx = nidaqmx_module or import_nidaqmx()
         self._lock = threading.Lock()
@@ -48,96 +85,222 @@ class NidaqRig(Rig):
         self._tasks: list = []
         self._safe = np.array(SAFE_SIGNALS, dtype=np.int64)
         self._out = np.zeros(N_SIGNALS, dtype=np.int64)
+        self._index = {n: i for i, n in enumerate(SIGNAL_NAMES)}
+        # every attribute close() and go_safe() look at exists before the first driver call
+        self._ai = self._ci = self._do = self._ao = self._di = self._static = None
+        self._do_names: list[str] = []
+        self._ao_names: list[str] = []
+        self._static_names: list[str] = []
+        self._lines: dict[str, OutputLine] = {}
+        self._static_written: tuple[bool, ...] | None = None
+        self._ai_fresh = False
+        self._clocked = False
+        self._rate_hz = 0.0
+        self._timeout_s = 1.0
+        self.missed_samples = 0
+        self.opened = False
         self.closed = False
         try:
             self._open_tasks()
+            self.opened = True
             self.go_safe()
         except BaseException:
-            self.close()
+            self.close(quiet=True)
             raise
 
-    # -- set-up -----------------------------------------------------------------------------
-    def _task(self, name: str):
-        task = self._nx.Task(f"ppam_{name}")
+    # -- driver calls ----------------------------------------------------------------------------
+    def _fail(self, what: str, exc: BaseException) -> NidaqError:
+        if isinstance(exc, self._nx.errors.DaqNotFoundError):
+            return NidaqUnavailable(f"{NEEDS_DAQMX} ({driver_message(exc)})")
+        return NidaqError(f"nidaq {what}: {driver_message(exc)}")
+
+    def _call(self, what: str, fn, *args, **kwargs):
+        """Set-up calls: any driver error becomes one line naming `what`."""
+        try:
+            return fn(*args, **kwargs)
+        except self._nx.errors.Error as exc:
+            raise self._fail(what, exc) from exc
+
+    def _task(self, name: str, what: str):
+        task = self._call(what, self._nx.Task, f"ppam_{name}")
         self._tasks.append(task)
         return task
 
+    # -- set-up -------------------------------------------------------------------------------------
     def _open_tasks(self) -> None:
         c = self._nx.constants
+        sr, sw = self._nx.stream_readers, self._nx.stream_writers
         cm = self.map
-        self._ai = self._task("pressure")
+        q = cm.qualified
+        self._ai = self._task("pressure", "pressure task")
         for muscle in (1, 2):
             ch = cm.pressure_for(muscle)
-            self._ai.ai_channels.add_ai_voltage_chan(
-                cm.qualified(ch.channel), terminal_config=getattr(c.TerminalConfiguration, ch.terminal),
-                min_val=ch.range_min_v, max_val=ch.range_max_v,
-            )
-        self._ci = self._task("encoder")
+            self._call(f"{q(ch.channel)} (muscle {muscle} pressure)", self._ai.ai_channels.add_ai_voltage_chan,
+                       q(ch.channel), terminal_config=getattr(c.TerminalConfiguration, ch.terminal),
+                       min_val=ch.range_min_v, max_val=ch.range_max_v)
+        self._ci = self._task("encoder", "encoder task")
         enc = cm.encoder
+        what = f"{q(enc.counter)} (encoder)"
         if enc.kind == "count_edges":
             # the thesis: the clock converter's CLK counted with hardware up/down control
-            chan = self._ci.ci_channels.add_ci_count_edges_chan(
-                cm.qualified(enc.counter), edge=c.Edge.RISING, initial_count=0,
-                count_direction=c.CountDirection.EXTERNAL_SOURCE,
-            )
+            chan = self._call(what, self._ci.ci_channels.add_ci_count_edges_chan, q(enc.counter), edge=c.Edge.RISING,
+                              initial_count=0, count_direction=c.CountDirection.EXTERNAL_SOURCE)
             if enc.source_terminal:
-                chan.ci_count_edges_term = enc.source_terminal
-            chan.ci_count_edges_dir_term = enc.direction_terminal
+                self._call(f"{what} source {enc.source_terminal}", setattr, chan, "ci_count_edges_term", enc.source_terminal)
+            self._call(f"{what} up/down {enc.direction_terminal}", setattr, chan, "ci_count_edges_dir_term",
+                       enc.direction_terminal)
         else:
-            self._ci.ci_channels.add_ci_ang_encoder_chan(
-                cm.qualified(enc.counter), decoding_type=getattr(c.EncoderType, f"X_{enc.decoding[1]}"),
-                zidx_enable=enc.z_index, zidx_val=float(enc.z_index_count),
-                zidx_phase=c.EncoderZIndexPhase.AHIGH_BHIGH, units=c.AngleUnits.TICKS,
-                pulses_per_rev=enc.pulses_per_rev, initial_angle=0.0,
-            )
-        # Output lines in a fixed order: the 8 valve signals, then supply and vent if mapped.
-        outputs: list[tuple[str, OutputLine]] = [(s, cm.valves[s]) for s in SIGNAL_NAMES]
-        if cm.supply is not None:
-            outputs.append(("supply", cm.supply))
-        if cm.vent is not None:
-            outputs.append(("vent", cm.vent))
-        self._do_names = [n for n, o in outputs if o.kind == "do"]
-        self._ao_names = [n for n, o in outputs if o.kind == "ao"]
-        self._lines = dict(outputs)
-        self._do = None
+            self._call(what, self._ci.ci_channels.add_ci_ang_encoder_chan, q(enc.counter),
+                       decoding_type=getattr(c.EncoderType, f"X_{enc.decoding[1]}"), zidx_enable=enc.z_index,
+                       zidx_val=float(enc.z_index_count), zidx_phase=c.EncoderZIndexPhase.AHIGH_BHIGH,
+                       units=c.AngleUnits.TICKS, pulses_per_rev=enc.pulses_per_rev, initial_angle=0.0)
+        # The 8 valve signals on DO lines and/or AOs; supply and vent on a static DO task.
+        for s in SIGNAL_NAMES:
+            self._lines[s] = cm.valves[s]
+        self._do_names = [s for s in SIGNAL_NAMES if cm.valves[s].kind == "do"]
+        self._ao_names = [s for s in SIGNAL_NAMES if cm.valves[s].kind == "ao"]
         if self._do_names:
-            self._do = self._task("valves_do")
+            self._do = self._task("valves_do", "valve DO task")
             for n in self._do_names:
-                self._do.do_channels.add_do_chan(cm.qualified(self._lines[n].line),
-                                                 line_grouping=c.LineGrouping.CHAN_PER_LINE)
-        self._ao = None
+                line = q(self._lines[n].line)
+                self._call(f"{line} ({n})", self._do.do_channels.add_do_chan, line,
+                           line_grouping=c.LineGrouping.CHAN_PER_LINE)
         if self._ao_names:
-            self._ao = self._task("valves_ao")
+            self._ao = self._task("valves_ao", "valve AO task")
             for n in self._ao_names:
                 o = self._lines[n]
-                self._ao.ao_channels.add_ao_voltage_chan(
-                    cm.qualified(o.line), min_val=min(o.on_v, o.off_v), max_val=max(o.on_v, o.off_v))
-        self._di = None
+                self._call(f"{q(o.line)} ({n})", self._ao.ao_channels.add_ao_voltage_chan, q(o.line),
+                           min_val=min(o.on_v, o.off_v), max_val=max(o.on_v, o.off_v))
+        static = [(n, o) for n, o in (("supply", cm.supply), ("vent", cm.vent)) if o is not None]
+        if static:
+            self._static = self._task("supply_vent", "supply/vent task")
+            for n, o in static:
+                self._lines[n] = o
+                self._static_names.append(n)
+                self._call(f"{q(o.line)} ({n})", self._static.do_channels.add_do_chan, q(o.line),
+                           line_grouping=c.LineGrouping.CHAN_PER_LINE)
         if cm.estop is not None:
-            self._di = self._task("estop")
-            self._di.di_channels.add_di_chan(cm.qualified(cm.estop.line), line_grouping=c.LineGrouping.CHAN_PER_LINE)
-        self._do_values = [False] * len(self._do_names)
-        self._ao_values = [0.0] * len(self._ao_names)
-        self._index = {n: i for i, n in enumerate(SIGNAL_NAMES)}
+            self._di = self._task("estop", "e-stop task")
+            self._call(f"{q(cm.estop.line)} (e-stop)", self._di.di_channels.add_di_chan, q(cm.estop.line),
+                       line_grouping=c.LineGrouping.CHAN_PER_LINE)
+        # stream readers/writers, shape checks off: they would query the driver on every call
+        self._ai_reader = sr.AnalogMultiChannelReader(self._ai.in_stream)
+        self._ci_reader = sr.CounterReader(self._ci.in_stream)
+        self._ai_buf = np.zeros(2)
+        readers = [self._ai_reader, self._ci_reader]
+        writers = []
+        if self._do is not None:
+            self._do_writer = sw.DigitalMultiChannelWriter(self._do.out_stream, auto_start=False)
+            self._do_buf = np.zeros(len(self._do_names), dtype=bool)
+            writers.append(self._do_writer)
+        if self._ao is not None:
+            self._ao_writer = sw.AnalogMultiChannelWriter(self._ao.out_stream, auto_start=False)
+            self._ao_buf = np.zeros(len(self._ao_names))
+            writers.append(self._ao_writer)
+        if self._static is not None:
+            self._static_writer = sw.DigitalMultiChannelWriter(self._static.out_stream, auto_start=False)
+            self._static_buf = np.zeros(len(self._static_names), dtype=bool)
+            writers.append(self._static_writer)
+        if self._di is not None:
+            self._di_reader = sr.DigitalMultiChannelReader(self._di.in_stream)
+            self._di_buf = np.zeros(1, dtype=bool)
+            readers.append(self._di_reader)
+        for rw in readers + writers:
+            rw.verify_array_shape = False
         for task in self._tasks:
-            task.start()
+            self._call(f"starting task {task.name}", task.start)
+
+    # -- hardware-timed single point ---------------------------------------------------------------
+    def _clocked_followers(self) -> list:
+        """The tasks that sample or update on the AI sample clock (the static ones never do)."""
+        return [t for t in (self._ci, self._do, self._ao) if t is not None]
+
+    def start_sample_clock(self, period_s: float) -> None:
+        """HWTSP at 1/period_s: AI on its own sample clock, counter and valve outputs on the AI's;
+        the followers start first so that they see the AI's first clock edge."""
+        c = self._nx.constants
+        rate = 1.0 / period_s
+        self._timeout_s = max(0.05, 10.0 * period_s)
+        with self._lock:
+            followers = self._clocked_followers()
+            for task in [self._ai, *followers]:
+                self._call(f"stopping task {task.name}", task.stop)
+            self._call("pressure task: sample clock", self._ai.timing.cfg_samp_clk_timing, rate,
+                       sample_mode=c.AcquisitionType.HW_TIMED_SINGLE_POINT)
+            for task in followers:
+                self._call(f"task {task.name}: sample clock {self.map.sample_clock_source}", task.timing.cfg_samp_clk_timing,
+                           rate, source=self.map.sample_clock_source, sample_mode=c.AcquisitionType.HW_TIMED_SINGLE_POINT)
+            for task in [*followers, self._ai]:
+                self._call(f"starting task {task.name}", task.start)
+            self._clocked, self._rate_hz, self._ai_fresh = True, rate, False
+            self._write_locked(self._out, self._static_written_or_safe())
+
+    def stop_sample_clock(self) -> None:
+        """Back to on-demand (software-timed) I/O, for the idle monitor."""
+        if not self._clocked:
+            return
+        c = self._nx.constants
+        with self._lock:
+            self._clocked, self._ai_fresh = False, False
+            for task in [self._ai, *self._clocked_followers()]:
+                self._call(f"stopping task {task.name}", task.stop)
+                self._call(f"task {task.name}: on-demand timing", setattr, task.timing, "samp_timing_type",
+                           c.SampleTimingType.ON_DEMAND)
+                self._call(f"starting task {task.name}", task.start)
+            self._write_locked(self._out, self._static_written_or_safe())
+
+    def wait_for_sample(self) -> bool:
+        """Block until the sample of the next clock edge is in (the card paces the loop). True when
+        the driver reported this read late: the previous tick overran, a sample was missed, and
+        the next clock's sample is read instead."""
+        late = False
+        for _ in range(MAX_LATE_RETRIES):
+            try:
+                self._ai_reader.read_one_sample(self._ai_buf, timeout=self._timeout_s)
+                self._ai_fresh = True
+                return late
+            except self._nx.errors.DaqError as exc:
+                if exc.error_code not in LATE_CODES:
+                    raise self._fail(self._ai_what(), exc) from exc
+                late = True
+                self.missed_samples += 1
+        raise NidaqError(f"nidaq {self._ai_what()}: {MAX_LATE_RETRIES} hardware-timed reads in a row came after "
+                         "their sample clock: the loop cannot keep up with the card")
+
+    def _ai_what(self) -> str:
+        return "pressure " + ", ".join(self.map.qualified(self.map.pressure_for(m).channel) for m in (1, 2))
+
+    def _read_ai(self) -> None:
+        try:
+            self._ai_reader.read_one_sample(self._ai_buf, timeout=self._timeout_s)
+        except self._nx.errors.Error as exc:
+            raise self._fail(self._ai_what(), exc) from exc
 
     # -- the Rig interface -------------------------------------------------------------------------
     def read(self) -> RigReading:
         r = self._reading
-        volts = self._ai.read()
-        r.ai_volts[0] = volts[0]
-        r.ai_volts[1] = volts[1]
-        raw = self._ci.read()
+        if not self._ai_fresh:
+            self._read_ai()
+        self._ai_fresh = False
+        r.ai_volts[0] = self._ai_buf[0]
+        r.ai_volts[1] = self._ai_buf[1]
+        try:
+            raw = self._ci_reader.read_one_sample_double(timeout=self._timeout_s)
+        except self._nx.errors.Error as exc:
+            raise self._fail(f"encoder {self.map.qualified(self.map.encoder.counter)}", exc) from exc
         count = int(round(raw))
         bits = self.map.encoder.counter_bits
         if self.map.encoder.kind == "count_edges" and count >= 1 << (bits - 1):
             count -= 1 << bits  # an up/down register below zero wraps around
         r.encoder_count = count
         if self._di is not None:
-            level = bool(self._di.read())
+            try:
+                self._di_reader.read_one_sample_one_line(self._di_buf, timeout=self._timeout_s)
+            except self._nx.errors.Error as exc:
+                raise self._fail(f"e-stop {self.map.qualified(self.map.estop.line)}", exc) from exc
+            level = bool(self._di_buf[0])
             r.estop = (not level) if self.map.estop.active_low else level
-        r.timestamp_s = _now_s()
+        r.timestamp_s = time.perf_counter()
         r.omega_rad_s = math.nan  # a card measures no velocity
         return r
 
@@ -145,54 +308,66 @@ class NidaqRig(Rig):
         with self._lock:
             self._out[:] = signals
             enforce_exclusive(self._out)
-            self._write_locked(self._out, supply, vent)
+            self._write_locked(self._out, (supply, vent))
 
-    def _value(self, name: str, signals: np.ndarray, supply: bool, vent: bool) -> bool:
-        if name == "supply":
-            return supply
-        if name == "vent":
-            return vent
-        return bool(signals[self._index[name]])
+    def _static_written_or_safe(self) -> tuple[bool, bool]:
+        return self._static_written if self._static_written is not None else (False, True)
 
-    def _write_locked(self, signals: np.ndarray, supply: bool, vent: bool) -> None:
+    def _write_locked(self, signals: np.ndarray, supply_vent: tuple[bool, bool], force: bool = False) -> None:
         if self._do is not None:
-            vals = self._do_values
+            buf = self._do_buf
             for i, n in enumerate(self._do_names):
-                vals[i] = self._value(n, signals, supply, vent)
-            self._do.write(vals if len(vals) > 1 else vals[0])
+                buf[i] = bool(signals[self._index[n]])
+            try:
+                self._do_writer.write_one_sample_one_line(buf, timeout=self._timeout_s)
+            except self._nx.errors.Error as exc:
+                raise self._fail("valves " + ", ".join(self.map.qualified(self._lines[n].line) for n in self._do_names),
+                                 exc) from exc
         if self._ao is not None:
-            vals_ao = self._ao_values
+            buf_ao = self._ao_buf
             for i, n in enumerate(self._ao_names):
                 o = self._lines[n]
-                vals_ao[i] = o.on_v if self._value(n, signals, supply, vent) else o.off_v
-            self._ao.write(vals_ao if len(vals_ao) > 1 else vals_ao[0])
+                buf_ao[i] = o.on_v if signals[self._index[n]] else o.off_v
+            try:
+                self._ao_writer.write_one_sample(buf_ao, timeout=self._timeout_s)
+            except self._nx.errors.Error as exc:
+                raise self._fail("valves " + ", ".join(self.map.qualified(self._lines[n].line) for n in self._ao_names),
+                                 exc) from exc
+        if self._static is not None and (force or supply_vent != self._static_written):
+            values = dict(zip(("supply", "vent"), supply_vent, strict=True))
+            for i, n in enumerate(self._static_names):
+                self._static_buf[i] = values[n]
+            try:
+                self._static_writer.write_one_sample_one_line(self._static_buf, timeout=self._timeout_s)
+            except self._nx.errors.Error as exc:
+                raise self._fail("supply/vent " + ", ".join(self.map.qualified(self._lines[n].line)
+                                                            for n in self._static_names), exc) from exc
+            self._static_written = tuple(supply_vent)
 
     def go_safe(self) -> None:
         with self._lock:
-            self._write_locked(self._safe, False, True)
+            self._out[:] = self._safe
+            self._write_locked(self._safe, (False, True), force=True)
 
-    def close(self) -> None:
-        """Safe state first, then stop and release every task, even if one of them fails."""
+    def close(self, quiet: bool = False) -> None:
+        """Safe state first, then stop and release every task, even if one of them fails. The
+        first error is raised after everything is released (unless `quiet`: the caller is
+        already reporting the error that made it close)."""
         if self.closed:
             return
         self.closed = True
-        try:
-            if getattr(self, "_do", None) is not None or getattr(self, "_ao", None) is not None:
+        first: BaseException | None = None
+        if self.opened:
+            try:
                 self.go_safe()
-        finally:
-            for task in reversed(self._tasks):
+            except Exception as exc:  # noqa: BLE001 - release the tasks regardless
+                first = exc
+        for task in reversed(self._tasks):
+            for step in (task.stop, task.close):
                 try:
-                    task.stop()
-                except Exception:  # noqa: BLE001 - release the rest regardless
-                    pass
-                try:
-                    task.close()
-                except Exception:  # noqa: BLE001
-                    pass
-            self._tasks.clear()
-
-
-def _now_s() -> float:
-    import time
-
-    return time.perf_counter()
+                    step()
+                except Exception as exc:  # noqa: BLE001 - release the rest regardless
+                    first = first or self._fail(f"closing task {task.name}", exc)
+        self._tasks.clear()
+        if first is not None and not quiet:
+            raise first

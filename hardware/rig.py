@@ -54,6 +54,20 @@ class Rig(ABC):
     backend: str = "abstract"
     measures_velocity: bool = False  # only a simulated rig knows the true velocity
     counts_per_rev: int = 4096
+    # "hwtsp": the card's sample clock paces the loop (start_sample_clock / wait_for_sample /
+    # stop_sample_clock); "software": the loop's own deadline clock does
+    timing: str = "software"
+
+    def start_sample_clock(self, period_s: float) -> None:
+        """hwtsp rigs: sample (and update the outputs) on the card's clock at 1/period_s."""
+        raise NotImplementedError(f"{self.backend} rig has no hardware sample clock")
+
+    def wait_for_sample(self) -> bool:
+        """hwtsp rigs: block until the next sample is in; True if the driver reported it late."""
+        raise NotImplementedError(f"{self.backend} rig has no hardware sample clock")
+
+    def stop_sample_clock(self) -> None:  # noqa: B027 - optional hook
+        """hwtsp rigs: back to on-demand (software-timed) I/O."""
 
     def configure_period(self, period_s: float) -> None:  # noqa: B027 - optional hook
         """The loop's tick period; a simulated rig advances its plant by it on each write."""

@@ -42,4 +42,5 @@ def test_ppam_calibrate_writes_the_fit_and_residuals(tmp_path):
 
 def test_nidaq_backend_without_driver_is_a_clear_error(tmp_path):
     rc, out, err = ppam("run", "--backend", "nidaq", data=tmp_path)
-    assert rc == 2 and "nidaqmx" in err and out == ""
+    assert rc == 2 and out == ""
+    assert "the nidaq backend needs NI-DAQmx" in err and len(err.strip().splitlines()) == 1  # one line

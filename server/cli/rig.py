@@ -14,7 +14,7 @@ from typing import Any
 
 from ppam_core.config import ConfigError
 
-LOOP_KEYS = ("period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
+LOOP_KEYS = ("timing", "period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
 
 
 def _rig_options(p: argparse.ArgumentParser) -> None:
@@ -42,11 +42,11 @@ def _service(args: argparse.Namespace):
 def _rig_errors(fn):
     """A backend that cannot start (no NI driver, no device) is a message and exit code 2."""
     def wrapped(args: argparse.Namespace) -> int:
-        from hardware.nidaq_rig import NidaqUnavailable
+        from hardware.nidaq_rig import NidaqError
 
         try:
             return fn(args)
-        except NidaqUnavailable as exc:
+        except NidaqError as exc:  # one line: the channel and NI's message
             print(f"ppam: {exc}", file=sys.stderr)
             return 2
     return wrapped
@@ -74,7 +74,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     doc["status"] = rec["status"]
     loop = doc["loop"] or {}
     text = (energy_table(doc) if "energy" in doc else "") + (
-        f"\nrun {run_id}: {rec['status']}; loop {loop.get('ticks')} ticks at {loop.get('period_s', 0) * 1e3:g} ms, "
+        f"\nrun {run_id}: {rec['status']}; loop {loop.get('ticks')} ticks at {loop.get('period_s', 0) * 1e3:g} ms "
+        f"({loop.get('timing')} timing), "
         f"missed {loop.get('missed')}, jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us, "
         f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us")
     _print(args, doc, text)

@@ -2,7 +2,9 @@
 
 - Fixed period (2 ms default, 1-10 ms allowed), deadline scheduling: sleep until SPIN_NS
   before the deadline, then spin on time.perf_counter_ns (time.sleep alone overshoots by
-  50-100 us on Linux).
+  50-100 us on Linux). On a card with hardware-timed single point (rig.timing == "hwtsp") the
+  card's sample clock paces the loop instead (SampleClock) and a missed deadline is a sample
+  the driver reported late.
 - No garbage collection inside a run (gc.collect() before, gc.disable() during), a short
   GIL switch interval so the store and telemetry threads cannot hold the loop up, and no
   per-tick allocation beyond Python floats: rows go into a preallocated array.
@@ -93,6 +95,55 @@ class DeadlineClock:
             self.deadline_ns = now_ns + self.period_ns
             self.rebased += 1
 
+    def missed(self, end_ns: int) -> bool:
+        """The tick that ended at end_ns ran past the start of the next one."""
+        return end_ns > self.deadline_ns + self.period_ns
+
+    def stop(self) -> None:
+        pass
+
+
+class SampleClock:
+    """The card's sample clock paces the loop (hardware-timed single point): wait() blocks in the
+    driver until the next sample is in. Lateness is how much a wake-up interval exceeded the
+    period (the clock edge itself is not visible to software); a tick is missed when the driver
+    reports its read late (the previous tick overran and one sample was lost)."""
+
+    timing = "hwtsp"
+
+    def __init__(self, rig: Rig, period_s: float):
+        self.rig, self.period_s = rig, period_s
+        self.period_ns = int(round(period_s * 1e9))
+        self.deadline_ns = 0
+        self.rebased = 0
+        self._late = False
+        self._prev_ns = 0
+
+    def start(self) -> None:
+        self.rig.start_sample_clock(self.period_s)
+        self._prev_ns = 0
+
+    def wait(self) -> int:
+        self._late = self.rig.wait_for_sample()
+        now = time.perf_counter_ns()
+        lateness = max(0, now - self._prev_ns - self.period_ns) if self._prev_ns else 0
+        self._prev_ns = self.deadline_ns = now
+        return lateness
+
+    def advance(self, now_ns: int) -> None:
+        pass
+
+    def missed(self, end_ns: int) -> bool:
+        return self._late
+
+    def stop(self) -> None:
+        self.rig.stop_sample_clock()
+
+
+def tick_clock(rig: Rig, period_s: float) -> DeadlineClock | SampleClock:
+    """What paces the loop on this rig: its card's sample clock (hwtsp) or the deadline clock."""
+    return SampleClock(rig, period_s) if rig.timing == "hwtsp" else DeadlineClock(period_s)
+
 
 @dataclass
 class LoopTiming:
@@ -102,6 +153,7 @@ class LoopTiming:
     missed: np.ndarray  # bool per tick
     ticks: int = 0
     scheduler: str = "SCHED_OTHER"
+    timing: str = "software"  # what paced the loop: "hwtsp" (the card's sample clock) or "software"
 
     @classmethod
     def allocate(cls, period_s: float, capacity: int) -> LoopTiming:
@@ -118,7 +170,7 @@ class LoopTiming:
             return float(np.percentile(a, p)) if a.size else 0.0
 
         return {
-            "period_s": self.period_s, "ticks": n, "missed": missed, "scheduler": self.scheduler,
+            "period_s": self.period_s, "ticks": n, "missed": missed, "scheduler": self.scheduler, "timing": self.timing,
             "missed_fraction": missed / n if n else 0.0,
             "jitter_p50_s": q(late, 50), "jitter_p99_s": q(late, 99),
             "jitter_max_s": float(late.max()) if n else 0.0,
@@ -263,7 +315,8 @@ def run_experiment(
     atm_bar = pneu.atm_pa * 1e-5
     out = controller.out
     _warm_up(rp, rows, joint, pneu)
-    clock = DeadlineClock(period_s)
+    clock = tick_clock(rig, period_s)
+    timing.timing = rig.timing
     end, error = "completed", None
     k = 0
     chunk_i, chunk_start = 0, 0
@@ -271,8 +324,8 @@ def run_experiment(
     with realtime_section() as policy:
         timing.scheduler = policy
         hb.arm(watchdog_timeout_s)
-        clock.start()
         try:
+            clock.start()
             while k < n_ticks:
                 lateness = clock.wait()
                 t0 = time.perf_counter_ns()
@@ -288,7 +341,7 @@ def run_experiment(
                 hb.ns = t1
                 timing.lateness_ns[k] = lateness
                 timing.compute_ns[k] = t1 - t0
-                if t1 > clock.deadline_ns + clock.period_ns:
+                if clock.missed(t1):
                     timing.missed[k] = True
                     io.interlock.note_overrun(k)
                 # record (after the write: it is not time-critical)
@@ -332,6 +385,13 @@ def run_experiment(
             rig.go_safe()
         finally:
             hb.disarm()
+            try:
+                clock.stop()
+            except Exception as exc:  # noqa: BLE001 - the run's own outcome is already decided
+                if error is None:
+                    end, error = "failed", f"{type(exc).__name__}: {exc}"
+                io.interlock.trip("loop_error", error=f"{type(exc).__name__}: {exc}")
+                rig.go_safe()
     if k > chunk_start:
         _fill_torque(rows, chunk_start, k, joint)
         on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())

@@ -27,7 +27,7 @@ from hardware.rig import signal_index
 from hardware.rig_io import Measurement, RigIO
 from ppam_core.params import ResolvedParams
 from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3
-from server.control.rt_loop import DeadlineClock, Heartbeat, check_period
+from server.control.rt_loop import Heartbeat, check_period, tick_clock
 
 
 class ProcedureRefused(RuntimeError):
@@ -73,9 +73,9 @@ class _Ticker:
         check_period(period_s)
         self.io, self.period_s, self.stop, self.hb = io, period_s, stop, heartbeat
         io.rig.configure_period(period_s)
-        self.clock = DeadlineClock(period_s)
-        self.clock.start()
+        self.clock = tick_clock(io.rig, period_s)
         self.hb.arm(max(0.05, 20 * period_s))
+        self.clock.start()
         self.k = 0
 
     def tick(self, signals: np.ndarray) -> Measurement:
@@ -96,6 +96,7 @@ class _Ticker:
 
     def close(self) -> None:
         self.hb.disarm()
+        self.clock.stop()
 
 
 def _preset(tk: _Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 0.03, timeout_s: float = 4.0) -> None:
