@@ -69,6 +69,11 @@ class Rig(ABC):
     def stop_sample_clock(self) -> None:  # noqa: B027 - optional hook
         """hwtsp rigs: back to on-demand (software-timed) I/O."""
 
+    def assist_hand_swing(self, target_rad: float, move_s: float = 1.0) -> bool:
+        """The rig check's hand-moved swing: a real rig needs a person (False); a simulated rig
+        moves its pendulum itself (True)."""
+        return False
+
     def configure_period(self, period_s: float) -> None:  # noqa: B027 - optional hook
         """The loop's tick period; a simulated rig advances its plant by it on each write."""
 

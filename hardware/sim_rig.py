@@ -6,9 +6,10 @@ offline simulator), and read() samples the state the plant has reached. So a run
 simulated rig is the offline simulation seen through a data-acquisition card: quantised angle,
 per-channel offset/sensitivity and seeded noise on the pressures. Same seed, same run.
 
-Fault hooks (for the interlock and reliability tests): stuck-open or stuck-closed valve
-signals, an open-wire pressure sensor, encoder miscounts (a jump), a leak per muscle, a held
-e-stop input and a one-off stall of the next read.
+Fault hooks (for the interlock, reliability and rig-check tests): stuck-open or stuck-closed
+valve signals, swapped valve lines, an open-wire pressure sensor, encoder miscounts (a jump), a
+reversed encoder, a leak per muscle, a held e-stop input and a one-off stall of the next read.
+`assist_hand_swing` is the operator's hand of the rig check's encoder step, simulated.
 """
 
 from __future__ import annotations
@@ -49,14 +50,16 @@ OPEN_WIRE_V = 0.02  # an NRSE input with its signal wire cut sits near the sense
 class SimRigFaults:
     stuck_open: set[int] = field(default_factory=set)  # signal indices forced open
     stuck_closed: set[int] = field(default_factory=set)  # signal indices that never open
+    swapped_lines: list[tuple[int, int]] = field(default_factory=list)  # (i, j): signal i drives valve j and back
     open_wire: set[int] = field(default_factory=set)  # muscles (1, 2) whose sensor wire is cut
     encoder_offset_counts: int = 0  # accumulated miscounts added to every read
+    encoder_reversed: bool = False  # A and B (or the up/down line) swapped: counts run backwards
     leak_c_std_l_min_bar: list[float] = field(default_factory=lambda: [0.0, 0.0])  # per muscle
     estop_input: bool = False
     stall_next_read_s: float = 0.0  # the next read() blocks this long (a stalled driver)
 
     def any_valve(self) -> bool:
-        return bool(self.stuck_open or self.stuck_closed)
+        return bool(self.stuck_open or self.stuck_closed or self.swapped_lines)
 
 
 class SimRig(Rig):
@@ -75,6 +78,7 @@ class SimRig(Rig):
         self._effective = np.zeros(N_SIGNALS, dtype=np.int64)
         self._safe = np.array(SAFE_SIGNALS, dtype=np.int64)
         self._reading = RigReading()
+        self._hand: tuple[float, float, float, float] | None = None  # (t0_s, from_rad, to_rad, move_s)
         self.supply = False
         self.vent = True
         self.closed = False
@@ -85,6 +89,7 @@ class SimRig(Rig):
         """The plant of this configuration at the experiment's initial state (SPEC §6); the noise
         restarts from the seed, so the same configuration gives the same run."""
         rp = rp or resolve(cfg)
+        self._hand = None
         self.counts_per_rev = cfg.sensors.encoder_counts_per_rev
         self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
         self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, cfg.model.pneumatics.valve_delay_s)
@@ -110,7 +115,8 @@ class SimRig(Rig):
         y = self.plant.y
         r = self._reading
         r.timestamp_s = self.plant.t_s
-        r.encoder_count = int(math.floor(y[pl.THETA] / self._rad_per_count + 0.5)) + self.faults.encoder_offset_counts
+        count = int(math.floor(y[pl.THETA] / self._rad_per_count + 0.5))
+        r.encoder_count = (-count if self.faults.encoder_reversed else count) + self.faults.encoder_offset_counts
         if self._noise_i >= NOISE_BLOCK:
             self._refill_noise()
         i = self._noise_i
@@ -152,6 +158,8 @@ class SimRig(Rig):
         eff[:] = self._commanded
         f = self.faults
         if f.any_valve():
+            for i, j in f.swapped_lines:
+                eff[i], eff[j] = self._commanded[j], self._commanded[i]
             for i in f.stuck_open:
                 eff[i] = 1
             for i in f.stuck_closed:
@@ -161,10 +169,39 @@ class SimRig(Rig):
         if self.vent:  # the depressurising valve, modelled as a full exhaust set per muscle
             eff[2] = eff[3] = eff[6] = eff[7] = 1
         self.plant.advance(eff, self.period_s)
+        if self._hand is not None:
+            self._hand_step()
         c1, c2 = f.leak_c_std_l_min_bar
         if c1 > 0.0 or c2 > 0.0:
             apply_leak(self.plant.y, self.plant.prm.pneu, self.plant.prm.joint,
                        std_l_min_bar_to_m3_s_pa(c1), std_l_min_bar_to_m3_s_pa(c2), self.period_s)
+
+    # -- the rig check's hand ------------------------------------------------------------------
+    def assist_hand_swing(self, target_rad: float, move_s: float = 1.0) -> bool:
+        """The operator's hand, simulated: from where the pendulum is, to rest at 0, then to
+        target_rad, hold, back to 0, and let go at rest (a hand is far stronger than the muscles;
+        each move is a half-cosine of move_s, each hold move_s/2)."""
+        with self._lock:
+            self._hand = (self.plant.t_s, float(self.plant.y[pl.THETA]), float(target_rad), float(move_s))
+        return True
+
+    def _hand_step(self) -> None:
+        t0, start, target, move = self._hand
+        hold = 0.5 * move
+        # segments: start -> 0, hold, 0 -> target, hold, target -> 0, hold
+        segments = ((start, 0.0, move), (0.0, 0.0, hold), (0.0, target, move), (target, target, hold),
+                    (target, 0.0, move), (0.0, 0.0, hold))
+        t = self.plant.t_s - t0
+        y = self.plant.y
+        for a, b, dur in segments:
+            if t <= dur:
+                u = t / dur
+                y[pl.THETA] = a + (b - a) * 0.5 * (1.0 - math.cos(math.pi * u))
+                y[pl.OMEGA] = (b - a) * 0.5 * math.pi / dur * math.sin(math.pi * u)
+                return
+            t -= dur
+        y[pl.THETA], y[pl.OMEGA] = 0.0, 0.0
+        self._hand = None
 
     # -- calibration reference ---------------------------------------------------------------
     def hold_reference_pressures(self, p1_abs_bar: float, p2_abs_bar: float) -> None:

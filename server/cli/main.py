@@ -78,10 +78,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _extensions() -> list:
     """Commands that live in their own modules (each imports its heavy parts only when run)."""
     from server.cli.rig import register as rig
+    from server.cli.rig_check import register as rig_check
     from server.cli.serve import register as serve
     from server.cli.study import register as study
 
-    return [study, rig, serve]
+    return [study, rig, rig_check, serve]
 
 
 def main(argv: list[str] | None = None) -> int:

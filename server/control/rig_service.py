@@ -33,12 +33,14 @@ import numpy as np
 from hardware.calibration import Calibration, load_calibration, nominal_calibration
 from hardware.channel_map import ChannelMap, load_channel_map
 from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params
-from hardware.rig import Rig
+from hardware.rig import SIGNAL_NAMES, Rig
 from hardware.rig_io import RigIO
 from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.simulate import evaluate
+from server.control.rig_check import SWING_DEG, SWING_RECORD_S, check_channels, check_swing, check_valve
+from server.control.rig_check import summary as rig_check_summary
 from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, run_experiment
 from server.control.valve_test import (
     LeakTestPlan,
@@ -253,6 +255,34 @@ class RigService:
     def leak_test(self, timeout: float = 30.0, **plan: Any) -> dict:
         return self._test("leak_test", LeakTestPlan(**plan), timeout)
 
+    def rig_check(self, step: str, signal: str | None = None, swing_deg: float = SWING_DEG,
+                  record_s: float = SWING_RECORD_S, timeout: float = 60.0) -> list[dict]:
+        """One step of the bring-up check (server/control/rig_check.py): "channels", "swing" or
+        "valve" (with `signal`, one of SIGNAL_NAMES). Returns its checks. The read-only steps run
+        with the interlock tripped too; a valve step then fails, naming the trip."""
+        if step not in ("channels", "swing", "valve"):
+            raise ConfigError([f"rig check step '{step}': expected channels, swing or valve"])
+        if step == "valve" and signal not in SIGNAL_NAMES:
+            raise ConfigError([f"rig check valve signal '{signal}': expected one of {', '.join(SIGNAL_NAMES)}"])
+        if not 5.0 <= swing_deg <= 35.0:
+            raise ConfigError([f"rig check swing_deg = {swing_deg:g}: allowed 5-35 deg (the joint's range)"])
+        if not 1.0 <= record_s <= 30.0:
+            raise ConfigError([f"rig check record_s = {record_s:g}: allowed 1-30 s"])
+        with self._lock:
+            if self._activity is not None or not self._jobs.empty():
+                raise Refused(f"busy ({self._activity or 'queued job'}): stop it first")
+            self._activity = "rig_check"
+            job = _Job("rig_check", {"step": step, "signal": signal, "swing_deg": swing_deg, "record_s": record_s})
+            self._jobs.put(job)
+        return job.future.result(timeout)
+
+    def record_rig_check(self, checks: list[dict]) -> dict:
+        """Store the pass/fail table as a rig-level event `rig_check`; returns {"pass", "checks"}."""
+        doc = rig_check_summary(list(checks))
+        self._log_event("rig_check", {**doc, "backend": self.backend,
+                                      "channel_map": self.channel_map.name if self.backend == "nidaq" else None})
+        return doc
+
     def read_channels(self, samples: int = 50) -> dict:
         """Mean volts of both pressure channels over `samples` idle ticks (for calibration)."""
         return self._submit("read_channels", {"samples": samples}, "calibration").result(30.0)
@@ -344,6 +374,8 @@ class RigService:
             result = run_leak_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
             self._log_event("leak_test", {k: v for k, v in result.items() if k != "samples"})
             return result
+        if job.kind == "rig_check":
+            return self._execute_rig_check(**job.args)
         if job.kind == "read_channels":
             n = int(job.args["samples"])
             acc = np.zeros(2)
@@ -355,6 +387,18 @@ class RigService:
                 acc += m.volts
             return {"volts": (acc / n).tolist()}
         raise ValueError(f"unknown job {job.kind}")
+
+    def _execute_rig_check(self, step: str, signal: str | None, swing_deg: float, record_s: float) -> list[dict]:
+        if step == "channels":
+            # a simulated rig starts hanging at rest (a real one: the operator lets it settle)
+            self.rig.prepare_run(build_config(self._config.model_dump(mode="json"),
+                                              [{"trajectory": {"initial_angle_deg": 0.0, "approach_s": 1.0}}]))
+            self.interlock.rebase_encoder()
+            return check_channels(self.io, self.channel_map, self._atm_bar(), self.idle_period_s, on_card=self.backend != "sim")
+        if step == "swing":
+            return check_swing(self.io, swing_deg, self.idle_period_s, record_s)
+        self.interlock.set_tick_period(self._config.controller.sample_time_s)
+        return [check_valve(self.io, signal, self._config.controller.sample_time_s, self.heartbeat)]
 
     def _execute_run(self, cfg: ExperimentConfig, rp: ResolvedParams, run_id: int) -> dict:
         w = self.writer

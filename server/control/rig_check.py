@@ -1,0 +1,225 @@
+"""The bring-up check of a new rig (`ppam rig-check`, the dashboard's Rig check): the first thing a
+student runs after wiring a card. Three kinds of step, each on the guarded rig (RigIO: the
+interlock gates every valve), each giving pass/fail checks {"name", "pass", "detail"}:
+
+- channels: every exhaust open for VENT_S, then REST_S of readings: each pressure channel's
+  volts inside its electrical range and its pressure near atmospheric, the encoder steady at
+  rest, the e-stop input released. Read-only: it runs with the interlock tripped too (an open
+  wire trips it), so it can say which channel is at fault.
+- swing: the operator moves the pendulum by hand to +swing_deg (towards muscle 1: muscle 1's
+  pressure makes the joint torque positive, eq. 2.5) and back, within SWING_RECORD_S. The
+  encoder's direction and its counts per revolution follow from the peak excursion.
+- valve (one per signal, after the operator's confirmation): vent, (an exhaust: fill that muscle
+  through its inlets first), pulse the signal, and check that the right muscle's pressure moved
+  the right way and the other muscle's did not.
+
+The operator-facing order and prompts are `STEPS`; the CLI and the dashboard walk them, asking
+before each step that opens a valve or needs a hand.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from hardware.channel_map import ChannelMap
+from hardware.rig import SIGNAL_NAMES
+from hardware.rig_io import RigIO
+from server.control.rt_loop import Heartbeat
+from server.control.valve_test import ProcedureTripped, _Ticker
+
+VENT_S = 0.6  # every exhaust open before the rest readings
+VALVE_VENT_S = 0.3  # ... and before and after each valve pulse
+REST_S = 0.5
+REST_BAND_BAR = 0.15  # vented: within this of atmospheric
+REST_ENCODER_COUNTS = 2  # at rest the count may flicker by this much
+SWING_DEG = 20.0
+SWING_RECORD_S = 6.0
+SWING_TOLERANCE = 0.15  # counts per revolution from a hand-held mark: within 15 %
+SWING_MIN_DEG = 5.0  # less than this is "no swing seen"
+PULSE_S = 0.04  # one valve open this long
+SETTLE_S = 0.05  # closed after a pulse before the pressures are compared
+FILL_BAR_ABS = 2.0  # an exhaust is checked from here
+FILL_TIMEOUT_S = 1.0
+MIN_MOVE_BAR = 0.1  # the pulsed muscle must move at least this much ...
+CROSS_FRACTION = 0.5  # ... and the other muscle less than this fraction of it
+
+
+@dataclass(frozen=True)
+class Step:
+    kind: str  # channels | swing | valve
+    signal: str | None = None
+    prompt: str = ""
+
+    @property
+    def key(self) -> str:
+        return self.kind if self.signal is None else f"{self.kind}:{self.signal}"
+
+    @property
+    def needs_confirmation(self) -> bool:
+        return self.kind != "channels"
+
+
+def _valve_prompt(signal: str) -> str:
+    muscle, kind, letter = signal[1], *signal[3:].split("_")
+    action = (f"fills muscle {muscle} briefly" if kind == "inlet"
+              else f"fills muscle {muscle} through its inlets, then lets it out briefly")
+    return (f"Pulse {signal} (muscle {muscle}, {kind} valve {letter.upper()}): the rig {action}. "
+            "Supply on, hands clear of the pendulum.")
+
+
+def steps(swing_deg: float = SWING_DEG, record_s: float = SWING_RECORD_S) -> list[Step]:
+    swing = Step("swing", None, f"Within {record_s:g} s of confirming, move the pendulum by hand to the "
+                                f"+{swing_deg:g} deg mark (towards muscle 1), hold it there a moment, and bring it "
+                                "back to rest.")
+    return [Step("channels", None, "Reads every channel with every exhaust open (pendulum hanging free at rest)."),
+            swing, *(Step("valve", s, _valve_prompt(s)) for s in SIGNAL_NAMES)]
+
+
+def check(name: str, passed: bool, detail: str) -> dict:
+    return {"name": name, "pass": bool(passed), "detail": detail}
+
+
+def summary(checks: list[dict]) -> dict:
+    return {"pass": bool(checks) and all(c["pass"] for c in checks), "checks": checks}
+
+
+# -- read-only stepping (runs with the interlock tripped too) ---------------------------------------
+def _readings(io: RigIO, duration_s: float, period_s: float, signals: np.ndarray) -> np.ndarray:
+    """(n, 5) rows of volts1, volts2, p1, p2, count, reading every period_s while writing `signals`
+    through the interlock (the safe state instead once it has tripped); and the e-stop as seen."""
+    n = max(1, int(round(duration_s / period_s)))
+    rows = np.zeros((n, 6))
+    io.rig.configure_period(period_s)
+    io.interlock.set_tick_period(period_s)
+    for k in range(n):
+        m = io.measure()
+        io.apply(io.safe_signals if m.tripped else signals)
+        rows[k] = (m.volts[0], m.volts[1], m.p1_abs_bar, m.p2_abs_bar, m.count, float(m.estop))
+        time.sleep(period_s)
+    return rows
+
+
+def check_channels(io: RigIO, cm: ChannelMap, atm_bar_abs: float, period_s: float, on_card: bool = True) -> list[dict]:
+    """`on_card`: name the card's channels (a simulated rig has none)."""
+    where = cm.qualified if on_card else (lambda name: "simulated")
+    _readings(io, VENT_S, period_s, io.safe_signals)
+    rows = _readings(io, REST_S, period_s, io.safe_signals)
+    out = []
+    for muscle in (1, 2):
+        ch = cm.pressure_for(muscle)
+        name = f"pressure {muscle} ({where(ch.channel)})"
+        v = rows[:, muscle - 1]
+        p = rows[:, 1 + muscle]
+        lo, hi = float(v.min()), float(v.max())
+        if lo < ch.valid_min_v or hi > ch.valid_max_v:
+            bad = lo if lo < ch.valid_min_v else hi
+            cause = "open wire or dead sensor" if bad < ch.valid_min_v else "short or saturated amplifier"
+            out.append(check(name, False, f"reads {bad:.2f} V, outside [{ch.valid_min_v:g}, {ch.valid_max_v:g}] V: {cause}"))
+            continue
+        pm = float(p.mean())
+        ok = abs(pm - atm_bar_abs) <= REST_BAND_BAR
+        out.append(check(name, ok, f"vented: {pm:.3f} bar abs ({float(v.mean()):.3f} V); expected {atm_bar_abs:g} "
+                                   f"± {REST_BAND_BAR:g} bar abs" + ("" if ok else ": offset or calibration wrong?")))
+    counts = rows[:, 4]
+    span = int(counts.max() - counts.min())
+    out.append(check(f"encoder at rest ({where(cm.encoder.counter)})", span <= REST_ENCODER_COUNTS,
+                     f"count {int(counts[-1])}, moved {span} counts in {REST_S:g} s (allowed {REST_ENCODER_COUNTS})"
+                     + ("" if span <= REST_ENCODER_COUNTS else ": pendulum not at rest, or a noisy encoder line")))
+    held = bool(rows[:, 5].any())
+    line = where(cm.estop.line) if cm.estop is not None else ("not wired to the card" if on_card else "simulated")
+    out.append(check(f"e-stop input ({line})", not held, "held: release it" if held else "released"))
+    return out
+
+
+def check_swing(io: RigIO, swing_deg: float, period_s: float, record_s: float = SWING_RECORD_S) -> list[dict]:
+    counts_per_rev = io.rig.counts_per_rev
+    # a simulated rig moves itself (its whole swing takes 4.5 moves); a real one needs the operator
+    io.rig.assist_hand_swing(math.radians(swing_deg), move_s=record_s / 8.0)
+    rows = _readings(io, record_s, period_s, io.safe_signals)
+    counts = rows[:, 4]
+    base = float(np.median(counts[: max(1, int(0.25 / period_s))]))
+    k = int(np.argmax(np.abs(counts - base)))
+    excursion = counts[k] - base
+    excursion_deg = excursion * 360.0 / counts_per_rev
+    if abs(excursion_deg) < SWING_MIN_DEG:
+        msg = (f"the angle moved {excursion_deg:+.1f} deg (less than {SWING_MIN_DEG:g}): no swing seen; encoder not "
+               "counting (wiring, counter, power)?")
+        return [check("encoder direction", False, msg), check("encoder counts per revolution", False, msg)]
+    direction_ok = excursion > 0
+    estimate = abs(excursion) * 360.0 / swing_deg
+    cpr_ok = abs(estimate / counts_per_rev - 1.0) <= SWING_TOLERANCE
+    return [
+        check("encoder direction", direction_ok,
+              f"moved towards muscle 1: {excursion_deg:+.1f} deg" + ("" if direction_ok else
+              ": the angle runs backwards (swap A and B, or invert the up/down line)")),
+        check("encoder counts per revolution", cpr_ok,
+              f"{abs(excursion):.0f} counts for {swing_deg:g} deg: {estimate:.0f} counts/rev, configured {counts_per_rev} "
+              f"(± {SWING_TOLERANCE * 100:.0f} %)" + ("" if cpr_ok else ": decoding (X1/X2/X4) or pulses per rev wrong?")),
+    ]
+
+
+# -- the valve pulses (deadline- or card-clocked, watched by the watchdog) ------------------------------
+def check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) -> dict:
+    idx = SIGNAL_NAMES.index(signal)
+    muscle = int(signal[1])
+    own, other = muscle - 1, 2 - muscle
+    is_inlet = "inlet" in signal
+    if io.interlock.tripped:
+        rec = io.interlock.trip_record
+        return check(signal, False, f"not pulsed: the interlock is tripped ({rec.reason if rec else '?'}); reset it first")
+    tk = _Ticker(io, period_s, threading.Event(), heartbeat)
+    ticks = lambda s: max(1, int(round(s / period_s)))  # noqa: E731
+    try:
+        for _ in range(ticks(VALVE_VENT_S)):
+            m = tk.tick(io.safe_signals)
+        vented = (m.p1_abs_bar, m.p2_abs_bar)
+        cmd = np.zeros(8, dtype=np.int64)
+        if not is_inlet:  # fill this muscle through both its inlets first
+            cmd[4 * own] = cmd[4 * own + 1] = 1
+            for _ in range(ticks(FILL_TIMEOUT_S)):
+                m = tk.tick(cmd)
+                if (m.p1_abs_bar, m.p2_abs_bar)[own] >= FILL_BAR_ABS:
+                    break
+            for _ in range(ticks(SETTLE_S)):
+                m = tk.tick(io.closed_signals)
+            filled = (m.p1_abs_bar, m.p2_abs_bar)
+            if filled[own] < FILL_BAR_ABS - 0.3:
+                return check(signal, False, f"muscle {muscle} did not fill through its inlets "
+                                            f"({filled[own]:.2f} bar abs): check the inlet lines first")
+            if filled[other] - vented[other] >= MIN_MOVE_BAR:
+                return check(signal, False, f"filling muscle {muscle} through its inlets filled muscle {other + 1} too "
+                                            f"({filled[other] - vented[other]:+.2f} bar): check the inlet lines first")
+        m = tk.tick(io.closed_signals)
+        before = (m.p1_abs_bar, m.p2_abs_bar)
+        cmd[:] = 0
+        cmd[idx] = 1
+        for _ in range(ticks(PULSE_S)):
+            tk.tick(cmd)
+        for _ in range(ticks(SETTLE_S)):
+            m = tk.tick(io.closed_signals)
+        after = (m.p1_abs_bar, m.p2_abs_bar)
+        for _ in range(ticks(VALVE_VENT_S)):
+            tk.tick(io.safe_signals)
+    except ProcedureTripped as exc:
+        return check(signal, False, str(exc))
+    finally:
+        tk.close()
+    d_own, d_other = after[own] - before[own], after[other] - before[other]
+    sign = 1.0 if is_inlet else -1.0
+    moved = f"muscle {muscle} {d_own:+.2f} bar, muscle {other + 1} {d_other:+.2f} bar"
+    right_way = sign * d_own >= MIN_MOVE_BAR
+    crossed = abs(d_other) >= CROSS_FRACTION * max(abs(d_own), MIN_MOVE_BAR)
+    if right_way and not crossed:
+        return check(signal, True, moved)
+    if crossed and sign * d_other > 0:
+        why = f"moved muscle {other + 1} instead of muscle {muscle}: valve lines swapped between the muscles?"
+    elif sign * d_own <= -MIN_MOVE_BAR:
+        why = f"muscle {muscle} moved the wrong way: an {'exhaust' if is_inlet else 'inlet'} valve on this line?"
+    else:
+        why = f"muscle {muscle} did not move: valve, its driver, the line or the supply?"
+    return check(signal, False, f"{moved}: {why}")
