@@ -9,9 +9,9 @@ interlock gates every valve), each giving pass/fail checks {"name", "pass", "det
 - swing: the operator moves the pendulum by hand to +swing_deg (towards muscle 1: muscle 1's
   pressure makes the joint torque positive, eq. 2.5) and back, within SWING_RECORD_S. The
   encoder's direction and its counts per revolution follow from the peak excursion.
-- valve (one per signal, after the operator's confirmation): vent, (an exhaust: fill that muscle
-  through its inlets first), pulse the signal, and check that the right muscle's pressure moved
-  the right way and the other muscle's did not.
+- valve (one per signal, after the operator's confirmation): vent, (an exhaust: fill both muscles
+  through their inlets first, so the pendulum stays near the middle), pulse the signal, and check
+  that the right muscle's pressure moved the right way and the other muscle's did not.
 
 The operator-facing order and prompts are `STEPS`; the CLI and the dashboard walk them, asking
 before each step that opens a valve or needs a hand.
@@ -46,7 +46,7 @@ SETTLE_S = 0.05  # closed after a pulse before the pressures are compared
 FILL_BAR_ABS = 2.0  # an exhaust is checked from here
 FILL_TIMEOUT_S = 1.0
 MIN_MOVE_BAR = 0.1  # the pulsed muscle must move at least this much ...
-CROSS_FRACTION = 0.5  # ... and the other muscle less than this fraction of it
+CROSS_FRACTION = 0.7  # ... and the other muscle (closed; it moves with the joint) less than this fraction of it
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,7 @@ class Step:
 def _valve_prompt(signal: str) -> str:
     muscle, kind, letter = signal[1], *signal[3:].split("_")
     action = (f"fills muscle {muscle} briefly" if kind == "inlet"
-              else f"fills muscle {muscle} through its inlets, then lets it out briefly")
+              else f"fills both muscles to {FILL_BAR_ABS:g} bar abs, then lets muscle {muscle} out briefly")
     return (f"Pulse {signal} (muscle {muscle}, {kind} valve {letter.upper()}): the rig {action}. "
             "Supply on, hands clear of the pendulum.")
 
@@ -177,23 +177,21 @@ def check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) -
     try:
         for _ in range(ticks(VALVE_VENT_S)):
             m = tk.tick(io.safe_signals)
-        vented = (m.p1_abs_bar, m.p2_abs_bar)
         cmd = np.zeros(8, dtype=np.int64)
-        if not is_inlet:  # fill this muscle through both its inlets first
-            cmd[4 * own] = cmd[4 * own + 1] = 1
+        if not is_inlet:  # fill both muscles (the pendulum stays near the middle), each to FILL_BAR_ABS
             for _ in range(ticks(FILL_TIMEOUT_S)):
-                m = tk.tick(cmd)
-                if (m.p1_abs_bar, m.p2_abs_bar)[own] >= FILL_BAR_ABS:
+                p = (m.p1_abs_bar, m.p2_abs_bar)
+                for k in (0, 1):
+                    cmd[4 * k] = cmd[4 * k + 1] = int(p[k] < FILL_BAR_ABS)
+                if not cmd.any():
                     break
+                m = tk.tick(cmd)
             for _ in range(ticks(SETTLE_S)):
                 m = tk.tick(io.closed_signals)
             filled = (m.p1_abs_bar, m.p2_abs_bar)
-            if filled[own] < FILL_BAR_ABS - 0.3:
-                return check(signal, False, f"muscle {muscle} did not fill through its inlets "
-                                            f"({filled[own]:.2f} bar abs): check the inlet lines first")
-            if filled[other] - vented[other] >= MIN_MOVE_BAR:
-                return check(signal, False, f"filling muscle {muscle} through its inlets filled muscle {other + 1} too "
-                                            f"({filled[other] - vented[other]:+.2f} bar): check the inlet lines first")
+            if min(filled) < FILL_BAR_ABS - 0.3:
+                return check(signal, False, f"the muscles did not fill through their inlets ({filled[0]:.2f}, "
+                                            f"{filled[1]:.2f} bar abs): check the inlet lines and the supply first")
         m = tk.tick(io.closed_signals)
         before = (m.p1_abs_bar, m.p2_abs_bar)
         cmd[:] = 0
