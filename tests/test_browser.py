@@ -145,3 +145,32 @@ def test_operator_session_end_to_end(served: Served, browser, tmp_path: Path) ->
     shot(page, "08_dashboard")
     page.close()
     api.close()
+
+
+def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, browser) -> None:
+    """The Valve Test tab's Rig check folder on the simulated rig: the channels at rest, the
+    simulated hand's swing after a confirmation, every valve step skipped (each a failure)."""
+    page = browser.new_page(viewport={"width": 1500, "height": 1100})
+    page.set_default_timeout(30_000)
+    page.goto(served.url + "/")
+    page.get_by_label("Operator token").fill(TOKEN)
+    page.get_by_role("button", name="Log in").click()
+    page.get_by_text("Connected").wait_for()
+    page.get_by_role("tab", name="Valve Test").click()
+    page.get_by_text("Rig check", exact=True).click()
+    page.get_by_role("button", name="Start rig check").click()
+    page.get_by_text("pressure 1 (simulated)").wait_for()
+    page.get_by_text(re.compile(r"Next \(2/10\)")).wait_for()
+    page.get_by_role("button", name="Confirm and run this step").click()  # the swing
+    page.get_by_text("encoder counts per revolution").wait_for()
+    for k in range(3, 11):
+        page.get_by_text(re.compile(rf"Next \({k}/10\)")).wait_for()
+        page.get_by_role("button", name="Skip this step").click()
+    page.get_by_text("FAIL: 8 of 14 checks failed").wait_for()
+    shot(page, "09_rig_check")
+    events = httpx.get(served.url + "/api/events", timeout=30.0).json()
+    (table,) = [e for e in events if e["kind"] == "rig_check"]
+    checks = {c["name"]: c for c in table["detail"]["checks"]}
+    assert checks["encoder direction"]["pass"] and checks["pressure 2 (simulated)"]["pass"]
+    assert checks["m1_inlet_a"]["detail"] == "skipped by the operator"
+    page.close()

@@ -29,7 +29,7 @@ def table(doc: dict, backend: str) -> str:
 
 def cmd_rig_check(args: argparse.Namespace) -> int:
     from server.cli.main import _config
-    from server.control.rig_check import steps
+    from server.control.rig_check_plan import steps
 
     cfg = _config(args)
     svc = _service(args)

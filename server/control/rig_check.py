@@ -13,8 +13,8 @@ interlock gates every valve), each giving pass/fail checks {"name", "pass", "det
   through their inlets first, so the pendulum stays near the middle), pulse the signal, and check
   that the right muscle's pressure moved the right way and the other muscle's did not.
 
-The operator-facing order and prompts are `STEPS`; the CLI and the dashboard walk them, asking
-before each step that opens a valve or needs a hand.
+The operator-facing order and prompts are rig_check_plan.steps(); the CLI and the dashboard walk
+them, asking before each step that opens a valve or needs a hand.
 """
 
 from __future__ import annotations
@@ -22,13 +22,13 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from hardware.channel_map import ChannelMap
 from hardware.rig import SIGNAL_NAMES
 from hardware.rig_io import RigIO
+from server.control.rig_check_plan import FILL_BAR_ABS, SWING_RECORD_S, check
 from server.control.rt_loop import Heartbeat
 from server.control.valve_test import ProcedureTripped, _Ticker
 
@@ -37,55 +37,13 @@ VALVE_VENT_S = 0.3  # ... and before and after each valve pulse
 REST_S = 0.5
 REST_BAND_BAR = 0.15  # vented: within this of atmospheric
 REST_ENCODER_COUNTS = 2  # at rest the count may flicker by this much
-SWING_DEG = 20.0
-SWING_RECORD_S = 6.0
 SWING_TOLERANCE = 0.15  # counts per revolution from a hand-held mark: within 15 %
 SWING_MIN_DEG = 5.0  # less than this is "no swing seen"
 PULSE_S = 0.04  # one valve open this long
 SETTLE_S = 0.05  # closed after a pulse before the pressures are compared
-FILL_BAR_ABS = 2.0  # an exhaust is checked from here
 FILL_TIMEOUT_S = 1.0
 MIN_MOVE_BAR = 0.1  # the pulsed muscle must move at least this much ...
 CROSS_FRACTION = 0.7  # ... and the other muscle (closed; it moves with the joint) less than this fraction of it
-
-
-@dataclass(frozen=True)
-class Step:
-    kind: str  # channels | swing | valve
-    signal: str | None = None
-    prompt: str = ""
-
-    @property
-    def key(self) -> str:
-        return self.kind if self.signal is None else f"{self.kind}:{self.signal}"
-
-    @property
-    def needs_confirmation(self) -> bool:
-        return self.kind != "channels"
-
-
-def _valve_prompt(signal: str) -> str:
-    muscle, kind, letter = signal[1], *signal[3:].split("_")
-    action = (f"fills muscle {muscle} briefly" if kind == "inlet"
-              else f"fills both muscles to {FILL_BAR_ABS:g} bar abs, then lets muscle {muscle} out briefly")
-    return (f"Pulse {signal} (muscle {muscle}, {kind} valve {letter.upper()}): the rig {action}. "
-            "Supply on, hands clear of the pendulum.")
-
-
-def steps(swing_deg: float = SWING_DEG, record_s: float = SWING_RECORD_S) -> list[Step]:
-    swing = Step("swing", None, f"Within {record_s:g} s of confirming, move the pendulum by hand to the "
-                                f"+{swing_deg:g} deg mark (towards muscle 1), hold it there a moment, and bring it "
-                                "back to rest.")
-    return [Step("channels", None, "Reads every channel with every exhaust open (pendulum hanging free at rest)."),
-            swing, *(Step("valve", s, _valve_prompt(s)) for s in SIGNAL_NAMES)]
-
-
-def check(name: str, passed: bool, detail: str) -> dict:
-    return {"name": name, "pass": bool(passed), "detail": detail}
-
-
-def summary(checks: list[dict]) -> dict:
-    return {"pass": bool(checks) and all(c["pass"] for c in checks), "checks": checks}
 
 
 # -- read-only stepping (runs with the interlock tripped too) ---------------------------------------

@@ -22,6 +22,8 @@ RigClient API (thread-safe; any number of threads may call it at once)
   `estop() -> None`, `reset() -> None`, `set_gains(kp, kd, ki) -> dict`,
   `valve_test(muscle, signal, **plan) -> dict` (plan: pulses, pulse_s, gap_s, start_bar_abs,
   tolerance), `leak_test(**plan) -> dict` (fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
+  `rig_check(step, signal=None, **options) -> list[dict]` (one bring-up step: "channels",
+  "swing", "valve"; see server/control/rig_check.py), `record_rig_check(checks) -> dict`,
   `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
   as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
   `shutdown()` (safe state, run aborted, process joined).
@@ -110,10 +112,10 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
     commands: dict[str, Callable[..., Any]] = {
         "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
         "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
-        "audit": svc.audit,
+        "audit": svc.audit, "rig_check": svc.rig_check, "record_rig_check": svc.record_rig_check,
         "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked},
     }
-    long_running = {"valve_test", "leak_test"}
+    long_running = {"valve_test", "leak_test", "rig_check"}
 
     def answer(req_id: int, fn: Callable[..., Any], kwargs: dict) -> None:
         try:
@@ -338,6 +340,15 @@ class RigClient:
 
     def leak_test(self, timeout_s: float = 60.0, **plan: Any) -> dict:
         return self._call("leak_test", plan, timeout_s)
+
+    def rig_check(self, step: str, signal: str | None = None, timeout_s: float = 90.0, **options: Any) -> list[dict]:
+        """One step of the bring-up check ("channels", "swing", "valve" with `signal`; options
+        swing_deg, record_s): its checks [{"name", "pass", "detail"}]."""
+        return self._call("rig_check", {"step": step, "signal": signal, **options}, timeout_s)
+
+    def record_rig_check(self, checks: list[dict], timeout_s: float = 5.0) -> dict:
+        """Store the table as a rig-level `rig_check` event; returns {"pass", "checks"}."""
+        return self._call("record_rig_check", {"checks": checks}, timeout_s)
 
     def health(self, timeout_s: float = 5.0) -> dict:
         return self._call("health", {}, timeout_s)

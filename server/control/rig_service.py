@@ -39,8 +39,9 @@ from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.simulate import evaluate
-from server.control.rig_check import SWING_DEG, SWING_RECORD_S, check_channels, check_swing, check_valve
-from server.control.rig_check import summary as rig_check_summary
+from server.control.rig_check import check_channels, check_swing, check_valve
+from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
+from server.control.rig_check_plan import summary as rig_check_summary
 from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, run_experiment
 from server.control.valve_test import (
     LeakTestPlan,

@@ -65,6 +65,8 @@ class Controller(Protocol):
     def reset(self) -> None: ...
     def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
+    def rig_check(self, step: str, signal: str | None = None, **options: Any) -> list[dict]: ...
+    def record_rig_check(self, checks: list[dict]) -> dict: ...
     def health(self) -> dict: ...
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
 
@@ -246,6 +248,19 @@ class LabService:
         self.audit("valve_test", who, muscle=req.muscle, signal=req.signal, pulses=req.pulses,
                    pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
         return result
+
+    def rig_check(self, step: str, signal: str | None, who: Principal) -> list[dict]:
+        """One step of the bring-up check (the operator holding the lease confirmed it)."""
+        self._require_lease(who)
+        checks = self._call(self.controller.rig_check, step, signal)
+        self.audit("rig_check_step", who, step=step, signal=signal, passed=all(c["pass"] for c in checks))
+        return checks
+
+    def record_rig_check(self, checks: list[dict], who: Principal) -> dict:
+        self._require_lease(who)
+        doc = self._call(self.controller.record_rig_check, checks)
+        self.audit("rig_check", who, passed=doc["pass"])
+        return doc
 
     # -- reading ------------------------------------------------------------------------------------
     def health(self) -> dict:

@@ -11,6 +11,7 @@ import viser.uplot as uplot
 from pydantic import ValidationError
 
 from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.rig_check_panel import RigCheckPanel
 from server.web.lab_service import Invalid, ValveTestRequest
 from server.web.schemas import ValveTestBody
 
@@ -53,6 +54,7 @@ class ValveTestTab:
                 axes=(uplot.Axis(), uplot.Axis(scale="y"), uplot.Axis(scale="v", side=1, grid={"show": False})),
             )
         self.start.on_click(self._start)
+        self.rig_check = RigCheckPanel(ctx, tab)
 
     def request(self) -> ValveTestRequest:
         try:
