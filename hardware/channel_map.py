@@ -19,7 +19,7 @@ from hardware.rig import SIGNAL_NAMES
 from ppam_core.config import ConfigError, describe_validation_error
 
 MAPS_DIR = Path(__file__).parent / "channel_maps"
-DEFAULT_MAP = "thesis_at_mio_16e_10"
+DEFAULT_MAP = "modern_x_series"  # a card NI-DAQmx drives (the thesis's AT-MIO-16E-10 is not one)
 
 
 class _Strict(BaseModel):
