@@ -173,6 +173,22 @@ def test_a_short_run_through_the_card_reports_which_timing_paced_it(map_name, in
         assert all(t.timing == {"type": "on_demand"} for t in fake.tasks)  # back to on-demand after the run
 
 
+def test_a_driver_error_mid_run_fails_the_run_in_one_line_and_leaves_the_rig_safe():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    cfg = build_config({"sensors": {"ideal": False}, "run": {"duration_s": 0.2}, "energy": {"start_s": 0.1}})
+    rp = resolve(cfg)
+    io = RigIO(rig, Interlock(), _nominal(rig))
+    fake.fail["read_counter_scalar_f64"] = nidaqmx.errors.DaqError(
+        "The specified resource is reserved.\n\nTask Name: ppam_encoder\n\nStatus Code: -50103", -50103)
+    outcome = run_experiment(io, Controller(rp.controller), rp, 100, on_chunk=lambda *a: None)
+    assert outcome.end == "failed" and outcome.ticks == 0
+    assert outcome.error == "NidaqError: nidaq encoder Dev1/ctr0: The specified resource is reserved. (DAQmx -50103)"
+    assert io.interlock.trip_record.reason == "loop_error"
+    assert fake.task("ppam_valves_do").writes[-1] == [bool(x) for x in SAFE_SIGNALS]
+    assert fake.task("ppam_supply_vent").writes[-1] == [False, True]  # supply closed, vent open
+    assert all(t.timing == {"type": "on_demand"} for t in fake.tasks)
+
+
 def _nominal(rig):
     from hardware.calibration import nominal_calibration
 
