@@ -9,9 +9,9 @@ from doubles.fake_nidaqmx import FakeNidaqmx
 
 from hardware.channel_map import load_channel_map
 from hardware.nidaq_rig import NidaqRig
-from hardware.rig import SIGNAL_NAMES
 from hardware.sim_rig import SimRig
 from ppam_core.config import ConfigError, build_config
+from ppam_core.signals import SIGNAL_NAMES
 from server.cli.main import main
 from server.control.rig_service import RigService
 from server.runs.storage import RunStore

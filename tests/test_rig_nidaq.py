@@ -16,11 +16,11 @@ from nidaqmx.constants import CountDirection, EncoderType, LineGrouping, Termina
 from hardware.channel_map import load_channel_map, parse_channel_map
 from hardware.interlock import Interlock
 from hardware.nidaq_rig import NidaqError, NidaqRig, NidaqUnavailable
-from hardware.rig import SAFE_SIGNALS
 from hardware.rig_io import RigIO
 from ppam_core.config import ConfigError, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import resolve
+from ppam_core.signals import SAFE_SIGNALS
 from server.control.rt_loop import run_experiment
 
 CI_COUNT_EDGES_DIR_TERM = 0x21E1  # DAQmx_CI_CountEdges_DirTerm

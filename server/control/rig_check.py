@@ -26,8 +26,8 @@ import time
 import numpy as np
 
 from hardware.channel_map import ChannelMap
-from hardware.rig import SIGNAL_NAMES
 from hardware.rig_io import RigIO
+from ppam_core.signals import SIGNAL_NAMES, signal_index
 from server.control.rig_check_plan import FILL_BAR_ABS, SWING_RECORD_S, check
 from server.control.rt_loop import Heartbeat
 from server.control.valve_test import ProcedureTripped, _Ticker
@@ -139,8 +139,8 @@ def check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) -
         if not is_inlet:  # fill both muscles (the pendulum stays near the middle), each to FILL_BAR_ABS
             for _ in range(ticks(FILL_TIMEOUT_S)):
                 p = (m.p1_abs_bar, m.p2_abs_bar)
-                for k in (0, 1):
-                    cmd[4 * k] = cmd[4 * k + 1] = int(p[k] < FILL_BAR_ABS)
+                for k in (1, 2):
+                    cmd[signal_index(k, "inlet_a")] = cmd[signal_index(k, "inlet_b")] = int(p[k - 1] < FILL_BAR_ABS)
                 if not cmd.any():
                     break
                 m = tk.tick(cmd)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hardware.rig import SIGNAL_NAMES
+from ppam_core.signals import SIGNAL_NAMES
 
 SWING_DEG = 20.0
 SWING_RECORD_S = 6.0

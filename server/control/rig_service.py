@@ -33,11 +33,12 @@ import numpy as np
 from hardware.calibration import Calibration, load_calibration, nominal_calibration
 from hardware.channel_map import ChannelMap, load_channel_map
 from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params
-from hardware.rig import SIGNAL_NAMES, Rig
+from hardware.rig import Rig
 from hardware.rig_io import RigIO
 from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
+from ppam_core.signals import SIGNAL_NAMES
 from ppam_core.simulate import evaluate
 from server.control.rig_check import check_channels, check_swing, check_valve
 from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
@@ -85,10 +86,6 @@ class _Job:
     kind: str  # run | valve_test | leak_test | calibrate_read
     args: dict
     future: Future = field(default_factory=Future)
-
-
-def data_dir_default() -> Path:
-    return Path(os.environ.get("PPAM_DATA", "./data"))
 
 
 class RigService:
