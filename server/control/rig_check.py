@@ -29,7 +29,7 @@ from hardware.channel_map import ChannelMap
 from hardware.rig_io import RigIO
 from ppam_core.signals import SIGNAL_NAMES, signal_index
 from server.control.rig_check_plan import FILL_BAR_ABS, SWING_RECORD_S, check
-from server.control.rt_loop import Heartbeat
+from server.control.rt_loop import Heartbeat, realtime_section
 from server.control.valve_test import ProcedureTripped, _Ticker
 
 VENT_S = 0.6  # every exhaust open before the rest readings
@@ -123,6 +123,12 @@ def check_swing(io: RigIO, swing_deg: float, period_s: float, record_s: float = 
 
 # -- the valve pulses (deadline- or card-clocked, watched by the watchdog) ------------------------------
 def check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) -> dict:
+    """One valve signal's pulse, ticked like a run (no garbage collection pause under the watchdog)."""
+    with realtime_section():
+        return _check_valve(io, signal, period_s, heartbeat)
+
+
+def _check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) -> dict:
     idx = SIGNAL_NAMES.index(signal)
     muscle = int(signal[1])
     own, other = muscle - 1, 2 - muscle
