@@ -45,6 +45,17 @@ def test_the_double_has_the_real_packages_signatures_constants_and_readers():
         RecordingInterpreter(FakeNidaqmx()).DAQmxNotAFunction  # noqa: B018
 
 
+def test_the_double_rejects_a_wrong_keyword_attribute_or_enum_as_the_real_package_does():
+    task = FakeNidaqmx().Task("ppam_strict")
+    with pytest.raises(TypeError):
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0", terminal_configuration=TerminalConfiguration.NRSE)
+    with pytest.raises(AttributeError):  # an int where NI's API takes the enum
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0", terminal_config=TerminalConfiguration.NRSE.value)
+    chan = task.ci_channels.add_ci_count_edges_chan("Dev1/ctr0")
+    with pytest.raises(AttributeError):  # channels have __slots__: no made-up attribute
+        chan.ci_count_edges_direction_term = "/Dev1/P0.6"
+
+
 def test_thesis_wiring_ai6_ai7_nrse_counter_with_hardware_up_down():
     fake, rig = make_rig()
     ai = fake.task("ppam_pressure")
