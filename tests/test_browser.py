@@ -156,6 +156,8 @@ def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, br
     page.get_by_label("Operator token").fill(TOKEN)
     page.get_by_role("button", name="Log in").click()
     page.get_by_text("Connected").wait_for()
+    # a new browser session: take the control lease from the previous test's session
+    assert page.request.post(served.url + "/api/lease", data={"force": True}).ok
     page.get_by_role("tab", name="Valve Test").click()
     page.get_by_text("Rig check", exact=True).click()
     page.get_by_role("button", name="Start rig check").click()

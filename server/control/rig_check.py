@@ -30,7 +30,7 @@ from hardware.rig_io import RigIO
 from ppam_core.signals import SIGNAL_NAMES, signal_index
 from server.control.rig_check_plan import FILL_BAR_ABS, SWING_RECORD_S, check
 from server.control.rt_loop import Heartbeat, realtime_section
-from server.control.valve_test import ProcedureTripped, _Ticker
+from server.control.valve_test import ProcedureTripped, Ticker
 
 VENT_S = 0.6  # every exhaust open before the rest readings
 VALVE_VENT_S = 0.3  # ... and before and after each valve pulse
@@ -47,16 +47,16 @@ CROSS_FRACTION = 0.7  # ... and the other muscle (closed; it moves with the join
 
 
 # -- read-only stepping (runs with the interlock tripped too) ---------------------------------------
-def _readings(io: RigIO, duration_s: float, period_s: float, signals: np.ndarray) -> np.ndarray:
-    """(n, 5) rows of volts1, volts2, p1, p2, count, reading every period_s while writing `signals`
-    through the interlock (the safe state instead once it has tripped); and the e-stop as seen."""
+def _readings(io: RigIO, duration_s: float, period_s: float) -> np.ndarray:
+    """Rows of (volts 1, volts 2, p1, p2, count, e-stop), read every period_s with every exhaust
+    open (the safe signals, through the interlock like every write)."""
     n = max(1, int(round(duration_s / period_s)))
     rows = np.zeros((n, 6))
     io.rig.configure_period(period_s)
     io.interlock.set_tick_period(period_s)
     for k in range(n):
         m = io.measure()
-        io.apply(io.safe_signals if m.tripped else signals)
+        io.apply(io.safe_signals)
         rows[k] = (m.volts[0], m.volts[1], m.p1_abs_bar, m.p2_abs_bar, m.count, float(m.estop))
         time.sleep(period_s)
     return rows
@@ -65,8 +65,8 @@ def _readings(io: RigIO, duration_s: float, period_s: float, signals: np.ndarray
 def check_channels(io: RigIO, cm: ChannelMap, atm_bar_abs: float, period_s: float, on_card: bool = True) -> list[dict]:
     """`on_card`: name the card's channels (a simulated rig has none)."""
     where = cm.qualified if on_card else (lambda name: "simulated")
-    _readings(io, VENT_S, period_s, io.safe_signals)
-    rows = _readings(io, REST_S, period_s, io.safe_signals)
+    _readings(io, VENT_S, period_s)
+    rows = _readings(io, REST_S, period_s)
     out = []
     for muscle in (1, 2):
         ch = cm.pressure_for(muscle)
@@ -98,7 +98,7 @@ def check_swing(io: RigIO, swing_deg: float, period_s: float, record_s: float = 
     counts_per_rev = io.rig.counts_per_rev
     # a simulated rig moves itself (its whole swing takes 4.5 moves); a real one needs the operator
     io.rig.assist_hand_swing(math.radians(swing_deg), move_s=record_s / 8.0)
-    rows = _readings(io, record_s, period_s, io.safe_signals)
+    rows = _readings(io, record_s, period_s)
     counts = rows[:, 4]
     base = float(np.median(counts[: max(1, int(0.25 / period_s))]))
     k = int(np.argmax(np.abs(counts - base)))
@@ -136,7 +136,7 @@ def _check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) 
     if io.interlock.tripped:
         rec = io.interlock.trip_record
         return check(signal, False, f"not pulsed: the interlock is tripped ({rec.reason if rec else '?'}); reset it first")
-    tk = _Ticker(io, period_s, threading.Event(), heartbeat)
+    tk = Ticker(io, period_s, threading.Event(), heartbeat)
     ticks = lambda s: max(1, int(round(s / period_s)))  # noqa: E731
     try:
         for _ in range(ticks(VALVE_VENT_S)):

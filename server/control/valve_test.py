@@ -67,7 +67,7 @@ class LeakTestPlan:
     tolerance_bar_s: float = 0.02
 
 
-class _Ticker:
+class Ticker:
     """Deadline-scheduled ticks through the guarded rig, with the watchdog's heartbeat."""
 
     def __init__(self, io: RigIO, period_s: float, stop: threading.Event, heartbeat: Heartbeat):
@@ -100,7 +100,7 @@ class _Ticker:
         self.clock.stop()
 
 
-def _preset(tk: _Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 0.03, timeout_s: float = 4.0) -> None:
+def _preset(tk: Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 0.03, timeout_s: float = 4.0) -> None:
     """Bring both muscles to the target absolute pressures with the bang-bang of Figure 3.2,
     its levels set to the band (one valve group within 0.15 bar, both beyond)."""
     levels = BangBangLevels((-0.15, -band_bar, -band_bar, band_bar, band_bar, 0.15),
@@ -125,7 +125,7 @@ def _preset(tk: _Ticker, targets_bar_abs: tuple[float, float], band_bar: float =
                       f"(now {tk.io.m.p1_abs_bar:.2f}, {tk.io.m.p2_abs_bar:.2f}): supply or valves?")
 
 
-def _hold(tk: _Ticker, duration_s: float, log: list | None = None) -> None:
+def _hold(tk: Ticker, duration_s: float, log: list | None = None) -> None:
     closed = tk.io.closed_signals
     for _ in range(max(1, int(round(duration_s / tk.period_s)))):
         m = tk.tick(closed)
@@ -172,7 +172,7 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
     if m0.tripped:
         raise ProcedureTripped("interlock tripped: reset first")
     predicted_end = check_valve_plan(rp, plan, m0.theta_rad)
-    tk = _Ticker(io, period_s, stop, heartbeat)
+    tk = Ticker(io, period_s, stop, heartbeat)
     try:
         p0 = plan.start_pressure()
         _preset(tk, (p0, p0))
@@ -236,7 +236,7 @@ def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: f
         raise ProcedureRefused(f"leak test fill pressure {plan.fill_bar_abs:g} bar abs outside [1.2, {CLAMP_PRESSURE_BAR_ABS:g}]")
     if io.measure().tripped:
         raise ProcedureTripped("interlock tripped: reset first")
-    tk = _Ticker(io, period_s, stop, heartbeat)
+    tk = Ticker(io, period_s, stop, heartbeat)
     log: list[tuple[float, float, float, float]] = []
     try:
         _preset(tk, (plan.fill_bar_abs, plan.fill_bar_abs))
