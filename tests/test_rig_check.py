@@ -4,6 +4,7 @@ and with the wiring faults it must name, and its channel step on the card (recor
 import io
 import json
 
+import nidaqmx.constants
 import pytest
 from doubles.fake_nidaqmx import FakeNidaqmx
 
@@ -111,3 +112,22 @@ def test_a_bad_rig_check_request_names_the_field_and_runs_nothing(tmp_path, kw, 
         assert svc._activity is None and svc._jobs.empty() and not svc.interlock.tripped
     finally:
         svc.shutdown()
+
+
+def test_a_valve_step_on_the_card_pulses_its_line_on_the_sample_clock_and_reports_no_movement(tmp_path):
+    """The recorder's pressures never move: the check must say so, not pass."""
+    fake = FakeNidaqmx()
+    fake.inputs.update({"Dev1/ai0": 0.95, "Dev1/ai1": 0.95, "Dev1/ctr0": 0.0, "Dev1/port1/line2": True})
+    cm = load_channel_map("modern_x_series")
+    svc = service(tmp_path, NidaqRig(cm, nidaqmx_module=fake), channel_map=cm)
+    try:
+        (result,) = svc.rig_check("valve", "m1_inlet_a")
+    finally:
+        svc.shutdown()
+    assert not result["pass"] and "muscle 1 did not move" in result["detail"]
+    modes = [a["sample_mode"] for c, t, a in fake.log if c == "cfg_samp_clk_timing" and t == "ppam_pressure"]
+    assert modes == [nidaqmx.constants.AcquisitionType.HW_TIMED_SINGLE_POINT.value]  # the pulse ran on the card's clock
+    do = fake.task("ppam_valves_do")
+    assert [True, False, False, False, False, False, False, False] in do.writes  # m1_inlet_a alone
+    assert do.writes[-1] == [False, False, True, True, False, False, True, True]  # ends vented (safe)
+    assert all(t.timing == {"type": "on_demand"} for t in fake.tasks)
