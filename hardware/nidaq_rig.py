@@ -37,6 +37,7 @@ import numpy as np
 
 from hardware.channel_map import ChannelMap, OutputLine
 from hardware.interlock import enforce_exclusive
+from hardware.owner_lock import OwnerLock
 from hardware.rig import Rig, RigReading
 from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS, SIGNAL_NAMES
 
@@ -76,9 +77,12 @@ def driver_message(exc: BaseException) -> str:
 class NidaqRig(Rig):
     backend = "nidaq"
 
-    def __init__(self, channel_map: ChannelMap, nidaqmx_module: ModuleType | None = None):
+    def __init__(self, channel_map: ChannelMap, nidaqmx_module: ModuleType | None = None,
+                 claim: OwnerLock | None = None):
+        """`claim`: the device's owner lock (hardware.owner_lock.device_lock), released on close."""
         self.map = channel_map
         self.timing = channel_map.timing
+        self._claim = claim
         self.counts_per_rev = channel_map.encoder.counts_per_rev
         self._nx = nidaqmx_module or import_nidaqmx()
         self._lock = threading.Lock()
@@ -370,5 +374,7 @@ class NidaqRig(Rig):
                 except Exception as exc:  # noqa: BLE001 - release the rest regardless
                     first = first or self._fail(f"closing task {task.name}", exc)
         self._tasks.clear()
+        if self._claim is not None:
+            self._claim.release()
         if first is not None and not quiet:
             raise first

@@ -25,7 +25,7 @@ PERIOD = "controller.sample_time_s=0.01"
 
 def service(tmp_path, rig=None, **kw):
     svc = RigService(rig or SimRig(), tmp_path, **kw)
-    svc._config = build_config({"controller": {"sample_time_s": 0.01}})
+    svc._config = build_config({"controller": {"sample_time_s": 0.01}})  # what the service's next job uses
     return svc.start()
 
 

@@ -35,12 +35,11 @@ def cmd_rig_check(args: argparse.Namespace) -> int:
     svc = _service(args)
     checks: list[dict] = []
     try:
-        svc._config = cfg  # atmospheric pressure and the loop period of the valve pulses
         for step in steps(args.swing_deg, args.record_s):
             if step.needs_confirmation and not args.yes and not _ask(step.prompt):
                 checks.append({"name": step.signal or "encoder swing", "pass": False, "detail": "skipped by the operator"})
                 continue
-            checks += svc.rig_check(step.kind, step.signal, swing_deg=args.swing_deg, record_s=args.record_s)
+            checks += svc.rig_check(step.kind, step.signal, swing_deg=args.swing_deg, record_s=args.record_s, config=cfg)
         doc = svc.record_rig_check(checks)
     finally:
         svc.shutdown()
