@@ -88,6 +88,7 @@ class NidaqRig(Rig):
         self._lock = threading.Lock()
         self._reading = RigReading()
         self._tasks: list = []
+        self._names: dict[int, str] = {}  # id(task) -> its name (Task.name would be a driver call)
         self._safe = np.array(SAFE_SIGNALS, dtype=np.int64)
         self._out = np.zeros(N_SIGNALS, dtype=np.int64)
         self._index = {n: i for i, n in enumerate(SIGNAL_NAMES)}
@@ -129,7 +130,11 @@ class NidaqRig(Rig):
     def _task(self, name: str, what: str):
         task = self._call(what, self._nx.Task, f"ppam_{name}")
         self._tasks.append(task)
+        self._names[id(task)] = f"ppam_{name}"
         return task
+
+    def _name(self, task) -> str:
+        return self._names[id(task)]
 
     # -- set-up -------------------------------------------------------------------------------------
     def _open_tasks(self) -> None:
@@ -213,7 +218,7 @@ class NidaqRig(Rig):
         for rw in readers + writers:
             rw.verify_array_shape = False
         for task in self._tasks:
-            self._call(f"starting task {task.name}", task.start)
+            self._call(f"starting task {self._name(task)}", task.start)
 
     # -- hardware-timed single point ---------------------------------------------------------------
     def _clocked_followers(self) -> list:
@@ -229,14 +234,15 @@ class NidaqRig(Rig):
         with self._lock:
             followers = self._clocked_followers()
             for task in [self._ai, *followers]:
-                self._call(f"stopping task {task.name}", task.stop)
+                self._call(f"stopping task {self._name(task)}", task.stop)
             self._call("pressure task: sample clock", self._ai.timing.cfg_samp_clk_timing, rate,
                        sample_mode=c.AcquisitionType.HW_TIMED_SINGLE_POINT)
             for task in followers:
-                self._call(f"task {task.name}: sample clock {self.map.sample_clock_source}", task.timing.cfg_samp_clk_timing,
-                           rate, source=self.map.sample_clock_source, sample_mode=c.AcquisitionType.HW_TIMED_SINGLE_POINT)
+                clock = self.map.sample_clock_source
+                self._call(f"task {self._name(task)}: sample clock {clock}", task.timing.cfg_samp_clk_timing, rate,
+                           source=clock, sample_mode=c.AcquisitionType.HW_TIMED_SINGLE_POINT)
             for task in [*followers, self._ai]:
-                self._call(f"starting task {task.name}", task.start)
+                self._call(f"starting task {self._name(task)}", task.start)
             self._clocked, self._rate_hz, self._ai_fresh = True, rate, False
             self._write_locked(self._out, self._static_written_or_safe())
 
@@ -248,10 +254,10 @@ class NidaqRig(Rig):
         with self._lock:
             self._clocked, self._ai_fresh = False, False
             for task in [self._ai, *self._clocked_followers()]:
-                self._call(f"stopping task {task.name}", task.stop)
-                self._call(f"task {task.name}: on-demand timing", setattr, task.timing, "samp_timing_type",
+                self._call(f"stopping task {self._name(task)}", task.stop)
+                self._call(f"task {self._name(task)}: on-demand timing", setattr, task.timing, "samp_timing_type",
                            c.SampleTimingType.ON_DEMAND)
-                self._call(f"starting task {task.name}", task.start)
+                self._call(f"starting task {self._name(task)}", task.start)
             self._write_locked(self._out, self._static_written_or_safe())
 
     def wait_for_sample(self) -> bool:
@@ -372,7 +378,7 @@ class NidaqRig(Rig):
                 try:
                     step()
                 except Exception as exc:  # noqa: BLE001 - release the rest regardless
-                    first = first or self._fail(f"closing task {task.name}", exc)
+                    first = first or self._fail(f"closing task {self._name(task)}", exc)
         self._tasks.clear()
         if self._claim is not None:
             self._claim.release()
