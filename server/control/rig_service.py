@@ -56,7 +56,7 @@ from server.control.valve_test import (
     run_valve_test,
 )
 from server.datadir import claim_data_dir
-from server.runs.storage import StorageError, StoreWriter, estimated_run_bytes
+from server.runs.storage import TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
 
 IDLE_PERIOD_S = 0.02
 
@@ -267,7 +267,7 @@ class RigService:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             rec = self.writer.call("get_run", run_id)
-            if rec is not None and rec.status in ("done", "aborted", "failed") and self._run_id != run_id:
+            if rec is not None and rec.status in TERMINAL_STATUSES and self._run_id != run_id:
                 return rec.as_dict()
             ended = self._last_result
             if ended is not None and ended["run_id"] == run_id and self._run_id != run_id:

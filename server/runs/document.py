@@ -18,6 +18,7 @@ from pydantic import ValidationError
 from ppam_core.config import ExperimentConfig
 from ppam_core.records import COLUMNS
 from ppam_core.simulate import evaluate
+from server.runs.storage import TERMINAL_STATUSES
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ def load_run_document(store: Any, run_id: int) -> RunDocument | None:
     rows = store.read_samples(run_id)
     extras = store.read_extras(run_id)
     summary = rec.summary
-    if summary is None and rec.status in ("aborted", "failed", "done"):
+    if summary is None and rec.status in TERMINAL_STATUSES:
         summary = summary_of_recorded(cfg, rows, extras.accumulators)
     events = [{"id": e.id, "t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail}
               for e in store.events(run_id)]

@@ -32,7 +32,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -40,7 +40,9 @@ from ppam_core.records import COLUMN_SPECS, COLUMNS, LEGACY_COLUMNS, to_current_
 from server.datadir import StartRefused
 
 DB_FILE = "runs.sqlite"
-STATUSES = ("queued", "running", "done", "aborted", "failed")
+RunStatus = Literal["queued", "running", "done", "aborted", "failed"]
+STATUSES: tuple[str, ...] = get_args(RunStatus)
+TERMINAL_STATUSES = ("done", "aborted", "failed")  # a run in these has ended and will not change
 ACCUMULATOR_COLUMNS = ("air_in1_kg", "air_ex1_kg", "air_in2_kg", "air_ex2_kg",
                        "exergy_in1_j", "exergy_ex1_j", "exergy_in2_j", "exergy_ex2_j")
 EXTRA_COLUMNS = ACCUMULATOR_COLUMNS + ("lateness_s", "compute_s")
@@ -207,7 +209,7 @@ class RunStore:
         """`wall`: when it happened, if that was earlier than now (a write kept through a full disk)."""
         if status not in STATUSES:
             raise ValueError(f"run status '{status}' not in {STATUSES}")
-        ended = (wall or _now()) if status in ("done", "aborted", "failed") else None
+        ended = (wall or _now()) if status in TERMINAL_STATUSES else None
         self._db.execute(
             "UPDATE runs SET status = ?, ended = COALESCE(?, ended), summary = COALESCE(?, summary), "
             "loop = COALESCE(?, loop) WHERE id = ?",

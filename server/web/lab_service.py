@@ -29,7 +29,7 @@ from server.control.plans import ValveTestPlan
 from server.datadir import StartRefused, atomic_write_text
 from server.runs.document import RunDocument, load_run_document
 from server.runs.export import config_toml
-from server.runs.storage import DB_FILE, RunStore
+from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
 from server.web.lease import ControlLease, LeaseHeld
 from server.web.telemetry_hub import TelemetryHub
@@ -388,7 +388,7 @@ def ended_by(rec: dict) -> str | None:
     """What ended a finished run: `completed`, `stopped` (an operator), `failed` (a loop error),
     a trip's reason (`estop`, `shutdown`, `storage_error`, `overpressure`, ...), or
     `controller_lost` for a run its controller process never finished (killed, power cut)."""
-    if rec["status"] not in ("done", "aborted", "failed"):
+    if rec["status"] not in TERMINAL_STATUSES:
         return None
     summary = rec.get("summary") or {}
     return summary.get("ended_by") or summary.get("end") or "controller_lost"
@@ -397,7 +397,7 @@ def ended_by(rec: dict) -> str | None:
 def _run_view(rec: dict, with_config: bool) -> dict:
     view = {k: rec[k] for k in ("id", "created", "ended", "backend", "status")}
     view["ended_by"] = ended_by(rec)
-    if rec["status"] in ("done", "aborted", "failed"):
+    if rec["status"] in TERMINAL_STATUSES:
         view["summary"] = rec.get("summary")
         view["loop"] = rec.get("loop")
     if with_config:

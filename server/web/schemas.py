@@ -7,6 +7,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from ppam_core.config import schema_field
+from server.runs.storage import RunStatus
 
 
 class _Strict(BaseModel):
@@ -25,7 +26,7 @@ class RunCreated(BaseModel):
     id: int
 
 
-RUN_STATUS = Literal["queued", "running", "done", "aborted", "failed"]
+RUN_STATUS = RunStatus
 
 
 class RunView(_Open):

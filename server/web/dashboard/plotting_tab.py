@@ -12,6 +12,7 @@ import viser.uplot as uplot
 from server.runs.export import run_csv
 from server.runs.mat_export import mat_bytes
 from server.runs.report import energy_rows, report_json_text, report_pdf
+from server.runs.storage import TERMINAL_STATUSES
 from server.web.dashboard.context import DashboardContext
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
@@ -130,7 +131,7 @@ class PlottingTab:
         if tuple(self.runs.options) != options:
             self.runs.options = options
             self.runs.value = options[0]
-        finished = next((r for r in runs if r["status"] in ("done", "aborted", "failed")), None)
+        finished = next((r for r in runs if r["status"] in TERMINAL_STATUSES), None)
         self.energy.content = energy_markdown(finished)
 
     def _selected(self, _event: Any) -> None:
