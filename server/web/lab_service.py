@@ -29,7 +29,7 @@ from server.control.plans import ValveTestPlan
 from server.datadir import StartRefused, atomic_write_text
 from server.runs.document import RunDocument, load_run_document
 from server.runs.export import config_toml
-from server.runs.storage import DB_FILE, RunStore
+from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
 from server.web.lease import ControlLease, LeaseHeld
 from server.web.telemetry_hub import TelemetryHub
@@ -70,6 +70,8 @@ class Controller(Protocol):
     def reset(self) -> None: ...
     def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
+    def rig_check(self, step: str, signal: str | None = None, **options: Any) -> list[dict]: ...
+    def record_rig_check(self, checks: list[dict]) -> dict: ...
     def health(self) -> dict: ...
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
 
@@ -268,6 +270,19 @@ class LabService:
                    pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
         return result
 
+    def rig_check(self, step: str, signal: str | None, who: Principal) -> list[dict]:
+        """One step of the bring-up check (the operator holding the lease confirmed it)."""
+        self._require_lease(who)
+        checks = self._call(self.controller.rig_check, step, signal)
+        self.audit("rig_check_step", who, step=step, signal=signal, passed=all(c["pass"] for c in checks))
+        return checks
+
+    def record_rig_check(self, checks: list[dict], who: Principal) -> dict:
+        self._require_lease(who)
+        doc = self._call(self.controller.record_rig_check, checks)
+        self.audit("rig_check", who, passed=doc["pass"])
+        return doc
+
     # -- reading ------------------------------------------------------------------------------------
     def health(self) -> dict:
         try:
@@ -373,7 +388,7 @@ def ended_by(rec: dict) -> str | None:
     """What ended a finished run: `completed`, `stopped` (an operator), `failed` (a loop error),
     a trip's reason (`estop`, `shutdown`, `storage_error`, `overpressure`, ...), or
     `controller_lost` for a run its controller process never finished (killed, power cut)."""
-    if rec["status"] not in ("done", "aborted", "failed"):
+    if rec["status"] not in TERMINAL_STATUSES:
         return None
     summary = rec.get("summary") or {}
     return summary.get("ended_by") or summary.get("end") or "controller_lost"
@@ -382,7 +397,7 @@ def ended_by(rec: dict) -> str | None:
 def _run_view(rec: dict, with_config: bool) -> dict:
     view = {k: rec[k] for k in ("id", "created", "ended", "backend", "status")}
     view["ended_by"] = ended_by(rec)
-    if rec["status"] in ("done", "aborted", "failed"):
+    if rec["status"] in TERMINAL_STATUSES:
         view["summary"] = rec.get("summary")
         view["loop"] = rec.get("loop")
     if with_config:
