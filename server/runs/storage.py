@@ -188,15 +188,18 @@ class RunStore:
         )
         self._db.commit()
 
-    def _chunks(self, run_id: int, col: str, width: int) -> np.ndarray:
-        blobs = [r[0] for r in self._db.execute(f"SELECT {col} FROM samples WHERE run_id = ? ORDER BY chunk", (run_id,))]
+    def _chunks(self, run_id: int, col: str, width: int, tick_from: int = 0, tick_to: int = 2**62) -> np.ndarray:
+        blobs = [r[0] for r in self._db.execute(
+            f"SELECT {col} FROM samples WHERE run_id = ? AND tick0 + n > ? AND tick0 < ? ORDER BY chunk",
+            (run_id, tick_from, tick_to))]
         if not blobs:
             return np.zeros((0, width))
         return np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
 
-    def read_samples(self, run_id: int) -> np.ndarray:
-        """The run's samples, (ticks, len(COLUMNS)), columns as in ppam_core.simulate.COLUMNS."""
-        return self._chunks(run_id, "data", N_COLUMNS)
+    def read_samples(self, run_id: int, tick_from: int = 0, tick_to: int = 2**62) -> np.ndarray:
+        """The run's samples, (ticks, len(COLUMNS)), columns as in ppam_core.simulate.COLUMNS;
+        with a tick range, only the chunks that overlap it (whole chunks: trim by time)."""
+        return self._chunks(run_id, "data", N_COLUMNS, tick_from, tick_to)
 
     def read_extras(self, run_id: int) -> RunExtras:
         ex = self._chunks(run_id, "extra", N_EXTRA)

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import Body, Depends, FastAPI, Form, Query, Request, WebSocket, WebSocketDisconnect, status
-from fastapi import Path as PathParam
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
@@ -53,11 +52,13 @@ from server.web.schemas import (
     ResetDone,
     RunCreated,
     RunDetail,
+    RunId,
     RunStopping,
     RunView,
     ValveTestBody,
     ValveTestResult,
 )
+from server.web.workspace_api import register_workspace
 
 WEB_DIR = Path(__file__).resolve().parent / "static"
 MAX_BODY_BYTES = 256 * 1024  # a full configuration is ~3 kB
@@ -68,8 +69,6 @@ PartialConfig = Annotated[dict[str, Any], Body(
                 "unknown keys and out-of-range values are refused with 422",
     examples=[PARTIAL_CONFIG_EXAMPLE],
 )]
-MAX_RUN_ID = 2**62  # SQLite integers are 64-bit: larger ids cannot exist (and must not overflow)
-RunId = Annotated[int, PathParam(ge=0, le=MAX_RUN_ID, description="run id (GET /api/runs)")]
 
 
 def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -120,6 +119,7 @@ def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | Non
     _errors(app)
     _api(app, service)
     _telemetry(app, service)
+    register_workspace(app, service, auth, WEB_DIR)
     _pages(app, auth, relay, secure_cookie)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app

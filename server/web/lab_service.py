@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
@@ -321,6 +322,22 @@ class LabService:
         if doc is None:
             raise NotFound(f"no run {run_id}")
         return doc
+
+    def run_rows(self, run_id: int, t0_s: float | None = None, t1_s: float | None = None) -> tuple[float, np.ndarray]:
+        """(sample time, the stored rows covering [t0, t1]) of a run, reading only the chunks
+        that overlap the window (a zoom into a 600 s run reads a few of its 6000 chunks)."""
+        st = self.store()
+        rec = None
+        if st is not None:
+            with self._store_lock:
+                rec = st.get_run(run_id)
+        if rec is None:
+            raise NotFound(f"no run {run_id}")
+        ts = float(rec.config.get("controller", {}).get("sample_time_s", ExperimentConfig().controller.sample_time_s))
+        lo = 0 if t0_s is None else max(0, int(t0_s / ts) - 1)
+        hi = 2**62 if t1_s is None else int(t1_s / ts) + 2
+        with self._store_lock:
+            return ts, st.read_samples(run_id, lo, hi)
 
     def close(self) -> None:
         with self._store_lock:

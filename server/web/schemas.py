@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
+from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
+
+MAX_RUN_ID = 2**62  # SQLite integers are 64-bit: larger ids cannot exist (and must not overflow)
+RunId = Annotated[int, PathParam(ge=0, le=MAX_RUN_ID, description="run id (GET /api/runs)")]
 
 
 class _Strict(BaseModel):

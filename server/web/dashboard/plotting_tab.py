@@ -1,6 +1,7 @@
-"""Plotting tab: live uPlot plots of the current run (angle, each muscle's pressure with valve
-actions, torque, p_s), the run history with downloads (CSV, MAT, PDF and JSON report) and the
-energy table of the last run."""
+"""Plotting tab: a link to the plot workspace (/workspace: big plots, zoom, review, overlays),
+live uPlot plots of the current run (angle, each muscle's pressure with valve actions, torque,
+p_s), the run history with downloads (CSV, MAT, MCAP, PDF and JSON report) and the energy table
+of the last run."""
 
 from __future__ import annotations
 
@@ -11,11 +12,15 @@ import viser.uplot as uplot
 
 from server.runs.export import csv_text
 from server.runs.mat_export import mat_bytes
+from server.runs.mcap_export import mcap_bytes
 from server.runs.report import energy_rows, report_json_text, report_pdf
 from server.web.dashboard.context import DashboardContext
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
 C = {name: i for i, name in enumerate(WINDOW_CHANNELS)}
+WORKSPACE_LINK = ("**[Open the plot workspace](/workspace)**: large plots of your channels, zoom and pan, "
+                  "a shared time cursor, pause and scroll back, run review, overlays and comparison "
+                  "with the simulation.")
 EMPTY = np.zeros(2)
 
 
@@ -60,6 +65,7 @@ class PlottingTab:
         opts = {"aspect": 2.2, "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
                                           "v": uplot.Scale(auto=False, range=(-2.5, 2.5))}}
         with tab:
+            gui.add_markdown(WORKSPACE_LINK)
             with gui.add_folder("Live (last 10 s)"):
                 self.live_text = gui.add_markdown("Waiting for a run.")
                 self.angle = gui.add_uplot(
@@ -70,8 +76,8 @@ class PlottingTab:
                 for m in (1, 2):
                     self.muscles.append(gui.add_uplot(
                         (EMPTY,) * 5,
-                        (uplot.Series(label="t (s)"), _series("desired (bar)", "#1f77b4", dash=[6, 4]),
-                         _series("measured (bar)", "#d62728"), _series("inlets open", "#2ca02c", "v"),
+                        (uplot.Series(label="t (s)"), _series("desired (bar gauge)", "#1f77b4", dash=[6, 4]),
+                         _series("measured (bar gauge)", "#d62728"), _series("inlets open", "#2ca02c", "v"),
                          _series("exhausts open (neg.)", "#9467bd", "v")),
                         title=f"Muscle {m} pressure and valve actions", axes=_axes("valves"), **opts))
                 self.torque = gui.add_uplot(
@@ -84,8 +90,10 @@ class PlottingTab:
             with gui.add_folder("Run history"):
                 self.runs = gui.add_dropdown("Run", ("(none)",), initial_value="(none)")
                 self.refresh_button = gui.add_button("Refresh list")
+                self.review_link = gui.add_markdown("")
                 self.dl_csv = gui.add_button("Download CSV")
                 self.dl_mat = gui.add_button("Download MAT")
+                self.dl_mcap = gui.add_button("Download MCAP")
                 self.dl_pdf = gui.add_button("Download report (PDF)")
                 self.dl_json = gui.add_button("Download report (JSON)")
             with gui.add_folder("Energy of the last run"):
@@ -96,6 +104,7 @@ class PlottingTab:
         self.runs.on_update(self._selected)
         self.dl_csv.on_click(lambda e: self._download(e, "csv"))
         self.dl_mat.on_click(lambda e: self._download(e, "mat"))
+        self.dl_mcap.on_click(lambda e: self._download(e, "mcap"))
         self.dl_pdf.on_click(lambda e: self._download(e, "pdf"))
         self.dl_json.on_click(lambda e: self._download(e, "json"))
         self.refresh_history()
@@ -132,9 +141,14 @@ class PlottingTab:
             self.runs.value = options[0]
         finished = next((r for r in runs if r["status"] in ("done", "aborted", "failed")), None)
         self.energy.content = energy_markdown(finished)
+        self._link_review(self._run_ids.get(self.runs.value))
+
+    def _link_review(self, run_id: int | None) -> None:
+        self.review_link.content = "" if run_id is None else f"[Review run {run_id} in the workspace](/workspace?run={run_id})"
 
     def _selected(self, _event: Any) -> None:
         run_id = self._run_ids.get(self.runs.value)
+        self._link_review(run_id)
         if run_id is not None:
             try:
                 self.energy.content = energy_markdown(self.ctx.service.get_run(run_id))
@@ -151,6 +165,8 @@ class PlottingTab:
             name, body = f"run{run_id}.csv", csv_text(doc.columns, doc.rows).encode()
         elif kind == "mat":
             name, body = f"run{run_id}.mat", mat_bytes(doc)
+        elif kind == "mcap":
+            name, body = f"run{run_id}.mcap", mcap_bytes(doc)
         elif kind == "pdf":
             name, body = f"run{run_id}_report.pdf", report_pdf(doc)
         else:

@@ -1,0 +1,73 @@
+"""The display channels of a run: the names, units and groups the plot workspace, the samples
+endpoint and the MCAP export share, computed from the stored columns (ppam_core.simulate.COLUMNS).
+
+The names are those of the live telemetry window (server.web.telemetry_hub.WINDOW_CHANNELS),
+so a live plot and a stored run's plot pick channels by the same name. Pressures are the
+controller's gauge pressures (SPEC: "Controller-level pressures are gauge pressures in bar").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ppam_core.simulate import COL
+
+
+@dataclass(frozen=True)
+class Channel:
+    name: str
+    label: str
+    unit: str
+    group: str  # MCAP topic / plot family: angle, pressures, valves, p_s, torques
+
+
+CHANNELS = (
+    Channel("theta_des_deg", "angle desired", "deg", "angle"),
+    Channel("theta_deg", "angle measured", "deg", "angle"),
+    Channel("omega_deg_s", "angular velocity", "deg/s", "angle"),
+    Channel("p1_des_bar", "muscle 1 pressure desired", "bar gauge", "pressures"),
+    Channel("p1_bar", "muscle 1 pressure measured", "bar gauge", "pressures"),
+    Channel("p2_des_bar", "muscle 2 pressure desired", "bar gauge", "pressures"),
+    Channel("p2_bar", "muscle 2 pressure measured", "bar gauge", "pressures"),
+    Channel("m1_inlets", "muscle 1 inlet valves open", "valves", "valves"),
+    Channel("m1_exhausts", "muscle 1 exhaust valves open", "valves", "valves"),
+    Channel("m2_inlets", "muscle 2 inlet valves open", "valves", "valves"),
+    Channel("m2_exhausts", "muscle 2 exhaust valves open", "valves", "valves"),
+    Channel("ps_nm", "stiffness parameter p_s", "Nm", "p_s"),
+    Channel("torque_des_nm", "torque computed", "Nm", "torques"),
+    Channel("torque_nm", "torque of the muscles", "Nm", "torques"),
+)
+BY_NAME = {c.name: c for c in CHANNELS}
+GROUPS = tuple(dict.fromkeys(c.group for c in CHANNELS))
+VALVE_SIGNALS = ("m1_inlet_a", "m1_inlet_b", "m1_exhaust_a", "m1_exhaust_b",
+                 "m2_inlet_a", "m2_inlet_b", "m2_exhaust_a", "m2_exhaust_b")
+
+
+def channel_values(rows: np.ndarray, name: str) -> np.ndarray:
+    """One display channel of stored rows (ticks, len(COLUMNS))."""
+    if name in ("theta_deg", "theta_des_deg", "omega_deg_s"):
+        stored = {"theta_deg": "theta_rad", "theta_des_deg": "theta_des_rad", "omega_deg_s": "omega_rad_s"}[name]
+        return np.degrees(rows[:, COL[stored]])
+    if name in ("m1_inlets", "m1_exhausts", "m2_inlets", "m2_exhausts"):
+        muscle, kind = name[:2], name[3:-1]
+        return rows[:, COL[f"{muscle}_{kind}_a"]] + rows[:, COL[f"{muscle}_{kind}_b"]]
+    if name in BY_NAME:
+        return rows[:, COL[name]]
+    raise KeyError(name)
+
+
+def parse_channels(text: str | None) -> tuple[str, ...]:
+    """A comma-separated channel list (None or empty: all); unknown names raise ValueError naming them."""
+    if not text:
+        return tuple(BY_NAME)
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in BY_NAME]
+    if unknown:
+        raise ValueError(f"channels: unknown {', '.join(unknown)} (allowed: {', '.join(BY_NAME)})")
+    return names
+
+
+def catalog() -> list[dict]:
+    return [{"name": c.name, "label": c.label, "unit": c.unit, "group": c.group} for c in CHANNELS]

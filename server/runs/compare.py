@@ -1,0 +1,78 @@
+"""A stored run beside the offline simulation of its own configuration (ppam_core.simulate),
+or beside another run: the differences as numbers.
+
+Both records are sampled at t = k * sample_time_s from t = 0, so tick k of one is tick k of the
+other; differences are taken over the ticks both have (an aborted run is shorter).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ppam_core.simulate import COL, simulate
+from server.runs.document import RunDocument
+from server.runs.tables import LABELS
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if x.size else 0.0
+
+
+def differences(a: np.ndarray, b: np.ndarray, start_s: float) -> dict[str, Any]:
+    """RMS and max |a - b| of the angle (deg) and each muscle's pressure (bar gauge), over the
+    common ticks and over those from `start_s` (the energy accounting window)."""
+    n = min(a.shape[0], b.shape[0])
+    a, b = a[:n], b[:n]
+    window = a[:, COL["t_s"]] >= start_s - 1e-12
+    out: dict[str, Any] = {"ticks_compared": n, "t_end_s": float(a[n - 1, COL["t_s"]]) if n else 0.0}
+    for key, col, scale in (("angle_deg", "theta_rad", np.degrees), ("p1_bar_gauge", "p1_bar", None),
+                            ("p2_bar_gauge", "p2_bar", None)):
+        d = a[:, COL[col]] - b[:, COL[col]]
+        if scale is not None:
+            d = scale(d)
+        out[key] = {"rms": _rms(d), "max_abs": float(np.max(np.abs(d))) if n else 0.0,
+                    "rms_from_start_s": _rms(d[window])}
+    return out
+
+
+def energy_side_by_side(a: dict[str, Any] | None, b: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """Per-period air, exergy and valve action of two summaries, row by row (Table 4.2's order)."""
+    pa = ((a or {}).get("energy") or {}).get("per_period")
+    pb = ((b or {}).get("energy") or {}).get("per_period")
+    rows = []
+    for q, label in LABELS.items():
+        ra, rb = (pa or {}).get(q), (pb or {}).get(q)
+        row: dict[str, Any] = {"quantity": q, "label": label, "a": ra, "b": rb, "difference_total": None}
+        if ra and rb:
+            row["difference_total"] = ra["total"] - rb["total"]
+        rows.append(row)
+    return rows
+
+
+def compare_with_simulation(doc: RunDocument) -> tuple[dict[str, Any], np.ndarray]:
+    """(numbers, the simulation's records) for a run; the simulation runs the run's stored
+    configuration from the standard initial state (SPEC §6), as the simulated rig does."""
+    sim = simulate(doc.config)
+    sim_summary = sim.summary()
+    numbers = {
+        "run_id": doc.id,
+        "run_summary": doc.summary,
+        "simulation_summary": sim_summary,
+        "differences": differences(doc.rows, sim.records, doc.config.energy.start_s),
+        "energy": energy_side_by_side(doc.summary, sim_summary),
+        "energy_columns": {"a": f"run {doc.id}", "b": "simulation"},
+    }
+    return numbers, sim.records
+
+
+def compare_runs(a: RunDocument, b: RunDocument) -> dict[str, Any]:
+    start = max(a.config.energy.start_s, b.config.energy.start_s)
+    same_tick = a.config.controller.sample_time_s == b.config.controller.sample_time_s
+    return {
+        "run_ids": [a.id, b.id],
+        "differences": differences(a.rows, b.rows, start) if same_tick else None,
+        "energy": energy_side_by_side(a.summary, b.summary),
+        "energy_columns": {"a": f"run {a.id}", "b": f"run {b.id}"},
+    }

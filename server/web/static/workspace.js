@@ -1,0 +1,569 @@
+// PPAM Lab plot workspace: live telemetry, stored-run review, overlays and comparison with the
+// offline simulation, drawn with the vendored uPlot. All plots share one time axis and cursor.
+"use strict";
+
+const LIVE_SPAN_S = 10;          // what a live plot follows
+const LIVE_KEEP = 60000;         // live samples kept for scrolling back (~20 min at 50 Hz)
+const COLORS = {
+  theta_des_deg: "#1f77b4", theta_deg: "#d62728", omega_deg_s: "#8c564b",
+  p1_des_bar: "#1f77b4", p1_bar: "#d62728", p2_des_bar: "#1f77b4", p2_bar: "#d62728",
+  m1_inlets: "#2ca02c", m1_exhausts: "#9467bd", m2_inlets: "#2ca02c", m2_exhausts: "#9467bd",
+  ps_nm: "#ff7f0e", torque_des_nm: "#1f77b4", torque_nm: "#d62728",
+};
+const EVENT_COLORS = { "trip": "#d62728", "gain change": "#ff7f0e", "stop": "#9467bd", "valve test": "#17becf" };
+const DEFAULT_PLOTS = [
+  { title: "Angle", channels: ["theta_des_deg", "theta_deg"] },
+  { title: "Muscle 1 pressure and valve actions", channels: ["p1_des_bar", "p1_bar", "m1_inlets", "m1_exhausts"] },
+  { title: "Muscle 2 pressure and valve actions", channels: ["p2_des_bar", "p2_bar", "m2_inlets", "m2_exhausts"] },
+  { title: "Torque and stiffness parameter", channels: ["torque_des_nm", "torque_nm", "ps_nm"] },
+];
+
+const S = {
+  catalog: [], byName: {}, runs: [],
+  mode: "live", runId: null, overlayRun: null, simulation: false,
+  view: null,            // {min, max} chosen by the user, or null (whole run / live follow)
+  paused: false,
+  live: { runId: null, t: [], ch: {} },
+  data: { t: [], ch: {}, decimated: false },
+  over: null,            // {label, t, ch}
+  events: [],
+  plots: [], nextPlot: 1,
+  syncing: false, fetchTimer: null, fetchSeq: 0, ws: null, dirty: false, review: null,
+};
+
+const $ = (id) => document.getElementById(id);
+const el = (tag, attrs = {}, ...kids) => {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "text") e.textContent = v; else if (k.startsWith("on")) e.addEventListener(k.slice(2), v); else e.setAttribute(k, v);
+  }
+  for (const k of kids) e.append(k);
+  return e;
+};
+const fmt = (x, d = 2) => (x === null || x === undefined || Number.isNaN(x)) ? "–" : Number(x).toFixed(d);
+
+async function getJSON(url) {
+  const r = await fetch(url, { credentials: "same-origin" });
+  if (!r.ok) throw new Error(`${url}: ${r.status} ${await r.text()}`);
+  return r.json();
+}
+
+// ---- channels and series ------------------------------------------------------------------------
+const isValve = (name) => name.endsWith("_inlets") || name.endsWith("_exhausts");
+const isExhaust = (name) => name.endsWith("_exhausts");
+function channelLabel(name) {
+  const c = S.byName[name];
+  if (!c) return name;
+  return isExhaust(name) ? `${c.label} (drawn negative)` : `${c.label} (${c.unit})`;
+}
+function shown(name, values) { return isExhaust(name) ? values.map((v) => (v === null ? null : -v)) : values; }
+
+function seriesFor(name, overlay) {
+  const dashed = name.includes("_des_") || overlay;
+  return {
+    label: (overlay ? `${S.over.label}: ` : "") + channelLabel(name),
+    stroke: COLORS[name] || "#444", width: overlay ? 1.2 : 1.5, dash: dashed ? [6, 4] : undefined,
+    scale: isValve(name) ? "v" : "y", spanGaps: true, alpha: overlay ? 0.75 : 1,
+    value: (u, v) => fmt(v, isValve(name) ? 0 : 3),
+  };
+}
+
+function unitsOf(plot) {
+  const units = [...new Set(plot.channels.filter((c) => !isValve(c)).map((c) => S.byName[c]?.unit))].filter(Boolean);
+  return units.join(", ");
+}
+
+// ---- the plots ----------------------------------------------------------------------------------
+function addPlot(spec) {
+  const n = S.nextPlot++;
+  const plot = { n, title: spec.title, channels: [...spec.channels], u: null, card: null, chart: null };
+  const picker = el("div", { class: "picker", role: "group", "aria-label": `Channels of plot ${n}` });
+  for (const c of S.catalog) {
+    const box = el("input", { type: "checkbox", value: c.name });
+    box.checked = plot.channels.includes(c.name);
+    box.addEventListener("change", () => {
+      plot.channels = S.catalog.map((x) => x.name).filter((nm) => picker.querySelector(`input[value="${nm}"]`).checked);
+      build(plot);
+    });
+    picker.append(el("label", {}, box, ` ${c.label} (${c.unit})`));
+  }
+  const title = el("h3", { text: `${n}. ${plot.title}` });
+  plot.card = el("article", { class: "plot", "aria-label": `Plot ${n}: ${plot.title}` },
+    el("header", {}, title,
+      el("details", {}, el("summary", { text: "Channels" }), picker),
+      el("button", { type: "button", text: "PNG", "aria-label": `Export plot ${n} as PNG`, onclick: () => exportPng(plot) }),
+      el("button", { type: "button", text: "✕", "aria-label": `Remove plot ${n}`, onclick: () => removePlot(plot) })),
+    plot.chart = el("div", { class: "chart" }));
+  $("plots").append(plot.card);
+  S.plots.push(plot);
+  layout();
+  build(plot);
+  return plot;
+}
+
+function removePlot(plot) {
+  plot.u?.destroy();
+  plot.card.remove();
+  S.plots = S.plots.filter((p) => p !== plot);
+  layout();
+}
+
+function layout() {
+  $("plots").classList.toggle("single", S.plots.length === 1);
+  requestAnimationFrame(() => S.plots.forEach(resize));
+}
+
+function chartSize(plot) {
+  const r = plot.chart.getBoundingClientRect();
+  const legend = plot.u?.root.querySelector(".u-legend")?.getBoundingClientRect().height ?? 40;
+  return { width: Math.max(200, Math.floor(r.width)), height: Math.max(120, Math.floor(r.height - legend - 4)) };
+}
+function resize(plot) {
+  if (!plot.u) return;
+  S.syncing = true;
+  plot.u.setSize(chartSize(plot));
+  S.syncing = false;
+}
+
+function eventsPlugin() {
+  return {
+    hooks: {
+      draw: (u) => {
+        const ctx = u.ctx, [x0, x1] = [u.scales.x.min, u.scales.x.max];
+        ctx.save();
+        ctx.lineWidth = 1.5 * devicePixelRatio;
+        ctx.font = `${10 * devicePixelRatio}px sans-serif`;
+        for (const e of S.events) {
+          if (e.t_s === null || e.t_s < x0 || e.t_s > x1 || !(e.category in EVENT_COLORS)) continue;
+          const x = Math.round(u.valToPos(e.t_s, "x", true));
+          ctx.strokeStyle = ctx.fillStyle = EVENT_COLORS[e.category];
+          ctx.setLineDash([4 * devicePixelRatio, 3 * devicePixelRatio]);
+          ctx.beginPath(); ctx.moveTo(x, u.bbox.top); ctx.lineTo(x, u.bbox.top + u.bbox.height); ctx.stroke();
+          ctx.fillText(e.category, x + 3 * devicePixelRatio, u.bbox.top + 11 * devicePixelRatio);
+        }
+        ctx.restore();
+      },
+    },
+  };
+}
+
+function wheelPlugin() {
+  return {
+    hooks: {
+      ready: (u) => {
+        u.over.addEventListener("wheel", (ev) => {
+          ev.preventDefault();
+          const { min, max } = u.scales.x;
+          if (min === null || max === null) return;
+          const span = max - min;
+          if (ev.shiftKey || Math.abs(ev.deltaX) > Math.abs(ev.deltaY)) {
+            const d = Math.sign(ev.deltaX || ev.deltaY) * span * 0.1;
+            userView(min + d, max + d);
+          } else {
+            const at = u.posToVal(ev.offsetX, "x"), k = ev.deltaY < 0 ? 0.8 : 1.25;
+            userView(at - (at - min) * k, at + (max - at) * k);
+          }
+        }, { passive: false });
+        u.over.addEventListener("dblclick", () => resetZoom());
+      },
+    },
+  };
+}
+
+function build(plot) {
+  plot.u?.destroy();
+  const series = [{ label: "t (s)", value: (u, v) => fmt(v, 3) }];
+  for (const c of plot.channels) series.push(seriesFor(c, false));
+  if (S.over) for (const c of plot.channels) if (c in S.over.ch) series.push(seriesFor(c, true));
+  const hasValves = plot.channels.some(isValve);
+  const axes = [{ label: "time (s)" }, { label: unitsOf(plot), scale: "y" }];
+  if (hasValves) axes.push({ label: "valves open (exhausts negative)", scale: "v", side: 1, grid: { show: false } });
+  const opts = {
+    ...chartSize(plot), series, axes,
+    scales: { x: { time: false, auto: true }, y: { auto: true }, v: { auto: false, range: [-2.5, 2.5] } },
+    cursor: { sync: { key: "ppam", setSeries: false }, drag: { x: true, y: false, setScale: true } },
+    legend: { live: true },
+    plugins: [eventsPlugin(), wheelPlugin()],
+    hooks: { setScale: [(u, key) => { if (key === "x") onScale(u); }] },
+  };
+  S.syncing = true;  // uPlot sets its initial scales: not a user's zoom
+  plot.u = new uPlot(opts, plotData(plot), plot.chart);
+  S.syncing = false;
+  applyView(plot);
+}
+
+// x-scale changes: one plot's zoom is every plot's zoom
+function onScale(u) {
+  if (S.syncing) return;
+  const { min, max } = u.scales.x;
+  userView(min, max, u);
+}
+
+function userView(min, max, from = null) {
+  if (!(max > min)) return;
+  S.view = { min, max };
+  if (S.mode === "live" && !S.paused) setPaused(true);
+  S.syncing = true;
+  for (const p of S.plots) if (p.u && p.u !== from) p.u.setScale("x", { min, max });
+  S.syncing = false;
+  if (S.mode === "review") scheduleFetch();
+}
+
+function currentRange() {
+  if (S.mode === "live") {
+    const t = S.live.t;
+    if (!t.length) return null;
+    if (!S.paused || !S.view) return { min: Math.max(t[0], t[t.length - 1] - LIVE_SPAN_S), max: Math.max(t[t.length - 1], t[0] + 1e-3) };
+    return S.view;
+  }
+  if (S.view) return S.view;
+  const t = S.data.t;
+  return t.length ? { min: t[0], max: Math.max(t[t.length - 1], t[0] + 1e-3) } : null;
+}
+
+function applyView(plot) {
+  const r = currentRange();
+  if (!r || !plot.u) return;
+  S.syncing = true;
+  plot.u.setScale("x", r);
+  S.syncing = false;
+}
+
+function plotData(plot) {
+  const src = S.mode === "live" ? S.live : S.data;
+  const main = [src.t, ...plot.channels.map((c) => shown(c, src.ch[c] || src.t.map(() => null)))];
+  if (!S.over) return main;
+  const chans = plot.channels.filter((c) => c in S.over.ch);
+  const over = [S.over.t, ...chans.map((c) => shown(c, S.over.ch[c]))];
+  if (!S.over.t.length || !src.t.length) return [src.t, ...main.slice(1), ...chans.map(() => src.t.map(() => null))];
+  return uPlot.join([main, over]);
+}
+
+function redraw() {
+  for (const p of S.plots) {
+    if (!p.u) continue;
+    p.u.setData(plotData(p), false);
+    applyView(p);
+  }
+}
+
+// ---- PNG export -----------------------------------------------------------------------------------
+function exportPng(plot) {
+  const src = plot.u.ctx.canvas, dpr = devicePixelRatio, head = 46 * dpr;
+  const c = el("canvas");
+  c.width = src.width; c.height = src.height + head;
+  const ctx = c.getContext("2d");
+  ctx.fillStyle = "#fff"; ctx.fillRect(0, 0, c.width, c.height);
+  ctx.fillStyle = "#1d2330"; ctx.font = `bold ${14 * dpr}px sans-serif`;
+  ctx.fillText(`${plot.title} · ${sourceName()}`, 8 * dpr, 17 * dpr);
+  ctx.font = `${11 * dpr}px sans-serif`;
+  let x = 8 * dpr;
+  for (const s of plot.u.series.slice(1)) {
+    ctx.fillStyle = s.stroke(); ctx.fillRect(x, 28 * dpr, 14 * dpr, 3 * dpr);
+    ctx.fillStyle = "#1d2330"; ctx.fillText(s.label, x + 18 * dpr, 33 * dpr);
+    x += ctx.measureText(s.label).width + 34 * dpr;
+  }
+  ctx.drawImage(src, 0, head);
+  c.toBlob((blob) => {
+    const a = el("a", { href: URL.createObjectURL(blob), download: `${sourceSlug()}_plot${plot.n}.png` });
+    document.body.append(a); a.click(); a.remove();
+    setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+  }, "image/png");
+}
+const sourceName = () => (S.mode === "live" ? `live run ${S.live.runId ?? "-"}` : `run ${S.runId}`) + (S.over ? ` vs ${S.over.label}` : "");
+const sourceSlug = () => (S.mode === "live" ? `live_run${S.live.runId ?? ""}` : `run${S.runId}`);
+
+// ---- live ---------------------------------------------------------------------------------------------
+function liveReset(runId) {
+  S.live = { runId, t: [], ch: Object.fromEntries(S.catalog.map((c) => [c.name, []])) };
+}
+
+async function startLive() {
+  try {
+    const w = await getJSON("/api/telemetry/window");
+    if (w.run_id !== null) {
+      liveReset(w.run_id);
+      S.live.t = w.t_s;
+      for (const [k, v] of Object.entries(w.channels)) if (k in S.live.ch) S.live.ch[k] = v;
+      S.catalog.forEach((c) => { if (S.live.ch[c.name].length !== w.t_s.length) S.live.ch[c.name] = w.t_s.map(() => null); });
+      refreshLiveEvents();
+    }
+  } catch (err) { setStatus(`live window: ${err.message}`, true); }
+  connect();
+  redraw();
+  liveStatus();
+}
+
+function connect() {
+  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/telemetry`);
+  S.ws = ws;
+  ws.onmessage = (m) => onTelemetry(JSON.parse(m.data));
+  ws.onclose = () => { if (S.ws === ws) setTimeout(connect, 1000); };
+}
+
+function onTelemetry(msg) {
+  if (msg.kind === "status") {
+    if (msg.run_id !== null && msg.run_id !== undefined) refreshLiveEvents(msg.run_id);
+    else if (S.live.runId !== null) refreshLiveEvents();
+    return;
+  }
+  if (msg.kind !== "telemetry" || msg.run_id === null || msg.run_id === undefined) return;
+  if (msg.run_id !== S.live.runId) {
+    liveReset(msg.run_id);
+    if (S.mode === "live") S.events = [];
+    refreshRuns();
+    refreshLiveEvents(msg.run_id);
+  }
+  const s = msg.signals || [0, 0, 0, 0, 0, 0, 0, 0];
+  const row = { ...msg, m1_inlets: s[0] + s[1], m1_exhausts: s[2] + s[3], m2_inlets: s[4] + s[5], m2_exhausts: s[6] + s[7] };
+  const L = S.live;
+  if (L.t.length && msg.t_s <= L.t[L.t.length - 1]) return;
+  L.t.push(msg.t_s);
+  for (const c of S.catalog) L.ch[c.name].push(c.name in row ? row[c.name] : null);
+  if (L.t.length > LIVE_KEEP) { L.t.splice(0, L.t.length - LIVE_KEEP); for (const k in L.ch) L.ch[k].splice(0, L.ch[k].length - LIVE_KEEP); }
+  S.dirty = true;
+}
+
+async function refreshLiveEvents(runId = S.live.runId) {
+  if (runId === null || runId === undefined) return;
+  try {
+    const events = await getJSON(`/api/runs/${runId}/events`);
+    if (S.mode === "live") { S.events = events; renderEvents(); }
+  } catch { /* the run may not be stored yet */ }
+}
+
+function liveTick() {
+  if (S.mode === "live" && S.dirty) {
+    S.dirty = false;
+    if (!S.paused) redraw(); else for (const p of S.plots) { p.u?.setData(plotData(p), false); applyView(p); }
+    liveStatus();
+  }
+  requestAnimationFrame(liveTick);
+}
+
+function liveStatus() {
+  if (S.mode !== "live") return;
+  const t = S.live.t;
+  const span = t.length > 1 ? t[t.length - 1] - t[0] : 0;
+  setStatus(S.live.runId === null ? "Live: waiting for a run."
+    : `Live: run ${S.live.runId}, t = ${fmt(t[t.length - 1] ?? 0, 2)} s, ${fmt(span, 1)} s of data held${S.paused ? " (paused)" : ""}.`);
+  setDownloads(S.live.runId);
+}
+
+function setPaused(p) {
+  S.paused = p;
+  $("pause").textContent = p ? "Resume" : "Pause";
+  $("pause").setAttribute("aria-pressed", String(p));
+  if (!p) { S.view = null; redraw(); }
+  liveStatus();
+}
+
+// ---- review and comparison ---------------------------------------------------------------------------
+async function showRun(runId) {
+  S.mode = "review"; S.runId = runId; S.view = null; S.simulation = false; S.over = null;
+  $("simulate").setAttribute("aria-pressed", "false");
+  $("pause").disabled = true;
+  setStatus(`Loading run ${runId}…`);
+  try {
+    const r = await getJSON(`/api/runs/${runId}/review`);
+    S.review = r;
+    S.events = r.events;
+    setStatus(`Run ${r.id}: ${r.outcome}. ${fmt(r.duration_s, 2)} s recorded (${r.samples} samples), ${r.backend} backend, started ${r.created}.`);
+    renderEnergy();
+    renderEvents();
+    $("config").textContent = r.config_toml;
+    setDownloads(runId);
+    await fetchWindow();
+    if ($("overlay").value) await setOverlayRun(Number($("overlay").value));
+  } catch (err) { setStatus(err.message, true); }
+}
+
+function maxPoints() {
+  const w = Math.max(...S.plots.map((p) => p.u?.bbox.width / devicePixelRatio || 800), 800);
+  return Math.min(20000, Math.max(100, Math.round(2 * w)));
+}
+
+function windowQuery() {
+  const q = new URLSearchParams({ max_points: String(maxPoints()) });
+  if (S.view) { q.set("t0", String(Math.max(0, S.view.min))); q.set("t1", String(Math.max(S.view.max, 1e-3))); }
+  return q.toString();
+}
+
+function scheduleFetch() {
+  clearTimeout(S.fetchTimer);
+  S.fetchTimer = setTimeout(fetchWindow, 200);
+}
+
+async function fetchWindow() {
+  if (S.mode !== "review") return;
+  const seq = ++S.fetchSeq, q = windowQuery();
+  const main = getJSON(`/api/runs/${S.runId}/samples?${q}`);
+  const over = S.simulation ? getJSON(`/api/runs/${S.runId}/compare-simulation?${q}`)
+    : S.overlayRun !== null ? getJSON(`/api/runs/${S.overlayRun}/samples?${q}`) : null;
+  const [d, o] = await Promise.all([main, over]);
+  if (seq !== S.fetchSeq) return;  // a newer zoom has been asked for
+  S.data = { t: d.t_s, ch: d.channels, decimated: d.decimated };
+  const hadOverlay = !!S.over;
+  if (o) {
+    const w = S.simulation ? o.overlay : o;
+    S.over = { label: S.simulation ? "simulation" : `run ${S.overlayRun}`, t: w.t_s, ch: w.channels };
+    if (S.simulation) renderComparison(o);
+  } else S.over = null;
+  if (hadOverlay !== !!S.over) S.plots.forEach(build); else redraw();
+  $("hint").textContent = `${d.decimated ? `Min/max decimated: ${d.samples_in_window} samples shown as ${d.t_s.length} points`
+    : `Full resolution: ${d.samples_in_window} samples`} between ${fmt(d.t0_s, 3)} and ${fmt(d.t1_s, 3)} s.`;
+}
+
+async function setOverlayRun(id) {
+  S.simulation = false;
+  $("simulate").setAttribute("aria-pressed", "false");
+  S.overlayRun = Number.isFinite(id) && id > 0 ? id : null;
+  if (S.mode !== "review") return;
+  if (S.overlayRun === null) { S.over = null; S.plots.forEach(build); $("diff-section").hidden = true; renderEnergy(); return; }
+  try {
+    const cmp = await getJSON(`/api/runs/${S.runId}/compare/${S.overlayRun}`);
+    renderComparison(cmp);
+    S.plots.forEach((p) => p.u?.destroy());
+    await fetchWindow();
+    S.plots.forEach(build);
+  } catch (err) { setStatus(err.message, true); }
+}
+
+async function toggleSimulation() {
+  if (S.mode !== "review") { setStatus("Choose a stored run first (Show: run …).", true); return; }
+  S.simulation = !S.simulation;
+  S.overlayRun = null; $("overlay").value = "";
+  $("simulate").setAttribute("aria-pressed", String(S.simulation));
+  if (!S.simulation) { S.over = null; S.plots.forEach(build); $("diff-section").hidden = true; renderEnergy(); return; }
+  setStatus(`Simulating run ${S.runId}'s configuration…`);
+  try {
+    await fetchWindow();
+    S.plots.forEach(build);
+    setStatus(`Run ${S.runId}: ${S.review.outcome}; overlaid with the offline simulation of its configuration.`);
+  } catch (err) { setStatus(err.message, true); }
+}
+
+// ---- side panel -------------------------------------------------------------------------------------------
+function setStatus(text, error = false) { const s = $("status"); s.textContent = text; s.classList.toggle("error", error); }
+
+function setDownloads(runId) {
+  const files = { "dl-csv": "data.csv", "dl-mat": "data.mat", "dl-mcap": "data.mcap", "dl-pdf": "report.pdf", "dl-json": "report.json" };
+  for (const [id, f] of Object.entries(files)) {
+    if (runId === null || runId === undefined) $(id).removeAttribute("href"); else $(id).href = `/api/runs/${runId}/${f}`;
+  }
+}
+
+function renderEnergy() {
+  const rows = S.review?.energy_table || [];
+  const box = $("energy");
+  box.replaceChildren();
+  if (!rows.length) { box.append(el("p", { class: "hint", text: "No energy summary (the run ended before the accounting window)." })); return; }
+  const s = S.review.summary;
+  const table = el("table", { "aria-label": "Energy per period" },
+    el("caption", { text: `Run ${S.review.id}, ${fmt(s.energy.periods, 2)} periods from ${S.review.config.energy.start_s} s${s.partial ? " (recorded part)" : ""}` }),
+    el("thead", {}, el("tr", {}, el("th", { text: "" }), el("th", { text: "Muscle 1" }), el("th", { text: "Muscle 2" }), el("th", { text: "Total" }))));
+  const body = el("tbody");
+  for (const r of rows) body.append(el("tr", {}, el("th", { text: r.label }), el("td", { text: fmt(r.muscle1) }), el("td", { text: fmt(r.muscle2) }), el("td", { text: fmt(r.total) })));
+  table.append(body);
+  box.append(table);
+  if (s.tracking) box.append(el("p", { text: `Tracking error RMS ${fmt(s.tracking.rms_error_deg, 3)} deg, max ${fmt(s.tracking.max_error_deg, 3)} deg; mean p_s ${fmt(s.ps.mean_nm, 2)} Nm.` }));
+}
+
+function renderComparison(c) {
+  const sec = $("diff-section"), box = $("differences");
+  sec.hidden = false;
+  box.replaceChildren();
+  const d = c.differences;
+  if (d) {
+    const t = el("table", { "aria-label": "Differences" },
+      el("caption", { text: `${c.energy_columns.a} minus ${c.energy_columns.b}, over ${d.ticks_compared} common samples (to ${fmt(d.t_end_s, 2)} s)` }),
+      el("thead", {}, el("tr", {}, el("th", { text: "" }), el("th", { text: "RMS" }), el("th", { text: "max |Δ|" }), el("th", { text: "RMS in window" }))));
+    const b = el("tbody");
+    for (const [k, label] of [["angle_deg", "angle (deg)"], ["p1_bar_gauge", "muscle 1 pressure (bar gauge)"], ["p2_bar_gauge", "muscle 2 pressure (bar gauge)"]]) {
+      b.append(el("tr", {}, el("th", { text: label }), el("td", { text: fmt(d[k].rms, 3) }), el("td", { text: fmt(d[k].max_abs, 3) }), el("td", { text: fmt(d[k].rms_from_start_s, 3) })));
+    }
+    t.append(b);
+    box.append(t);
+  } else box.append(el("p", { class: "hint", text: "Different sample times: no sample-by-sample difference." }));
+  const e = el("table", { "aria-label": "Energy side by side" },
+    el("caption", { text: "Per period, totals of both muscles (muscle 1 / muscle 2 in brackets)" }),
+    el("thead", {}, el("tr", {}, el("th", { text: "" }), el("th", { text: c.energy_columns.a }), el("th", { text: c.energy_columns.b }), el("th", { text: "Δ" }))));
+  const eb = el("tbody");
+  const cell = (x) => (x ? `${fmt(x.total)} (${fmt(x.muscle1)} / ${fmt(x.muscle2)})` : "–");
+  for (const r of c.energy) eb.append(el("tr", {}, el("th", { text: r.label }), el("td", { text: cell(r.a) }), el("td", { text: cell(r.b) }), el("td", { text: fmt(r.difference_total) })));
+  e.append(eb);
+  box.append(e);
+}
+
+function renderEvents() {
+  const list = $("events");
+  list.replaceChildren();
+  for (const e of S.events) {
+    const when = e.t_s === null ? "–" : `${e.estimated ? "≈" : ""}${fmt(e.t_s, 2)} s`;
+    const li = el("li", { class: e.category.replace(" ", "-"), text: `${when} · ${e.category}: ${e.text}` });
+    if (e.t_s !== null) li.addEventListener("click", () => { const r = currentRange(); const h = r ? (r.max - r.min) / 2 : 1; userView(e.t_s - h, e.t_s + h); });
+    list.append(li);
+  }
+  S.plots.forEach((p) => p.u?.redraw(false, false));
+}
+
+async function refreshRuns() {
+  try { S.runs = await getJSON("/api/runs?limit=200"); } catch { return; }
+  for (const sel of [$("source"), $("overlay")]) {
+    const keep = sel.value;
+    const first = sel.options[0];
+    sel.replaceChildren(first);
+    for (const r of S.runs) sel.append(el("option", { value: String(r.id), text: `run ${r.id} · ${r.status} · ${r.created.slice(0, 19)}` }));
+    sel.value = [...sel.options].some((o) => o.value === keep) ? keep : first.value;
+  }
+}
+
+function resetZoom() {
+  S.view = null;
+  if (S.mode === "live") setPaused(false); else fetchWindow();
+}
+
+function zoom(k) {
+  const r = currentRange();
+  if (!r) return;
+  const mid = (r.min + r.max) / 2, h = (r.max - r.min) / 2 * k;
+  userView(mid - h, mid + h);
+}
+function pan(f) {
+  const r = currentRange();
+  if (!r) return;
+  const d = (r.max - r.min) * f;
+  userView(r.min + d, r.max + d);
+}
+
+// ---- start ----------------------------------------------------------------------------------------------------
+async function main() {
+  S.catalog = await getJSON("/api/channels");
+  S.byName = Object.fromEntries(S.catalog.map((c) => [c.name, c]));
+  liveReset(null);
+  DEFAULT_PLOTS.forEach(addPlot);
+  await refreshRuns();
+  $("source").addEventListener("change", (ev) => {
+    if (ev.target.value === "live") { S.mode = "live"; S.over = null; S.overlayRun = null; $("pause").disabled = false; setPaused(false); S.plots.forEach(build); refreshLiveEvents(); $("diff-section").hidden = true; }
+    else showRun(Number(ev.target.value));
+  });
+  $("overlay").addEventListener("change", (ev) => setOverlayRun(Number(ev.target.value)));
+  $("simulate").addEventListener("click", toggleSimulation);
+  $("pause").addEventListener("click", () => { if (!S.paused) S.view = currentRange(); setPaused(!S.paused); });
+  $("zoom-in").addEventListener("click", () => zoom(0.5));
+  $("zoom-out").addEventListener("click", () => zoom(2));
+  $("pan-left").addEventListener("click", () => pan(-0.25));
+  $("pan-right").addEventListener("click", () => pan(0.25));
+  $("reset-zoom").addEventListener("click", resetZoom);
+  $("add-plot").addEventListener("click", () => addPlot({ title: "Custom", channels: ["theta_deg"] }));
+  new ResizeObserver(() => S.plots.forEach(resize)).observe($("plots"));
+  const params = new URLSearchParams(location.search);
+  if (params.get("run")) {
+    $("source").value = params.get("run");
+    await showRun(Number(params.get("run")));
+  }
+  startLive();
+  requestAnimationFrame(liveTick);
+}
+
+main().catch((err) => setStatus(`workspace: ${err.message}`, true));

@@ -1,0 +1,252 @@
+"""The plot workspace (/workspace) and the read endpoints it draws from: the live window of the
+current run, a run's samples decimated for display (full resolution when zoomed in), its review
+(configuration, energy table, events in words, outcome), comparison with another run or with
+the offline simulation of its configuration, and the MCAP download.
+
+The page needs the session cookie (like the dashboard); the JSON reads are open like the other
+GET /api/runs routes (observers may look).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import FastAPI, Query, Request, status
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
+from pydantic import BaseModel, Field
+
+from server.runs.channels import catalog, channel_values, parse_channels
+from server.runs.compare import compare_runs, compare_with_simulation
+from server.runs.decimate import minmax, window
+from server.runs.document import RunDocument
+from server.runs.events import outcome, timeline
+from server.runs.export import config_toml
+from server.runs.mcap_export import mcap_bytes
+from server.runs.report import energy_rows
+from server.web.auth import Authenticator
+from server.web.lab_service import Invalid, LabService
+from server.web.schemas import Message, RunId
+from server.web.telemetry_hub import WINDOW_CHANNELS
+
+T0 = Annotated[float | None, Query(ge=0, le=1e6, description="window start (s into the run); default: the start")]
+T1 = Annotated[float | None, Query(ge=0, le=1e6, description="window end (s); default: the end")]
+MaxPoints = Annotated[int, Query(ge=100, le=20000, description="at most this many points per channel; "
+                                                               "a window with more samples is min/max decimated")]
+Channels = Annotated[str | None, Query(max_length=2000, description="comma-separated channel names "
+                                                                    "(GET /api/channels); default: all")]
+SIMULATIONS_KEPT = 2  # simulated records kept for zooming (a 600 s run is ~50 MB)
+
+
+class ChannelInfo(BaseModel):
+    name: str
+    label: str
+    unit: str
+    group: str
+
+
+class SampleWindow(BaseModel):
+    run_id: int | None
+    t0_s: float
+    t1_s: float
+    samples_in_window: int = Field(..., description="stored samples between t0 and t1")
+    decimated: bool = Field(..., description="true: min/max pairs per bucket; false: every sample")
+    t_s: list[float]
+    channels: dict[str, list[float]]
+
+
+class LiveWindow(BaseModel):
+    run_id: int | None
+    t_s: list[float]
+    channels: dict[str, list[float]]
+
+
+class TimedEvent(BaseModel):
+    t_s: float | None = Field(..., description="s into the run; from the wall clock when `estimated`")
+    estimated: bool
+    wall: str | None
+    kind: str
+    category: str = Field(..., description="trip, gain change, stop, valve test, other")
+    text: str
+
+
+class RunReview(BaseModel):
+    id: int
+    status: str
+    outcome: str = Field(..., description="completed, stopped, aborted (cause), failed (error), queued, running")
+    created: str
+    ended: str | None
+    backend: str
+    duration_s: float = Field(..., description="recorded time (s)")
+    samples: int
+    config: dict[str, Any]
+    config_toml: str
+    summary: dict[str, Any] | None
+    energy_table: list[dict[str, Any]] = Field(..., description="per period, Table 4.2's rows")
+    events: list[TimedEvent]
+    loop: dict[str, Any] | None
+
+
+class Comparison(BaseModel):
+    model_config = {"extra": "allow"}
+    energy: list[dict[str, Any]]
+    energy_columns: dict[str, str]
+    differences: dict[str, Any] | None
+
+
+class SimulationComparison(Comparison):
+    run_id: int
+    run_summary: dict[str, Any] | None
+    simulation_summary: dict[str, Any]
+    overlay: SampleWindow = Field(..., description="the simulation's channels over the requested window")
+
+
+def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    text = {404: "no such run", 422: "bad input: names the parameter and its allowed range"}
+    return {c: {"model": Message, "description": text[c]} for c in codes}
+
+
+RUN_READ = _responses(404, 422)
+
+
+def _checked_window(t0: float | None, t1: float | None) -> None:
+    if t0 is not None and t1 is not None and t1 <= t0:
+        raise Invalid([f"t1 = {t1}: must be greater than t0 = {t0}"])
+
+
+def sample_window(run_id: int | None, rows: np.ndarray, t0: float | None, t1: float | None, max_points: int,
+                  names: tuple[str, ...]) -> dict[str, Any]:
+    t_all = rows[:, 0] if rows.shape[0] else np.zeros(0)
+    sl = window(t_all, t0, t1)
+    part = rows[sl]
+    d = minmax(t_all[sl], {n: channel_values(part, n) for n in names}, max_points)
+    return {"run_id": run_id, "t0_s": float(t_all[sl][0]) if d.samples_in_window else float(t0 or 0.0),
+            "t1_s": float(t_all[sl][-1]) if d.samples_in_window else float(t1 or 0.0),
+            "samples_in_window": d.samples_in_window, "decimated": d.decimated, "t_s": d.t_s.tolist(),
+            "channels": {n: v.tolist() for n, v in d.values.items()}}
+
+
+def review(doc: RunDocument) -> dict[str, Any]:
+    ts = doc.config.controller.sample_time_s
+    n = int(doc.rows.shape[0])
+    return {
+        "id": doc.id, "status": doc.status, "outcome": outcome(doc.status, doc.summary, doc.events),
+        "created": doc.created, "ended": doc.ended, "backend": doc.backend,
+        "duration_s": n * ts, "samples": n, "config": doc.config.model_dump(mode="json"),
+        "config_toml": config_toml(doc.config), "summary": doc.summary,
+        "energy_table": [{"label": lab, "muscle1": m1, "muscle2": m2, "total": tot}
+                         for lab, m1, m2, tot in energy_rows(doc.summary)],
+        "events": timeline(doc.events), "loop": doc.loop,
+    }
+
+
+class _Simulations:
+    """The last few simulations of runs' configurations, by run id (a stored run's configuration
+    never changes), so that zooming into a comparison does not simulate again."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._kept: OrderedDict[int, tuple[dict[str, Any], np.ndarray]] = OrderedDict()
+
+    def get(self, doc: RunDocument) -> tuple[dict[str, Any], np.ndarray]:
+        with self._lock:
+            hit = self._kept.get(doc.id)
+            if hit is not None:
+                self._kept.move_to_end(doc.id)
+                return hit
+        result = compare_with_simulation(doc)
+        with self._lock:
+            self._kept[doc.id] = result
+            while len(self._kept) > SIMULATIONS_KEPT:
+                self._kept.popitem(last=False)
+        return result
+
+
+def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, static_dir: Any) -> None:
+    sims = _Simulations()
+    vendor = static_dir / "vendor" / "uplot"
+    assets = {"workspace.js": (static_dir / "workspace.js", "text/javascript"),
+              "workspace.css": (static_dir / "workspace.css", "text/css"),
+              "uPlot.iife.min.js": (vendor / "uPlot.iife.min.js", "text/javascript"),
+              "uPlot.min.css": (vendor / "uPlot.min.css", "text/css")}
+
+    @app.get("/workspace", include_in_schema=False)
+    def workspace_page(request: Request) -> Response:
+        if auth.principal(request.headers, request.cookies) is None:
+            return RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
+        return HTMLResponse((static_dir / "workspace.html").read_text(), headers={"Cache-Control": "no-store"})
+
+    @app.get("/workspace/assets/{name}", include_in_schema=False)
+    def workspace_asset(name: str) -> Response:
+        if name not in assets:  # a fixed list: no path from the request reaches the file system
+            return Response(status_code=status.HTTP_404_NOT_FOUND)
+        path, media = assets[name]
+        return FileResponse(path, media_type=media)
+
+    @app.get("/api/channels", response_model=list[ChannelInfo], tags=["workspace"])
+    def channels() -> list[dict]:
+        """The plottable channels of a run (names as in the live window), with units and groups."""
+        return catalog()
+
+    @app.get("/api/telemetry/window", response_model=LiveWindow, tags=["workspace"])
+    def live_window() -> dict:
+        """The telemetry of the current (or last) run the web process holds: its last ~10-20 s at
+        ~50 Hz, so that a plot opened mid-run starts full."""
+        run_id, w = svc.hub.window()
+        return {"run_id": run_id, "t_s": w[:, 0].tolist(),
+                "channels": {name: w[:, i].tolist() for i, name in enumerate(WINDOW_CHANNELS) if name != "t_s"}}
+
+    @app.get("/api/runs/{run_id}/samples", response_model=SampleWindow, tags=["workspace"], responses=RUN_READ)
+    def samples(run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
+                channels: Channels = None) -> dict:
+        """The run's channels between t0 and t1: every sample if there are at most `max_points`,
+        else min/max decimated (each bucket's extremes, in order), so no peak is lost."""
+        _checked_window(t0, t1)
+        names = _names(channels)
+        _, rows = svc.run_rows(run_id, t0, t1)
+        return sample_window(run_id, rows, t0, t1, max_points, names)
+
+    @app.get("/api/runs/{run_id}/review", response_model=RunReview, tags=["workspace"], responses=RUN_READ)
+    def run_review(run_id: RunId) -> dict:
+        """What the workspace shows beside a stored run's plots."""
+        return review(svc.run_document(run_id))
+
+    @app.get("/api/runs/{run_id}/events", response_model=list[TimedEvent], tags=["workspace"], responses=RUN_READ)
+    def run_events(run_id: RunId) -> list[dict]:
+        """The run's events on its time axis, in words (cheap: no samples are read)."""
+        return timeline(svc.get_run(run_id)["events"])
+
+    @app.get("/api/runs/{run_id}/compare-simulation", response_model=SimulationComparison, tags=["workspace"],
+             responses=RUN_READ)
+    def compare_simulation(run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
+                           channels: Channels = None) -> dict:
+        """The offline simulation (ppam_core.simulate) of the run's stored configuration: RMS and
+        max differences of angle and pressures, per-period air, exergy and valve action side by
+        side, and the simulated channels over [t0, t1] for the overlay."""
+        _checked_window(t0, t1)
+        names = _names(channels)
+        numbers, sim_rows = sims.get(svc.run_document(run_id))
+        return {**numbers, "overlay": sample_window(None, sim_rows, t0, t1, max_points, names)}
+
+    @app.get("/api/runs/{run_id}/compare/{other_id}", response_model=Comparison, tags=["workspace"],
+             responses=RUN_READ)
+    def compare_two(run_id: RunId, other_id: RunId) -> dict:
+        """Two runs: angle and pressure differences (same sample time), energy side by side."""
+        return compare_runs(svc.run_document(run_id), svc.run_document(other_id))
+
+    @app.get("/api/runs/{run_id}/data.mcap", tags=["downloads"], response_class=Response,
+             responses={200: {"content": {"application/octet-stream": {}}}, **RUN_READ})
+    def data_mcap(run_id: RunId) -> Response:
+        """MCAP (Foxglove, PlotJuggler): a JSON channel per signal group, the events as foxglove.Log."""
+        body = mcap_bytes(svc.run_document(run_id))
+        return Response(body, media_type="application/octet-stream",
+                        headers={"Content-Disposition": f'attachment; filename="run{run_id}.mcap"'})
+
+
+def _names(channels: str | None) -> tuple[str, ...]:
+    try:
+        return parse_channels(channels)
+    except ValueError as exc:
+        raise Invalid([str(exc)]) from None
