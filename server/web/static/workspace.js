@@ -28,7 +28,7 @@ const S = {
   over: null,            // {label, t, ch}
   events: [],
   plots: [], nextPlot: 1,
-  syncing: false, fetchTimer: null, fetchSeq: 0, ws: null, dirty: false, review: null,
+  fetchTimer: null, fetchSeq: 0, ws: null, dirty: false, review: null,
 };
 
 const $ = (id) => document.getElementById(id);
@@ -59,11 +59,12 @@ function channelLabel(name) {
 function shown(name, values) { return isExhaust(name) ? values.map((v) => (v === null ? null : -v)) : values; }
 
 function seriesFor(name, overlay) {
-  const dashed = name.includes("_des_") || overlay;
+  const dashed = name.includes("_des_");
   return {
-    label: (overlay ? `${S.over.label}: ` : "") + channelLabel(name),
-    stroke: COLORS[name] || "#444", width: overlay ? 1.2 : 1.5, dash: dashed ? [6, 4] : undefined,
-    scale: isValve(name) ? "v" : "y", spanGaps: true, alpha: overlay ? 0.75 : 1,
+    label: (overlay ? `${S.over.label} ` : "") + channelLabel(name),
+    // the overlay: the same hue, translucent and dotted
+    stroke: (COLORS[name] || "#444444") + (overlay ? "99" : ""), width: overlay ? 1.3 : 1.5,
+    dash: overlay ? [2, 3] : dashed ? [6, 4] : undefined, scale: isValve(name) ? "v" : "y", spanGaps: true,
     value: (u, v) => fmt(v, isValve(name) ? 0 : 3),
   };
 }
@@ -115,15 +116,10 @@ function layout() {
 
 function chartSize(plot) {
   const r = plot.chart.getBoundingClientRect();
-  const legend = plot.u?.root.querySelector(".u-legend")?.getBoundingClientRect().height ?? 40;
+  const legend = 46;  // .plot .u-legend has a fixed height (it scrolls when an overlay doubles the series)
   return { width: Math.max(200, Math.floor(r.width)), height: Math.max(120, Math.floor(r.height - legend - 4)) };
 }
-function resize(plot) {
-  if (!plot.u) return;
-  S.syncing = true;
-  plot.u.setSize(chartSize(plot));
-  S.syncing = false;
-}
+function resize(plot) { if (plot.u) plot.u.setSize(chartSize(plot)); }
 
 function eventsPlugin() {
   return {
@@ -181,31 +177,30 @@ function build(plot) {
   const opts = {
     ...chartSize(plot), series, axes,
     scales: { x: { time: false, auto: true }, y: { auto: true }, v: { auto: false, range: [-2.5, 2.5] } },
-    cursor: { sync: { key: "ppam", setSeries: false }, drag: { x: true, y: false, setScale: true } },
+    // a drag selects a time range; we apply it to every plot (uPlot's own zoom would move one)
+    cursor: { sync: { key: "ppam", setSeries: false }, drag: { x: true, y: false, setScale: false } },
     legend: { live: true },
     plugins: [eventsPlugin(), wheelPlugin()],
-    hooks: { setScale: [(u, key) => { if (key === "x") onScale(u); }] },
+    hooks: { setSelect: [onSelect] },
   };
-  S.syncing = true;  // uPlot sets its initial scales: not a user's zoom
   plot.u = new uPlot(opts, plotData(plot), plot.chart);
-  S.syncing = false;
   applyView(plot);
 }
 
-// x-scale changes: one plot's zoom is every plot's zoom
-function onScale(u) {
-  if (S.syncing) return;
-  const { min, max } = u.scales.x;
-  userView(min, max, u);
+function onSelect(u) {
+  const { left, width } = u.select;
+  if (width < 3) return;
+  const min = u.posToVal(left, "x"), max = u.posToVal(left + width, "x");
+  u.setSelect({ left: 0, top: 0, width: 0, height: 0 }, false);
+  userView(min, max);
 }
 
-function userView(min, max, from = null) {
+// every zoom and pan comes here: one time axis for all plots
+function userView(min, max) {
   if (!(max > min)) return;
   S.view = { min, max };
   if (S.mode === "live" && !S.paused) setPaused(true);
-  S.syncing = true;
-  for (const p of S.plots) if (p.u && p.u !== from) p.u.setScale("x", { min, max });
-  S.syncing = false;
+  S.plots.forEach(applyView);
   if (S.mode === "review") scheduleFetch();
 }
 
@@ -213,7 +208,13 @@ function currentRange() {
   if (S.mode === "live") {
     const t = S.live.t;
     if (!t.length) return null;
-    if (!S.paused || !S.view) return { min: Math.max(t[0], t[t.length - 1] - LIVE_SPAN_S), max: Math.max(t[t.length - 1], t[0] + 1e-3) };
+    if (!S.paused || !S.view) {
+      // the last 10 s, and an event just after the last sample (a trip ends the stream) stays in view
+      const last = t[t.length - 1];
+      const ends = S.events.filter((e) => e.t_s !== null && e.t_s > last && e.t_s < last + 1).map((e) => e.t_s);
+      const max = Math.max(last, t[0] + 1e-3, ...ends.map((x) => x + 0.05));
+      return { min: Math.max(t[0], max - LIVE_SPAN_S), max };
+    }
     return S.view;
   }
   if (S.view) return S.view;
@@ -224,9 +225,13 @@ function currentRange() {
 function applyView(plot) {
   const r = currentRange();
   if (!r || !plot.u) return;
-  S.syncing = true;
   plot.u.setScale("x", r);
-  S.syncing = false;
+  // what the plot shows, for the reader and for the tests: the data inside the time axis
+  const t = S.mode === "live" ? S.live.t : S.data.t;
+  const inside = t.filter((x) => x >= r.min && x <= r.max);
+  plot.card.dataset.shownFromS = inside.length ? inside[0].toFixed(3) : "";
+  plot.card.dataset.shownToS = inside.length ? inside[inside.length - 1].toFixed(3) : "";
+  plot.card.dataset.points = String(inside.length);
 }
 
 function plotData(plot) {
@@ -332,10 +337,12 @@ async function refreshLiveEvents(runId = S.live.runId) {
   } catch { /* the run may not be stored yet */ }
 }
 
-function liveTick() {
-  if (S.mode === "live" && S.dirty) {
+const LIVE_REDRAW_MS = 100;  // 10 frames a second is smooth enough and spares the lab PC
+function liveTick(now) {
+  if (S.mode === "live" && S.dirty && now - (S.lastDraw || 0) >= LIVE_REDRAW_MS) {
     S.dirty = false;
-    if (!S.paused) redraw(); else for (const p of S.plots) { p.u?.setData(plotData(p), false); applyView(p); }
+    S.lastDraw = now;
+    redraw();
     liveStatus();
   }
   requestAnimationFrame(liveTick);
