@@ -177,6 +177,12 @@ class Interlock:
                       limit_deg=math.degrees(lim.angle_limit_rad))
         return self._trip is not None
 
+    def clear_overruns(self) -> None:
+        """Forget the missed deadlines counted so far: a run counts its own ticks from 0, so the
+        misses of an earlier run (other tick numbers) must not add to its window."""
+        self._miss_ticks[:] = -(10**12)
+        self._miss_i = 0
+
     def note_overrun(self, tick: int) -> bool:
         """Record a missed deadline at `tick`; trips after overrun_limit misses within the window."""
         lim = self.limits

@@ -97,6 +97,17 @@ def test_repeated_overruns_trip_isolated_ones_do_not():
     assert il.tripped and il.trip_record.reason == "overrun"
 
 
+def test_overruns_of_an_earlier_run_do_not_count_in_the_next():
+    il = Interlock(InterlockLimits(overrun_limit=5, overrun_window_ticks=250))
+    for tick in (9000, 9100, 9200, 9300):  # late in the previous run: 4 misses
+        assert not il.note_overrun(tick)
+    il.clear_overruns()  # the next run starts at tick 0
+    assert not il.note_overrun(10)  # one miss: the earlier four are not in its window
+    for tick in (20, 30, 40):
+        assert not il.note_overrun(tick)
+    assert il.note_overrun(50)  # its own fifth miss within 250 ticks trips it
+
+
 def test_desired_pressure_is_clamped_to_4_bar_abs_in_the_controller():
     cfg = load_config(sets=["model.pneumatics.atm_bar_abs=1.1"])
     cp = clamped_controller_params(resolve(cfg).controller)

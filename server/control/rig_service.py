@@ -363,6 +363,7 @@ class RigService:
         self.rig.prepare_run(cfg)
         self.interlock.rebase_encoder()
         self.interlock.set_tick_period(cfg.controller.sample_time_s)
+        self.interlock.clear_overruns()  # this run's ticks start at 0
         if self.interlock.limits.encoder_counts_per_rev != self.rig.counts_per_rev:  # sensors.encoder_counts_per_rev
             self.interlock.limits = replace(self.interlock.limits, encoder_counts_per_rev=self.rig.counts_per_rev)
         controller = Controller(rp.controller)

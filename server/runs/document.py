@@ -32,6 +32,7 @@ class RunDocument:
     compute_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     events: list[dict[str, Any]] = field(default_factory=list)
     columns: tuple[str, ...] = COLUMNS
+    versions: dict[str, Any] = field(default_factory=dict)  # software that recorded it: ppam, git, python, ...
 
     def column(self, name: str) -> np.ndarray:
         return self.rows[:, self.columns.index(name)]
@@ -71,5 +72,5 @@ def load_run_document(store: Any, run_id: int) -> RunDocument | None:
     return RunDocument(
         id=rec.id, status=rec.status, backend=rec.backend, created=rec.created, ended=rec.ended,
         config=cfg, rows=rows, summary=summary, loop=rec.loop, lateness_s=extras.lateness_s,
-        compute_s=extras.compute_s, events=events,
+        compute_s=extras.compute_s, events=events, versions=rec.versions,
     )

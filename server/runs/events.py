@@ -118,21 +118,46 @@ def category(kind: str, detail: dict[str, Any]) -> str:
     return OTHER
 
 
-def timeline(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Each event with `t_s` on the run's axis (estimated from the wall clock when not stored),
-    `category` and `text`, sorted by time (events with no time at all last)."""
+def run_times(events: list[dict[str, Any]]) -> list[tuple[float | None, bool]]:
+    """(t_s, estimated) of each event: its stored run time, else its wall-clock offset from the
+    run's `start` event, else None."""
     start_wall = next((wall_seconds(e["wall"]) for e in events if e["kind"] == "start" and e.get("t_s") is not None), None)
-    out = []
+    out: list[tuple[float | None, bool]] = []
     for e in events:
         t, estimated = e.get("t_s"), False
         if t is None and start_wall is not None:
-            w = wall_seconds(e.get("wall", ""))
+            w = wall_seconds(e.get("wall") or "")
             if w is not None:
                 t, estimated = round(max(0.0, w - start_wall), 3), True
-        out.append({"t_s": t, "estimated": estimated, "wall": e.get("wall"), "kind": e["kind"],
-                    "category": category(e["kind"], e.get("detail") or {}),
-                    "text": describe(e["kind"], e.get("detail") or {})})
-    return sorted(out, key=lambda e: (e["t_s"] is None, e["t_s"] or 0.0))
+        out.append((t, estimated))
+    return out
+
+
+def _by_time(items: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return sorted(items, key=lambda e: (e["t_s"] is None, e["t_s"] or 0.0))
+
+
+def timeline(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each event with `t_s` on the run's axis, `estimated`, `category` and `text`, sorted by
+    time (events with no time at all last)."""
+    return _by_time([
+        {"t_s": t, "estimated": est, "wall": e.get("wall"), "kind": e["kind"],
+         "category": category(e["kind"], e.get("detail") or {}), "text": describe(e["kind"], e.get("detail") or {})}
+        for e, (t, est) in zip(events, run_times(events), strict=True)
+    ])
+
+
+def gain_changes(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The mid-run gain changes (t_s, estimated, kp, kd, ki, who): as the rig service logged them
+    (kinds set_gains / gain_change), else as the web process audited them."""
+    timed = list(zip(events, run_times(events), strict=True))
+    logged = [(e, t) for e, t in timed if e["kind"] in GAIN_KINDS]
+    if not logged:
+        logged = [(e, t) for e, t in timed if e["kind"] == "audit" and (e.get("detail") or {}).get("action") == "set_gains"]
+    return _by_time([
+        {"t_s": t, "estimated": est, **{k: (e.get("detail") or {}).get(k) for k in ("kp", "kd", "ki", "who")}}
+        for e, (t, est) in logged
+    ])
 
 
 def outcome(status: str, summary: dict[str, Any] | None, events: list[dict[str, Any]]) -> str:

@@ -1,15 +1,23 @@
 """The energy report of one run: a PDF (matplotlib) and its JSON twin.
 
-Pages: (1) run, tracking, loop health and the Table-4.2-style energy table per muscle and
-total; (2) tracking; (3) pressures desired/actual with valve actions; (4) p_s and torque over
-time; (5) loop timing; (6) the configuration. Nothing is computed here beyond unit changes for
-plotting: the numbers come from the run's summary (ppam_core's energy accounting).
+Pages: (1) the run: outcome, the software that recorded it (ppam version, git commit), trajectory
+and controller, the energy table in Table 4.2's layout, tracking, loop health, the gains
+timeline and the events in words; (2) joint angle and angular velocity, desired and actual
+(cf. thesis Figure 4.5); (3) each muscle's gauge pressure, required and actual, with its valve
+actions (cf. Figures 4.6 and 4.7: the whole run on the left, the last two periods on the right);
+(4) p_s and torque; (5) loop timing against run time, with the run's events; then every event
+when page 1 cannot hold them, and the full configuration. The run's events (trip, gain change,
+stop, valve test) are marked on every time axis.
+
+Nothing is computed here beyond unit changes for plotting: the numbers come from the run's
+summary (ppam_core's energy accounting).
 """
 
 from __future__ import annotations
 
 import io
 import json
+import textwrap
 from typing import Any
 
 import matplotlib
@@ -21,20 +29,28 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from server.runs.document import RunDocument  # noqa: E402
+from server.runs.events import GAIN, OTHER, STOP, TRIP, VALVE_TEST, gain_changes, outcome, timeline  # noqa: E402
 from server.runs.export import config_toml  # noqa: E402
 from server.runs.tables import LABELS  # noqa: E402
 
 A4_IN = (8.27, 11.69)
 A4_LANDSCAPE_IN = (11.69, 8.27)
+MARK_COLORS = {TRIP: "#d62728", GAIN: "#ff7f0e", STOP: "#9467bd", VALVE_TEST: "#17becf"}
+EVENTS_ON_PAGE_1 = 12
+DESIRED = {"color": "#1f77b4", "ls": "--", "lw": 1.0}
+ACTUAL = {"color": "#d62728", "ls": "-", "lw": 1.0}
 
 
 def report_json(doc: RunDocument) -> dict[str, Any]:
     """Everything the PDF states, machine-readable."""
     return {
-        "run": doc.metadata(),
+        "run": {**doc.metadata(), "outcome": outcome(doc.status, doc.summary, doc.events)},
+        "software": doc.versions,
         "summary": doc.summary,
         "loop": doc.loop,
+        "gains": gains_timeline(doc),
         "events": doc.events,
+        "events_in_words": timeline(doc.events),
         "config": doc.config.model_dump(exclude_none=True),
     }
 
@@ -51,129 +67,219 @@ def energy_rows(summary: dict[str, Any] | None) -> list[tuple[str, float, float,
     return [(label, per[q]["muscle1"], per[q]["muscle2"], per[q]["total"]) for q, label in LABELS.items()]
 
 
-def _summary_page(pdf: PdfPages, doc: RunDocument) -> None:
+def gains_timeline(doc: RunDocument) -> list[dict[str, Any]]:
+    """The PID gains the run started with, then every change during it."""
+    c = doc.config.controller
+    start = {"t_s": 0.0, "estimated": False, "kp": c.kp, "kd": c.kd, "ki": c.ki, "who": None, "source": "configuration"}
+    return [start] + [{**g, "source": "changed"} for g in gain_changes(doc.events)]
+
+
+def software_line(versions: dict[str, Any]) -> str:
+    if not versions:
+        return "Software: not recorded (run stored by an older version)"
+    git = str(versions.get("git") or "unknown")
+    rest = ", ".join(f"{k} {versions[k]}" for k in ("python", "numpy", "numba") if k in versions)
+    return f"Software: PPAM Lab {versions.get('ppam', '?')}, git commit {git[:12]}" + (f" ({rest})" if rest else "")
+
+
+def _fmt_t(t: float | None, estimated: bool) -> str:
+    return "   -   " if t is None else f"{'~' if estimated else ' '}{t:6.2f} s"
+
+
+def _summary_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> bool:
+    """Page 1; True when every event fitted on it."""
     fig = plt.figure(figsize=A4_IN)
-    fig.text(0.08, 0.95, f"PPAM Lab energy report: run {doc.id}", fontsize=16, weight="bold")
+    fig.text(0.07, 0.955, f"PPAM Lab energy report: run {doc.id}", fontsize=16, weight="bold")
     cfg = doc.config
-    tr = cfg.trajectory
+    tr, ctl = cfg.trajectory, cfg.controller
     lines = [
-        f"Status: {doc.status}    Backend: {doc.backend}    Samples: {doc.rows.shape[0]}",
+        f"Outcome: {outcome(doc.status, doc.summary, doc.events)}",
+        f"Backend: {doc.backend}    Samples: {doc.rows.shape[0]} ({doc.rows.shape[0] * ctl.sample_time_s:.2f} s)",
         f"Started {doc.created}, ended {doc.ended or '-'}",
+        software_line(doc.versions),
         f"Trajectory: {tr.kind}, amplitude {tr.amplitude_deg:g} deg, offset {tr.offset_deg:g} deg, "
         f"{tr.frequency_hz:g} Hz" + (f" -> {tr.frequency_end_hz:g} Hz over {tr.sweep_s:g} s" if tr.kind == "chirp" else ""),
-        f"Controller: kp {cfg.controller.kp:g}, kd {cfg.controller.kd:g}, ki {cfg.controller.ki:g}, "
-        f"sample time {cfg.controller.sample_time_s * 1e3:g} ms, p_s mode {cfg.controller.ps_mode}"
-        + (f" ({cfg.controller.ps_nm:g} Nm)" if cfg.controller.ps_mode == "constant" else ""),
+        f"Controller: sample time {ctl.sample_time_s * 1e3:g} ms, p_s mode {ctl.ps_mode}"
+        + (f" ({ctl.ps_nm:g} Nm)" if ctl.ps_mode == "constant" else "")
+        + f", pressure limit {ctl.pressure_max_bar:g} bar gauge",
         f"Duration {cfg.run.duration_s:g} s, energy accounted from {cfg.energy.start_s:g} s",
     ]
     s = doc.summary
     if s and s.get("energy") and s.get("tracking"):  # a run aborted early has {"energy": None, ...}
         t = s["tracking"]
         lines += [
-            "",
-            f"Tracking error: RMS {t['rms_error_deg']:.3f} deg, max {t['max_error_deg']:.3f} deg",
-            f"Stiffness parameter p_s: mean {s['ps']['mean_nm']:.2f} Nm",
+            f"Tracking error: RMS {t['rms_error_deg']:.3f} deg, max {t['max_error_deg']:.3f} deg;"
+            f" stiffness parameter p_s: mean {s['ps']['mean_nm']:.2f} Nm",
             f"Periods in the accounting window: {s['energy']['periods']:.2f}"
             + ("  (over the recorded part of an interrupted run)" if s.get("partial") else ""),
         ]
     else:
-        lines += ["", "No energy summary: the recording ends before the accounting window starts."]
+        lines.append("No energy summary: the recording ends before the accounting window starts.")
     loop = doc.loop or (s or {}).get("loop")
     if loop:
-        lines += [
-            "",
+        lines.append(
             f"Loop health: {loop.get('ticks', 0)} ticks at {loop.get('period_s', 0) * 1e3:g} ms, "
             f"{loop.get('missed', 0)} missed, jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us, "
-            f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us",
-        ]
-    trips = [e for e in doc.events if e["kind"] in ("trip", "estop", "aborted", "interlock")]
-    for e in trips[:6]:
-        lines.append(f"Event at {e['t_s'] if e['t_s'] is not None else '-'} s: {e['kind']} {e['detail']}")
-    fig.text(0.08, 0.90, "\n".join(lines), fontsize=9, va="top", family="monospace")
+            f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us")
+    wrapped = [w for line in lines for w in textwrap.wrap(line, 100, subsequent_indent="    ")]
+    fig.text(0.07, 0.935, "\n".join(wrapped), fontsize=8.5, va="top", family="monospace")
 
     rows = energy_rows(s)
     if rows:
-        ax = fig.add_axes((0.08, 0.18, 0.84, 0.32))
+        ax = fig.add_axes((0.07, 0.555, 0.86, 0.17))
         ax.axis("off")
-        ax.set_title("Energy and control effort per period (cf. thesis Table 4.2)", fontsize=11)
+        ax.set_title("Energy and control effort per period (cf. thesis Table 4.2)", fontsize=10, loc="left")
         table = ax.table(
-            cellText=[[f"{m1:.2f}", f"{m2:.2f}", f"{tot:.2f}"] for _, m1, m2, tot in rows],
-            rowLabels=[r[0] for r in rows], colLabels=["Muscle 1", "Muscle 2", "Total"],
-            loc="center", cellLoc="right",
+            cellText=[[label, f"{m1:.2f}", f"{m2:.2f}", f"{tot:.2f}"] for label, m1, m2, tot in rows],
+            colLabels=["", "Muscle 1", "Muscle 2", "Total"], colWidths=[0.46, 0.18, 0.18, 0.18],
+            cellLoc="right", bbox=(0.0, 0.0, 1.0, 1.0),  # the table fills this axes: it cannot leave the page
         )
-        table.scale(1.0, 1.6)
+        table.auto_set_font_size(False)
+        table.set_fontsize(8.5)
+        for (r, c), cell in table.get_celld().items():
+            if c == 0:
+                cell.set_text_props(ha="left")
+            if r == 0:
+                cell.set_text_props(weight="bold")
+
+    gains = gains_timeline(doc)
+    block = ["Gains timeline (PID):"] + [
+        f"  {_fmt_t(g['t_s'], g['estimated'])}  kp {g['kp']:g}, kd {g['kd']:g}, ki {g['ki']:g}"
+        + ("  (configuration)" if g["source"] == "configuration" else "  changed" + (f" by {g['who']}" if g["who"] else ""))
+        for g in gains
+    ]
+    shown = events[:EVENTS_ON_PAGE_1]
+    block += ["", f"Events ({len(events)}; ~ = time from the wall clock):"]
+    for e in shown:
+        block += textwrap.wrap(f"{_fmt_t(e['t_s'], e['estimated'])}  {e['text']}", 100, initial_indent="  ",
+                               subsequent_indent="             ")
+    if len(events) > len(shown):
+        block.append(f"  ... {len(events) - len(shown)} more on the events page")
+    fig.text(0.07, 0.52, "\n".join(block), fontsize=8, va="top", family="monospace")
     pdf.savefig(fig)
     plt.close(fig)
+    return len(events) == len(shown)
 
 
-def _time_figures(pdf: PdfPages, doc: RunDocument) -> None:
-    if doc.rows.shape[0] == 0:
-        return
-    t = doc.column("t_s")
-    deg = np.degrees
-
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=A4_LANDSCAPE_IN, sharex=True)
-    a1.plot(t, deg(doc.column("theta_des_rad")), label="desired", lw=1.0)
-    a1.plot(t, deg(doc.column("theta_rad")), label="actual", lw=1.0)
-    a1.set_ylabel("angle (deg)")
-    a1.legend(loc="upper right")
-    a1.set_title("Tracking")
-    a2.plot(t, deg(doc.column("theta_des_rad") - doc.column("theta_rad")), lw=0.8, color="C3")
-    a2.set_ylabel("error (deg)")
-    a2.set_xlabel("time (s)")
-    _mark_energy_window(doc, (a1, a2))
-    pdf.savefig(fig)
-    plt.close(fig)
-
-    fig, axes = plt.subplots(4, 1, figsize=A4_LANDSCAPE_IN, sharex=True,
-                             gridspec_kw={"height_ratios": [3, 1, 3, 1]})
-    for m, (ap, av) in enumerate(((axes[0], axes[1]), (axes[2], axes[3])), start=1):
-        ap.plot(t, doc.column(f"p{m}_des_bar"), label="desired", lw=1.0)
-        ap.plot(t, doc.column(f"p{m}_bar"), label="measured", lw=1.0)
-        ap.set_ylabel(f"muscle {m} (bar g)")
-        ap.legend(loc="upper right")
-        inlets = doc.column(f"m{m}_inlet_a") + doc.column(f"m{m}_inlet_b")
-        exhausts = doc.column(f"m{m}_exhaust_a") + doc.column(f"m{m}_exhaust_b")
-        av.step(t, inlets, where="post", lw=0.8, label="inlets open")
-        av.step(t, -exhausts, where="post", lw=0.8, label="exhausts open (neg.)")
-        av.set_ylim(-2.5, 2.5)
-        av.set_ylabel("valves")
-        av.legend(loc="upper right", fontsize=7)
-    axes[0].set_title("Pressures and valve actions")
-    axes[-1].set_xlabel("time (s)")
-    _mark_energy_window(doc, axes)
-    pdf.savefig(fig)
-    plt.close(fig)
-
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=A4_LANDSCAPE_IN, sharex=True)
-    a1.plot(t, doc.column("ps_nm"), lw=1.0)
-    a1.set_ylabel("p_s (Nm)")
-    a1.set_title("Stiffness parameter p_s and torque")
-    a2.plot(t, doc.column("torque_des_nm"), label="computed torque", lw=1.0)
-    a2.plot(t, doc.column("torque_nm"), label="muscle torque", lw=1.0)
-    a2.set_ylabel("torque (Nm)")
-    a2.set_xlabel("time (s)")
-    a2.legend(loc="upper right")
-    _mark_energy_window(doc, (a1, a2))
-    pdf.savefig(fig)
-    plt.close(fig)
-
-
-def _mark_energy_window(doc: RunDocument, axes: Any) -> None:
+def _mark(axes: Any, doc: RunDocument, events: list[dict[str, Any]], legend_ax: Any = None) -> None:
+    """The energy window's start and the run's events on every time axis."""
+    seen: set[str] = set()
     for ax in axes:
-        ax.axvline(doc.config.energy.start_s, color="0.6", ls="--", lw=0.8)
+        ax.axvline(doc.config.energy.start_s, color="0.6", ls=":", lw=0.8)
+        for e in events:
+            if e["t_s"] is None or e["category"] == OTHER:
+                continue
+            label = e["category"] if ax is legend_ax and e["category"] not in seen else None
+            if label:
+                seen.add(e["category"])
+            ax.axvline(e["t_s"], color=MARK_COLORS[e["category"]], lw=1.0, ls="-.", label=label)
         ax.grid(True, alpha=0.3)
 
 
-def _loop_page(pdf: PdfPages, doc: RunDocument) -> None:
-    if doc.lateness_s.size == 0:
+def _last_periods(doc: RunDocument, t: np.ndarray, periods: float = 2.0) -> tuple[float, float]:
+    tr = doc.config.trajectory
+    f = tr.frequency_end_hz if tr.kind == "chirp" and tr.frequency_end_hz else tr.frequency_hz
+    end = float(t[-1])
+    return max(float(t[0]), end - periods / f), end
+
+
+def _angle_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> None:
+    t = doc.column("t_s")
+    deg = np.degrees
+    fig, axes = plt.subplots(2, 2, figsize=A4_LANDSCAPE_IN, sharex="col", gridspec_kw={"width_ratios": [2, 1]})
+    zoom = _last_periods(doc, t)
+    for col in (0, 1):
+        a, v = axes[0, col], axes[1, col]
+        a.plot(t, deg(doc.column("theta_des_rad")), label="desired", **DESIRED)
+        a.plot(t, deg(doc.column("theta_rad")), label="actual", **ACTUAL)
+        v.plot(t, deg(doc.column("omega_des_rad_s")), label="desired", **DESIRED)
+        v.plot(t, deg(doc.column("omega_rad_s")), label="actual", **ACTUAL)
+        v.set_xlabel("time (s)")
+        if col == 1:
+            a.set_xlim(*zoom)
+    axes[0, 0].set_ylabel("joint angle (deg)")
+    axes[1, 0].set_ylabel("angular velocity (deg/s)")
+    axes[0, 0].set_title("Actual and desired joint angle and angular velocity (cf. Figure 4.5)", loc="left")
+    axes[0, 1].set_title("last two periods", loc="left", fontsize=9)
+    _mark(axes.flat, doc, events, legend_ax=axes[0, 0])
+    axes[0, 0].legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    pdf.savefig(fig)
+    plt.close(fig)
+
+
+def _pressure_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> None:
+    t = doc.column("t_s")
+    fig, axes = plt.subplots(4, 2, figsize=A4_LANDSCAPE_IN, sharex="col",
+                             gridspec_kw={"height_ratios": [3, 1, 3, 1], "width_ratios": [2, 1]})
+    zoom = _last_periods(doc, t)
+    for m in (1, 2):
+        for col in (0, 1):
+            ap, av = axes[2 * (m - 1), col], axes[2 * (m - 1) + 1, col]
+            ap.plot(t, doc.column(f"p{m}_des_bar"), label="required", **DESIRED)
+            ap.plot(t, doc.column(f"p{m}_bar"), label="actual", **ACTUAL)
+            inlets = doc.column(f"m{m}_inlet_a") + doc.column(f"m{m}_inlet_b")
+            exhausts = doc.column(f"m{m}_exhaust_a") + doc.column(f"m{m}_exhaust_b")
+            av.step(t, inlets, where="post", lw=0.8, color="#2ca02c", label="inlet valves open")
+            av.step(t, -exhausts, where="post", lw=0.8, color="#9467bd", label="exhaust valves open (negative)")
+            av.set_ylim(-2.5, 2.5)
+            av.set_yticks([-2, 0, 2])
+            if col == 0:
+                ap.set_ylabel(f"muscle {m}\n(bar gauge)")
+                av.set_ylabel("valves")
+            else:
+                ap.set_xlim(*zoom)
+    for col in (0, 1):
+        axes[-1, col].set_xlabel("time (s)")
+    axes[0, 0].set_title("Actual and required gauge pressure in muscle 1 and 2, with the valve actions "
+                         "(cf. Figures 4.6, 4.7)", loc="left", fontsize=10)
+    axes[0, 1].set_title("last two periods", loc="left", fontsize=9)
+    _mark(axes.flat, doc, events, legend_ax=axes[0, 0])
+    axes[0, 0].legend(loc="upper right", fontsize=7)
+    axes[1, 0].legend(loc="upper right", fontsize=6, ncol=2)
+    fig.tight_layout()
+    pdf.savefig(fig)
+    plt.close(fig)
+
+
+def _ps_torque_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> None:
+    t = doc.column("t_s")
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=A4_LANDSCAPE_IN, sharex=True)
+    a1.plot(t, doc.column("ps_nm"), lw=1.0, color="#ff7f0e")
+    a1.set_ylabel("p_s (Nm)")
+    a1.set_title("Stiffness parameter p_s and torque", loc="left")
+    a2.plot(t, doc.column("torque_des_nm"), label="computed torque", **DESIRED)
+    a2.plot(t, doc.column("torque_nm"), label="muscle torque", **ACTUAL)
+    a2.set_ylabel("torque (Nm)")
+    a2.set_xlabel("time (s)")
+    _mark((a1, a2), doc, events, legend_ax=a2)
+    a2.legend(loc="upper right", fontsize=7)
+    pdf.savefig(fig)
+    plt.close(fig)
+
+
+def _loop_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> None:
+    """Each tick's end relative to its deadline against run time: a tick ending more than one
+    period after its deadline is a missed deadline (the loop's count), and sustained misses trip
+    the loop ("overrun"), so the figure and the events tell the same story."""
+    n = min(doc.lateness_s.size, doc.rows.shape[0])
+    if n == 0:
         return
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=A4_LANDSCAPE_IN)
-    a1.hist(doc.lateness_s * 1e6, bins=80, log=True)
-    a1.set_xlabel("tick start after its deadline (us)")
-    a1.set_ylabel("ticks")
-    a1.set_title("Loop health: period jitter and compute time")
-    a2.hist(doc.compute_s * 1e6, bins=80, log=True, color="C1")
+    period = doc.config.controller.sample_time_s
+    t = doc.column("t_s")[:n]
+    end_late_ms = (doc.lateness_s[:n] + doc.compute_s[:n]) * 1e3
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=A4_LANDSCAPE_IN, gridspec_kw={"height_ratios": [3, 2]})
+    a1.plot(t, end_late_ms, lw=0.6, color="C0", label="tick end after its deadline")
+    a1.axhline(period * 1e3, color="#d62728", lw=0.8, ls="--", label=f"one period ({period * 1e3:g} ms): missed above")
+    a1.set_yscale("symlog", linthresh=max(period * 1e3 / 10, 1e-3))
+    a1.set_xlabel("time (s)")
+    a1.set_ylabel("ms")
+    missed = int(np.sum(end_late_ms > period * 1e3))
+    a1.set_title(f"Loop timing: {missed} of {n} ticks ended more than a period late "
+                 f"(loop's count: {(doc.loop or {}).get('missed', '-')})", loc="left")
+    _mark((a1,), doc, events, legend_ax=a1)
+    a1.legend(loc="upper right", fontsize=7)
+    a2.hist(doc.compute_s[:n] * 1e6, bins=80, log=True, color="C1")
     a2.set_xlabel("read -> write compute time (us)")
     a2.set_ylabel("ticks")
     fig.tight_layout()
@@ -181,23 +287,28 @@ def _loop_page(pdf: PdfPages, doc: RunDocument) -> None:
     plt.close(fig)
 
 
-def _config_page(pdf: PdfPages, doc: RunDocument) -> None:
-    text = config_toml(doc.config)
-    lines = text.splitlines()
-    per_page = 95
-    for start in range(0, len(lines), per_page):
+def _text_pages(pdf: PdfPages, title: str, lines: list[str], fontsize: float = 6.5, per_page: int = 95) -> None:
+    for start in range(0, max(len(lines), 1), per_page):
         fig = plt.figure(figsize=A4_IN)
-        fig.text(0.06, 0.97, "Configuration" + (" (continued)" if start else ""), fontsize=12, weight="bold")
-        fig.text(0.06, 0.95, "\n".join(lines[start:start + per_page]), fontsize=6.5, va="top", family="monospace")
+        fig.text(0.06, 0.97, title + (" (continued)" if start else ""), fontsize=12, weight="bold")
+        fig.text(0.06, 0.95, "\n".join(lines[start:start + per_page]), fontsize=fontsize, va="top", family="monospace")
         pdf.savefig(fig)
         plt.close(fig)
 
 
 def report_pdf(doc: RunDocument) -> bytes:
+    events = timeline(doc.events)
     buf = io.BytesIO()
     with PdfPages(buf, metadata={"Title": f"PPAM Lab run {doc.id}", "Creator": "PPAM Lab"}) as pdf:
-        _summary_page(pdf, doc)
-        _time_figures(pdf, doc)
-        _loop_page(pdf, doc)
-        _config_page(pdf, doc)
+        all_on_page_1 = _summary_page(pdf, doc, events)
+        if doc.rows.shape[0]:
+            _angle_page(pdf, doc, events)
+            _pressure_page(pdf, doc, events)
+            _ps_torque_page(pdf, doc, events)
+        _loop_page(pdf, doc, events)
+        if not all_on_page_1:
+            lines = [w for e in events for w in textwrap.wrap(
+                f"{_fmt_t(e['t_s'], e['estimated'])}  {e['category']}: {e['text']}", 120, subsequent_indent="             ")]
+            _text_pages(pdf, "Events", lines, fontsize=7, per_page=85)
+        _text_pages(pdf, "Configuration (every key, as resolved for this run)", config_toml(doc.config).splitlines())
     return buf.getvalue()
