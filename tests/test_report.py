@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import re
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 import scipy.io
@@ -12,8 +13,10 @@ import scipy.io
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.simulate import COLUMNS, simulate
 from server.runs.document import RunDocument, summary_of_recorded
+from server.runs.events import timeline
 from server.runs.mat_export import mat_bytes
-from server.runs.report import energy_rows, report_json, report_pdf
+from server.runs.report import energy_rows, report_figures, report_json, report_pdf, summary_figure
+from server.runs.tables import LABELS
 
 
 @pytest.fixture(scope="module")
@@ -28,15 +31,97 @@ def doc() -> RunDocument:
         config=cfg, rows=result.records, summary=summary, loop=summary["loop"],
         lateness_s=np.abs(rng.normal(0, 2e-5, result.records.shape[0])),
         compute_s=np.abs(rng.normal(1e-4, 1e-5, result.records.shape[0])),
-        events=[{"id": 1, "t_s": 0.0, "wall": "x", "kind": "operator", "detail": {"action": "start"}}],
+        events=[
+            {"id": 1, "t_s": 0.0, "wall": "2024-01-01T00:00:00.000", "kind": "start",
+             "detail": {"ticks": 1500, "period_s": 0.002}},
+            # logged by the rig service without a run time: placed by its wall-clock offset, 1.25 s
+            {"id": 2, "t_s": None, "wall": "2024-01-01T00:00:01.250", "kind": "set_gains",
+             "detail": {"kp": 300.0, "kd": 30.0, "ki": 0.0}},
+            {"id": 3, "t_s": 2.5, "wall": "2024-01-01T00:00:02.500", "kind": "gain_change",
+             "detail": {"kp": 350.0, "kd": 35.0, "ki": 1.0}},
+            {"id": 4, "t_s": 2.9, "wall": "2024-01-01T00:00:02.900", "kind": "trip",
+             "detail": {"reason": "pressure_limit", "muscle": 1, "p_bar_abs": 4.6}},
+        ],
+        versions={"ppam": "0.1.0", "git": "0123456789abcdef0123", "python": "3.11.7"},
     )
 
 
 def test_pdf_is_a_multi_page_pdf(doc: RunDocument) -> None:
     pdf = report_pdf(doc)
     assert pdf.startswith(b"%PDF")
-    # summary, tracking, pressures, p_s/torque, loop timing, configuration
+    # summary, angle, pressures, p_s/torque, loop timing, configuration
     assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == 6
+
+
+def _texts(fig) -> list[str]:
+    """Every string drawn on a figure: figure texts, titles, axis labels, tick labels, legends, tables."""
+    out = [t.get_text() for t in fig.texts]
+    for ax in fig.axes:
+        out += [ax.get_title(loc) for loc in ("left", "center", "right")] + [ax.get_xlabel(), ax.get_ylabel()]
+        legend = ax.get_legend()
+        if legend is not None:
+            out += [t.get_text() for t in legend.get_texts()]
+        for table in ax.tables:
+            out += [c.get_text().get_text() for c in table.get_celld().values()]
+    return out
+
+
+def test_energy_table_lies_inside_the_page_with_its_row_labels(doc: RunDocument) -> None:
+    fig = summary_figure(doc, timeline(doc.events))
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    (table,) = [t for ax in fig.axes for t in ax.tables]
+    cells = table.get_celld()
+    labels = [cells[r, 0].get_text().get_text() for r in range(1, 7)]
+    assert labels == list(LABELS.values())
+    page = fig.bbox
+    for cell in cells.values():
+        box = cell.get_window_extent(renderer)
+        assert page.x0 <= box.x0 and box.x1 <= page.x1 and page.y0 <= box.y0 and box.y1 <= page.y1
+        text = cell.get_text().get_window_extent(renderer)
+        assert box.x0 - 1 <= text.x0 and text.x1 <= box.x1 + 1  # no label runs out of its cell
+    per = doc.summary["energy"]["per_period"]
+    assert cells[1, 3].get_text().get_text() == f"{per['air_in_mg']['total']:.2f}"
+
+
+def test_report_names_software_outcome_gains_timeline_and_events_in_words(doc: RunDocument) -> None:
+    text = "\n".join(_texts(summary_figure(doc, timeline(doc.events))))
+    assert "PPAM Lab 0.1.0, git commit 0123456789ab" in text
+    assert "Outcome: completed" in text
+    assert re.search(r"0\.00 s\s+kp 400, kd 40, ki 0\s+\(configuration\)", text)
+    assert re.search(r"~\s*1\.25 s\s+kp 300, kd 30, ki 0\s+changed", text)
+    assert re.search(r"2\.50 s\s+kp 350, kd 35, ki 1\s+changed", text)
+    assert "interlock trip: pressure_limit (muscle 1; p bar abs 4.6)" in text
+    assert "{" not in text and "'reason'" not in text
+    js = report_json(doc)
+    assert js["software"]["git"] == "0123456789abcdef0123"
+    assert [g["kp"] for g in js["gains"]] == [400.0, 300.0, 350.0]
+
+
+@pytest.fixture(scope="module")
+def figures(doc: RunDocument):
+    figs = list(report_figures(doc))
+    yield figs
+    for fig in figs:
+        plt.close(fig)
+
+
+def test_every_pressure_says_bar_gauge_or_bar_abs(figures) -> None:
+    texts = [t for fig in figures for t in _texts(fig)]
+    pressure = [t for t in texts if re.search(r"\bbar\b", t)]
+    assert any("bar gauge" in t for t in pressure)
+    bare = [t for t in pressure if re.search(r"\bbar\b(?! gauge| abs)", t)]
+    assert not bare, bare
+
+
+def test_figures_mark_the_runs_events_on_their_time_axes(figures) -> None:
+    angle, pressure = figures[1], figures[2]
+    for fig in (angle, pressure):
+        xs = {round(float(line.get_xdata()[0]), 3) for ax in fig.axes for line in ax.get_lines()
+              if line.get_linestyle() == "-." and len(line.get_xdata()) == 2}
+        assert {1.25, 2.5, 2.9} <= xs
+    titles = " ".join(ax.get_title("left") for ax in pressure.axes)
+    assert "Figures 4.6, 4.7" in titles and "last two periods" in titles
 
 
 def test_energy_rows_follow_table_4_2(doc: RunDocument) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import json
 import textwrap
+from collections.abc import Iterator
 from typing import Any
 
 import matplotlib
@@ -27,6 +28,7 @@ matplotlib.use("Agg")  # no display in the web process
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from server.runs.document import RunDocument  # noqa: E402
 from server.runs.events import GAIN, OTHER, STOP, TRIP, VALVE_TEST, gain_changes, outcome, timeline  # noqa: E402
@@ -86,8 +88,8 @@ def _fmt_t(t: float | None, estimated: bool) -> str:
     return "   -   " if t is None else f"{'~' if estimated else ' '}{t:6.2f} s"
 
 
-def _summary_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> bool:
-    """Page 1; True when every event fitted on it."""
+def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
+    """Page 1 (the events that do not fit go to the events page)."""
     fig = plt.figure(figsize=A4_IN)
     fig.text(0.07, 0.955, f"PPAM Lab energy report: run {doc.id}", fontsize=16, weight="bold")
     cfg = doc.config
@@ -156,9 +158,7 @@ def _summary_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]])
     if len(events) > len(shown):
         block.append(f"  ... {len(events) - len(shown)} more on the events page")
     fig.text(0.07, 0.52, "\n".join(block), fontsize=8, va="top", family="monospace")
-    pdf.savefig(fig)
-    plt.close(fig)
-    return len(events) == len(shown)
+    return fig
 
 
 def _mark(axes: Any, doc: RunDocument, events: list[dict[str, Any]], legend_ax: Any = None) -> None:
@@ -183,7 +183,7 @@ def _last_periods(doc: RunDocument, t: np.ndarray, periods: float = 2.0) -> tupl
     return max(float(t[0]), end - periods / f), end
 
 
-def _angle_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> None:
+def angle_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     t = doc.column("t_s")
     deg = np.degrees
     fig, axes = plt.subplots(2, 2, figsize=A4_LANDSCAPE_IN, sharex="col", gridspec_kw={"width_ratios": [2, 1]})
@@ -204,11 +204,10 @@ def _angle_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -
     _mark(axes.flat, doc, events, legend_ax=axes[0, 0])
     axes[0, 0].legend(loc="upper right", fontsize=7)
     fig.tight_layout()
-    pdf.savefig(fig)
-    plt.close(fig)
+    return fig
 
 
-def _pressure_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> None:
+def pressure_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     t = doc.column("t_s")
     fig, axes = plt.subplots(4, 2, figsize=A4_LANDSCAPE_IN, sharex="col",
                              gridspec_kw={"height_ratios": [3, 1, 3, 1], "width_ratios": [2, 1]})
@@ -238,11 +237,10 @@ def _pressure_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]
     axes[0, 0].legend(loc="upper right", fontsize=7)
     axes[1, 0].legend(loc="upper right", fontsize=6, ncol=2)
     fig.tight_layout()
-    pdf.savefig(fig)
-    plt.close(fig)
+    return fig
 
 
-def _ps_torque_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> None:
+def ps_torque_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     t = doc.column("t_s")
     fig, (a1, a2) = plt.subplots(2, 1, figsize=A4_LANDSCAPE_IN, sharex=True)
     a1.plot(t, doc.column("ps_nm"), lw=1.0, color="#ff7f0e")
@@ -254,17 +252,16 @@ def _ps_torque_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]
     a2.set_xlabel("time (s)")
     _mark((a1, a2), doc, events, legend_ax=a2)
     a2.legend(loc="upper right", fontsize=7)
-    pdf.savefig(fig)
-    plt.close(fig)
+    return fig
 
 
-def _loop_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) -> None:
+def loop_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure | None:
     """Each tick's end relative to its deadline against run time: a tick ending more than one
     period after its deadline is a missed deadline (the loop's count), and sustained misses trip
     the loop ("overrun"), so the figure and the events tell the same story."""
     n = min(doc.lateness_s.size, doc.rows.shape[0])
     if n == 0:
-        return
+        return None
     period = doc.config.controller.sample_time_s
     t = doc.column("t_s")[:n]
     end_late_ms = (doc.lateness_s[:n] + doc.compute_s[:n]) * 1e3
@@ -283,32 +280,39 @@ def _loop_page(pdf: PdfPages, doc: RunDocument, events: list[dict[str, Any]]) ->
     a2.set_xlabel("read -> write compute time (us)")
     a2.set_ylabel("ticks")
     fig.tight_layout()
-    pdf.savefig(fig)
-    plt.close(fig)
+    return fig
 
 
-def _text_pages(pdf: PdfPages, title: str, lines: list[str], fontsize: float = 6.5, per_page: int = 95) -> None:
+def text_figures(title: str, lines: list[str], fontsize: float = 6.5, per_page: int = 95) -> Iterator[Figure]:
     for start in range(0, max(len(lines), 1), per_page):
         fig = plt.figure(figsize=A4_IN)
         fig.text(0.06, 0.97, title + (" (continued)" if start else ""), fontsize=12, weight="bold")
         fig.text(0.06, 0.95, "\n".join(lines[start:start + per_page]), fontsize=fontsize, va="top", family="monospace")
-        pdf.savefig(fig)
-        plt.close(fig)
+        yield fig
+
+
+def report_figures(doc: RunDocument) -> Iterator[Figure]:
+    """The report's pages, in order (each closed by the caller)."""
+    events = timeline(doc.events)
+    yield summary_figure(doc, events)
+    if doc.rows.shape[0]:
+        yield angle_figure(doc, events)
+        yield pressure_figure(doc, events)
+        yield ps_torque_figure(doc, events)
+    loop = loop_figure(doc, events)
+    if loop is not None:
+        yield loop
+    if len(events) > EVENTS_ON_PAGE_1:
+        lines = [w for e in events for w in textwrap.wrap(
+            f"{_fmt_t(e['t_s'], e['estimated'])}  {e['category']}: {e['text']}", 120, subsequent_indent="             ")]
+        yield from text_figures("Events", lines, fontsize=7, per_page=85)
+    yield from text_figures("Configuration (every key, as resolved for this run)", config_toml(doc.config).splitlines())
 
 
 def report_pdf(doc: RunDocument) -> bytes:
-    events = timeline(doc.events)
     buf = io.BytesIO()
     with PdfPages(buf, metadata={"Title": f"PPAM Lab run {doc.id}", "Creator": "PPAM Lab"}) as pdf:
-        all_on_page_1 = _summary_page(pdf, doc, events)
-        if doc.rows.shape[0]:
-            _angle_page(pdf, doc, events)
-            _pressure_page(pdf, doc, events)
-            _ps_torque_page(pdf, doc, events)
-        _loop_page(pdf, doc, events)
-        if not all_on_page_1:
-            lines = [w for e in events for w in textwrap.wrap(
-                f"{_fmt_t(e['t_s'], e['estimated'])}  {e['category']}: {e['text']}", 120, subsequent_indent="             ")]
-            _text_pages(pdf, "Events", lines, fontsize=7, per_page=85)
-        _text_pages(pdf, "Configuration (every key, as resolved for this run)", config_toml(doc.config).splitlines())
+        for fig in report_figures(doc):
+            pdf.savefig(fig)
+            plt.close(fig)
     return buf.getvalue()
