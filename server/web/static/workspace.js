@@ -308,8 +308,10 @@ function connect() {
 
 function onTelemetry(msg) {
   if (msg.kind === "status") {
-    if (msg.run_id !== null && msg.run_id !== undefined) refreshLiveEvents(msg.run_id);
-    else if (S.live.runId !== null) refreshLiveEvents();
+    // a state change (start, stop, trip): its event is stored just after this message
+    const runId = msg.run_id ?? S.live.runId;
+    refreshLiveEvents(runId);
+    setTimeout(() => refreshLiveEvents(runId), 1000);
     return;
   }
   if (msg.kind !== "telemetry" || msg.run_id === null || msg.run_id === undefined) return;
@@ -361,7 +363,8 @@ function setPaused(p) {
   S.paused = p;
   $("pause").textContent = p ? "Resume" : "Pause";
   $("pause").setAttribute("aria-pressed", String(p));
-  if (!p) { S.view = null; redraw(); }
+  if (!p) S.view = null;
+  redraw();
   liveStatus();
 }
 
@@ -571,6 +574,8 @@ async function main() {
   }
   startLive();
   requestAnimationFrame(liveTick);
+  // operator actions (gain changes) send no status message: look for new events while live data flows
+  setInterval(() => { if (S.mode === "live" && S.live.runId !== null && S.lastDraw > performance.now() - 5000) refreshLiveEvents(); }, 2000);
 }
 
 main().catch((err) => setStatus(`workspace: ${err.message}`, true));

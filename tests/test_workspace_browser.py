@@ -1,0 +1,191 @@
+"""The plot workspace in headless Debian Chromium (Playwright) through the real `ppam serve`:
+opened from the dashboard's Plotting tab in the middle of a run, it shows the last 10 s at once
+in plots that cover at least half of a 1600x1000 screen; pause, scroll back, events on the time
+axis, PNG export; then the review of stored runs, an overlay of two runs, the comparison with
+the simulation and the downloads of every format."""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_status
+from test_browser import browser, shot  # noqa: F401 - the module's Chromium fixture
+
+pytestmark = pytest.mark.browser
+VIEWPORT = {"width": 1600, "height": 1000}
+LIVE_RUN = {"run": {"duration_s": 60.0}, "energy": {"start_s": 2.0}, "controller": {"sample_time_s": 0.004}}
+SHORT_RUN = {"run": {"duration_s": 2.0}, "energy": {"start_s": 0.5}, "controller": {"sample_time_s": 0.004, "kp": 250.0}}
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
+    s = start_serve(tmp_path_factory.mktemp("workspace-browser") / "data")
+    yield s
+    stop_serve(s)
+
+
+@pytest.fixture(scope="module")
+def operator(served: Served) -> httpx.Client:
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
+        c.post("/api/lease", json={"force": True})
+        yield c
+
+
+@pytest.fixture(scope="module")
+def page(served: Served, browser):  # noqa: F811
+    context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+    pg = context.new_page()
+    pg.set_default_timeout(30_000)
+    pg.goto(served.url + "/login")
+    pg.get_by_label("Operator token").fill(TOKEN)
+    pg.get_by_role("button", name="Log in").click()
+    pg.get_by_role("button", name="EMERGENCY STOP").wait_for()
+    yield pg
+    context.close()
+
+
+@pytest.fixture(scope="module")
+def live_run(operator: httpx.Client) -> dict:
+    run_id = operator.post("/api/runs", json=LIVE_RUN).json()["id"]
+    assert wait_status(operator, run_id, ("running",))["status"] == "running"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # 11 s into the run: more than the 10 s a plot shows
+        w = operator.get("/api/telemetry/window").json()
+        if w["run_id"] == run_id and w["t_s"] and w["t_s"][-1] >= 11.0:
+            break
+        time.sleep(0.2)
+    return {"id": run_id}
+
+
+def shown(article) -> tuple[float, float, int]:
+    return (float(article.get_attribute("data-shown-from-s") or "nan"),
+            float(article.get_attribute("data-shown-to-s") or "nan"), int(article.get_attribute("data-points") or 0))
+
+
+def wait_until(predicate, timeout_s: float = 20.0, what: str = "condition") -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    assert data.startswith(b"\x89PNG\r\n\x1a\n")
+    return struct.unpack(">II", data[16:24])
+
+
+def test_the_plotting_tab_links_to_the_workspace(page, served: Served) -> None:
+    page.get_by_role("tab", name="Plotting").click()
+    link = page.get_by_role("link", name="Open the plot workspace")
+    link.click()
+    page.wait_for_url(served.url + "/workspace")
+    page.get_by_role("region", name="Plots").get_by_role("article").first.wait_for()
+
+
+def test_workspace_opened_mid_run_shows_the_last_10_s_in_plots_covering_half_the_screen(
+        page, live_run, operator, served: Served, tmp_path: Path) -> None:
+    t0 = time.monotonic()
+    page.goto(served.url + "/workspace")  # where the Plotting tab's link leads (test above)
+    page.get_by_role("status", name="Run status").filter(has_text=f"Live: run {live_run['id']}").wait_for()
+    plots = page.get_by_role("article")
+    first = plots.first
+    wait_until(lambda: shown(first)[2] > 0, what="live data in plot 1")
+    print(f"workspace showing live data {time.monotonic() - t0:.2f} s after the click")
+
+    area = sum(b["width"] * b["height"] for b in (c.bounding_box() for c in plots.locator("canvas").all()) if b)
+    screen = VIEWPORT["width"] * VIEWPORT["height"]
+    print(f"plot area {area / screen:.0%} of the 1600x1000 viewport")
+    assert plots.count() == 4 and area >= 0.5 * screen
+    start, end, points = shown(first)
+    assert end - start >= 9.0 and points >= 9 * 40, (start, end, points)  # ~50 Hz telemetry
+    shot(page, "workspace_live")
+
+    # a gain change mid-run is marked on the time axis and listed
+    assert operator.post("/api/gains", json={"kp": 350.0, "kd": 40.0, "ki": 0.0}).status_code == 200
+    page.get_by_role("listitem").filter(has_text="gain change: gains changed to kp 350").wait_for()
+
+    # pause: the view stops following while the run goes on; scroll back; resume
+    page.get_by_role("button", name="Pause").click()
+    page.get_by_role("button", name="Resume").wait_for()
+    paused_start, paused_end, _ = shown(first)
+    time.sleep(1.5)
+    assert shown(first)[1] == paused_end
+    page.get_by_role("button", name="Pan left").click()
+    page.get_by_role("button", name="Pan left").click()
+    wait_until(lambda: shown(first)[0] < paused_start, what="scrolled back")
+    page.get_by_role("button", name="Resume").click()
+    wait_until(lambda: shown(first)[1] > paused_end, what="following again")
+
+    with page.expect_download() as dl:
+        page.get_by_role("button", name="Export plot 2 as PNG").click()
+    path = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(path)
+    width, height = png_size(path.read_bytes())
+    box = plots.nth(1).locator("canvas").bounding_box()
+    assert dl.value.suggested_filename == f"live_run{live_run['id']}_plot2.png"
+    assert width >= box["width"] and height > box["height"]
+
+    operator.post(f"/api/runs/{live_run['id']}/stop")
+    page.get_by_role("listitem").filter(has_text="stop: stopped by the operator").wait_for()
+    assert wait_status(operator, live_run["id"], ("done", "aborted", "failed"))["status"] == "done"
+
+
+def test_stored_runs_review_overlay_compare_with_simulation_and_download(page, live_run, operator,
+                                                                         tmp_path: Path) -> None:
+    wait_status(operator, live_run["id"], ("done", "aborted", "failed"))
+    other = operator.post("/api/runs", json=SHORT_RUN).json()["id"]
+    assert wait_status(operator, other, ("done", "aborted", "failed"), 60)["status"] == "done"
+    page.goto(page.url.split("?")[0])
+    status = page.get_by_role("status", name="Run status")
+
+    # review: the stopped run, whole (decimated), then zoomed to full resolution
+    t0 = time.monotonic()
+    page.get_by_label("Run to show").select_option(str(live_run["id"]))
+    status.filter(has_text=f"Run {live_run['id']}: stopped.").wait_for()
+    page.get_by_text("Min/max decimated").wait_for()
+    print(f"review of run {live_run['id']} drawn {time.monotonic() - t0:.2f} s after choosing it")
+    energy = page.get_by_role("table", name="Energy per period")
+    assert energy.get_by_role("row").count() == 7
+    assert energy.get_by_role("row").nth(1).get_by_role("rowheader").inner_text() == "Airflow input (mg)"
+    page.get_by_role("listitem").filter(has_text="gain change").first.wait_for()
+    for _ in range(3):
+        page.get_by_role("button", name="Zoom in").click()
+    page.get_by_text("Full resolution").wait_for()
+
+    # overlay of the other run: both in the legend, differences as numbers
+    page.get_by_role("button", name="Reset zoom").click()
+    page.get_by_label("Overlay run").select_option(str(other))
+    diffs = page.get_by_role("table", name="Differences")
+    diffs.get_by_role("row").filter(has_text="angle (deg)").wait_for()
+    assert f"run {live_run['id']} minus run {other}" in diffs.inner_text()
+    page.locator(".u-legend").first.get_by_text(f"run {other} angle measured").wait_for()
+    shot(page, "workspace_overlay")
+
+    # compare with simulation
+    t0 = time.monotonic()
+    page.get_by_role("button", name="Compare with simulation").click()
+    side = page.get_by_role("table", name="Energy side by side")
+    side.get_by_role("columnheader", name="simulation").wait_for()
+    print(f"comparison with the simulation shown {time.monotonic() - t0:.2f} s after the click")
+    rms = diffs.get_by_role("row").filter(has_text="angle (deg)").get_by_role("cell").first.inner_text()
+    assert float(rms) >= 0.0
+    page.locator(".u-legend").first.get_by_text("simulation angle measured").wait_for()
+    shot(page, "workspace_simulation")
+
+    # every download format of the reviewed run
+    signatures = {"CSV": (".csv", b"t_s,"), "MAT": (".mat", b"MATLAB 5.0"), "MCAP": (".mcap", b"\x89MCAP0\r\n"),
+                  "PDF report": ("_report.pdf", b"%PDF"), "JSON report": ("_report.json", b"{")}
+    for name, (suffix, magic) in signatures.items():
+        with page.expect_download() as dl:
+            page.get_by_role("link", name=name, exact=True).click()
+        path = tmp_path / dl.value.suggested_filename
+        dl.value.save_as(path)
+        assert dl.value.suggested_filename == f"run{live_run['id']}{suffix}"
+        assert path.read_bytes().startswith(magic), name
+    report = json.loads((tmp_path / f"run{live_run['id']}_report.json").read_text())
+    assert report["run"]["outcome"] == "stopped" and report["software"]["git"]
