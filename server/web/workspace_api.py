@@ -9,6 +9,7 @@ GET /api/runs routes (observers may look).
 
 from __future__ import annotations
 
+import json
 import threading
 from collections import OrderedDict
 from typing import Annotated, Any
@@ -18,6 +19,7 @@ from fastapi import FastAPI, Query, Request, status
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from pydantic import BaseModel, Field
 
+from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from server.runs.channels import catalog, channel_values, parse_channels
 from server.runs.compare import compare_runs, compare_with_simulation
 from server.runs.decimate import minmax, window
@@ -128,17 +130,22 @@ def sample_window(run_id: int | None, rows: np.ndarray, t0: float | None, t1: fl
             "channels": {n: v.tolist() for n, v in d.values.items()}}
 
 
-def review(doc: RunDocument) -> dict[str, Any]:
-    ts = doc.config.controller.sample_time_s
-    n = int(doc.rows.shape[0])
+def review(run: dict[str, Any], summary: dict[str, Any] | None) -> dict[str, Any]:
+    """`run` as LabService.get_run gives it (no samples read); `summary` the stored one or, for a
+    run that ended without one, the one evaluated over its recorded samples."""
+    try:
+        cfg = build_config(run["config"])
+    except ConfigError:  # stored by an older schema, as server.runs.document does
+        cfg = ExperimentConfig()
+    n = int(run["samples"])
     return {
-        "id": doc.id, "status": doc.status, "outcome": outcome(doc.status, doc.summary, doc.events),
-        "created": doc.created, "ended": doc.ended, "backend": doc.backend,
-        "duration_s": n * ts, "samples": n, "config": doc.config.model_dump(mode="json"),
-        "config_toml": config_toml(doc.config), "summary": doc.summary,
+        "id": run["id"], "status": run["status"], "outcome": outcome(run["status"], summary, run["events"]),
+        "created": run["created"], "ended": run["ended"], "backend": run["backend"],
+        "duration_s": n * cfg.controller.sample_time_s, "samples": n, "config": cfg.model_dump(mode="json"),
+        "config_toml": config_toml(cfg), "summary": summary,
         "energy_table": [{"label": lab, "muscle1": m1, "muscle2": m2, "total": tot}
-                         for lab, m1, m2, tot in energy_rows(doc.summary)],
-        "events": timeline(doc.events), "loop": doc.loop,
+                         for lab, m1, m2, tot in energy_rows(summary)],
+        "events": timeline(run["events"]), "loop": run.get("loop"),
     }
 
 
@@ -191,27 +198,31 @@ def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, stati
         return catalog()
 
     @app.get("/api/telemetry/window", response_model=LiveWindow, tags=["workspace"])
-    def live_window() -> dict:
+    def live_window() -> Response:
         """The telemetry of the current (or last) run the web process holds: its last ~10-20 s at
         ~50 Hz, so that a plot opened mid-run starts full."""
         run_id, w = svc.hub.window()
-        return {"run_id": run_id, "t_s": w[:, 0].tolist(),
-                "channels": {name: w[:, i].tolist() for i, name in enumerate(WINDOW_CHANNELS) if name != "t_s"}}
+        return _json({"run_id": run_id, "t_s": w[:, 0].tolist(),
+                      "channels": {name: w[:, i].tolist() for i, name in enumerate(WINDOW_CHANNELS) if name != "t_s"}})
 
     @app.get("/api/runs/{run_id}/samples", response_model=SampleWindow, tags=["workspace"], responses=RUN_READ)
     def samples(run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
-                channels: Channels = None) -> dict:
+                channels: Channels = None) -> Response:
         """The run's channels between t0 and t1: every sample if there are at most `max_points`,
         else min/max decimated (each bucket's extremes, in order), so no peak is lost."""
         _checked_window(t0, t1)
         names = _names(channels)
         _, rows = svc.run_rows(run_id, t0, t1)
-        return sample_window(run_id, rows, t0, t1, max_points, names)
+        return _json(sample_window(run_id, rows, t0, t1, max_points, names))
 
     @app.get("/api/runs/{run_id}/review", response_model=RunReview, tags=["workspace"], responses=RUN_READ)
     def run_review(run_id: RunId) -> dict:
         """What the workspace shows beside a stored run's plots."""
-        return review(svc.run_document(run_id))
+        run = svc.get_run(run_id)
+        summary = run.get("summary")
+        if summary is None and run["status"] in ("done", "aborted", "failed"):
+            summary = svc.run_document(run_id).summary  # evaluated over the recorded samples
+        return review(run, summary)
 
     @app.get("/api/runs/{run_id}/events", response_model=list[TimedEvent], tags=["workspace"], responses=RUN_READ)
     def run_events(run_id: RunId) -> list[dict]:
@@ -221,14 +232,14 @@ def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, stati
     @app.get("/api/runs/{run_id}/compare-simulation", response_model=SimulationComparison, tags=["workspace"],
              responses=RUN_READ)
     def compare_simulation(run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
-                           channels: Channels = None) -> dict:
+                           channels: Channels = None) -> Response:
         """The offline simulation (ppam_core.simulate) of the run's stored configuration: RMS and
         max differences of angle and pressures, per-period air, exergy and valve action side by
         side, and the simulated channels over [t0, t1] for the overlay."""
         _checked_window(t0, t1)
         names = _names(channels)
         numbers, sim_rows = sims.get(svc.run_document(run_id))
-        return {**numbers, "overlay": sample_window(None, sim_rows, t0, t1, max_points, names)}
+        return _json({**numbers, "overlay": sample_window(None, sim_rows, t0, t1, max_points, names)})
 
     @app.get("/api/runs/{run_id}/compare/{other_id}", response_model=Comparison, tags=["workspace"],
              responses=RUN_READ)
@@ -243,6 +254,12 @@ def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, stati
         body = mcap_bytes(svc.run_document(run_id))
         return Response(body, media_type="application/octet-stream",
                         headers={"Content-Disposition": f'attachment; filename="run{run_id}.mcap"'})
+
+
+def _json(payload: dict[str, Any]) -> Response:
+    """Tens of thousands of floats: encoded once by json, not validated item by item against the
+    response model (which documents them; test_schema_fuzz checks the answers against it)."""
+    return Response(json.dumps(payload, allow_nan=False), media_type="application/json")
 
 
 def _names(channels: str | None) -> tuple[str, ...]:
