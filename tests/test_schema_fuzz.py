@@ -21,6 +21,7 @@ from schemathesis.specs.openapi.checks import positive_data_acceptance
 from serve_process import TOKEN, start_serve, stop_serve
 
 from server.web.app import CONFIG_BODY_OPERATIONS
+from server.web.workspace_api import WINDOW_OPERATIONS
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 # PPAM_FUZZ_EXAMPLES=200 for a deeper, randomised run by hand; make test: 12, derandomised
@@ -64,6 +65,8 @@ def test_live_schema_is_the_one_fuzzed(fuzz_server) -> None:
 @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=not DEEP)
 def test_api_conforms_to_its_schema(case, fuzz_server) -> None:
     excluded = []
+    if (case.path, case.method.lower()) in WINDOW_OPERATIONS:
+        excluded.append(positive_data_acceptance)  # t1 <= t0 is refused (documented), schema-valid
     if (case.path, case.method.lower()) in CONFIG_BODY_OPERATIONS:
         # JSON Schema cannot say "energy.start_s < run.duration_s" and the other cross-field
         # rules (documented in the body's description): a schema-valid config may get 422.

@@ -20,7 +20,7 @@ from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Resp
 from pydantic import BaseModel, Field
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config
-from server.runs.channels import catalog, channel_values, parse_channels
+from server.runs.channels import BY_NAME, catalog, channel_values, parse_channels
 from server.runs.compare import compare_runs, compare_with_simulation
 from server.runs.decimate import minmax, window
 from server.runs.document import RunDocument
@@ -34,11 +34,14 @@ from server.web.schemas import Message, RunId
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
 T0 = Annotated[float | None, Query(ge=0, le=1e6, description="window start (s into the run); default: the start")]
-T1 = Annotated[float | None, Query(ge=0, le=1e6, description="window end (s); default: the end")]
+T1 = Annotated[float | None, Query(ge=0, le=1e6, description="window end (s), greater than t0; default: the end")]
 MaxPoints = Annotated[int, Query(ge=100, le=20000, description="at most this many points per channel; "
                                                                "a window with more samples is min/max decimated")]
-Channels = Annotated[str | None, Query(max_length=2000, description="comma-separated channel names "
-                                                                    "(GET /api/channels); default: all")]
+_NAME = "(" + "|".join(BY_NAME) + ")"
+Channels = Annotated[str | None, Query(max_length=2000, pattern=f"^{_NAME}(,{_NAME})*$",
+                                       description="comma-separated channel names (GET /api/channels); default: all")]
+# t1 > t0 is a rule across two parameters (422 otherwise), which a schema cannot state
+WINDOW_OPERATIONS = (("/api/runs/{run_id}/samples", "get"), ("/api/runs/{run_id}/compare-simulation", "get"))
 SIMULATIONS_KEPT = 2  # simulated records kept for zooming (a 600 s run is ~50 MB)
 
 
