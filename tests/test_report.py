@@ -11,7 +11,8 @@ import pytest
 import scipy.io
 
 from ppam_core.config import ExperimentConfig, with_updates
-from ppam_core.simulate import COLUMNS, simulate
+from ppam_core.records import COLUMNS
+from ppam_core.simulate import simulate
 from server.runs.document import RunDocument, summary_of_recorded
 from server.runs.events import timeline
 from server.runs.mat_export import mat_bytes
@@ -72,8 +73,9 @@ def test_energy_table_lies_inside_the_page_with_its_row_labels(doc: RunDocument)
     renderer = fig.canvas.get_renderer()
     (table,) = [t for ax in fig.axes for t in ax.tables]
     cells = table.get_celld()
-    labels = [cells[r, 0].get_text().get_text() for r in range(1, 7)]
-    assert labels == list(LABELS.values())
+    per = doc.summary["energy"]["per_period"]
+    labels = [cells[r, 0].get_text().get_text() for r in range(1, len(per) + 1)]
+    assert labels == [label for q, label in LABELS.items() if q in per]
     page = fig.bbox
     for cell in cells.values():
         box = cell.get_window_extent(renderer)

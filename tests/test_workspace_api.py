@@ -17,7 +17,8 @@ from mcap.reader import make_reader
 from serve_process import AUTH, Served, start_serve, stop_serve, wait_status
 
 from ppam_core.config import build_config
-from ppam_core.simulate import COL, simulate
+from ppam_core.records import COL
+from ppam_core.simulate import simulate
 from server.runs.decimate import minmax
 
 SHORT = {"run": {"duration_s": 2.0}, "energy": {"start_s": 0.5}}

@@ -150,7 +150,7 @@ def test_stored_runs_review_overlay_compare_with_simulation_and_download(page, l
     page.get_by_text("Min/max decimated").wait_for()
     print(f"review of run {live_run['id']} drawn {time.monotonic() - t0:.2f} s after choosing it")
     energy = page.get_by_role("table", name="Energy per period")
-    assert energy.get_by_role("row").count() == 7
+    assert energy.get_by_role("row").count() >= 7  # header and Table 4.2's six rows (+ air drawn in)
     assert energy.get_by_role("row").nth(1).get_by_role("rowheader").inner_text() == "Airflow input (mg)"
     page.get_by_role("listitem").filter(has_text="gain change").first.wait_for()
     for _ in range(3):

@@ -1,5 +1,5 @@
 """The display channels of a run: the names, units and groups the plot workspace, the samples
-endpoint and the MCAP export share, computed from the stored columns (ppam_core.simulate.COLUMNS).
+endpoint and the MCAP export share, computed from the stored columns (ppam_core.records.COLUMNS).
 
 The names are those of the live telemetry window (server.web.telemetry_hub.WINDOW_CHANNELS),
 so a live plot and a stored run's plot pick channels by the same name. Pressures are the
@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppam_core.simulate import COL
+from ppam_core.records import COL
+from ppam_core.signals import SIGNAL_NAMES
 
 
 @dataclass(frozen=True)
@@ -26,7 +27,7 @@ class Channel:
 CHANNELS = (
     Channel("theta_des_deg", "angle desired", "deg", "angle"),
     Channel("theta_deg", "angle measured", "deg", "angle"),
-    Channel("omega_deg_s", "angular velocity", "deg/s", "angle"),
+    Channel("omega_deg_s", "angular velocity (as the controller used it)", "deg/s", "angle"),
     Channel("p1_des_bar", "muscle 1 pressure desired", "bar gauge", "pressures"),
     Channel("p1_bar", "muscle 1 pressure measured", "bar gauge", "pressures"),
     Channel("p2_des_bar", "muscle 2 pressure desired", "bar gauge", "pressures"),
@@ -41,14 +42,14 @@ CHANNELS = (
 )
 BY_NAME = {c.name: c for c in CHANNELS}
 GROUPS = tuple(dict.fromkeys(c.group for c in CHANNELS))
-VALVE_SIGNALS = ("m1_inlet_a", "m1_inlet_b", "m1_exhaust_a", "m1_exhaust_b",
-                 "m2_inlet_a", "m2_inlet_b", "m2_exhaust_a", "m2_exhaust_b")
+VALVE_SIGNALS = SIGNAL_NAMES
 
 
 def channel_values(rows: np.ndarray, name: str) -> np.ndarray:
     """One display channel of stored rows (ticks, len(COLUMNS))."""
     if name in ("theta_deg", "theta_des_deg", "omega_deg_s"):
-        stored = {"theta_deg": "theta_rad", "theta_des_deg": "theta_des_rad", "omega_deg_s": "omega_rad_s"}[name]
+        # the velocity the controller used: the true one is unknown (NaN) on the card
+        stored = {"theta_deg": "theta_rad", "theta_des_deg": "theta_des_rad", "omega_deg_s": "omega_used_rad_s"}[name]
         return np.degrees(rows[:, COL[stored]])
     if name in ("m1_inlets", "m1_exhausts", "m2_inlets", "m2_exhausts"):
         muscle, kind = name[:2], name[3:-1]

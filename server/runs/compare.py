@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from ppam_core.simulate import COL, simulate
+from ppam_core.records import COL
+from ppam_core.simulate import simulate
 from server.runs.document import RunDocument
 from server.runs.tables import LABELS
 
@@ -44,6 +45,8 @@ def energy_side_by_side(a: dict[str, Any] | None, b: dict[str, Any] | None) -> l
     rows = []
     for q, label in LABELS.items():
         ra, rb = (pa or {}).get(q), (pb or {}).get(q)
+        if ra is None and rb is None:  # e.g. air drawn in: known only where the plant is simulated
+            continue
         row: dict[str, Any] = {"quantity": q, "label": label, "a": ra, "b": rb, "difference_total": None}
         if ra and rb:
             row["difference_total"] = ra["total"] - rb["total"]

@@ -66,7 +66,7 @@ def energy_rows(summary: dict[str, Any] | None) -> list[tuple[str, float, float,
     if not summary or not summary.get("energy"):  # e.g. a run aborted before energy.start_s
         return []
     per = summary["energy"]["per_period"]
-    return [(label, per[q]["muscle1"], per[q]["muscle2"], per[q]["total"]) for q, label in LABELS.items()]
+    return [(label, per[q]["muscle1"], per[q]["muscle2"], per[q]["total"]) for q, label in LABELS.items() if q in per]
 
 
 def gains_timeline(doc: RunDocument) -> list[dict[str, Any]]:
@@ -193,7 +193,7 @@ def angle_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
         a.plot(t, deg(doc.column("theta_des_rad")), label="desired", **DESIRED)
         a.plot(t, deg(doc.column("theta_rad")), label="actual", **ACTUAL)
         v.plot(t, deg(doc.column("omega_des_rad_s")), label="desired", **DESIRED)
-        v.plot(t, deg(doc.column("omega_rad_s")), label="actual", **ACTUAL)
+        v.plot(t, deg(doc.column("omega_used_rad_s")), label="actual", **ACTUAL)  # the true one is NaN on the card
         v.set_xlabel("time (s)")
         if col == 1:
             a.set_xlim(*zoom)

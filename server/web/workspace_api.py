@@ -59,13 +59,13 @@ class SampleWindow(BaseModel):
     samples_in_window: int = Field(..., description="stored samples between t0 and t1")
     decimated: bool = Field(..., description="true: min/max pairs per bucket; false: every sample")
     t_s: list[float]
-    channels: dict[str, list[float]]
+    channels: dict[str, list[float | None]]
 
 
 class LiveWindow(BaseModel):
     run_id: int | None
     t_s: list[float]
-    channels: dict[str, list[float]]
+    channels: dict[str, list[float | None]]
 
 
 class TimedEvent(BaseModel):
@@ -130,7 +130,14 @@ def sample_window(run_id: int | None, rows: np.ndarray, t0: float | None, t1: fl
     return {"run_id": run_id, "t0_s": float(t_all[sl][0]) if d.samples_in_window else float(t0 or 0.0),
             "t1_s": float(t_all[sl][-1]) if d.samples_in_window else float(t1 or 0.0),
             "samples_in_window": d.samples_in_window, "decimated": d.decimated, "t_s": d.t_s.tolist(),
-            "channels": {n: v.tolist() for n, v in d.values.items()}}
+            "channels": {n: _floats(v) for n, v in d.values.items()}}
+
+
+def _floats(v: np.ndarray) -> list[float | None]:
+    """JSON has no NaN (e.g. a value the card cannot measure): null, which the plots leave out."""
+    if np.isnan(v).any():
+        return [None if x != x else x for x in v.tolist()]
+    return v.tolist()
 
 
 def review(run: dict[str, Any], summary: dict[str, Any] | None) -> dict[str, Any]:
@@ -206,7 +213,7 @@ def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, stati
         ~50 Hz, so that a plot opened mid-run starts full."""
         run_id, w = svc.hub.window()
         return _json({"run_id": run_id, "t_s": w[:, 0].tolist(),
-                      "channels": {name: w[:, i].tolist() for i, name in enumerate(WINDOW_CHANNELS) if name != "t_s"}})
+                      "channels": {name: _floats(w[:, i]) for i, name in enumerate(WINDOW_CHANNELS) if name != "t_s"}})
 
     @app.get("/api/runs/{run_id}/samples", response_model=SampleWindow, tags=["workspace"], responses=RUN_READ)
     def samples(run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
