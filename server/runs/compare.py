@@ -17,8 +17,9 @@ from server.runs.document import RunDocument
 from server.runs.tables import LABELS
 
 
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(x**2))) if x.size else 0.0
+def _rms(x: np.ndarray) -> float | None:
+    """None for no samples (e.g. a run that ends before the accounting window)."""
+    return float(np.sqrt(np.mean(x**2))) if x.size else None
 
 
 def differences(a: np.ndarray, b: np.ndarray, start_s: float) -> dict[str, Any]:
@@ -33,7 +34,7 @@ def differences(a: np.ndarray, b: np.ndarray, start_s: float) -> dict[str, Any]:
         d = a[:, COL[col]] - b[:, COL[col]]
         if scale is not None:
             d = scale(d)
-        out[key] = {"rms": _rms(d), "max_abs": float(np.max(np.abs(d))) if n else 0.0,
+        out[key] = {"rms": _rms(d), "max_abs": float(np.max(np.abs(d))) if n else None,
                     "rms_from_start_s": _rms(d[window])}
     return out
 
