@@ -59,7 +59,7 @@ def _pressure_axes(ax: Axes, rec: np.ndarray, muscle: int, label_prefix: str = "
     ax.plot(t, col(rec, f"p{muscle}_bar"), label=f"{label_prefix}actual p{muscle}")
     ax.plot(t, col(rec, f"p{muscle}_des_bar"), "--", label=f"{label_prefix}required p{muscle}")
     ax.set_xlabel("time (s)")
-    ax.set_ylabel(f"muscle {muscle} gauge pressure (bar)")
+    ax.set_ylabel(f"muscle {muscle} pressure (bar gauge)")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
 
