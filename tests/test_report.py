@@ -35,12 +35,14 @@ def doc() -> RunDocument:
         events=[
             {"id": 1, "t_s": 0.0, "wall": "2024-01-01T00:00:00.000", "kind": "start",
              "detail": {"ticks": 1500, "period_s": 0.002}},
-            # logged by the rig service without a run time: placed by its wall-clock offset, 1.25 s
-            {"id": 2, "t_s": None, "wall": "2024-01-01T00:00:01.250", "kind": "set_gains",
-             "detail": {"kp": 300.0, "kd": 30.0, "ki": 0.0}},
-            {"id": 3, "t_s": 2.5, "wall": "2024-01-01T00:00:02.500", "kind": "gain_change",
-             "detail": {"kp": 350.0, "kd": 35.0, "ki": 1.0}},
-            {"id": 4, "t_s": 2.9, "wall": "2024-01-01T00:00:02.900", "kind": "trip",
+            {"id": 2, "t_s": 1.25, "wall": "2024-01-01T00:00:01.250", "kind": "set_gains",
+             "detail": {"kp": 300.0, "kd": 30.0, "ki": 0.0, "tick": 625}},
+            # an operator action has no run time: placed by its wall-clock offset from the start, 2.5 s
+            {"id": 3, "t_s": None, "wall": "2024-01-01T00:00:02.500", "kind": "audit",
+             "detail": {"action": "valve_test", "who": "ana", "muscle": 1, "signal": "inlet_a"}},
+            {"id": 4, "t_s": 2.75, "wall": "2024-01-01T00:00:02.750", "kind": "set_gains",
+             "detail": {"kp": 350.0, "kd": 35.0, "ki": 1.0, "tick": 1375}},
+            {"id": 5, "t_s": 2.9, "wall": "2024-01-01T00:00:02.900", "kind": "trip",
              "detail": {"reason": "pressure_limit", "muscle": 1, "p_bar_abs": 4.6}},
         ],
         versions={"ppam": "0.1.0", "git": "0123456789abcdef0123", "python": "3.11.7"},
@@ -91,8 +93,9 @@ def test_report_names_software_outcome_gains_timeline_and_events_in_words(doc: R
     assert "PPAM Lab 0.1.0, git commit 0123456789ab" in text
     assert "Outcome: completed" in text
     assert re.search(r"0\.00 s\s+kp 400, kd 40, ki 0\s+\(configuration\)", text)
-    assert re.search(r"~\s*1\.25 s\s+kp 300, kd 30, ki 0\s+changed", text)
-    assert re.search(r"2\.50 s\s+kp 350, kd 35, ki 1\s+changed", text)
+    assert re.search(r"1\.25 s\s+kp 300, kd 30, ki 0\s+\(changed\)", text)
+    assert re.search(r"2\.75 s\s+kp 350, kd 35, ki 1\s+\(changed\)", text)
+    assert re.search(r"~\s*2\.50 s\s+valve test by ana: muscle 1; signal inlet_a", text)
     assert "interlock trip: pressure_limit (muscle 1; p bar abs 4.6)" in text
     assert "{" not in text and "'reason'" not in text
     js = report_json(doc)
@@ -121,7 +124,7 @@ def test_figures_mark_the_runs_events_on_their_time_axes(figures) -> None:
     for fig in (angle, pressure):
         xs = {round(float(line.get_xdata()[0]), 3) for ax in fig.axes for line in ax.get_lines()
               if line.get_linestyle() == "-." and len(line.get_xdata()) == 2}
-        assert {1.25, 2.5, 2.9} <= xs
+        assert {1.25, 2.5, 2.75, 2.9} <= xs
     titles = " ".join(ax.get_title("left") for ax in pressure.axes)
     assert "Figures 4.6, 4.7" in titles and "last two periods" in titles
 

@@ -9,7 +9,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hardware.owner_lock import InUse
 from ppam_core.config import ConfigError, ExperimentConfig, load_config
+from server.datadir import StartRefused
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -84,11 +86,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extensions() -> list:
     """Commands that live in their own modules (each imports its heavy parts only when run)."""
+    from server.cli.db import register as db
     from server.cli.rig import register as rig
+    from server.cli.rig_check import register as rig_check
     from server.cli.serve import register as serve
     from server.cli.study import register as study
 
-    return [study, rig, serve]
+    return [study, rig, rig_check, serve, db]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         for problem in exc.problems:
             print(f"ppam: configuration error: {problem}", file=sys.stderr)
+        return 2
+    except (StartRefused, InUse) as exc:  # data directory in use or damaged, bad config.toml, device taken
+        print(f"ppam: {exc}", file=sys.stderr)
         return 2
     except (ValueError, OSError) as exc:
         # Bad input from the environment or the file system: one line, not a traceback.

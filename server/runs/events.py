@@ -12,7 +12,7 @@ from typing import Any
 
 # what the workspace marks on the time axis, by category
 TRIP, GAIN, STOP, VALVE_TEST, OTHER = "trip", "gain change", "stop", "valve test", "other"
-GAIN_KINDS = ("set_gains", "gain_change")
+GAIN_KINDS = ("set_gains",)  # the rig service logs each change with the run time it took effect
 
 
 def wall_seconds(wall: str) -> float | None:
@@ -57,6 +57,8 @@ def describe(kind: str, detail: dict[str, Any]) -> str:
         return f"emergency stop by {d.get('source', 'unknown')}"
     if kind == "operator_stop":
         return "stopped by the operator"
+    if kind == "shutdown":
+        return f"service shut down ({d.get('reason', 'signal')}): run ended"
     if kind == "aborted":
         return f"aborted: {d.get('reason', 'unknown cause')}"
     if kind == "error":
@@ -111,7 +113,7 @@ def category(kind: str, detail: dict[str, Any]) -> str:
         return TRIP
     if kind in GAIN_KINDS or action == "set_gains":
         return GAIN
-    if kind == "operator_stop" or action == "stop_run":
+    if kind in ("operator_stop", "shutdown") or action == "stop_run":
         return STOP
     if kind in ("valve_test", "leak_test") or action == "valve_test":
         return VALVE_TEST
@@ -147,26 +149,13 @@ def timeline(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ])
 
 
-def gain_changes(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The mid-run gain changes (t_s, estimated, kp, kd, ki, who): as the rig service logged them
-    (kinds set_gains / gain_change), else as the web process audited them."""
-    timed = list(zip(events, run_times(events), strict=True))
-    logged = [(e, t) for e, t in timed if e["kind"] in GAIN_KINDS]
-    if not logged:
-        logged = [(e, t) for e, t in timed if e["kind"] == "audit" and (e.get("detail") or {}).get("action") == "set_gains"]
-    return _by_time([
-        {"t_s": t, "estimated": est, **{k: (e.get("detail") or {}).get(k) for k in ("kp", "kd", "ki", "who")}}
-        for e, (t, est) in logged
-    ])
-
-
 def outcome(status: str, summary: dict[str, Any] | None, events: list[dict[str, Any]]) -> str:
     """completed / stopped / aborted (cause) / failed (error) / queued / running."""
     if status == "done":
         stopped = (summary or {}).get("end") == "stopped" or any(e["kind"] == "operator_stop" for e in events)
         return "stopped" if stopped else "completed"
     if status == "aborted":
-        cause = next((e for e in events if e["kind"] in ("trip", "estop", "aborted")), None)
+        cause = next((e for e in events if e["kind"] in ("trip", "estop", "aborted", "shutdown")), None)
         return f"aborted ({describe(cause['kind'], cause.get('detail') or {})})" if cause else "aborted"
     if status == "failed":
         err = next((e for e in events if e["kind"] == "error"), None)

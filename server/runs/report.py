@@ -31,8 +31,8 @@ from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from server.runs.document import RunDocument  # noqa: E402
-from server.runs.events import GAIN, OTHER, STOP, TRIP, VALVE_TEST, gain_changes, outcome, timeline  # noqa: E402
-from server.runs.export import config_toml  # noqa: E402
+from server.runs.events import GAIN, OTHER, STOP, TRIP, VALVE_TEST, outcome, timeline  # noqa: E402
+from server.runs.export import config_toml, gain_schedule  # noqa: E402
 from server.runs.tables import LABELS  # noqa: E402
 
 A4_IN = (8.27, 11.69)
@@ -66,14 +66,14 @@ def energy_rows(summary: dict[str, Any] | None) -> list[tuple[str, float, float,
     if not summary or not summary.get("energy"):  # e.g. a run aborted before energy.start_s
         return []
     per = summary["energy"]["per_period"]
+    # air drawn in is known only where the plant is simulated: a rig run has no such row
     return [(label, per[q]["muscle1"], per[q]["muscle2"], per[q]["total"]) for q, label in LABELS.items() if q in per]
 
 
 def gains_timeline(doc: RunDocument) -> list[dict[str, Any]]:
-    """The PID gains the run started with, then every change during it."""
-    c = doc.config.controller
-    start = {"t_s": 0.0, "estimated": False, "kp": c.kp, "kd": c.kd, "ki": c.ki, "who": None, "source": "configuration"}
-    return [start] + [{**g, "source": "changed"} for g in gain_changes(doc.events)]
+    """The PID gains the run started with, then every change during it (export.gain_schedule)."""
+    return [{"t_s": t, "kp": kp, "kd": kd, "ki": ki, "source": "configuration" if i == 0 else "changed"}
+            for i, (t, kp, kd, ki) in enumerate(gain_schedule(doc.config, doc.events).tolist())]
 
 
 def software_line(versions: dict[str, Any]) -> str:
@@ -146,8 +146,7 @@ def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
 
     gains = gains_timeline(doc)
     block = ["Gains timeline (PID):"] + [
-        f"  {_fmt_t(g['t_s'], g['estimated'])}  kp {g['kp']:g}, kd {g['kd']:g}, ki {g['ki']:g}"
-        + ("  (configuration)" if g["source"] == "configuration" else "  changed" + (f" by {g['who']}" if g["who"] else ""))
+        f"  {_fmt_t(g['t_s'], False)}  kp {g['kp']:g}, kd {g['kd']:g}, ki {g['ki']:g}  ({g['source']})"
         for g in gains
     ]
     shown = events[:EVENTS_ON_PAGE_1]

@@ -8,6 +8,7 @@ from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from ppam_core.config import schema_field
+from server.runs.storage import RunStatus
 
 MAX_RUN_ID = 2**62  # SQLite integers are 64-bit: larger ids cannot exist (and must not overflow)
 RunId = Annotated[int, PathParam(ge=0, le=MAX_RUN_ID, description="run id (GET /api/runs)")]
@@ -29,7 +30,7 @@ class RunCreated(BaseModel):
     id: int
 
 
-RUN_STATUS = Literal["queued", "running", "done", "aborted", "failed"]
+RUN_STATUS = RunStatus
 
 
 class RunView(_Open):
@@ -38,6 +39,9 @@ class RunView(_Open):
     ended: str | None
     backend: str
     status: RUN_STATUS
+    ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
+                                 "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
+                                 "null while queued or running")
     summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended)")
     loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")
 
