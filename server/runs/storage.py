@@ -259,8 +259,10 @@ class RunStore:
         )
         self._db.commit()
 
-    def _chunks(self, run_id: int, col: str, width: int) -> np.ndarray:
-        blobs = [r[0] for r in self._db.execute(f"SELECT {col} FROM samples WHERE run_id = ? ORDER BY chunk", (run_id,))]
+    def _chunks(self, run_id: int, col: str, width: int, tick_from: int = 0, tick_to: int = 2**62) -> np.ndarray:
+        blobs = [r[0] for r in self._db.execute(
+            f"SELECT {col} FROM samples WHERE run_id = ? AND tick0 + n > ? AND tick0 < ? ORDER BY chunk",
+            (run_id, tick_from, tick_to))]
         if not blobs:
             return np.zeros((0, width))
         return np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
@@ -272,11 +274,12 @@ class RunStore:
             return LEGACY_COLUMNS
         return tuple(c["name"] for c in json.loads(row[0]))
 
-    def read_samples(self, run_id: int) -> np.ndarray:
+    def read_samples(self, run_id: int, tick_from: int = 0, tick_to: int = 2**62) -> np.ndarray:
         """The run's samples, (ticks, len(COLUMNS)), in today's ppam_core.records layout whatever
-        layout the run was recorded in."""
+        layout the run was recorded in; with a tick range, only the chunks that overlap it (whole
+        chunks: trim by time)."""
         stored = self.stored_columns(run_id)
-        return to_current_layout(self._chunks(run_id, "data", len(stored)), stored)
+        return to_current_layout(self._chunks(run_id, "data", len(stored), tick_from, tick_to), stored)
 
     def read_extras(self, run_id: int) -> RunExtras:
         ex = self._chunks(run_id, "extra", N_EXTRA)
