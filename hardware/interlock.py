@@ -1,6 +1,7 @@
 """Software interlocks around every rig (SPEC §11; thesis §2.3.5's safety board in software).
 
-- desired pressure clamped to 4 bar abs (in the controller's parameters);
+- desired pressure clamped to 4 bar abs (the controller's `pressure_max_bar`): a run whose clamp
+  lies within 0.5 bar of the trip is refused before it starts (offline studies may go higher);
 - trip on a measured 4.5 bar abs, the e-stop (input or operator), a pressure sensor out of its
   electrical range (open wire, short), an encoder jump or an angle outside the joint's range,
   repeated loop overruns, a stalled loop (watchdog) or a lost parent process;
@@ -24,9 +25,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hardware.rig import SAFE_SIGNALS
+from ppam_core.config import ConfigError
 
-CLAMP_PRESSURE_BAR_ABS = 4.0
 TRIP_PRESSURE_BAR_ABS = 4.5
+# The controller's clamp keeps this far under the trip, so that a pressure overshoot of the
+# bang-bang loop (a valve delay's worth of filling) cannot reach it.
+TRIP_MARGIN_BAR = 0.5
+CLAMP_PRESSURE_BAR_ABS = TRIP_PRESSURE_BAR_ABS - TRIP_MARGIN_BAR
 DEFAULT_TICK_PERIOD_S = 0.002
 
 
@@ -34,10 +39,17 @@ class InterlockTripped(RuntimeError):
     """An action refused because the interlock is latched (reset first)."""
 
 
-def clamped_controller_params(cp, clamp_bar_abs: float = CLAMP_PRESSURE_BAR_ABS):
-    """The controller's desired-pressure clamp no higher than clamp_bar_abs absolute (gauge limit
-    = clamp - P_atm), whatever the configuration says."""
-    return cp._replace(p_max_bar=min(cp.p_max_bar, clamp_bar_abs - cp.p_atm_bar))
+def check_pressure_clamp(pressure_max_bar: float, atm_bar_abs: float,
+                         trip_bar_abs: float = TRIP_PRESSURE_BAR_ABS) -> None:
+    """Refuse (ConfigError naming the key) a desired-pressure clamp closer than TRIP_MARGIN_BAR
+    to the rig's trip; offline studies are not bound by it (config range up to 3.5 bar)."""
+    highest_bar = trip_bar_abs - TRIP_MARGIN_BAR - atm_bar_abs
+    if pressure_max_bar > highest_bar + 1e-9:
+        raise ConfigError([
+            f"controller.pressure_max_bar = {pressure_max_bar:g}: on the rig at most {highest_bar:g} bar gauge "
+            f"({trip_bar_abs - TRIP_MARGIN_BAR:g} bar abs, {TRIP_MARGIN_BAR:g} bar under the "
+            f"{trip_bar_abs:g} bar abs trip); higher values are for offline studies only"
+        ])
 
 
 def enforce_exclusive(signals: np.ndarray) -> int:

@@ -93,7 +93,9 @@ class ControllerConfig(_Section):
     ki: float = Field(0.0, ge=0.0, le=50000.0, description="integral gain (1/s^3)")
     sample_time_s: float = Field(0.002, ge=0.001, le=0.01, description="controller period (s)")
     pressure_max_bar: float = Field(
-        3.0, ge=0.5, le=3.0, description="desired gauge pressure clamp (bar); 3.0 = 4 bar abs"
+        3.0, ge=0.5, le=3.5,
+        description="desired gauge pressure clamp (bar); 3.0 = 4 bar abs; up to the thesis's 3.5 bar "
+                    "design range offline (L1390), the rig refuses a clamp within 0.5 bar of its 4.5 bar abs trip",
     )
     velocity_cutoff_hz: float = Field(
         10.0, ge=0.5, le=100.0, description="velocity low-pass cut-off (Hz), non-ideal sensors"

@@ -25,6 +25,13 @@ def test_ppam_run_prints_the_simulate_keys_loop_and_run_id(tmp_path):
     assert RunStore.in_dir(tmp_path, readonly=True).get_run(doc["run_id"]).status == "done"
 
 
+def test_ppam_run_refuses_a_pressure_clamp_an_offline_study_may_use(tmp_path):
+    rc, out, err = ppam("run", "--set", "controller.pressure_max_bar=3.5", data=tmp_path)
+    assert rc == 2 and out == ""
+    assert "controller.pressure_max_bar = 3.5" in err and "at most 3 bar gauge" in err
+    assert RunStore.in_dir(tmp_path, readonly=True).list_runs() == []
+
+
 def test_ppam_valve_test_reports_slopes_and_verdict(tmp_path):
     rc, out, err = ppam("valve-test", "--muscle", "1", "--signal", "exhaust_a", "--pulses", "2", data=tmp_path)
     doc = json.loads(out)

@@ -1,7 +1,7 @@
 """Configuration: DESIGN.md keys, SPEC defaults, TOML, --set, and errors that name key and range."""
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ppam_core.config import ConfigError, ExperimentConfig, load_config, nest, parse_set, with_updates
@@ -197,6 +197,7 @@ def test_valid_configs_survive_the_toml_round_trip(amplitude, frequency, kp, ide
     assert load_config(config_toml(cfg)) == cfg
 
 
+@settings(deadline=None)  # the first example imports the CLI: no wall-clock limit on a loaded machine
 @given(key=st.sampled_from(sorted(NUMERIC)), value=st.floats(allow_nan=False, allow_infinity=False, width=32))
 def test_cli_set_through_the_parser_applies_or_names_key_and_range(key, value):
     import contextlib

@@ -7,12 +7,11 @@ import pytest
 
 from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
-from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params, enforce_exclusive
+from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, check_pressure_clamp, enforce_exclusive
 from hardware.rig import SAFE_SIGNALS
 from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
-from ppam_core.config import load_config
-from ppam_core.params import resolve
+from ppam_core.config import ConfigError, load_config
 
 OK_VOLTS = np.array([1.5, 1.5])
 
@@ -97,11 +96,19 @@ def test_repeated_overruns_trip_isolated_ones_do_not():
     assert il.tripped and il.trip_record.reason == "overrun"
 
 
-def test_desired_pressure_is_clamped_to_4_bar_abs_in_the_controller():
-    cfg = load_config(sets=["model.pneumatics.atm_bar_abs=1.1"])
-    cp = clamped_controller_params(resolve(cfg).controller)
-    assert cp.p_max_bar + cp.p_atm_bar == pytest.approx(4.0)
-    assert clamped_controller_params(resolve(load_config(sets=["controller.pressure_max_bar=2.0"])).controller).p_max_bar == 2.0
+def test_the_rig_refuses_a_pressure_clamp_within_half_a_bar_of_its_trip():
+    """4.5 bar abs trip - 0.5 bar margin = 4.0 bar abs: 3.0 bar gauge at 1 bar atm is the most."""
+    check_pressure_clamp(3.0, 1.0)
+    check_pressure_clamp(2.5, 1.5)
+    for p_max, atm in ((3.01, 1.0), (3.5, 1.0), (3.0, 1.1)):
+        with pytest.raises(ConfigError, match=r"controller\.pressure_max_bar .*at most .* bar gauge"):
+            check_pressure_clamp(p_max, atm)
+
+
+def test_offline_studies_may_set_the_clamp_up_to_the_thesis_3_5_bar():
+    assert load_config(sets=["controller.pressure_max_bar=3.5"]).controller.pressure_max_bar == 3.5
+    with pytest.raises(ConfigError, match=r"controller\.pressure_max_bar.*3\.5"):
+        load_config(sets=["controller.pressure_max_bar=3.6"])
 
 
 def guarded_sim_rig():

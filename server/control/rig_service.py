@@ -32,7 +32,7 @@ import numpy as np
 
 from hardware.calibration import Calibration, load_calibration, nominal_calibration
 from hardware.channel_map import ChannelMap, load_channel_map
-from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params
+from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, check_pressure_clamp
 from hardware.rig import Rig
 from hardware.rig_io import RigIO
 from ppam_core.config import ConfigError, ExperimentConfig, build_config
@@ -182,6 +182,8 @@ class RigService:
         if cfg.sensors.ideal and not self.rig.measures_velocity:
             raise ConfigError(["sensors.ideal = true: this rig measures no velocity; set sensors.ideal = false "
                                "(the controller then differentiates and filters the encoder angle)"])
+        check_pressure_clamp(cfg.controller.pressure_max_bar, cfg.model.pneumatics.atm_bar_abs,
+                             self.interlock.limits.trip_pressure_bar_abs)
         with self._lock:
             self._refuse_if_busy()
             rp = resolve(cfg)
@@ -359,7 +361,6 @@ class RigService:
     def _execute_run(self, cfg: ExperimentConfig, rp: ResolvedParams, run_id: int) -> dict:
         w = self.writer
         self._config = cfg
-        rp = ResolvedParams(rp.plant, clamped_controller_params(rp.controller), rp.step_s, rp.substeps, rp.delay_steps)
         self.rig.prepare_run(cfg)
         self.interlock.rebase_encoder()
         self.interlock.set_tick_period(cfg.controller.sample_time_s)
