@@ -100,6 +100,10 @@ class ControllerConfig(_Section):
     velocity_cutoff_hz: float = Field(
         10.0, ge=0.5, le=100.0, description="velocity low-pass cut-off (Hz), non-ideal sensors"
     )
+    velocity_filter: bool = Field(
+        True, description="low-pass the differentiated encoder angle (4.6-4.9); false: the raw first "
+                          "difference of the first rig experiment (Figure 4.15)"
+    )
     bangbang: BangBangConfig = Field(default_factory=BangBangConfig)
 
     @model_validator(mode="after")

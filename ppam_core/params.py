@@ -15,7 +15,7 @@ from ppam_core.plant import PlantParams
 from ppam_core.pneumatics import T_ATM_K, PneumaticParams
 from ppam_core.stiffness import calculated_ps_nm
 from ppam_core.trajectory import CHIRP, SINE, TrajectoryParams
-from ppam_core.velocity_filter import lowpass_coefficients
+from ppam_core.velocity_filter import PASS_THROUGH, lowpass_coefficients
 
 CALCULATED_PS_POINTS = 200  # z of (3.13); SPEC §8 asks z >= 100
 
@@ -87,7 +87,8 @@ def controller_params(cfg: ExperimentConfig) -> ControllerParams:
         kp=c.kp, kd=c.kd, ki=c.ki, sample_time_s=c.sample_time_s, ps_mode=mode, ps_nm=ps,
         ps_min_nm=c.ps_min_nm, ps_max_nm=c.ps_max_nm, approach_ps_nm=cfg.trajectory.approach_ps_nm,
         p_max_bar=c.pressure_max_bar, ideal_velocity=cfg.sensors.ideal,
-        velocity_filter=lowpass_coefficients(c.velocity_cutoff_hz, c.sample_time_s),
+        velocity_filter=(lowpass_coefficients(c.velocity_cutoff_hz, c.sample_time_s) if c.velocity_filter
+                         else PASS_THROUGH),
         levels=levels_from_config(c.bangbang), inertia_hat=est.inertia_kgm2,
         gravity_moment_hat=est.gravity_moment_nm, joint_hat=joint_params(cfg, 1.0 + cfg.deviation.force),
         n=cfg.model.pneumatics.polytropic_n, p_atm_bar=cfg.model.pneumatics.atm_bar_abs,

@@ -16,6 +16,9 @@ class FilterCoefficients(NamedTuple):
     a0: float
 
 
+PASS_THROUGH = FilterCoefficients(1.0, 0.0, 0.0)  # y = x: the unfiltered first difference (Figure 4.15)
+
+
 def lowpass_coefficients(cutoff_hz: float, sample_time_s: float) -> FilterCoefficients:
     omega_d = 2.0 * math.pi * cutoff_hz
     omega_a = 2.0 / sample_time_s * math.tan(omega_d * sample_time_s / 2.0)  # (4.7)

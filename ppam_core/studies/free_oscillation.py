@@ -110,7 +110,7 @@ def run_free_oscillation(
     ps_values = sorted({float(p) for p in ps_values_nm} | {float(p) for p in plotted_ps_nm})
     configs = [free_config(base, ps, trajectory_hz, release_s) for ps in ps_values]
     tasks = [SimTask(c, keep_records=ps in plotted_ps_nm) for c, ps in zip(configs, ps_values, strict=True)]
-    points: list[SimPoint] = map_tasks(executor, _run_and_measure, tasks, progress)
+    points: list[SimPoint] = map_tasks(executor, run_and_measure_free_swing, tasks, progress)
     cases, records = [], {}
     for ps, cfg, (pt, measured, amplitude) in zip(ps_values, configs, points, strict=True):
         cases.append(FreeOscillationCase(ps, measured, linearised_hz(cfg, ps), FIGURE_4_21_HZ.get(ps), amplitude))
@@ -124,7 +124,7 @@ def run_free_oscillation(
     )
 
 
-def _run_and_measure(task: SimTask) -> tuple[SimPoint, float, float]:
+def run_and_measure_free_swing(task: SimTask) -> tuple[SimPoint, float, float]:
     """Measure in the worker, so the full time series only travels back for plotted runs."""
     full = SimTask(task.config, keep_records=True)
     pt = run_simulation(full)

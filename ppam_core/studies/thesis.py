@@ -38,6 +38,14 @@ TABLE_4_3: dict[float, tuple[float, float]] = {
 # frequency (Hz) of the first two free periods, as read from the text of §4.3.2.2.
 FIGURE_4_21_HZ: dict[float, float] = {10.0: 1.4, 19.0: 1.75, 30.0: 2.0}
 
+# Table 4.5 (physical pendulum, 5 deg): frequency (Hz) -> ((experimental optimal p_s, lowest
+# and highest of the printed value, "29-30" at 2 Hz), calculated p_s, simulated optimal p_s), Nm
+TABLE_4_5: dict[float, tuple[tuple[float, float], float, float]] = {
+    1.5: ((12.0, 12.0), 12.6, 12.5),
+    1.75: ((19.0, 19.0), 21.4, 21.0),
+    2.0: ((29.0, 30.0), 31.7, 31.0),
+}
+
 # §4.2.1.1: the erroneous model of Figures 4.1-4.2 (fractional deviations)
 ROBUSTNESS_DEVIATION = {"inertia": 0.10, "cog": 0.075, "mass": 0.05, "force": 0.05}
 

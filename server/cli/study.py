@@ -18,7 +18,7 @@ from typing import Any
 
 from ppam_core.config import ConfigError, ExperimentConfig
 
-STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation")
+STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation", "rig-experiments")
 
 
 def parse_float_list(text: str) -> list[float]:
@@ -103,6 +103,11 @@ def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, 
         from ppam_core.studies.chirp import run_chirp
 
         return run_chirp(cfg, executor=executor, progress=progress)
+    if name == "rig-experiments":
+        from ppam_core.studies.rig_experiments import PS_RANGE_NM, TABLE_4_5_FREQUENCIES_HZ, run_rig_experiments
+
+        return run_rig_experiments(cfg, frequencies_hz=args.frequencies or TABLE_4_5_FREQUENCIES_HZ,
+                                   ps_range_nm=args.ps_range or PS_RANGE_NM, executor=executor, progress=progress)
     if name == "robustness":
         from ppam_core.studies.robustness import run_robustness
 
@@ -141,7 +146,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction, common: Callable[[argparse.ArgumentParser], None]) -> None:
-    p = sub.add_parser("study", help="reproduce a simulation study of the thesis (chapter 4.2)",
+    p = sub.add_parser("study", help="reproduce a study of the thesis (chapter 4.2; rig-experiments: §4.3 in simulation)",
                        description="Run one of the thesis's simulation studies; figures, JSON and a "
                                    "Markdown comparison with the thesis go to --out DIR.")
     common(p)
@@ -150,9 +155,9 @@ def register(sub: argparse._SubParsersAction, common: Callable[[argparse.Argumen
     p.add_argument("--workers", type=int, help="worker processes (default: all cores; 1 = in this process)")
     p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask distributed scheduler, e.g. tcp://host:8786")
     p.add_argument("--frequencies", type=parse_float_list, metavar="F1,F2,...",
-                   help="sweep: trajectory frequencies (Hz), default 1.5,1.75,2,2.25")
+                   help="sweep: trajectory frequencies (Hz), default 1.5,1.75,2,2.25 (rig-experiments: 1.5,1.75,2)")
     p.add_argument("--ps-range", type=parse_range, metavar="START:STOP:STEP",
-                   help="sweep: constant p_s grid in Nm, STOP included (default 6:52:1)")
+                   help="sweep: constant p_s grid in Nm, STOP included (default 6:52:1; rig-experiments: 6:40:1)")
     p.add_argument("--ps-values", type=parse_float_list, metavar="P1,P2,...",
                    help="free-oscillation: the p_s values (Nm) to release from")
     p.set_defaults(func=cmd_study)

@@ -11,6 +11,7 @@ from matplotlib.figure import Figure
 from ppam_core.simulate import COLUMNS
 from ppam_core.studies.chirp import ENERGY_START_S, ChirpResult, instantaneous_frequency_hz
 from ppam_core.studies.free_oscillation import FreeOscillationResult
+from ppam_core.studies.rig_experiments import SINE_START_S, RigExperimentsResult
 from ppam_core.studies.robustness import RobustnessResult
 from ppam_core.studies.sweep import SweepResult
 from ppam_core.studies.table42 import FREQUENCY_HZ, Table42Result
@@ -286,4 +287,136 @@ def free_oscillation_figures(result: FreeOscillationResult, out: Path) -> list[P
     _label_axes(ax, "stiffness parameter p_s (Nm)", "free oscillation frequency (Hz)")
     ax.set_title("Free oscillation frequency against p_s")
     paths.append(_save(fig, out / "fig_free_oscillation_frequency.png"))
+    return paths
+
+
+# ---- rig experiments (§4.3: Figures 4.15, 4.16, 4.18-4.21, Table 4.5) ------------------------
+
+def _from_sine_start(rec: np.ndarray) -> np.ndarray:
+    return col(rec, "t_s") - SINE_START_S
+
+
+def _velocity_figure(result: RigExperimentsResult, k: int, title: str, path: Path) -> Path:
+    case = result.velocity[k]
+    rec = result.records[f"velocity_{k}"]
+    used = result.records[f"velocity_{k}_used"]
+    t = _from_sine_start(rec)
+    keep = (t >= 2.0) & (t <= 3.2)
+    fig, (ax_w, ax_t, ax_p, ax_v) = _subplots(4, 1, figsize=(8, 9), sharex=True)
+    ax_w.plot(t[keep], np.degrees(used[keep]), lw=0.8, label="used by the controller")
+    ax_w.plot(t[keep], np.degrees(col(rec, "omega_rad_s")[keep]), "k--", lw=1, label="true")
+    ax_w.set_ylabel("dθ/dt (deg/s)")
+    ax_t.plot(t[keep], col(rec, "torque_des_nm")[keep], lw=0.8, label="computed torque")
+    ax_t.set_ylabel("torque (Nm)")
+    atm = 1.0
+    ax_p.plot(t[keep], col(rec, "p1_bar")[keep] + atm, label="actual")
+    ax_p.plot(t[keep], col(rec, "p1_des_bar")[keep] + atm, "--", label="required")
+    ax_p.set_ylabel("muscle 1 p (bar abs)")
+    inlets, exhausts = valve_counts(rec, 1)
+    ax_v.step(t[keep], inlets[keep], where="post", color="tab:green", label="inlets open")
+    ax_v.step(t[keep], -exhausts[keep], where="post", color="tab:red", label="exhausts open (down)")
+    ax_v.set_yticks([-4, -2, 0, 1, 2])
+    ax_v.set_ylabel("muscle 1 valves")
+    ax_v.set_xlabel("time from the sine start (s)")
+    for ax in (ax_w, ax_t, ax_p, ax_v):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right", framealpha=0.9)
+    ax_w.set_title(f"{title}: {case.label}, kp {case.kp:g}, kd {case.kd:g}\n"
+                   f"velocity noise {case.velocity_noise_rms_deg_s:.1f} deg/s RMS, valve action "
+                   f"{case.valve_total_ms:.0f} ms/period", fontsize=10)
+    return _save(fig, path)
+
+
+def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path]:
+    paths = [
+        _velocity_figure(result, 0, "Figure 4.15", out / "fig_4_15_unfiltered_velocity.png"),
+        _velocity_figure(result, 2, "Figure 4.16", out / "fig_4_16_filtered_velocity.png"),
+    ]
+
+    rec = result.records[f"fig_4_20_ps{result.valve_windows[0].ps_nm:g}"]
+    t = col(rec, "t_s")
+    keep = t <= SINE_START_S + 2.0
+    fig, (ax_a, ax_p) = _subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    ax_a.plot(t[keep], np.degrees(col(rec, "theta_rad")[keep]), label="actual")
+    ax_a.plot(t[keep], np.degrees(col(rec, "theta_des_rad")[keep]), "k--", label="desired")
+    ax_a.axvline(SINE_START_S, color="grey", ls=":", lw=1)
+    ax_a.set_ylabel("joint angle θ (deg)")
+    ax_p.plot(t[keep], col(rec, "p1_bar")[keep], label="muscle 1 actual")
+    ax_p.plot(t[keep], col(rec, "p1_des_bar")[keep], "--", label="muscle 1 required")
+    ax_p.plot(t[keep], col(rec, "ps_nm")[keep] / 10.0, ":", color="k", label="p_s / 10 (Nm)")
+    ax_p.axvline(SINE_START_S, color="grey", ls=":", lw=1)
+    ax_p.set_ylabel("gauge pressure (bar)")
+    ax_p.set_xlabel("time (s); dotted line: the sine starts")
+    for ax in (ax_a, ax_p):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right", framealpha=0.9)
+    ax_a.set_title("Figure 4.18: initial trajectory (quintic from rest, hold, raised p_s) and the sine", fontsize=10)
+    paths.append(_save(fig, out / "fig_4_18_initial_trajectory.png"))
+
+    fig, (ax_x, ax_v) = _subplots(2, 1, figsize=(8, 8), sharex=True)
+    rows = [(o, f"{o.frequency_hz:g} Hz, {o.amplitude_deg:g}°") for o in result.table45]
+    rows += [(o, f"{o.frequency_hz:g} Hz, {o.amplitude_deg:g}°") for o in result.amplitudes if o.amplitude_deg != 5.0]
+    for o, label in rows:
+        ps = [r.ps_nm for r in o.rows]
+        ls = "-" if o.amplitude_deg == 5.0 else "--"
+        (line,) = ax_x.plot(ps, [r.exergy_in_j for r in o.rows], ls, marker=".", ms=3, label=label)
+        ax_v.plot(ps, [r.valve_total_ms for r in o.rows], ls, marker=".", ms=3, color=line.get_color(), label=label)
+        if o.amplitude_deg == 5.0:
+            for ax in (ax_x, ax_v):
+                ax.axvline(o.ps_calculated_nm, color=line.get_color(), ls=":", lw=1)
+            if o.thesis is not None:
+                (lo, hi), _, _ = o.thesis
+                ax_x.axvspan(lo - 0.25, hi + 0.25, color=line.get_color(), alpha=0.25)
+    ax_x.set_yscale("log")
+    ax_v.set_yscale("log")
+    ax_x.set_ylabel("inlet exergy per period (J)")
+    ax_v.set_ylabel("valve action per period (ms)")
+    ax_v.set_xlabel("stiffness parameter p_s (Nm)")
+    for ax in (ax_x, ax_v):
+        ax.grid(True, alpha=0.3, which="both")
+        ax.legend(fontsize=8, ncol=2, loc="upper right", framealpha=0.9)
+    ax_x.set_title("Figure 4.19 / Table 4.5 under rig conditions (dotted: calculated p_s;\n"
+                   "shaded band: the rig's optimum, Table 4.5)", fontsize=10)
+    paths.append(_save(fig, out / "fig_4_19_optimal_ps.png"))
+
+    n = len(result.valve_windows)
+    fig, axes = _subplots(2, n, figsize=(4.2 * n, 6), sharex=True, squeeze=False)
+    lo, hi = 1.32, 1.7
+    for c, vw in enumerate(result.valve_windows):
+        rec = result.records[f"fig_4_20_ps{vw.ps_nm:g}"]
+        t = _from_sine_start(rec)
+        keep = (t >= 0.5) & (t <= 2.5)
+        ax_p, ax_v = axes[0, c], axes[1, c]
+        ax_p.plot(t[keep], col(rec, "p1_bar")[keep] + 1.0, label="actual")
+        ax_p.plot(t[keep], col(rec, "p1_des_bar")[keep] + 1.0, "--", label="required")
+        inlets, exhausts = valve_counts(rec, 1)
+        ax_v.step(t[keep], inlets[keep], where="post", color="tab:green", label="inlets")
+        ax_v.step(t[keep], -exhausts[keep], where="post", color="tab:red", label="exhausts (down)")
+        ax_v.set_yticks([-4, -2, 0, 1, 2])
+        for ax in (ax_p, ax_v):
+            ax.axvspan(lo, hi, color="grey", alpha=0.2)
+            ax.grid(True, alpha=0.3)
+        ax_p.set_title(f"p_s = {vw.ps_nm:g} Nm: {vw.window_valve_ms:.0f} ms of muscle 1\nvalve action in "
+                       f"{lo:g}–{hi:g} s (grey)", fontsize=9)
+        ax_v.set_xlabel("time from the sine start (s)")
+    axes[0, 0].set_ylabel("muscle 1 p (bar abs)")
+    axes[1, 0].set_ylabel("muscle 1 valves")
+    axes[0, 0].legend(fontsize=8, loc="lower left", framealpha=0.9)
+    axes[1, 0].legend(fontsize=8, loc="lower left", framealpha=0.9)
+    fig.suptitle("Figure 4.20: valve action and pressure at 1.75 Hz for the thesis's 19 and 30 Nm and our optimum",
+                 fontsize=10)
+    paths.append(_save(fig, out / "fig_4_20_valve_action.png"))
+
+    fig, ax = _subplots(figsize=(9, 4.5))
+    for fs in result.free_swings:
+        rec = result.records[f"free_ps{fs.ps_nm:g}"]
+        t = _from_sine_start(rec)
+        keep = t >= 9.0
+        ax.plot(t[keep], np.degrees(col(rec, "theta_rad")[keep]),
+                label=f"p_s = {fs.ps_nm:g} Nm: {fs.measured_hz:.2f} Hz (rig {fs.thesis_hz:g} Hz)")
+    ax.axvline(10.0, color="k", ls=":", lw=1, label="muscles closed")
+    _label_axes(ax, "time from the sine start (s)", "joint angle θ (deg)")
+    ax.legend(fontsize=8, loc="lower left", framealpha=0.9)
+    ax.set_title("Figure 4.21 under rig conditions: uncontrolled oscillation after 10 s of control (1.75 Hz)")
+    paths.append(_save(fig, out / "fig_4_21_free_swing.png"))
     return paths

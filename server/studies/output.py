@@ -9,13 +9,19 @@ from typing import Any
 
 from ppam_core.studies.chirp import ChirpResult
 from ppam_core.studies.free_oscillation import FreeOscillationResult
+from ppam_core.studies.rig_experiments import (
+    FIG_4_20_WINDOW_S,
+    SINE_START_S,
+    TRACKING_RMS_LIMIT_DEG,
+    RigExperimentsResult,
+)
 from ppam_core.studies.robustness import RobustnessResult
 from ppam_core.studies.sweep import SweepResult
 from ppam_core.studies.table42 import Table42Result
 from ppam_core.studies.thesis import TABLE_4_3
 from server.runs.tables import LABELS
 
-StudyResult = SweepResult | Table42Result | ChirpResult | RobustnessResult | FreeOscillationResult
+StudyResult = SweepResult | Table42Result | ChirpResult | RobustnessResult | FreeOscillationResult | RigExperimentsResult
 
 
 def _num(x: float | None, digits: int = 1) -> str:
@@ -105,9 +111,62 @@ def free_oscillation_markdown(result: FreeOscillationResult) -> str:
                  "free amplitude (deg)", "thesis, physical rig (Hz)"], rows))
 
 
+def rig_experiments_markdown(result: RigExperimentsResult) -> str:
+    parts = []
+    g = sorted(result.gains, key=lambda x: (x.kp, x.kd))
+    parts.append(
+        f"### Servo gains retuned for the filtered velocity (L1444's rule)\n\nChosen: **kp = {result.kp:g} 1/s², "
+        f"kd = {result.kd:g} 1/s** (least valve action with RMS error ≤ {TRACKING_RMS_LIMIT_DEG:g}°; "
+        "1.75 Hz, 5°, calculated p_s). The thesis prints no values.\n\n" + _table(
+            ["kp (1/s²)", "kd (1/s)", "RMS error (deg)", "max error (deg)", "valve action (ms/period)",
+             "inlet exergy (J/period)"],
+            [[f"{x.kp:g}", f"{x.kd:g}", _num(x.rms_error_deg, 3), _num(x.max_error_deg, 2), _num(x.valve_total_ms, 0),
+              _num(x.exergy_in_j, 2)] for x in g]))
+    rows = []
+    for o in result.table45:
+        exp = "–" if o.thesis is None else (f"{o.thesis[0][0]:g}" if o.thesis[0][0] == o.thesis[0][1]
+                                            else f"{o.thesis[0][0]:g}–{o.thesis[0][1]:g}")
+        rows.append([f"{o.frequency_hz:g}", _num(o.ps_optimal_exergy_nm), _num(o.ps_optimal_valve_nm), exp,
+                     _num(o.ps_calculated_nm), _num(o.thesis[1] if o.thesis else None),
+                     _num(o.thesis[2] if o.thesis else None), _num(o.exergy_at_optimum_j, 2)])
+    parts.append("### Table 4.5: optimal p_s under rig conditions (5°)\n\n" + _table(
+        ["frequency (Hz)", "min. exergy, ours (Nm)", "min. valve action, ours (Nm)", "experimental, thesis (Nm)",
+         "calculated, ours (Nm)", "calculated, thesis (Nm)", "simulated, thesis (Nm)", "exergy at optimum (J/period)"],
+        rows))
+    parts.append("### Figure 4.19: the amplitude's effect (1.75 Hz)\n\n" + _table(
+        ["amplitude (deg)", "calculated p_s (Nm)", "min. exergy p_s (Nm)", "min. valve action p_s (Nm)",
+         "exergy at optimum (J/period)"],
+        [[f"{o.amplitude_deg:g}", _num(o.ps_calculated_nm), _num(o.ps_optimal_exergy_nm), _num(o.ps_optimal_valve_nm),
+          _num(o.exergy_at_optimum_j, 2)] for o in result.amplitudes]))
+    lo, hi = FIG_4_20_WINDOW_S
+    parts.append(f"### Figure 4.20: valve action in {lo:g}–{hi:g} s after the sine start (1.75 Hz)\n\n" + _table(
+        ["p_s (Nm)", "muscle 1 (ms)", "both muscles (ms)", "muscle 1 longest idle stretch (s)", "mean p1 (bar abs)"],
+        [[f"{w.ps_nm:g}", _num(w.window_valve_ms, 0), _num(w.window_valve_ms_both, 0),
+          f"{w.longest_idle_s[0]:.3f}–{w.longest_idle_s[1]:.3f} ({w.longest_idle_s[1] - w.longest_idle_s[0]:.3f})",
+          _num(w.mean_p1_abs_bar, 2)] for w in result.valve_windows]))
+    parts.append("### Figure 4.21: free swing after 10 s of control (1.75 Hz)\n\n" + _table(
+        ["p_s (Nm)", "ours, first two periods (Hz)", "thesis, rig (Hz)", "diff"],
+        [[f"{f.ps_nm:g}", _num(f.measured_hz, 3), _num(f.thesis_hz, 2), f"{f.relative_difference * 100:+.1f} %"]
+         for f in result.free_swings]))
+    parts.append("### Figures 4.15/4.16: unfiltered against filtered velocity (1.75 Hz, p_s = 14 Nm)\n\n" + _table(
+        ["case", "velocity noise (deg/s RMS)", "valve action (ms/period)", "time with 4 exhausts or 2 inlets open",
+         "RMS error (deg)"],
+        [[v.label, _num(v.velocity_noise_rms_deg_s), _num(v.valve_total_ms, 0), f"{v.full_valves_fraction * 100:.1f} %",
+          _num(v.rms_error_deg, 3)] for v in result.velocity]))
+    i = result.initial
+    parts.append(
+        f"### Figure 4.18: the initial trajectory (sine from t = {SINE_START_S:g} s)\n\n"
+        f"Max error in the first period {i.first_period_max_error_deg:.2f}° against {i.regime_max_error_deg:.2f}° "
+        f"in the regime; muscle 1 starts the sine at {i.p1_at_sine_start_bar:.2f} bar gauge where "
+        f"{i.p1_required_at_sine_start_bar:.2f} bar is required; all four exhausts of muscle 1 open for "
+        f"{i.full_exhaust_s_first_period * 1e3:.0f} ms in the first period.")
+    return "\n\n".join(parts)
+
+
 MARKDOWN = {
     SweepResult: sweep_markdown, Table42Result: table42_markdown, ChirpResult: chirp_markdown,
     RobustnessResult: robustness_markdown, FreeOscillationResult: free_oscillation_markdown,
+    RigExperimentsResult: rig_experiments_markdown,
 }
 
 
@@ -142,6 +201,8 @@ def figures(result: StudyResult, out_dir: Path) -> list[Path]:
         return sf.chirp_figures(result, out_dir)
     if isinstance(result, RobustnessResult):
         return sf.robustness_figures(result, out_dir)
+    if isinstance(result, RigExperimentsResult):
+        return sf.rig_experiment_figures(result, out_dir)
     return sf.free_oscillation_figures(result, out_dir)
 
 

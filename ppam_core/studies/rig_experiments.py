@@ -1,0 +1,376 @@
+"""The experiments on the physical pendulum (§4.3), simulated under the rig's conditions.
+
+What the rig had and the thesis's simulations did not:
+- the bang-bang levels of Table 4.4 (pressure-dependent, tuned on the rig, L1480-1492);
+- no velocity sensor: the encoder angle (4096 counts/rev) differentiated to first order and
+  low-passed at 10 Hz (4.6-4.9, §4.3.1);
+- servo gains retuned for the filtered velocity. The thesis prints no values (L1444: "manually
+  tuned in such a way that stability is still ensured and control actions are minimized
+  without affecting the tracking accuracy"; L1171, L855 likewise), so we apply that rule
+  ourselves: on a small (kp, kd) grid at 1.75 Hz and the calculated p_s, the pair of least
+  valve action among the runs that track within `TRACKING_RMS_LIMIT_DEG`;
+- the initial trajectory of Figure 4.18: from rest at 0 deg to the start point over
+  `APPROACH_S` with a raised p_s, held for `HOLD_S`, then the sine (L1459-1463). Times below
+  are counted from the start of the sine, as the thesis's figures are.
+
+The experiments: Table 4.5 (optimal p_s from a sweep), Figure 4.19 (the amplitude's effect),
+Figure 4.20 (valve action at 19 and 30 Nm), Figure 4.21 (free swing after 10 s), Figures
+4.15/4.16 (unfiltered against filtered velocity) and Figure 4.18 (the initial trajectory).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ppam_core.config import ExperimentConfig, with_updates
+from ppam_core.params import calculated_ps_for, controller_params
+from ppam_core.simulate import COLUMNS, quantise_angle
+from ppam_core.studies.executor import ProgressFn, map_tasks
+from ppam_core.studies.free_oscillation import run_and_measure_free_swing
+from ppam_core.studies.runs import SimPoint, SimTask, run_simulation
+from ppam_core.studies.sweep import argmin_ps, ps_grid_nm
+from ppam_core.studies.thesis import FIGURE_4_21_HZ, TABLE_4_5
+from ppam_core.velocity_filter import filter_step
+
+APPROACH_S = 1.0
+HOLD_S = 1.0
+APPROACH_PS_NM = 30.0  # raised during the initial trajectory to shorten the settling (L1463)
+SINE_START_S = APPROACH_S + HOLD_S
+SINE_S = 6.0  # the sine part of every run; energy from 2 s into it (L1478)
+ENERGY_AFTER_SINE_START_S = 2.0
+
+TUNING_HZ = 1.75  # the tracking experiment of §4.3.1 (L1405)
+GAIN_KP = (200.0, 300.0, 400.0, 600.0, 800.0)
+GAIN_KD = (5.0, 10.0, 15.0, 20.0, 40.0)
+TRACKING_RMS_LIMIT_DEG = 0.3  # 6 % of the 5 deg amplitude: "without affecting the tracking accuracy"
+STABLE_MAX_ERROR_DEG = 2.0
+
+TABLE_4_5_FREQUENCIES_HZ = (1.5, 1.75, 2.0)
+PS_RANGE_NM = (6.0, 40.0, 1.0)  # the rig's range of p_s (L1524)
+AMPLITUDE_HZ = 1.75
+AMPLITUDES_DEG = (5.0, 7.5, 10.0)  # Figure 4.19's amplitude comparison (values not printed)
+FIG_4_20_HZ = 1.75
+FIG_4_20_PS_NM = (19.0, 30.0)  # "a wrong and the optimal value" (L1508)
+FIG_4_20_WINDOW_S = (1.32, 1.7)  # no valve action at 19 Nm there (L1508)
+FREE_HZ = 1.75
+FREE_PS_NM = tuple(sorted(FIGURE_4_21_HZ))
+FREE_CONTROL_S = 10.0  # "after a controlled period of 10 seconds"
+FREE_OBSERVE_S = 2.5
+VELOCITY_PS_NM = 14.0  # Figure 4.15: "a sine wave with a frequency of 1.75 Hz ... p_s = 14 Nm" (L1405)
+
+
+def rig_conditions(base: ExperimentConfig, kp: float, kd: float) -> ExperimentConfig:
+    """`base` under the rig's conditions with the given servo gains."""
+    return with_updates(base, {
+        "controller": {"bangbang": {"table": "4.4"}, "kp": kp, "kd": kd, "ki": 0.0,
+                       "velocity_filter": True, "velocity_cutoff_hz": 10.0},
+        "sensors": {"ideal": False},
+        "trajectory": {"initial_angle_deg": 0.0, "approach_s": APPROACH_S, "hold_s": HOLD_S,
+                       "approach_ps_nm": APPROACH_PS_NM, "offset_deg": 0.0},
+    })
+
+
+def experiment_config(rig: ExperimentConfig, frequency_hz: float, ps_nm: float,
+                      amplitude_deg: float = 5.0, sine_s: float = SINE_S,
+                      release_after_s: float | None = None) -> ExperimentConfig:
+    """One sine experiment on the (simulated) rig: initial trajectory, then `sine_s` of sine."""
+    release = None if release_after_s is None else SINE_START_S + release_after_s
+    return with_updates(rig, {
+        "trajectory": {"kind": "sine", "frequency_hz": frequency_hz, "amplitude_deg": amplitude_deg,
+                       "release_s": release},
+        "controller": {"ps_mode": "constant", "ps_nm": ps_nm},
+        "run": {"duration_s": SINE_START_S + sine_s},
+        "energy": {"start_s": SINE_START_S + min(ENERGY_AFTER_SINE_START_S, sine_s / 2)},
+    })
+
+
+def idle_intervals_s(t_s: np.ndarray, any_open: np.ndarray) -> list[tuple[float, float]]:
+    """(start, end) of every stretch with no valve open, end = the first sample with one open."""
+    closed = ~any_open.astype(bool)
+    edges = np.diff(np.concatenate(([0], closed.astype(np.int8), [0])))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    dt = float(t_s[1] - t_s[0]) if t_s.size > 1 else 0.0
+    return [(float(t_s[a]), float(t_s[b - 1]) + dt) for a, b in zip(starts, ends, strict=True)]
+
+
+def muscle_valves_open(records: np.ndarray, muscle: int) -> np.ndarray:
+    m = f"m{muscle}_"
+    return sum(records[:, COLUMNS.index(m + s)] for s in ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")) > 0
+
+
+def _col(records: np.ndarray, name: str) -> np.ndarray:
+    return records[:, COLUMNS.index(name)]
+
+
+def valve_ms_in_window(records: np.ndarray, muscle: int, t_from_s: float, t_to_s: float) -> float:
+    """Open-valve time of one muscle between two times (each valve counted, eq 3.23)."""
+    t = _col(records, "t_s")
+    keep = (t >= t_from_s) & (t < t_to_s)
+    m = f"m{muscle}_"
+    count = (_col(records, m + "inlet_a") + _col(records, m + "inlet_b")
+             + 2.0 * (_col(records, m + "exhaust_a") + _col(records, m + "exhaust_b")))
+    ts = float(t[1] - t[0])
+    return float(count[keep].sum() * ts * 1e3)
+
+
+@dataclass(frozen=True)
+class GainTrial:
+    kp: float
+    kd: float
+    rms_error_deg: float
+    max_error_deg: float
+    valve_total_ms: float  # per period, both muscles
+    exergy_in_j: float
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    ps_nm: float
+    exergy_in_j: float
+    valve_total_ms: float
+    rms_error_deg: float
+
+
+@dataclass(frozen=True)
+class OptimumRow:
+    frequency_hz: float
+    amplitude_deg: float
+    ps_calculated_nm: float
+    ps_optimal_exergy_nm: float
+    ps_optimal_valve_nm: float
+    exergy_at_optimum_j: float
+    thesis: tuple[tuple[float, float], float, float] | None  # Table 4.5: ((exp. low, high), calculated, simulated)
+    rows: list[SweepPoint]
+
+
+@dataclass(frozen=True)
+class ValveWindow:
+    ps_nm: float
+    window_valve_ms: float  # muscle 1 in FIG_4_20_WINDOW_S (from the sine start)
+    window_valve_ms_both: float  # both muscles
+    longest_idle_s: tuple[float, float]  # muscle 1, from the sine start
+    mean_p1_abs_bar: float
+
+
+@dataclass(frozen=True)
+class FreeSwing:
+    ps_nm: float
+    measured_hz: float
+    thesis_hz: float
+    relative_difference: float
+
+
+@dataclass(frozen=True)
+class VelocityCase:
+    label: str
+    filtered: bool
+    kp: float
+    kd: float
+    velocity_noise_rms_deg_s: float  # used velocity - true velocity, accounted window
+    valve_total_ms: float  # per period
+    full_valves_fraction: float  # share of samples with 4 exhausts or 2 inlets open (either muscle)
+    rms_error_deg: float
+
+
+@dataclass(frozen=True)
+class InitialTrajectory:
+    first_period_max_error_deg: float
+    regime_max_error_deg: float
+    p1_at_sine_start_bar: float  # gauge, as the approach left it
+    p1_required_at_sine_start_bar: float
+    full_exhaust_s_first_period: float  # muscle 1 with all 4 exhausts open in the first period
+
+
+@dataclass(frozen=True)
+class RigExperimentsResult:
+    gains: list[GainTrial]
+    kp: float
+    kd: float
+    table45: list[OptimumRow]
+    amplitudes: list[OptimumRow]
+    valve_windows: list[ValveWindow]
+    free_swings: list[FreeSwing]
+    velocity: list[VelocityCase]
+    initial: InitialTrajectory
+    # plotted runs -> records (COLUMNS); "velocity_K_used": the velocity the controller used in run K
+    records: dict[str, np.ndarray] = field(repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "records"}
+        return {"sine_start_s": SINE_START_S, **_jsonable(d)}
+
+
+def _jsonable(x: Any) -> Any:
+    if dataclasses.is_dataclass(x):
+        return _jsonable(dataclasses.asdict(x))
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def _gain_trial(kp: float, kd: float, pt: SimPoint) -> GainTrial:
+    return GainTrial(kp, kd, pt.rms_error_deg, pt.max_error_deg,
+                     pt.total("valve_in_ms") + pt.total("valve_out_ms"), pt.total("exergy_in_j"))
+
+
+def choose_gains(trials: Sequence[GainTrial]) -> GainTrial:
+    """L1444's rule: stable, tracking within the limit, least valve action."""
+    ok = [g for g in trials if g.max_error_deg < STABLE_MAX_ERROR_DEG and g.rms_error_deg <= TRACKING_RMS_LIMIT_DEG]
+    if not ok:
+        raise ValueError(f"no gain pair of the grid tracks within {TRACKING_RMS_LIMIT_DEG} deg RMS")
+    return min(ok, key=lambda g: (g.valve_total_ms, g.kd, g.kp))
+
+
+def _optimum(frequency_hz: float, amplitude_deg: float, ps_calc: float, ps_values: Sequence[float],
+             points: Sequence[SimPoint]) -> OptimumRow:
+    rows = [SweepPoint(ps, p.total("exergy_in_j"), p.total("valve_in_ms") + p.total("valve_out_ms"), p.rms_error_deg)
+            for ps, p in zip(ps_values, points, strict=True)]
+    best_x = argmin_ps(rows, "exergy_in_j")
+    thesis = TABLE_4_5.get(frequency_hz) if amplitude_deg == 5.0 else None
+    return OptimumRow(frequency_hz, amplitude_deg, ps_calc, best_x, argmin_ps(rows, "valve_total_ms"),
+                      next(r.exergy_in_j for r in rows if r.ps_nm == best_x), thesis, rows)
+
+
+def _velocity_case(label: str, filtered: bool, kp: float, kd: float, pt: SimPoint, cfg: ExperimentConfig,
+                   used: np.ndarray) -> VelocityCase:
+    rec = _records(pt)
+    t = _col(rec, "t_s")
+    w = t >= cfg.energy.start_s
+    omega_true = _col(rec, "omega_rad_s")
+    noise = math.degrees(float(np.sqrt(np.mean((used[w] - omega_true[w]) ** 2))))
+    full = np.zeros(t.shape, dtype=bool)
+    for m in (1, 2):
+        p = f"m{m}_"
+        full |= (_col(rec, p + "inlet_a") + _col(rec, p + "inlet_b") == 2)
+        full |= (_col(rec, p + "exhaust_a") + _col(rec, p + "exhaust_b") == 2)
+    return VelocityCase(label, filtered, kp, kd, noise, pt.total("valve_in_ms") + pt.total("valve_out_ms"),
+                        float(np.mean(full[w])), pt.rms_error_deg)
+
+
+def used_velocity_rad_s(records: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
+    """The controller's velocity from the recorded (quantised) angle: first difference, then the
+    configured filter (the same coefficients as the controller, ppam_core.params)."""
+    fc = controller_params(cfg).velocity_filter
+    ts = cfg.controller.sample_time_s
+    counts = cfg.sensors.encoder_counts_per_rev
+    theta = np.array([quantise_angle(x, counts) for x in _col(records, "theta_rad")])
+    raw = np.concatenate(([0.0], np.diff(theta) / ts))
+    out = np.zeros_like(raw)
+    for i in range(1, raw.size):
+        out[i] = filter_step(fc, raw[i], raw[i - 1], out[i - 1])
+    return out
+
+
+def _records(pt: SimPoint) -> np.ndarray:
+    if pt.records is None:
+        raise ValueError("a plotted run came back without its records")
+    return pt.records
+
+
+def _valve_window(ps_nm: float, rec: np.ndarray, atm_bar: float) -> ValveWindow:
+    """Figure 4.20's figures for one run: valve time in 1.32-1.7 s and muscle 1's longest idle stretch."""
+    t = _col(rec, "t_s") - SINE_START_S
+    lo, hi = FIG_4_20_WINDOW_S
+    sine = t >= 0.0
+    idle = idle_intervals_s(t[sine], muscle_valves_open(rec[sine], 1))
+    longest = max(idle, key=lambda iv: iv[1] - iv[0]) if idle else (math.nan, math.nan)
+    m1 = valve_ms_in_window(rec, 1, SINE_START_S + lo, SINE_START_S + hi)
+    both = m1 + valve_ms_in_window(rec, 2, SINE_START_S + lo, SINE_START_S + hi)
+    return ValveWindow(ps_nm, m1, both, longest, float(np.mean(_col(rec, "p1_bar")[sine])) + atm_bar)
+
+
+def _initial(rec: np.ndarray, cfg: ExperimentConfig, frequency_hz: float) -> InitialTrajectory:
+    t = _col(rec, "t_s")
+    err = np.degrees(np.abs(_col(rec, "theta_des_rad") - _col(rec, "theta_rad")))
+    period = 1.0 / frequency_hz
+    first = (t >= SINE_START_S) & (t < SINE_START_S + period)
+    regime = t >= cfg.energy.start_s
+    k0 = int(np.searchsorted(t, SINE_START_S))
+    ex = _col(rec, "m1_exhaust_a") + _col(rec, "m1_exhaust_b")
+    ts = float(t[1] - t[0])
+    return InitialTrajectory(float(err[first].max()), float(err[regime].max()), float(_col(rec, "p1_bar")[k0]),
+                             float(_col(rec, "p1_des_bar")[k0 + 1]), float(np.sum(ex[first] == 2) * ts))
+
+
+def run_rig_experiments(
+    base: ExperimentConfig,
+    gain_kp: Sequence[float] = GAIN_KP,
+    gain_kd: Sequence[float] = GAIN_KD,
+    frequencies_hz: Sequence[float] = TABLE_4_5_FREQUENCIES_HZ,
+    ps_range_nm: tuple[float, float, float] = PS_RANGE_NM,
+    amplitudes_deg: Sequence[float] = AMPLITUDES_DEG,
+    executor: Any = None,
+    progress: ProgressFn | None = None,
+) -> RigExperimentsResult:
+    # 1. retune the servo gains for the filtered velocity (L1444)
+    ps_tune = calculated_ps_for(experiment_config(rig_conditions(base, 400.0, 40.0), TUNING_HZ, 20.0))
+    grid = [(kp, kd) for kp in gain_kp for kd in gain_kd]
+    tune_pts = map_tasks(executor, run_simulation, [
+        SimTask(experiment_config(rig_conditions(base, kp, kd), TUNING_HZ, ps_tune)) for kp, kd in grid], progress)
+    trials = [_gain_trial(kp, kd, pt) for (kp, kd), pt in zip(grid, tune_pts, strict=True)]
+    chosen = choose_gains(trials)
+    rig = rig_conditions(base, chosen.kp, chosen.kd)
+
+    # 2. the sweeps, the velocity runs and the free swings with those gains, in one batch
+    ps_values = ps_grid_nm(*ps_range_nm)
+    sweep_keys = [(f, 5.0) for f in frequencies_hz] + [(AMPLITUDE_HZ, a) for a in amplitudes_deg if a != 5.0]
+    tasks: list[SimTask] = [SimTask(experiment_config(rig, f, ps, a)) for f, a in sweep_keys for ps in ps_values]
+    n_sweep = len(tasks)
+    default_gains = rig_conditions(base, 400.0, 40.0)
+    velocity_cfgs = [
+        ("unfiltered, default gains (Figure 4.15)", False, 400.0, 40.0,
+         with_updates(default_gains, {"controller": {"velocity_filter": False}})),
+        ("filtered, default gains", True, 400.0, 40.0, default_gains),
+        ("filtered, retuned gains (Figure 4.16)", True, chosen.kp, chosen.kd, rig),
+    ]
+    velocity_runs = [experiment_config(c, TUNING_HZ, VELOCITY_PS_NM) for *_, c in velocity_cfgs]
+    tasks += [SimTask(c, keep_records=True) for c in velocity_runs]
+    points = map_tasks(executor, run_simulation, tasks, progress)
+    free_cfgs = [experiment_config(rig, FREE_HZ, ps, sine_s=FREE_CONTROL_S + FREE_OBSERVE_S,
+                                   release_after_s=FREE_CONTROL_S) for ps in FREE_PS_NM]
+    free = map_tasks(executor, run_and_measure_free_swing, [SimTask(c, keep_records=True) for c in free_cfgs], progress)
+
+    optima = []
+    for i, (f, a) in enumerate(sweep_keys):
+        chunk = points[i * len(ps_values):(i + 1) * len(ps_values)]
+        optima.append(_optimum(f, a, calculated_ps_for(experiment_config(rig, f, 20.0, a)), ps_values, chunk))
+    records: dict[str, np.ndarray] = {}
+    velocity = []
+    for k, ((label, filtered, kp, kd, _), cfg) in enumerate(zip(velocity_cfgs, velocity_runs, strict=True)):
+        pt = points[n_sweep + k]
+        records[f"velocity_{k}"] = _records(pt)
+        # the velocity the controller used, recomputed the way it did (first difference + filter)
+        records[f"velocity_{k}_used"] = used_velocity_rad_s(records[f"velocity_{k}"], cfg)
+        velocity.append(_velocity_case(label, filtered, kp, kd, pt, cfg, records[f"velocity_{k}_used"]))
+    swings = []
+    for ps, (pt, measured, _amp) in zip(FREE_PS_NM, free, strict=True):
+        thesis = FIGURE_4_21_HZ[ps]
+        swings.append(FreeSwing(ps, measured, thesis, (measured - thesis) / thesis))
+        records[f"free_ps{ps:g}"] = _records(pt)
+
+    # 3. Figure 4.20: the thesis's wrong and optimal p_s, and our own optimum at that frequency
+    ours = next((o.ps_optimal_exergy_nm for o in optima if o.frequency_hz == FIG_4_20_HZ and o.amplitude_deg == 5.0),
+                None)
+    ps_420 = list(FIG_4_20_PS_NM) + ([ours] if ours is not None and ours not in FIG_4_20_PS_NM else [])
+    cfgs_420 = [experiment_config(rig, FIG_4_20_HZ, ps) for ps in ps_420]
+    pts_420 = map_tasks(executor, run_simulation, [SimTask(c, keep_records=True) for c in cfgs_420], progress)
+    windows = []
+    for ps, pt in zip(ps_420, pts_420, strict=True):
+        rec = _records(pt)
+        records[f"fig_4_20_ps{ps:g}"] = rec
+        windows.append(_valve_window(ps, rec, base.model.pneumatics.atm_bar_abs))
+    initial = _initial(records[f"fig_4_20_ps{ps_420[0]:g}"], cfgs_420[0], FIG_4_20_HZ)
+    return RigExperimentsResult(
+        gains=trials, kp=chosen.kp, kd=chosen.kd,
+        table45=[o for o in optima if o.amplitude_deg == 5.0],
+        amplitudes=[o for o in optima if o.frequency_hz == AMPLITUDE_HZ],
+        valve_windows=windows, free_swings=swings, velocity=velocity, initial=initial, records=records,
+    )
