@@ -18,6 +18,14 @@ def required_stiffness(inertia_hat: float, gravity_moment_hat: float, omega: flo
     return inertia_hat * omega * omega - gravity_moment_hat * math.cos(theta_des)
 
 
+def cotangent_stiffness_term(inertia_hat: float, phase_rad: float, phase_accel_rad_s2: float) -> float:
+    """The term of (4.4) that (4.5) drops: -3 D-hat phi'' cot(phi) for theta-tilde = A cos(phi)
+    (the thesis's -6 omega d11 cotg with phi = omega0 t + omega t^2). It comes from
+    K-tilde = -(d tau/dt) / (d theta/dt) and is infinite at the turning points, where the
+    velocity is zero; on a pure sine (phi'' = 0) it vanishes."""
+    return -3.0 * inertia_hat * phase_accel_rad_s2 / math.tan(phase_rad)
+
+
 @kernel()
 def slope_matched_ps(
     jp: JointParams, n: float, p_atm_bar: float, theta: float, torque_nm: float, stiffness: float

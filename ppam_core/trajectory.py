@@ -24,8 +24,9 @@ class TrajectoryParams(NamedTuple):
 
 
 @kernel(inline="always")
-def _phase(tp: TrajectoryParams, t: float) -> tuple[float, float, float]:
-    """Phase, its rate (the instantaneous angular frequency) and its acceleration."""
+def phase(tp: TrajectoryParams, t: float) -> tuple[float, float, float]:
+    """Phase, its rate (the instantaneous angular frequency) and its acceleration, t counted
+    from the start of the motion (after approach and hold)."""
     if tp.kind == SINE:
         w = 2.0 * math.pi * tp.f0_hz
         return w * t, w, 0.0
@@ -55,7 +56,7 @@ def desired(tp: TrajectoryParams, t: float) -> tuple[float, float, float, float]
     if t < tp.approach_s + tp.hold_s:
         return start, 0.0, 0.0, 0.0
     tau = t - tp.approach_s - tp.hold_s
-    phi, dphi, ddphi = _phase(tp, tau)
+    phi, dphi, ddphi = phase(tp, tau)
     c, s = math.cos(phi), math.sin(phi)
     a = tp.amplitude_rad
     return tp.offset_rad + a * c, -a * s * dphi, -a * (c * dphi * dphi + s * ddphi), dphi
@@ -70,6 +71,6 @@ def periods_between(tp: TrajectoryParams, t_start_s: float, t_end_s: float) -> f
     """Number of periods of the desired trajectory between two times (phase advance / 2 pi)."""
     def cycles(t: float) -> float:
         tau = max(0.0, t - tp.approach_s - tp.hold_s)
-        return _phase(tp, tau)[0] / (2.0 * math.pi)
+        return phase(tp, tau)[0] / (2.0 * math.pi)
 
     return cycles(t_end_s) - cycles(t_start_s)

@@ -1,4 +1,4 @@
-"""Simulations 2-3 of §4.2.2.2 on a chirp: constant against online p_s (Figures 4.9, 4.11-4.14).
+"""Simulations 2-3 of §4.2.2.2 on a chirp: constant against online p_s (Figures 4.9-4.14).
 
 A sine whose frequency rises linearly 1.5 -> 2 Hz is tracked once with a constant p_s of
 21 Nm and once with p_s computed online every sample (SPEC §8 mode 3). Figure 4.14 repeats the
@@ -14,10 +14,12 @@ from typing import Any
 import numpy as np
 
 from ppam_core.config import ExperimentConfig, with_updates
-from ppam_core.params import calculated_ps_for
+from ppam_core.params import calculated_ps_for, resolve
+from ppam_core.stiffness import cotangent_stiffness_term, required_stiffness
 from ppam_core.studies.executor import ProgressFn, map_tasks
 from ppam_core.studies.runs import SimPoint, SimTask, run_simulation
 from ppam_core.studies.thesis import CHIRP_CONSTANT_PS_NM
+from ppam_core.trajectory import desired, phase
 
 START_HZ = 1.5
 END_HZ = 2.0
@@ -53,6 +55,8 @@ class ChirpResult:
     # (frequency_hz, calculated p_s of a pure sine at that frequency), Figure 4.13's reference
     sine_ps_curve: list[tuple[float, float]]
     records: dict[str, np.ndarray] = field(repr=False)  # label -> records (COLUMNS)
+    # Figure 4.10 over the sweep: t_s, with_cot (4.4), cot_term, without_cot (4.5), in Nm/rad
+    stiffness: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def case(self, label: str) -> ChirpCase:
         return next(c for c in self.cases if c.label == label)
@@ -65,6 +69,9 @@ class ChirpResult:
             "inlet_ratio_constant_over_online": self.inlet_ratio_constant_over_online,
             "cases": [c.__dict__ for c in self.cases],
             "sine_ps_curve": [{"frequency_hz": f, "ps_calculated_nm": p} for f, p in self.sine_ps_curve],
+            "figure_4_10": {"without_cot_nm_rad": [float(self.stiffness["without_cot"].min()),
+                                                   float(self.stiffness["without_cot"].max())]}
+            if self.stiffness else None,
         }
 
 
@@ -87,6 +94,21 @@ def case_label(ps_mode: str, ps_error: float) -> str:
 def instantaneous_frequency_hz(t_s: np.ndarray, start_hz: float, end_hz: float, sweep_s: float) -> np.ndarray:
     """SPEC §9: linear from start to end over the sweep, then held."""
     return start_hz + (end_hz - start_hz) * np.clip(t_s / sweep_s, 0.0, 1.0)
+
+
+def stiffness_course(cfg: ExperimentConfig, sample_time_s: float = 0.002) -> dict[str, np.ndarray]:
+    """Figure 4.10: the required stiffness of the chirp with the cotangent term (4.4), the term
+    itself and without it (4.5, what the online p_s uses), at every sample of the sweep."""
+    cp = resolve(cfg).controller
+    tp = cp.trajectory
+    t = np.arange(0.0, tp.sweep_s, sample_time_s) + sample_time_s / 2  # off the cot's poles at t = 0
+    without, cot = np.empty_like(t), np.empty_like(t)
+    for i, ti in enumerate(t):
+        phi, dphi, ddphi = phase(tp, ti)
+        theta = desired(tp, ti)[0]
+        without[i] = required_stiffness(cp.inertia_hat, cp.gravity_moment_hat, dphi, theta)
+        cot[i] = cotangent_stiffness_term(cp.inertia_hat, phi, ddphi)
+    return {"t_s": t, "with_cot": without + cot, "cot_term": cot, "without_cot": without}
 
 
 def _ratio(num: float, den: float) -> float:
@@ -121,5 +143,5 @@ def run_chirp(
                                                   online.per_period["valve_out_ms"]["total"]),
         inlet_ratio_constant_over_online=_ratio(const.per_period["valve_in_ms"]["total"],
                                                 online.per_period["valve_in_ms"]["total"]),
-        sine_ps_curve=curve, records=records,
+        sine_ps_curve=curve, records=records, stiffness=stiffness_course(chirp_config(base, "online")),
     )

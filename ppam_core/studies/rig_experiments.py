@@ -7,8 +7,10 @@ What the rig had and the thesis's simulations did not:
 - servo gains retuned for the filtered velocity. The thesis prints no values (L1444: "manually
   tuned in such a way that stability is still ensured and control actions are minimized
   without affecting the tracking accuracy"; L1171, L855 likewise), so we apply that rule
-  ourselves: on a small (kp, kd) grid at 1.75 Hz and the calculated p_s, the pair of least
-  valve action among the runs that track within `TRACKING_RMS_LIMIT_DEG`;
+  ourselves: on a small (kp, kd) grid, each pair run at the Table 4.5 frequencies with their
+  calculated p_s, the stable pair of least summed valve action among those whose worst RMS
+  tracking error is no larger than that of the untuned gains (the base configuration's kp,
+  kd, always part of the grid) under the same conditions;
 - the initial trajectory of Figure 4.18: from rest at 0 deg to the start point over
   `APPROACH_S` with a raised p_s, held for `HOLD_S`, then the sine (L1459-1463). Times below
   are counted from the start of the sine, as the thesis's figures are.
@@ -45,10 +47,9 @@ SINE_START_S = APPROACH_S + HOLD_S
 SINE_S = 6.0  # the sine part of every run; energy from 2 s into it (L1478)
 ENERGY_AFTER_SINE_START_S = 2.0
 
-TUNING_HZ = 1.75  # the tracking experiment of §4.3.1 (L1405)
+TUNING_HZ = 1.75  # the tracking experiment of §4.3.1 (L1405), Figures 4.15/4.16
 GAIN_KP = (200.0, 300.0, 400.0, 600.0, 800.0)
 GAIN_KD = (5.0, 10.0, 15.0, 20.0, 40.0)
-TRACKING_RMS_LIMIT_DEG = 0.3  # 6 % of the 5 deg amplitude: "without affecting the tracking accuracy"
 STABLE_MAX_ERROR_DEG = 2.0
 
 TABLE_4_5_FREQUENCIES_HZ = (1.5, 1.75, 2.0)
@@ -121,12 +122,14 @@ def valve_ms_in_window(records: np.ndarray, muscle: int, t_from_s: float, t_to_s
 
 @dataclass(frozen=True)
 class GainTrial:
+    """One (kp, kd) pair over the tuning frequencies: the worst tracking, the summed effort."""
+
     kp: float
     kd: float
-    rms_error_deg: float
+    rms_error_deg: float  # the largest over the frequencies
     max_error_deg: float
-    valve_total_ms: float  # per period, both muscles
-    exergy_in_j: float
+    valve_total_ms: float  # per period, both muscles, summed over the frequencies
+    exergy_in_j: float  # likewise
 
 
 @dataclass(frozen=True)
@@ -190,8 +193,10 @@ class InitialTrajectory:
 @dataclass(frozen=True)
 class RigExperimentsResult:
     gains: list[GainTrial]
-    kp: float
+    kp: float  # the retuned gains
     kd: float
+    untuned_kp: float
+    untuned_kd: float
     table45: list[OptimumRow]
     amplitudes: list[OptimumRow]
     valve_windows: list[ValveWindow]
@@ -216,16 +221,18 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def _gain_trial(kp: float, kd: float, pt: SimPoint) -> GainTrial:
-    return GainTrial(kp, kd, pt.rms_error_deg, pt.max_error_deg,
-                     pt.total("valve_in_ms") + pt.total("valve_out_ms"), pt.total("exergy_in_j"))
+def _gain_trial(kp: float, kd: float, pts: Sequence[SimPoint]) -> GainTrial:
+    return GainTrial(kp, kd, max(p.rms_error_deg for p in pts), max(p.max_error_deg for p in pts),
+                     sum(p.total("valve_in_ms") + p.total("valve_out_ms") for p in pts),
+                     sum(p.total("exergy_in_j") for p in pts))
 
 
-def choose_gains(trials: Sequence[GainTrial]) -> GainTrial:
-    """L1444's rule: stable, tracking within the limit, least valve action."""
-    ok = [g for g in trials if g.max_error_deg < STABLE_MAX_ERROR_DEG and g.rms_error_deg <= TRACKING_RMS_LIMIT_DEG]
+def choose_gains(trials: Sequence[GainTrial], untuned: GainTrial) -> GainTrial:
+    """L1444's rule: stable, tracking no worse than the untuned gains, least valve action."""
+    ok = [g for g in trials
+          if g.max_error_deg < STABLE_MAX_ERROR_DEG and g.rms_error_deg <= untuned.rms_error_deg + 1e-12]
     if not ok:
-        raise ValueError(f"no gain pair of the grid tracks within {TRACKING_RMS_LIMIT_DEG} deg RMS")
+        raise ValueError(f"no stable gain pair of the grid tracks within {untuned.rms_error_deg:.3f} deg RMS")
     return min(ok, key=lambda g: (g.valve_total_ms, g.kd, g.kp))
 
 
@@ -311,12 +318,17 @@ def run_rig_experiments(
     progress: ProgressFn | None = None,
 ) -> RigExperimentsResult:
     # 1. retune the servo gains for the filtered velocity (L1444)
-    ps_tune = calculated_ps_for(experiment_config(rig_conditions(base, 400.0, 40.0), TUNING_HZ, 20.0))
+    ps_calc = {f: calculated_ps_for(experiment_config(rig_conditions(base, base.controller.kp, base.controller.kd), f, 20.0))
+               for f in frequencies_hz}
+    untuned = (base.controller.kp, base.controller.kd)
     grid = [(kp, kd) for kp in gain_kp for kd in gain_kd]
+    grid += [untuned] if untuned not in grid else []
     tune_pts = map_tasks(executor, run_simulation, [
-        SimTask(experiment_config(rig_conditions(base, kp, kd), TUNING_HZ, ps_tune)) for kp, kd in grid], progress)
-    trials = [_gain_trial(kp, kd, pt) for (kp, kd), pt in zip(grid, tune_pts, strict=True)]
-    chosen = choose_gains(trials)
+        SimTask(experiment_config(rig_conditions(base, kp, kd), f, ps_calc[f]))
+        for kp, kd in grid for f in frequencies_hz], progress)
+    nf = len(frequencies_hz)
+    trials = [_gain_trial(kp, kd, tune_pts[i * nf:(i + 1) * nf]) for i, (kp, kd) in enumerate(grid)]
+    chosen = choose_gains(trials, trials[grid.index(untuned)])
     rig = rig_conditions(base, chosen.kp, chosen.kd)
 
     # 2. the sweeps, the velocity runs and the free swings with those gains, in one batch
@@ -324,11 +336,11 @@ def run_rig_experiments(
     sweep_keys = [(f, 5.0) for f in frequencies_hz] + [(AMPLITUDE_HZ, a) for a in amplitudes_deg if a != 5.0]
     tasks: list[SimTask] = [SimTask(experiment_config(rig, f, ps, a)) for f, a in sweep_keys for ps in ps_values]
     n_sweep = len(tasks)
-    default_gains = rig_conditions(base, 400.0, 40.0)
+    default_gains = rig_conditions(base, *untuned)
     velocity_cfgs = [
-        ("unfiltered, default gains (Figure 4.15)", False, 400.0, 40.0,
+        ("unfiltered, default gains (Figure 4.15)", False, *untuned,
          with_updates(default_gains, {"controller": {"velocity_filter": False}})),
-        ("filtered, default gains", True, 400.0, 40.0, default_gains),
+        ("filtered, default gains", True, *untuned, default_gains),
         ("filtered, retuned gains (Figure 4.16)", True, chosen.kp, chosen.kd, rig),
     ]
     velocity_runs = [experiment_config(c, TUNING_HZ, VELOCITY_PS_NM) for *_, c in velocity_cfgs]
@@ -369,7 +381,7 @@ def run_rig_experiments(
         windows.append(_valve_window(ps, rec, base.model.pneumatics.atm_bar_abs))
     initial = _initial(records[f"fig_4_20_ps{ps_420[0]:g}"], cfgs_420[0], FIG_4_20_HZ)
     return RigExperimentsResult(
-        gains=trials, kp=chosen.kp, kd=chosen.kd,
+        gains=trials, kp=chosen.kp, kd=chosen.kd, untuned_kp=untuned[0], untuned_kd=untuned[1],
         table45=[o for o in optima if o.amplitude_deg == 5.0],
         amplitudes=[o for o in optima if o.frequency_hz == AMPLITUDE_HZ],
         valve_windows=windows, free_swings=swings, velocity=velocity, initial=initial, records=records,

@@ -183,6 +183,27 @@ def chirp_figures(result: ChirpResult, out: Path) -> list[Path]:
     axes[0].set_title(f"Figure 4.9: chirp {result.start_hz:g} → {result.end_hz:g} Hz, {const_label}")
     paths.append(_save(fig, out / "fig_4_9_chirp_constant_ps.png"))
 
+    if result.stiffness:
+        st = result.stiffness
+        fig, axes = _subplots(3, 1, figsize=(8, 8), sharex=True)
+        without = st["without_cot"]
+        span = float(without.max() - without.min())
+        lim = (float(without.min()) - 2 * span, float(without.max()) + 2 * span)
+        axes[0].plot(st["t_s"], st["with_cot"], lw=0.8)
+        axes[0].set_ylim(*lim)
+        axes[0].set_ylabel("K̃ with cot term\n(4.4) (Nm/rad)")
+        axes[1].plot(st["t_s"], st["cot_term"], lw=0.8, color="tab:red")
+        axes[1].set_ylim(-2 * span, 2 * span)
+        axes[1].set_ylabel("cot term\n(Nm/rad)")
+        axes[2].plot(st["t_s"], without, color="tab:green")
+        axes[2].set_ylabel("K̃ without it\n(4.5) (Nm/rad)")
+        axes[2].set_xlabel("time (s)")
+        for ax in axes:
+            ax.grid(True, alpha=0.3)
+        axes[0].set_title(f"Figure 4.10: required stiffness on the chirp {result.start_hz:g} → {result.end_hz:g} Hz; "
+                          "the cot term (clipped) is infinite at each turning point", fontsize=10)
+        paths.append(_save(fig, out / "fig_4_10_stiffness_cot.png"))
+
     paths.append(pressure_figure(online, f"Figure 4.11: chirp with p_s changed online ({online_label})",
                                  out / "fig_4_11_chirp_online_ps.png"))
     paths.append(pressure_figure(const, f"Figure 4.12: chirp with a constant p_s ({const_label})",

@@ -12,7 +12,6 @@ from ppam_core.studies.free_oscillation import FreeOscillationResult
 from ppam_core.studies.rig_experiments import (
     FIG_4_20_WINDOW_S,
     SINE_START_S,
-    TRACKING_RMS_LIMIT_DEG,
     RigExperimentsResult,
 )
 from ppam_core.studies.robustness import RobustnessResult
@@ -116,10 +115,11 @@ def rig_experiments_markdown(result: RigExperimentsResult) -> str:
     g = sorted(result.gains, key=lambda x: (x.kp, x.kd))
     parts.append(
         f"### Servo gains retuned for the filtered velocity (L1444's rule)\n\nChosen: **kp = {result.kp:g} 1/s², "
-        f"kd = {result.kd:g} 1/s** (least valve action with RMS error ≤ {TRACKING_RMS_LIMIT_DEG:g}°; "
-        "1.75 Hz, 5°, calculated p_s). The thesis prints no values.\n\n" + _table(
-            ["kp (1/s²)", "kd (1/s)", "RMS error (deg)", "max error (deg)", "valve action (ms/period)",
-             "inlet exergy (J/period)"],
+        f"kd = {result.kd:g} 1/s** (least valve action summed over the Table 4.5 frequencies, 5°, each at "
+        f"its calculated p_s, among the stable pairs whose worst RMS error is no larger than with the untuned "
+        f"kp = {result.untuned_kp:g}, kd = {result.untuned_kd:g}). The thesis prints no values.\n\n" + _table(
+            ["kp (1/s²)", "kd (1/s)", "worst RMS error (deg)", "worst max error (deg)",
+             "valve action, sum (ms/period)", "inlet exergy, sum (J/period)"],
             [[f"{x.kp:g}", f"{x.kd:g}", _num(x.rms_error_deg, 3), _num(x.max_error_deg, 2), _num(x.valve_total_ms, 0),
               _num(x.exergy_in_j, 2)] for x in g]))
     rows = []
