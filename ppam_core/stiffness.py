@@ -21,8 +21,9 @@ def required_stiffness(inertia_hat: float, gravity_moment_hat: float, omega: flo
 def cotangent_stiffness_term(inertia_hat: float, phase_rad: float, phase_accel_rad_s2: float) -> float:
     """The term of (4.4) that (4.5) drops: -3 D-hat phi'' cot(phi) for theta-tilde = A cos(phi)
     (the thesis's -6 omega d11 cotg with phi = omega0 t + omega t^2). It comes from
-    K-tilde = -(d tau/dt) / (d theta/dt) and is infinite at the turning points, where the
-    velocity is zero; on a pure sine (phi'' = 0) it vanishes."""
+    K-tilde = (dT/dt) / (dtheta/dt) along the trajectory (T the restoring torque of SPEC §1) and
+    is infinite at the turning points, where the velocity is zero; on a pure sine (phi'' = 0)
+    it vanishes."""
     return -3.0 * inertia_hat * phase_accel_rad_s2 / math.tan(phase_rad)
 
 

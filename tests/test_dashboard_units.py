@@ -28,7 +28,7 @@ def test_study_curves_mark_the_calculated_ps() -> None:
     rows = [SweepRow(ps_nm=ps, air_in_mg=0, air_out_mg=0, exergy_in_j=e, exergy_out_j=0, valve_in_ms=0, valve_out_ms=0,
                      valve_total_ms=v, rms_error_deg=0, pressure_clamped_fraction=0)
             for ps, e, v in ((10, 5.0, 30), (20, 3.0, 20), (30, 4.0, 25))]
-    res = SweepResult([FrequencySweep(2.0, 17.5, 20.0, 20.0, rows)])
+    res = SweepResult([FrequencySweep(2.0, 17.5, 20.0, 20.0, (20.0, 20.0), rows)], 3.0)
     (x, curve, marker), marks = curves(res, "exergy_in_j")
     assert marks == [17.5] and np.all(np.diff(x) >= 0) and np.isfinite(curve).all()
     at = np.flatnonzero(x == 17.5)

@@ -78,9 +78,11 @@ def test_sweep_at_2_25_hz_runs_into_the_4_bar_clamp_before_the_calculated_ps(bas
 
 def test_sweep_json_has_the_design_shape(sweep_2hz_and_175hz):
     doc = sweep_2hz_and_175hz.to_json()
-    assert set(doc) == {"frequencies"}
+    assert set(doc) == {"frequencies", "pressure_max_bar", "floor_factor"} and doc["pressure_max_bar"] == 3.0
     for entry in doc["frequencies"]:
         assert {"frequency_hz", "ps_calculated_nm", "ps_optimal_exergy_nm", "ps_optimal_valve_nm", "rows"} <= set(entry)
+        lo, hi = entry["ps_floor_nm"]
+        assert lo <= entry["ps_optimal_exergy_nm"] <= hi
         assert [r["ps_nm"] for r in entry["rows"]] == ps_grid_nm(18, 40, 2)
         row = entry["rows"][0]
         assert row["valve_total_ms"] == pytest.approx(row["valve_in_ms"] + row["valve_out_ms"])
@@ -180,6 +182,33 @@ def test_online_ps_rises_with_the_trajectory_frequency_as_in_figure_4_13(chirp):
     # and it follows the calculated constant p_s of pure sines at the instantaneous frequency
     f_ref, ps_ref = np.array(chirp.sine_ps_curve).T
     assert early == pytest.approx(np.interp(1.5 + 0.5 * 0.75 / 5.0, f_ref, ps_ref), rel=0.1)
+
+
+def test_figure_4_10_stiffness_with_the_cot_term_is_dtorque_over_dtheta(chirp, base):
+    """(4.4) independently: K = dT/dtheta along the desired chirp (T the restoring torque of SPEC
+    §1), by central differences of the required feed-forward torque; (4.5) drops the cot term
+    and rises with the frequency."""
+    from ppam_core.computed_torque import required_torque_nm
+    from ppam_core.params import resolve
+    from ppam_core.studies.chirp import chirp_config
+    from ppam_core.trajectory import desired, phase
+
+    cp = resolve(chirp_config(base, "online")).controller
+    st = chirp.stiffness
+    h = 1e-5
+    checked = 0
+    for i in range(0, st["t_s"].size, 97):
+        t = float(st["t_s"][i])
+        if abs(math.sin(phase(cp.trajectory, t)[0])) < 0.3:
+            continue  # near a turning point the quotient is ill-conditioned
+        (th_a, _, acc_a, _), (th_b, _, acc_b, _) = desired(cp.trajectory, t - h), desired(cp.trajectory, t + h)
+        ta = required_torque_nm(cp.inertia_hat, cp.gravity_moment_hat, th_a, acc_a)
+        tb = required_torque_nm(cp.inertia_hat, cp.gravity_moment_hat, th_b, acc_b)
+        assert (tb - ta) / (th_b - th_a) == pytest.approx(st["with_cot"][i], rel=1e-4)
+        checked += 1
+    assert checked > 10
+    without = st["without_cot"]
+    assert without[-1] > 1.8 * without[0]  # (4.5): stiffness rises with the frequency (L1352)
 
 
 def test_a_wrong_online_ps_increases_valve_action_as_in_figure_4_14(chirp):

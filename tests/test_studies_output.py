@@ -36,8 +36,8 @@ def test_study_sweep_json_has_the_design_shape_and_files_are_written(capsys, tmp
 @pytest.mark.parametrize("argv, files", [
     (["table-4.2"], ["fig_4_4_closed_muscles.png", "fig_4_5_angle_velocity.png", "fig_4_6_pressures_ps16.png",
                      "fig_4_7_pressures_ps32.png"]),
-    (["chirp"], ["fig_4_9_chirp_constant_ps.png", "fig_4_11_chirp_online_ps.png", "fig_4_12_chirp_constant_ps.png",
-                 "fig_4_13_ps_vs_frequency.png", "fig_4_14_ps_error.png"]),
+    (["chirp"], ["fig_4_9_chirp_constant_ps.png", "fig_4_10_stiffness_cot.png", "fig_4_11_chirp_online_ps.png",
+                 "fig_4_12_chirp_constant_ps.png", "fig_4_13_ps_vs_frequency.png", "fig_4_14_ps_error.png"]),
     (["robustness"], ["fig_4_1_angle.png", "fig_4_2_torques.png", "fig_4_3_muscle1_pressure.png"]),
     (["free-oscillation", "--ps-values", "19,30"], ["fig_4_21_free_oscillation.png",
                                                     "fig_free_oscillation_frequency.png"]),

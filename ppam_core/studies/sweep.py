@@ -18,6 +18,10 @@ from ppam_core.studies.runs import SimTask, run_simulation
 
 DEFAULT_FREQUENCIES_HZ = (1.5, 1.75, 2.0, 2.25)
 DEFAULT_PS_RANGE_NM = (6.0, 52.0, 1.0)
+# The valley floor: the contiguous p_s range around the minimum whose inlet exergy stays within
+# this factor of it. The bang-bang controller makes the curve jump by ~1 J between neighbouring
+# grid points, so a single argmin says less than the floor's width.
+FLOOR_FACTOR = 1.5
 
 
 @dataclass(frozen=True)
@@ -42,15 +46,18 @@ class FrequencySweep:
     ps_calculated_nm: float
     ps_optimal_exergy_nm: float
     ps_optimal_valve_nm: float
+    ps_floor_nm: tuple[float, float]  # exergy within FLOOR_FACTOR of the minimum
     rows: list[SweepRow]
 
 
 @dataclass(frozen=True)
 class SweepResult:
     frequencies: list[FrequencySweep]
+    pressure_max_bar: float  # the desired-pressure clamp the sweep ran with (gauge)
 
     def to_json(self) -> dict[str, Any]:
-        return {"frequencies": [asdict(f) for f in self.frequencies]}
+        return {"frequencies": [asdict(f) for f in self.frequencies], "pressure_max_bar": self.pressure_max_bar,
+                "floor_factor": FLOOR_FACTOR}
 
 
 def ps_grid_nm(start_nm: float, stop_nm: float, step_nm: float) -> list[float]:
@@ -75,6 +82,18 @@ def argmin_ps(rows: Sequence[SweepRow], key: str) -> float:
     """The grid p_s of the least `key`; ties go to the lower p_s (less mean pressure)."""
     best = min(rows, key=lambda r: (getattr(r, key), r.ps_nm))
     return best.ps_nm
+
+
+def valley_floor_nm(rows: Sequence[SweepRow], factor: float = FLOOR_FACTOR) -> tuple[float, float]:
+    """(lowest, highest) grid p_s of the contiguous run around the exergy minimum within `factor` of it."""
+    i = min(range(len(rows)), key=lambda k: (rows[k].exergy_in_j, rows[k].ps_nm))
+    limit = factor * rows[i].exergy_in_j
+    lo = hi = i
+    while lo > 0 and rows[lo - 1].exergy_in_j <= limit:
+        lo -= 1
+    while hi < len(rows) - 1 and rows[hi + 1].exergy_in_j <= limit:
+        hi += 1
+    return rows[lo].ps_nm, rows[hi].ps_nm
 
 
 def run_sweep(
@@ -104,6 +123,7 @@ def run_sweep(
             ps_calculated_nm=calculated_ps_for(sweep_config(base, f, ps_values[0])),
             ps_optimal_exergy_nm=argmin_ps(rows, "exergy_in_j"),
             ps_optimal_valve_nm=argmin_ps(rows, "valve_total_ms"),
+            ps_floor_nm=valley_floor_nm(rows),
             rows=rows,
         ))
-    return SweepResult(sweeps)
+    return SweepResult(sweeps, base.controller.pressure_max_bar)

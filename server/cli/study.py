@@ -18,7 +18,8 @@ from typing import Any
 
 from ppam_core.config import ConfigError, ExperimentConfig
 
-STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation", "rig-experiments")
+STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation", "rig-experiments",
+               "parameters")
 
 
 def parse_float_list(text: str) -> list[float]:
@@ -108,6 +109,10 @@ def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, 
 
         return run_rig_experiments(cfg, frequencies_hz=args.frequencies or TABLE_4_5_FREQUENCIES_HZ,
                                    ps_range_nm=args.ps_range or PS_RANGE_NM, executor=executor, progress=progress)
+    if name == "parameters":
+        from ppam_core.studies.parameters import run_parameters
+
+        return run_parameters(cfg, executor=executor, progress=progress)
     if name == "robustness":
         from ppam_core.studies.robustness import run_robustness
 

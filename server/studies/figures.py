@@ -15,6 +15,7 @@ from ppam_core.studies.rig_experiments import SINE_START_S, RigExperimentsResult
 from ppam_core.studies.robustness import RobustnessResult
 from ppam_core.studies.sweep import SweepResult
 from ppam_core.studies.table42 import FREQUENCY_HZ, Table42Result
+from ppam_core.studies.thesis import TABLE_4_3
 
 DPI = 110
 CLAMP_MARK_FRACTION = 0.05  # sweep points where the pressure limit shaped the result
@@ -57,17 +58,18 @@ def _label_axes(ax: Axes, xlabel: str, ylabel: str) -> None:
     ax.legend(fontsize=8)
 
 
-def _pressure_axes(ax: Axes, rec: np.ndarray, muscle: int, label_prefix: str = "") -> None:
+def _pressure_axes(ax: Axes, rec: np.ndarray, muscle: int, label_prefix: str = "", legend: bool = True) -> None:
     t = col(rec, "t_s")
     ax.plot(t, col(rec, f"p{muscle}_bar"), label=f"{label_prefix}actual p{muscle}")
     ax.plot(t, col(rec, f"p{muscle}_des_bar"), "--", label=f"{label_prefix}required p{muscle}")
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"muscle {muscle} gauge pressure (bar)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    if legend:
+        ax.legend(loc="upper right", fontsize=8)
 
 
-def _valve_axes(ax: Axes, rec: np.ndarray, muscle: int) -> None:
+def _valve_axes(ax: Axes, rec: np.ndarray, muscle: int, legend: bool = True) -> None:
     """Valve action as the thesis draws it: inlets upwards, exhausts downwards, closed = 0."""
     t = col(rec, "t_s")
     inlets, exhausts = valve_counts(rec, muscle)
@@ -76,21 +78,39 @@ def _valve_axes(ax: Axes, rec: np.ndarray, muscle: int) -> None:
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"muscle {muscle} valves (count)")
     ax.set_yticks([-4, -2, 0, 1, 2])
+    ax.set_ylim(-4.6, 2.6)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    if legend:
+        ax.legend(loc="upper right", fontsize=8)
 
 
 def pressure_figure(rec: np.ndarray, title: str, path: Path, zoom: tuple[float, float] | None = None) -> Path:
-    """Pressures of both muscles with valve actions; an optional zoom column (two periods)."""
+    """Pressures of both muscles with valve actions; an optional zoom column (two periods).
+
+    One legend for the figure, below the plots (so it covers no curve); y labels on the left
+    column only and x labels on the bottom row only, so nothing collides with the title."""
     columns = 2 if zoom else 1
-    fig, axes = _subplots(4, columns, figsize=(6.5 * columns, 9), squeeze=False, sharex="col")
+    fig, axes = _subplots(4, columns, figsize=(6.5 * columns, 9.5), squeeze=False, sharex="col")
     views = [rec] + ([window(rec, *zoom)] if zoom else [])
     for c, view in enumerate(views):
         for m in (1, 2):
-            _pressure_axes(axes[2 * (m - 1), c], view, m)
-            _valve_axes(axes[2 * (m - 1) + 1, c], view, m)
+            _pressure_axes(axes[2 * (m - 1), c], view, m, legend=False)
+            _valve_axes(axes[2 * (m - 1) + 1, c], view, m, legend=False)
+        for r in range(4):
+            if r < 3:
+                axes[r, c].set_xlabel("")
+            if c > 0:
+                axes[r, c].set_ylabel("")
+    if zoom:
+        axes[0, 0].set_title("whole run", fontsize=10)
+        axes[0, 1].set_title(f"two periods, {zoom[0]:g}–{zoom[1]:g} s", fontsize=10)
+    handles = axes[0, 0].get_lines()[:2] + axes[1, 0].get_lines()[:2]
+    fig.legend(handles, ["actual", "required", "inlets open (up)", "exhausts open (down)"],
+               loc="lower center", ncol=4, fontsize=9, frameon=False)
     fig.suptitle(title)
-    return _save(fig, path)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, dpi=DPI)
+    return path
 
 
 # ---- sweep (Figure 4.8) ----------------------------------------------------------------------
@@ -107,14 +127,23 @@ def sweep_figure(result: SweepResult, path: Path) -> Path:
         ax_v.plot([r.ps_nm for r in clamped], [r.valve_total_ms for r in clamped], "x", color="k", ms=4)
         for ax in (ax_x, ax_v):
             ax.axvline(fs.ps_calculated_nm, color=line.get_color(), ls=":", lw=1)
+        thesis = TABLE_4_3.get(round(fs.frequency_hz, 6))
+        if thesis is not None:  # the thesis's simulated optimum, on our curve
+            for ax, values in ((ax_x, [r.exergy_in_j for r in fs.rows]), (ax_v, [r.valve_total_ms for r in fs.rows])):
+                ax.plot([thesis[1]], [np.interp(thesis[1], ps, values)], marker="*", ms=13, color=line.get_color(),
+                        mec="k", ls="none")
+    ax_x.plot([], [], "k*", ms=10, label="thesis's optimum (Table 4.3)")
+    ax_x.plot([], [], "kx", ms=5, label="desired pressure clamped")
     ax_x.set_ylabel("inlet exergy per period (J)")
     ax_v.set_ylabel("valve action per period, inlet + exhaust (ms)")
     ax_v.set_xlabel("stiffness parameter p_s (Nm)")
     for ax in (ax_x, ax_v):
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-    ax_x.set_title("Energy and valve action against p_s (dotted: calculated p_s; "
-                 "x: desired pressure at the 4 bar abs clamp)", fontsize=10)
+    clamp_abs = result.pressure_max_bar + 1.0
+    ax_x.set_title(f"Figure 4.8: energy and valve action against p_s (dotted: our calculated p_s;\n"
+                   f"★ the thesis's optimum on our curve; x: desired pressure at the {clamp_abs:g} bar abs clamp)",
+                   fontsize=10)
     return _save(fig, path)
 
 
@@ -200,8 +229,8 @@ def chirp_figures(result: ChirpResult, out: Path) -> list[Path]:
         axes[2].set_xlabel("time (s)")
         for ax in axes:
             ax.grid(True, alpha=0.3)
-        axes[0].set_title(f"Figure 4.10: required stiffness on the chirp {result.start_hz:g} → {result.end_hz:g} Hz; "
-                          "the cot term (clipped) is infinite at each turning point", fontsize=10)
+        axes[0].set_title(f"Figure 4.10: required stiffness on the chirp {result.start_hz:g} → {result.end_hz:g} Hz;\n"
+                          "the cot term (clipped here) is infinite at each turning point", fontsize=10)
         paths.append(_save(fig, out / "fig_4_10_stiffness_cot.png"))
 
     paths.append(pressure_figure(online, f"Figure 4.11: chirp with p_s changed online ({online_label})",
@@ -247,13 +276,19 @@ def robustness_figures(result: RobustnessResult, out: Path) -> list[Path]:
     paths = []
     t_from, t_to = 0.5, 2.5  # the first period (settling) omitted, as in the thesis
 
-    fig, ax = _subplots(figsize=(8, 4.5))
+    fig, (ax, ax_e) = _subplots(2, 1, figsize=(8, 6.5), sharex=True, gridspec_kw={"height_ratios": (3, 2)})
     for label, rec in result.records.items():
         w = window(rec, t_from, t_to)
         ax.plot(col(w, "t_s"), np.degrees(col(w, "theta_rad")), label=label)
+        ax_e.plot(col(w, "t_s"), np.degrees(col(w, "theta_des_rad") - col(w, "theta_rad")), label=label)
     ax.plot(col(w, "t_s"), np.degrees(col(w, "theta_des_rad")), "k--", label="desired")
-    _label_axes(ax, "time (s)", "joint angle θ (deg)")
-    ax.set_title("Figure 4.1: joint angle for perfect and erroneous model estimations")
+    ax.set_ylabel("joint angle θ (deg)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right", framealpha=0.9)
+    ax_e.axhline(0.0, color="k", lw=0.5)
+    _label_axes(ax_e, "time (s)", "error θ̃ − θ (deg)")
+    ax.set_title("Figure 4.1: joint angle for perfect and erroneous model estimations\n"
+                 "(the curves overlap: the panel below shows the tracking error)", fontsize=10)
     paths.append(_save(fig, out / "fig_4_1_angle.png"))
 
     fig, axes = _subplots(len(result.records), 1, figsize=(8, 7), sharex=True, squeeze=False)

@@ -9,18 +9,20 @@ from typing import Any
 
 from ppam_core.studies.chirp import ChirpResult
 from ppam_core.studies.free_oscillation import FreeOscillationResult
+from ppam_core.studies.parameters import ParametersResult
 from ppam_core.studies.rig_experiments import (
     FIG_4_20_WINDOW_S,
     SINE_START_S,
     RigExperimentsResult,
 )
 from ppam_core.studies.robustness import RobustnessResult
-from ppam_core.studies.sweep import SweepResult
+from ppam_core.studies.sweep import FLOOR_FACTOR, SweepResult
 from ppam_core.studies.table42 import Table42Result
 from ppam_core.studies.thesis import TABLE_4_3
 from server.runs.tables import LABELS
 
-StudyResult = SweepResult | Table42Result | ChirpResult | RobustnessResult | FreeOscillationResult | RigExperimentsResult
+StudyResult = (SweepResult | Table42Result | ChirpResult | RobustnessResult | FreeOscillationResult
+               | RigExperimentsResult | ParametersResult)
 
 
 def _num(x: float | None, digits: int = 1) -> str:
@@ -47,11 +49,13 @@ def sweep_markdown(result: SweepResult) -> str:
         thesis = TABLE_4_3.get(round(fs.frequency_hz, 6))
         rows.append([
             f"{fs.frequency_hz:g}", _num(fs.ps_calculated_nm), _num(thesis[0] if thesis else None),
-            _num(fs.ps_optimal_exergy_nm), _num(fs.ps_optimal_valve_nm), _num(thesis[1] if thesis else None),
+            _num(fs.ps_optimal_exergy_nm), _num(fs.ps_optimal_valve_nm),
+            f"{fs.ps_floor_nm[0]:g}–{fs.ps_floor_nm[1]:g}", _num(thesis[1] if thesis else None),
         ])
-    return "### Table 4.3: calculated and simulated optimal p_s\n\n" + _table(
-        ["frequency (Hz)", "p_s calculated, ours (Nm)", "p_s calculated, thesis (Nm)",
-         "p_s min. exergy, ours (Nm)", "p_s min. valve action, ours (Nm)", "p_s optimal, thesis (Nm)"], rows)
+    return (f"### Table 4.3: calculated and simulated optimal p_s (clamp {result.pressure_max_bar:g} bar gauge)\n\n"
+            + _table(["frequency (Hz)", "p_s calculated, ours (Nm)", "p_s calculated, thesis (Nm)",
+                      "p_s min. exergy, ours (Nm)", "p_s min. valve action, ours (Nm)",
+                      f"valley floor, exergy ≤ {FLOOR_FACTOR:g}× min (Nm)", "p_s optimal, thesis (Nm)"], rows))
 
 
 def table42_markdown(result: Table42Result) -> str:
@@ -163,10 +167,34 @@ def rig_experiments_markdown(result: RigExperimentsResult) -> str:
     return "\n\n".join(parts)
 
 
+def parameters_markdown(result: ParametersResult) -> str:
+    m0 = result.model[0]
+    keys42 = list(m0.table42_relative)
+    head = ["change"] + [f"p_s calc. {f:g} Hz" for f in m0.ps_relative_to_thesis] + [
+        "Table 4.2 " + k.replace("_mg", "").replace("_j", "").replace("@", " @ ") + " Nm" for k in keys42]
+    rows = [[m.label] + [f"{v * 100:+.1f} %" for v in m.ps_relative_to_thesis.values()]
+            + [f"{m.table42_relative[k] * 100:+.0f} %" for k in keys42] for m in result.model]
+    parts = ["### Single changes against Tables 4.3 and 4.2 together (ours − thesis) / thesis\n\n" + _table(head, rows)]
+    p0 = result.pneumatic[0]
+    keys = list(p0.table42_relative)
+    prow = [[p.label, _num(p.four_exhausts_ms, 0), _num(p.two_inlets_ms, 0),
+             "–" if p.first_four_exhausts_hz is None else f"{p.first_four_exhausts_hz:.2f}",
+             _num(p.worst_pressure_error_mbar, 0), _num(p.valve_out_ms, 0)]
+            + [f"{p.table42_relative[k] * 100:+.0f} %" for k in keys] for p in result.pneumatic]
+    parts.append("### L1306: four exhausts on the chirp at a constant 21 Nm (from 0.5 s)\n\n" + _table(
+        ["change", "4 exhausts open (ms)", "2 inlets open (ms)", "first at (Hz)", "worst pressure error (mbar)",
+         "exhaust valve action (ms)"] + ["Table 4.2 " + k.replace("@", " @ ") + " Nm" for k in keys], prow))
+    mg = result.margin
+    parts.append(f"Steepest required fall of p1 on the chirp: {mg.required_fall_bar_s:.2f} bar/s at "
+                 f"{mg.at_pressure_bar:.2f} bar gauge; one open exhaust pair vents there at "
+                 f"{mg.one_pair_fall_bar_s:.2f} bar/s.")
+    return "\n\n".join(parts)
+
+
 MARKDOWN = {
     SweepResult: sweep_markdown, Table42Result: table42_markdown, ChirpResult: chirp_markdown,
     RobustnessResult: robustness_markdown, FreeOscillationResult: free_oscillation_markdown,
-    RigExperimentsResult: rig_experiments_markdown,
+    RigExperimentsResult: rig_experiments_markdown, ParametersResult: parameters_markdown,
 }
 
 
@@ -203,6 +231,8 @@ def figures(result: StudyResult, out_dir: Path) -> list[Path]:
         return sf.robustness_figures(result, out_dir)
     if isinstance(result, RigExperimentsResult):
         return sf.rig_experiment_figures(result, out_dir)
+    if isinstance(result, ParametersResult):
+        return []  # tables only
     return sf.free_oscillation_figures(result, out_dir)
 
 
