@@ -12,11 +12,10 @@ from ppam_core.studies.rig_experiments import (
     GainTrial,
     choose_gains,
     experiment_config,
-    idle_intervals_s,
     rig_conditions,
     run_rig_experiments,
 )
-from ppam_core.studies.runs import SimTask, run_simulation
+from ppam_core.studies.runs import SimTask, idle_intervals_s, run_simulation
 from server.studies.output import write_study
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

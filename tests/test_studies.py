@@ -78,7 +78,7 @@ def test_sweep_at_2_25_hz_runs_into_the_4_bar_clamp_before_the_calculated_ps(bas
 
 def test_sweep_json_has_the_design_shape(sweep_2hz_and_175hz):
     doc = sweep_2hz_and_175hz.to_json()
-    assert set(doc) == {"frequencies", "pressure_max_bar", "floor_factor"} and doc["pressure_max_bar"] == 3.0
+    assert set(doc) == {"frequencies", "pressure_max_bar", "floor_margin_j"} and doc["pressure_max_bar"] == 3.0
     for entry in doc["frequencies"]:
         assert {"frequency_hz", "ps_calculated_nm", "ps_optimal_exergy_nm", "ps_optimal_valve_nm", "rows"} <= set(entry)
         lo, hi = entry["ps_floor_nm"]
@@ -146,6 +146,16 @@ def test_table_4_2_suitable_stiffness_cuts_inlet_exergy_and_valve_action(table42
         assert soft.per_period[quantity]["total"] > 4 * stiff.per_period[quantity]["total"], quantity
 
 
+def test_thesis_table_4_2_at_32_nm_balances_per_muscle_only_with_its_outlet_columns_swapped():
+    """In the regime each muscle lets out what it takes in; the printed 32 Nm columns do not."""
+    from ppam_core.studies.thesis import TABLE_4_2
+
+    t = TABLE_4_2[32.0]
+    air_in, air_out = t["air_in_mg"], t["air_out_mg"]
+    assert abs(air_in["muscle1"] - air_out["muscle1"]) > 7.0 and abs(air_in["muscle2"] - air_out["muscle2"]) > 7.0
+    assert abs(air_in["muscle1"] - air_out["muscle2"]) < 0.41 and abs(air_in["muscle2"] - air_out["muscle1"]) < 0.41
+
+
 def test_table_4_2_muscles_add_up_to_the_total(table42):
     for case in table42.cases:
         for row in case.per_period.values():
@@ -160,6 +170,21 @@ def test_closed_muscles_at_32_nm_oscillate_near_2_hz_and_at_16_nm_well_below(tab
         freq[ps], _ = measured_frequency_hz(t, theta, periods=1)
     assert freq[32.0] == pytest.approx(2.0, abs=0.1)
     assert freq[16.0] < 1.7
+
+
+def test_idle_stretches_longer_than_a_period_appear_at_our_optimum_not_at_32_nm(base):
+    """L1251/L1261: at 32 Nm, ~1 Nm above the thesis's 2 Hz optimum, muscle 1 takes no valve
+    action for 0.62 and 1.06 s. 32 Nm is 2 Nm below our optimum (34 Nm): there ours idles at
+    most ~0.34 s; at 34 Nm for longer than a period (0.5 s), as the thesis's does."""
+    from ppam_core.studies.runs import SimTask, longest_idle_s, run_simulation
+    from ppam_core.studies.table42 import tracked_config
+
+    longest = {}
+    for ps in (32.0, 34.0):
+        pt = run_simulation(SimTask(tracked_config(base, ps), keep_records=True))
+        a, b = longest_idle_s(pt.records, 1, 0.5, count=1)[0]
+        longest[ps] = b - a
+    assert longest[32.0] < 0.5 < 1.0 < longest[34.0]
 
 
 # ---- chirp (Figures 4.9, 4.11-4.14) ---------------------------------------------------------

@@ -35,7 +35,7 @@ from ppam_core.params import calculated_ps_for, controller_params
 from ppam_core.simulate import COLUMNS, quantise_angle
 from ppam_core.studies.executor import ProgressFn, map_tasks
 from ppam_core.studies.free_oscillation import run_and_measure_free_swing
-from ppam_core.studies.runs import SimPoint, SimTask, run_simulation
+from ppam_core.studies.runs import SimPoint, SimTask, idle_intervals_s, muscle_valves_open, run_simulation
 from ppam_core.studies.sweep import argmin_ps, ps_grid_nm
 from ppam_core.studies.thesis import FIGURE_4_21_HZ, TABLE_4_5
 from ppam_core.velocity_filter import filter_step
@@ -89,20 +89,6 @@ def experiment_config(rig: ExperimentConfig, frequency_hz: float, ps_nm: float,
         "run": {"duration_s": SINE_START_S + sine_s},
         "energy": {"start_s": SINE_START_S + min(ENERGY_AFTER_SINE_START_S, sine_s / 2)},
     })
-
-
-def idle_intervals_s(t_s: np.ndarray, any_open: np.ndarray) -> list[tuple[float, float]]:
-    """(start, end) of every stretch with no valve open, end = the first sample with one open."""
-    closed = ~any_open.astype(bool)
-    edges = np.diff(np.concatenate(([0], closed.astype(np.int8), [0])))
-    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
-    dt = float(t_s[1] - t_s[0]) if t_s.size > 1 else 0.0
-    return [(float(t_s[a]), float(t_s[b - 1]) + dt) for a, b in zip(starts, ends, strict=True)]
-
-
-def muscle_valves_open(records: np.ndarray, muscle: int) -> np.ndarray:
-    m = f"m{muscle}_"
-    return sum(records[:, COLUMNS.index(m + s)] for s in ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")) > 0
 
 
 def _col(records: np.ndarray, name: str) -> np.ndarray:

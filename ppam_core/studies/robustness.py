@@ -19,13 +19,14 @@ from ppam_core.params import trajectory_params
 from ppam_core.pendulum import estimated_model
 from ppam_core.simulate import COLUMNS
 from ppam_core.studies.executor import ProgressFn, map_tasks
-from ppam_core.studies.runs import SimPoint, SimTask, run_simulation
+from ppam_core.studies.runs import SimPoint, SimTask, longest_idle_s, run_simulation
 from ppam_core.studies.thesis import ROBUSTNESS_DEVIATION
 from ppam_core.trajectory import desired
 
 FREQUENCY_HZ = 2.0
 AMPLITUDE_DEG = 5.0
 PS_NM = 20.0
+FIGURE_4_3_FROM_S = 0.5  # the thesis's Figure 4.3 leaves out the settling start as well
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,7 @@ class RobustnessCase:
     torque_rms_gap_nm: float  # RMS of required minus applied torque (Figure 4.2)
     servo_rms_nm: float  # RMS of the servo part of the required torque
     per_period: dict[str, dict[str, float]]
+    idle_m1_s: list[tuple[float, float]]  # muscle 1's longest stretches without valve action (Figure 4.3)
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,7 @@ def run_robustness(base: ExperimentConfig, executor: Any = None, progress: Progr
             label=label, deviation={k: getattr(cfg.deviation, k) for k in ("inertia", "cog", "mass", "force")},
             rms_error_deg=pt.rms_error_deg, max_error_deg=pt.max_error_deg,
             torque_rms_gap_nm=_rms(gap), servo_rms_nm=_rms(tq.servo_nm[regime]), per_period=pt.per_period,
+            idle_m1_s=longest_idle_s(rec, 1, FIGURE_4_3_FROM_S),
         ))
         records[label] = rec
         parts[label] = tq

@@ -77,6 +77,29 @@ def run_simulation(task: SimTask) -> SimPoint:
     )
 
 
+def idle_intervals_s(t_s: np.ndarray, any_open: np.ndarray) -> list[tuple[float, float]]:
+    """(start, end) of every stretch with no valve open, end = the first sample with one open."""
+    closed = ~any_open.astype(bool)
+    edges = np.diff(np.concatenate(([0], closed.astype(np.int8), [0])))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    dt = float(t_s[1] - t_s[0]) if t_s.size > 1 else 0.0
+    return [(float(t_s[a]), float(t_s[b - 1]) + dt) for a, b in zip(starts, ends, strict=True)]
+
+
+def muscle_valves_open(records: np.ndarray, muscle: int) -> np.ndarray:
+    m = f"m{muscle}_"
+    return sum(records[:, COLUMNS.index(m + s)] for s in ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")) > 0
+
+
+def longest_idle_s(records: np.ndarray, muscle: int, t_from_s: float, count: int = 3) -> list[tuple[float, float]]:
+    """The `count` longest stretches from t_from_s on in which the muscle has no valve open
+    (the natural dynamics alone shape its pressure: Figures 4.3, 4.7, 4.20)."""
+    t = records[:, COLUMNS.index("t_s")]
+    keep = t >= t_from_s
+    stretches = idle_intervals_s(t[keep], muscle_valves_open(records[keep], muscle))
+    return sorted(stretches, key=lambda iv: iv[0] - iv[1])[:count]
+
+
 def clamped_fraction(records: np.ndarray, cfg: ExperimentConfig) -> float:
     """How often the delta-p unit asked for the 4 bar abs limit (SPEC §7) in the accounting window.
 

@@ -18,10 +18,10 @@ from ppam_core.studies.runs import SimTask, run_simulation
 
 DEFAULT_FREQUENCIES_HZ = (1.5, 1.75, 2.0, 2.25)
 DEFAULT_PS_RANGE_NM = (6.0, 52.0, 1.0)
-# The valley floor: the contiguous p_s range around the minimum whose inlet exergy stays within
-# this factor of it. The bang-bang controller makes the curve jump by ~1 J between neighbouring
-# grid points, so a single argmin says less than the floor's width.
-FLOOR_FACTOR = 1.5
+# The valley floor: the grid p_s whose inlet exergy per period lies within this margin of the
+# minimum. The bang-bang controller makes the curve jump by ~1 J between neighbouring grid
+# points, so a single argmin says less than the floor's extent.
+FLOOR_MARGIN_J = 1.0
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class FrequencySweep:
     ps_calculated_nm: float
     ps_optimal_exergy_nm: float
     ps_optimal_valve_nm: float
-    ps_floor_nm: tuple[float, float]  # exergy within FLOOR_FACTOR of the minimum
+    ps_floor_nm: tuple[float, float]  # lowest and highest p_s with exergy within FLOOR_MARGIN_J of the minimum
     rows: list[SweepRow]
 
 
@@ -57,7 +57,7 @@ class SweepResult:
 
     def to_json(self) -> dict[str, Any]:
         return {"frequencies": [asdict(f) for f in self.frequencies], "pressure_max_bar": self.pressure_max_bar,
-                "floor_factor": FLOOR_FACTOR}
+                "floor_margin_j": FLOOR_MARGIN_J}
 
 
 def ps_grid_nm(start_nm: float, stop_nm: float, step_nm: float) -> list[float]:
@@ -84,16 +84,11 @@ def argmin_ps(rows: Sequence[SweepRow], key: str) -> float:
     return best.ps_nm
 
 
-def valley_floor_nm(rows: Sequence[SweepRow], factor: float = FLOOR_FACTOR) -> tuple[float, float]:
-    """(lowest, highest) grid p_s of the contiguous run around the exergy minimum within `factor` of it."""
-    i = min(range(len(rows)), key=lambda k: (rows[k].exergy_in_j, rows[k].ps_nm))
-    limit = factor * rows[i].exergy_in_j
-    lo = hi = i
-    while lo > 0 and rows[lo - 1].exergy_in_j <= limit:
-        lo -= 1
-    while hi < len(rows) - 1 and rows[hi + 1].exergy_in_j <= limit:
-        hi += 1
-    return rows[lo].ps_nm, rows[hi].ps_nm
+def valley_floor_nm(rows: Sequence[SweepRow], margin_j: float = FLOOR_MARGIN_J) -> tuple[float, float]:
+    """(lowest, highest) grid p_s whose exergy is within `margin_j` of the minimum."""
+    limit = min(r.exergy_in_j for r in rows) + margin_j
+    floor = [r.ps_nm for r in rows if r.exergy_in_j <= limit]
+    return min(floor), max(floor)
 
 
 def run_sweep(

@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 
 from ppam_core.config import ExperimentConfig, with_updates
+from ppam_core.simulate import COLUMNS
 from ppam_core.studies.executor import ProgressFn, map_tasks
-from ppam_core.studies.runs import SimPoint, SimTask, run_simulation
-from ppam_core.studies.thesis import TABLE_4_2
+from ppam_core.studies.runs import SimPoint, SimTask, longest_idle_s, run_simulation
+from ppam_core.studies.thesis import FIGURE_4_7_ERROR_MBAR, TABLE_4_2
 
 TABLE_PS_NM = (16.0, 32.0)
 FREQUENCY_HZ = 2.0
@@ -33,6 +34,8 @@ class Table42Case:
     thesis: dict[str, dict[str, float]] | None
     rms_error_deg: float
     max_error_deg: float
+    idle_m1_s: list[tuple[float, float]]  # muscle 1's longest stretches without valve action, first period left out
+    p1_error_near_mbar: float  # largest |required - actual| of muscle 1 within 0.1 s of FIGURE_4_7_ERROR_MBAR's time
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,7 @@ class Table42Result:
                 "ps_nm": c.ps_nm, "periods": c.periods, "per_period": c.per_period, "thesis": c.thesis,
                 "relative_difference": relative_differences(c.per_period, c.thesis),
                 "rms_error_deg": c.rms_error_deg, "max_error_deg": c.max_error_deg,
+                "idle_m1_s": c.idle_m1_s, "p1_error_near_4_75_s_mbar": c.p1_error_near_mbar,
             }
             for c in self.cases
         ]}
@@ -78,6 +82,20 @@ def free_config(base: ExperimentConfig, ps_nm: float) -> ExperimentConfig:
     })
 
 
+def _records(pt: SimPoint) -> np.ndarray:
+    if pt.records is None:
+        raise ValueError("a Table 4.2 run came back without its records")
+    return pt.records
+
+
+def _p1_error_near_mbar(records: np.ndarray, half_width_s: float = 0.1) -> float:
+    t = records[:, COLUMNS.index("t_s")]
+    at = FIGURE_4_7_ERROR_MBAR[0]
+    near = np.abs(t - at) <= half_width_s
+    err = records[near, COLUMNS.index("p1_des_bar")] - records[near, COLUMNS.index("p1_bar")]
+    return float(np.abs(err).max() * 1e3)
+
+
 def run_table42(
     base: ExperimentConfig,
     ps_values_nm: Sequence[float] = TABLE_PS_NM,
@@ -90,7 +108,8 @@ def run_table42(
     points: list[SimPoint] = map_tasks(executor, run_simulation, tasks, progress, chunk_size=1)
     tracked, free = points[: len(ps_values)], points[len(ps_values) :]
     cases = [
-        Table42Case(ps, pt.periods, pt.per_period, TABLE_4_2.get(ps), pt.rms_error_deg, pt.max_error_deg)
+        Table42Case(ps, pt.periods, pt.per_period, TABLE_4_2.get(ps), pt.rms_error_deg, pt.max_error_deg,
+                    longest_idle_s(_records(pt), 1, 1.0 / FREQUENCY_HZ), _p1_error_near_mbar(_records(pt)))
         for ps, pt in zip(ps_values, tracked, strict=True)
     ]
     return Table42Result(

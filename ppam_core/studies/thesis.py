@@ -26,6 +26,13 @@ TABLE_4_2: dict[float, dict[str, dict[str, float]]] = {
     },
 }
 
+# Figure 4.7 (p_s = 32 Nm, L1251/L1261): muscle 1 takes no valve action in these stretches (s),
+# and its pressure error peaks at 59 mbar near 4.75 s, inside the dead zone (L1263)
+FIGURE_4_7_IDLE_S = ((4.29, 4.91), (2.45, 3.51))
+FIGURE_4_7_ERROR_MBAR = (4.75, 59.0)
+# Figure 4.3 (perfect model, 2 Hz, p_s = 20 Nm): muscle 1 idle between 0.708 and 0.826 s (L1213)
+FIGURE_4_3_IDLE_S = (0.708, 0.826)
+
 # Table 4.3: frequency (Hz) -> (calculated p_s, simulated optimal p_s) in Nm
 TABLE_4_3: dict[float, tuple[float, float]] = {
     1.5: (12.6, 12.5),

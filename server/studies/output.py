@@ -16,9 +16,9 @@ from ppam_core.studies.rig_experiments import (
     RigExperimentsResult,
 )
 from ppam_core.studies.robustness import RobustnessResult
-from ppam_core.studies.sweep import FLOOR_FACTOR, SweepResult
+from ppam_core.studies.sweep import FLOOR_MARGIN_J, SweepResult
 from ppam_core.studies.table42 import Table42Result
-from ppam_core.studies.thesis import TABLE_4_3
+from ppam_core.studies.thesis import FIGURE_4_3_IDLE_S, FIGURE_4_7_ERROR_MBAR, FIGURE_4_7_IDLE_S, TABLE_4_3
 from server.runs.tables import LABELS
 
 StudyResult = (SweepResult | Table42Result | ChirpResult | RobustnessResult | FreeOscillationResult
@@ -35,6 +35,10 @@ def _pct(ours: float, thesis: float | None) -> str:
     if thesis is None or thesis == 0:
         return "–"
     return f"{(ours - thesis) / thesis * 100:+.0f} %"
+
+
+def _stretches(intervals) -> str:
+    return ", ".join(f"{a:.3f}–{b:.3f} s ({b - a:.3f} s)" for a, b in intervals)
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
@@ -55,7 +59,7 @@ def sweep_markdown(result: SweepResult) -> str:
     return (f"### Table 4.3: calculated and simulated optimal p_s (clamp {result.pressure_max_bar:g} bar gauge)\n\n"
             + _table(["frequency (Hz)", "p_s calculated, ours (Nm)", "p_s calculated, thesis (Nm)",
                       "p_s min. exergy, ours (Nm)", "p_s min. valve action, ours (Nm)",
-                      f"valley floor, exergy ≤ {FLOOR_FACTOR:g}× min (Nm)", "p_s optimal, thesis (Nm)"], rows))
+                      f"valley floor, exergy ≤ min + {FLOOR_MARGIN_J:g} J (Nm)", "p_s optimal, thesis (Nm)"], rows))
 
 
 def table42_markdown(result: Table42Result) -> str:
@@ -70,8 +74,14 @@ def table42_markdown(result: Table42Result) -> str:
             rows.append(row)
         header = ["per period"] + [f"{m} {w}" for m in ("muscle 1", "muscle 2", "total")
                                    for w in ("ours", "thesis", "diff")]
+        idle = _stretches(case.idle_m1_s)
         parts.append(f"### Table 4.2, p_s = {case.ps_nm:g} Nm ({case.periods:.1f} periods accounted; "
-                     f"tracking RMS {case.rms_error_deg:.3f} deg)\n\n" + _table(header, rows))
+                     f"tracking RMS {case.rms_error_deg:.3f} deg)\n\n" + _table(header, rows)
+                     + f"\n\nMuscle 1's longest stretches without valve action: {idle}. Largest muscle 1 pressure "
+                     f"error within 0.1 s of {FIGURE_4_7_ERROR_MBAR[0]:g} s: {case.p1_error_near_mbar:.0f} mbar."
+                     + (f" Thesis (Figure 4.7, L1251/L1261/L1263): idle {_stretches(FIGURE_4_7_IDLE_S)}; "
+                        f"{FIGURE_4_7_ERROR_MBAR[1]:g} mbar near {FIGURE_4_7_ERROR_MBAR[0]:g} s."
+                        if case.ps_nm == 32.0 else ""))
     return "\n\n".join(parts)
 
 
@@ -97,9 +107,12 @@ def robustness_markdown(result: RobustnessResult) -> str:
         _num(c.rms_error_deg, 3), _num(c.max_error_deg, 3), _num(c.torque_rms_gap_nm, 2), _num(c.servo_rms_nm, 2),
         _num(c.per_period["exergy_in_j"]["total"]),
     ] for c in result.cases]
+    idle = [f"- {c.label}: muscle 1's longest stretches without valve action {_stretches(c.idle_m1_s)}"
+            for c in result.cases]
+    idle.append(f"- thesis (Figure 4.3, perfect model, L1213): {_stretches([FIGURE_4_3_IDLE_S])}")
     return "### Tracking with a perfect and an erroneous model (2 Hz, 5 deg, p_s = 20 Nm)\n\n" + _table(
         ["model", "deviation", "RMS error (deg)", "max error (deg)", "RMS required − applied torque (Nm)",
-         "RMS servo torque (Nm)", "inlet exergy per period (J)"], rows)
+         "RMS servo torque (Nm)", "inlet exergy per period (J)"], rows) + "\n\n" + "\n".join(idle)
 
 
 def free_oscillation_markdown(result: FreeOscillationResult) -> str:
