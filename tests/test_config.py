@@ -163,6 +163,7 @@ json_values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integ
                         st.none(), st.text(max_size=8), st.lists(st.integers(), max_size=2))
 
 
+@settings(deadline=None)  # no wall-clock limit on a loaded machine
 @given(items=st.lists(st.tuples(st.sampled_from(sorted(NUMERIC)), json_values), min_size=1, max_size=4))
 def test_any_partial_document_is_applied_whole_or_refused_naming_its_keys(items):
     from ppam_core.config import build_config, deep_merge

@@ -44,8 +44,9 @@ def _subplots(rows: int = 1, cols: int = 1, figsize: tuple[float, float] = (8, 4
     return fig, fig.subplots(rows, cols, **kw)
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    fig.tight_layout()
+def _save(fig: Figure, path: Path, rect: tuple[float, float, float, float] = (0, 0, 1, 1)) -> Path:
+    """`rect` leaves room for a figure legend outside the axes."""
+    fig.tight_layout(rect=rect)
     fig.savefig(path, dpi=DPI)
     return path
 
@@ -108,9 +109,7 @@ def pressure_figure(rec: np.ndarray, title: str, path: Path, zoom: tuple[float, 
     fig.legend(handles, ["actual", "required", "inlets open (up)", "exhausts open (down)"],
                loc="lower center", ncol=4, fontsize=9, frameon=False)
     fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=DPI)
-    return path
+    return _save(fig, path, rect=(0, 0.03, 1, 1))
 
 
 # ---- sweep (Figure 4.8) ----------------------------------------------------------------------
@@ -327,6 +326,7 @@ def free_oscillation_figures(result: FreeOscillationResult, out: Path) -> list[P
         ax.plot(col(w, "t_s"), np.degrees(col(w, "theta_rad")), label=f"p_s = {ps:g} Nm")
     ax.axvline(result.release_s, color="k", ls=":", lw=1, label="muscles closed")
     _label_axes(ax, "time (s)", "joint angle θ (deg)")
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))  # beside the plot, over no curve
     ax.set_title(f"Figure 4.21: uncontrolled oscillation after {result.release_s:g} s of control "
                  f"({result.trajectory_hz:g} Hz trajectory)")
     paths.append(_save(fig, out / "fig_4_21_free_oscillation.png"))
@@ -430,7 +430,8 @@ def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path
     ax_v.set_xlabel("stiffness parameter p_s (Nm)")
     for ax in (ax_x, ax_v):
         ax.grid(True, alpha=0.3, which="both")
-        ax.legend(fontsize=8, ncol=2, loc="upper right", framealpha=0.9)
+    fig.legend(*ax_x.get_legend_handles_labels(), loc="lower center", ncol=5, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     ax_x.set_title("Figure 4.19 / Table 4.5 under rig conditions (dotted: calculated p_s;\n"
                    "shaded band: the rig's optimum, Table 4.5)", fontsize=10)
     paths.append(_save(fig, out / "fig_4_19_optimal_ps.png"))
@@ -472,7 +473,7 @@ def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path
                 label=f"p_s = {fs.ps_nm:g} Nm: {fs.measured_hz:.2f} Hz (rig {fs.thesis_hz:g} Hz)")
     ax.axvline(10.0, color="k", ls=":", lw=1, label="muscles closed")
     _label_axes(ax, "time from the sine start (s)", "joint angle θ (deg)")
-    ax.legend(fontsize=8, loc="lower left", framealpha=0.9)
-    ax.set_title("Figure 4.21 under rig conditions: uncontrolled oscillation after 10 s of control (1.75 Hz)")
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))  # beside the plot, over no curve
+    ax.set_title("Figure 4.21, rig conditions: free swing after 10 s of control (1.75 Hz)", fontsize=10)
     paths.append(_save(fig, out / "fig_4_21_free_swing.png"))
     return paths
