@@ -51,12 +51,19 @@ def _save(fig: Figure, path: Path, rect: tuple[float, float, float, float] = (0,
     return path
 
 
+def _legend_in_headroom(ax: Axes, ncol: int = 2, fontsize: int = 8) -> None:
+    """A legend in a band added above the data, so that it covers no curve."""
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.35 * (hi - lo))
+    ax.legend(loc="upper right", ncol=ncol, fontsize=fontsize, framealpha=0.9)
+
+
 def _label_axes(ax: Axes, xlabel: str, ylabel: str) -> None:
     """The thesis-style finish of a single plot: labelled axes with units, light grid, legend."""
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend_in_headroom(ax)
 
 
 def _pressure_axes(ax: Axes, rec: np.ndarray, muscle: int, label_prefix: str = "", legend: bool = True) -> None:
@@ -67,7 +74,7 @@ def _pressure_axes(ax: Axes, rec: np.ndarray, muscle: int, label_prefix: str = "
     ax.set_ylabel(f"muscle {muscle} gauge pressure (bar)")
     ax.grid(True, alpha=0.3)
     if legend:
-        ax.legend(loc="upper right", fontsize=8)
+        _legend_in_headroom(ax)
 
 
 def _valve_axes(ax: Axes, rec: np.ndarray, muscle: int, legend: bool = True) -> None:
@@ -82,7 +89,7 @@ def _valve_axes(ax: Axes, rec: np.ndarray, muscle: int, legend: bool = True) -> 
     ax.set_ylim(-4.6, 2.6)
     ax.grid(True, alpha=0.3)
     if legend:
-        ax.legend(loc="upper right", fontsize=8)
+        _legend_in_headroom(ax)
 
 
 def pressure_figure(rec: np.ndarray, title: str, path: Path, zoom: tuple[float, float] | None = None) -> Path:
@@ -138,7 +145,7 @@ def sweep_figure(result: SweepResult, path: Path) -> Path:
     ax_v.set_xlabel("stiffness parameter p_s (Nm)")
     for ax in (ax_x, ax_v):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        _legend_in_headroom(ax)
     clamp_abs = result.pressure_max_bar + 1.0
     ax_x.set_title(f"Figure 4.8: energy and valve action against p_s (dotted: our calculated p_s;\n"
                    f"★ the thesis's optimum on our curve; x: desired pressure at the {clamp_abs:g} bar abs clamp)",
@@ -175,7 +182,7 @@ def table42_figures(result: Table42Result, out: Path) -> list[Path]:
     ax_w.set_xlabel("time (s)")
     for ax in (ax_a, ax_w):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        _legend_in_headroom(ax)
     ax_a.set_title("Figure 4.5: actual and desired joint angle and angular velocity")
     paths.append(_save(fig, out / "fig_4_5_angle_velocity.png"))
 
@@ -200,7 +207,7 @@ def chirp_figures(result: ChirpResult, out: Path) -> list[Path]:
     axes[0].plot(t, np.degrees(col(const, "theta_rad")), label="actual")
     axes[0].plot(t, np.degrees(col(const, "theta_des_rad")), "--", label="desired")
     axes[0].set_ylabel("joint angle θ (deg)")
-    axes[0].legend(fontsize=8)
+    _legend_in_headroom(axes[0])
     _pressure_axes(axes[1], const, 1)
     _valve_axes(axes[2], const, 1)
     axes[3].plot(t, instantaneous_frequency_hz(t, result.start_hz, result.end_hz, result.sweep_s))
@@ -263,7 +270,7 @@ def chirp_figures(result: ChirpResult, out: Path) -> list[Path]:
     ax_out.set_xlabel("time (s)")
     for ax in (ax_in, ax_out):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        _legend_in_headroom(ax)
     ax_in.set_title("Figure 4.14: valve action with a deliberate error on the online p_s")
     paths.append(_save(fig, out / "fig_4_14_ps_error.png"))
     return paths
@@ -283,7 +290,7 @@ def robustness_figures(result: RobustnessResult, out: Path) -> list[Path]:
     ax.plot(col(w, "t_s"), np.degrees(col(w, "theta_des_rad")), "k--", label="desired")
     ax.set_ylabel("joint angle θ (deg)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right", framealpha=0.9)
+    _legend_in_headroom(ax)
     ax_e.axhline(0.0, color="k", lw=0.5)
     _label_axes(ax_e, "time (s)", "error θ̃ − θ (deg)")
     ax.set_title("Figure 4.1: joint angle for perfect and erroneous model estimations\n"
@@ -302,7 +309,7 @@ def robustness_figures(result: RobustnessResult, out: Path) -> list[Path]:
         ax.set_ylabel("torque (Nm)")
         ax.set_title(label, fontsize=9)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, ncol=2)
+        _legend_in_headroom(ax, ncol=4, fontsize=7)
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle("Figure 4.2: joint torques for perfect and erroneous model estimations")
     paths.append(_save(fig, out / "fig_4_2_torques.png"))
@@ -376,7 +383,7 @@ def _velocity_figure(result: RigExperimentsResult, k: int, title: str, path: Pat
     ax_v.set_xlabel("time from the sine start (s)")
     for ax in (ax_w, ax_t, ax_p, ax_v):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right", framealpha=0.9)
+        _legend_in_headroom(ax)
     ax_w.set_title(f"{title}: {case.label}, kp {case.kp:g}, kd {case.kd:g}\n"
                    f"velocity noise {case.velocity_noise_rms_deg_s:.1f} deg/s RMS, valve action "
                    f"{case.valve_total_ms:.0f} ms/period", fontsize=10)
@@ -405,7 +412,7 @@ def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path
     ax_p.set_xlabel("time (s); dotted line: the sine starts")
     for ax in (ax_a, ax_p):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8, loc="lower right", framealpha=0.9)
+        _legend_in_headroom(ax)
     ax_a.set_title("Figure 4.18: initial trajectory (quintic from rest, hold, raised p_s) and the sine", fontsize=10)
     paths.append(_save(fig, out / "fig_4_18_initial_trajectory.png"))
 
@@ -458,8 +465,8 @@ def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path
         ax_v.set_xlabel("time from the sine start (s)")
     axes[0, 0].set_ylabel("muscle 1 p (bar abs)")
     axes[1, 0].set_ylabel("muscle 1 valves")
-    axes[0, 0].legend(fontsize=8, loc="lower left", framealpha=0.9)
-    axes[1, 0].legend(fontsize=8, loc="lower left", framealpha=0.9)
+    _legend_in_headroom(axes[0, 0])
+    _legend_in_headroom(axes[1, 0])
     fig.suptitle("Figure 4.20: valve action and pressure at 1.75 Hz for the thesis's 19 and 30 Nm and our optimum",
                  fontsize=10)
     paths.append(_save(fig, out / "fig_4_20_valve_action.png"))
