@@ -23,6 +23,14 @@ class PneumaticParams(NamedTuple):
 
 
 @kernel(inline="always")
+def inlet_mass_flow_kg_s(pp: PneumaticParams, p_pa: float, n_inlets: float) -> float:
+    """Flow in through the open inlets (3.18): the supply is always upstream of an inlet."""
+    if n_inlets <= 0.0:
+        return 0.0
+    return n_inlets * valve_mass_flow_kg_s(pp.supply_pa, pp.t_supply_k, p_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0)
+
+
+@kernel(inline="always")
 def exhaust_mass_flow_kg_s(pp: PneumaticParams, p_pa: float, temp_k: float, n_exhausts: float) -> float:
     """Flow out through the open exhausts (SPEC §5): positive to the atmosphere, negative when
     the muscle is below it and air comes in (the atmosphere upstream, at T_atm)."""
@@ -40,12 +48,7 @@ def muscle_flows(
     """(m_dot_in, m_dot_ex, air temperature) for one muscle with the given open-valve counts;
     m_dot_ex < 0 is air drawn in through an exhaust."""
     temp = p_pa * v_m3 / (m_kg * R_AIR)  # (3.19)
-    m_in = 0.0
-    if n_inlets > 0.0:  # the supply is always upstream of an inlet
-        m_in = n_inlets * valve_mass_flow_kg_s(
-            pp.supply_pa, pp.t_supply_k, p_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0
-        )
-    return m_in, exhaust_mass_flow_kg_s(pp, p_pa, temp, n_exhausts), temp
+    return inlet_mass_flow_kg_s(pp, p_pa, n_inlets), exhaust_mass_flow_kg_s(pp, p_pa, temp, n_exhausts), temp
 
 
 @kernel(inline="always")
@@ -71,18 +74,3 @@ def exergy_rates_w(pp: PneumaticParams, p_pa: float, temp_k: float, m_in: float,
 def ideal_gas_mass_kg(p_pa: float, v_m3: float, temp_k: float = T_ATM_K) -> float:
     """Air mass from the perfect gas law (3.19 solved for m), 293 K unless told."""
     return p_pa * v_m3 / (R_AIR * temp_k)
-
-
-# Electrical signals per muscle (SPEC §5): inlet A, inlet B, exhaust pair A, exhaust pair B.
-SIGNALS = ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")
-SIGNALS_PER_MUSCLE = 4
-VALVES_PER_EXHAUST_SIGNAL = 2
-
-
-@kernel(inline="always")
-def open_valve_counts(signals, muscle: int) -> tuple[float, float]:
-    """(inlets open, exhausts open) of muscle 1 or 2 from the 8 valve signals."""
-    base = (muscle - 1) * 4
-    n_in = float(signals[base] + signals[base + 1])
-    n_ex = 2.0 * float(signals[base + 2] + signals[base + 3])
-    return n_in, n_ex

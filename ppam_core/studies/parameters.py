@@ -19,7 +19,7 @@ import numpy as np
 
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.params import calculated_ps_for, resolve
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS
 from ppam_core.studies.chirp import (
     END_HZ,
     ENERGY_START_S,

@@ -31,14 +31,13 @@ from typing import Any
 import numpy as np
 
 from ppam_core.config import ExperimentConfig, with_updates
-from ppam_core.params import calculated_ps_for, controller_params
-from ppam_core.simulate import COLUMNS, quantise_angle
+from ppam_core.params import calculated_ps_for
+from ppam_core.records import COLUMNS
 from ppam_core.studies.executor import ProgressFn, map_tasks
 from ppam_core.studies.free_oscillation import run_and_measure_free_swing
 from ppam_core.studies.runs import SimPoint, SimTask, idle_intervals_s, muscle_valves_open, run_simulation
 from ppam_core.studies.sweep import argmin_ps, ps_grid_nm
 from ppam_core.studies.thesis import FIGURE_4_21_HZ, TABLE_4_5
-from ppam_core.velocity_filter import filter_step
 
 APPROACH_S = 1.0
 HOLD_S = 1.0
@@ -189,8 +188,7 @@ class RigExperimentsResult:
     free_swings: list[FreeSwing]
     velocity: list[VelocityCase]
     initial: InitialTrajectory
-    # plotted runs -> records (COLUMNS); "velocity_K_used": the velocity the controller used in run K
-    records: dict[str, np.ndarray] = field(repr=False)
+    records: dict[str, np.ndarray] = field(repr=False)  # plotted runs -> records (COLUMNS)
 
     def to_json(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "records"}
@@ -232,12 +230,12 @@ def _optimum(frequency_hz: float, amplitude_deg: float, ps_calc: float, ps_value
                       next(r.exergy_in_j for r in rows if r.ps_nm == best_x), thesis, rows)
 
 
-def _velocity_case(label: str, filtered: bool, kp: float, kd: float, pt: SimPoint, cfg: ExperimentConfig,
-                   used: np.ndarray) -> VelocityCase:
+def _velocity_case(label: str, filtered: bool, kp: float, kd: float, pt: SimPoint, cfg: ExperimentConfig) -> VelocityCase:
     rec = _records(pt)
     t = _col(rec, "t_s")
     w = t >= cfg.energy.start_s
     omega_true = _col(rec, "omega_rad_s")
+    used = _col(rec, "omega_used_rad_s")  # the first difference of the encoder angle, filtered or not
     noise = math.degrees(float(np.sqrt(np.mean((used[w] - omega_true[w]) ** 2))))
     full = np.zeros(t.shape, dtype=bool)
     for m in (1, 2):
@@ -246,20 +244,6 @@ def _velocity_case(label: str, filtered: bool, kp: float, kd: float, pt: SimPoin
         full |= (_col(rec, p + "exhaust_a") + _col(rec, p + "exhaust_b") == 2)
     return VelocityCase(label, filtered, kp, kd, noise, pt.total("valve_in_ms") + pt.total("valve_out_ms"),
                         float(np.mean(full[w])), pt.rms_error_deg)
-
-
-def used_velocity_rad_s(records: np.ndarray, cfg: ExperimentConfig) -> np.ndarray:
-    """The controller's velocity from the recorded (quantised) angle: first difference, then the
-    configured filter (the same coefficients as the controller, ppam_core.params)."""
-    fc = controller_params(cfg).velocity_filter
-    ts = cfg.controller.sample_time_s
-    counts = cfg.sensors.encoder_counts_per_rev
-    theta = np.array([quantise_angle(x, counts) for x in _col(records, "theta_rad")])
-    raw = np.concatenate(([0.0], np.diff(theta) / ts))
-    out = np.zeros_like(raw)
-    for i in range(1, raw.size):
-        out[i] = filter_step(fc, raw[i], raw[i - 1], out[i - 1])
-    return out
 
 
 def _records(pt: SimPoint) -> np.ndarray:
@@ -345,9 +329,7 @@ def run_rig_experiments(
     for k, ((label, filtered, kp, kd, _), cfg) in enumerate(zip(velocity_cfgs, velocity_runs, strict=True)):
         pt = points[n_sweep + k]
         records[f"velocity_{k}"] = _records(pt)
-        # the velocity the controller used, recomputed the way it did (first difference + filter)
-        records[f"velocity_{k}_used"] = used_velocity_rad_s(records[f"velocity_{k}"], cfg)
-        velocity.append(_velocity_case(label, filtered, kp, kd, pt, cfg, records[f"velocity_{k}_used"]))
+        velocity.append(_velocity_case(label, filtered, kp, kd, pt, cfg))
     swings = []
     for ps, (pt, measured, _amp) in zip(FREE_PS_NM, free, strict=True):
         thesis = FIGURE_4_21_HZ[ps]

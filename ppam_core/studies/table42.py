@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ppam_core.config import ExperimentConfig, with_updates
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS
 from ppam_core.studies.executor import ProgressFn, map_tasks
 from ppam_core.studies.runs import SimPoint, SimTask, longest_idle_s, run_simulation
 from ppam_core.studies.thesis import FIGURE_4_7_ERROR_MBAR, TABLE_4_2
