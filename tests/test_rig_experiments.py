@@ -33,7 +33,7 @@ def study(base):
 
 
 def test_free_swing_frequencies_are_within_8_percent_of_the_thesis_rig(study):
-    """Figure 4.21 (L1516): about 1.4 / 1.75 / 2.0 Hz at 10 / 19 / 30 Nm on the rig."""
+    """Figure 4.21 (L1514): about 1.4 / 1.75 / 2.0 Hz at 10 / 19 / 30 Nm on the rig."""
     assert [f.ps_nm for f in study.free_swings] == [10.0, 19.0, 30.0]
     for f in study.free_swings:
         assert abs(f.measured_hz - f.thesis_hz) / f.thesis_hz < 0.08, f

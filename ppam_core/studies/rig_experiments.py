@@ -1,7 +1,7 @@
 """The experiments on the physical pendulum (§4.3), simulated under the rig's conditions.
 
 What the rig had and the thesis's simulations did not:
-- the bang-bang levels of Table 4.4 (pressure-dependent, tuned on the rig, L1480-1492);
+- the bang-bang levels of Table 4.4 (pressure-dependent, tuned on the rig, L1479-1492);
 - no velocity sensor: the encoder angle (4096 counts/rev) differentiated to first order and
   low-passed at 10 Hz (4.6-4.9, §4.3.1);
 - servo gains retuned for the filtered velocity. The thesis prints no values (L1444: "manually
@@ -12,7 +12,7 @@ What the rig had and the thesis's simulations did not:
   tracking error is no larger than that of the untuned gains (the base configuration's kp,
   kd, always part of the grid) under the same conditions;
 - the initial trajectory of Figure 4.18: from rest at 0 deg to the start point over
-  `APPROACH_S` with a raised p_s, held for `HOLD_S`, then the sine (L1459-1463). Times below
+  `APPROACH_S` with a raised p_s, held for `HOLD_S`, then the sine (L1459-1461). Times below
   are counted from the start of the sine, as the thesis's figures are.
 
 The experiments: Table 4.5 (optimal p_s from a sweep), Figure 4.19 (the amplitude's effect),
@@ -41,9 +41,9 @@ from ppam_core.studies.thesis import FIGURE_4_21_HZ, TABLE_4_5
 
 APPROACH_S = 1.0
 HOLD_S = 1.0
-APPROACH_PS_NM = 30.0  # raised during the initial trajectory to shorten the settling (L1463)
+APPROACH_PS_NM = 30.0  # raised during the initial trajectory to shorten the settling (L1461)
 SINE_START_S = APPROACH_S + HOLD_S
-SINE_S = 6.0  # the sine part of every run; energy from 2 s into it (L1478)
+SINE_S = 6.0  # the sine part of every run; energy from 2 s into it (L1477)
 ENERGY_AFTER_SINE_START_S = 2.0
 
 TUNING_HZ = 1.75  # the tracking experiment of §4.3.1 (L1405), Figures 4.15/4.16
@@ -52,12 +52,12 @@ GAIN_KD = (5.0, 10.0, 15.0, 20.0, 40.0)
 STABLE_MAX_ERROR_DEG = 2.0
 
 TABLE_4_5_FREQUENCIES_HZ = (1.5, 1.75, 2.0)
-PS_RANGE_NM = (6.0, 40.0, 1.0)  # the rig's range of p_s (L1524)
+PS_RANGE_NM = (6.0, 40.0, 1.0)  # the rig's range of p_s (L1520)
 AMPLITUDE_HZ = 1.75
 AMPLITUDES_DEG = (5.0, 7.5, 10.0)  # Figure 4.19's amplitude comparison (values not printed)
 FIG_4_20_HZ = 1.75
-FIG_4_20_PS_NM = (19.0, 30.0)  # "a wrong and the optimal value" (L1508)
-FIG_4_20_WINDOW_S = (1.32, 1.7)  # no valve action at 19 Nm there (L1508)
+FIG_4_20_PS_NM = (19.0, 30.0)  # "a wrong and the optimal value" (L1506)
+FIG_4_20_WINDOW_S = (1.32, 1.7)  # no valve action at 19 Nm there (L1506)
 FREE_HZ = 1.75
 FREE_PS_NM = tuple(sorted(FIGURE_4_21_HZ))
 FREE_CONTROL_S = 10.0  # "after a controlled period of 10 seconds"

@@ -436,10 +436,9 @@ def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path
     for ax in (ax_x, ax_v):
         ax.grid(True, alpha=0.3, which="both")
     fig.legend(*ax_x.get_legend_handles_labels(), loc="lower center", ncol=5, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
     ax_x.set_title("Figure 4.19 / Table 4.5 under rig conditions (dotted: calculated p_s;\n"
                    "shaded band: the rig's optimum, Table 4.5)", fontsize=10)
-    paths.append(_save(fig, out / "fig_4_19_optimal_ps.png"))
+    paths.append(_save(fig, out / "fig_4_19_optimal_ps.png", rect=(0, 0.04, 1, 1)))
 
     n = len(result.valve_windows)
     fig, axes = _subplots(2, n, figsize=(4.2 * n, 6), sharex=True, squeeze=False)
@@ -463,11 +462,12 @@ def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path
         ax_v.set_xlabel("time from the sine start (s)")
     axes[0, 0].set_ylabel("muscle 1 p (bar abs)")
     axes[1, 0].set_ylabel("muscle 1 valves")
-    _legend_in_headroom(axes[0, 0])
-    _legend_in_headroom(axes[1, 0])
+    handles = axes[0, 0].get_lines()[:2] + axes[1, 0].get_lines()[:2]
+    fig.legend(handles, ["actual", "required", "inlets open (up)", "exhausts open (down)"],
+               loc="lower center", ncol=4, fontsize=9, frameon=False)
     fig.suptitle("Figure 4.20: valve action and pressure at 1.75 Hz for the thesis's 19 and 30 Nm and our optimum",
                  fontsize=10)
-    paths.append(_save(fig, out / "fig_4_20_valve_action.png"))
+    paths.append(_save(fig, out / "fig_4_20_valve_action.png", rect=(0, 0.05, 1, 1)))
 
     fig, ax = _subplots(figsize=(9, 4.5))
     for fs in result.free_swings:
