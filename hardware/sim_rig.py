@@ -92,8 +92,10 @@ class SimRig(Rig):
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.empty((NOISE_BLOCK, 2))
         self._refill_noise()
-        # Compile the leak kernel here, not on the first leaking tick inside a watched loop.
+        # Compile the leak and plant kernels here (a cold numba cache after a model change costs
+        # seconds), not on the first tick inside a watched loop.
         apply_leak(self.plant.y.copy(), rp.plant.pneu, rp.plant.joint, 0.0, 0.0, self.period_s)
+        pl.Plant(rp.plant, self.plant.y, rp.step_s, 0.0).advance(self._commanded, 0.0)
 
     def configure_period(self, period_s: float) -> None:
         self.period_s = period_s
