@@ -18,7 +18,7 @@ from ppam_core.config import ConfigError
 from ppam_core.signals import SIGNAL_KINDS
 from server.control.plans import ValveTestPlan
 
-LOOP_KEYS = ("period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
+LOOP_KEYS = ("timing", "period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
 
 
 def _rig_options(p: argparse.ArgumentParser) -> None:
@@ -35,22 +35,30 @@ def _data_dir(args: argparse.Namespace) -> Path:
 
 
 def _service(args: argparse.Namespace):
-    from hardware.channel_map import DEFAULT_MAP, load_channel_map
-    from hardware.factory import make_rig
-    from server.control.rig_service import RigService
+    from server.datadir import claim_data_dir
 
-    rig = make_rig(args.backend, args.channel_map, args.seed)
-    return RigService(rig, _data_dir(args), channel_map=load_channel_map(args.channel_map or DEFAULT_MAP)).start()
+    owner = claim_data_dir(_data_dir(args))  # first: a directory in use is refused before the rig loads
+    try:
+        from hardware.channel_map import DEFAULT_MAP, load_channel_map
+        from hardware.factory import make_rig
+        from server.control.rig_service import RigService
+
+        rig = make_rig(args.backend, args.channel_map, args.seed)
+        return RigService(rig, _data_dir(args), channel_map=load_channel_map(args.channel_map or DEFAULT_MAP),
+                          claim=owner).start()
+    except BaseException:
+        owner.release()
+        raise
 
 
 def _rig_errors(fn):
     """A backend that cannot start (no NI driver, no device) is a message and exit code 2."""
     def wrapped(args: argparse.Namespace) -> int:
-        from hardware.nidaq_rig import NidaqUnavailable
+        from hardware.nidaq_rig import NidaqError
 
         try:
             return fn(args)
-        except NidaqUnavailable as exc:
+        except NidaqError as exc:  # one line: the channel and NI's message
             print(f"ppam: {exc}", file=sys.stderr)
             return 2
     return wrapped
@@ -78,7 +86,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     doc["status"] = rec["status"]
     loop = doc["loop"] or {}
     text = (energy_table(doc) if "energy" in doc else "") + (
-        f"\nrun {run_id}: {rec['status']}; loop {loop.get('ticks')} ticks at {loop.get('period_s', 0) * 1e3:g} ms, "
+        f"\nrun {run_id}: {rec['status']}; loop {loop.get('ticks')} ticks at {loop.get('period_s', 0) * 1e3:g} ms "
+        f"({loop.get('timing')} timing), "
         f"missed {loop.get('missed')}, jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us, "
         f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us")
     _print(args, doc, text)
@@ -114,10 +123,20 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
+    from server.datadir import claim_data_dir
+
+    pressures = [float(x) for x in args.pressures.split(",") if x.strip()]
+    owner = claim_data_dir(_data_dir(args))  # the calibration belongs to this directory's rig
+    try:
+        return _calibrate(args, pressures)
+    finally:
+        owner.release()
+
+
+def _calibrate(args: argparse.Namespace, pressures: list[float]) -> int:
     from hardware.calibration import collect_calibration, save_calibration
     from hardware.factory import make_rig
 
-    pressures = [float(x) for x in args.pressures.split(",") if x.strip()]
     rig = make_rig(args.backend, args.channel_map, args.seed)
     try:
         if args.backend == "sim":

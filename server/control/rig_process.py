@@ -22,6 +22,8 @@ RigClient API (thread-safe; any number of threads may call it at once)
   `estop() -> None`, `reset() -> None`, `set_gains(kp, kd, ki) -> dict`,
   `valve_test(muscle, signal, **plan) -> dict` (plan: pulses, pulse_s, gap_s, start_bar_abs,
   tolerance), `leak_test(**plan) -> dict` (fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
+  `rig_check(step, signal=None, **options) -> list[dict]` (one bring-up step: "channels",
+  "swing", "valve"; see server/control/rig_check.py), `record_rig_check(checks) -> dict`,
   `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
   as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
   `shutdown()` (safe state, run aborted, process joined).
@@ -52,6 +54,7 @@ import itertools
 import multiprocessing as mp
 import os
 import queue
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -60,9 +63,12 @@ from pathlib import Path
 from typing import Any
 
 from hardware.factory import make_rig
+from hardware.owner_lock import InUse
 from ppam_core.config import ConfigError
 from server.control.rig_service import Refused, RigService
 from server.control.valve_test import ProcedureRefused, ProcedureTripped
+from server.datadir import StartRefused
+from server.runs.storage import StorageError
 
 TELEMETRY_QUEUE_SIZE = 1000
 PARENT_CHECK_S = 0.1
@@ -78,7 +84,10 @@ class RigError(RuntimeError):
 
 # -- the process ------------------------------------------------------------------------------------
 def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map: str | None, seed: int,
-                    idle_period_s: float, parent_pid: int) -> None:
+                    idle_period_s: float, parent_pid: int, claim: bool = True) -> None:
+    # Ctrl-C reaches the whole process group: the parent decides when this process ends (it
+    # sends "shutdown"), so the run ends through one path, never by a KeyboardInterrupt here.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     send_lock = threading.Lock()
     dropped = [0]
 
@@ -99,8 +108,12 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
         from hardware.channel_map import DEFAULT_MAP, load_channel_map
 
         rig = make_rig(backend, channel_map, seed)
-        svc = RigService(rig, Path(data_dir), emit=emit, channel_map=load_channel_map(channel_map or DEFAULT_MAP),
-                                idle_period_s=idle_period_s).start()
+        try:
+            svc = RigService(rig, Path(data_dir), emit=emit, channel_map=load_channel_map(channel_map or DEFAULT_MAP),
+                             idle_period_s=idle_period_s, claim=claim).start()
+        except BaseException:
+            rig.close()
+            raise
     except BaseException as exc:  # noqa: BLE001 - report and leave; nothing is running yet
         send((0, False, _error(exc)))
         return
@@ -110,10 +123,10 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
     commands: dict[str, Callable[..., Any]] = {
         "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
         "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
-        "audit": svc.audit,
+        "audit": svc.audit, "rig_check": svc.rig_check, "record_rig_check": svc.record_rig_check,
         "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked},
     }
-    long_running = {"valve_test", "leak_test"}
+    long_running = {"valve_test", "leak_test", "rig_check"}
 
     def answer(req_id: int, fn: Callable[..., Any], kwargs: dict) -> None:
         try:
@@ -171,14 +184,22 @@ def _error(exc: BaseException) -> dict:
         return {"type": "ConfigError", "message": str(exc), "problems": exc.problems}
     if isinstance(exc, Refused | ProcedureRefused | ProcedureTripped):
         return {"type": "Refused", "message": str(exc)}
+    if isinstance(exc, StorageError):
+        return {"type": "StorageError", "message": str(exc)}
+    if isinstance(exc, StartRefused | InUse):
+        return {"type": "StartRefused", "message": str(exc)}
     return {"type": "RigError", "message": f"{type(exc).__name__}: {exc}"}
 
 
 # -- the client -------------------------------------------------------------------------------------
 class RigClient:
+    """`claim`: the controller process takes the data directory's owner lock; False when this
+    process holds it already (`ppam serve`, so that a restarted controller never races a second
+    service for the directory)."""
+
     def __init__(self, backend: str = "sim", data_dir: Path | str = "data", channel_map: str | None = None,
-                 seed: int = 0, idle_period_s: float = 0.02):
-        self.backend, self.data_dir = backend, Path(data_dir)
+                 seed: int = 0, idle_period_s: float = 0.02, claim: bool = True):
+        self.backend, self.data_dir, self.claim = backend, Path(data_dir), claim
         self.channel_map, self.seed, self.idle_period_s = channel_map, seed, idle_period_s
         self._ctx = mp.get_context("spawn")  # no fork of a threaded web process
         self._proc = None
@@ -209,7 +230,8 @@ class RigClient:
                 fut.set_exception(RigUnavailable("the controller process ended"))
         proc = self._ctx.Process(
             target=controller_main, name="ppam-controller", daemon=True,
-            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid()),
+            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid(),
+                  self.claim),
         )
         proc.start()
         child.close()
@@ -339,6 +361,15 @@ class RigClient:
     def leak_test(self, timeout_s: float = 60.0, **plan: Any) -> dict:
         return self._call("leak_test", plan, timeout_s)
 
+    def rig_check(self, step: str, signal: str | None = None, timeout_s: float = 90.0, **options: Any) -> list[dict]:
+        """One step of the bring-up check ("channels", "swing", "valve" with `signal`; options
+        swing_deg, record_s): its checks [{"name", "pass", "detail"}]."""
+        return self._call("rig_check", {"step": step, "signal": signal, **options}, timeout_s)
+
+    def record_rig_check(self, checks: list[dict], timeout_s: float = 5.0) -> dict:
+        """Store the table as a rig-level `rig_check` event; returns {"pass", "checks"}."""
+        return self._call("record_rig_check", {"checks": checks}, timeout_s)
+
     def health(self, timeout_s: float = 5.0) -> dict:
         return self._call("health", {}, timeout_s)
 
@@ -398,6 +429,10 @@ def _raise_from(payload: dict) -> Exception:
         return ConfigError(payload.get("problems") or [message])
     if kind == "Refused":
         return Refused(message)
+    if kind == "StorageError":
+        return StorageError(message)
+    if kind == "StartRefused":
+        return StartRefused(message)
     return RigError(message)
 
 

@@ -7,6 +7,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from ppam_core.config import schema_field
+from server.runs.storage import RunStatus
 
 
 class _Strict(BaseModel):
@@ -25,7 +26,7 @@ class RunCreated(BaseModel):
     id: int
 
 
-RUN_STATUS = Literal["queued", "running", "done", "aborted", "failed"]
+RUN_STATUS = RunStatus
 
 
 class RunView(_Open):
@@ -34,6 +35,9 @@ class RunView(_Open):
     ended: str | None
     backend: str
     status: RUN_STATUS
+    ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
+                                 "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
+                                 "null while queued or running")
     summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended)")
     loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")
 
