@@ -69,7 +69,6 @@ def simulate_kernel(
     _store_accumulators(y, acc[n_samples], drawn[n_samples])
 
 
-
 @dataclass(frozen=True)
 class SimulationResult:
     config: ExperimentConfig

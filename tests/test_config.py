@@ -1,7 +1,7 @@
 """Configuration: DESIGN.md keys, SPEC defaults, TOML, --set, and errors that name key and range."""
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ppam_core.config import ConfigError, ExperimentConfig, load_config, nest, parse_set, with_updates
@@ -163,6 +163,7 @@ json_values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integ
                         st.none(), st.text(max_size=8), st.lists(st.integers(), max_size=2))
 
 
+@settings(deadline=None)  # no wall-clock limit on a loaded machine
 @given(items=st.lists(st.tuples(st.sampled_from(sorted(NUMERIC)), json_values), min_size=1, max_size=4))
 def test_any_partial_document_is_applied_whole_or_refused_naming_its_keys(items):
     from ppam_core.config import build_config, deep_merge
@@ -197,6 +198,7 @@ def test_valid_configs_survive_the_toml_round_trip(amplitude, frequency, kp, ide
     assert load_config(config_toml(cfg)) == cfg
 
 
+@settings(deadline=None)  # the first example imports the CLI: no wall-clock limit on a loaded machine
 @given(key=st.sampled_from(sorted(NUMERIC)), value=st.floats(allow_nan=False, allow_infinity=False, width=32))
 def test_cli_set_through_the_parser_applies_or_names_key_and_range(key, value):
     import contextlib

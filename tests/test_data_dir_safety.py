@@ -166,7 +166,7 @@ def test_config_rewrites_keep_a_backup_and_a_bad_config_toml_refuses_to_start(
     p = ppam("serve", "--port", "0", "--data", str(bad))
     rc, err = p.wait(120), p.communicate()[1]
     assert rc == 2, err
-    assert f"{bad / 'config.toml'}: controller.pressure_max_bar = 30" in err and "allowed range [0.5, 3]" in err
+    assert f"{bad / 'config.toml'}: controller.pressure_max_bar = 30" in err and "allowed range [0.5, 3.5]" in err
     assert "pressure_max_bar = 30" in (bad / "config.toml").read_text()  # the operator's file is untouched
     assert not (bad / "runs.sqlite").exists()  # refused before any controller started
 

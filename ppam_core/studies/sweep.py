@@ -18,6 +18,10 @@ from ppam_core.studies.runs import SimTask, run_simulation
 
 DEFAULT_FREQUENCIES_HZ = (1.5, 1.75, 2.0, 2.25)
 DEFAULT_PS_RANGE_NM = (6.0, 52.0, 1.0)
+# The valley floor: the grid p_s whose inlet exergy per period lies within this margin of the
+# minimum. The bang-bang controller makes the curve jump by ~1 J between neighbouring grid
+# points, so a single argmin says less than the floor's extent.
+FLOOR_MARGIN_J = 1.0
 
 
 @dataclass(frozen=True)
@@ -42,15 +46,18 @@ class FrequencySweep:
     ps_calculated_nm: float
     ps_optimal_exergy_nm: float
     ps_optimal_valve_nm: float
+    ps_floor_nm: tuple[float, float]  # lowest and highest p_s with exergy within FLOOR_MARGIN_J of the minimum
     rows: list[SweepRow]
 
 
 @dataclass(frozen=True)
 class SweepResult:
     frequencies: list[FrequencySweep]
+    pressure_max_bar: float  # the desired-pressure clamp the sweep ran with (gauge)
 
     def to_json(self) -> dict[str, Any]:
-        return {"frequencies": [asdict(f) for f in self.frequencies]}
+        return {"frequencies": [asdict(f) for f in self.frequencies], "pressure_max_bar": self.pressure_max_bar,
+                "floor_margin_j": FLOOR_MARGIN_J}
 
 
 def ps_grid_nm(start_nm: float, stop_nm: float, step_nm: float) -> list[float]:
@@ -75,6 +82,13 @@ def argmin_ps(rows: Sequence[SweepRow], key: str) -> float:
     """The grid p_s of the least `key`; ties go to the lower p_s (less mean pressure)."""
     best = min(rows, key=lambda r: (getattr(r, key), r.ps_nm))
     return best.ps_nm
+
+
+def valley_floor_nm(rows: Sequence[SweepRow], margin_j: float = FLOOR_MARGIN_J) -> tuple[float, float]:
+    """(lowest, highest) grid p_s whose exergy is within `margin_j` of the minimum."""
+    limit = min(r.exergy_in_j for r in rows) + margin_j
+    floor = [r.ps_nm for r in rows if r.exergy_in_j <= limit]
+    return min(floor), max(floor)
 
 
 def run_sweep(
@@ -104,6 +118,7 @@ def run_sweep(
             ps_calculated_nm=calculated_ps_for(sweep_config(base, f, ps_values[0])),
             ps_optimal_exergy_nm=argmin_ps(rows, "exergy_in_j"),
             ps_optimal_valve_nm=argmin_ps(rows, "valve_total_ms"),
+            ps_floor_nm=valley_floor_nm(rows),
             rows=rows,
         ))
-    return SweepResult(sweeps)
+    return SweepResult(sweeps, base.controller.pressure_max_bar)

@@ -89,10 +89,11 @@ def _extensions() -> list:
     from server.cli.db import register as db
     from server.cli.identify import register as identify
     from server.cli.rig import register as rig
+    from server.cli.rig_check import register as rig_check
     from server.cli.serve import register as serve
     from server.cli.study import register as study
 
-    return [study, rig, serve, db, identify]
+    return [study, rig, rig_check, serve, db, identify]
 
 
 def main(argv: list[str] | None = None) -> int:

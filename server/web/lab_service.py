@@ -22,6 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
@@ -29,7 +30,7 @@ from server.control.plans import ValveTestPlan
 from server.datadir import StartRefused, atomic_write_text
 from server.runs.document import RunDocument, load_run_document
 from server.runs.export import config_toml
-from server.runs.storage import DB_FILE, RunStore
+from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
 from server.web.lease import ControlLease, LeaseHeld
 from server.web.telemetry_hub import TelemetryHub
@@ -70,6 +71,8 @@ class Controller(Protocol):
     def reset(self) -> None: ...
     def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
+    def rig_check(self, step: str, signal: str | None = None, **options: Any) -> list[dict]: ...
+    def record_rig_check(self, checks: list[dict]) -> dict: ...
     def health(self) -> dict: ...
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
 
@@ -250,10 +253,10 @@ class LabService:
     def set_gains(self, kp: float, kd: float, ki: float, who: Principal) -> dict:
         """Into the running controller now, and into the configuration for the next run."""
         self._require_lease(who)
-        self.preview_update({"controller": {"kp": kp, "kd": kd, "ki": ki}})
+        # the file first: on a full disk this answers 507 before the running controller has changed
+        self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
         result = self._call(self.controller.set_gains, kp, kd, ki)
         self.audit("set_gains", who, kp=kp, kd=kd, ki=ki, applied_to_run=bool(result.get("applied_to_run")))
-        self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
         return result
 
     def valve_test(self, req: ValveTestPlan, who: Principal) -> dict:
@@ -267,6 +270,19 @@ class LabService:
         self.audit("valve_test", who, muscle=req.muscle, signal=req.signal, pulses=req.pulses,
                    pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
         return result
+
+    def rig_check(self, step: str, signal: str | None, who: Principal) -> list[dict]:
+        """One step of the bring-up check (the operator holding the lease confirmed it)."""
+        self._require_lease(who)
+        checks = self._call(self.controller.rig_check, step, signal)
+        self.audit("rig_check_step", who, step=step, signal=signal, passed=all(c["pass"] for c in checks))
+        return checks
+
+    def record_rig_check(self, checks: list[dict], who: Principal) -> dict:
+        self._require_lease(who)
+        doc = self._call(self.controller.record_rig_check, checks)
+        self.audit("rig_check", who, passed=doc["pass"])
+        return doc
 
     # -- reading ------------------------------------------------------------------------------------
     def health(self) -> dict:
@@ -349,6 +365,22 @@ class LabService:
             raise NotFound(f"no run {run_id}")
         return doc
 
+    def run_rows(self, run_id: int, t0_s: float | None = None, t1_s: float | None = None) -> tuple[float, np.ndarray]:
+        """(sample time, the stored rows covering [t0, t1]) of a run, reading only the chunks
+        that overlap the window (a zoom into a 600 s run reads a few of its 6000 chunks)."""
+        st = self.store()
+        rec = None
+        if st is not None:
+            with self._store_lock:
+                rec = st.get_run(run_id)
+        if rec is None:
+            raise NotFound(f"no run {run_id}")
+        ts = float(rec.config.get("controller", {}).get("sample_time_s", ExperimentConfig().controller.sample_time_s))
+        lo = 0 if t0_s is None else max(0, int(t0_s / ts) - 1)
+        hi = 2**62 if t1_s is None else int(t1_s / ts) + 2
+        with self._store_lock:
+            return ts, st.read_samples(run_id, lo, hi)
+
     def close(self) -> None:
         with self._store_lock:
             if self._store is not None:
@@ -373,7 +405,7 @@ def ended_by(rec: dict) -> str | None:
     """What ended a finished run: `completed`, `stopped` (an operator), `failed` (a loop error),
     a trip's reason (`estop`, `shutdown`, `storage_error`, `overpressure`, ...), or
     `controller_lost` for a run its controller process never finished (killed, power cut)."""
-    if rec["status"] not in ("done", "aborted", "failed"):
+    if rec["status"] not in TERMINAL_STATUSES:
         return None
     summary = rec.get("summary") or {}
     return summary.get("ended_by") or summary.get("end") or "controller_lost"
@@ -382,7 +414,7 @@ def ended_by(rec: dict) -> str | None:
 def _run_view(rec: dict, with_config: bool) -> dict:
     view = {k: rec[k] for k in ("id", "created", "ended", "backend", "status")}
     view["ended_by"] = ended_by(rec)
-    if rec["status"] in ("done", "aborted", "failed"):
+    if rec["status"] in TERMINAL_STATUSES:
         view["summary"] = rec.get("summary")
         view["loop"] = rec.get("loop")
     if with_config:

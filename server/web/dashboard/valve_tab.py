@@ -13,6 +13,7 @@ from pydantic import ValidationError
 from ppam_core.signals import SIGNAL_KINDS
 from server.control.plans import ValveTestPlan
 from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.rig_check_panel import RigCheckPanel
 from server.web.lab_service import Invalid
 
 
@@ -61,6 +62,7 @@ class ValveTestTab:
                 axes=(uplot.Axis(), uplot.Axis(scale="y"), uplot.Axis(scale="v", side=1, grid={"show": False})),
             )
         self.start.on_click(self._start)
+        self.rig_check = RigCheckPanel(ctx, tab)
 
     def request(self) -> ValveTestPlan:
         try:
