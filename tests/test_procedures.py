@@ -20,6 +20,10 @@ def test_vented_release_opens_every_exhaust_and_closes_the_inlets():
     for m in (1, 2):
         assert np.all(after[:, COL[f"m{m}_exhaust_a"]] == 1) and np.all(after[:, COL[f"m{m}_exhaust_b"]] == 1)
         assert np.all(after[:, COL[f"m{m}_inlet_a"]] == 0) and np.all(after[:, COL[f"m{m}_inlet_b"]] == 0)
+    # vented muscles sit at the atmosphere (air comes back in through the exhausts, SPEC §5):
+    # no muscle torque left, gravity, inertia and friction alone
+    late = rec[rec[:, COL["t_s"]] >= 1.3]
+    assert np.max(np.abs(late[:, COL["p1_bar"]])) < 0.01 and np.max(np.abs(late[:, COL["p2_bar"]])) < 0.01
 
 
 def test_a_procedure_preset_yields_to_the_users_set():
