@@ -214,7 +214,7 @@ def test_telemetry_websocket_streams_decimated_samples(served: Served, api: http
 
     async def collect(seconds: float) -> list[dict]:
         out = []
-        async with websockets.connect(ws_url) as ws:
+        async with websockets.connect(ws_url, additional_headers={"Authorization": f"Bearer {TOKEN}"}) as ws:
             end = time.monotonic() + seconds
             while time.monotonic() < end:
                 out.append(json.loads(await asyncio.wait_for(ws.recv(), 5)))

@@ -76,7 +76,8 @@ class RssSampler:
 
 async def viewer(url: str, run_id: int, until: float, counts: list[int], i: int) -> None:
     marker = f'"kind": "telemetry", "run_id": {run_id},'  # cheap: the viewers must not load the CPUs
-    async with websockets.connect(url, open_timeout=20, max_queue=64, compression=COMPRESSION) as ws:
+    async with websockets.connect(url, open_timeout=20, max_queue=64, compression=COMPRESSION,
+                                  additional_headers=AUTH) as ws:
         while time.monotonic() < until:
             try:
                 text = await asyncio.wait_for(ws.recv(), 2.0)

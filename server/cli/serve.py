@@ -7,6 +7,7 @@ import logging
 from pathlib import Path
 
 from server.web.auth import check_bind, resolve_token
+from server.web.telemetry_hub import max_viewers_from_env
 
 DEFAULT_DATA = Path("data")
 
@@ -21,7 +22,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     data_dir = Path(args.data)
     token = resolve_token(data_dir)
     check_bind(args.host, token)
-    wp = build_web_process(data_dir, args.backend, token)
+    try:
+        max_viewers_from_env()
+    except ValueError as exc:
+        raise SystemExit(f"ppam serve: {exc}") from None
+    wp = build_web_process(data_dir, args.backend, token, bind_host=args.host)
     try:
         host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
         where = {"env": "from PPAM_TOKEN", "file": f"from {data_dir / 'token'}",

@@ -32,13 +32,19 @@ class RunDocument:
     compute_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     events: list[dict[str, Any]] = field(default_factory=list)
     columns: tuple[str, ...] = COLUMNS
+    samples: int | None = None  # ticks stored; None: all of them are in `rows`
+    stride: int = 1  # `rows` holds every stride-th tick (reports of long runs)
 
     def column(self, name: str) -> np.ndarray:
         return self.rows[:, self.columns.index(name)]
 
     def metadata(self) -> dict[str, Any]:
         return {"id": self.id, "status": self.status, "backend": self.backend, "created": self.created,
-                "ended": self.ended, "samples": int(self.rows.shape[0])}
+                "ended": self.ended, "samples": self.stored_samples}
+
+    @property
+    def stored_samples(self) -> int:
+        return int(self.rows.shape[0]) if self.samples is None else self.samples
 
 
 def summary_of_recorded(cfg: ExperimentConfig, rows: np.ndarray, accumulators: np.ndarray) -> dict[str, Any] | None:
@@ -52,24 +58,50 @@ def summary_of_recorded(cfg: ExperimentConfig, rows: np.ndarray, accumulators: n
             "ps": {"mean_nm": ps_mean}, "partial": True}
 
 
-def load_run_document(store: Any, run_id: int) -> RunDocument | None:
-    """Read one run from a server.runs.storage.RunStore (read-only use)."""
+def stored_config(document: dict[str, Any]) -> ExperimentConfig:
+    try:
+        return build_config(document)
+    except ConfigError:  # a run stored by an older schema: show it with today's defaults
+        return ExperimentConfig()
+
+
+def load_run_document(store: Any, run_id: int, max_rows: int | None = None) -> RunDocument | None:
+    """Read one run from a server.runs.storage.RunStore (read-only use). With `max_rows`, a run
+    with more ticks keeps every k-th one in `rows` (k the smallest stride that fits), the loop
+    timing of every tick, and its stored summary: bounded memory for reports of long runs."""
     rec = store.get_run(run_id)
     if rec is None:
         return None
-    try:
-        cfg = build_config(rec.config)
-    except ConfigError:  # a run stored by an older schema: show it with today's defaults
-        cfg = ExperimentConfig()
-    rows = store.read_samples(run_id)
-    extras = store.read_extras(run_id)
+    cfg = stored_config(rec.config)
     summary = rec.summary
-    if summary is None and rec.status in ("aborted", "failed", "done"):
-        summary = summary_of_recorded(cfg, rows, extras.accumulators)
+    needs_summary = summary is None and rec.status in ("aborted", "failed", "done")
+    count = store.sample_count(run_id)
+    stride = 1 if max_rows is None or count <= max_rows else -(-count // max_rows)
+    if stride == 1 or needs_summary:  # the summary is evaluated over every recorded tick
+        rows = store.read_samples(run_id)
+        extras = store.read_extras(run_id)
+        lateness_s, compute_s = extras.lateness_s, extras.compute_s
+        if needs_summary:
+            summary = summary_of_recorded(cfg, rows, extras.accumulators)
+        rows = rows[::stride].copy() if stride > 1 else rows
+    else:
+        rows = _every(store.iter_samples(run_id), stride)
+        timing = np.vstack([b[:, -2:].copy() for b in store.iter_extras(run_id)] or [np.zeros((0, 2))])
+        lateness_s, compute_s = timing[:, 0].copy(), timing[:, 1].copy()
     events = [{"id": e.id, "t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail}
               for e in store.events(run_id)]
     return RunDocument(
         id=rec.id, status=rec.status, backend=rec.backend, created=rec.created, ended=rec.ended,
-        config=cfg, rows=rows, summary=summary, loop=rec.loop, lateness_s=extras.lateness_s,
-        compute_s=extras.compute_s, events=events,
+        config=cfg, rows=rows, summary=summary, loop=rec.loop, lateness_s=lateness_s,
+        compute_s=compute_s, events=events, samples=count, stride=stride,
     )
+
+
+def _every(batches: Any, stride: int) -> np.ndarray:
+    """Ticks 0, stride, 2*stride, ... of a run given in batches."""
+    kept, seen = [], 0
+    for b in batches:
+        first = (-seen) % stride
+        kept.append(b[first::stride].copy())
+        seen += b.shape[0]
+    return np.vstack(kept) if kept else np.zeros((0, len(COLUMNS)))

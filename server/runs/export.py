@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -18,13 +19,24 @@ def config_toml(cfg: ExperimentConfig) -> str:
     return tomli_w.dumps(cfg.model_dump(exclude_none=True))
 
 
-def csv_text(columns: tuple[str, ...] | list[str], rows: np.ndarray) -> str:
+def csv_chunks(columns: tuple[str, ...] | list[str], batches: Iterable[np.ndarray]) -> Iterator[str]:
+    """The CSV text (header, then one line per row, 9 significant digits), one piece per batch:
+    a streamed download holds one batch, not the run."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(columns)
-    for row in rows:
-        writer.writerow([f"{v:.9g}" for v in row])
-    return buf.getvalue()
+    for rows in batches:
+        for row in rows:
+            writer.writerow([f"{v:.9g}" for v in row])
+        yield buf.getvalue()
+        buf.seek(0)
+        buf.truncate()
+    if buf.tell():  # no batch at all: the header alone
+        yield buf.getvalue()
+
+
+def csv_text(columns: tuple[str, ...] | list[str], rows: np.ndarray) -> str:
+    return "".join(csv_chunks(columns, [rows]))
 
 
 def write_result_dir(

@@ -1,21 +1,36 @@
-"""MAT-file export of one run (scipy.io.savemat, MATLAB 5 format: MATLAB and Octave read it).
+"""MAT-file export of one run (MATLAB 5 format: MATLAB, Octave and scipy.io.loadmat read it).
 
 One variable per channel (column vectors named as the CSV columns), the configuration twice:
 `config_toml` (text, exact) and `config` (a struct of structs, for `config.trajectory.frequency_hz`
 in MATLAB), plus `summary` when the run has one and `run_id`/`status`.
+
+Written incrementally, so that a download holds one batch of samples, not the run (a 600 s run
+at 1 ms is 96 MB of samples): a MAT v5 file is a 128-byte header followed by independent data
+elements, and a channel's element (an uncompressed n x 1 double matrix) has a size known from
+the sample count alone, so its tag is written first and its values streamed after it, batch by
+batch. The small variables (config, summary, ids) are written by scipy.io.savemat into a buffer
+whose header is the file's header and whose elements follow the channels.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import struct
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
 import scipy.io
 
+from ppam_core.config import ExperimentConfig
 from server.runs.document import RunDocument
 from server.runs.export import config_toml
+
+# MAT v5 data types and array class (MATLAB "MAT-File Format", Table 1-1 and 1-3)
+MI_INT8, MI_INT32, MI_UINT32, MI_DOUBLE, MI_MATRIX = 1, 5, 6, 9, 14
+MX_DOUBLE_CLASS = 6
+HEADER_BYTES = 128
 
 
 def _matlab_struct(value: Any) -> Any:
@@ -34,15 +49,56 @@ def _matlab_struct(value: Any) -> Any:
     return value
 
 
-def mat_bytes(doc: RunDocument) -> bytes:
-    variables: dict[str, Any] = {name: doc.column(name).reshape(-1, 1) for name in doc.columns}
-    variables["config_toml"] = config_toml(doc.config)
-    variables["config"] = _matlab_struct(doc.config.model_dump(exclude_none=True))
-    variables["run_id"] = doc.id
-    variables["status"] = doc.status
-    if doc.summary:
+def small_variables_mat(run_id: int, status: str, config: ExperimentConfig, summary: dict | None) -> bytes:
+    """A complete MAT file of the run's non-sample variables (its header is reused)."""
+    variables: dict[str, Any] = {
+        "config_toml": config_toml(config),
+        "config": _matlab_struct(config.model_dump(exclude_none=True)),
+        "run_id": run_id,
+        "status": status,
+    }
+    if summary:
         # JSON round trip: plain floats/str only, the shape savemat understands.
-        variables["summary"] = _matlab_struct(json.loads(json.dumps(doc.summary, default=float)))
+        variables["summary"] = _matlab_struct(json.loads(json.dumps(summary, default=float)))
     buf = io.BytesIO()
     scipy.io.savemat(buf, variables, do_compression=True, long_field_names=True, oned_as="column")
     return buf.getvalue()
+
+
+def _name_element(name: str) -> bytes:
+    raw = name.encode("ascii")
+    if len(raw) <= 4:  # "small data element": size and type share one 4-byte tag
+        return struct.pack("<I", (len(raw) << 16) | MI_INT8) + raw.ljust(4, b"\0")
+    padded = raw.ljust(-(-len(raw) // 8) * 8, b"\0")
+    return struct.pack("<II", MI_INT8, len(raw)) + padded
+
+
+def column_header(name: str, n_rows: int) -> bytes:
+    """miMATRIX tag and sub-elements of an n x 1 double column, up to the tag of its values."""
+    body = (struct.pack("<IIII", MI_UINT32, 8, MX_DOUBLE_CLASS, 0)
+            + struct.pack("<IIii", MI_INT32, 8, n_rows, 1)
+            + _name_element(name)
+            + struct.pack("<II", MI_DOUBLE, 8 * n_rows))
+    return struct.pack("<II", MI_MATRIX, len(body) + 8 * n_rows) + body
+
+
+def mat_chunks(small_mat: bytes, columns: tuple[str, ...], n_rows: int,
+               batches: Callable[[], Iterable[np.ndarray]]) -> Iterator[bytes]:
+    """The MAT file in pieces: header, one element per column (values from one pass over
+    `batches()`, which yields (rows, len(columns)) arrays totalling `n_rows`), small variables."""
+    yield small_mat[:HEADER_BYTES]
+    for j, name in enumerate(columns):
+        yield column_header(name, n_rows)
+        written = 0
+        for rows in batches():
+            part = np.ascontiguousarray(rows[:, j], dtype="<f8")
+            written += part.shape[0]
+            yield part.tobytes()
+        if written != n_rows:  # the header promised n_rows: a shorter file would be unreadable
+            raise RuntimeError(f"column {name}: {written} rows read, {n_rows} announced")
+    yield small_mat[HEADER_BYTES:]
+
+
+def mat_bytes(doc: RunDocument) -> bytes:
+    small = small_variables_mat(doc.id, doc.status, doc.config, doc.summary)
+    return b"".join(mat_chunks(small, doc.columns, doc.rows.shape[0], lambda: [doc.rows]))

@@ -57,7 +57,8 @@ def _summary_page(pdf: PdfPages, doc: RunDocument) -> None:
     cfg = doc.config
     tr = cfg.trajectory
     lines = [
-        f"Status: {doc.status}    Backend: {doc.backend}    Samples: {doc.rows.shape[0]}",
+        f"Status: {doc.status}    Backend: {doc.backend}    Samples: {doc.stored_samples}"
+        + (f"  (plots: every {doc.stride}th)" if doc.stride > 1 else ""),
         f"Started {doc.created}, ended {doc.ended or '-'}",
         f"Trajectory: {tr.kind}, amplitude {tr.amplitude_deg:g} deg, offset {tr.offset_deg:g} deg, "
         f"{tr.frequency_hz:g} Hz" + (f" -> {tr.frequency_end_hz:g} Hz over {tr.sweep_s:g} s" if tr.kind == "chirp" else ""),

@@ -12,7 +12,8 @@ Tables
 
 Only the controller process writes (through StoreWriter, one thread, one transaction per
 chunk); any process may read at the same time (WAL). `RunStore.read_samples(id)` returns the
-whole run as one array.
+whole run as one array; `iter_samples` / `iter_extras` yield it in bounded batches (downloads
+of a 600 s run at 1 ms are 96 MB of samples: they are streamed, not assembled).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
+from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +32,7 @@ import numpy as np
 from ppam_core.simulate import COLUMNS
 
 DB_FILE = "runs.sqlite"
+BATCH_ROWS = 8192  # rows per batch of iter_samples: ~1.3 MB of samples
 STATUSES = ("queued", "running", "done", "aborted", "failed")
 ACCUMULATOR_COLUMNS = ("air_in1_kg", "air_ex1_kg", "air_in2_kg", "air_ex2_kg",
                        "exergy_in1_j", "exergy_ex1_j", "exergy_in2_j", "exergy_ex2_j")
@@ -131,6 +134,11 @@ class RunStore:
     def close(self) -> None:
         self._db.close()
 
+    def begin_snapshot(self) -> None:
+        """From the next read on, this connection sees one state of the database (a read
+        transaction, until close): a streamed download of a running run stays consistent."""
+        self._db.execute("BEGIN")
+
     # -- runs ---------------------------------------------------------------------------------
     def create_run(self, config: dict, versions: dict, backend: str, status: str = "queued") -> int:
         cur = self._db.execute(
@@ -193,6 +201,27 @@ class RunStore:
         if not blobs:
             return np.zeros((0, width))
         return np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
+
+    def _iter_chunks(self, run_id: int, col: str, width: int, batch_rows: int) -> Iterator[np.ndarray]:
+        cur = self._db.execute(f"SELECT {col}, n FROM samples WHERE run_id = ? ORDER BY chunk", (run_id,))
+        blobs: list[bytes] = []
+        rows = 0
+        for blob, n in cur:
+            blobs.append(blob)
+            rows += n
+            if rows >= batch_rows:
+                yield np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
+                blobs, rows = [], 0
+        if blobs:
+            yield np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
+
+    def iter_samples(self, run_id: int, batch_rows: int = BATCH_ROWS) -> Iterator[np.ndarray]:
+        """The run's samples in order, in read-only batches of about `batch_rows` ticks."""
+        return self._iter_chunks(run_id, "data", N_COLUMNS, batch_rows)
+
+    def iter_extras(self, run_id: int, batch_rows: int = BATCH_ROWS) -> Iterator[np.ndarray]:
+        """The run's EXTRA_COLUMNS rows in order, in batches as iter_samples."""
+        return self._iter_chunks(run_id, "extra", N_EXTRA, batch_rows)
 
     def read_samples(self, run_id: int) -> np.ndarray:
         """The run's samples, (ticks, len(COLUMNS)), columns as in ppam_core.simulate.COLUMNS."""

@@ -16,27 +16,43 @@ Every documented status has a response model (schemathesis checks the answers ag
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import logging
 from collections import OrderedDict
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import Body, Depends, FastAPI, Form, Query, Request, WebSocket, WebSocketDisconnect, status
 from fastapi import Path as PathParam
+from fastapi.concurrency import run_in_threadpool
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.routing import APIRoute
+from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ppam_core.config import ExperimentConfig
-from server.runs.export import csv_text
-from server.runs.mat_export import mat_bytes
-from server.runs.report import report_json, report_pdf
-from server.web.auth import COOKIE_NAME, SESSION_TTL_S, Authenticator, Principal, require_principal
+from server.runs.report import report_json
+from server.web.auth import (
+    COOKIE_NAME,
+    SESSION_TTL_S,
+    Authenticator,
+    Principal,
+    require_principal,
+    same_origin,
+    session_principal,
+    websocket_principal,
+)
 from server.web.body_limit import BodySizeLimit
+from server.web.host_check import AllowedHosts, TrustedHost
 from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable, ValveTestRequest
 from server.web.lease import LeaseHeld
+from server.web.login_limit import FailedLogins
 from server.web.relay import ViserRelay, viser_index_html
 from server.web.schemas import (
     PARTIAL_CONFIG_EXAMPLE,
@@ -59,7 +75,9 @@ from server.web.schemas import (
     ValveTestResult,
 )
 
+log = logging.getLogger("ppam.web")
 WEB_DIR = Path(__file__).resolve().parent / "static"
+SWAGGER_URL = "/static/swagger-ui"
 MAX_BODY_BYTES = 256 * 1024  # a full configuration is ~3 kB
 
 Operator = Annotated[Principal, Depends(require_principal)]
@@ -106,9 +124,9 @@ def _needs_principal(dependant: Any) -> bool:
 
 
 def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | None = None,
-               secure_cookie: bool = False) -> FastAPI:
+               secure_cookie: bool = False, allowed_hosts: AllowedHosts | None = None) -> FastAPI:
     app = FastAPI(
-        title="PPAM Lab", version="1.0",
+        title="PPAM Lab", version="1.0", docs_url=None, redoc_url=None,  # /docs is ours, below
         description="Configure experiments on the PPAM pendulum, run them, watch them live, test valves, "
                     "download data and energy reports. State-changing requests need "
                     "`Authorization: Bearer <token>` or the dashboard's session cookie.",
@@ -117,10 +135,12 @@ def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | Non
     app.state.auth = auth
     app.state.service = service
     app.add_middleware(BodySizeLimit, max_bytes=MAX_BODY_BYTES)
+    # added last = outermost: a foreign Host is refused before anything else looks at it
+    app.add_middleware(TrustedHost, allowed=allowed_hosts or AllowedHosts("127.0.0.1"))
     _errors(app)
     _api(app, service)
     _telemetry(app, service)
-    _pages(app, auth, relay, secure_cookie)
+    _pages(app, service, auth, relay, secure_cookie)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app
 
@@ -202,6 +222,7 @@ def _errors(app: FastAPI) -> None:
 
 def _api(app: FastAPI, svc: LabService) -> None:
     # Controller calls block (a valve test takes ~1 s): run them in the threadpool (def, not async def).
+    estop_threads = ThreadPoolExecutor(max_workers=2, thread_name_prefix="ppam-estop")
 
     @app.get("/api/health", response_model=Health, tags=["service"])
     def health() -> dict:
@@ -252,29 +273,37 @@ def _api(app: FastAPI, svc: LabService) -> None:
     @app.get("/api/runs/{run_id}/data.csv", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"text/csv": {}}}, **RUN_READ})
     def data_csv(run_id: RunId) -> Response:
-        doc = svc.run_document(run_id)
-        return _download(csv_text(doc.columns, doc.rows).encode(), "text/csv", f"run{run_id}.csv")
+        """Streamed from the database in batches: a long run never sits in memory whole."""
+        return _streamed(svc.csv_stream(run_id), "text/csv", f"run{run_id}.csv")
 
     @app.get("/api/runs/{run_id}/data.mat", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"application/x-matlab-data": {}}}, **RUN_READ})
     def data_mat(run_id: RunId) -> Response:
-        return _download(mat_bytes(svc.run_document(run_id)), "application/x-matlab-data", f"run{run_id}.mat")
+        """MATLAB 5 file, streamed like data.csv."""
+        return _streamed(svc.mat_stream(run_id), "application/x-matlab-data", f"run{run_id}.mat")
+
+    pdf_queue = asyncio.Lock()  # waiting requests queue here, not in worker threads
 
     @app.get("/api/runs/{run_id}/report.pdf", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"application/pdf": {}}}, **RUN_READ})
-    def report_pdf_route(run_id: RunId) -> Response:
-        return _download(report_pdf(svc.run_document(run_id)), "application/pdf", f"run{run_id}_report.pdf")
+    async def report_pdf_route(run_id: RunId) -> Response:
+        """Rendered one at a time (queued); plots of long runs show every k-th tick."""
+        async with pdf_queue:
+            body = await run_in_threadpool(svc.report_pdf, run_id)
+        return _download(body, "application/pdf", f"run{run_id}_report.pdf")
 
     @app.get("/api/runs/{run_id}/report.json", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}, **RUN_READ})
     def report_json_route(run_id: RunId) -> Response:
-        body = json.dumps(report_json(svc.run_document(run_id)), default=float, allow_nan=False).encode()
+        doc = svc.run_document(run_id, max_rows=1)  # the report states no samples, only their count
+        body = json.dumps(report_json(doc), default=float, allow_nan=False).encode()
         return _download(body, "application/json", f"run{run_id}_report.json")
 
     @app.post("/api/estop", response_model=Estopped, tags=["control"], responses=_responses(401, 413, 422, 503))
-    def estop(who: Operator) -> dict:
+    async def estop(who: Operator) -> dict:
         """Latch the safe state now (inlets closed, exhausts open, supply off). Needs no lease."""
-        svc.estop(who)
+        # its own threads: a worker pool busy with downloads and reports must not delay a stop
+        await asyncio.get_running_loop().run_in_executor(estop_threads, svc.estop, who)
         return {"state": "tripped"}
 
     @app.post("/api/reset", response_model=ResetDone, tags=["control"], responses=CONTROL)
@@ -305,7 +334,7 @@ def _api(app: FastAPI, svc: LabService) -> None:
 
     @app.delete("/api/lease", response_model=LeaseReleased, tags=["control"], responses=_responses(401, 413))
     def release_lease(who: Operator) -> dict:
-        return {"released": svc.lease.release(who.id)}
+        return {"released": svc.release_lease(who)}
 
     @app.get("/api/events", response_model=list[Event], tags=["service"], responses=_responses(422))
     def rig_events(limit: Annotated[int, Query(ge=1, le=1000, description="the newest this many")] = 100,
@@ -334,6 +363,11 @@ def _download(body: bytes, media_type: str, filename: str) -> Response:
     return Response(body, media_type=media_type, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 
 
+def _streamed(pieces: Iterator[bytes], media_type: str, filename: str) -> StreamingResponse:
+    return StreamingResponse(pieces, media_type=media_type,
+                             headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+
+
 class _EncodedOnce:
     """Every viewer gets the same message object from the hub: serialise it once, not once per
     viewer (50 viewers at 50 Hz would otherwise be 2500 json.dumps a second in the web process)."""
@@ -353,40 +387,88 @@ class _EncodedOnce:
         return text
 
 
+WS_POLICY_VIOLATION = 1008  # no or wrong credentials, other Origin (sent before accept: HTTP 403)
+WS_TRY_AGAIN_LATER = 1013  # PPAM_MAX_VIEWERS reached
+WS_TOO_SLOW = 4000  # the viewer fell behind its bounded queue and was dropped
+CLOSE_TIMEOUT_S = 2.0  # a viewer that does not read may not read our close frame either
+
+
 def _telemetry(app: FastAPI, svc: LabService) -> None:
     encode = _EncodedOnce()  # used from the event loop's thread only
 
     @app.websocket("/ws/telemetry")
     async def telemetry(ws: WebSocket) -> None:
-        """Read-only stream of the controller's decimated telemetry, one JSON object per message."""
-        await ws.accept()
+        """Read-only stream of the controller's decimated telemetry, one JSON object per message.
+        Needs the session cookie or the bearer token and, from a browser, this Origin; at most
+        PPAM_MAX_VIEWERS at once; a viewer that falls behind is dropped (close code 4000)."""
+        if websocket_principal(ws) is None or not same_origin(ws):
+            await ws.close(code=WS_POLICY_VIOLATION, reason="log in first")  # refused before accept
+            return
         sub = svc.hub.subscribe()
+        await ws.accept()
+        if sub is None:
+            await ws.close(code=WS_TRY_AGAIN_LATER,
+                           reason=f"too many telemetry viewers ({svc.hub.max_viewers}, PPAM_MAX_VIEWERS)")
+            return
+        pump = asyncio.create_task(_pump_telemetry(ws, sub.queue, svc.hub.latest_status, encode))
+        behind = asyncio.create_task(sub.behind.wait())
         try:
-            if svc.hub.latest_status is not None:
-                await ws.send_text(encode(svc.hub.latest_status))
-            while True:
-                msg = await sub.queue.get()
-                await ws.send_text(encode(msg))
-        except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
-            pass
+            done, _ = await asyncio.wait({pump, behind}, return_when=asyncio.FIRST_COMPLETED)
+            if behind in done:
+                pump.cancel()
+                client = f"{ws.client.host}:{ws.client.port}" if ws.client else "?"
+                log.warning("telemetry viewer %s dropped: %d messages behind", client, sub.queue.qsize())
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(ws.close(code=WS_TOO_SLOW, reason="too slow: fell behind"),
+                                           CLOSE_TIMEOUT_S)
         finally:
+            for task in (pump, behind):
+                task.cancel()
+            await asyncio.gather(pump, behind, return_exceptions=True)
             svc.hub.unsubscribe(sub)
+
+
+async def _pump_telemetry(ws: WebSocket, queue: asyncio.Queue, first: dict | None, encode: _EncodedOnce) -> None:
+    try:
+        if first is not None:
+            await ws.send_text(encode(first))
+        while True:
+            await ws.send_text(encode(await queue.get()))
+    except (WebSocketDisconnect, RuntimeError, OSError):
+        return  # the viewer went away: the endpoint unsubscribes it
 
 
 def _login_page(error: str = "") -> str:
     return (WEB_DIR / "login.html").read_text().replace("{{error}}", error)
 
 
-def _pages(app: FastAPI, auth: Authenticator, relay: ViserRelay | None, secure_cookie: bool) -> None:
+ANONYMOUS = Principal("anonymous", "anonymous")
+
+
+def _client(request: Request) -> str:
+    return request.client.host if request.client else "?"
+
+
+def _pages(app: FastAPI, svc: LabService, auth: Authenticator, relay: ViserRelay | None, secure_cookie: bool) -> None:
+    failed = FailedLogins()
+
     @app.get("/login", response_class=HTMLResponse, include_in_schema=False)
     def login_form() -> HTMLResponse:
         return HTMLResponse(_login_page())
 
     @app.post("/login", include_in_schema=False)
-    def login(token: Annotated[str, Form()] = "") -> Response:
+    def login(request: Request, token: Annotated[str, Form()] = "") -> Response:
+        client = _client(request)
+        wait_s = failed.retry_after_s(client)
+        if wait_s:  # checked before the token: a locked-out client learns nothing from trying
+            return HTMLResponse(_login_page(f"Too many wrong tokens: try again in {wait_s} s."),
+                                status.HTTP_429_TOO_MANY_REQUESTS, headers={"Retry-After": str(wait_s)})
         if not auth.token_matches(token.strip()):
+            locked = failed.record_failure(client)
+            svc.audit("login_failed", ANONYMOUS, client=client, locked_out=locked)
             return HTMLResponse(_login_page("That token is not the operator token."), status.HTTP_401_UNAUTHORIZED)
         sid = auth.sessions.create()
+        svc.audit("login", session_principal(sid), client=client)
         resp = RedirectResponse("/", status.HTTP_303_SEE_OTHER)
         resp.set_cookie(COOKIE_NAME, sid, max_age=int(SESSION_TTL_S), httponly=True, samesite="strict",
                         secure=secure_cookie, path="/")
@@ -394,10 +476,25 @@ def _pages(app: FastAPI, auth: Authenticator, relay: ViserRelay | None, secure_c
 
     @app.post("/logout", include_in_schema=False)
     def logout(request: Request) -> Response:
-        auth.sessions.revoke(request.cookies.get(COOKIE_NAME))
+        sid = request.cookies.get(COOKIE_NAME)
+        if sid and auth.sessions.valid(sid):
+            who = session_principal(sid)
+            svc.logout(who)
+        auth.sessions.revoke(sid)
         resp = RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
         resp.delete_cookie(COOKIE_NAME, path="/")
         return resp
+
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> HTMLResponse:
+        """Swagger UI from the package's own files (no CDN: labs are often offline, and the token
+        is typed into this page)."""
+        return get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title=f"{app.title}: API",
+                                   swagger_js_url=f"{SWAGGER_URL}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{SWAGGER_URL}/swagger-ui.css",
+                                   swagger_favicon_url=f"{SWAGGER_URL}/favicon-32x32.png")
+
+    app.mount(SWAGGER_URL, StaticFiles(directory=WEB_DIR / "swagger-ui"), name="swagger-ui")
 
     @app.get("/", include_in_schema=False)
     def dashboard(request: Request) -> Response:

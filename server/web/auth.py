@@ -19,6 +19,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from fastapi import Depends, HTTPException, Request, WebSocket, status
 from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
@@ -169,3 +170,12 @@ def require_principal(request: Request,
 
 def websocket_principal(ws: WebSocket) -> Principal | None:
     return _authenticator(ws).principal(ws.headers, ws.cookies)
+
+
+def same_origin(ws: WebSocket) -> bool:
+    """Browsers always send Origin on websockets; a page from another site must not open ours
+    (websockets are not covered by SameSite or CORS). Host itself is checked by host_check."""
+    origin = ws.headers.get("origin")
+    if origin is None:
+        return True  # not a browser (tests, tools): the credentials check still applies
+    return urlsplit(origin).netloc == ws.headers.get("host", "")

@@ -18,7 +18,7 @@ import logging
 import os
 import threading
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -26,8 +26,11 @@ from typing import Any, Protocol
 from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
-from server.runs.document import RunDocument, load_run_document
-from server.runs.export import config_toml
+from ppam_core.simulate import COLUMNS
+from server.runs.document import RunDocument, load_run_document, stored_config
+from server.runs.export import config_toml, csv_chunks
+from server.runs.mat_export import mat_chunks, small_variables_mat
+from server.runs.report import report_pdf
 from server.runs.storage import DB_FILE, RunStore
 from server.web.auth import Principal
 from server.web.lease import ControlLease, LeaseHeld
@@ -35,6 +38,7 @@ from server.web.telemetry_hub import TelemetryHub
 
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
+REPORT_MAX_ROWS = 60_000  # points per plotted line in a PDF report: more than a page can show
 __all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "Unavailable"]
 
 
@@ -94,6 +98,7 @@ class LabService:
         self._config = self._load_config()
         self._store: RunStore | None = None
         self._store_lock = threading.Lock()
+        self._render_lock = threading.Lock()  # one PDF report at a time (matplotlib is memory-hungry)
         self.last_valve_test: dict | None = None
         self.health_extras: Callable[[], dict] | None = None  # e.g. the supervisor's restart count
 
@@ -140,7 +145,7 @@ class LabService:
         return self.validate(deep_merge(self._config.model_dump(), partial), strict)
 
     def update_config(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> ExperimentConfig:
-        self._require_lease(who)
+        self.require_lease(who)
         with self._lock:
             old = self._config
             cfg = self.preview_update(partial, strict)
@@ -150,7 +155,7 @@ class LabService:
         return cfg
 
     def replace_config(self, document: dict[str, Any], who: Principal, strict: bool = False) -> ExperimentConfig:
-        self._require_lease(who)
+        self.require_lease(who)
         cfg = self.validate(document, strict)
         with self._lock:
             old = self._config
@@ -177,18 +182,39 @@ class LabService:
             log.warning("audit %s by %s not stored: %s", action, who.id, exc)
 
     def take_lease(self, who: Principal, force: bool = False) -> str:
-        """Take (or renew) the control lease; `force` takes it over from its holder (audited)."""
+        """Take (or renew) the control lease; `force` takes it over from its holder. Audited:
+        `lease_take` when it was free, `lease_takeover` (with `previous_holder`) when forced."""
         before = self.lease.state().holder
         if not self.lease.acquire(who.id, force=force):
             self.lease.require(who.id)  # raises LeaseHeld naming the holder
-        if before is not None and before != who.id:
-            self.audit("lease_takeover", who, previous_holder=before)
+        self._audit_lease_change(who, before, implicit=False)
         return who.id
 
-    # -- control ------------------------------------------------------------------------------------
-    def _require_lease(self, who: Principal) -> None:
+    def require_lease(self, who: Principal) -> None:
+        """Every controlling action: take the lease when free (audited), renew it if `who` holds
+        it, else LeaseHeld (409)."""
+        before = self.lease.state().holder
         self.lease.require(who.id)
+        self._audit_lease_change(who, before, implicit=True)
 
+    def _audit_lease_change(self, who: Principal, before: str | None, implicit: bool) -> None:
+        if before is None:
+            self.audit("lease_take", who, implicit=implicit)
+        elif before != who.id:
+            self.audit("lease_takeover", who, previous_holder=before)
+
+    def release_lease(self, who: Principal) -> bool:
+        released = self.lease.release(who.id)
+        if released:
+            self.audit("lease_release", who)
+        return released
+
+    def logout(self, who: Principal) -> None:
+        """A session that logs out hands the lease back at once (not after its TTL)."""
+        released = self.lease.release(who.id)
+        self.audit("logout", who, released_lease=released)
+
+    # -- control ------------------------------------------------------------------------------------
     def _call(self, fn, *args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
@@ -201,7 +227,7 @@ class LabService:
 
     def start_run(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> int:
         """Validate the current config + `partial` completely before anything starts."""
-        self._require_lease(who)
+        self.require_lease(who)
         cfg = self.preview_update(partial, strict)
         run_id = int(self._call(self.controller.start_run, cfg.model_dump(mode="json")))
         log.info("run %s started by %s", run_id, who.id)
@@ -209,7 +235,7 @@ class LabService:
         return run_id
 
     def stop_run(self, run_id: int, who: Principal) -> None:
-        self._require_lease(who)
+        self.require_lease(who)
         rec = self.get_run(run_id)
         if rec["status"] not in ("queued", "running") or self.active_run_id() != run_id:
             raise Conflict(f"run {run_id} is {rec['status']}, not running")
@@ -222,13 +248,13 @@ class LabService:
         self._call(self.controller.estop, source=who.id)
 
     def reset(self, who: Principal) -> None:
-        self._require_lease(who)
+        self.require_lease(who)
         self._call(self.controller.reset)
         self.audit("reset", who)
 
     def set_gains(self, kp: float, kd: float, ki: float, who: Principal) -> dict:
         """Into the running controller now, and into the configuration for the next run."""
-        self._require_lease(who)
+        self.require_lease(who)
         self.preview_update({"controller": {"kp": kp, "kd": kd, "ki": ki}})
         result = self._call(self.controller.set_gains, kp, kd, ki)
         self.audit("set_gains", who, kp=kp, kd=kd, ki=ki, applied_to_run=bool(result.get("applied_to_run")))
@@ -236,7 +262,7 @@ class LabService:
         return result
 
     def valve_test(self, req: ValveTestRequest, who: Principal) -> dict:
-        self._require_lease(who)
+        self.require_lease(who)
         try:
             result = self._call(self.controller.valve_test, req.muscle, req.signal, pulses=req.pulses,
                                 pulse_s=req.pulse_s, gap_s=req.gap_s)
@@ -262,7 +288,8 @@ class LabService:
             "controller_pid": ctl.get("pid"),
             "controller": ctl,
             "telemetry": {"rate_hz": round(self.hub.rate_hz(), 2), "received": self.hub.received,
-                          "websocket_viewers": self.hub.subscriber_count()},
+                          "websocket_viewers": self.hub.subscriber_count(), "max_viewers": self.hub.max_viewers,
+                          "viewers_dropped": self.hub.viewers_dropped, "viewers_refused": self.hub.viewers_refused},
             "lease": {"holder": lease.holder, "remaining_s": round(lease.remaining_s, 1)},
             **(self.health_extras() if self.health_extras else {}),
         }
@@ -312,15 +339,62 @@ class LabService:
             events = st.events(None)[-limit:]
         return [{"t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail} for e in events]
 
-    def run_document(self, run_id: int) -> RunDocument:
-        st = self.store()
-        doc = None
-        if st is not None:
-            with self._store_lock:
-                doc = load_run_document(st, run_id)
+    def _reader(self) -> RunStore:
+        """A private read-only connection: a long read (download, report) never holds the shared
+        store's lock, so listing and polling go on meanwhile."""
+        if not (self.data_dir / DB_FILE).exists():
+            raise NotFound("no runs yet")
+        return RunStore.in_dir(self.data_dir, readonly=True)
+
+    def run_document(self, run_id: int, max_rows: int | None = None) -> RunDocument:
+        """The whole run in memory; with `max_rows`, every k-th tick (see load_run_document)."""
+        st = self._reader()
+        try:
+            doc = load_run_document(st, run_id, max_rows)
+        finally:
+            st.close()
         if doc is None:
             raise NotFound(f"no run {run_id}")
         return doc
+
+    def report_pdf(self, run_id: int) -> bytes:
+        """The energy report, rendered one at a time, from at most REPORT_MAX_ROWS ticks."""
+        with self._render_lock:
+            return report_pdf(self.run_document(run_id, max_rows=REPORT_MAX_ROWS))
+
+    def _stream(self, run_id: int, pieces: Callable[[RunStore], Iterator[bytes]]) -> Iterator[bytes]:
+        """NotFound now (before a response starts); then the pieces, read from one snapshot."""
+        st = self._reader()
+        try:
+            if st.get_run(run_id) is None:
+                raise NotFound(f"no run {run_id}")
+        except BaseException:
+            st.close()
+            raise
+        st.begin_snapshot()
+
+        def gen() -> Iterator[bytes]:
+            try:
+                yield from pieces(st)
+            finally:
+                st.close()
+        return gen()
+
+    def csv_stream(self, run_id: int) -> Iterator[bytes]:
+        """data.csv in pieces of ~8192 rows, straight from SQLite."""
+        return self._stream(run_id, lambda st: (t.encode() for t in csv_chunks(COLUMNS, st.iter_samples(run_id))))
+
+    def mat_stream(self, run_id: int) -> Iterator[bytes]:
+        """data.mat in pieces (server.runs.mat_export): one column element per pass over the samples."""
+        def pieces(st: RunStore) -> Iterator[bytes]:
+            rec = st.get_run(run_id)
+            summary = rec.summary
+            if summary is None and rec.status in ("done", "aborted", "failed"):
+                with self._render_lock:  # re-evaluated over every recorded tick: a whole run in memory
+                    summary = self.run_document(run_id).summary
+            small = small_variables_mat(rec.id, rec.status, stored_config(rec.config), summary)
+            yield from mat_chunks(small, COLUMNS, st.sample_count(run_id), lambda: st.iter_samples(run_id))
+        return self._stream(run_id, pieces)
 
     def close(self) -> None:
         with self._store_lock:

@@ -19,9 +19,10 @@ from server.control.rig_process import Refused, RigClient, RigUnavailable
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken
 from server.web.dashboard import Dashboard
+from server.web.host_check import AllowedHosts
 from server.web.lab_service import LabService
 from server.web.relay import ViserRelay, ViserSessions
-from server.web.telemetry_hub import TelemetryHub
+from server.web.telemetry_hub import TelemetryHub, max_viewers_from_env
 
 log = logging.getLogger("ppam.web")
 SUPERVISE_S = 0.5
@@ -63,16 +64,16 @@ class WebProcess:
 
 
 def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
-                      seed: int = 0) -> WebProcess:
+                      seed: int = 0, bind_host: str = "127.0.0.1") -> WebProcess:
     data_dir.mkdir(parents=True, exist_ok=True)
     client = RigClient(backend=backend, data_dir=data_dir, seed=seed).start()
-    hub = TelemetryHub()
+    hub = TelemetryHub(max_viewers=max_viewers_from_env())
     client.add_listener(hub.publish)
     service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,))
     sessions = ViserSessions()
     dashboard = Dashboard(service, sessions) if with_dashboard else None
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
-    app = create_app(service, Authenticator(token), relay)
+    app = create_app(service, Authenticator(token), relay, allowed_hosts=AllowedHosts.from_env(bind_host))
     wp = WebProcess(app, service, client, dashboard)
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,

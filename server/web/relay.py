@@ -18,14 +18,13 @@ import asyncio
 import threading
 from collections import deque
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import viser
 import websockets
 from fastapi import WebSocket, WebSocketDisconnect
 from websockets.asyncio.client import connect as ws_connect
 
-from server.web.auth import Principal, websocket_principal
+from server.web.auth import Principal, same_origin, websocket_principal
 
 VISER_INDEX = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 UPSTREAM_MAX_BYTES = 50 * 1024 * 1024  # as viser's own server: scene messages can be large
@@ -75,14 +74,6 @@ class ViserSessions:
             self._by_client.pop(client_id, None)
 
 
-def _same_origin(ws: WebSocket) -> bool:
-    """Browsers always send Origin on websockets; a page from another site must not drive ours."""
-    origin = ws.headers.get("origin")
-    if origin is None:
-        return True  # not a browser (tests, tools): the cookie check still applies
-    return urlsplit(origin).netloc == ws.headers.get("host", "")
-
-
 class ViserRelay:
     def __init__(self, viser_port: int, sessions: ViserSessions, host: str = "127.0.0.1"):
         self.upstream_url = f"ws://{host}:{viser_port}"
@@ -91,7 +82,7 @@ class ViserRelay:
 
     async def serve(self, ws: WebSocket) -> None:
         who = websocket_principal(ws)
-        if who is None or not _same_origin(ws):
+        if who is None or not same_origin(ws):
             await ws.close(code=WS_POLICY_VIOLATION, reason="log in first")
             return
         offered = [p for p in ws.scope.get("subprotocols", []) if p.startswith("viser-v")]

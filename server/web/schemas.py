@@ -8,7 +8,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Strict(BaseModel):
-    """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for false)."""
+    """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for
+    false, no true or 1.0 for an int). Whole numbers are `int` fields with bounds, never
+    `Literal[1, 2]`: pydantic matches int literals by equality, so true and 1.0 passed as 1."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
@@ -94,7 +96,7 @@ class LeaseReleased(BaseModel):
 
 
 class ValveTestBody(_Strict):
-    muscle: Literal[1, 2] = Field(..., description="muscle 1 or 2")
+    muscle: int = Field(..., ge=1, le=2, description="muscle 1 or 2")
     signal: Literal["inlet_a", "inlet_b", "exhaust_a", "exhaust_b"] = Field(..., description="valve signal to pulse")
     pulses: int = Field(5, ge=1, le=20, description="number of pulses")
     pulse_s: float = Field(0.02, ge=0.006, le=0.2, description="valve open time per pulse (s)")

@@ -2,13 +2,19 @@
 
 The controller publishes ~50 Hz messages (rt_loop.telemetry_message during a run, the idle
 monitor's between runs). The hub keeps the latest message, a rolling window of the current
-run for the live plots, and a bounded queue per websocket subscriber that drops the oldest
-message when a viewer falls behind: a slow browser never slows the hub, let alone the loop.
+run for the live plots, and a bounded queue per websocket subscriber: a slow browser never
+slows the hub, let alone the loop.
+
+Websocket viewers (`/ws/telemetry`) are capped (`PPAM_MAX_VIEWERS`, default 64: `subscribe`
+answers None beyond it) and each has a bounded queue; a viewer whose queue fills up (it stopped
+reading, or reads slower than 50 Hz for ~5 s) is marked `behind` and dropped by its endpoint,
+once, and counted (`viewers_dropped`): its queue never grows and nothing more is sent to it.
 """
 
 from __future__ import annotations
 
 import asyncio
+import os
 import threading
 import time
 from collections import deque
@@ -19,7 +25,23 @@ import numpy as np
 
 WINDOW_S = 10.0  # what the live plots show
 MAX_RATE_HZ = 100.0  # ring capacity headroom over the 50 Hz stream
-SUBSCRIBER_QUEUE = 256  # ~5 s of telemetry per viewer before the oldest is dropped
+SUBSCRIBER_QUEUE = 256  # ~5 s of telemetry per viewer before it counts as fallen behind
+MAX_VIEWERS_ENV = "PPAM_MAX_VIEWERS"
+DEFAULT_MAX_VIEWERS = 64
+
+
+def max_viewers_from_env(environ: dict[str, str] | None = None) -> int:
+    env = os.environ if environ is None else environ
+    raw = env.get(MAX_VIEWERS_ENV, "").strip()
+    if not raw:
+        return DEFAULT_MAX_VIEWERS
+    try:
+        value = int(raw)
+    except ValueError:
+        value = -1
+    if value < 1:
+        raise ValueError(f"{MAX_VIEWERS_ENV} = {raw!r}: expected a whole number >= 1")
+    return value
 
 # Channels of the live window, in the order of `window()` arrays.
 WINDOW_CHANNELS = (
@@ -40,20 +62,27 @@ def _row(msg: dict[str, Any]) -> list[float]:
 
 
 class _Subscriber:
-    def __init__(self, loop: asyncio.AbstractEventLoop):
+    def __init__(self, loop: asyncio.AbstractEventLoop, queue_size: int = SUBSCRIBER_QUEUE):
         self.loop = loop
-        self.queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=SUBSCRIBER_QUEUE)
-        self.dropped = 0
+        self.queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=queue_size)
+        self.behind = asyncio.Event()  # set once, when the queue is full: the viewer is dropped
 
     def offer(self, msg: dict[str, Any]) -> None:  # runs on the subscriber's event loop
+        if self.behind.is_set():
+            return
         if self.queue.full():
-            self.queue.get_nowait()
-            self.dropped += 1
+            self.behind.set()
+            return
         self.queue.put_nowait(msg)
 
 
 class TelemetryHub:
-    def __init__(self, window_s: float = WINDOW_S):
+    def __init__(self, window_s: float = WINDOW_S, max_viewers: int = DEFAULT_MAX_VIEWERS,
+                 queue_size: int = SUBSCRIBER_QUEUE):
+        self.max_viewers = max_viewers
+        self._queue_size = queue_size
+        self.viewers_dropped = 0  # fell behind and were disconnected
+        self.viewers_refused = 0  # over max_viewers
         self._lock = threading.Lock()
         self._capacity = int(window_s * MAX_RATE_HZ)
         self._window: deque[list[float]] = deque(maxlen=self._capacity)
@@ -97,15 +126,21 @@ class TelemetryHub:
         with self._lock:
             self._listeners.append(fn)
 
-    def subscribe(self) -> _Subscriber:
-        sub = _Subscriber(asyncio.get_running_loop())
+    def subscribe(self) -> _Subscriber | None:
+        """A new viewer's queue, or None when `max_viewers` are already subscribed."""
+        sub = _Subscriber(asyncio.get_running_loop(), self._queue_size)
         with self._lock:
+            if len(self._subscribers) >= self.max_viewers:
+                self.viewers_refused += 1
+                return None
             self._subscribers.add(sub)
         return sub
 
     def unsubscribe(self, sub: _Subscriber) -> None:
         with self._lock:
             self._subscribers.discard(sub)
+            if sub.behind.is_set():
+                self.viewers_dropped += 1
 
     @property
     def latest(self) -> dict[str, Any] | None:

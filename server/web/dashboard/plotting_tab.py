@@ -9,9 +9,7 @@ from typing import Any
 import numpy as np
 import viser.uplot as uplot
 
-from server.runs.export import csv_text
-from server.runs.mat_export import mat_bytes
-from server.runs.report import energy_rows, report_json_text, report_pdf
+from server.runs.report import energy_rows, report_json_text
 from server.web.dashboard.context import DashboardContext
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
@@ -146,13 +144,13 @@ class PlottingTab:
         if run_id is None:
             self.ctx.notify(event.client, "Download", "No run selected.", "yellow", 4.0)
             return
-        doc = self.ctx.service.run_document(run_id)
+        svc = self.ctx.service  # the same (streamed, queued) exports as the HTTP downloads
         if kind == "csv":
-            name, body = f"run{run_id}.csv", csv_text(doc.columns, doc.rows).encode()
+            name, body = f"run{run_id}.csv", b"".join(svc.csv_stream(run_id))
         elif kind == "mat":
-            name, body = f"run{run_id}.mat", mat_bytes(doc)
+            name, body = f"run{run_id}.mat", b"".join(svc.mat_stream(run_id))
         elif kind == "pdf":
-            name, body = f"run{run_id}_report.pdf", report_pdf(doc)
+            name, body = f"run{run_id}_report.pdf", svc.report_pdf(run_id)
         else:
-            name, body = f"run{run_id}_report.json", report_json_text(doc).encode()
+            name, body = f"run{run_id}_report.json", report_json_text(svc.run_document(run_id, max_rows=1)).encode()
         event.client.send_file_download(name, body, save_immediately=True)

@@ -92,7 +92,7 @@ class StudyTab:
                                "(use `ppam study sweep` for more)"])
             if self.ctx.service.active_run_id() is not None:
                 raise Conflict("a run is active: the sweep would compete with the real-time loop; wait for it to end")
-            self.ctx.service.lease.require(who.id)
+            self.ctx.service.require_lease(who)
             self._run(freqs, grid)
             self.ctx.notify(event.client, "Stiffness sweep", "Done.", "green", 4.0)
 
