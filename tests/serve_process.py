@@ -36,12 +36,14 @@ class Served:
         return self.log_path.read_text(errors="replace")
 
 
-def start_serve(data_dir: Path, token: str | None = TOKEN) -> Served:
+def start_serve(data_dir: Path, token: str | None = TOKEN, env_extra: dict[str, str] | None = None) -> Served:
+    """`env_extra`: more environment for the service (e.g. PPAM_MAX_VIEWERS, PPAM_ALLOWED_HOSTS)."""
     port = free_port()
     env = dict(os.environ)
     env.pop("PPAM_TOKEN", None)
     if token is not None:
         env["PPAM_TOKEN"] = token
+    env.update(env_extra or {})
     log_path = data_dir.parent / f"serve-{port}.log"
     fh = log_path.open("w")
     exe = Path(sys.executable).with_name("ppam")

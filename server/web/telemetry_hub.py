@@ -7,7 +7,7 @@ slows the hub, let alone the loop.
 
 Websocket viewers (`/ws/telemetry`) are capped (`PPAM_MAX_VIEWERS`, default 64: `subscribe`
 answers None beyond it) and each has a bounded queue; a viewer whose queue fills up (it stopped
-reading, or reads slower than 50 Hz for ~5 s) is marked `behind` and dropped by its endpoint,
+reading, or reads slower than 50 Hz for ~2.5 s) is marked `behind` and dropped by its endpoint,
 once, and counted (`viewers_dropped`): its queue never grows and nothing more is sent to it.
 """
 
@@ -25,7 +25,7 @@ import numpy as np
 
 WINDOW_S = 10.0  # what the live plots show
 MAX_RATE_HZ = 100.0  # ring capacity headroom over the 50 Hz stream
-SUBSCRIBER_QUEUE = 256  # ~5 s of telemetry per viewer before it counts as fallen behind
+SUBSCRIBER_QUEUE = 128  # ~2.5 s of 50 Hz telemetry: a viewer further behind is dropped
 MAX_VIEWERS_ENV = "PPAM_MAX_VIEWERS"
 DEFAULT_MAX_VIEWERS = 64
 
