@@ -10,6 +10,7 @@ services:
     environment:
       PPAM_TOKEN: ${PPAM_TOKEN:?set PPAM_TOKEN to the operator token}
       PPAM_DATA: /data
+      PPAM_ALLOWED_HOSTS: ${PPAM_ALLOWED_HOSTS:-}  # DNS names the dashboard is reached under (others: 421)
     ports:
       - "127.0.0.1:8000:8000"
     volumes:

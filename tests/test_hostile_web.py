@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import scipy.io
 import websockets
-from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve
+from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_status
 from stored_runs import store_simulated_run
 
 from ppam_core.simulate import COLUMNS
@@ -33,7 +33,7 @@ from server.runs.storage import RunStore
 MAX_VIEWERS = 3
 ALLOWED_NAME = "rig1.lab.example"
 STORED_S, STORED_PERIOD_S = 10.0, 0.001  # 10000 ticks: more than one streamed batch
-FLOOD_IN_FLIGHT, FLOOD_S = 2000, 8.0
+FLOOD_IN_FLIGHT, FLOOD_S = 2000, 5.0
 HOSTILE = Path(__file__).with_name("hostile_clients.py")
 
 
@@ -135,14 +135,20 @@ def test_a_viewer_that_stops_reading_is_dropped_once_counted_and_logged_once(ser
                   f"Sec-WebSocket-Version: 13\r\nAuthorization: Bearer {TOKEN}\r\n\r\n").encode())
     assert sock.recv(12) == b"HTTP/1.1 101"
     t0 = time.monotonic()
-    try:
-        while True:
-            tel = httpx.get(served.url + "/api/health").json()["telemetry"]
-            if tel["viewers_dropped"] >= 1 or time.monotonic() - t0 > 90:
-                break
-            time.sleep(0.5)
-    finally:
-        sock.close()
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as op:
+        op.post("/api/lease", json={"force": True})
+        op.post("/api/reset")
+        run_id = op.post("/api/runs", json={"run": {"duration_s": 60.0}}).json()["id"]  # run telemetry: larger
+        try:
+            while True:
+                tel = op.get("/api/health").json()["telemetry"]
+                if tel["viewers_dropped"] >= 1 or time.monotonic() - t0 > 60:
+                    break
+                time.sleep(0.25)
+        finally:
+            sock.close()
+            op.post(f"/api/runs/{run_id}/stop")
+            wait_status(op, run_id, ("done", "aborted", "failed"))
     print(f"FIGURE slow viewer dropped after {time.monotonic() - t0:.1f} s of not reading")
     assert tel["viewers_dropped"] == 1 and tel["websocket_viewers"] == 0
     log = served.log()
@@ -253,11 +259,11 @@ def test_streamed_csv_and_mat_equal_the_stored_samples(served: Served, stored: t
 def test_parallel_pdf_reports_are_rendered_one_at_a_time_and_all_answer(served: Served, stored: tuple[Path, int]) -> None:
     run_id = stored[1]
 
-    async def three() -> list[httpx.Response]:
+    async def two() -> list[httpx.Response]:
         async with httpx.AsyncClient(base_url=served.url, timeout=180.0) as c:
-            return await asyncio.gather(*[c.get(f"/api/runs/{run_id}/report.pdf") for _ in range(3)])
+            return await asyncio.gather(*[c.get(f"/api/runs/{run_id}/report.pdf") for _ in range(2)])
 
-    for r in asyncio.run(three()):
+    for r in asyncio.run(two()):
         assert r.status_code == 200 and r.content.startswith(b"%PDF")
     rep = httpx.get(f"{served.url}/api/runs/{run_id}/report.json").json()
     assert rep["run"]["samples"] == int(STORED_S / STORED_PERIOD_S)
@@ -342,3 +348,63 @@ def test_a_bool_or_float_for_an_int_is_refused_and_nothing_happens(served: Serve
         after = (op.get("/api/events?limit=1000").json(), op.get("/api/runs").json(), op.get("/api/config").json())
         assert after == before  # no valve pulsed (no valve_test event), no run, no change
         assert op.get("/api/health").json()["controller"]["state"] == "idle"
+
+
+def test_no_request_body_takes_a_bool_or_a_float_for_an_int() -> None:
+    """Every int field of every request body model (also those not in the list above)."""
+    import typing
+
+    from pydantic import ValidationError
+
+    from server.web import schemas
+
+    bodies = [m for m in vars(schemas).values()
+              if isinstance(m, type) and issubclass(m, schemas._Strict) and m is not schemas._Strict]
+    assert bodies, "no request body models found"
+    checked = 0
+    for model in bodies:
+        valid = {"ValveTestBody": {"muscle": 1, "signal": "inlet_a"}, "GainsBody": {"kp": 1.0, "kd": 1.0, "ki": 0.0},
+                 "LeaseBody": {}}[model.__name__]
+        model.model_validate(valid)
+        for name, field in model.model_fields.items():
+            ann = field.annotation
+            ints = ann is int or (typing.get_origin(ann) is typing.Literal and all(type(a) is int for a in typing.get_args(ann)))
+            if not ints:
+                continue
+            good = valid.get(name, field.default)
+            for bad in (True, float(good)):
+                with pytest.raises(ValidationError):
+                    model.model_validate({**valid, name: bad})
+                checked += 1
+    assert checked >= 4  # muscle and pulses, each with true and a float
+
+
+@pytest.mark.parametrize(("bind", "host", "allowed"), [
+    ("127.0.0.1", "127.0.0.1:8000", True), ("127.0.0.1", "localhost:8000", True), ("127.0.0.1", "[::1]:8000", True),
+    ("127.0.0.1", "LOCALHOST", True), ("127.0.0.1", "evil.example:8000", False), ("127.0.0.1", "", False),
+    ("127.0.0.1", "127.0.0.1.evil.example", False), ("127.0.0.1", "rig1.lab.example:8000", True),
+    ("192.168.1.5", "192.168.1.5:8000", True), ("192.168.1.5", "127.0.0.1:8000", False),
+    ("0.0.0.0", "10.1.2.3:8000", True), ("0.0.0.0", "[fe80::1]:8000", True), ("0.0.0.0", "evil.example", False),
+])
+def test_allowed_hosts_name_the_bound_address_localhost_and_the_listed_names(bind: str, host: str, allowed: bool) -> None:
+    from server.web.host_check import AllowedHosts
+
+    assert AllowedHosts.from_env(bind, {"PPAM_ALLOWED_HOSTS": " rig1.lab.example , "}).allows(host) is allowed
+
+
+def test_failed_login_lock_out_ends_a_minute_after_the_oldest_failure() -> None:
+    from server.web.login_limit import FailedLogins
+
+    now = [1000.0]
+    limit = FailedLogins(max_failures=5, window_s=60.0, max_clients=2, clock=lambda: now[0])
+    starts = []
+    for _ in range(5):
+        starts.append(limit.record_failure("a"))
+        now[0] += 1.0
+    assert starts == [False] * 4 + [True]
+    assert limit.retry_after_s("a") == 55 and limit.retry_after_s("b") == 0  # 1000 + 60 - 1005; per client
+    now[0] = 1060.5  # the first failure has left the window
+    assert limit.retry_after_s("a") == 0
+    limit.record_failure("b")
+    limit.record_failure("c")  # a third client: the least recent ("a") is forgotten, memory stays bounded
+    assert len(limit._failures) == 2

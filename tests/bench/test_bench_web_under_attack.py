@@ -1,0 +1,148 @@
+"""The web process under hostile use (issue 10): figures for docs/reliability.md. Run with
+`make bench`; skipped under `make test`, where tests/test_hostile_web.py checks the same paths
+functionally (no timing or memory figure is asserted there).
+
+- e-stop latency, quiet and while tests/hostile_clients.py keeps 2000 hostile connection attempts
+  in flight on loopback (target <= 100 ms), on a kept-alive connection (a dashboard's) and on a
+  fresh one per request;
+- RSS growth of the web process during 8 parallel downloads of the largest allowed run
+  (600 s at 1 ms = 600 000 ticks), for each of data.csv, data.mat and report.pdf
+  (target <= 150 MB).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from serve_process import AUTH, TOKEN, start_serve, stop_serve
+from stored_runs import store_simulated_run
+
+HOSTILE = Path(__file__).resolve().parents[1] / "hostile_clients.py"
+ESTOP_TARGET_MS = 100.0
+RSS_TARGET_MB = 150.0
+PARALLEL = 8
+
+
+def _skip_unless_bench(benchmark) -> None:
+    if benchmark.disabled:
+        pytest.skip("figures for `make bench` (tests/test_hostile_web.py covers this path functionally)")
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"no VmRSS for {pid}")
+
+
+def _ms(samples: list[float]) -> str:
+    a = np.array(samples) * 1e3
+    return f"p50 {np.percentile(a, 50):.1f} ms, p95 {np.percentile(a, 95):.1f} ms, max {a.max():.1f} ms (n={a.size})"
+
+
+def _estops(url: str, seconds: float) -> tuple[list[float], list[float]]:
+    """E-stop round trips on a kept-alive connection and on a new TCP connection each."""
+    kept, fresh = [], []
+    no_reuse = httpx.Limits(max_keepalive_connections=0)
+    with httpx.Client(base_url=url, headers=AUTH, timeout=60.0) as op, \
+            httpx.Client(base_url=url, headers=AUTH, timeout=60.0, limits=no_reuse) as each:
+        op.get("/api/health")
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            t0 = time.perf_counter()
+            assert op.post("/api/estop").status_code == 200
+            kept.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            assert each.post("/api/estop").status_code == 200
+            fresh.append(time.perf_counter() - t0)
+            op.post("/api/reset")
+            time.sleep(0.1)
+    return kept, fresh
+
+
+def test_bench_estop_latency_under_2000_hostile_connection_attempts(benchmark, tmp_path: Path) -> None:
+    _skip_unless_bench(benchmark)
+    s = start_serve(tmp_path / "data")
+    try:
+        with httpx.Client(base_url=s.url, headers=AUTH) as op:
+            op.post("/api/lease", json={"force": True})
+        quiet_kept, quiet_fresh = _estops(s.url, 3.0)
+        flood = subprocess.Popen([sys.executable, str(HOSTILE), s.url, TOKEN, "--in-flight", "2000", "--seconds", "20"],
+                                 stdout=subprocess.PIPE, text=True)
+        assert flood.stdout is not None and flood.stdout.readline().strip() == "ready"
+        kept, fresh = benchmark.pedantic(_estops, args=(s.url, 12.0), rounds=1, iterations=1)
+        counts = json.loads(flood.communicate(timeout=120)[0].strip().splitlines()[-1])
+    finally:
+        stop_serve(s)
+    print(f"FIGURE estop quiet: kept-alive {_ms(quiet_kept)}; fresh connection {_ms(quiet_fresh)}")
+    print(f"FIGURE estop under 2000 hostile attempts in flight (target <= {ESTOP_TARGET_MS:g} ms): "
+          f"kept-alive {_ms(kept)}; fresh connection {_ms(fresh)}; flood {counts}")
+    benchmark.extra_info.update({"estop_kept_p95_ms": float(np.percentile(kept, 95) * 1e3),
+                                 "estop_fresh_p95_ms": float(np.percentile(fresh, 95) * 1e3)})
+    assert counts["accepted"] == 0
+
+
+class _RssSampler:
+    def __init__(self, pid: int, every_s: float = 0.1):
+        self.pid, self.every_s, self.peak = pid, every_s, 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._main, daemon=True)
+
+    def _main(self) -> None:
+        while not self._stop.wait(self.every_s):
+            self.peak = max(self.peak, _rss_mb(self.pid))
+
+    def __enter__(self) -> _RssSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+
+async def _parallel_downloads(url: str, path: str) -> list[int]:
+    async def one(c: httpx.AsyncClient) -> int:
+        n = 0
+        async with c.stream("GET", path) as r:
+            assert r.status_code == 200
+            async for part in r.aiter_bytes():
+                n += len(part)
+        return n
+
+    async with httpx.AsyncClient(base_url=url, timeout=1800.0) as c:
+        return await asyncio.gather(*[one(c) for _ in range(PARALLEL)])
+
+
+def test_bench_8_parallel_downloads_of_a_600_s_1_ms_run(benchmark, tmp_path: Path) -> None:
+    _skip_unless_bench(benchmark)
+    data = tmp_path / "data"
+    data.mkdir()
+    run_id = store_simulated_run(data, 600.0, 0.001)
+    s = start_serve(data)
+    figures = {}
+    try:
+        web = httpx.get(s.url + "/api/health").json()["web_pid"]
+        for name in ("data.csv", "data.mat", "report.pdf"):
+            base = _rss_mb(web)
+            t0 = time.perf_counter()
+            with _RssSampler(web) as rss:
+                sizes = asyncio.run(_parallel_downloads(s.url, f"/api/runs/{run_id}/{name}"))
+            figures[name] = (base, rss.peak, rss.peak - base, time.perf_counter() - t0, sizes[0])
+            assert len(set(sizes)) == 1
+        benchmark.pedantic(lambda: None, rounds=1, iterations=1)
+    finally:
+        stop_serve(s)
+    for name, (base, peak, growth, wall, size) in figures.items():
+        print(f"FIGURE {PARALLEL} parallel {name} of a 600 s run at 1 ms ({size / 1e6:.0f} MB each): web RSS "
+              f"{base:.0f} -> peak {peak:.0f} MB (+{growth:.0f}; target <= {RSS_TARGET_MB:g}), {wall:.0f} s")
+        benchmark.extra_info[f"{name}_rss_growth_mb"] = growth
