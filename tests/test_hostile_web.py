@@ -408,3 +408,20 @@ def test_failed_login_lock_out_ends_a_minute_after_the_oldest_failure() -> None:
     limit.record_failure("b")
     limit.record_failure("c")  # a third client: the least recent ("a") is forgotten, memory stays bounded
     assert len(limit._failures) == 2
+
+
+def test_a_long_run_reads_for_a_report_as_every_kth_tick_with_every_ticks_timing(stored: tuple[Path, int]) -> None:
+    from server.runs.document import load_run_document
+
+    data, run_id = stored
+    st = RunStore.in_dir(data, readonly=True)
+    try:
+        full = st.read_samples(run_id)
+        lateness = st.read_extras(run_id).lateness_s
+        doc = load_run_document(st, run_id, max_rows=3000)
+    finally:
+        st.close()
+    n = int(STORED_S / STORED_PERIOD_S)
+    assert doc.stride == 4 and doc.stored_samples == n and doc.metadata()["samples"] == n  # ceil(10000 / 3000)
+    assert np.array_equal(doc.rows, full[::4]) and doc.lateness_s.shape == (n,)
+    assert np.array_equal(doc.lateness_s, lateness) and doc.summary is not None

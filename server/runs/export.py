@@ -19,19 +19,23 @@ def config_toml(cfg: ExperimentConfig) -> str:
     return tomli_w.dumps(cfg.model_dump(exclude_none=True))
 
 
+PIECE_CHARS = 256 * 1024  # a streamed CSV piece: small next to the web process, large for the network
+
+
 def csv_chunks(columns: tuple[str, ...] | list[str], batches: Iterable[np.ndarray]) -> Iterator[str]:
-    """The CSV text (header, then one line per row, 9 significant digits), one piece per batch:
-    a streamed download holds one batch, not the run."""
+    """The CSV text (header, then one line per row, 9 significant digits) in pieces of about
+    PIECE_CHARS: a streamed download holds one batch of rows and one piece, not the run."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(columns)
     for rows in batches:
         for row in rows:
             writer.writerow([f"{v:.9g}" for v in row])
-        yield buf.getvalue()
-        buf.seek(0)
-        buf.truncate()
-    if buf.tell():  # no batch at all: the header alone
+            if buf.tell() >= PIECE_CHARS:
+                yield buf.getvalue()
+                buf.seek(0)
+                buf.truncate()
+    if buf.tell():
         yield buf.getvalue()
 
 

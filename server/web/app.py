@@ -27,7 +27,6 @@ from typing import Annotated, Any
 
 from fastapi import Body, Depends, FastAPI, Form, Query, Request, WebSocket, WebSocketDisconnect, status
 from fastapi import Path as PathParam
-from fastapi.concurrency import run_in_threadpool
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
@@ -282,14 +281,15 @@ def _api(app: FastAPI, svc: LabService) -> None:
         """MATLAB 5 file, streamed like data.csv."""
         return _streamed(svc.mat_stream(run_id), "application/x-matlab-data", f"run{run_id}.mat")
 
-    pdf_queue = asyncio.Lock()  # waiting requests queue here, not in worker threads
+    # One thread renders every report, in turn: waiting requests queue here (not in worker
+    # threads), and matplotlib reuses one thread's memory instead of growing one arena per thread.
+    pdf_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppam-report")
 
     @app.get("/api/runs/{run_id}/report.pdf", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"application/pdf": {}}}, **RUN_READ})
     async def report_pdf_route(run_id: RunId) -> Response:
         """Rendered one at a time (queued); plots of long runs show every k-th tick."""
-        async with pdf_queue:
-            body = await run_in_threadpool(svc.report_pdf, run_id)
+        body = await asyncio.get_running_loop().run_in_executor(pdf_thread, svc.report_pdf, run_id)
         return _download(body, "application/pdf", f"run{run_id}_report.pdf")
 
     @app.get("/api/runs/{run_id}/report.json", tags=["downloads"], response_class=Response,

@@ -38,7 +38,7 @@ from server.web.telemetry_hub import TelemetryHub
 
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
-REPORT_MAX_ROWS = 60_000  # points per plotted line in a PDF report: more than a page can show
+REPORT_MAX_ROWS = 20_000  # points per plotted line in a PDF report: more than a page can show
 __all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "Unavailable"]
 
 
