@@ -11,7 +11,10 @@ Each attempt is one of
 Prints `ready` once the first `in_flight` attempts are all started, so the caller can measure
 while the flood is at full strength. Refuses any address that is not loopback.
 
-    python tests/hostile_clients.py http://127.0.0.1:PORT TOKEN --in-flight 2000 --seconds 10
+    python tests/hostile_clients.py http://127.0.0.1:PORT TOKEN --in-flight 2000 --seconds 10 [--nice 19]
+
+`--nice 19`: a real attacker's CPU is another machine's; niced, the flood on this machine takes
+only the CPU the service leaves, so what is measured is the service's own handling of it.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import argparse
 import asyncio
 import ipaddress
 import json
+import os
 import sys
 import time
 from urllib.parse import urlsplit
@@ -81,7 +85,10 @@ def main() -> None:
     p.add_argument("token")
     p.add_argument("--in-flight", type=int, default=2000)
     p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--nice", type=int, default=0, help="lower this process's priority (os.nice)")
     a = p.parse_args()
+    if a.nice:
+        os.nice(a.nice)
     counts = asyncio.run(flood(a.url, a.token, a.in_flight, a.seconds))
     print(json.dumps(counts), flush=True)
     sys.exit(0)

@@ -70,25 +70,34 @@ def _estops(url: str, seconds: float) -> tuple[list[float], list[float]]:
 
 
 def test_bench_estop_latency_under_2000_hostile_connection_attempts(benchmark, tmp_path: Path) -> None:
+    """Twice: the flood at nice 19 (on a real attack its CPU is another machine's: what is left
+    is the service's own handling of 2000 attempts), then at normal priority (the flood also
+    takes CPU from the service on this 2-core machine)."""
     _skip_unless_bench(benchmark)
     s = start_serve(tmp_path / "data")
+    results = {}
     try:
         with httpx.Client(base_url=s.url, headers=AUTH) as op:
             op.post("/api/lease", json={"force": True})
-        quiet_kept, quiet_fresh = _estops(s.url, 3.0)
-        flood = subprocess.Popen([sys.executable, str(HOSTILE), s.url, TOKEN, "--in-flight", "2000", "--seconds", "20"],
-                                 stdout=subprocess.PIPE, text=True)
-        assert flood.stdout is not None and flood.stdout.readline().strip() == "ready"
-        kept, fresh = benchmark.pedantic(_estops, args=(s.url, 12.0), rounds=1, iterations=1)
-        counts = json.loads(flood.communicate(timeout=120)[0].strip().splitlines()[-1])
+        results["quiet"] = (*_estops(s.url, 3.0), None)
+        for nice in (19, 0):
+            flood = subprocess.Popen([sys.executable, str(HOSTILE), s.url, TOKEN, "--in-flight", "2000",
+                                      "--seconds", "16", "--nice", str(nice)], stdout=subprocess.PIPE, text=True)
+            assert flood.stdout is not None and flood.stdout.readline().strip() == "ready"
+            kept, fresh = _estops(s.url, 12.0)
+            counts = json.loads(flood.communicate(timeout=120)[0].strip().splitlines()[-1])
+            results[f"flood nice {nice}"] = (kept, fresh, counts)
+            assert counts["accepted"] == 0
+            time.sleep(2.0)
+        benchmark.pedantic(lambda: None, rounds=1, iterations=1)
     finally:
         stop_serve(s)
-    print(f"FIGURE estop quiet: kept-alive {_ms(quiet_kept)}; fresh connection {_ms(quiet_fresh)}")
-    print(f"FIGURE estop under 2000 hostile attempts in flight (target <= {ESTOP_TARGET_MS:g} ms): "
-          f"kept-alive {_ms(kept)}; fresh connection {_ms(fresh)}; flood {counts}")
-    benchmark.extra_info.update({"estop_kept_p95_ms": float(np.percentile(kept, 95) * 1e3),
-                                 "estop_fresh_p95_ms": float(np.percentile(fresh, 95) * 1e3)})
-    assert counts["accepted"] == 0
+    load = Path("/proc/loadavg").read_text().split()[0]
+    for name, (kept, fresh, counts) in results.items():
+        print(f"FIGURE estop {name} (2000 hostile attempts in flight; target <= {ESTOP_TARGET_MS:g} ms; "
+              f"load average {load}): kept-alive {_ms(kept)}; new connection each {_ms(fresh)}"
+              + (f"; flood {counts}" if counts else ""))
+        benchmark.extra_info[f"{name} kept p50 ms"] = float(np.percentile(kept, 50) * 1e3)
 
 
 class _RssSampler:
