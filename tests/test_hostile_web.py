@@ -27,7 +27,7 @@ import websockets
 from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_status
 from stored_runs import store_simulated_run
 
-from ppam_core.simulate import COLUMNS
+from ppam_core.records import COLUMNS
 from server.runs.storage import RunStore
 
 MAX_VIEWERS = 3
@@ -356,25 +356,27 @@ def test_no_request_body_takes_a_bool_or_a_float_for_an_int() -> None:
 
     from pydantic import ValidationError
 
+    from server.control import plans
     from server.web import schemas
 
-    bodies = [m for m in vars(schemas).values()
-              if isinstance(m, type) and issubclass(m, schemas._Strict) and m is not schemas._Strict]
-    assert bodies, "no request body models found"
+    valid = {"ValveTestPlan": {"muscle": 1, "signal": "inlet_a"}, "LeakTestPlan": {},
+             "GainsBody": {"kp": 1.0, "kd": 1.0, "ki": 0.0}, "LeaseBody": {}}
+    bodies = [m for mod, base in ((schemas, schemas._Strict), (plans, plans._Plan)) for m in vars(mod).values()
+              if isinstance(m, type) and issubclass(m, base) and m is not base]
+    assert {m.__name__ for m in bodies} == set(valid), "a new request body: add a valid example here"
     checked = 0
     for model in bodies:
-        valid = {"ValveTestBody": {"muscle": 1, "signal": "inlet_a"}, "GainsBody": {"kp": 1.0, "kd": 1.0, "ki": 0.0},
-                 "LeaseBody": {}}[model.__name__]
-        model.model_validate(valid)
+        model.model_validate(valid[model.__name__])
         for name, field in model.model_fields.items():
             ann = field.annotation
-            ints = ann is int or (typing.get_origin(ann) is typing.Literal and all(type(a) is int for a in typing.get_args(ann)))
+            ints = ann is int or (typing.get_origin(ann) is typing.Literal
+                                  and all(type(a) is int for a in typing.get_args(ann)))
             if not ints:
                 continue
-            good = valid.get(name, field.default)
+            good = valid[model.__name__].get(name, field.default)
             for bad in (True, float(good)):
                 with pytest.raises(ValidationError):
-                    model.model_validate({**valid, name: bad})
+                    model.model_validate({**valid[model.__name__], name: bad})
                 checked += 1
     assert checked >= 4  # muscle and pulses, each with true and a float
 

@@ -36,6 +36,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ppam_core.config import ExperimentConfig
+from server.control.plans import ValveTestPlan
 from server.runs.report import report_json
 from server.web.auth import (
     COOKIE_NAME,
@@ -49,7 +50,7 @@ from server.web.auth import (
 )
 from server.web.body_limit import BodySizeLimit
 from server.web.host_check import AllowedHosts, TrustedHost
-from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable, ValveTestRequest
+from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable
 from server.web.lease import LeaseHeld
 from server.web.login_limit import FailedLogins
 from server.web.relay import ViserRelay, viser_index_html
@@ -70,7 +71,6 @@ from server.web.schemas import (
     RunDetail,
     RunStopping,
     RunView,
-    ValveTestBody,
     ValveTestResult,
 )
 
@@ -132,7 +132,6 @@ def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | Non
     )
     app.router.route_class = AuthFirstRoute
     app.state.auth = auth
-    app.state.service = service
     app.add_middleware(BodySizeLimit, max_bytes=MAX_BODY_BYTES)
     # added last = outermost: a foreign Host is refused before anything else looks at it
     app.add_middleware(TrustedHost, allowed=allowed_hosts or AllowedHosts("127.0.0.1"))
@@ -318,9 +317,9 @@ def _api(app: FastAPI, svc: LabService) -> None:
         return svc.set_gains(body.kp, body.kd, body.ki, who)
 
     @app.post("/api/valve-test", response_model=ValveTestResult, tags=["control"], responses=CONTROL)
-    def valve_test(who: Operator, body: ValveTestBody) -> dict:
+    def valve_test(who: Operator, body: ValveTestPlan) -> dict:
         """Pulse one valve signal of one muscle; the pressure slope against the ISO 6358 model, with verdict."""
-        return svc.valve_test(ValveTestRequest(body.muscle, body.signal, body.pulses, body.pulse_s, body.gap_s), who)
+        return svc.valve_test(body, who)
 
     @app.get("/api/lease", response_model=LeaseView, tags=["control"])
     def get_lease() -> dict:

@@ -19,15 +19,15 @@ import os
 import threading
 import tomllib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
-from ppam_core.simulate import COLUMNS
-from server.runs.document import RunDocument, load_run_document, stored_config
+from ppam_core.records import COLUMNS
+from server.control.plans import ValveTestPlan
+from server.runs.document import RunDocument, config_as_stored, load_run_document
 from server.runs.export import config_toml, csv_chunks
 from server.runs.mat_export import mat_chunks, small_variables_mat
 from server.runs.report import report_pdf
@@ -71,15 +71,6 @@ class Controller(Protocol):
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
     def health(self) -> dict: ...
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
-
-
-@dataclass(frozen=True)
-class ValveTestRequest:
-    muscle: int
-    signal: str
-    pulses: int = 5
-    pulse_s: float = 0.02
-    gap_s: float = 0.08
 
 
 class LabService:
@@ -261,11 +252,11 @@ class LabService:
         self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
         return result
 
-    def valve_test(self, req: ValveTestRequest, who: Principal) -> dict:
+    def valve_test(self, req: ValveTestPlan, who: Principal) -> dict:
         self.require_lease(who)
         try:
-            result = self._call(self.controller.valve_test, req.muscle, req.signal, pulses=req.pulses,
-                                pulse_s=req.pulse_s, gap_s=req.gap_s)
+            result = self._call(self.controller.valve_test, req.muscle, req.signal,
+                                **req.model_dump(exclude={"muscle", "signal"}, exclude_none=True))
         except ValueError as exc:  # e.g. a signal name the rig does not have
             raise Invalid([str(exc)]) from None
         self.last_valve_test = result
@@ -392,7 +383,7 @@ class LabService:
             if summary is None and rec.status in ("done", "aborted", "failed"):
                 with self._render_lock:  # re-evaluated over every recorded tick: a whole run in memory
                     summary = self.run_document(run_id).summary
-            small = small_variables_mat(rec.id, rec.status, stored_config(rec.config), summary)
+            small = small_variables_mat(rec.id, rec.status, config_as_stored(rec.config)[0], summary)
             yield from mat_chunks(small, COLUMNS, st.sample_count(run_id), lambda: st.iter_samples(run_id))
         return self._stream(run_id, pieces)
 
