@@ -48,7 +48,8 @@ def energy_rows(summary: dict[str, Any] | None) -> list[tuple[str, float, float,
     if not summary or not summary.get("energy"):  # e.g. a run aborted before energy.start_s
         return []
     per = summary["energy"]["per_period"]
-    return [(label, per[q]["muscle1"], per[q]["muscle2"], per[q]["total"]) for q, label in LABELS.items()]
+    # air drawn in is known only where the plant is simulated: a rig's summary has no row for it
+    return [(label, per[q]["muscle1"], per[q]["muscle2"], per[q]["total"]) for q, label in LABELS.items() if q in per]
 
 
 def _summary_page(pdf: PdfPages, doc: RunDocument) -> None:
