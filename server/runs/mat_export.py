@@ -1,6 +1,7 @@
 """MAT-file export of one run (MATLAB 5 format: MATLAB, Octave and scipy.io.loadmat read it).
 
-One variable per channel (column vectors named as the CSV columns), the configuration twice:
+One variable per channel (column vectors named as the CSV columns, kp/kd/ki included), `gains`
+(one row per change: t_s, kp, kd, ki), the configuration twice:
 `config_toml` (text, exact) and `config` (a struct of structs, for `config.trajectory.frequency_hz`
 in MATLAB), plus `summary` when the run has one and `run_id`/`status`.
 
@@ -25,7 +26,7 @@ import scipy.io
 
 from ppam_core.config import ExperimentConfig
 from server.runs.document import RunDocument
-from server.runs.export import config_toml
+from server.runs.export import GAIN_COLUMNS, config_toml, gain_schedule, with_gains
 
 # MAT v5 data types and array class (MATLAB "MAT-File Format", Table 1-1 and 1-3)
 MI_INT8, MI_INT32, MI_UINT32, MI_DOUBLE, MI_MATRIX = 1, 5, 6, 9, 14
@@ -49,9 +50,12 @@ def _matlab_struct(value: Any) -> Any:
     return value
 
 
-def small_variables_mat(run_id: int, status: str, config: ExperimentConfig, summary: dict | None) -> bytes:
-    """A complete MAT file of the run's non-sample variables (its header is reused)."""
+def small_variables_mat(run_id: int, status: str, config: ExperimentConfig, summary: dict | None,
+                        gains: np.ndarray) -> bytes:
+    """A complete MAT file of the run's non-sample variables (its header is reused); `gains` is
+    the run's gain schedule (export.gain_schedule)."""
     variables: dict[str, Any] = {
+        "gains": gains,
         "config_toml": config_toml(config),
         "config": _matlab_struct(config.model_dump(exclude_none=True)),
         "run_id": run_id,
@@ -100,5 +104,7 @@ def mat_chunks(small_mat: bytes, columns: tuple[str, ...], n_rows: int,
 
 
 def mat_bytes(doc: RunDocument) -> bytes:
-    small = small_variables_mat(doc.id, doc.status, doc.config, doc.summary)
-    return b"".join(mat_chunks(small, doc.columns, doc.rows.shape[0], lambda: [doc.rows]))
+    schedule = gain_schedule(doc.config, doc.events)
+    small = small_variables_mat(doc.id, doc.status, doc.config, doc.summary, schedule)
+    return b"".join(mat_chunks(small, tuple(doc.columns) + GAIN_COLUMNS, doc.rows.shape[0],
+                               lambda: [with_gains(doc.rows, schedule)]))
