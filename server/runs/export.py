@@ -18,7 +18,6 @@ import numpy as np
 import tomli_w
 
 from ppam_core.config import ExperimentConfig
-from server.runs.document import RunDocument
 
 GAIN_COLUMNS = ("kp", "kd", "ki")
 
