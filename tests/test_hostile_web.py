@@ -241,14 +241,16 @@ def test_streamed_csv_and_mat_equal_the_stored_samples(served: Served, stored: t
         r = c.get(f"/api/runs/{run_id}/data.csv")
         assert r.status_code == 200 and "content-length" not in r.headers  # streamed (chunked)
         lines = list(csv.reader(io.StringIO(r.text)))
-        assert lines[0] == list(COLUMNS) and len(lines) == expected.shape[0] + 1
+        assert lines[0] == [*COLUMNS, "kp", "kd", "ki"] and len(lines) == expected.shape[0] + 1
         got = np.array(lines[1:], dtype=float)
-        np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-300)  # 9 significant digits
+        np.testing.assert_allclose(got[:, :len(COLUMNS)], expected, rtol=1e-8, atol=1e-300)  # 9 significant digits
+        assert (got[:, len(COLUMNS):] == [400.0, 40.0, 0.0]).all()  # the configured gains (no change in this run)
         r = c.get(f"/api/runs/{run_id}/data.mat")
         assert r.status_code == 200 and "content-length" not in r.headers
         m = scipy.io.loadmat(io.BytesIO(r.content), squeeze_me=True, struct_as_record=False)
         for j, name in enumerate(COLUMNS):
             assert np.array_equal(m[name], expected[:, j]), name  # exact: doubles as stored
+        assert (m["kp"] == 400.0).all() and m["kp"].shape == (expected.shape[0],)
         assert int(m["run_id"]) == run_id and str(m["status"]) == "done"
         assert m["config"].controller.sample_time_s == STORED_PERIOD_S
         assert m["summary"].energy.periods > 0
