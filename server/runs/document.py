@@ -18,6 +18,7 @@ from pydantic import ValidationError
 from ppam_core.config import ExperimentConfig
 from ppam_core.records import COLUMNS
 from ppam_core.simulate import evaluate
+from server.runs.storage import TERMINAL_STATUSES
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ def load_run_document(store: Any, run_id: int, max_rows: int | None = None) -> R
         return None
     cfg, problems = config_as_stored(rec.config)
     summary = rec.summary
-    needs_summary = summary is None and rec.status in ("aborted", "failed", "done")
+    needs_summary = summary is None and rec.status in TERMINAL_STATUSES
     count = store.sample_count(run_id)
     stride = 1 if max_rows is None or count <= max_rows else -(-count // max_rows)
     if stride == 1 or needs_summary:  # the summary is evaluated over every recorded tick
