@@ -13,7 +13,8 @@ Tables
 
 Only the controller process writes (through StoreWriter, one thread, one transaction per
 chunk); any process may read at the same time (WAL). `RunStore.read_samples(id)` returns the
-whole run as one array.
+whole run as one array; `iter_samples` / `iter_extras` yield it in bounded batches (downloads
+of a 600 s run at 1 ms are 96 MB of samples: they are streamed, not assembled).
 
 A write that fails (a full disk, an I/O error) puts the writer in the failed state: its owner is
 told at once (the rig service trips, so the run ends in the safe state), samples are dropped
@@ -28,7 +29,7 @@ import sqlite3
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,7 @@ from ppam_core.records import COLUMN_SPECS, COLUMNS, LEGACY_COLUMNS, to_current_
 from server.datadir import StartRefused
 
 DB_FILE = "runs.sqlite"
+BATCH_ROWS = 8192  # rows per batch of iter_samples: ~1.3 MB of samples
 RunStatus = Literal["queued", "running", "done", "aborted", "failed"]
 STATUSES: tuple[str, ...] = get_args(RunStatus)
 TERMINAL_STATUSES = ("done", "aborted", "failed")  # a run in these has ended and will not change
@@ -199,6 +201,11 @@ class RunStore:
     def close(self) -> None:
         self._db.close()
 
+    def begin_snapshot(self) -> None:
+        """From the next read on, this connection sees one state of the database (a read
+        transaction, until close): a streamed download of a running run stays consistent."""
+        self._db.execute("BEGIN")
+
     # -- runs ---------------------------------------------------------------------------------
     def create_run(self, config: dict, versions: dict, backend: str, status: str = "queued") -> int:
         cur = self._db.execute(
@@ -273,6 +280,29 @@ class RunStore:
         if row is None or row[0] is None:
             return LEGACY_COLUMNS
         return tuple(c["name"] for c in json.loads(row[0]))
+
+    def _iter_chunks(self, run_id: int, col: str, width: int, batch_rows: int) -> Iterator[np.ndarray]:
+        cur = self._db.execute(f"SELECT {col}, n FROM samples WHERE run_id = ? ORDER BY chunk", (run_id,))
+        blobs: list[bytes] = []
+        rows = 0
+        for blob, n in cur:
+            blobs.append(blob)
+            rows += n
+            if rows >= batch_rows:
+                yield np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
+                blobs, rows = [], 0
+        if blobs:
+            yield np.frombuffer(b"".join(blobs), dtype="<f8").reshape(-1, width)
+
+    def iter_samples(self, run_id: int, batch_rows: int = BATCH_ROWS) -> Iterator[np.ndarray]:
+        """The run's samples in order, in read-only batches of about `batch_rows` ticks, in
+        today's layout as read_samples."""
+        stored = self.stored_columns(run_id)
+        return (to_current_layout(b, stored) for b in self._iter_chunks(run_id, "data", len(stored), batch_rows))
+
+    def iter_extras(self, run_id: int, batch_rows: int = BATCH_ROWS) -> Iterator[np.ndarray]:
+        """The run's EXTRA_COLUMNS rows in order, in batches as iter_samples."""
+        return self._iter_chunks(run_id, "extra", N_EXTRA, batch_rows)
 
     def read_samples(self, run_id: int, tick_from: int = 0, tick_to: int = 2**62) -> np.ndarray:
         """The run's samples, (ticks, len(COLUMNS)), in today's ppam_core.records layout whatever

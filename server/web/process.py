@@ -22,9 +22,10 @@ from server.runs.storage import DB_FILE, check_database, damaged_message
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken
 from server.web.dashboard import Dashboard
+from server.web.host_check import AllowedHosts
 from server.web.lab_service import LabService
 from server.web.relay import ViserRelay, ViserSessions
-from server.web.telemetry_hub import TelemetryHub
+from server.web.telemetry_hub import TelemetryHub, max_viewers_from_env
 
 log = logging.getLogger("ppam.web")
 SUPERVISE_S = 0.5
@@ -69,7 +70,7 @@ class WebProcess:
 
 
 def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
-                      seed: int = 0, owner: OwnerLock | None = None) -> WebProcess:
+                      seed: int = 0, owner: OwnerLock | None = None, bind_host: str = "127.0.0.1") -> WebProcess:
     """Refuses (StartRefused) before anything runs when the data directory is in use or its
     config.toml does not validate, and when the controller cannot start on it (damaged runs.sqlite).
     `owner`: the directory's lock if the caller took it already; this process owns the directory,
@@ -77,7 +78,7 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
     owner = owner or claim_data_dir(data_dir)
     try:
         client = RigClient(backend=backend, data_dir=data_dir, seed=seed, claim=False)
-        hub = TelemetryHub()
+        hub = TelemetryHub(max_viewers=max_viewers_from_env())
         service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,),
                              storage_failed=(StorageError,))
         db = data_dir / DB_FILE
@@ -92,7 +93,7 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
     sessions = ViserSessions()
     dashboard = Dashboard(service, sessions) if with_dashboard else None
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
-    app = create_app(service, Authenticator(token), relay)
+    app = create_app(service, Authenticator(token), relay, allowed_hosts=AllowedHosts.from_env(bind_host))
     wp = WebProcess(app, service, client, dashboard, owner)
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,
