@@ -53,13 +53,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def _start(args: argparse.Namespace, data: Path, owner):
     from server.web.auth import check_bind, resolve_token  # FastAPI: only this command pays its import
     from server.web.process import build_web_process
+    from server.web.telemetry_hub import max_viewers_from_env
 
     truth = load_truth(args)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)
     token = resolve_token(data)
     check_bind(args.host, token)
-    return build_web_process(data, args.backend, token, owner=owner, truth=truth), token
+    try:
+        max_viewers_from_env()
+    except ValueError as exc:
+        raise SystemExit(f"ppam serve: {exc}") from None
+    return build_web_process(data, args.backend, token, owner=owner, bind_host=args.host, truth=truth), token
 
 
 class ServiceStopped(Exception):

@@ -96,7 +96,8 @@ def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     tr, ctl = cfg.trajectory, cfg.controller
     lines = [
         f"Outcome: {outcome(doc.status, doc.summary, doc.events)}",
-        f"Backend: {doc.backend}    Samples: {doc.rows.shape[0]} ({doc.rows.shape[0] * ctl.sample_time_s:.2f} s)",
+        f"Backend: {doc.backend}    Samples: {doc.stored_samples} ({doc.stored_samples * ctl.sample_time_s:.2f} s)"
+        + (f"  (plots: every {doc.stride}th)" if doc.stride > 1 else ""),
         f"Started {doc.created}, ended {doc.ended or '-'}",
         software_line(doc.versions),
         f"Trajectory: {tr.kind}, amplitude {tr.amplitude_deg:g} deg, offset {tr.offset_deg:g} deg, "
