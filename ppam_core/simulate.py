@@ -88,12 +88,27 @@ class SimulationResult:
         return extrapolation_warnings(self.config, float(theta.min()), float(theta.max()))
 
     def summary(self) -> dict:
-        return {
-            "energy": self.energy.as_dict(),
-            "tracking": {"rms_error_deg": self.rms_error_deg, "max_error_deg": self.max_error_deg},
-            "ps": {"mean_nm": self.ps_mean_nm},
-            "warnings": self.warnings(),
-        }
+        return {**summary_document(self.energy, self.rms_error_deg, self.max_error_deg, self.ps_mean_nm),
+                "warnings": self.warnings()}
+
+
+def summary_document(energy: EnergySummary, rms_error_deg: float, max_error_deg: float, ps_mean_nm: float) -> dict:
+    """The run summary's figures in the keys of `ppam simulate --json` (DESIGN.md): one builder for
+    the offline simulator, the rig service and stored runs."""
+    return {"energy": energy.as_dict(), "tracking": {"rms_error_deg": rms_error_deg, "max_error_deg": max_error_deg},
+            "ps": {"mean_nm": ps_mean_nm}}
+
+
+def reaches_energy_window(cfg: ExperimentConfig, records: np.ndarray) -> bool:
+    """Whether any sample lies in the accounting window t >= energy.start_s (else no energy figures)."""
+    return records.shape[0] > 0 and records[-1, COL["t_s"]] >= cfg.energy.start_s - 1e-12
+
+
+def recorded_summary(cfg: ExperimentConfig, records: np.ndarray, accumulators: np.ndarray) -> dict | None:
+    """The summary of recorded samples (a rig run, whole or cut short); None before the window."""
+    if not reaches_energy_window(cfg, records):
+        return None
+    return summary_document(*evaluate(cfg, records, accumulators, cfg.controller.sample_time_s))
 
 
 def extrapolation_warnings(cfg: ExperimentConfig, theta_min_rad: float, theta_max_rad: float) -> list[str]:

@@ -16,8 +16,8 @@ from ppam_core.simulate import simulate
 from server.runs.document import RunDocument, summary_of_recorded
 from server.runs.events import timeline
 from server.runs.mat_export import mat_bytes
-from server.runs.report import energy_rows, report_figures, report_json, report_pdf, summary_figure
-from server.runs.tables import LABELS
+from server.runs.report import report_figures, report_json, report_pdf, summary_figure
+from server.runs.tables import LABELS, energy_rows
 
 
 @pytest.fixture(scope="module")

@@ -70,7 +70,7 @@ def _print(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from server.cli.main import _config
-    from server.runs.tables import energy_table
+    from server.runs.tables import energy_table, loop_line
 
     cfg = _config(args)
     svc = _service(args)
@@ -85,11 +85,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     doc["run_id"] = run_id
     doc["status"] = rec["status"]
     loop = doc["loop"] or {}
-    text = (energy_table(doc) if "energy" in doc else "") + (
-        f"\nrun {run_id}: {rec['status']}; loop {loop.get('ticks')} ticks at {loop.get('period_s', 0) * 1e3:g} ms "
-        f"({loop.get('timing')} timing), "
-        f"missed {loop.get('missed')}, jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us, "
-        f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us")
+    text = (energy_table(doc) + "\n" if doc.get("energy") else "") + f"run {run_id}: {rec['status']}; " + loop_line(loop)
     _print(args, doc, text)
     return 0 if rec["status"] == "done" else 1
 

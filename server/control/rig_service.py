@@ -42,7 +42,7 @@ from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.signals import SIGNAL_NAMES
-from ppam_core.simulate import evaluate
+from ppam_core.simulate import recorded_summary
 from server.control.latch import NOT_STORED, clear_latch, load_latch, save_latch
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_check import check_channels, check_swing, check_valve
@@ -537,15 +537,10 @@ class RigService:
         # who ended it: completed | stopped (operator) | failed (loop error) | the trip's reason
         # (estop, shutdown, storage_error, overpressure, watchdog, ...)
         ended_by = trip.reason if outcome.end == "tripped" and trip is not None else outcome.end
-        summary = None
-        if outcome.ticks > 0 and t_end > cfg.energy.start_s + cfg.controller.sample_time_s:
-            energy, rms, mx, ps_mean = evaluate(cfg, outcome.records, outcome.accumulators, cfg.controller.sample_time_s)
-            summary = {"energy": energy.as_dict(), "tracking": {"rms_error_deg": rms, "max_error_deg": mx},
-                       "ps": {"mean_nm": ps_mean}, "ticks": outcome.ticks, "samples": samples, "end": outcome.end,
-                       "ended_by": ended_by}
-        else:  # ended before the energy accounting window: no energy figures
-            summary = {"energy": None, "tracking": None, "ps": None, "ticks": outcome.ticks, "samples": samples,
-                       "end": outcome.end, "ended_by": ended_by}
+        # ended before the energy accounting window: no energy figures
+        figures = recorded_summary(cfg, outcome.records, outcome.accumulators) or {"energy": None, "tracking": None,
+                                                                                   "ps": None}
+        summary = {**figures, "ticks": outcome.ticks, "samples": samples, "end": outcome.end, "ended_by": ended_by}
         if outcome.end == "stopped":
             w.submit("add_event", run_id, t_end, "operator_stop", {})
         if outcome.error:

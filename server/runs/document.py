@@ -17,7 +17,7 @@ from pydantic import ValidationError
 
 from ppam_core.config import ExperimentConfig
 from ppam_core.records import COLUMNS
-from ppam_core.simulate import evaluate
+from ppam_core.simulate import recorded_summary
 from server.runs.storage import TERMINAL_STATUSES
 
 
@@ -58,12 +58,8 @@ class RunDocument:
 def summary_of_recorded(cfg: ExperimentConfig, rows: np.ndarray, accumulators: np.ndarray) -> dict[str, Any] | None:
     """Energy/tracking/p_s over what was recorded, by ppam_core's own evaluation; None when the
     recording ends before the energy window starts."""
-    ts = cfg.controller.sample_time_s
-    if rows.shape[0] == 0 or rows[-1, 0] + ts <= cfg.energy.start_s:
-        return None
-    energy, rms, mx, ps_mean = evaluate(cfg, rows, accumulators, ts)
-    return {"energy": energy.as_dict(), "tracking": {"rms_error_deg": rms, "max_error_deg": mx},
-            "ps": {"mean_nm": ps_mean}, "partial": True}
+    figures = recorded_summary(cfg, rows, accumulators)
+    return None if figures is None else {**figures, "partial": True}
 
 
 def load_run_document(store: Any, run_id: int, max_rows: int | None = None) -> RunDocument | None:

@@ -33,7 +33,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from server.runs.document import RunDocument  # noqa: E402
 from server.runs.events import GAIN, OTHER, STOP, TRIP, VALVE_TEST, outcome, timeline  # noqa: E402
 from server.runs.export import config_toml, gain_schedule  # noqa: E402
-from server.runs.tables import LABELS  # noqa: E402
+from server.runs.tables import energy_rows, loop_line, tracking_line  # noqa: E402
 
 A4_IN = (8.27, 11.69)
 A4_LANDSCAPE_IN = (11.69, 8.27)
@@ -59,15 +59,6 @@ def report_json(doc: RunDocument) -> dict[str, Any]:
 
 def report_json_text(doc: RunDocument) -> str:
     return json.dumps(report_json(doc), indent=2, default=float)
-
-
-def energy_rows(summary: dict[str, Any] | None) -> list[tuple[str, float, float, float]]:
-    """(label, muscle 1, muscle 2, total) per period, in Table 4.2's order."""
-    if not summary or not summary.get("energy"):  # e.g. a run aborted before energy.start_s
-        return []
-    per = summary["energy"]["per_period"]
-    # air drawn in is known only where the plant is simulated: a rig run has no such row
-    return [(label, per[q]["muscle1"], per[q]["muscle2"], per[q]["total"]) for q, label in LABELS.items() if q in per]
 
 
 def gains_timeline(doc: RunDocument) -> list[dict[str, Any]]:
@@ -109,10 +100,8 @@ def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     ]
     s = doc.summary
     if s and s.get("energy") and s.get("tracking"):  # a run aborted early has {"energy": None, ...}
-        t = s["tracking"]
         lines += [
-            f"Tracking error: RMS {t['rms_error_deg']:.3f} deg, max {t['max_error_deg']:.3f} deg;"
-            f" stiffness parameter p_s: mean {s['ps']['mean_nm']:.2f} Nm",
+            tracking_line(s),
             f"Periods in the accounting window: {s['energy']['periods']:.2f}"
             + ("  (over the recorded part of an interrupted run)" if s.get("partial") else ""),
         ]
@@ -120,10 +109,7 @@ def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
         lines.append("No energy summary: the recording ends before the accounting window starts.")
     loop = doc.loop or (s or {}).get("loop")
     if loop:
-        lines.append(
-            f"Loop health: {loop.get('ticks', 0)} ticks at {loop.get('period_s', 0) * 1e3:g} ms, "
-            f"{loop.get('missed', 0)} missed, jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us, "
-            f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us")
+        lines.append(loop_line(loop))
     wrapped = [w for line in lines for w in textwrap.wrap(line, 100, subsequent_indent="    ")]
     fig.text(0.07, 0.935, "\n".join(wrapped), fontsize=8.5, va="top", family="monospace")
 

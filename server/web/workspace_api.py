@@ -27,7 +27,7 @@ from server.runs.document import RunDocument
 from server.runs.events import outcome, timeline
 from server.runs.export import config_toml
 from server.runs.mcap_export import mcap_bytes
-from server.runs.report import energy_rows
+from server.runs.tables import energy_rows
 from server.web.auth import Authenticator
 from server.web.lab_service import Invalid, LabService
 from server.web.schemas import Message, RunId

@@ -11,8 +11,9 @@ import numpy as np
 import viser.uplot as uplot
 
 from server.runs.mcap_export import mcap_bytes
-from server.runs.report import energy_rows, report_json_text
+from server.runs.report import report_json_text
 from server.runs.storage import TERMINAL_STATUSES
+from server.runs.tables import energy_rows, loop_line, tracking_line
 from server.web.dashboard.context import DashboardContext
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
@@ -47,13 +48,9 @@ def energy_markdown(run: dict | None) -> str:
     lines = [f"**Run {run['id']}** ({run['status']}), per period ({summary['energy']['periods']:.2f} periods)", "",
              "| | Muscle 1 | Muscle 2 | Total |", "|---|---:|---:|---:|"]
     lines += [f"| {label} | {m1:.2f} | {m2:.2f} | {tot:.2f} |" for label, m1, m2, tot in rows]
-    tr = summary["tracking"]
-    lines += ["", f"Tracking RMS {tr['rms_error_deg']:.3f} deg, max {tr['max_error_deg']:.3f} deg; "
-                  f"mean p_s {summary['ps']['mean_nm']:.2f} Nm"]
-    loop = run.get("loop")
-    if loop:
-        lines.append(f"Loop: {loop.get('ticks')} ticks, {loop.get('missed')} missed, "
-                     f"jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us")
+    lines += ["", tracking_line(summary)]
+    if run.get("loop"):
+        lines += ["", loop_line(run["loop"])]
     return "\n".join(lines)
 
 
