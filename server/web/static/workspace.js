@@ -559,7 +559,13 @@ async function main() {
   });
   $("overlay").addEventListener("change", (ev) => setOverlayRun(Number(ev.target.value)));
   $("simulate").addEventListener("click", toggleSimulation);
-  $("pause").addEventListener("click", () => { if (!S.paused) S.view = currentRange(); setPaused(!S.paused); });
+  $("pause").addEventListener("click", () => {
+    if (!S.paused) {  // freeze what is on screen, up to the last sample: nothing new appears until Resume
+      const r = currentRange(), t = S.live.t;
+      if (r) S.view = { min: r.min, max: Math.min(r.max, t.length ? t[t.length - 1] : r.max) };
+    }
+    setPaused(!S.paused);
+  });
   $("zoom-in").addEventListener("click", () => zoom(0.5));
   $("zoom-out").addEventListener("click", () => zoom(2));
   $("pan-left").addEventListener("click", () => pan(-0.25));
