@@ -11,6 +11,7 @@ from pathlib import Path
 from server.cli.main import data_dir
 from server.datadir import claim_data_dir
 from server.web.auth import check_bind, resolve_token
+from server.web.telemetry_hub import max_viewers_from_env
 
 GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to close on shutdown
 
@@ -57,7 +58,11 @@ def _start(args: argparse.Namespace, data: Path, owner):
     logging.getLogger("websockets").setLevel(logging.WARNING)
     token = resolve_token(data)
     check_bind(args.host, token)
-    return build_web_process(data, args.backend, token, owner=owner), token
+    try:
+        max_viewers_from_env()
+    except ValueError as exc:
+        raise SystemExit(f"ppam serve: {exc}") from None
+    return build_web_process(data, args.backend, token, owner=owner, bind_host=args.host), token
 
 
 class ServiceStopped(Exception):

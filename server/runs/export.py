@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,6 @@ import numpy as np
 import tomli_w
 
 from ppam_core.config import ExperimentConfig
-from server.runs.document import RunDocument
 
 GAIN_COLUMNS = ("kp", "kd", "ki")
 
@@ -26,13 +26,28 @@ def config_toml(cfg: ExperimentConfig) -> str:
     return tomli_w.dumps(cfg.model_dump(exclude_none=True))
 
 
-def csv_text(columns: tuple[str, ...] | list[str], rows: np.ndarray) -> str:
+PIECE_CHARS = 256 * 1024  # a streamed CSV piece: small next to the web process, large for the network
+
+
+def csv_chunks(columns: tuple[str, ...] | list[str], batches: Iterable[np.ndarray]) -> Iterator[str]:
+    """The CSV text (header, then one line per row, 9 significant digits) in pieces of about
+    PIECE_CHARS: a streamed download holds one batch of rows and one piece, not the run."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(columns)
-    for row in rows:
-        writer.writerow([f"{v:.9g}" for v in row])
-    return buf.getvalue()
+    for rows in batches:
+        for row in rows:
+            writer.writerow([f"{v:.9g}" for v in row])
+            if buf.tell() >= PIECE_CHARS:
+                yield buf.getvalue()
+                buf.seek(0)
+                buf.truncate()
+    if buf.tell():
+        yield buf.getvalue()
+
+
+def csv_text(columns: tuple[str, ...] | list[str], rows: np.ndarray) -> str:
+    return "".join(csv_chunks(columns, [rows]))
 
 
 def gain_schedule(cfg: ExperimentConfig, events: list[dict[str, Any]]) -> np.ndarray:
@@ -56,11 +71,6 @@ def gains_at(schedule: np.ndarray, t_s: np.ndarray) -> np.ndarray:
 def with_gains(rows: np.ndarray, schedule: np.ndarray) -> np.ndarray:
     """A block of sample rows (t_s first) with kp, kd, ki appended."""
     return np.hstack([rows, gains_at(schedule, rows[:, 0])])
-
-
-def run_csv(doc: RunDocument) -> str:
-    """The run's CSV download: the sample columns, then kp, kd, ki."""
-    return csv_text(tuple(doc.columns) + GAIN_COLUMNS, with_gains(doc.rows, gain_schedule(doc.config, doc.events)))
 
 
 def write_result_dir(
