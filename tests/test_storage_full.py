@@ -56,7 +56,7 @@ def fill(directory: Path) -> int:
 
 def idle_signals(url: str) -> list[int]:
     async def main() -> list[int]:
-        async with websockets.connect(url.replace("http://", "ws://") + "/ws/telemetry") as ws:
+        async with websockets.connect(url.replace("http://", "ws://") + "/ws/telemetry", additional_headers=AUTH) as ws:
             while True:
                 msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
                 if msg.get("kind") == "telemetry" and msg.get("run_id") is None:
