@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import textwrap
 from collections.abc import Iterator
 from typing import Any
@@ -58,7 +59,19 @@ def report_json(doc: RunDocument) -> dict[str, Any]:
 
 
 def report_json_text(doc: RunDocument) -> str:
-    return json.dumps(report_json(doc), indent=2, default=float)
+    """report.json, the one encoder of both downloads: strict JSON (a NaN, e.g. a velocity the card
+    does not measure, is written as null, never as the non-standard NaN)."""
+    return json.dumps(_finite(report_json(doc)), indent=2, default=float, allow_nan=False)
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
 
 
 def gains_timeline(doc: RunDocument) -> list[dict[str, Any]]:

@@ -36,7 +36,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ppam_core.config import ExperimentConfig
 from server.control.plans import ValveTestPlan
-from server.runs.report import report_json
+from server.runs.report import report_json_text
 from server.web.auth import (
     COOKIE_NAME,
     SESSION_TTL_S,
@@ -298,7 +298,7 @@ def _api(app: FastAPI, svc: LabService) -> None:
              responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}, **RUN_READ})
     def report_json_route(run_id: RunId) -> Response:
         doc = svc.run_document(run_id, max_rows=1)  # the report states no samples, only their count
-        body = json.dumps(report_json(doc), default=float, allow_nan=False).encode()
+        body = report_json_text(doc).encode()
         return _download(body, "application/json", f"run{run_id}_report.json")
 
     @app.post("/api/estop", response_model=Estopped, tags=["control"], responses=_responses(401, 413, 422, 503))
