@@ -15,8 +15,9 @@ from ppam_core.records import COLUMNS
 from ppam_core.simulate import simulate
 from server.runs.document import RunDocument, summary_of_recorded
 from server.runs.events import timeline
+from server.runs.export import config_toml
 from server.runs.mat_export import mat_bytes
-from server.runs.report import report_figures, report_json, report_pdf, summary_figure
+from server.runs.report import CONFIG_LINES_PER_PAGE, report_figures, report_json, report_pdf, summary_figure
 from server.runs.tables import LABELS, energy_rows
 
 
@@ -52,8 +53,9 @@ def doc() -> RunDocument:
 def test_pdf_is_a_multi_page_pdf(doc: RunDocument) -> None:
     pdf = report_pdf(doc)
     assert pdf.startswith(b"%PDF")
-    # summary, angle, pressures, p_s/torque, loop timing, configuration
-    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == 6
+    # summary, angle, pressures, p_s/torque, loop timing, then the configuration (as many pages as it needs)
+    config_pages = -(-len(config_toml(doc.config).splitlines()) // CONFIG_LINES_PER_PAGE)
+    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == 5 + config_pages
 
 
 def _texts(fig) -> list[str]:

@@ -282,7 +282,10 @@ def loop_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure | None
     return fig
 
 
-def text_figures(title: str, lines: list[str], fontsize: float = 6.5, per_page: int = 95) -> Iterator[Figure]:
+CONFIG_LINES_PER_PAGE = 95
+
+
+def text_figures(title: str, lines: list[str], fontsize: float = 6.5, per_page: int = CONFIG_LINES_PER_PAGE) -> Iterator[Figure]:
     for start in range(0, max(len(lines), 1), per_page):
         fig = plt.figure(figsize=A4_IN)
         fig.text(0.06, 0.97, title + (" (continued)" if start else ""), fontsize=12, weight="bold")
