@@ -3,7 +3,8 @@
 - desired pressure clamped to 4 bar abs (in the controller's parameters);
 - trip on a measured 4.5 bar abs, the e-stop (input or operator), a pressure sensor out of its
   electrical range (open wire, short), an encoder jump or an angle outside the joint's range,
-  repeated loop overruns, a stalled loop (watchdog) or a lost parent process;
+  repeated loop overruns (on the card only: see `InterlockLimits.overrun_trip`), a stalled loop
+  (watchdog) or a lost parent process;
 - an encoder jump is a count step between two checks larger than the joint can move at
   `max_joint_speed_rad_s` in the time between them: the longer of the tick period the owner
   declares (`set_tick_period`: the run's sample time, the idle monitor's 20 ms) and the wall
@@ -12,6 +13,9 @@
 - a trip closes the inlets, opens every exhaust, closes supply, opens vent, and latches until
   reset (refused while the cause is still present);
 - no muscle ever has an inlet and an exhaust open together: enforced on every write.
+
+Time comes from an injected nanosecond clock (`clock_ns`, default time.perf_counter_ns), as the
+control lease takes its clock: tests drive it by hand instead of racing the wall clock.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +34,9 @@ from hardware.rig import SAFE_SIGNALS
 CLAMP_PRESSURE_BAR_ABS = 4.0
 TRIP_PRESSURE_BAR_ABS = 4.5
 DEFAULT_TICK_PERIOD_S = 0.002
+OVERRUN_WINDOW_TICKS = 250
+
+ClockNs = Callable[[], int]  # a monotonic clock in nanoseconds
 
 
 class InterlockTripped(RuntimeError):
@@ -61,10 +70,13 @@ class InterlockLimits:
     max_joint_speed_rad_s: float = 25.0
     encoder_counts_per_rev: int = 4096
     encoder_slack_counts: int = 2  # quantisation of the two counts compared
-    # Sustained overruns (4 % of 0.5 s at 2 ms) trip the loop; a lone burst of late wake-ups from
-    # the host does not: a stall is the watchdog's job, and overpressure has its own trip.
-    overrun_limit: int = 10  # this many missed deadlines ...
-    overrun_window_ticks: int = 250  # ... within this many ticks trip the loop
+    # On the card, sustained overruns (10 misses = 4 % of 0.5 s at 2 ms; `loop.overrun_trip`)
+    # trip the loop: the real joint moves on while the controller is late. A lone burst of late
+    # wake-ups from the host does not: a stall is the watchdog's job, and overpressure has its
+    # own trip. None = count missed deadlines only (the simulated rig: its plant advances one
+    # nominal period per tick whatever the wall clock does, so a late tick endangers nothing).
+    overrun_trip: int | None = 10  # this many missed deadlines ...
+    overrun_window_ticks: int = OVERRUN_WINDOW_TICKS  # ... within this many ticks trip the loop
 
 
 @dataclass
@@ -78,15 +90,15 @@ class Interlock:
     """Latched software interlock. check() runs on every tick in the loop thread; trip() may be
     called from any thread (watchdog, command handler)."""
 
-    def __init__(self, limits: InterlockLimits | None = None):
+    def __init__(self, limits: InterlockLimits | None = None, clock_ns: ClockNs = time.perf_counter_ns):
         self.limits = limits or InterlockLimits()
+        self._clock_ns = clock_ns
         self._lock = threading.Lock()
         self._trip: TripRecord | None = None
         self.trip_count = 0  # bumps on every new latch; the loop logs one event per bump
-        self._miss_ticks = np.full(self.limits.overrun_limit, -(10**12), dtype=np.int64)
-        self._miss_i = 0
+        self._misses: deque[int] = deque()  # ticks of the latest missed deadlines (overrun_trip of them)
         self._last_count: int | None = None
-        self._last_count_ns = 0  # time.perf_counter_ns() of the check that read _last_count
+        self._last_count_ns = 0  # clock_ns() of the check that read _last_count
         self._tick_period_s = DEFAULT_TICK_PERIOD_S
         self._estop_input = False
         self._last_p_max_bar_abs = 0.0
@@ -123,8 +135,7 @@ class Interlock:
             if self._last_volts_bad:
                 raise InterlockTripped("reset refused: a pressure sensor is still out of its electrical range")
             self._trip = None
-            self._miss_i = 0
-            self._miss_ticks[:] = -(10**12)
+            self._misses.clear()
             self._last_count = None
 
     def rebase_encoder(self) -> None:
@@ -151,7 +162,7 @@ class Interlock:
             not (lim.valid_volts[1][0] <= volts[1] <= lim.valid_volts[1][1])
         self._last_volts_bad = bad
         self._last_p_max_bar_abs = max(p1_abs_bar, p2_abs_bar) if not bad else 0.0
-        now_ns = time.perf_counter_ns()
+        now_ns = self._clock_ns()
         if self._last_count is None:
             step, dt_s = 0, self._tick_period_s
         else:
@@ -178,13 +189,16 @@ class Interlock:
         return self._trip is not None
 
     def note_overrun(self, tick: int) -> bool:
-        """Record a missed deadline at `tick`; trips after overrun_limit misses within the window."""
+        """A missed deadline at `tick` (the loop counts and reports every one); with `overrun_trip`
+        set, trip once that many fall within `overrun_window_ticks`. True when (now) tripped."""
         lim = self.limits
-        self._miss_ticks[self._miss_i] = tick
-        self._miss_i = (self._miss_i + 1) % lim.overrun_limit
-        oldest = self._miss_ticks[self._miss_i]  # the miss overrun_limit misses ago
-        if tick - oldest < lim.overrun_window_ticks:
-            self.trip("overrun", misses=lim.overrun_limit, window_ticks=lim.overrun_window_ticks)
+        if lim.overrun_trip is None:
+            return self._trip is not None
+        if self._misses.maxlen != lim.overrun_trip:  # the policy changed (a new run's configuration)
+            self._misses = deque(self._misses, maxlen=lim.overrun_trip)
+        self._misses.append(tick)
+        if len(self._misses) == lim.overrun_trip and tick - self._misses[0] < lim.overrun_window_ticks:
+            self.trip("overrun", misses=lim.overrun_trip, window_ticks=lim.overrun_window_ticks)
         return self._trip is not None
 
     # -- outputs -------------------------------------------------------------------------

@@ -53,6 +53,10 @@ class Rig(ABC):
 
     backend: str = "abstract"
     measures_velocity: bool = False  # only a simulated rig knows the true velocity
+    # A real plant moves on while the loop is late, so sustained missed deadlines trip it
+    # (loop.overrun_trip); a simulated plant advances one period per tick whatever the wall
+    # clock does, so there they are counted and reported only.
+    plant_follows_wall_clock: bool = True
     counts_per_rev: int = 4096
 
     def configure_period(self, period_s: float) -> None:  # noqa: B027 - optional hook

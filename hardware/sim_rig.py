@@ -62,6 +62,7 @@ class SimRigFaults:
 class SimRig(Rig):
     backend = "sim"
     measures_velocity = True
+    plant_follows_wall_clock = False  # sim time moves with the ticks: a late tick is only late
 
     def __init__(self, cfg: ExperimentConfig | None = None, seed: int = 0,
                  sensors: tuple[SensorModel, SensorModel] = (SensorModel(), SensorModel()),

@@ -53,6 +53,16 @@ class RunConfig(_Section):
     duration_s: float = Field(6.0, ge=0.1, le=600.0, description="acquisition time (s)")
 
 
+class LoopConfig(_Section):
+    """The real-time loop's overrun policy (on the card; the simulated rig only counts misses)."""
+
+    overrun_trip: int = Field(
+        10, ge=1, le=250,
+        description="on the card: this many missed deadlines within 250 ticks trip the loop "
+                    "(the simulated rig counts and reports them, never trips)",
+    )
+
+
 class EnergyConfig(_Section):
     start_s: float = Field(2.0, ge=0.0, le=600.0, description="energy accounting starts here (s)")
 
@@ -190,6 +200,7 @@ class DeviationConfig(_Section):
 class ExperimentConfig(_Section):
     trajectory: TrajectoryConfig = Field(default_factory=TrajectoryConfig)
     run: RunConfig = Field(default_factory=RunConfig)
+    loop: LoopConfig = Field(default_factory=LoopConfig)
     energy: EnergyConfig = Field(default_factory=EnergyConfig)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     model: ModelConfig = Field(default_factory=ModelConfig)

@@ -1,14 +1,21 @@
 """The encoder plausibility check: a count step is a jump when the joint could not have moved
-that far at its fastest plausible speed in the time since the previous check."""
+that far at its fastest plausible speed in the time since the previous check. The interlock's
+clock is the test's (tests/clocks.py): the time between two checks is set, not raced."""
 
 import math
-import time
 
 import numpy as np
+import pytest
+from clocks import ManualClock
 
 from hardware.interlock import Interlock, InterlockLimits
 
 OK_VOLTS = np.array([1.5, 1.5])
+
+
+def interlock(limits: InterlockLimits | None = None) -> tuple[Interlock, ManualClock]:
+    clock = ManualClock()
+    return Interlock(limits, clock_ns=clock.now_ns), clock
 
 
 def check(il: Interlock, count: int) -> bool:
@@ -23,44 +30,59 @@ def test_the_step_limit_is_the_max_joint_speed_times_the_tick_period():
     il = Interlock()
     lim = il.limits
     assert lim.max_joint_speed_rad_s == 25.0
-    # 25 rad/s * 2 ms = 0.05 rad = 32.6 counts, plus 2 counts of quantisation
-    assert il.encoder_step_limit_counts(0.002) == 25.0 * 0.002 * 4096 / (2 * math.pi) + 2
+    # hand calculation: 25 rad/s * 2 ms = 0.05 rad = 0.05 / (2 pi) * 4096 = 32.595 counts, + 2 of quantisation
+    assert il.encoder_step_limit_counts(0.002) == pytest.approx(34.595, abs=1e-3)
     fastest_trajectory_rad_s = math.radians(20.0) * 2 * math.pi * 4.0  # 20 deg at 4 Hz: 8.8 rad/s
     assert lim.max_joint_speed_rad_s > 2.5 * fastest_trajectory_rad_s
 
 
 def test_a_step_beyond_the_joint_speed_trips_at_2_ms_but_not_at_the_20_ms_idle_monitor():
     step = counts(4.6 * 0.02)  # 60 counts: 4.6 rad/s over 20 ms (a post-run swing), 46 rad/s over 2 ms
-    fast = Interlock()  # 2 ms by default (the run's sample time)
+    fast, clock = interlock()  # 2 ms by default (the run's sample time)
     assert not check(fast, 1000)
+    clock.advance_s(0.002)
     assert check(fast, 1000 + step)
     assert fast.trip_record.reason == "encoder_jump"
-    assert fast.trip_record.detail["step_counts"] == step and fast.trip_record.detail["dt_s"] >= 0.002
-    idle = Interlock()
+    assert fast.trip_record.detail["step_counts"] == step and fast.trip_record.detail["dt_s"] == 0.002
+    idle, clock = interlock()
     idle.set_tick_period(0.02)  # what RigService declares for the idle monitor
     assert not check(idle, 1000)
-    assert not check(idle, 1000 + step)
-    assert not check(idle, 1000 + 2 * step)
+    for k in (1, 2):
+        clock.advance_s(0.02)
+        assert not check(idle, 1000 + k * step)
+    clock.advance_s(0.02)
     assert check(idle, 1000 + 2 * step + 1000)  # 1000 counts in 20 ms: 77 rad/s
 
 
-def test_a_late_check_is_judged_by_the_wall_time_since_the_previous_one():
-    il = Interlock()
+def test_two_checks_in_the_same_instant_are_judged_by_the_declared_tick_period():
+    il, _ = interlock()  # the clock does not move: dt is the 2 ms tick, never zero
     assert not check(il, 0)
-    time.sleep(0.02)  # the loop was held up: the real joint kept moving for >= 20 ms
-    assert not check(il, counts(4.6 * 0.02))
-    assert check(il, counts(4.6 * 0.02) + 400)  # but 400 counts at once is a jump
+    assert not check(il, 34)  # 34 counts <= 34.6 allowed in 2 ms
+    assert check(il, 34 + 35)
+
+
+def test_a_late_check_is_judged_by_the_time_since_the_previous_one():
+    il, clock = interlock()
+    assert not check(il, 0)
+    clock.advance_s(0.02)  # the loop was held up: the real joint kept moving for 20 ms
+    assert not check(il, counts(4.6 * 0.02))  # 60 counts: 4.6 rad/s over 20 ms
+    clock.advance_s(0.002)
+    assert check(il, counts(4.6 * 0.02) + 60)  # the same step in the next 2 ms is a jump
 
 
 def test_counts_per_rev_scale_the_limit_and_a_rebase_forgets_the_previous_count():
-    fine = Interlock(InterlockLimits(encoder_counts_per_rev=65536))
+    fine, clock = interlock(InterlockLimits(encoder_counts_per_rev=65536))
     assert not check(fine, 0)
+    clock.advance_s(0.002)
     assert not check(fine, 400)  # 400 of 65536 counts in 2 ms: 19 rad/s, below the limit
-    coarse = Interlock(InterlockLimits(encoder_counts_per_rev=1024))
+    coarse, clock = interlock(InterlockLimits(encoder_counts_per_rev=1024))
     assert not check(coarse, 0)
+    clock.advance_s(0.002)
     assert check(coarse, 400)
-    il = Interlock()
+    il, clock = interlock()
     assert not check(il, 0)
     il.rebase_encoder()  # e.g. a new run re-zeroed at the index
+    clock.advance_s(0.002)
     assert not check(il, 3000)
+    clock.advance_s(0.002)
     assert not check(il, 3010)

@@ -89,12 +89,26 @@ def test_encoder_jump_and_angle_out_of_range_trip():
 
 
 def test_repeated_overruns_trip_isolated_ones_do_not():
-    il = Interlock(InterlockLimits(overrun_limit=5, overrun_window_ticks=250))
+    il = Interlock(InterlockLimits(overrun_trip=5, overrun_window_ticks=250))
     for tick in range(0, 5000, 300):  # one miss every 300 ticks
         assert not il.note_overrun(tick)
-    for tick in range(6000, 6005):
-        il.note_overrun(tick)
+    for tick in range(6000, 6004):  # four misses in a row: one short of the policy
+        assert not il.note_overrun(tick)
+    assert il.note_overrun(6004)
     assert il.tripped and il.trip_record.reason == "overrun"
+    assert il.trip_record.detail == {"misses": 5, "window_ticks": 250}
+
+
+def test_five_misses_spread_over_more_than_the_window_do_not_trip():
+    il = Interlock(InterlockLimits(overrun_trip=5, overrun_window_ticks=250))
+    for tick in (0, 60, 120, 180, 250, 310):  # any five of them span >= 250 ticks
+        assert not il.note_overrun(tick)
+
+
+def test_without_an_overrun_policy_missed_deadlines_never_trip():
+    il = Interlock(InterlockLimits(overrun_trip=None))  # the simulated rig's policy
+    assert not any(il.note_overrun(tick) for tick in range(10_000))
+    assert not il.tripped
 
 
 def test_desired_pressure_is_clamped_to_4_bar_abs_in_the_controller():

@@ -1,20 +1,23 @@
 """The real-time loop on the simulated rig: the same controller as offline, chunked recording,
-timing kept, watchdog. (Timing figures are benchmarks, not asserted here.)"""
+timing kept, the overrun policy and the watchdog. (Timing figures are benchmarks, not asserted
+here; late ticks and stalls are forced on the test's clock, tests/clocks.py.)"""
 
 import threading
 
 import numpy as np
 import pytest
+from clocks import ManualClock
 
 from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
-from hardware.interlock import Interlock
+from hardware.interlock import Interlock, InterlockLimits
 from hardware.rig_io import RigIO
 from hardware.sim_rig import SensorModel, SimRig
 from ppam_core.config import load_config
 from ppam_core.controller import Controller
 from ppam_core.params import resolve
 from ppam_core.simulate import COL, simulate
+from server.control.rig_service import overrun_trip
 from server.control.rt_loop import DeadlineClock, Heartbeat, Watchdog, check_period, chunk_ticks, run_experiment
 
 SHORT = ["run.duration_s=1.5", "energy.start_s=0.5"]
@@ -83,27 +86,118 @@ def test_stop_request_ends_the_run_at_the_next_tick():
     assert out.end == "stopped" and out.ticks == 1
 
 
-def test_watchdog_trips_the_interlock_and_makes_the_rig_safe_when_the_loop_stalls():
-    cfg = load_config(sets=SHORT)
-    rig = SimRig(cfg)
-    io = RigIO(rig, Interlock(), nominal_calibration(load_channel_map()))
-    hb = Heartbeat()
-    dog = Watchdog(hb, io.interlock, rig)
-    dog.start()
-    try:
-        rig.faults.stall_next_read_s = 0.0
-        rp = resolve(cfg)
-        ticks = {"n": 0}
+class LateRig(SimRig):
+    """The simulated rig whose reads, on the ticks in `late`, take `late_s` on the test's clock
+    (a forced late tick: deterministic, whatever the host does); `during_read` runs in that time
+    (e.g. the watchdog's look at the heartbeat)."""
 
-        def stall_once(chunk, tick0, rows, extra):
-            ticks["n"] += 1
-            if ticks["n"] == 2:
-                rig.faults.stall_next_read_s = 0.3  # the driver hangs for 300 ms
-        out = run_experiment(io, Controller(rp.controller), rp, 750, on_chunk=stall_once, heartbeat=hb)
-    finally:
-        dog.stop()
-    assert io.interlock.trip_record.reason == "watchdog"
-    assert out.end == "tripped" and out.ticks < 750
+    def __init__(self, cfg, clock: ManualClock, late: range, late_s: float, during_read=None):
+        super().__init__(cfg)
+        self.clock, self.late, self.late_s, self.during_read = clock, late, late_s, during_read
+        self.reads = 0
+
+    def read(self):
+        if self.reads in self.late:
+            self.clock.advance_s(self.late_s)
+            if self.during_read:
+                self.during_read()
+        self.reads += 1
+        return super().read()
+
+
+def loop_on_the_test_clock(cfg, rig: LateRig, overrun_trip: int | None, during=None):
+    rp = resolve(cfg)
+    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip), clock_ns=rig.clock.now_ns),
+               nominal_calibration(load_channel_map()))
+    hb = Heartbeat(rig.clock)
+    n = int(round(cfg.run.duration_s / cfg.controller.sample_time_s))
+    out = run_experiment(io, Controller(rp.controller), rp, n, on_chunk=lambda *c: None, heartbeat=hb)
+    return out, io, hb
+
+
+def test_on_the_simulated_rig_missed_deadlines_are_counted_and_never_trip():
+    cfg = load_config(sets=SHORT)
+    clock = ManualClock()
+    rig = LateRig(cfg, clock, late=range(0, 10**9), late_s=3 * 0.002)  # every tick ends 2 periods late
+    out, io, _ = loop_on_the_test_clock(cfg, rig, overrun_trip(rig, cfg))
+    assert overrun_trip(rig, cfg) is None
+    assert out.end == "completed" and out.ticks == 750 and not io.interlock.tripped
+    s = out.timing.summary()
+    assert s["missed"] == 750 and s["missed_fraction"] == 1.0  # reported, every one
+
+
+class CardPlant(LateRig):
+    """The card's policy (a plant that moves on in real time) on the simulated plant: no NI
+    card exists here, and the policy is the rig's class attribute, nothing else."""
+
+    plant_follows_wall_clock = True
+
+
+def test_on_the_card_overrun_trip_missed_deadlines_within_250_ticks_trip_the_loop_safe():
+    cfg = load_config(sets=[*SHORT, "loop.overrun_trip=7"])
+    late = range(300, 10**9)  # on time for 300 ticks, then every tick late
+    rig = CardPlant(cfg, ManualClock(), late=late, late_s=3 * 0.002)
+    assert overrun_trip(rig, cfg) == 7 and overrun_trip(rig, load_config()) == 10  # loop.overrun_trip's default
+    out, io, _ = loop_on_the_test_clock(cfg, rig, overrun_trip(rig, cfg))
+    assert io.interlock.trip_record.reason == "overrun"
+    assert io.interlock.trip_record.detail == {"misses": 7, "window_ticks": 250}
+    # the 7th late tick (tick 306) latches; the next one reads the trip and writes the safe state
+    assert out.end == "tripped" and out.ticks == 308
+    assert out.timing.summary()["missed"] == 308 - 300
+    assert out.records[-1, COL["m1_inlet_a"]:].tolist() == [0, 0, 1, 1, 0, 0, 1, 1]
+
+
+def test_isolated_late_ticks_on_the_card_do_not_trip():
+    cfg = load_config(sets=SHORT)
+    rig = CardPlant(cfg, ManualClock(), late=range(0, 750, 50), late_s=3 * 0.002)  # 1 in 50: 5 per 250
+    out, io, _ = loop_on_the_test_clock(cfg, rig, overrun_trip(rig, cfg))
+    assert out.end == "completed" and not io.interlock.tripped
+    assert out.timing.summary()["missed"] == 15
+
+
+@pytest.mark.parametrize("rig_class", [LateRig, CardPlant], ids=["simulated rig", "card policy"])
+def test_the_watchdog_trips_a_stalled_loop_and_makes_the_rig_safe(rig_class):
+    cfg = load_config(sets=SHORT)
+    clock = ManualClock()
+    looks = []
+
+    def watchdog_looks():  # the watchdog thread's look while the read hangs
+        looks.append(dog.check())
+
+    rig = rig_class(cfg, clock, late=range(100, 101), late_s=0.3, during_read=watchdog_looks)  # hangs 300 ms
+    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip(rig, cfg)), clock_ns=clock.now_ns),
+               nominal_calibration(load_channel_map()))
+    hb = Heartbeat(clock)
+    dog = Watchdog(hb, io.interlock, rig)  # not started: the test makes its looks
+    rp = resolve(cfg)
+    seen_before = []
+    out = run_experiment(io, Controller(rp.controller), rp, 750, heartbeat=hb,
+                         on_chunk=lambda *c: seen_before.append(dog.check()))
+    assert looks == [True] and not any(seen_before[:2])  # 2 chunks of healthy beats: no trip
+    rec = io.interlock.trip_record
+    assert rec.reason == "watchdog"
+    assert rec.detail["stalled_ms"] == pytest.approx(302.0)  # the hung read plus its tick's 2 ms wait
+    assert out.end == "tripped" and out.ticks == 101  # the hung tick reads the latch, writes safe
+    assert rig.supply is False and rig.vent is True
+    assert out.records[-1, COL["m1_inlet_a"]:].tolist() == [0, 0, 1, 1, 0, 0, 1, 1]
+
+
+def test_a_watchdog_look_at_fresh_or_unarmed_beats_never_trips():
+    clock = ManualClock()
+    rig = SimRig()
+    il = Interlock(clock_ns=clock.now_ns)
+    hb = Heartbeat(clock)
+    dog = Watchdog(hb, il, rig)
+    clock.advance_s(10.0)
+    assert not dog.check()  # not armed: no loop to watch
+    hb.arm(0.05)
+    clock.advance_s(0.05)
+    assert not dog.check()  # exactly at the timeout: still alive
+    hb.beat()
+    clock.advance_s(0.049)
+    assert not dog.check() and not il.tripped
+    clock.advance_s(0.002)
+    assert dog.check() and il.trip_record.reason == "watchdog"
 
 
 def test_deadline_clock_restarts_the_schedule_after_an_overrun_and_period_is_bounded():

@@ -84,6 +84,12 @@ class _Job:
     future: Future = field(default_factory=Future)
 
 
+def overrun_trip(rig: Rig, cfg: ExperimentConfig) -> int | None:
+    """The interlock's overrun policy for this rig: loop.overrun_trip misses in the window trip
+    a loop driving a real plant; on a simulated one (None) missed deadlines are only counted."""
+    return cfg.loop.overrun_trip if rig.plant_follows_wall_clock else None
+
+
 def data_dir_default() -> Path:
     return Path(os.environ.get("PPAM_DATA", "./data"))
 
@@ -97,7 +103,8 @@ class RigService:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.emit = emit or (lambda msg: None)
         self.channel_map = channel_map or load_channel_map()
-        self.interlock = Interlock(InterlockLimits(encoder_counts_per_rev=rig.counts_per_rev))
+        self.interlock = Interlock(InterlockLimits(encoder_counts_per_rev=rig.counts_per_rev,
+                                                   overrun_trip=overrun_trip(rig, ExperimentConfig())))
         self.calibration: Calibration = load_calibration(self.data_dir, nominal_calibration(self.channel_map))
         self.io = RigIO(rig, self.interlock, self.calibration)
         self.writer = StoreWriter(self.data_dir / "runs.sqlite")
@@ -363,8 +370,8 @@ class RigService:
         self.rig.prepare_run(cfg)
         self.interlock.rebase_encoder()
         self.interlock.set_tick_period(cfg.controller.sample_time_s)
-        if self.interlock.limits.encoder_counts_per_rev != self.rig.counts_per_rev:  # sensors.encoder_counts_per_rev
-            self.interlock.limits = replace(self.interlock.limits, encoder_counts_per_rev=self.rig.counts_per_rev)
+        self.interlock.limits = replace(self.interlock.limits, encoder_counts_per_rev=self.rig.counts_per_rev,
+                                        overrun_trip=overrun_trip(self.rig, cfg))
         controller = Controller(rp.controller)
         self._controller = controller
         n_ticks = int(round(cfg.run.duration_s / cfg.controller.sample_time_s))

@@ -2,12 +2,14 @@
 
 - Fixed period (2 ms default, 1-10 ms allowed), deadline scheduling: sleep until SPIN_NS
   before the deadline, then spin on time.perf_counter_ns (time.sleep alone overshoots by
-  50-100 us on Linux).
+  50-100 us on Linux); all of it on an injectable `LoopClock`.
 - No garbage collection inside a run (gc.collect() before, gc.disable() during), a short
   GIL switch interval so the store and telemetry threads cannot hold the loop up, and no
   per-tick allocation beyond Python floats: rows go into a preallocated array.
 - Every tick's lateness (its start minus its deadline) and compute time (read to write) are
-  kept; a missed deadline is a tick that ends after the next one should have started.
+  kept; a missed deadline is a tick that ends after the next one should have started. Every
+  one is counted (`missed` in the loop figures) and handed to the interlock, whose overrun
+  policy decides whether it trips (on the card) or not (on the simulated rig).
 - A watchdog thread trips the interlock (and puts the rig in the safe state itself) when the
   loop stops beating.
 - The controller object is ppam_core's `Controller`, the one the offline simulator runs.
@@ -62,28 +64,47 @@ def check_period(period_s: float) -> None:
         raise ValueError(f"loop period {period_s:g} s outside [{MIN_PERIOD_S:g}, {MAX_PERIOD_S:g}] s")
 
 
-class DeadlineClock:
-    """Ticks every period_ns from start(): sleep, then spin to the deadline."""
+class LoopClock:
+    """The loop's time: time.perf_counter_ns, and a deadline reached by sleeping until spin_ns
+    before it, then spinning (time.sleep alone overshoots by 50-100 us on Linux). The deadline
+    clock, the heartbeat and the watchdog share one; tests hand them a clock they advance
+    themselves (tests/clocks.py), so late ticks and stalls are forced, not waited for."""
 
-    def __init__(self, period_s: float, spin_ns: int = SPIN_NS):
-        self.period_ns = int(round(period_s * 1e9))
+    def __init__(self, spin_ns: int = SPIN_NS):
         self.spin_ns = spin_ns
+
+    def now_ns(self) -> int:
+        return time.perf_counter_ns()
+
+    def wait_until_ns(self, deadline_ns: int) -> int:
+        """Block until deadline_ns; returns the time of the wake-up (>= deadline_ns)."""
+        remaining = deadline_ns - time.perf_counter_ns()
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) * 1e-9)
+        now = time.perf_counter_ns()
+        while now < deadline_ns:
+            now = time.perf_counter_ns()
+        return now
+
+
+WALL_CLOCK = LoopClock()
+
+
+class DeadlineClock:
+    """Ticks every period_ns from start()."""
+
+    def __init__(self, period_s: float, clock: LoopClock = WALL_CLOCK):
+        self.period_ns = int(round(period_s * 1e9))
+        self.clock = clock
         self.deadline_ns = 0
         self.rebased = 0
 
     def start(self) -> None:
-        self.deadline_ns = time.perf_counter_ns() + self.period_ns
+        self.deadline_ns = self.clock.now_ns() + self.period_ns
 
     def wait(self) -> int:
         """Block until the current deadline; returns the lateness (ns) of the wake-up."""
-        deadline = self.deadline_ns
-        remaining = deadline - time.perf_counter_ns()
-        if remaining > self.spin_ns:
-            time.sleep((remaining - self.spin_ns) * 1e-9)
-        now = time.perf_counter_ns()
-        while now < deadline:
-            now = time.perf_counter_ns()
-        return now - deadline
+        return self.clock.wait_until_ns(self.deadline_ns) - self.deadline_ns
 
     def advance(self, now_ns: int) -> None:
         """Next deadline; more than a period behind (an overrun) the schedule restarts from now
@@ -172,17 +193,19 @@ def realtime_section():
 
 
 class Heartbeat:
-    """The loop's last beat, read by the watchdog (a plain int store is atomic under the GIL)."""
+    """The loop's last beat on `clock`, read by the watchdog (a plain int store is atomic under
+    the GIL). The loop keeps time on its heartbeat's clock, so one clock drives both."""
 
-    def __init__(self) -> None:
-        self.ns = time.perf_counter_ns()
+    def __init__(self, clock: LoopClock = WALL_CLOCK) -> None:
+        self.clock = clock
+        self.ns = clock.now_ns()
         self.armed_timeout_ns = 0  # 0 = not watched
 
     def beat(self) -> None:
-        self.ns = time.perf_counter_ns()
+        self.ns = self.clock.now_ns()
 
     def arm(self, timeout_s: float) -> None:
-        self.ns = time.perf_counter_ns()
+        self.ns = self.clock.now_ns()
         self.armed_timeout_ns = int(timeout_s * 1e9)
 
     def disarm(self) -> None:
@@ -190,7 +213,8 @@ class Heartbeat:
 
 
 class Watchdog(threading.Thread):
-    """Trips the interlock and puts the rig in the safe state if the armed loop stops beating."""
+    """Trips the interlock and puts the rig in the safe state if the armed loop stops beating,
+    on any rig: a stalled loop leaves the valves where they were."""
 
     def __init__(self, heartbeat: Heartbeat, interlock: Interlock, rig: Rig,
                  on_trip: Callable[[float], None] | None = None, check_s: float = 0.005):
@@ -202,18 +226,26 @@ class Watchdog(threading.Thread):
 
     def run(self) -> None:
         while not self._stop_event.wait(self.check_s):
-            timeout = self.heartbeat.armed_timeout_ns
-            if not timeout:
-                continue
-            stalled = time.perf_counter_ns() - self.heartbeat.ns
-            if stalled > timeout:
-                if self.interlock.trip("watchdog", stalled_ms=stalled * 1e-6):
-                    try:
-                        self.rig.go_safe()
-                    finally:
-                        if self.on_trip:
-                            self.on_trip(stalled * 1e-9)
-                self.heartbeat.disarm()
+            self.check()
+
+    def check(self) -> bool:
+        """One look at the heartbeat (every check_s in the thread); True if it tripped now."""
+        hb = self.heartbeat
+        timeout = hb.armed_timeout_ns
+        if not timeout:
+            return False
+        stalled = hb.clock.now_ns() - hb.ns
+        if stalled <= timeout:
+            return False
+        latched = self.interlock.trip("watchdog", stalled_ms=stalled * 1e-6)
+        if latched:
+            try:
+                self.rig.go_safe()
+            finally:
+                if self.on_trip:
+                    self.on_trip(stalled * 1e-9)
+        hb.disarm()
+        return latched
 
     def stop(self) -> None:
         self._stop_event.set()
@@ -263,7 +295,8 @@ def run_experiment(
     atm_bar = pneu.atm_pa * 1e-5
     out = controller.out
     _warm_up(rp, rows, joint, pneu)
-    clock = DeadlineClock(period_s)
+    clock = DeadlineClock(period_s, hb.clock)
+    now_ns = hb.clock.now_ns
     end, error = "completed", None
     k = 0
     chunk_i, chunk_start = 0, 0
@@ -275,7 +308,7 @@ def run_experiment(
         try:
             while k < n_ticks:
                 lateness = clock.wait()
-                t0 = time.perf_counter_ns()
+                t0 = now_ns()
                 m = io.measure()
                 t = k * period_s
                 if m.tripped or stop.is_set():
@@ -284,7 +317,7 @@ def run_experiment(
                 else:
                     signals = controller.step(t, m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar)
                     written = io.apply(signals)
-                t1 = time.perf_counter_ns()
+                t1 = now_ns()
                 hb.ns = t1
                 timing.lateness_ns[k] = lateness
                 timing.compute_ns[k] = t1 - t0
@@ -325,7 +358,7 @@ def run_experiment(
                     on_telemetry(telemetry_message(rows[k - 1], run_id, k, m, joint))
                 if end != "completed":
                     break
-                clock.advance(time.perf_counter_ns())
+                clock.advance(now_ns())
         except Exception as exc:  # every error path ends in the safe state
             end, error = "failed", f"{type(exc).__name__}: {exc}"
             io.interlock.trip("loop_error", error=error)

@@ -73,7 +73,7 @@ class _Ticker:
         check_period(period_s)
         self.io, self.period_s, self.stop, self.hb = io, period_s, stop, heartbeat
         io.rig.configure_period(period_s)
-        self.clock = DeadlineClock(period_s)
+        self.clock = DeadlineClock(period_s, heartbeat.clock)
         self.clock.start()
         self.hb.arm(max(0.05, 20 * period_s))
         self.k = 0

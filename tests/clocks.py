@@ -1,0 +1,28 @@
+"""TEST DOUBLE for the wall clock: a clock the test moves by hand.
+
+The real-time loop, its heartbeat and watchdog (server/control/rt_loop.LoopClock) and the
+interlock (`clock_ns`) take their time from it, so late ticks and stalls are forced by the
+test instead of waited for, and a loaded host cannot change the outcome. Waiting for a
+deadline jumps straight to it; anything else takes no time unless the test says so
+(`advance_s`).
+"""
+
+from __future__ import annotations
+
+from server.control.rt_loop import LoopClock
+
+
+class ManualClock(LoopClock):
+    def __init__(self, start_ns: int = 1_000_000_000):
+        super().__init__()
+        self.t_ns = start_ns
+
+    def now_ns(self) -> int:
+        return self.t_ns
+
+    def wait_until_ns(self, deadline_ns: int) -> int:
+        self.t_ns = max(self.t_ns, deadline_ns)
+        return self.t_ns
+
+    def advance_s(self, dt_s: float) -> None:
+        self.t_ns += int(round(dt_s * 1e9))
