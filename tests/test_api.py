@@ -13,16 +13,9 @@ import httpx
 import pytest
 import scipy.io
 import websockets
-from serve_process import TOKEN, Served, start_serve, stop_serve, wait_status
+from serve_process import TOKEN, Served, wait_status
 
 from ppam_core.simulate import COLUMNS
-
-
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
-    s = start_serve(tmp_path_factory.mktemp("serve") / "data")
-    yield s
-    stop_serve(s)
 
 
 def run_count(api: httpx.Client) -> int:

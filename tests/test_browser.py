@@ -11,7 +11,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from serve_process import TOKEN, Served, start_serve, stop_serve, wait_status
+from serve_process import TOKEN, Served, wait_status
 
 pytestmark = pytest.mark.browser
 
@@ -19,13 +19,6 @@ CHROMIUM = Path("/usr/bin/chromium")
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run"]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
-
-
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
-    s = start_serve(tmp_path_factory.mktemp("browser") / "data")
-    yield s
-    stop_serve(s)
 
 
 @pytest.fixture(scope="module")

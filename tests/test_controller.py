@@ -127,14 +127,24 @@ def test_controller_object_with_plant_reproduces_the_offline_simulation():
         plant.advance(signals, ts)
 
 
-def test_gains_can_change_during_a_run_without_losing_state():
-    cfg = load_config()
-    ctrl = Controller(resolve(cfg).controller)
-    ctrl.step(0.0, 0.08, 0.0, 2.2, 2.2)
-    integral = ctrl.state.copy()
-    ctrl.set_gains(500.0, 30.0, 10.0)
-    assert ctrl.params.kp == 500.0 and ctrl.params.ki == 10.0
-    assert np.array_equal(ctrl.state, integral)
+def test_gains_changed_during_a_run_act_on_the_error_integral_kept_so_far():
+    # Trajectory held at 0 (amplitude 0), ideal velocity 0, the angle held at 0.01 rad: after n
+    # samples of 2 ms the error integral is -0.01 * 0.002 * n by hand (SPEC §7: rectangle rule,
+    # updated before use), and T = -(D u + M_g sin theta) with u = kp e + kd (0 - 0) + ki * integral.
+    cfg = load_config(sets=["trajectory.amplitude_deg=0", "controller.ki=0", "controller.ps_mode='constant'"])
+    cp = resolve(cfg).controller
+    kept, unchanged = Controller(cp), Controller(cp)
+    for k in range(100):
+        for c in (kept, unchanged):
+            c.step(k * 0.002, 0.01, 0.0, 2.2, 2.2)
+    kept.set_gains(cp.kp, cp.kd, 50.0)
+    for c in (kept, unchanged):
+        c.step(100 * 0.002, 0.01, 0.0, 2.2, 2.2)
+    integral = -0.01 * 0.002 * 101
+    # the same proportional and gravity parts: only the integral term, on the whole history, differs
+    delta = kept.output().torque_des_nm - unchanged.output().torque_des_nm
+    assert delta == pytest.approx(-cp.inertia_hat * 50.0 * integral, rel=1e-9)
+    assert kept.params.kp == cp.kp and kept.params.ki == 50.0
 
 
 def test_desired_pressures_stay_within_clamp():
@@ -142,3 +152,18 @@ def test_desired_pressures_stay_within_clamp():
     for col in ("p1_des_bar", "p2_des_bar"):
         values = result.column(col)
         assert values.min() >= 0.0 and values.max() <= 3.0
+
+
+def test_free_oscillation_closes_every_valve_after_release():
+    result = simulate(load_config(sets=["trajectory.release_s=3.0", "run.duration_s=5", "energy.start_s=3.0"]))
+    after = result.column("t_s") >= 3.0
+    signals = result.records[after][:, 12:20]
+    assert signals.sum() == 0
+    assert result.energy.table(False)["air_in_mg"]["total"] == 0.0
+
+
+def test_leaving_the_fitted_contraction_range_is_reported():
+    calm = simulate(load_config(sets=["run.duration_s=3"]))
+    assert calm.warnings() == []
+    wide = simulate(load_config(sets=["run.duration_s=3", "trajectory.amplitude_deg=10", "model.joint.eps_c_pct=30"]))
+    assert any("extrapolating" in w for w in wide.warnings())

@@ -1,12 +1,6 @@
-"""The controller process: commands, telemetry, the e-stop latch, and a lost parent (real
-processes, real SQLite files)."""
+"""The controller process: commands, telemetry and the e-stop latch (real processes, real
+SQLite files). A lost parent: tests/test_faults_processes.py."""
 
-import json
-import os
-import signal
-import subprocess
-import sys
-import textwrap
 import time
 
 import pytest
@@ -34,9 +28,9 @@ def ended(client, run_id):
 
 def test_a_run_is_stored_with_its_samples_summary_and_loop_figures(client):
     assert client.health()["state"] == "idle" and client.health()["pid"] == client.pid
-    sub = client.subscribe()
+    sub = client.subscribe(maxlen=10_000)
     run_id = client.start_run(SHORT_RUN)
-    assert wait_for(lambda: ended(client, run_id), 20)
+    assert wait_for(lambda: ended(client, run_id), 60)
     store = RunStore.in_dir(client.data_dir, readonly=True)
     rec = store.get_run(run_id)
     assert rec.status == "done" and rec.config["run"]["duration_s"] == 1.0
@@ -47,7 +41,12 @@ def test_a_run_is_stored_with_its_samples_summary_and_loop_figures(client):
     while not sub.empty():
         msgs.append(sub.get())
     run_telemetry = [m for m in msgs if m["kind"] == "telemetry" and m["run_id"] == run_id]
-    assert 30 <= len(run_telemetry) <= 60  # ~50 Hz for 1 s
+    # decimated by tick, not by wall time: every 10th of the 500 ticks (50 Hz at 2 ms), in order;
+    # the loop drops (and counts) telemetry rather than wait when the process queue is full
+    ticks = [m["tick"] for m in run_telemetry]
+    assert ticks and ticks == sorted(set(ticks)) and set(ticks) <= set(range(10, 501, 10))
+    if client.health()["telemetry_dropped"] == 0:
+        assert ticks == list(range(10, 501, 10))
     assert {"theta_deg", "p1_bar", "p2_des_bar", "signals", "ps_nm"} <= set(run_telemetry[0])
     assert any(m["kind"] == "status" and m["event"] == "started" for m in msgs)
     assert [e.kind for e in store.events(run_id)][0] == "start"
@@ -82,48 +81,3 @@ def test_gains_change_and_valve_test_answers_through_the_process(client):
         client.set_gains(-1, 30, 0)
     r = client.valve_test(2, "inlet_a", pulses=2)
     assert r["pass"] and {"pressure_slope_bar_s", "expected_slope_bar_s"} <= set(r)
-
-
-PARENT = textwrap.dedent("""
-    import json, sys, time
-    from server.control.rig_process import RigClient
-    if __name__ == "__main__":
-        c = RigClient("sim", sys.argv[1]).start()
-        run_id = c.start_run({"run": {"duration_s": 30.0}})
-        time.sleep(0.5)
-        print(json.dumps({"pid": c.pid, "run_id": run_id}), flush=True)
-        time.sleep(60)
-""")
-
-
-def test_when_the_parent_dies_the_controller_vents_aborts_the_run_and_exits_within_1_s(tmp_path):
-    script = tmp_path / "parent.py"
-    script.write_text(PARENT)
-    parent = subprocess.Popen([sys.executable, str(script), str(tmp_path)], stdout=subprocess.PIPE, text=True,
-                              cwd=os.path.dirname(os.path.dirname(__file__)))
-    try:
-        info = json.loads(parent.stdout.readline())
-        os.kill(parent.pid, signal.SIGKILL)
-        parent.wait(5)
-        t_kill = time.monotonic()
-        store = RunStore.in_dir(tmp_path, readonly=True)
-        assert wait_for(lambda: store.get_run(info["run_id"]).status == "aborted", 1.0)
-        assert time.monotonic() - t_kill <= 1.0
-        assert wait_for(lambda: not _alive(info["pid"]), 5)
-        trip = [e for e in store.events(info["run_id"]) if e.kind == "trip"]
-        assert trip and trip[0].detail["reason"] == "estop" and trip[0].detail["source"] == "parent_lost"
-        assert store.sample_count(info["run_id"]) > 0
-    finally:
-        parent.kill()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie is not alive
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split()[2] != "Z"
-    except FileNotFoundError:
-        return False

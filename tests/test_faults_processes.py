@@ -4,9 +4,12 @@ files in tmp_path; every figure is taken from the stored data and the run time o
 telemetry received before the kill, not from wall-clock races.
 
 (test_controller_process.py already checks that a lost parent aborts the run, logs the e-stop
-and stops the controller within 1 s of wall time; the test here adds what it does not: the
-data are complete and contiguous up to the kill, the last stored valve signals are the safe
-state, and the time from the death to the end of the run in run time.)
+and stops the controller; the test here adds what it does not: the data are complete and
+contiguous up to the kill and the last stored valve signals are the safe state.)
+
+How much is lost and how soon the run ends depend on the host's scheduling: the scenarios
+return those figures, the tests print them, and tests/bench/test_bench_recovery.py judges them
+against their targets (loss <= 100 ms, run ended <= 1 s of run time after the death).
 """
 
 from __future__ import annotations
@@ -37,7 +40,6 @@ from server.runs.storage import RunStore
 
 REPO = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.002
-LOSS_BOUND_S = 0.1  # issue 6: data up to <= 100 ms before the kill
 CHUNK_TICKS = chunk_ticks(PERIOD_S)
 SIG = slice(COL["m1_inlet_a"], COL["m1_inlet_a"] + 8)
 LONG_RUN = {"run": {"duration_s": 30.0}}
@@ -64,7 +66,8 @@ def assert_contiguous(rows: np.ndarray) -> None:
     assert np.allclose(np.diff(t), PERIOD_S)
 
 
-def test_kill_9_of_the_controller_mid_run_loses_at_most_100_ms_and_the_next_run_completes(tmp_path):
+def kill_9_of_the_controller_mid_run(tmp_path: Path) -> dict:
+    """The scenario, its functional guarantees asserted; returns the figures."""
     client = RigClient("sim", tmp_path).start()
     try:
         sub = client.subscribe(maxlen=5000)
@@ -79,14 +82,12 @@ def test_kill_9_of_the_controller_mid_run_loses_at_most_100_ms_and_the_next_run_
         store = RunStore.in_dir(tmp_path, readonly=True)
         assert store.get_run(run_id).status == "running"  # nobody was left to say otherwise
 
-        # the data up to <= 100 ms before the kill are stored, contiguous from tick 0
+        # the data up to the kill are stored, contiguous from tick 0 (how close: the loss figure)
         rows = store.read_samples(run_id)
         assert_contiguous(rows)
         t_kill = last["t_s"]  # the kill in run time: the last telemetry received before it
-        loss_s = t_kill - rows[-1, COL["t_s"]]
-        print(f"FIGURE kill9 loss_s={loss_s:.4f} (+{(killed - taken) * 1e3:.1f} ms from telemetry to kill) "
-              f"stored_ticks={rows.shape[0]} t_kill={t_kill:.3f}")
-        assert loss_s <= LOSS_BOUND_S + 1e-9
+        figures = {"loss_s": t_kill - rows[-1, COL["t_s"]], "telemetry_to_kill_s": killed - taken,
+                   "stored_ticks": rows.shape[0], "t_kill_s": t_kill}
         assert rows.shape[0] % CHUNK_TICKS == 0  # only whole chunks, no torn one
         extras = store.read_extras(run_id)
         assert extras.accumulators.shape == (rows.shape[0] + 1, 8)
@@ -112,8 +113,15 @@ def test_kill_9_of_the_controller_mid_run_loses_at_most_100_ms_and_the_next_run_
         next_id = client.start_run(SHORT_RUN)
         assert wait_for(lambda: store.get_run(next_id).status in ("done", "aborted", "failed"), 20)
         assert store.get_run(next_id).status == "done" and store.sample_count(next_id) == 500
+        return figures
     finally:
         client.shutdown()
+
+
+def test_kill_9_of_the_controller_mid_run_keeps_whole_chunks_and_the_next_run_completes(tmp_path):
+    f = kill_9_of_the_controller_mid_run(tmp_path)
+    print(f"FIGURE kill9 loss_s={f['loss_s']:.4f} (+{f['telemetry_to_kill_s'] * 1e3:.1f} ms from telemetry to kill) "
+          f"stored_ticks={f['stored_ticks']} t_kill={f['t_kill_s']:.3f}")
 
 
 PARENT = textwrap.dedent("""
@@ -139,7 +147,8 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_sigkill_of_the_owning_process_vents_and_ends_the_run_within_1_s_with_the_data_intact(tmp_path):
+def sigkill_of_the_owning_process(tmp_path: Path) -> dict:
+    """The scenario, its functional guarantees asserted; returns the figures."""
     script = tmp_path / "parent.py"
     script.write_text(PARENT)
     parent = subprocess.Popen([sys.executable, str(script), str(tmp_path / "data"), json.dumps(LONG_RUN)],
@@ -154,9 +163,9 @@ def test_sigkill_of_the_owning_process_vents_and_ends_the_run_within_1_s_with_th
         killed = time.monotonic()
         parent.wait(5)
         store = RunStore.in_dir(tmp_path / "data", readonly=True)
-        assert wait_for(lambda: store.get_run(info["run_id"]).status == "aborted", 5)
-        aborted_after_s = time.monotonic() - killed  # wall time, for the record (bounded by the existing test)
-        assert wait_for(lambda: not _alive(info["pid"]), 5)  # the controller left
+        assert wait_for(lambda: store.get_run(info["run_id"]).status == "aborted", 30)
+        aborted_after_s = time.monotonic() - killed  # wall time, for the record
+        assert wait_for(lambda: not _alive(info["pid"]), 30)  # the controller left
 
         rows = store.read_samples(info["run_id"])
         assert_contiguous(rows)
@@ -168,15 +177,18 @@ def test_sigkill_of_the_owning_process_vents_and_ends_the_run_within_1_s_with_th
         t_end = trip[0].t_s  # end of the last tick, in run time
         assert t_end == pytest.approx(rows.shape[0] * PERIOD_S)
         assert rows[-1, COL["t_s"]] >= t_kill
-        ended_after_s = t_end - t_kill
-        print(f"FIGURE parent_death run_time_to_end_s={ended_after_s:.4f} wall_to_aborted_s={aborted_after_s:.3f} "
-              f"ticks={rows.shape[0]}")
-        assert 0.0 <= ended_after_s <= 1.0
         # the last tick wrote the safe state: inlets closed, exhausts open (supply off, vent on)
         assert rows[-1, SIG].tolist() == list(SAFE_SIGNALS)
         rec = store.get_run(info["run_id"])
         assert rec.summary["end"] == "tripped" and rec.summary["ticks"] == rows.shape[0]
         assert rec.loop["ticks"] == rows.shape[0]
+        return {"run_time_to_end_s": t_end - t_kill, "wall_to_aborted_s": aborted_after_s, "ticks": rows.shape[0]}
     finally:
         parent.kill()
         parent.wait(5)
+
+
+def test_sigkill_of_the_owning_process_vents_and_ends_the_run_with_the_data_intact(tmp_path):
+    f = sigkill_of_the_owning_process(tmp_path)
+    print(f"FIGURE parent_death run_time_to_end_s={f['run_time_to_end_s']:.4f} "
+          f"wall_to_aborted_s={f['wall_to_aborted_s']:.3f} ticks={f['ticks']}")

@@ -1,16 +1,18 @@
 """Load on a real `ppam serve` during a run: 50 websocket viewers of /ws/telemetry and 20 REST
-pollers (GET /api/health and /api/runs, alternately, 5 requests/s each) for 60 s, all on
-loopback from one asyncio loop in the test process. Judged from what the run stored:
+pollers (GET /api/health and /api/runs, alternately, 5 requests/s each), all on loopback from
+one asyncio loop in the test process. What must hold on any host, judged from what the run
+stored:
 
-- loop jitter p99 <= 500 us (the run's own loop figures);
 - the recording is complete: the run ends `done` with samples == duration / period (a late
   tick is still a stored tick; the loop figures count them as `missed`);
 - memory bounded: RSS of the web and controller processes sampled from /proc every 0.5 s,
-  growth over the minute < 50 MB each and no climb in the second half (< 10 MB);
-- every viewer kept receiving (>= 80 % of the 50 Hz stream) and no request failed.
+  growth < 50 MB each and no climb in the second half (< 10 MB);
+- every viewer received telemetry and no request failed.
 
-Marked slow (make test runs it: ~75 s). Figures printed (`-s | grep FIGURE`) and recorded in
-docs/reliability.md ("Load").
+make test loads the shared `served` for 15 s; tests/bench/test_bench_load.py runs the same
+scenario for 60 s on its own server and judges the timing figures (loop jitter p99 <= 500 us,
+missed <= 0.1 %, >= 80 % of the 50 Hz stream per viewer) against their targets. Figures printed
+(`-s | grep FIGURE`); docs/reliability.md ("Load"), docs/performance.md.
 """
 
 from __future__ import annotations
@@ -20,18 +22,18 @@ import json
 import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 import websockets
-from serve_process import TOKEN, start_serve, stop_serve, wait_status
+from serve_process import TOKEN, Served, wait_status
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 VIEWERS, POLLERS, POLL_HZ = 50, 20, 5.0
-LOAD_S = 60.0
-RUN_S = LOAD_S + 4.0  # the run brackets the load: ~2 s before and after
+LOAD_S = 15.0  # make test; the bench: 60 s
 PERIOD_S = 0.002
 RSS_EVERY_S = 0.5
 COMPRESSION = os.environ.get("PPAM_LOAD_DEFLATE") and "deflate" or None
@@ -106,9 +108,9 @@ async def poller(client: httpx.AsyncClient, until: float, latencies: list[float]
         n += 1
 
 
-async def load(url: str, run_id: int) -> tuple[list[int], list[float], list[str]]:
+async def load(url: str, run_id: int, load_s: float) -> tuple[list[int], list[float], list[str]]:
     ws_url = url.replace("http://", "ws://") + "/ws/telemetry"
-    until = time.monotonic() + LOAD_S
+    until = time.monotonic() + load_s
     counts = [0] * VIEWERS
     latencies: list[float] = []
     errors: list[str] = []
@@ -119,50 +121,69 @@ async def load(url: str, run_id: int) -> tuple[list[int], list[float], list[str]
     return counts, latencies, errors
 
 
-def test_50_viewers_and_20_pollers_for_60_s_during_a_run(tmp_path: Path) -> None:
-    s = start_serve(tmp_path / "data")
-    try:
-        with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as op:
-            h = op.get("/api/health").json()
-            pids = {"web": h["web_pid"], "controller": h["controller_pid"], "clients": os.getpid()}
-            r = op.post("/api/runs", json={"run": {"duration_s": RUN_S}})
-            assert r.status_code == 201, r.text
-            run_id = r.json()["id"]
-            wait_status(op, run_id, ("running",))
-            time.sleep(1.0)
-            with RssSampler(pids) as rss:
-                counts, latencies, errors = asyncio.run(load(s.url, run_id))
-            viewers_after = op.get("/api/health").json()["telemetry"]["websocket_viewers"]
-            run = wait_status(op, run_id, ("done", "aborted", "failed"), timeout_s=RUN_S + 30)
-    finally:
-        stop_serve(s)
+@dataclass
+class LoadOutcome:
+    load_s: float
+    run: dict
+    expected_samples: int
+    counts: list[int]  # run telemetry messages received, per viewer
+    latencies_s: list[float]
+    errors: list[str]
+    growth_mb: dict[str, tuple[float, float, float, float]]  # first, max, growth, growth in the 2nd half
+    cpu_cores: dict[str, float]
+    viewers_after: int
 
-    loop = run["loop"]
-    expected = int(round(RUN_S / PERIOD_S))
+    def figure(self) -> str:
+        loop, lat = self.run["loop"], np.array(self.latencies_s) * 1e3
+        return (f"FIGURE load: {VIEWERS} viewers + {POLLERS} pollers x {POLL_HZ:g}/s for {self.load_s:g} s; "
+                f"run {self.run['status']}, samples {self.run['samples']}/{self.expected_samples}, "
+                f"missed {loop['missed']}, jitter p99 {loop['jitter_p99_s'] * 1e6:.0f} us, "
+                f"max {loop['jitter_max_s'] * 1e6:.0f} us; telemetry per viewer min {min(self.counts)} "
+                f"median {int(np.median(self.counts))} (of {int(self.load_s * 50)} at 50 Hz); "
+                f"{len(self.latencies_s)} requests, {len(self.errors)} errors, "
+                f"latency p50 {np.percentile(lat, 50):.1f} ms p99 {np.percentile(lat, 99):.1f} ms; "
+                + "; ".join(f"RSS {n} {a:.0f} -> max {b:.0f} MB (+{g:.1f}, 2nd half +{g2:.1f})"
+                            for n, (a, b, g, g2) in self.growth_mb.items())
+                + f"; viewers after {self.viewers_after}; CPU (cores) "
+                + ", ".join(f"{n} {c:.2f}" for n, c in self.cpu_cores.items()))
+
+
+def load_during_a_run(served: Served, load_s: float) -> LoadOutcome:
+    """A run bracketing `load_s` of viewers and pollers; its functional guarantees asserted."""
+    run_s = load_s + 4.0  # the run brackets the load: ~2 s before and after
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as op:
+        op.post("/api/lease", json={"force": True})
+        op.post("/api/reset")
+        h = op.get("/api/health").json()
+        pids = {"web": h["web_pid"], "controller": h["controller_pid"], "clients": os.getpid()}
+        r = op.post("/api/runs", json={"run": {"duration_s": run_s}, "energy": {"start_s": 2.0}})
+        assert r.status_code == 201, r.text
+        run_id = r.json()["id"]
+        wait_status(op, run_id, ("running",))
+        time.sleep(1.0)
+        with RssSampler(pids) as rss:
+            counts, latencies, errors = asyncio.run(load(served.url, run_id, load_s))
+        viewers_after = op.get("/api/health").json()["telemetry"]["websocket_viewers"]
+        run = wait_status(op, run_id, ("done", "aborted", "failed"), timeout_s=run_s + 120)
     growth = {}
     for name, series in rss.samples.items():
         mb = np.array([v for _, v in series])
         half = len(mb) // 2
         growth[name] = (mb[0], mb.max(), mb.max() - mb[0], mb[half:].max() - mb[half])
-    lat = np.array(latencies) * 1e3
-    print(f"FIGURE load: {VIEWERS} viewers + {POLLERS} pollers x {POLL_HZ:g}/s for {LOAD_S:g} s; "
-          f"run {run['status']}, samples {run['samples']}/{expected}, missed {loop['missed']}, "
-          f"jitter p99 {loop['jitter_p99_s'] * 1e6:.0f} us, max {loop['jitter_max_s'] * 1e6:.0f} us; "
-          f"telemetry per viewer min {min(counts)} median {int(np.median(counts))} "
-          f"(of {int(LOAD_S * 50)} at 50 Hz); {len(latencies)} requests, {len(errors)} errors, "
-          f"latency p50 {np.percentile(lat, 50):.1f} ms p99 {np.percentile(lat, 99):.1f} ms; "
-          + "; ".join(f"RSS {n} {a:.0f} -> max {b:.0f} MB (+{g:.1f}, 2nd half +{g2:.1f})"
-                      for n, (a, b, g, g2) in growth.items())
-          + f"; viewers after {viewers_after}; CPU (cores) "
-          + ", ".join(f"{n} {c:.2f}" for n, c in rss.cpu.items()))
-
+    out = LoadOutcome(load_s, run, int(round(run_s / PERIOD_S)), counts, latencies, errors, growth, rss.cpu,
+                      viewers_after)
+    # what must hold on any host: the run completes with every tick stored (a late tick is still
+    # a stored tick; the simulated rig never trips on it), no request fails, every viewer gets
+    # telemetry, and memory stays bounded
     assert run["status"] == "done", run
-    assert run["samples"] == expected and loop["ticks"] == expected
-    assert loop["missed"] <= 0.001 * expected  # late ticks are still stored; 10 in 250 would trip "overrun"
-    assert loop["jitter_p99_s"] <= 500e-6
+    assert run["samples"] == out.expected_samples and run["loop"]["ticks"] == out.expected_samples
     assert errors == []
-    assert min(counts) >= 0.8 * LOAD_S * 50, counts
+    assert min(counts) > 0, counts
     for name, (_, _, g, g2) in growth.items():
-        if name == "clients":
-            continue
-        assert g < 50.0 and g2 < 10.0, (name, growth[name])
+        if name != "clients":
+            assert g < 50.0 and g2 < 10.0, (name, growth[name])
+    return out
+
+
+def test_50_viewers_and_20_pollers_during_a_run(served: Served) -> None:
+    print(load_during_a_run(served, LOAD_S).figure())

@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 import websockets
-from serve_process import TOKEN, Served, free_port, start_serve, stop_serve, wait_status
+from serve_process import TOKEN, Served, free_port, wait_status
 
 from server.web import auth as auth_mod
 from server.web.auth import Authenticator, OperatorToken, SessionStore
@@ -22,13 +22,6 @@ from server.web.auth import Authenticator, OperatorToken, SessionStore
 CHANGING = [("POST", "/api/runs"), ("PUT", "/api/config"), ("PATCH", "/api/config"), ("POST", "/api/runs/{run_id}/stop"),
             ("POST", "/api/estop"), ("POST", "/api/reset"), ("POST", "/api/valve-test"), ("POST", "/api/gains"),
             ("POST", "/api/lease"), ("DELETE", "/api/lease")]
-
-
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
-    s = start_serve(tmp_path_factory.mktemp("security") / "data")
-    yield s
-    stop_serve(s)
 
 
 def test_every_changing_route_of_the_app_needs_the_principal(served: Served) -> None:
@@ -96,12 +89,11 @@ def test_binding_beyond_loopback_without_an_explicit_token_is_refused(tmp_path: 
         data.mkdir()
         (data / "token").write_text("generated-token-generated-token\n")
     exe = Path(sys.executable).with_name("ppam")
-    t0 = time.monotonic()
     r = subprocess.run([str(exe), "serve", "--host", "0.0.0.0", "--port", str(free_port()), "--data", str(data)],
                        env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode != 0
     assert "PPAM_TOKEN" in r.stderr + r.stdout
-    assert time.monotonic() - t0 < 30  # refused at start, before a controller is spawned
+    assert not (data / "runs.sqlite").exists()  # refused at start, before a controller (the store's owner) is spawned
 
 
 def test_dashboard_websocket_needs_the_cookie_and_this_origin(served: Served) -> None:

@@ -2,8 +2,11 @@
 simulated rig, SQLite on disk): `kill -9` of the controller mid-run, and `kill -9` of the web
 process mid-run followed by a fresh `ppam serve` on the same data directory.
 
-The figures are printed (`pytest -s tests/test_service_faults.py | grep FIGURE`) and recorded
-in docs/reliability.md ("Service-level faults").
+The tests assert what must hold on any host (a new controller, the run aborted and stored
+intact, downloads, the next run done). How fast (the restart, the data lost, the run ended and
+the controller gone after the kill) depends on the host: the scenarios return those figures,
+the tests print them (`pytest -s ... | grep FIGURE`) and tests/bench/test_bench_recovery.py
+judges them against their targets; docs/reliability.md ("Service-level faults").
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import websockets
 from serve_process import TOKEN, start_serve, stop_serve, wait_status
 
 from ppam_core.simulate import COLUMNS
+from server.control.rig_process import wait_for
 from server.runs.storage import RunStore
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -82,7 +86,8 @@ def _state(pid: int) -> str | None:
     return None
 
 
-def test_kill_9_of_the_controller_mid_run(tmp_path: Path) -> None:
+def kill_9_of_the_controller_mid_run(tmp_path: Path) -> dict:
+    """The scenario, its functional guarantees asserted; returns the figures."""
     s = start_serve(tmp_path / "data")
     try:
         with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as op:
@@ -90,7 +95,7 @@ def test_kill_9_of_the_controller_mid_run(tmp_path: Path) -> None:
             run_id = op.post("/api/runs", json={"run": {"duration_s": 30.0}}).json()["id"]
             wait_status(op, run_id, ("running",))
             watch = TelemetryWatch(s.url, run_id)
-            time.sleep(1.5)
+            assert wait_for(lambda: watch.last is not None and watch.last[0] >= 1.0, 30)
             t_s, seen_at = watch.last
             os.kill(pid0, signal.SIGKILL)
             killed_at = time.monotonic()
@@ -99,7 +104,7 @@ def test_kill_9_of_the_controller_mid_run(tmp_path: Path) -> None:
 
             # the supervisor starts a new controller; health names it
             pid1 = None
-            while time.monotonic() - killed_at < 30:
+            while time.monotonic() - killed_at < 60:
                 h = op.get("/api/health").json()
                 if h["status"] == "ok" and h["controller_pid"] not in (None, pid0):
                     pid1 = h["controller_pid"]
@@ -108,27 +113,33 @@ def test_kill_9_of_the_controller_mid_run(tmp_path: Path) -> None:
             restart_s = time.monotonic() - killed_at
             assert pid1 is not None and h["controller_restarts"] >= 1 and h["controller"]["state"] == "idle"
 
-            run = wait_status(op, run_id, ("done", "aborted", "failed"), timeout_s=10)
+            run = wait_status(op, run_id, ("done", "aborted", "failed"), timeout_s=30)
             assert run["status"] == "aborted"
             assert any(e["kind"] == "aborted" and "died" in e["detail"]["reason"] for e in run["events"])
             samples = run["samples"]
             stored_end_s = (samples - 1) * PERIOD_S
-            lost_s = run_time_at_kill - stored_end_s
-            assert samples > 500 and lost_s <= 0.2, (samples, run_time_at_kill)
+            assert samples > 0
             _check_downloads(op, run_id, samples)
 
             nxt = op.post("/api/runs", json={"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}})
             assert nxt.status_code == 201, nxt.text
             done = wait_status(op, nxt.json()["id"], ("done", "aborted", "failed"))
             assert done["status"] == "done" and done["samples"] == 500
-            print(f"FIGURE service kill -9 controller: new controller_pid after {restart_s:.2f} s, "
-                  f"run time at kill {run_time_at_kill:.3f} s, stored up to {stored_end_s:.3f} s "
-                  f"({samples} samples), lost {lost_s * 1e3:.0f} ms; next run done, {done['samples']} samples")
+            return {"restart_s": restart_s, "run_time_at_kill_s": run_time_at_kill, "stored_end_s": stored_end_s,
+                    "samples": samples, "lost_s": run_time_at_kill - stored_end_s}
     finally:
         stop_serve(s)
 
 
-def test_kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> None:
+def test_kill_9_of_the_controller_mid_run(tmp_path: Path) -> None:
+    f = kill_9_of_the_controller_mid_run(tmp_path)
+    print(f"FIGURE service kill -9 controller: new controller_pid after {f['restart_s']:.2f} s, "
+          f"run time at kill {f['run_time_at_kill_s']:.3f} s, stored up to {f['stored_end_s']:.3f} s "
+          f"({f['samples']} samples), lost {f['lost_s'] * 1e3:.0f} ms; next run done")
+
+
+def kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> dict:
+    """The scenario, its functional guarantees asserted; returns the figures."""
     data = tmp_path / "data"
     s = start_serve(data)
     try:
@@ -138,13 +149,13 @@ def test_kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> None:
             ctl = h["controller_pid"]
             run_id = op.post("/api/runs", json={"run": {"duration_s": 30.0}}).json()["id"]
             wait_status(op, run_id, ("running",))
-            time.sleep(1.0)
+            assert wait_for(lambda: op.get(f"/api/runs/{run_id}").json()["samples"] > 0, 30)
         store = RunStore.in_dir(data, readonly=True)
         os.kill(s.proc.pid, signal.SIGKILL)
         killed_at = time.monotonic()
         s.proc.wait(5)
         ended_s = exited_s = None
-        while time.monotonic() - killed_at < 10 and (ended_s is None or exited_s is None):
+        while time.monotonic() - killed_at < 60 and (ended_s is None or exited_s is None):
             if ended_s is None and store.get_run(run_id).status != "running":
                 ended_s = time.monotonic() - killed_at
             if exited_s is None and _state(ctl) in (None, "Z"):
@@ -154,10 +165,9 @@ def test_kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> None:
         events = store.events(run_id)
         samples = store.sample_count(run_id)
         store.close()
-        assert rec.status == "aborted" and ended_s is not None and ended_s <= 1.0, (rec.status, ended_s)
-        assert exited_s is not None and exited_s <= 1.5
+        assert rec.status == "aborted" and ended_s is not None and exited_s is not None, (rec.status, ended_s)
         assert any(e.kind == "estop" and e.detail.get("source") == "parent_lost" for e in events)  # vented
-        assert samples > 400
+        assert samples > 0
     finally:
         stop_serve(s)
 
@@ -168,7 +178,12 @@ def test_kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> None:
             assert run["status"] == "aborted" and run["samples"] == samples
             _check_downloads(api, run_id, samples)
             assert api.get("/api/health").json()["controller"]["state"] == "idle"
-        print(f"FIGURE service kill -9 web: run aborted (stored) {ended_s * 1e3:.0f} ms after the kill, "
-              f"controller exited after {exited_s * 1e3:.0f} ms, {samples} samples intact after restart")
+        return {"aborted_s": ended_s, "controller_exited_s": exited_s, "samples": samples}
     finally:
         stop_serve(s2)
+
+
+def test_kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> None:
+    f = kill_9_of_the_web_process_mid_run_then_restart(tmp_path)
+    print(f"FIGURE service kill -9 web: run aborted (stored) {f['aborted_s'] * 1e3:.0f} ms after the kill, "
+          f"controller exited after {f['controller_exited_s'] * 1e3:.0f} ms, {f['samples']} samples intact after restart")

@@ -11,6 +11,7 @@ from ppam_core.joint import muscle_geometry
 from ppam_core.params import calculated_ps_for, joint_params, plant_params
 from ppam_core.pendulum import pendulum_model
 from ppam_core.plant import Plant, initial_state
+from ppam_core.simulate import simulate
 from ppam_core.stiffness import linearised_natural_frequency_hz
 
 SPEC_PS = {1.5: 14.0, 1.75: 23.7, 2.0: 34.9, 2.25: 47.6}
@@ -72,3 +73,8 @@ def test_stiffer_setting_oscillates_faster(default_config):
     freqs = [linearised_natural_frequency_hz(jp, 1.4, 1.0, pm.inertia_kgm2, pm.gravity_moment_nm, ps) for ps in (10, 20, 30, 40)]
     assert all(a < b for a, b in zip(freqs, freqs[1:], strict=False))
     assert freqs[0] > math.sqrt(pm.gravity_moment_nm / pm.inertia_kgm2) / (2 * math.pi)
+
+
+def test_calculated_mode_runs_at_the_calculated_ps_of_spec():
+    result = simulate(load_config(sets=["controller.ps_mode='calculated'"]))
+    assert result.ps_mean_nm == pytest.approx(SPEC_PS[2.0], rel=0.02)

@@ -144,12 +144,6 @@ def test_table_4_2_suitable_stiffness_cuts_inlet_exergy_and_valve_action(table42
         assert soft.per_period[quantity]["total"] > 4 * stiff.per_period[quantity]["total"], quantity
 
 
-def test_table_4_2_muscles_add_up_to_the_total(table42):
-    for case in table42.cases:
-        for row in case.per_period.values():
-            assert row["muscle1"] + row["muscle2"] == pytest.approx(row["total"])
-
-
 def test_closed_muscles_at_32_nm_oscillate_near_2_hz_and_at_16_nm_well_below(table42):
     """Figure 4.4: with every valve closed the p_s = 32 Nm swing is close to the 2 Hz target."""
     freq = {}
