@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from hardware.rig import SAFE_SIGNALS
 from hardware.sim_rig import SensorModel, SimRig
 from ppam_core import plant as pl
 from ppam_core.config import load_config
+from ppam_core.signals import SAFE_SIGNALS
 
 CLOSED = np.zeros(8, dtype=np.int64)
 

@@ -90,10 +90,6 @@ def overrun_trip(rig: Rig, cfg: ExperimentConfig) -> int | None:
     return cfg.loop.overrun_trip if rig.plant_follows_wall_clock else None
 
 
-def data_dir_default() -> Path:
-    return Path(os.environ.get("PPAM_DATA", "./data"))
-
-
 class RigService:
     def __init__(self, rig: Rig, data_dir: Path | str, emit: Callable[[dict], None] | None = None,
                  channel_map: ChannelMap | None = None, idle_period_s: float = IDLE_PERIOD_S):
