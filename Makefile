@@ -26,10 +26,12 @@ lint: setup
 test: setup system-deps
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
-	$(BIN)/pytest -q -p no:cacheprovider
+	$(BIN)/pytest -q -p no:cacheprovider --durations=15 --ignore=tests/bench
 
+# Every timing figure, printed beside its target (a MISS is reported, never failed): see
+# tests/bench/conftest.py and docs/performance.md.
 bench: setup
-	$(BIN)/pytest -q tests/bench --benchmark-enable --benchmark-only
+	$(BIN)/pytest -q -p no:cacheprovider tests/bench --benchmark-enable
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

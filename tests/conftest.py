@@ -8,22 +8,21 @@
   not tripped (or it resets it through `op`). Tests that kill or restart the service start
   their own with `serve_process.start_serve` instead.
 - `api` (function): an anonymous httpx client of `served`.
-- `op` (function): the operator's httpx client of `served` (the token): it forces the control
-  lease, resets the rig and restores the default configuration first, so every test starts
-  from the same state whatever ran before it.
-- `app_client` (module): FastAPI's TestClient on the web app in this process, talking to a real
-  rig service (its own controller process, simulated rig, SQLite) with the operator token:
-  for API tests that need the app and a real rig but not a `ppam serve` process.
+- `op` (function): the operator's httpx client of `served` (the token). First it brings the
+  service back to its starting state whatever ran before: a run still going is stopped, the
+  control lease forced, the rig reset and the default configuration restored
+  (`serve_process.fresh_service`).
 
 The numba kernels are cached on disk (ppam_core/jit.py); `_warm_kernels` compiles them once at
-the start of the session, so no test pays for a compile inside a watched loop or a timeout.
+the start of the session, before any process is spawned, so no test (or server start) pays for
+a compile inside a watched loop or a timeout.
 """
 
 from __future__ import annotations
 
 import httpx
 import pytest
-from serve_process import AUTH, Served, start_serve, stop_serve
+from serve_process import AUTH, Served, fresh_service, start_serve, stop_serve
 
 from ppam_core.config import ExperimentConfig, load_config
 from ppam_core.params import joint_params
@@ -31,11 +30,24 @@ from ppam_core.params import joint_params
 
 @pytest.fixture(scope="session", autouse=True)
 def _warm_kernels() -> None:
-    """Compile (or load from the on-disk cache) every kernel once per session: one short
-    offline simulation calls the plant, controller and energy kernels."""
+    """Compile (or load from the on-disk cache) every kernel once per session: a short offline
+    simulation (plant, controller, energy) and a few ticks of the real-time loop on the
+    simulated rig (its warm-up, the leak and flow-estimate kernels)."""
+    from hardware.calibration import nominal_calibration
+    from hardware.channel_map import load_channel_map
+    from hardware.interlock import Interlock
+    from hardware.rig_io import RigIO
+    from hardware.sim_rig import SimRig
+    from ppam_core.controller import Controller
+    from ppam_core.params import resolve
     from ppam_core.simulate import simulate
+    from server.control.rt_loop import run_experiment
 
-    simulate(load_config(sets=["run.duration_s=0.1", "energy.start_s=0.0"]))
+    cfg = load_config(sets=["run.duration_s=0.1", "energy.start_s=0.0"])
+    simulate(cfg)
+    rp = resolve(cfg)
+    io = RigIO(SimRig(cfg), Interlock(), nominal_calibration(load_channel_map()))
+    run_experiment(io, Controller(rp.controller), rp, 10, on_chunk=lambda *chunk: None)
 
 
 @pytest.fixture(scope="session")
@@ -65,9 +77,7 @@ def api(served: Served) -> httpx.Client:
 
 @pytest.fixture()
 def op(served: Served) -> httpx.Client:
-    """The operator: token, the control lease, a reset rig and the default configuration."""
+    """The operator: token, the control lease, no run going, a reset rig, the default configuration."""
     with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
-        c.post("/api/lease", json={"force": True})
-        c.post("/api/reset")
-        c.put("/api/config", json={})
+        fresh_service(c)
         yield c

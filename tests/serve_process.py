@@ -85,3 +85,16 @@ def wait_status(client: httpx.Client, run_id: int, statuses: tuple[str, ...], ti
         if run["status"] in statuses or time.monotonic() > deadline:
             return run
         time.sleep(0.1)
+
+
+def fresh_service(c: httpx.Client) -> None:
+    """No run going, the lease ours, the rig reset, the default configuration (operator client)."""
+    c.post("/api/lease", json={"force": True})
+    for _ in range(600):
+        run_id = c.get("/api/health").json()["controller"].get("run_id")
+        if run_id is None:
+            break
+        c.post(f"/api/runs/{run_id}/stop")
+        time.sleep(0.05)
+    c.post("/api/reset")
+    assert c.put("/api/config", json={}).status_code == 200

@@ -44,7 +44,8 @@ def canvas_png(page, title: str) -> bytes:
     return page.locator(".uplot").filter(has=heading).first.screenshot()
 
 
-def test_operator_session_end_to_end(served: Served, browser, tmp_path: Path) -> None:
+def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, tmp_path: Path) -> None:
+    op.delete("/api/lease")  # the shared service in its starting state, the lease free for the browser's session
     api = httpx.Client(base_url=served.url, timeout=30.0)
     page = browser.new_page(viewport={"width": 1500, "height": 1100}, accept_downloads=True)
     page.set_default_timeout(30_000)

@@ -5,7 +5,10 @@ is documented and its body matches the documented response model, the content ty
 Bounded: a few examples per operation (positive and negative generation), runs kept short by
 the server's configuration (0.5 s) so that a generated `POST /api/runs {}` ends quickly. The
 valve test is left out (a schema-valid plan may pulse for up to 24 s; its validation is tested
-in test_api / test_security), and so is the telemetry websocket (not an HTTP operation).
+in test_api / test_security), and so is the PDF report (seconds of rendering per request; its
+run id is the same validated path parameter as the other downloads', and test_api checks the
+PDF), and the telemetry websocket (not an HTTP operation). The server is the session's shared
+one (tests/conftest.py), put back in its starting state afterwards.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.specs.openapi.checks import positive_data_acceptance
-from serve_process import TOKEN, start_serve, stop_serve
+from serve_process import TOKEN, Served, fresh_service
 
 from server.web.app import CONFIG_BODY_OPERATIONS
 
@@ -30,17 +33,18 @@ SHORT_RUNS = {"run": {"duration_s": 0.5}, "energy": {"start_s": 0.1}}
 
 
 @pytest.fixture(scope="module")
-def fuzz_server(tmp_path_factory: pytest.TempPathFactory):
-    s = start_serve(tmp_path_factory.mktemp("fuzz") / "data")
-    with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
+def fuzz_server(served: Served):
+    """The session's shared `ppam serve`, with short runs for the module; left as found."""
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as c:
+        fresh_service(c)
         assert c.put("/api/config", json=SHORT_RUNS).status_code == 200
         run_id = c.post("/api/runs", json={}).json()["id"]  # one finished run, so downloads have data
-        for _ in range(100):
+        for _ in range(300):
             if c.get(f"/api/runs/{run_id}").json()["status"] != "running":
                 break
             time.sleep(0.1)
-    yield s
-    stop_serve(s)
+        yield served
+        fresh_service(c)
 
 
 def _static_openapi() -> dict:
@@ -53,7 +57,8 @@ def _static_openapi() -> dict:
 
 
 SPEC = _static_openapi()
-schema = schemathesis.openapi.from_dict(SPEC).exclude(path="/api/valve-test")
+schema = schemathesis.openapi.from_dict(SPEC).exclude(path="/api/valve-test").exclude(
+    path="/api/runs/{run_id}/report.pdf")
 
 
 def test_live_schema_is_the_one_fuzzed(fuzz_server) -> None:

@@ -1,6 +1,8 @@
-"""Simulator speed (issue 2): one 6 s, 2 Hz experiment on one core after warm-up, and a warm
-`ppam simulate` process start. Run with `make bench`; figures go to docs/performance.md."""
+"""Simulator speed (issue 2): one 6 s, 2 Hz experiment on one core after warm-up (pytest-benchmark,
+20 rounds), and a warm `ppam simulate` process start. Run with `make bench`; figures go to
+docs/performance.md."""
 
+import statistics
 import subprocess
 import sys
 import time
@@ -9,22 +11,23 @@ from ppam_core.config import load_config
 from ppam_core.simulate import simulate
 
 
-def test_bench_simulate_6_s_experiment(benchmark):
+def test_bench_simulate_6_s_experiment(benchmark, figure):
     cfg = load_config()
     simulate(cfg)  # warm-up: compile or load the cached kernels
     result = benchmark.pedantic(simulate, args=(cfg,), rounds=20, iterations=1)
-    if benchmark.stats is not None:  # None under --benchmark-disable (make test runs it once)
-        benchmark.extra_info["real_time_factor"] = cfg.run.duration_s / benchmark.stats.stats.median
     assert result.energy.periods == 8.0
+    if benchmark.stats is not None:  # None under --benchmark-disable
+        median_s = benchmark.stats.stats.median
+        figure("one 6 s experiment, warm, one core (median)", median_s * 1e3, "ms", at_most=50)
+        figure("simulator speed: real-time factor", cfg.run.duration_s / median_s, "x", at_least=120)
 
 
-def test_bench_warm_cli_start(benchmark):
+def test_bench_warm_cli_start(figure):
     cmd = [sys.executable, "-m", "server.cli.main", "simulate", "--json"]
     subprocess.run(cmd, check=True, capture_output=True)  # populate the JIT cache
-
-    def once():
+    walls = []
+    for _ in range(5):
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
-        return time.perf_counter() - t0
-
-    benchmark.pedantic(once, rounds=5, iterations=1)
+        walls.append(time.perf_counter() - t0)
+    figure("warm `ppam simulate --json`, start to exit (median of 5)", statistics.median(walls), "s", at_most=2)
