@@ -7,7 +7,6 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import time
 
 import httpx
 import pytest
@@ -205,23 +204,26 @@ def test_telemetry_websocket_streams_decimated_samples(served: Served, api: http
     ws_url = served.url.replace("http://", "ws://") + "/ws/telemetry"
     run_id = op.post("/api/runs", json={"run": {"duration_s": 4.0}}).json()["id"]
 
-    async def collect(seconds: float) -> list[dict]:
+    async def collect(n: int) -> list[dict]:
+        """The run's first n telemetry messages (counted, not timed: the host sets the pace)."""
         out = []
         async with websockets.connect(ws_url) as ws:
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                out.append(json.loads(await asyncio.wait_for(ws.recv(), 5)))
+            while len(out) < n:
+                m = json.loads(await asyncio.wait_for(ws.recv(), 30))
+                if m["kind"] == "telemetry" and m.get("run_id") == run_id:
+                    out.append(m)
         return out
 
     wait_status(api, run_id, ("running",))
-    msgs = asyncio.run(collect(2.0))
-    samples = [m for m in msgs if m["kind"] == "telemetry" and m.get("run_id") == run_id]
-    assert len(samples) >= 40, len(samples)  # ~50 Hz during a run
+    samples = asyncio.run(collect(40))
     for key in ("t_s", "theta_deg", "theta_des_deg", "p1_bar", "p2_bar", "p1_des_bar", "p2_des_bar", "ps_nm",
                 "torque_nm", "torque_des_nm", "signals", "tripped"):
         assert key in samples[-1]
     ts = [m["t_s"] for m in samples]
-    assert ts == sorted(ts)
+    assert ts == sorted(ts) and len(set(ts)) == len(ts)
+    # decimated to 50 Hz in run time: every 10th tick of 2 ms, i.e. t_s = 10 k * 2 ms - 2 ms
+    ticks = [round((t + 0.002) / 0.002) for t in ts]
+    assert all(k % 10 == 0 for k in ticks), ticks
     wait_status(api, run_id, ("done", "aborted", "failed"))
 
 
