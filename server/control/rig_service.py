@@ -39,7 +39,7 @@ from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.simulate import evaluate
-from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, run_experiment
+from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, realtime_section, run_experiment
 from server.control.valve_test import (
     LeakTestPlan,
     ProcedureRefused,
@@ -340,11 +340,13 @@ class RigService:
         period = self._config.controller.sample_time_s
         self.interlock.set_tick_period(period)
         if job.kind == "valve_test":
-            result = run_valve_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
+            with realtime_section():  # watched like a run: a busy host must not starve it into a watchdog trip
+                result = run_valve_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
             self._log_event("valve_test", {k: v for k, v in result.items() if k != "samples"})
             return result
         if job.kind == "leak_test":
-            result = run_leak_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
+            with realtime_section():
+                result = run_leak_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
             self._log_event("leak_test", {k: v for k, v in result.items() if k != "samples"})
             return result
         if job.kind == "read_channels":
