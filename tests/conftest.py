@@ -13,6 +13,9 @@
   control lease forced, the rig reset and the default configuration restored
   (`serve_process.fresh_service`).
 
+Hypothesis runs without its per-example deadline (200 ms by default): a deadline is a wall-clock
+assertion, and on a loaded host one example can take a second.
+
 The numba kernels are cached on disk (ppam_core/jit.py); `_warm_kernels` compiles them once at
 the start of the session, before any process is spawned, so no test (or server start) pays for
 a compile inside a watched loop or a timeout.
@@ -22,10 +25,14 @@ from __future__ import annotations
 
 import httpx
 import pytest
+from hypothesis import HealthCheck, settings
 from serve_process import AUTH, Served, fresh_service, start_serve, stop_serve
 
 from ppam_core.config import ExperimentConfig, load_config
 from ppam_core.params import joint_params
+
+settings.register_profile("ppam", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("ppam")
 
 
 @pytest.fixture(scope="session", autouse=True)
