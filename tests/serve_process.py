@@ -78,7 +78,7 @@ def stop_serve(served: Served) -> None:
         pass
 
 
-def wait_status(client: httpx.Client, run_id: int, statuses: tuple[str, ...], timeout_s: float = 30.0) -> dict:
+def wait_status(client: httpx.Client, run_id: int, statuses: tuple[str, ...], timeout_s: float = 60.0) -> dict:
     deadline = time.monotonic() + timeout_s
     while True:
         run = client.get(f"/api/runs/{run_id}").json()

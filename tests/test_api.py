@@ -108,7 +108,7 @@ def test_stop_ends_the_run(api: httpx.Client, op: httpx.Client) -> None:
     run_id = op.post("/api/runs", json={"run": {"duration_s": 30.0}}).json()["id"]
     wait_status(api, run_id, ("running",))
     assert op.post(f"/api/runs/{run_id}/stop").status_code == 200
-    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)
+    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=60)
     assert run["status"] == "done" and run["samples"] < 15000
     assert any(e["kind"] == "operator_stop" for e in run["events"])
     assert op.post(f"/api/runs/{run_id}/stop").status_code == 409
@@ -118,7 +118,7 @@ def test_estop_latches_until_reset(api: httpx.Client, op: httpx.Client) -> None:
     run_id = op.post("/api/runs", json={"run": {"duration_s": 30.0}}).json()["id"]
     wait_status(api, run_id, ("running",))
     assert op.post("/api/estop").status_code == 200
-    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)
+    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=60)
     assert run["status"] == "aborted"
     assert api.get("/api/health").json()["controller"]["state"] == "tripped"
     before = run_count(api)

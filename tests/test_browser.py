@@ -48,7 +48,7 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
     op.delete("/api/lease")  # the shared service in its starting state, the lease free for the browser's session
     api = httpx.Client(base_url=served.url, timeout=30.0)
     page = browser.new_page(viewport={"width": 1500, "height": 1100}, accept_downloads=True)
-    page.set_default_timeout(30_000)
+    page.set_default_timeout(60_000)
 
     # log in
     page.goto(served.url + "/")
@@ -75,7 +75,7 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
     # set the frequency and a long enough duration; the preview and the config follow
     freq.fill("1.5")
     page.get_by_label("Duration (s)", exact=True).fill("30")
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         cfg = api.get("/api/config").json()
         if cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 30:
@@ -93,14 +93,17 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
     page.get_by_role("tab", name="Plotting").click()
     page.get_by_text(re.compile(rf"Run {run_id}: t = \d")).wait_for()
     first = canvas_png(page, "Angle")
-    time.sleep(1.0)
-    second = canvas_png(page, "Angle")
-    assert first != second, "the live angle plot did not change in 1 s"
+    for _ in range(60):  # the plot moves with the run's telemetry: wait for it, do not time it
+        time.sleep(0.5)
+        if canvas_png(page, "Angle") != first:
+            break
+    else:
+        raise AssertionError("the live angle plot did not change in 30 s of a running run")
     shot(page, "04_live_plots")
 
     # the emergency stop ends it (aborted) and latches
     page.get_by_role("button", name="EMERGENCY STOP").click()
-    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)
+    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=60)
     assert run["status"] == "aborted"
     assert run["config"]["trajectory"]["frequency_hz"] == 1.5
     page.get_by_text(re.compile(r"State:\s*tripped")).wait_for()

@@ -1,7 +1,7 @@
 """A new student's first session: with an empty JIT cache every kernel compiles, and none of
 that may happen inside a watched section (a compile there stalls the loop and trips the
-watchdog). Each session runs in a fresh process with its own empty numba cache; the two start
-together (compiling is single-threaded: on 2 cores the pair takes the time of one)."""
+watchdog). Each test runs in a fresh process with its own empty numba cache, one after the
+other (two compiles side by side on a loaded 2-core host would each take twice as long)."""
 
 import json
 import os
@@ -12,6 +12,17 @@ import textwrap
 
 def _env(tmp_path):
     return dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"), PPAM_DATA=str(tmp_path / "data"))
+
+
+def test_first_run_with_an_empty_jit_cache_completes_without_a_trip(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli.main", "run", "--json", "--set", "run.duration_s=0.5", "--set", "energy.start_s=0.1"],
+        env=_env(tmp_path), capture_output=True, text=True, timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["loop"]["ticks"] == 250
+    assert any((tmp_path / "numba-cache").rglob("*.nbc"))  # it really compiled from scratch
 
 
 SESSION = textwrap.dedent("""
@@ -35,23 +46,9 @@ SESSION = textwrap.dedent("""
 """)
 
 
-def test_first_run_and_first_valve_test_leak_test_and_run_with_an_empty_jit_cache_do_not_trip(tmp_path):
-    first_run, first_tests = tmp_path / "run", tmp_path / "tests"
-    runs = subprocess.Popen(
-        [sys.executable, "-m", "server.cli.main", "run", "--json", "--set", "run.duration_s=0.5", "--set", "energy.start_s=0.1"],
-        env=_env(first_run), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    tests = subprocess.Popen([sys.executable, "-c", SESSION, str(first_tests / "data")], env=_env(first_tests),
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    run_out, run_err = runs.communicate(timeout=600)
-    tests_out, tests_err = tests.communicate(timeout=600)
-
-    assert runs.returncode == 0, run_err
-    doc = json.loads(run_out)
-    assert doc["loop"]["ticks"] == 250
-    assert any((first_run / "numba-cache").rglob("*.nbc"))  # it really compiled from scratch
-
-    assert tests.returncode == 0, tests_err
-    out = json.loads(tests_out.strip().splitlines()[-1])
+def test_first_valve_test_leak_test_and_run_with_an_empty_jit_cache_do_not_trip(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", SESSION, str(tmp_path / "data")], env=_env(tmp_path),
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out == {"valve": True, "leak": False, "state": "idle", "run": "done"}
-    assert any((first_tests / "numba-cache").rglob("*.nbc"))

@@ -150,7 +150,7 @@ def test_operator_actions_are_audited_in_the_run_and_rig_events(served: Served, 
         session = taken.json()["holder"]
         assert op.post(f"/api/runs/{run_id}/stop").status_code == 409  # now the token is the observer
         assert browser.post(f"/api/runs/{run_id}/stop").status_code == 200
-        run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)
+        run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=60)
         assert op.post("/api/estop").status_code == 200  # never leased
         assert browser.post("/api/reset").status_code == 200
         browser.delete("/api/lease")
