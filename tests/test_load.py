@@ -78,7 +78,9 @@ class RssSampler:
 
 async def viewer(url: str, run_id: int, until: float, counts: list[int], i: int) -> None:
     marker = f'"kind": "telemetry", "run_id": {run_id},'  # cheap: the viewers must not load the CPUs
-    async with websockets.connect(url, open_timeout=20, max_queue=64, compression=COMPRESSION) as ws:
+    # no client keepalive pings: on a loaded host a starved client loop would close its own
+    # connection (1011 "keepalive ping timeout"), which says nothing about the server
+    async with websockets.connect(url, open_timeout=60, max_queue=64, compression=COMPRESSION, ping_interval=None) as ws:
         while time.monotonic() < until:
             try:
                 text = await asyncio.wait_for(ws.recv(), 2.0)

@@ -44,7 +44,7 @@ class TelemetryWatch:
         self._thread.start()
 
     async def _main(self) -> None:
-        async with websockets.connect(self.url) as ws:
+        async with websockets.connect(self.url, open_timeout=60, ping_interval=None) as ws:
             while not self._stop.is_set():
                 try:
                     msg = json.loads(await asyncio.wait_for(ws.recv(), 0.5))
