@@ -42,14 +42,19 @@ def test_pdf_is_a_multi_page_pdf(doc: RunDocument) -> None:
 
 def test_energy_rows_follow_table_4_2(doc: RunDocument) -> None:
     rows = energy_rows(doc.summary)
-    # Table 4.2's rows, in its order, each with that quantity's figures (no label on the wrong row)
-    quantities = ["air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms"]
+    # Table 4.2's rows, in its order, each with that quantity's figures (no label on the wrong
+    # row), then the air drawn in through the exhausts (known because the plant is simulated)
+    quantities = ["air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms",
+                  "air_drawn_mg"]
     assert [r[0] for r in rows] == ["Airflow input (mg)", "Airflow output (mg)", "Exergy inlet (J)",
-                                    "Exergy outlet (J)", "Inlet valve action (ms)", "Outlet valve action (ms)"]
+                                    "Exergy outlet (J)", "Inlet valve action (ms)", "Outlet valve action (ms)",
+                                    "Air drawn in, exhaust (mg)"]
     per = doc.summary["energy"]["per_period"]
     for (_, m1, m2, total), q in zip(rows, quantities, strict=True):
         assert (m1, m2, total) == (per[q]["muscle1"], per[q]["muscle2"], per[q]["total"])
-    assert len({r[3] for r in rows}) == len(rows)  # six different figures: a real run, not a default
+    assert len({r[3] for r in rows[:6]}) == 6  # six different figures: a real run, not a default
+    rig_summary = {"energy": {"per_period": {q: v for q, v in per.items() if q != "air_drawn_mg"}}}
+    assert [r[0] for r in energy_rows(rig_summary)] == [r[0] for r in rows[:6]]  # a rig run: no air-drawn row
 
 
 def test_report_json_carries_config_and_summary(doc: RunDocument) -> None:
