@@ -35,11 +35,12 @@ SESSION = textwrap.dedent("""
     rig = SimRig(cfg)
     svc = RigService(rig, sys.argv[1]).start()
     try:
-        out = {"valve": svc.valve_test(1, "inlet_a")["pass"]}
+        # generous waits: with an empty cache every kernel compiles first (minutes on a loaded host)
+        out = {"valve": svc.valve_test(1, "inlet_a", timeout=600)["pass"]}
         rig.faults.leak_c_std_l_min_bar = [0.5, 0.0]
-        out["leak"] = svc.leak_test(hold_s=0.5)["muscle1"]["pass"]
+        out["leak"] = svc.leak_test(timeout=600, hold_s=0.5)["muscle1"]["pass"]
         out["state"] = svc.state
-        out["run"] = svc.wait_run(svc.start_run(cfg), timeout=120)["status"]
+        out["run"] = svc.wait_run(svc.start_run(cfg), timeout=600)["status"]
     finally:
         svc.shutdown()
     print(json.dumps(out))

@@ -6,6 +6,7 @@ import time
 import pytest
 
 from ppam_core.config import ConfigError
+from ppam_core.records import COLUMNS
 from server.control.rig_process import RigClient, wait_for
 from server.control.rig_service import Refused
 from server.runs.storage import RunStore
@@ -34,7 +35,7 @@ def test_a_run_is_stored_with_its_samples_summary_and_loop_figures(client):
     store = RunStore.in_dir(client.data_dir, readonly=True)
     rec = store.get_run(run_id)
     assert rec.status == "done" and rec.config["run"]["duration_s"] == 1.0
-    assert store.read_samples(run_id).shape == (500, 20)
+    assert store.read_samples(run_id).shape == (500, len(COLUMNS))
     assert rec.loop["ticks"] == 500 and "jitter_p99_s" in rec.loop
     assert rec.summary["energy"]["periods"] == pytest.approx(1.0)
     msgs = []

@@ -76,7 +76,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     svc = _service(args)
     try:
         run_id = svc.start_run(cfg)
-        rec = svc.wait_run(run_id, timeout=cfg.run.duration_s * 3 + 30)
+        # no wall-clock limit: the run ends by itself (its duration, a trip, the watchdog), and a
+        # first run on an empty JIT cache compiles for a while before it starts on a busy host
+        rec = svc.wait_run(run_id)
     finally:
         svc.shutdown()
     summary = rec["summary"] or {}
