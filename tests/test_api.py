@@ -208,7 +208,7 @@ def test_telemetry_websocket_streams_decimated_samples(served: Served, api: http
     async def collect(n: int) -> list[dict]:
         """The run's first n telemetry messages (counted, not timed: the host sets the pace)."""
         out = []
-        async with websockets.connect(ws_url) as ws:
+        async with websockets.connect(ws_url, additional_headers={"Authorization": f"Bearer {TOKEN}"}) as ws:
             while len(out) < n:
                 m = json.loads(await asyncio.wait_for(ws.recv(), 30))
                 if m["kind"] == "telemetry" and m.get("run_id") == run_id:

@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
+from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from ppam_core.config import schema_field
+from server.runs.storage import RunStatus
+
+MAX_RUN_ID = 2**62  # SQLite integers are 64-bit: larger ids cannot exist (and must not overflow)
+RunId = Annotated[int, PathParam(ge=0, le=MAX_RUN_ID, description="run id (GET /api/runs)")]
 
 
 class _Strict(BaseModel):
-    """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for false)."""
+    """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for
+    false, no true or 1.0 for an int). Whole numbers are `int` fields with bounds, never
+    `Literal[1, 2]`: pydantic matches int literals by equality, so true and 1.0 passed as 1."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
@@ -25,7 +32,7 @@ class RunCreated(BaseModel):
     id: int
 
 
-RUN_STATUS = Literal["queued", "running", "done", "aborted", "failed"]
+RUN_STATUS = RunStatus
 
 
 class RunView(_Open):
