@@ -37,6 +37,10 @@ class Rig(ABC):
 
     backend: str = "abstract"
     measures_velocity: bool = False  # only a simulated rig knows the true velocity
+    # A real plant moves on while the loop is late, so sustained missed deadlines trip it
+    # (loop.overrun_trip); a simulated plant advances one period per tick whatever the wall
+    # clock does, so there they are counted and reported only.
+    plant_follows_wall_clock: bool = True
     counts_per_rev: int = 4096
     # "hwtsp": the card's sample clock paces the loop (start_sample_clock / wait_for_sample /
     # stop_sample_clock); "software": the loop's own deadline clock does

@@ -1,11 +1,60 @@
+"""Shared fixtures.
+
+- `default_config`, `joint` (session): the default ExperimentConfig and its joint parameters.
+- `served` (session): ONE real `ppam serve` (uvicorn on loopback, the controller process with
+  the simulated rig, SQLite in its own data directory, operator token `serve_process.TOKEN`)
+  for every test that needs the process; started on first use, stopped at the end of the
+  session. Tests share it, so a test leaves it as it found it: no run still going, the rig
+  not tripped (or it resets it through `op`). Tests that kill or restart the service start
+  their own with `serve_process.start_serve` instead.
+- `api` (function): an anonymous httpx client of `served`.
+- `op` (function): the operator's httpx client of `served` (the token). First it brings the
+  service back to its starting state whatever ran before: a run still going is stopped, the
+  control lease forced, the rig reset and the default configuration restored
+  (`serve_process.fresh_service`).
+
+Hypothesis runs without its per-example deadline (200 ms by default): a deadline is a wall-clock
+assertion, and on a loaded host one example can take a second.
+
+The numba kernels are cached on disk (ppam_core/jit.py); `_warm_kernels` compiles them once at
+the start of the session, before any process is spawned, so no test (or server start) pays for
+a compile inside a watched loop or a timeout.
+"""
+
 from __future__ import annotations
 
 import httpx
 import pytest
-from serve_process import AUTH, Served
+from hypothesis import HealthCheck, settings
+from serve_process import AUTH, Served, fresh_service, start_serve, stop_serve
 
 from ppam_core.config import ExperimentConfig, load_config
 from ppam_core.params import joint_params
+
+settings.register_profile("ppam", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("ppam")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _warm_kernels() -> None:
+    """Compile (or load from the on-disk cache) every kernel once per session: a short offline
+    simulation (plant, controller, energy) and a few ticks of the real-time loop on the
+    simulated rig (its warm-up, the leak and flow-estimate kernels)."""
+    from hardware.calibration import nominal_calibration
+    from hardware.channel_map import load_channel_map
+    from hardware.interlock import Interlock
+    from hardware.rig_io import RigIO
+    from hardware.sim_rig import SimRig
+    from ppam_core.controller import Controller
+    from ppam_core.params import resolve
+    from ppam_core.simulate import simulate
+    from server.control.rt_loop import run_experiment
+
+    cfg = load_config(sets=["run.duration_s=0.1", "energy.start_s=0.0"])
+    simulate(cfg)
+    rp = resolve(cfg)
+    io = RigIO(SimRig(cfg), Interlock(), nominal_calibration(load_channel_map()))
+    run_experiment(io, Controller(rp.controller), rp, 10, on_chunk=lambda *chunk: None)
 
 
 @pytest.fixture(scope="session")
@@ -18,17 +67,24 @@ def joint(default_config):
     return joint_params(default_config)
 
 
+@pytest.fixture(scope="session")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
+    """The session's one real `ppam serve` (see the module docstring)."""
+    s = start_serve(tmp_path_factory.mktemp("served") / "data")
+    yield s
+    stop_serve(s)
+
+
 @pytest.fixture()
 def api(served: Served) -> httpx.Client:
-    """An anonymous client of the module's `served` service."""
+    """An anonymous client of the shared `served` service."""
     with httpx.Client(base_url=served.url, timeout=30.0) as c:
         yield c
 
 
 @pytest.fixture()
 def op(served: Served) -> httpx.Client:
-    """The operator: token, the control lease, and a reset rig."""
+    """The operator: token, the control lease, no run going, a reset rig, the default configuration."""
     with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
-        c.post("/api/lease", json={"force": True})
-        c.post("/api/reset")
+        fresh_service(c)
         yield c

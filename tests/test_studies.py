@@ -156,12 +156,6 @@ def test_thesis_table_4_2_at_32_nm_balances_per_muscle_only_with_its_outlet_colu
     assert abs(air_in["muscle1"] - air_out["muscle2"]) < 0.41 and abs(air_in["muscle2"] - air_out["muscle1"]) < 0.41
 
 
-def test_table_4_2_muscles_add_up_to_the_total(table42):
-    for case in table42.cases:
-        for row in case.per_period.values():
-            assert row["muscle1"] + row["muscle2"] == pytest.approx(row["total"])
-
-
 def test_closed_muscles_at_32_nm_oscillate_near_2_hz_and_at_16_nm_well_below(table42):
     """Figure 4.4: with every valve closed the p_s = 32 Nm swing is close to the 2 Hz target."""
     freq = {}

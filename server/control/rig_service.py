@@ -48,7 +48,7 @@ from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_check import check_channels, check_swing, check_valve
 from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
 from server.control.rig_check_plan import summary as rig_check_summary
-from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, run_experiment
+from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, realtime_section, run_experiment
 from server.control.valve_test import (
     ProcedureRefused,
     ProcedureTripped,
@@ -91,6 +91,12 @@ class _Job:
     future: Future = field(default_factory=Future)
 
 
+def overrun_trip(rig: Rig, cfg: ExperimentConfig) -> int | None:
+    """The interlock's overrun policy for this rig: loop.overrun_trip misses in the window trip
+    a loop driving a real plant; on a simulated one (None) missed deadlines are only counted."""
+    return cfg.loop.overrun_trip if rig.plant_follows_wall_clock else None
+
+
 def trip_cause(rec: TripRecord | None) -> str:
     """The latch's cause for a message, e.g. "estop, source=api-token, latched before this service started; ..."."""
     if rec is None:
@@ -126,7 +132,8 @@ class RigService:
               idle_period_s: float) -> None:
         self.emit = emit or (lambda msg: None)
         self.channel_map = channel_map or load_channel_map()
-        self.interlock = Interlock(InterlockLimits(encoder_counts_per_rev=self.rig.counts_per_rev))
+        self.interlock = Interlock(InterlockLimits(encoder_counts_per_rev=self.rig.counts_per_rev,
+                                                   overrun_trip=overrun_trip(self.rig, ExperimentConfig())))
         self.calibration: Calibration = load_calibration(self.data_dir, nominal_calibration(self.channel_map))
         self.io = RigIO(self.rig, self.interlock, self.calibration)
         self.writer = StoreWriter(self.data_dir / "runs.sqlite", on_failure=self._storage_failed)
@@ -461,11 +468,13 @@ class RigService:
         period = cfg.controller.sample_time_s
         self.interlock.set_tick_period(period)
         if job.kind == "valve_test":
-            result = run_valve_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
+            with realtime_section():  # watched like a run: a busy host must not starve it into a watchdog trip
+                result = run_valve_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
             self._log_event("valve_test", {k: v for k, v in result.items() if k != "samples"})
             return result
         if job.kind == "leak_test":
-            result = run_leak_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
+            with realtime_section():
+                result = run_leak_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
             self._log_event("leak_test", {k: v for k, v in result.items() if k != "samples"})
             return result
         if job.kind == "rig_check":
@@ -503,8 +512,8 @@ class RigService:
         self.interlock.rebase_encoder()
         self.interlock.set_tick_period(cfg.controller.sample_time_s)
         self.interlock.clear_overruns()  # this run's ticks start at 0
-        if self.interlock.limits.encoder_counts_per_rev != self.rig.counts_per_rev:  # sensors.encoder_counts_per_rev
-            self.interlock.limits = replace(self.interlock.limits, encoder_counts_per_rev=self.rig.counts_per_rev)
+        self.interlock.limits = replace(self.interlock.limits, encoder_counts_per_rev=self.rig.counts_per_rev,
+                                        overrun_trip=overrun_trip(self.rig, cfg))
         controller = Controller(rp.controller)
         self._controller = controller
         n_ticks = int(round(cfg.run.duration_s / cfg.controller.sample_time_s))

@@ -46,7 +46,7 @@ class Ticker:
         check_period(period_s)
         self.io, self.period_s, self.stop, self.hb = io, period_s, stop, heartbeat
         io.rig.configure_period(period_s)
-        self.clock = tick_clock(io.rig, period_s)
+        self.clock = tick_clock(io.rig, period_s, heartbeat.clock)
         self.hb.arm(max(0.05, 20 * period_s))
         self.clock.start()
         self.k = 0
