@@ -46,6 +46,7 @@ class Ticker:
         check_period(period_s)
         self.io, self.period_s, self.stop, self.hb = io, period_s, stop, heartbeat
         io.rig.configure_period(period_s)
+        _load_kernels()  # a first call compiles or loads from the cache: never under the watchdog
         self.clock = tick_clock(io.rig, period_s, heartbeat.clock)
         self.hb.arm(max(0.05, 20 * period_s))
         self.clock.start()
@@ -72,11 +73,21 @@ class Ticker:
         self.clock.stop()
 
 
+def _load_kernels() -> None:
+    """Call once, outside the watched ticks, every compiled kernel the procedures call per tick."""
+    bangbang_update(0.0, 1.0, 0, 0, _preset_levels(0.03))
+    write_valve_counts(np.zeros(N_SIGNALS, dtype=np.int64), 1, 0, 0)
+
+
+def _preset_levels(band_bar: float) -> BangBangLevels:
+    lv = (-0.15, -band_bar, -band_bar, band_bar, band_bar, 0.15)
+    return BangBangLevels(lv, lv, math.inf)
+
+
 def _preset(tk: Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 0.03, timeout_s: float = 4.0) -> None:
     """Bring both muscles to the target absolute pressures with the bang-bang of Figure 3.2,
     its levels set to the band (one valve group within 0.15 bar, both beyond)."""
-    levels = BangBangLevels((-0.15, -band_bar, -band_bar, band_bar, band_bar, 0.15),
-                            (-0.15, -band_bar, -band_bar, band_bar, band_bar, 0.15), math.inf)
+    levels = _preset_levels(band_bar)
     sig = np.zeros(8, dtype=np.int64)
     counts = [(0, 0), (0, 0)]
     settled = 0
