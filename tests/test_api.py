@@ -158,9 +158,10 @@ def test_gains_change(api: httpx.Client, op: httpx.Client) -> None:
 
 def test_one_operator_holds_the_lease(served: Served, api: httpx.Client, op: httpx.Client) -> None:
     with httpx.Client(base_url=served.url, timeout=30.0) as browser:
-        assert browser.post("/login", data={"token": TOKEN}).status_code in (200, 303)
+        assert browser.post("/login", data={"token": TOKEN, "name": "Ada"}).status_code in (200, 303)
         r = browser.post("/api/lease", json={"force": True})
-        assert r.status_code == 200 and r.json()["holder"].startswith("session-")
+        assert r.status_code == 200 and r.json()["holder"] == "Ada"
+        assert api.get("/api/lease").json()["holder"] == "Ada"
         refused = op.patch("/api/config", json={"run": {"duration_s": 7.0}})
         assert refused.status_code == 409 and "observer" in refused.text
         assert api.get("/api/config").json()["run"]["duration_s"] != 7.0
@@ -176,9 +177,14 @@ def test_login_page_and_dashboard_need_the_session(served: Served) -> None:
         r = c.get("/", follow_redirects=False)
         assert r.status_code == 303 and r.headers["location"] == "/login"
         assert "Operator token" in c.get("/login").text
-        bad = c.post("/login", data={"token": "nope"}, follow_redirects=False)
+        assert "Operator name" in c.get("/login").text
+        bad = c.post("/login", data={"token": "nope", "name": "Ada"}, follow_redirects=False)
         assert bad.status_code == 401 and "ppam_session" not in bad.headers.get("set-cookie", "")
-        ok = c.post("/login", data={"token": TOKEN}, follow_redirects=False)
+        for name in ("", "   ", "<script>", "x" * 41):
+            nameless = c.post("/login", data={"token": TOKEN, "name": name}, follow_redirects=False)
+            assert nameless.status_code == 422 and "Operator name: 1-40 characters" in nameless.text
+            assert "ppam_session" not in nameless.headers.get("set-cookie", "")
+        ok = c.post("/login", data={"token": TOKEN, "name": "Ada Lovelace"}, follow_redirects=False)
         assert ok.status_code == 303
         cookie = ok.headers["set-cookie"]
         assert "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
@@ -204,7 +210,7 @@ def test_relay_websocket_needs_the_cookie_and_passes_the_subprotocol(served: Ser
     assert asyncio.run(attempt(None)) is None
     assert asyncio.run(attempt("forged-session-id")) is None
     with httpx.Client(base_url=served.url) as c:
-        sid = c.post("/login", data={"token": TOKEN}, follow_redirects=False).cookies["ppam_session"]
+        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies["ppam_session"]
     assert asyncio.run(attempt(sid)) == proto
 
 

@@ -110,7 +110,7 @@ def test_dashboard_websocket_needs_the_cookie_and_this_origin(served: Served) ->
     ws_url = served.url.replace("http://", "ws://") + "/"
     proto = f"viser-v{viser.__version__}"
     with httpx.Client(base_url=served.url) as c:
-        sid = c.post("/login", data={"token": TOKEN}, follow_redirects=False).cookies["ppam_session"]
+        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies["ppam_session"]
 
     async def attempt(headers: dict) -> bool:
         try:
@@ -151,11 +151,12 @@ def test_operator_actions_are_audited_in_the_run_and_rig_events(served: Served, 
     wait_status(api, run_id, ("running",))
     assert op.post("/api/gains", json={"kp": 450, "kd": 40, "ki": 0}).status_code == 200
     with httpx.Client(base_url=served.url, timeout=30.0) as browser:
-        browser.post("/login", data={"token": TOKEN})
+        browser.post("/login", data={"token": TOKEN, "name": "Grace Hopper"})
         assert browser.post(f"/api/runs/{run_id}/stop").status_code == 409  # an observer until it takes over
         taken = browser.post("/api/lease", json={"force": True})
         assert taken.status_code == 200
         session = taken.json()["holder"]
+        assert session == "Grace Hopper"
         assert op.post(f"/api/runs/{run_id}/stop").status_code == 409  # now the token is the observer
         assert browser.post(f"/api/runs/{run_id}/stop").status_code == 200
         run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=10)

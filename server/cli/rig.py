@@ -1,4 +1,5 @@
-"""`ppam run`, `ppam valve-test`, `ppam calibrate`: the rig from the command line, no web UI.
+"""`ppam run`, `ppam valve-test`, `ppam leak-test`, `ppam calibrate`: the rig from the command
+line, no web UI.
 
 They drive a RigService in this process (the same loop, interlocks and store that the
 controller process runs under `ppam serve`). Data goes to --data, else $PPAM_DATA, else ./data.
@@ -107,6 +108,30 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
     return 0 if doc["pass"] else 1
 
 
+def cmd_leak_test(args: argparse.Namespace) -> int:
+    from server.cli.main import _config
+    from server.control.rig_service import Refused
+    from server.control.valve_test import ProcedureRefused, ProcedureTripped
+
+    cfg = _config(args)
+    svc = _service(args)
+    try:
+        svc._config = cfg  # the polytropic exponent and geometry of P (V/V0)^n
+        result = svc.leak_test(muscle=args.muscle, fill_bar_abs=args.fill_bar_abs, hold_s=args.hold_s,
+                               tolerance_bar_s=args.tolerance_bar_s, timeout=args.hold_s + 30.0)
+    except (Refused, ProcedureRefused, ProcedureTripped) as exc:
+        print(f"ppam: leak test refused: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        svc.shutdown()
+    doc = {k: v for k, v in result.items() if k != "samples"}
+    text = (f"muscle {args.muscle} closed at {args.fill_bar_abs:g} bar abs for {args.hold_s:g} s: pressure slope "
+            f"{doc['pressure_slope_bar_s'] * 1e3:+.2f} mbar/s (tolerance -{doc['tolerance_bar_s'] * 1e3:g} mbar/s): "
+            + ("PASS" if doc["pass"] else "FAIL"))
+    _print(args, doc, text)
+    return 0 if doc["pass"] else 1
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from hardware.calibration import collect_calibration, save_calibration
     from hardware.factory import make_rig
@@ -153,6 +178,15 @@ def register(sub, common) -> None:
     p.add_argument("--start-bar-abs", type=float, default=None, help="default 1.5 (inlet) / 3.0 (exhaust)")
     p.add_argument("--tolerance", type=float, default=0.25, help="allowed relative slope error")
     p.set_defaults(func=_rig_errors(cmd_valve_test))
+
+    p = sub.add_parser("leak-test", help="fill both muscles, close every valve, judge one muscle's pressure slope")
+    common(p)
+    _rig_options(p)
+    p.add_argument("--muscle", type=int, choices=(1, 2), required=True)
+    p.add_argument("--fill-bar-abs", type=float, default=2.5, help="fill pressure, bar abs (1.2-4)")
+    p.add_argument("--hold-s", type=float, default=2.0, help="every valve closed this long (s)")
+    p.add_argument("--tolerance-bar-s", type=float, default=0.02, help="largest allowed decay (bar/s)")
+    p.set_defaults(func=_rig_errors(cmd_leak_test))
 
     p = sub.add_parser("calibrate", help="fit each pressure channel's volts against known pressures")
     common(p)

@@ -7,8 +7,10 @@ the valve is fully open) is compared with the ISO 6358 model's expectation at th
 pressure and volume (eq 3.17, volume change from the measured angle): pass when the mean
 measured slope is within `tolerance` of the mean expected one.
 
-Leak test: both muscles filled, every valve closed; the decay of P (V/V0)^n (constant for a
-tight closed muscle however the pendulum swings) is the leak, in bar/s at the start volume.
+Leak test: both muscles filled (one alone would swing the pendulum to its stop), every valve
+closed; the decay of P (V/V0)^n (constant for a tight closed muscle however the pendulum swings)
+is the leak, in bar/s at the start volume. `pressure_slope_bar_s` and `pass` judge the plan's
+muscle (both when it names none: the steeper slope, pass only if both pass).
 
 Both are refused while a run is active (by the caller) and when the plan would take a muscle
 past the 4 bar abs clamp; they stop at the clamp if the model was optimistic.
@@ -60,6 +62,7 @@ class ValveTestPlan:
 
 @dataclass(frozen=True)
 class LeakTestPlan:
+    muscle: int | None = None  # judged muscle; None: both
     fill_bar_abs: float = 2.5
     settle_s: float = 0.3
     hold_s: float = 2.0
@@ -234,6 +237,8 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
 
 def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: float,
                   stop: threading.Event, heartbeat: Heartbeat) -> dict:
+    if plan.muscle not in (None, 1, 2):
+        raise ValueError(f"leak test: muscle must be 1 or 2, not {plan.muscle!r}")
     if not 1.2 <= plan.fill_bar_abs <= CLAMP_PRESSURE_BAR_ABS:
         raise ProcedureRefused(f"leak test fill pressure {plan.fill_bar_abs:g} bar abs outside [1.2, {CLAMP_PRESSURE_BAR_ABS:g}]")
     if io.measure().tripped:
@@ -250,7 +255,8 @@ def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: f
     t, th = a[:, 0], a[:, 1]
     n = rp.plant.pneu.n
     result: dict = {"fill_bar_abs": plan.fill_bar_abs, "hold_s": plan.hold_s, "tolerance_bar_s": plan.tolerance_bar_s}
-    passed = True
+    judged = (1, 2) if plan.muscle is None else (plan.muscle,)
+    passed, slope = True, math.inf
     for muscle in (1, 2):
         p = a[:, 1 + muscle]
         v0 = muscle_volume_m3(th[0], rp.plant.joint, muscle)[0]
@@ -258,9 +264,12 @@ def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: f
                       for i in range(t.size)]) * 1e-5
         decay = -_slope(t, q)
         ok = decay <= plan.tolerance_bar_s
-        passed = passed and ok
+        if muscle in judged:
+            passed, slope = passed and ok, min(slope, -decay)
         result[f"muscle{muscle}"] = {"decay_bar_s": decay, "start_bar_abs": float(p[0]), "end_bar_abs": float(p[-1]),
                                      "pass": bool(ok)}
+    result["muscle"] = plan.muscle
+    result["pressure_slope_bar_s"] = slope
     result["pass"] = bool(passed)
     result["samples"] = {"t_s": t.tolist(), "p1_bar_abs": a[:, 2].tolist(), "p2_bar_abs": a[:, 3].tolist()}
     return result

@@ -33,9 +33,17 @@ from ppam_core.config import ExperimentConfig
 from server.runs.export import csv_text
 from server.runs.mat_export import mat_bytes
 from server.runs.report import report_json, report_pdf
-from server.web.auth import COOKIE_NAME, SESSION_TTL_S, Authenticator, Principal, require_principal
+from server.web.auth import (
+    COOKIE_NAME,
+    OPERATOR_NAME_RULE,
+    SESSION_TTL_S,
+    Authenticator,
+    Principal,
+    operator_name,
+    require_principal,
+)
 from server.web.body_limit import BodySizeLimit
-from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Unavailable, ValveTestRequest
+from server.web.lab_service import Conflict, Invalid, LabService, LeakTestRequest, NotFound, Unavailable, ValveTestRequest
 from server.web.lease import LeaseHeld
 from server.web.relay import ViserRelay, viser_index_html
 from server.web.schemas import (
@@ -45,6 +53,8 @@ from server.web.schemas import (
     GainsBody,
     GainsResult,
     Health,
+    LeakTestBody,
+    LeakTestResult,
     LeaseBody,
     LeaseReleased,
     LeaseTaken,
@@ -293,6 +303,12 @@ def _api(app: FastAPI, svc: LabService) -> None:
         """Pulse one valve signal of one muscle; the pressure slope against the ISO 6358 model, with verdict."""
         return svc.valve_test(ValveTestRequest(body.muscle, body.signal, body.pulses, body.pulse_s, body.gap_s), who)
 
+    @app.post("/api/leak-test", response_model=LeakTestResult, tags=["control"], responses=CONTROL)
+    def leak_test(who: Operator, body: LeakTestBody) -> dict:
+        """Fill both muscles, close every valve, and judge one muscle's pressure slope (of P (V/V0)^n,
+        bar/s, ~0 when tight) against the tolerance. 409 while a run or test is active or the e-stop is latched."""
+        return svc.leak_test(LeakTestRequest(body.muscle, body.fill_bar_abs, body.hold_s), who)
+
     @app.get("/api/lease", response_model=LeaseView, tags=["control"])
     def get_lease() -> dict:
         st = svc.lease.state()
@@ -301,11 +317,12 @@ def _api(app: FastAPI, svc: LabService) -> None:
     @app.post("/api/lease", response_model=LeaseTaken, tags=["control"], responses=_responses(401, 409, 413, 422))
     def take_lease(who: Operator, body: LeaseBody | None = None) -> dict:
         """Take the control lease (renew it if yours); `force` takes it over from its holder (audited)."""
-        return {"holder": svc.take_lease(who, force=bool(body and body.force))}
+        svc.take_lease(who, force=bool(body and body.force))
+        return {"holder": who.name}
 
     @app.delete("/api/lease", response_model=LeaseReleased, tags=["control"], responses=_responses(401, 413))
     def release_lease(who: Operator) -> dict:
-        return {"released": svc.lease.release(who.id)}
+        return {"released": svc.release_lease(who)}
 
     @app.get("/api/events", response_model=list[Event], tags=["service"], responses=_responses(422))
     def rig_events(limit: Annotated[int, Query(ge=1, le=1000, description="the newest this many")] = 100,
@@ -383,10 +400,13 @@ def _pages(app: FastAPI, auth: Authenticator, relay: ViserRelay | None, secure_c
         return HTMLResponse(_login_page())
 
     @app.post("/login", include_in_schema=False)
-    def login(token: Annotated[str, Form()] = "") -> Response:
+    def login(token: Annotated[str, Form()] = "", name: Annotated[str, Form()] = "") -> Response:
         if not auth.token_matches(token.strip()):
             return HTMLResponse(_login_page("That token is not the operator token."), status.HTTP_401_UNAUTHORIZED)
-        sid = auth.sessions.create()
+        operator = operator_name(name)
+        if operator is None:
+            return HTMLResponse(_login_page(f"Operator name: {OPERATOR_NAME_RULE}."), status.HTTP_422_UNPROCESSABLE_ENTITY)
+        sid = auth.sessions.create(operator)
         resp = RedirectResponse("/", status.HTTP_303_SEE_OTHER)
         resp.set_cookie(COOKIE_NAME, sid, max_age=int(SESSION_TTL_S), httponly=True, samesite="strict",
                         secure=secure_cookie, path="/")

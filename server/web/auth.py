@@ -14,6 +14,7 @@ import hashlib
 import hmac
 import ipaddress
 import os
+import re
 import secrets
 import threading
 import time
@@ -28,6 +29,9 @@ TOKEN_FILE = "token"
 COOKIE_NAME = "ppam_session"
 SESSION_TTL_S = 12 * 3600.0  # one lab day
 MIN_TOKEN_CHARS = 16
+# who is at the keyboard, as the login page asks; shown in the state line and the audit log
+OPERATOR_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._'-]{0,39}")
+OPERATOR_NAME_RULE = "1-40 characters: letters, digits, spaces and . _ ' - (starting with a letter or digit)"
 
 
 @dataclass(frozen=True)
@@ -74,59 +78,94 @@ def check_bind(host: str, token: OperatorToken) -> None:
         )
 
 
+def operator_name(text: str) -> str | None:
+    """The operator name typed at login, tidied, or None if it breaks OPERATOR_NAME_RULE."""
+    name = " ".join(text.split())
+    return name if OPERATOR_NAME.fullmatch(name) else None
+
+
 @dataclass(frozen=True)
 class Principal:
-    """Who is asking: `id` names them in the lease and the audit log, never the secret itself."""
+    """Who is asking: `id` tells sessions apart (the lease), `name` is what people read (state
+    line, audit log); neither is the secret itself."""
 
     kind: str  # "bearer" | "session"
     id: str
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            object.__setattr__(self, "name", self.id)
 
 
 class SessionStore:
-    """Server-side sessions: the cookie holds a random id, the store its expiry."""
+    """Server-side sessions: the cookie holds a random id, the store its expiry and operator name."""
 
     def __init__(self, ttl_s: float = SESSION_TTL_S):
         self._ttl_s = ttl_s
-        self._expiry: dict[str, float] = {}
+        self._live: dict[str, tuple[float, str]] = {}  # sid -> (expiry, operator name)
         self._lock = threading.Lock()
 
-    def create(self) -> str:
+    def create(self, name: str = "operator") -> str:
         sid = secrets.token_urlsafe(32)
         with self._lock:
-            self._expiry[sid] = time.monotonic() + self._ttl_s
+            self._live[sid] = (time.monotonic() + self._ttl_s, name)
         return sid
 
-    def valid(self, sid: str | None) -> bool:
+    def name_of(self, sid: str | None) -> str | None:
+        """The operator name of a live session, None if unknown or expired."""
         if not sid:
-            return False
+            return None
         now = time.monotonic()
         with self._lock:
             # constant-time against every live id: the lookup itself must not leak prefixes
             match = None
-            for known, expires in self._expiry.items():
+            for known, entry in self._live.items():
                 if hmac.compare_digest(known.encode(), sid.encode()):
-                    match = (known, expires)
+                    match = (known, entry)
             if match is None:
-                return False
-            if match[1] < now:
-                del self._expiry[match[0]]
-                return False
-            return True
+                return None
+            if match[1][0] < now:
+                del self._live[match[0]]
+                return None
+            return match[1][1]
+
+    def valid(self, sid: str | None) -> bool:
+        return self.name_of(sid) is not None
 
     def revoke(self, sid: str | None) -> None:
         with self._lock:
-            self._expiry.pop(sid or "", None)
+            self._live.pop(sid or "", None)
+
+    def revoke_principal(self, principal_id: str) -> int:
+        """End every session whose principal id is `principal_id` (the dashboard's Log out,
+        which knows the principal, not the cookie). Returns how many ended."""
+        with self._lock:
+            gone = [sid for sid in self._live if session_principal(sid).id == principal_id]
+            for sid in gone:
+                del self._live[sid]
+        return len(gone)
+
+    def has_principal(self, principal_id: str) -> bool:
+        now = time.monotonic()
+        with self._lock:
+            return any(expires >= now and session_principal(sid).id == principal_id
+                       for sid, (expires, _) in self._live.items())
 
 
-def session_principal(sid: str) -> Principal:
-    # A short digest, so the audit log can tell sessions apart without storing usable ids.
-    return Principal("session", "session-" + hashlib.sha256(sid.encode()).hexdigest()[:10])
+def session_principal(sid: str, name: str = "") -> Principal:
+    # A short digest, so the lease and the audit log can tell sessions apart without storing usable ids.
+    return Principal("session", "session-" + hashlib.sha256(sid.encode()).hexdigest()[:10], name)
 
 
 class Authenticator:
     def __init__(self, token: OperatorToken, sessions: SessionStore | None = None):
         self.token = token
         self.sessions = sessions or SessionStore()
+
+    def still_valid(self, who: Principal) -> bool:
+        """A principal seen earlier (e.g. when a dashboard websocket opened): logged out since?"""
+        return who.kind != "session" or self.sessions.has_principal(who.id)
 
     def token_matches(self, candidate: str) -> bool:
         return hmac.compare_digest(candidate.encode(), self.token.value.encode())
@@ -137,8 +176,9 @@ class Authenticator:
         if scheme.lower() == "bearer" and value and self.token_matches(value.strip()):
             return Principal("bearer", "api-token")
         sid = cookies.get(COOKIE_NAME)
-        if sid and self.sessions.valid(sid):
-            return session_principal(sid)
+        name = self.sessions.name_of(sid)
+        if sid and name is not None:
+            return session_principal(sid, name)
         return None
 
 

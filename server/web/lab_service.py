@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,12 +31,13 @@ from server.runs.document import RunDocument, load_run_document
 from server.runs.export import config_toml
 from server.runs.storage import DB_FILE, RunStore
 from server.web.auth import Principal
-from server.web.lease import ControlLease, LeaseHeld
+from server.web.lease import ControlLease, LeaseHeld, LeaseState
 from server.web.telemetry_hub import TelemetryHub
 
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
-__all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "Unavailable"]
+__all__ = ["Conflict", "Invalid", "LabService", "LeakTestRequest", "LeaseHeld", "NotFound", "Unavailable",
+           "ValveTestRequest"]
 
 
 class Invalid(Exception):
@@ -65,6 +67,7 @@ class Controller(Protocol):
     def reset(self) -> None: ...
     def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
+    def leak_test(self, **plan: Any) -> dict: ...
     def health(self) -> dict: ...
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
 
@@ -76,6 +79,23 @@ class ValveTestRequest:
     pulses: int = 5
     pulse_s: float = 0.02
     gap_s: float = 0.08
+
+
+@dataclass(frozen=True)
+class LeakTestRequest:
+    muscle: int
+    fill_bar_abs: float = 2.5
+    hold_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class WebActivity:
+    """Work of the web process that must not overlap a run (e.g. a stiffness sweep from the
+    dashboard: on a small machine it would take the real-time loop's CPU)."""
+
+    what: str
+    who: str
+    started: float  # wall clock (s)
 
 
 class LabService:
@@ -95,6 +115,8 @@ class LabService:
         self._store: RunStore | None = None
         self._store_lock = threading.Lock()
         self.last_valve_test: dict | None = None
+        self._activity: WebActivity | None = None
+        self._activity_lock = threading.Lock()
         self.health_extras: Callable[[], dict] | None = None  # e.g. the supervisor's restart count
 
     # -- configuration ----------------------------------------------------------------------------
@@ -172,22 +194,61 @@ class LabService:
         if write is None:
             return
         try:
-            write("audit", {"action": action, "who": who.id, **detail}, run_id=run_id)
+            write("audit", {"action": action, **who_detail(who), **detail}, run_id=run_id)
         except Exception as exc:  # noqa: BLE001
-            log.warning("audit %s by %s not stored: %s", action, who.id, exc)
+            log.warning("audit %s by %s not stored: %s", action, who.name, exc)
 
-    def take_lease(self, who: Principal, force: bool = False) -> str:
-        """Take (or renew) the control lease; `force` takes it over from its holder (audited)."""
-        before = self.lease.state().holder
-        if not self.lease.acquire(who.id, force=force):
-            self.lease.require(who.id)  # raises LeaseHeld naming the holder
-        if before is not None and before != who.id:
-            self.audit("lease_takeover", who, previous_holder=before)
-        return who.id
+    def take_lease(self, who: Principal, force: bool = False) -> LeaseState:
+        """Take (or renew) the control lease; `force` takes it over from its holder (audited).
+        Returns the lease as it was before (its holder is the one to tell about a take-over)."""
+        before = self.lease.state()
+        if not self.lease.acquire(who.id, force=force, name=who.name):
+            self.lease.require(who.id, who.name)  # raises LeaseHeld naming the holder
+        if before.holder_id is not None and before.holder_id != who.id:
+            self.audit("lease_takeover", who, previous_holder=before.holder)
+        return before
+
+    def release_lease(self, who: Principal) -> bool:
+        released = self.lease.release(who.id)
+        if released:
+            self.audit("lease_release", who)
+        return released
+
+    def holds_lease(self, who: Principal) -> bool:
+        return self.lease.state().holder_id == who.id
+
+    # -- work of the web process that excludes runs ------------------------------------------------
+    def begin_activity(self, what: str, who: Principal) -> None:
+        with self._activity_lock:
+            if self._activity is not None:
+                raise Conflict(self._busy_text())
+            if self.active_run_id() is not None:
+                raise Conflict(f"a run is active: the {what} would compete with the real-time loop; wait for it to end")
+            self._activity = WebActivity(what, who.name, time.time())
+
+    def end_activity(self) -> None:
+        with self._activity_lock:
+            self._activity = None
+
+    @property
+    def activity(self) -> WebActivity | None:
+        return self._activity
+
+    def refuse_if_busy(self) -> None:
+        """Conflict naming what runs (who, since when) while a web-side activity excludes runs and tests."""
+        if self._activity is not None:
+            raise Conflict(self._busy_text())
+
+    def _busy_text(self) -> str:
+        a = self._activity
+        assert a is not None
+        since = time.strftime("%H:%M:%S", time.localtime(a.started))
+        return (f"a {a.what} started by {a.who} at {since} is running: wait for it to finish "
+                "or cancel it (Study tab)")
 
     # -- control ------------------------------------------------------------------------------------
     def _require_lease(self, who: Principal) -> None:
-        self.lease.require(who.id)
+        self.lease.require(who.id, who.name)
 
     def _call(self, fn, *args: Any, **kwargs: Any) -> Any:
         try:
@@ -203,8 +264,9 @@ class LabService:
         """Validate the current config + `partial` completely before anything starts."""
         self._require_lease(who)
         cfg = self.preview_update(partial, strict)
+        self.refuse_if_busy()
         run_id = int(self._call(self.controller.start_run, cfg.model_dump(mode="json")))
-        log.info("run %s started by %s", run_id, who.id)
+        log.info("run %s started by %s", run_id, who.name)
         self.audit("start_run", who, run_id=run_id, overrides=partial)
         return run_id
 
@@ -219,7 +281,7 @@ class LabService:
 
     def estop(self, who: Principal) -> None:
         """Not leased: anybody logged in may stop the rig."""
-        self._call(self.controller.estop, source=who.id)
+        self._call(self.controller.estop, source=who.name)
 
     def reset(self, who: Principal) -> None:
         self._require_lease(who)
@@ -237,6 +299,7 @@ class LabService:
 
     def valve_test(self, req: ValveTestRequest, who: Principal) -> dict:
         self._require_lease(who)
+        self.refuse_if_busy()
         try:
             result = self._call(self.controller.valve_test, req.muscle, req.signal, pulses=req.pulses,
                                 pulse_s=req.pulse_s, gap_s=req.gap_s)
@@ -245,6 +308,20 @@ class LabService:
         self.last_valve_test = result
         self.audit("valve_test", who, muscle=req.muscle, signal=req.signal, pulses=req.pulses,
                    pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
+        return result
+
+    def leak_test(self, req: LeakTestRequest, who: Principal) -> dict:
+        """Both muscles filled to `fill_bar_abs`, every valve closed for `hold_s`; the judged
+        muscle's pressure slope (of P (V/V0)^n, bar/s) against the tolerance."""
+        self._require_lease(who)
+        self.refuse_if_busy()
+        try:
+            result = self._call(self.controller.leak_test, muscle=req.muscle, fill_bar_abs=req.fill_bar_abs,
+                                hold_s=req.hold_s)
+        except ValueError as exc:
+            raise Invalid([str(exc)]) from None
+        self.audit("leak_test", who, muscle=req.muscle, fill_bar_abs=req.fill_bar_abs, hold_s=req.hold_s,
+                   passed=bool(result.get("pass")), pressure_slope_bar_s=result.get("pressure_slope_bar_s"))
         return result
 
     # -- reading ------------------------------------------------------------------------------------
@@ -264,6 +341,8 @@ class LabService:
             "telemetry": {"rate_hz": round(self.hub.rate_hz(), 2), "received": self.hub.received,
                           "websocket_viewers": self.hub.subscriber_count()},
             "lease": {"holder": lease.holder, "remaining_s": round(lease.remaining_s, 1)},
+            "web_activity": None if self._activity is None else {
+                "what": self._activity.what, "who": self._activity.who, "started": self._activity.started},
             **(self.health_extras() if self.health_extras else {}),
         }
 
@@ -327,6 +406,11 @@ class LabService:
             if self._store is not None:
                 self._store.close()
                 self._store = None
+
+
+def who_detail(who: Principal) -> dict[str, str]:
+    """`who` (the operator name) in an audit entry, and the session it came from."""
+    return {"who": who.name, **({"session": who.id} if who.kind == "session" else {})}
 
 
 def config_changes(old: dict, new: dict, prefix: str = "") -> dict[str, list]:

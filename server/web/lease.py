@@ -5,6 +5,9 @@ anyone who can see the rig may stop it.
 The lease is taken implicitly by the first controlling action when nobody holds it, renewed by
 every action, and lapses after `ttl_s` of inactivity, so a closed browser tab does not lock
 the rig out. `force` takes it over explicitly (audited by the caller).
+
+The holder is a principal id (one login session, or the API token) with the operator name
+people read; two sessions with the same name are still two holders.
 """
 
 from __future__ import annotations
@@ -28,8 +31,9 @@ class LeaseHeld(Exception):
 
 @dataclass(frozen=True)
 class LeaseState:
-    holder: str | None
+    holder: str | None  # the holder's operator name
     remaining_s: float
+    holder_id: str | None = None
 
 
 class ControlLease:
@@ -37,6 +41,7 @@ class ControlLease:
         self._ttl_s = ttl_s
         self._clock = clock
         self._holder: str | None = None
+        self._holder_name: str | None = None
         self._expires = 0.0
         self._lock = threading.Lock()
 
@@ -45,9 +50,9 @@ class ControlLease:
             now = self._clock()
             if self._holder is None or self._expires <= now:
                 return LeaseState(None, 0.0)
-            return LeaseState(self._holder, self._expires - now)
+            return LeaseState(self._holder_name, self._expires - now, self._holder)
 
-    def acquire(self, who: str, force: bool = False) -> bool:
+    def acquire(self, who: str, force: bool = False, name: str | None = None) -> bool:
         """Take or renew the lease; False (nothing changes) when someone else holds it and not force.
         Returns True on success."""
         with self._lock:
@@ -55,11 +60,11 @@ class ControlLease:
             free = self._holder is None or self._expires <= now or self._holder == who
             if not free and not force:
                 return False
-            self._holder, self._expires = who, now + self._ttl_s
+            self._holder, self._holder_name, self._expires = who, name or who, now + self._ttl_s
             return True
 
-    def require(self, who: str) -> None:
-        if not self.acquire(who):
+    def require(self, who: str, name: str | None = None) -> None:
+        if not self.acquire(who, name=name):
             st = self.state()
             raise LeaseHeld(st.holder or "?", st.remaining_s)
 
@@ -67,5 +72,5 @@ class ControlLease:
         with self._lock:
             if self._holder != who:
                 return False
-            self._holder, self._expires = None, 0.0
+            self._holder, self._holder_name, self._expires = None, None, 0.0
             return True

@@ -70,9 +70,12 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
     client.add_listener(hub.publish)
     service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,))
     sessions = ViserSessions()
-    dashboard = Dashboard(service, sessions) if with_dashboard else None
+    auth = Authenticator(token)
+    dashboard = (Dashboard(service, sessions, still_valid=auth.still_valid,
+                           logout=lambda who: auth.sessions.revoke_principal(who.id))
+                 if with_dashboard else None)
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
-    app = create_app(service, Authenticator(token), relay)
+    app = create_app(service, auth, relay)
     wp = WebProcess(app, service, client, dashboard)
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,

@@ -101,6 +101,22 @@ class ValveTestBody(_Strict):
     gap_s: float = Field(0.08, ge=0.01, le=1.0, description="closed time between pulses (s)")
 
 
+class LeakTestBody(_Strict):
+    muscle: Literal[1, 2] = Field(..., description="the muscle whose pressure slope is judged (both are filled)")
+    fill_bar_abs: float = Field(2.5, ge=1.2, le=4.0, description="fill pressure of both muscles (bar abs)")
+    hold_s: float = Field(2.0, ge=0.2, le=20.0, description="every valve closed this long (s)")
+
+
+class LeakTestResult(_Open):
+    muscle: int
+    pressure_slope_bar_s: float = Field(..., description="slope of P (V/V0)^n of the closed muscle (bar/s): "
+                                                         "~0 when tight, negative when it leaks")
+    tolerance_bar_s: float
+    model_config = ConfigDict(extra="allow", populate_by_name=True)
+    passed: bool = Field(..., alias="pass", serialization_alias="pass")
+    samples: dict[str, Any]
+
+
 class GainsBody(_Strict):
     kp: float = Field(..., ge=0.0, le=10000.0, description="proportional gain (1/s^2)")
     kd: float = Field(..., ge=0.0, le=500.0, description="derivative gain (1/s)")

@@ -1,6 +1,10 @@
 """The viser dashboard (replacing the thesis's Visual C++ GUI, §2.4): safety bar above five
 tabs (Control, Model, Trajectory, Plotting, Valve Test) and a Study tab, a 3D pendulum view.
 
+What every browser sees alike (buttons, status, plots, the 3D view) lives in `server.gui`;
+each browser's inputs are its own (`client.gui`, built when it connects: fields.py), so one
+browser's typing never shows in another's form, and only the control-lease holder's is applied.
+
 viser listens on 127.0.0.1 on an ephemeral port (never public: it has no authentication); the
 FastAPI process relays it (server/web/relay.py). One updater thread refreshes the live plots and the
 3D view at REFRESH_HZ by assigning whole `plot.data` tuples inside `server.atomic()` (queued
@@ -16,10 +20,12 @@ import io
 import logging
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import viser
 
+from server.web.auth import Principal
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.control_tab import ControlTab
 from server.web.dashboard.fields import Form
@@ -39,28 +45,34 @@ STATUS_HZ = 2.0
 
 
 class Dashboard:
-    def __init__(self, service: LabService, sessions: ViserSessions | None = None):
+    def __init__(self, service: LabService, sessions: ViserSessions | None = None,
+                 still_valid: Callable[[Principal], bool] | None = None,
+                 logout: Callable[[Principal], None] | None = None):
         self.sessions = sessions or ViserSessions()
         # viser prints its own (private, loopback) address; nobody should open that one.
         with contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.server.gui.configure_theme(show_share_button=False, control_width="large", show_logo=False,
                                         titlebar_content=None)
-        self.ctx = DashboardContext(self.server, service, self.sessions)
+        self.ctx = DashboardContext(self.server, service, self.sessions, still_valid)
         self.form = Form(self.ctx)
         gui = self.server.gui
-        self.safety = SafetyBar(self.ctx)
+        self.safety = SafetyBar(self.ctx, self.form, logout)
         tabs = gui.add_tab_group()
         self.control = ControlTab(self.ctx, self.form, tabs.add_tab("Control"))
         self.model = ModelTab(self.ctx, self.form, tabs.add_tab("Model"))
         self.trajectory = TrajectoryTab(self.ctx, self.form, tabs.add_tab("Trajectory"))
         self.plotting = PlottingTab(self.ctx, tabs.add_tab("Plotting"))
-        self.valves = ValveTestTab(self.ctx, tabs.add_tab("Valve Test"))
-        self.study = StudyTab(self.ctx, tabs.add_tab("Study"))
+        self.valves = ValveTestTab(self.ctx, self.form, tabs.add_tab("Valve Test"))
+        self.study = StudyTab(self.ctx, self.form, tabs.add_tab("Study"))
         self.scene = PendulumScene(self.server, service.config)
+        self.ctx.config_listeners.append(self._mirror_views)
         # viser's infra-level hooks (private attribute, pinned viser version): see _connected
         self.server._websock_server.on_client_connect(self._connected)
         self.server._websock_server.on_client_disconnect(self._disconnected)
+        # the public hooks (after the browser's first message): each browser's own form
+        self.server.on_client_connect(self._build_view)
+        self.server.on_client_disconnect(self._drop_view)
         self._stop = threading.Event()
         self._config_seen = service.config
         self._last_state: tuple[Any, Any] = (None, None)
@@ -84,6 +96,21 @@ class Dashboard:
 
     def _disconnected(self, conn: Any) -> None:
         self.sessions.forget(conn.client_id)
+
+    def _build_view(self, client: viser.ClientHandle) -> None:
+        view = self.form.build(client)
+        self.ctx.views[client.client_id] = view
+        self.safety.refresh_views()
+
+    def _drop_view(self, client: viser.ClientHandle) -> None:
+        view = self.ctx.views.pop(client.client_id, None)
+        if view is not None:
+            view.close()
+
+    def _mirror_views(self) -> None:
+        cfg = self.ctx.service.config
+        for view in list(self.ctx.views.values()):
+            view.mirror(cfg)
 
     def _updater(self) -> None:
         period = 1.0 / REFRESH_HZ
@@ -125,7 +152,6 @@ class Dashboard:
         cfg = self.ctx.service.config
         if cfg is not self._config_seen:  # changed by the REST API or another browser
             self._config_seen = cfg
-            self.form.mirror()
             self.ctx.config_changed()
 
     def stop(self) -> None:

@@ -24,26 +24,43 @@ class DashboardContext:
     server: viser.ViserServer
     service: LabService
     sessions: ViserSessions
+    # still_valid(principal): False once its session logged out (None: sessions never end)
+    still_valid: Callable[[Principal], bool] | None = None
     # callbacks run after the configuration changed (from the UI or the REST API)
     config_listeners: list[Callable[[], None]] = field(default_factory=list)
+    # each connected browser's own inputs (server.web.dashboard.fields.FormView), by viser client id
+    views: dict[int, Any] = field(default_factory=dict)
     _busy: set[str] = field(default_factory=set)
     _busy_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def who(self, event: Any) -> Principal | None:
-        return None if event.client_id is None else self.sessions.principal_of(event.client_id)
+        if event.client_id is None:
+            return None
+        who = self.sessions.principal_of(event.client_id)
+        if who is not None and self.still_valid is not None and not self.still_valid(who):
+            return None
+        return who
+
+    def view(self, client: Any) -> Any:
+        """The browser's own inputs (FormView); None for a browser still connecting."""
+        return None if client is None else self.views.get(client.client_id)
 
     @staticmethod
     def notify(client: Any, title: str, body: str, color: str = "blue", seconds: float | None = 6.0) -> None:
         if client is not None:
             client.add_notification(title, body, color=color, auto_close_seconds=seconds, with_close_button=True)
 
-    def act(self, event: Any, title: str, fn: Callable[[Principal], Any], once: str | None = None) -> Any:
+    def act(self, event: Any, title: str, fn: Callable[[Principal], Any], once: str | None = None,
+            on_refused: Callable[[str], None] | None = None) -> Any:
         """Run `fn(principal)` for the browser behind `event`; refusals become a red notification
-        naming what to fix, and nothing else happens. `once`: refuse a second concurrent press."""
+        naming what to fix (and `on_refused(reason)`), and nothing else happens.
+        `once`: refuse a second concurrent press."""
         client = event.client
         who = self.who(event)
         if who is None:
             self.notify(client, title, "This browser is not logged in: reload the page and log in.", "red")
+            if on_refused is not None:
+                on_refused("not logged in")
             return None
         if once is not None:
             with self._busy_lock:
@@ -55,11 +72,17 @@ class DashboardContext:
             return fn(who)
         except Invalid as exc:
             self.notify(client, f"{title}: invalid input", "\n".join(exc.problems), "red", 15.0)
+            if on_refused is not None:
+                on_refused("; ".join(exc.problems))
         except (Conflict, LeaseHeld, NotFound, Unavailable) as exc:
             self.notify(client, f"{title}: refused", str(exc), "red", 10.0)
+            if on_refused is not None:
+                on_refused(str(exc))
         except Exception as exc:  # noqa: BLE001 - a dashboard callback must not die silently
             log.exception("%s failed", title)
             self.notify(client, f"{title}: failed", f"{type(exc).__name__}: {exc}", "red", 15.0)
+            if on_refused is not None:
+                on_refused(f"{type(exc).__name__}: {exc}")
         finally:
             if once is not None:
                 with self._busy_lock:

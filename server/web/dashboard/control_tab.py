@@ -1,18 +1,21 @@
 """Control tab (thesis Figure 2.21): start/stop, sample and acquisition time, PID gains (live
 during a run), p_s mode and value with the calculated p_s (3.13) shown, bang-bang levels and
-the velocity filter. The e-stop and reset live above the tabs (server/web/dashboard/safety_bar.py)."""
+the velocity filter. The e-stop and reset live above the tabs (server/web/dashboard/safety_bar.py).
+The inputs are each browser's own (server/web/dashboard/fields.py)."""
 
 from __future__ import annotations
 
-import threading
 from typing import Any
 
 from ppam_core.params import calculated_ps_for
+from server.web.auth import Principal
 from server.web.dashboard.context import DashboardContext
-from server.web.dashboard.fields import DEBOUNCE_S, Form
+from server.web.dashboard.fields import Form, FormView
+from server.web.lab_service import Conflict
 
 PS_MODES = ("constant", "calculated", "online")
 BANGBANG_TABLES = ("4.1", "4.4", "custom")
+GAINS = ("controller.kp", "controller.kd", "controller.ki")
 
 
 class ControlTab:
@@ -28,38 +31,35 @@ class ControlTab:
                 form.number(gui, "Acquisition time (s)", "run.duration_s", unit="s", step=0.5)
                 form.number(gui, "Energy from (s)", "energy.start_s", unit="s", step=0.5)
             with gui.add_folder("PID gains (live)"):
-                self.kp = gui.add_number("kp (1/s^2)", float(ctx.service.config.controller.kp), step=10.0,
-                                         hint="controller.kp [0, 10000]; applied to a running controller at once")
-                self.kd = gui.add_number("kd (1/s)", float(ctx.service.config.controller.kd), step=1.0,
-                                         hint="controller.kd [0, 500]")
-                self.ki = gui.add_number("ki (1/s^3)", float(ctx.service.config.controller.ki), step=10.0,
-                                         hint="controller.ki [0, 50000]")
+                for label, key, step in (("kp (1/s^2)", "controller.kp", 10.0), ("kd (1/s)", "controller.kd", 1.0),
+                                         ("ki (1/s^3)", "controller.ki", 10.0)):
+                    form.number(gui, label, key, step=step, apply=self._apply_gains)
             with gui.add_folder("Stiffness parameter p_s"):
                 form.dropdown(gui, "p_s mode", "controller.ps_mode", PS_MODES, on_applied=self.refresh_calculated)
                 form.number(gui, "p_s (Nm)", "controller.ps_nm", unit="Nm", step=0.5)
                 self.calculated = gui.add_markdown("")
                 form.number(gui, "Online p_s min (Nm)", "controller.ps_min_nm", unit="Nm")
                 form.number(gui, "Online p_s max (Nm)", "controller.ps_max_nm", unit="Nm")
-            with gui.add_folder("Bang-bang levels (mbar)", expand_by_default=False):
+            with gui.add_folder("Bang-bang levels (mbar of pressure error)", expand_by_default=False):
                 form.dropdown(gui, "Level table", "controller.bangbang.table", BANGBANG_TABLES)
                 for letter in "abcdef":
                     form.number(gui, f"Level {letter} (mbar)", f"controller.bangbang.{letter}_mbar", unit="mbar", step=5.0)
             with gui.add_folder("Velocity filter", expand_by_default=False):
                 form.checkbox(gui, "Ideal sensors (true velocity)", "sensors.ideal")
                 form.number(gui, "Velocity cut-off (Hz)", "controller.velocity_cutoff_hz", unit="Hz")
-        self._gains_timer: threading.Timer | None = None
-        for h in (self.kp, self.kd, self.ki):
-            h.on_update(self._gains_changed)
         self.start.on_click(self._start)
         self.stop.on_click(self._stop)
         ctx.config_listeners.append(self.refresh_calculated)
-        ctx.config_listeners.append(self._mirror_gains)
         self.refresh_calculated()
 
     # -- actions ---------------------------------------------------------------------------------
     def _start(self, event: Any) -> None:
-        def do(who: Any) -> None:
-            self.form.apply_all(who, [self._gains_partial()])
+        def do(who: Principal) -> None:
+            view = self.ctx.view(event.client)
+            if view is None:
+                raise Conflict("this browser's form is still loading: try again in a moment")
+            self.ctx.service.refuse_if_busy()  # before the form is applied: a refused Start changes nothing
+            self.form.apply_all(view, who)
             run_id = self.ctx.service.start_run({}, who)
             self.run_status.content = f"Run **{run_id}** started."
             self.ctx.notify(event.client, "Run started", f"Run {run_id} is running.", "green", 4.0)
@@ -67,7 +67,7 @@ class ControlTab:
         self.ctx.act(event, "Start", do, once="start")
 
     def _stop(self, event: Any) -> None:
-        def do(who: Any) -> None:
+        def do(who: Principal) -> None:
             run_id = self.ctx.service.active_run_id()
             if run_id is None:
                 self.ctx.notify(event.client, "Stop", "No run is active.", "yellow", 4.0)
@@ -77,35 +77,13 @@ class ControlTab:
 
         self.ctx.act(event, "Stop", do)
 
-    def _gains_partial(self) -> dict:
-        return {"controller": {"kp": self.kp.value, "kd": self.kd.value, "ki": self.ki.value}}
-
-    def _gains_changed(self, event: Any) -> None:
-        if event.client is None:
-            return
-        if self._gains_timer is not None:
-            self._gains_timer.cancel()
-
-        def apply() -> None:
-            def do(who: Any) -> None:
-                out = self.ctx.service.set_gains(float(self.kp.value), float(self.kd.value), float(self.ki.value), who)
-                if out.get("applied_to_run"):
-                    self.ctx.notify(event.client, "PID gains", "Applied to the running controller.", "green", 3.0)
-                self.ctx.config_changed()
-
-            self.ctx.act(event, "PID gains", do)
-
-        self._gains_timer = threading.Timer(DEBOUNCE_S, apply)
-        self._gains_timer.daemon = True
-        self._gains_timer.start()
+    def _apply_gains(self, view: FormView, who: Principal) -> None:
+        kp, kd, ki = (float(view.value(k)) for k in GAINS)
+        out = self.ctx.service.set_gains(kp, kd, ki, who)
+        if out.get("applied_to_run"):
+            self.ctx.notify(view.client, "PID gains", "Applied to the running controller.", "green", 3.0)
 
     # -- views -------------------------------------------------------------------------------------
-    def _mirror_gains(self) -> None:
-        c = self.ctx.service.config.controller
-        for handle, value in ((self.kp, c.kp), (self.kd, c.kd), (self.ki, c.ki)):
-            if handle.value != value:
-                handle.value = value
-
     def refresh_calculated(self) -> None:
         cfg = self.ctx.service.config
         try:

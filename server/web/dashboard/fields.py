@@ -1,25 +1,42 @@
-"""GUI inputs bound to configuration keys.
+"""GUI inputs bound to configuration keys, one set per browser.
 
-Each input edits one dotted key of the service's configuration. Mantine number inputs report
-every keystroke, so a change is checked after a short pause (DEBOUNCE_S): a valid value becomes
-the configuration at once (GET /api/config shows it), an invalid one brings a notification
-naming the key and its allowed range and the configuration stays as it was. Start always reads
-every input again and validates the whole configuration, so no half-typed value can start.
+viser's `server.gui` is shared by every browser: an input made there shows one browser's
+typing in all of them. So the tabs only *declare* their inputs (`Form.number`, `.checkbox`,
+`.dropdown`, `.local`): where they go (the container open at the declaration) and in which
+order. When a browser connects, `Form.build` makes that browser's own handles with
+`client.gui`, nested in the shared tabs and folders, as a `FormView`.
+
+Rules (issue 11, item 1):
+- Only the control-lease holder's edits are applied. Mantine number inputs report every
+  keystroke, so a change is checked after a short pause (DEBOUNCE_S): a valid value becomes the
+  configuration at once (GET /api/config shows it); a refused one reverts to the applied value,
+  with the reason beside the field (and a notification).
+- An observer's inputs are disabled and follow the applied configuration live; an edit that
+  reaches the server anyway (a race with a take-over) is reverted, never applied.
+- Start reads the holder's inputs again and validates the whole configuration, so no half-typed
+  value can start.
+Every number's allowed range comes from the pydantic schema (ppam_core/config.py) and is shown
+in its hint; inputs carry no min/max (a bound would silently clamp what was typed).
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 from pydantic import BaseModel
+from viser._gui_api import _apply_default_order  # pinned viser: the order a new element would get
 
 from ppam_core.config import ExperimentConfig, deep_merge, nest
+from server.web.auth import Principal
 from server.web.dashboard.context import DashboardContext
 
 DEBOUNCE_S = 0.6
+MESSAGE_PREFIX = "**Not applied:** "
 
 
 def field_info(dotted: str) -> tuple[str, float | None, float | None]:
@@ -37,6 +54,13 @@ def field_info(dotted: str) -> tuple[str, float | None, float | None]:
     return info.description or "", lo, hi
 
 
+def range_text(key: str, scale: float = 1.0, unit: str = "") -> str:
+    _, lo, hi = field_info(key)
+    if lo is None or hi is None:
+        return ""
+    return f" [{lo * scale:g}, {hi * scale:g}]{(' ' + unit) if unit else ''}"
+
+
 def get_key(cfg: BaseModel, dotted: str) -> Any:
     node: Any = cfg
     for part in dotted.split("."):
@@ -44,119 +68,261 @@ def get_key(cfg: BaseModel, dotted: str) -> Any:
     return node
 
 
-class BoundField:
-    """One input <-> one key; `scale` converts config units to display units (e.g. s -> ms)."""
+@dataclass
+class Slot:
+    """One declared input. `key`: the config key it edits (None: a local input, e.g. the valve
+    test's pulse count, never applied to the configuration). `shown(cfg)` / `partial(view)`
+    override the plain key <-> value mapping for inputs that are not one key each;
+    `apply(view, who)` replaces update_config (the live PID gains)."""
 
-    def __init__(self, form: Form, handle: Any, key: str, scale: float = 1.0,
-                 on_applied: Callable[[], None] | None = None):
-        self.form, self.handle, self.key, self.scale = form, handle, key, scale
-        self.on_applied = on_applied
+    name: str
+    label: str
+    container: str
+    order: float
+    make: Callable[[Any, float], Any]  # (a browser's gui, order) -> its handle
+    key: str | None = None
+    scale: float = 1.0
+    leased: bool = True  # disabled while someone else holds the control lease
+    on_applied: Callable[[], None] | None = None
+    shown: Callable[[ExperimentConfig], Any] | None = None
+    partial: Callable[[FormView], dict[str, Any]] | None = None
+    apply: Callable[[FormView, Principal], Any] | None = None
+
+    @property
+    def bound(self) -> bool:
+        return self.key is not None or self.partial is not None
+
+
+class Form:
+    """The declared inputs of the whole dashboard, in declaration order."""
+
+    def __init__(self, ctx: DashboardContext):
+        self.ctx = ctx
+        self.slots: list[Slot] = []
+        self.on_build: list[Callable[[FormView], None]] = []  # per-browser wiring of the tabs
+        self._lock = threading.Lock()
+
+    # -- declaring (at start, inside the tabs' `with tab:` / `with folder:` blocks) ------------------
+    def _declare(self, name: str, label: str, make: Callable[[Any, float], Any], **kw: Any) -> Slot:
+        slot = Slot(name, label, self.ctx.server.gui._get_container_uuid(), _apply_default_order(None), make, **kw)
+        if slot.bound:
+            _apply_default_order(None)  # room for the message line under the input
+        self.slots.append(slot)
+        return slot
+
+    def number(self, gui: Any, label: str, key: str, scale: float = 1.0, unit: str = "", step: float | None = None,
+               on_applied: Callable[[], None] | None = None, **kw: Any) -> Slot:
+        desc, _, _ = field_info(key)
+        hint = f"{key}: {desc}{range_text(key, scale, unit)}"
+        shown = kw.get("shown")
+
+        def make(g: Any, order: float) -> Any:
+            return g.add_number(label, self._initial(key, scale, shown), step=step, hint=hint, order=order)
+
+        return self._declare(kw.pop("name", key), label, make, key=key, scale=scale, on_applied=on_applied, **kw)
+
+    def checkbox(self, gui: Any, label: str, key: str, on_applied: Callable[[], None] | None = None,
+                 hint: str | None = None, **kw: Any) -> Slot:
+        desc, _, _ = field_info(key)
+        shown = kw.get("shown")
+
+        def make(g: Any, order: float) -> Any:
+            return g.add_checkbox(label, bool(self._initial(key, 1.0, shown)), hint=hint or f"{key}: {desc}", order=order)
+
+        return self._declare(kw.pop("name", key), label, make, key=key, on_applied=on_applied, **kw)
+
+    def dropdown(self, gui: Any, label: str, key: str, options: tuple[str, ...],
+                 on_applied: Callable[[], None] | None = None) -> Slot:
+        desc, _, _ = field_info(key)
+
+        def make(g: Any, order: float) -> Any:
+            return g.add_dropdown(label, options, initial_value=str(get_key(self.ctx.service.config, key)),
+                                  hint=f"{key}: {desc}", order=order)
+
+        return self._declare(key, label, make, key=key, on_applied=on_applied)
+
+    def local(self, name: str, make: Callable[[Any, float], Any], leased: bool = True) -> Slot:
+        """An input of this browser's own that is not a configuration key (read with view.value(name))."""
+        return self._declare(name, name, make, leased=leased)
+
+    def _initial(self, key: str, scale: float, shown: Callable[[ExperimentConfig], Any] | None) -> Any:
+        cfg = self.ctx.service.config
+        value = shown(cfg) if shown is not None else get_key(cfg, key)
+        return round(float(value) * scale, 9) if isinstance(value, int | float) and not isinstance(value, bool) else value
+
+    # -- one browser ---------------------------------------------------------------------------------
+    def build(self, client: Any) -> FormView:
+        view = FormView(self, client)
+        for slot in self.slots:
+            with self._container(slot.container):
+                handle = slot.make(client.gui, slot.order)
+                message = (client.gui.add_markdown("", order=slot.order + 0.5, visible=False)
+                           if slot.bound else None)
+            view.add(slot, handle, message)
+        view.mirror(self.ctx.service.config)
+        for wire in self.on_build:
+            wire(view)
+        return view
+
+    @contextlib.contextmanager
+    def _container(self, uuid: str) -> Iterator[None]:
+        # client elements nested in the shared (server) tabs and folders: allowed by viser 1.1
+        handle = None if uuid == "root" else self.ctx.server.gui._container_handle_from_uuid.get(uuid)
+        if handle is None:
+            yield
+        else:
+            with handle:
+                yield
+
+    def apply_all(self, view: FormView, who: Principal, extra: list[dict[str, Any]] | None = None) -> ExperimentConfig:
+        """Every input of the holder's form at once (Start): validated as a whole, applied only if all is valid."""
+        with self._lock:
+            cfg = self.ctx.service.update_config(view.partial(extra), who)
+        self.ctx.config_changed()
+        return cfg
+
+
+class BoundField:
+    """One browser's input of one slot."""
+
+    def __init__(self, view: FormView, slot: Slot, handle: Any, message: Any):
+        self.view, self.slot, self.handle, self.message = view, slot, handle, message
         self._timer: threading.Timer | None = None
         self._edited_at = -1e9
-        handle.on_update(self._changed)
+        if slot.bound:
+            handle.on_update(self._changed)
 
     def config_value(self) -> Any:
         v = self.handle.value
-        if self.scale != 1.0 and isinstance(v, int | float) and not isinstance(v, bool):
-            return float(v) / self.scale
+        if self.slot.scale != 1.0 and isinstance(v, int | float) and not isinstance(v, bool):
+            return float(v) / self.slot.scale
         return v
 
     def display(self, cfg: ExperimentConfig) -> Any:
-        v = get_key(cfg, self.key)
-        if self.scale != 1.0 and isinstance(v, int | float):
-            return round(v * self.scale, 9)
+        v = self.slot.shown(cfg) if self.slot.shown is not None else get_key(cfg, self.slot.key or "")
+        if self.slot.scale != 1.0 and isinstance(v, int | float) and not isinstance(v, bool):
+            return round(v * self.slot.scale, 9)
         return v
 
     def partial(self) -> dict[str, Any]:
-        return nest(self.key, self.config_value())
+        if self.slot.partial is not None:
+            return self.slot.partial(self.view)
+        return nest(self.slot.key or "", self.config_value())
 
-    def mirror(self, cfg: ExperimentConfig) -> None:
-        # leave an input alone while someone is typing in it (its own apply is still to come)
-        if time.monotonic() - self._edited_at < 3 * DEBOUNCE_S:
+    def editing(self) -> bool:
+        return self._timer is not None or time.monotonic() - self._edited_at < 3 * DEBOUNCE_S
+
+    def mirror(self, cfg: ExperimentConfig, force: bool = False) -> None:
+        # leave an input alone while its holder is typing in it (its own apply is still to come)
+        if not force and self.editing():
             return
         want = self.display(cfg)
         if self.handle.value != want:
             self.handle.value = want  # programmatic: its callback sees client None and ignores it
 
+    def say(self, text: str) -> None:
+        if self.message is None:
+            return
+        if text:
+            self.message.content = MESSAGE_PREFIX + text
+        self.message.visible = bool(text)
+
+    def revert(self, reason: str) -> None:
+        """Back to the applied value, with the reason beside the field."""
+        self._cancel()
+        self._edited_at = -1e9
+        self.mirror(self.view.form.ctx.service.config, force=True)
+        self.say(reason)
+
+    def _cancel(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
     def _changed(self, event: Any) -> None:
         if event.client is None:
             return
+        holder = self.view.other_holder()
+        if holder is not None:
+            self.revert(f"read-only: {holder} has control (press Take control to edit)")
+            return
         self._edited_at = time.monotonic()
-        if self._timer is not None:
-            self._timer.cancel()
-        self._timer = threading.Timer(DEBOUNCE_S, self.form.apply, args=(self, event))
+        self._cancel()
+        self._timer = threading.Timer(DEBOUNCE_S, self._apply, args=(event,))
         self._timer.daemon = True
         self._timer.start()
 
+    def _apply(self, event: Any) -> None:
+        self._timer = None
+        form, slot = self.view.form, self.slot
 
-class Form:
-    """All bound inputs of the dashboard, so Start and the mirror see every one."""
+        def do(who: Principal) -> None:
+            with form._lock:
+                if slot.apply is not None:
+                    slot.apply(self.view, who)
+                else:
+                    form.ctx.service.update_config(self.partial(), who)
+            self._edited_at = -1e9
+            self.say("")
+            if slot.on_applied is not None:
+                slot.on_applied()
+            form.ctx.config_changed()
 
-    def __init__(self, ctx: DashboardContext):
-        self.ctx = ctx
-        self.fields: list[BoundField] = []
-        # inputs that are not one key each (the disc check boxes): functions giving their partial
-        self.providers: list[Callable[[], dict[str, Any]]] = []
-        self._lock = threading.Lock()
+        form.ctx.act(event, slot.label, do, on_refused=self.revert)
 
-    def bind(self, handle: Any, key: str, scale: float = 1.0, on_applied: Callable[[], None] | None = None) -> Any:
-        self.fields.append(BoundField(self, handle, key, scale, on_applied))
-        return handle
 
-    def number(self, gui: Any, label: str, key: str, scale: float = 1.0, unit: str = "", step: float | None = None,
-               on_applied: Callable[[], None] | None = None) -> Any:
-        desc, lo, hi = field_info(key)
-        rng = "" if lo is None or hi is None else f" [{lo * scale:g}, {hi * scale:g}]{(' ' + unit) if unit else ''}"
-        value = get_key(self.ctx.service.config, key)
-        # No min/max on the input: a bound would silently clamp what was typed; the notification says why instead.
-        handle = gui.add_number(label, round(float(value) * scale, 9), step=step, hint=f"{key}: {desc}{rng}")
-        return self.bind(handle, key, scale, on_applied)
+class FormView:
+    """One browser's inputs (its own viser handles), by slot name."""
 
-    def checkbox(self, gui: Any, label: str, key: str, on_applied: Callable[[], None] | None = None) -> Any:
-        desc, _, _ = field_info(key)
-        handle = gui.add_checkbox(label, bool(get_key(self.ctx.service.config, key)), hint=f"{key}: {desc}")
-        return self.bind(handle, key, on_applied=on_applied)
+    def __init__(self, form: Form, client: Any):
+        self.form, self.client = form, client
+        self.fields: dict[str, BoundField] = {}
+        self.read_only: bool | None = None
 
-    def dropdown(self, gui: Any, label: str, key: str, options: tuple[str, ...],
-                 on_applied: Callable[[], None] | None = None) -> Any:
-        desc, _, _ = field_info(key)
-        handle = gui.add_dropdown(label, options, initial_value=str(get_key(self.ctx.service.config, key)),
-                                  hint=f"{key}: {desc}")
-        return self.bind(handle, key, on_applied=on_applied)
+    def add(self, slot: Slot, handle: Any, message: Any) -> None:
+        self.fields[slot.name] = BoundField(self, slot, handle, message)
+
+    def handle(self, name: str) -> Any:
+        return self.fields[name].handle
+
+    def value(self, name: str) -> Any:
+        return self.fields[name].handle.value
+
+    def who(self) -> Principal | None:
+        return self.form.ctx.sessions.principal_of(self.client.client_id)
+
+    def other_holder(self) -> str | None:
+        """The name of whoever else holds the control lease, or None (mine, or nobody's)."""
+        st = self.form.ctx.service.lease.state()
+        who = self.who()
+        if st.holder_id is None or (who is not None and st.holder_id == who.id):
+            return None
+        return st.holder
 
     def partial(self, extra: list[dict[str, Any]] | None = None) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        for f in self.fields:
-            out = deep_merge(out, f.partial())
-        for provide in self.providers:
-            out = deep_merge(out, provide())
+        for f in self.fields.values():
+            if f.slot.bound:
+                out = deep_merge(out, f.partial())
         for e in extra or []:
             out = deep_merge(out, e)
         return out
 
-    def apply(self, field: BoundField, event: Any) -> None:
-        """One field's new value into the configuration (or a notification saying why not)."""
-        self.apply_partial(event, field.handle.label, field.partial(), field.on_applied)
+    def mirror(self, cfg: ExperimentConfig) -> None:
+        for f in self.fields.values():
+            if f.slot.bound:
+                f.mirror(cfg)
 
-    def apply_partial(self, event: Any, label: str, partial: dict[str, Any],
-                      on_applied: Callable[[], None] | None = None) -> None:
-        def do(who: Any) -> None:
-            with self._lock:
-                self.ctx.service.update_config(partial, who)
-            if on_applied is not None:
-                on_applied()
-            self.ctx.config_changed()
+    def set_read_only(self, read_only: bool) -> None:
+        if read_only == self.read_only:
+            return
+        self.read_only = read_only
+        for f in self.fields.values():
+            if f.slot.leased:
+                f.handle.disabled = read_only
+                if read_only:
+                    f._cancel()
 
-        self.ctx.act(event, label, do)
-
-    def apply_all(self, who: Any, extra: list[dict[str, Any]] | None = None) -> ExperimentConfig:
-        """Every input at once (Start): validated as a whole, applied only if all is valid."""
-        with self._lock:
-            cfg = self.ctx.service.update_config(self.partial(extra), who)
-        self.ctx.config_changed()
-        return cfg
-
-    def mirror(self) -> None:
-        cfg = self.ctx.service.config
-        for f in self.fields:
-            f.mirror(cfg)
+    def close(self) -> None:
+        for f in self.fields.values():
+            f._cancel()

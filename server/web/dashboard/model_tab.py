@@ -1,7 +1,7 @@
 """Model tab (thesis Figure 2.22): the discs on the pendulum (check boxes with their masses)
 and other masses give m1; link parameters; a measured free-oscillation period with the inertia
 it implies beside the model's D (SPEC §4); atmospheric and supply pressure, polytropic exponent,
-dead volume."""
+dead volume; the controller-model errors of §3.4.1 (`deviation.*`, shown in %)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,16 @@ from typing import Any
 
 from ppam_core.pendulum import inertia_from_free_period_kgm2, mounted_mass_kg, pendulum_model
 from server.web.dashboard.context import DashboardContext
-from server.web.dashboard.fields import Form
+from server.web.dashboard.fields import Form, FormView
+
+DEVIATIONS = (("Inertia D error (%)", "deviation.inertia"), ("Centre-of-gravity error (%)", "deviation.cog"),
+              ("Mass error (%)", "deviation.mass"), ("Muscle force error (%)", "deviation.force"),
+              ("Online p_s error (%)", "deviation.ps"))
+
+
+def _mounted(cfg: Any, i: int) -> bool:
+    discs = cfg.model.pendulum.discs  # the REST API may have changed the list since the start
+    return i < len(discs) and discs[i].mounted
 
 
 class ModelTab:
@@ -19,12 +28,12 @@ class ModelTab:
         pend = ctx.service.config.model.pendulum
         with tab:
             with gui.add_folder("Discs on the pendulum"):
-                self.discs = [
-                    gui.add_checkbox(f"{d.name} ({d.mass_kg:.3f} kg)", d.mounted, hint="mounted on the pendulum")
-                    for d in pend.discs
-                ]
-                self.other = gui.add_number("Other masses (kg)", float(pend.other_masses_kg), step=0.01,
-                                            hint="model.pendulum.other_masses_kg [0, 10] kg, at l1")
+                for i, d in enumerate(pend.discs):
+                    form.checkbox(gui, f"{d.name} ({d.mass_kg:.3f} kg)", "model.pendulum.discs", name=f"disc{i}",
+                                  hint="mounted on the pendulum", shown=lambda cfg, i=i: _mounted(cfg, i),
+                                  partial=self.mass_partial)
+                form.number(gui, "Other masses (kg)", "model.pendulum.other_masses_kg", unit="kg", step=0.01,
+                            partial=self.mass_partial)
                 self.m1_text = gui.add_markdown("")
             with gui.add_folder("Link"):
                 form.number(gui, "m1 distance l1 (m)", "model.pendulum.l1_m", unit="m", step=0.005)
@@ -33,58 +42,58 @@ class ModelTab:
                 form.number(gui, "Link inertia I2 (kg m^2)", "model.pendulum.i2_kgm2", unit="kg m^2", step=0.001)
                 form.number(gui, "Link CoG alpha", "model.pendulum.alpha", step=0.01)
             with gui.add_folder("Free oscillation"):
-                self.period = gui.add_number("Free-oscillation period (s)", 1.28, step=0.01,
-                                             hint="measured with deflated muscles; implies D = M_g (T / 2 pi)^2")
-                self.inertia_text = gui.add_markdown("")
+                # a calculator of this browser's own, not a configuration key
+                form.local("period", lambda g, order: g.add_number(
+                    "Free-oscillation period (s)", 1.28, step=0.01, order=order,
+                    hint="measured with deflated muscles; implies D = M_g (T / 2 pi)^2"), leased=False)
+                form.local("inertia_text", lambda g, order: g.add_markdown("", order=order), leased=False)
             with gui.add_folder("Pneumatics"):
-                form.number(gui, "Atmospheric pressure (bar abs)", "model.pneumatics.atm_bar_abs", unit="bar", step=0.01)
-                form.number(gui, "Supply pressure (bar abs)", "model.pneumatics.supply_bar_abs", unit="bar", step=0.1)
+                form.number(gui, "Atmospheric pressure (bar abs)", "model.pneumatics.atm_bar_abs", unit="bar abs",
+                            step=0.01)
+                form.number(gui, "Supply pressure (bar abs)", "model.pneumatics.supply_bar_abs", unit="bar abs", step=0.1)
                 form.number(gui, "Polytropic exponent n", "model.pneumatics.polytropic_n", step=0.05)
                 form.number(gui, "Dead volume (ml)", "model.pneumatics.dead_volume_ml", unit="ml", step=1.0)
-        form.providers.append(self.mass_partial)
-        for box in self.discs:
-            box.on_update(self._mass_changed)
-        self.other.on_update(self._mass_changed)
-        self.period.on_update(lambda _e: self.refresh())
+            with gui.add_folder("Controller-model errors", expand_by_default=False):
+                gui.add_markdown("Fractional errors of the controller's model against the plant (§3.4.1); "
+                                 "the simulated rig keeps the true values.")
+                for label, key in DEVIATIONS:
+                    form.number(gui, label, key, scale=100.0, unit="%", step=1.0)
+        form.on_build.append(self._built)
         ctx.config_listeners.append(self.refresh)
-        ctx.config_listeners.append(self._mirror)
         self.refresh()
 
-    def mass_partial(self) -> dict[str, Any]:
+    def mass_partial(self, view: FormView) -> dict[str, Any]:
         """Discs and other masses, and m1 = their sum (the model uses m1)."""
         pend = self.ctx.service.config.model.pendulum
-        discs = [d.model_copy(update={"mounted": bool(box.value)}) for d, box in zip(pend.discs, self.discs, strict=True)]
-        trial = pend.model_copy(update={"discs": discs, "other_masses_kg": float(self.other.value)})
+        discs = [d.model_copy(update={"mounted": bool(view.value(f"disc{i}")) if f"disc{i}" in view.fields
+                                      else d.mounted}) for i, d in enumerate(pend.discs)]
+        other = float(view.value("model.pendulum.other_masses_kg"))
+        trial = pend.model_copy(update={"discs": discs, "other_masses_kg": other})
         return {"model": {"pendulum": {
-            "discs": [d.model_dump() for d in discs], "other_masses_kg": float(self.other.value),
+            "discs": [d.model_dump() for d in discs], "other_masses_kg": other,
             "m1_kg": round(mounted_mass_kg(trial), 6),
         }}}
 
-    def _mass_changed(self, event: Any) -> None:
-        if event.client is None:
-            return
-        self.form.apply_partial(event, "Pendulum masses", self.mass_partial())
+    def _built(self, view: FormView) -> None:
+        view.handle("period").on_update(lambda _e: self._inertia(view))
+        self._inertia(view)
 
-    def _mirror(self) -> None:
-        pend = self.ctx.service.config.model.pendulum
-        for d, box in zip(pend.discs, self.discs, strict=False):
-            if box.value != d.mounted:
-                box.value = d.mounted
-        if self.other.value != pend.other_masses_kg:
-            self.other.value = pend.other_masses_kg
+    def _inertia(self, view: FormView) -> None:
+        model = pendulum_model(self.ctx.service.config.model.pendulum)
+        period = float(view.value("period"))
+        if period > 0:
+            d_est = inertia_from_free_period_kgm2(period, model.gravity_moment_nm)
+            text = (f"Implied inertia D_est = **{d_est:.4f} kg m^2** beside the model's D = "
+                    f"**{model.inertia_kgm2:.4f} kg m^2** ({(d_est / model.inertia_kgm2 - 1) * 100:+.1f} %); "
+                    f"M_g = {model.gravity_moment_nm:.2f} N m")
+        else:
+            text = "Free-oscillation period must be positive (s)."
+        view.handle("inertia_text").content = text
 
     def refresh(self) -> None:
         pend = self.ctx.service.config.model.pendulum
-        model = pendulum_model(pend)
         discs_kg = mounted_mass_kg(pend) - pend.other_masses_kg
         self.m1_text.content = (f"m1 = **{pend.m1_kg:.3f} kg** (mounted discs {discs_kg:.3f} kg"
                                 f" + other {pend.other_masses_kg:.3f} kg)")
-        period = float(self.period.value)
-        if period > 0:
-            d_est = inertia_from_free_period_kgm2(period, model.gravity_moment_nm)
-            self.inertia_text.content = (
-                f"Implied inertia D_est = **{d_est:.4f} kg m^2** beside the model's D = **{model.inertia_kgm2:.4f} kg m^2** "
-                f"({(d_est / model.inertia_kgm2 - 1) * 100:+.1f} %); M_g = {model.gravity_moment_nm:.2f} N m"
-            )
-        else:
-            self.inertia_text.content = "Free-oscillation period must be positive (s)."
+        for view in list(self.ctx.views.values()):
+            self._inertia(view)

@@ -70,8 +70,8 @@ class PlottingTab:
                 for m in (1, 2):
                     self.muscles.append(gui.add_uplot(
                         (EMPTY,) * 5,
-                        (uplot.Series(label="t (s)"), _series("desired (bar)", "#1f77b4", dash=[6, 4]),
-                         _series("measured (bar)", "#d62728"), _series("inlets open", "#2ca02c", "v"),
+                        (uplot.Series(label="t (s)"), _series("desired (bar gauge)", "#1f77b4", dash=[6, 4]),
+                         _series("measured (bar gauge)", "#d62728"), _series("inlets open", "#2ca02c", "v"),
                          _series("exhausts open (neg.)", "#9467bd", "v")),
                         title=f"Muscle {m} pressure and valve actions", axes=_axes("valves"), **opts))
                 self.torque = gui.add_uplot(

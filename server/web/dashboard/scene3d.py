@@ -68,4 +68,4 @@ class PendulumScene:
             self.link.wxyz = _rotation_wxyz(th)
             self.muscles.points = self._muscle_points(th)
             self.muscles.colors = np.array([[c1, c1], [c2, c2]], dtype=np.uint8)
-            self.angle_label.text = f"{theta_deg:+.1f} deg  p1 {p1_bar:.2f}  p2 {p2_bar:.2f} bar"
+            self.angle_label.text = f"{theta_deg:+.1f} deg  p1 {p1_bar:.2f}  p2 {p2_bar:.2f} bar gauge"

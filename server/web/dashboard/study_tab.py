@@ -2,7 +2,8 @@
 action against a constant p_s, with the calculated p_s of (3.13) marked, computed by
 ppam_core.studies.sweep on a one-process pool (numba releases nothing: a pool keeps the web
 process responsive) with a progress bar. Refused while a run is active: on a small machine it
-would compete with the real-time loop for the CPU."""
+would compete with the real-time loop for the CPU; while it runs, Start (and the valve and
+leak tests) are refused naming the sweep, and any lease holder can cancel it."""
 
 from __future__ import annotations
 
@@ -15,7 +16,14 @@ import viser.uplot as uplot
 
 from ppam_core.studies.sweep import SweepResult, ps_grid_nm, run_sweep
 from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.fields import Form, FormView, field_info, range_text
 from server.web.lab_service import Conflict, Invalid
+
+SWEEP = "stiffness sweep"
+
+
+class SweepCancelled(Exception):
+    pass
 
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
 MAX_FREQUENCIES = 4
@@ -29,9 +37,10 @@ def parse_frequencies(text: str) -> list[float]:
         raise Invalid([f"Frequencies (Hz) = {text!r}: expected comma-separated numbers, e.g. 1.5, 2"]) from None
     if not 1 <= len(values) <= MAX_FREQUENCIES:
         raise Invalid([f"Frequencies (Hz): give 1 to {MAX_FREQUENCIES} values"])
-    bad = [v for v in values if not 0.1 <= v <= 4.0]
+    _, lo, hi = field_info("trajectory.frequency_hz")
+    bad = [v for v in values if not lo <= v <= hi]
     if bad:
-        raise Invalid([f"Frequencies (Hz) = {bad}: trajectory.frequency_hz allowed range [0.1, 4]"])
+        raise Invalid([f"Frequencies (Hz) = {bad}: trajectory.frequency_hz allowed range [{lo:g}, {hi:g}]"])
     return values
 
 
@@ -56,62 +65,102 @@ def curves(result: SweepResult, quantity: str) -> tuple[tuple[np.ndarray, ...], 
 
 
 class StudyTab:
-    def __init__(self, ctx: DashboardContext, tab: Any):
+    def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
+        ps_range = "controller.ps_nm" + range_text("controller.ps_nm", unit="Nm")
         with tab:
-            self.freqs = gui.add_text("Frequencies (Hz)", f"{ctx.service.config.trajectory.frequency_hz:g}",
-                                      hint="comma-separated, up to 4, each in [0.1, 4] Hz")
-            self.ps_start = gui.add_number("p_s from (Nm)", 6.0, step=1.0)
-            self.ps_stop = gui.add_number("p_s to (Nm)", 52.0, step=1.0)
-            self.ps_step = gui.add_number("p_s step (Nm)", 2.0, step=0.5)
+            form.local("freqs", lambda g, o: g.add_text(
+                "Frequencies (Hz)", f"{ctx.service.config.trajectory.frequency_hz:g}", order=o,
+                hint=f"comma-separated, up to {MAX_FREQUENCIES}, each trajectory.frequency_hz"
+                     + range_text("trajectory.frequency_hz", unit="Hz")))
+            form.local("ps_start", lambda g, o: g.add_number("p_s from (Nm)", 6.0, step=1.0, order=o, hint=ps_range))
+            form.local("ps_stop", lambda g, o: g.add_number("p_s to (Nm)", 52.0, step=1.0, order=o, hint=ps_range))
+            form.local("ps_step", lambda g, o: g.add_number("p_s step (Nm)", 2.0, step=0.5, order=o))
             self.start = gui.add_button("Run stiffness sweep")
+            self.cancel = gui.add_button("Cancel sweep", color="gray", disabled=True,
+                                         hint="stop the running sweep after the simulations in progress")
             self.progress = gui.add_progress_bar(0.0, animated=False)
             self.text = gui.add_markdown("Exergy and valve action per period against a constant p_s; "
                                          "the calculated p_s (3.13) is marked.")
             self.exergy_plot = None
             self.valve_plot = None
             self._tab = tab
+        self._cancelled = threading.Event()
         self.start.on_click(self._start)
+        self.cancel.on_click(self._cancel)
 
-    def _grid(self) -> list[float]:
+    @staticmethod
+    def _grid(view: FormView) -> list[float]:
         try:
-            grid = ps_grid_nm(float(self.ps_start.value), float(self.ps_stop.value), float(self.ps_step.value))
+            grid = ps_grid_nm(float(view.value("ps_start")), float(view.value("ps_stop")), float(view.value("ps_step")))
         except ValueError as exc:
             raise Invalid([f"p_s range: {exc}"]) from None
-        if grid[0] < 1.0 or grid[-1] > 60.0:
-            raise Invalid([f"p_s range {grid[0]:g}..{grid[-1]:g} Nm: controller.ps_nm allowed range [1, 60]"])
+        _, lo, hi = field_info("controller.ps_nm")
+        if grid[0] < lo or grid[-1] > hi:
+            raise Invalid([f"p_s range {grid[0]:g}..{grid[-1]:g} Nm: controller.ps_nm allowed range [{lo:g}, {hi:g}]"])
         return grid
 
     def _start(self, event: Any) -> None:
         def do(who: Any) -> None:
-            freqs = parse_frequencies(self.freqs.value)
-            grid = self._grid()
+            view = self.ctx.view(event.client)
+            if view is None:
+                raise Conflict("this browser's form is still loading: try again in a moment")
+            freqs = parse_frequencies(view.value("freqs"))
+            grid = self._grid(view)
             if len(freqs) * len(grid) > MAX_POINTS:
                 raise Invalid([f"{len(freqs) * len(grid)} simulations: at most {MAX_POINTS} from the dashboard "
                                "(use `ppam study sweep` for more)"])
-            if self.ctx.service.active_run_id() is not None:
-                raise Conflict("a run is active: the sweep would compete with the real-time loop; wait for it to end")
-            self.ctx.service.lease.require(who.id)
-            self._run(freqs, grid)
-            self.ctx.notify(event.client, "Stiffness sweep", "Done.", "green", 4.0)
+            self.ctx.service.lease.require(who.id, who.name)
+            self.ctx.service.begin_activity(SWEEP, who)
+            try:
+                result = self._run(freqs, grid)
+            finally:
+                self.ctx.service.end_activity()
+                self.cancel.disabled = True
+            if result is None:
+                self.ctx.notify(event.client, "Stiffness sweep", "Cancelled.", "yellow", 4.0)
+            else:
+                self.show(result)
+                self.ctx.notify(event.client, "Stiffness sweep", "Done.", "green", 4.0)
 
         threading.Thread(target=self.ctx.act, args=(event, "Stiffness sweep", do, "sweep"), daemon=True).start()
 
-    def _run(self, freqs: list[float], grid: list[float]) -> None:
+    def _cancel(self, event: Any) -> None:
+        def do(who: Any) -> None:
+            self.ctx.service.lease.require(who.id, who.name)
+            if self.ctx.service.activity is None:
+                raise Conflict("no sweep is running")
+            self._cancelled.set()
+            self.ctx.service.audit("sweep_cancel", who)
+            self.ctx.notify(event.client, "Stiffness sweep", "Cancelling...", "blue", 3.0)
+
+        self.ctx.act(event, "Cancel sweep", do)
+
+    def _run(self, freqs: list[float], grid: list[float]) -> SweepResult | None:
+        """The sweep, or None when cancelled (the simulations in flight finish in the background)."""
         total = len(freqs) * len(grid)
         done = 0
+        self._cancelled.clear()
         self.progress.value = 0.0
         self.text.content = f"Running {total} simulations..."
+        self.cancel.disabled = False
 
         def progress(n: int, _batch: int) -> None:
             nonlocal done
+            if self._cancelled.is_set():
+                raise SweepCancelled
             done += n
             self.progress.value = 100.0 * done / total
 
-        with ProcessPoolExecutor(max_workers=1) as pool:
-            result = run_sweep(self.ctx.service.config, freqs, grid, executor=pool, progress=progress)
-        self.show(result)
+        pool = ProcessPoolExecutor(max_workers=1)
+        try:
+            return run_sweep(self.ctx.service.config, freqs, grid, executor=pool, progress=progress)
+        except SweepCancelled:
+            self.text.content = f"Sweep cancelled after {done} of {total} simulations."
+            return None
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
 
     def show(self, result: SweepResult) -> None:
         gui = self.ctx.server.gui

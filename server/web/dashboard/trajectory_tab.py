@@ -1,5 +1,7 @@
-"""Trajectory tab (§2.4): kind, initial angle, amplitude, offset, frequency and end frequency,
-duration, and a preview of the desired trajectory (ppam_core.trajectory.desired) before starting."""
+"""Trajectory tab (§2.4): kind, amplitude, offset, frequency and end frequency, duration; the
+smooth start (initial angle, approach, hold); free oscillation (every valve closed from
+`trajectory.release_s`); and a preview of the desired trajectory (ppam_core.trajectory.desired)
+before starting."""
 
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from ppam_core.config import ExperimentConfig
 from ppam_core.params import trajectory_params
 from ppam_core.trajectory import desired
 from server.web.dashboard.context import DashboardContext
-from server.web.dashboard.fields import Form
+from server.web.dashboard.fields import Form, FormView
 
 PREVIEW_POINTS = 600
 
@@ -25,14 +27,18 @@ def preview_series(cfg: ExperimentConfig, points: int = PREVIEW_POINTS) -> tuple
     return t, theta
 
 
+def release_partial(view: FormView) -> dict:
+    """trajectory.release_s: the release time while Free oscillation is ticked, else None."""
+    on = bool(view.value("release_on"))
+    return {"trajectory": {"release_s": float(view.value("trajectory.release_s")) if on else None}}
+
+
 class TrajectoryTab:
     def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx, self.form = ctx, form
         gui = ctx.server.gui
         with tab:
             form.dropdown(gui, "Trajectory kind", "trajectory.kind", ("sine", "chirp"), on_applied=self.refresh)
-            form.number(gui, "Initial angle (deg)", "trajectory.initial_angle_deg", unit="deg", on_applied=self.refresh)
-            form.number(gui, "Approach time (s)", "trajectory.approach_s", unit="s", on_applied=self.refresh)
             form.number(gui, "Amplitude (deg)", "trajectory.amplitude_deg", unit="deg", step=0.5, on_applied=self.refresh)
             form.number(gui, "Offset (deg)", "trajectory.offset_deg", unit="deg", step=0.5, on_applied=self.refresh)
             form.number(gui, "Frequency (Hz)", "trajectory.frequency_hz", unit="Hz", step=0.05, on_applied=self.refresh)
@@ -40,6 +46,23 @@ class TrajectoryTab:
                         on_applied=self.refresh)
             form.number(gui, "Chirp sweep time (s)", "trajectory.sweep_s", unit="s", on_applied=self.refresh)
             form.number(gui, "Duration (s)", "run.duration_s", unit="s", step=0.5, on_applied=self.refresh)
+            with gui.add_folder("Smooth start", expand_by_default=False):
+                form.number(gui, "Initial angle (deg)", "trajectory.initial_angle_deg", unit="deg",
+                            on_applied=self.refresh)
+                form.number(gui, "Approach time (s)", "trajectory.approach_s", unit="s", on_applied=self.refresh)
+                form.number(gui, "Hold at the start (s)", "trajectory.hold_s", unit="s", step=0.1,
+                            on_applied=self.refresh)
+                form.number(gui, "Approach p_s (Nm)", "trajectory.approach_ps_nm", unit="Nm", on_applied=self.refresh)
+            with gui.add_folder("Free oscillation"):
+                form.checkbox(gui, "Free oscillation (release)", "trajectory.release_s", name="release_on",
+                              hint="close every valve at the release time and let the pendulum swing "
+                                   "(trajectory.release_s; off = driven for the whole run)",
+                              shown=lambda cfg: cfg.trajectory.release_s is not None, partial=release_partial,
+                              on_applied=self.refresh)
+                form.number(gui, "Release time (s)", "trajectory.release_s", unit="s", step=0.5,
+                            shown=lambda cfg: cfg.trajectory.release_s if cfg.trajectory.release_s is not None
+                            else round(cfg.run.duration_s / 2, 3),
+                            partial=release_partial, on_applied=self.refresh)
             t, th = preview_series(ctx.service.config)
             self.plot = gui.add_uplot(
                 (t, th),

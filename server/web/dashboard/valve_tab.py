@@ -1,6 +1,8 @@
 """Valve Test tab (thesis Figure 2.23): pick a muscle and one of its valve signals, a pulse
 pattern, start; the pressure response and the verdict against the ISO 6358 model's slope
-(server/control/valve_test.py, run by the controller process)."""
+(server/control/valve_test.py, run by the controller process). The leak test fills both
+muscles, closes every valve and judges the picked muscle's pressure slope. The inputs are each
+browser's own; their ranges are those of the HTTP bodies (server/web/schemas.py)."""
 
 from __future__ import annotations
 
@@ -8,13 +10,21 @@ from typing import Any
 
 import numpy as np
 import viser.uplot as uplot
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from server.web.dashboard.context import DashboardContext
-from server.web.lab_service import Invalid, ValveTestRequest
-from server.web.schemas import ValveTestBody
+from server.web.dashboard.fields import Form, FormView
+from server.web.lab_service import Conflict, Invalid, LeakTestRequest, ValveTestRequest
+from server.web.schemas import LeakTestBody, ValveTestBody
 
 SIGNALS = ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")
+
+
+def body_range(model: type[BaseModel], name: str, scale: float = 1.0, unit: str = "") -> str:
+    lo = hi = None
+    for meta in model.model_fields[name].metadata:
+        lo, hi = getattr(meta, "ge", lo), getattr(meta, "le", hi)
+    return f"{name} [{lo * scale:g}, {hi * scale:g}]{(' ' + unit) if unit else ''}"
 
 
 def verdict_markdown(r: dict) -> str:
@@ -31,17 +41,49 @@ def verdict_markdown(r: dict) -> str:
     return "\n\n".join(lines)
 
 
+def leak_markdown(r: dict) -> str:
+    m = r["muscle"]
+    one = r[f"muscle{m}"]
+    return "\n\n".join([
+        f"**Leak test {'PASS' if r['pass'] else 'FAIL'}**: muscle {m}",
+        f"Closed at {one['start_bar_abs']:.2f} bar abs for {r['hold_s']:g} s (ended at {one['end_bar_abs']:.2f} bar abs); "
+        f"pressure slope of P (V/V0)^n {r['pressure_slope_bar_s'] * 1e3:+.2f} mbar/s, "
+        f"allowed down to {-r['tolerance_bar_s'] * 1e3:g} mbar/s",
+    ])
+
+
+def _problems(exc: ValidationError, names: dict[str, str]) -> list[str]:
+    return [f"{names.get(str(e['loc'][0]), e['loc'][0])} ({e['loc'][0]} = {e.get('input')!r}): {e['msg']}"
+            for e in exc.errors()]
+
+
 class ValveTestTab:
-    def __init__(self, ctx: DashboardContext, tab: Any):
+    def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
         with tab:
-            self.muscle = gui.add_dropdown("Muscle", ("1", "2"), initial_value="1")
-            self.signal = gui.add_dropdown("Valve signal", SIGNALS, initial_value="inlet_a")
-            self.pulses = gui.add_number("Pulses", 5, step=1, hint="1-20 pulses")
-            self.pulse_ms = gui.add_number("Pulse length (ms)", 20.0, step=1.0, hint="valve open per pulse, 6-200 ms")
-            self.gap_ms = gui.add_number("Gap (ms)", 80.0, step=5.0, hint="closed between pulses, 10-1000 ms")
-            self.start = gui.add_button("Start valve test", hint="refused while a run is active or the e-stop is latched")
+            form.local("muscle", lambda g, o: g.add_dropdown("Muscle", ("1", "2"), initial_value="1", order=o))
+            with gui.add_folder("Valve test"):
+                form.local("signal", lambda g, o: g.add_dropdown("Valve signal", SIGNALS, initial_value="inlet_a",
+                                                                 order=o))
+                form.local("pulses", lambda g, o: g.add_number("Pulses", 5, step=1, order=o,
+                                                               hint=body_range(ValveTestBody, "pulses")))
+                form.local("pulse_ms", lambda g, o: g.add_number(
+                    "Pulse length (ms)", 20.0, step=1.0, order=o,
+                    hint="valve open per pulse: " + body_range(ValveTestBody, "pulse_s", 1e3, "ms")))
+                form.local("gap_ms", lambda g, o: g.add_number(
+                    "Gap (ms)", 80.0, step=5.0, order=o,
+                    hint="closed between pulses: " + body_range(ValveTestBody, "gap_s", 1e3, "ms")))
+                self.start = gui.add_button("Start valve test", hint="refused while a run is active or the e-stop is latched")
+            with gui.add_folder("Leak test"):
+                form.local("fill_bar_abs", lambda g, o: g.add_number(
+                    "Fill pressure (bar abs)", 2.5, step=0.1, order=o,
+                    hint="both muscles are filled: " + body_range(LeakTestBody, "fill_bar_abs", unit="bar abs")))
+                form.local("hold_s", lambda g, o: g.add_number(
+                    "Hold closed (s)", 2.0, step=0.5, order=o,
+                    hint="every valve closed this long: " + body_range(LeakTestBody, "hold_s", unit="s")))
+                self.leak = gui.add_button("Leak test", hint="fill both muscles, close every valve, judge the picked "
+                                           "muscle's pressure slope; refused while a run is active")
             self.verdict = gui.add_markdown("No test yet.")
             self.plot = gui.add_uplot(
                 (np.zeros(2),) * 3,
@@ -50,23 +92,40 @@ class ValveTestTab:
                 title="Pressure response", aspect=2.0,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
                         "v": uplot.Scale(auto=False, range=(0.0, 4.0))},
-                axes=(uplot.Axis(), uplot.Axis(scale="y"), uplot.Axis(scale="v", side=1, grid={"show": False})),
+                axes=(uplot.Axis(), uplot.Axis(scale="y", label="bar abs"),
+                      uplot.Axis(scale="v", side=1, grid={"show": False})),
             )
         self.start.on_click(self._start)
+        self.leak.on_click(self._leak)
 
-    def request(self) -> ValveTestRequest:
+    @staticmethod
+    def request(view: FormView) -> ValveTestRequest:
         try:
-            body = ValveTestBody(muscle=int(self.muscle.value), signal=self.signal.value, pulses=int(self.pulses.value),
-                                 pulse_s=float(self.pulse_ms.value) / 1e3, gap_s=float(self.gap_ms.value) / 1e3)
+            body = ValveTestBody(muscle=int(view.value("muscle")), signal=view.value("signal"),
+                                 pulses=int(view.value("pulses")), pulse_s=float(view.value("pulse_ms")) / 1e3,
+                                 gap_s=float(view.value("gap_ms")) / 1e3)
         except ValidationError as exc:
-            names = {"pulses": "Pulses", "pulse_s": "Pulse length", "gap_s": "Gap"}
-            raise Invalid([f"{names.get(str(e['loc'][0]), e['loc'][0])} ({e['loc'][0]} = {e.get('input')!r}): {e['msg']}"
-                           for e in exc.errors()]) from None
+            raise Invalid(_problems(exc, {"pulses": "Pulses", "pulse_s": "Pulse length", "gap_s": "Gap"})) from None
         return ValveTestRequest(body.muscle, body.signal, body.pulses, body.pulse_s, body.gap_s)
+
+    @staticmethod
+    def leak_request(view: FormView) -> LeakTestRequest:
+        try:
+            body = LeakTestBody(muscle=int(view.value("muscle")), fill_bar_abs=float(view.value("fill_bar_abs")),
+                                hold_s=float(view.value("hold_s")))
+        except ValidationError as exc:
+            raise Invalid(_problems(exc, {"fill_bar_abs": "Fill pressure", "hold_s": "Hold closed"})) from None
+        return LeakTestRequest(body.muscle, body.fill_bar_abs, body.hold_s)
+
+    def _view(self, event: Any) -> FormView:
+        view = self.ctx.view(event.client)
+        if view is None:
+            raise Conflict("this browser's form is still loading: try again in a moment")
+        return view
 
     def _start(self, event: Any) -> None:
         def do(who: Any) -> None:
-            req = self.request()
+            req = self.request(self._view(event))
             self.verdict.content = f"Testing muscle {req.muscle} {req.signal}..."
             result = self.ctx.service.valve_test(req, who)
             self.show(result)
@@ -74,6 +133,17 @@ class ValveTestTab:
                             "green" if result["pass"] else "red", 6.0)
 
         self.ctx.act(event, "Valve test", do, once="valve-test")
+
+    def _leak(self, event: Any) -> None:
+        def do(who: Any) -> None:
+            req = self.leak_request(self._view(event))
+            self.verdict.content = f"Leak test: muscle {req.muscle}, both filled to {req.fill_bar_abs:g} bar abs..."
+            result = self.ctx.service.leak_test(req, who)
+            self.show_leak(result)
+            self.ctx.notify(event.client, "Leak test", "PASS" if result["pass"] else "FAIL",
+                            "green" if result["pass"] else "red", 6.0)
+
+        self.ctx.act(event, "Leak test", do, once="valve-test")
 
     def show(self, r: dict) -> None:
         s = r.get("samples") or {}
@@ -84,3 +154,12 @@ class ValveTestTab:
             if t.size >= 2:
                 self.plot.data = (t, p, sig)
             self.verdict.content = verdict_markdown(r)
+
+    def show_leak(self, r: dict) -> None:
+        s = r.get("samples") or {}
+        t = np.asarray(s.get("t_s", []), dtype=float)
+        p = np.asarray(s.get(f"p{r['muscle']}_bar_abs", []), dtype=float)
+        with self.ctx.server.atomic():
+            if t.size >= 2:
+                self.plot.data = (t, p, np.zeros_like(t))
+            self.verdict.content = leak_markdown(r)
