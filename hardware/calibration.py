@@ -81,6 +81,13 @@ def nominal_calibration(cm: ChannelMap) -> Calibration:
     )
 
 
+def fits_summary(fits: list[ChannelFit]) -> dict:
+    """What `ppam calibrate --json` prints per channel (and the dashboard's calibration panel shows)."""
+    return {f"muscle{f.muscle}": {
+        "offset_v": f.calibration.offset_v, "sensitivity_v_per_bar": f.calibration.sensitivity_v_per_bar,
+        "residuals_bar": list(f.residuals_bar), "max_abs_residual_bar": f.max_abs_residual_bar} for f in fits}
+
+
 def save_calibration(data_dir: Path, fits: list[ChannelFit], backend: str) -> Path:
     data_dir.mkdir(parents=True, exist_ok=True)
     path = data_dir / CALIBRATION_FILE

@@ -40,7 +40,7 @@ def test_health_names_backend_and_controller(api: httpx.Client) -> None:
     ("POST", "/api/runs", {}), ("PUT", "/api/config", {}), ("PATCH", "/api/config", {"run": {"duration_s": 9}}),
     ("POST", "/api/runs/1/stop", None), ("POST", "/api/estop", None), ("POST", "/api/reset", None),
     ("POST", "/api/valve-test", {"muscle": 1, "signal": "inlet_a"}), ("POST", "/api/gains", {"kp": 1, "kd": 1, "ki": 0}),
-    ("POST", "/api/lease", {"force": True}),
+    ("POST", "/api/lease", {"force": True}), ("POST", "/api/leak-test", {"muscle": 1}),
 ])
 def test_changes_need_the_token(api: httpx.Client, method: str, path: str, body: dict | None) -> None:
     before_runs, before_cfg = run_count(api), api.get("/api/config").json()
@@ -149,6 +149,26 @@ def test_valve_test_reports_slope_and_verdict(op: httpx.Client) -> None:
     assert len(res["samples"]["t_s"]) == len(res["samples"]["p_bar_abs"]) > 10
 
 
+def test_leak_test_reports_the_closed_muscle_pressure_slope_and_verdict(api: httpx.Client, op: httpx.Client) -> None:
+    for body, key in (({"muscle": 3}, "muscle"), ({"muscle": 1, "fill_bar_abs": 5.0}, "fill_bar_abs"),
+                      ({"muscle": 1, "hold_s": 0.0}, "hold_s")):
+        bad = op.post("/api/leak-test", json=body)
+        assert bad.status_code == 422 and key in bad.text, bad.text
+    r = op.post("/api/leak-test", json={"muscle": 2, "fill_bar_abs": 2.5, "hold_s": 1.0})
+    assert r.status_code == 200, r.text
+    res = r.json()
+    assert res["muscle"] == 2 and res["pass"] is True
+    # the simulated rig's muscles are tight: P (V/V0)^n of a closed muscle stays put (valve_model), so its
+    # slope is sensor noise only, far inside the 20 mbar/s tolerance
+    assert abs(res["pressure_slope_bar_s"]) < res["tolerance_bar_s"] / 4
+    assert res["pressure_slope_bar_s"] == -res["muscle2"]["decay_bar_s"]
+    assert abs(res["muscle2"]["start_bar_abs"] - 2.5) < 0.2  # filled as asked (preset band and settling)
+    assert len(res["samples"]["t_s"]) == len(res["samples"]["p2_bar_abs"]) > 10
+    audit = [e["detail"] for e in api.get("/api/events").json()
+             if e["kind"] == "audit" and e["detail"].get("action") == "leak_test"]
+    assert audit and audit[-1]["who"] == "api-token" and audit[-1]["muscle"] == 2 and audit[-1]["passed"] is True
+
+
 def test_gains_change(api: httpx.Client, op: httpx.Client) -> None:
     r = op.post("/api/gains", json={"kp": 500, "kd": 45, "ki": 0})
     assert r.status_code == 200, r.text
@@ -251,7 +271,7 @@ def test_no_cors_and_openapi(api: httpx.Client) -> None:
     spec = api.get("/openapi.json").json()
     for path in ("/api/health", "/api/config", "/api/runs", "/api/runs/{run_id}", "/api/runs/{run_id}/data.csv",
                  "/api/runs/{run_id}/data.mat", "/api/runs/{run_id}/report.pdf", "/api/runs/{run_id}/report.json",
-                 "/api/runs/{run_id}/stop", "/api/estop", "/api/reset", "/api/valve-test"):
+                 "/api/runs/{run_id}/stop", "/api/estop", "/api/reset", "/api/valve-test", "/api/leak-test"):
         assert path in spec["paths"], path
     assert api.get("/docs").status_code == 200
 
@@ -291,7 +311,8 @@ def test_a_refused_change_changes_nothing(served: Served, api: httpx.Client, op:
 def test_malformed_bodies_are_422_never_5xx(api: httpx.Client, op: httpx.Client, raw: bytes) -> None:
     before_cfg, before_runs = api.get("/api/config").json(), run_count(api)
     for method, path in (("PATCH", "/api/config"), ("PUT", "/api/config"), ("POST", "/api/runs"),
-                         ("POST", "/api/gains"), ("POST", "/api/valve-test"), ("POST", "/api/lease")):
+                         ("POST", "/api/gains"), ("POST", "/api/valve-test"), ("POST", "/api/lease"),
+                         ("POST", "/api/leak-test")):
         r = op.request(method, path, content=raw, headers={"Content-Type": "application/json"})
         assert r.status_code == 422, (method, path, raw[:40], r.status_code, r.text[:200])
     assert api.get("/api/config").json() == before_cfg and run_count(api) == before_runs

@@ -1,4 +1,4 @@
-"""`ppam run`, `ppam valve-test`, `ppam calibrate` with the JSON of DESIGN.md."""
+"""`ppam run`, `ppam valve-test`, `ppam leak-test`, `ppam calibrate` with the JSON of DESIGN.md."""
 
 import json
 import subprocess
@@ -30,6 +30,17 @@ def test_ppam_valve_test_reports_slopes_and_verdict(tmp_path):
     doc = json.loads(out)
     assert rc == 0 and doc["pass"] is True, err
     assert doc["pressure_slope_bar_s"] < 0 and doc["expected_slope_bar_s"] < 0
+
+
+def test_ppam_leak_test_reports_the_pressure_slope_and_verdict(tmp_path):
+    rc, out, err = ppam("leak-test", "--muscle", "1", "--hold-s", "0.5", data=tmp_path)
+    assert rc == 0, err
+    doc = json.loads(out)
+    assert {"pressure_slope_bar_s", "pass"} <= set(doc) and doc["muscle"] == 1 and doc["pass"] is True
+    assert abs(doc["pressure_slope_bar_s"]) < doc["tolerance_bar_s"]  # a tight closed muscle (sim rig)
+    assert "samples" not in doc
+    rc, out, err = ppam("leak-test", "--muscle", "3", data=tmp_path)
+    assert rc == 2 and "--muscle" in err and out == ""
 
 
 def test_ppam_calibrate_writes_the_fit_and_residuals(tmp_path):

@@ -21,7 +21,7 @@ from server.web.auth import Authenticator, OperatorToken, SessionStore
 
 CHANGING = [("POST", "/api/runs"), ("PUT", "/api/config"), ("PATCH", "/api/config"), ("POST", "/api/runs/{run_id}/stop"),
             ("POST", "/api/estop"), ("POST", "/api/reset"), ("POST", "/api/valve-test"), ("POST", "/api/gains"),
-            ("POST", "/api/lease"), ("DELETE", "/api/lease")]
+            ("POST", "/api/lease"), ("DELETE", "/api/lease"), ("POST", "/api/leak-test")]
 
 
 @pytest.fixture(scope="module")

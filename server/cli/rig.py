@@ -133,7 +133,7 @@ def cmd_leak_test(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from hardware.calibration import collect_calibration, save_calibration
+    from hardware.calibration import collect_calibration, fits_summary, save_calibration
     from hardware.factory import make_rig
 
     pressures = [float(x) for x in args.pressures.split(",") if x.strip()]
@@ -151,9 +151,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     finally:
         rig.close()
     path = save_calibration(_data_dir(args), fits, args.backend)
-    doc = {"path": str(path), "channels": {f"muscle{f.muscle}": {
-        "offset_v": f.calibration.offset_v, "sensitivity_v_per_bar": f.calibration.sensitivity_v_per_bar,
-        "residuals_bar": list(f.residuals_bar), "max_abs_residual_bar": f.max_abs_residual_bar} for f in fits}}
+    doc = {"path": str(path), "channels": fits_summary(fits)}
     lines = [f"calibration written to {path}"] + [
         f"  muscle {f.muscle}: V = {f.calibration.offset_v:.4f} V + {f.calibration.sensitivity_v_per_bar:.4f} V/bar * p; "
         f"max residual {f.max_abs_residual_bar * 1e3:.1f} mbar" for f in fits]

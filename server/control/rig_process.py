@@ -22,6 +22,8 @@ RigClient API (thread-safe; any number of threads may call it at once)
   `estop() -> None`, `reset() -> None`, `set_gains(kp, kd, ki) -> dict`,
   `valve_test(muscle, signal, **plan) -> dict` (plan: pulses, pulse_s, gap_s, start_bar_abs,
   tolerance), `leak_test(**plan) -> dict` (muscle, fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
+  `calibration_point(p_bar_abs, samples) -> {"volts": [v1, v2]}` and
+  `store_calibration(pressures_bar_abs, volts) -> {"path", "channels"}` (`ppam calibrate`'s steps),
   `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
   as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
   `shutdown()` (safe state, run aborted, process joined).
@@ -110,10 +112,10 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
     commands: dict[str, Callable[..., Any]] = {
         "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
         "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
-        "audit": svc.audit,
+        "audit": svc.audit, "calibration_point": svc.calibration_point, "store_calibration": svc.store_calibration,
         "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked},
     }
-    long_running = {"valve_test", "leak_test"}
+    long_running = {"valve_test", "leak_test", "calibration_point"}
 
     def answer(req_id: int, fn: Callable[..., Any], kwargs: dict) -> None:
         try:
@@ -338,6 +340,13 @@ class RigClient:
 
     def leak_test(self, timeout_s: float = 60.0, **plan: Any) -> dict:
         return self._call("leak_test", plan, timeout_s)
+
+    def calibration_point(self, p_bar_abs: float, samples: int = 50, timeout_s: float = 40.0) -> dict:
+        return self._call("calibration_point", {"p_bar_abs": p_bar_abs, "samples": samples}, timeout_s)
+
+    def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]],
+                          timeout_s: float = 10.0) -> dict:
+        return self._call("store_calibration", {"pressures_bar_abs": pressures_bar_abs, "volts": volts}, timeout_s)
 
     def health(self, timeout_s: float = 5.0) -> dict:
         return self._call("health", {}, timeout_s)

@@ -30,7 +30,14 @@ from typing import Any
 
 import numpy as np
 
-from hardware.calibration import Calibration, load_calibration, nominal_calibration
+from hardware.calibration import (
+    Calibration,
+    fit_channel,
+    fits_summary,
+    load_calibration,
+    nominal_calibration,
+    save_calibration,
+)
 from hardware.channel_map import ChannelMap, load_channel_map
 from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, clamped_controller_params
 from hardware.rig import Rig
@@ -257,6 +264,27 @@ class RigService:
         """Mean volts of both pressure channels over `samples` idle ticks (for calibration)."""
         return self._submit("read_channels", {"samples": samples}, "calibration").result(30.0)
 
+    def calibration_point(self, p_bar_abs: float, samples: int = 50) -> dict:
+        """`ppam calibrate`'s step: mean volts of both channels with both muscles at a known
+        absolute pressure, which the simulated rig's reference regulator sets (on the real rig the
+        operator has set it on the reference gauge before asking)."""
+        if not 1.0 <= p_bar_abs <= 4.0:
+            raise Refused(f"calibration pressure {p_bar_abs:g} bar abs outside [1, 4] bar abs")
+        return self._submit("read_channels", {"samples": samples, "reference_bar_abs": p_bar_abs},
+                            "calibration").result(30.0)
+
+    def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]]) -> dict:
+        """Fit each channel's volts against the known pressures, store calibration.json, use it."""
+        fits = [fit_channel(m, pressures_bar_abs, [v[m - 1] for v in volts]) for m in (1, 2)]
+        path = save_calibration(self.data_dir, fits, self.backend)
+        self.set_calibration(load_calibration(self.data_dir, nominal_calibration(self.channel_map)))
+        summary = fits_summary(fits)
+        self._log_event("calibration", {"path": str(path), "pressures_bar_abs": list(pressures_bar_abs),
+                                        **{k: {"offset_v": v["offset_v"], "sensitivity_v_per_bar": v["sensitivity_v_per_bar"],
+                                               "max_abs_residual_bar": v["max_abs_residual_bar"]}
+                                           for k, v in summary.items()}})
+        return {"path": str(path), "channels": summary}
+
     def set_calibration(self, calibration: Calibration) -> None:
         self.calibration = calibration
         self.io.set_calibration(calibration)
@@ -346,6 +374,10 @@ class RigService:
             return result
         if job.kind == "read_channels":
             n = int(job.args["samples"])
+            reference = job.args.get("reference_bar_abs")
+            hold = getattr(self.rig, "hold_reference_pressures", None)  # the simulated reference regulator
+            if reference is not None and hold is not None:
+                hold(reference, reference)
             acc = np.zeros(2)
             self.rig.configure_period(self.idle_period_s)
             self.interlock.set_tick_period(self.idle_period_s)

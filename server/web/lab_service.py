@@ -14,6 +14,7 @@ Errors are typed so that each front end phrases them its own way (HTTP status, n
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import threading
@@ -36,6 +37,7 @@ from server.web.telemetry_hub import TelemetryHub
 
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
+CALIBRATION_FILE = "calibration.json"  # written by the controller process (hardware/calibration.py)
 __all__ = ["Conflict", "Invalid", "LabService", "LeakTestRequest", "LeaseHeld", "NotFound", "Unavailable",
            "ValveTestRequest"]
 
@@ -68,6 +70,8 @@ class Controller(Protocol):
     def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
     def leak_test(self, **plan: Any) -> dict: ...
+    def calibration_point(self, p_bar_abs: float, samples: int = 50) -> dict: ...
+    def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]]) -> dict: ...
     def health(self) -> dict: ...
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
 
@@ -323,6 +327,37 @@ class LabService:
         self.audit("leak_test", who, muscle=req.muscle, fill_bar_abs=req.fill_bar_abs, hold_s=req.hold_s,
                    passed=bool(result.get("pass")), pressure_slope_bar_s=result.get("pressure_slope_bar_s"))
         return result
+
+    def calibrate(self, pressures_bar_abs: list[float], who: Principal,
+                  before_point: Callable[[float], bool] | None = None, samples: int = 50) -> dict:
+        """`ppam calibrate`'s procedure through the controller process: at each known pressure
+        (`before_point(p)` first: the operator sets the reference gauge on a real rig; False
+        cancels, nothing stored) read both channels; then fit, store and use the calibration."""
+        self._require_lease(who)
+        self.refuse_if_busy()
+        if len(pressures_bar_abs) < 2 or len(set(pressures_bar_abs)) < 2:
+            raise Invalid(["calibration pressures: at least 2 distinct known pressures (bar abs)"])
+        bad = [p for p in pressures_bar_abs if not 1.0 <= p <= 4.0]
+        if bad:
+            raise Invalid([f"calibration pressures {bad}: each in [1, 4] bar abs"])
+        volts = []
+        for p in pressures_bar_abs:
+            if before_point is not None and not before_point(p):
+                raise Conflict("calibration cancelled: nothing stored")
+            volts.append(self._call(self.controller.calibration_point, p, samples)["volts"])
+        result = self._call(self.controller.store_calibration, list(pressures_bar_abs), volts)
+        self.audit("calibrate", who, pressures_bar_abs=list(pressures_bar_abs), path=result.get("path"))
+        return result
+
+    def stored_calibration(self) -> dict | None:
+        """The data directory's calibration.json as stored, or None (the channel map's nominal is used)."""
+        path = self.data_dir / CALIBRATION_FILE
+        try:
+            return json.loads(path.read_text())
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError) as exc:
+            return {"error": f"{path}: {exc}"}
 
     # -- reading ------------------------------------------------------------------------------------
     def health(self) -> dict:

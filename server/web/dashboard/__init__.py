@@ -26,6 +26,7 @@ from typing import Any
 import viser
 
 from server.web.auth import Principal
+from server.web.dashboard.calibration_panel import CalibrationPanel
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.control_tab import ControlTab
 from server.web.dashboard.fields import Form
@@ -63,7 +64,9 @@ class Dashboard:
         self.model = ModelTab(self.ctx, self.form, tabs.add_tab("Model"))
         self.trajectory = TrajectoryTab(self.ctx, self.form, tabs.add_tab("Trajectory"))
         self.plotting = PlottingTab(self.ctx, tabs.add_tab("Plotting"))
-        self.valves = ValveTestTab(self.ctx, self.form, tabs.add_tab("Valve Test"))
+        valve_tab = tabs.add_tab("Valve Test")
+        self.valves = ValveTestTab(self.ctx, self.form, valve_tab)
+        self.calibration = CalibrationPanel(self.ctx, self.form, valve_tab)
         self.study = StudyTab(self.ctx, self.form, tabs.add_tab("Study"))
         self.scene = PendulumScene(self.server, service.config)
         self.ctx.config_listeners.append(self._mirror_views)
