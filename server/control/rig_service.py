@@ -375,13 +375,14 @@ class RigService:
         if job.kind == "read_channels":
             n = int(job.args["samples"])
             reference = job.args.get("reference_bar_abs")
-            hold = getattr(self.rig, "hold_reference_pressures", None)  # the simulated reference regulator
-            if reference is not None and hold is not None:
-                hold(reference, reference)
+            # the simulated reference regulator holds both muscles at the known pressure throughout
+            hold = getattr(self.rig, "hold_reference_pressures", None) if reference is not None else None
             acc = np.zeros(2)
             self.rig.configure_period(self.idle_period_s)
             self.interlock.set_tick_period(self.idle_period_s)
             for _ in range(n):
+                if hold is not None:
+                    hold(reference, reference)
                 m = self.io.measure()
                 self.io.apply(self.io.closed_signals)
                 acc += m.volts
