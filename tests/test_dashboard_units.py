@@ -1,5 +1,6 @@
 """Dashboard pieces that need no browser: config field metadata, the study plot data, the
-telemetry hub window, the lease, token handling and bind refusal."""
+telemetry hub window, the lease, operator names and sessions, the trip banner text, token
+handling and bind refusal."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ import numpy as np
 import pytest
 
 from ppam_core.studies.sweep import FrequencySweep, SweepResult, SweepRow
-from server.web.auth import OperatorToken, check_bind, resolve_token
+from server.web.auth import Authenticator, OperatorToken, SessionStore, check_bind, operator_name, resolve_token
 from server.web.dashboard.fields import field_info, nest
+from server.web.dashboard.safety_bar import trip_banner_html, trip_text
 from server.web.dashboard.study_tab import curves, parse_frequencies
 from server.web.lab_service import Invalid
 from server.web.lease import ControlLease, LeaseHeld
@@ -66,6 +68,37 @@ def test_lease_one_holder_until_idle_or_forced() -> None:
     lease.require("b")  # lapsed
     assert lease.acquire("a", force=True) and lease.state().holder == "a"
     assert not lease.release("b") and lease.release("a")
+
+
+def test_two_sessions_of_one_name_are_two_lease_holders_shown_by_name() -> None:
+    lease = ControlLease(ttl_s=10.0, clock=lambda: 0.0)
+    lease.require("session-1", "Ada")
+    st = lease.state()
+    assert (st.holder, st.holder_id) == ("Ada", "session-1")
+    with pytest.raises(LeaseHeld, match="held by Ada"):
+        lease.require("session-2", "Ada")
+
+
+def test_operator_names_are_checked_and_sessions_remember_them() -> None:
+    assert operator_name("  Ada   Lovelace ") == "Ada Lovelace"
+    assert operator_name("O'Neil-2.b_x") == "O'Neil-2.b_x"
+    for bad in ("", "   ", "<b>x</b>", "-dash first", "x" * 41, "a\nb;c"):
+        assert operator_name(bad) is None, bad
+    auth = Authenticator(OperatorToken("t" * 20, "env"), SessionStore())
+    sid = auth.sessions.create("Ada")
+    who = auth.principal({}, {"ppam_session": sid})
+    assert who is not None and who.name == "Ada" and who.id.startswith("session-") and auth.still_valid(who)
+    assert auth.sessions.revoke_principal(who.id) == 1
+    assert not auth.still_valid(who) and auth.principal({}, {"ppam_session": sid}) is None
+
+
+def test_the_trip_banner_names_cause_source_and_time() -> None:
+    trip = {"reason": "overpressure", "detail": {"p1_bar_abs": 4.6123, "limit_bar_abs": 4.5}, "wall_time_s": 0.0}
+    assert trip_text(trip) == "overpressure, p1 bar abs 4.61, limit bar abs 4.5"
+    assert trip_text({"reason": "estop", "detail": {"source": "Ada"}}) == "estop, by Ada"
+    html = trip_banner_html({"reason": "estop", "detail": {"source": "<script>"}, "wall_time_s": 0.0})
+    assert 'role="alert"' in html and "&lt;script&gt;" in html and "<script>" not in html
+    assert "1970-01-01" in html or "1969-12-31" in html  # the trip's own time, not now
 
 
 def test_token_generated_private_and_reused(tmp_path) -> None:

@@ -34,9 +34,11 @@ class DashboardContext:
     _busy_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def who(self, event: Any) -> Principal | None:
-        if event.client_id is None:
-            return None
-        who = self.sessions.principal_of(event.client_id)
+        return None if event.client_id is None else self.principal(event.client_id)
+
+    def principal(self, client_id: int) -> Principal | None:
+        """Whose browser this viser client is; None if unknown or logged out since."""
+        who = self.sessions.principal_of(client_id)
         if who is not None and self.still_valid is not None and not self.still_valid(who):
             return None
         return who

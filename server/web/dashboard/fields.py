@@ -289,7 +289,7 @@ class FormView:
         return self.fields[name].handle.value
 
     def who(self) -> Principal | None:
-        return self.form.ctx.sessions.principal_of(self.client.client_id)
+        return self.form.ctx.principal(self.client.client_id)
 
     def other_holder(self) -> str | None:
         """The name of whoever else holds the control lease, or None (mine, or nobody's)."""

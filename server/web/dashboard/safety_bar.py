@@ -31,7 +31,8 @@ def trip_text(trip: dict) -> str:
 
 
 def trip_banner_html(trip: dict) -> str:
-    when = time.strftime("%Y-%m-%d %H:%M:%S %Z", time.localtime(float(trip.get("wall_time_s") or time.time())))
+    wall = trip.get("wall_time_s")
+    when = time.strftime("%Y-%m-%d %H:%M:%S %Z", time.localtime(time.time() if wall is None else float(wall)))
     return (f'<div role="alert" style="{BANNER_STYLE}">TRIPPED: {html.escape(trip_text(trip))}<br>'
             f'<span style="font-weight:400">at {html.escape(when)}. The rig is in the safe state (inlets closed, '
             f'exhausts open); press Reset once the cause is gone.</span></div>')
