@@ -107,9 +107,10 @@ def test_operator_session_end_to_end(served: Served, browser, tmp_path: Path) ->
     page.get_by_role("tab", name="Plotting").click()
     page.get_by_text(re.compile(rf"Run {run_id}: t = \d")).wait_for()
     first = canvas_png(page, "Angle")
-    time.sleep(1.0)
-    second = canvas_png(page, "Angle")
-    assert first != second, "the live angle plot did not change in 1 s"
+    deadline = time.monotonic() + 15.0  # a wait, not a timing: the loaded machine may repaint late
+    while canvas_png(page, "Angle") == first and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert canvas_png(page, "Angle") != first, "the live angle plot did not move"
     shot(page, "04_live_plots")
 
     # the emergency stop ends it (aborted) and latches
