@@ -19,11 +19,12 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from hardware.rig import SAFE_SIGNALS
+from ppam_core.signals import SAFE_SIGNALS, open_valve_counts, write_valve_counts
 
 CLAMP_PRESSURE_BAR_ABS = 4.0
 TRIP_PRESSURE_BAR_ABS = 4.5
@@ -44,10 +45,10 @@ def enforce_exclusive(signals: np.ndarray) -> int:
     """Close the inlets of any muscle whose inlet and exhaust are both commanded open (the safe
     side wins); returns how many muscles needed it (0 for a correct controller)."""
     corrected = 0
-    for base in (0, 4):
-        if (signals[base] or signals[base + 1]) and (signals[base + 2] or signals[base + 3]):
-            signals[base] = 0
-            signals[base + 1] = 0
+    for muscle in (1, 2):
+        n_in, n_ex = open_valve_counts(signals, muscle)
+        if n_in and n_ex:
+            write_valve_counts(signals, muscle, 0, int(n_ex))
             corrected += 1
     return corrected
 
@@ -92,6 +93,9 @@ class Interlock:
         self._last_p_max_bar_abs = 0.0
         self._last_volts_bad = False
         self.corrections = 0  # inlet+exhaust conflicts removed on writes
+        # called (outside the lock, on the tripping thread) with each new latch: the owner keeps
+        # it durably (server/control/latch.py); it must not block the loop
+        self.on_latch: Callable[[TripRecord], None] | None = None
 
     # -- state ---------------------------------------------------------------------------
     @property
@@ -107,9 +111,11 @@ class Interlock:
         with self._lock:
             if self._trip is not None:
                 return False
-            self._trip = TripRecord(reason, detail, time.time())
+            self._trip = rec = TripRecord(reason, detail, time.time())
             self.trip_count += 1
-            return True
+        if self.on_latch is not None:
+            self.on_latch(rec)
+        return True
 
     def reset(self) -> None:
         """Unlatch; refused while the e-stop input is held or a measured cause persists."""

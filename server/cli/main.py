@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
+from hardware.owner_lock import InUse
 from ppam_core.config import ConfigError, ExperimentConfig, load_config
+from server.datadir import StartRefused
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -27,12 +30,18 @@ def _config(args: argparse.Namespace) -> ExperimentConfig:
     return load_config(text, args.set)
 
 
+def data_dir(arg: Path | str | None) -> Path:
+    """The data directory: --data, else $PPAM_DATA, else ./data."""
+    return Path(arg) if arg is not None else Path(os.environ.get("PPAM_DATA", "./data"))
+
+
 def _emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
     print(json.dumps(doc) if args.json else text)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from ppam_core.simulate import COLUMNS, simulate
+    from ppam_core.records import COLUMNS
+    from ppam_core.simulate import simulate
     from server.runs.tables import energy_table
 
     cfg = _config(args)
@@ -77,11 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _extensions() -> list:
     """Commands that live in their own modules (each imports its heavy parts only when run)."""
+    from server.cli.db import register as db
     from server.cli.rig import register as rig
     from server.cli.serve import register as serve
     from server.cli.study import register as study
 
-    return [study, rig, serve]
+    return [study, rig, serve, db]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,6 +102,15 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         for problem in exc.problems:
             print(f"ppam: configuration error: {problem}", file=sys.stderr)
+        return 2
+    except (StartRefused, InUse) as exc:  # data directory in use or damaged, bad config.toml, device taken
+        print(f"ppam: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
+        # Bad input from the environment or the file system: one line, not a traceback.
+        if os.environ.get("PPAM_DEBUG"):
+            raise
+        print(f"ppam {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
 

@@ -4,40 +4,74 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
+import sys
 from pathlib import Path
 
+from server.cli.main import data_dir
+from server.datadir import claim_data_dir
 from server.web.auth import check_bind, resolve_token
 
-DEFAULT_DATA = Path("data")
+GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to close on shutdown
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    data = data_dir(args.data)
+    owner = claim_data_dir(data)  # first: a directory in use is refused at once
+    try:
+        wp, token = _start(args, data, owner)
+    except BaseException:
+        owner.release()
+        raise
     import uvicorn
 
-    from server.web.process import build_web_process
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    logging.getLogger("websockets").setLevel(logging.WARNING)
-    data_dir = Path(args.data)
-    token = resolve_token(data_dir)
-    check_bind(args.host, token)
-    wp = build_web_process(data_dir, args.backend, token)
     try:
         host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
-        where = {"env": "from PPAM_TOKEN", "file": f"from {data_dir / 'token'}",
-                 "generated": f"generated into {data_dir / 'token'}"}[token.source]
+        where = {"env": "from PPAM_TOKEN", "file": f"from {data / 'token'}",
+                 "generated": f"generated into {data / 'token'}"}[token.source]
         print(f"PPAM Lab dashboard ({args.backend} rig): open http://{host_shown}:{args.port}/", flush=True)
         if token.source == "env":
             print(f"Operator token: {where}", flush=True)
         else:
             print(f"Operator token ({where}): {token.value}", flush=True)
         print(f"API docs: http://{host_shown}:{args.port}/docs   controller pid {wp.client.pid}", flush=True)
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, _stopped)
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
-                    proxy_headers=False, server_header=False,
+                    proxy_headers=False, server_header=False, timeout_graceful_shutdown=GRACEFUL_S,
                     ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves
+    except ServiceStopped as stop:
+        print(f"ppam serve: {signal.Signals(stop.signum).name}: shutting down (a run in progress ends aborted)",
+              file=sys.stderr, flush=True)
     finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)  # a second Ctrl-C must not cut the shutdown short
         wp.close()
     return 0
+
+
+def _start(args: argparse.Namespace, data: Path, owner):
+    from server.web.process import build_web_process
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.getLogger("websockets").setLevel(logging.WARNING)
+    token = resolve_token(data)
+    check_bind(args.host, token)
+    return build_web_process(data, args.backend, token, owner=owner), token
+
+
+class ServiceStopped(Exception):
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stopped(signum: int, frame: object) -> None:
+    """SIGTERM/SIGINT after uvicorn's graceful stop: uvicorn re-raises the signal it caught once it
+    has restored the previous handler, which was the default (die at once: no run ended, the
+    controller left to notice its parent gone, the queues' semaphores leaked). This handler turns
+    it into an exception, so `wp.close()` ends the run (`shutdown` event) and stops the controller."""
+    raise ServiceStopped(signum)
 
 
 def register(sub: argparse._SubParsersAction, common) -> None:
@@ -45,5 +79,5 @@ def register(sub: argparse._SubParsersAction, common) -> None:
     p.add_argument("--backend", choices=("sim", "nidaq"), default="sim", help="rig backend (default: sim)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; others need PPAM_TOKEN)")
     p.add_argument("--port", type=int, default=8000, help="public port (default 8000)")
-    p.add_argument("--data", default=str(DEFAULT_DATA), help="data directory: runs, config, token (default ./data)")
+    p.add_argument("--data", default=None, help="data directory: runs, config, token (default $PPAM_DATA or ./data)")
     p.set_defaults(func=cmd_serve)

@@ -30,7 +30,8 @@ from fastapi.routing import APIRoute
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ppam_core.config import ExperimentConfig
-from server.runs.export import csv_text
+from server.control.plans import LeakTestPlan, ValveTestPlan
+from server.runs.export import run_csv
 from server.runs.mat_export import mat_bytes
 from server.runs.report import report_json, report_pdf
 from server.web.auth import (
@@ -43,7 +44,7 @@ from server.web.auth import (
     require_principal,
 )
 from server.web.body_limit import BodySizeLimit
-from server.web.lab_service import Conflict, Invalid, LabService, LeakTestRequest, NotFound, Unavailable, ValveTestRequest
+from server.web.lab_service import Conflict, Invalid, LabService, NotFound, StorageFailed, Unavailable
 from server.web.lease import LeaseHeld
 from server.web.relay import ViserRelay, viser_index_html
 from server.web.schemas import (
@@ -53,7 +54,6 @@ from server.web.schemas import (
     GainsBody,
     GainsResult,
     Health,
-    LeakTestBody,
     LeakTestResult,
     LeaseBody,
     LeaseReleased,
@@ -65,7 +65,6 @@ from server.web.schemas import (
     RunDetail,
     RunStopping,
     RunView,
-    ValveTestBody,
     ValveTestResult,
 )
 
@@ -86,12 +85,14 @@ def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     text = {401: "no or wrong token / session", 404: "no such run", 409: "not now: busy, e-stop latched, "
             "or the control lease is held by someone else", 413: "request body over 256 KiB",
             422: "bad input: each item names the key, the value and the allowed range",
-            503: "the controller process is not answering (it is being restarted)"}
+            503: "the controller process is not answering (it is being restarted)",
+            507: "the data directory cannot be written (disk full), or the run would not fit in its free space; "
+                 "nothing was changed"}
     return {c: {"model": Message, "description": text[c]} for c in codes}
 
 
 # what a state-changing endpoint may answer besides success
-CONTROL = _responses(401, 409, 413, 422, 503)
+CONTROL = _responses(401, 409, 413, 422, 503, 507)
 RUN_READ = _responses(404, 422)
 
 
@@ -125,7 +126,6 @@ def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | Non
     )
     app.router.route_class = AuthFirstRoute
     app.state.auth = auth
-    app.state.service = service
     app.add_middleware(BodySizeLimit, max_bytes=MAX_BODY_BYTES)
     _errors(app)
     _api(app, service)
@@ -206,7 +206,8 @@ def _errors(app: FastAPI) -> None:
         return handler
 
     for error, code in ((Conflict, status.HTTP_409_CONFLICT), (LeaseHeld, status.HTTP_409_CONFLICT),
-                        (Unavailable, status.HTTP_503_SERVICE_UNAVAILABLE), (NotFound, status.HTTP_404_NOT_FOUND)):
+                        (Unavailable, status.HTTP_503_SERVICE_UNAVAILABLE), (NotFound, status.HTTP_404_NOT_FOUND),
+                        (StorageFailed, status.HTTP_507_INSUFFICIENT_STORAGE)):
         app.add_exception_handler(error, _as_status(code))
 
 
@@ -263,7 +264,7 @@ def _api(app: FastAPI, svc: LabService) -> None:
              responses={200: {"content": {"text/csv": {}}}, **RUN_READ})
     def data_csv(run_id: RunId) -> Response:
         doc = svc.run_document(run_id)
-        return _download(csv_text(doc.columns, doc.rows).encode(), "text/csv", f"run{run_id}.csv")
+        return _download(run_csv(doc).encode(), "text/csv", f"run{run_id}.csv")
 
     @app.get("/api/runs/{run_id}/data.mat", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"application/x-matlab-data": {}}}, **RUN_READ})
@@ -299,15 +300,16 @@ def _api(app: FastAPI, svc: LabService) -> None:
         return svc.set_gains(body.kp, body.kd, body.ki, who)
 
     @app.post("/api/valve-test", response_model=ValveTestResult, tags=["control"], responses=CONTROL)
-    def valve_test(who: Operator, body: ValveTestBody) -> dict:
+    def valve_test(who: Operator, body: ValveTestPlan) -> dict:
         """Pulse one valve signal of one muscle; the pressure slope against the ISO 6358 model, with verdict."""
-        return svc.valve_test(ValveTestRequest(body.muscle, body.signal, body.pulses, body.pulse_s, body.gap_s), who)
+        return svc.valve_test(body, who)
 
     @app.post("/api/leak-test", response_model=LeakTestResult, tags=["control"], responses=CONTROL)
-    def leak_test(who: Operator, body: LeakTestBody) -> dict:
-        """Fill both muscles, close every valve, and judge one muscle's pressure slope (of P (V/V0)^n,
-        bar/s, ~0 when tight) against the tolerance. 409 while a run or test is active or the e-stop is latched."""
-        return svc.leak_test(LeakTestRequest(body.muscle, body.fill_bar_abs, body.hold_s), who)
+    def leak_test(who: Operator, body: LeakTestPlan) -> dict:
+        """Fill both muscles, close every valve, and judge `muscle`'s pressure slope (of P (V/V0)^n, bar/s,
+        ~0 when tight; both muscles when none is named) against the tolerance. 409 while a run or test
+        is active or the e-stop is latched."""
+        return svc.leak_test(body, who)
 
     @app.get("/api/lease", response_model=LeaseView, tags=["control"])
     def get_lease() -> dict:

@@ -28,6 +28,8 @@ from typing import Any, Protocol
 from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
+from server.control.plans import LeakTestPlan, ValveTestPlan
+from server.datadir import StartRefused, atomic_write_text
 from server.runs.document import RunDocument, load_run_document
 from server.runs.export import config_toml
 from server.runs.storage import DB_FILE, RunStore
@@ -38,8 +40,7 @@ from server.web.telemetry_hub import TelemetryHub
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
 CALIBRATION_FILE = "calibration.json"  # written by the controller process (hardware/calibration.py)
-__all__ = ["Conflict", "Invalid", "LabService", "LeakTestRequest", "LeaseHeld", "NotFound", "Unavailable",
-           "ValveTestRequest"]
+__all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "StorageFailed", "Unavailable"]
 
 
 class Invalid(Exception):
@@ -54,6 +55,10 @@ class Conflict(Exception):
 
 class NotFound(Exception):
     pass
+
+
+class StorageFailed(Exception):
+    """The data directory cannot be written (a full disk): HTTP 507, nothing changed."""
 
 
 class Unavailable(Exception):
@@ -77,22 +82,6 @@ class Controller(Protocol):
 
 
 @dataclass(frozen=True)
-class ValveTestRequest:
-    muscle: int
-    signal: str
-    pulses: int = 5
-    pulse_s: float = 0.02
-    gap_s: float = 0.08
-
-
-@dataclass(frozen=True)
-class LeakTestRequest:
-    muscle: int
-    fill_bar_abs: float = 2.5
-    hold_s: float = 2.0
-
-
-@dataclass(frozen=True)
 class WebActivity:
     """Work of the web process that must not overlap a run (e.g. a stiffness sweep from the
     dashboard: on a small machine it would take the real-time loop's CPU)."""
@@ -105,7 +94,8 @@ class WebActivity:
 class LabService:
     def __init__(self, data_dir: Path, controller: Controller, backend: str, hub: TelemetryHub | None = None,
                  lease: ControlLease | None = None, refused: tuple[type[BaseException], ...] = (),
-                 unavailable: tuple[type[BaseException], ...] = ()):
+                 unavailable: tuple[type[BaseException], ...] = (),
+                 storage_failed: tuple[type[BaseException], ...] = ()):
         self.data_dir = Path(data_dir)
         self.controller = controller
         self.backend = backend
@@ -114,7 +104,9 @@ class LabService:
         # the controller's "not now" exception types (e.g. controller_service.Refused) -> 409
         self._refused = refused
         self._unavailable = unavailable  # e.g. controller_process.RigUnavailable -> 503
+        self._storage_failed = storage_failed  # e.g. storage.StorageError (a full disk) -> 507
         self._lock = threading.Lock()
+        self.storage_error: str | None = None  # the last config write failed (cleared by the next success)
         self._config = self._load_config()
         self._store: RunStore | None = None
         self._store_lock = threading.Lock()
@@ -125,20 +117,40 @@ class LabService:
 
     # -- configuration ----------------------------------------------------------------------------
     def _load_config(self) -> ExperimentConfig:
+        """The operator's config.toml, or the defaults when there is none. A file that does not
+        validate is never replaced by defaults (the next change would overwrite the operator's
+        file): the service refuses to start, naming the file, the key and the allowed range."""
         path = self.data_dir / CONFIG_FILE
         if not path.is_file():
             return ExperimentConfig()
         try:
             return build_config(tomllib.loads(path.read_text()))
-        except (ConfigError, tomllib.TOMLDecodeError) as exc:
-            log.warning("ignoring %s (%s); starting from the defaults", path, exc)
-            return ExperimentConfig()
+        except (ConfigError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            problems = exc.problems if isinstance(exc, ConfigError) else [f"not valid TOML: {exc}"]
+            backup = path.with_name(path.name + ".bak")
+            hint = f" (the previous version is {backup})" if backup.is_file() else ""
+            raise StartRefused(f"{path}: " + "; ".join(problems) + f". Fix the file{hint}, or move it "
+                               "away to start from the defaults.") from None
 
     def _save_config(self, cfg: ExperimentConfig) -> None:
-        path = self.data_dir / CONFIG_FILE
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(config_toml(cfg))
-        os.replace(tmp, path)  # atomic: a crash leaves the old or the new file, never half
+        """Atomically and durably, keeping the previous file as config.toml.bak; a write that
+        fails (a full disk) changes nothing and answers 507."""
+        try:
+            atomic_write_text(self.data_dir / CONFIG_FILE, config_toml(cfg), backup=True)
+        except OSError as exc:
+            self.storage_error = f"{self.data_dir / CONFIG_FILE}: {exc.strerror or exc}"
+            raise StorageFailed(f"the configuration was not changed: {self.storage_error}") from None
+        self.storage_error = None
+
+    def _probe_storage(self) -> None:
+        """After a failed config write: is the directory writable again? (a small durable write)"""
+        probe = self.data_dir / ".write-probe"
+        try:
+            atomic_write_text(probe, "ok\n")
+            probe.unlink()
+        except OSError:
+            return
+        self.storage_error = None
 
     @property
     def config(self) -> ExperimentConfig:
@@ -263,6 +275,8 @@ class LabService:
             raise Conflict(str(exc)) from None
         except self._unavailable as exc:
             raise Unavailable(str(exc)) from None
+        except self._storage_failed as exc:
+            raise StorageFailed(str(exc)) from None
 
     def start_run(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> int:
         """Validate the current config + `partial` completely before anything starts."""
@@ -301,12 +315,12 @@ class LabService:
         self.update_config({"controller": {"kp": kp, "kd": kd, "ki": ki}}, who)
         return result
 
-    def valve_test(self, req: ValveTestRequest, who: Principal) -> dict:
+    def valve_test(self, req: ValveTestPlan, who: Principal) -> dict:
         self._require_lease(who)
         self.refuse_if_busy()
         try:
-            result = self._call(self.controller.valve_test, req.muscle, req.signal, pulses=req.pulses,
-                                pulse_s=req.pulse_s, gap_s=req.gap_s)
+            result = self._call(self.controller.valve_test, req.muscle, req.signal,
+                                **req.model_dump(exclude={"muscle", "signal"}, exclude_none=True))
         except ValueError as exc:  # e.g. a signal name the rig does not have
             raise Invalid([str(exc)]) from None
         self.last_valve_test = result
@@ -314,17 +328,16 @@ class LabService:
                    pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
         return result
 
-    def leak_test(self, req: LeakTestRequest, who: Principal) -> dict:
+    def leak_test(self, plan: LeakTestPlan, who: Principal) -> dict:
         """Both muscles filled to `fill_bar_abs`, every valve closed for `hold_s`; the judged
         muscle's pressure slope (of P (V/V0)^n, bar/s) against the tolerance."""
         self._require_lease(who)
         self.refuse_if_busy()
         try:
-            result = self._call(self.controller.leak_test, muscle=req.muscle, fill_bar_abs=req.fill_bar_abs,
-                                hold_s=req.hold_s)
+            result = self._call(self.controller.leak_test, **plan.model_dump())
         except ValueError as exc:
             raise Invalid([str(exc)]) from None
-        self.audit("leak_test", who, muscle=req.muscle, fill_bar_abs=req.fill_bar_abs, hold_s=req.hold_s,
+        self.audit("leak_test", who, muscle=plan.muscle, fill_bar_abs=plan.fill_bar_abs, hold_s=plan.hold_s,
                    passed=bool(result.get("pass")), pressure_slope_bar_s=result.get("pressure_slope_bar_s"))
         return result
 
@@ -367,8 +380,14 @@ class LabService:
         except Exception as exc:  # noqa: BLE001 - health must answer whatever the controller does
             ctl, ok = {"error": f"{type(exc).__name__}: {exc}"}, False
         lease = self.lease.state()
+        if self.storage_error is not None:
+            self._probe_storage()
+        ctl_storage = (ctl.get("storage") or {}).get("state")
+        storage = "error" if self.storage_error or ctl_storage == "error" else ctl_storage or "unknown"
         return {
             "status": "ok" if ok else "degraded",
+            "storage": storage,
+            "storage_error": self.storage_error or (ctl.get("storage") or {}).get("error"),
             "backend": self.backend,
             "web_pid": os.getpid(),
             "controller_pid": ctl.get("pid"),
@@ -461,8 +480,19 @@ def config_changes(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
     return out
 
 
+def ended_by(rec: dict) -> str | None:
+    """What ended a finished run: `completed`, `stopped` (an operator), `failed` (a loop error),
+    a trip's reason (`estop`, `shutdown`, `storage_error`, `overpressure`, ...), or
+    `controller_lost` for a run its controller process never finished (killed, power cut)."""
+    if rec["status"] not in ("done", "aborted", "failed"):
+        return None
+    summary = rec.get("summary") or {}
+    return summary.get("ended_by") or summary.get("end") or "controller_lost"
+
+
 def _run_view(rec: dict, with_config: bool) -> dict:
     view = {k: rec[k] for k in ("id", "created", "ended", "backend", "status")}
+    view["ended_by"] = ended_by(rec)
     if rec["status"] in ("done", "aborted", "failed"):
         view["summary"] = rec.get("summary")
         view["loop"] = rec.get("loop")

@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from ppam_core.config import schema_field
+
 
 class _Strict(BaseModel):
     """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for false)."""
@@ -32,6 +34,9 @@ class RunView(_Open):
     ended: str | None
     backend: str
     status: RUN_STATUS
+    ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
+                                 "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
+                                 "null while queued or running")
     summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended)")
     loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")
 
@@ -93,22 +98,8 @@ class LeaseReleased(BaseModel):
     released: bool
 
 
-class ValveTestBody(_Strict):
-    muscle: Literal[1, 2] = Field(..., description="muscle 1 or 2")
-    signal: Literal["inlet_a", "inlet_b", "exhaust_a", "exhaust_b"] = Field(..., description="valve signal to pulse")
-    pulses: int = Field(5, ge=1, le=20, description="number of pulses")
-    pulse_s: float = Field(0.02, ge=0.006, le=0.2, description="valve open time per pulse (s)")
-    gap_s: float = Field(0.08, ge=0.01, le=1.0, description="closed time between pulses (s)")
-
-
-class LeakTestBody(_Strict):
-    muscle: Literal[1, 2] = Field(..., description="the muscle whose pressure slope is judged (both are filled)")
-    fill_bar_abs: float = Field(2.5, ge=1.2, le=4.0, description="fill pressure of both muscles (bar abs)")
-    hold_s: float = Field(2.0, ge=0.2, le=20.0, description="every valve closed this long (s)")
-
-
 class LeakTestResult(_Open):
-    muscle: int
+    muscle: int | None = Field(..., description="the judged muscle (null: both)")
     pressure_slope_bar_s: float = Field(..., description="slope of P (V/V0)^n of the closed muscle (bar/s): "
                                                          "~0 when tight, negative when it leaks")
     tolerance_bar_s: float
@@ -118,9 +109,9 @@ class LeakTestResult(_Open):
 
 
 class GainsBody(_Strict):
-    kp: float = Field(..., ge=0.0, le=10000.0, description="proportional gain (1/s^2)")
-    kd: float = Field(..., ge=0.0, le=500.0, description="derivative gain (1/s)")
-    ki: float = Field(..., ge=0.0, le=50000.0, description="integral gain (1/s^3)")
+    kp: float = schema_field("controller.kp")
+    kd: float = schema_field("controller.kd")
+    ki: float = schema_field("controller.ki")
 
 
 class LeaseBody(_Strict):

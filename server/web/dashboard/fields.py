@@ -31,7 +31,7 @@ from typing import Any
 from pydantic import BaseModel
 from viser._gui_api import _apply_default_order  # pinned viser: the order a new element would get
 
-from ppam_core.config import ExperimentConfig, deep_merge, nest
+from ppam_core.config import ExperimentConfig, deep_merge, field_range, nest
 from server.web.auth import Principal
 from server.web.dashboard.context import DashboardContext
 
@@ -41,17 +41,10 @@ MESSAGE_PREFIX = "**Not applied:** "
 
 def field_info(dotted: str) -> tuple[str, float | None, float | None]:
     """(description, ge, le) of a dotted config key, from the pydantic schema."""
-    model: Any = ExperimentConfig
-    info = None
-    for part in dotted.split("."):
-        info = model.model_fields[part]
-        model = info.annotation
-    assert info is not None
-    lo = hi = None
-    for meta in info.metadata:
-        lo = getattr(meta, "ge", lo)
-        hi = getattr(meta, "le", hi)
-    return info.description or "", lo, hi
+    rng = field_range(dotted)
+    if rng is None:
+        raise KeyError(dotted)
+    return rng.description, rng.ge, rng.le
 
 
 def range_text(key: str, scale: float = 1.0, unit: str = "") -> str:

@@ -2,7 +2,8 @@
 pattern, start; the pressure response and the verdict against the ISO 6358 model's slope
 (server/control/valve_test.py, run by the controller process). The leak test fills both
 muscles, closes every valve and judges the picked muscle's pressure slope. The inputs are each
-browser's own; their ranges are those of the HTTP bodies (server/web/schemas.py)."""
+browser's own; their defaults and ranges are the procedures' plans (server/control/plans.py,
+also the HTTP bodies and the CLI's)."""
 
 from __future__ import annotations
 
@@ -12,19 +13,23 @@ import numpy as np
 import viser.uplot as uplot
 from pydantic import BaseModel, ValidationError
 
+from ppam_core.signals import SIGNAL_KINDS
+from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView
-from server.web.lab_service import Conflict, Invalid, LeakTestRequest, ValveTestRequest
-from server.web.schemas import LeakTestBody, ValveTestBody
-
-SIGNALS = ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")
+from server.web.lab_service import Conflict, Invalid
 
 
-def body_range(model: type[BaseModel], name: str, scale: float = 1.0, unit: str = "") -> str:
-    lo = hi = None
-    for meta in model.model_fields[name].metadata:
-        lo, hi = getattr(meta, "ge", lo), getattr(meta, "le", hi)
-    return f"{name} [{lo * scale:g}, {hi * scale:g}]{(' ' + unit) if unit else ''}"
+def plan_number(plan: type[BaseModel], label: str, key: str, scale: float = 1.0, unit: str = "",
+                step: float = 1.0):
+    """(gui, order) -> a number input whose default, range and hint are the plan's (scaled for
+    display). No min/max on the input: a bound would silently clamp what was typed; the plan's
+    validation names the field and its range instead."""
+    info = plan.model_fields[key]
+    lo = next(m.ge for m in info.metadata if hasattr(m, "ge")) * scale
+    hi = next(m.le for m in info.metadata if hasattr(m, "le")) * scale
+    hint = f"{info.description}: {key} [{lo:g}, {hi:g}]{(' ' + unit) if unit else ''}"
+    return lambda g, order: g.add_number(label, info.default * scale, step=step, hint=hint, order=order)
 
 
 def verdict_markdown(r: dict) -> str:
@@ -64,24 +69,16 @@ class ValveTestTab:
         with tab:
             form.local("muscle", lambda g, o: g.add_dropdown("Muscle", ("1", "2"), initial_value="1", order=o))
             with gui.add_folder("Valve test"):
-                form.local("signal", lambda g, o: g.add_dropdown("Valve signal", SIGNALS, initial_value="inlet_a",
+                form.local("signal", lambda g, o: g.add_dropdown("Valve signal", SIGNAL_KINDS, initial_value="inlet_a",
                                                                  order=o))
-                form.local("pulses", lambda g, o: g.add_number("Pulses", 5, step=1, order=o,
-                                                               hint=body_range(ValveTestBody, "pulses")))
-                form.local("pulse_ms", lambda g, o: g.add_number(
-                    "Pulse length (ms)", 20.0, step=1.0, order=o,
-                    hint="valve open per pulse: " + body_range(ValveTestBody, "pulse_s", 1e3, "ms")))
-                form.local("gap_ms", lambda g, o: g.add_number(
-                    "Gap (ms)", 80.0, step=5.0, order=o,
-                    hint="closed between pulses: " + body_range(ValveTestBody, "gap_s", 1e3, "ms")))
+                form.local("pulses", plan_number(ValveTestPlan, "Pulses", "pulses"))
+                form.local("pulse_ms", plan_number(ValveTestPlan, "Pulse length (ms)", "pulse_s", 1e3, "ms"))
+                form.local("gap_ms", plan_number(ValveTestPlan, "Gap (ms)", "gap_s", 1e3, "ms", step=5.0))
                 self.start = gui.add_button("Start valve test", hint="refused while a run is active or the e-stop is latched")
             with gui.add_folder("Leak test"):
-                form.local("fill_bar_abs", lambda g, o: g.add_number(
-                    "Fill pressure (bar abs)", 2.5, step=0.1, order=o,
-                    hint="both muscles are filled: " + body_range(LeakTestBody, "fill_bar_abs", unit="bar abs")))
-                form.local("hold_s", lambda g, o: g.add_number(
-                    "Hold closed (s)", 2.0, step=0.5, order=o,
-                    hint="every valve closed this long: " + body_range(LeakTestBody, "hold_s", unit="s")))
+                form.local("fill_bar_abs", plan_number(LeakTestPlan, "Fill pressure (bar abs)", "fill_bar_abs",
+                                                       unit="bar abs", step=0.1))
+                form.local("hold_s", plan_number(LeakTestPlan, "Hold closed (s)", "hold_s", unit="s", step=0.5))
                 self.leak = gui.add_button("Leak test", hint="fill both muscles, close every valve, judge the picked "
                                            "muscle's pressure slope; refused while a run is active")
             self.verdict = gui.add_markdown("No test yet.")
@@ -99,23 +96,21 @@ class ValveTestTab:
         self.leak.on_click(self._leak)
 
     @staticmethod
-    def request(view: FormView) -> ValveTestRequest:
+    def request(view: FormView) -> ValveTestPlan:
         try:
-            body = ValveTestBody(muscle=int(view.value("muscle")), signal=view.value("signal"),
+            return ValveTestPlan(muscle=int(view.value("muscle")), signal=view.value("signal"),
                                  pulses=int(view.value("pulses")), pulse_s=float(view.value("pulse_ms")) / 1e3,
                                  gap_s=float(view.value("gap_ms")) / 1e3)
         except ValidationError as exc:
             raise Invalid(_problems(exc, {"pulses": "Pulses", "pulse_s": "Pulse length", "gap_s": "Gap"})) from None
-        return ValveTestRequest(body.muscle, body.signal, body.pulses, body.pulse_s, body.gap_s)
 
     @staticmethod
-    def leak_request(view: FormView) -> LeakTestRequest:
+    def leak_request(view: FormView) -> LeakTestPlan:
         try:
-            body = LeakTestBody(muscle=int(view.value("muscle")), fill_bar_abs=float(view.value("fill_bar_abs")),
+            return LeakTestPlan(muscle=int(view.value("muscle")), fill_bar_abs=float(view.value("fill_bar_abs")),
                                 hold_s=float(view.value("hold_s")))
         except ValidationError as exc:
             raise Invalid(_problems(exc, {"fill_bar_abs": "Fill pressure", "hold_s": "Hold closed"})) from None
-        return LeakTestRequest(body.muscle, body.fill_bar_abs, body.hold_s)
 
     def _view(self, event: Any) -> FormView:
         view = self.ctx.view(event.client)
