@@ -88,14 +88,14 @@ def test_operator_session_end_to_end(served: Served, browser, tmp_path: Path) ->
 
     # set the frequency and a long enough duration; the preview and the config follow
     freq.fill("1.5")
-    page.get_by_label("Duration (s)", exact=True).fill("30")
+    page.get_by_label("Duration (s)", exact=True).fill("90")
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
         cfg = api.get("/api/config").json()
-        if cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 30:
+        if cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 90:
             break
         time.sleep(0.2)
-    assert cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 30
+    assert cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 90
     shot(page, "03_trajectory_preview")
 
     # start; the live angle plot moves
