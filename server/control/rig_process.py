@@ -24,6 +24,8 @@ RigClient API (thread-safe; any number of threads may call it at once)
   tolerance), `leak_test(**plan) -> dict` (muscle, fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
   `calibration_point(p_bar_abs, samples) -> {"volts": [v1, v2]}` and
   `store_calibration(pressures_bar_abs, volts) -> {"path", "channels"}` (`ppam calibrate`'s steps),
+  `rig_check(step, signal=None, **options) -> list[dict]` (one bring-up step: "channels",
+  "swing", "valve"; see server/control/rig_check.py), `record_rig_check(checks) -> dict`,
   `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
   as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
   `shutdown()` (safe state, run aborted, process joined).
@@ -124,9 +126,10 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
         "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
         "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
         "audit": svc.audit, "calibration_point": svc.calibration_point, "store_calibration": svc.store_calibration,
+        "rig_check": svc.rig_check, "record_rig_check": svc.record_rig_check,
         "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked},
     }
-    long_running = {"valve_test", "leak_test", "calibration_point"}
+    long_running = {"valve_test", "leak_test", "calibration_point", "rig_check"}
 
     def answer(req_id: int, fn: Callable[..., Any], kwargs: dict) -> None:
         try:
@@ -367,6 +370,15 @@ class RigClient:
     def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]],
                           timeout_s: float = 10.0) -> dict:
         return self._call("store_calibration", {"pressures_bar_abs": pressures_bar_abs, "volts": volts}, timeout_s)
+
+    def rig_check(self, step: str, signal: str | None = None, timeout_s: float = 90.0, **options: Any) -> list[dict]:
+        """One step of the bring-up check ("channels", "swing", "valve" with `signal`; options
+        swing_deg, record_s): its checks [{"name", "pass", "detail"}]."""
+        return self._call("rig_check", {"step": step, "signal": signal, **options}, timeout_s)
+
+    def record_rig_check(self, checks: list[dict], timeout_s: float = 5.0) -> dict:
+        """Store the table as a rig-level `rig_check` event; returns {"pass", "checks"}."""
+        return self._call("record_rig_check", {"checks": checks}, timeout_s)
 
     def health(self, timeout_s: float = 5.0) -> dict:
         return self._call("health", {}, timeout_s)

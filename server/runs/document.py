@@ -18,6 +18,7 @@ from pydantic import ValidationError
 from ppam_core.config import ExperimentConfig
 from ppam_core.records import COLUMNS
 from ppam_core.simulate import evaluate
+from server.runs.storage import TERMINAL_STATUSES
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,7 @@ class RunDocument:
     compute_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     events: list[dict[str, Any]] = field(default_factory=list)
     columns: tuple[str, ...] = COLUMNS
+    versions: dict[str, Any] = field(default_factory=dict)  # software that recorded it: ppam, git, python, ...
     stored_columns: tuple[str, ...] = COLUMNS  # the layout it was recorded in
     config_stored: dict[str, Any] = field(default_factory=dict)  # exactly as stored
     config_problems: list[str] = field(default_factory=list)  # keys today's schema no longer takes
@@ -67,7 +69,7 @@ def load_run_document(store: Any, run_id: int) -> RunDocument | None:
     rows = store.read_samples(run_id)
     extras = store.read_extras(run_id)
     summary = rec.summary
-    if summary is None and rec.status in ("aborted", "failed", "done"):
+    if summary is None and rec.status in TERMINAL_STATUSES:
         summary = summary_of_recorded(cfg, rows, extras.accumulators)
     events = [{"id": e.id, "t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail}
               for e in store.events(run_id)]
@@ -75,7 +77,7 @@ def load_run_document(store: Any, run_id: int) -> RunDocument | None:
         id=rec.id, status=rec.status, backend=rec.backend, created=rec.created, ended=rec.ended,
         config=cfg, rows=rows, summary=summary, loop=rec.loop, lateness_s=extras.lateness_s,
         compute_s=extras.compute_s, events=events, stored_columns=store.stored_columns(run_id),
-        config_stored=rec.config, config_problems=problems,
+        config_stored=rec.config, config_problems=problems, versions=rec.versions,
     )
 
 

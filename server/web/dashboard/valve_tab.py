@@ -17,6 +17,7 @@ from ppam_core.signals import SIGNAL_KINDS
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView
+from server.web.dashboard.rig_check_panel import RigCheckPanel
 from server.web.lab_service import Conflict, Invalid
 
 
@@ -94,6 +95,7 @@ class ValveTestTab:
             )
         self.start.on_click(self._start)
         self.leak.on_click(self._leak)
+        self.rig_check = RigCheckPanel(ctx, tab)
 
     @staticmethod
     def request(view: FormView) -> ValveTestPlan:
