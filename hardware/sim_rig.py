@@ -10,6 +10,10 @@ Fault hooks (for the interlock, reliability and rig-check tests): stuck-open or 
 valve signals, swapped valve lines, an open-wire pressure sensor, encoder miscounts (a jump), a
 reversed encoder, a leak per muscle, a held e-stop input and a one-off stall of the next read.
 `assist_hand_swing` is the operator's hand of the rig check's encoder step, simulated.
+
+With a `PlantTruth` (`--truth TRUTH.toml`) the plant runs the truth's model values instead of
+the configured ones; the run's controller, its initial pressures (the delta-p unit's, computed
+with the configured model) and everything the service reports keep the configured model.
 """
 
 from __future__ import annotations
@@ -26,10 +30,11 @@ from hardware.rig import Rig, RigReading
 from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig
 from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
-from ppam_core.params import ResolvedParams, resolve
+from ppam_core.params import ResolvedParams, plant_params, resolve
 from ppam_core.pneumatics import ideal_gas_mass_kg
 from ppam_core.signals import EXHAUST_SIGNALS, INLET_SIGNALS, N_SIGNALS, SAFE_SIGNALS
 from ppam_core.simulate import initial_plant_state
+from ppam_core.truth import PlantTruth
 from ppam_core.valve_model import apply_leak
 
 NOISE_BLOCK = 65536  # noise samples drawn at once, so no tick allocates
@@ -42,6 +47,7 @@ class SensorModel:
     offset_v: float = 0.25
     sensitivity_v_per_bar: float = 0.7
     noise_v: float = 0.002  # ~3 mbar rms, well inside the sensor's 20 mbar accuracy
+    adc_lsb_v: float = 0.0  # converter step; 20 / 4096 = the AT-MIO-16E-10's 12 bits on +-10 V (0 = ideal)
 
 
 OPEN_WIRE_V = 0.02  # an NRSE input with its signal wire cut sits near the sense ground
@@ -69,8 +75,9 @@ class SimRig(Rig):
 
     def __init__(self, cfg: ExperimentConfig | None = None, seed: int = 0,
                  sensors: tuple[SensorModel, SensorModel] = (SensorModel(), SensorModel()),
-                 period_s: float = 0.002):
+                 period_s: float = 0.002, truth: PlantTruth | None = None):
         self.seed = seed
+        self.truth = truth
         self.sensors = sensors
         self.faults = SimRigFaults()
         self.period_s = period_s
@@ -91,9 +98,14 @@ class SimRig(Rig):
         restarts from the seed, so the same configuration gives the same run."""
         rp = rp or resolve(cfg)
         self._hand = None
+        valve_delay_s = cfg.model.pneumatics.valve_delay_s
+        if self.truth is not None:
+            plant_cfg = self.truth.plant_config(cfg)
+            rp = ResolvedParams(plant_params(plant_cfg), rp.controller, rp.step_s, rp.substeps, rp.delay_steps)
+            valve_delay_s = plant_cfg.model.pneumatics.valve_delay_s
         self.counts_per_rev = cfg.sensors.encoder_counts_per_rev
         self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
-        self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, cfg.model.pneumatics.valve_delay_s)
+        self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, valve_delay_s)
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.empty((NOISE_BLOCK, 2))
         self._refill_noise()
@@ -127,6 +139,10 @@ class SimRig(Rig):
         s1, s2 = self.sensors
         r.ai_volts[0] = s1.offset_v + s1.sensitivity_v_per_bar * y[pl.P1] * 1e-5 + self._noise[i, 0]
         r.ai_volts[1] = s2.offset_v + s2.sensitivity_v_per_bar * y[pl.P2] * 1e-5 + self._noise[i, 1]
+        if s1.adc_lsb_v > 0.0:
+            r.ai_volts[0] = round(r.ai_volts[0] / s1.adc_lsb_v) * s1.adc_lsb_v
+        if s2.adc_lsb_v > 0.0:
+            r.ai_volts[1] = round(r.ai_volts[1] / s2.adc_lsb_v) * s2.adc_lsb_v
         if self.faults.open_wire:
             for muscle in self.faults.open_wire:
                 r.ai_volts[muscle - 1] = OPEN_WIRE_V

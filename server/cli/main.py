@@ -87,12 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
 def _extensions() -> list:
     """Commands that live in their own modules (each imports its heavy parts only when run)."""
     from server.cli.db import register as db
+    from server.cli.identify import register as identify
     from server.cli.rig import register as rig
     from server.cli.rig_check import register as rig_check
     from server.cli.serve import register as serve
     from server.cli.study import register as study
 
-    return [study, rig, rig_check, serve, db]
+    return [study, rig, rig_check, serve, db, identify]
 
 
 def main(argv: list[str] | None = None) -> int:

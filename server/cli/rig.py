@@ -27,6 +27,28 @@ def _rig_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, default=None, help="data directory (default $PPAM_DATA or ./data)")
     p.add_argument("--channel-map", default=None, help="channel map name or TOML path (nidaq backend)")
     p.add_argument("--seed", type=int, default=0, help="simulated rig noise seed")
+    truth_option(p)
+
+
+def truth_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--truth", type=Path, default=None, metavar="TRUTH.toml",
+                   help="sim backend: [model.*] values the simulated rig's plant uses instead of the configured "
+                        "model (hidden from the controller and the API; runs record its sha256)")
+
+
+def load_truth(args: argparse.Namespace):
+    """The --truth file, validated like a configuration (exit 2 naming the key on a bad one)."""
+    from ppam_core.truth import parse_truth
+
+    if args.truth is None:
+        return None
+    if args.backend != "sim":
+        raise ConfigError([f"--truth needs --backend sim (a card's plant is the real rig), got --backend {args.backend}"])
+    try:
+        text = args.truth.read_text()
+    except OSError as exc:
+        raise ConfigError([f"--truth {args.truth}: {exc.strerror}"]) from None
+    return parse_truth(text, f"--truth {args.truth}")
 
 
 def _data_dir(args: argparse.Namespace) -> Path:
@@ -44,7 +66,7 @@ def _service(args: argparse.Namespace):
         from hardware.factory import make_rig
         from server.control.rig_service import RigService
 
-        rig = make_rig(args.backend, args.channel_map, args.seed)
+        rig = make_rig(args.backend, args.channel_map, args.seed, load_truth(args))
         return RigService(rig, _data_dir(args), channel_map=load_channel_map(args.channel_map or DEFAULT_MAP),
                           claim=owner).start()
     except BaseException:
@@ -71,9 +93,11 @@ def _print(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from server.cli.main import _config
-    from server.runs.tables import energy_table
+    from server.control.procedures import PROCEDURES
+    from server.runs.tables import energy_table, loop_line
 
-    cfg = _config(args)
+    procedure = getattr(args, "procedure", None)
+    cfg = _config(args) if procedure is None else _procedure_config(args, PROCEDURES[procedure][0])
     svc = _service(args)
     try:
         run_id = svc.start_run(cfg)
@@ -86,13 +110,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     doc["run_id"] = run_id
     doc["status"] = rec["status"]
     loop = doc["loop"] or {}
-    text = (energy_table(doc) if "energy" in doc else "") + (
-        f"\nrun {run_id}: {rec['status']}; loop {loop.get('ticks')} ticks at {loop.get('period_s', 0) * 1e3:g} ms "
-        f"({loop.get('timing')} timing), "
-        f"missed {loop.get('missed')}, jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us, "
-        f"max {loop.get('jitter_max_s', 0) * 1e6:.0f} us")
+    text = (energy_table(doc) + "\n" if doc.get("energy") else "") + f"run {run_id}: {rec['status']}; " + loop_line(loop)
     _print(args, doc, text)
     return 0 if rec["status"] == "done" else 1
+
+
+def _procedure_config(args: argparse.Namespace, preset: dict):
+    """The procedure's settings under the user's: --config file, then --set, win over the preset."""
+    import tomllib
+
+    from ppam_core.config import build_config, parse_set
+
+    layers = []
+    if args.config is not None:
+        try:
+            layers.append(tomllib.loads(args.config.read_text()))
+        except OSError as exc:
+            raise ConfigError([f"--config {args.config}: {exc.strerror}"]) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError([f"--config {args.config}: {exc}"]) from None
+    return build_config(preset, layers + [parse_set(s) for s in args.set])
 
 
 def cmd_valve_test(args: argparse.Namespace) -> int:
@@ -167,7 +204,7 @@ def _calibrate(args: argparse.Namespace, pressures: list[float]) -> int:
     from hardware.calibration import collect_calibration, fits_summary, save_calibration
     from hardware.factory import make_rig
 
-    rig = make_rig(args.backend, args.channel_map, args.seed)
+    rig = make_rig(args.backend, args.channel_map, args.seed, load_truth(args))
     try:
         if args.backend == "sim":
             def reference(p_bar_abs: float) -> None:
@@ -193,6 +230,19 @@ def register(sub, common) -> None:
     p = sub.add_parser("run", help="run one experiment through the real-time loop (no web UI)")
     common(p)
     _rig_options(p)
+    p.set_defaults(func=_rig_errors(cmd_run))
+
+    from server.control.procedures import PROCEDURES
+
+    p = sub.add_parser(
+        "procedure", help="record an identification procedure on the rig (then: ppam identify --run ID)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Record a run that gives ppam identify well-conditioned data:\n" + "\n".join(
+            f"  {name}: {text}" for name, (_, text) in PROCEDURES.items())
+        + "\nValve tests of single valves: ppam valve-test.")
+    common(p)
+    _rig_options(p)
+    p.add_argument("procedure", choices=tuple(PROCEDURES), help="which procedure")
     p.set_defaults(func=_rig_errors(cmd_run))
 
     p = sub.add_parser("valve-test", help="pulse one valve signal and compare the pressure slope with ISO 6358")

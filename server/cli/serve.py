@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from server.cli.main import data_dir
+from server.cli.rig import load_truth, truth_option
 from server.datadir import claim_data_dir
-from server.web.auth import check_bind, resolve_token
 
 GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to close on shutdown
 
@@ -51,13 +51,20 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _start(args: argparse.Namespace, data: Path, owner):
+    from server.web.auth import check_bind, resolve_token  # FastAPI: only this command pays its import
     from server.web.process import build_web_process
+    from server.web.telemetry_hub import max_viewers_from_env
 
+    truth = load_truth(args)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("websockets").setLevel(logging.WARNING)
     token = resolve_token(data)
     check_bind(args.host, token)
-    return build_web_process(data, args.backend, token, owner=owner), token
+    try:
+        max_viewers_from_env()
+    except ValueError as exc:
+        raise SystemExit(f"ppam serve: {exc}") from None
+    return build_web_process(data, args.backend, token, owner=owner, bind_host=args.host, truth=truth), token
 
 
 class ServiceStopped(Exception):
@@ -80,4 +87,5 @@ def register(sub: argparse._SubParsersAction, common) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; others need PPAM_TOKEN)")
     p.add_argument("--port", type=int, default=8000, help="public port (default 8000)")
     p.add_argument("--data", default=None, help="data directory: runs, config, token (default $PPAM_DATA or ./data)")
+    truth_option(p)
     p.set_defaults(func=cmd_serve)

@@ -16,15 +16,17 @@ from pathlib import Path
 from fastapi import FastAPI
 
 from hardware.owner_lock import OwnerLock
+from ppam_core.truth import PlantTruth
 from server.control.rig_process import Refused, RigClient, RigUnavailable, StorageError
 from server.datadir import StartRefused, claim_data_dir
 from server.runs.storage import DB_FILE, check_database, damaged_message
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken
 from server.web.dashboard import Dashboard
+from server.web.host_check import AllowedHosts
 from server.web.lab_service import LabService
 from server.web.relay import ViserRelay, ViserSessions
-from server.web.telemetry_hub import TelemetryHub
+from server.web.telemetry_hub import TelemetryHub, max_viewers_from_env
 
 log = logging.getLogger("ppam.web")
 SUPERVISE_S = 0.5
@@ -69,15 +71,16 @@ class WebProcess:
 
 
 def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
-                      seed: int = 0, owner: OwnerLock | None = None) -> WebProcess:
+                      seed: int = 0, owner: OwnerLock | None = None, bind_host: str = "127.0.0.1",
+                      truth: PlantTruth | None = None) -> WebProcess:
     """Refuses (StartRefused) before anything runs when the data directory is in use or its
     config.toml does not validate, and when the controller cannot start on it (damaged runs.sqlite).
     `owner`: the directory's lock if the caller took it already; this process owns the directory,
-    its controller processes work under it."""
+    its controller processes work under it. `truth`: the simulated rig's hidden plant model."""
     owner = owner or claim_data_dir(data_dir)
     try:
-        client = RigClient(backend=backend, data_dir=data_dir, seed=seed, claim=False)
-        hub = TelemetryHub()
+        client = RigClient(backend=backend, data_dir=data_dir, seed=seed, claim=False, truth=truth)
+        hub = TelemetryHub(max_viewers=max_viewers_from_env())
         service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,),
                              storage_failed=(StorageError,))
         db = data_dir / DB_FILE
@@ -95,7 +98,7 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
                            logout=lambda who: auth.sessions.revoke_principal(who.id))
                  if with_dashboard else None)
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
-    app = create_app(service, auth, relay)
+    app = create_app(service, auth, relay, allowed_hosts=AllowedHosts.from_env(bind_host))
     wp = WebProcess(app, service, client, dashboard, owner)
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,

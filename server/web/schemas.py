@@ -15,7 +15,9 @@ RunId = Annotated[int, PathParam(ge=0, le=MAX_RUN_ID, description="run id (GET /
 
 
 class _Strict(BaseModel):
-    """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for false)."""
+    """A request body: unknown keys refused, JSON types taken as they are (no "1" for 1, no 0 for
+    false, no true or 1.0 for an int). Whole numbers are `int` fields with bounds, never
+    `Literal[1, 2]`: pydantic matches int literals by equality, so true and 1.0 passed as 1."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 

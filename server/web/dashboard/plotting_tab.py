@@ -10,11 +10,10 @@ from typing import Any
 import numpy as np
 import viser.uplot as uplot
 
-from server.runs.export import run_csv
-from server.runs.mat_export import mat_bytes
 from server.runs.mcap_export import mcap_bytes
-from server.runs.report import energy_rows, report_json_text, report_pdf
+from server.runs.report import report_json_text
 from server.runs.storage import TERMINAL_STATUSES
+from server.runs.tables import energy_rows, loop_line, tracking_line
 from server.web.dashboard.context import DashboardContext
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
@@ -49,13 +48,9 @@ def energy_markdown(run: dict | None) -> str:
     lines = [f"**Run {run['id']}** ({run['status']}), per period ({summary['energy']['periods']:.2f} periods)", "",
              "| | Muscle 1 | Muscle 2 | Total |", "|---|---:|---:|---:|"]
     lines += [f"| {label} | {m1:.2f} | {m2:.2f} | {tot:.2f} |" for label, m1, m2, tot in rows]
-    tr = summary["tracking"]
-    lines += ["", f"Tracking RMS {tr['rms_error_deg']:.3f} deg, max {tr['max_error_deg']:.3f} deg; "
-                  f"mean p_s {summary['ps']['mean_nm']:.2f} Nm"]
-    loop = run.get("loop")
-    if loop:
-        lines.append(f"Loop: {loop.get('ticks')} ticks, {loop.get('missed')} missed, "
-                     f"jitter p99 {loop.get('jitter_p99_s', 0) * 1e6:.0f} us")
+    lines += ["", tracking_line(summary)]
+    if run.get("loop"):
+        lines += ["", loop_line(run["loop"])]
     return "\n".join(lines)
 
 
@@ -161,15 +156,15 @@ class PlottingTab:
         if run_id is None:
             self.ctx.notify(event.client, "Download", "No run selected.", "yellow", 4.0)
             return
-        doc = self.ctx.service.run_document(run_id)
+        svc = self.ctx.service  # the same (streamed, queued) exports as the HTTP downloads
         if kind == "csv":
-            name, body = f"run{run_id}.csv", run_csv(doc).encode()
+            name, body = f"run{run_id}.csv", b"".join(svc.csv_stream(run_id))
         elif kind == "mat":
-            name, body = f"run{run_id}.mat", mat_bytes(doc)
+            name, body = f"run{run_id}.mat", b"".join(svc.mat_stream(run_id))
         elif kind == "mcap":
-            name, body = f"run{run_id}.mcap", mcap_bytes(doc)
+            name, body = f"run{run_id}.mcap", mcap_bytes(svc.run_document(run_id))
         elif kind == "pdf":
-            name, body = f"run{run_id}_report.pdf", report_pdf(doc)
+            name, body = f"run{run_id}_report.pdf", svc.report_pdf(run_id)
         else:
-            name, body = f"run{run_id}_report.json", report_json_text(doc).encode()
+            name, body = f"run{run_id}_report.json", report_json_text(svc.run_document(run_id, max_rows=1)).encode()
         event.client.send_file_download(name, body, save_immediately=True)

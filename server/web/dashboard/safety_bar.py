@@ -110,8 +110,7 @@ class SafetyBar:
 
     def _logout(self, event: Any) -> None:
         def do(who: Principal) -> None:
-            self.ctx.service.release_lease(who)
-            self.ctx.service.audit("logout", who)
+            self.ctx.service.logout(who)  # hands the lease back, audited
             if self._logout_session is not None:
                 self._logout_session(who)
             self.refresh_views()

@@ -111,7 +111,7 @@ class StudyTab:
             if len(freqs) * len(grid) > MAX_POINTS:
                 raise Invalid([f"{len(freqs) * len(grid)} simulations: at most {MAX_POINTS} from the dashboard "
                                "(use `ppam study sweep` for more)"])
-            self.ctx.service.lease.require(who.id, who.name)
+            self.ctx.service.require_lease(who)
             self.ctx.service.begin_activity(SWEEP, who)
             try:
                 result = self._run(freqs, grid)
@@ -128,7 +128,7 @@ class StudyTab:
 
     def _cancel(self, event: Any) -> None:
         def do(who: Any) -> None:
-            self.ctx.service.lease.require(who.id, who.name)
+            self.ctx.service.require_lease(who)
             if self.ctx.service.activity is None:
                 raise Conflict("no sweep is running")
             self._cancelled.set()
