@@ -280,7 +280,8 @@ def test_failed_logins_are_rate_limited_per_client_and_audited(served: Served) -
     # from a loopback address of its own, so the other tests' logins (127.0.0.1) are not locked out
     other = httpx.HTTPTransport(local_address="127.0.0.2")
     with httpx.Client(base_url=served.url, transport=other, timeout=30.0) as c:
-        codes = [c.post("/login", data={"token": f"wrong-{i}", "name": "Mallory"}, follow_redirects=False).status_code for i in range(5)]
+        codes = [c.post("/login", data={"token": f"wrong-{i}", "name": "Mallory"}, follow_redirects=False).status_code
+                 for i in range(5)]
         assert codes == [401] * 5
         locked = c.post("/login", data={"token": TOKEN, "name": "Mallory"}, follow_redirects=False)  # even the right token
         assert locked.status_code == 429 and 1 <= int(locked.headers["retry-after"]) <= 60
