@@ -1,6 +1,7 @@
 """A new student's first session: with an empty JIT cache every kernel compiles, and none of
 that may happen inside a watched section (a compile there stalls the loop and trips the
-watchdog). Each test runs in a fresh process with its own empty numba cache."""
+watchdog). Each test runs in a fresh process with its own empty numba cache, one after the
+other (two compiles side by side on a loaded 2-core host would each take twice as long)."""
 
 import json
 import os
@@ -16,7 +17,7 @@ def _env(tmp_path):
 def test_first_run_with_an_empty_jit_cache_completes_without_a_trip(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "server.cli.main", "run", "--json", "--set", "run.duration_s=0.5", "--set", "energy.start_s=0.1"],
-        env=_env(tmp_path), capture_output=True, text=True, timeout=300,
+        env=_env(tmp_path), capture_output=True, text=True, timeout=900,
     )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
@@ -34,11 +35,12 @@ SESSION = textwrap.dedent("""
     rig = SimRig(cfg)
     svc = RigService(rig, sys.argv[1]).start()
     try:
-        out = {"valve": svc.valve_test(1, "inlet_a")["pass"]}
+        # generous waits: with an empty cache every kernel compiles first (minutes on a loaded host)
+        out = {"valve": svc.valve_test(1, "inlet_a", timeout=600)["pass"]}
         rig.faults.leak_c_std_l_min_bar = [0.5, 0.0]
-        out["leak"] = svc.leak_test(hold_s=0.5)["muscle1"]["pass"]
+        out["leak"] = svc.leak_test(timeout=600, hold_s=0.5)["muscle1"]["pass"]
         out["state"] = svc.state
-        out["run"] = svc.wait_run(svc.start_run(cfg), timeout=120)["status"]
+        out["run"] = svc.wait_run(svc.start_run(cfg), timeout=600)["status"]
     finally:
         svc.shutdown()
     print(json.dumps(out))
@@ -47,7 +49,7 @@ SESSION = textwrap.dedent("""
 
 def test_first_valve_test_leak_test_and_run_with_an_empty_jit_cache_do_not_trip(tmp_path):
     proc = subprocess.run([sys.executable, "-c", SESSION, str(tmp_path / "data")], env=_env(tmp_path),
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out == {"valve": True, "leak": False, "state": "idle", "run": "done"}

@@ -15,8 +15,9 @@ from ppam_core.records import COLUMNS
 from ppam_core.simulate import simulate
 from server.runs.document import RunDocument, summary_of_recorded
 from server.runs.events import timeline
+from server.runs.export import config_toml
 from server.runs.mat_export import mat_bytes
-from server.runs.report import report_figures, report_json, report_pdf, summary_figure
+from server.runs.report import CONFIG_LINES_PER_PAGE, report_figures, report_json, report_pdf, summary_figure
 from server.runs.tables import LABELS, energy_rows
 
 
@@ -52,8 +53,9 @@ def doc() -> RunDocument:
 def test_pdf_is_a_multi_page_pdf(doc: RunDocument) -> None:
     pdf = report_pdf(doc)
     assert pdf.startswith(b"%PDF")
-    # summary, angle, pressures, p_s/torque, loop timing, configuration
-    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == 6
+    # summary, angle, pressures, p_s/torque, loop timing, then the configuration (as many pages as it needs)
+    config_pages = -(-len(config_toml(doc.config).splitlines()) // CONFIG_LINES_PER_PAGE)
+    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == 5 + config_pages
 
 
 def _texts(fig) -> list[str]:
@@ -131,9 +133,19 @@ def test_figures_mark_the_runs_events_on_their_time_axes(figures) -> None:
 
 def test_energy_rows_follow_table_4_2(doc: RunDocument) -> None:
     rows = energy_rows(doc.summary)
-    assert [r[0] for r in rows][:2] == ["Airflow input (mg)", "Airflow output (mg)"]
-    for _, m1, m2, total in rows:
-        assert total == pytest.approx(m1 + m2)
+    # Table 4.2's rows, in its order, each with that quantity's figures (no label on the wrong
+    # row), then the air drawn in through the exhausts (known because the plant is simulated)
+    quantities = ["air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms",
+                  "air_drawn_mg"]
+    assert [r[0] for r in rows] == ["Airflow input (mg)", "Airflow output (mg)", "Exergy inlet (J)",
+                                    "Exergy outlet (J)", "Inlet valve action (ms)", "Outlet valve action (ms)",
+                                    "Air drawn in, exhaust (mg)"]
+    per = doc.summary["energy"]["per_period"]
+    for (_, m1, m2, total), q in zip(rows, quantities, strict=True):
+        assert (m1, m2, total) == (per[q]["muscle1"], per[q]["muscle2"], per[q]["total"])
+    assert len({r[3] for r in rows[:6]}) == 6  # six different figures: a real run, not a default
+    rig_summary = {"energy": {"per_period": {q: v for q, v in per.items() if q != "air_drawn_mg"}}}
+    assert [r[0] for r in energy_rows(rig_summary)] == [r[0] for r in rows[:6]]  # a rig run: no air-drawn row
 
 
 def test_report_json_carries_config_and_summary(doc: RunDocument) -> None:
