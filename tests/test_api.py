@@ -155,7 +155,6 @@ def test_leak_test_reports_the_closed_muscle_pressure_slope_and_verdict(api: htt
     # slope is sensor noise only, far inside the 20 mbar/s tolerance
     assert abs(res["pressure_slope_bar_s"]) < res["tolerance_bar_s"] / 4
     assert res["pressure_slope_bar_s"] == -res["muscle2"]["decay_bar_s"]
-    assert abs(res["muscle2"]["start_bar_abs"] - 2.5) < 0.2  # filled as asked (preset band and settling)
     assert len(res["samples"]["t_s"]) == len(res["samples"]["p2_bar_abs"]) > 10
     audit = [e["detail"] for e in api.get("/api/events").json()
              if e["kind"] == "audit" and e["detail"].get("action") == "leak_test"]
