@@ -33,7 +33,7 @@ def test_health_names_backend_and_controller(api: httpx.Client) -> None:
     ("POST", "/api/runs", {}), ("PUT", "/api/config", {}), ("PATCH", "/api/config", {"run": {"duration_s": 9}}),
     ("POST", "/api/runs/1/stop", None), ("POST", "/api/estop", None), ("POST", "/api/reset", None),
     ("POST", "/api/valve-test", {"muscle": 1, "signal": "inlet_a"}), ("POST", "/api/gains", {"kp": 1, "kd": 1, "ki": 0}),
-    ("POST", "/api/lease", {"force": True}),
+    ("POST", "/api/lease", {"force": True}), ("POST", "/api/leak-test", {"muscle": 1}),
 ])
 def test_changes_need_the_token(api: httpx.Client, method: str, path: str, body: dict | None) -> None:
     before_runs, before_cfg = run_count(api), api.get("/api/config").json()
@@ -142,6 +142,25 @@ def test_valve_test_reports_slope_and_verdict(op: httpx.Client) -> None:
     assert len(res["samples"]["t_s"]) == len(res["samples"]["p_bar_abs"]) > 10
 
 
+def test_leak_test_reports_the_closed_muscle_pressure_slope_and_verdict(api: httpx.Client, op: httpx.Client) -> None:
+    for body, key in (({"muscle": 3}, "muscle"), ({"muscle": 1, "fill_bar_abs": 5.0}, "fill_bar_abs"),
+                      ({"muscle": 1, "hold_s": 0.0}, "hold_s")):
+        bad = op.post("/api/leak-test", json=body)
+        assert bad.status_code == 422 and key in bad.text, bad.text
+    r = op.post("/api/leak-test", json={"muscle": 2, "fill_bar_abs": 2.5, "hold_s": 1.0})
+    assert r.status_code == 200, r.text
+    res = r.json()
+    assert res["muscle"] == 2 and res["pass"] is True
+    # the simulated rig's muscles are tight: P (V/V0)^n of a closed muscle stays put (valve_model), so its
+    # slope is sensor noise only, far inside the 20 mbar/s tolerance
+    assert abs(res["pressure_slope_bar_s"]) < res["tolerance_bar_s"] / 4
+    assert res["pressure_slope_bar_s"] == -res["muscle2"]["decay_bar_s"]
+    assert len(res["samples"]["t_s"]) == len(res["samples"]["p2_bar_abs"]) > 10
+    audit = [e["detail"] for e in api.get("/api/events").json()
+             if e["kind"] == "audit" and e["detail"].get("action") == "leak_test"]
+    assert audit and audit[-1]["who"] == "api-token" and audit[-1]["muscle"] == 2 and audit[-1]["passed"] is True
+
+
 def test_gains_change(api: httpx.Client, op: httpx.Client) -> None:
     r = op.post("/api/gains", json={"kp": 500, "kd": 45, "ki": 0})
     assert r.status_code == 200, r.text
@@ -151,9 +170,10 @@ def test_gains_change(api: httpx.Client, op: httpx.Client) -> None:
 
 def test_one_operator_holds_the_lease(served: Served, api: httpx.Client, op: httpx.Client) -> None:
     with httpx.Client(base_url=served.url, timeout=30.0) as browser:
-        assert browser.post("/login", data={"token": TOKEN}).status_code in (200, 303)
+        assert browser.post("/login", data={"token": TOKEN, "name": "Ada"}).status_code in (200, 303)
         r = browser.post("/api/lease", json={"force": True})
-        assert r.status_code == 200 and r.json()["holder"].startswith("session-")
+        assert r.status_code == 200 and r.json()["holder"] == "Ada"
+        assert api.get("/api/lease").json()["holder"] == "Ada"
         refused = op.patch("/api/config", json={"run": {"duration_s": 7.0}})
         assert refused.status_code == 409 and "observer" in refused.text
         assert api.get("/api/config").json()["run"]["duration_s"] != 7.0
@@ -169,9 +189,14 @@ def test_login_page_and_dashboard_need_the_session(served: Served) -> None:
         r = c.get("/", follow_redirects=False)
         assert r.status_code == 303 and r.headers["location"] == "/login"
         assert "Operator token" in c.get("/login").text
-        bad = c.post("/login", data={"token": "nope"}, follow_redirects=False)
+        assert "Operator name" in c.get("/login").text
+        bad = c.post("/login", data={"token": "nope", "name": "Ada"}, follow_redirects=False)
         assert bad.status_code == 401 and "ppam_session" not in bad.headers.get("set-cookie", "")
-        ok = c.post("/login", data={"token": TOKEN}, follow_redirects=False)
+        for name in ("", "   ", "<script>", "x" * 41):
+            nameless = c.post("/login", data={"token": TOKEN, "name": name}, follow_redirects=False)
+            assert nameless.status_code == 422 and "Operator name: 1-40 characters" in nameless.text
+            assert "ppam_session" not in nameless.headers.get("set-cookie", "")
+        ok = c.post("/login", data={"token": TOKEN, "name": "Ada Lovelace"}, follow_redirects=False)
         assert ok.status_code == 303
         cookie = ok.headers["set-cookie"]
         assert "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
@@ -197,7 +222,7 @@ def test_relay_websocket_needs_the_cookie_and_passes_the_subprotocol(served: Ser
     assert asyncio.run(attempt(None)) is None
     assert asyncio.run(attempt("forged-session-id")) is None
     with httpx.Client(base_url=served.url) as c:
-        sid = c.post("/login", data={"token": TOKEN}, follow_redirects=False).cookies["ppam_session"]
+        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies["ppam_session"]
     assert asyncio.run(attempt(sid)) == proto
 
 
@@ -241,7 +266,7 @@ def test_no_cors_and_openapi(api: httpx.Client) -> None:
     spec = api.get("/openapi.json").json()
     for path in ("/api/health", "/api/config", "/api/runs", "/api/runs/{run_id}", "/api/runs/{run_id}/data.csv",
                  "/api/runs/{run_id}/data.mat", "/api/runs/{run_id}/report.pdf", "/api/runs/{run_id}/report.json",
-                 "/api/runs/{run_id}/stop", "/api/estop", "/api/reset", "/api/valve-test"):
+                 "/api/runs/{run_id}/stop", "/api/estop", "/api/reset", "/api/valve-test", "/api/leak-test"):
         assert path in spec["paths"], path
     assert api.get("/docs").status_code == 200
 
@@ -281,7 +306,8 @@ def test_a_refused_change_changes_nothing(served: Served, api: httpx.Client, op:
 def test_malformed_bodies_are_422_never_5xx(api: httpx.Client, op: httpx.Client, raw: bytes) -> None:
     before_cfg, before_runs = api.get("/api/config").json(), run_count(api)
     for method, path in (("PATCH", "/api/config"), ("PUT", "/api/config"), ("POST", "/api/runs"),
-                         ("POST", "/api/gains"), ("POST", "/api/valve-test"), ("POST", "/api/lease")):
+                         ("POST", "/api/gains"), ("POST", "/api/valve-test"), ("POST", "/api/lease"),
+                         ("POST", "/api/leak-test")):
         r = op.request(method, path, content=raw, headers={"Content-Type": "application/json"})
         assert r.status_code == 422, (method, path, raw[:40], r.status_code, r.text[:200])
     assert api.get("/api/config").json() == before_cfg and run_count(api) == before_runs

@@ -57,7 +57,7 @@ def _ws(served: Served, path: str = "/ws/telemetry") -> str:
 
 def _session(served: Served) -> str:
     with httpx.Client(base_url=served.url) as c:
-        return c.post("/login", data={"token": TOKEN}, follow_redirects=False).cookies["ppam_session"]
+        return c.post("/login", data={"token": TOKEN, "name": "Mallory"}, follow_redirects=False).cookies["ppam_session"]
 
 
 def _web_rss_mb(pid: int) -> float:
@@ -280,12 +280,13 @@ def test_failed_logins_are_rate_limited_per_client_and_audited(served: Served) -
     # from a loopback address of its own, so the other tests' logins (127.0.0.1) are not locked out
     other = httpx.HTTPTransport(local_address="127.0.0.2")
     with httpx.Client(base_url=served.url, transport=other, timeout=30.0) as c:
-        codes = [c.post("/login", data={"token": f"wrong-{i}"}, follow_redirects=False).status_code for i in range(5)]
+        codes = [c.post("/login", data={"token": f"wrong-{i}", "name": "Mallory"}, follow_redirects=False).status_code
+                 for i in range(5)]
         assert codes == [401] * 5
-        locked = c.post("/login", data={"token": TOKEN}, follow_redirects=False)  # even the right token
+        locked = c.post("/login", data={"token": TOKEN, "name": "Mallory"}, follow_redirects=False)  # even the right token
         assert locked.status_code == 429 and 1 <= int(locked.headers["retry-after"]) <= 60
         assert "ppam_session" not in locked.headers.get("set-cookie", "")
-    assert httpx.post(served.url + "/login", data={"token": TOKEN}, follow_redirects=False).status_code == 303
+    assert httpx.post(served.url + "/login", data={"token": TOKEN, "name": "Mallory"}, follow_redirects=False).status_code == 303
     failed = [a for a in _audits(httpx.get(served.url + "/api/events?limit=1000").json(), "login_failed")
               if a["client"] == "127.0.0.2"]
     assert len(failed) == 5 and [a["locked_out"] for a in failed] == [False] * 4 + [True]
@@ -296,7 +297,7 @@ def test_logout_releases_the_lease_and_login_logout_and_lease_changes_are_audite
             httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as op:
         op.post("/api/lease", json={"force": True})
         assert op.delete("/api/lease").json()["released"] is True
-        browser.post("/login", data={"token": TOKEN})
+        browser.post("/login", data={"token": TOKEN, "name": "Mallory"})
         taken = browser.post("/api/lease").json()["holder"]
         assert op.post("/api/lease").status_code == 409
         op.post("/api/lease", json={"force": True})
@@ -312,7 +313,10 @@ def test_logout_releases_the_lease_and_login_logout_and_lease_changes_are_audite
     overs = _audits(events, "lease_takeover")
     assert overs[-2] == {"action": "lease_takeover", "who": "api-token", "previous_holder": taken}
     assert overs[-1]["who"] == taken and overs[-1]["previous_holder"] == "api-token"
-    assert _audits(events, "logout")[-1] == {"action": "logout", "who": taken, "released_lease": True}
+    logout = _audits(events, "logout")[-1]
+    assert {k: logout[k] for k in ("action", "who", "released_lease")} == {"action": "logout", "who": taken,
+                                                                          "released_lease": True}
+    assert taken == "Mallory" and logout["session"].startswith("session-")  # the name, and which session
 
 
 def test_docs_serve_swagger_ui_from_the_package_not_a_cdn(served: Served) -> None:

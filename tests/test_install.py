@@ -68,7 +68,7 @@ def test_a_non_editable_install_serves_the_login_page_and_the_dashboard_from_ppa
         token = (data / "token").read_text().strip()  # generated into $PPAM_DATA, not ./data
         assert not (elsewhere / "data").exists()
         with httpx.Client(base_url=url, timeout=30.0) as client:
-            assert client.post("/login", data={"token": token}).status_code in (200, 303)
+            assert client.post("/login", data={"token": token, "name": "installer"}).status_code in (200, 303)
             dashboard = client.get("/")
             assert dashboard.status_code == 200
             assert "<html" in dashboard.text.lower() and "viser" in dashboard.text.lower()

@@ -21,7 +21,7 @@ from server.web.auth import Authenticator, OperatorToken, SessionStore
 
 CHANGING = [("POST", "/api/runs"), ("PUT", "/api/config"), ("PATCH", "/api/config"), ("POST", "/api/runs/{run_id}/stop"),
             ("POST", "/api/estop"), ("POST", "/api/reset"), ("POST", "/api/valve-test"), ("POST", "/api/gains"),
-            ("POST", "/api/lease"), ("DELETE", "/api/lease")]
+            ("POST", "/api/lease"), ("DELETE", "/api/lease"), ("POST", "/api/leak-test")]
 
 
 def test_every_changing_route_of_the_app_needs_the_principal(served: Served) -> None:
@@ -102,7 +102,7 @@ def test_dashboard_websocket_needs_the_cookie_and_this_origin(served: Served) ->
     ws_url = served.url.replace("http://", "ws://") + "/"
     proto = f"viser-v{viser.__version__}"
     with httpx.Client(base_url=served.url) as c:
-        sid = c.post("/login", data={"token": TOKEN}, follow_redirects=False).cookies["ppam_session"]
+        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies["ppam_session"]
 
     async def attempt(headers: dict) -> bool:
         try:
@@ -143,11 +143,12 @@ def test_operator_actions_are_audited_in_the_run_and_rig_events(served: Served, 
     wait_status(api, run_id, ("running",))
     assert op.post("/api/gains", json={"kp": 450, "kd": 40, "ki": 0}).status_code == 200
     with httpx.Client(base_url=served.url, timeout=30.0) as browser:
-        browser.post("/login", data={"token": TOKEN})
+        browser.post("/login", data={"token": TOKEN, "name": "Grace Hopper"})
         assert browser.post(f"/api/runs/{run_id}/stop").status_code == 409  # an observer until it takes over
         taken = browser.post("/api/lease", json={"force": True})
         assert taken.status_code == 200
         session = taken.json()["holder"]
+        assert session == "Grace Hopper"
         assert op.post(f"/api/runs/{run_id}/stop").status_code == 409  # now the token is the observer
         assert browser.post(f"/api/runs/{run_id}/stop").status_code == 200
         run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=60)

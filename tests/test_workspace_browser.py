@@ -42,6 +42,7 @@ def page(served: Served, browser):  # noqa: F811
     pg = context.new_page()
     pg.set_default_timeout(30_000)
     pg.goto(served.url + "/login")
+    pg.get_by_label("Operator name").fill("Wes")
     pg.get_by_label("Operator token").fill(TOKEN)
     pg.get_by_role("button", name="Log in").click()
     pg.get_by_role("button", name="EMERGENCY STOP").wait_for()

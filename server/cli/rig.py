@@ -1,4 +1,5 @@
-"""`ppam run`, `ppam valve-test`, `ppam calibrate`: the rig from the command line, no web UI.
+"""`ppam run`, `ppam valve-test`, `ppam leak-test`, `ppam calibrate`: the rig from the command
+line, no web UI.
 
 They drive a RigService in this process (the same loop, interlocks and store that the
 controller process runs under `ppam serve`). Data goes to --data, else $PPAM_DATA, else ./data.
@@ -16,7 +17,7 @@ from pydantic import ValidationError
 
 from ppam_core.config import ConfigError
 from ppam_core.signals import SIGNAL_KINDS
-from server.control.plans import ValveTestPlan
+from server.control.plans import LeakTestPlan, ValveTestPlan
 
 LOOP_KEYS = ("timing", "period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
 
@@ -161,6 +162,35 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
     return 0 if doc["pass"] else 1
 
 
+def cmd_leak_test(args: argparse.Namespace) -> int:
+    from server.cli.main import _config
+    from server.control.rig_service import Refused
+    from server.control.valve_test import ProcedureRefused, ProcedureTripped
+
+    cfg = _config(args)
+    try:
+        plan = LeakTestPlan(muscle=args.muscle, fill_bar_abs=args.fill_bar_abs, hold_s=args.hold_s,
+                            tolerance_bar_s=args.tolerance_bar_s)
+    except ValidationError as exc:
+        raise ConfigError([f"leak test {'.'.join(map(str, e['loc']))} = {e.get('input')!r}: {e['msg']}"
+                           for e in exc.errors()]) from None
+    svc = _service(args)
+    try:
+        # config: the polytropic exponent and geometry of P (V/V0)^n
+        result = svc.leak_test(config=cfg, timeout=plan.hold_s + 30.0, **plan.model_dump())
+    except (Refused, ProcedureRefused, ProcedureTripped) as exc:
+        print(f"ppam: leak test refused: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        svc.shutdown()
+    doc = {k: v for k, v in result.items() if k != "samples"}
+    text = (f"muscle {plan.muscle} closed at {plan.fill_bar_abs:g} bar abs for {plan.hold_s:g} s: pressure slope "
+            f"{doc['pressure_slope_bar_s'] * 1e3:+.2f} mbar/s (tolerance -{doc['tolerance_bar_s'] * 1e3:g} mbar/s): "
+            + ("PASS" if doc["pass"] else "FAIL"))
+    _print(args, doc, text)
+    return 0 if doc["pass"] else 1
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from server.datadir import claim_data_dir
 
@@ -173,7 +203,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace, pressures: list[float]) -> int:
-    from hardware.calibration import collect_calibration, save_calibration
+    from hardware.calibration import collect_calibration, fits_summary, save_calibration
     from hardware.factory import make_rig
 
     rig = make_rig(args.backend, args.channel_map, args.seed, load_truth(args))
@@ -190,9 +220,7 @@ def _calibrate(args: argparse.Namespace, pressures: list[float]) -> int:
     finally:
         rig.close()
     path = save_calibration(_data_dir(args), fits, args.backend)
-    doc = {"path": str(path), "channels": {f"muscle{f.muscle}": {
-        "offset_v": f.calibration.offset_v, "sensitivity_v_per_bar": f.calibration.sensitivity_v_per_bar,
-        "residuals_bar": list(f.residuals_bar), "max_abs_residual_bar": f.max_abs_residual_bar} for f in fits}}
+    doc = {"path": str(path), "channels": fits_summary(fits)}
     lines = [f"calibration written to {path}"] + [
         f"  muscle {f.muscle}: V = {f.calibration.offset_v:.4f} V + {f.calibration.sensitivity_v_per_bar:.4f} V/bar * p; "
         f"max residual {f.max_abs_residual_bar * 1e3:.1f} mbar" for f in fits]
@@ -231,6 +259,17 @@ def register(sub, common) -> None:
     p.add_argument("--start-bar-abs", type=float, default=None, help=f["start_bar_abs"].description)
     p.add_argument("--tolerance", type=float, default=f["tolerance"].default, help=f["tolerance"].description)
     p.set_defaults(func=_rig_errors(cmd_valve_test))
+
+    p = sub.add_parser("leak-test", help="fill both muscles, close every valve, judge one muscle's pressure slope")
+    common(p)
+    _rig_options(p)
+    p.add_argument("--muscle", type=int, choices=(1, 2), required=True)
+    f = LeakTestPlan.model_fields
+    p.add_argument("--fill-bar-abs", type=float, default=f["fill_bar_abs"].default, help=f["fill_bar_abs"].description)
+    p.add_argument("--hold-s", type=float, default=f["hold_s"].default, help=f["hold_s"].description)
+    p.add_argument("--tolerance-bar-s", type=float, default=f["tolerance_bar_s"].default,
+                   help=f["tolerance_bar_s"].description)
+    p.set_defaults(func=_rig_errors(cmd_leak_test))
 
     p = sub.add_parser("calibrate", help="fit each pressure channel's volts against known pressures")
     common(p)

@@ -36,6 +36,7 @@ class ValveTestPlan(_Plan):
 
 
 class LeakTestPlan(_Plan):
+    muscle: int | None = Field(None, ge=1, le=2, description="the muscle judged (both are filled); none: both")
     fill_bar_abs: float = Field(2.5, ge=1.2, le=4.0, description="both muscles are filled to this pressure (bar abs)")
     settle_s: float = Field(0.3, ge=0.0, le=5.0, description="wait after filling before measuring (s)")
     hold_s: float = Field(2.0, ge=0.5, le=30.0, description="closed-valve measuring time (s)")

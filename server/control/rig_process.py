@@ -22,7 +22,9 @@ RigClient API (thread-safe; any number of threads may call it at once)
   `running`; read its data and summary from `RunStore`), `stop_run() -> bool`,
   `estop() -> None`, `reset() -> None`, `set_gains(kp, kd, ki) -> dict`,
   `valve_test(muscle, signal, **plan) -> dict` (plan: pulses, pulse_s, gap_s, start_bar_abs,
-  tolerance), `leak_test(**plan) -> dict` (fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
+  tolerance), `leak_test(**plan) -> dict` (muscle, fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
+  `calibration_point(p_bar_abs, samples) -> {"volts": [v1, v2]}` and
+  `store_calibration(pressures_bar_abs, volts) -> {"path", "channels"}` (`ppam calibrate`'s steps),
   `rig_check(step, signal=None, **options) -> list[dict]` (one bring-up step: "channels",
   "swing", "valve"; see server/control/rig_check.py), `record_rig_check(checks) -> dict`,
   `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
@@ -125,10 +127,11 @@ def controller_main(conn, telemetry_q, backend: str, data_dir: str, channel_map:
     commands: dict[str, Callable[..., Any]] = {
         "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
         "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
-        "audit": svc.audit, "rig_check": svc.rig_check, "record_rig_check": svc.record_rig_check,
+        "audit": svc.audit, "calibration_point": svc.calibration_point, "store_calibration": svc.store_calibration,
+        "rig_check": svc.rig_check, "record_rig_check": svc.record_rig_check,
         "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked},
     }
-    long_running = {"valve_test", "leak_test", "rig_check"}
+    long_running = {"valve_test", "leak_test", "calibration_point", "rig_check"}
 
     def answer(req_id: int, fn: Callable[..., Any], kwargs: dict) -> None:
         try:
@@ -362,6 +365,13 @@ class RigClient:
 
     def leak_test(self, timeout_s: float = 60.0, **plan: Any) -> dict:
         return self._call("leak_test", plan, timeout_s)
+
+    def calibration_point(self, p_bar_abs: float, samples: int = 50, timeout_s: float = 40.0) -> dict:
+        return self._call("calibration_point", {"p_bar_abs": p_bar_abs, "samples": samples}, timeout_s)
+
+    def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]],
+                          timeout_s: float = 10.0) -> dict:
+        return self._call("store_calibration", {"pressures_bar_abs": pressures_bar_abs, "volts": volts}, timeout_s)
 
     def rig_check(self, step: str, signal: str | None = None, timeout_s: float = 90.0, **options: Any) -> list[dict]:
         """One step of the bring-up check ("channels", "swing", "valve" with `signal`; options

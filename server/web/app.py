@@ -35,13 +35,15 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ppam_core.config import ExperimentConfig
-from server.control.plans import ValveTestPlan
+from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.runs.report import report_json_text
 from server.web.auth import (
     COOKIE_NAME,
+    OPERATOR_NAME_RULE,
     SESSION_TTL_S,
     Authenticator,
     Principal,
+    operator_name,
     require_principal,
     same_origin,
     session_principal,
@@ -60,6 +62,7 @@ from server.web.schemas import (
     GainsBody,
     GainsResult,
     Health,
+    LeakTestResult,
     LeaseBody,
     LeaseReleased,
     LeaseTaken,
@@ -324,6 +327,13 @@ def _api(app: FastAPI, svc: LabService) -> None:
         """Pulse one valve signal of one muscle; the pressure slope against the ISO 6358 model, with verdict."""
         return svc.valve_test(body, who)
 
+    @app.post("/api/leak-test", response_model=LeakTestResult, tags=["control"], responses=CONTROL)
+    def leak_test(who: Operator, body: LeakTestPlan) -> dict:
+        """Fill both muscles, close every valve, and judge `muscle`'s pressure slope (of P (V/V0)^n, bar/s,
+        ~0 when tight; both muscles when none is named) against the tolerance. 409 while a run or test
+        is active or the e-stop is latched."""
+        return svc.leak_test(body, who)
+
     @app.get("/api/lease", response_model=LeaseView, tags=["control"])
     def get_lease() -> dict:
         st = svc.lease.state()
@@ -332,7 +342,8 @@ def _api(app: FastAPI, svc: LabService) -> None:
     @app.post("/api/lease", response_model=LeaseTaken, tags=["control"], responses=_responses(401, 409, 413, 422))
     def take_lease(who: Operator, body: LeaseBody | None = None) -> dict:
         """Take the control lease (renew it if yours); `force` takes it over from its holder (audited)."""
-        return {"holder": svc.take_lease(who, force=bool(body and body.force))}
+        svc.take_lease(who, force=bool(body and body.force))
+        return {"holder": who.name}
 
     @app.delete("/api/lease", response_model=LeaseReleased, tags=["control"], responses=_responses(401, 413))
     def release_lease(who: Operator) -> dict:
@@ -459,7 +470,7 @@ def _pages(app: FastAPI, svc: LabService, auth: Authenticator, relay: ViserRelay
         return HTMLResponse(_login_page())
 
     @app.post("/login", include_in_schema=False)
-    def login(request: Request, token: Annotated[str, Form()] = "") -> Response:
+    def login(request: Request, token: Annotated[str, Form()] = "", name: Annotated[str, Form()] = "") -> Response:
         client = _client(request)
         wait_s = failed.retry_after_s(client)
         if wait_s:  # checked before the token: a locked-out client learns nothing from trying
@@ -469,8 +480,11 @@ def _pages(app: FastAPI, svc: LabService, auth: Authenticator, relay: ViserRelay
             locked = failed.record_failure(client)
             svc.audit("login_failed", ANONYMOUS, client=client, locked_out=locked)
             return HTMLResponse(_login_page("That token is not the operator token."), status.HTTP_401_UNAUTHORIZED)
-        sid = auth.sessions.create()
-        svc.audit("login", session_principal(sid), client=client)
+        operator = operator_name(name)
+        if operator is None:
+            return HTMLResponse(_login_page(f"Operator name: {OPERATOR_NAME_RULE}."), status.HTTP_422_UNPROCESSABLE_ENTITY)
+        sid = auth.sessions.create(operator)
+        svc.audit("login", session_principal(sid, operator), client=client)
         resp = RedirectResponse("/", status.HTTP_303_SEE_OTHER)
         resp.set_cookie(COOKIE_NAME, sid, max_age=int(SESSION_TTL_S), httponly=True, samesite="strict",
                         secure=secure_cookie, path="/")
@@ -479,8 +493,9 @@ def _pages(app: FastAPI, svc: LabService, auth: Authenticator, relay: ViserRelay
     @app.post("/logout", include_in_schema=False)
     def logout(request: Request) -> Response:
         sid = request.cookies.get(COOKIE_NAME)
-        if sid and auth.sessions.valid(sid):
-            who = session_principal(sid)
+        name = auth.sessions.name_of(sid)
+        if sid and name is not None:
+            who = session_principal(sid, name)
             svc.logout(who)
         auth.sessions.revoke(sid)
         resp = RedirectResponse("/login", status.HTTP_303_SEE_OTHER)

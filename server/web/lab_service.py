@@ -14,11 +14,14 @@ Errors are typed so that each front end phrases them its own way (HTTP status, n
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import threading
+import time
 import tomllib
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -27,7 +30,7 @@ from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
 from ppam_core.records import COLUMNS
-from server.control.plans import ValveTestPlan
+from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.datadir import StartRefused, atomic_write_text
 from server.runs.document import RunDocument, config_as_stored, load_run_document
 from server.runs.export import GAIN_COLUMNS, config_toml, csv_chunks, gain_schedule, with_gains
@@ -35,11 +38,12 @@ from server.runs.mat_export import mat_chunks, small_variables_mat
 from server.runs.report import report_pdf
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
-from server.web.lease import ControlLease, LeaseHeld
+from server.web.lease import ControlLease, LeaseHeld, LeaseState
 from server.web.telemetry_hub import TelemetryHub
 
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
+CALIBRATION_FILE = "calibration.json"  # written by the controller process (hardware/calibration.py)
 REPORT_MAX_ROWS = 20_000  # points per plotted line in a PDF report: more than a page can show
 __all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "StorageFailed", "Unavailable"]
 
@@ -75,10 +79,23 @@ class Controller(Protocol):
     def reset(self) -> None: ...
     def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
     def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
+    def leak_test(self, **plan: Any) -> dict: ...
+    def calibration_point(self, p_bar_abs: float, samples: int = 50) -> dict: ...
+    def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]]) -> dict: ...
     def rig_check(self, step: str, signal: str | None = None, **options: Any) -> list[dict]: ...
     def record_rig_check(self, checks: list[dict]) -> dict: ...
     def health(self) -> dict: ...
     def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
+
+
+@dataclass(frozen=True)
+class WebActivity:
+    """Work of the web process that must not overlap a run (e.g. a stiffness sweep from the
+    dashboard: on a small machine it would take the real-time loop's CPU)."""
+
+    what: str
+    who: str
+    started: float  # wall clock (s)
 
 
 class LabService:
@@ -102,6 +119,8 @@ class LabService:
         self._store_lock = threading.Lock()
         self._render_lock = threading.Lock()  # one PDF report at a time (matplotlib is memory-hungry)
         self.last_valve_test: dict | None = None
+        self._activity: WebActivity | None = None
+        self._activity_lock = threading.Lock()
         self.health_extras: Callable[[], dict] | None = None  # e.g. the supervisor's restart count
 
     # -- configuration ----------------------------------------------------------------------------
@@ -199,31 +218,64 @@ class LabService:
         if write is None:
             return
         try:
-            write("audit", {"action": action, "who": who.id, **detail}, run_id=run_id)
+            write("audit", {"action": action, **who_detail(who), **detail}, run_id=run_id)
         except Exception as exc:  # noqa: BLE001
-            log.warning("audit %s by %s not stored: %s", action, who.id, exc)
+            log.warning("audit %s by %s not stored: %s", action, who.name, exc)
 
-    def take_lease(self, who: Principal, force: bool = False) -> str:
+    # -- work of the web process that excludes runs ------------------------------------------------
+    def begin_activity(self, what: str, who: Principal) -> None:
+        with self._activity_lock:
+            if self._activity is not None:
+                raise Conflict(self._busy_text())
+            if self.active_run_id() is not None:
+                raise Conflict(f"a run is active: the {what} would compete with the real-time loop; wait for it to end")
+            self._activity = WebActivity(what, who.name, time.time())
+
+    def end_activity(self) -> None:
+        with self._activity_lock:
+            self._activity = None
+
+    @property
+    def activity(self) -> WebActivity | None:
+        return self._activity
+
+    def refuse_if_busy(self) -> None:
+        """Conflict naming what runs (who, since when) while a web-side activity excludes runs and tests."""
+        if self._activity is not None:
+            raise Conflict(self._busy_text())
+
+    def _busy_text(self) -> str:
+        a = self._activity
+        assert a is not None
+        since = time.strftime("%H:%M:%S", time.localtime(a.started))
+        return (f"a {a.what} started by {a.who} at {since} is running: wait for it to finish "
+                "or cancel it (Study tab)")
+
+    def holds_lease(self, who: Principal) -> bool:
+        return self.lease.state().holder_id == who.id
+
+    def take_lease(self, who: Principal, force: bool = False) -> LeaseState:
         """Take (or renew) the control lease; `force` takes it over from its holder. Audited:
-        `lease_take` when it was free, `lease_takeover` (with `previous_holder`) when forced."""
-        before = self.lease.state().holder
-        if not self.lease.acquire(who.id, force=force):
-            self.lease.require(who.id)  # raises LeaseHeld naming the holder
+        `lease_take` when it was free, `lease_takeover` (with `previous_holder`) when forced.
+        Returns the lease as it was before (its holder is the one to tell about a take-over)."""
+        before = self.lease.state()
+        if not self.lease.acquire(who.id, force=force, name=who.name):
+            self.lease.require(who.id, who.name)  # raises LeaseHeld naming the holder
         self._audit_lease_change(who, before, implicit=False)
-        return who.id
+        return before
 
     def require_lease(self, who: Principal) -> None:
         """Every controlling action: take the lease when free (audited), renew it if `who` holds
         it, else LeaseHeld (409)."""
-        before = self.lease.state().holder
-        self.lease.require(who.id)
+        before = self.lease.state()
+        self.lease.require(who.id, who.name)
         self._audit_lease_change(who, before, implicit=True)
 
-    def _audit_lease_change(self, who: Principal, before: str | None, implicit: bool) -> None:
-        if before is None:
+    def _audit_lease_change(self, who: Principal, before: LeaseState, implicit: bool) -> None:
+        if before.holder_id is None:
             self.audit("lease_take", who, implicit=implicit)
-        elif before != who.id:
-            self.audit("lease_takeover", who, previous_holder=before)
+        elif before.holder_id != who.id:
+            self.audit("lease_takeover", who, previous_holder=before.holder)
 
     def release_lease(self, who: Principal) -> bool:
         released = self.lease.release(who.id)
@@ -253,8 +305,9 @@ class LabService:
         """Validate the current config + `partial` completely before anything starts."""
         self.require_lease(who)
         cfg = self.preview_update(partial, strict)
+        self.refuse_if_busy()
         run_id = int(self._call(self.controller.start_run, cfg.model_dump(mode="json")))
-        log.info("run %s started by %s", run_id, who.id)
+        log.info("run %s started by %s", run_id, who.name)
         self.audit("start_run", who, run_id=run_id, overrides=partial)
         return run_id
 
@@ -269,7 +322,7 @@ class LabService:
 
     def estop(self, who: Principal) -> None:
         """Not leased: anybody logged in may stop the rig."""
-        self._call(self.controller.estop, source=who.id)
+        self._call(self.controller.estop, source=who.name)
 
     def reset(self, who: Principal) -> None:
         self.require_lease(who)
@@ -287,6 +340,7 @@ class LabService:
 
     def valve_test(self, req: ValveTestPlan, who: Principal) -> dict:
         self.require_lease(who)
+        self.refuse_if_busy()
         try:
             result = self._call(self.controller.valve_test, req.muscle, req.signal,
                                 **req.model_dump(exclude={"muscle", "signal"}, exclude_none=True))
@@ -297,6 +351,49 @@ class LabService:
                    pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
         return result
 
+    def leak_test(self, plan: LeakTestPlan, who: Principal) -> dict:
+        """Both muscles filled to `fill_bar_abs`, every valve closed for `hold_s`; the judged
+        muscle's pressure slope (of P (V/V0)^n, bar/s) against the tolerance."""
+        self.require_lease(who)
+        self.refuse_if_busy()
+        try:
+            result = self._call(self.controller.leak_test, **plan.model_dump())
+        except ValueError as exc:
+            raise Invalid([str(exc)]) from None
+        self.audit("leak_test", who, muscle=plan.muscle, fill_bar_abs=plan.fill_bar_abs, hold_s=plan.hold_s,
+                   passed=bool(result.get("pass")), pressure_slope_bar_s=result.get("pressure_slope_bar_s"))
+        return result
+
+    def calibrate(self, pressures_bar_abs: list[float], who: Principal,
+                  before_point: Callable[[float], bool] | None = None, samples: int = 50) -> dict:
+        """`ppam calibrate`'s procedure through the controller process: at each known pressure
+        (`before_point(p)` first: the operator sets the reference gauge on a real rig; False
+        cancels, nothing stored) read both channels; then fit, store and use the calibration."""
+        self.require_lease(who)
+        self.refuse_if_busy()
+        if len(pressures_bar_abs) < 2 or len(set(pressures_bar_abs)) < 2:
+            raise Invalid(["calibration pressures: at least 2 distinct known pressures (bar abs)"])
+        bad = [p for p in pressures_bar_abs if not 1.0 <= p <= 4.0]
+        if bad:
+            raise Invalid([f"calibration pressures {bad}: each in [1, 4] bar abs"])
+        volts = []
+        for p in pressures_bar_abs:
+            if before_point is not None and not before_point(p):
+                raise Conflict("calibration cancelled: nothing stored")
+            volts.append(self._call(self.controller.calibration_point, p, samples)["volts"])
+        result = self._call(self.controller.store_calibration, list(pressures_bar_abs), volts)
+        self.audit("calibrate", who, pressures_bar_abs=list(pressures_bar_abs), path=result.get("path"))
+        return result
+
+    def stored_calibration(self) -> dict | None:
+        """The data directory's calibration.json as stored, or None (the channel map's nominal is used)."""
+        path = self.data_dir / CALIBRATION_FILE
+        try:
+            return json.loads(path.read_text())
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError) as exc:
+            return {"error": f"{path}: {exc}"}
     def rig_check(self, step: str, signal: str | None, who: Principal) -> list[dict]:
         """One step of the bring-up check (the operator holding the lease confirmed it)."""
         self.require_lease(who)
@@ -334,6 +431,8 @@ class LabService:
                           "websocket_viewers": self.hub.subscriber_count(), "max_viewers": self.hub.max_viewers,
                           "viewers_dropped": self.hub.viewers_dropped, "viewers_refused": self.hub.viewers_refused},
             "lease": {"holder": lease.holder, "remaining_s": round(lease.remaining_s, 1)},
+            "web_activity": None if self._activity is None else {
+                "what": self._activity.what, "who": self._activity.who, "started": self._activity.started},
             **(self.health_extras() if self.health_extras else {}),
         }
 
@@ -472,6 +571,11 @@ class LabService:
             if self._store is not None:
                 self._store.close()
                 self._store = None
+
+
+def who_detail(who: Principal) -> dict[str, str]:
+    """`who` (the operator name) in an audit entry, and the session it came from."""
+    return {"who": who.name, **({"session": who.id} if who.kind == "session" else {})}
 
 
 def config_changes(old: dict, new: dict, prefix: str = "") -> dict[str, list]:

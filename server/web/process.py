@@ -93,9 +93,12 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
         raise
     client.add_listener(hub.publish)
     sessions = ViserSessions()
-    dashboard = Dashboard(service, sessions) if with_dashboard else None
+    auth = Authenticator(token)
+    dashboard = (Dashboard(service, sessions, still_valid=auth.still_valid,
+                           logout=lambda who: auth.sessions.revoke_principal(who.id))
+                 if with_dashboard else None)
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
-    app = create_app(service, Authenticator(token), relay, allowed_hosts=AllowedHosts.from_env(bind_host))
+    app = create_app(service, auth, relay, allowed_hosts=AllowedHosts.from_env(bind_host))
     wp = WebProcess(app, service, client, dashboard, owner)
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,

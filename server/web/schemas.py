@@ -105,6 +105,16 @@ class LeaseReleased(BaseModel):
     released: bool
 
 
+class LeakTestResult(_Open):
+    muscle: int | None = Field(..., description="the judged muscle (null: both)")
+    pressure_slope_bar_s: float = Field(..., description="slope of P (V/V0)^n of the closed muscle (bar/s): "
+                                                         "~0 when tight, negative when it leaks")
+    tolerance_bar_s: float
+    model_config = ConfigDict(extra="allow", populate_by_name=True)
+    passed: bool = Field(..., alias="pass", serialization_alias="pass")
+    samples: dict[str, Any]
+
+
 class GainsBody(_Strict):
     kp: float = schema_field("controller.kp")
     kd: float = schema_field("controller.kd")

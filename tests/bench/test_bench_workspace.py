@@ -63,6 +63,7 @@ def test_bench_workspace_login_review_and_compare(benchmark, tmp_path) -> None:
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.set_default_timeout(60_000)
             page.goto(served.url + "/login")
+            page.get_by_label("Operator name").fill("Bench")
             page.get_by_label("Operator token").fill(TOKEN)
             t0 = time.monotonic()
             page.get_by_role("button", name="Log in").click()

@@ -1,6 +1,9 @@
 """Valve Test tab (thesis Figure 2.23): pick a muscle and one of its valve signals, a pulse
 pattern, start; the pressure response and the verdict against the ISO 6358 model's slope
-(server/control/valve_test.py, run by the controller process)."""
+(server/control/valve_test.py, run by the controller process). The leak test fills both
+muscles, closes every valve and judges the picked muscle's pressure slope. The inputs are each
+browser's own; their defaults and ranges are the procedures' plans (server/control/plans.py,
+also the HTTP bodies and the CLI's)."""
 
 from __future__ import annotations
 
@@ -8,13 +11,26 @@ from typing import Any
 
 import numpy as np
 import viser.uplot as uplot
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from ppam_core.signals import SIGNAL_KINDS
-from server.control.plans import ValveTestPlan
+from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.fields import Form, FormView
 from server.web.dashboard.rig_check_panel import RigCheckPanel
-from server.web.lab_service import Invalid
+from server.web.lab_service import Conflict, Invalid
+
+
+def plan_number(plan: type[BaseModel], label: str, key: str, scale: float = 1.0, unit: str = "",
+                step: float = 1.0):
+    """(gui, order) -> a number input whose default, range and hint are the plan's (scaled for
+    display). No min/max on the input: a bound would silently clamp what was typed; the plan's
+    validation names the field and its range instead."""
+    info = plan.model_fields[key]
+    lo = next(m.ge for m in info.metadata if hasattr(m, "ge")) * scale
+    hi = next(m.le for m in info.metadata if hasattr(m, "le")) * scale
+    hint = f"{info.description}: {key} [{lo:g}, {hi:g}]{(' ' + unit) if unit else ''}"
+    return lambda g, order: g.add_number(label, info.default * scale, step=step, hint=hint, order=order)
 
 
 def verdict_markdown(r: dict) -> str:
@@ -31,26 +47,41 @@ def verdict_markdown(r: dict) -> str:
     return "\n\n".join(lines)
 
 
-def _plan_number(gui: Any, label: str, key: str, scale: float, step: float) -> Any:
-    """A number input whose default, range and hint are the valve-test plan's (scaled for display)."""
-    info = ValveTestPlan.model_fields[key]
-    lo = next(m.ge for m in info.metadata if hasattr(m, "ge")) * scale
-    hi = next(m.le for m in info.metadata if hasattr(m, "le")) * scale
-    return gui.add_number(label, info.default * scale, min=lo, max=hi, step=step,
-                          hint=f"{info.description}, {lo:g}-{hi:g}")
+def leak_markdown(r: dict) -> str:
+    m = r["muscle"]
+    one = r[f"muscle{m}"]
+    return "\n\n".join([
+        f"**Leak test {'PASS' if r['pass'] else 'FAIL'}**: muscle {m}",
+        f"Closed at {one['start_bar_abs']:.2f} bar abs for {r['hold_s']:g} s (ended at {one['end_bar_abs']:.2f} bar abs); "
+        f"pressure slope of P (V/V0)^n {r['pressure_slope_bar_s'] * 1e3:+.2f} mbar/s, "
+        f"allowed down to {-r['tolerance_bar_s'] * 1e3:g} mbar/s",
+    ])
+
+
+def _problems(exc: ValidationError, names: dict[str, str]) -> list[str]:
+    return [f"{names.get(str(e['loc'][0]), e['loc'][0])} ({e['loc'][0]} = {e.get('input')!r}): {e['msg']}"
+            for e in exc.errors()]
 
 
 class ValveTestTab:
-    def __init__(self, ctx: DashboardContext, tab: Any):
+    def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
         with tab:
-            self.muscle = gui.add_dropdown("Muscle", ("1", "2"), initial_value="1")
-            self.signal = gui.add_dropdown("Valve signal", SIGNAL_KINDS, initial_value="inlet_a")
-            self.pulses = _plan_number(gui, "Pulses", "pulses", 1.0, step=1)
-            self.pulse_ms = _plan_number(gui, "Pulse length (ms)", "pulse_s", 1e3, step=1.0)
-            self.gap_ms = _plan_number(gui, "Gap (ms)", "gap_s", 1e3, step=5.0)
-            self.start = gui.add_button("Start valve test", hint="refused while a run is active or the e-stop is latched")
+            form.local("muscle", lambda g, o: g.add_dropdown("Muscle", ("1", "2"), initial_value="1", order=o))
+            with gui.add_folder("Valve test"):
+                form.local("signal", lambda g, o: g.add_dropdown("Valve signal", SIGNAL_KINDS, initial_value="inlet_a",
+                                                                 order=o))
+                form.local("pulses", plan_number(ValveTestPlan, "Pulses", "pulses"))
+                form.local("pulse_ms", plan_number(ValveTestPlan, "Pulse length (ms)", "pulse_s", 1e3, "ms"))
+                form.local("gap_ms", plan_number(ValveTestPlan, "Gap (ms)", "gap_s", 1e3, "ms", step=5.0))
+                self.start = gui.add_button("Start valve test", hint="refused while a run is active or the e-stop is latched")
+            with gui.add_folder("Leak test"):
+                form.local("fill_bar_abs", plan_number(LeakTestPlan, "Fill pressure (bar abs)", "fill_bar_abs",
+                                                       unit="bar abs", step=0.1))
+                form.local("hold_s", plan_number(LeakTestPlan, "Hold closed (s)", "hold_s", unit="s", step=0.5))
+                self.leak = gui.add_button("Leak test", hint="fill both muscles, close every valve, judge the picked "
+                                           "muscle's pressure slope; refused while a run is active")
             self.verdict = gui.add_markdown("No test yet.")
             self.plot = gui.add_uplot(
                 (np.zeros(2),) * 3,
@@ -59,23 +90,39 @@ class ValveTestTab:
                 title="Pressure response", aspect=2.0,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
                         "v": uplot.Scale(auto=False, range=(0.0, 4.0))},
-                axes=(uplot.Axis(), uplot.Axis(scale="y"), uplot.Axis(scale="v", side=1, grid={"show": False})),
+                axes=(uplot.Axis(), uplot.Axis(scale="y", label="bar abs"),
+                      uplot.Axis(scale="v", side=1, grid={"show": False})),
             )
         self.start.on_click(self._start)
+        self.leak.on_click(self._leak)
         self.rig_check = RigCheckPanel(ctx, tab)
 
-    def request(self) -> ValveTestPlan:
+    @staticmethod
+    def request(view: FormView) -> ValveTestPlan:
         try:
-            return ValveTestPlan(muscle=int(self.muscle.value), signal=self.signal.value, pulses=int(self.pulses.value),
-                                 pulse_s=float(self.pulse_ms.value) / 1e3, gap_s=float(self.gap_ms.value) / 1e3)
+            return ValveTestPlan(muscle=int(view.value("muscle")), signal=view.value("signal"),
+                                 pulses=int(view.value("pulses")), pulse_s=float(view.value("pulse_ms")) / 1e3,
+                                 gap_s=float(view.value("gap_ms")) / 1e3)
         except ValidationError as exc:
-            names = {"pulses": "Pulses", "pulse_s": "Pulse length", "gap_s": "Gap"}
-            raise Invalid([f"{names.get(str(e['loc'][0]), e['loc'][0])} ({e['loc'][0]} = {e.get('input')!r}): {e['msg']}"
-                           for e in exc.errors()]) from None
+            raise Invalid(_problems(exc, {"pulses": "Pulses", "pulse_s": "Pulse length", "gap_s": "Gap"})) from None
+
+    @staticmethod
+    def leak_request(view: FormView) -> LeakTestPlan:
+        try:
+            return LeakTestPlan(muscle=int(view.value("muscle")), fill_bar_abs=float(view.value("fill_bar_abs")),
+                                hold_s=float(view.value("hold_s")))
+        except ValidationError as exc:
+            raise Invalid(_problems(exc, {"fill_bar_abs": "Fill pressure", "hold_s": "Hold closed"})) from None
+
+    def _view(self, event: Any) -> FormView:
+        view = self.ctx.view(event.client)
+        if view is None:
+            raise Conflict("this browser's form is still loading: try again in a moment")
+        return view
 
     def _start(self, event: Any) -> None:
         def do(who: Any) -> None:
-            req = self.request()
+            req = self.request(self._view(event))
             self.verdict.content = f"Testing muscle {req.muscle} {req.signal}..."
             result = self.ctx.service.valve_test(req, who)
             self.show(result)
@@ -83,6 +130,17 @@ class ValveTestTab:
                             "green" if result["pass"] else "red", 6.0)
 
         self.ctx.act(event, "Valve test", do, once="valve-test")
+
+    def _leak(self, event: Any) -> None:
+        def do(who: Any) -> None:
+            req = self.leak_request(self._view(event))
+            self.verdict.content = f"Leak test: muscle {req.muscle}, both filled to {req.fill_bar_abs:g} bar abs..."
+            result = self.ctx.service.leak_test(req, who)
+            self.show_leak(result)
+            self.ctx.notify(event.client, "Leak test", "PASS" if result["pass"] else "FAIL",
+                            "green" if result["pass"] else "red", 6.0)
+
+        self.ctx.act(event, "Leak test", do, once="valve-test")
 
     def show(self, r: dict) -> None:
         s = r.get("samples") or {}
@@ -93,3 +151,12 @@ class ValveTestTab:
             if t.size >= 2:
                 self.plot.data = (t, p, sig)
             self.verdict.content = verdict_markdown(r)
+
+    def show_leak(self, r: dict) -> None:
+        s = r.get("samples") or {}
+        t = np.asarray(s.get("t_s", []), dtype=float)
+        p = np.asarray(s.get(f"p{r['muscle']}_bar_abs", []), dtype=float)
+        with self.ctx.server.atomic():
+            if t.size >= 2:
+                self.plot.data = (t, p, np.zeros_like(t))
+            self.verdict.content = leak_markdown(r)
