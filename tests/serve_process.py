@@ -92,11 +92,17 @@ def wait_status(client: httpx.Client, run_id: int, statuses: tuple[str, ...], ti
 def fresh_service(c: httpx.Client) -> None:
     """No run going, the lease ours, the rig reset, the default configuration (operator client)."""
     c.post("/api/lease", json={"force": True})
-    for _ in range(600):
-        run_id = c.get("/api/health").json()["controller"].get("run_id")
-        if run_id is None:
+    health: dict = {}
+    for _ in range(1200):  # a run, a procedure or a sweep of an earlier test may still be ending
+        health = c.get("/api/health").json()
+        ctl = health["controller"]
+        if ctl.get("run_id") is not None:
+            c.post(f"/api/runs/{ctl['run_id']}/stop")
+        elif ctl.get("state") == "tripped":
+            c.post("/api/reset")
+        elif not ctl.get("activity") and not health.get("web_activity"):
             break
-        c.post(f"/api/runs/{run_id}/stop")
         time.sleep(0.05)
-    c.post("/api/reset")
+    else:
+        raise AssertionError(f"the shared service did not come back to idle: {health}")
     assert c.put("/api/config", json={}).status_code == 200

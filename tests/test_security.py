@@ -131,7 +131,8 @@ def _audits(events: list[dict], action: str) -> list[dict]:
 def test_operator_actions_are_audited_in_the_run_and_rig_events(served: Served, api: httpx.Client, op: httpx.Client) -> None:
     # between runs: config change and valve test are rig-level events
     assert op.patch("/api/config", json={"trajectory": {"amplitude_deg": 4.5}}).status_code == 200
-    assert op.post("/api/valve-test", json={"muscle": 2, "signal": "exhaust_a", "pulses": 2}).status_code == 200
+    vt_answer = op.post("/api/valve-test", json={"muscle": 2, "signal": "exhaust_a", "pulses": 2})
+    assert vt_answer.status_code == 200, vt_answer.text
     rig = api.get("/api/events").json()
     patch = _audits(rig, "config_patch")[-1]
     assert patch["who"] == "api-token" and patch["changed"]["trajectory.amplitude_deg"][1] == 4.5

@@ -39,7 +39,8 @@ def runs(served: Served) -> dict[str, int]:
         ids = {}
         for name, extra in (("a", {}), ("b", {"controller": {"kp": 250.0}})):
             ids[name] = c.post("/api/runs", json={**SHORT, **extra}).json()["id"]
-            assert wait_status(c, ids[name], ("done", "aborted", "failed"), 60)["status"] == "done"
+            ended = wait_status(c, ids[name], ("done", "aborted", "failed"), 60)
+            assert ended["status"] == "done", (ended, c.get(f"/api/runs/{ids[name]}").json().get("events"))
         ids["estopped"] = c.post("/api/runs", json={"run": {"duration_s": 10.0}, "energy": {"start_s": 0.5}}).json()["id"]
         wait_status(c, ids["estopped"], ("running",))
         deadline = time.monotonic() + 30
