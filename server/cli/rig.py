@@ -134,17 +134,27 @@ def _procedure_config(args: argparse.Namespace, preset: dict):
     return build_config(preset, layers + [parse_set(s) for s in args.set])
 
 
+def _plan(model: type, what: str, **fields: Any) -> Any:
+    """A procedure plan from the command line, or a configuration error naming each bad field."""
+    try:
+        return model(**fields)
+    except ValidationError as exc:
+        raise ConfigError([f"{what} {'.'.join(map(str, e['loc']))} = {e.get('input')!r}: {e['msg']}"
+                           for e in exc.errors()]) from None
+
+
+def _without_samples(result: dict) -> dict:
+    return {k: v for k, v in result.items() if k != "samples"}
+
+
 def cmd_valve_test(args: argparse.Namespace) -> int:
     from server.cli.main import _config
     from server.control.rig_service import Refused
 
     cfg = _config(args)
-    try:
-        plan = ValveTestPlan(muscle=args.muscle, signal=args.signal, pulses=args.pulses, pulse_s=args.pulse_ms * 1e-3,
-                             gap_s=args.gap_ms * 1e-3, start_bar_abs=args.start_bar_abs, tolerance=args.tolerance)
-    except ValidationError as exc:
-        raise ConfigError([f"valve test {'.'.join(map(str, e['loc']))} = {e.get('input')!r}: {e['msg']}"
-                           for e in exc.errors()]) from None
+    plan = _plan(ValveTestPlan, "valve test", muscle=args.muscle, signal=args.signal, pulses=args.pulses,
+                 pulse_s=args.pulse_ms * 1e-3, gap_s=args.gap_ms * 1e-3, start_bar_abs=args.start_bar_abs,
+                 tolerance=args.tolerance)
     svc = _service(args)
     try:
         result = svc.valve_test(plan.muscle, plan.signal, config=cfg,
@@ -154,7 +164,7 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
         return 3
     finally:
         svc.shutdown()
-    doc = {k: v for k, v in result.items() if k != "samples"}
+    doc = _without_samples(result)
     text = (f"muscle {args.muscle} {args.signal}: measured {doc['pressure_slope_bar_s']:.3f} bar/s, expected "
             f"{doc['expected_slope_bar_s']:.3f} bar/s (ratio {doc['ratio']:.3f}, tolerance {doc['tolerance']:g}): "
             + ("PASS" if doc["pass"] else "FAIL"))
@@ -168,12 +178,8 @@ def cmd_leak_test(args: argparse.Namespace) -> int:
     from server.control.valve_test import ProcedureRefused, ProcedureTripped
 
     cfg = _config(args)
-    try:
-        plan = LeakTestPlan(muscle=args.muscle, fill_bar_abs=args.fill_bar_abs, hold_s=args.hold_s,
-                            tolerance_bar_s=args.tolerance_bar_s)
-    except ValidationError as exc:
-        raise ConfigError([f"leak test {'.'.join(map(str, e['loc']))} = {e.get('input')!r}: {e['msg']}"
-                           for e in exc.errors()]) from None
+    plan = _plan(LeakTestPlan, "leak test", muscle=args.muscle, fill_bar_abs=args.fill_bar_abs, hold_s=args.hold_s,
+                 tolerance_bar_s=args.tolerance_bar_s)
     svc = _service(args)
     try:
         # config: the polytropic exponent and geometry of P (V/V0)^n
@@ -183,7 +189,7 @@ def cmd_leak_test(args: argparse.Namespace) -> int:
         return 3
     finally:
         svc.shutdown()
-    doc = {k: v for k, v in result.items() if k != "samples"}
+    doc = _without_samples(result)
     text = (f"muscle {plan.muscle} closed at {plan.fill_bar_abs:g} bar abs for {plan.hold_s:g} s: pressure slope "
             f"{doc['pressure_slope_bar_s'] * 1e3:+.2f} mbar/s (tolerance -{doc['tolerance_bar_s'] * 1e3:g} mbar/s): "
             + ("PASS" if doc["pass"] else "FAIL"))

@@ -457,7 +457,8 @@ class LabService:
         with self._store_lock:
             return [_run_view(r.as_dict(), with_config=False) for r in st.list_runs(limit)]
 
-    def get_run(self, run_id: int) -> dict:
+    def _run_record(self, run_id: int) -> tuple[RunStore, Any]:
+        """The shared store and the run's record, or NotFound."""
         st = self.store()
         rec = None
         if st is not None:
@@ -465,6 +466,10 @@ class LabService:
                 rec = st.get_run(run_id)
         if rec is None:
             raise NotFound(f"no run {run_id}")
+        return st, rec
+
+    def get_run(self, run_id: int) -> dict:
+        st, rec = self._run_record(run_id)
         view = _run_view(rec.as_dict(), with_config=True)
         with self._store_lock:
             view["samples"] = st.sample_count(run_id)
@@ -502,13 +507,7 @@ class LabService:
     def run_rows(self, run_id: int, t0_s: float | None = None, t1_s: float | None = None) -> tuple[float, np.ndarray]:
         """(sample time, the stored rows covering [t0, t1]) of a run, reading only the chunks
         that overlap the window (a zoom into a 600 s run reads a few of its 6000 chunks)."""
-        st = self.store()
-        rec = None
-        if st is not None:
-            with self._store_lock:
-                rec = st.get_run(run_id)
-        if rec is None:
-            raise NotFound(f"no run {run_id}")
+        st, rec = self._run_record(run_id)
         ts = float(rec.config.get("controller", {}).get("sample_time_s", ExperimentConfig().controller.sample_time_s))
         lo = 0 if t0_s is None else max(0, int(t0_s / ts) - 1)
         hi = 2**62 if t1_s is None else int(t1_s / ts) + 2
