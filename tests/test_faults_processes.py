@@ -172,7 +172,10 @@ def sigkill_of_the_owning_process(tmp_path: Path) -> dict:
         events = store.events(info["run_id"])
         trip = [e for e in events if e.kind == "trip"]
         assert len(trip) == 1 and trip[0].detail == {"reason": "estop", "source": "parent_lost"}
-        assert [e.detail for e in events if e.kind == "estop"] == [{"source": "parent_lost"}]
+        # the e-stop event itself is the run's, or the rig's when the loop had already ended the
+        # run on the trip by the time it was written (both orders happen on a loaded host)
+        estops = [e.detail for e in [*events, *store.events(None)] if e.kind == "estop"]
+        assert estops == [{"source": "parent_lost"}]
         # the loop kept recording until it made the rig safe: nothing before the death is lost
         t_end = trip[0].t_s  # end of the last tick, in run time
         assert t_end == pytest.approx(rows.shape[0] * PERIOD_S)

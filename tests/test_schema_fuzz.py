@@ -4,11 +4,11 @@ is documented and its body matches the documented response model, the content ty
 
 Bounded: a few examples per operation (positive and negative generation), runs kept short by
 the server's configuration (0.5 s) so that a generated `POST /api/runs {}` ends quickly. The
-valve test is left out (a schema-valid plan may pulse for up to 24 s; its validation is tested
-in test_api / test_security), and so is the PDF report (seconds of rendering per request; its
+valve and leak tests are left out (a schema-valid plan may run for up to 24 or 30 s; their
+validation is tested in test_api, test_security and test_valve_test), and so is the PDF report
+(seconds of rendering per request; its
 run id is the same validated path parameter as the other downloads', and test_api checks the
-PDF), and the telemetry websocket (not an HTTP operation). The server is the session's shared
-one (tests/conftest.py), put back in its starting state afterwards.
+PDF), and the telemetry websocket (not an HTTP operation). The server is the module's own.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.specs.openapi.checks import positive_data_acceptance
-from serve_process import TOKEN, Served, fresh_service
+from serve_process import TOKEN, fresh_service, start_serve, stop_serve
 
 from server.web.app import CONFIG_BODY_OPERATIONS
 from server.web.workspace_api import WINDOW_OPERATIONS
@@ -34,18 +34,23 @@ SHORT_RUNS = {"run": {"duration_s": 0.5}, "energy": {"start_s": 0.1}}
 
 
 @pytest.fixture(scope="module")
-def fuzz_server(served: Served):
-    """The session's shared `ppam serve`, with short runs for the module; left as found."""
-    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as c:
-        fresh_service(c)
-        assert c.put("/api/config", json=SHORT_RUNS).status_code == 200
-        run_id = c.post("/api/runs", json={}).json()["id"]  # one finished run, so downloads have data
-        for _ in range(300):
-            if c.get(f"/api/runs/{run_id}").json()["status"] != "running":
-                break
-            time.sleep(0.1)
+def fuzz_server(tmp_path_factory: pytest.TempPathFactory):
+    """A `ppam serve` of its own, with short runs: generated runs carry random (valid) models,
+    and on the simulated rig a run's model is the rig's physics, so they must not reach the
+    session's shared service that the other tests use."""
+    served = start_serve(tmp_path_factory.mktemp("fuzz") / "data")
+    try:
+        with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as c:
+            fresh_service(c)
+            assert c.put("/api/config", json=SHORT_RUNS).status_code == 200
+            run_id = c.post("/api/runs", json={}).json()["id"]  # one finished run, so downloads have data
+            for _ in range(300):
+                if c.get(f"/api/runs/{run_id}").json()["status"] != "running":
+                    break
+                time.sleep(0.1)
         yield served
-        fresh_service(c)
+    finally:
+        stop_serve(served)
 
 
 def _static_openapi() -> dict:
@@ -59,7 +64,7 @@ def _static_openapi() -> dict:
 
 SPEC = _static_openapi()
 schema = schemathesis.openapi.from_dict(SPEC).exclude(path="/api/valve-test").exclude(
-    path="/api/runs/{run_id}/report.pdf")
+    path="/api/leak-test").exclude(path="/api/runs/{run_id}/report.pdf")
 
 
 def test_live_schema_is_the_one_fuzzed(fuzz_server) -> None:
