@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -143,58 +144,50 @@ def _plan(model: type, what: str, **fields: Any) -> Any:
                            for e in exc.errors()]) from None
 
 
-def _without_samples(result: dict) -> dict:
-    return {k: v for k, v in result.items() if k != "samples"}
+def _procedure(args: argparse.Namespace, what: str, call: Callable[[Any], dict], text_of: Callable[[dict], str]) -> int:
+    """Run a valve or leak test on this command's own rig service and print its verdict: a
+    refusal (busy, limits, a trip during the test) is one line and exit status 3."""
+    from server.control.rig_service import Refused
+    from server.control.valve_test import ProcedureRefused, ProcedureTripped
+
+    svc = _service(args)
+    try:
+        result = call(svc)
+    except (Refused, ProcedureRefused, ProcedureTripped) as exc:
+        print(f"ppam: {what} refused: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        svc.shutdown()
+    doc = {k: v for k, v in result.items() if k != "samples"}
+    _print(args, doc, text_of(doc) + ": " + ("PASS" if doc["pass"] else "FAIL"))
+    return 0 if doc["pass"] else 1
 
 
 def cmd_valve_test(args: argparse.Namespace) -> int:
     from server.cli.main import _config
-    from server.control.rig_service import Refused
 
     cfg = _config(args)
     plan = _plan(ValveTestPlan, "valve test", muscle=args.muscle, signal=args.signal, pulses=args.pulses,
                  pulse_s=args.pulse_ms * 1e-3, gap_s=args.gap_ms * 1e-3, start_bar_abs=args.start_bar_abs,
                  tolerance=args.tolerance)
-    svc = _service(args)
-    try:
-        result = svc.valve_test(plan.muscle, plan.signal, config=cfg,
-                                **plan.model_dump(exclude={"muscle", "signal"}, exclude_none=True))
-    except Refused as exc:
-        print(f"ppam: valve test refused: {exc}", file=sys.stderr)
-        return 3
-    finally:
-        svc.shutdown()
-    doc = _without_samples(result)
-    text = (f"muscle {args.muscle} {args.signal}: measured {doc['pressure_slope_bar_s']:.3f} bar/s, expected "
-            f"{doc['expected_slope_bar_s']:.3f} bar/s (ratio {doc['ratio']:.3f}, tolerance {doc['tolerance']:g}): "
-            + ("PASS" if doc["pass"] else "FAIL"))
-    _print(args, doc, text)
-    return 0 if doc["pass"] else 1
+    return _procedure(args, "valve test", lambda svc: svc.valve_test(
+        plan.muscle, plan.signal, config=cfg, **plan.model_dump(exclude={"muscle", "signal"}, exclude_none=True)),
+        lambda doc: f"muscle {args.muscle} {args.signal}: measured {doc['pressure_slope_bar_s']:.3f} bar/s, expected "
+                    f"{doc['expected_slope_bar_s']:.3f} bar/s (ratio {doc['ratio']:.3f}, tolerance {doc['tolerance']:g})")
 
 
 def cmd_leak_test(args: argparse.Namespace) -> int:
     from server.cli.main import _config
-    from server.control.rig_service import Refused
-    from server.control.valve_test import ProcedureRefused, ProcedureTripped
 
     cfg = _config(args)
     plan = _plan(LeakTestPlan, "leak test", muscle=args.muscle, fill_bar_abs=args.fill_bar_abs, hold_s=args.hold_s,
                  tolerance_bar_s=args.tolerance_bar_s)
-    svc = _service(args)
-    try:
-        # config: the polytropic exponent and geometry of P (V/V0)^n
-        result = svc.leak_test(config=cfg, timeout=plan.hold_s + 30.0, **plan.model_dump())
-    except (Refused, ProcedureRefused, ProcedureTripped) as exc:
-        print(f"ppam: leak test refused: {exc}", file=sys.stderr)
-        return 3
-    finally:
-        svc.shutdown()
-    doc = _without_samples(result)
-    text = (f"muscle {plan.muscle} closed at {plan.fill_bar_abs:g} bar abs for {plan.hold_s:g} s: pressure slope "
-            f"{doc['pressure_slope_bar_s'] * 1e3:+.2f} mbar/s (tolerance -{doc['tolerance_bar_s'] * 1e3:g} mbar/s): "
-            + ("PASS" if doc["pass"] else "FAIL"))
-    _print(args, doc, text)
-    return 0 if doc["pass"] else 1
+    # config: the polytropic exponent and geometry of P (V/V0)^n
+    return _procedure(args, "leak test", lambda svc: svc.leak_test(config=cfg, timeout=plan.hold_s + 30.0,
+                                                                   **plan.model_dump()),
+        lambda doc: f"muscle {plan.muscle} closed at {plan.fill_bar_abs:g} bar abs for {plan.hold_s:g} s: pressure "
+                    f"slope {doc['pressure_slope_bar_s'] * 1e3:+.2f} mbar/s "
+                    f"(tolerance -{doc['tolerance_bar_s'] * 1e3:g} mbar/s)")
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
