@@ -348,9 +348,11 @@ def test_start_is_refused_while_a_sweep_runs_and_the_sweep_cancels(served: Serve
     ada, _ = two
     api = httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0)
     runs_before = len(api.get("/api/runs").json())
-    ada.get_by_role("tab", name="Trajectory").click()  # 12 s per simulation: a sweep long enough to cancel
-    ada.get_by_label("Duration (s)", exact=True).fill("12")
-    assert wait_config(api, lambda c: c["run"]["duration_s"] == 12)["run"]["duration_s"] == 12
+    # 60 s per simulation: a sweep (minutes of compute) that cannot end by itself before Cancel,
+    # however slow the browser steps are on a loaded host
+    ada.get_by_role("tab", name="Trajectory").click()
+    ada.get_by_label("Duration (s)", exact=True).fill("60")
+    assert wait_config(api, lambda c: c["run"]["duration_s"] == 60)["run"]["duration_s"] == 60
     ada.get_by_role("tab", name="Study").click()
     text_input(ada, "Frequencies (Hz)").fill("1.5, 1.75, 2, 2.25")
     ada.get_by_label("p_s from (Nm)").fill("6")
