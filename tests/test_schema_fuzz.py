@@ -24,7 +24,7 @@ from schemathesis.specs.openapi.checks import positive_data_acceptance
 from serve_process import TOKEN, fresh_service, start_serve, stop_serve
 
 from server.web.app import CONFIG_BODY_OPERATIONS
-from server.web.workspace_api import WINDOW_OPERATIONS
+from server.web.routes.workspace import WINDOW_OPERATIONS
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 # PPAM_FUZZ_EXAMPLES=200 for a deeper, randomised run by hand; make test: 12, derandomised

@@ -55,6 +55,7 @@ from server.web.lab_service import Conflict, Invalid, LabService, NotFound, Stor
 from server.web.lease import LeaseHeld
 from server.web.login_limit import FailedLogins
 from server.web.relay import ViserRelay, viser_index_html
+from server.web.routes.workspace import register_workspace
 from server.web.schemas import (
     PARTIAL_CONFIG_EXAMPLE,
     Estopped,
@@ -76,7 +77,6 @@ from server.web.schemas import (
     RunView,
     ValveTestResult,
 )
-from server.web.workspace_api import register_workspace
 
 log = logging.getLogger("ppam.web")
 WEB_DIR = Path(__file__).resolve().parent / "static"
