@@ -183,7 +183,7 @@ class Authenticator:
         return None
 
 
-def _authenticator(conn: Request | WebSocket) -> Authenticator:
+def authenticator(conn: Request | WebSocket) -> Authenticator:
     return conn.app.state.auth
 
 
@@ -198,7 +198,7 @@ def require_principal(request: Request,
                       _cookie: str | None = Depends(cookie_scheme)) -> Principal:  # noqa: B008
     """FastAPI dependency: the caller's identity, or 401 before anything happens (the app's
     AuthFirstRoute calls it with the request alone, before the body is read)."""
-    who = _authenticator(request).principal(request.headers, request.cookies)
+    who = authenticator(request).principal(request.headers, request.cookies)
     if who is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
@@ -209,7 +209,7 @@ def require_principal(request: Request,
 
 
 def websocket_principal(ws: WebSocket) -> Principal | None:
-    return _authenticator(ws).principal(ws.headers, ws.cookies)
+    return authenticator(ws).principal(ws.headers, ws.cookies)
 
 
 def same_origin(ws: WebSocket) -> bool:

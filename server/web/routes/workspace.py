@@ -15,22 +15,24 @@ from collections import OrderedDict
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import FastAPI, Query, Request, status
+from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from pydantic import BaseModel, Field
 
-from ppam_core.config import ConfigError, ExperimentConfig, build_config
 from server.runs.channels import BY_NAME, catalog, channel_values, parse_channels
 from server.runs.compare import compare_runs, compare_with_simulation
 from server.runs.decimate import minmax, window
-from server.runs.document import RunDocument
+from server.runs.document import RunDocument, config_as_stored
 from server.runs.events import outcome, timeline
 from server.runs.export import config_toml
 from server.runs.mcap_export import mcap_bytes
 from server.runs.tables import energy_rows
-from server.web.auth import Authenticator
-from server.web.lab_service import Invalid, LabService
-from server.web.schemas import Message, RunId
+from server.web.auth import authenticator
+from server.web.deps import RUN_READ, AuthFirstRoute, Lab
+from server.web.lab_service import Invalid
+from server.web.routes.pages import WEB_DIR
+from server.web.routes.runs import download
+from server.web.schemas import RunId
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
 T0 = Annotated[float | None, Query(ge=0, le=1e6, description="window start (s into the run); default: the start")]
@@ -87,6 +89,8 @@ class RunReview(BaseModel):
     duration_s: float = Field(..., description="recorded time (s)")
     samples: int
     config: dict[str, Any]
+    config_notes: list[str] = Field(..., description="keys stored by an older version that today's schema "
+                                                     "refuses, each with the default used in its place")
     config_toml: str
     summary: dict[str, Any] | None
     energy_table: list[dict[str, Any]] = Field(..., description="per period, Table 4.2's rows")
@@ -106,14 +110,6 @@ class SimulationComparison(Comparison):
     run_summary: dict[str, Any] | None
     simulation_summary: dict[str, Any]
     overlay: SampleWindow = Field(..., description="the simulation's channels over the requested window")
-
-
-def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
-    text = {404: "no such run", 422: "bad input: names the parameter and its allowed range"}
-    return {c: {"model": Message, "description": text[c]} for c in codes}
-
-
-RUN_READ = _responses(404, 422)
 
 
 def _checked_window(t0: float | None, t1: float | None) -> None:
@@ -143,16 +139,13 @@ def _floats(v: np.ndarray) -> list[float | None]:
 def review(run: dict[str, Any], summary: dict[str, Any] | None) -> dict[str, Any]:
     """`run` as LabService.get_run gives it (no samples read); `summary` the stored one or, for a
     run that ended without one, the one evaluated over its recorded samples."""
-    try:
-        cfg = build_config(run["config"])
-    except ConfigError:  # stored by an older schema, as server.runs.document does
-        cfg = ExperimentConfig()
+    cfg, config_notes = config_as_stored(run["config"])
     n = int(run["samples"])
     return {
         "id": run["id"], "status": run["status"], "outcome": outcome(run["status"], summary, run["events"]),
         "created": run["created"], "ended": run["ended"], "backend": run["backend"],
         "duration_s": n * cfg.controller.sample_time_s, "samples": n, "config": cfg.model_dump(mode="json"),
-        "config_toml": config_toml(cfg), "summary": summary,
+        "config_notes": config_notes, "config_toml": config_toml(cfg), "summary": summary,
         "energy_table": [{"label": lab, "muscle1": m1, "muscle2": m2, "total": tot}
                          for lab, m1, m2, tot in energy_rows(summary)],
         "events": timeline(run["events"]), "loop": run.get("loop"),
@@ -181,42 +174,43 @@ class _Simulations:
         return result
 
 
-def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, static_dir: Any) -> None:
+def workspace_router() -> APIRouter:
+    router = APIRouter(route_class=AuthFirstRoute)
     sims = _Simulations()
-    vendor = static_dir / "vendor" / "uplot"
-    assets = {"workspace.js": (static_dir / "workspace.js", "text/javascript"),
-              "workspace.css": (static_dir / "workspace.css", "text/css"),
+    vendor = WEB_DIR / "vendor" / "uplot"
+    assets = {"workspace.js": (WEB_DIR / "workspace.js", "text/javascript"),
+              "workspace.css": (WEB_DIR / "workspace.css", "text/css"),
               "uPlot.iife.min.js": (vendor / "uPlot.iife.min.js", "text/javascript"),
               "uPlot.min.css": (vendor / "uPlot.min.css", "text/css")}
 
-    @app.get("/workspace", include_in_schema=False)
+    @router.get("/workspace", include_in_schema=False)
     def workspace_page(request: Request) -> Response:
-        if auth.principal(request.headers, request.cookies) is None:
+        if authenticator(request).principal(request.headers, request.cookies) is None:
             return RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
-        return HTMLResponse((static_dir / "workspace.html").read_text(), headers={"Cache-Control": "no-store"})
+        return HTMLResponse((WEB_DIR / "workspace.html").read_text(), headers={"Cache-Control": "no-store"})
 
-    @app.get("/workspace/assets/{name}", include_in_schema=False)
+    @router.get("/workspace/assets/{name}", include_in_schema=False)
     def workspace_asset(name: str) -> Response:
         if name not in assets:  # a fixed list: no path from the request reaches the file system
             return Response(status_code=status.HTTP_404_NOT_FOUND)
         path, media = assets[name]
         return FileResponse(path, media_type=media)
 
-    @app.get("/api/channels", response_model=list[ChannelInfo], tags=["workspace"])
+    @router.get("/api/channels", response_model=list[ChannelInfo], tags=["workspace"])
     def channels() -> list[dict]:
         """The plottable channels of a run (names as in the live window), with units and groups."""
         return catalog()
 
-    @app.get("/api/telemetry/window", response_model=LiveWindow, tags=["workspace"])
-    def live_window() -> Response:
+    @router.get("/api/telemetry/window", response_model=LiveWindow, tags=["workspace"])
+    def live_window(svc: Lab) -> Response:
         """The telemetry of the current (or last) run the web process holds: its last ~10-20 s at
         ~50 Hz, so that a plot opened mid-run starts full."""
         run_id, w = svc.hub.window()
         return _json({"run_id": run_id, "t_s": w[:, 0].tolist(),
                       "channels": {name: _floats(w[:, i]) for i, name in enumerate(WINDOW_CHANNELS) if name != "t_s"}})
 
-    @app.get("/api/runs/{run_id}/samples", response_model=SampleWindow, tags=["workspace"], responses=RUN_READ)
-    def samples(run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
+    @router.get("/api/runs/{run_id}/samples", response_model=SampleWindow, tags=["workspace"], responses=RUN_READ)
+    def samples(svc: Lab, run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
                 channels: Channels = None) -> Response:
         """The run's channels between t0 and t1: every sample if there are at most `max_points`,
         else min/max decimated (each bucket's extremes, in order), so no peak is lost."""
@@ -225,8 +219,8 @@ def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, stati
         _, rows = svc.run_rows(run_id, t0, t1)
         return _json(sample_window(run_id, rows, t0, t1, max_points, names))
 
-    @app.get("/api/runs/{run_id}/review", response_model=RunReview, tags=["workspace"], responses=RUN_READ)
-    def run_review(run_id: RunId) -> dict:
+    @router.get("/api/runs/{run_id}/review", response_model=RunReview, tags=["workspace"], responses=RUN_READ)
+    def run_review(svc: Lab, run_id: RunId) -> dict:
         """What the workspace shows beside a stored run's plots."""
         run = svc.get_run(run_id)
         summary = run.get("summary")
@@ -234,14 +228,14 @@ def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, stati
             summary = svc.run_document(run_id).summary  # evaluated over the recorded samples
         return review(run, summary)
 
-    @app.get("/api/runs/{run_id}/events", response_model=list[TimedEvent], tags=["workspace"], responses=RUN_READ)
-    def run_events(run_id: RunId) -> list[dict]:
+    @router.get("/api/runs/{run_id}/events", response_model=list[TimedEvent], tags=["workspace"], responses=RUN_READ)
+    def run_events(svc: Lab, run_id: RunId) -> list[dict]:
         """The run's events on its time axis, in words (cheap: no samples are read)."""
         return timeline(svc.get_run(run_id)["events"])
 
-    @app.get("/api/runs/{run_id}/compare-simulation", response_model=SimulationComparison, tags=["workspace"],
+    @router.get("/api/runs/{run_id}/compare-simulation", response_model=SimulationComparison, tags=["workspace"],
              responses=RUN_READ)
-    def compare_simulation(run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
+    def compare_simulation(svc: Lab, run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
                            channels: Channels = None) -> Response:
         """The offline simulation (ppam_core.simulate) of the run's stored configuration: RMS and
         max differences of angle and pressures, per-period air, exergy and valve action side by
@@ -251,19 +245,19 @@ def register_workspace(app: FastAPI, svc: LabService, auth: Authenticator, stati
         numbers, sim_rows = sims.get(svc.run_document(run_id))
         return _json({**numbers, "overlay": sample_window(None, sim_rows, t0, t1, max_points, names)})
 
-    @app.get("/api/runs/{run_id}/compare/{other_id}", response_model=Comparison, tags=["workspace"],
+    @router.get("/api/runs/{run_id}/compare/{other_id}", response_model=Comparison, tags=["workspace"],
              responses=RUN_READ)
-    def compare_two(run_id: RunId, other_id: RunId) -> dict:
+    def compare_two(svc: Lab, run_id: RunId, other_id: RunId) -> dict:
         """Two runs: angle and pressure differences (same sample time), energy side by side."""
         return compare_runs(svc.run_document(run_id), svc.run_document(other_id))
 
-    @app.get("/api/runs/{run_id}/data.mcap", tags=["downloads"], response_class=Response,
+    @router.get("/api/runs/{run_id}/data.mcap", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"application/octet-stream": {}}}, **RUN_READ})
-    def data_mcap(run_id: RunId) -> Response:
+    def data_mcap(svc: Lab, run_id: RunId) -> Response:
         """MCAP (Foxglove, PlotJuggler): a JSON channel per signal group, the events as foxglove.Log."""
-        body = mcap_bytes(svc.run_document(run_id))
-        return Response(body, media_type="application/octet-stream",
-                        headers={"Content-Disposition": f'attachment; filename="run{run_id}.mcap"'})
+        return download(mcap_bytes(svc.run_document(run_id)), "application/octet-stream", f"run{run_id}.mcap")
+
+    return router
 
 
 def _json(payload: dict[str, Any]) -> Response:

@@ -1,0 +1,83 @@
+"""/api/runs: start, list, read and stop runs, and download their data and reports."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+from fastapi.responses import Response, StreamingResponse
+
+from server.runs.report import report_json_text
+from server.web.deps import CONTROL, RUN_READ, AuthFirstRoute, Lab, Operator, error_responses
+from server.web.routes.config import PartialConfig
+from server.web.schemas import RunCreated, RunDetail, RunId, RunStopping, RunView
+
+
+def runs_router() -> APIRouter:
+    router = APIRouter(route_class=AuthFirstRoute)
+
+    @router.post("/api/runs", status_code=201, response_model=RunCreated, tags=["runs"], responses=CONTROL)
+    def start_run(svc: Lab, who: Operator, partial: PartialConfig) -> dict:
+        """Start a run from the configuration with `partial` applied (for this run only).
+        409 while a run or test is active or the e-stop is latched."""
+        return {"id": svc.start_run(partial, who, strict=True)}
+
+    @router.get("/api/runs", response_model=list[RunView], tags=["runs"], responses=error_responses(422))
+    def list_runs(svc: Lab,
+                  limit: Annotated[int, Query(ge=1, le=1000, description="at most this many, newest first")] = 100,
+                  ) -> list[dict]:
+        return svc.list_runs(limit)
+
+    @router.get("/api/runs/{run_id}", response_model=RunDetail, tags=["runs"], responses=RUN_READ)
+    def get_run(svc: Lab, run_id: RunId) -> dict:
+        """Status (queued|running|done|aborted|failed), config, events, and the energy summary when ended."""
+        return svc.get_run(run_id)
+
+    @router.post("/api/runs/{run_id}/stop", response_model=RunStopping, tags=["runs"],
+                 responses={**CONTROL, **error_responses(404)})
+    def stop_run(svc: Lab, run_id: RunId, who: Operator) -> dict:
+        svc.stop_run(run_id, who)
+        return {"stopping": run_id}
+
+    @router.get("/api/runs/{run_id}/data.csv", tags=["downloads"], response_class=Response,
+                responses={200: {"content": {"text/csv": {}}}, **RUN_READ})
+    def data_csv(svc: Lab, run_id: RunId) -> Response:
+        """Streamed from the database in batches: a long run never sits in memory whole."""
+        return _streamed(svc.csv_stream(run_id), "text/csv", f"run{run_id}.csv")
+
+    @router.get("/api/runs/{run_id}/data.mat", tags=["downloads"], response_class=Response,
+                responses={200: {"content": {"application/x-matlab-data": {}}}, **RUN_READ})
+    def data_mat(svc: Lab, run_id: RunId) -> Response:
+        """MATLAB 5 file, streamed like data.csv."""
+        return _streamed(svc.mat_stream(run_id), "application/x-matlab-data", f"run{run_id}.mat")
+
+    # One thread renders every report, in turn: waiting requests queue here (not in worker
+    # threads), and matplotlib reuses one thread's memory instead of growing one arena per thread.
+    pdf_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppam-report")
+
+    @router.get("/api/runs/{run_id}/report.pdf", tags=["downloads"], response_class=Response,
+                responses={200: {"content": {"application/pdf": {}}}, **RUN_READ})
+    async def report_pdf_route(svc: Lab, run_id: RunId) -> Response:
+        """Rendered one at a time (queued); plots of long runs show every k-th tick."""
+        body = await asyncio.get_running_loop().run_in_executor(pdf_thread, svc.report_pdf, run_id)
+        return download(body, "application/pdf", f"run{run_id}_report.pdf")
+
+    @router.get("/api/runs/{run_id}/report.json", tags=["downloads"], response_class=Response,
+                responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}, **RUN_READ})
+    def report_json_route(svc: Lab, run_id: RunId) -> Response:
+        doc = svc.run_document(run_id, max_rows=1)  # the report states no samples, only their count
+        return download(report_json_text(doc).encode(), "application/json", f"run{run_id}_report.json")
+
+    return router
+
+
+def download(body: bytes, media_type: str, filename: str) -> Response:
+    return Response(body, media_type=media_type, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+
+
+def _streamed(pieces: Iterator[bytes], media_type: str, filename: str) -> StreamingResponse:
+    return StreamingResponse(pieces, media_type=media_type,
+                             headers={"Content-Disposition": f'attachment; filename="{filename}"'})
