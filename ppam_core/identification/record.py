@@ -14,6 +14,11 @@ from ppam_core.signals import SIGNAL_NAMES
 
 CHANNELS = ("t_s", "theta_rad", "p1_bar", "p2_bar")
 WINDOW_S = 0.5  # multiple shooting: each window restarts from the measured state
+# A valve test is under a second of fast pressure steps (0.1-0.2 bar per 20 ms pulse) with the
+# pendulum swinging freely: restarting every 0.2 s keeps the replay's drift (angle, air
+# temperature) out of the conductance. With 0.5 s windows the fitted C of a 0.75 valve was
+# 0.3 % low on four seeds, 4 standard errors; with 0.2 s it scattered around the truth within them.
+VALVE_TEST_WINDOW_S = 0.2
 MIN_WINDOWS = 3
 # Pressure sensor floor (SPEC §11: CPC100AFC ~20 mbar accuracy, ~3 mbar noise on our channels);
 # a measured noise below it would only mean the channel was quiet.
@@ -29,6 +34,7 @@ class Record:
     p1_bar: np.ndarray  # measured, gauge
     p2_bar: np.ndarray
     signals: np.ndarray  # (n, 8) int64, as written to the rig at each sample
+    window_s: float = WINDOW_S  # multiple shooting window (a valve test's is shorter: VALVE_TEST_WINDOW_S)
 
     @property
     def samples(self) -> int:
@@ -38,8 +44,8 @@ class Record:
     def duration_s(self) -> float:
         return self.samples * self.config.controller.sample_time_s
 
-    def window_starts(self, window_s: float = WINDOW_S) -> np.ndarray:
-        w = max(2, int(round(window_s / self.config.controller.sample_time_s)))
+    def window_starts(self) -> np.ndarray:
+        w = max(2, int(round(self.window_s / self.config.controller.sample_time_s)))
         return np.arange(0, self.samples - 1, w, dtype=np.int64)
 
     def noise_sigmas(self) -> tuple[float, float, float]:
@@ -57,7 +63,7 @@ class Record:
 
 
 def record_from_columns(name: str, columns: Sequence[str], rows: np.ndarray, cfg: ExperimentConfig,
-                        needs: Sequence[str] = CHANNELS) -> Record:
+                        needs: Sequence[str] = CHANNELS, window_s: float = WINDOW_S) -> Record:
     """From a table in ppam_core.simulate.COLUMNS naming (a stored run, a data.csv)."""
     index = {c: i for i, c in enumerate(columns)}
     wanted = list(dict.fromkeys(["t_s", *needs]))
@@ -80,9 +86,9 @@ def record_from_columns(name: str, columns: Sequence[str], rows: np.ndarray, cfg
     for j, c in enumerate(SIGNAL_NAMES):
         if c in index:
             signals[:, j] = np.rint(rows[:, index[c]]).astype(np.int64)
-    rec = Record(name, cfg, t, col("theta_rad"), col("p1_bar"), col("p2_bar"), signals)
-    need_s = MIN_WINDOWS * WINDOW_S
+    rec = Record(name, cfg, t, col("theta_rad"), col("p1_bar"), col("p2_bar"), signals, window_s)
+    need_s = MIN_WINDOWS * window_s
     if rec.duration_s < need_s:
         raise ConfigError([f"{name}: {rec.duration_s:.2f} s is too short: identification needs at least "
-                           f"{need_s:g} s ({MIN_WINDOWS} windows of {WINDOW_S:g} s)"])
+                           f"{need_s:g} s ({MIN_WINDOWS} windows of {window_s:g} s)"])
     return rec

@@ -170,10 +170,17 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
     plan = _plan(ValveTestPlan, "valve test", muscle=args.muscle, signal=args.signal, pulses=args.pulses,
                  pulse_s=args.pulse_ms * 1e-3, gap_s=args.gap_ms * 1e-3, start_bar_abs=args.start_bar_abs,
                  tolerance=args.tolerance)
-    return _procedure(args, "valve test", lambda svc: svc.valve_test(
-        plan.muscle, plan.signal, config=cfg, **plan.model_dump(exclude={"muscle", "signal"}, exclude_none=True)),
-        lambda doc: f"muscle {args.muscle} {args.signal}: measured {doc['pressure_slope_bar_s']:.3f} bar/s, expected "
-                    f"{doc['expected_slope_bar_s']:.3f} bar/s (ratio {doc['ratio']:.3f}, tolerance {doc['tolerance']:g})")
+    from server.runs.identification_records import conductance_line, valve_test_conductance
+
+    def test(svc: Any) -> dict:
+        result = svc.valve_test(plan.muscle, plan.signal, config=cfg,
+                                **plan.model_dump(exclude={"muscle", "signal"}, exclude_none=True))
+        return {**result, "conductance": valve_test_conductance(_data_dir(args), result)}
+
+    return _procedure(args, "valve test", test, lambda doc: (
+        f"muscle {args.muscle} {args.signal}: measured {doc['pressure_slope_bar_s']:.3f} bar/s, expected "
+        f"{doc['expected_slope_bar_s']:.3f} bar/s (ratio {doc['ratio']:.3f}, tolerance {doc['tolerance']:g})\n"
+        + conductance_line(doc["conductance"]) + f"\nrun {doc['run_id']} (ppam identify --run {doc['run_id']})"))
 
 
 def cmd_leak_test(args: argparse.Namespace) -> int:

@@ -55,7 +55,7 @@ from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_check import check_channels, check_swing, check_valve
 from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
 from server.control.rig_check_plan import summary as rig_check_summary
-from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, realtime_section, run_experiment
+from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, chunk_ticks, realtime_section, run_experiment
 from server.control.valve_test import (
     ProcedureRefused,
     ProcedureTripped,
@@ -63,7 +63,7 @@ from server.control.valve_test import (
     run_valve_test,
 )
 from server.datadir import claim_data_dir
-from server.runs.storage import TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
+from server.runs.storage import N_EXTRA, TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
 
 IDLE_PERIOD_S = 0.02
 
@@ -498,7 +498,9 @@ class RigService:
         if job.kind == "valve_test":
             with realtime_section():  # watched like a run: a busy host must not starve it into a watchdog trip
                 result = run_valve_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
-            self._log_event("valve_test", {k: v for k, v in result.items() if k != "samples"})
+            doc = {k: v for k, v in result.items() if k not in ("samples", "record")}
+            result["run_id"] = self._store_test_run(cfg, result.pop("record"), "valve_test", doc)
+            self._log_event("valve_test", {**doc, "run_id": result["run_id"]})
             return result
         if job.kind == "leak_test":
             with realtime_section():
@@ -524,6 +526,26 @@ class RigService:
                 acc += m.volts
             return {"volts": (acc / n).tolist()}
         raise ValueError(f"unknown job {job.kind}")
+
+    def _store_test_run(self, cfg: ExperimentConfig, rows: np.ndarray, kind: str, result: dict) -> int | None:
+        """A test's every tick as a done run (summary `kind` names the test, `result` is its
+        verdict), so that `ppam identify --run ID` replays it like any run. Written before the
+        test answers, so the caller can read it at once. The test computes no air or timing
+        accounting: those columns are NaN. None when the disk refuses it (the verdict stands;
+        the writer's failure state reports the disk)."""
+        w = self.writer
+        try:
+            run_id = w.call("create_run", cfg.model_dump(mode="json"), self.versions, self.backend, "running")
+        except StorageError:
+            return None
+        per_chunk = chunk_ticks(cfg.controller.sample_time_s)
+        extra = np.full((rows.shape[0], N_EXTRA), np.nan)
+        for chunk, tick0 in enumerate(range(0, rows.shape[0], per_chunk)):
+            w.submit("append_chunk", run_id, chunk, tick0, rows[tick0:tick0 + per_chunk], extra[tick0:tick0 + per_chunk])
+        summary = {"kind": kind, kind: result, "energy": None, "tracking": None, "ps": None, "ticks": rows.shape[0],
+                   "samples": rows.shape[0], "end": "completed", "ended_by": "completed"}
+        w.call("set_status", run_id, "done", summary)
+        return run_id
 
     def _execute_rig_check(self, cfg: ExperimentConfig, step: str, signal: str | None, swing_deg: float,
                            record_s: float) -> list[dict]:

@@ -27,6 +27,7 @@ from hardware.interlock import CLAMP_PRESSURE_BAR_ABS
 from hardware.rig_io import Measurement, RigIO
 from ppam_core.bangbang import BangBangLevels, bangbang_update
 from ppam_core.params import ResolvedParams
+from ppam_core.records import COLUMNS, OMEGA, P1, P2, SIGNAL_COLUMNS, T_S, THETA
 from ppam_core.signals import N_SIGNALS, open_valve_counts, signal_index, write_valve_counts
 from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3, pressure_after_s
 from server.control.plans import LeakTestPlan, ValveTestPlan
@@ -53,6 +54,8 @@ class Ticker:
         self.hb.arm(max(0.05, 20 * period_s))
         self.clock.start()
         self.k = 0
+        self._log: list[tuple] = []  # per tick: measured theta, omega, p1, p2 (abs) and the 8 signals written
+
 
     def tick(self, signals: np.ndarray) -> Measurement:
         self.clock.wait()
@@ -64,7 +67,8 @@ class Ticker:
         if self.stop.is_set():
             self.io.apply(self.io.closed_signals)
             raise ProcedureRefused("test stopped")
-        self.io.apply(signals)
+        out = self.io.apply(signals)
+        self._log.append((m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar, *out.tolist()))
         self.hb.beat()
         self.clock.advance(self.hb.ns)
         self.k += 1
@@ -73,6 +77,18 @@ class Ticker:
     def close(self) -> None:
         self.hb.disarm()
         self.clock.stop()
+
+    def record(self, atm_bar_abs: float) -> np.ndarray:
+        """Every tick so far as rows of the run layout (ppam_core.records: measured angle, gauge
+        pressures, the signals as written; what the test did not compute is NaN), so that the
+        test stores as a run that `ppam identify` replays."""
+        log = np.array(self._log, dtype=np.float64).reshape(-1, 12)
+        rows = np.full((log.shape[0], len(COLUMNS)), np.nan)
+        rows[:, T_S] = np.arange(log.shape[0]) * self.period_s
+        rows[:, THETA], rows[:, OMEGA] = log[:, 0], log[:, 1]
+        rows[:, P1], rows[:, P2] = log[:, 2] - atm_bar_abs, log[:, 3] - atm_bar_abs
+        rows[:, SIGNAL_COLUMNS] = log[:, 4:]
+        return rows
 
 
 def _load_kernels() -> None:
@@ -190,6 +206,7 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
         _hold(tk, 0.05)
     finally:
         tk.close()
+    record = tk.record(rp.plant.pneu.atm_pa * 1e-5)
     t = np.array(log_t)
     th = np.array(log_theta)
     p = np.array(log_p)
@@ -212,6 +229,7 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
         "start_bar_abs": plan.start_pressure(), "predicted_end_bar_abs": predicted_end,
         "stopped_at_limit": stopped_at_limit, "pulses": pulses,
         "samples": {"t_s": t.tolist(), "p_bar_abs": p.tolist(), "signal": log_sig},
+        "record": record,
     }
 
 

@@ -1,19 +1,24 @@
-"""Stored runs as identification records (ppam_core.identification.record)."""
+"""Stored runs as identification records (ppam_core.identification.record), and the fitted
+conductance of a stored valve test."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ppam_core.config import ConfigError, build_config, parse_set
-from ppam_core.identification.record import CHANNELS, Record, record_from_columns
+from ppam_core.identification.record import CHANNELS, VALVE_TEST_WINDOW_S, WINDOW_S, Record, record_from_columns
+from ppam_core.identification.valve import valve_conductance, valve_scale_key
 from server.runs.storage import COLUMNS, DB_FILE, RunStore
+
+VALVE_TEST = "valve_test"  # the summary `kind` of a run that a valve test stored (server/control/rig_service.py)
 
 
 def run_records(data_dir: Path, run_ids: Sequence[int], sets: Sequence[str] = (),
                 needs: tuple[str, ...] = CHANNELS + ("valves",)) -> list[Record]:
     """Each run with the configuration it ran with (then `sets` on top); a missing run or
-    directory is a ConfigError naming it."""
+    directory is a ConfigError naming it. A valve test's run is replayed in its shorter windows."""
     if not (data_dir / DB_FILE).exists():
         raise ConfigError([f"--data {data_dir}: no {DB_FILE} there (no recorded runs)"])
     store = RunStore.in_dir(data_dir, readonly=True)
@@ -24,7 +29,36 @@ def run_records(data_dir: Path, run_ids: Sequence[int], sets: Sequence[str] = ()
             if run is None:
                 raise ConfigError([f"--run {run_id}: no such run in {data_dir}"])
             cfg = build_config(run.config, [parse_set(s) for s in sets])
-            records.append(record_from_columns(f"run {run_id}", COLUMNS, store.read_samples(run_id), cfg, needs))
+            kind = (run.summary or {}).get("kind")
+            name = f"run {run_id}" + (" (valve test)" if kind == VALVE_TEST else "")
+            window_s = VALVE_TEST_WINDOW_S if kind == VALVE_TEST else WINDOW_S
+            records.append(record_from_columns(name, COLUMNS, store.read_samples(run_id), cfg, needs, window_s))
         return records
     finally:
         store.close()
+
+
+def valve_test_conductance(data_dir: Path, result: dict[str, Any], executor: Any = None) -> dict[str, Any]:
+    """The pulsed valve's fitted conductance against the nominal, from the run the valve test
+    stored (`result["run_id"]`), read back as `ppam identify --run` reads it. A test that stored
+    no run or too short a record answers with the reason (verdict "not fitted")."""
+    run_id = result.get("run_id")
+    try:
+        if run_id is None:
+            raise ConfigError(["the test's samples were not stored (see the storage state)"])
+        record = run_records(data_dir, [int(run_id)])[0]
+    except ConfigError as exc:
+        return {"key": valve_scale_key(result["muscle"], result["signal"]), "verdict": "not fitted",
+                "note": "; ".join(exc.problems)}
+    return valve_conductance(record, result["muscle"], result["signal"], executor).as_dict()
+
+
+def conductance_line(c: dict[str, Any]) -> str:
+    """One line of the fitted conductance for the CLI and the Valve Test tab."""
+    if c.get("c_std_l_min_bar") is None:
+        return f"conductance not fitted: {c.get('note') or c['verdict']}"
+    err = c.get("stderr_std_l_min_bar")
+    pm = f" ± {err:.2f}" if err is not None else " (± undetermined)"
+    return (f"conductance fitted from the pulse: C = {c['c_std_l_min_bar']:.2f}{pm} Std.l/min/bar per valve, nominal "
+            f"{c['nominal_c_std_l_min_bar']:.2f} (valve_c x {c['key'].rsplit('.', 1)[-1]}), ratio {c['ratio']:.3f}: "
+            f"{c['verdict']} (tolerance ±{c['tolerance'] * 100:g} %)")

@@ -346,6 +346,9 @@ class LabService:
                                 **req.model_dump(exclude={"muscle", "signal"}, exclude_none=True))
         except ValueError as exc:  # e.g. a signal name the rig does not have
             raise Invalid([str(exc)]) from None
+        from server.runs.identification_records import valve_test_conductance  # scipy: only when needed
+
+        result["conductance"] = valve_test_conductance(self.data_dir, result)
         self.last_valve_test = result
         self.audit("valve_test", who, muscle=req.muscle, signal=req.signal, pulses=req.pulses,
                    pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
