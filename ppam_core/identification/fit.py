@@ -8,8 +8,8 @@ forward differences, its columns evaluated as one batch of parameter sets on the
 Uncertainty from the Jacobian at the optimum: cov = s^2 (J^T J)^-1 with s^2 the residual
 variance per degree of freedom (so a misfit model widens its own error bars); correlations
 from cov. A parameter is flagged when the data cannot separate it: a near-null direction of
-the column-normalised Jacobian, or a standard error above a quarter of its value (a pair correlated
-at 0.98 or more is named either way).
+the column-normalised Jacobian, no sensitivity at all, or a standard error above a quarter of its
+value (a pair correlated at 0.98 or more is named either way); each warning says which.
 """
 
 from __future__ import annotations
@@ -295,7 +295,8 @@ def _uncertainty(
         if s < NULL_DIRECTION * sv[0]:
             weak |= np.abs(vt[k]) > 0.3
     # cov of the normalised problem, then back to the parameters' units
-    inv_sv2 = np.where(sv > NULL_DIRECTION * sv[0], 1.0 / np.maximum(sv, 1e-300) ** 2, np.inf)
+    with np.errstate(divide="ignore", over="ignore"):  # a null singular value: inf, flagged below
+        inv_sv2 = np.where(sv > NULL_DIRECTION * sv[0], 1.0 / np.maximum(sv, 1e-300) ** 2, np.inf)
     with np.errstate(invalid="ignore"):
         cov_n = (vt.T * inv_sv2) @ vt if np.all(np.isfinite(inv_sv2)) else None
     warnings: list[str] = []
@@ -334,6 +335,10 @@ def _uncertainty(
                     warnings.append(f"{keys[i]} and {keys[j]} are correlated {corr[i, j]:+.3f}: determined, but "
                                     "their errors are inflated by it")
     weak |= vague
+    for i in np.flatnonzero(vague):
+        if not any(keys[i] in w for w in warnings):  # e.g. valve_b from choked flow only: (3.18a) has no b
+            warnings.append(f"{keys[i]}: ± {std[i]:.2g} on {values[i]:.4g}, more than {VAGUE:.0%} of it (or of a "
+                            "tenth of its bounds): these records barely depend on it")
     if np.any(norms == 0.0):
         for i in np.flatnonzero(norms == 0.0):
             warnings.append(f"{keys[i]}: the records do not depend on it at all")

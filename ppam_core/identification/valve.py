@@ -16,15 +16,8 @@ from typing import Any
 from ppam_core.identification.fit import identify
 from ppam_core.identification.menu import entry_for
 from ppam_core.identification.record import Record
+from ppam_core.identification.valve_verdict import C_TOLERANCE, SCALE_BOUNDS, valve_scale_key, verdict
 from ppam_core.signals import signal_index
-
-C_TOLERANCE = 0.10  # |fitted / nominal - 1| within this: the valve is as configured
-BLOCKED_BELOW = 0.25  # fitted / nominal below this: (nearly) blocked, not merely weak
-# Search bounds of the factor: down to almost shut (a blocked valve must not sit on a bound far
-# above its value) and up to the schema's 2.
-SCALE_BOUNDS = (0.02, 2.0)
-# the fit's verdicts, and "not fitted": the test stored no record long enough to fit (the server's)
-VERDICTS = ("within tolerance", "weak", "blocked", "above nominal", "not identifiable", "not fitted")
 
 
 @dataclass(frozen=True)
@@ -44,22 +37,6 @@ class ValveConductance:
                 "stderr_std_l_min_bar": self.stderr_c if finite else None, "ratio": self.ratio,
                 "ratio_stderr": self.stderr_c / self.nominal_c if finite and self.nominal_c > 0 else None,
                 "verdict": self.verdict, "tolerance": self.tolerance, "note": self.note}
-
-
-def valve_scale_key(muscle: int, signal: str) -> str:
-    return f"model.pneumatics.valve_c_scale[{signal_index(muscle, signal)}]"
-
-
-def verdict(ratio: float, identifiable: bool, tolerance: float = C_TOLERANCE) -> str:
-    if not identifiable or not math.isfinite(ratio):
-        return "not identifiable"
-    if ratio < BLOCKED_BELOW:
-        return "blocked"
-    if ratio < 1.0 - tolerance:
-        return "weak"
-    if ratio > 1.0 + tolerance:
-        return "above nominal"
-    return "within tolerance"
 
 
 def valve_conductance(rec: Record, muscle: int, signal: str, executor: Any = None) -> ValveConductance:

@@ -170,7 +170,8 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
     plan = _plan(ValveTestPlan, "valve test", muscle=args.muscle, signal=args.signal, pulses=args.pulses,
                  pulse_s=args.pulse_ms * 1e-3, gap_s=args.gap_ms * 1e-3, start_bar_abs=args.start_bar_abs,
                  tolerance=args.tolerance)
-    from server.runs.identification_records import conductance_line, valve_test_conductance
+    from ppam_core.identification.valve_verdict import conductance_line
+    from server.runs.identification_records import valve_test_conductance
 
     def test(svc: Any) -> dict:
         result = svc.valve_test(plan.muscle, plan.signal, config=cfg,

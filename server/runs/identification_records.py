@@ -9,7 +9,8 @@ from typing import Any
 
 from ppam_core.config import ConfigError, build_config, parse_set
 from ppam_core.identification.record import CHANNELS, VALVE_TEST_WINDOW_S, WINDOW_S, Record, record_from_columns
-from ppam_core.identification.valve import valve_conductance, valve_scale_key
+from ppam_core.identification.valve import valve_conductance
+from ppam_core.identification.valve_verdict import valve_scale_key
 from server.runs.storage import COLUMNS, DB_FILE, RunStore
 
 VALVE_TEST = "valve_test"  # the summary `kind` of a run that a valve test stored (server/control/rig_service.py)
@@ -52,13 +53,3 @@ def valve_test_conductance(data_dir: Path, result: dict[str, Any], executor: Any
                 "note": "; ".join(exc.problems)}
     return valve_conductance(record, result["muscle"], result["signal"], executor).as_dict()
 
-
-def conductance_line(c: dict[str, Any]) -> str:
-    """One line of the fitted conductance for the CLI and the Valve Test tab."""
-    if c.get("c_std_l_min_bar") is None:
-        return f"conductance not fitted: {c.get('note') or c['verdict']}"
-    err = c.get("stderr_std_l_min_bar")
-    pm = f" ± {err:.2f}" if err is not None else " (± undetermined)"
-    return (f"conductance fitted from the pulse: C = {c['c_std_l_min_bar']:.2f}{pm} Std.l/min/bar per valve, nominal "
-            f"{c['nominal_c_std_l_min_bar']:.2f} (valve_c x {c['key'].rsplit('.', 1)[-1]}), ratio {c['ratio']:.3f}: "
-            f"{c['verdict']} (tolerance ±{c['tolerance'] * 100:g} %)")

@@ -8,6 +8,7 @@ from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from ppam_core.config import schema_field
+from ppam_core.identification.valve_verdict import BLOCKED_BELOW, C_TOLERANCE, VERDICTS
 from server.runs.storage import RunStatus
 
 MAX_RUN_ID = 2**62  # SQLite integers are 64-bit: larger ids cannot exist (and must not overflow)
@@ -81,6 +82,22 @@ class GainsResult(_Open):
     applied_to_run: bool
 
 
+class ValveConductance(BaseModel):
+    """The pulsed valve's conductance fitted from the test's record (ppam_core/identification/valve.py)."""
+
+    key: str = Field(..., description="the fitted key, model.pneumatics.valve_c_scale[i] of the pulsed signal")
+    nominal_c_std_l_min_bar: float | None = Field(None, description="valve_c x valve_c_scale[i] of the configuration, "
+                                                  "per valve (an exhaust signal drives a pair)")
+    c_std_l_min_bar: float | None = Field(None, description="fitted conductance per valve (Std.l/min/bar)")
+    stderr_std_l_min_bar: float | None = Field(None, description="its standard error; null when undetermined")
+    ratio: float | None = Field(None, description="fitted / nominal")
+    ratio_stderr: float | None = None
+    verdict: Literal[VERDICTS] = Field(..., description="within tolerance | weak (below 1 - tolerance) | blocked "
+                                       f"(below {BLOCKED_BELOW:g}) | above nominal | not identifiable | not fitted")
+    tolerance: float = Field(C_TOLERANCE, description="allowed |ratio - 1| for `within tolerance`")
+    note: str = ""
+
+
 class ValveTestResult(_Open):
     muscle: int
     signal: str
@@ -90,6 +107,9 @@ class ValveTestResult(_Open):
     model_config = ConfigDict(extra="allow", populate_by_name=True)
     passed: bool = Field(..., alias="pass", serialization_alias="pass")
     samples: dict[str, Any]
+    run_id: int | None = Field(None, description="the run the test's every tick was stored as (ppam identify --run ID); "
+                               "null when the disk refused it")
+    conductance: ValveConductance
 
 
 class LeaseView(BaseModel):

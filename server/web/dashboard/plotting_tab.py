@@ -38,6 +38,17 @@ def _axes(right_label: str | None = None) -> tuple:
     return tuple(axes)
 
 
+def _test_kind(run: dict) -> str | None:
+    """"valve_test" for the run a valve test stored (server/control/rig_service.py), else None."""
+    return (run.get("summary") or {}).get("kind")
+
+
+def run_label(run: dict) -> str:
+    test = _test_kind(run)
+    what = f" · {test.replace('_', ' ')} m{run['summary'][test]['muscle']} {run['summary'][test]['signal']}" if test else ""
+    return f"run {run['id']}{what} · {run['status']} · {run['created'][:19]}"
+
+
 def energy_markdown(run: dict | None) -> str:
     if not run:
         return "No finished run yet."
@@ -129,13 +140,15 @@ class PlottingTab:
     # -- history -------------------------------------------------------------------------------------
     def refresh_history(self) -> None:
         runs = self.ctx.service.list_runs(50)
-        labels = {f"run {r['id']} · {r['status']} · {r['created'][:19]}": r["id"] for r in runs}
+        labels = {run_label(r): r["id"] for r in runs}
         self._run_ids = labels
         options = tuple(labels) or ("(none)",)
         if tuple(self.runs.options) != options:
             self.runs.options = options
-            self.runs.value = options[0]
-        finished = next((r for r in runs if r["status"] in TERMINAL_STATUSES), None)
+            # the newest experiment: a valve test's stored run (for ppam identify) has no energy
+            experiments = [run_label(r) for r in runs if not _test_kind(r)]
+            self.runs.value = (experiments or options)[0]
+        finished = next((r for r in runs if r["status"] in TERMINAL_STATUSES and not _test_kind(r)), None)
         self.energy.content = energy_markdown(finished)
         self._link_review(self._run_ids.get(self.runs.value))
 

@@ -1,6 +1,7 @@
 """Valve Test tab (thesis Figure 2.23): pick a muscle and one of its valve signals, a pulse
 pattern, start; the pressure response and the verdict against the ISO 6358 model's slope
-(server/control/valve_test.py, run by the controller process). The leak test fills both
+(server/control/valve_test.py, run by the controller process), then the valve's conductance
+fitted from the test's stored record against the nominal, with its verdict. The leak test fills both
 muscles, closes every valve and judges the picked muscle's pressure slope. The inputs are each
 browser's own; their defaults and ranges are the procedures' plans (server/control/plans.py,
 also the HTTP bodies and the CLI's)."""
@@ -13,6 +14,7 @@ import numpy as np
 import viser.uplot as uplot
 from pydantic import BaseModel, ValidationError
 
+from ppam_core.identification.valve_verdict import conductance_line
 from ppam_core.signals import SIGNAL_KINDS
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.web.dashboard.context import DashboardContext
@@ -42,6 +44,8 @@ def verdict_markdown(r: dict) -> str:
         f"{r['expected_slope_bar_s']:.2f} bar/s" + (f", ratio {ratio:.2f} (tolerance ±{r['tolerance'] * 100:.0f} %)"
                                                    if ratio is not None and np.isfinite(ratio) else ""),
     ]
+    if r.get("conductance"):
+        lines.append(conductance_line(r["conductance"]))
     if r.get("stopped_at_limit"):
         lines.append("Stopped at the 4 bar abs limit.")
     return "\n\n".join(lines)
