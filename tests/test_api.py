@@ -133,13 +133,19 @@ def test_estop_latches_until_reset(api: httpx.Client, op: httpx.Client) -> None:
     assert estops and estops[0]["detail"]["source"] == "api-token"
 
 
-def test_valve_test_reports_slope_and_verdict(op: httpx.Client) -> None:
+def test_valve_test_reports_slope_and_verdict(api: httpx.Client, op: httpx.Client) -> None:
     r = op.post("/api/valve-test", json={"muscle": 1, "signal": "inlet_a"})
     assert r.status_code == 200, r.text
     res = r.json()
     assert res["pass"] is True
     assert res["pressure_slope_bar_s"] > 0 and res["expected_slope_bar_s"] > 0
     assert len(res["samples"]["t_s"]) == len(res["samples"]["p_bar_abs"]) > 10
+    # the nominal rig's valve: its fitted C is the configured 25 Std.l/min/bar (valve_c x valve_c_scale[0] = 1)
+    c = res["conductance"]
+    assert c["key"] == "model.pneumatics.valve_c_scale[0]" and c["nominal_c_std_l_min_bar"] == 25.0
+    assert abs(c["c_std_l_min_bar"] - 25.0) <= 0.05 * 25.0 and c["verdict"] == "within tolerance", c
+    stored = api.get(f"/api/runs/{res['run_id']}").json()  # every tick of the test, for ppam identify
+    assert stored["summary"]["kind"] == "valve_test" and stored["samples"] > 10
 
 
 def test_leak_test_reports_the_closed_muscle_pressure_slope_and_verdict(api: httpx.Client, op: httpx.Client) -> None:

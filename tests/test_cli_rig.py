@@ -33,10 +33,13 @@ def test_ppam_run_refuses_a_pressure_clamp_an_offline_study_may_use(tmp_path):
 
 
 def test_ppam_valve_test_reports_slopes_and_verdict(tmp_path):
-    rc, out, err = ppam("valve-test", "--muscle", "1", "--signal", "exhaust_a", "--pulses", "2", data=tmp_path)
+    rc, out, err = ppam("valve-test", "--muscle", "1", "--signal", "exhaust_a", data=tmp_path)
     doc = json.loads(out)
     assert rc == 0 and doc["pass"] is True, err
     assert doc["pressure_slope_bar_s"] < 0 and doc["expected_slope_bar_s"] < 0
+    c = doc["conductance"]  # the nominal rig: valve_c 25 x valve_c_scale[2] 1
+    assert abs(c["c_std_l_min_bar"] - 25.0) <= 0.05 * 25.0 and c["verdict"] == "within tolerance", c
+    assert RunStore.in_dir(tmp_path, readonly=True).get_run(doc["run_id"]).summary["kind"] == "valve_test"
 
 
 def test_ppam_leak_test_reports_the_pressure_slope_and_verdict(tmp_path):
