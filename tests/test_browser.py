@@ -125,6 +125,7 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
     page.get_by_role("button", name="Start valve test").click()
     page.get_by_text(re.compile(r"PASS: muscle 1 inlet_a|FAIL: muscle 1 inlet_a")).wait_for()
     assert page.get_by_text("PASS: muscle 1 inlet_a").count() == 1
+    page.get_by_text(re.compile(r"conductance fitted from the pulse: C = .* nominal 25\.00 .*: within tolerance")).wait_for()
     shot(page, "06_valve_test")
 
     # download the energy report of the run

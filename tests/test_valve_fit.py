@@ -86,7 +86,8 @@ def inlet_test_rows():
     """Muscle 1's inlet A tested on a rig whose valves have C = 21 and b = 0.35 (nominal 25, 0.3)."""
     rig = truth_rig({"pneumatics": {"valve_c": 21.0, "valve_b": 0.35}})
     io = RigIO(rig, Interlock(), nominal_calibration(load_channel_map()))
-    r = run_valve_test(io, resolve(CFG), ValveTestPlan(muscle=1, signal="inlet_a", pulses=6), 0.002, threading.Event(), Heartbeat())
+    plan = ValveTestPlan(muscle=1, signal="inlet_a", pulses=6)  # 6: the pulses alone fill the 0.6 s a fit needs
+    r = run_valve_test(io, resolve(CFG), plan, 0.002, threading.Event(), Heartbeat())
     first_pulse = int(round(r["samples"]["t_s"][0] / 0.002)) - 1  # the row of the first pulse tick
     return r["record"], first_pulse
 
