@@ -31,7 +31,9 @@ from server.control.plans import ValveTestPlan
 from server.control.rig_service import RigService
 from server.control.rt_loop import Heartbeat
 from server.control.valve_test import run_valve_test
+from server.runs.document import load_run_document
 from server.runs.identification_records import run_records, valve_test_conductance
+from server.runs.report import report_pdf
 from server.runs.storage import RunStore
 
 CFG = load_config()
@@ -68,6 +70,8 @@ def test_a_valve_test_is_stored_as_a_run_that_identify_replays(weak_valve_test):
     assert rows[:, COL["m1_exhaust_a"]].sum() >= 5 * 10
     rec = run_records(data, [result["run_id"]])[0]
     assert rec.window_s == VALVE_TEST_WINDOW_S and rec.samples == rows.shape[0]
+    # a run like the others: its report renders without the loop timing a test does not keep
+    assert report_pdf(load_run_document(store, result["run_id"])).startswith(b"%PDF")
 
 
 def test_the_weak_valves_conductance_from_its_valve_test_is_within_5_percent_of_the_truth(weak_valve_test):

@@ -7,7 +7,8 @@ everything that touches the rig runs on the one "ppam-rt" thread:
 - idle: a monitor ticks every IDLE_PERIOD_S (interlocks stay live: e-stop, overpressure,
   sensors), holding the valves closed (or safe when tripped), and publishes telemetry;
 - a run: the deadline-scheduled loop of rt_loop.run_experiment, chunks to the store;
-- a valve or leak test: server/control/valve_test.py on the same guarded rig.
+- a valve or leak test: server/control/valve_test.py on the same guarded rig (a valve test's
+  every tick is then stored as a done run, summary `kind` = "valve_test", for `ppam identify`).
 
 Messages published through `emit(dict)`: {"kind": "telemetry", ...} (see rt_loop.telemetry_message)
 and {"kind": "status", "state", "run_id", "event", ...} on every state change.

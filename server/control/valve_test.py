@@ -5,7 +5,10 @@ exhaust), then one signal of one muscle is pulsed (default 5 x 20 ms on, 80 ms o
 each pulse the measured pressure slope (a least-squares line through the samples taken while
 the valve is fully open) is compared with the ISO 6358 model's expectation at the measured
 pressure and volume (eq 3.17, volume change from the measured angle): pass when the mean
-measured slope is within `tolerance` of the mean expected one.
+measured slope is within `tolerance` of the mean expected one. Every tick of the test, the preset
+included, is also returned as `record` (rows of the run layout): the rig service stores it as a
+run that `ppam identify` replays, and the valve's conductance is fitted from it
+(ppam_core/identification/valve.py).
 
 Leak test: both muscles filled (one alone would swing the pendulum to its stop), every valve
 closed; the decay of P (V/V0)^n (constant for a tight closed muscle however the pendulum swings)

@@ -259,7 +259,7 @@ def loop_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure | None
     period after its deadline is a missed deadline (the loop's count), and sustained misses trip
     the loop ("overrun"), so the figure and the events tell the same story."""
     n = min(doc.lateness_s.size, doc.rows.shape[0])
-    if n == 0:
+    if n == 0 or not np.isfinite(doc.compute_s[:n]).any():  # a valve test's stored run keeps no tick timing
         return None
     period = doc.config.controller.sample_time_s
     t = doc.column("t_s")[:n]

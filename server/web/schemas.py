@@ -45,7 +45,8 @@ class RunView(_Open):
     ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
                                  "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
                                  "null while queued or running")
-    summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended)")
+    summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended); the run "
+                                           "a valve test stored: `kind` valve_test and its verdict under `valve_test`")
     loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")
 
 
