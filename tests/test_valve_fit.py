@@ -9,6 +9,7 @@ non-ideal pressure sensors (3 mbar noise and a 12-bit converter). Expected value
 
 from __future__ import annotations
 
+import json
 import threading
 
 import numpy as np
@@ -27,6 +28,7 @@ from ppam_core.identification.record import VALVE_TEST_WINDOW_S, record_from_col
 from ppam_core.params import resolve
 from ppam_core.records import COL, COLUMNS, SIGNAL_COLUMNS
 from ppam_core.truth import PlantTruth
+from server.cli.main import main
 from server.control.plans import ValveTestPlan
 from server.control.rig_service import RigService
 from server.control.rt_loop import Heartbeat
@@ -59,7 +61,7 @@ def weak_valve_test(tmp_path_factory):
     return data, result
 
 
-def test_a_valve_test_is_stored_as_a_run_that_identify_replays(weak_valve_test):
+def test_a_valve_test_is_stored_as_a_run_that_identify_replays(weak_valve_test, capsys):
     data, result = weak_valve_test
     store = RunStore.in_dir(data, readonly=True)
     run = store.get_run(result["run_id"])
@@ -70,6 +72,11 @@ def test_a_valve_test_is_stored_as_a_run_that_identify_replays(weak_valve_test):
     assert rows[:, COL["m1_exhaust_a"]].sum() >= 5 * 10
     rec = run_records(data, [result["run_id"]])[0]
     assert rec.window_s == VALVE_TEST_WINDOW_S and rec.samples == rows.shape[0]
+    rc = main(["identify", "--run", str(result["run_id"]), "--data", str(data), "--params", WEAK, "--workers", "1",
+               "--json"])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    assert abs(json.loads(out.out)["parameters"][WEAK]["value"] - TRUTH[WEAK]) <= 0.05 * TRUTH[WEAK]
     # a run like the others: its report renders without the loop timing a test does not keep
     assert report_pdf(load_run_document(store, result["run_id"])).startswith(b"%PDF")
 
