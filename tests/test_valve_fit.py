@@ -32,7 +32,7 @@ from server.cli.main import main
 from server.control.plans import ValveTestPlan
 from server.control.rig_service import RigService
 from server.control.rt_loop import Heartbeat
-from server.control.valve_test import run_valve_test
+from server.control.valve_test import ProcedureTripped, run_valve_test
 from server.runs.document import load_run_document
 from server.runs.identification_records import run_records, valve_test_conductance
 from server.runs.report import report_pdf
@@ -129,3 +129,20 @@ def test_c_and_b_from_choked_flow_only_flag_b_and_an_unchoked_part_separates_the
     assert c.identifiable and b.identifiable, warnings
     assert abs(c.value - 21.0) <= 0.05 * 21.0 and abs(c.value - 21.0) <= 3.0 * c.stderr
     assert abs(b.value - 0.35) <= 3.0 * b.stderr
+
+
+def test_a_valve_test_the_interlock_trips_is_stored_as_an_aborted_run_with_its_ticks(tmp_path):
+    rig = SimRig(CFG)
+    rig.faults.stuck_open, rig.faults.stuck_closed = {0}, {2, 3}  # muscle 1 fills and cannot vent: overpressure
+    svc = RigService(rig, tmp_path).start()
+    try:
+        with pytest.raises(ProcedureTripped):
+            svc.valve_test(1, "exhaust_a", config=CFG)
+    finally:
+        svc.shutdown()
+    store = RunStore.in_dir(tmp_path, readonly=True)
+    (run,) = store.list_runs()
+    assert run.status == "aborted" and run.summary["kind"] == "valve_test"
+    assert run.summary["ended_by"] == "overpressure" and "interlock tripped" in run.summary["valve_test"]["error"]
+    rows = store.read_samples(run.id)
+    assert rows.shape[0] > 10 and (rows[:, COL["p1_bar"]] + 1.0).max() > 4.0  # it kept the rise to the trip

@@ -497,8 +497,15 @@ class RigService:
         period = cfg.controller.sample_time_s
         self.interlock.set_tick_period(period)
         if job.kind == "valve_test":
-            with realtime_section():  # watched like a run: a busy host must not starve it into a watchdog trip
-                result = run_valve_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
+            plan = job.args["plan"]
+            try:
+                with realtime_section():  # watched like a run: a busy host must not starve it into a watchdog trip
+                    result = run_valve_test(self.io, rp, plan, period, self._stop_run, self.heartbeat)
+            except ProcedureTripped as exc:
+                if exc.record is not None and exc.record.shape[0]:
+                    self._store_test_run(cfg, exc.record, "valve_test",
+                                         {"muscle": plan.muscle, "signal": plan.signal, "error": str(exc)}, "aborted")
+                raise
             doc = {k: v for k, v in result.items() if k not in ("samples", "record")}
             result["run_id"] = self._store_test_run(cfg, result.pop("record"), "valve_test", doc)
             self._log_event("valve_test", {**doc, "run_id": result["run_id"]})
@@ -528,12 +535,14 @@ class RigService:
             return {"volts": (acc / n).tolist()}
         raise ValueError(f"unknown job {job.kind}")
 
-    def _store_test_run(self, cfg: ExperimentConfig, rows: np.ndarray, kind: str, result: dict) -> int | None:
-        """A test's every tick as a done run (summary `kind` names the test, `result` is its
-        verdict), so that `ppam identify --run ID` replays it like any run. Written before the
-        test answers, so the caller can read it at once. The test computes no air or timing
-        accounting: those columns are NaN. None when the disk refuses it (the verdict stands;
-        the writer's failure state reports the disk)."""
+    def _store_test_run(self, cfg: ExperimentConfig, rows: np.ndarray, kind: str, result: dict,
+                        status: str = "done") -> int | None:
+        """A test's every tick as a run (summary `kind` names the test, `result` is its verdict;
+        `aborted` with the error when the interlock tripped during it), so that `ppam identify
+        --run ID` replays it like any run. Written before the test answers, so the caller can
+        read it at once. The test computes no air or timing accounting: those columns are NaN.
+        None when the disk refuses it (the verdict stands; the writer's failure state reports
+        the disk)."""
         w = self.writer
         try:
             run_id = w.call("create_run", cfg.model_dump(mode="json"), self.versions, self.backend, "running")
@@ -543,9 +552,11 @@ class RigService:
         extra = np.full((rows.shape[0], N_EXTRA), np.nan)
         for chunk, tick0 in enumerate(range(0, rows.shape[0], per_chunk)):
             w.submit("append_chunk", run_id, chunk, tick0, rows[tick0:tick0 + per_chunk], extra[tick0:tick0 + per_chunk])
+        trip = self.interlock.trip_record
+        ended_by = "completed" if status == "done" else trip.reason if trip is not None else "tripped"
         summary = {"kind": kind, kind: result, "energy": None, "tracking": None, "ps": None, "ticks": rows.shape[0],
-                   "samples": rows.shape[0], "end": "completed", "ended_by": "completed"}
-        w.call("set_status", run_id, "done", summary)
+                   "samples": rows.shape[0], "end": "completed" if status == "done" else "tripped", "ended_by": ended_by}
+        w.call("set_status", run_id, status, summary)
         return run_id
 
     def _execute_rig_check(self, cfg: ExperimentConfig, step: str, signal: str | None, swing_deg: float,

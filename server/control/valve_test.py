@@ -42,7 +42,10 @@ class ProcedureRefused(RuntimeError):
 
 
 class ProcedureTripped(RuntimeError):
-    """The interlock tripped during the test (the rig is in the safe state)."""
+    """The interlock tripped during the test (the rig is in the safe state). `record`: the
+    test's ticks until then (run layout) when it had begun, else None."""
+
+    record: np.ndarray | None = None
 
 
 class Ticker:
@@ -207,6 +210,9 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
             if stopped_at_limit:
                 break
         _hold(tk, 0.05)
+    except ProcedureTripped as exc:
+        exc.record = tk.record(rp.plant.pneu.atm_pa * 1e-5)  # an aborted test keeps its data
+        raise
     finally:
         tk.close()
     record = tk.record(rp.plant.pneu.atm_pa * 1e-5)
