@@ -125,7 +125,8 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
     page.get_by_role("button", name="Start valve test").click()
     page.get_by_text(re.compile(r"PASS: muscle 1 inlet_a|FAIL: muscle 1 inlet_a")).wait_for()
     assert page.get_by_text("PASS: muscle 1 inlet_a").count() == 1
-    page.get_by_text(re.compile(r"conductance fitted from the pulse: C = .* nominal 25\.00 .*: within tolerance")).wait_for()
+    page.get_by_text("Conductance within tolerance").wait_for()  # the valve's C fitted from the test's run
+    assert page.get_by_text("nominal: valve_c × valve_c_scale[0]").count() == 1
     shot(page, "06_valve_test")
 
     # download the energy report of the run

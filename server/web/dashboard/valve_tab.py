@@ -14,7 +14,6 @@ import numpy as np
 import viser.uplot as uplot
 from pydantic import BaseModel, ValidationError
 
-from ppam_core.identification.valve_verdict import conductance_line
 from ppam_core.signals import SIGNAL_KINDS
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.web.dashboard.context import DashboardContext
@@ -45,10 +44,28 @@ def verdict_markdown(r: dict) -> str:
                                                    if ratio is not None and np.isfinite(ratio) else ""),
     ]
     if r.get("conductance"):
-        lines.append(conductance_line(r["conductance"]))
+        lines.append(conductance_markdown(r["conductance"], r.get("run_id")))
     if r.get("stopped_at_limit"):
         lines.append("Stopped at the 4 bar abs limit.")
     return "\n\n".join(lines)
+
+
+def conductance_markdown(c: dict, run_id: int | None) -> str:
+    """The valve's conductance fitted from the test's stored run, beside the nominal."""
+    if c.get("c_std_l_min_bar") is None:
+        return f"Conductance not fitted: {c.get('note') or c['verdict']}"
+
+    def pm(err: float | None, digits: int) -> str:
+        return f" ± {err:.{digits}f}" if err is not None else " (± undetermined)"
+
+    return "\n".join([
+        f"**Conductance {c['verdict']}** (tolerance ±{c['tolerance'] * 100:g} % of the nominal; fitted from the "
+        f"test's record, run {run_id})", "",
+        "| C per valve | Std.l/min/bar |", "|---|---:|",
+        f"| fitted from the pulse | {c['c_std_l_min_bar']:.2f}{pm(c.get('stderr_std_l_min_bar'), 2)} |",
+        f"| nominal: valve_c × {c['key'].rsplit('.', 1)[-1]} | {c['nominal_c_std_l_min_bar']:.2f} |",
+        f"| ratio | {c['ratio']:.3f}{pm(c.get('ratio_stderr'), 3)} |",
+    ])
 
 
 def leak_markdown(r: dict) -> str:
