@@ -35,7 +35,7 @@ from server.control.rt_loop import Heartbeat
 from server.control.valve_test import ProcedureTripped, run_valve_test
 from server.runs.document import load_run_document
 from server.runs.identification_records import run_records, valve_test_conductance
-from server.runs.report import report_pdf
+from server.runs.report import loop_figure
 from server.runs.storage import RunStore
 
 CFG = load_config()
@@ -77,8 +77,9 @@ def test_a_valve_test_is_stored_as_a_run_that_identify_replays(weak_valve_test, 
     out = capsys.readouterr()
     assert rc == 0, out.err
     assert abs(json.loads(out.out)["parameters"][WEAK]["value"] - TRUTH[WEAK]) <= 0.05 * TRUTH[WEAK]
-    # a run like the others: its report renders without the loop timing a test does not keep
-    assert report_pdf(load_run_document(store, result["run_id"])).startswith(b"%PDF")
+    # a run like the others, but without the loop timing a test does not keep: the report leaves that page out
+    doc = load_run_document(store, result["run_id"])
+    assert np.isnan(doc.compute_s).all() and loop_figure(doc, []) is None
 
 
 def test_the_weak_valves_conductance_from_its_valve_test_is_within_5_percent_of_the_truth(weak_valve_test):
