@@ -16,12 +16,19 @@
 Hypothesis runs without its per-example deadline (200 ms by default): a deadline is a wall-clock
 assertion, and on a loaded host one example can take a second.
 
-The numba kernels are cached on disk (ppam_core/jit.py); `_warm_kernels` compiles them once at
-the start of the session, before any process is spawned, so no test (or server start) pays for
-a compile inside a watched loop or a timeout.
+The suite runs on pytest-xdist workers (`make test`: `-n 3 --dist loadfile`, so a module's
+fixtures stay in one worker; each worker has its own session and its own `served`). The numba
+kernels are cached on disk (ppam_core/jit.py); `pytest_configure` compiles them once, in the
+main process before any worker or server is spawned, so no test pays for a compile inside a
+watched loop or a timeout, and the workers load them from the cache. Each session gets its own
+lock directory for the NI device locks (`PPAM_LOCK_DIR`): two workers' card tests (the labelled
+nidaqmx double) must not contend for one `Dev1` lock in /tmp.
 """
 
 from __future__ import annotations
+
+import os
+import tempfile
 
 import httpx
 import pytest
@@ -35,11 +42,16 @@ settings.register_profile("ppam", deadline=None, suppress_health_check=[HealthCh
 settings.load_profile("ppam")
 
 
-@pytest.fixture(scope="session", autouse=True)
+def pytest_configure(config: pytest.Config) -> None:
+    if not hasattr(config, "workerinput"):  # the main process: once, before the workers start
+        _warm_kernels()
+    os.environ["PPAM_LOCK_DIR"] = tempfile.mkdtemp(prefix="ppam-locks-")  # per process: per worker
+
+
 def _warm_kernels() -> None:
-    """Compile (or load from the on-disk cache) every kernel once per session: a short offline
-    simulation (plant, controller, energy) and a few ticks of the real-time loop on the
-    simulated rig (its warm-up, the leak and flow-estimate kernels)."""
+    """Compile (or load from the on-disk cache) every kernel: a short offline simulation (plant,
+    controller, energy) and a few ticks of the real-time loop on the simulated rig (its warm-up,
+    the leak and flow-estimate kernels)."""
     from hardware.calibration import nominal_calibration
     from hardware.channel_map import load_channel_map
     from hardware.interlock import Interlock
