@@ -5,7 +5,9 @@ is documented and its body matches the documented response model, the content ty
 Bounded: a few examples per operation (positive and negative generation), runs kept short by
 the server's configuration (0.5 s) so that a generated `POST /api/runs {}` ends quickly. The
 valve and leak tests are left out (a schema-valid plan may run for up to 24 or 30 s; their
-validation is tested in test_api, test_security and test_valve_test), and so is the PDF report
+validation is tested in test_api, test_security and test_valve_test), and so is `POST /api/identify`
+(a schema-valid request identifies up to 20 runs: seconds to minutes of CPU each; its refusals
+are tested in test_identify_api), and so is the PDF report
 (seconds of rendering per request; its
 run id is the same validated path parameter as the other downloads', and test_api checks the
 PDF), and the telemetry websocket (not an HTTP operation). The server is the module's own.
@@ -64,7 +66,9 @@ def _static_openapi() -> dict:
 
 SPEC = _static_openapi()
 schema = schemathesis.openapi.from_dict(SPEC).exclude(path="/api/valve-test").exclude(
-    path="/api/leak-test").exclude(path="/api/runs/{run_id}/report.pdf")
+    path="/api/leak-test").exclude(path="/api/identify").exclude(path="/api/runs/{run_id}/report.pdf")
+# JSON Schema cannot give each identified key its own range: a schema-valid value may get 422
+USE_MODEL = ("/api/identify/apply", "post")
 
 
 def test_live_schema_is_the_one_fuzzed(fuzz_server) -> None:
@@ -77,6 +81,8 @@ def test_api_conforms_to_its_schema(case, fuzz_server) -> None:
     excluded = []
     if (case.path, case.method.lower()) in WINDOW_OPERATIONS:
         excluded.append(positive_data_acceptance)  # t1 <= t0 is refused (documented), schema-valid
+    if (case.path, case.method.lower()) == USE_MODEL:
+        excluded.append(positive_data_acceptance)
     if (case.path, case.method.lower()) in CONFIG_BODY_OPERATIONS:
         # JSON Schema cannot say "energy.start_s < run.duration_s" and the other cross-field
         # rules (documented in the body's description): a schema-valid config may get 422.

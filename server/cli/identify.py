@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ppam_core.config import ConfigError, ExperimentConfig
-from ppam_core.identification.record import CHANNELS, Record, record_from_columns
+from ppam_core.identification.record import Record, record_from_columns
 
 
 def parse_bounds(text: str) -> tuple[str, tuple[float, float]]:
@@ -25,13 +25,6 @@ def parse_bounds(text: str) -> tuple[str, tuple[float, float]]:
         return key.strip(), (float(lo), float(hi))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected KEY=LO:HI, got '{text}'") from None
-
-
-def _run_records(args: argparse.Namespace, needs: tuple[str, ...]) -> list[Record]:
-    from server.cli.rig import _data_dir
-    from server.runs.identification_records import run_records
-
-    return run_records(_data_dir(args), args.run, args.set, needs)
 
 
 def _csv_records(args: argparse.Namespace, cfg: ExperimentConfig, needs: tuple[str, ...]) -> list[Record]:
@@ -53,38 +46,40 @@ def _csv_records(args: argparse.Namespace, cfg: ExperimentConfig, needs: tuple[s
 
 
 def _progress() -> tuple[Callable[[int, int], None], Callable[[], None]]:
+    """A tqdm bar on stderr, shown from the fit's first report (not before a refused input's message)."""
     from tqdm import tqdm
 
-    bar = tqdm(desc="identify", unit="replay", file=sys.stderr, dynamic_ncols=True)
-    return (lambda n, _total: bar.update(n)), bar.close
+    bars: list[tqdm] = []
+
+    def update(n: int, _total: int) -> None:
+        if not bars:
+            bars.append(tqdm(desc="identify", unit="replay", file=sys.stderr, dynamic_ncols=True))
+        bars[0].update(n)
+
+    return update, lambda: [b.close() for b in bars]
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from ppam_core.identification.fit import identify
-    from ppam_core.identification.menu import entry_for, parse_keys
     from server.cli.executors import open_executor
     from server.cli.main import _config
+    from server.runs.identification_job import NEEDS, IdentificationRequest, identify_records, identify_runs
 
-    entries = parse_keys(args.params)
-    bounds = {}
-    for key, rng in args.bounds:
-        entry_for(key)
-        if key not in {e.key for e in entries}:
-            raise ConfigError([f"--bounds {key}: not among --params"])
-        bounds[key] = rng
+    request = IdentificationRequest.parse(args.params, args.bounds)
     if bool(args.run) == bool(args.csv):
         raise ConfigError(["give --run ID (recorded runs) or --csv FILE, not both and not neither"])
-    needs = CHANNELS + ("valves",)
-    if args.run:
-        records = _run_records(args, needs)
-        base = _config(args) if args.config is not None else records[0].config
-    else:
-        base = _config(args)
-        records = _csv_records(args, base, needs)
     update, close = _progress()
     try:
         with open_executor(args.workers, args.dask) as executor:
-            result = identify(records, entries, base, bounds, executor, update)
+            if args.run:
+                from server.cli.rig import _data_dir
+
+                done = identify_runs(_data_dir(args), args.run, request, executor, update, args.set,
+                                     _config(args) if args.config is not None else None)
+                base, records, result = done.base, done.records, done.result
+            else:
+                base = _config(args)
+                records = _csv_records(args, base, NEEDS)
+                result = identify_records(records, request, base, executor, update)
     finally:
         close()
     doc = result.as_dict()

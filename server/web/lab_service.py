@@ -20,7 +20,8 @@ import os
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -29,11 +30,13 @@ import numpy as np
 from pydantic import ValidationError
 
 from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
+from ppam_core.identification.menu import entry_for, with_values
 from ppam_core.records import COLUMNS
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.datadir import StartRefused, atomic_write_text
 from server.runs.document import RunDocument, config_as_stored, load_run_document
 from server.runs.export import GAIN_COLUMNS, config_toml, csv_chunks, gain_schedule, with_gains
+from server.runs.identification_job import MAX_RUNS, IdentificationRequest, RunsIdentification, identify_runs, web_problems
 from server.runs.mat_export import mat_chunks, small_variables_mat
 from server.runs.report import report_pdf
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
@@ -90,12 +93,16 @@ class Controller(Protocol):
 
 @dataclass(frozen=True)
 class WebActivity:
-    """Work of the web process that must not overlap a run (e.g. a stiffness sweep from the
-    dashboard: on a small machine it would take the real-time loop's CPU)."""
+    """Work of the web process that must not overlap a run (a stiffness sweep from the
+    dashboard, a model identification: on a small machine it would take the real-time loop's CPU)."""
 
     what: str
     who: str
     started: float  # wall clock (s)
+    cancel_hint: str = ""  # how to stop it early, if it can be
+
+
+IDENTIFICATION = "model identification"
 
 
 class LabService:
@@ -223,13 +230,13 @@ class LabService:
             log.warning("audit %s by %s not stored: %s", action, who.name, exc)
 
     # -- work of the web process that excludes runs ------------------------------------------------
-    def begin_activity(self, what: str, who: Principal) -> None:
+    def begin_activity(self, what: str, who: Principal, cancel_hint: str = "") -> None:
         with self._activity_lock:
             if self._activity is not None:
                 raise Conflict(self._busy_text())
             if self.active_run_id() is not None:
                 raise Conflict(f"a run is active: the {what} would compete with the real-time loop; wait for it to end")
-            self._activity = WebActivity(what, who.name, time.time())
+            self._activity = WebActivity(what, who.name, time.time(), cancel_hint)
 
     def end_activity(self) -> None:
         with self._activity_lock:
@@ -248,8 +255,7 @@ class LabService:
         a = self._activity
         assert a is not None
         since = time.strftime("%H:%M:%S", time.localtime(a.started))
-        return (f"a {a.what} started by {a.who} at {since} is running: wait for it to finish "
-                "or cancel it (Study tab)")
+        return f"a {a.what} started by {a.who} at {since} is running: wait for it to finish{a.cancel_hint}"
 
     def holds_lease(self, who: Principal) -> bool:
         return self.lease.state().holder_id == who.id
@@ -406,6 +412,65 @@ class LabService:
         doc = self._call(self.controller.record_rig_check, checks)
         self.audit("rig_check", who, passed=doc["pass"])
         return doc
+
+    # -- model identification (issue 12) --------------------------------------------------------------
+    def identify(self, run_ids: Sequence[int], params: Sequence[str], bounds: Mapping[str, Sequence[float]],
+                 who: Principal, progress: Callable[[int, int], None] | None = None) -> RunsIdentification:
+        """`ppam identify --run` on this data directory, the current configuration as the nominal
+        model (what "Use as model" then changes). It holds the rig like a sweep (no run or test
+        meanwhile: its CPU would be the real-time loop's) and needs the lease for that; the
+        replays run in one worker process, so this process (event loop, e-stop) stays responsive."""
+        self.require_lease(who)
+        try:
+            request = IdentificationRequest.parse(list(params), list(bounds.items()))
+        except ConfigError as exc:
+            raise Invalid(web_problems(exc.problems)) from None
+        if not 1 <= len(run_ids) <= MAX_RUNS:
+            raise Invalid([f"runs: give 1 to {MAX_RUNS} run ids (GET /api/runs)"])
+        repeated = sorted({r for r in run_ids if list(run_ids).count(r) > 1})
+        if repeated:
+            raise Invalid([f"runs: run {repeated[0]} is repeated"])
+        for run_id in run_ids:
+            self._run_record(run_id)  # NotFound (404) names a run that does not exist
+        self.begin_activity(IDENTIFICATION, who)
+        try:
+            with ProcessPoolExecutor(max_workers=1) as pool:
+                done = identify_runs(self.data_dir, list(run_ids), request, pool, progress, base=self._config)
+        except ConfigError as exc:  # a run too short, bounds that exclude the nominal value, ...
+            raise Invalid(web_problems(exc.problems)) from None
+        finally:
+            self.end_activity()
+        result = done.result
+        self.audit("identify", who, runs=list(run_ids), params=[e.key for e in request.entries],
+                   values=result.values(identifiable_only=False), wall_s=round(result.wall_s, 2))
+        return done
+
+    def use_identified_model(self, values: Mapping[str, float], who: Principal) -> ExperimentConfig:
+        """Identified values (menu keys, e.g. `model.pneumatics.valve_c_scale[2]`) into the
+        configuration, validated by its schema; audited as `use_identified_model` with the values.
+        A refused key or value changes nothing."""
+        self.require_lease(who)
+        if not values:
+            raise Invalid(["values: give at least one identified value (key: value)"])
+        problems = []
+        for key in values:
+            try:
+                entry_for(key)
+            except ConfigError as exc:
+                problems += [p.replace("--params ", "values ", 1) for p in exc.problems]
+        if problems:
+            raise Invalid(problems)
+        with self._lock:
+            old = self._config
+            try:
+                cfg = with_values(old, {k: float(v) for k, v in values.items()})
+            except ConfigError as exc:
+                raise Invalid(exc.problems) from None
+            self._save_config(cfg)
+            self._config = cfg
+        self.audit("use_identified_model", who, values=dict(values),
+                   changed=config_changes(old.model_dump(mode="json"), cfg.model_dump(mode="json")))
+        return cfg
 
     # -- reading ------------------------------------------------------------------------------------
     def health(self) -> dict:

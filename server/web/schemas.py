@@ -8,6 +8,8 @@ from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 from ppam_core.config import schema_field
+from ppam_core.identification.menu import MENU
+from server.runs.identification_job import MAX_RUNS as MAX_IDENTIFY_RUNS
 from server.runs.storage import RunStatus
 
 MAX_RUN_ID = 2**62  # SQLite integers are 64-bit: larger ids cannot exist (and must not overflow)
@@ -138,3 +140,52 @@ class Health(BaseModel):
 
 
 PARTIAL_CONFIG_EXAMPLE = {"trajectory": {"frequency_hz": 2.0}, "run": {"duration_s": 4}}
+
+
+# -- model identification (issue 12) ----------------------------------------------------------------
+_MENU_TEXT = ", ".join(MENU)
+
+
+class IdentifyBody(_Strict):
+    runs: list[Annotated[int, Field(ge=0, le=MAX_RUN_ID)]] = Field(
+        ..., min_length=1, max_length=MAX_IDENTIFY_RUNS, description="stored runs to fit (GET /api/runs), 1 to 20")
+    params: list[str] = Field(..., min_length=1, max_length=len(MENU),
+                              description=f"the parameters to estimate, keys of the menu: {_MENU_TEXT}")
+    bounds: dict[str, Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(
+        default_factory=dict, description="search bounds [lo, hi] of some of `params` (each must contain the nominal "
+                                          "value, within the key's schema range); the others keep the menu's")
+
+
+class ParameterEstimateView(BaseModel):
+    value: float
+    stderr: float | None = Field(..., description="null: the data cannot determine it")
+    initial: float = Field(..., description="the nominal value (the current configuration) the fit started from")
+    bounds: list[float]
+    identifiable: bool
+    note: str
+
+
+class CorrelationView(BaseModel):
+    keys: list[str]
+    matrix: list[list[float | None]] = Field(..., description="null where a parameter is not determined")
+
+
+class ResidualRms(BaseModel):
+    before: dict[str, float] = Field(..., description="simulated - measured, nominal model: theta_deg, p1_bar, p2_bar")
+    after: dict[str, float] = Field(..., description="the same with the identified model")
+
+
+class IdentificationView(_Open):
+    runs: list[int]
+    parameters: dict[str, ParameterEstimateView]
+    correlation: CorrelationView
+    unidentifiable: list[str] = Field(..., description="the parameters the records cannot separate (see warnings)")
+    warnings: list[str] = Field(..., description="correlated or undetermined parameters and pairs, in words")
+    residual_rms: ResidualRms
+    wall_s: float
+    evaluations: int = Field(..., description="replays of the records")
+
+
+class UseModelBody(_Strict):
+    values: dict[str, float] = Field(..., description="menu keys (as in POST /api/identify) and the values to write "
+                                                      "into the configuration, e.g. {\"model.pendulum.m1_kg\": 5.4}")

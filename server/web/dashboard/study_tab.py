@@ -112,7 +112,7 @@ class StudyTab:
                 raise Invalid([f"{len(freqs) * len(grid)} simulations: at most {MAX_POINTS} from the dashboard "
                                "(use `ppam study sweep` for more)"])
             self.ctx.service.require_lease(who)
-            self.ctx.service.begin_activity(SWEEP, who)
+            self.ctx.service.begin_activity(SWEEP, who, cancel_hint=" or cancel it (Study tab)")
             try:
                 result = self._run(freqs, grid)
             finally:
