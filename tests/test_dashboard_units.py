@@ -13,6 +13,7 @@ import pytest
 from ppam_core.studies.sweep import FrequencySweep, SweepResult, SweepRow
 from server.web.auth import Authenticator, OperatorToken, SessionStore, check_bind, operator_name, resolve_token
 from server.web.dashboard.fields import field_info, nest
+from server.web.dashboard.identify_panel import parse_run_ids
 from server.web.dashboard.safety_bar import trip_banner_html, trip_text
 from server.web.dashboard.study_tab import curves, parse_frequencies
 from server.web.lab_service import Invalid
@@ -44,6 +45,16 @@ def test_parse_frequencies_names_the_range() -> None:
         parse_frequencies("9")
     with pytest.raises(Invalid):
         parse_frequencies("a,b")
+
+
+def test_identify_run_list_is_1_to_20_ids_named_by_its_field() -> None:
+    assert parse_run_ids("3, 4;5") == [3, 4, 5]
+    with pytest.raises(Invalid, match=r"Runs to fit = 'x'"):
+        parse_run_ids("x")
+    with pytest.raises(Invalid, match=r"Runs to fit: give 1 to 20"):
+        parse_run_ids(" ")
+    with pytest.raises(Invalid, match=r"Runs to fit: give 1 to 20"):
+        parse_run_ids(",".join(map(str, range(21))))
 
 
 def test_hub_window_follows_the_current_run() -> None:

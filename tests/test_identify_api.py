@@ -6,7 +6,6 @@ during a run; "Use as model" writing the configuration, audited, refused without
 
 from __future__ import annotations
 
-
 import httpx
 import pytest
 from serve_process import AUTH, TOKEN, Served, fresh_service, wait_status

@@ -148,6 +148,7 @@ class Dashboard:
         if state != self._last_state:
             self._last_state = state
             self.plotting.refresh_history()
+            self.model.identify.refresh_runs()
             if ctl.get("run_id") is None:
                 self.control.run_status.content = "No run active."
             else:

@@ -1,7 +1,8 @@
 """Model tab (thesis Figure 2.22): the discs on the pendulum (check boxes with their masses)
 and other masses give m1; link parameters; a measured free-oscillation period with the inertia
 it implies beside the model's D (SPEC §4); atmospheric and supply pressure, polytropic exponent,
-dead volume; the controller-model errors of §3.4.1 (`deviation.*`, shown in %)."""
+dead volume; the controller-model errors of §3.4.1 (`deviation.*`, shown in %); and "Identify
+from runs" (identify_panel.py): the model fitted to stored runs, and "Use as model"."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from typing import Any
 from ppam_core.pendulum import inertia_from_free_period_kgm2, mounted_mass_kg, pendulum_model
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView
+from server.web.dashboard.identify_panel import IdentifyPanel
 
 DEVIATIONS = (("Inertia D error (%)", "deviation.inertia"), ("Centre-of-gravity error (%)", "deviation.cog"),
               ("Mass error (%)", "deviation.mass"), ("Muscle force error (%)", "deviation.force"),
@@ -58,6 +60,7 @@ class ModelTab:
                                  "the simulated rig keeps the true values.")
                 for label, key in DEVIATIONS:
                     form.number(gui, label, key, scale=100.0, unit="%", step=1.0)
+            self.identify = IdentifyPanel(ctx, form)
         form.on_build.append(self._built)
         ctx.config_listeners.append(self.refresh)
         self.refresh()

@@ -1,0 +1,222 @@
+"""Model tab, "Identify from runs" (issue 12 §4): pick stored runs and menu parameters (each
+browser its own picks), Identify runs `ppam identify --run`'s code path (LabService.identify,
+off the GUI thread, the replays in a worker process) with a progress bar; then the result table
+(value ± stderr, initial, bounds, correlations and the parameters the runs cannot separate) and
+the residuals before and after, for every browser; "Use as model" writes the identifiable values
+into the configuration (the lease holder only; audited by LabService.use_identified_model, the
+same as POST /api/identify/apply)."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import viser.uplot as uplot
+
+from ppam_core.identification.fit import Identification
+from ppam_core.identification.menu import MENU
+from server.runs.identification_job import MAX_RUNS, RunsIdentification
+from server.runs.storage import TERMINAL_STATUSES
+from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.fields import Form, FormView
+from server.web.lab_service import Conflict, Invalid
+
+NO_RUNS = "(no finished run)"
+MAX_PLOT_POINTS = 4000  # per residual plot: the records one after another, every k-th sample
+MAX_ITERATIONS = 30  # ppam_core.identification.fit.identify's default: the replays' upper bound below
+CHANNELS = (("angle (deg)", math.degrees(1.0)), ("p1 (bar gauge)", 1.0), ("p2 (bar gauge)", 1.0))
+
+
+def parse_run_ids(text: str) -> list[int]:
+    try:
+        ids = [int(x) for x in text.replace(";", ",").replace(" ", ",").split(",") if x.strip()]
+    except ValueError:
+        raise Invalid([f"Runs to fit = {text!r}: expected run ids separated by commas, e.g. 3, 4"]) from None
+    if not 1 <= len(ids) <= MAX_RUNS:
+        raise Invalid([f"Runs to fit: give 1 to {MAX_RUNS} run ids (pick one and press Add run)"])
+    return ids
+
+
+def residual_curves(done: RunsIdentification) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per channel (t, nominal - measured, identified - measured), the records one after another."""
+    res = done.result
+    out = []
+    for j, (_, scale) in enumerate(CHANNELS):
+        t, before, after = [], [], []
+        t0 = 0.0
+        for i, rec in enumerate(done.records):
+            measured = (rec.theta_rad, rec.p1_bar, rec.p2_bar)[j]
+            t.append(rec.t_s - rec.t_s[0] + t0)
+            before.append((res.simulated_before[i][:, j] - measured) * scale)
+            after.append((res.simulated_after[i][:, j] - measured) * scale)
+            t0 = float(t[-1][-1]) + rec.config.controller.sample_time_s
+        ts, b, a = np.concatenate(t), np.concatenate(before), np.concatenate(after)
+        k = max(1, math.ceil(ts.size / MAX_PLOT_POINTS))
+        out.append((ts[::k], b[::k], a[::k]))
+    return out
+
+
+def _num(x: float | None, digits: int = 4) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
+
+
+def result_markdown(res: Identification) -> str:
+    """Narrow enough for the panel: value ± stderr, initial, bounds; correlations; residual RMS; warnings."""
+    lines = ["| parameter | value ± stderr | initial | bounds |", "|---|---|---|---|"]
+    for p in res.parameters:
+        value = f"{_num(p.value)} ± {_num(p.stderr, 2)}" if p.identifiable else f"{_num(p.value)}, **not identifiable**"
+        lines.append(f"| {p.key.rsplit('.', 1)[-1]} | {value} | {_num(p.initial)} | [{p.bounds[0]:g}, {p.bounds[1]:g}] |")
+    keys = [p.key.rsplit(".", 1)[-1] for p in res.parameters]
+    for i in range(len(keys)):
+        for j in range(i + 1, len(keys)):
+            c = float(res.correlation[i, j])
+            lines.append(f"\ncorrelation {keys[i]} / {keys[j]}: {_num(c) if math.isfinite(c) else 'undetermined'}")
+    lines += ["", "| residual RMS | nominal | identified |", "|---|---|---|"]
+    lines += [f"| {ch} | {_num(res.rms_before[ch])} | {_num(res.rms_after[ch])} |" for ch in res.rms_before]
+    lines += [f"\n**Warning:** {w}" for w in res.warnings]
+    applied = res.values(identifiable_only=True)
+    use = (", ".join(f"`{k}` = {v:.4g}" for k, v in applied.items()) if applied
+           else "nothing: no parameter is identifiable from these runs")
+    return "\n".join(lines) + f"\n\n**Use as model** writes {use}."
+
+
+class IdentifyPanel:
+    def __init__(self, ctx: DashboardContext, form: Form):
+        """Declared inside the Model tab (the caller's open container)."""
+        self.ctx = ctx
+        gui = ctx.server.gui
+        self.folder = gui.add_folder("Identify from runs", expand_by_default=False)
+        with self.folder:
+            gui.add_markdown("Fit model parameters to stored runs: their recorded valve commands replayed "
+                             "through the plant against the measured angle and pressures, starting from the "
+                             "model configured here (docs/identification.md). Refused during a run.")
+            form.local("ident_run", lambda g, o: g.add_dropdown("Stored run", self._options(), order=o))
+            form.local("ident_add", lambda g, o: g.add_button("Add run", order=o, hint="add the stored run to the list"))
+            form.local("ident_runs", lambda g, o: g.add_text(
+                "Runs to fit", "", order=o, hint=f"run ids, comma-separated, 1 to {MAX_RUNS}"))
+            with gui.add_folder("Parameters"):
+                for key in (k for k in MENU if "[" not in k):
+                    self._checkbox(form, key)
+                with gui.add_folder("Single valves and muscles", expand_by_default=False):
+                    for key in (k for k in MENU if "[" in k):
+                        self._checkbox(form, key)
+            self.start = gui.add_button("Identify", hint="needs control; the rig takes no run meanwhile")
+            self.progress = gui.add_progress_bar(0.0, animated=False)
+            self.status = gui.add_markdown("No identification yet.")
+            self.table = gui.add_markdown("")
+            self.use = gui.add_button("Use as model", disabled=True,
+                                      hint="the identifiable values into the configuration (needs control; audited)")
+        self.plots: list[Any] = []
+        self._identified: dict[str, float] = {}
+        self._labels: dict[str, int] = {}
+        form.on_build.append(self._built)
+        self.start.on_click(self._identify)
+        self.use.on_click(self._use)
+
+    @staticmethod
+    def _checkbox(form: Form, key: str) -> None:
+        """Labelled by the key's last part (unique in the menu), the whole key in the hint."""
+        e = MENU[key]
+        hint = f"{e.key}: {e.description}; search bounds [{e.bounds[0]:g}, {e.bounds[1]:g}] {e.unit}".rstrip()
+        form.local(f"ident:{key}", lambda g, o: g.add_checkbox(key.rsplit(".", 1)[-1], False, order=o, hint=hint))
+
+    # -- the stored runs of each browser's picker ---------------------------------------------------
+    def _options(self) -> tuple[str, ...]:
+        runs = [r for r in self.ctx.service.list_runs(50) if r["status"] in TERMINAL_STATUSES]
+        self._labels = {f"run {r['id']} · {r['status']} · {r['created'][:19]}": r["id"] for r in runs}
+        return tuple(self._labels) or (NO_RUNS,)
+
+    def refresh_runs(self) -> None:
+        options = self._options()
+        for view in list(self.ctx.views.values()):
+            handle = view.handle("ident_run")
+            if tuple(handle.options) != options:
+                handle.options = options
+                handle.value = options[0]
+
+    def _built(self, view: FormView) -> None:
+        view.handle("ident_add").on_click(lambda _e: self._add(view))
+
+    def _add(self, view: FormView) -> None:
+        run_id = self._labels.get(view.value("ident_run"))
+        if run_id is None:
+            return
+        text = view.value("ident_runs")
+        ids = [x.strip() for x in text.split(",") if x.strip()]
+        if str(run_id) not in ids:
+            view.handle("ident_runs").value = ", ".join([*ids, str(run_id)])
+
+    # -- identify -------------------------------------------------------------------------------------
+    def _identify(self, event: Any) -> None:
+        def do(who: Any) -> None:
+            view = self.ctx.view(event.client)
+            if view is None:
+                raise Conflict("this browser's form is still loading: try again in a moment")
+            runs = parse_run_ids(view.value("ident_runs"))
+            params = [k for k in MENU if view.value(f"ident:{k}")]
+            if not params:
+                raise Invalid(["Parameters: tick at least one"])
+            most = MAX_ITERATIONS * (len(params) + 4)  # replays: a function and a Jacobian per iteration at most
+            replays = 0
+            started = time.monotonic()
+            self.progress.animated = True
+            self.progress.value = 0.0
+            self.status.content = f"Identifying {', '.join(params)} from runs {', '.join(map(str, runs))}..."
+
+            def progress(n: int, _batch: int) -> None:
+                nonlocal replays
+                replays += n
+                self.progress.value = min(99.0, 100.0 * replays / most)
+                self.status.content = (f"Identifying: {replays} replays (at most ~{most}), "
+                                       f"{time.monotonic() - started:.0f} s")
+
+            try:
+                done = self.ctx.service.identify(runs, params, {}, who, progress=progress)
+            finally:
+                self.progress.animated = False
+            self.show(runs, done)
+            self.ctx.notify(event.client, "Identify", f"Done in {done.result.wall_s:.1f} s.", "green", 4.0)
+
+        def refused(reason: str) -> None:
+            self.progress.value = 0.0
+            self.status.content = f"Not identified: {reason}"
+
+        threading.Thread(target=self.ctx.act, args=(event, "Identify", do, "identify", refused), daemon=True).start()
+
+    def show(self, runs: list[int], done: RunsIdentification) -> None:
+        gui = self.ctx.server.gui
+        res = done.result
+        curves = residual_curves(done)
+        scales = {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)}
+        with self.ctx.server.atomic():
+            for plot in self.plots:
+                plot.remove()
+            with self.folder:
+                self.plots = [gui.add_uplot(
+                    (t, before, after),
+                    (uplot.Series(label="t (s)"), uplot.Series(label="nominal model", stroke="#1f77b4", width=1.0),
+                     uplot.Series(label="identified model", stroke="#d62728", width=1.0)),
+                    title=f"Residual {label}, simulated - measured", aspect=2.2, scales=scales)
+                    for (label, _), (t, before, after) in zip(CHANNELS, curves, strict=True)]
+            self.table.content = result_markdown(res)
+            self.status.content = (f"Identified from runs {', '.join(map(str, runs))} in {res.wall_s:.1f} s "
+                                   f"({res.evaluations} replays).")
+            self.progress.value = 100.0
+            self._identified = res.values(identifiable_only=True)
+            self.use.disabled = not self._identified
+
+    # -- use as model -----------------------------------------------------------------------------
+    def _use(self, event: Any) -> None:
+        def do(who: Any) -> None:
+            values = dict(self._identified)
+            if not values:
+                raise Conflict("no identified values: run Identify first")
+            self.ctx.service.use_identified_model(values, who)
+            self.ctx.config_changed()
+            self.ctx.notify(event.client, "Use as model", "Configuration updated: " + ", ".join(
+                f"{k} = {v:.4g}" for k, v in values.items()), "green", 8.0)
+
+        self.ctx.act(event, "Use as model", do)
