@@ -6,6 +6,9 @@ during a run; "Use as model" writing the configuration, audited, refused without
 
 from __future__ import annotations
 
+import time
+from concurrent.futures import ThreadPoolExecutor
+
 import httpx
 import pytest
 from serve_process import AUTH, TOKEN, Served, fresh_service, wait_status
@@ -144,3 +147,21 @@ def test_use_as_model_is_refused_without_the_token_or_the_lease(served: Served, 
         assert op.post("/api/identify", json={"runs": [1], "params": [M1]}).status_code == 409
         browser.delete("/api/lease")
     assert api.get("/api/config").json() == before
+
+
+def test_the_e_stop_and_reads_answer_while_an_identification_runs(served: Served, op, api, recorded) -> None:
+    """The replays run in a worker process and the request in the threadpool: the event loop, and
+    with it the e-stop, is free meanwhile (measured, not asserted: the time the e-stop took)."""
+    body = {"runs": [recorded["run"]], "params": [M1, "model.pneumatics.polytropic_n"]}
+    with ThreadPoolExecutor(1) as pool, httpx.Client(base_url=served.url, headers=AUTH, timeout=120.0) as c:
+        pending = pool.submit(c.post, "/api/identify", json=body)
+        while api.get("/api/health").json()["web_activity"] is None and not pending.done():
+            time.sleep(0.02)
+        activity = api.get("/api/health").json()["web_activity"]
+        t0 = time.monotonic()
+        stopped = op.post("/api/estop")
+        print(f"e-stop answered in {(time.monotonic() - t0) * 1e3:.0f} ms during an identification")
+        assert activity is not None and activity["what"] == "model identification", "it ended before it was seen"
+        assert stopped.status_code == 200 and api.get("/api/runs").status_code == 200
+        assert pending.result().status_code == 200, pending.result().text
+    assert op.post("/api/reset").status_code == 200
