@@ -40,7 +40,7 @@ def identify_router() -> APIRouter:
 
     @router.post("/api/identify/apply", response_model=ExperimentConfig, responses=CONTROL)
     def use_as_model(svc: Lab, who: Operator, body: UseModelBody) -> dict:
-        """"Use as model": write identified values (menu keys) into the configuration of the next runs,
+        """Use as model: write identified values (menu keys) into the configuration of the next runs,
         validated by its schema and audited (`use_identified_model`, who and the values); a refused key
         or value changes nothing."""
         return svc.use_identified_model(body.values, who).model_dump(mode="json")
