@@ -12,6 +12,10 @@ from concurrent.futures import ThreadPoolExecutor
 import httpx
 import pytest
 from serve_process import AUTH, TOKEN, Served, fresh_service, wait_status
+from stored_runs import store_simulated_run
+
+from server.web.auth import Principal
+from server.web.lab_service import Invalid, LabService
 
 M1 = "model.pendulum.m1_kg"
 
@@ -165,3 +169,12 @@ def test_the_e_stop_and_reads_answer_while_an_identification_runs(served: Served
         assert stopped.status_code == 200 and api.get("/api/runs").status_code == 200
         assert pending.result().status_code == 200, pending.result().text
     assert op.post("/api/reset").status_code == 200
+
+
+def test_identify_refuses_more_than_60_s_of_records_from_the_web(tmp_path) -> None:
+    """Checked before anything runs (no controller is needed to refuse it)."""
+    run_id = store_simulated_run(tmp_path, 61.0, 0.002)
+    lab = LabService(tmp_path, None, "sim")  # type: ignore[arg-type]
+    with pytest.raises(Invalid, match=r"runs: 61 s of records in all; at most 60 s"):
+        lab.identify([run_id], [M1], {}, Principal("bearer", "api-token", "api-token"))
+    assert lab.activity is None

@@ -103,6 +103,9 @@ class WebActivity:
 
 
 IDENTIFICATION = "model identification"
+# Records per identification from the web: the fit's dense Jacobian has 3 rows per sample and 3
+# columns per 0.5 s window, ~72 kB x T^2 (T s of records at 2 ms): 260 MB at 60 s, in this process.
+MAX_IDENTIFY_S = 60.0
 
 
 class LabService:
@@ -430,8 +433,10 @@ class LabService:
         repeated = sorted({r for r in run_ids if list(run_ids).count(r) > 1})
         if repeated:
             raise Invalid([f"runs: run {repeated[0]} is repeated"])
-        for run_id in run_ids:
-            self._run_record(run_id)  # NotFound (404) names a run that does not exist
+        total_s = sum(self._recorded_s(run_id) for run_id in run_ids)  # NotFound (404) names a missing run
+        if total_s > MAX_IDENTIFY_S:
+            raise Invalid([f"runs: {total_s:.0f} s of records in all; at most {MAX_IDENTIFY_S:g} s per identification "
+                           "from the web (the fit's memory grows with the square of it: use ppam identify for more)"])
         self.begin_activity(IDENTIFICATION, who)
         try:
             with ProcessPoolExecutor(max_workers=1) as pool:
@@ -444,6 +449,12 @@ class LabService:
         self.audit("identify", who, runs=list(run_ids), params=[e.key for e in request.entries],
                    values=result.values(identifiable_only=False), wall_s=round(result.wall_s, 2))
         return done
+
+    def _recorded_s(self, run_id: int) -> float:
+        st, rec = self._run_record(run_id)
+        ts = float(rec.config.get("controller", {}).get("sample_time_s", ExperimentConfig().controller.sample_time_s))
+        with self._store_lock:
+            return st.sample_count(run_id) * ts
 
     def use_identified_model(self, values: Mapping[str, float], who: Principal) -> ExperimentConfig:
         """Identified values (menu keys, e.g. `model.pneumatics.valve_c_scale[2]`) into the
