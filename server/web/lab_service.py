@@ -3,7 +3,7 @@ the current configuration, runs (through the controller process), valve tests, t
 run documents for downloads, the control lease and the audit trail.
 
 Audit: every operator action (config change, lease take-over, start, stop, reset, gains,
-valve test) is sent to the controller process, the only database writer, as an `audit` event
+valve test, identification, use as model) is sent to the controller process, the only database writer, as an `audit` event
 `{"action", "who", ...}`: into the active run's events, or rig-level (GET /api/events) when no
 run is active. The e-stop is audited by the controller itself (`estop` event, `source` = who).
 
