@@ -15,7 +15,7 @@ def ppam(*args, data):
 
 def test_ppam_run_prints_the_simulate_keys_loop_and_run_id(tmp_path):
     rc, out, err = ppam("run", "--set", "run.duration_s=1.5", "--set", "energy.start_s=0.5", data=tmp_path)
-    assert rc == 0, err
+    assert rc == 0, (out, err, [(e.kind, e.detail) for e in RunStore.in_dir(tmp_path, readonly=True).events(1)])
     doc = json.loads(out)
     assert {"energy", "tracking", "ps", "loop", "run_id"} <= set(doc)
     assert set(doc["energy"]["per_period"]) == {"air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j",

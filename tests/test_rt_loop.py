@@ -19,7 +19,15 @@ from ppam_core.params import resolve
 from ppam_core.records import COL
 from ppam_core.simulate import simulate
 from server.control.rig_service import overrun_trip
-from server.control.rt_loop import DeadlineClock, Heartbeat, Watchdog, check_period, chunk_ticks, run_experiment
+from server.control.rt_loop import (
+    DeadlineClock,
+    Heartbeat,
+    Watchdog,
+    check_period,
+    chunk_ticks,
+    run_experiment,
+    watchdog_timeout_s,
+)
 
 SHORT = ["run.duration_s=1.5", "energy.start_s=0.5"]
 
@@ -211,3 +219,27 @@ def test_deadline_clock_restarts_the_schedule_after_an_overrun_and_period_is_bou
     check_period(0.01)
     with pytest.raises(ValueError):
         check_period(0.02)
+
+
+@pytest.mark.parametrize(("rig_class", "trips"), [(LateRig, False), (CardPlant, True)],
+                         ids=["simulated rig", "card policy"])
+def test_a_100_ms_stall_trips_a_real_plants_loop_but_not_a_simulated_one(rig_class, trips):
+    """A real plant moves on while the loop stalls (20 periods, 50 ms, then the watchdog trips);
+    a simulated plant waits for the loop, so there only a hung loop (250 ms) is tripped."""
+    cfg = load_config(sets=SHORT)
+    clock = ManualClock()
+    looks = []
+
+    def watchdog_looks():
+        looks.append(dog.check())
+
+    rig = rig_class(cfg, clock, late=range(100, 101), late_s=0.1, during_read=watchdog_looks)
+    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip(rig, cfg)), clock_ns=clock.now_ns),
+               nominal_calibration(load_channel_map()))
+    hb = Heartbeat(clock)
+    dog = Watchdog(hb, io.interlock, rig)
+    rp = resolve(cfg)
+    out = run_experiment(io, Controller(rp.controller), rp, 750, heartbeat=hb, on_chunk=lambda *c: None)
+    assert looks == [trips]
+    assert out.end == ("tripped" if trips else "completed")
+    assert watchdog_timeout_s(rig, cfg.controller.sample_time_s) == (0.05 if trips else 0.25)

@@ -45,6 +45,7 @@ from server.runs.storage import N_EXTRA
 
 MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
 SPIN_NS = 250_000  # spin the last 250 us before each deadline
+SIM_WATCHDOG_S = 0.25  # watchdog_timeout_s on a simulated plant
 CHUNK_S = 0.09  # rows handed to storage every 90 ms of data: with the commit time, a crash loses <= 100 ms
 TELEMETRY_HZ = 50.0
 JITTER_BINS_US = (0, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, math.inf)
@@ -235,6 +236,14 @@ def realtime_section():
             gc.enable()
 
 
+def watchdog_timeout_s(rig: Rig, period_s: float) -> float:
+    """How long an armed loop may go without a beat before the watchdog trips it. Driving a real
+    plant: 20 periods, at least 50 ms (meanwhile the valves stay where they were). On a
+    simulated plant, which waits for the loop, a stall harms nothing and only a hung loop
+    matters: a loaded host's scheduling stalls (tens of ms, at times more) must not end runs."""
+    return max(0.05, 20 * period_s) if rig.plant_follows_wall_clock else SIM_WATCHDOG_S
+
+
 class Heartbeat:
     """The loop's last beat on `clock`, read by the watchdog (a plain int store is atomic under
     the GIL). The loop keeps time on its heartbeat's clock, so one clock drives both."""
@@ -346,10 +355,9 @@ def run_experiment(
     end, error = "completed", None
     k = 0
     chunk_i, chunk_start = 0, 0
-    watchdog_timeout_s = max(0.05, 20 * period_s)
     with realtime_section() as policy:
         timing.scheduler = policy
-        hb.arm(watchdog_timeout_s)
+        hb.arm(watchdog_timeout_s(rig, period_s))
         try:
             clock.start()
             while k < n_ticks:

@@ -34,7 +34,7 @@ from ppam_core.records import COLUMNS, OMEGA, P1, P2, SIGNAL_COLUMNS, T_S, THETA
 from ppam_core.signals import N_SIGNALS, open_valve_counts, signal_index, write_valve_counts
 from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3, pressure_after_s
 from server.control.plans import LeakTestPlan, ValveTestPlan
-from server.control.rt_loop import Heartbeat, check_period, tick_clock
+from server.control.rt_loop import Heartbeat, check_period, tick_clock, watchdog_timeout_s
 
 
 class ProcedureRefused(RuntimeError):
@@ -57,7 +57,7 @@ class Ticker:
         io.rig.configure_period(period_s)
         _load_kernels()  # a first call compiles or loads from the cache: never under the watchdog
         self.clock = tick_clock(io.rig, period_s, heartbeat.clock)
-        self.hb.arm(max(0.05, 20 * period_s))
+        self.hb.arm(watchdog_timeout_s(io.rig, period_s))
         self.clock.start()
         self.k = 0
         self._log: list[tuple] = []  # per tick: measured theta, omega, p1, p2 (abs) and the 8 signals written
