@@ -7,6 +7,7 @@
   session. Tests share it, so a test leaves it as it found it: no run still going, the rig
   not tripped (or it resets it through `op`). Tests that kill or restart the service start
   their own with `serve_process.start_serve` instead.
+- `browser` (module): one headless Debian Chromium per browser-test module (tests/browser_session.py).
 - `api` (function): an anonymous httpx client of `served`.
 - `op` (function): the operator's httpx client of `served` (the token). First it brings the
   service back to its starting state whatever ran before: a run still going is stopped, the
@@ -40,6 +41,19 @@ from ppam_core.params import joint_params
 
 settings.register_profile("ppam", deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile("ppam")
+
+
+# The modules that take longest (processes, Chromium, real-time runs), started first so that the
+# xdist workers, which take whole modules (--dist loadfile), finish together.
+SLOW_MODULES = ("test_browser_two.py", "test_browser.py", "test_cold_start.py", "test_workspace_browser.py",
+                "test_install.py", "test_identify_browser.py", "test_rig_check.py", "test_hostile_web.py",
+                "test_service_faults.py", "test_db_integrity.py", "test_load.py", "test_schema_fuzz.py",
+                "test_data_dir_safety.py", "test_identify_api.py")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(SLOW_MODULES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: modules keep their order
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -85,6 +99,15 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
     s = start_serve(tmp_path_factory.mktemp("served") / "data")
     yield s
     stop_serve(s)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """One headless Debian Chromium per browser-test module (tests/browser_session.py)."""
+    from browser_session import chromium
+
+    with chromium() as b:
+        yield b
 
 
 @pytest.fixture()

@@ -9,9 +9,9 @@ import re
 
 import httpx
 import pytest
+from browser_session import log_in, shot, text_input
 from playwright.sync_api import expect
 from serve_process import Served, wait_status
-from test_browser import browser, log_in, shot, text_input  # noqa: F401 - the module's Chromium
 
 pytestmark = pytest.mark.browser
 M1 = "model.pendulum.m1_kg"

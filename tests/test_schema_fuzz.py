@@ -67,6 +67,10 @@ def _static_openapi() -> dict:
 SPEC = _static_openapi()
 schema = schemathesis.openapi.from_dict(SPEC).exclude(path="/api/valve-test").exclude(
     path="/api/leak-test").exclude(path="/api/identify").exclude(path="/api/runs/{run_id}/report.pdf")
+if not DEEP:
+    # schemathesis builds its coverage phase (every boundary and negative case the schema
+    # defines) while pytest collects, ~10 s of CPU in every xdist worker: the deep run only
+    schema.config.phases.update(phases=["examples", "fuzzing"])
 # JSON Schema cannot give each identified key its own range: a schema-valid value may get 422
 USE_MODEL = ("/api/identify/apply", "post")
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+from browser_session import shot
 from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_status
-from test_browser import browser, shot  # noqa: F401 - the module's Chromium fixture
 
 pytestmark = pytest.mark.browser
 VIEWPORT = {"width": 1600, "height": 1000}

@@ -62,10 +62,15 @@ class PendulumScene:
         return np.array([[[x, 0.0, y] for x, y in (b1, d1)], [[x, 0.0, y] for x, y in (b2, d2)]], dtype=np.float32)
 
     def update(self, theta_deg: float, p1_bar: float, p2_bar: float) -> None:
+        """Sends the scene only when it changes as shown (the label's precision): every update is
+        redrawn by every browser, and an idle dashboard redrawing 25 times a second costs a core."""
+        shown = f"{theta_deg:+.1f} deg  p1 {p1_bar:.2f}  p2 {p2_bar:.2f} bar gauge"
+        if shown == self.angle_label.text:
+            return
         th = math.radians(theta_deg)
         c1, c2 = pressure_rgb(p1_bar), pressure_rgb(p2_bar)
         with self.server.atomic():
             self.link.wxyz = _rotation_wxyz(th)
             self.muscles.points = self._muscle_points(th)
             self.muscles.colors = np.array([[c1, c1], [c2, c2]], dtype=np.uint8)
-            self.angle_label.text = f"{theta_deg:+.1f} deg  p1 {p1_bar:.2f}  p2 {p2_bar:.2f} bar gauge"
+            self.angle_label.text = shown

@@ -1,0 +1,64 @@
+"""The headless Debian Chromium of the browser tests (Playwright, `executable_path`, never
+`playwright install`) and the steps they share: log in, find a viser text input, screenshots.
+Screenshots go to test-artifacts/ (gitignored)."""
+
+from __future__ import annotations
+
+import contextlib
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import Browser, expect
+from serve_process import TOKEN
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+expect.set_options(timeout=20_000)  # a loaded 2-core machine: waits, never timings
+
+
+@contextlib.contextmanager
+def chromium() -> Iterator[Browser]:
+    """The `browser` fixture of tests/conftest.py: one Chromium per browser-test module."""
+    if not CHROMIUM.exists():
+        pytest.fail("Debian chromium is missing: run scripts/system-deps.sh (make test does)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield b
+        b.close()
+
+
+def shot(page, name: str) -> None:
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
+
+
+def canvas_png(page, title: str) -> bytes:
+    """The pixels of the uPlot chart titled `title`."""
+    heading = page.locator(".u-title", has_text=re.compile(f"^{re.escape(title)}$"))
+    return page.locator(".uplot").filter(has=heading).first.screenshot()
+
+
+def log_in(browser, url: str, name: str):
+    """A fresh browser context (its own cookie jar: a second login) at 1600x1000, logged in as `name`."""
+    page = browser.new_context(viewport={"width": 1600, "height": 1000}, accept_downloads=True).new_page()
+    page.set_default_timeout(30_000)
+    page.goto(url + "/login")
+    page.get_by_label("Operator name").fill(name)
+    page.get_by_label("Operator token").fill(TOKEN)
+    page.get_by_role("button", name="Log in").click()
+    page.get_by_text(re.compile(rf"^{name}(,|:)")).wait_for(timeout=90_000)  # this browser's own lease line
+    return page
+
+
+def text_input(page, label: str):
+    """A viser text input by its label. viser 1.1.1's text inputs carry a `for` that is not their
+    input's id (numbers and check boxes are linked), so get_by_label cannot find them: the input in
+    the label's row."""
+    row = page.locator(".mantine-Flex-root").filter(has=page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")))
+    return row.last.locator("input")

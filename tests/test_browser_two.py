@@ -1,0 +1,214 @@
+"""Two browsers on the dashboard at once (operator and observer, two contexts = two logins), in
+headless Debian Chromium through the real `ppam serve`: each has its own form, only the lease
+holder's edits are applied, Take control / Log out, the leak test and calibration buttons, the
+trip banner, and Start refused during a sweep (issue 11)."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+
+import httpx
+import pytest
+from browser_session import log_in, shot, text_input
+from playwright.sync_api import expect
+from serve_process import AUTH, Served, wait_status
+
+pytestmark = pytest.mark.browser
+
+
+def outcome(page, button: str, done: re.Pattern, title: str, timeout_ms: float = 60_000) -> str:
+    """Press `button`, wait for `done` or a refusal notification titled `title`; a refusal fails the
+    test with its reason. A watchdog trip (a tick starved of CPU on this shared machine: the rig went
+    safe as it must) is reset and the procedure pressed once more."""
+    for attempt in (1, 2):
+        page.get_by_role("button", name=button).click()
+        refusal = page.get_by_text(re.compile(rf"^{re.escape(title)}: (refused|failed|invalid input)"))
+        page.get_by_text(done).or_(refusal).first.wait_for(timeout=timeout_ms)
+        if not refusal.count():
+            return page.get_by_text(done).first.inner_text()
+        texts = page.locator(".mantine-Notification-root").all_inner_texts()
+        if attempt == 1 and any("watchdog" in t for t in texts):
+            print(f"{title}: watchdog trip on the loaded machine, reset and once more")
+            page.get_by_role("button", name="Reset").click()
+            page.get_by_text(re.compile(r"State:\s*idle")).wait_for()
+            notes = page.locator(".mantine-Notification-root").filter(has_text=f"{title}: refused")
+            while notes.count():
+                notes.first.locator("button").click()
+                expect(notes).to_have_count(max(0, notes.count() - 1))
+            continue
+        shot(page, f"refused_{title.replace(' ', '_')}")
+        pytest.fail(f"{title} refused: {texts}")
+    raise AssertionError("unreachable")
+
+
+def audits(api: httpx.Client, action: str) -> list[dict]:
+    return [e["detail"] for e in api.get("/api/events").json()
+            if e["kind"] == "audit" and e["detail"].get("action") == action]
+
+
+def wait_config(api: httpx.Client, pred, timeout_s: float = 15.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        cfg = api.get("/api/config").json()
+        if pred(cfg) or time.monotonic() > deadline:
+            return cfg
+        time.sleep(0.2)
+
+
+@pytest.fixture(scope="module")
+def two(served: Served, browser):
+    """Ada (the operator) and Bob (an observer), each in their own browser context."""
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as op:  # free the lease of earlier tests
+        op.post("/api/lease", json={"force": True})
+        op.post("/api/reset")
+        op.delete("/api/lease")
+    ada = log_in(browser, served.url, "Ada")
+    bob = log_in(browser, served.url, "Bob")
+    ada.get_by_role("button", name="Take control").click()
+    ada.get_by_text("Ada, you have control").wait_for()
+    bob.get_by_text("Bob, you are an observer: Ada has control").wait_for()
+    yield ada, bob
+    for page in (ada, bob):
+        page.context.close()
+
+
+def test_the_observers_typing_never_reaches_the_operators_form_or_the_run(served: Served, two) -> None:
+    ada, bob = two
+    api = httpx.Client(base_url=served.url, timeout=30.0)
+    for page in (ada, bob):
+        page.get_by_role("tab", name="Trajectory").click()
+    bob_freq = bob.get_by_label("Frequency (Hz)", exact=True)
+    ada_freq = ada.get_by_label("Frequency (Hz)", exact=True)
+    expect(bob_freq).to_be_disabled()
+    expect(ada_freq).to_be_enabled()
+    applied = api.get("/api/config").json()["trajectory"]["frequency_hz"]
+
+    # Bob's browser types 3 Hz anyway (the input re-enabled by hand, as in a race with a take-over)
+    bob_freq.evaluate("el => { el.disabled = false; }")
+    bob_freq.fill("3")
+    bob.get_by_text(re.compile(r"Not applied:.*read-only: Ada has control")).wait_for()
+    expect(bob_freq).to_have_value(f"{applied:g}")  # reverted to the applied value
+    expect(ada_freq).to_have_value(f"{applied:g}")  # never in Ada's form
+    time.sleep(1.5)  # past the debounce: nothing was applied late either
+    assert api.get("/api/config").json()["trajectory"]["frequency_hz"] == applied
+
+    # Ada's valid edits apply and Bob's form follows live; her rejected value reverts, the reason beside it
+    ada_freq.fill("1.5")
+    ada.get_by_label("Duration (s)", exact=True).fill("3")
+    cfg = wait_config(api, lambda c: c["trajectory"]["frequency_hz"] == 1.5 and c["run"]["duration_s"] == 3)
+    assert cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 3
+    expect(bob_freq).to_have_value("1.5")
+    ada_freq.fill("9")
+    ada.get_by_text(re.compile(r"Not applied:.*trajectory\.frequency_hz = 9.*\[0\.1, 4\]")).wait_for()
+    expect(ada_freq).to_have_value("1.5")
+    shot(ada, "10_operator_rejected_value")
+    shot(bob, "11_observer_read_only")
+
+    # the run uses Ada's applied configuration: not Bob's 3 Hz, not her refused 9 Hz
+    ada.get_by_role("tab", name="Control").click()
+    ada.get_by_role("button", name="Start", exact=True).click()
+    ada.get_by_text("Run started").first.wait_for()
+    run_id = api.get("/api/runs").json()[0]["id"]
+    run = wait_status(api, run_id, ("done", "aborted", "failed"), timeout_s=60)
+    assert run["status"] == "done"
+    assert run["config"]["trajectory"]["frequency_hz"] == 1.5 and run["config"]["run"]["duration_s"] == 3
+    starts = [e["detail"] for e in run["events"] if e["kind"] == "audit" and e["detail"]["action"] == "start_run"]
+    assert starts and starts[0]["who"] == "Ada" and starts[0]["session"].startswith("session-")
+    changes = audits(api, "config_patch")
+    assert changes and {c["who"] for c in changes[-2:]} == {"Ada"}  # no entry by Bob, none as session-…
+    ada.get_by_text(re.compile(r"operator Ada")).first.wait_for()  # the state line names the holder
+    api.close()
+
+
+def test_leak_test_and_calibration_buttons(served: Served, two) -> None:
+    ada, _ = two
+    ada.get_by_role("tab", name="Valve Test").click()
+    ada.get_by_label("Hold closed (s)").fill("0.5")
+    verdict = outcome(ada, "Leak test", re.compile(r"Leak test (PASS|FAIL): muscle 1"), "Leak test")
+    assert "Leak test PASS: muscle 1" in verdict  # the simulated muscles are tight
+    ada.get_by_text(re.compile(r"pressure slope of P \(V/V0\)\^n [+-]\d")).wait_for()
+    shot(ada, "12_leak_test")
+
+    text_input(ada, "Known pressures (bar abs)").fill("1.5, 2.5, 3.5")
+    outcome(ada, "Run calibration", re.compile(r"Stored fit \("), "Calibration")
+    stored = json.loads((served.data_dir / "calibration.json").read_text())
+    for channel in ("muscle1", "muscle2"):
+        cal = stored["channels"][channel]["calibration"]
+        # the simulated sensor: 0.25 V + 0.7 V per bar abs (hardware/sim_rig.py SensorModel) plus 2 mV noise
+        assert abs(cal["offset_v"] - 0.25) < 0.02 and abs(cal["sensitivity_v_per_bar"] - 0.7) < 0.01
+    ada.get_by_role("row", name=re.compile(r"muscle1 0\.2\d{3} 0\.(69|70)\d{2}")).wait_for()  # the panel shows it
+
+
+def test_a_trip_shows_a_red_banner_with_cause_and_time_until_reset(served: Served, two) -> None:
+    ada, bob = two
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as token:
+        assert token.post("/api/estop").status_code == 200
+    for page in (ada, bob):
+        banner = page.get_by_role("alert").filter(has_text="TRIPPED: estop, by api-token")
+        banner.wait_for()
+        expect(banner).to_contain_text(re.compile(r"at \d{4}-\d\d-\d\d \d\d:\d\d:\d\d"))
+    time.sleep(2.0)  # it stays (several status refreshes)
+    expect(bob.get_by_role("alert").filter(has_text="TRIPPED")).to_be_visible()
+    shot(bob, "13_trip_banner")
+    ada.get_by_role("button", name="Reset").click()
+    for page in (ada, bob):
+        expect(page.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
+
+
+def test_start_is_refused_while_a_sweep_runs_and_the_sweep_cancels(served: Served, two) -> None:
+    ada, _ = two
+    api = httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0)
+    runs_before = len(api.get("/api/runs").json())
+    # 60 s per simulation: a sweep (minutes of compute) that cannot end by itself before Cancel,
+    # however slow the browser steps are on a loaded host
+    ada.get_by_role("tab", name="Trajectory").click()
+    ada.get_by_label("Duration (s)", exact=True).fill("60")
+    assert wait_config(api, lambda c: c["run"]["duration_s"] == 60)["run"]["duration_s"] == 60
+    ada.get_by_role("tab", name="Study").click()
+    text_input(ada, "Frequencies (Hz)").fill("1.5, 1.75, 2, 2.25")
+    ada.get_by_label("p_s from (Nm)").fill("6")
+    ada.get_by_label("p_s to (Nm)").fill("52")
+    ada.get_by_label("p_s step (Nm)").fill("1")
+    ada.get_by_role("button", name="Run stiffness sweep").click()
+    ada.get_by_text("Running 188 simulations...").wait_for()
+    ada.get_by_role("tab", name="Control").click()
+    ada.get_by_role("button", name="Start", exact=True).click()
+    ada.get_by_text(re.compile(r"a stiffness sweep started by Ada at \d\d:\d\d:\d\d is running")).first.wait_for()
+    activity = api.get("/api/health").json()["web_activity"]
+    assert activity["what"] == "stiffness sweep" and activity["who"] == "Ada"
+    ada.get_by_text(re.compile(r"stiffness sweep running \(Ada\)")).wait_for()  # in the state line
+    shot(ada, "14_start_refused_during_sweep")
+    ada.get_by_role("tab", name="Study").click()
+    ada.get_by_role("button", name="Cancel sweep").click()
+    ada.get_by_text(re.compile(r"Sweep cancelled after \d+ of 188 simulations")).wait_for(timeout=60_000)
+    assert len(api.get("/api/runs").json()) == runs_before
+    assert api.get("/api/health").json()["web_activity"] is None
+    api.close()
+
+
+def test_take_control_confirms_tells_the_previous_holder_and_log_out_releases(served: Served, two) -> None:
+    ada, bob = two
+    api = httpx.Client(base_url=served.url, timeout=30.0)
+    bob.get_by_role("button", name="Take control").click()
+    bob.get_by_text(re.compile(r"Ada has control \(for another \d+ s")).wait_for()
+    bob.get_by_role("button", name="Yes, take control").click()
+    bob.get_by_text("Bob, you have control").wait_for()
+    ada.get_by_text(re.compile(r"Bob took control at \d\d:\d\d:\d\d")).wait_for()
+    ada.get_by_text("Ada, you are an observer: Bob has control").wait_for()
+    ada.get_by_role("tab", name="Trajectory").click()
+    expect(ada.get_by_label("Frequency (Hz)", exact=True)).to_be_disabled()
+    assert api.get("/api/lease").json()["holder"] == "Bob"
+    takeover = audits(api, "lease_takeover")[-1]
+    assert takeover["who"] == "Bob" and takeover["previous_holder"] == "Ada"
+
+    bob.get_by_role("button", name="Log out").click()
+    bob.get_by_role("link", name="Log in again").wait_for()
+    assert api.get("/api/lease").json()["holder"] is None
+    assert audits(api, "logout")[-1]["who"] == "Bob"
+    ada.get_by_text("Ada: nobody has control; your first change takes it.").wait_for()
+    expect(ada.get_by_label("Frequency (Hz)", exact=True)).to_be_enabled()
+    bob.goto(served.url + "/")
+    assert bob.url.endswith("/login")  # the session is over
+    api.close()
