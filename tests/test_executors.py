@@ -1,15 +1,49 @@
-"""The command-line worker pool (issue 12): small batches stay in this process, workers persist."""
+"""The command-line worker pool (issue 12): small batches stay in this process, workers persist
+across batches with the kernels forked into them, a dead worker is named and replaced, and
+nothing is left running afterwards."""
 
 from __future__ import annotations
 
 import os
+import signal
+from concurrent.futures.process import BrokenProcessPool
 
+import pytest
+
+from ppam_core.config import load_config
+from ppam_core.simulate import simulate, simulate_kernel
 from ppam_core.studies.executor import map_tasks
-from server.cli.executors import WorkerPool
+from ppam_core.studies.runs import load_kernels
+from ppam_core.studies.sweep import run_sweep, sweep_config
+from server.cli.executors import WorkerCrashed, WorkerPool, worker_pool
 
 
 def _pid(_: int) -> int:
     return os.getpid()
+
+
+def _kernels_in_memory(_: int) -> tuple[int, bool]:
+    """Asked before this task simulates anything: whether the simulator's kernel is already here."""
+    return os.getpid(), bool(simulate_kernel.overloads)
+
+
+def _dies_on_3(x: int) -> int:
+    if x == 3:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return x
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)  # a joined (reaped) child no longer exists; a zombie still would
+    except ProcessLookupError:
+        return True
+    return False
+
+
+@pytest.fixture(scope="module")
+def base():
+    return load_config(None, ["run.duration_s=3", "energy.start_s=1"])
 
 
 def test_worker_pool_runs_a_one_chunk_batch_here_and_keeps_its_workers_across_batches():
@@ -23,3 +57,52 @@ def test_worker_pool_runs_a_one_chunk_batch_here_and_keeps_its_workers_across_ba
         assert first <= workers and second <= workers  # the same worker processes, not new ones
         assert set(pool.worker_pids()) == workers
         assert map_tasks(pool, _pid, [0]) != [os.getpid()]  # once started, even one task goes out
+
+
+def test_workers_are_forked_with_the_kernels_that_the_warm_up_loaded():
+    with WorkerPool(2, warm_up=load_kernels) as pool:
+        seen = map_tasks(pool, _kernels_in_memory, list(range(8)), chunk_size=1)
+    assert {pid for pid, _ in seen} <= set(pool.worker_pids())
+    assert all(loaded for _, loaded in seen)  # no worker had to load (or compile) the kernel itself
+
+
+def test_sweeps_batched_on_persistent_workers_equal_single_simulations(base):
+    grid = [20.0, 26.0, 32.0]
+    with worker_pool(2, warm_up=load_kernels) as pool:
+        first = run_sweep(base, [2.0, 1.75], grid, pool)
+        workers = pool.worker_pids()
+        second = run_sweep(base, [1.5], grid, pool)
+        assert pool.worker_pids() == workers  # the second batch ran on the same processes
+    for sweep in first.frequencies + second.frequencies:
+        for row in sweep.rows:
+            single = simulate(sweep_config(base, sweep.frequency_hz, row.ps_nm))
+            table = single.energy.table(per_period=True)
+            assert (row.exergy_in_j, row.air_in_mg, row.valve_in_ms, row.valve_out_ms) == (
+                table["exergy_in_j"]["total"], table["air_in_mg"]["total"],
+                table["valve_in_ms"]["total"], table["valve_out_ms"]["total"])
+            assert row.rms_error_deg == single.rms_error_deg  # bit-identical, not merely close
+
+
+def test_a_killed_worker_is_named_and_the_next_batch_runs_on_new_workers():
+    with WorkerPool(2) as pool:
+        map_tasks(pool, _pid, list(range(4)), chunk_size=1)
+        before = set(pool.worker_pids())
+        with pytest.raises(BrokenProcessPool):
+            map_tasks(pool, _dies_on_3, list(range(8)), chunk_size=1)
+        assert "killed by SIGKILL" in pool.crash_report()
+        assert map_tasks(pool, _dies_on_3, [0, 1, 2, 4, 5], chunk_size=1) == [0, 1, 2, 4, 5]
+        assert set(pool.worker_pids()).isdisjoint(before)
+    assert all(_gone(pid) for pid in before | set(pool.worker_pids()))
+
+
+def test_the_command_pool_reports_a_crash_as_one_error_and_leaves_no_process_behind():
+    with pytest.raises(WorkerCrashed, match=r"worker process died .*killed by SIGKILL"):
+        with worker_pool(2) as pool:
+            map_tasks(pool, _pid, list(range(4)), chunk_size=1)
+            pids = pool.worker_pids()
+            map_tasks(pool, _dies_on_3, list(range(8)), chunk_size=1)
+    assert len(pids) == 2 and all(_gone(pid) for pid in pids)
+    with worker_pool(2) as pool:
+        map_tasks(pool, _pid, list(range(4)), chunk_size=1)
+        pids = pool.worker_pids()
+    assert all(_gone(pid) for pid in pids)

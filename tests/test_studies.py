@@ -16,7 +16,7 @@ from ppam_core.joint import muscle_geometry
 from ppam_core.params import joint_params
 from ppam_core.records import COLUMNS
 from ppam_core.studies.chirp import run_chirp
-from ppam_core.studies.executor import default_chunk_size, map_tasks
+from ppam_core.studies.executor import guided_chunk_sizes, map_tasks
 from ppam_core.studies.free_oscillation import measured_frequency_hz, run_free_oscillation
 from ppam_core.studies.robustness import run_robustness
 from ppam_core.studies.sweep import ps_grid_nm, run_sweep
@@ -112,9 +112,11 @@ def test_map_tasks_refuses_an_object_that_cannot_run_tasks():
         map_tasks(42, _square, [1, 2])
 
 
-def test_chunks_give_each_worker_several_pieces_of_work():
-    assert default_chunk_size(235, 2) == 15  # 16 chunks for 2 workers
-    assert default_chunk_size(3, 8) == 1
+def test_chunks_shrink_to_single_tasks_so_no_worker_waits_long_for_the_last():
+    sizes = guided_chunk_sizes(235, 2)
+    assert sizes[:3] == [59, 44, 33]  # half of what is left per worker: 235/4, 176/4, 132/4 rounded up
+    assert sum(sizes) == 235 and sizes == sorted(sizes, reverse=True) and sizes[-1] == 1
+    assert guided_chunk_sizes(3, 8) == [1, 1, 1]
 
 
 def test_sweep_is_identical_on_a_process_pool_and_in_process(base):

@@ -10,7 +10,7 @@ An executor may also say that a batch is too small to be worth shipping (`runs_i
 true): then it runs here, in order. The CLI's pool does that until its workers exist, so a
 one-simulation study costs what `ppam simulate` costs instead of a pool start-up.
 
-Tasks are grouped into chunks so that one pickled round trip carries many ~45 ms simulations;
+Tasks are grouped into chunks so that one pickled round trip carries many ~25 ms simulations;
 results come back in task order whatever the executor, so a study's output does not depend on
 scheduling.
 """
@@ -27,10 +27,11 @@ R = TypeVar("R")
 
 ProgressFn = Callable[[int, int], None]  # (tasks just finished, tasks in this batch)
 
-# Enough chunks per worker that the last one does not leave the other cores idle for long (a
-# chunk of the 235-run sweep is ~15 x 25 ms), few enough that pickling and scheduling (a few ms
-# per chunk) stay negligible.
-CHUNKS_PER_WORKER = 8
+# Guided chunking: each chunk takes this share of the tasks still unassigned per worker, so the
+# first chunks are large (pickling and scheduling, a few ms per chunk, stay negligible) and the
+# last ones small (no core waits long for another's last chunk: 235 sweep simulations on 2
+# workers are 17 chunks, from 59 down to single ~25 ms simulations).
+GUIDED_SHARE = 0.5
 
 
 def _run_chunk(fn: Callable[[T], R], chunk: Sequence[T]) -> list[R]:
@@ -53,12 +54,22 @@ def worker_count(executor: Any) -> int:
     return 1
 
 
-def chunked(items: Sequence[T], chunk_size: int) -> list[list[T]]:
-    return [list(items[i : i + chunk_size]) for i in range(0, len(items), chunk_size)]
+def chunked(items: Sequence[T], sizes: Sequence[int]) -> list[list[T]]:
+    """`items` cut into consecutive pieces of the given sizes (which add up to len(items))."""
+    out, start = [], 0
+    for size in sizes:
+        out.append(list(items[start:start + size]))
+        start += size
+    return out
 
 
-def default_chunk_size(n_tasks: int, workers: int) -> int:
-    return max(1, math.ceil(n_tasks / (workers * CHUNKS_PER_WORKER)))
+def guided_chunk_sizes(n_tasks: int, workers: int) -> list[int]:
+    sizes, left = [], n_tasks
+    while left > 0:
+        size = max(1, math.ceil(GUIDED_SHARE * left / workers))
+        sizes.append(size)
+        left -= size
+    return sizes
 
 
 def map_tasks(
@@ -76,8 +87,11 @@ def map_tasks(
     items = list(items)
     if not items:
         return []
-    size = chunk_size or default_chunk_size(len(items), worker_count(executor))
-    chunks = chunked(items, size)
+    if chunk_size:
+        sizes = [min(chunk_size, len(items) - i) for i in range(0, len(items), chunk_size)]
+    else:
+        sizes = guided_chunk_sizes(len(items), worker_count(executor))
+    chunks = chunked(items, sizes)
     total = len(items)
 
     def report(n_done: int) -> None:

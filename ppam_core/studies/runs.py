@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ppam_core import plant as pl
-from ppam_core.config import ExperimentConfig
+from ppam_core.config import ExperimentConfig, load_config
 from ppam_core.controller import holding_pressures_bar
 from ppam_core.joint import muscle_geometry
 from ppam_core.params import resolve
@@ -76,6 +76,12 @@ def run_simulation(task: SimTask) -> SimPoint:
         ps_mean_nm=float(result.ps_mean_nm), clamped_fraction=clamped_fraction(result.records, task.config),
         records=result.records if task.keep_records else None,
     )
+
+
+def load_kernels() -> None:
+    """Run one 0.1 s simulation, so that this process holds the simulator's compiled kernels:
+    worker processes forked afterwards start with them instead of loading them again."""
+    run_simulation(SimTask(load_config(None, ["run.duration_s=0.1", "energy.start_s=0"])))
 
 
 def idle_intervals_s(t_s: np.ndarray, any_open: np.ndarray) -> list[tuple[float, float]]:

@@ -11,6 +11,7 @@ from typing import Any
 
 from hardware.owner_lock import InUse
 from ppam_core.config import ConfigError, ExperimentConfig, load_config
+from server.cli.executors import WorkerCrashed
 from server.datadir import StartRefused
 
 
@@ -108,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     except (StartRefused, InUse) as exc:  # data directory in use or damaged, bad config.toml, device taken
         print(f"ppam: {exc}", file=sys.stderr)
         return 2
+    except WorkerCrashed as exc:  # the batch is lost, nothing was written: say which worker, and how
+        print(f"ppam {args.command}: error: {exc}", file=sys.stderr)
+        return 1
     except (ValueError, OSError) as exc:
         # Bad input from the environment or the file system: one line, not a traceback.
         if os.environ.get("PPAM_DEBUG"):

@@ -107,8 +107,12 @@ def cmd_study(args: argparse.Namespace) -> int:
         return _identification_study(args, cfg)
     if args.truth is not None:
         raise ConfigError(["--truth: only the identification study takes a hidden truth"])
+    from ppam_core.studies.runs import load_kernels
+
     started = time.perf_counter()
-    with open_executor(args.workers, args.dask) as executor, progress_bar(args.name) as progress:
+    meanwhile = _import_figures if args.out is not None else None
+    with open_executor(args.workers, args.dask, warm_up=load_kernels, meanwhile=meanwhile) as executor, \
+            progress_bar(args.name) as progress:
         try:
             result = run_named_study(args.name, args, cfg, executor, progress)
         except ValueError as exc:
@@ -125,6 +129,11 @@ def cmd_study(args: argparse.Namespace) -> int:
             print(f"\nwrote {len(written)} files to {args.out}")
     print(f"study {args.name}: {elapsed_s:.1f} s wall", file=sys.stderr)
     return 0
+
+
+def _import_figures() -> None:
+    """matplotlib's import (~0.4 s), done while the workers simulate rather than after them."""
+    import server.studies.figures  # noqa: F401
 
 
 def _identification_study(args: argparse.Namespace, cfg: ExperimentConfig) -> int:
