@@ -24,6 +24,7 @@ AIR_IN1, AIR_EX1, AIR_IN2, AIR_EX2 = 6, 7, 8, 9  # accumulated kg
 EXERGY_IN1, EXERGY_EX1, EXERGY_IN2, EXERGY_EX2 = 10, 11, 12, 13  # accumulated J
 AIR_DRAWN1, AIR_DRAWN2 = 14, 15  # accumulated kg drawn in from the atmosphere through an exhaust
 STATE_SIZE = 16
+FED_BACK = 6  # theta, omega, p1, p2, m1, m2: what plant_rhs reads
 
 
 class PlantParams(NamedTuple):
@@ -75,17 +76,18 @@ def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
     _muscle_rates(y, dy, 1, v2, dv2 * omega, n_in2, n_ex2 + prm.leak_valves[1], prm.pneu)
 
 
-@kernel()
-def rk4_step(y, signals, prm: PlantParams, dt_s: float, work) -> None:
-    k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
+@kernel(inline="always")
+def rk4_step(y, signals, prm: PlantParams, dt_s: float, k1, k2, k3, k4, tmp) -> None:
+    """One classical RK4 step (§3.4.4). The stage states need only the entries the right-hand
+    side reads (theta, omega, p, m); the accumulators behind them are integrated, never fed back."""
     plant_rhs(y, signals, prm, k1)
-    for i in range(STATE_SIZE):
+    for i in range(FED_BACK):
         tmp[i] = y[i] + 0.5 * dt_s * k1[i]
     plant_rhs(tmp, signals, prm, k2)
-    for i in range(STATE_SIZE):
+    for i in range(FED_BACK):
         tmp[i] = y[i] + 0.5 * dt_s * k2[i]
     plant_rhs(tmp, signals, prm, k3)
-    for i in range(STATE_SIZE):
+    for i in range(FED_BACK):
         tmp[i] = y[i] + dt_s * k3[i]
     plant_rhs(tmp, signals, prm, k4)
     for i in range(STATE_SIZE):
@@ -98,10 +100,11 @@ def advance(y, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm
 
     On return `active` holds `pending`: the command now in effect.
     """
+    k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]  # once, not per step
     for step in range(n_steps):
         if step == delay_steps:
             active[:] = pending
-        rk4_step(y, active, prm, dt_s, work)
+        rk4_step(y, active, prm, dt_s, k1, k2, k3, k4, tmp)
     if delay_steps >= n_steps:
         active[:] = pending
 
