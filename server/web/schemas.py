@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ppam_core.config import schema_field
 from ppam_core.identification.menu import MENU
+from ppam_core.identification.valve_verdict import BLOCKED_BELOW, C_TOLERANCE, VERDICTS
 from server.runs.identification_job import MAX_RUNS as MAX_IDENTIFY_RUNS
 from server.runs.storage import RunStatus
 
@@ -46,7 +47,8 @@ class RunView(_Open):
     ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
                                  "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
                                  "null while queued or running")
-    summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended)")
+    summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended); the run "
+                                           "a valve test stored: `kind` valve_test and its verdict under `valve_test`")
     loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")
 
 
@@ -83,6 +85,22 @@ class GainsResult(_Open):
     applied_to_run: bool
 
 
+class ValveConductance(BaseModel):
+    """The pulsed valve's conductance fitted from the test's record (ppam_core/identification/valve.py)."""
+
+    key: str = Field(..., description="the fitted key, model.pneumatics.valve_c_scale[i] of the pulsed signal")
+    nominal_c_std_l_min_bar: float | None = Field(None, description="valve_c x valve_c_scale[i] of the configuration, "
+                                                  "per valve (an exhaust signal drives a pair)")
+    c_std_l_min_bar: float | None = Field(None, description="fitted conductance per valve (Std.l/min/bar)")
+    stderr_std_l_min_bar: float | None = Field(None, description="its standard error; null when undetermined")
+    ratio: float | None = Field(None, description="fitted / nominal")
+    ratio_stderr: float | None = None
+    verdict: Literal[VERDICTS] = Field(..., description="within tolerance | weak (below 1 - tolerance) | blocked "
+                                       f"(below {BLOCKED_BELOW:g}) | above nominal | not identifiable | not fitted")
+    tolerance: float = Field(C_TOLERANCE, description="allowed |ratio - 1| for `within tolerance`")
+    note: str = ""
+
+
 class ValveTestResult(_Open):
     muscle: int
     signal: str
@@ -92,6 +110,9 @@ class ValveTestResult(_Open):
     model_config = ConfigDict(extra="allow", populate_by_name=True)
     passed: bool = Field(..., alias="pass", serialization_alias="pass")
     samples: dict[str, Any]
+    run_id: int | None = Field(None, description="the run the test's every tick was stored as (ppam identify --run ID); "
+                               "null when the disk refused it")
+    conductance: ValveConductance
 
 
 class LeaseView(BaseModel):

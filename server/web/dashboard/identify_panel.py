@@ -22,6 +22,7 @@ from server.runs.identification_job import MAX_RUNS, RunsIdentification
 from server.runs.storage import TERMINAL_STATUSES
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView
+from server.web.dashboard.plotting_tab import run_label
 from server.web.lab_service import Conflict, Invalid
 
 NO_RUNS = "(no finished run)"
@@ -126,7 +127,7 @@ class IdentifyPanel:
     # -- the stored runs of each browser's picker ---------------------------------------------------
     def _options(self) -> tuple[str, ...]:
         runs = [r for r in self.ctx.service.list_runs(50) if r["status"] in TERMINAL_STATUSES]
-        self._labels = {f"run {r['id']} · {r['status']} · {r['created'][:19]}": r["id"] for r in runs}
+        self._labels = {run_label(r): r["id"] for r in runs}  # a valve test's run says so
         return tuple(self._labels) or (NO_RUNS,)
 
     def refresh_runs(self) -> None:

@@ -1,6 +1,7 @@
 """Valve Test tab (thesis Figure 2.23): pick a muscle and one of its valve signals, a pulse
 pattern, start; the pressure response and the verdict against the ISO 6358 model's slope
-(server/control/valve_test.py, run by the controller process). The leak test fills both
+(server/control/valve_test.py, run by the controller process), then the valve's conductance
+fitted from the test's stored record against the nominal, with its verdict. The leak test fills both
 muscles, closes every valve and judges the picked muscle's pressure slope. The inputs are each
 browser's own; their defaults and ranges are the procedures' plans (server/control/plans.py,
 also the HTTP bodies and the CLI's)."""
@@ -42,9 +43,29 @@ def verdict_markdown(r: dict) -> str:
         f"{r['expected_slope_bar_s']:.2f} bar/s" + (f", ratio {ratio:.2f} (tolerance ±{r['tolerance'] * 100:.0f} %)"
                                                    if ratio is not None and np.isfinite(ratio) else ""),
     ]
+    if r.get("conductance"):
+        lines.append(conductance_markdown(r["conductance"], r.get("run_id")))
     if r.get("stopped_at_limit"):
         lines.append("Stopped at the 4 bar abs limit.")
     return "\n\n".join(lines)
+
+
+def conductance_markdown(c: dict, run_id: int | None) -> str:
+    """The valve's conductance fitted from the test's stored run, beside the nominal."""
+    if c.get("c_std_l_min_bar") is None:
+        return f"Conductance not fitted: {c.get('note') or c['verdict']}"
+
+    def pm(err: float | None, digits: int) -> str:
+        return f" ± {err:.{digits}f}" if err is not None else " (± undetermined)"
+
+    return "\n".join([
+        f"**Conductance {c['verdict']}** (tolerance ±{c['tolerance'] * 100:g} % of the nominal; fitted from the "
+        f"test's record, run {run_id})", "",
+        "| C per valve | Std.l/min/bar |", "|---|---:|",
+        f"| fitted from the pulse | {c['c_std_l_min_bar']:.2f}{pm(c.get('stderr_std_l_min_bar'), 2)} |",
+        f"| nominal: valve_c × {c['key'].rsplit('.', 1)[-1]} | {c['nominal_c_std_l_min_bar']:.2f} |",
+        f"| ratio | {c['ratio']:.3f}{pm(c.get('ratio_stderr'), 3)} |",
+    ])
 
 
 def leak_markdown(r: dict) -> str:
