@@ -33,6 +33,15 @@ def _dies_on_3(x: int) -> int:
     return x
 
 
+_TEST_PROCESS = os.getpid()
+
+
+def _simulation_that_kills_its_worker(task):
+    if os.getpid() != _TEST_PROCESS:
+        os.kill(os.getpid(), signal.SIGKILL)
+    raise AssertionError("a batch of several runs should have gone to the workers")
+
+
 def _gone(pid: int) -> bool:
     try:
         os.kill(pid, 0)  # a joined (reaped) child no longer exists; a zombie still would
@@ -106,3 +115,15 @@ def test_the_command_pool_reports_a_crash_as_one_error_and_leaves_no_process_beh
         map_tasks(pool, _pid, list(range(4)), chunk_size=1)
         pids = pool.worker_pids()
     assert all(_gone(pid) for pid in pids)
+
+
+def test_ppam_study_names_a_killed_worker_in_one_line_and_exits_1_writing_nothing(capsys, tmp_path, monkeypatch):
+    import ppam_core.studies.sweep as sweep_module
+    from server.cli.main import main
+
+    monkeypatch.setattr(sweep_module, "run_simulation", _simulation_that_kills_its_worker)  # forked into the workers
+    rc = main(["study", "sweep", "--frequencies", "2", "--ps-range", "20:23:1", "--workers", "2", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "ppam study: error: a worker process died while running the batch" in err and "SIGKILL" in err
+    assert "Traceback" not in err and list(tmp_path.iterdir()) == []
