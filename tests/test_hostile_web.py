@@ -366,7 +366,9 @@ def test_no_request_body_takes_a_bool_or_a_float_for_an_int() -> None:
     from server.web import schemas
 
     valid = {"ValveTestPlan": {"muscle": 1, "signal": "inlet_a"}, "LeakTestPlan": {},
-             "GainsBody": {"kp": 1.0, "kd": 1.0, "ki": 0.0}, "LeaseBody": {}}
+             "GainsBody": {"kp": 1.0, "kd": 1.0, "ki": 0.0}, "LeaseBody": {},
+             "IdentifyBody": {"runs": [1], "params": ["model.pendulum.m1_kg"]},
+             "UseModelBody": {"values": {"model.pendulum.m1_kg": 5.4}}}
     bodies = [m for mod, base in ((schemas, schemas._Strict), (plans, plans._Plan)) for m in vars(mod).values()
               if isinstance(m, type) and issubclass(m, base) and m is not base]
     assert {m.__name__ for m in bodies} == set(valid), "a new request body: add a valid example here"
@@ -385,6 +387,9 @@ def test_no_request_body_takes_a_bool_or_a_float_for_an_int() -> None:
                     model.model_validate({**valid[model.__name__], name: bad})
                 checked += 1
     assert checked >= 4  # muscle and pulses, each with true and a float
+    for bad in (True, 1.0):  # run ids, a list of ints
+        with pytest.raises(ValidationError):
+            schemas.IdentifyBody.model_validate({**valid["IdentifyBody"], "runs": [bad]})
 
 
 @pytest.mark.parametrize(("bind", "host", "allowed"), [

@@ -21,7 +21,8 @@ from server.web.auth import Authenticator, OperatorToken, SessionStore
 
 CHANGING = [("POST", "/api/runs"), ("PUT", "/api/config"), ("PATCH", "/api/config"), ("POST", "/api/runs/{run_id}/stop"),
             ("POST", "/api/estop"), ("POST", "/api/reset"), ("POST", "/api/valve-test"), ("POST", "/api/gains"),
-            ("POST", "/api/lease"), ("DELETE", "/api/lease"), ("POST", "/api/leak-test")]
+            ("POST", "/api/lease"), ("DELETE", "/api/lease"), ("POST", "/api/leak-test"), ("POST", "/api/identify"),
+            ("POST", "/api/identify/apply")]
 
 
 def test_every_changing_route_of_the_app_needs_the_principal(served: Served) -> None:
