@@ -52,6 +52,12 @@ SLOW_MODULES = ("test_browser_two.py", "test_browser.py", "test_cold_start.py", 
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        # schemathesis gives its per-operation items one shared node id, and xdist's --dist loadfile
+        # keys its work queue by node id: it would run one operation of the fuzz, not all of them
+        label = getattr(item, "operation_label", None)
+        if label and label not in item.nodeid and item.parent is not None:
+            item._id = item.parent.id.child(item.name)  # the name carries the operation: "test_...[GET /api/health]"
     rank = {name: i for i, name in enumerate(SLOW_MODULES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: modules keep their order
 
