@@ -8,9 +8,10 @@ import contextlib
 import re
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
-from playwright.sync_api import Browser, expect
+from playwright.sync_api import Browser, BrowserContext, Page, expect
 from serve_process import TOKEN
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -20,15 +21,56 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 expect.set_options(timeout=20_000)  # a loaded 2-core machine: waits, never timings
 
 
+# Headless Chromium draws WebGL on the CPU (SwiftShader): at 60 animation frames a second an open
+# dashboard alone costs 1.7 cores of this 2-core machine (measured), which starves the rig loops
+# and servers the tests are about. The tests' pages get their animation frames at 5 Hz: what the
+# tests look at (text, controls, plots that change) does not depend on the frame rate; 0.4 cores.
+FRAMES_AT_5_HZ = """(() => {
+  const frame = window.requestAnimationFrame.bind(window);
+  let queue = [], scheduled = false, handles = 0;
+  window.requestAnimationFrame = (callback) => {
+    const handle = ++handles;
+    queue.push([handle, callback]);
+    if (!scheduled) {
+      scheduled = true;
+      setTimeout(() => frame((t) => {
+        const due = queue; queue = []; scheduled = false;
+        for (const [, f] of due) f(t);
+      }), 200);
+    }
+    return handle;
+  };
+  window.cancelAnimationFrame = (handle) => { queue = queue.filter(([h]) => h !== handle); };
+})();"""
+
+
+class FiveHertzBrowser:
+    """The launched Chromium, whose every context draws animation frames at 5 Hz."""
+
+    def __init__(self, browser: Browser):
+        self._browser = browser
+
+    def new_context(self, **options: Any) -> BrowserContext:
+        context = self._browser.new_context(**options)
+        context.add_init_script(FRAMES_AT_5_HZ)
+        return context
+
+    def new_page(self, **options: Any) -> Page:
+        return self.new_context(**options).new_page()
+
+    def close(self) -> None:
+        self._browser.close()
+
+
 @contextlib.contextmanager
-def chromium() -> Iterator[Browser]:
+def chromium() -> Iterator[FiveHertzBrowser]:
     """The `browser` fixture of tests/conftest.py: one Chromium per browser-test module."""
     if not CHROMIUM.exists():
         pytest.fail("Debian chromium is missing: run scripts/system-deps.sh (make test does)")
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        b = FiveHertzBrowser(p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS))
         yield b
         b.close()
 

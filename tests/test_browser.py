@@ -117,7 +117,7 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
 
     page.get_by_role("tab", name="Plotting").click()
     shot(page, "08_dashboard")
-    page.close()
+    page.context.close()
     api.close()
 
 
@@ -150,4 +150,4 @@ def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, br
     checks = {c["name"]: c for c in table["detail"]["checks"]}
     assert checks["encoder direction"]["pass"] and checks["pressure 2 (simulated)"]["pass"]
     assert checks["m1_inlet_a"]["detail"] == "skipped by the operator"
-    page.close()
+    page.context.close()

@@ -97,10 +97,13 @@ def run_sweep(
     ps_values_nm: Sequence[float] | None = None,
     executor: Any = None,
     progress: ProgressFn | None = None,
+    chunk_size: int | None = None,
 ) -> SweepResult:
+    """`chunk_size`: simulations per task (default: guided, for throughput); a sweep that can be
+    cancelled between progress reports wants 1, so that little runs on after a cancel."""
     ps_values = list(ps_values_nm) if ps_values_nm is not None else ps_grid_nm(*DEFAULT_PS_RANGE_NM)
     tasks = [SimTask(sweep_config(base, f, ps)) for f in frequencies_hz for ps in ps_values]
-    points = map_tasks(executor, run_simulation, tasks, progress)
+    points = map_tasks(executor, run_simulation, tasks, progress, chunk_size=chunk_size)
     sweeps = []
     for i, f in enumerate(frequencies_hz):
         rows = []

@@ -155,7 +155,9 @@ class StudyTab:
 
         pool = ProcessPoolExecutor(max_workers=1)
         try:
-            return run_sweep(self.ctx.service.config, freqs, grid, executor=pool, progress=progress)
+            # one simulation per task: a Cancel stops the sweep within one simulation, and only
+            # that one runs on in the background
+            return run_sweep(self.ctx.service.config, freqs, grid, executor=pool, progress=progress, chunk_size=1)
         except SweepCancelled:
             self.text.content = f"Sweep cancelled after {done} of {total} simulations."
             return None
