@@ -12,8 +12,8 @@ COPY ppam_core ./ppam_core
 COPY hardware ./hardware
 COPY server ./server
 RUN pip install ".[cluster]" \
-    # compile the numba kernels once at build time so the container starts warm
-    && ppam simulate --json --set run.duration_s=0.5 --set energy.start_s=0 > /dev/null
+    # compile the numba kernels (offline, the rig loop's, the procedures') once at build time
+    && python -m server.cli.warm_kernels
 
 VOLUME ["/data"]
 EXPOSE 8000

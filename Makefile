@@ -10,6 +10,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e ".[test]"
+	$(BIN)/python -m server.cli.warm_kernels  # compile the numba kernels once, into their disk cache
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -19,9 +19,10 @@ assertion, and on a loaded host one example can take a second.
 
 The suite runs on pytest-xdist workers (`make test`: `-n 3 --dist loadfile`, so a module's
 fixtures stay in one worker; each worker has its own session and its own `served`). The numba
-kernels are cached on disk (ppam_core/jit.py); `pytest_configure` compiles them once, in the
-main process before any worker or server is spawned, so no test pays for a compile inside a
-watched loop or a timeout, and the workers load them from the cache. Each session gets its own
+kernels are cached on disk (ppam_core/jit.py) and compiled by `make setup`
+(server/cli/warm_kernels.py); `pytest_configure` loads them (or compiles what changed since)
+once, in the main process before any worker or server is spawned, so no test pays for a
+compile inside a watched loop or a timeout. Each session gets its own
 lock directory for the NI device locks (`PPAM_LOCK_DIR`): two workers' card tests (the labelled
 nidaqmx double) must not contend for one `Dev1` lock in /tmp.
 """
@@ -64,29 +65,10 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
 def pytest_configure(config: pytest.Config) -> None:
     if not hasattr(config, "workerinput"):  # the main process: once, before the workers start
-        _warm_kernels()
+        from server.cli.warm_kernels import warm_kernels
+
+        warm_kernels()
     os.environ["PPAM_LOCK_DIR"] = tempfile.mkdtemp(prefix="ppam-locks-")  # per process: per worker
-
-
-def _warm_kernels() -> None:
-    """Compile (or load from the on-disk cache) every kernel: a short offline simulation (plant,
-    controller, energy) and a few ticks of the real-time loop on the simulated rig (its warm-up,
-    the leak and flow-estimate kernels)."""
-    from hardware.calibration import nominal_calibration
-    from hardware.channel_map import load_channel_map
-    from hardware.interlock import Interlock
-    from hardware.rig_io import RigIO
-    from hardware.sim_rig import SimRig
-    from ppam_core.controller import Controller
-    from ppam_core.params import resolve
-    from ppam_core.simulate import simulate
-    from server.control.rt_loop import run_experiment
-
-    cfg = load_config(sets=["run.duration_s=0.1", "energy.start_s=0.0"])
-    simulate(cfg)
-    rp = resolve(cfg)
-    io = RigIO(SimRig(cfg), Interlock(), nominal_calibration(load_channel_map()))
-    run_experiment(io, Controller(rp.controller), rp, 10, on_chunk=lambda *chunk: None)
 
 
 @pytest.fixture(scope="session")

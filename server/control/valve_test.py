@@ -55,7 +55,7 @@ class Ticker:
         check_period(period_s)
         self.io, self.period_s, self.stop, self.hb = io, period_s, stop, heartbeat
         io.rig.configure_period(period_s)
-        _load_kernels()  # a first call compiles or loads from the cache: never under the watchdog
+        load_kernels()  # a first call compiles or loads from the cache: never under the watchdog
         self.clock = tick_clock(io.rig, period_s, heartbeat.clock)
         self.hb.arm(watchdog_timeout_s(io.rig, period_s))
         self.clock.start()
@@ -97,7 +97,7 @@ class Ticker:
         return rows
 
 
-def _load_kernels() -> None:
+def load_kernels() -> None:
     """Call once, outside the watched ticks, every compiled kernel the procedures call per tick."""
     bangbang_update(0.0, 1.0, 0, 0, _preset_levels(0.03))
     write_valve_counts(np.zeros(N_SIGNALS, dtype=np.int64), 1, 0, 0)

@@ -1,0 +1,35 @@
+"""Compile every numba kernel into its on-disk cache (ppam_core/jit.py): a short offline
+simulation (plant, controller, energy), a few ticks of the real-time loop on the simulated rig
+(its warm-up, the leak and flow-estimate kernels) and the procedures' kernels. `make setup`
+runs it once after installing, so that neither the first `ppam serve` nor the test suite pays
+the compile (~25 s of CPU); later calls load the cache in about a second.
+
+    python -m server.cli.warm_kernels
+"""
+
+from __future__ import annotations
+
+
+def warm_kernels() -> None:
+    from hardware.calibration import nominal_calibration
+    from hardware.channel_map import load_channel_map
+    from hardware.interlock import Interlock
+    from hardware.rig_io import RigIO
+    from hardware.sim_rig import SimRig
+    from ppam_core.config import load_config
+    from ppam_core.controller import Controller
+    from ppam_core.params import resolve
+    from ppam_core.simulate import simulate
+    from server.control.rt_loop import run_experiment
+    from server.control.valve_test import load_kernels as load_procedure_kernels
+
+    cfg = load_config(sets=["run.duration_s=0.1", "energy.start_s=0.0"])
+    simulate(cfg)
+    rp = resolve(cfg)
+    io = RigIO(SimRig(cfg), Interlock(), nominal_calibration(load_channel_map()))
+    run_experiment(io, Controller(rp.controller), rp, 10, on_chunk=lambda *chunk: None)
+    load_procedure_kernels()
+
+
+if __name__ == "__main__":
+    warm_kernels()
