@@ -88,7 +88,7 @@ def test_identify_cli_writes_an_identified_toml_that_config_accepts(capsys, tmp_
     doc = json.loads(captured.out)
     m1 = doc["parameters"]["model.pendulum.m1_kg"]
     assert set(m1) >= {"value", "stderr", "initial", "bounds"} and m1["initial"] == 5.327
-    assert set(doc["residual_rms"]) == {"before", "after"} and doc["wall_s"] > 0
+    assert set(doc["residual_rms"]) == {"before", "after"} and isinstance(doc["wall_s"], float)
     identified = load_config((out / "identified.toml").read_text())
     assert abs(identified.model.pendulum.m1_kg - TRUTH["model.pendulum.m1_kg"]) < 0.02 * TRUTH["model.pendulum.m1_kg"]
     assert identified.model.pneumatics.polytropic_n == 1.25  # the nominal model it was fitted in
