@@ -19,12 +19,12 @@ def warm_kernels() -> None:
     from ppam_core.config import load_config
     from ppam_core.controller import Controller
     from ppam_core.params import resolve
-    from ppam_core.simulate import simulate
+    from ppam_core.studies.runs import load_kernels as load_simulator_kernels
     from server.control.rt_loop import run_experiment
     from server.control.valve_test import load_kernels as load_procedure_kernels
 
+    load_simulator_kernels()
     cfg = load_config(sets=["run.duration_s=0.1", "energy.start_s=0.0"])
-    simulate(cfg)
     rp = resolve(cfg)
     io = RigIO(SimRig(cfg), Interlock(), nominal_calibration(load_channel_map()))
     run_experiment(io, Controller(rp.controller), rp, 10, on_chunk=lambda *chunk: None)

@@ -8,6 +8,7 @@ also the HTTP bodies and the CLI's)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -142,26 +143,27 @@ class ValveTestTab:
         return view
 
     def _start(self, event: Any) -> None:
-        def do(who: Any) -> None:
-            req = self.request(self._view(event))
-            self.verdict.content = f"Testing muscle {req.muscle} {req.signal}..."
-            result = self.ctx.service.valve_test(req, who)
-            self.show(result)
-            self.ctx.notify(event.client, "Valve test", "PASS" if result["pass"] else "FAIL",
-                            "green" if result["pass"] else "red", 6.0)
-
-        self.ctx.act(event, "Valve test", do, once="valve-test")
+        self._procedure(event, "Valve test", self.request, lambda req: f"Testing muscle {req.muscle} {req.signal}...",
+                        self.ctx.service.valve_test, self.show)
 
     def _leak(self, event: Any) -> None:
+        self._procedure(event, "Leak test", self.leak_request,
+                        lambda req: f"Leak test: muscle {req.muscle}, both filled to {req.fill_bar_abs:g} bar abs...",
+                        self.ctx.service.leak_test, self.show_leak)
+
+    def _procedure(self, event: Any, title: str, request: Callable[[FormView], Any], running: Callable[[Any], str],
+                   call: Callable[[Any, Any], dict], show: Callable[[dict], None]) -> None:
+        """One procedure from this browser's form: its plan, the verdict line meanwhile, the result
+        and a PASS/FAIL notification (one procedure at a time, from any browser)."""
         def do(who: Any) -> None:
-            req = self.leak_request(self._view(event))
-            self.verdict.content = f"Leak test: muscle {req.muscle}, both filled to {req.fill_bar_abs:g} bar abs..."
-            result = self.ctx.service.leak_test(req, who)
-            self.show_leak(result)
-            self.ctx.notify(event.client, "Leak test", "PASS" if result["pass"] else "FAIL",
+            req = request(self._view(event))
+            self.verdict.content = running(req)
+            result = call(req, who)
+            show(result)
+            self.ctx.notify(event.client, title, "PASS" if result["pass"] else "FAIL",
                             "green" if result["pass"] else "red", 6.0)
 
-        self.ctx.act(event, "Leak test", do, once="valve-test")
+        self.ctx.act(event, title, do, once="valve-test")
 
     def show(self, r: dict) -> None:
         s = r.get("samples") or {}
