@@ -86,6 +86,17 @@ def canvas_png(page, title: str) -> bytes:
     return page.locator(".uplot").filter(has=heading).first.screenshot()
 
 
+def scroll_to_plot(page, title: str) -> None:
+    """Scroll the uPlot chart whose title contains `title` into view. Found and scrolled in one
+    evaluation in the page: viser re-creates a chart's DOM when its layout changes, so a located
+    element can be detached between finding and scrolling."""
+    page.wait_for_function("""title => {
+        const e = [...document.querySelectorAll('.u-title')].find(x => x.textContent.includes(title));
+        if (e) e.scrollIntoView({block: 'center'});
+        return !!e;
+    }""", arg=title)
+
+
 def log_in(browser, url: str, name: str):
     """A fresh browser context (its own cookie jar: a second login) at 1600x1000, logged in as `name`."""
     page = browser.new_context(viewport={"width": 1600, "height": 1000}, accept_downloads=True).new_page()

@@ -9,7 +9,7 @@ import re
 
 import httpx
 import pytest
-from browser_session import log_in, shot, text_input
+from browser_session import log_in, scroll_to_plot, shot, text_input
 from playwright.sync_api import expect
 from serve_process import Served, wait_status
 
@@ -35,8 +35,7 @@ def test_model_tab_identifies_a_stored_run_and_uses_the_result_as_the_model(serv
     page.get_by_role("button", name="Identify", exact=True).click()
     page.get_by_text(re.compile(rf"Identified from runs {run['id']} in \d")).wait_for(timeout=120_000)
     page.get_by_role("cell", name=re.compile(r"^5\.\d+ ± 0\.\d+$")).wait_for()  # the result table: value ± stderr
-    plot = page.locator(".u-title", has_text="Residual angle (deg), simulated - measured")
-    plot.scroll_into_view_if_needed()
+    scroll_to_plot(page, "Residual angle (deg), simulated - measured")
     shot(page, "15_identify")
     page.get_by_role("button", name="Use as model").click()
     page.get_by_text(re.compile(r"Configuration updated: model\.pendulum\.m1_kg = ")).wait_for()
