@@ -46,8 +46,8 @@ settings.load_profile("ppam")
 
 # The modules that take longest (processes, Chromium, real-time runs), started first so that the
 # xdist workers, which take whole modules (--dist loadfile), finish together.
-SLOW_MODULES = ("test_browser_two.py", "test_browser.py", "test_cold_start.py", "test_workspace_browser.py",
-                "test_install.py", "test_identify_browser.py", "test_rig_check.py", "test_hostile_web.py",
+SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser.py", "test_workspace_browser.py",
+                "test_identify_browser.py", "test_rig_check.py", "test_hostile_web.py",
                 "test_service_faults.py", "test_db_integrity.py", "test_load.py", "test_schema_fuzz.py",
                 "test_data_dir_safety.py", "test_identify_api.py")
 

@@ -1,9 +1,17 @@
-"""A non-editable install is self-contained (issue 14): `pip install .` into a fresh environment,
-then `ppam serve` from a directory that is not the checkout serves the login page and the
-dashboard, with its data in $PPAM_DATA."""
+"""A new student's first session (issue 14, and the empty-JIT-cache guarantee): `pip install .`
+(not editable) into a fresh environment, then `ppam run` and `ppam serve` from a directory that
+is not the checkout, with the data in $PPAM_DATA.
+
+numba keys its on-disk cache by the source file's path, so the installed copy starts with no
+compiled kernel at all: every kernel compiles during this test, and none of that may happen
+inside a watched section (a compile there stalls the loop and trips the watchdog). `ppam run`
+compiles the simulator's and the loop's kernels; `ppam serve` then loads those and compiles the
+procedures' (the valve and leak tests) before their first watched tick. One install pays each
+compile once."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -12,10 +20,10 @@ import time
 from pathlib import Path
 
 import httpx
-from serve_process import free_port
+from serve_process import free_port, wait_status
 
 ROOT = Path(__file__).resolve().parents[1]
-STARTUP_S = 120.0
+STARTUP_S = 300.0  # generous: with an empty cache the procedures' kernels compile first (minutes on a loaded host)
 
 
 def _install_wheel(tmp_path: Path) -> Path:
@@ -38,40 +46,68 @@ def _install_wheel(tmp_path: Path) -> Path:
     return venv
 
 
-def test_a_non_editable_install_serves_the_login_page_and_the_dashboard_from_ppam_data(tmp_path: Path) -> None:
+def _compiled(venv: Path) -> set[str]:
+    return {p.name for p in venv.rglob("*.nbc")}
+
+
+def _serve_login_page(url: str, proc: subprocess.Popen, log: Path) -> httpx.Response:
+    deadline = time.monotonic() + STARTUP_S
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, log.read_text()
+        try:
+            return httpx.get(url + "/login", timeout=2.0)
+        except httpx.HTTPError:
+            time.sleep(0.25)
+    raise AssertionError(f"no login page after {STARTUP_S} s:\n{log.read_text()}")
+
+
+def test_a_fresh_non_editable_install_compiles_its_kernels_outside_watched_sections_and_serves_from_ppam_data(
+        tmp_path: Path) -> None:
     venv = _install_wheel(tmp_path)
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     data = tmp_path / "lab-data"
-    env = {k: v for k, v in os.environ.items() if k not in ("PPAM_TOKEN", "PYTHONPATH")}
+    env = {k: v for k, v in os.environ.items() if k not in ("PPAM_TOKEN", "PYTHONPATH", "NUMBA_CACHE_DIR")}
     env["PPAM_DATA"] = str(data)
     where = subprocess.run([str(venv / "bin" / "python"), "-c", "import server.web.app as a; print(a.__file__)"],
                            check=True, capture_output=True, text=True, cwd=elsewhere, env=env).stdout.strip()
     assert where.startswith(str(venv)), where  # the installed copy, not the checkout
+    assert not _compiled(venv)  # an empty JIT cache
+
+    run = subprocess.run([str(venv / "bin" / "ppam"), "run", "--json", "--set", "run.duration_s=0.5",
+                          "--set", "energy.start_s=0.1"], cwd=elsewhere, env=env, capture_output=True, text=True,
+                         timeout=900)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)["loop"]["ticks"] == 250  # every tick, no trip
+    after_run = _compiled(venv)
+    assert after_run  # it really compiled from scratch, into the installed copy's cache
 
     port = free_port()
-    log = (tmp_path / "serve.log").open("w")
+    log = tmp_path / "serve.log"
     proc = subprocess.Popen([str(venv / "bin" / "ppam"), "serve", "--port", str(port)], cwd=elsewhere, env=env,
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                            stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + STARTUP_S
-        page = None
-        while page is None and time.monotonic() < deadline:
-            assert proc.poll() is None, (tmp_path / "serve.log").read_text()
-            try:
-                page = httpx.get(url + "/login", timeout=2.0)
-            except httpx.HTTPError:
-                time.sleep(0.25)
-        assert page is not None and page.status_code == 200
-        assert "token" in page.text.lower()
+        page = _serve_login_page(url, proc, log)
+        assert page.status_code == 200 and "token" in page.text.lower()
         token = (data / "token").read_text().strip()  # generated into $PPAM_DATA, not ./data
         assert not (elsewhere / "data").exists()
-        with httpx.Client(base_url=url, timeout=30.0) as client:
-            assert client.post("/login", data={"token": token, "name": "installer"}).status_code in (200, 303)
-            dashboard = client.get("/")
+        with httpx.Client(base_url=url, timeout=30.0) as browser:
+            assert browser.post("/login", data={"token": token, "name": "installer"}).status_code in (200, 303)
+            dashboard = browser.get("/")
             assert dashboard.status_code == 200
             assert "<html" in dashboard.text.lower() and "viser" in dashboard.text.lower()
+        with httpx.Client(base_url=url, timeout=600.0, headers={"Authorization": f"Bearer {token}"}) as op:
+            assert op.post("/api/lease", json={"force": True}).status_code == 200
+            valve = op.post("/api/valve-test", json={"muscle": 1, "signal": "inlet_a"})
+            assert valve.status_code == 200 and valve.json()["pass"] is True, valve.text
+            leak = op.post("/api/leak-test", json={"muscle": 1, "hold_s": 0.5})
+            assert leak.status_code == 200 and leak.json()["pass"] is True, leak.text
+            created = op.post("/api/runs", json={"run": {"duration_s": 0.3}, "energy": {"start_s": 0.1}})
+            assert created.status_code == 201, created.text
+            assert wait_status(op, created.json()["id"], ("done", "aborted", "failed"))["status"] == "done"
+            assert op.get("/api/health").json()["controller"]["state"] == "idle"  # nothing tripped
+        assert _compiled(venv) > after_run  # the procedures' kernels compiled in this service
     finally:
         os.killpg(proc.pid, 15)
         proc.wait(timeout=30)
