@@ -7,7 +7,7 @@ import pytest
 
 from ppam_core.config import ConfigError
 from ppam_core.records import COLUMNS
-from server.control.rig_process import RigClient, wait_for
+from server.control.rig_process import RigClient, RigUnavailable, wait_for
 from server.control.rig_service import Refused
 from server.runs.storage import RunStore
 
@@ -82,3 +82,10 @@ def test_gains_change_and_valve_test_answers_through_the_process(client):
         client.set_gains(-1, 30, 0)
     r = client.valve_test(2, "inlet_a", pulses=2)
     assert r["pass"] and {"pressure_slope_bar_s", "expected_slope_bar_s"} <= set(r)
+
+
+def test_a_controller_not_ready_in_time_is_stopped_and_named_not_an_empty_error(tmp_path):
+    slow = RigClient("sim", tmp_path)
+    with pytest.raises(RigUnavailable, match=r"controller process was not ready within 0\.001 s"):
+        slow.start(timeout_s=0.001)  # a process start alone takes longer: importing numba
+    assert not slow.alive()  # not left starting in the background

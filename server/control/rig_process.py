@@ -12,8 +12,9 @@
 RigClient API (thread-safe; any number of threads may call it at once)
 - `RigClient(backend="sim"|"nidaq", data_dir=Path, channel_map=None|name|path, seed=0,
   idle_period_s=0.02, truth=None|PlantTruth)` (truth: the simulated rig's hidden plant model);
-  `.start(timeout_s=60) -> self` spawns the process and waits for its
-  "ready" message (a warm start takes ~1-3 s: the compiled kernels load from numba's cache).
+  `.start(timeout_s=STARTUP_TIMEOUT_S) -> self` spawns the process and waits for its
+  "ready" message (a warm start takes ~1-3 s: the compiled kernels load from numba's cache;
+  a first start on an empty cache compiles them, over a minute on a loaded host).
   Call `.start()` again after the process died (e.g. kill -9): it spawns a fresh one, which
   marks the dead one's unfinished runs `aborted`.
 - `.pid -> int | None`, `.alive() -> bool`.
@@ -62,6 +63,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +82,11 @@ PARENT_CHECK_S = 0.1
 
 class RigUnavailable(RuntimeError):
     pass
+
+
+# A process that dies is reported at once (its pipe closes); this bounds only a live one that never
+# gets ready. The first start of an install compiles every kernel: 70 s was measured at load 2.5.
+STARTUP_TIMEOUT_S = 600.0
 
 
 class RigError(RuntimeError):
@@ -220,7 +227,7 @@ class RigClient:
         self._generation = 0
 
     # -- lifecycle ------------------------------------------------------------------------------------
-    def start(self, timeout_s: float = 60.0) -> RigClient:
+    def start(self, timeout_s: float = STARTUP_TIMEOUT_S) -> RigClient:
         if self.alive():
             return self
         self._generation += 1
@@ -245,6 +252,9 @@ class RigClient:
         threading.Thread(target=self._read_telemetry, args=(tq, gen), name="ppam-client-telemetry", daemon=True).start()
         try:
             ready.result(timeout_s)
+        except FutureTimeout:
+            self._kill()
+            raise RigUnavailable(f"the controller process was not ready within {timeout_s:g} s") from None
         except Exception:
             self._kill()
             raise
