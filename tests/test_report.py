@@ -17,7 +17,8 @@ from server.runs.document import RunDocument, summary_of_recorded
 from server.runs.events import timeline
 from server.runs.export import config_toml
 from server.runs.mat_export import mat_bytes
-from server.runs.report import CONFIG_LINES_PER_PAGE, report_figures, report_json, report_pdf, summary_figure
+from server.runs.report import report_json
+from server.runs.report_pdf import CONFIG_LINES_PER_PAGE, report_figures, report_pdf, summary_figure
 from server.runs.tables import LABELS, energy_rows
 
 

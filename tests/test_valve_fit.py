@@ -35,7 +35,7 @@ from server.control.rt_loop import Heartbeat
 from server.control.valve_test import ProcedureTripped, run_valve_test
 from server.runs.document import load_run_document
 from server.runs.identification_records import run_records, valve_test_conductance
-from server.runs.report import loop_figure
+from server.runs.report_pdf import loop_figure
 from server.runs.storage import RunStore
 
 CFG = load_config()

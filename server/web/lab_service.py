@@ -38,7 +38,7 @@ from server.runs.document import RunDocument, config_as_stored, load_run_documen
 from server.runs.export import GAIN_COLUMNS, config_toml, csv_chunks, gain_schedule, with_gains
 from server.runs.identification_job import MAX_RUNS, IdentificationRequest, RunsIdentification, identify_runs, web_problems
 from server.runs.mat_export import mat_chunks, small_variables_mat
-from server.runs.report import report_pdf
+from server.runs.report_pdf import report_pdf
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
 from server.web.lease import ControlLease, LeaseHeld, LeaseState
