@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ppam_core.config import ExperimentConfig
 from ppam_core.identification.menu import MenuEntry, check_bounds, config_value, with_values
@@ -183,6 +182,8 @@ def identify(
     bounds: dict[str, tuple[float, float]] | None = None, executor: Any = None,
     progress: ProgressFn | None = None, max_iterations: int = 30,
 ) -> Identification:
+    from scipy.optimize import least_squares  # here, not at import: ~1 s that every process would pay
+
     started = time.perf_counter()
     problem = make_problem(records, entries, model_base)
     x0 = np.array([config_value(model_base, e.key) for e in entries])

@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from ppam_core import plant as pl
 from ppam_core.config import PLANT_STEP_S
@@ -35,6 +34,8 @@ class WindowStarts:
 
 
 def window_starts(rec: Record) -> WindowStarts:
+    from scipy.signal import savgol_filter  # here, not at import: scipy.signal costs every process ~1 s to load
+
     starts = rec.window_starts()
     ts = rec.config.controller.sample_time_s
     n = min(SMOOTHING_SAMPLES, rec.samples - (1 - rec.samples % 2))

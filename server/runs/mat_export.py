@@ -22,7 +22,6 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
-import scipy.io
 
 from ppam_core.config import ExperimentConfig
 from server.runs.document import RunDocument
@@ -64,6 +63,8 @@ def small_variables_mat(run_id: int, status: str, config: ExperimentConfig, summ
     if summary:
         # JSON round trip: plain floats/str only, the shape savemat understands.
         variables["summary"] = _matlab_struct(json.loads(json.dumps(summary, default=float)))
+    import scipy.io  # here, not at import: the web process would load scipy.sparse at every start
+
     buf = io.BytesIO()
     scipy.io.savemat(buf, variables, do_compression=True, long_field_names=True, oned_as="column")
     return buf.getvalue()

@@ -38,7 +38,6 @@ from server.runs.document import RunDocument, config_as_stored, load_run_documen
 from server.runs.export import GAIN_COLUMNS, config_toml, csv_chunks, gain_schedule, with_gains
 from server.runs.identification_job import MAX_RUNS, IdentificationRequest, RunsIdentification, identify_runs, web_problems
 from server.runs.mat_export import mat_chunks, small_variables_mat
-from server.runs.report_pdf import report_pdf
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
 from server.web.lease import ControlLease, LeaseHeld, LeaseState
@@ -595,6 +594,8 @@ class LabService:
 
     def report_pdf(self, run_id: int) -> bytes:
         """The energy report, rendered one at a time, from at most REPORT_MAX_ROWS ticks."""
+        from server.runs.report_pdf import report_pdf  # matplotlib: loaded by the first PDF, not at every start
+
         with self._render_lock:
             return report_pdf(self.run_document(run_id, max_rows=REPORT_MAX_ROWS))
 
