@@ -209,6 +209,27 @@ def test_a_watchdog_look_at_fresh_or_unarmed_beats_never_trips():
     assert dog.check() and il.trip_record.reason == "watchdog"
 
 
+def test_a_sleeping_disarmed_watchdog_wakes_when_armed_trips_a_stall_and_stops_when_told():
+    clock = ManualClock()
+    rig = SimRig()
+    il = Interlock(clock_ns=clock.now_ns)
+    hb = Heartbeat(clock)
+    dog = Watchdog(hb, il, rig, check_s=0.001)
+    dog.start()
+    clock.advance_s(10.0)  # disarmed: asleep, it sees nothing of this
+    hb.arm(0.05)
+    clock.advance_s(1.0)  # a stalled loop
+    for _ in range(5000):  # the thread's next look, however busy the host
+        if il.tripped:
+            break
+        threading.Event().wait(0.001)
+    assert il.tripped and il.trip_record.reason == "watchdog"
+    assert hb.armed_timeout_ns == 0  # a trip disarms: the thread goes back to sleep
+    dog.stop()
+    dog.join(timeout=30.0)
+    assert not dog.is_alive()  # stop wakes a sleeping watchdog
+
+
 def test_deadline_clock_restarts_the_schedule_after_an_overrun_and_period_is_bounded():
     clock = DeadlineClock(0.002)
     clock.start()

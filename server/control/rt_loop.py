@@ -253,6 +253,7 @@ class Heartbeat:
         self.ns = clock.now_ns()
         self.armed_timeout_ns = 0  # 0 = not watched
         self.tick = 0  # ticks completed in the current run (run time = tick x period)
+        self.wake = threading.Event()  # set while armed: a disarmed watchdog sleeps on it
 
     def beat(self) -> None:
         self.ns = self.clock.now_ns()
@@ -261,9 +262,11 @@ class Heartbeat:
         self.ns = self.clock.now_ns()
         self.tick = 0
         self.armed_timeout_ns = int(timeout_s * 1e9)
+        self.wake.set()
 
     def disarm(self) -> None:
         self.armed_timeout_ns = 0
+        self.wake.clear()
 
 
 class Watchdog(threading.Thread):
@@ -279,8 +282,14 @@ class Watchdog(threading.Thread):
         self._stop_event = threading.Event()
 
     def run(self) -> None:
-        while not self._stop_event.wait(self.check_s):
-            self.check()
+        # Disarmed (the service idle) it sleeps until armed: looking every check_s at nothing
+        # cost an idle rig process 1.6 % of a core, half its idle CPU.
+        hb = self.heartbeat
+        while not self._stop_event.is_set():
+            if not hb.armed_timeout_ns:
+                hb.wake.wait()
+            elif not self._stop_event.wait(self.check_s):
+                self.check()
 
     def check(self) -> bool:
         """One look at the heartbeat (every check_s in the thread); True if it tripped now."""
@@ -303,6 +312,7 @@ class Watchdog(threading.Thread):
 
     def stop(self) -> None:
         self._stop_event.set()
+        self.heartbeat.wake.set()
 
 
 @dataclass
