@@ -159,15 +159,15 @@ def test_estop_input_trips_and_reset_is_refused_while_it_is_held(faulty):
 
 def test_a_stalled_rig_read_trips_the_watchdog_and_the_run_ends_safe(faulty):
     def stall(faults):
-        faults.stall_next_read_s = 1.0  # the driver hangs for 1 s (the simulated rig's watchdog: 250 ms)
+        faults.stall_next_read_s = 2.5  # the driver hangs for 2.5 s (the simulated rig's watchdog: 1 s)
 
     rec, rows, events = faulty.run_with_fault(stall)
     assert rows.shape[0] - 1 == INJECT_TICK  # the stalled tick is the last one
     detail = assert_tripped_safe_and_latched(faulty, rec, rows, events, "watchdog")
-    # the trip comes only past the 250 ms timeout, and while the read still hangs (the loop beats
-    # again once it returns); how soon after 250 ms is the host's doing: printed, not asserted
+    # the trip comes only past the 1 s timeout, and while the read still hangs (the loop beats
+    # again once it returns); how soon after 1 s is the host's doing: printed, not asserted
     # (tests/test_rt_loop.py pins it on the test's clock)
-    assert 250 < detail["stalled_ms"] < 1000
+    assert 1000 < detail["stalled_ms"] < 2500
     print(f"FIGURE watchdog stalled_ms={detail['stalled_ms']:.1f}")
 
 

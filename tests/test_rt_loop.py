@@ -173,7 +173,7 @@ def test_the_watchdog_trips_a_stalled_loop_and_makes_the_rig_safe(rig_class):
     def watchdog_looks():  # the watchdog thread's look while the read hangs
         looks.append(dog.check())
 
-    rig = rig_class(cfg, clock, late=range(100, 101), late_s=0.3, during_read=watchdog_looks)  # hangs 300 ms
+    rig = rig_class(cfg, clock, late=range(100, 101), late_s=1.2, during_read=watchdog_looks)  # hangs 1.2 s
     io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip(rig, cfg)), clock_ns=clock.now_ns),
                nominal_calibration(load_channel_map()))
     hb = Heartbeat(clock)
@@ -185,7 +185,7 @@ def test_the_watchdog_trips_a_stalled_loop_and_makes_the_rig_safe(rig_class):
     assert looks == [True] and not any(seen_before[:2])  # 2 chunks of healthy beats: no trip
     rec = io.interlock.trip_record
     assert rec.reason == "watchdog"
-    assert rec.detail["stalled_ms"] == pytest.approx(302.0)  # the hung read plus its tick's 2 ms wait
+    assert rec.detail["stalled_ms"] == pytest.approx(1202.0)  # the hung read plus its tick's 2 ms wait
     assert out.end == "tripped" and out.ticks == 101  # the hung tick reads the latch, writes safe
     assert rig.supply is False and rig.vent is True
     assert out.records[-1, COL["m1_inlet_a"]:].tolist() == [0, 0, 1, 1, 0, 0, 1, 1]
@@ -246,7 +246,7 @@ def test_deadline_clock_restarts_the_schedule_after_an_overrun_and_period_is_bou
                          ids=["simulated rig", "card policy"])
 def test_a_100_ms_stall_trips_a_real_plants_loop_but_not_a_simulated_one(rig_class, trips):
     """A real plant moves on while the loop stalls (20 periods, 50 ms, then the watchdog trips);
-    a simulated plant waits for the loop, so there only a hung loop (250 ms) is tripped."""
+    a simulated plant waits for the loop, so there only a hung loop (1 s) is tripped."""
     cfg = load_config(sets=SHORT)
     clock = ManualClock()
     looks = []
@@ -263,4 +263,4 @@ def test_a_100_ms_stall_trips_a_real_plants_loop_but_not_a_simulated_one(rig_cla
     out = run_experiment(io, Controller(rp.controller), rp, 750, heartbeat=hb, on_chunk=lambda *c: None)
     assert looks == [trips]
     assert out.end == ("tripped" if trips else "completed")
-    assert watchdog_timeout_s(rig, cfg.controller.sample_time_s) == (0.05 if trips else 0.25)
+    assert watchdog_timeout_s(rig, cfg.controller.sample_time_s) == (0.05 if trips else 1.0)

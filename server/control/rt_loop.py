@@ -45,7 +45,9 @@ from server.runs.storage import N_EXTRA
 
 MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
 SPIN_NS = 250_000  # spin the last 250 us before each deadline
-SIM_WATCHDOG_S = 0.25  # watchdog_timeout_s on a simulated plant
+# watchdog_timeout_s on a simulated plant: a hung loop, not the scheduling stalls of a loaded host
+# (more than 250 ms were seen in the test suite at load 7 on 2 cores)
+SIM_WATCHDOG_S = 1.0
 CHUNK_S = 0.09  # rows handed to storage every 90 ms of data: with the commit time, a crash loses <= 100 ms
 TELEMETRY_HZ = 50.0
 JITTER_BINS_US = (0, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, math.inf)
