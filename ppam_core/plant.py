@@ -46,65 +46,103 @@ def joint_torque_nm(p1_bar: float, p2_bar: float, t1: float, t2: float) -> float
 
 
 @kernel(inline="always")
-def _muscle_rates(y, dy, k: int, v: float, dv_m3_s: float, n_in: float, n_ex: float, pneu: PneumaticParams) -> None:
-    p = y[P1 + k]
-    m_in, m_ex, temp = muscle_flows(pneu, p, y[M1 + k], v, n_in, n_ex)
-    dy[P1 + k] = pressure_rate_pa_s(pneu, p, temp, v, dv_m3_s, m_in, m_ex)
-    dy[M1 + k] = m_in - m_ex  # (3.20)
-    x_in, x_out = exergy_rates_w(pneu, p, temp, m_in, m_ex)
-    dy[AIR_IN1 + 2 * k] = m_in
-    dy[AIR_EX1 + 2 * k] = max(m_ex, 0.0)
-    dy[AIR_DRAWN1 + k] = max(-m_ex, 0.0)  # neither air in nor air out (SPEC §5)
-    dy[EXERGY_IN1 + 2 * k] = x_in
-    dy[EXERGY_EX1 + 2 * k] = x_out
+def valve_counts(signals, prm: PlantParams) -> tuple[float, float, float, float]:
+    """(inlets of muscle 1, its exhausts, inlets of muscle 2, its exhausts) in nominal valves, each
+    leak counted as exhausts: all the right-hand side takes from the signals. They change only
+    when the valves switch, so `advance` evaluates them once per command, not per stage."""
+    n_in1, n_ex1 = conductance_weighted_counts(signals, prm.valve_c_scale, 1)
+    n_in2, n_ex2 = conductance_weighted_counts(signals, prm.valve_c_scale, 2)
+    return n_in1, n_ex1 + prm.leak_valves[0], n_in2, n_ex2 + prm.leak_valves[1]
 
 
 @kernel(inline="always")
-def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
-    theta, omega = y[THETA], y[OMEGA]
+def _muscle_rates(
+    p: float, m: float, v: float, dv_m3_s: float, n_in: float, n_ex: float, pneu: PneumaticParams
+) -> tuple[float, float, float, float, float, float, float]:
+    """(dp/dt, dm/dt, air in, air out, air drawn, exergy in, exergy out) rates of one muscle."""
+    m_in, m_ex, temp = muscle_flows(pneu, p, m, v, n_in, n_ex)
+    x_in, x_out = exergy_rates_w(pneu, p, temp, m_in, m_ex)
+    return (
+        pressure_rate_pa_s(pneu, p, temp, v, dv_m3_s, m_in, m_ex),
+        m_in - m_ex,  # (3.20)
+        m_in,
+        max(m_ex, 0.0),
+        max(-m_ex, 0.0),  # neither air in nor air out (SPEC §5)
+        x_in,
+        x_out,
+    )
+
+
+@kernel(inline="always")
+def _rates(
+    x: tuple[float, ...], counts: tuple[float, float, float, float], prm: PlantParams
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The right-hand side at the fed-back state x = (theta, omega, p1, p2, m1, m2) with the
+    valves of `valve_counts`: (dx/dt, the rates of the accumulators AIR_IN1 ... AIR_DRAWN2 in
+    that order). Values, not stores to an array: RK4 then sums its stages without work arrays."""
+    theta, omega, p1, p2, m1, m2 = x
     atm = prm.pneu.atm_pa
     sin_t, cos_t = math.sin(theta), math.cos(theta)
     _, t1, _, v1, dv1 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 1)
     _, t2, _, v2, dv2 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 2)
-    torque = joint_torque_nm((y[P1] - atm) * 1e-5, (y[P2] - atm) * 1e-5, t1, t2)
-    dy[THETA] = omega
+    torque = joint_torque_nm((p1 - atm) * 1e-5, (p2 - atm) * 1e-5, t1, t2)
     # SPEC §1: D theta'' = -T - M_g sin(theta) - c_f theta'
-    dy[OMEGA] = (-torque - prm.gravity_moment_nm * sin_t - prm.friction_nms * omega) / prm.inertia_kgm2
-    n_in1, n_ex1 = conductance_weighted_counts(signals, prm.valve_c_scale, 1)
-    n_in2, n_ex2 = conductance_weighted_counts(signals, prm.valve_c_scale, 2)
-    _muscle_rates(y, dy, 0, v1, dv1 * omega, n_in1, n_ex1 + prm.leak_valves[0], prm.pneu)
-    _muscle_rates(y, dy, 1, v2, dv2 * omega, n_in2, n_ex2 + prm.leak_valves[1], prm.pneu)
+    domega = (-torque - prm.gravity_moment_nm * sin_t - prm.friction_nms * omega) / prm.inertia_kgm2
+    n_in1, n_ex1, n_in2, n_ex2 = counts
+    dp1, dm1, in1, ex1, drawn1, x_in1, x_ex1 = _muscle_rates(p1, m1, v1, dv1 * omega, n_in1, n_ex1, prm.pneu)
+    dp2, dm2, in2, ex2, drawn2, x_in2, x_ex2 = _muscle_rates(p2, m2, v2, dv2 * omega, n_in2, n_ex2, prm.pneu)
+    return (omega, domega, dp1, dp2, dm1, dm2), (in1, ex1, in2, ex2, x_in1, x_ex1, x_in2, x_ex2, drawn1, drawn2)
 
 
 @kernel(inline="always")
-def rk4_step(y, signals, prm: PlantParams, dt_s: float, k1, k2, k3, k4, tmp) -> None:
-    """One classical RK4 step (§3.4.4). The stage states need only the entries the right-hand
-    side reads (theta, omega, p, m); the accumulators behind them are integrated, never fed back."""
-    plant_rhs(y, signals, prm, k1)
+def _fed_back(y) -> tuple[float, float, float, float, float, float]:
+    return y[THETA], y[OMEGA], y[P1], y[P2], y[M1], y[M2]
+
+
+@kernel(inline="always")
+def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
+    dx, rates = _rates(_fed_back(y), valve_counts(signals, prm), prm)
     for i in range(FED_BACK):
-        tmp[i] = y[i] + 0.5 * dt_s * k1[i]
-    plant_rhs(tmp, signals, prm, k2)
+        dy[i] = dx[i]
+    for i in range(STATE_SIZE - FED_BACK):
+        dy[FED_BACK + i] = rates[i]
+
+
+@kernel(inline="always")
+def _stage(x: tuple[float, ...], h: float, dx: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
+    """x + h dx, the state at which the next RK4 stage evaluates the right-hand side."""
+    return (x[0] + h * dx[0], x[1] + h * dx[1], x[2] + h * dx[2], x[3] + h * dx[3], x[4] + h * dx[4],
+            x[5] + h * dx[5])
+
+
+@kernel(inline="always")
+def rk4_step(y, counts, prm: PlantParams, dt_s: float) -> None:
+    """One classical RK4 step (§3.4.4) with the valves of `valve_counts`. The stage states need
+    only the entries the right-hand side reads (theta, omega, p, m); the accumulators behind them
+    are integrated, never fed back."""
+    x = _fed_back(y)
+    dx1, r1 = _rates(x, counts, prm)
+    dx2, r2 = _rates(_stage(x, 0.5 * dt_s, dx1), counts, prm)
+    dx3, r3 = _rates(_stage(x, 0.5 * dt_s, dx2), counts, prm)
+    dx4, r4 = _rates(_stage(x, dt_s, dx3), counts, prm)
     for i in range(FED_BACK):
-        tmp[i] = y[i] + 0.5 * dt_s * k2[i]
-    plant_rhs(tmp, signals, prm, k3)
-    for i in range(FED_BACK):
-        tmp[i] = y[i] + dt_s * k3[i]
-    plant_rhs(tmp, signals, prm, k4)
-    for i in range(STATE_SIZE):
-        y[i] += dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        y[i] += dt_s / 6.0 * (dx1[i] + 2.0 * dx2[i] + 2.0 * dx3[i] + dx4[i])
+    for i in range(STATE_SIZE - FED_BACK):
+        y[FED_BACK + i] += dt_s / 6.0 * (r1[i] + 2.0 * r2[i] + 2.0 * r3[i] + r4[i])
 
 
 @kernel()
-def advance(y, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm: PlantParams, work) -> None:
+def advance(y, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm: PlantParams) -> None:
     """Integrate n_steps; the valves follow `active` for delay_steps, then `pending` (SPEC §5 delay).
 
     On return `active` holds `pending`: the command now in effect.
     """
-    k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]  # once, not per step
+    counts = valve_counts(active, prm)
     for step in range(n_steps):
         if step == delay_steps:
             active[:] = pending
-        rk4_step(y, active, prm, dt_s, k1, k2, k3, k4, tmp)
+            counts = valve_counts(active, prm)
+        rk4_step(y, counts, prm, dt_s)
     if delay_steps >= n_steps:
         active[:] = pending
 
@@ -132,11 +170,10 @@ class Plant:
         self.delay_steps = int(round(valve_delay_s / step_s))
         self.active = np.zeros(8, dtype=np.int64)
         self.t_s = 0.0
-        self._work = np.zeros((5, STATE_SIZE))
 
     def advance(self, signals: np.ndarray, duration_s: float) -> None:
         """Issue `signals` now and integrate for duration_s (they take effect after the delay)."""
         n_steps = int(round(duration_s / self.step_s))
         pending = np.asarray(signals, dtype=np.int64)
-        advance(self.y, self.active, pending, self.delay_steps, n_steps, self.step_s, self.prm, self._work)
+        advance(self.y, self.active, pending, self.delay_steps, n_steps, self.step_s, self.prm)
         self.t_s += n_steps * self.step_s

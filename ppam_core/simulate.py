@@ -51,7 +51,6 @@ def simulate_kernel(
     out = np.zeros(OUT_SIZE)
     signals = np.zeros(8, dtype=np.int64)
     active = np.zeros(8, dtype=np.int64)
-    work = np.zeros((5, pl.STATE_SIZE))
     atm_bar = pp.pneu.atm_pa * 1e-5
     for k in range(n_samples):
         t = k * cp.sample_time_s
@@ -65,7 +64,7 @@ def simulate_kernel(
         fill_record(rec[k], t, theta, y[pl.OMEGA], p1 - atm_bar, p2 - atm_bar,
                     joint_torque_nm(p1 - atm_bar, p2 - atm_bar, t1, t2), out, signals)
         _store_accumulators(y, acc[k], drawn[k])
-        pl.advance(y, active, signals, delay_steps, substeps, step_s, pp, work)
+        pl.advance(y, active, signals, delay_steps, substeps, step_s, pp)
     _store_accumulators(y, acc[n_samples], drawn[n_samples])
 
 

@@ -53,7 +53,6 @@ def replay_kernel(pp: PlantParams, signals, starts, states, substeps: int, delay
     n = signals.shape[0]
     y = np.zeros(pl.STATE_SIZE)
     active = np.zeros(8, dtype=np.int64)
-    work = np.zeros((5, pl.STATE_SIZE))
     temp = np.full(2, T_ATM_K)
     atm = pp.pneu.atm_pa
     n_w = starts.shape[0]
@@ -72,7 +71,7 @@ def replay_kernel(pp: PlantParams, signals, starts, states, substeps: int, delay
             out[k, 0] = y[pl.THETA]
             out[k, 1] = (y[pl.P1] - atm) * 1e-5
             out[k, 2] = (y[pl.P2] - atm) * 1e-5
-            pl.advance(y, active, signals[k], delay_steps, substeps, step_s, pp, work)
+            pl.advance(y, active, signals[k], delay_steps, substeps, step_s, pp)
         for m in range(2):
             v = muscle_geometry(y[pl.THETA], pp.joint, m + 1)[3]
             if y[pl.M1 + m] > 0.0:
