@@ -3,9 +3,11 @@
 - `default_config`, `joint` (session): the default ExperimentConfig and its joint parameters.
 - `served` (session): ONE real `ppam serve` (uvicorn on loopback, the controller process with
   the simulated rig, SQLite in its own data directory, operator token `serve_process.TOKEN`)
-  for every test that needs the process; started on first use, stopped at the end of the
-  session. Tests share it, so a test leaves it as it found it: no run still going, the rig
-  not tripped (or it resets it through `op`). Tests that kill or restart the service start
+  for every test that needs the process; started on first use, stopped when the worker's next
+  module needs it no more (`pytest_runtest_teardown`: idle, the pair costs ~6 % of a core) or at
+  the end of the session; a later module that needs it starts it again. Tests share it, so a
+  test leaves it as it found it: no run still going, the rig not tripped (or it resets it
+  through `op`). Tests that kill or restart the service start
   their own with `serve_process.start_serve` instead.
 - `browser` (module): one headless Debian Chromium per browser-test module (tests/browser_session.py).
 - `api` (function): an anonymous httpx client of `served`.
@@ -52,6 +54,21 @@ SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser.py", "te
                 "test_data_dir_safety.py", "test_identify_api.py")
 
 
+def _uses_shared_serve(item: pytest.Item) -> bool:
+    fixturedefs = item._fixtureinfo.name2fixturedefs.get("served", ())  # type: ignore[attr-defined]
+    return bool(fixturedefs) and fixturedefs[-1].scope == "session"  # not a module's own `served`
+
+
+@pytest.hookimpl(trylast=True)  # after pytest's teardown of the item (and of its module when it was the last)
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> None:
+    if nextitem is None or nextitem.path == item.path or not _uses_shared_serve(item):
+        return
+    if any(_uses_shared_serve(i) for i in item.session.items if i.path == nextitem.path):
+        return
+    fixturedef = item._fixtureinfo.name2fixturedefs["served"][-1]  # type: ignore[attr-defined]
+    fixturedef.finish(item._request)  # type: ignore[attr-defined]  # its teardown: stop_serve
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         # schemathesis gives its per-operation items one shared node id, and xdist's --dist loadfile
@@ -60,7 +77,10 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         if label and label not in item.nodeid and item.parent is not None:
             item._id = item.parent.id.child(item.name)  # the name carries the operation: "test_...[GET /api/health]"
     rank = {name: i for i, name in enumerate(SLOW_MODULES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: modules keep their order
+    # then the other modules that use the shared `served`: handed out early, so that a worker's
+    # shared service is stopped once, when the worker moves on to the modules that need none
+    shared = {item.path.name for item in items if _uses_shared_serve(item)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank) + (item.path.name not in shared)))  # stable
 
 
 def pytest_configure(config: pytest.Config) -> None:
