@@ -52,7 +52,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def _start(args: argparse.Namespace, data: Path, owner):
     from server.web.auth import check_bind, resolve_token  # FastAPI: only this command pays its import
-    from server.web.process import build_web_process
     from server.web.telemetry_hub import max_viewers_from_env
 
     truth = load_truth(args)
@@ -64,6 +63,8 @@ def _start(args: argparse.Namespace, data: Path, owner):
         max_viewers_from_env()
     except ValueError as exc:
         raise SystemExit(f"ppam serve: {exc}") from None
+    from server.web.process import build_web_process  # after the checks: a bad setting is refused before this import
+
     return build_web_process(data, args.backend, token, owner=owner, bind_host=args.host, truth=truth), token
 
 
