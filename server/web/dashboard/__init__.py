@@ -7,9 +7,10 @@ browser's typing never shows in another's form, and only the control-lease holde
 
 viser listens on 127.0.0.1 on an ephemeral port (never public: it has no authentication); the
 FastAPI process relays it (server/web/relay.py). One updater thread refreshes the live plots and the
-3D view at REFRESH_HZ by assigning whole `plot.data` tuples inside `server.atomic()` (queued
-updates of one property replace each other, so slow browsers do not accumulate a backlog), and
-the status, run history and configuration mirror at STATUS_HZ.
+3D view at REFRESH_HZ while the rig is busy (a run, a valve or leak test, a rig check) and at
+IDLE_REFRESH_HZ while it rests, by assigning whole `plot.data` tuples inside `server.atomic()`
+(queued updates of one property replace each other, so slow browsers do not accumulate a
+backlog), and the status, run history and configuration mirror at STATUS_HZ.
 """
 
 from __future__ import annotations
@@ -42,6 +43,9 @@ from server.web.relay import ViserSessions
 
 log = logging.getLogger("ppam.dashboard")
 REFRESH_HZ = 25.0
+# Resting, the plots show sensor noise and a hanging pendulum: 10 Hz keeps them live and costs an
+# open browser tab less than half what 25 Hz did (each update redraws every plot).
+IDLE_REFRESH_HZ = 10.0
 STATUS_HZ = 2.0
 
 
@@ -79,6 +83,7 @@ class Dashboard:
         self._stop = threading.Event()
         self._config_seen = service.config
         self._last_state: tuple[Any, Any] = (None, None)
+        self._busy = False  # the rig's activity (run, procedure) as of the last status refresh
         self.refreshes = 0
         self._thread = threading.Thread(target=self._updater, name="ppam-dashboard", daemon=True)
         self._thread.start()
@@ -116,18 +121,16 @@ class Dashboard:
             view.mirror(cfg)
 
     def _updater(self) -> None:
-        period = 1.0 / REFRESH_HZ
-        status_every = max(1, int(REFRESH_HZ / STATUS_HZ))
-        i = 0
-        next_t = time.monotonic()
+        next_t = next_status = time.monotonic()
         while not self._stop.is_set():
             try:
                 self._refresh_live()
-                if i % status_every == 0:
+                if time.monotonic() >= next_status:
+                    next_status = time.monotonic() + 1.0 / STATUS_HZ
                     self._refresh_status()
             except Exception:  # noqa: BLE001 - keep the dashboard alive whatever one refresh did
                 log.exception("dashboard refresh failed")
-            i += 1
+            period = 1.0 / (REFRESH_HZ if self._busy else IDLE_REFRESH_HZ)
             next_t += period
             self._stop.wait(max(0.0, next_t - time.monotonic()))
             next_t = max(next_t, time.monotonic() - period)
@@ -144,6 +147,7 @@ class Dashboard:
         health = self.ctx.service.health()
         self.safety.refresh(health)
         ctl = health.get("controller", {})
+        self._busy = ctl.get("activity") is not None
         state = (ctl.get("state"), ctl.get("run_id"))
         if state != self._last_state:
             self._last_state = state
