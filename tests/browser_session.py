@@ -15,8 +15,11 @@ from playwright.sync_api import Browser, BrowserContext, Page, expect
 from serve_process import TOKEN
 
 CHROMIUM = Path("/usr/bin/chromium")
+# The project's launch flags, and --disable-accelerated-2d-canvas: the dashboard's uPlot charts
+# are then drawn by the renderer's own rasteriser instead of through SwiftShader's emulated GPU
+# (an idle open dashboard: 54 % of a core instead of 72 %, measured).
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run"]
+        "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-accelerated-2d-canvas"]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 expect.set_options(timeout=20_000)  # a loaded 2-core machine: waits, never timings
 
