@@ -24,7 +24,7 @@ AIR_IN1, AIR_EX1, AIR_IN2, AIR_EX2 = 6, 7, 8, 9  # accumulated kg
 EXERGY_IN1, EXERGY_EX1, EXERGY_IN2, EXERGY_EX2 = 10, 11, 12, 13  # accumulated J
 AIR_DRAWN1, AIR_DRAWN2 = 14, 15  # accumulated kg drawn in from the atmosphere through an exhaust
 STATE_SIZE = 16
-FED_BACK = 6  # theta, omega, p1, p2, m1, m2: what plant_rhs reads
+FED_BACK = 6  # theta, omega, p1, p2, m1, m2: what the right-hand side (_rates) reads
 
 
 class PlantParams(NamedTuple):
@@ -99,8 +99,10 @@ def _fed_back(y) -> tuple[float, float, float, float, float, float]:
     return y[THETA], y[OMEGA], y[P1], y[P2], y[M1], y[M2]
 
 
-@kernel(inline="always")
+@kernel()
 def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
+    """The right-hand side (_rates) as a whole state derivative into `dy`, for an integrator that
+    takes one (tests/test_invariants.py checks RK4 against scipy's DOP853 with it)."""
     dx, rates = _rates(_fed_back(y), valve_counts(signals, prm), prm)
     for i in range(FED_BACK):
         dy[i] = dx[i]
