@@ -19,7 +19,7 @@
 Hypothesis runs without its per-example deadline (200 ms by default): a deadline is a wall-clock
 assertion, and on a loaded host one example can take a second.
 
-The suite runs on pytest-xdist workers (`make test`: `-n 4 --dist loadfile`, so a module's
+The suite runs on pytest-xdist workers (`make test`: `-n 4 --dist loadfile --no-loadscope-reorder`, so a module's
 fixtures stay in one worker; each worker has its own session and its own `served`). The numba
 kernels are cached on disk (ppam_core/jit.py) and compiled by `make setup`
 (server/cli/warm_kernels.py); `pytest_configure` loads them (or compiles what changed since)
@@ -47,7 +47,9 @@ settings.load_profile("ppam")
 
 
 # The modules that take longest (processes, Chromium, real-time runs), started first so that the
-# xdist workers, which take whole modules (--dist loadfile), finish together.
+# xdist workers, which take whole modules (--dist loadfile), finish together. `make test` passes
+# --no-loadscope-reorder: by default xdist hands out the modules with the most tests first, which
+# left the one-test install module (3 minutes) to start last, alone, at the end of the run.
 SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser.py", "test_workspace_browser.py",
                 "test_identify_browser.py", "test_rig_check.py", "test_hostile_web.py",
                 "test_service_faults.py", "test_db_integrity.py", "test_load.py", "test_schema_fuzz.py",
