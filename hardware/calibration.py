@@ -13,6 +13,8 @@ import numpy as np
 from hardware.channel_map import ChannelMap
 
 CALIBRATION_FILE = "calibration.json"
+# The reference pressures of a calibration, bar abs: the working range, below the 4 bar abs clamp.
+DEFAULT_PRESSURES_BAR_ABS = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5)
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ import numpy as np
 from hardware.calibration import Calibration
 from hardware.interlock import Interlock
 from hardware.rig import Rig
-from ppam_core.signals import SAFE_SIGNALS
+from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS
 
 
 class Measurement:
@@ -39,8 +39,8 @@ class RigIO:
         self.set_calibration(calibration)
         self.zero_count = zero_count
         self.m = Measurement()
-        self.out = np.zeros(8, dtype=np.int64)
-        self.closed_signals = np.zeros(8, dtype=np.int64)
+        self.out = np.zeros(N_SIGNALS, dtype=np.int64)
+        self.closed_signals = np.zeros(N_SIGNALS, dtype=np.int64)
         self.safe_signals = np.array(SAFE_SIGNALS, dtype=np.int64)
         self.supply = False
         self.vent = True

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from typing import Annotated, Any, Literal, NamedTuple
+from typing import Annotated, Any, Literal, NamedTuple, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -272,9 +272,8 @@ class FieldRange(NamedTuple):
     le: float | None
 
 
-def field_range(loc: str | tuple[Any, ...]) -> FieldRange | None:
-    """Description and bounds of a config key (dotted or a validation error's loc), from the
-    schema; None when loc names no field."""
+def _schema_field(loc: str | tuple[Any, ...]) -> Any:
+    """The pydantic FieldInfo of a config key (dotted or a validation error's loc), or None."""
     model: Any = ExperimentConfig
     info = None
     for part in loc.split(".") if isinstance(loc, str) else loc:
@@ -284,6 +283,21 @@ def field_range(loc: str | tuple[Any, ...]) -> FieldRange | None:
         if info is None:
             return None
         model = info.annotation
+    return info
+
+
+def field_choices(dotted: str) -> tuple[str, ...]:
+    """The allowed values of a config key that takes one of a fixed set (a Literal), from the schema."""
+    info = _schema_field(dotted)
+    if info is None or get_origin(info.annotation) is not Literal:
+        raise KeyError(f"{dotted} is not a config key with a fixed set of values")
+    return get_args(info.annotation)
+
+
+def field_range(loc: str | tuple[Any, ...]) -> FieldRange | None:
+    """Description and bounds of a config key (dotted or a validation error's loc), from the
+    schema; None when loc names no field."""
+    info = _schema_field(loc)
     if info is None:
         return None
     lo = hi = None

@@ -10,7 +10,10 @@ import stat
 import numpy as np
 import pytest
 
+from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.studies.sweep import FrequencySweep, SweepResult, SweepRow
+from server.datadir import StartRefused
+from server.runs.channels import channel_values
 from server.web.auth import Authenticator, OperatorToken, SessionStore, check_bind, operator_name, resolve_token
 from server.web.dashboard.fields import field_info, nest
 from server.web.dashboard.identify_panel import parse_run_ids
@@ -18,7 +21,7 @@ from server.web.dashboard.safety_bar import trip_banner_html, trip_text
 from server.web.dashboard.study_tab import curves, parse_frequencies
 from server.web.lab_service import Invalid
 from server.web.lease import ControlLease, LeaseHeld
-from server.web.telemetry_hub import TelemetryHub
+from server.web.telemetry_hub import WINDOW_CHANNELS, TelemetryHub
 
 
 def test_field_info_reads_schema_ranges() -> None:
@@ -67,6 +70,25 @@ def test_hub_window_follows_the_current_run() -> None:
     hub.publish({"kind": "telemetry", "run_id": 2, "t_s": 0.0, "theta_deg": 0.0})
     run_id, w = hub.window()
     assert run_id == 2 and w.shape[0] == 1
+
+
+def test_valve_channels_count_valves_so_an_open_exhaust_signal_is_two_valves() -> None:
+    """SPEC §5: each muscle has 2 inlet valves on 2 signals and 4 exhaust valves on 2 signals
+    (an exhaust signal drives a pair). The live window, the viewers' messages and a stored
+    run's channels all count valves: inlets 0-2, exhausts 0, 2 or 4, as the studies do."""
+    signals = [1, 0, 1, 1, 0, 0, 1, 0]  # m1: one inlet, both exhaust pairs; m2: one exhaust pair
+    hub = TelemetryHub()
+    seen: list[dict] = []
+    hub.add_listener(seen.append)
+    hub.publish({"kind": "telemetry", "run_id": 1, "t_s": 0.0, "signals": signals})
+    _, w = hub.window()
+    by_name = dict(zip(WINDOW_CHANNELS, w[0], strict=True))
+    expected = {"m1_inlets": 1.0, "m1_exhausts": 4.0, "m2_inlets": 0.0, "m2_exhausts": 2.0}
+    assert {k: by_name[k] for k in expected} == expected
+    assert {k: seen[0][k] for k in expected} == expected  # what /ws/telemetry sends
+    rows = np.zeros((1, len(COLUMNS)))
+    rows[0, SIGNAL_COLUMNS] = signals
+    assert {k: float(channel_values(rows, k)[0]) for k in expected} == expected
 
 
 def test_lease_one_holder_until_idle_or_forced() -> None:
@@ -126,5 +148,5 @@ def test_token_generated_private_and_reused(tmp_path) -> None:
 def test_non_loopback_bind_needs_an_explicit_token() -> None:
     check_bind("127.0.0.1", OperatorToken("x" * 20, "generated"))
     check_bind("0.0.0.0", OperatorToken("x" * 20, "env"))
-    with pytest.raises(SystemExit, match="PPAM_TOKEN"):
+    with pytest.raises(StartRefused, match="PPAM_TOKEN"):
         check_bind("0.0.0.0", OperatorToken("x" * 20, "generated"))

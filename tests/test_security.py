@@ -92,8 +92,8 @@ def test_binding_beyond_loopback_without_an_explicit_token_is_refused(tmp_path: 
     exe = Path(sys.executable).with_name("ppam")
     r = subprocess.run([str(exe), "serve", "--host", "0.0.0.0", "--port", str(free_port()), "--data", str(data)],
                        env=env, capture_output=True, text=True, timeout=60)
-    assert r.returncode != 0
-    assert "PPAM_TOKEN" in r.stderr + r.stdout
+    assert r.returncode == 2, r.stderr  # refused: one line, not a traceback
+    assert "PPAM_TOKEN" in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (data / "runs.sqlite").exists()  # refused at start, before a controller (the store's owner) is spawned
 
 

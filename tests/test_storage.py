@@ -95,3 +95,19 @@ def test_a_stored_config_that_no_longer_validates_is_read_as_stored_and_flagged(
     assert len(doc.config_problems) == 2
     assert any("trajectory.retired_key" in p for p in doc.config_problems)
     assert any("controller.ps_nm = 999.0" in p and "older version" in p for p in doc.config_problems)
+
+
+def test_the_report_of_a_run_from_an_older_version_names_the_keys_it_refused(tmp_path):
+    from server.runs.document import load_run_document
+    from server.runs.report import report_json
+    from server.runs.report_pdf import report_figures
+
+    store = RunStore.in_dir(tmp_path)
+    stored = {"trajectory": {"frequency_hz": 1.75, "retired_key": 3}}
+    doc = load_run_document(store, store.create_run(stored, {}, "sim"))
+    report = report_json(doc)
+    assert report["config_stored"] == stored
+    assert any("trajectory.retired_key" in p and "older version" in p for p in report["config_problems"])
+    pages = list(report_figures(doc))
+    text = "\n".join(t.get_text() for fig in pages for t in fig.findobj(lambda o: hasattr(o, "get_text")))
+    assert "NOTE: trajectory.retired_key" in text

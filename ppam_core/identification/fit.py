@@ -177,10 +177,13 @@ class Identification:
 ProgressFn = Callable[[int, int], None]
 
 
+MAX_ITERATIONS = 30  # least-squares iterations (a function and a Jacobian evaluation each)
+
+
 def identify(
     records: Sequence[Record], entries: Sequence[MenuEntry], model_base: ExperimentConfig,
     bounds: dict[str, tuple[float, float]] | None = None, executor: Any = None,
-    progress: ProgressFn | None = None, max_iterations: int = 30,
+    progress: ProgressFn | None = None, max_iterations: int = MAX_ITERATIONS,
 ) -> Identification:
     from scipy.optimize import least_squares  # here, not at import: ~1 s that every process would pay
 

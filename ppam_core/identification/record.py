@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ppam_core.config import ConfigError, ExperimentConfig
-from ppam_core.signals import SIGNAL_NAMES
+from ppam_core.signals import N_SIGNALS, SIGNAL_NAMES
 
 CHANNELS = ("t_s", "theta_rad", "p1_bar", "p2_bar")
 WINDOW_S = 0.5  # multiple shooting: each window restarts from the measured state
@@ -82,7 +82,7 @@ def record_from_columns(name: str, columns: Sequence[str], rows: np.ndarray, cfg
     t = col("t_s")
     if n >= 2 and not np.allclose(np.diff(t), ts, rtol=1e-6, atol=1e-9):
         raise ConfigError([f"{name}: samples are not {ts * 1e3:g} ms apart (controller.sample_time_s)"])
-    signals = np.zeros((n, 8), dtype=np.int64)
+    signals = np.zeros((n, N_SIGNALS), dtype=np.int64)
     for j, c in enumerate(SIGNAL_NAMES):
         if c in index:
             signals[:, j] = np.rint(rows[:, index[c]]).astype(np.int64)

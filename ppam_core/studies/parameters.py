@@ -19,7 +19,8 @@ import numpy as np
 
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.params import calculated_ps_for, resolve
-from ppam_core.records import COLUMNS
+from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
+from ppam_core.signals import valve_counts_of
 from ppam_core.studies.chirp import (
     END_HZ,
     ENERGY_START_S,
@@ -136,9 +137,9 @@ def _pneumatic_change(label: str, records: np.ndarray, per_period_out_ms: float,
     two_in = np.zeros(t.shape, dtype=bool)
     worst = 0.0
     for m in (1, 2):
-        p = f"m{m}_"
-        four |= ((_col(records, p + "exhaust_a") + _col(records, p + "exhaust_b")) == 2) & counted
-        two_in |= ((_col(records, p + "inlet_a") + _col(records, p + "inlet_b")) == 2) & counted
+        inlets, exhausts = valve_counts_of(records[:, SIGNAL_COLUMNS], m)
+        four |= (exhausts == 4) & counted
+        two_in |= (inlets == 2) & counted
         err = _col(records, f"p{m}_des_bar") - _col(records, f"p{m}_bar")
         worst = min(worst, float(err[counted].min()) * 1e3)
     hits = np.flatnonzero(four)

@@ -32,9 +32,11 @@ import numpy as np
 
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.params import calculated_ps_for
-from ppam_core.records import COLUMNS
+from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
+from ppam_core.signals import valve_counts_of
 from ppam_core.studies.executor import ProgressFn, map_tasks
 from ppam_core.studies.free_oscillation import run_and_measure_free_swing
+from ppam_core.studies.grids import PS_RANGE_NM, TABLE_4_5_FREQUENCIES_HZ
 from ppam_core.studies.runs import SimPoint, SimTask, idle_intervals_s, muscle_valves_open, run_simulation
 from ppam_core.studies.sweep import argmin_ps, ps_grid_nm
 from ppam_core.studies.thesis import FIGURE_4_21_HZ, TABLE_4_5
@@ -51,8 +53,6 @@ GAIN_KP = (200.0, 300.0, 400.0, 600.0, 800.0)
 GAIN_KD = (5.0, 10.0, 15.0, 20.0, 40.0)
 STABLE_MAX_ERROR_DEG = 2.0
 
-TABLE_4_5_FREQUENCIES_HZ = (1.5, 1.75, 2.0)
-PS_RANGE_NM = (6.0, 40.0, 1.0)  # the rig's range of p_s (L1520)
 AMPLITUDE_HZ = 1.75
 AMPLITUDES_DEG = (5.0, 7.5, 10.0)  # Figure 4.19's amplitude comparison (values not printed)
 FIG_4_20_HZ = 1.75
@@ -98,9 +98,8 @@ def valve_ms_in_window(records: np.ndarray, muscle: int, t_from_s: float, t_to_s
     """Open-valve time of one muscle between two times (each valve counted, eq 3.23)."""
     t = _col(records, "t_s")
     keep = (t >= t_from_s) & (t < t_to_s)
-    m = f"m{muscle}_"
-    count = (_col(records, m + "inlet_a") + _col(records, m + "inlet_b")
-             + 2.0 * (_col(records, m + "exhaust_a") + _col(records, m + "exhaust_b")))
+    inlets, exhausts = valve_counts_of(records[:, SIGNAL_COLUMNS], muscle)
+    count = inlets + exhausts
     ts = float(t[1] - t[0])
     return float(count[keep].sum() * ts * 1e3)
 
@@ -239,9 +238,8 @@ def _velocity_case(label: str, filtered: bool, kp: float, kd: float, pt: SimPoin
     noise = math.degrees(float(np.sqrt(np.mean((used[w] - omega_true[w]) ** 2))))
     full = np.zeros(t.shape, dtype=bool)
     for m in (1, 2):
-        p = f"m{m}_"
-        full |= (_col(rec, p + "inlet_a") + _col(rec, p + "inlet_b") == 2)
-        full |= (_col(rec, p + "exhaust_a") + _col(rec, p + "exhaust_b") == 2)
+        inlets, exhausts = valve_counts_of(rec[:, SIGNAL_COLUMNS], m)
+        full |= (inlets == 2) | (exhausts == 4)
     return VelocityCase(label, filtered, kp, kd, noise, pt.total("valve_in_ms") + pt.total("valve_out_ms"),
                         float(np.mean(full[w])), pt.rms_error_deg)
 
@@ -271,10 +269,10 @@ def _initial(rec: np.ndarray, cfg: ExperimentConfig, frequency_hz: float) -> Ini
     first = (t >= SINE_START_S) & (t < SINE_START_S + period)
     regime = t >= cfg.energy.start_s
     k0 = int(np.searchsorted(t, SINE_START_S))
-    ex = _col(rec, "m1_exhaust_a") + _col(rec, "m1_exhaust_b")
+    _, ex = valve_counts_of(rec[:, SIGNAL_COLUMNS], 1)
     ts = float(t[1] - t[0])
     return InitialTrajectory(float(err[first].max()), float(err[regime].max()), float(_col(rec, "p1_bar")[k0]),
-                             float(_col(rec, "p1_des_bar")[k0 + 1]), float(np.sum(ex[first] == 2) * ts))
+                             float(_col(rec, "p1_des_bar")[k0 + 1]), float(np.sum(ex[first] == 4) * ts))
 
 
 def run_rig_experiments(

@@ -12,7 +12,8 @@ from ppam_core.config import ExperimentConfig, load_config
 from ppam_core.controller import holding_pressures_bar
 from ppam_core.joint import muscle_geometry
 from ppam_core.params import resolve
-from ppam_core.records import COLUMNS
+from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
+from ppam_core.signals import valve_counts_of
 from ppam_core.simulate import simulate
 
 
@@ -94,8 +95,8 @@ def idle_intervals_s(t_s: np.ndarray, any_open: np.ndarray) -> list[tuple[float,
 
 
 def muscle_valves_open(records: np.ndarray, muscle: int) -> np.ndarray:
-    m = f"m{muscle}_"
-    return sum(records[:, COLUMNS.index(m + s)] for s in ("inlet_a", "inlet_b", "exhaust_a", "exhaust_b")) > 0
+    inlets, exhausts = valve_counts_of(records[:, SIGNAL_COLUMNS], muscle)
+    return inlets + exhausts > 0
 
 
 def longest_idle_s(records: np.ndarray, muscle: int, t_from_s: float, count: int = 3) -> list[tuple[float, float]]:

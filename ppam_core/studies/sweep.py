@@ -14,10 +14,9 @@ from typing import Any
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.params import calculated_ps_for
 from ppam_core.studies.executor import ProgressFn, map_tasks
+from ppam_core.studies.grids import DEFAULT_FREQUENCIES_HZ, DEFAULT_PS_RANGE_NM
 from ppam_core.studies.runs import SimTask, run_simulation
 
-DEFAULT_FREQUENCIES_HZ = (1.5, 1.75, 2.0, 2.25)
-DEFAULT_PS_RANGE_NM = (6.0, 52.0, 1.0)
 # The valley floor: the grid p_s whose inlet exergy per period lies within this margin of the
 # minimum. The bang-bang controller makes the curve jump by ~1 J between neighbouring grid
 # points, so a single argmin says less than the floor's extent.

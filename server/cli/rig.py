@@ -16,6 +16,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from hardware.calibration import DEFAULT_PRESSURES_BAR_ABS
 from ppam_core.config import ConfigError
 from ppam_core.signals import SIGNAL_KINDS
 from server.control.plans import LeakTestPlan, ValveTestPlan
@@ -281,6 +282,7 @@ def register(sub, common) -> None:
     p = sub.add_parser("calibrate", help="fit each pressure channel's volts against known pressures")
     common(p)
     _rig_options(p)
-    p.add_argument("--pressures", default="1.0,1.5,2.0,2.5,3.0,3.5,4.0", help="known pressures, bar abs")
+    p.add_argument("--pressures", default=",".join(f"{p:g}" for p in DEFAULT_PRESSURES_BAR_ABS),
+                   help="known pressures, bar abs")
     p.add_argument("--samples", type=int, default=100, help="readings averaged per pressure")
     p.set_defaults(func=_rig_errors(cmd_calibrate))

@@ -59,10 +59,7 @@ def _start(args: argparse.Namespace, data: Path, owner):
     logging.getLogger("websockets").setLevel(logging.WARNING)
     token = resolve_token(data)
     check_bind(args.host, token)
-    try:
-        max_viewers_from_env()
-    except ValueError as exc:
-        raise SystemExit(f"ppam serve: {exc}") from None
+    max_viewers_from_env()  # a bad PPAM_MAX_VIEWERS is a ValueError: one line, exit 2
     from server.web.process import build_web_process  # after the checks: a bad setting is refused before this import
 
     return build_web_process(data, args.backend, token, owner=owner, bind_host=args.host, truth=truth), token

@@ -16,10 +16,19 @@ from pathlib import Path
 from typing import Any
 
 from ppam_core.config import ConfigError, ExperimentConfig
+from ppam_core.studies.grids import DEFAULT_FREQUENCIES_HZ, DEFAULT_PS_RANGE_NM, PS_RANGE_NM, TABLE_4_5_FREQUENCIES_HZ
 from server.cli.executors import open_executor
 
 STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation", "rig-experiments",
                "parameters", "identification")
+
+
+def _csv(values: tuple[float, ...]) -> str:
+    return ",".join(f"{v:g}" for v in values)
+
+
+def _grid(grid: tuple[float, float, float]) -> str:
+    return ":".join(f"{v:g}" for v in grid)
 
 
 def parse_float_list(text: str) -> list[float]:
@@ -66,7 +75,7 @@ def progress_bar(name: str) -> Iterator[Callable[[int, int], None]]:
 
 def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, executor: Any, progress) -> Any:
     if name == "sweep":
-        from ppam_core.studies.sweep import DEFAULT_FREQUENCIES_HZ, DEFAULT_PS_RANGE_NM, ps_grid_nm, run_sweep
+        from ppam_core.studies.sweep import ps_grid_nm, run_sweep
 
         frequencies = args.frequencies or list(DEFAULT_FREQUENCIES_HZ)
         ps_values = ps_grid_nm(*(args.ps_range or DEFAULT_PS_RANGE_NM))
@@ -80,7 +89,7 @@ def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, 
 
         return run_chirp(cfg, executor=executor, progress=progress)
     if name == "rig-experiments":
-        from ppam_core.studies.rig_experiments import PS_RANGE_NM, TABLE_4_5_FREQUENCIES_HZ, run_rig_experiments
+        from ppam_core.studies.rig_experiments import run_rig_experiments
 
         return run_rig_experiments(cfg, frequencies_hz=args.frequencies or TABLE_4_5_FREQUENCIES_HZ,
                                    ps_range_nm=args.ps_range or PS_RANGE_NM, executor=executor, progress=progress)
@@ -172,9 +181,11 @@ def register(sub: argparse._SubParsersAction, common: Callable[[argparse.Argumen
     p.add_argument("--workers", type=int, help="worker processes (default: all cores; 1 = in this process)")
     p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask distributed scheduler, e.g. tcp://host:8786")
     p.add_argument("--frequencies", type=parse_float_list, metavar="F1,F2,...",
-                   help="sweep: trajectory frequencies (Hz), default 1.5,1.75,2,2.25 (rig-experiments: 1.5,1.75,2)")
+                   help=f"sweep: trajectory frequencies (Hz), default {_csv(DEFAULT_FREQUENCIES_HZ)} "
+                        f"(rig-experiments: {_csv(TABLE_4_5_FREQUENCIES_HZ)})")
     p.add_argument("--ps-range", type=parse_range, metavar="START:STOP:STEP",
-                   help="sweep: constant p_s grid in Nm, STOP included (default 6:52:1; rig-experiments: 6:40:1)")
+                   help=f"sweep: constant p_s grid in Nm, STOP included (default {_grid(DEFAULT_PS_RANGE_NM)}; "
+                        f"rig-experiments: {_grid(PS_RANGE_NM)})")
     p.add_argument("--ps-values", type=parse_float_list, metavar="P1,P2,...",
                    help="free-oscillation: the p_s values (Nm) to release from")
     p.add_argument("--truth", type=Path, metavar="TRUTH.toml",

@@ -27,7 +27,7 @@ import numpy as np
 
 from hardware.channel_map import ChannelMap
 from hardware.rig_io import RigIO
-from ppam_core.signals import SIGNAL_NAMES, signal_index
+from ppam_core.signals import N_SIGNALS, SIGNAL_NAMES, signal_index
 from server.control.rig_check_plan import FILL_BAR_ABS, SWING_RECORD_S, check
 from server.control.rt_loop import Heartbeat, realtime_section
 from server.control.valve_test import ProcedureTripped, Ticker
@@ -141,7 +141,7 @@ def _check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) 
     try:
         for _ in range(ticks(VALVE_VENT_S)):
             m = tk.tick(io.safe_signals)
-        cmd = np.zeros(8, dtype=np.int64)
+        cmd = np.zeros(N_SIGNALS, dtype=np.int64)
         if not is_inlet:  # fill both muscles (the pendulum stays near the middle), each to FILL_BAR_ABS
             for _ in range(ticks(FILL_TIMEOUT_S)):
                 p = (m.p1_abs_bar, m.p2_abs_bar)

@@ -40,6 +40,7 @@ from ppam_core.joint import muscle_geometry
 from ppam_core.params import ResolvedParams
 from ppam_core.plant import joint_torque_nm
 from ppam_core.records import COLUMNS, fill_record
+from ppam_core.signals import N_SIGNALS
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.runs.storage import N_EXTRA
 
@@ -448,8 +449,8 @@ def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
         # different specialisation from the loop's strided ones (a first-chunk stall).
         tmp = np.zeros((2, rows.shape[1]))
         _fill_torque(tmp, 0, 2, joint)
-        fill_record(tmp[0], 0.0, 0.0, math.nan, 0.0, 0.0, math.nan, np.zeros(OUT_SIZE), np.zeros(8, dtype=np.int64))
-    accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(8, dtype=np.int64), 0.002, np.zeros(8))
+        fill_record(tmp[0], 0.0, 0.0, math.nan, 0.0, 0.0, math.nan, np.zeros(OUT_SIZE), np.zeros(N_SIGNALS, dtype=np.int64))
+    accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(N_SIGNALS, dtype=np.int64), 0.002, np.zeros(8))
     joint_torque_nm(0.0, 0.0, 1.0, 1.0)  # telemetry_message calls it from Python
 
 

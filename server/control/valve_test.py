@@ -112,7 +112,7 @@ def _preset(tk: Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 
     """Bring both muscles to the target absolute pressures with the bang-bang of Figure 3.2,
     its levels set to the band (one valve group within 0.15 bar, both beyond)."""
     levels = _preset_levels(band_bar)
-    sig = np.zeros(8, dtype=np.int64)
+    sig = np.zeros(N_SIGNALS, dtype=np.int64)
     counts = [(0, 0), (0, 0)]
     settled = 0
     for _ in range(int(timeout_s / tk.period_s)):
@@ -186,7 +186,7 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
         _hold(tk, 0.1)
         on_ticks = max(3, int(round(plan.pulse_s / period_s)))
         off_ticks = max(1, int(round(plan.gap_s / period_s)))
-        pulse = np.zeros(8, dtype=np.int64)
+        pulse = np.zeros(N_SIGNALS, dtype=np.int64)
         pulse[idx] = 1
         closed = io.closed_signals
         log_t, log_theta, log_p, log_sig = [], [], [], []

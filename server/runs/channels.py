@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ppam_core.records import COL
-from ppam_core.signals import SIGNAL_NAMES
+from ppam_core.records import COL, SIGNAL_COLUMNS
+from ppam_core.signals import N_SIGNALS, SIGNAL_NAMES, valve_counts_of
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,24 @@ CHANNELS = (
 BY_NAME = {c.name: c for c in CHANNELS}
 GROUPS = tuple(dict.fromkeys(c.group for c in CHANNELS))
 VALVE_SIGNALS = SIGNAL_NAMES
+VALVE_CHANNELS = ("m1_inlets", "m1_exhausts", "m2_inlets", "m2_exhausts")
+
+
+def open_valves(signals: np.ndarray) -> dict[str, np.ndarray]:
+    """The valve channels of rows of 8 signals (n, 8): valves open, not signals, so an open
+    exhaust pair counts 2 (inlets 0-2, exhausts 0/2/4), as the studies' figures count them."""
+    counts: dict[str, np.ndarray] = {}
+    for m in (1, 2):
+        counts[f"m{m}_inlets"], counts[f"m{m}_exhausts"] = valve_counts_of(signals, m)
+    return counts
+
+
+def with_valve_counts(msg: dict) -> dict:
+    """A telemetry message with its valve channels added (m1_inlets ... m2_exhausts), computed
+    once in the web process for the live window and every viewer."""
+    signals = np.asarray(msg.get("signals") or (0,) * N_SIGNALS, dtype=float).reshape(1, N_SIGNALS)
+    msg.update({name: float(v[0]) for name, v in open_valves(signals).items()})
+    return msg
 
 
 def channel_values(rows: np.ndarray, name: str) -> np.ndarray:
@@ -51,9 +69,8 @@ def channel_values(rows: np.ndarray, name: str) -> np.ndarray:
         # the velocity the controller used: the true one is unknown (NaN) on the card
         stored = {"theta_deg": "theta_rad", "theta_des_deg": "theta_des_rad", "omega_deg_s": "omega_used_rad_s"}[name]
         return np.degrees(rows[:, COL[stored]])
-    if name in ("m1_inlets", "m1_exhausts", "m2_inlets", "m2_exhausts"):
-        muscle, kind = name[:2], name[3:-1]
-        return rows[:, COL[f"{muscle}_{kind}_a"]] + rows[:, COL[f"{muscle}_{kind}_b"]]
+    if name in VALVE_CHANNELS:
+        return open_valves(rows[:, SIGNAL_COLUMNS])[name]
     if name in BY_NAME:
         return rows[:, COL[name]]
     raise KeyError(name)

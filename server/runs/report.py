@@ -27,6 +27,10 @@ def report_json(doc: RunDocument) -> dict[str, Any]:
         "events": doc.events,
         "events_in_words": timeline(doc.events),
         "config": doc.config.model_dump(exclude_none=True),
+        # a run stored by an older version: its configuration as stored, and the keys today's
+        # schema refused (each replaced by today's default in "config")
+        "config_stored": doc.config_stored,
+        "config_problems": doc.config_problems,
     }
 
 

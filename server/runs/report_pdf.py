@@ -29,6 +29,8 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from ppam_core.signals import SIGNAL_NAMES  # noqa: E402
+from server.runs.channels import open_valves  # noqa: E402
 from server.runs.document import RunDocument  # noqa: E402
 from server.runs.events import GAIN, OTHER, STOP, TRIP, VALVE_TEST, outcome, timeline  # noqa: E402
 from server.runs.export import config_toml  # noqa: E402
@@ -175,17 +177,17 @@ def pressure_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     fig, axes = plt.subplots(4, 2, figsize=A4_LANDSCAPE_IN, sharex="col",
                              gridspec_kw={"height_ratios": [3, 1, 3, 1], "width_ratios": [2, 1]})
     zoom = _last_periods(doc, t)
+    valves = open_valves(np.column_stack([doc.column(name) for name in SIGNAL_NAMES]))
     for m in (1, 2):
         for col in (0, 1):
             ap, av = axes[2 * (m - 1), col], axes[2 * (m - 1) + 1, col]
             ap.plot(t, doc.column(f"p{m}_des_bar"), label="required", **DESIRED)
             ap.plot(t, doc.column(f"p{m}_bar"), label="actual", **ACTUAL)
-            inlets = doc.column(f"m{m}_inlet_a") + doc.column(f"m{m}_inlet_b")
-            exhausts = doc.column(f"m{m}_exhaust_a") + doc.column(f"m{m}_exhaust_b")
-            av.step(t, inlets, where="post", lw=0.8, color="#2ca02c", label="inlet valves open")
-            av.step(t, -exhausts, where="post", lw=0.8, color="#9467bd", label="exhaust valves open (negative)")
-            av.set_ylim(-2.5, 2.5)
-            av.set_yticks([-2, 0, 2])
+            av.step(t, valves[f"m{m}_inlets"], where="post", lw=0.8, color="#2ca02c", label="inlet valves open")
+            av.step(t, -valves[f"m{m}_exhausts"], where="post", lw=0.8, color="#9467bd",
+                    label="exhaust valves open (negative)")
+            av.set_ylim(-4.6, 2.6)
+            av.set_yticks([-4, -2, 0, 1, 2])
             if col == 0:
                 ap.set_ylabel(f"muscle {m}\n(bar gauge)")
                 av.set_ylabel("valves")
@@ -272,7 +274,9 @@ def report_figures(doc: RunDocument) -> Iterator[Figure]:
         lines = [w for e in events for w in textwrap.wrap(
             f"{_fmt_t(e['t_s'], e['estimated'])}  {e['category']}: {e['text']}", 120, subsequent_indent="             ")]
         yield from text_figures("Events", lines, fontsize=7, per_page=85)
-    yield from text_figures("Configuration (every key, as resolved for this run)", config_toml(doc.config).splitlines())
+    notes = [w for p in doc.config_problems for w in textwrap.wrap(f"NOTE: {p}", 120, subsequent_indent="      ")]
+    yield from text_figures("Configuration (every key, as resolved for this run)",
+                            [*notes, *([""] if notes else []), *config_toml(doc.config).splitlines()])
 
 
 def report_pdf(doc: RunDocument) -> bytes:

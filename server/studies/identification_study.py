@@ -18,6 +18,7 @@ from typing import Any
 from ppam_core.config import ExperimentConfig, build_config
 from ppam_core.identification.fit import Identification, identify
 from ppam_core.identification.menu import parse_keys
+from ppam_core.signals import N_SIGNALS
 from ppam_core.studies.model_comparison import ModelComparison, compare_models
 from ppam_core.studies.sweep import ps_grid_nm
 from ppam_core.truth import PlantTruth
@@ -28,7 +29,7 @@ from server.studies.identification_output import identified_config, markdown, wr
 
 RECORDED = ("tracking", "closed-oscillation")
 KEYS = ",".join(["model.pendulum.m1_kg", "model.pendulum.friction_nms", "model.pneumatics.polytropic_n",
-                 "model.pneumatics.dead_volume_ml", *(f"model.pneumatics.valve_c_scale[{i}]" for i in range(8))])
+                 "model.pneumatics.dead_volume_ml", *(f"model.pneumatics.valve_c_scale[{i}]" for i in range(N_SIGNALS))])
 SENSORS = {"sensors": {"ideal": False}}
 ATTEMPTS = 3
 

@@ -25,6 +25,8 @@ from urllib.parse import urlsplit
 from fastapi import Depends, HTTPException, Request, WebSocket, status
 from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
 
+from server.datadir import StartRefused
+
 TOKEN_ENV = "PPAM_TOKEN"
 TOKEN_FILE = "token"
 COOKIE_NAME = "ppam_session"
@@ -73,8 +75,8 @@ def is_loopback(host: str) -> bool:
 def check_bind(host: str, token: OperatorToken) -> None:
     """Refuse to listen beyond this machine with a token nobody chose (it was only printed here)."""
     if not is_loopback(host) and token.source != "env":
-        raise SystemExit(
-            f"ppam serve: refusing to bind {host} (not loopback) without an explicit token: "
+        raise StartRefused(
+            f"refusing to bind {host} (not loopback) without an explicit token: "
             f"set {TOKEN_ENV} to a secret of at least {MIN_TOKEN_CHARS} characters"
         )
 

@@ -38,6 +38,8 @@ from server.runs.document import RunDocument, config_as_stored, load_run_documen
 from server.runs.export import GAIN_COLUMNS, config_toml, csv_chunks, gain_schedule, with_gains
 from server.runs.identification_job import MAX_RUNS, IdentificationRequest, RunsIdentification, identify_runs, web_problems
 from server.runs.mat_export import mat_chunks, small_variables_mat
+from server.runs.mcap_export import mcap_bytes
+from server.runs.report import report_json_text
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
 from server.web.lease import ControlLease, LeaseHeld, LeaseState
@@ -46,6 +48,23 @@ from server.web.telemetry_hub import TelemetryHub
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
 CALIBRATION_FILE = "calibration.json"  # written by the controller process (hardware/calibration.py)
+# kind -> (file name, media type) of a run's downloads
+DOWNLOADS = {
+    "csv": ("run{run_id}.csv", "text/csv"),
+    "mat": ("run{run_id}.mat", "application/x-matlab-data"),
+    "mcap": ("run{run_id}.mcap", "application/octet-stream"),
+    "pdf": ("run{run_id}_report.pdf", "application/pdf"),
+    "json": ("run{run_id}_report.json", "application/json"),
+}
+
+
+@dataclass(frozen=True)
+class Download:
+    filename: str
+    media_type: str
+    body: Iterator[bytes]
+
+
 REPORT_MAX_ROWS = 20_000  # points per plotted line in a PDF report: more than a page can show
 __all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "StorageFailed", "Unavailable"]
 
@@ -598,6 +617,22 @@ class LabService:
 
         with self._render_lock:
             return report_pdf(self.run_document(run_id, max_rows=REPORT_MAX_ROWS))
+
+    def download(self, run_id: int, kind: str) -> Download:
+        """One run's file of `kind` (DOWNLOADS), the one path of the HTTP downloads and the
+        dashboard's: its name, media type and body in pieces (CSV and MAT streamed from SQLite)."""
+        name, media_type = DOWNLOADS[kind]
+        if kind == "csv":
+            body = self.csv_stream(run_id)
+        elif kind == "mat":
+            body = self.mat_stream(run_id)
+        elif kind == "pdf":
+            body = iter((self.report_pdf(run_id),))
+        elif kind == "mcap":
+            body = iter((mcap_bytes(self.run_document(run_id)),))
+        else:  # the report states no samples, only their count
+            body = iter((report_json_text(self.run_document(run_id, max_rows=1)).encode(),))
+        return Download(name.format(run_id=run_id), media_type, body)
 
     def _stream(self, run_id: int, pieces: Callable[[RunStore], Iterator[bytes]]) -> Iterator[bytes]:
         """NotFound now (before a response starts); then the pieces, read from one snapshot."""

@@ -14,6 +14,7 @@ once, and counted (`viewers_dropped`): its queue never grows and nothing more is
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import threading
 import time
@@ -22,6 +23,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from server.runs.channels import VALVE_CHANNELS, with_valve_counts
 
 WINDOW_S = 10.0  # what the live plots show
 MAX_RATE_HZ = 100.0  # ring capacity headroom over the 50 Hz stream
@@ -46,19 +49,12 @@ def max_viewers_from_env(environ: dict[str, str] | None = None) -> int:
 # Channels of the live window, in the order of `window()` arrays.
 WINDOW_CHANNELS = (
     "t_s", "theta_des_deg", "theta_deg", "p1_des_bar", "p1_bar", "p2_des_bar", "p2_bar",
-    "torque_des_nm", "torque_nm", "ps_nm", "m1_inlets", "m1_exhausts", "m2_inlets", "m2_exhausts",
+    "torque_des_nm", "torque_nm", "ps_nm", *VALVE_CHANNELS,
 )
 
 
 def _row(msg: dict[str, Any]) -> list[float]:
-    s = msg.get("signals") or [0] * 8
-    nan = float("nan")
-    return [
-        float(msg.get("t_s", nan)), float(msg.get("theta_des_deg", nan)), float(msg.get("theta_deg", nan)),
-        float(msg.get("p1_des_bar", nan)), float(msg.get("p1_bar", nan)), float(msg.get("p2_des_bar", nan)),
-        float(msg.get("p2_bar", nan)), float(msg.get("torque_des_nm", nan)), float(msg.get("torque_nm", nan)),
-        float(msg.get("ps_nm", nan)), float(s[0] + s[1]), float(s[2] + s[3]), float(s[4] + s[5]), float(s[6] + s[7]),
-    ]
+    return [float(msg.get(name, math.nan)) for name in WINDOW_CHANNELS]
 
 
 class _Subscriber:
@@ -99,6 +95,7 @@ class TelemetryHub:
         kind = msg.get("kind")
         with self._lock:
             if kind == "telemetry":
+                with_valve_counts(msg)
                 self.received += 1
                 self._arrivals.append(time.monotonic())
                 self._latest = msg

@@ -9,12 +9,13 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+from hardware.calibration import DEFAULT_PRESSURES_BAR_ABS
 from server.web.auth import Principal
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form
 from server.web.lab_service import Conflict, Invalid
 
-DEFAULT_PRESSURES = "1.0, 1.5, 2.0, 2.5, 3.0, 3.5"
+DEFAULT_PRESSURES = ", ".join(f"{p:g}" for p in DEFAULT_PRESSURES_BAR_ABS)
 CONFIRM_TIMEOUT_S = 600.0
 
 

@@ -13,8 +13,6 @@ from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView
 from server.web.lab_service import Conflict
 
-PS_MODES = ("constant", "calculated", "online")
-BANGBANG_TABLES = ("4.1", "4.4", "custom")
 GAINS = ("controller.kp", "controller.kd", "controller.ki")
 
 
@@ -35,13 +33,13 @@ class ControlTab:
                                          ("ki (1/s^3)", "controller.ki", 10.0)):
                     form.number(gui, label, key, step=step, apply=self._apply_gains)
             with gui.add_folder("Stiffness parameter p_s"):
-                form.dropdown(gui, "p_s mode", "controller.ps_mode", PS_MODES, on_applied=self.refresh_calculated)
+                form.dropdown(gui, "p_s mode", "controller.ps_mode", on_applied=self.refresh_calculated)
                 form.number(gui, "p_s (Nm)", "controller.ps_nm", unit="Nm", step=0.5)
                 self.calculated = gui.add_markdown("")
                 form.number(gui, "Online p_s min (Nm)", "controller.ps_min_nm", unit="Nm")
                 form.number(gui, "Online p_s max (Nm)", "controller.ps_max_nm", unit="Nm")
             with gui.add_folder("Bang-bang levels (mbar of pressure error)", expand_by_default=False):
-                form.dropdown(gui, "Level table", "controller.bangbang.table", BANGBANG_TABLES)
+                form.dropdown(gui, "Level table", "controller.bangbang.table")
                 for letter in "abcdef":
                     form.number(gui, f"Level {letter} (mbar)", f"controller.bangbang.{letter}_mbar", unit="mbar", step=5.0)
             with gui.add_folder("Velocity filter", expand_by_default=False):

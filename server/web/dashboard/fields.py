@@ -31,7 +31,7 @@ from typing import Any
 from pydantic import BaseModel
 from viser._gui_api import _apply_default_order  # pinned viser: the order a new element would get
 
-from ppam_core.config import ExperimentConfig, deep_merge, field_range, nest
+from ppam_core.config import ExperimentConfig, deep_merge, field_choices, field_range, nest
 from server.web.auth import Principal
 from server.web.dashboard.context import DashboardContext
 
@@ -124,9 +124,10 @@ class Form:
 
         return self._declare(kw.pop("name", key), label, make, key=key, on_applied=on_applied, **kw)
 
-    def dropdown(self, gui: Any, label: str, key: str, options: tuple[str, ...],
-                 on_applied: Callable[[], None] | None = None) -> Slot:
+    def dropdown(self, gui: Any, label: str, key: str, on_applied: Callable[[], None] | None = None) -> Slot:
+        """A choice among the key's allowed values, as the schema lists them."""
         desc, _, _ = field_info(key)
+        options = field_choices(key)
 
         def make(g: Any, order: float) -> Any:
             return g.add_dropdown(label, options, initial_value=str(get_key(self.ctx.service.config, key)),

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import viser.uplot as uplot
 
-from ppam_core.identification.fit import Identification
+from ppam_core.identification.fit import MAX_ITERATIONS, Identification
 from ppam_core.identification.menu import MENU
 from server.runs.identification_job import MAX_RUNS, RunsIdentification
 from server.runs.storage import TERMINAL_STATUSES
@@ -27,7 +27,6 @@ from server.web.lab_service import Conflict, Invalid
 
 NO_RUNS = "(no finished run)"
 MAX_PLOT_POINTS = 4000  # per residual plot: the records one after another, every k-th sample
-MAX_ITERATIONS = 30  # ppam_core.identification.fit.identify's default: the replays' upper bound below
 CHANNELS = (("angle (deg)", math.degrees(1.0)), ("p1 (bar gauge)", 1.0), ("p2 (bar gauge)", 1.0))
 
 

@@ -10,8 +10,6 @@ from typing import Any
 import numpy as np
 import viser.uplot as uplot
 
-from server.runs.mcap_export import mcap_bytes
-from server.runs.report import report_json_text
 from server.runs.storage import TERMINAL_STATUSES
 from server.runs.tables import energy_rows, loop_line, tracking_line
 from server.web.dashboard.context import DashboardContext
@@ -70,7 +68,7 @@ class PlottingTab:
         self.ctx = ctx
         gui = ctx.server.gui
         opts = {"aspect": 2.2, "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
-                                          "v": uplot.Scale(auto=False, range=(-2.5, 2.5))}}
+                                          "v": uplot.Scale(auto=False, range=(-4.5, 2.5))}}
         with tab:
             gui.add_markdown(WORKSPACE_LINK)
             with gui.add_folder("Live (last 10 s)"):
@@ -169,15 +167,5 @@ class PlottingTab:
         if run_id is None:
             self.ctx.notify(event.client, "Download", "No run selected.", "yellow", 4.0)
             return
-        svc = self.ctx.service  # the same (streamed, queued) exports as the HTTP downloads
-        if kind == "csv":
-            name, body = f"run{run_id}.csv", b"".join(svc.csv_stream(run_id))
-        elif kind == "mat":
-            name, body = f"run{run_id}.mat", b"".join(svc.mat_stream(run_id))
-        elif kind == "mcap":
-            name, body = f"run{run_id}.mcap", mcap_bytes(svc.run_document(run_id))
-        elif kind == "pdf":
-            name, body = f"run{run_id}_report.pdf", svc.report_pdf(run_id)
-        else:
-            name, body = f"run{run_id}_report.json", report_json_text(svc.run_document(run_id, max_rows=1)).encode()
-        event.client.send_file_download(name, body, save_immediately=True)
+        file = self.ctx.service.download(run_id, kind)  # the same (streamed, queued) exports as HTTP
+        event.client.send_file_download(file.filename, b"".join(file.body), save_immediately=True)

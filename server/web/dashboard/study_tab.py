@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import viser.uplot as uplot
 
+from ppam_core.studies.grids import DEFAULT_PS_RANGE_NM
 from ppam_core.studies.sweep import SweepResult, ps_grid_nm, run_sweep
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView, field_info, range_text
@@ -74,9 +75,10 @@ class StudyTab:
                 "Frequencies (Hz)", f"{ctx.service.config.trajectory.frequency_hz:g}", order=o,
                 hint=f"comma-separated, up to {MAX_FREQUENCIES}, each trajectory.frequency_hz"
                      + range_text("trajectory.frequency_hz", unit="Hz")))
-            form.local("ps_start", lambda g, o: g.add_number("p_s from (Nm)", 6.0, step=1.0, order=o, hint=ps_range))
-            form.local("ps_stop", lambda g, o: g.add_number("p_s to (Nm)", 52.0, step=1.0, order=o, hint=ps_range))
-            form.local("ps_step", lambda g, o: g.add_number("p_s step (Nm)", 2.0, step=0.5, order=o))
+            start, stop, step = DEFAULT_PS_RANGE_NM  # the grid of `ppam study sweep`
+            form.local("ps_start", lambda g, o: g.add_number("p_s from (Nm)", start, step=1.0, order=o, hint=ps_range))
+            form.local("ps_stop", lambda g, o: g.add_number("p_s to (Nm)", stop, step=1.0, order=o, hint=ps_range))
+            form.local("ps_step", lambda g, o: g.add_number("p_s step (Nm)", step, step=0.5, order=o))
             self.start = gui.add_button("Run stiffness sweep")
             self.cancel = gui.add_button("Cancel sweep", color="gray", disabled=True,
                                          hint="stop the running sweep after the simulations in progress")

@@ -38,7 +38,7 @@ class TrajectoryTab:
         self.ctx, self.form = ctx, form
         gui = ctx.server.gui
         with tab:
-            form.dropdown(gui, "Trajectory kind", "trajectory.kind", ("sine", "chirp"), on_applied=self.refresh)
+            form.dropdown(gui, "Trajectory kind", "trajectory.kind", on_applied=self.refresh)
             form.number(gui, "Amplitude (deg)", "trajectory.amplitude_deg", unit="deg", step=0.5, on_applied=self.refresh)
             form.number(gui, "Offset (deg)", "trajectory.offset_deg", unit="deg", step=0.5, on_applied=self.refresh)
             form.number(gui, "Frequency (Hz)", "trajectory.frequency_hz", unit="Hz", step=0.05, on_applied=self.refresh)

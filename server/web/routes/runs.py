@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import Annotated
 
 from fastapi import APIRouter, Query
 from fastapi.responses import Response, StreamingResponse
 
-from server.runs.report import report_json_text
 from server.web.deps import CONTROL, RUN_READ, AuthFirstRoute, Lab, Operator, error_responses
+from server.web.lab_service import Download
 from server.web.routes.config import PartialConfig
 from server.web.schemas import RunCreated, RunDetail, RunId, RunStopping, RunView
 
@@ -46,13 +45,13 @@ def runs_router() -> APIRouter:
                 responses={200: {"content": {"text/csv": {}}}, **RUN_READ})
     def data_csv(svc: Lab, run_id: RunId) -> Response:
         """Streamed from the database in batches: a long run never sits in memory whole."""
-        return _streamed(svc.csv_stream(run_id), "text/csv", f"run{run_id}.csv")
+        return streamed(svc.download(run_id, "csv"))
 
     @router.get("/api/runs/{run_id}/data.mat", tags=["downloads"], response_class=Response,
                 responses={200: {"content": {"application/x-matlab-data": {}}}, **RUN_READ})
     def data_mat(svc: Lab, run_id: RunId) -> Response:
         """MATLAB 5 file, streamed like data.csv."""
-        return _streamed(svc.mat_stream(run_id), "application/x-matlab-data", f"run{run_id}.mat")
+        return streamed(svc.download(run_id, "mat"))
 
     # One thread renders every report, in turn: waiting requests queue here (not in worker
     # threads), and matplotlib reuses one thread's memory instead of growing one arena per thread.
@@ -62,22 +61,23 @@ def runs_router() -> APIRouter:
                 responses={200: {"content": {"application/pdf": {}}}, **RUN_READ})
     async def report_pdf_route(svc: Lab, run_id: RunId) -> Response:
         """Rendered one at a time (queued); plots of long runs show every k-th tick."""
-        body = await asyncio.get_running_loop().run_in_executor(pdf_thread, svc.report_pdf, run_id)
-        return download(body, "application/pdf", f"run{run_id}_report.pdf")
+        file = await asyncio.get_running_loop().run_in_executor(pdf_thread, svc.download, run_id, "pdf")
+        return download(file)
 
     @router.get("/api/runs/{run_id}/report.json", tags=["downloads"], response_class=Response,
                 responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}, **RUN_READ})
     def report_json_route(svc: Lab, run_id: RunId) -> Response:
-        doc = svc.run_document(run_id, max_rows=1)  # the report states no samples, only their count
-        return download(report_json_text(doc).encode(), "application/json", f"run{run_id}_report.json")
+        return download(svc.download(run_id, "json"))
 
     return router
 
 
-def download(body: bytes, media_type: str, filename: str) -> Response:
-    return Response(body, media_type=media_type, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+def download(file: Download) -> Response:
+    """A file whose body is small enough to send whole (a report, an MCAP)."""
+    return Response(b"".join(file.body), media_type=file.media_type,
+                    headers={"Content-Disposition": f'attachment; filename="{file.filename}"'})
 
 
-def _streamed(pieces: Iterator[bytes], media_type: str, filename: str) -> StreamingResponse:
-    return StreamingResponse(pieces, media_type=media_type,
-                             headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+def streamed(file: Download) -> StreamingResponse:
+    return StreamingResponse(file.body, media_type=file.media_type,
+                             headers={"Content-Disposition": f'attachment; filename="{file.filename}"'})

@@ -25,7 +25,7 @@ from server.runs.decimate import minmax, window
 from server.runs.document import RunDocument, config_as_stored
 from server.runs.events import outcome, timeline
 from server.runs.export import config_toml
-from server.runs.mcap_export import mcap_bytes
+from server.runs.storage import TERMINAL_STATUSES
 from server.runs.tables import energy_rows
 from server.web.auth import authenticator
 from server.web.deps import RUN_READ, AuthFirstRoute, Lab
@@ -224,7 +224,7 @@ def workspace_router() -> APIRouter:
         """What the workspace shows beside a stored run's plots."""
         run = svc.get_run(run_id)
         summary = run.get("summary")
-        if summary is None and run["status"] in ("done", "aborted", "failed"):
+        if summary is None and run["status"] in TERMINAL_STATUSES:
             summary = svc.run_document(run_id).summary  # evaluated over the recorded samples
         return review(run, summary)
 
@@ -255,7 +255,7 @@ def workspace_router() -> APIRouter:
              responses={200: {"content": {"application/octet-stream": {}}}, **RUN_READ})
     def data_mcap(svc: Lab, run_id: RunId) -> Response:
         """MCAP (Foxglove, PlotJuggler): a JSON channel per signal group, the events as foxglove.Log."""
-        return download(mcap_bytes(svc.run_document(run_id)), "application/octet-stream", f"run{run_id}.mcap")
+        return download(svc.download(run_id, "mcap"))
 
     return router
 

@@ -176,7 +176,7 @@ function build(plot) {
   if (hasValves) axes.push({ label: "valves open (exhausts negative)", scale: "v", side: 1, grid: { show: false } });
   const opts = {
     ...chartSize(plot), series, axes,
-    scales: { x: { time: false, auto: true }, y: { auto: true }, v: { auto: false, range: [-2.5, 2.5] } },
+    scales: { x: { time: false, auto: true }, y: { auto: true }, v: { auto: false, range: [-4.5, 2.5] } }, // inlets 0-2 up, exhausts 0/2/4 down
     // a drag selects a time range; we apply it to every plot (uPlot's own zoom would move one)
     cursor: { sync: { key: "ppam", setSeries: false }, drag: { x: true, y: false, setScale: false } },
     legend: { live: true },
@@ -321,8 +321,7 @@ function onTelemetry(msg) {
     refreshRuns();
     refreshLiveEvents(msg.run_id);
   }
-  const s = msg.signals || [0, 0, 0, 0, 0, 0, 0, 0];
-  const row = { ...msg, m1_inlets: s[0] + s[1], m1_exhausts: s[2] + s[3], m2_inlets: s[4] + s[5], m2_exhausts: s[6] + s[7] };
+  const row = msg; // the web process adds the valve channels (valves open) to each message
   const L = S.live;
   if (L.t.length && msg.t_s <= L.t[L.t.length - 1]) return;
   L.t.push(msg.t_s);
