@@ -73,7 +73,9 @@ def _muscle_rates(
     )
 
 
-@kernel(inline="always")
+# Not inlined: RK4 calls it four times, and four inlined copies of the whole model made `advance`
+# take ~14 s of CPU to compile (5 s as one called function), for no measurable speed.
+@kernel()
 def _rates(
     x: tuple[float, ...], counts: tuple[float, float, float, float], prm: PlantParams
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:

@@ -1,7 +1,7 @@
 """Shared fixtures.
 
 - `default_config`, `joint` (session): the default ExperimentConfig and its joint parameters.
-- `served` (session): ONE real `ppam serve` (uvicorn on loopback, the controller process with
+- `served` (session): ONE real `ppam serve` (uvicorn on loopback, the rig process with
   the simulated rig, SQLite in its own data directory, operator token `serve_process.TOKEN`)
   for every test that needs the process; started on first use, stopped when the worker's next
   module needs it no more (`pytest_runtest_teardown`: idle, the pair costs ~6 % of a core) or at

@@ -1,5 +1,5 @@
 """Start `ppam serve` as a real subprocess on a free loopback port with its own data directory
-(used by the API and browser tests), and stop it (and its controller process) afterwards."""
+(used by the API and browser tests), and stop it (and its rig process) afterwards."""
 
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ def stop_serve(served: Served) -> None:
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(5.0)
-    try:  # the controller process is in the same session: make sure nothing outlives the test
+    try:  # the rig process is in the same session: make sure nothing outlives the test
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
         pass

@@ -1,4 +1,4 @@
-"""The controller process: commands, telemetry and the e-stop latch (real processes, real
+"""The rig process: commands, telemetry and the e-stop latch (real processes, real
 SQLite files). A lost parent: tests/test_faults_processes.py."""
 
 import time
@@ -86,6 +86,6 @@ def test_gains_change_and_valve_test_answers_through_the_process(client):
 
 def test_a_controller_not_ready_in_time_is_stopped_and_named_not_an_empty_error(tmp_path):
     slow = RigClient("sim", tmp_path)
-    with pytest.raises(RigUnavailable, match=r"controller process was not ready within 0\.001 s"):
+    with pytest.raises(RigUnavailable, match=r"rig process was not ready within 0\.001 s"):
         slow.start(timeout_s=0.001)  # a process start alone takes longer: importing numba
     assert not slow.alive()  # not left starting in the background

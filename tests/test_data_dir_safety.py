@@ -1,5 +1,5 @@
 """Safety and durability of one data directory under real use (issue 10), through the real
-`ppam serve` (web process + controller process, simulated rig, SQLite on disk) and the real
+`ppam serve` (web process + rig process, simulated rig, SQLite on disk) and the real
 `ppam` commands as subprocesses:
 
 - one owner per data directory (and per NI device): a second `ppam serve|run|valve-test|calibrate`

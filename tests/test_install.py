@@ -97,6 +97,10 @@ def test_a_fresh_non_editable_install_compiles_its_kernels_outside_watched_secti
             dashboard = browser.get("/")
             assert dashboard.status_code == 200
             assert "<html" in dashboard.text.lower() and "viser" in dashboard.text.lower()
+            # the package data: the workspace page and its assets, the vendored uPlot, the API docs
+            for path in ("/workspace", "/workspace/assets/workspace.js", "/workspace/assets/uPlot.iife.min.js",
+                         "/docs", "/static/swagger-ui/swagger-ui-bundle.js"):
+                assert browser.get(path).status_code == 200, path
         with httpx.Client(base_url=url, timeout=600.0, headers={"Authorization": f"Bearer {token}"}) as op:
             assert op.post("/api/lease", json={"force": True}).status_code == 200
             valve = op.post("/api/valve-test", json={"muscle": 1, "signal": "inlet_a"})

@@ -5,7 +5,7 @@ stored:
 
 - the recording is complete: the run ends `done` with samples == duration / period (a late
   tick is still a stored tick; the loop figures count them as `missed`);
-- memory bounded: RSS of the web and controller processes sampled from /proc every 0.5 s,
+- memory bounded: RSS of the web and rig processes sampled from /proc every 0.5 s,
   growth < 50 MB each and no climb in the second half (< 10 MB);
 - every viewer received telemetry and no request failed.
 

@@ -1,4 +1,4 @@
-"""Faults at the service level, through a real `ppam serve` (web process + controller process,
+"""Faults at the service level, through a real `ppam serve` (web process + rig process,
 simulated rig, SQLite on disk): `kill -9` of the controller mid-run, and `kill -9` of the web
 process mid-run followed by a fresh `ppam serve` on the same data directory.
 

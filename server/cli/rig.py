@@ -2,7 +2,7 @@
 line, no web UI.
 
 They drive a RigService in this process (the same loop, interlocks and store that the
-controller process runs under `ppam serve`). Data goes to --data, else $PPAM_DATA, else ./data.
+rig process runs under `ppam serve`). Data goes to --data, else $PPAM_DATA, else ./data.
 """
 
 from __future__ import annotations

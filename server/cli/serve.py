@@ -34,7 +34,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             print(f"Operator token: {where}", flush=True)
         else:
             print(f"Operator token ({where}): {token.value}", flush=True)
-        print(f"API docs: http://{host_shown}:{args.port}/docs   controller pid {wp.client.pid}", flush=True)
+        print(f"API docs: http://{host_shown}:{args.port}/docs   rig process pid {wp.client.pid}", flush=True)
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, _stopped)
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
@@ -80,7 +80,7 @@ def _stopped(signum: int, frame: object) -> None:
 
 
 def register(sub: argparse._SubParsersAction, common) -> None:
-    p = sub.add_parser("serve", help="the web dashboard and HTTP API, with the controller process")
+    p = sub.add_parser("serve", help="the web dashboard and HTTP API, with the rig process")
     p.add_argument("--backend", choices=("sim", "nidaq"), default="sim", help="rig backend (default: sim)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; others need PPAM_TOKEN)")
     p.add_argument("--port", type=int, default=8000, help="public port (default 8000)")

@@ -1,4 +1,4 @@
-"""The controller process (owns the rig) and `RigClient`, its handle in the web process.
+"""The rig process (owns the rig) and `RigClient`, its handle in the web process.
 
     client = RigClient(backend="sim", data_dir="data").start()   # spawns, waits for ready
     run_id = client.start_run({"trajectory": {"frequency_hz": 2.0}, "run": {"duration_s": 4}})
@@ -205,7 +205,7 @@ def _error(exc: BaseException) -> dict:
 
 # -- the client -------------------------------------------------------------------------------------
 class RigClient:
-    """`claim`: the controller process takes the data directory's owner lock; False when this
+    """`claim`: the rig process takes the data directory's owner lock; False when this
     process holds it already (`ppam serve`, so that a restarted controller never races a second
     service for the directory)."""
 
@@ -239,7 +239,7 @@ class RigClient:
             stale, self._pending = self._pending, {0: ready}
         for fut in stale.values():  # calls to the previous process that it will never answer
             if not fut.done():
-                fut.set_exception(RigUnavailable("the controller process ended"))
+                fut.set_exception(RigUnavailable("the rig process ended"))
         proc = self._ctx.Process(
             target=controller_main, name="ppam-controller", daemon=True,
             args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid(),
@@ -254,7 +254,7 @@ class RigClient:
             ready.result(timeout_s)
         except FutureTimeout:
             self._kill()
-            raise RigUnavailable(f"the controller process was not ready within {timeout_s:g} s") from None
+            raise RigUnavailable(f"the rig process was not ready within {timeout_s:g} s") from None
         except Exception:
             self._kill()
             raise
@@ -309,7 +309,7 @@ class RigClient:
             pending, self._pending = self._pending, {}
         for fut in pending.values():
             if not fut.done():
-                fut.set_exception(RigUnavailable("the controller process ended"))
+                fut.set_exception(RigUnavailable("the rig process ended"))
 
     def _read_telemetry(self, tq, gen: int) -> None:
         while gen == self._generation:
@@ -334,7 +334,7 @@ class RigClient:
 
     def _call(self, name: str, kwargs: dict, timeout_s: float = 10.0) -> Any:
         if not self.alive():
-            raise RigUnavailable("the controller process is not running (start() it)")
+            raise RigUnavailable("the rig process is not running (start() it)")
         req_id = next(self._ids)
         fut: Future = Future()
         with self._plock:
@@ -345,7 +345,7 @@ class RigClient:
         except (OSError, BrokenPipeError) as exc:
             with self._plock:
                 self._pending.pop(req_id, None)
-            raise RigUnavailable(f"the controller process is not reachable: {exc}") from None
+            raise RigUnavailable(f"the rig process is not reachable: {exc}") from None
         try:
             return fut.result(timeout_s)
         except TimeoutError:

@@ -1,6 +1,6 @@
 """The rig's owner: state machine (idle / running / tripped), one real-time thread, the store.
 
-`RigService` runs inside the controller process (server/control/rig_process.py) and,
+`RigService` runs inside the rig process (server/control/rig_process.py) and,
 without a process around it, in `ppam run` / `ppam valve-test`. Commands come from any thread;
 everything that touches the rig runs on the one "ppam-rt" thread:
 
@@ -119,7 +119,7 @@ class RigService:
     """`claim`: True takes the data directory's owner lock for the service's life
     (server/datadir.py); an OwnerLock already taken (by the CLI, before it loads the rig) is
     adopted and released at shutdown; False only where the parent process holds it (the
-    controller process of `ppam serve`)."""
+    rig process of `ppam serve`)."""
 
     def __init__(self, rig: Rig, data_dir: Path | str, emit: Callable[[dict], None] | None = None,
                  channel_map: ChannelMap | None = None, idle_period_s: float = IDLE_PERIOD_S,
@@ -165,7 +165,7 @@ class RigService:
         self._last_trip_count = 0
         self._started = time.time()
         self._thread = threading.Thread(target=self._rt_main, name="ppam-rt", daemon=True)
-        stale = self.writer.call("abort_unfinished", "controller process restarted (the previous one died)")
+        stale = self.writer.call("abort_unfinished", "rig process restarted (the previous one died)")
         self.stale_runs_aborted = stale
         # the latch outlives the process: start tripped with the stored cause, until reset
         stored = load_latch(self.data_dir)

@@ -11,7 +11,7 @@ Tables
   tick (plant layout, zero at the run's start) and the tick's timing;
 - events(id, run_id or NULL for rig-level events, t_s, wall, kind, detail JSON).
 
-Only the controller process writes (through StoreWriter, one thread, one transaction per
+Only the rig process writes (through StoreWriter, one thread, one transaction per
 chunk); any process may read at the same time (WAL). `RunStore.read_samples(id)` returns the
 whole run as one array; `iter_samples` / `iter_extras` yield it in bounded batches (downloads
 of a 600 s run at 1 ms are 96 MB of samples: they are streamed, not assembled).
@@ -361,7 +361,7 @@ def _run(row: tuple) -> RunRecord:
 
 
 class StoreWriter:
-    """The controller process's single writer: every database write runs, in order, on one
+    """The rig process's single writer: every database write runs, in order, on one
     background thread, so the real-time loop only hands over a chunk (sqlite releases the GIL
     while it writes). `on_failure(error)` is called (on that thread) when writing starts failing."""
 

@@ -54,7 +54,7 @@ ERROR_TEXT = {
     401: "no or wrong token / session", 404: "no such run",
     409: "not now: busy, e-stop latched, or the control lease is held by someone else",
     413: "request body over 256 KiB", 422: "bad input: each item names the key, the value and the allowed range",
-    503: "the controller process is not answering (it is being restarted)",
+    503: "the rig process is not answering (it is being restarted)",
     507: "the data directory cannot be written (disk full), or the run would not fit in its free space; "
          "nothing was changed",
 }

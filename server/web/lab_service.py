@@ -1,9 +1,9 @@
 """What the web process can do, in one place, for both the REST API and the viser dashboard:
-the current configuration, runs (through the controller process), valve tests, the e-stop,
+the current configuration, runs (through the rig process), valve tests, the e-stop,
 run documents for downloads, the control lease and the audit trail.
 
 Audit: every operator action (config change, lease take-over, start, stop, reset, gains,
-valve test, identification, use as model) is sent to the controller process, the only database writer, as an `audit` event
+valve test, identification, use as model) is sent to the rig process, the only database writer, as an `audit` event
 `{"action", "who", ...}`: into the active run's events, or rig-level (GET /api/events) when no
 run is active. The e-stop is audited by the controller itself (`estop` event, `source` = who).
 
@@ -47,7 +47,7 @@ from server.web.telemetry_hub import TelemetryHub
 
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
-CALIBRATION_FILE = "calibration.json"  # written by the controller process (hardware/calibration.py)
+CALIBRATION_FILE = "calibration.json"  # written by the rig process (hardware/calibration.py)
 # kind -> (file name, media type) of a run's downloads
 DOWNLOADS = {
     "csv": ("run{run_id}.csv", "text/csv"),
@@ -88,11 +88,11 @@ class StorageFailed(Exception):
 
 
 class Unavailable(Exception):
-    """The controller process is not answering (HTTP 503); the supervisor restarts it."""
+    """The rig process is not answering (HTTP 503); the supervisor restarts it."""
 
 
 class Controller(Protocol):
-    """The controller process as the web process sees it (server.control.rig_process.RigClient)."""
+    """The rig process as the web process sees it (server.control.rig_process.RigClient)."""
 
     def start_run(self, config: dict) -> int: ...
     def stop_run(self) -> bool: ...
@@ -136,7 +136,7 @@ class LabService:
         self.backend = backend
         self.hub = hub or TelemetryHub()
         self.lease = lease or ControlLease()
-        # the controller's "not now" exception types (e.g. controller_service.Refused) -> 409
+        # the controller's "not now" exception types (e.g. rig_service.Refused) -> 409
         self._refused = refused
         self._unavailable = unavailable  # e.g. controller_process.RigUnavailable -> 503
         self._storage_failed = storage_failed  # e.g. storage.StorageError (a full disk) -> 507
@@ -396,7 +396,7 @@ class LabService:
 
     def calibrate(self, pressures_bar_abs: list[float], who: Principal,
                   before_point: Callable[[float], bool] | None = None, samples: int = 50) -> dict:
-        """`ppam calibrate`'s procedure through the controller process: at each known pressure
+        """`ppam calibrate`'s procedure through the rig process: at each known pressure
         (`before_point(p)` first: the operator sets the reference gauge on a real rig; False
         cancels, nothing stored) read both channels; then fit, store and use the calibration."""
         self.require_lease(who)
@@ -541,7 +541,7 @@ class LabService:
         return None if rid is None else int(rid)
 
     def store(self) -> RunStore | None:
-        """Read-only: the controller process is the only writer (it creates the file)."""
+        """Read-only: the rig process is the only writer (it creates the file)."""
         with self._store_lock:
             if self._store is None and (self.data_dir / DB_FILE).exists():
                 self._store = RunStore.in_dir(self.data_dir, readonly=True)
@@ -708,7 +708,7 @@ def config_changes(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
 def ended_by(rec: dict) -> str | None:
     """What ended a finished run: `completed`, `stopped` (an operator), `failed` (a loop error),
     a trip's reason (`estop`, `shutdown`, `storage_error`, `overpressure`, ...), or
-    `controller_lost` for a run its controller process never finished (killed, power cut)."""
+    `controller_lost` for a run its rig process never finished (killed, power cut)."""
     if rec["status"] not in TERMINAL_STATUSES:
         return None
     summary = rec.get("summary") or {}

@@ -1,7 +1,7 @@
-"""The web process of `ppam serve`, put together: the controller process (spawned and kept
+"""The web process of `ppam serve`, put together: the rig process (spawned and kept
 alive), the telemetry hub, the lab service, the viser dashboard and the FastAPI app.
 
-A supervisor thread restarts the controller process if it dies (kill -9, crash): the new one
+A supervisor thread restarts the rig process if it dies (kill -9, crash): the new one
 marks the dead one's unfinished runs `aborted` and the service carries on; health shows the
 new controller_pid.
 """
@@ -50,7 +50,7 @@ class WebProcess:
         assert self._stop is not None
         while not self._stop.wait(SUPERVISE_S):
             if not self.client.alive():
-                log.warning("controller process ended: starting a new one")
+                log.warning("rig process ended: starting a new one")
                 # counted before start(): health must never show the new pid with the old count
                 self.restarts += 1
                 try:
@@ -76,7 +76,7 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
     """Refuses (StartRefused) before anything runs when the data directory is in use or its
     config.toml does not validate, and when the controller cannot start on it (damaged runs.sqlite).
     `owner`: the directory's lock if the caller took it already; this process owns the directory,
-    its controller processes work under it. `truth`: the simulated rig's hidden plant model."""
+    its rig processes work under it. `truth`: the simulated rig's hidden plant model."""
     owner = owner or claim_data_dir(data_dir)
     try:
         client = RigClient(backend=backend, data_dir=data_dir, seed=seed, claim=False, truth=truth)

@@ -1,6 +1,6 @@
 """Pressure-sensor calibration (§2.3.2) in the Valve Test tab: the stored fit (the data
 directory's calibration.json: per channel V = offset + sensitivity * p, residuals) and a button
-that runs `ppam calibrate`'s procedure through the controller process. On the simulated rig its
+that runs `ppam calibrate`'s procedure through the rig process. On the simulated rig its
 reference regulator sets each known pressure; on the NI card the operator sets it on the
 reference gauge and confirms each step."""
 

@@ -1,6 +1,6 @@
 """The "Rig check" folder of the Valve Test tab: the bring-up check of a new rig (the same steps
 as `ppam rig-check`, server/control/rig_check_plan.py), walked one confirmed step at a time by
-the operator holding the control lease. Every step runs in the controller process (the
+the operator holding the control lease. Every step runs in the rig process (the
 interlock gates every valve); the finished pass/fail table is stored as a `rig_check` event.
 """
 

@@ -1,6 +1,6 @@
 """Valve Test tab (thesis Figure 2.23): pick a muscle and one of its valve signals, a pulse
 pattern, start; the pressure response and the verdict against the ISO 6358 model's slope
-(server/control/valve_test.py, run by the controller process), then the valve's conductance
+(server/control/valve_test.py, run by the rig process), then the valve's conductance
 fitted from the test's stored record against the nominal, with its verdict. The leak test fills both
 muscles, closes every valve and judges the picked muscle's pressure slope. The inputs are each
 browser's own; their defaults and ranges are the procedures' plans (server/control/plans.py,
