@@ -150,3 +150,25 @@ def test_non_loopback_bind_needs_an_explicit_token() -> None:
     check_bind("0.0.0.0", OperatorToken("x" * 20, "env"))
     with pytest.raises(StartRefused, match="PPAM_TOKEN"):
         check_bind("0.0.0.0", OperatorToken("x" * 20, "generated"))
+
+
+def test_the_3d_view_follows_the_pendulum_but_not_the_sensor_noise_of_a_resting_rig() -> None:
+    import viser
+
+    from ppam_core.config import load_config
+    from server.web.dashboard.scene3d import PendulumScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = PendulumScene(server, load_config())
+        scene.update(5.0, 1.12, 1.53)
+        assert scene.angle_label.text.startswith("+5.0 deg")
+        for noisy in ((5.09, 1.13, 1.52), (4.92, 1.11, 1.54)):  # an encoder count, a pressure count
+            scene.update(*noisy)
+            assert scene.angle_label.text == "+5.0 deg  p1 1.12  p2 1.53 bar gauge"
+        scene.update(5.3, 1.12, 1.53)  # the pendulum moved
+        assert scene.angle_label.text.startswith("+5.3 deg")
+        scene.update(5.3, 1.20, 1.53)  # a muscle filled
+        assert "p1 1.20" in scene.angle_label.text
+    finally:
+        server.stop()

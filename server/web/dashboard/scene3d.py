@@ -30,9 +30,15 @@ def _rotation_wxyz(theta_rad: float) -> tuple[float, float, float, float]:
     return (math.cos(theta_rad / 2), 0.0, -math.sin(theta_rad / 2), 0.0)
 
 
+# (deg, bar, bar): the smallest change the scene shows, a few counts of the 4096-count encoder
+# and of the 12-bit pressure inputs; a moving pendulum crosses it at every refresh.
+SCENE_DEADBAND = (0.2, 0.02, 0.02)
+
+
 class PendulumScene:
     def __init__(self, server: viser.ViserServer, cfg: ExperimentConfig):
         self.server = server
+        self._shown: tuple[float, float, float] | None = None
         scene = server.scene
         scene.set_up_direction("+z")
         p, j = cfg.model.pendulum, cfg.model.joint
@@ -62,11 +68,15 @@ class PendulumScene:
         return np.array([[[x, 0.0, y] for x, y in (b1, d1)], [[x, 0.0, y] for x, y in (b2, d2)]], dtype=np.float32)
 
     def update(self, theta_deg: float, p1_bar: float, p2_bar: float) -> None:
-        """Sends the scene only when it changes as shown (the label's precision): every update is
-        redrawn by every browser, and an idle dashboard redrawing 25 times a second costs a core."""
-        shown = f"{theta_deg:+.1f} deg  p1 {p1_bar:.2f}  p2 {p2_bar:.2f} bar gauge"
-        if shown == self.angle_label.text:
+        """Sends the scene only when it moves by more than the sensors' noise (SCENE_DEADBAND):
+        every update is redrawn by every browser, in software in a headless one, and the noise of a
+        resting rig changed the label's last digit in every other update."""
+        now = (theta_deg, p1_bar, p2_bar)
+        if self._shown is not None and all(
+                abs(v - w) < band for v, w, band in zip(now, self._shown, SCENE_DEADBAND, strict=True)):
             return
+        self._shown = now
+        shown = f"{theta_deg:+.1f} deg  p1 {p1_bar:.2f}  p2 {p2_bar:.2f} bar gauge"
         th = math.radians(theta_deg)
         c1, c2 = pressure_rgb(p1_bar), pressure_rgb(p2_bar)
         with self.server.atomic():
