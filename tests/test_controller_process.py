@@ -7,8 +7,8 @@ import pytest
 
 from ppam_core.config import ConfigError
 from ppam_core.records import COLUMNS
-from server.control.rig_process import RigClient, RigUnavailable, wait_for
-from server.control.rig_service import Refused
+from server.control.errors import Refused, RigUnavailable
+from server.control.rig_client import RigClient, wait_for
 from server.runs.storage import RunStore
 
 SHORT_RUN = {"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}}

@@ -31,7 +31,7 @@ import pytest
 
 from ppam_core.records import COL, COLUMNS
 from ppam_core.signals import SAFE_SIGNALS
-from server.control.rig_process import RigClient, wait_for
+from server.control.rig_client import RigClient, wait_for
 from server.control.rt_loop import chunk_ticks
 from server.runs.document import load_run_document
 from server.runs.export import csv_text
@@ -126,7 +126,7 @@ def test_kill_9_of_the_controller_mid_run_keeps_whole_chunks_and_the_next_run_co
 
 PARENT = textwrap.dedent("""
     import json, sys
-    from server.control.rig_process import RigClient
+    from server.control.rig_client import RigClient
     if __name__ == "__main__":
         c = RigClient("sim", sys.argv[1]).start()
         sub = c.subscribe(maxlen=5000)

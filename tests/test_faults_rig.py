@@ -23,8 +23,9 @@ from ppam_core.config import build_config
 from ppam_core.params import resolve
 from ppam_core.records import COL, COLUMNS
 from ppam_core.signals import SAFE_SIGNALS
-from server.control.rig_process import wait_for
-from server.control.rig_service import Refused, RigService
+from server.control.errors import Refused
+from server.control.rig_client import wait_for
+from server.control.rig_service import RigService
 from server.runs.storage import RunStore
 
 SIG = slice(COL["m1_inlet_a"], COL["m1_inlet_a"] + 8)

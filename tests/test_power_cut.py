@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ppam_core.records import COL
-from server.control.rig_process import RigClient, wait_for
+from server.control.rig_client import RigClient, wait_for
 from server.runs.storage import DB_FILE, RunStore
 
 REPO = Path(__file__).resolve().parents[1]
@@ -33,7 +33,7 @@ MIN_TICKS_BEFORE_CUT = 250  # 0.5 s of the run stored
 
 OWNER = textwrap.dedent("""
     import json, sys, time
-    from server.control.rig_process import RigClient, wait_for
+    from server.control.rig_client import RigClient, wait_for
     from server.runs.storage import RunStore
     if __name__ == "__main__":
         c = RigClient("sim", sys.argv[1]).start()

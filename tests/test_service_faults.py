@@ -26,7 +26,7 @@ import websockets
 from serve_process import TOKEN, start_serve, stop_serve, wait_status
 
 from ppam_core.records import COLUMNS
-from server.control.rig_process import wait_for
+from server.control.rig_client import wait_for
 from server.runs.export import GAIN_COLUMNS
 from server.runs.storage import RunStore
 

@@ -29,10 +29,11 @@ from ppam_core.params import resolve
 from ppam_core.records import COL, COLUMNS, SIGNAL_COLUMNS
 from ppam_core.truth import PlantTruth
 from server.cli.main import main
+from server.control.errors import ProcedureTripped
 from server.control.plans import ValveTestPlan
 from server.control.rig_service import RigService
 from server.control.rt_loop import Heartbeat
-from server.control.valve_test import ProcedureTripped, run_valve_test
+from server.control.valve_test import run_valve_test
 from server.runs.document import load_run_document
 from server.runs.identification_records import run_records, valve_test_conductance
 from server.runs.report_pdf import loop_figure

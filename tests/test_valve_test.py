@@ -17,9 +17,10 @@ from ppam_core.params import resolve
 from ppam_core.plant import initial_state
 from ppam_core.pneumatics import R_AIR, RHO0
 from ppam_core.valve_model import apply_leak, expected_pressure_slope_pa_s, muscle_volume_m3
+from server.control.errors import ProcedureRefused
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rt_loop import Heartbeat
-from server.control.valve_test import ProcedureRefused, check_valve_plan, run_leak_test, run_valve_test
+from server.control.valve_test import check_valve_plan, run_leak_test, run_valve_test
 
 CFG = load_config()
 RP = resolve(CFG)

@@ -13,7 +13,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from hardware.factory import make_rig
-from server.control.rig_service import Refused, RigService
+from server.control.errors import Refused
+from server.control.rig_service import RigService
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken, Principal, require_principal
 from server.web.deps import lab_service

@@ -148,8 +148,7 @@ def _plan(model: type, what: str, **fields: Any) -> Any:
 def _procedure(args: argparse.Namespace, what: str, call: Callable[[Any], dict], text_of: Callable[[dict], str]) -> int:
     """Run a valve or leak test on this command's own rig service and print its verdict: a
     refusal (busy, limits, a trip during the test) is one line and exit status 3."""
-    from server.control.rig_service import Refused
-    from server.control.valve_test import ProcedureRefused, ProcedureTripped
+    from server.control.errors import ProcedureRefused, ProcedureTripped, Refused
 
     svc = _service(args)
     try:

@@ -28,9 +28,10 @@ import numpy as np
 from hardware.channel_map import ChannelMap
 from hardware.rig_io import RigIO
 from ppam_core.signals import N_SIGNALS, SIGNAL_NAMES, signal_index
+from server.control.errors import ProcedureTripped
 from server.control.rig_check_plan import FILL_BAR_ABS, SWING_RECORD_S, check
 from server.control.rt_loop import Heartbeat, realtime_section
-from server.control.valve_test import ProcedureTripped, Ticker
+from server.control.valve_test import Ticker
 
 VENT_S = 0.6  # every exhaust open before the rest readings
 VALVE_VENT_S = 0.3  # ... and before and after each valve pulse

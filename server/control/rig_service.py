@@ -51,26 +51,18 @@ from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.signals import SIGNAL_NAMES
 from ppam_core.simulate import recorded_summary
+from server.control.errors import ProcedureRefused, ProcedureTripped, Refused
 from server.control.latch import NOT_STORED, clear_latch, load_latch, save_latch
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_check import check_channels, check_swing, check_valve
 from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
 from server.control.rig_check_plan import summary as rig_check_summary
 from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, chunk_ticks, realtime_section, run_experiment
-from server.control.valve_test import (
-    ProcedureRefused,
-    ProcedureTripped,
-    run_leak_test,
-    run_valve_test,
-)
+from server.control.valve_test import run_leak_test, run_valve_test
 from server.datadir import claim_data_dir
 from server.runs.storage import N_EXTRA, TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
 
 IDLE_PERIOD_S = 0.02
-
-
-class Refused(RuntimeError):
-    """The command is not allowed in the current state (HTTP 409)."""
 
 
 def versions() -> dict:

@@ -33,19 +33,9 @@ from ppam_core.params import ResolvedParams
 from ppam_core.records import COLUMNS, OMEGA, P1, P2, SIGNAL_COLUMNS, T_S, THETA
 from ppam_core.signals import N_SIGNALS, open_valve_counts, signal_index, write_valve_counts
 from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3, pressure_after_s
+from server.control.errors import ProcedureRefused, ProcedureTripped
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rt_loop import Heartbeat, check_period, tick_clock, watchdog_timeout_s
-
-
-class ProcedureRefused(RuntimeError):
-    """The test would be unsafe or cannot run now; nothing was done."""
-
-
-class ProcedureTripped(RuntimeError):
-    """The interlock tripped during the test (the rig is in the safe state). `record`: the
-    test's ticks until then (run layout) when it had begun, else None."""
-
-    record: np.ndarray | None = None
 
 
 class Ticker:

@@ -92,7 +92,7 @@ class Unavailable(Exception):
 
 
 class Controller(Protocol):
-    """The rig process as the web process sees it (server.control.rig_process.RigClient)."""
+    """The rig process as the web process sees it (server.control.rig_client.RigClient)."""
 
     def start_run(self, config: dict) -> int: ...
     def stop_run(self) -> bool: ...

@@ -17,9 +17,10 @@ from fastapi import FastAPI
 
 from hardware.owner_lock import OwnerLock
 from ppam_core.truth import PlantTruth
-from server.control.rig_process import Refused, RigClient, RigUnavailable, StorageError
+from server.control.errors import Refused, RigUnavailable
+from server.control.rig_client import RigClient
 from server.datadir import StartRefused, claim_data_dir
-from server.runs.storage import DB_FILE, check_database, damaged_message
+from server.runs.storage import DB_FILE, StorageError, check_database, damaged_message
 from server.web.app import create_app
 from server.web.auth import Authenticator, OperatorToken
 from server.web.dashboard import Dashboard

@@ -1,0 +1,331 @@
+"""`RigClient`, the web process's handle on the rig process (server/control/rig_process.py, which
+owns the rig). This module imports nothing of the rig service: the child's code is named, not
+imported, so the web process loads only this client.
+
+    client = RigClient(backend="sim", data_dir="data").start()   # spawns, waits for ready
+    run_id = client.start_run({"trajectory": {"frequency_hz": 2.0}, "run": {"duration_s": 4}})
+    for msg in client.telemetry(timeout_s=5):      # decimated ~50 Hz telemetry + status messages
+        ...
+    client.stop_run(); client.estop(); client.reset()
+    client.valve_test(1, "inlet_a")  # -> {"pressure_slope_bar_s", "expected_slope_bar_s", "pass", ...}
+    client.health()                  # -> {"state", "pid", "backend", "run_id", "trip", "loop", ...}
+    client.shutdown()
+
+RigClient API (thread-safe; any number of threads may call it at once)
+- `RigClient(backend="sim"|"nidaq", data_dir=Path, channel_map=None|name|path, seed=0,
+  idle_period_s=0.02, truth=None|PlantTruth)` (truth: the simulated rig's hidden plant model);
+  `.start(timeout_s=STARTUP_TIMEOUT_S) -> self` spawns the process and waits for its
+  "ready" message (a warm start takes ~1-3 s: the compiled kernels load from numba's cache;
+  a first start on an empty cache compiles them, over a minute on a loaded host).
+  Call `.start()` again after the process died (e.g. kill -9): it spawns a fresh one, which
+  marks the dead one's unfinished runs `aborted`.
+- `.pid -> int | None`, `.alive() -> bool`.
+- Commands (each returns when the process has answered; `timeout_s` keyword, default 10 s):
+  `start_run(config: dict) -> int` (partial nested config; the run is stored `queued` then
+  `running`; read its data and summary from `RunStore`), `stop_run() -> bool`,
+  `estop() -> None`, `reset() -> None`, `set_gains(kp, kd, ki) -> dict`,
+  `valve_test(muscle, signal, **plan) -> dict` (plan: pulses, pulse_s, gap_s, start_bar_abs,
+  tolerance), `leak_test(**plan) -> dict` (muscle, fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
+  `calibration_point(p_bar_abs, samples) -> {"volts": [v1, v2]}` and
+  `store_calibration(pressures_bar_abs, volts) -> {"path", "channels"}` (`ppam calibrate`'s steps),
+  `rig_check(step, signal=None, **options) -> list[dict]` (one bring-up step: "channels",
+  "swing", "valve"; see server/control/rig_check.py), `record_rig_check(checks) -> dict`,
+  `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
+  as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
+  `shutdown()` (safe state, run aborted, process joined).
+- Errors: `ConfigError` (bad config: .problems name key and range; HTTP 422), `Refused` (not
+  allowed now: tripped, busy, unsafe test; HTTP 409), `RigUnavailable` (process dead or
+  not answering; HTTP 503), `RigError` (anything else, message included).
+- Telemetry: `.telemetry(timeout_s=None)` yields messages until the timeout passes without one
+  (None: forever); `.subscribe(maxlen=500) -> queue.Queue` for a consumer of its own (oldest
+  dropped when full); `.add_listener(callback)` calls callback(msg) on the client's reader
+  thread (keep it short). Messages:
+  `{"kind": "telemetry", "run_id": int|None, "tick": int|None, "t_s", "theta_deg",
+    "theta_des_deg", "p1_bar", "p2_bar", "p1_des_bar", "p2_des_bar" (gauge bar), "ps_nm",
+    "torque_des_nm", "torque_nm", "signals": [8 ints], "tripped": bool}` at ~50 Hz during a run
+  (idle: theta_deg, p1_bar, p2_bar, signals, tripped, state at 1/idle_period_s);
+  `{"kind": "status", "state": "idle"|"running"|"tripped", "activity", "run_id", "event", ...}`
+  on every change (queued, started, run_ended, estop, reset, trip, ...).
+"""
+
+from __future__ import annotations
+
+import importlib
+import itertools
+import multiprocessing as mp
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from pathlib import Path
+from typing import Any
+
+from ppam_core.truth import PlantTruth
+from server.control.errors import RigError, RigUnavailable, decode_error
+
+TELEMETRY_QUEUE_SIZE = 1000
+RIG_PROCESS_MAIN = "server.control.rig_process:rig_process_main"
+
+# A process that dies is reported at once (its pipe closes); this bounds only a live one that never
+# gets ready. The first start of an install compiles every kernel: 70 s was measured at load 2.5.
+STARTUP_TIMEOUT_S = 600.0
+
+
+def _spawned(*args: Any) -> None:
+    """The spawned process's entry: the rig process's main, found by name in the child."""
+    module, name = RIG_PROCESS_MAIN.split(":")
+    getattr(importlib.import_module(module), name)(*args)
+
+
+class RigClient:
+    """`claim`: the rig process takes the data directory's owner lock; False when this
+    process holds it already (`ppam serve`, so that a restarted controller never races a second
+    service for the directory)."""
+
+    def __init__(self, backend: str = "sim", data_dir: Path | str = "data", channel_map: str | None = None,
+                 seed: int = 0, idle_period_s: float = 0.02, claim: bool = True, truth: PlantTruth | None = None):
+        self.backend, self.data_dir, self.claim, self.truth = backend, Path(data_dir), claim, truth
+        self.channel_map, self.seed, self.idle_period_s = channel_map, seed, idle_period_s
+        self._ctx = mp.get_context("spawn")  # no fork of a threaded web process
+        self._proc = None
+        self._conn = None
+        self._tq = None
+        self._ids = itertools.count(1)
+        self._pending: dict[int, Future] = {}
+        self._plock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._subscribers: list[queue.Queue] = []
+        self._listeners: list[Callable[[dict], None]] = []
+        self._slock = threading.Lock()
+        self._generation = 0
+
+    # -- lifecycle ------------------------------------------------------------------------------------
+    def start(self, timeout_s: float = STARTUP_TIMEOUT_S) -> RigClient:
+        if self.alive():
+            return self
+        self._generation += 1
+        gen = self._generation
+        parent, child = self._ctx.Pipe(duplex=True)
+        tq = self._ctx.Queue(TELEMETRY_QUEUE_SIZE)
+        ready: Future = Future()
+        with self._plock:
+            stale, self._pending = self._pending, {0: ready}
+        for fut in stale.values():  # calls to the previous process that it will never answer
+            if not fut.done():
+                fut.set_exception(RigUnavailable("the rig process ended"))
+        proc = self._ctx.Process(
+            target=_spawned, name="ppam-rig", daemon=True,
+            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid(),
+                  self.claim, self.truth),
+        )
+        proc.start()
+        child.close()
+        self._proc, self._conn, self._tq = proc, parent, tq
+        threading.Thread(target=self._read_replies, args=(parent, gen), name="ppam-client-replies", daemon=True).start()
+        threading.Thread(target=self._read_telemetry, args=(tq, gen), name="ppam-client-telemetry", daemon=True).start()
+        try:
+            ready.result(timeout_s)
+        except FutureTimeout:
+            self._kill()
+            raise RigUnavailable(f"the rig process was not ready within {timeout_s:g} s") from None
+        except Exception:
+            self._kill()
+            raise
+        return self
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def shutdown(self, timeout_s: float = 10.0) -> None:
+        if self._proc is None:
+            return
+        if self.alive():
+            try:
+                self._call("shutdown", {}, timeout_s)
+            except (RigUnavailable, RigError):
+                pass
+            self._proc.join(timeout_s)
+        self._kill()
+
+    def _kill(self) -> None:
+        proc = self._proc
+        if proc is not None and proc.is_alive():
+            proc.terminate()
+            proc.join(5.0)
+        if self._conn is not None:
+            self._conn.close()
+        self._proc = None
+        self._generation += 1  # stops this process's reader threads
+
+    # -- plumbing -------------------------------------------------------------------------------------
+    def _read_replies(self, conn, gen: int) -> None:
+        while gen == self._generation:
+            try:
+                req_id, ok, payload = conn.recv()
+            except (EOFError, OSError):
+                break
+            with self._plock:
+                fut = self._pending.pop(req_id, None)
+            if fut is None:
+                continue
+            if ok:
+                fut.set_result(payload)
+            else:
+                fut.set_exception(decode_error(payload))
+        with self._plock:  # the process is gone: nobody will answer
+            if gen != self._generation:
+                return  # start() has already replaced (and failed) this process's pending calls
+            pending, self._pending = self._pending, {}
+        for fut in pending.values():
+            if not fut.done():
+                fut.set_exception(RigUnavailable("the rig process ended"))
+
+    def _read_telemetry(self, tq, gen: int) -> None:
+        while gen == self._generation:
+            try:
+                msg = tq.get(timeout=0.2)
+            except queue.Empty:
+                if self._proc is None or not self._proc.is_alive():
+                    if tq.empty():
+                        break
+                continue
+            except (EOFError, OSError, ValueError):
+                break
+            with self._slock:
+                subs, listeners = list(self._subscribers), list(self._listeners)
+            for q in subs:
+                _put_dropping_oldest(q, msg)
+            for cb in listeners:
+                try:
+                    cb(msg)
+                except Exception:  # noqa: BLE001 - a bad listener must not stop telemetry
+                    pass
+
+    def _call(self, name: str, kwargs: dict, timeout_s: float = 10.0) -> Any:
+        if not self.alive():
+            raise RigUnavailable("the rig process is not running (start() it)")
+        req_id = next(self._ids)
+        fut: Future = Future()
+        with self._plock:
+            self._pending[req_id] = fut
+        try:
+            with self._send_lock:
+                self._conn.send((req_id, name, kwargs))
+        except (OSError, BrokenPipeError) as exc:
+            with self._plock:
+                self._pending.pop(req_id, None)
+            raise RigUnavailable(f"the rig process is not reachable: {exc}") from None
+        try:
+            return fut.result(timeout_s)
+        except TimeoutError:
+            with self._plock:
+                self._pending.pop(req_id, None)
+            raise RigUnavailable(f"no answer to '{name}' within {timeout_s:g} s") from None
+
+    # -- commands -------------------------------------------------------------------------------------
+    def start_run(self, config: dict | None = None, timeout_s: float = 10.0) -> int:
+        return int(self._call("start_run", {"config": config or {}}, timeout_s))
+
+    def stop_run(self, timeout_s: float = 10.0) -> bool:
+        return bool(self._call("stop_run", {}, timeout_s))
+
+    def estop(self, source: str = "operator", timeout_s: float = 10.0) -> None:
+        """`source` names who pressed it in the run's events (the web process passes the session)."""
+        self._call("estop", {"source": source}, timeout_s)
+
+    def reset(self, timeout_s: float = 10.0) -> None:
+        self._call("reset", {}, timeout_s)
+
+    def set_gains(self, kp: float, kd: float, ki: float, timeout_s: float = 10.0) -> dict:
+        return self._call("set_gains", {"kp": kp, "kd": kd, "ki": ki}, timeout_s)
+
+    def valve_test(self, muscle: int, signal: str, timeout_s: float = 60.0, **plan: Any) -> dict:
+        return self._call("valve_test", {"muscle": muscle, "signal": signal, **plan}, timeout_s)
+
+    def leak_test(self, timeout_s: float = 60.0, **plan: Any) -> dict:
+        return self._call("leak_test", plan, timeout_s)
+
+    def calibration_point(self, p_bar_abs: float, samples: int = 50, timeout_s: float = 40.0) -> dict:
+        return self._call("calibration_point", {"p_bar_abs": p_bar_abs, "samples": samples}, timeout_s)
+
+    def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]],
+                          timeout_s: float = 10.0) -> dict:
+        return self._call("store_calibration", {"pressures_bar_abs": pressures_bar_abs, "volts": volts}, timeout_s)
+
+    def rig_check(self, step: str, signal: str | None = None, timeout_s: float = 90.0, **options: Any) -> list[dict]:
+        """One step of the bring-up check ("channels", "swing", "valve" with `signal`; options
+        swing_deg, record_s): its checks [{"name", "pass", "detail"}]."""
+        return self._call("rig_check", {"step": step, "signal": signal, **options}, timeout_s)
+
+    def record_rig_check(self, checks: list[dict], timeout_s: float = 5.0) -> dict:
+        """Store the table as a rig-level `rig_check` event; returns {"pass", "checks"}."""
+        return self._call("record_rig_check", {"checks": checks}, timeout_s)
+
+    def health(self, timeout_s: float = 5.0) -> dict:
+        return self._call("health", {}, timeout_s)
+
+    def audit(self, kind: str, detail: dict, run_id: int | None = None, timeout_s: float = 5.0) -> int | None:
+        """Store an operator action as an event (this process is not a database writer)."""
+        return self._call("audit", {"kind": kind, "detail": detail, "run_id": run_id}, timeout_s)
+
+    # -- telemetry ------------------------------------------------------------------------------------
+    def subscribe(self, maxlen: int = 500) -> queue.Queue:
+        q: queue.Queue = queue.Queue(maxlen)
+        with self._slock:
+            self._subscribers.append(q)
+        return q
+
+    def unsubscribe(self, q: queue.Queue) -> None:
+        with self._slock:
+            if q in self._subscribers:
+                self._subscribers.remove(q)
+
+    def add_listener(self, callback: Callable[[dict], None]) -> None:
+        with self._slock:
+            self._listeners.append(callback)
+
+    def telemetry(self, timeout_s: float | None = None) -> Iterator[dict]:
+        q = self.subscribe()
+        try:
+            while True:
+                try:
+                    yield q.get(timeout=timeout_s)
+                except queue.Empty:
+                    return
+        finally:
+            self.unsubscribe(q)
+
+    def __enter__(self) -> RigClient:
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.shutdown()
+
+
+def _put_dropping_oldest(q: queue.Queue, msg: dict) -> None:
+    while True:
+        try:
+            q.put_nowait(msg)
+            return
+        except queue.Full:
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                pass
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+    """Poll until predicate() or the timeout; used by callers waiting on run status."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()
