@@ -201,3 +201,12 @@ def test_leak_test_finds_a_leaky_muscle_and_passes_a_tight_rig_and_both_are_even
     assert [d["pass"] for d in logged] == [True, False]
     assert logged[1]["muscle2"]["decay_bar_s"] == pytest.approx(leaky["muscle2"]["decay_bar_s"])
     assert faulty.svc.state == "idle"  # a failed leak test is a finding, not a trip
+
+
+def test_a_stop_asked_of_a_run_never_stops_the_next_valve_test(faulty):
+    run_id = faulty.svc.start_run({"run": {"duration_s": 30.0}})
+    assert wait_for(lambda: faulty.svc.state == "running", 10)
+    assert faulty.svc.stop_run()
+    assert faulty.svc.wait_run(run_id, timeout=30)["status"] == "done"
+    result = faulty.svc.valve_test(1, "inlet_a")  # was refused: "test stopped" (the stale stop request)
+    assert result["pass"] is True

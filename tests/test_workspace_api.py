@@ -92,7 +92,7 @@ def test_whole_run_is_decimated_without_losing_a_peak_and_a_zoom_is_full_resolut
     assert not zoom["decimated"] and zoom["samples_in_window"] == int(inside.sum())
     np.testing.assert_allclose(zoom["t_s"], ref["t_s"][inside], atol=1e-9)
     np.testing.assert_allclose(zoom["channels"]["theta_deg"], theta_deg[inside], atol=1e-6)
-    valves = ref["m2_exhaust_a"][inside] + ref["m2_exhaust_b"][inside]
+    valves = 2.0 * (ref["m2_exhaust_a"][inside] + ref["m2_exhaust_b"][inside])  # an exhaust signal drives 2 valves
     np.testing.assert_array_equal(zoom["channels"]["m2_exhausts"], valves)
 
 

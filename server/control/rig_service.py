@@ -257,9 +257,8 @@ class RigService:
             self._refuse_if_it_cannot_fit(cfg)
             rp = resolve(cfg)
             run_id = self.writer.call("create_run", cfg.model_dump(mode="json"), self.versions, self.backend, "queued")
-            self._activity = "run"
+            self._begin("run")
             self._run_id = run_id
-            self._stop_run.clear()
             job = _Job("run", {"cfg": cfg, "rp": rp, "run_id": run_id})
             self._jobs.put(job)
         self._status("queued")
@@ -369,7 +368,7 @@ class RigService:
         with self._lock:
             if self._activity is not None or not self._jobs.empty():
                 raise Refused(f"busy ({self._activity or 'queued job'}): stop it first")
-            self._activity = "rig_check"
+            self._begin("rig_check")
             job = _Job("rig_check", {"step": step, "signal": signal, "swing_deg": swing_deg, "record_s": record_s,
                                      "config": config})
             self._jobs.put(job)
@@ -414,11 +413,17 @@ class RigService:
     def _test(self, kind: str, plan: Any, timeout: float, config: ExperimentConfig | None = None) -> dict:
         return self._submit(kind, {"plan": plan, "config": config}, kind).result(timeout)
 
+    def _begin(self, activity: str) -> None:
+        """A new activity (under the lock): a stop asked of the one before, e.g. one that came as
+        that run ended by itself, must not stop this one."""
+        self._activity = activity
+        self._stop_run.clear()
+
     def _submit(self, kind: str, args: dict, activity: str) -> Future:
         with self._lock:
             self._refuse_if_storage_failed()
             self._refuse_if_busy()
-            self._activity = activity
+            self._begin(activity)
             job = _Job(kind, args)
             self._jobs.put(job)
         return job.future
