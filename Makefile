@@ -3,8 +3,14 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TEST_CACHES := $(VENV)/.test-caches
 
 .PHONY: setup system-deps run test bench lint clean
+
+# Python writes its bytecode caches (some images set PYTHONDONTWRITEBYTECODE=1): without them every
+# process of the suite (each `ppam`, each test worker) compiles our modules from source again, and
+# pytest rewrites the asserts of ~430 test and plugin modules in each worker.
+unexport PYTHONDONTWRITEBYTECODE
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,6 +21,13 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The bytecode of our modules and pytest's assertion-rewrite caches, written once before the
+# test workers start (else each of them, and each process they spawn, compiles them again).
+$(TEST_CACHES): $(STAMP)
+	$(BIN)/python -m compileall -q ppam_core hardware server tests
+	$(BIN)/pytest --collect-only -q -p no:cacheprovider > /dev/null
+	touch $(TEST_CACHES)
+
 system-deps:
 	./scripts/system-deps.sh
 
@@ -24,7 +37,7 @@ run: setup
 lint: setup
 	$(BIN)/ruff check .
 
-test: setup system-deps
+test: setup system-deps $(TEST_CACHES)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 	$(BIN)/pytest -q -p no:cacheprovider -n 4 --dist loadfile --no-loadscope-reorder --durations=15 --ignore=tests/bench

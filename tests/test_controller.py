@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy import signal
 
 from ppam_core.bangbang import BangBangLevels, bangbang_update, levels_from_config
 from ppam_core.config import BangBangConfig, load_config
@@ -67,6 +66,8 @@ def test_velocity_filter_coefficients_match_scipy_bilinear_with_prewarping():
     ts, fc = 0.002, 10.0
     ours = lowpass_coefficients(fc, ts)
     wa = 2 / ts * math.tan(2 * math.pi * fc * ts / 2)
+    from scipy import signal  # here: scipy.signal costs each test worker 0.7 s to import
+
     b, a = signal.bilinear([wa], [1.0, wa], fs=1 / ts)
     b, a = b / a[0], a / a[0]
     assert ours.b1 == pytest.approx(b[0], rel=1e-12)

@@ -5,7 +5,8 @@ without a process around it, in `ppam run` / `ppam valve-test`. Commands come fr
 everything that touches the rig runs on the one "ppam-rt" thread:
 
 - idle: a monitor ticks every IDLE_PERIOD_S (interlocks stay live: e-stop, overpressure,
-  sensors), holding the valves closed (or safe when tripped), and publishes telemetry;
+  sensors), holding the valves closed (or safe when tripped), and publishes telemetry at
+  IDLE_TELEMETRY_HZ;
 - a run: the deadline-scheduled loop of rt_loop.run_experiment, chunks to the store;
 - a valve or leak test: server/control/valve_test.py on the same guarded rig (a valve test's
   every tick is then stored as a done run, summary `kind` = "valve_test", for `ppam identify`).
@@ -63,6 +64,9 @@ from server.datadir import claim_data_dir
 from server.runs.storage import N_EXTRA, TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
 
 IDLE_PERIOD_S = 0.02
+# Between runs the telemetry goes out at 10 Hz (and at once when the state or the trip flag
+# changes): what a resting rig shows changes slowly, and each message costs both processes.
+IDLE_TELEMETRY_HZ = 10.0
 
 
 def versions() -> dict:
@@ -155,6 +159,8 @@ class RigService:
         self._last_loop: dict | None = None
         self._last_result: dict | None = None  # the last run's outcome, as returned by its job
         self._last_trip_count = 0
+        self._idle_sent: tuple[str, bool] | None = None  # (state, tripped) of the last idle message
+        self._idle_ticks = 0
         self._started = time.time()
         self._thread = threading.Thread(target=self._rt_main, name="ppam-rt", daemon=True)
         stale = self.writer.call("abort_unfinished", "rig process restarted (the previous one died)")
@@ -478,6 +484,12 @@ class RigService:
             if rec is not None:
                 self._log_event("trip", {"reason": rec.reason, **rec.detail})
                 self._status("trip", reason=rec.reason)
+        self._idle_ticks += 1
+        shown = (self.state, bool(m.tripped))
+        every = max(1, round(1.0 / (IDLE_TELEMETRY_HZ * self.idle_period_s)))
+        if shown == self._idle_sent and self._idle_ticks % every:
+            return
+        self._idle_sent = shown
         self.emit({"kind": "telemetry", "run_id": None, "tick": None, "t_s": m.t_s,
                    "theta_deg": math.degrees(m.theta_rad), "p1_bar": m.p1_abs_bar - self._atm_bar(),
                    "p2_bar": m.p2_abs_bar - self._atm_bar(), "signals": [int(x) for x in self.io.out],
