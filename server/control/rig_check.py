@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -48,19 +49,27 @@ CROSS_FRACTION = 0.7  # ... and the other muscle (closed; it moves with the join
 
 
 # -- read-only stepping (runs with the interlock tripped too) ---------------------------------------
-def _readings(io: RigIO, duration_s: float, period_s: float) -> np.ndarray:
-    """Rows of (volts 1, volts 2, p1, p2, count, e-stop), read every period_s with every exhaust
-    open (the safe signals, through the interlock like every write)."""
+@dataclass(frozen=True)
+class Readings:
+    volts: np.ndarray  # (n, 2): the pressure inputs, muscle 1 and 2
+    p_bar_abs: np.ndarray  # (n, 2)
+    count: np.ndarray  # (n,) encoder counts
+    estop: np.ndarray  # (n,) bool, the e-stop input held
+
+
+def _readings(io: RigIO, duration_s: float, period_s: float) -> Readings:
+    """The rig read every period_s with every exhaust open (the safe signals, through the
+    interlock like every write)."""
     n = max(1, int(round(duration_s / period_s)))
-    rows = np.zeros((n, 6))
+    volts, p, count, estop = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n), np.zeros(n, dtype=bool)
     io.rig.configure_period(period_s)
     io.interlock.set_tick_period(period_s)
     for k in range(n):
         m = io.measure()
         io.apply(io.safe_signals)
-        rows[k] = (m.volts[0], m.volts[1], m.p1_abs_bar, m.p2_abs_bar, m.count, float(m.estop))
+        volts[k], p[k], count[k], estop[k] = m.volts[:2], (m.p1_abs_bar, m.p2_abs_bar), m.count, m.estop
         time.sleep(period_s)
-    return rows
+    return Readings(volts, p, count, estop)
 
 
 def check_channels(io: RigIO, cm: ChannelMap, atm_bar_abs: float, period_s: float, on_card: bool = True) -> list[dict]:
@@ -72,8 +81,8 @@ def check_channels(io: RigIO, cm: ChannelMap, atm_bar_abs: float, period_s: floa
     for muscle in (1, 2):
         ch = cm.pressure_for(muscle)
         name = f"pressure {muscle} ({where(ch.channel)})"
-        v = rows[:, muscle - 1]
-        p = rows[:, 1 + muscle]
+        v = rows.volts[:, muscle - 1]
+        p = rows.p_bar_abs[:, muscle - 1]
         lo, hi = float(v.min()), float(v.max())
         if lo < ch.valid_min_v or hi > ch.valid_max_v:
             bad = lo if lo < ch.valid_min_v else hi
@@ -84,12 +93,12 @@ def check_channels(io: RigIO, cm: ChannelMap, atm_bar_abs: float, period_s: floa
         ok = abs(pm - atm_bar_abs) <= REST_BAND_BAR
         out.append(check(name, ok, f"vented: {pm:.3f} bar abs ({float(v.mean()):.3f} V); expected {atm_bar_abs:g} "
                                    f"± {REST_BAND_BAR:g} bar abs" + ("" if ok else ": offset or calibration wrong?")))
-    counts = rows[:, 4]
+    counts = rows.count
     span = int(counts.max() - counts.min())
     out.append(check(f"encoder at rest ({where(cm.encoder.counter)})", span <= REST_ENCODER_COUNTS,
                      f"count {int(counts[-1])}, moved {span} counts in {REST_S:g} s (allowed {REST_ENCODER_COUNTS})"
                      + ("" if span <= REST_ENCODER_COUNTS else ": pendulum not at rest, or a noisy encoder line")))
-    held = bool(rows[:, 5].any())
+    held = bool(rows.estop.any())
     line = where(cm.estop.line) if cm.estop is not None else ("not wired to the card" if on_card else "simulated")
     out.append(check(f"e-stop input ({line})", not held, "held: release it" if held else "released"))
     return out
@@ -99,8 +108,7 @@ def check_swing(io: RigIO, swing_deg: float, period_s: float, record_s: float = 
     counts_per_rev = io.rig.counts_per_rev
     # a simulated rig moves itself (its whole swing takes 4.5 moves); a real one needs the operator
     io.rig.assist_hand_swing(math.radians(swing_deg), move_s=record_s / 8.0)
-    rows = _readings(io, record_s, period_s)
-    counts = rows[:, 4]
+    counts = _readings(io, record_s, period_s).count
     base = float(np.median(counts[: max(1, int(0.25 / period_s))]))
     k = int(np.argmax(np.abs(counts - base)))
     excursion = counts[k] - base

@@ -246,14 +246,13 @@ def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: f
         _hold(tk, plan.hold_s, log)
     finally:
         tk.close()
-    a = np.array(log)
-    t, th = a[:, 0], a[:, 1]
+    t, th, p1, p2 = np.array(log).T  # the log's (t, theta, p1, p2 abs) per tick
     n = rp.plant.pneu.n
     result: dict = {"fill_bar_abs": plan.fill_bar_abs, "hold_s": plan.hold_s, "tolerance_bar_s": plan.tolerance_bar_s}
     judged = (1, 2) if plan.muscle is None else (plan.muscle,)
     passed, slope = True, math.inf
     for muscle in (1, 2):
-        p = a[:, 1 + muscle]
+        p = (p1, p2)[muscle - 1]
         v0 = muscle_volume_m3(th[0], rp.plant.joint, muscle)[0]
         q = np.array([closed_muscle_invariant_pa(p[i] * 1e5, muscle_volume_m3(th[i], rp.plant.joint, muscle)[0], v0, n)
                       for i in range(t.size)]) * 1e-5
@@ -266,5 +265,5 @@ def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: f
     result["muscle"] = plan.muscle
     result["pressure_slope_bar_s"] = slope
     result["pass"] = bool(passed)
-    result["samples"] = {"t_s": t.tolist(), "p1_bar_abs": a[:, 2].tolist(), "p2_bar_abs": a[:, 3].tolist()}
+    result["samples"] = {"t_s": t.tolist(), "p1_bar_abs": p1.tolist(), "p2_bar_abs": p2.tolist()}
     return result
