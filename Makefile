@@ -40,7 +40,7 @@ lint: setup
 test: setup system-deps $(TEST_CACHES)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
-	$(BIN)/pytest -q -p no:cacheprovider -n 4 --dist loadfile --no-loadscope-reorder --durations=15 --ignore=tests/bench
+	$(BIN)/pytest -q -p no:cacheprovider -n 3 --dist loadfile --no-loadscope-reorder --durations=15 --ignore=tests/bench
 
 # Every timing figure, printed beside its target (a MISS is reported, never failed): see
 # tests/bench/conftest.py and docs/performance.md.

@@ -1,10 +1,11 @@
 """The headless Debian Chromium of the browser tests (Playwright, `executable_path`, never
 `playwright install`) and the steps they share: log in, find a viser text input, screenshots.
-Screenshots go to test-artifacts/ (gitignored)."""
+With PPAM_TEST_SHOTS=1, a screenshot of each step goes to test-artifacts/ (gitignored)."""
 
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -79,8 +80,11 @@ def chromium() -> Iterator[FiveHertzBrowser]:
 
 
 def shot(page, name: str) -> None:
-    ARTIFACTS.mkdir(exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
+    """A screenshot of this step, with PPAM_TEST_SHOTS=1 (each costs Chromium a full-page render
+    and PNG encoding: `make test` takes none)."""
+    if os.environ.get("PPAM_TEST_SHOTS") == "1":
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
 
 
 def canvas_png(page, title: str) -> bytes:
@@ -100,9 +104,15 @@ def scroll_to_plot(page, title: str) -> None:
     }""", arg=title)
 
 
-def log_in(browser, url: str, name: str):
-    """A fresh browser context (its own cookie jar: a second login) at 1600x1000, logged in as `name`."""
-    page = browser.new_context(viewport={"width": 1600, "height": 1000}, accept_downloads=True).new_page()
+# A laptop's screen: headless Chromium draws the 3D view in software, and at 1600x1000 its GPU
+# process took 29 % of a core during a run against 21 % here. The workspace's layout test sets
+# its own 1600x1000.
+VIEWPORT = {"width": 1280, "height": 800}
+
+
+def log_in(browser, url: str, name: str, viewport: dict | None = None):
+    """A fresh browser context (its own cookie jar: a second login), logged in as `name`."""
+    page = browser.new_context(viewport=viewport or VIEWPORT, accept_downloads=True).new_page()
     page.set_default_timeout(30_000)
     page.goto(url + "/login")
     page.get_by_label("Operator name").fill(name)

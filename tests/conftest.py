@@ -19,7 +19,7 @@
 Hypothesis runs without its per-example deadline (200 ms by default): a deadline is a wall-clock
 assertion, and on a loaded host one example can take a second.
 
-The suite runs on pytest-xdist workers (`make test`: `-n 4 --dist loadfile --no-loadscope-reorder`, so a module's
+The suite runs on pytest-xdist workers (`make test`: `-n 3 --dist loadfile --no-loadscope-reorder`, so a module's
 fixtures stay in one worker; each worker has its own session and its own `served`). The numba
 kernels are cached on disk (ppam_core/jit.py) and compiled by `make setup`
 (server/cli/warm_kernels.py); `pytest_configure` loads them (or compiles what changed since)
