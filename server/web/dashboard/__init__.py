@@ -136,6 +136,8 @@ class Dashboard:
             next_t = max(next_t, time.monotonic() - period)
 
     def _refresh_live(self) -> None:
+        if not self.server.get_clients():
+            return  # nobody to draw for (an API-only service): the first browser gets the state at once
         if self.plotting.update_live():
             self.refreshes += 1
         latest = self.ctx.service.hub.latest
