@@ -21,7 +21,7 @@ from ppam_core.computed_torque import (
 )
 from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry
-from ppam_core.signals import write_valve_counts
+from ppam_core.signals import N_SIGNALS, write_valve_counts
 from ppam_core.stiffness import required_stiffness, slope_matched_ps
 from ppam_core.trajectory import TrajectoryParams, desired, in_motion
 from ppam_core.velocity_filter import FilterCoefficients, filter_step
@@ -147,7 +147,7 @@ class Controller:
         self.params = params
         self.state = np.zeros(STATE_SIZE)
         self.out = np.zeros(OUT_SIZE)
-        self.signals = np.zeros(8, dtype=np.int64)
+        self.signals = np.zeros(N_SIGNALS, dtype=np.int64)
 
     def reset(self) -> None:
         self.state[:] = 0.0

@@ -16,7 +16,7 @@ from ppam_core.pneumatics import (
     muscle_flows,
     pressure_rate_pa_s,
 )
-from ppam_core.signals import conductance_weighted_counts
+from ppam_core.signals import N_SIGNALS, conductance_weighted_counts
 
 # State vector layout
 THETA, OMEGA, P1, P2, M1, M2 = 0, 1, 2, 3, 4, 5
@@ -33,7 +33,7 @@ class PlantParams(NamedTuple):
     inertia_kgm2: float
     gravity_moment_nm: float
     friction_nms: float
-    valve_c_scale: tuple[float, ...] = (1.0,) * 8  # per valve signal: conductance / nominal C
+    valve_c_scale: tuple[float, ...] = (1.0,) * N_SIGNALS  # per valve signal: conductance / nominal C
     # A leak per muscle as an always-open orifice to the atmosphere, in nominal exhaust valves
     # (leak C / valve C): the same ISO 6358 flow, both ways (SPEC §5), counted as air out.
     leak_valves: tuple[float, float] = (0.0, 0.0)
@@ -172,7 +172,7 @@ class Plant:
         self.y = y0.astype(np.float64).copy()
         self.step_s = step_s
         self.delay_steps = int(round(valve_delay_s / step_s))
-        self.active = np.zeros(8, dtype=np.int64)
+        self.active = np.zeros(N_SIGNALS, dtype=np.int64)
         self.t_s = 0.0
 
     def advance(self, signals: np.ndarray, duration_s: float) -> None:

@@ -23,6 +23,7 @@ from ppam_core.muscle import USABLE_CONTRACTION_PCT
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.plant import PlantParams, joint_torque_nm
 from ppam_core.records import COL, COLUMNS, SIGNAL_COLUMNS, fill_record
+from ppam_core.signals import N_SIGNALS
 from ppam_core.trajectory import periods_between
 
 
@@ -49,8 +50,8 @@ def simulate_kernel(
     and air drawn in per sample."""
     cs = np.zeros(STATE_SIZE)
     out = np.zeros(OUT_SIZE)
-    signals = np.zeros(8, dtype=np.int64)
-    active = np.zeros(8, dtype=np.int64)
+    signals = np.zeros(N_SIGNALS, dtype=np.int64)
+    active = np.zeros(N_SIGNALS, dtype=np.int64)
     atm_bar = pp.pneu.atm_pa * 1e-5
     for k in range(n_samples):
         t = k * cp.sample_time_s

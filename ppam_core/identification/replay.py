@@ -23,6 +23,7 @@ from ppam_core.jit import kernel
 from ppam_core.joint import muscle_geometry
 from ppam_core.plant import PlantParams
 from ppam_core.pneumatics import R_AIR, T_ATM_K
+from ppam_core.signals import N_SIGNALS
 
 SMOOTHING_SAMPLES = 21  # 40 ms at 2 ms: many encoder counts, short against a 2 Hz period
 
@@ -53,7 +54,7 @@ def replay_kernel(pp: PlantParams, signals, starts, states, substeps: int, delay
     """out[k] = simulated (theta rad, p1 bar gauge, p2 bar gauge) at each sample k."""
     n = signals.shape[0]
     y = np.zeros(pl.STATE_SIZE)
-    active = np.zeros(8, dtype=np.int64)
+    active = np.zeros(N_SIGNALS, dtype=np.int64)
     temp = np.full(2, T_ATM_K)
     atm = pp.pneu.atm_pa
     n_w = starts.shape[0]
@@ -66,7 +67,7 @@ def replay_kernel(pp: PlantParams, signals, starts, states, substeps: int, delay
             v = muscle_geometry(states[w, 0], pp.joint, m + 1)[3]
             y[pl.P1 + m] = states[w, 2 + m]
             y[pl.M1 + m] = states[w, 2 + m] * v / (R_AIR * temp[m])  # (3.19)
-        for j in range(8):
+        for j in range(N_SIGNALS):
             active[j] = signals[k0 - 1, j] if k0 > 0 else 0
         for k in range(k0, k1):
             out[k, 0] = y[pl.THETA]
