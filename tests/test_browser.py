@@ -14,6 +14,9 @@ import pytest
 from browser_session import canvas_png, shot
 from serve_process import TOKEN, Served, wait_status
 
+from ppam_core.config import load_config
+from ppam_core.params import calculated_ps_for
+
 pytestmark = pytest.mark.browser
 
 
@@ -59,8 +62,12 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
     assert cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 90
     shot(page, "03_trajectory_preview")
 
-    # start; the live angle plot moves
+    # the Control tab's calculated p_s follows the trajectory (computed once a browser shows it)
     page.get_by_role("tab", name="Control").click()
+    ps = calculated_ps_for(load_config(None, ["trajectory.frequency_hz=1.5", "run.duration_s=90"]))
+    page.get_by_text(f"Calculated p_s (3.13) for this trajectory: {ps:.2f} Nm").wait_for()
+
+    # start; the live angle plot moves
     page.get_by_role("button", name="Start", exact=True).click()
     page.get_by_text("Run started").first.wait_for()
     run_id = api.get("/api/runs").json()[0]["id"]

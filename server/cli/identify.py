@@ -9,11 +9,14 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ppam_core.config import ConfigError, ExperimentConfig
-from ppam_core.identification.record import Record, record_from_columns
+
+if TYPE_CHECKING:  # the record module pulls in numba: `ppam --help` and `ppam serve` do not need it
+    from ppam_core.identification.record import Record
 
 
 def parse_bounds(text: str) -> tuple[str, tuple[float, float]]:
@@ -28,6 +31,8 @@ def parse_bounds(text: str) -> tuple[str, tuple[float, float]]:
 
 
 def _csv_records(args: argparse.Namespace, cfg: ExperimentConfig, needs: tuple[str, ...]) -> list[Record]:
+    from ppam_core.identification.record import record_from_columns
+
     records = []
     for path in args.csv:
         try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
@@ -98,6 +99,16 @@ def _extensions() -> list:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _run(argv)
+    finally:
+        # The interpreter's last collections would walk every object numba, pydantic and the
+        # rest allocated (~160 000: ~0.3 s of CPU at each exit); frozen, they are skipped.
+        # atexit handlers and refcount finalizers still run.
+        gc.freeze()
+
+
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import sys
@@ -37,6 +38,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"API docs: http://{host_shown}:{args.port}/docs   rig process pid {wp.client.pid}", flush=True)
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, _stopped)
+        gc.collect()
+        gc.freeze()  # what start-up loaded lives as long as the service: left out of every later collection
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
                     proxy_headers=False, server_header=False, timeout_graceful_shutdown=GRACEFUL_S,
                     ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves

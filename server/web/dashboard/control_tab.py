@@ -47,8 +47,8 @@ class ControlTab:
                 form.number(gui, "Velocity cut-off (Hz)", "controller.velocity_cutoff_hz", unit="Hz")
         self.start.on_click(self._start)
         self.stop.on_click(self._stop)
+        self._calculated_stale = True
         ctx.config_listeners.append(self.refresh_calculated)
-        self.refresh_calculated()
 
     # -- actions ---------------------------------------------------------------------------------
     def _start(self, event: Any) -> None:
@@ -83,6 +83,16 @@ class ControlTab:
 
     # -- views -------------------------------------------------------------------------------------
     def refresh_calculated(self) -> None:
+        # Only browsers show it, so a service no browser has opened never loads the kernels for
+        # it (~1 s of CPU at every start); the first browser to connect brings it up to date.
+        self._calculated_stale = True
+        if self.ctx.server.get_clients():
+            self.show_calculated()
+
+    def show_calculated(self) -> None:
+        if not self._calculated_stale:
+            return
+        self._calculated_stale = False
         cfg = self.ctx.service.config
         try:
             ps = calculated_ps_for(cfg)
