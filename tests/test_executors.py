@@ -1,11 +1,15 @@
 """The command-line worker pool (issue 12): small batches stay in this process, workers persist
 across batches with the kernels forked into them, a dead worker is named and replaced, and
-nothing is left running afterwards."""
+nothing is left running afterwards. The web process's study pool: spawned, kept, stopped on close;
+a stopped batch leaves nothing queued."""
 
 from __future__ import annotations
 
 import os
 import signal
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 import pytest
@@ -16,6 +20,7 @@ from ppam_core.studies.executor import map_tasks
 from ppam_core.studies.runs import load_kernels
 from ppam_core.studies.sweep import run_sweep, sweep_config
 from server.cli.executors import WorkerCrashed, WorkerPool, worker_pool
+from server.web.study_pool import StudyPool
 
 
 def _pid(_: int) -> int:
@@ -30,6 +35,15 @@ def _kernels_in_memory(_: int) -> tuple[int, bool]:
 def _dies_on_3(x: int) -> int:
     if x == 3:
         os.kill(os.getpid(), signal.SIGKILL)
+    return x
+
+
+def _loaded_here(module: str) -> tuple[int, bool]:
+    return os.getpid(), module in sys.modules
+
+
+def _slow_identity(x: int) -> int:
+    time.sleep(0.02)
     return x
 
 
@@ -127,3 +141,40 @@ def test_ppam_study_names_a_killed_worker_in_one_line_and_exits_1_writing_nothin
     assert rc == 1
     assert "ppam study: error: a worker process died while running the batch" in err and "SIGKILL" in err
     assert "Traceback" not in err and list(tmp_path.iterdir()) == []
+
+
+class _RecordingPool(ThreadPoolExecutor):
+    def __init__(self) -> None:
+        super().__init__(max_workers=1)
+        self.futures: list = []
+
+    def submit(self, *args, **kwargs):
+        future = super().submit(*args, **kwargs)
+        self.futures.append(future)
+        return future
+
+
+def test_a_stopped_batch_leaves_no_work_queued_on_the_pool() -> None:
+    pool = _RecordingPool()
+
+    def cancel_after_the_first(n_done: int, _total: int) -> None:
+        if n_done:
+            raise KeyboardInterrupt  # what the dashboard's Cancel raises in its progress callback, here any exception
+
+    with pytest.raises(KeyboardInterrupt):
+        map_tasks(pool, _slow_identity, list(range(20)), progress=cancel_after_the_first, chunk_size=1)
+    pool.shutdown(wait=True)
+    ran = [f for f in pool.futures if not f.cancelled()]
+    assert len(pool.futures) == 20 and len(ran) <= 2  # the one that finished, and the one running then
+
+
+def test_the_web_study_pool_spawns_one_fresh_worker_keeps_it_and_stops_it_on_close() -> None:
+    import xml.dom.minidom  # noqa: F401  - imported here only: a forked worker would have it too
+
+    pool = StudyPool()
+    first_pid, inherited = pool.executor().submit(_loaded_here, "xml.dom.minidom").result(timeout=120)
+    assert not inherited  # a fresh interpreter: no lock or thread state of the web process came along
+    assert pool.executor().submit(_pid, 0).result(timeout=60) == first_pid  # kept across batches
+    pool.close()
+    with pytest.raises(ProcessLookupError):
+        os.kill(first_pid, 0)

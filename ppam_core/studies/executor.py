@@ -118,10 +118,15 @@ def map_tasks(
             report(len(chunks[i]))
     elif isinstance(executor, Executor):
         futures = {executor.submit(_run_chunk, fn, chunk): i for i, chunk in enumerate(chunks)}
-        for future in as_completed(futures):
-            i = futures[future]
-            results[i] = future.result()
-            report(len(chunks[i]))
+        try:
+            for future in as_completed(futures):
+                i = futures[future]
+                results[i] = future.result()
+                report(len(chunks[i]))
+        except BaseException:
+            for future in futures:  # a failed or cancelled batch leaves no work queued on a pool that lives on
+                future.cancel()
+            raise
     elif callable(executor):
         for i, out in enumerate(executor(_ChunkRunner(fn), chunks)):
             results[i] = list(out)

@@ -21,7 +21,6 @@ import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -43,6 +42,7 @@ from server.runs.report import report_json_text
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
 from server.web.lease import ControlLease, LeaseHeld, LeaseState
+from server.web.study_pool import StudyPool
 from server.web.telemetry_hub import TelemetryHub
 
 log = logging.getLogger("ppam.web")
@@ -145,6 +145,7 @@ class LabService:
         self._config = self._load_config()
         self._store: RunStore | None = None
         self._store_lock = threading.Lock()
+        self.study_pool = StudyPool()  # the dashboard's sweeps and the identifications
         self._render_lock = threading.Lock()  # one PDF report at a time (matplotlib is memory-hungry)
         self.last_valve_test: dict | None = None
         self._activity: WebActivity | None = None
@@ -460,8 +461,8 @@ class LabService:
                            "from the web (the fit's memory grows with the square of it: use ppam identify for more)"])
         self.begin_activity(IDENTIFICATION, who)
         try:
-            with ProcessPoolExecutor(max_workers=1) as pool:
-                done = identify_runs(self.data_dir, list(run_ids), request, pool, progress, base=self._config)
+            done = identify_runs(self.data_dir, list(run_ids), request, self.study_pool.executor(), progress,
+                                 base=self._config)
         except ConfigError as exc:  # a run too short, bounds that exclude the nominal value, ...
             raise Invalid(web_problems(exc.problems)) from None
         finally:
@@ -681,6 +682,7 @@ class LabService:
         return self._stream(run_id, pieces)
 
     def close(self) -> None:
+        self.study_pool.close()
         with self._store_lock:
             if self._store is not None:
                 self._store.close()

@@ -1,14 +1,14 @@
 """Stiffness sweep study from the UI (thesis Figure 4.8): per-period inlet exergy and valve
 action against a constant p_s, with the calculated p_s of (3.13) marked, computed by
-ppam_core.studies.sweep on a one-process pool (numba releases nothing: a pool keeps the web
-process responsive) with a progress bar. Refused while a run is active: on a small machine it
-would compete with the real-time loop for the CPU; while it runs, Start (and the valve and
-leak tests) are refused naming the sweep, and any lease holder can cancel it."""
+ppam_core.studies.sweep on the web process's one-worker study pool (server/web/study_pool.py;
+numba releases nothing: a worker keeps the web process responsive) with a progress bar. Refused
+while a run is active: on a small machine it would compete with the real-time loop for the CPU;
+while it runs, Start (and the valve and leak tests) are refused naming the sweep, and any lease
+holder can cancel it."""
 
 from __future__ import annotations
 
 import threading
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -155,16 +155,14 @@ class StudyTab:
             done += n
             self.progress.value = 100.0 * done / total
 
-        pool = ProcessPoolExecutor(max_workers=1)
         try:
             # one simulation per task: a Cancel stops the sweep within one simulation, and only
             # that one runs on in the background
-            return run_sweep(self.ctx.service.config, freqs, grid, executor=pool, progress=progress, chunk_size=1)
+            return run_sweep(self.ctx.service.config, freqs, grid, executor=self.ctx.service.study_pool.executor(),
+                             progress=progress, chunk_size=1)
         except SweepCancelled:
             self.text.content = f"Sweep cancelled after {done} of {total} simulations."
             return None
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
 
     def show(self, result: SweepResult) -> None:
         gui = self.ctx.server.gui
