@@ -27,10 +27,9 @@ expect.set_options(timeout=20_000)  # a loaded 2-core machine: waits, never timi
 
 # Headless Chromium draws WebGL on the CPU (SwiftShader): at 60 animation frames a second an open
 # dashboard alone costs 1.7 cores of this 2-core machine (measured), which starves the rig loops
-# and servers the tests are about. The tests' pages get their animation frames at 2 Hz: what the
-# tests look at (text, controls, plots that change) does not depend on the frame rate (Chromium's
-# CPU over tests/test_browser.py: 16-17 s at 2 Hz, 21 s at 5 Hz).
-FRAMES_AT_2_HZ = """(() => {
+# and servers the tests are about. The tests' pages get their animation frames at 5 Hz: what the
+# tests look at (text, controls, plots that change) does not depend on the frame rate; 0.4 cores.
+FRAMES_AT_5_HZ = """(() => {
   const frame = window.requestAnimationFrame.bind(window);
   let queue = [], scheduled = false, handles = 0;
   window.requestAnimationFrame = (callback) => {
@@ -41,7 +40,7 @@ FRAMES_AT_2_HZ = """(() => {
       setTimeout(() => frame((t) => {
         const due = queue; queue = []; scheduled = false;
         for (const [, f] of due) f(t);
-      }), 500);
+      }), 200);
     }
     return handle;
   };
@@ -49,15 +48,15 @@ FRAMES_AT_2_HZ = """(() => {
 })();"""
 
 
-class ThrottledBrowser:
-    """The launched Chromium, whose every context draws animation frames at 2 Hz."""
+class FiveHertzBrowser:
+    """The launched Chromium, whose every context draws animation frames at 5 Hz."""
 
     def __init__(self, browser: Browser):
         self._browser = browser
 
     def new_context(self, **options: Any) -> BrowserContext:
         context = self._browser.new_context(**options)
-        context.add_init_script(FRAMES_AT_2_HZ)
+        context.add_init_script(FRAMES_AT_5_HZ)
         return context
 
     def new_page(self, **options: Any) -> Page:
@@ -68,14 +67,14 @@ class ThrottledBrowser:
 
 
 @contextlib.contextmanager
-def chromium() -> Iterator[ThrottledBrowser]:
+def chromium() -> Iterator[FiveHertzBrowser]:
     """The `browser` fixture of tests/conftest.py: one Chromium per browser-test module."""
     if not CHROMIUM.exists():
         pytest.fail("Debian chromium is missing: run scripts/system-deps.sh (make test does)")
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = ThrottledBrowser(p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS))
+        b = FiveHertzBrowser(p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS))
         yield b
         b.close()
 
