@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 from playwright.sync_api import Browser, BrowserContext, Page, expect
+from playwright.sync_api import Error as PlaywrightError
 from serve_process import TOKEN
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -87,10 +88,19 @@ def shot(page, name: str) -> None:
         page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
 
 
-def canvas_png(page, title: str) -> bytes:
-    """The pixels of the uPlot chart titled `title`."""
+def canvas_png(page, title: str, attempts: int = 5) -> bytes:
+    """The pixels of the uPlot chart titled `title`. viser re-creates a chart's DOM when its data
+    or layout changes, so the element found can be detached before its screenshot is taken (seen
+    on a loaded machine): then it is found again."""
     heading = page.locator(".u-title", has_text=re.compile(f"^{re.escape(title)}$"))
-    return page.locator(".uplot").filter(has=heading).first.screenshot()
+    chart = page.locator(".uplot").filter(has=heading).first  # a locator: each use finds the element anew
+    for _ in range(attempts - 1):
+        try:
+            return chart.screenshot()
+        except PlaywrightError as exc:
+            if "not attached" not in str(exc):
+                raise
+    return chart.screenshot()
 
 
 def scroll_to_plot(page, title: str) -> None:
