@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import Future
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from ppam_core.config import build_config
 from ppam_core.params import resolve
 from ppam_core.records import COL, COLUMNS
 from ppam_core.signals import SAFE_SIGNALS
+from server.control import rig_service
 from server.control.errors import Refused
 from server.control.rig_client import wait_for
 from server.control.rig_service import RigService
@@ -210,3 +212,20 @@ def test_a_stop_asked_of_a_run_never_stops_the_next_valve_test(faulty):
     assert faulty.svc.wait_run(run_id, timeout=30)["status"] == "done"
     result = faulty.svc.valve_test(1, "inlet_a")  # was refused: "test stopped" (the stale stop request)
     assert result["pass"] is True
+
+
+def test_a_procedure_answers_only_once_its_activity_has_ended(faulty, monkeypatch):
+    """The answer came before the loop thread cleared the activity: a caller's next step, sent
+    at once, was refused "busy (rig_check)" (`ppam rig-check` on a loaded machine)."""
+    activity_when_answered = []
+
+    class Answer(Future):
+        def set_result(self, result) -> None:
+            activity_when_answered.append(faulty.svc.health()["activity"])
+            super().set_result(result)
+
+    job = rig_service._Job
+    monkeypatch.setattr(rig_service, "_Job", lambda kind, args: job(kind, args, Answer()))
+    assert faulty.svc.valve_test(1, "inlet_a")["pass"] is True
+    assert faulty.svc.rig_check("channels")  # at once, as the rig check's next step
+    assert activity_when_answered == [None, None]

@@ -444,10 +444,12 @@ class RigService:
                 self._idle_tick()
                 next_idle = max(next_idle + self.idle_period_s, time.monotonic())
                 continue
+            result: Any = None
+            error: BaseException | None = None
             try:
                 result = self._execute(job)
-                job.future.set_result(result)
             except BaseException as exc:  # noqa: BLE001 - reported to the caller, rig made safe
+                error = exc
                 if not isinstance(exc, ProcedureRefused | Refused | ProcedureTripped | ValueError):
                     self.interlock.trip("job_error", error=f"{type(exc).__name__}: {exc}")
                     self.rig.go_safe()
@@ -455,7 +457,6 @@ class RigService:
                     run_id = job.args["run_id"]
                     self.writer.submit("add_event", run_id, None, "error", {"error": f"{type(exc).__name__}: {exc}"})
                     self.writer.submit("set_status", run_id, "failed")
-                job.future.set_exception(exc)
             finally:
                 with self._lock:
                     self._activity = None
@@ -463,6 +464,12 @@ class RigService:
                     if job.kind == "run":
                         self._run_id = None
                 self._status(f"{job.kind}_ended")
+                # Answered only now: a caller that starts its next step at once (the rig check's
+                # steps, a script's valve tests) must find this activity ended, not "busy".
+                if error is None:
+                    job.future.set_result(result)
+                else:
+                    job.future.set_exception(error)
             next_idle = time.monotonic()
         # leaving: whatever happens, the rig ends safe
         self.rig.go_safe()
