@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
-import time
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -42,8 +42,12 @@ def _loaded_here(module: str) -> tuple[int, bool]:
     return os.getpid(), module in sys.modules
 
 
-def _slow_identity(x: int) -> int:
-    time.sleep(0.02)
+_GATE = threading.Event()
+
+
+def _first_at_once_the_rest_held(x: int) -> int:
+    if x:
+        _GATE.wait(60)  # held until the test has seen the batch stop: nothing finishes by timing
     return x
 
 
@@ -161,11 +165,15 @@ def test_a_stopped_batch_leaves_no_work_queued_on_the_pool() -> None:
         if n_done:
             raise KeyboardInterrupt  # what the dashboard's Cancel raises in its progress callback, here any exception
 
-    with pytest.raises(KeyboardInterrupt):
-        map_tasks(pool, _slow_identity, list(range(20)), progress=cancel_after_the_first, chunk_size=1)
-    pool.shutdown(wait=True)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            map_tasks(pool, _first_at_once_the_rest_held, list(range(20)), progress=cancel_after_the_first,
+                      chunk_size=1)
+    finally:
+        _GATE.set()
+        pool.shutdown(wait=True)
     ran = [f for f in pool.futures if not f.cancelled()]
-    assert len(pool.futures) == 20 and len(ran) <= 2  # the one that finished, and the one running then
+    assert len(pool.futures) == 20 and len(ran) <= 2  # the one that finished, and the one picked up then if any
 
 
 def test_the_web_study_pool_spawns_one_fresh_worker_keeps_it_and_stops_it_on_close() -> None:
