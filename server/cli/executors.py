@@ -14,7 +14,6 @@ it died; the pool then forks fresh workers for the next batch.
 
 from __future__ import annotations
 
-import gc
 import multiprocessing
 import os
 import signal
@@ -26,6 +25,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from ppam_core.config import ConfigError
+from server.heap import freeze_loaded_heap
 
 
 class WorkerCrashed(RuntimeError):
@@ -70,10 +70,7 @@ class WorkerPool(Executor):
         if self._warm_up is not None:
             self._warm_up()
             self._warm_up = None  # loaded here for good: a restarted pool inherits it too
-        # What is loaded now lives as long as the command: frozen, no collection walks it again,
-        # here or in a worker, whose copies of those pages then stay shared with this process.
-        gc.collect()
-        gc.freeze()
+        freeze_loaded_heap()  # here and in every worker forked below
         # fork, not spawn or forkserver: only a forked child inherits the kernels loaded here.
         pool = ProcessPoolExecutor(max_workers=self._max_workers, mp_context=multiprocessing.get_context("fork"))
         pool.submit(int).result()  # the fork context starts every worker now; keep them to report on

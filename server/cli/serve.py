@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import gc
 import logging
 import signal
 import sys
@@ -12,6 +11,7 @@ from pathlib import Path
 from server.cli.main import data_dir
 from server.cli.rig import load_truth, truth_option
 from server.datadir import claim_data_dir
+from server.heap import freeze_loaded_heap
 
 GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to close on shutdown
 
@@ -38,8 +38,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"API docs: http://{host_shown}:{args.port}/docs   rig process pid {wp.client.pid}", flush=True)
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, _stopped)
-        gc.collect()
-        gc.freeze()  # what start-up loaded lives as long as the service: left out of every later collection
+        freeze_loaded_heap()
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
                     proxy_headers=False, server_header=False, timeout_graceful_shutdown=GRACEFUL_S,
                     ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves

@@ -10,7 +10,6 @@ within ~0.2 s of noticing (it checks every 0.1 s).
 
 from __future__ import annotations
 
-import gc
 import os
 import queue
 import signal
@@ -23,6 +22,7 @@ from hardware.factory import make_rig
 from ppam_core.truth import PlantTruth
 from server.control.errors import encode_error
 from server.control.rig_service import RigService
+from server.heap import freeze_loaded_heap
 
 PARENT_CHECK_S = 0.1
 
@@ -61,10 +61,7 @@ def rig_process_main(conn, telemetry_q, backend: str, data_dir: str, channel_map
     except BaseException as exc:  # noqa: BLE001 - report and leave; nothing is running yet
         send((0, False, encode_error(exc)))
         return
-    # What is loaded now lives as long as the process: frozen, it is left out of every collection
-    # (the one before each run walked numba's ~160 000 objects, 70 ms; the interpreter's at exit ~0.3 s).
-    gc.collect()
-    gc.freeze()
+    freeze_loaded_heap()  # the loop's collection before each run then walks only what came since
     locked = lock_memory()
     send((0, True, {"pid": os.getpid(), "stale_runs_aborted": svc.stale_runs_aborted, "memory_locked": locked}))
 
