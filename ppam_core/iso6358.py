@@ -19,9 +19,24 @@ def valve_mass_flow_kg_s(
     p_up_pa: float, t_up_k: float, p_down_pa: float, c_m3_s_pa: float, b: float, rho0_kg_m3: float
 ) -> float:
     """Mass flow through one valve from upstream to downstream (3.18a/b); 0 when p_up <= p_down."""
+    return valve_mass_flow_at_kg_s(p_up_pa, temperature_factor(t_up_k), p_down_pa, c_m3_s_pa, b, rho0_kg_m3)
+
+
+@kernel(inline="always")
+def temperature_factor(t_up_k: float) -> float:
+    """sqrt(T_ref / T_up) of (3.18), apart so that a fixed upstream temperature (the supply's)
+    is evaluated once, not at every right-hand side."""
+    return math.sqrt(T_REF_K / t_up_k)
+
+
+@kernel()
+def valve_mass_flow_at_kg_s(
+    p_up_pa: float, temperature_factor: float, p_down_pa: float, c_m3_s_pa: float, b: float, rho0_kg_m3: float
+) -> float:
+    """`valve_mass_flow_kg_s` with its `temperature_factor` given."""
     if p_up_pa <= p_down_pa:
         return 0.0
-    choked = c_m3_s_pa * p_up_pa * rho0_kg_m3 * math.sqrt(T_REF_K / t_up_k)
+    choked = c_m3_s_pa * p_up_pa * rho0_kg_m3 * temperature_factor
     ratio = p_down_pa / p_up_pa
     if ratio < b:
         return choked

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from ppam_core.bangbang import levels_from_config
 from ppam_core.config import PLANT_STEP_S, ExperimentConfig
 from ppam_core.controller import PS_CALCULATED, PS_MODES, ControllerParams
-from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
+from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa, temperature_factor
 from ppam_core.joint import JointParams, central_rod_length_m
 from ppam_core.pendulum import estimated_model, pendulum_model
 from ppam_core.plant import PlantParams
@@ -34,9 +34,11 @@ def joint_params(cfg: ExperimentConfig, force_scale: float = 1.0) -> JointParams
 
 def pneumatic_params(cfg: ExperimentConfig) -> PneumaticParams:
     pn = cfg.model.pneumatics
+    supply_pa, atm_pa = pn.supply_bar_abs * 1e5, pn.atm_bar_abs * 1e5
     return PneumaticParams(
         n=pn.polytropic_n, valve_c_m3_s_pa=std_l_min_bar_to_m3_s_pa(pn.valve_c), valve_b=pn.valve_b,
-        supply_pa=pn.supply_bar_abs * 1e5, atm_pa=pn.atm_bar_abs * 1e5, t_supply_k=T_ATM_K,
+        supply_pa=supply_pa, atm_pa=atm_pa, t_supply_k=T_ATM_K,
+        supply_temperature_factor=temperature_factor(T_ATM_K), log_supply_ratio=math.log(supply_pa / atm_pa),
     )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from ppam_core.iso6358 import valve_mass_flow_kg_s
+from ppam_core.iso6358 import valve_mass_flow_at_kg_s, valve_mass_flow_kg_s
 from ppam_core.jit import kernel
 
 R_AIR = 287.0  # J/(kg K)
@@ -20,6 +20,9 @@ class PneumaticParams(NamedTuple):
     supply_pa: float
     atm_pa: float
     t_supply_k: float
+    # Fixed by the above, evaluated once (pneumatic_params) rather than at every right-hand side:
+    supply_temperature_factor: float  # sqrt(T_ref / t_supply) of (3.18)
+    log_supply_ratio: float  # ln(supply / atm) of (3.24)
 
 
 @kernel(inline="always")
@@ -27,7 +30,8 @@ def inlet_mass_flow_kg_s(pp: PneumaticParams, p_pa: float, n_inlets: float) -> f
     """Flow in through the open inlets (3.18): the supply is always upstream of an inlet."""
     if n_inlets <= 0.0:
         return 0.0
-    return n_inlets * valve_mass_flow_kg_s(pp.supply_pa, pp.t_supply_k, p_pa, pp.valve_c_m3_s_pa, pp.valve_b, RHO0)
+    return n_inlets * valve_mass_flow_at_kg_s(pp.supply_pa, pp.supply_temperature_factor, p_pa, pp.valve_c_m3_s_pa,
+                                               pp.valve_b, RHO0)
 
 
 @kernel(inline="always")
@@ -66,7 +70,7 @@ def pressure_rate_pa_s(
 def exergy_rates_w(pp: PneumaticParams, p_pa: float, temp_k: float, m_in: float, m_ex: float) -> tuple[float, float]:
     """Isothermal exergy of the air taken from the supply and of the air vented (3.24-3.25);
     air drawn in from the atmosphere carries none (SPEC §5)."""
-    x_in = m_in * R_AIR * T_ATM_K * math.log(pp.supply_pa / pp.atm_pa) if m_in > 0.0 else 0.0
+    x_in = m_in * R_AIR * T_ATM_K * pp.log_supply_ratio if m_in > 0.0 else 0.0
     x_out = m_ex * R_AIR * temp_k * math.log(p_pa / pp.atm_pa) if m_ex > 0.0 else 0.0
     return x_in, x_out
 
