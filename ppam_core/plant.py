@@ -135,6 +135,14 @@ def rk4_step(y, counts, prm: PlantParams, dt_s: float) -> None:
         y[FED_BACK + i] += dt_s / 6.0 * (r1[i] + 2.0 * r2[i] + 2.0 * r3[i] + r4[i])
 
 
+@kernel(inline="always")
+def _issue(active, pending) -> None:
+    """Copy the pending command into `active` as a loop: a slice assignment brings numba's
+    shape-mismatch error, whose message formatting took ~3 s of every cold compile."""
+    for i in range(N_SIGNALS):
+        active[i] = pending[i]
+
+
 @kernel()
 def advance(y, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm: PlantParams) -> None:
     """Integrate n_steps; the valves follow `active` for delay_steps, then `pending` (SPEC §5 delay).
@@ -144,11 +152,11 @@ def advance(y, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm
     counts = valve_counts(active, prm)
     for step in range(n_steps):
         if step == delay_steps:
-            active[:] = pending
+            _issue(active, pending)
             counts = valve_counts(active, prm)
         rk4_step(y, counts, prm, dt_s)
     if delay_steps >= n_steps:
-        active[:] = pending
+        _issue(active, pending)
 
 
 def initial_state(prm: PlantParams, theta_rad: float, p1_bar: float, p2_bar: float) -> np.ndarray:
