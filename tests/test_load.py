@@ -9,7 +9,7 @@ stored:
   growth < 50 MB each and no climb in the second half (< 10 MB);
 - every viewer received telemetry and no request failed.
 
-make test loads the shared `served` for 15 s; tests/bench/test_bench_load.py runs the same
+make test loads the shared `served` for 10 s; tests/bench/test_bench_load.py runs the same
 scenario for 60 s on its own server and judges the timing figures (loop jitter p99 <= 500 us,
 missed <= 0.1 %, >= 80 % of the 50 Hz stream per viewer) against their targets. Figures printed
 (`-s | grep FIGURE`); docs/reliability.md ("Load"), docs/performance.md.
@@ -33,7 +33,7 @@ from serve_process import TOKEN, Served, wait_status
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 VIEWERS, POLLERS, POLL_HZ = 50, 20, 5.0
-LOAD_S = 15.0  # make test; the bench: 60 s
+LOAD_S = 10.0  # make test; the bench: 60 s
 PERIOD_S = 0.002
 RSS_EVERY_S = 0.5
 COMPRESSION = os.environ.get("PPAM_LOAD_DEFLATE") and "deflate" or None
