@@ -12,6 +12,7 @@ from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
 from ppam_core.config import ConfigError, load_config
 from ppam_core.signals import SAFE_SIGNALS
+from server.control.rig_service import rig_interlock
 
 OK_VOLTS = np.array([1.5, 1.5])
 
@@ -139,7 +140,7 @@ def test_offline_studies_may_set_the_clamp_up_to_the_thesis_3_5_bar():
 def guarded_sim_rig():
     rig = SimRig(load_config())
     rig.configure_period(0.002)
-    return rig, RigIO(rig, Interlock(), nominal_calibration(load_channel_map()))
+    return rig, RigIO(rig, rig_interlock(rig, load_config()), nominal_calibration(load_channel_map()))
 
 
 def test_stuck_open_inlet_trips_within_one_tick_of_crossing_4_5_bar_abs():

@@ -14,7 +14,7 @@ from nidaqmx._base_interpreter import BaseInterpreter
 from nidaqmx.constants import CountDirection, EncoderType, LineGrouping, TerminalConfiguration
 
 from hardware.channel_map import load_channel_map, parse_channel_map
-from hardware.interlock import Interlock
+from hardware.interlock import Interlock, InterlockLimits
 from hardware.nidaq_rig import NidaqError, NidaqRig, NidaqUnavailable
 from hardware.rig_io import RigIO
 from ppam_core.config import ConfigError, build_config
@@ -173,7 +173,9 @@ def test_a_short_run_through_the_card_reports_which_timing_paced_it(map_name, in
     fake, rig = make_rig(map_name, inputs)
     cfg = build_config({"sensors": {"ideal": False}, "run": {"duration_s": 0.2}, "energy": {"start_s": 0.1}})
     rp = resolve(cfg)
-    io = RigIO(rig, Interlock(), _nominal(rig))
+    # no overrun trip: the software-paced double's deadlines are the host's (the policy's own tests
+    # drive a clock, test_rt_loop); the two late samples below must be counted, not trip the run
+    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=None)), _nominal(rig))
     fake.late_reads = 2 if rig.timing == "hwtsp" else 0
     outcome = run_experiment(io, Controller(rp.controller), rp, 100, on_chunk=lambda *a: None)
     loop = outcome.timing.summary()

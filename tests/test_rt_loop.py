@@ -18,7 +18,7 @@ from ppam_core.controller import Controller
 from ppam_core.params import resolve
 from ppam_core.records import COL
 from ppam_core.simulate import simulate
-from server.control.rig_service import overrun_trip
+from server.control.rig_service import overrun_trip, rig_interlock
 from server.control.rt_loop import (
     DeadlineClock,
     Heartbeat,
@@ -35,7 +35,7 @@ SHORT = ["run.duration_s=1.5", "energy.start_s=0.5"]
 def loop_on_sim_rig(cfg, rig=None, **kw):
     rp = resolve(cfg)
     rig = rig or SimRig(cfg, sensors=(SensorModel(noise_v=0.0), SensorModel(noise_v=0.0)))
-    io = RigIO(rig, Interlock(), nominal_calibration(load_channel_map()))
+    io = RigIO(rig, rig_interlock(rig, cfg), nominal_calibration(load_channel_map()))
     chunks = []
     n = int(round(cfg.run.duration_s / cfg.controller.sample_time_s))
     out = run_experiment(io, Controller(rp.controller), rp, n, on_chunk=lambda *c: chunks.append(c), **kw)

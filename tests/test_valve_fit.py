@@ -18,7 +18,6 @@ from truth_records import TRUTH
 
 from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
-from hardware.interlock import Interlock
 from hardware.rig_io import RigIO
 from hardware.sim_rig import SensorModel, SimRig
 from ppam_core.config import load_config
@@ -31,7 +30,7 @@ from ppam_core.truth import PlantTruth
 from server.cli.main import main
 from server.control.errors import ProcedureTripped
 from server.control.plans import ValveTestPlan
-from server.control.rig_service import RigService
+from server.control.rig_service import RigService, rig_interlock
 from server.control.rt_loop import Heartbeat
 from server.control.valve_test import run_valve_test
 from server.runs.document import load_run_document
@@ -98,7 +97,7 @@ def test_the_weak_valves_conductance_from_its_valve_test_is_within_5_percent_of_
 def inlet_test_rows():
     """Muscle 1's inlet A tested on a rig whose valves have C = 21 and b = 0.35 (nominal 25, 0.3)."""
     rig = truth_rig({"pneumatics": {"valve_c": 21.0, "valve_b": 0.35}})
-    io = RigIO(rig, Interlock(), nominal_calibration(load_channel_map()))
+    io = RigIO(rig, rig_interlock(rig, CFG), nominal_calibration(load_channel_map()))
     plan = ValveTestPlan(muscle=1, signal="inlet_a", pulses=6)  # 6: the pulses alone fill the 0.6 s a fit needs
     r = run_valve_test(io, resolve(CFG), plan, 0.002, threading.Event(), Heartbeat())
     first_pulse = int(round(r["samples"]["t_s"][0] / 0.002)) - 1  # the row of the first pulse tick

@@ -7,7 +7,6 @@ from pydantic import ValidationError
 
 from hardware.calibration import nominal_calibration
 from hardware.channel_map import load_channel_map
-from hardware.interlock import Interlock
 from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
 from ppam_core import plant as pl
@@ -19,6 +18,7 @@ from ppam_core.pneumatics import R_AIR, RHO0
 from ppam_core.valve_model import apply_leak, expected_pressure_slope_pa_s, muscle_volume_m3
 from server.control.errors import ProcedureRefused
 from server.control.plans import LeakTestPlan, ValveTestPlan
+from server.control.rig_service import rig_interlock
 from server.control.rt_loop import Heartbeat
 from server.control.valve_test import check_valve_plan, run_leak_test, run_valve_test
 
@@ -28,7 +28,7 @@ RP = resolve(CFG)
 
 def sim_io():
     rig = SimRig(CFG)
-    return rig, RigIO(rig, Interlock(), nominal_calibration(load_channel_map()))
+    return rig, RigIO(rig, rig_interlock(rig, CFG), nominal_calibration(load_channel_map()))
 
 
 def valve(io, muscle, signal, **plan):

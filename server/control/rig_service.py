@@ -101,6 +101,11 @@ def overrun_trip(rig: Rig, cfg: ExperimentConfig) -> int | None:
     return cfg.loop.overrun_trip if rig.plant_follows_wall_clock else None
 
 
+def rig_interlock(rig: Rig, cfg: ExperimentConfig) -> Interlock:
+    """The interlock the service gives this rig: its encoder's resolution and `overrun_trip`'s policy."""
+    return Interlock(InterlockLimits(encoder_counts_per_rev=rig.counts_per_rev, overrun_trip=overrun_trip(rig, cfg)))
+
+
 def trip_cause(rec: TripRecord | None) -> str:
     """The latch's cause for a message, e.g. "estop, source=api-token, latched before this service started; ..."."""
     if rec is None:
@@ -136,8 +141,7 @@ class RigService:
               idle_period_s: float) -> None:
         self.emit = emit or (lambda msg: None)
         self.channel_map = channel_map or load_channel_map()
-        self.interlock = Interlock(InterlockLimits(encoder_counts_per_rev=self.rig.counts_per_rev,
-                                                   overrun_trip=overrun_trip(self.rig, ExperimentConfig())))
+        self.interlock = rig_interlock(self.rig, ExperimentConfig())
         self.calibration: Calibration = load_calibration(self.data_dir, nominal_calibration(self.channel_map))
         self.io = RigIO(self.rig, self.interlock, self.calibration)
         self.writer = StoreWriter(self.data_dir / "runs.sqlite", on_failure=self._storage_failed)
