@@ -109,7 +109,7 @@ class Dashboard:
         view = self.form.build(client)
         self.ctx.views[client.client_id] = view
         self.safety.refresh_views()
-        self.control.show_calculated()
+        self.ctx.show_deferred()
 
     def _drop_view(self, client: viser.ClientHandle) -> None:
         view = self.ctx.views.pop(client.client_id, None)

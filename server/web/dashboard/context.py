@@ -19,6 +19,26 @@ from server.web.relay import ViserSessions
 log = logging.getLogger("ppam.dashboard")
 
 
+class Deferred:
+    """A part of the dashboard computed with numba's kernels, which cost the web process ~1 s of
+    CPU to load: brought up to date only while a browser is connected, so that a service no
+    browser opens (API-only, scripted) never loads them; the first browser to connect brings
+    every stale one up to date (`DashboardContext.show_deferred`)."""
+
+    def __init__(self, server: viser.ViserServer, show: Callable[[], None]):
+        self._server, self._show, self._stale = server, show, True
+
+    def invalidate(self) -> None:
+        self._stale = True
+        if self._server.get_clients():
+            self.show()
+
+    def show(self) -> None:
+        if self._stale:
+            self._stale = False
+            self._show()
+
+
 @dataclass
 class DashboardContext:
     server: viser.ViserServer
@@ -30,8 +50,21 @@ class DashboardContext:
     config_listeners: list[Callable[[], None]] = field(default_factory=list)
     # each connected browser's own inputs (server.web.dashboard.fields.FormView), by viser client id
     views: dict[int, Any] = field(default_factory=dict)
+    deferred: list[Deferred] = field(default_factory=list)
     _busy: set[str] = field(default_factory=set)
     _busy_lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def defer(self, show: Callable[[], None]) -> Deferred:
+        """`show` run when a browser first needs it and again after each `invalidate()`, never
+        before a browser connects; its `invalidate` also goes on the config listeners."""
+        part = Deferred(self.server, show)
+        self.deferred.append(part)
+        self.config_listeners.append(part.invalidate)
+        return part
+
+    def show_deferred(self) -> None:
+        for part in self.deferred:
+            part.show()
 
     def who(self, event: Any) -> Principal | None:
         return None if event.client_id is None else self.principal(event.client_id)

@@ -33,7 +33,7 @@ class ControlTab:
                                          ("ki (1/s^3)", "controller.ki", 10.0)):
                     form.number(gui, label, key, step=step, apply=self._apply_gains)
             with gui.add_folder("Stiffness parameter p_s"):
-                form.dropdown(gui, "p_s mode", "controller.ps_mode", on_applied=self.refresh_calculated)
+                form.dropdown(gui, "p_s mode", "controller.ps_mode", on_applied=lambda: self.calculated_ps.invalidate())
                 form.number(gui, "p_s (Nm)", "controller.ps_nm", unit="Nm", step=0.5)
                 self.calculated = gui.add_markdown("")
                 form.number(gui, "Online p_s min (Nm)", "controller.ps_min_nm", unit="Nm")
@@ -47,8 +47,7 @@ class ControlTab:
                 form.number(gui, "Velocity cut-off (Hz)", "controller.velocity_cutoff_hz", unit="Hz")
         self.start.on_click(self._start)
         self.stop.on_click(self._stop)
-        self._calculated_stale = True
-        ctx.config_listeners.append(self.refresh_calculated)
+        self.calculated_ps = ctx.defer(self._show_calculated)
 
     # -- actions ---------------------------------------------------------------------------------
     def _start(self, event: Any) -> None:
@@ -82,17 +81,7 @@ class ControlTab:
             self.ctx.notify(view.client, "PID gains", "Applied to the running controller.", "green", 3.0)
 
     # -- views -------------------------------------------------------------------------------------
-    def refresh_calculated(self) -> None:
-        # Only browsers show it, so a service no browser has opened never loads the kernels for
-        # it (~1 s of CPU at every start); the first browser to connect brings it up to date.
-        self._calculated_stale = True
-        if self.ctx.server.get_clients():
-            self.show_calculated()
-
-    def show_calculated(self) -> None:
-        if not self._calculated_stale:
-            return
-        self._calculated_stale = False
+    def _show_calculated(self) -> None:
         cfg = self.ctx.service.config
         try:
             ps = calculated_ps_for(cfg)

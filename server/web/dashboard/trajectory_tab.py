@@ -63,16 +63,18 @@ class TrajectoryTab:
                             shown=lambda cfg: cfg.trajectory.release_s if cfg.trajectory.release_s is not None
                             else round(cfg.run.duration_s / 2, 3),
                             partial=release_partial, on_applied=self.refresh)
-            t, th = preview_series(ctx.service.config)
             self.plot = gui.add_uplot(
-                (t, th),
+                (np.zeros(0), np.zeros(0)),  # drawn once a browser shows it (ctx.defer)
                 (uplot.Series(label="time (s)"), uplot.Series(label="desired angle (deg)", stroke="#1f77b4", width=1.5)),
                 title="Desired trajectory (preview)", aspect=1.6,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
             )
-        ctx.config_listeners.append(self.refresh)
+        self.preview = ctx.defer(self._show_preview)
 
     def refresh(self) -> None:
+        self.preview.invalidate()
+
+    def _show_preview(self) -> None:
         t, th = preview_series(self.ctx.service.config)
         with self.ctx.server.atomic():
             self.plot.data = (t, th)
