@@ -172,3 +172,27 @@ def test_the_3d_view_follows_the_pendulum_but_not_the_sensor_noise_of_a_resting_
         assert "p1 1.20" in scene.angle_label.text
     finally:
         server.stop()
+
+
+def test_a_deferred_part_is_computed_once_a_browser_needs_it_and_again_only_after_a_change() -> None:
+    import viser
+
+    from server.web.dashboard.context import DashboardContext
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        ctx = DashboardContext(server, service=None, sessions=None)  # type: ignore[arg-type]
+        shown: list[int] = []
+        ctx.defer(lambda: shown.append(len(shown)))
+        for listener in ctx.config_listeners:  # a configuration change with no browser connected
+            listener()
+        assert shown == []
+        ctx.show_deferred()  # the first browser connects
+        ctx.show_deferred()  # a second one: nothing changed since
+        assert shown == [0]
+        for listener in ctx.config_listeners:
+            listener()
+        ctx.show_deferred()
+        assert shown == [0, 1]
+    finally:
+        server.stop()
