@@ -38,7 +38,9 @@ def pneumatic_params(cfg: ExperimentConfig) -> PneumaticParams:
     return PneumaticParams(
         n=pn.polytropic_n, valve_c_m3_s_pa=std_l_min_bar_to_m3_s_pa(pn.valve_c), valve_b=pn.valve_b,
         supply_pa=supply_pa, atm_pa=atm_pa, t_supply_k=T_ATM_K,
-        supply_temperature_factor=temperature_factor(T_ATM_K), log_supply_ratio=math.log(supply_pa / atm_pa),
+        # the kernel's Python original: calling the kernel here would load numba's compiler into
+        # every process that only validates a configuration (~0.8 s of CPU in the web process)
+        supply_temperature_factor=temperature_factor.py_func(T_ATM_K), log_supply_ratio=math.log(supply_pa / atm_pa),
     )
 
 
