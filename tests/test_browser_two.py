@@ -101,7 +101,10 @@ def test_the_observers_typing_never_reaches_the_operators_form_or_the_run(served
     assert cfg["trajectory"]["frequency_hz"] == 1.5 and cfg["run"]["duration_s"] == 3
     expect(bob_freq).to_have_value("1.5")
     ada_freq.fill("9")
-    ada.get_by_text(re.compile(r"Not applied:.*trajectory\.frequency_hz = 9.*\[0\.1, 4\]")).wait_for()
+    # on a mismatch, expect() prints the reason the dashboard gave instead (one run of ~10 timed
+    # out here on a loaded host, 20 Dec 2026, without saying what the field showed)
+    expect(ada.get_by_text(re.compile(r"Not applied:\s*\S")).first).to_contain_text(
+        re.compile(r"trajectory\.frequency_hz = 9.*\[0\.1, 4\]"))
     expect(ada_freq).to_have_value("1.5")
     shot(ada, "10_operator_rejected_value")
     shot(bob, "11_observer_read_only")
