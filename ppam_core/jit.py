@@ -3,8 +3,8 @@ per-division zero checks in the 50 us plant loop).
 
 numba checks a cached kernel against its own source file only, but a kernel carries the code
 of the kernels it calls from other files: after an edit of plant.py, simulate.py's cached
-`simulate_kernel` still ran the old plant (seen: an unchanged result after tripling the
-friction term). So our kernels' caches are stamped with a hash of the whole package as well:
+`simulate_kernel` still ran the old plant (seen: the same records after scaling the gravity
+term by 1.01). So our kernels' caches are stamped with a hash of the whole package as well:
 any edit of ppam_core recompiles them (`make setup` and the test suite's start do it once)."""
 
 from __future__ import annotations
