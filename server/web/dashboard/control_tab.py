@@ -33,7 +33,7 @@ class ControlTab:
                                          ("ki (1/s^3)", "controller.ki", 10.0)):
                     form.number(gui, label, key, step=step, apply=self._apply_gains)
             with gui.add_folder("Stiffness parameter p_s"):
-                form.dropdown(gui, "p_s mode", "controller.ps_mode", on_applied=lambda: self.calculated_ps.invalidate())
+                form.dropdown(gui, "p_s mode", "controller.ps_mode")
                 form.number(gui, "p_s (Nm)", "controller.ps_nm", unit="Nm", step=0.5)
                 self.calculated = gui.add_markdown("")
                 form.number(gui, "Online p_s min (Nm)", "controller.ps_min_nm", unit="Nm")

@@ -76,7 +76,6 @@ class Slot:
     key: str | None = None
     scale: float = 1.0
     leased: bool = True  # disabled while someone else holds the control lease
-    on_applied: Callable[[], None] | None = None
     shown: Callable[[ExperimentConfig], Any] | None = None
     partial: Callable[[FormView], dict[str, Any]] | None = None
     apply: Callable[[FormView, Principal], Any] | None = None
@@ -104,7 +103,7 @@ class Form:
         return slot
 
     def number(self, gui: Any, label: str, key: str, scale: float = 1.0, unit: str = "", step: float | None = None,
-               on_applied: Callable[[], None] | None = None, **kw: Any) -> Slot:
+               **kw: Any) -> Slot:
         desc, _, _ = field_info(key)
         hint = f"{key}: {desc}{range_text(key, scale, unit)}"
         shown = kw.get("shown")
@@ -112,19 +111,18 @@ class Form:
         def make(g: Any, order: float) -> Any:
             return g.add_number(label, self._initial(key, scale, shown), step=step, hint=hint, order=order)
 
-        return self._declare(kw.pop("name", key), label, make, key=key, scale=scale, on_applied=on_applied, **kw)
+        return self._declare(kw.pop("name", key), label, make, key=key, scale=scale, **kw)
 
-    def checkbox(self, gui: Any, label: str, key: str, on_applied: Callable[[], None] | None = None,
-                 hint: str | None = None, **kw: Any) -> Slot:
+    def checkbox(self, gui: Any, label: str, key: str, hint: str | None = None, **kw: Any) -> Slot:
         desc, _, _ = field_info(key)
         shown = kw.get("shown")
 
         def make(g: Any, order: float) -> Any:
             return g.add_checkbox(label, bool(self._initial(key, 1.0, shown)), hint=hint or f"{key}: {desc}", order=order)
 
-        return self._declare(kw.pop("name", key), label, make, key=key, on_applied=on_applied, **kw)
+        return self._declare(kw.pop("name", key), label, make, key=key, **kw)
 
-    def dropdown(self, gui: Any, label: str, key: str, on_applied: Callable[[], None] | None = None) -> Slot:
+    def dropdown(self, gui: Any, label: str, key: str) -> Slot:
         """A choice among the key's allowed values, as the schema lists them."""
         desc, _, _ = field_info(key)
         options = field_choices(key)
@@ -133,7 +131,7 @@ class Form:
             return g.add_dropdown(label, options, initial_value=str(get_key(self.ctx.service.config, key)),
                                   hint=f"{key}: {desc}", order=order)
 
-        return self._declare(key, label, make, key=key, on_applied=on_applied)
+        return self._declare(key, label, make, key=key)
 
     def local(self, name: str, make: Callable[[Any, float], Any], leased: bool = True) -> Slot:
         """An input of this browser's own that is not a configuration key (read with view.value(name))."""
@@ -258,8 +256,6 @@ class BoundField:
                     form.ctx.service.update_config(self.partial(), who)
             self._edited_at = -1e9
             self.say("")
-            if slot.on_applied is not None:
-                slot.on_applied()
             form.ctx.config_changed()
 
         form.ctx.act(event, slot.label, do, on_refused=self.revert)

@@ -38,31 +38,27 @@ class TrajectoryTab:
         self.ctx, self.form = ctx, form
         gui = ctx.server.gui
         with tab:
-            form.dropdown(gui, "Trajectory kind", "trajectory.kind", on_applied=self.refresh)
-            form.number(gui, "Amplitude (deg)", "trajectory.amplitude_deg", unit="deg", step=0.5, on_applied=self.refresh)
-            form.number(gui, "Offset (deg)", "trajectory.offset_deg", unit="deg", step=0.5, on_applied=self.refresh)
-            form.number(gui, "Frequency (Hz)", "trajectory.frequency_hz", unit="Hz", step=0.05, on_applied=self.refresh)
-            form.number(gui, "End frequency (Hz)", "trajectory.frequency_end_hz", unit="Hz", step=0.05,
-                        on_applied=self.refresh)
-            form.number(gui, "Chirp sweep time (s)", "trajectory.sweep_s", unit="s", on_applied=self.refresh)
-            form.number(gui, "Duration (s)", "run.duration_s", unit="s", step=0.5, on_applied=self.refresh)
+            form.dropdown(gui, "Trajectory kind", "trajectory.kind")
+            form.number(gui, "Amplitude (deg)", "trajectory.amplitude_deg", unit="deg", step=0.5)
+            form.number(gui, "Offset (deg)", "trajectory.offset_deg", unit="deg", step=0.5)
+            form.number(gui, "Frequency (Hz)", "trajectory.frequency_hz", unit="Hz", step=0.05)
+            form.number(gui, "End frequency (Hz)", "trajectory.frequency_end_hz", unit="Hz", step=0.05)
+            form.number(gui, "Chirp sweep time (s)", "trajectory.sweep_s", unit="s")
+            form.number(gui, "Duration (s)", "run.duration_s", unit="s", step=0.5)
             with gui.add_folder("Smooth start", expand_by_default=False):
-                form.number(gui, "Initial angle (deg)", "trajectory.initial_angle_deg", unit="deg",
-                            on_applied=self.refresh)
-                form.number(gui, "Approach time (s)", "trajectory.approach_s", unit="s", on_applied=self.refresh)
-                form.number(gui, "Hold at the start (s)", "trajectory.hold_s", unit="s", step=0.1,
-                            on_applied=self.refresh)
-                form.number(gui, "Approach p_s (Nm)", "trajectory.approach_ps_nm", unit="Nm", on_applied=self.refresh)
+                form.number(gui, "Initial angle (deg)", "trajectory.initial_angle_deg", unit="deg")
+                form.number(gui, "Approach time (s)", "trajectory.approach_s", unit="s")
+                form.number(gui, "Hold at the start (s)", "trajectory.hold_s", unit="s", step=0.1)
+                form.number(gui, "Approach p_s (Nm)", "trajectory.approach_ps_nm", unit="Nm")
             with gui.add_folder("Free oscillation"):
                 form.checkbox(gui, "Free oscillation (release)", "trajectory.release_s", name="release_on",
                               hint="close every valve at the release time and let the pendulum swing "
                                    "(trajectory.release_s; off = driven for the whole run)",
-                              shown=lambda cfg: cfg.trajectory.release_s is not None, partial=release_partial,
-                              on_applied=self.refresh)
+                              shown=lambda cfg: cfg.trajectory.release_s is not None, partial=release_partial)
                 form.number(gui, "Release time (s)", "trajectory.release_s", unit="s", step=0.5,
                             shown=lambda cfg: cfg.trajectory.release_s if cfg.trajectory.release_s is not None
                             else round(cfg.run.duration_s / 2, 3),
-                            partial=release_partial, on_applied=self.refresh)
+                            partial=release_partial)
             self.plot = gui.add_uplot(
                 (np.zeros(0), np.zeros(0)),  # drawn once a browser shows it (ctx.defer)
                 (uplot.Series(label="time (s)"), uplot.Series(label="desired angle (deg)", stroke="#1f77b4", width=1.5)),
@@ -70,9 +66,6 @@ class TrajectoryTab:
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
             )
         self.preview = ctx.defer(self._show_preview)
-
-    def refresh(self) -> None:
-        self.preview.invalidate()
 
     def _show_preview(self) -> None:
         t, th = preview_series(self.ctx.service.config)
