@@ -24,7 +24,6 @@ AIR_IN1, AIR_EX1, AIR_IN2, AIR_EX2 = 6, 7, 8, 9  # accumulated kg
 EXERGY_IN1, EXERGY_EX1, EXERGY_IN2, EXERGY_EX2 = 10, 11, 12, 13  # accumulated J
 AIR_DRAWN1, AIR_DRAWN2 = 14, 15  # accumulated kg drawn in from the atmosphere through an exhaust
 STATE_SIZE = 16
-FED_BACK = 6  # theta, omega, p1, p2, m1, m2: what the right-hand side (_rates) reads
 
 
 class PlantParams(NamedTuple):
@@ -73,15 +72,14 @@ def _muscle_rates(
     )
 
 
-# Not inlined: RK4 calls it four times, and four inlined copies of the whole model made `advance`
-# take ~14 s of CPU to compile (5 s as one called function), for no measurable speed.
-@kernel()
-def _rates(
-    x: tuple[float, ...], counts: tuple[float, float, float, float], prm: PlantParams
-) -> tuple[tuple[float, ...], tuple[float, ...]]:
+# Inlined, and RK4 evaluates it from one place (its stage loop). As a called function, each stage
+# passed the whole PlantParams by value (~45 floats through the stack): a simulation took ~19 %
+# longer. Four inlined copies (one per stage) took ~22 s more to compile from cold, the loop ~1 s.
+@kernel(inline="always")
+def _rates(x: tuple[float, ...], counts: tuple[float, float, float, float], prm: PlantParams) -> tuple[float, ...]:
     """The right-hand side at the fed-back state x = (theta, omega, p1, p2, m1, m2) with the
-    valves of `valve_counts`: (dx/dt, the rates of the accumulators AIR_IN1 ... AIR_DRAWN2 in
-    that order). Values, not stores to an array: RK4 then sums its stages without work arrays."""
+    valves of `valve_counts`: dy/dt in the state's layout (THETA ... AIR_DRAWN2). Values, not
+    stores to an array: RK4 then sums its stages without work arrays."""
     theta, omega, p1, p2, m1, m2 = x
     atm = prm.pneu.atm_pa
     sin_t, cos_t = math.sin(theta), math.cos(theta)
@@ -93,7 +91,7 @@ def _rates(
     n_in1, n_ex1, n_in2, n_ex2 = counts
     dp1, dm1, in1, ex1, drawn1, x_in1, x_ex1 = _muscle_rates(p1, m1, v1, dv1 * omega, n_in1, n_ex1, prm.pneu)
     dp2, dm2, in2, ex2, drawn2, x_in2, x_ex2 = _muscle_rates(p2, m2, v2, dv2 * omega, n_in2, n_ex2, prm.pneu)
-    return (omega, domega, dp1, dp2, dm1, dm2), (in1, ex1, in2, ex2, x_in1, x_ex1, x_in2, x_ex2, drawn1, drawn2)
+    return (omega, domega, dp1, dp2, dm1, dm2, in1, ex1, in2, ex2, x_in1, x_ex1, x_in2, x_ex2, drawn1, drawn2)
 
 
 @kernel(inline="always")
@@ -105,34 +103,43 @@ def _fed_back(y) -> tuple[float, float, float, float, float, float]:
 def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
     """The right-hand side (_rates) as a whole state derivative into `dy`, for an integrator that
     takes one (tests/test_invariants.py checks RK4 against scipy's DOP853 with it)."""
-    dx, rates = _rates(_fed_back(y), valve_counts(signals, prm), prm)
-    for i in range(FED_BACK):
-        dy[i] = dx[i]
-    for i in range(STATE_SIZE - FED_BACK):
-        dy[FED_BACK + i] = rates[i]
+    rates = _rates(_fed_back(y), valve_counts(signals, prm), prm)
+    for i in range(STATE_SIZE):
+        dy[i] = rates[i]
 
 
 @kernel(inline="always")
-def _stage(x: tuple[float, ...], h: float, dx: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
-    """x + h dx, the state at which the next RK4 stage evaluates the right-hand side."""
-    return (x[0] + h * dx[0], x[1] + h * dx[1], x[2] + h * dx[2], x[3] + h * dx[3], x[4] + h * dx[4],
-            x[5] + h * dx[5])
+def _stage(x: tuple[float, ...], h: float, d: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
+    """x + h d over the fed-back entries: the state at which the next RK4 stage evaluates the
+    right-hand side."""
+    return x[0] + h * d[0], x[1] + h * d[1], x[2] + h * d[2], x[3] + h * d[3], x[4] + h * d[4], x[5] + h * d[5]
+
+
+@kernel(inline="always")
+def _plus_scaled(s: tuple[float, ...], w: float, d: tuple[float, ...]) -> tuple[float, ...]:
+    """s + w d over the whole state: RK4's weighted sum of its stages."""
+    return (s[0] + w * d[0], s[1] + w * d[1], s[2] + w * d[2], s[3] + w * d[3], s[4] + w * d[4], s[5] + w * d[5],
+            s[6] + w * d[6], s[7] + w * d[7], s[8] + w * d[8], s[9] + w * d[9], s[10] + w * d[10],
+            s[11] + w * d[11], s[12] + w * d[12], s[13] + w * d[13], s[14] + w * d[14], s[15] + w * d[15])
+
+
+_NO_RATES = (0.0,) * STATE_SIZE
 
 
 @kernel(inline="always")
 def rk4_step(y, counts, prm: PlantParams, dt_s: float) -> None:
-    """One classical RK4 step (§3.4.4) with the valves of `valve_counts`. The stage states need
-    only the entries the right-hand side reads (theta, omega, p, m); the accumulators behind them
-    are integrated, never fed back."""
+    """One classical RK4 step (§3.4.4) with the valves of `valve_counts`: stages at 0, dt/2,
+    dt/2, dt weighted 1, 2, 2, 1. The stage states need only the entries the right-hand side
+    reads (theta, omega, p, m); the accumulators behind them are integrated, never fed back."""
     x = _fed_back(y)
-    dx1, r1 = _rates(x, counts, prm)
-    dx2, r2 = _rates(_stage(x, 0.5 * dt_s, dx1), counts, prm)
-    dx3, r3 = _rates(_stage(x, 0.5 * dt_s, dx2), counts, prm)
-    dx4, r4 = _rates(_stage(x, dt_s, dx3), counts, prm)
-    for i in range(FED_BACK):
-        y[i] += dt_s / 6.0 * (dx1[i] + 2.0 * dx2[i] + 2.0 * dx3[i] + dx4[i])
-    for i in range(STATE_SIZE - FED_BACK):
-        y[FED_BACK + i] += dt_s / 6.0 * (r1[i] + 2.0 * r2[i] + 2.0 * r3[i] + r4[i])
+    d = _NO_RATES
+    total = _NO_RATES
+    for stage in range(4):
+        xs = x if stage == 0 else _stage(x, dt_s if stage == 3 else 0.5 * dt_s, d)
+        d = _rates(xs, counts, prm)
+        total = d if stage == 0 else _plus_scaled(total, 1.0 if stage == 3 else 2.0, d)
+    for i in range(STATE_SIZE):
+        y[i] += dt_s / 6.0 * total[i]
 
 
 @kernel(inline="always")
