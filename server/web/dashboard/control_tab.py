@@ -47,7 +47,7 @@ class ControlTab:
                 form.number(gui, "Velocity cut-off (Hz)", "controller.velocity_cutoff_hz", unit="Hz")
         self.start.on_click(self._start)
         self.stop.on_click(self._stop)
-        self.calculated_ps = ctx.defer(self._show_calculated)
+        ctx.defer(self._show_calculated)
 
     # -- actions ---------------------------------------------------------------------------------
     def _start(self, event: Any) -> None:

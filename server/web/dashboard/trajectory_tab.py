@@ -65,7 +65,7 @@ class TrajectoryTab:
                 title="Desired trajectory (preview)", aspect=1.6,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
             )
-        self.preview = ctx.defer(self._show_preview)
+        ctx.defer(self._show_preview)
 
     def _show_preview(self) -> None:
         t, th = preview_series(self.ctx.service.config)
