@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -81,3 +82,30 @@ def test_a_bad_environment_value_is_one_line_and_exit_status_2_not_a_traceback(t
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "PPAM_TOKEN" in lines[0] and "16" in lines[0], proc.stderr
+
+
+
+_BLAS_THREADS = ("import server.cli.main, scipy.linalg, numpy, os; "
+                 "print(os.environ['OPENBLAS_NUM_THREADS'], len(os.listdir('/proc/self/task')))")
+
+
+def _blas_process(user_value: str | None) -> tuple[str, int]:
+    """(OPENBLAS_NUM_THREADS, threads) of a process that loads `ppam`, numpy and scipy's BLAS."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if user_value is not None:
+        env["OPENBLAS_NUM_THREADS"] = user_value
+    out = subprocess.run([sys.executable, "-c", _BLAS_THREADS], capture_output=True, text=True, env=env, check=True)
+    value, threads = out.stdout.split()
+    return value, int(threads)
+
+
+def test_ppam_processes_run_blas_on_one_thread():
+    # without it OpenBLAS starts a thread per further core for numpy's and for scipy's BLAS, and
+    # spins them after every call
+    assert _blas_process(None) == ("1", 1)
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: OpenBLAS starts no thread whatever the setting")
+def test_a_blas_thread_count_set_by_the_user_is_kept():
+    value, threads = _blas_process("2")
+    assert value == "2" and threads > 1
