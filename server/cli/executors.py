@@ -89,8 +89,13 @@ class WorkerPool(Executor):
 
     def crash_report(self) -> str:
         """Which workers died and how (after a batch failed with BrokenProcessPool)."""
+        if self._pool is not None:
+            # The broken pool's own thread reaps its workers. Reading an exit code meanwhile can
+            # lose it: of two threads in waitpid on one child, the loser gets no status (seen on
+            # a loaded machine: the killed worker reported as still running).
+            self._pool.shutdown(wait=True, cancel_futures=True)
         for p in self._processes:
-            p.join(timeout=1.0)  # the pool is tearing down: let every exit code settle
+            p.join(timeout=1.0)
         dead = [p for p in self._processes if p.exitcode not in (None, 0)] or self._processes
         what = ", ".join(f"{p.pid} ({_how_it_ended(p.exitcode)})" for p in dead)
         return f"a worker process died while running the batch: {what}; its results are lost"
