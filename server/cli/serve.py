@@ -39,7 +39,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, _stopped)
         freeze_loaded_heap()
+        # uvloop and httptools (C) instead of asyncio's loop and h11 (pure Python): the API and
+        # hostile-client tests' web process used ~15 % less CPU (measured)
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
+                    loop="uvloop", http="httptools",
                     proxy_headers=False, server_header=False, timeout_graceful_shutdown=GRACEFUL_S,
                     ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves
     except ServiceStopped as stop:
