@@ -1,11 +1,13 @@
 """Dashboard pieces that need no browser: config field metadata, the study plot data, the
 telemetry hub window, the lease, operator names and sessions, the trip banner text, token
-handling and bind refusal."""
+handling and bind refusal, the relay's matching of viser clients to logins."""
 
 from __future__ import annotations
 
+import asyncio
 import os
 import stat
+import threading
 
 import numpy as np
 import pytest
@@ -14,13 +16,22 @@ from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.studies.sweep import FrequencySweep, SweepResult, SweepRow
 from server.datadir import StartRefused
 from server.runs.channels import channel_values
-from server.web.auth import Authenticator, OperatorToken, SessionStore, check_bind, operator_name, resolve_token
+from server.web.auth import (
+    Authenticator,
+    OperatorToken,
+    Principal,
+    SessionStore,
+    check_bind,
+    operator_name,
+    resolve_token,
+)
 from server.web.dashboard.fields import field_info, nest
 from server.web.dashboard.identify_panel import parse_run_ids
 from server.web.dashboard.safety_bar import trip_banner_html, trip_text
 from server.web.dashboard.study_tab import curves, parse_frequencies
 from server.web.lab_service import Invalid
 from server.web.lease import ControlLease, LeaseHeld
+from server.web.relay import ViserSessions, claim_or_close
 from server.web.telemetry_hub import WINDOW_CHANNELS, TelemetryHub
 
 
@@ -196,3 +207,31 @@ def test_a_deferred_part_is_computed_once_a_browser_needs_it_and_again_only_afte
         assert shown == [0, 1]
     finally:
         server.stop()
+
+
+def test_a_viser_callback_later_than_the_relay_waited_never_gets_the_next_browsers_login() -> None:
+    ada, bob = Principal("session", "session-a", "Ada"), Principal("session", "session-b", "Bob")
+    sessions = ViserSessions()
+    claimed_ada, _ = sessions.expect(ada)
+    sessions.cancel(claimed_ada, callback_may_follow=True)  # viser accepted it, its callback is late
+    claimed_bob, slot_bob = sessions.expect(bob)
+    assert sessions.bind(7) is None  # Ada's late callback takes her placeholder: the relay closes it
+    assert sessions.principal_of(7) is None and not claimed_bob.is_set()
+    assert sessions.bind(8) == bob and slot_bob == [8] and claimed_bob.is_set()
+
+
+def test_a_claim_viser_refused_leaves_no_placeholder() -> None:
+    ada = Principal("session", "session-a", "Ada")
+    sessions = ViserSessions()
+    claimed, _ = sessions.expect(ada)
+    sessions.cancel(claimed, callback_may_follow=False)  # closed by viser: no callback will come
+    claimed_again, _ = sessions.expect(ada)
+    assert sessions.bind(9) == ada and claimed_again.is_set()
+
+
+def test_the_relay_waits_for_a_slow_connect_callback_and_stops_when_viser_closes() -> None:
+    late = threading.Event()
+    threading.Timer(0.3, late.set).start()  # a loaded machine: the callback comes after a delay
+    assert asyncio.run(claim_or_close(late, still_open=lambda: True)) is True
+    assert asyncio.run(claim_or_close(threading.Event(), still_open=lambda: False)) is False
+    assert asyncio.run(claim_or_close(threading.Event(), still_open=lambda: True, hang_s=0.0)) is False
