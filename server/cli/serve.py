@@ -39,10 +39,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, _stopped)
         freeze_loaded_heap()
-        # uvloop and httptools (C) instead of asyncio's loop and h11 (pure Python): the API and
-        # hostile-client tests' web process used ~15 % less CPU (measured)
+        # httptools (C) instead of h11 (pure Python) parses HTTP: the API and hostile-client tests
+        # used ~7 % less CPU (measured). asyncio's loop, not uvloop: no gain measured, and libuv
+        # runs due timers before reading, so on a stalled loop the keep-alive timeout closed a
+        # connection whose next request had already arrived (a client saw "disconnected").
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
-                    loop="uvloop", http="httptools",
+                    loop="asyncio", http="httptools",
                     proxy_headers=False, server_header=False, timeout_graceful_shutdown=GRACEFUL_S,
                     ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves
     except ServiceStopped as stop:
