@@ -1,5 +1,14 @@
 """One compile policy for every kernel: cached to disk (warm start), numpy error model (no
-per-division zero checks in the 50 us plant loop).
+per-division zero checks in the 50 us plant loop), and two of LLVM's fast-math licences:
+
+- `contract`: a*b + c as one fused multiply-add, rounded once instead of twice;
+- `arcp`: x / c as x * (1/c), so a division by a parameter becomes a multiplication by a
+  reciprocal computed once.
+
+The right-hand side was bound by the divider (about 23 divisions per evaluation), and these two
+cut a 6 s simulation by about a third. Each changes a result by an ulp at most, far below RK4's
+truncation error at 50 us. The licences that could change what the code means stay off: no
+`nnan`/`ninf` (NaN and infinity tests kept), no `reassoc` (sums keep their order), no `afn`.
 
 numba checks a cached kernel against its own source file only, but a kernel carries the code
 of the kernels it calls from other files: after an edit of plant.py, simulate.py's cached
@@ -51,4 +60,4 @@ caching.CacheImpl._locator_classes[:0] = [
     for base in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator)
 ]
 
-kernel = partial(njit, cache=True, error_model="numpy")
+kernel = partial(njit, cache=True, error_model="numpy", fastmath={"contract", "arcp"})

@@ -76,13 +76,14 @@ def _muscle_rates(
 # passed the whole PlantParams by value (~45 floats through the stack): a simulation took ~19 %
 # longer. Four inlined copies (one per stage) took ~22 s more to compile from cold, the loop ~1 s.
 @kernel(inline="always")
-def _rates(x: tuple[float, ...], counts: tuple[float, float, float, float], prm: PlantParams) -> tuple[float, ...]:
-    """The right-hand side at the fed-back state x = (theta, omega, p1, p2, m1, m2) with the
-    valves of `valve_counts`: dy/dt in the state's layout (THETA ... AIR_DRAWN2). Values, not
-    stores to an array: RK4 then sums its stages without work arrays."""
-    theta, omega, p1, p2, m1, m2 = x
+def _rates(
+    x: tuple[float, ...], sin_t: float, cos_t: float, counts: tuple[float, float, float, float], prm: PlantParams
+) -> tuple[float, ...]:
+    """The right-hand side at the fed-back state x = (theta, omega, p1, p2, m1, m2), with sin and
+    cos of its theta, and the valves of `valve_counts`: dy/dt in the state's layout (THETA ...
+    AIR_DRAWN2). Values, not stores to an array: RK4 then sums its stages without work arrays."""
+    _, omega, p1, p2, m1, m2 = x
     atm = prm.pneu.atm_pa
-    sin_t, cos_t = math.sin(theta), math.cos(theta)
     _, t1, _, v1, dv1 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 1)
     _, t2, _, v2, dv2 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 2)
     torque = joint_torque_nm((p1 - atm) * 1e-5, (p2 - atm) * 1e-5, t1, t2)
@@ -103,7 +104,7 @@ def _fed_back(y) -> tuple[float, float, float, float, float, float]:
 def plant_rhs(y, signals, prm: PlantParams, dy) -> None:
     """The right-hand side (_rates) as a whole state derivative into `dy`, for an integrator that
     takes one (tests/test_invariants.py checks RK4 against scipy's DOP853 with it)."""
-    rates = _rates(_fed_back(y), valve_counts(signals, prm), prm)
+    rates = _rates(_fed_back(y), math.sin(y[THETA]), math.cos(y[THETA]), valve_counts(signals, prm), prm)
     for i in range(STATE_SIZE):
         dy[i] = rates[i]
 
@@ -124,6 +125,22 @@ def _plus_scaled(s: tuple[float, ...], w: float, d: tuple[float, ...]) -> tuple[
 
 
 _NO_RATES = (0.0,) * STATE_SIZE
+ROTATION_SERIES_MAX_RAD = 0.01  # |delta| up to which `sin_cos_after` sums its series
+
+
+@kernel(inline="always")
+def sin_cos_after(a_rad: float, sin_a: float, cos_a: float, delta_rad: float) -> tuple[float, float]:
+    """sin and cos of a + delta from those of a, by the angle-addition formulas with the Taylor
+    series of sin(delta) to delta^5 and cos(delta) to delta^6: for |delta| <= 0.01 the first term
+    left out is below 3e-18, under an ulp of the result. An RK4 stage moves theta by
+    h * omega, ~1e-3 rad at most, and libm's sincos was a fifth of a simulation's time; a larger
+    delta takes the library's functions."""
+    if abs(delta_rad) > ROTATION_SERIES_MAX_RAD:
+        return math.sin(a_rad + delta_rad), math.cos(a_rad + delta_rad)
+    d2 = delta_rad * delta_rad
+    sin_d = delta_rad * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0))
+    cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0))
+    return sin_a * cos_d + cos_a * sin_d, cos_a * cos_d - sin_a * sin_d
 
 
 @kernel(inline="always")
@@ -132,11 +149,14 @@ def rk4_step(y, counts, prm: PlantParams, dt_s: float) -> None:
     dt/2, dt weighted 1, 2, 2, 1. The stage states need only the entries the right-hand side
     reads (theta, omega, p, m); the accumulators behind them are integrated, never fed back."""
     x = _fed_back(y)
+    sin_0, cos_0 = math.sin(x[0]), math.cos(x[0])
     d = _NO_RATES
     total = _NO_RATES
     for stage in range(4):
-        xs = x if stage == 0 else _stage(x, dt_s if stage == 3 else 0.5 * dt_s, d)
-        d = _rates(xs, counts, prm)
+        h = 0.0 if stage == 0 else (dt_s if stage == 3 else 0.5 * dt_s)
+        xs = x if stage == 0 else _stage(x, h, d)
+        sin_t, cos_t = (sin_0, cos_0) if stage == 0 else sin_cos_after(x[0], sin_0, cos_0, h * d[0])
+        d = _rates(xs, sin_t, cos_t, counts, prm)
         total = d if stage == 0 else _plus_scaled(total, 1.0 if stage == 3 else 2.0, d)
     for i in range(STATE_SIZE):
         y[i] += dt_s / 6.0 * total[i]

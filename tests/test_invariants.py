@@ -131,3 +131,13 @@ def test_air_drawn_in_through_an_exhaust_is_neither_air_in_nor_air_out(default_c
     assert y[pl.P1] > 0.8e5
     assert y[pl.M1] - y0[pl.M1] == pytest.approx(y[pl.AIR_DRAWN1], rel=1e-9)
     assert y[pl.AIR_IN1] == 0.0 and y[pl.AIR_EX1] == 0.0 and y[pl.EXERGY_EX1] == 0.0
+
+
+@pytest.mark.parametrize("angle_rad", [-2.8, -0.6, 0.0, 0.3, 1.4, 3.1])
+@pytest.mark.parametrize("delta_rad", [-0.01, -1.3e-3, -2e-7, 0.0, 4e-5, 9e-4, 0.01, 0.02, -0.5])
+def test_a_stage_angle_has_the_sine_and_cosine_of_the_library_to_an_ulp(angle_rad, delta_rad):
+    # RK4's stages rotate the step's sin/cos by h*omega instead of calling sincos (SPEC §1 theta);
+    # the largest |delta| take the library's functions, which must join without a seam.
+    sin_t, cos_t = pl.sin_cos_after(angle_rad, math.sin(angle_rad), math.cos(angle_rad), delta_rad)
+    assert sin_t == pytest.approx(math.sin(angle_rad + delta_rad), abs=4.5e-16)
+    assert cos_t == pytest.approx(math.cos(angle_rad + delta_rad), abs=4.5e-16)
