@@ -144,12 +144,14 @@ def sin_cos_after(a_rad: float, sin_a: float, cos_a: float, delta_rad: float) ->
 
 
 @kernel(inline="always")
-def rk4_step(y, counts, prm: PlantParams, dt_s: float) -> None:
+def rk4_step(y, sin_0: float, cos_0: float, counts, prm: PlantParams, dt_s: float) -> tuple[float, float]:
     """One classical RK4 step (§3.4.4) with the valves of `valve_counts`: stages at 0, dt/2,
     dt/2, dt weighted 1, 2, 2, 1. The stage states need only the entries the right-hand side
-    reads (theta, omega, p, m); the accumulators behind them are integrated, never fed back."""
+    reads (theta, omega, p, m); the accumulators behind them are integrated, never fed back.
+    Takes sin and cos of y's theta and returns those of the new theta, so that a run of steps
+    calls sincos once (`advance` starts each run from the library's values: the rotations'
+    rounding, an ulp each, cannot build up over more than one controller period)."""
     x = _fed_back(y)
-    sin_0, cos_0 = math.sin(x[0]), math.cos(x[0])
     d = _NO_RATES
     total = _NO_RATES
     for stage in range(4):
@@ -160,6 +162,7 @@ def rk4_step(y, counts, prm: PlantParams, dt_s: float) -> None:
         total = d if stage == 0 else _plus_scaled(total, 1.0 if stage == 3 else 2.0, d)
     for i in range(STATE_SIZE):
         y[i] += dt_s / 6.0 * total[i]
+    return sin_cos_after(x[0], sin_0, cos_0, dt_s / 6.0 * total[0])
 
 
 @kernel(inline="always")
@@ -177,11 +180,12 @@ def advance(y, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm
     On return `active` holds `pending`: the command now in effect.
     """
     counts = valve_counts(active, prm)
+    sin_t, cos_t = math.sin(y[THETA]), math.cos(y[THETA])
     for step in range(n_steps):
         if step == delay_steps:
             _issue(active, pending)
             counts = valve_counts(active, prm)
-        rk4_step(y, counts, prm, dt_s)
+        sin_t, cos_t = rk4_step(y, sin_t, cos_t, counts, prm, dt_s)
     if delay_steps >= n_steps:
         _issue(active, pending)
 

@@ -141,3 +141,17 @@ def test_a_stage_angle_has_the_sine_and_cosine_of_the_library_to_an_ulp(angle_ra
     sin_t, cos_t = pl.sin_cos_after(angle_rad, math.sin(angle_rad), math.cos(angle_rad), delta_rad)
     assert sin_t == pytest.approx(math.sin(angle_rad + delta_rad), abs=4.5e-16)
     assert cos_t == pytest.approx(math.cos(angle_rad + delta_rad), abs=4.5e-16)
+
+
+def test_the_sine_and_cosine_carried_through_a_controller_period_stay_within_ten_ulps(default_config):
+    # `advance` calls sincos once per period and rotates it along its 40 RK4 steps: a fast swing
+    # (1000 deg/s, valves driving it) must not let the carried values drift from theta's own.
+    prm, y = _holding_state(default_config, theta_rad=math.radians(-20), omega_rad_s=math.radians(1000))
+    counts = pl.valve_counts(np.array([1, 1, 0, 0, 0, 0, 1, 1], dtype=np.int64), prm)
+    sin_t, cos_t = math.sin(y[pl.THETA]), math.cos(y[pl.THETA])
+    theta_0 = y[pl.THETA]
+    for _ in range(40):
+        sin_t, cos_t = pl.rk4_step(y, sin_t, cos_t, counts, prm, PLANT_STEP_S)
+    assert abs(y[pl.THETA] - theta_0) > math.radians(1)  # it really swung
+    assert sin_t == pytest.approx(math.sin(y[pl.THETA]), abs=10 * 2.2e-16)
+    assert cos_t == pytest.approx(math.cos(y[pl.THETA]), abs=10 * 2.2e-16)
