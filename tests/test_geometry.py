@@ -101,3 +101,16 @@ def test_drawn_attachment_points_span_the_modelled_rod_lengths(joint):
             eps = muscle_geometry(th, joint, m)[0]
             length = math.dist(b, d)
             assert eps == pytest.approx(joint.eps_c_pct + (lc - length) / joint.l0_m * 100, rel=1e-12)
+
+
+def test_the_volume_fit_and_its_slope_are_equation_2_3():
+    # SPEC §2's coefficients, evaluated by numpy's polynomial class: the kernel's Estrin form
+    # must be the same polynomial to rounding, and its slope the polynomial's derivative.
+    from numpy.polynomial import Polynomial
+
+    from ppam_core.muscle import volume_function, volume_function_slope
+
+    fit = Polynomial([71728.0, 30080.0, -2386.3, 113.82, -2.6296, 0.02254])
+    for eps_pct in (0.5, 5.0, 12.5, 20.0, 35.0, 41.0):
+        assert volume_function(eps_pct) == pytest.approx(fit(eps_pct), rel=1e-14)
+        assert volume_function_slope(eps_pct) == pytest.approx(fit.deriv()(eps_pct), rel=1e-13)
