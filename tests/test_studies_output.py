@@ -73,3 +73,31 @@ def test_study_reports_a_config_error_by_key(capsys):
     rc, out, err = run_cli(capsys, "study", "sweep", "--frequencies", "9", "--ps-range", "30:30:1", "--workers", "1")
     assert rc == 2
     assert "trajectory.frequency_hz" in err and out == ""
+
+
+def test_the_sweep_figure_keeps_every_text_inside_the_image_with_five_digit_values(tmp_path, monkeypatch):
+    # The sweep's figure is placed by hand (figures.SWEEP_MARGINS), not measured: a label that the
+    # margins cut would be lost from the PNG without an error.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from ppam_core.studies.sweep import FrequencySweep, SweepResult, SweepRow
+    from server.studies import figures as sf
+
+    drawn = []
+    save = sf._save
+    monkeypatch.setattr(sf, "_save", lambda fig, path, **kw: (drawn.append(fig), save(fig, path, **kw))[1])
+    rows = [SweepRow(ps_nm=ps, air_in_mg=1.0, air_out_mg=1.0, exergy_in_j=-12345.0 + 900.0 * ps, exergy_out_j=1.0,
+                     valve_in_ms=1.0, valve_out_ms=1.0, valve_total_ms=99999.0 - 50.0 * ps, rms_error_deg=0.1,
+                     pressure_clamped_fraction=0.2 if ps > 40 else 0.0) for ps in range(6, 53)]
+    freqs = [FrequencySweep(f, 20.0, 12.0, 12.0, (10.0, 14.0), rows) for f in (1.5, 1.75, 2.0, 2.25)]
+    sf.sweep_figure(SweepResult(freqs, 3.0), tmp_path / "sweep.png")
+    fig = drawn[0]
+    fig.set_dpi(sf.DPI)  # as saved
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    # everything drawn (axes with their tick and axis labels, titles, legends), in inches
+    tight = fig.get_tightbbox(canvas.get_renderer())
+    width_in, height_in = fig.get_size_inches()
+    assert tight.x0 >= 0.0 and tight.y0 >= 0.0, tight
+    assert tight.x1 <= width_in and tight.y1 <= height_in, tight
+    assert tight.width > 0.9 * width_in  # the axes fill the image: the check measured the plot

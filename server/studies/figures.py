@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,9 +43,30 @@ def _subplots(rows: int = 1, cols: int = 1, figsize: tuple[float, float] = (8, 4
     return fig, fig.subplots(rows, cols, **kw)
 
 
-def _save(fig: Figure, path: Path, rect: tuple[float, float, float, float] = (0, 0, 1, 1)) -> Path:
-    """`rect` leaves room for a figure legend outside the axes."""
-    fig.tight_layout(rect=rect)
+@dataclass(frozen=True)
+class Margins:
+    """Subplot placement in fractions of the figure (matplotlib's subplots_adjust)."""
+
+    left: float
+    right: float
+    bottom: float
+    top: float
+    hspace: float
+
+
+# The sweep's figure has the same labels whatever the sweep; placed by hand, it skips
+# tight_layout's measuring of every text (0.2 s of the 235-run sweep's ~4 s). Room is left for
+# five-digit tick labels (tests/test_studies_output.py checks that every text stays inside).
+SWEEP_MARGINS = Margins(left=0.105, right=0.98, bottom=0.06, top=0.93, hspace=0.06)
+
+
+def _save(fig: Figure, path: Path, rect: tuple[float, float, float, float] = (0, 0, 1, 1),
+          margins: Margins | None = None) -> Path:
+    """`rect` leaves room for a figure legend outside the axes; `margins` place the axes instead."""
+    if margins is None:
+        fig.tight_layout(rect=rect)
+    else:
+        fig.subplots_adjust(**asdict(margins))
     fig.savefig(path, dpi=DPI)
     return path
 
@@ -148,7 +170,7 @@ def sweep_figure(result: SweepResult, path: Path) -> Path:
     ax_x.set_title(f"Figure 4.8: energy and valve action against p_s (dotted: our calculated p_s;\n"
                    f"★ the thesis's optimum on our curve; x: desired pressure at the {clamp_abs:g} bar abs clamp)",
                    fontsize=10)
-    return _save(fig, path)
+    return _save(fig, path, margins=SWEEP_MARGINS)
 
 
 # ---- table 4.2 (Figures 4.4-4.7) ------------------------------------------------------------
