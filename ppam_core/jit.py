@@ -9,6 +9,8 @@ The right-hand side was bound by the divider (about 23 divisions per evaluation)
 cut a 6 s simulation by about a third. Each changes a result by an ulp at most, far below RK4's
 truncation error at 50 us. The licences that could change what the code means stay off: no
 `nnan`/`ninf` (NaN and infinity tests kept), no `reassoc` (sums keep their order), no `afn`.
+One kernel gives the same bits on every run; two kernels that inline the same function may
+fuse it differently, so results of different kernels are compared with a tolerance, never bits.
 
 numba checks a cached kernel against its own source file only, but a kernel carries the code
 of the kernels it calls from other files: after an edit of plant.py, simulate.py's cached
