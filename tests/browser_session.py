@@ -24,6 +24,10 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftsha
         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-accelerated-2d-canvas"]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 expect.set_options(timeout=20_000)  # a loaded 2-core machine: waits, never timings
+# Every page's actions and event waits (clicks, screenshots, downloads): seen on an overloaded
+# host (4 workers and a busy core), a download took over 30 s to start and a chart over 50 s to
+# settle for its screenshot. A bound for a hang, not a timing.
+PAGE_TIMEOUT_MS = 60_000
 
 
 # Headless Chromium draws WebGL on the CPU (SwiftShader): at 60 animation frames a second an open
@@ -50,7 +54,8 @@ FRAMES_AT_5_HZ = """(() => {
 
 
 class FiveHertzBrowser:
-    """The launched Chromium, whose every context draws animation frames at 5 Hz."""
+    """The launched Chromium, whose every context draws animation frames at 5 Hz and waits up
+    to PAGE_TIMEOUT_MS."""
 
     def __init__(self, browser: Browser):
         self._browser = browser
@@ -58,6 +63,7 @@ class FiveHertzBrowser:
     def new_context(self, **options: Any) -> BrowserContext:
         context = self._browser.new_context(**options)
         context.add_init_script(FRAMES_AT_5_HZ)
+        context.set_default_timeout(PAGE_TIMEOUT_MS)
         return context
 
     def new_page(self, **options: Any) -> Page:
@@ -123,7 +129,6 @@ VIEWPORT = {"width": 1280, "height": 800}
 def log_in(browser, url: str, name: str, viewport: dict | None = None):
     """A fresh browser context (its own cookie jar: a second login), logged in as `name`."""
     page = browser.new_context(viewport=viewport or VIEWPORT, accept_downloads=True).new_page()
-    page.set_default_timeout(30_000)
     page.goto(url + "/login")
     page.get_by_label("Operator name").fill(name)
     page.get_by_label("Operator token").fill(TOKEN)

@@ -24,7 +24,6 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
     op.delete("/api/lease")  # the shared service in its starting state, the lease free for the browser's session
     api = httpx.Client(base_url=served.url, timeout=30.0)
     page = browser.new_page(viewport={"width": 1500, "height": 1100}, accept_downloads=True)
-    page.set_default_timeout(60_000)
 
     # log in
     page.goto(served.url + "/")
@@ -132,7 +131,6 @@ def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, br
     """The Valve Test tab's Rig check folder on the simulated rig: the channels at rest, the
     simulated hand's swing after a confirmation, every valve step skipped (each a failure)."""
     page = browser.new_page(viewport={"width": 1500, "height": 1100})
-    page.set_default_timeout(30_000)
     page.goto(served.url + "/")
     page.get_by_label("Operator name").fill("Rita")
     page.get_by_label("Operator token").fill(TOKEN)

@@ -40,7 +40,6 @@ def operator(served: Served) -> httpx.Client:
 def page(served: Served, browser):  # noqa: F811
     context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
     pg = context.new_page()
-    pg.set_default_timeout(30_000)
     pg.goto(served.url + "/login")
     pg.get_by_label("Operator name").fill("Wes")
     pg.get_by_label("Operator token").fill(TOKEN)
