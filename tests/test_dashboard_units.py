@@ -209,6 +209,39 @@ def test_a_deferred_part_is_computed_once_a_browser_needs_it_and_again_only_afte
         server.stop()
 
 
+def test_a_value_typed_in_a_browser_survives_a_config_echo_that_comes_before_its_callback() -> None:
+    """viser stores a browser's value at once but runs its callback later, in a thread pool. A
+    configuration change mirrored into the form in between must not overwrite the typing (on a
+    loaded host the typed 9 Hz was replaced by the applied 1.5 Hz, then "applied" without a word)."""
+    import viser
+    from viser._messages import GuiUpdateMessage
+
+    from ppam_core.config import load_config
+    from server.web.dashboard.fields import BoundField, Slot
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        key = "trajectory.frequency_hz"
+        cfg = load_config()
+        handle = server.gui.add_number("Frequency (Hz)", cfg.trajectory.frequency_hz)
+        slot = Slot(key, "Frequency (Hz)", "root", 0.0, lambda gui, order: handle, key=key)
+        field = BoundField(None, slot, handle, None)  # type: ignore[arg-type] - mirror needs no view
+        typed = cfg.trajectory.frequency_hz + 1.0
+        # the browser's message, handled as viser handles it; no browser of that id, so no callback yet
+        asyncio.run(server.gui._handle_gui_updates(4242, GuiUpdateMessage(handle._impl.uuid, {"value": typed})))
+        assert handle.value == typed and field.editing()
+        other = cfg.model_copy(update={"run": cfg.run.model_copy(update={"duration_s": 3.0})})
+        field.mirror(other)  # another input's apply: this one is left alone
+        assert handle.value == typed
+        field.mirror(other, force=True)  # a refusal reverts it to the applied value
+        assert handle.value == cfg.trajectory.frequency_hz and not field.editing()
+        moved = cfg.model_copy(update={"trajectory": cfg.trajectory.model_copy(update={"frequency_hz": 2.5})})
+        field.mirror(moved)  # and it follows the configuration again
+        assert handle.value == 2.5
+    finally:
+        server.stop()
+
+
 def test_a_viser_callback_later_than_the_relay_waited_never_gets_the_next_browsers_login() -> None:
     ada, bob = Principal("session", "session-a", "Ada"), Principal("session", "session-b", "Bob")
     sessions = ViserSessions()

@@ -13,6 +13,8 @@ Rules (issue 11, item 1):
   with the reason beside the field (and a notification).
 - An observer's inputs are disabled and follow the applied configuration live; an edit that
   reaches the server anyway (a race with a take-over) is reverted, never applied.
+- A configuration change mirrored into the forms leaves alone an input that holds typing not yet
+  applied, until its own apply or refusal; losing the control lease drops that typing.
 - Start reads the holder's inputs again and validates the whole configuration, so no half-typed
   value can start.
 Every number's allowed range comes from the pydantic schema (ppam_core/config.py) and is shown
@@ -23,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import threading
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -180,7 +181,10 @@ class BoundField:
     def __init__(self, view: FormView, slot: Slot, handle: Any, message: Any):
         self.view, self.slot, self.handle, self.message = view, slot, handle, message
         self._timer: threading.Timer | None = None
-        self._edited_at = -1e9
+        # The value the server last put in this input or applied from it. viser stores a browser's
+        # value before its callback runs (in a thread pool, late on a loaded host): an input that
+        # differs from this holds typing whose apply is still to come.
+        self._agreed = handle.value if slot.bound else None
         if slot.bound:
             handle.on_update(self._changed)
 
@@ -202,7 +206,7 @@ class BoundField:
         return nest(self.slot.key or "", self.config_value())
 
     def editing(self) -> bool:
-        return self._timer is not None or time.monotonic() - self._edited_at < 3 * DEBOUNCE_S
+        return self._timer is not None or self.handle.value != self._agreed
 
     def mirror(self, cfg: ExperimentConfig, force: bool = False) -> None:
         # leave an input alone while its holder is typing in it (its own apply is still to come)
@@ -211,6 +215,7 @@ class BoundField:
         want = self.display(cfg)
         if self.handle.value != want:
             self.handle.value = want  # programmatic: its callback sees client None and ignores it
+        self._agreed = want
 
     def say(self, text: str) -> None:
         if self.message is None:
@@ -222,7 +227,6 @@ class BoundField:
     def revert(self, reason: str) -> None:
         """Back to the applied value, with the reason beside the field."""
         self._cancel()
-        self._edited_at = -1e9
         self.mirror(self.view.form.ctx.service.config, force=True)
         self.say(reason)
 
@@ -238,7 +242,6 @@ class BoundField:
         if holder is not None:
             self.revert(f"read-only: {holder} has control (press Take control to edit)")
             return
-        self._edited_at = time.monotonic()
         self._cancel()
         self._timer = threading.Timer(DEBOUNCE_S, self._apply, args=(event,))
         self._timer.daemon = True
@@ -249,12 +252,13 @@ class BoundField:
         form, slot = self.view.form, self.slot
 
         def do(who: Principal) -> None:
+            typed = self.handle.value
             with form._lock:
                 if slot.apply is not None:
                     slot.apply(self.view, who)
                 else:
                     form.ctx.service.update_config(self.partial(), who)
-            self._edited_at = -1e9
+            self._agreed = typed
             self.say("")
             form.ctx.config_changed()
 
@@ -310,8 +314,10 @@ class FormView:
         for f in self.fields.values():
             if f.slot.leased:
                 f.handle.disabled = read_only
-                if read_only:
+                if read_only:  # someone else took control: typing not yet applied is dropped
                     f._cancel()
+                    if f.slot.bound:
+                        f.mirror(self.form.ctx.service.config, force=True)
 
     def close(self) -> None:
         for f in self.fields.values():
