@@ -125,6 +125,37 @@ def test_the_observers_typing_never_reaches_the_operators_form_or_the_run(served
     api.close()
 
 
+def test_each_browser_reviews_and_downloads_the_stored_run_it_picked(served: Served, two, tmp_path) -> None:
+    ada, bob = two
+    api = httpx.Client(base_url=served.url, timeout=30.0)
+
+    def finished_experiments() -> list[dict]:
+        return [r for r in api.get("/api/runs").json() if r["status"] == "done" and not (r.get("summary") or {}).get("kind")]
+
+    ada.get_by_role("tab", name="Control").click()
+    while len(finished_experiments()) < 2:  # the first test's run is one
+        ada.get_by_role("button", name="Start", exact=True).click()
+        ada.get_by_text("Run started").first.wait_for()
+        assert wait_status(api, api.get("/api/runs").json()[0]["id"], ("done", "aborted", "failed"),
+                           timeout_s=60)["status"] == "done"
+    newest, older = (r["id"] for r in finished_experiments()[:2])
+    for page in (ada, bob):  # a finished run: each picker has it picked, with its link and energy
+        page.get_by_role("tab", name="Plotting").click()
+        page.get_by_role("link", name=f"Review run {newest} in the workspace").wait_for()
+    bob.get_by_role("combobox", name="Run").click()
+    bob.get_by_role("option", name=re.compile(rf"^run {older} · done")).click()
+    bob.get_by_role("link", name=f"Review run {older} in the workspace").wait_for()
+    bob.get_by_text(f"Run {older} (done), per period").wait_for()
+    time.sleep(1.0)  # several status refreshes: Bob's pick reaches no other browser
+    expect(ada.get_by_role("link", name=f"Review run {newest} in the workspace")).to_be_visible()
+    expect(ada.get_by_role("combobox", name="Run")).to_have_value(re.compile(rf"^run {newest} · done"))
+    for page, run_id in ((ada, newest), (bob, older)):  # and each downloads its own pick
+        with page.expect_download() as dl:
+            page.get_by_role("button", name="Download report (JSON)").click()
+        assert dl.value.suggested_filename == f"run{run_id}_report.json"
+    api.close()
+
+
 def test_leak_test_and_calibration_buttons(served: Served, two) -> None:
     ada, _ = two
     ada.get_by_role("tab", name="Valve Test").click()

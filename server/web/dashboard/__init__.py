@@ -67,7 +67,7 @@ class Dashboard:
         self.control = ControlTab(self.ctx, self.form, tabs.add_tab("Control"))
         self.model = ModelTab(self.ctx, self.form, tabs.add_tab("Model"))
         self.trajectory = TrajectoryTab(self.ctx, self.form, tabs.add_tab("Trajectory"))
-        self.plotting = PlottingTab(self.ctx, tabs.add_tab("Plotting"))
+        self.plotting = PlottingTab(self.ctx, self.form, tabs.add_tab("Plotting"))
         valve_tab = tabs.add_tab("Valve Test")
         self.valves = ValveTestTab(self.ctx, self.form, valve_tab)
         self.calibration = CalibrationPanel(self.ctx, self.form, valve_tab)

@@ -1,7 +1,11 @@
 """Plotting tab: a link to the plot workspace (/workspace: big plots, zoom, review, overlays),
 live uPlot plots of the current run (angle, each muscle's pressure with valve actions, torque,
 p_s), the run history with downloads (CSV, MAT, MCAP, PDF and JSON report) and the energy table
-of the last run."""
+of the picked run.
+
+The live plots are the same for every browser (`server.gui`). The run picker, its review link
+and its energy table are each browser's own (`Form.local`): one browser picking a run to review
+must not change what another one reviews or downloads."""
 
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ import viser.uplot as uplot
 from server.runs.storage import TERMINAL_STATUSES
 from server.runs.tables import energy_rows, loop_line, tracking_line
 from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.fields import Form, FormView
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
 C = {name: i for i, name in enumerate(WINDOW_CHANNELS)}
@@ -20,6 +25,7 @@ WORKSPACE_LINK = ("**[Open the plot workspace](/workspace)**: large plots of you
                   "a shared time cursor, pause and scroll back, run review, overlays and comparison "
                   "with the simulation.")
 EMPTY = np.zeros(2)
+NO_RUN = "(none)"
 
 
 def _series(label: str, stroke: str, scale: str = "y", dash: list[float] | None = None) -> uplot.Series:
@@ -64,7 +70,7 @@ def energy_markdown(run: dict | None) -> str:
 
 
 class PlottingTab:
-    def __init__(self, ctx: DashboardContext, tab: Any):
+    def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
         opts = {"aspect": 2.2, "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
@@ -93,20 +99,24 @@ class PlottingTab:
                     (EMPTY,) * 2, (uplot.Series(label="t (s)"), _series("p_s (Nm)", "#ff7f0e")),
                     title="Stiffness parameter p_s", axes=_axes(), **opts)
             with gui.add_folder("Run history"):
-                self.runs = gui.add_dropdown("Run", ("(none)",), initial_value="(none)")
+                form.local("history_run", lambda g, o: g.add_dropdown("Run", (NO_RUN,), initial_value=NO_RUN, order=o),
+                           leased=False)
                 self.refresh_button = gui.add_button("Refresh list")
-                self.review_link = gui.add_markdown("")
+                form.local("history_link", lambda g, o: g.add_markdown("", order=o), leased=False)
+                # shared buttons: the click's browser says whose picked run to download
                 self.dl_csv = gui.add_button("Download CSV")
                 self.dl_mat = gui.add_button("Download MAT")
                 self.dl_mcap = gui.add_button("Download MCAP")
                 self.dl_pdf = gui.add_button("Download report (PDF)")
                 self.dl_json = gui.add_button("Download report (JSON)")
-            with gui.add_folder("Energy of the last run"):
-                self.energy = gui.add_markdown("No finished run yet.")
-        self._run_ids: dict[str, int] = {}
+            with gui.add_folder("Energy of the picked run"):
+                form.local("history_energy", lambda g, o: g.add_markdown(energy_markdown(None), order=o), leased=False)
+        # (run id by label, the picker's options, the label a changed list picks): replaced whole,
+        # so a browser connecting during a refresh never sees one list with another's pick
+        self._listing: tuple[dict[str, int], tuple[str, ...], str] = ({}, (NO_RUN,), NO_RUN)
         self._plotted = (None, -1, 0.0)
+        form.on_build.append(self._built)
         self.refresh_button.on_click(lambda _e: self.refresh_history())
-        self.runs.on_update(self._selected)
         self.dl_csv.on_click(lambda e: self._download(e, "csv"))
         self.dl_mat.on_click(lambda e: self._download(e, "mat"))
         self.dl_mcap.on_click(lambda e: self._download(e, "mcap"))
@@ -137,33 +147,51 @@ class PlottingTab:
 
     # -- history -------------------------------------------------------------------------------------
     def refresh_history(self) -> None:
+        """The stored runs into every browser's picker; a browser whose list changed gets the
+        newest finished experiment picked (a valve test's stored run, for ppam identify, has no
+        energy; a running one has none yet)."""
         runs = self.ctx.service.list_runs(50)
-        labels = {run_label(r): r["id"] for r in runs}
-        self._run_ids = labels
-        options = tuple(labels) or ("(none)",)
-        if tuple(self.runs.options) != options:
-            self.runs.options = options
-            # the newest experiment: a valve test's stored run (for ppam identify) has no energy
-            experiments = [run_label(r) for r in runs if not _test_kind(r)]
-            self.runs.value = (experiments or options)[0]
-        finished = next((r for r in runs if r["status"] in TERMINAL_STATUSES and not _test_kind(r)), None)
-        self.energy.content = energy_markdown(finished)
-        self._link_review(self._run_ids.get(self.runs.value))
+        run_ids = {run_label(r): r["id"] for r in runs}
+        options = tuple(run_ids) or (NO_RUN,)
+        experiments = [r for r in runs if not _test_kind(r)]
+        finished = [r for r in experiments if r["status"] in TERMINAL_STATUSES]
+        self._listing = (run_ids, options, run_label((finished or experiments)[0]) if experiments else options[0])
+        shown: dict[int | None, str] = {}  # one read per picked run, however many browsers picked it
+        for view in list(self.ctx.views.values()):
+            self._show(view, shown)
 
-    def _link_review(self, run_id: int | None) -> None:
-        self.review_link.content = "" if run_id is None else f"[Review run {run_id} in the workspace](/workspace?run={run_id})"
+    def _built(self, view: FormView) -> None:
+        view.handle("history_run").on_update(lambda event: self._picked(view) if event.client is not None else None)
+        self._show(view, {})
 
-    def _selected(self, _event: Any) -> None:
-        run_id = self._run_ids.get(self.runs.value)
-        self._link_review(run_id)
-        if run_id is not None:
-            try:
-                self.energy.content = energy_markdown(self.ctx.service.get_run(run_id))
-            except Exception as exc:  # noqa: BLE001
-                self.energy.content = f"Run {run_id}: {exc}"
+    def _show(self, view: FormView, shown: dict[int | None, str]) -> None:
+        _, options, newest = self._listing
+        picker = view.handle("history_run")
+        if tuple(picker.options) != options:
+            picker.options = options
+            picker.value = newest
+        self._picked(view, shown)
+
+    def _picked(self, view: FormView, shown: dict[int | None, str] | None = None) -> None:
+        run_id = self._listing[0].get(view.value("history_run"))
+        view.handle("history_link").content = (
+            "" if run_id is None else f"[Review run {run_id} in the workspace](/workspace?run={run_id})")
+        shown = {} if shown is None else shown
+        if run_id not in shown:
+            shown[run_id] = self._energy(run_id)
+        view.handle("history_energy").content = shown[run_id]
+
+    def _energy(self, run_id: int | None) -> str:
+        if run_id is None:
+            return energy_markdown(None)
+        try:
+            return energy_markdown(self.ctx.service.get_run(run_id))
+        except Exception as exc:  # noqa: BLE001 - the picker stays usable whatever one run's record says
+            return f"Run {run_id}: {exc}"
 
     def _download(self, event: Any, kind: str) -> None:
-        run_id = self._run_ids.get(self.runs.value)
+        view = self.ctx.view(event.client)
+        run_id = None if view is None else self._listing[0].get(view.value("history_run"))
         if run_id is None:
             self.ctx.notify(event.client, "Download", "No run selected.", "yellow", 4.0)
             return
