@@ -161,7 +161,7 @@ class PlottingTab:
             self._show(view, shown)
 
     def _built(self, view: FormView) -> None:
-        view.handle("history_run").on_update(lambda event: self._picked(view) if event.client is not None else None)
+        view.handle("history_run").on_update(lambda event: self._picked(view, {}) if event.client is not None else None)
         self._show(view, {})
 
     def _show(self, view: FormView, shown: dict[int | None, str]) -> None:
@@ -172,11 +172,13 @@ class PlottingTab:
             picker.value = newest
         self._picked(view, shown)
 
-    def _picked(self, view: FormView, shown: dict[int | None, str] | None = None) -> None:
-        run_id = self._listing[0].get(view.value("history_run"))
+    def _picked_run_id(self, view: FormView) -> int | None:
+        return self._listing[0].get(view.value("history_run"))
+
+    def _picked(self, view: FormView, shown: dict[int | None, str]) -> None:
+        run_id = self._picked_run_id(view)
         view.handle("history_link").content = (
             "" if run_id is None else f"[Review run {run_id} in the workspace](/workspace?run={run_id})")
-        shown = {} if shown is None else shown
         if run_id not in shown:
             shown[run_id] = self._energy(run_id)
         view.handle("history_energy").content = shown[run_id]
@@ -191,7 +193,7 @@ class PlottingTab:
 
     def _download(self, event: Any, kind: str) -> None:
         view = self.ctx.view(event.client)
-        run_id = None if view is None else self._listing[0].get(view.value("history_run"))
+        run_id = None if view is None else self._picked_run_id(view)
         if run_id is None:
             self.ctx.notify(event.client, "Download", "No run selected.", "yellow", 4.0)
             return
