@@ -21,6 +21,9 @@ any edit of ppam_core recompiles them (`make setup` and the test suite's start d
 from __future__ import annotations
 
 import hashlib
+import importlib.abc
+import importlib.util
+import sys
 from functools import partial
 from pathlib import Path
 
@@ -61,5 +64,45 @@ caching.CacheImpl._locator_classes[:0] = [
     type(f"PackageStamped{base.__name__}", (_PackageStamped, base), {})
     for base in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator)
 ]
+
+
+def _scipy_linalg_installed() -> None:
+    if importlib.util.find_spec("scipy.linalg") is None:  # imports only scipy's (lazy) top level
+        raise ImportError("scipy.linalg is not installed")
+
+
+class _CheapBlasProbe(importlib.abc.MetaPathFinder):
+    """numba's first dispatch (also of a cached kernel) imports numba.np.arraymath, whose
+    module-level probe (`_check_blas`) imports all of scipy.linalg to learn whether np.dot can
+    compile: 0.2 s of every process that runs a kernel (the sweep, each rig process, each CLI
+    simulation), for BLAS that no kernel of ours calls. While arraymath executes, the probe only
+    asks whether scipy.linalg is installed; numba's own check runs again wherever a kernel really
+    compiles a BLAS call (numba.np.linalg calls its ensure_blas then)."""
+
+    def find_spec(self, name, path, target=None):  # noqa: ANN001, ANN201 - importlib's signature
+        if name != "numba.np.arraymath":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None:
+            return spec
+        execute = spec.loader.exec_module
+
+        def exec_module(module) -> None:  # noqa: ANN001
+            from numba.np import linalg
+
+            full_check = linalg.ensure_blas
+            linalg.ensure_blas = _scipy_linalg_installed
+            try:
+                execute(module)
+            finally:
+                linalg.ensure_blas = full_check
+
+        spec.loader.exec_module = exec_module  # type: ignore[method-assign]
+        return spec
+
+
+if "numba.np.arraymath" not in sys.modules:
+    sys.meta_path.insert(0, _CheapBlasProbe())
 
 kernel = partial(njit, cache=True, error_model="numpy", fastmath={"contract", "arcp"})
