@@ -1,5 +1,6 @@
 """The headless Debian Chromium of the browser tests (Playwright, `executable_path`, never
-`playwright install`) and the steps they share: log in, find a viser text input, screenshots.
+`playwright install`) and the steps they share: log in, find a viser text input, press a button
+and wait for its outcome or its refusal (`outcome`), screenshots.
 With PPAM_TEST_SHOTS=1, a screenshot of each step goes to test-artifacts/ (gitignored)."""
 
 from __future__ import annotations
@@ -143,3 +144,28 @@ def text_input(page, label: str):
     the label's row."""
     row = page.locator(".mantine-Flex-root").filter(has=page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")))
     return row.last.locator("input")
+
+
+def outcome(page, button: str, done: re.Pattern, title: str, timeout_ms: float = 60_000) -> str:
+    """Press `button`, wait for `done` or a refusal notification titled `title`; a refusal fails the
+    test with its reason. A watchdog trip (a tick starved of CPU on this shared machine: the rig went
+    safe as it must) is reset and the procedure pressed once more."""
+    for attempt in (1, 2):
+        page.get_by_role("button", name=button).click()
+        refusal = page.get_by_text(re.compile(rf"^{re.escape(title)}: (refused|failed|invalid input)"))
+        page.get_by_text(done).or_(refusal).first.wait_for(timeout=timeout_ms)
+        if not refusal.count():
+            return page.get_by_text(done).first.inner_text()
+        texts = page.locator(".mantine-Notification-root").all_inner_texts()
+        if attempt == 1 and any("watchdog" in t for t in texts):
+            print(f"{title}: watchdog trip on the loaded machine, reset and once more")
+            page.get_by_role("button", name="Reset").click()
+            page.get_by_text(re.compile(r"State:\s*idle")).wait_for()
+            notes = page.locator(".mantine-Notification-root").filter(has_text=f"{title}: refused")
+            while notes.count():
+                notes.first.locator("button").click()
+                expect(notes).to_have_count(max(0, notes.count() - 1))
+            continue
+        shot(page, f"refused_{title.replace(' ', '_')}")
+        pytest.fail(f"{title} refused: {texts}")
+    raise AssertionError("unreachable")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from browser_session import canvas_png, shot
+from browser_session import canvas_png, outcome, shot
 from serve_process import TOKEN, Served, wait_status
 
 from ppam_core.config import load_config
@@ -140,8 +140,7 @@ def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, br
     assert page.request.post(served.url + "/api/lease", data={"force": True}).ok
     page.get_by_role("tab", name="Valve Test").click()
     page.get_by_text("Rig check", exact=True).click()
-    page.get_by_role("button", name="Start rig check").click()
-    page.get_by_text("pressure 1 (simulated)").wait_for()
+    outcome(page, "Start rig check", re.compile("pressure 1 \\(simulated\\)"), "Rig check")
     page.get_by_text(re.compile(r"Next \(2/10\)")).wait_for()
     page.get_by_role("button", name="Confirm and run this step").click()  # the swing
     page.get_by_text("encoder counts per revolution").wait_for()

@@ -11,36 +11,11 @@ import time
 
 import httpx
 import pytest
-from browser_session import log_in, shot, text_input
+from browser_session import log_in, outcome, shot, text_input
 from playwright.sync_api import expect
 from serve_process import AUTH, Served, wait_status
 
 pytestmark = pytest.mark.browser
-
-
-def outcome(page, button: str, done: re.Pattern, title: str, timeout_ms: float = 60_000) -> str:
-    """Press `button`, wait for `done` or a refusal notification titled `title`; a refusal fails the
-    test with its reason. A watchdog trip (a tick starved of CPU on this shared machine: the rig went
-    safe as it must) is reset and the procedure pressed once more."""
-    for attempt in (1, 2):
-        page.get_by_role("button", name=button).click()
-        refusal = page.get_by_text(re.compile(rf"^{re.escape(title)}: (refused|failed|invalid input)"))
-        page.get_by_text(done).or_(refusal).first.wait_for(timeout=timeout_ms)
-        if not refusal.count():
-            return page.get_by_text(done).first.inner_text()
-        texts = page.locator(".mantine-Notification-root").all_inner_texts()
-        if attempt == 1 and any("watchdog" in t for t in texts):
-            print(f"{title}: watchdog trip on the loaded machine, reset and once more")
-            page.get_by_role("button", name="Reset").click()
-            page.get_by_text(re.compile(r"State:\s*idle")).wait_for()
-            notes = page.locator(".mantine-Notification-root").filter(has_text=f"{title}: refused")
-            while notes.count():
-                notes.first.locator("button").click()
-                expect(notes).to_have_count(max(0, notes.count() - 1))
-            continue
-        shot(page, f"refused_{title.replace(' ', '_')}")
-        pytest.fail(f"{title} refused: {texts}")
-    raise AssertionError("unreachable")
 
 
 def audits(api: httpx.Client, action: str) -> list[dict]:

@@ -92,7 +92,10 @@ def test_a_full_disk_fails_the_run_at_once_keeps_its_record_and_answers_507(smal
             assert h["storage"] == "error" and "full" in h["storage_error"]
             ctl = h["controller"]
             assert ctl["state"] == "tripped" and ctl["trip"]["reason"] == "storage_error"
-            assert ctl["storage"]["pending_writes"] >= 1  # the run's status and events, kept in memory
+            # The run's status and events are kept in memory, or already stored: a small commit can
+            # still fit in the WAL's pages after a checkpoint (seen on a loaded host). Never lost.
+            assert (ctl["storage"]["pending_writes"] >= 1
+                    or c.get(f"/api/runs/{run_id}").json()["status"] == "failed"), ctl["storage"]
             assert tuple(idle_signals(s.url)) == SAFE_SIGNALS
 
             for method, path, body in (("POST", "/api/runs", {"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}}),
