@@ -8,8 +8,8 @@
   (watchdog) or a lost parent process;
 - an encoder jump is a count step between two checks larger than the joint can move at
   `max_joint_speed_rad_s` in the time between them: the longer of the tick period the owner
-  declares (`set_tick_period`: the run's sample time, the idle monitor's 20 ms) and the wall
-  time since the previous check, plus two counts of quantisation slack. So a 2 ms run and the 20 ms
+  declares (`set_tick_period`: the run's sample time, the idle monitor's period) and the wall
+  time since the previous check, plus two counts of quantisation slack. So a 2 ms run and the
   idle monitor after it are judged by the same physical speed, never by a fixed count;
 - a trip closes the inlets, opens every exhaust, closes supply, opens vent, and latches until
   reset (refused while the cause is still present);

@@ -45,6 +45,9 @@ class Rig(ABC):
     # "hwtsp": the card's sample clock paces the loop (start_sample_clock / wait_for_sample /
     # stop_sample_clock); "software": the loop's own deadline clock does
     timing: str = "software"
+    # Between runs a monitor reads the rig and holds the valves closed this often: the card's
+    # e-stop input and an overpressure (a stuck valve) are acted on within 20 ms.
+    idle_period_s: float = 0.02
 
     def start_sample_clock(self, period_s: float) -> None:
         """hwtsp rigs: sample (and update the outputs) on the card's clock at 1/period_s."""

@@ -4,7 +4,7 @@
 - `served` (session): ONE real `ppam serve` (uvicorn on loopback, the rig process with
   the simulated rig, SQLite in its own data directory, operator token `serve_process.TOKEN`)
   for every test that needs the process; started on first use, stopped when the worker's next
-  module needs it no more (`pytest_runtest_teardown`: idle, the pair costs ~6 % of a core) or at
+  module needs it no more (`pytest_runtest_teardown`: idle, the pair costs ~2.4 % of a core) or at
   the end of the session; a later module that needs it starts it again. Tests share it, so a
   test leaves it as it found it: no run still going, the rig not tripped (or it resets it
   through `op`). Tests that kill or restart the service start

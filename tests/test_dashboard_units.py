@@ -1,6 +1,7 @@
 """Dashboard pieces that need no browser: config field metadata, the study plot data, the
 telemetry hub window, the lease, operator names and sessions, the trip banner text, token
-handling and bind refusal, the relay's matching of viser clients to logins."""
+handling and bind refusal, the relay's matching of viser clients to logins, a dashboard that no
+browser watches."""
 
 from __future__ import annotations
 
@@ -8,12 +9,16 @@ import asyncio
 import os
 import stat
 import threading
+import time
 
 import numpy as np
 import pytest
 
+from hardware.factory import make_rig
 from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.studies.sweep import FrequencySweep, SweepResult, SweepRow
+from server.control.errors import Refused
+from server.control.rig_service import RigService
 from server.datadir import StartRefused
 from server.runs.channels import channel_values
 from server.web.auth import (
@@ -25,11 +30,12 @@ from server.web.auth import (
     operator_name,
     resolve_token,
 )
+from server.web.dashboard import Dashboard
 from server.web.dashboard.fields import field_info, nest
 from server.web.dashboard.identify_panel import parse_run_ids
 from server.web.dashboard.safety_bar import trip_banner_html, trip_text
 from server.web.dashboard.study_tab import curves, parse_frequencies
-from server.web.lab_service import Invalid
+from server.web.lab_service import Invalid, LabService
 from server.web.lease import ControlLease, LeaseHeld
 from server.web.relay import ViserSessions, claim_or_close
 from server.web.telemetry_hub import WINDOW_CHANNELS, TelemetryHub
@@ -268,3 +274,22 @@ def test_the_relay_waits_for_a_slow_connect_callback_and_stops_when_viser_closes
     assert asyncio.run(claim_or_close(late, still_open=lambda: True)) is True
     assert asyncio.run(claim_or_close(threading.Event(), still_open=lambda: False)) is False
     assert asyncio.run(claim_or_close(threading.Event(), still_open=lambda: True, hang_s=0.0)) is False
+
+
+def test_a_dashboard_no_browser_watches_asks_the_rig_for_nothing(tmp_path) -> None:
+    """An API-only `ppam serve`: the dashboard's updater sleeps until a browser connects, instead
+    of waking 12 times a second to ask the rig process for its health (with a view it asks at
+    once, then at STATUS_HZ; the browser tests cover that path)."""
+    svc = RigService(make_rig("sim", None, seed=0), tmp_path / "data").start()
+    lab = LabService(svc.data_dir, svc, "sim", refused=(Refused,))
+    asked: list[float] = []
+    health = lab.health
+    lab.health = lambda: asked.append(time.monotonic()) or health()  # type: ignore[method-assign]
+    dashboard = Dashboard(lab)
+    try:
+        time.sleep(1.0)  # two status refreshes' worth, had the updater been awake
+        assert asked == [] and dashboard.refreshes == 0
+    finally:
+        dashboard.stop()
+        svc.shutdown()
+    assert not dashboard._thread.is_alive()  # stop() wakes the sleeping updater

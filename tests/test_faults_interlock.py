@@ -45,7 +45,7 @@ def test_a_step_beyond_the_joint_speed_trips_at_2_ms_but_not_at_the_20_ms_idle_m
     assert fast.trip_record.reason == "encoder_jump"
     assert fast.trip_record.detail["step_counts"] == step and fast.trip_record.detail["dt_s"] == 0.002
     idle, clock = interlock()
-    idle.set_tick_period(0.02)  # what RigService declares for the idle monitor
+    idle.set_tick_period(0.02)  # what RigService declares for the card's idle monitor (Rig.idle_period_s)
     assert not check(idle, 1000)
     for k in (1, 2):
         clock.advance_s(0.02)

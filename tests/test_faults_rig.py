@@ -176,7 +176,7 @@ def test_a_stalled_rig_read_trips_the_watchdog_and_the_run_ends_safe(faulty):
 
 @pytest.mark.parametrize("sample_time_s", [0.002, 0.01])
 def test_the_fastest_allowed_runs_and_the_idle_monitor_after_them_never_trip_the_encoder_check(faulty, sample_time_s):
-    """20 deg at 4 Hz (the largest amplitude at the highest frequency), then the 20 ms idle
+    """20 deg at 4 Hz (the largest amplitude at the highest frequency), then the idle
     monitor while the pendulum still swings on its closed muscles."""
     cfg = {"trajectory": {"amplitude_deg": 20.0, "frequency_hz": 4.0}, "controller": {"sample_time_s": sample_time_s},
            **RUN}
@@ -185,7 +185,7 @@ def test_the_fastest_allowed_runs_and_the_idle_monitor_after_them_never_trip_the
     top_speed = np.abs(np.diff(rows[:, COL["theta_rad"]])).max() / sample_time_s
     assert top_speed < faulty.svc.interlock.limits.max_joint_speed_rad_s / 2
     print(f"FIGURE fastest_run sample_time_s={sample_time_s} top_speed_rad_s={top_speed:.2f}")
-    time.sleep(0.5)  # 25 idle ticks
+    time.sleep(0.5)  # 10 idle ticks of the simulated rig (Rig.idle_period_s)
     assert faulty.svc.state == "idle", faulty.svc.interlock.trip_record
 
 

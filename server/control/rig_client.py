@@ -13,7 +13,7 @@ imported, so the web process loads only this client.
 
 RigClient API (thread-safe; any number of threads may call it at once)
 - `RigClient(backend="sim"|"nidaq", data_dir=Path, channel_map=None|name|path, seed=0,
-  idle_period_s=0.02, truth=None|PlantTruth)` (truth: the simulated rig's hidden plant model);
+  truth=None|PlantTruth)` (truth: the simulated rig's hidden plant model);
   `.start(timeout_s=STARTUP_TIMEOUT_S) -> self` spawns the process and waits for its
   "ready" message (a warm start takes ~1-3 s: the compiled kernels load from numba's cache;
   a first start on an empty cache compiles them, over a minute on a loaded host).
@@ -43,7 +43,7 @@ RigClient API (thread-safe; any number of threads may call it at once)
   `{"kind": "telemetry", "run_id": int|None, "tick": int|None, "t_s", "theta_deg",
     "theta_des_deg", "p1_bar", "p2_bar", "p1_des_bar", "p2_des_bar" (gauge bar), "ps_nm",
     "torque_des_nm", "torque_nm", "signals": [8 ints], "tripped": bool}` at ~50 Hz during a run
-  (idle: theta_deg, p1_bar, p2_bar, signals, tripped, state at 1/idle_period_s);
+  (idle: theta_deg, p1_bar, p2_bar, signals, tripped, state at 10 Hz);
   `{"kind": "status", "state": "idle"|"running"|"tripped", "activity", "run_id", "event", ...}`
   on every change (queued, started, run_ended, estop, reset, trip, ...).
 """
@@ -86,9 +86,9 @@ class RigClient:
     service for the directory)."""
 
     def __init__(self, backend: str = "sim", data_dir: Path | str = "data", channel_map: str | None = None,
-                 seed: int = 0, idle_period_s: float = 0.02, claim: bool = True, truth: PlantTruth | None = None):
+                 seed: int = 0, claim: bool = True, truth: PlantTruth | None = None):
         self.backend, self.data_dir, self.claim, self.truth = backend, Path(data_dir), claim, truth
-        self.channel_map, self.seed, self.idle_period_s = channel_map, seed, idle_period_s
+        self.channel_map, self.seed = channel_map, seed
         self._ctx = mp.get_context("spawn")  # no fork of a threaded web process
         self._proc = None
         self._conn = None
@@ -118,7 +118,7 @@ class RigClient:
                 fut.set_exception(RigUnavailable("the rig process ended"))
         proc = self._ctx.Process(
             target=_spawned, name="ppam-rig", daemon=True,
-            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, self.idle_period_s, os.getpid(),
+            args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, os.getpid(),
                   self.claim, self.truth),
         )
         proc.start()

@@ -28,7 +28,7 @@ PARENT_CHECK_S = 0.1
 
 
 def rig_process_main(conn, telemetry_q, backend: str, data_dir: str, channel_map: str | None, seed: int,
-                    idle_period_s: float, parent_pid: int, claim: bool = True, truth: PlantTruth | None = None) -> None:
+                     parent_pid: int, claim: bool = True, truth: PlantTruth | None = None) -> None:
     # Ctrl-C reaches the whole process group: the parent decides when this process ends (it
     # sends "shutdown"), so the run ends through one path, never by a KeyboardInterrupt here.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -54,7 +54,7 @@ def rig_process_main(conn, telemetry_q, backend: str, data_dir: str, channel_map
         rig = make_rig(backend, channel_map, seed, truth)
         try:
             svc = RigService(rig, Path(data_dir), emit=emit, channel_map=load_channel_map(channel_map or DEFAULT_MAP),
-                             idle_period_s=idle_period_s, claim=claim).start()
+                             claim=claim).start()
         except BaseException:
             rig.close()
             raise

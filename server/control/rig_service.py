@@ -4,7 +4,7 @@
 without a process around it, in `ppam run` / `ppam valve-test`. Commands come from any thread;
 everything that touches the rig runs on the one "ppam-rt" thread:
 
-- idle: a monitor ticks every IDLE_PERIOD_S (interlocks stay live: e-stop, overpressure,
+- idle: a monitor ticks every `Rig.idle_period_s` (interlocks stay live: e-stop, overpressure,
   sensors), holding the valves closed (or safe when tripped), and publishes telemetry at
   IDLE_TELEMETRY_HZ;
 - a run: the deadline-scheduled loop of rt_loop.run_experiment, chunks to the store;
@@ -63,7 +63,8 @@ from server.control.valve_test import run_leak_test, run_valve_test
 from server.datadir import claim_data_dir
 from server.runs.storage import N_EXTRA, TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
 
-IDLE_PERIOD_S = 0.02
+# The rig at rest read by a procedure (the rig check's channels and swing, calibration points)
+READ_PERIOD_S = 0.02
 # Between runs the telemetry goes out at 10 Hz (and at once when the state or the trip flag
 # changes): what a resting rig shows changes slowly, and each message costs both processes.
 IDLE_TELEMETRY_HZ = 10.0
@@ -123,22 +124,20 @@ class RigService:
     rig process of `ppam serve`)."""
 
     def __init__(self, rig: Rig, data_dir: Path | str, emit: Callable[[dict], None] | None = None,
-                 channel_map: ChannelMap | None = None, idle_period_s: float = IDLE_PERIOD_S,
-                 claim: bool | OwnerLock = True):
+                 channel_map: ChannelMap | None = None, claim: bool | OwnerLock = True):
         self.rig = rig
         self.backend = rig.backend
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self._owner = claim if isinstance(claim, OwnerLock) else claim_data_dir(self.data_dir) if claim else None
         try:
-            self._open(emit, channel_map, idle_period_s)
+            self._open(emit, channel_map)
         except BaseException:
             if self._owner is not None:
                 self._owner.release()
             raise
 
-    def _open(self, emit: Callable[[dict], None] | None, channel_map: ChannelMap | None,
-              idle_period_s: float) -> None:
+    def _open(self, emit: Callable[[dict], None] | None, channel_map: ChannelMap | None) -> None:
         self.emit = emit or (lambda msg: None)
         self.channel_map = channel_map or load_channel_map()
         self.interlock = rig_interlock(self.rig, ExperimentConfig())
@@ -149,7 +148,7 @@ class RigService:
         truth = getattr(self.rig, "truth", None)
         if truth is not None:  # the simulated rig's hidden plant: runs record which one, never its values
             self.versions["sim_truth_sha256"] = truth.sha256
-        self.idle_period_s = idle_period_s
+        self.idle_period_s = self.rig.idle_period_s
         self.heartbeat = Heartbeat()
         self.watchdog = Watchdog(self.heartbeat, self.interlock, self.rig, on_trip=self._watchdog_tripped)
         self._jobs: queue.Queue[_Job] = queue.Queue()
@@ -544,8 +543,8 @@ class RigService:
             # the simulated reference regulator holds both muscles at the known pressure throughout
             hold = getattr(self.rig, "hold_reference_pressures", None) if reference is not None else None
             acc = np.zeros(2)
-            self.rig.configure_period(self.idle_period_s)
-            self.interlock.set_tick_period(self.idle_period_s)
+            self.rig.configure_period(READ_PERIOD_S)
+            self.interlock.set_tick_period(READ_PERIOD_S)
             for _ in range(n):
                 if hold is not None:
                     hold(reference, reference)
@@ -586,10 +585,10 @@ class RigService:
             self.rig.prepare_run(build_config(cfg.model_dump(mode="json"),
                                               [{"trajectory": {"initial_angle_deg": 0.0, "approach_s": 1.0}}]))
             self.interlock.rebase_encoder()
-            return check_channels(self.io, self.channel_map, cfg.model.pneumatics.atm_bar_abs, self.idle_period_s,
+            return check_channels(self.io, self.channel_map, cfg.model.pneumatics.atm_bar_abs, READ_PERIOD_S,
                                   on_card=self.backend != "sim")
         if step == "swing":
-            return check_swing(self.io, swing_deg, self.idle_period_s, record_s)
+            return check_swing(self.io, swing_deg, READ_PERIOD_S, record_s)
         return [check_valve(self.io, signal, cfg.controller.sample_time_s, self.heartbeat)]
 
     def _execute_run(self, cfg: ExperimentConfig, rp: ResolvedParams, run_id: int) -> dict:

@@ -81,6 +81,9 @@ class Dashboard:
         self.server.on_client_connect(self._build_view)
         self.server.on_client_disconnect(self._drop_view)
         self._stop = threading.Event()
+        # set while a browser has a view: with none, the updater sleeps on it (an API-only service
+        # would otherwise wake it 12 times a second and ask the rig process for its health twice)
+        self._viewers = threading.Event()
         self._config_seen = service.config
         self._last_state: tuple[Any, Any] = (None, None)
         self._busy = False  # the rig's activity (run, procedure) as of the last status refresh
@@ -110,6 +113,7 @@ class Dashboard:
         self.ctx.views[client.client_id] = view
         self.safety.refresh_views()
         self.ctx.show_deferred()
+        self._viewers.set()
 
     def _drop_view(self, client: viser.ClientHandle) -> None:
         view = self.ctx.views.pop(client.client_id, None)
@@ -124,6 +128,12 @@ class Dashboard:
     def _updater(self) -> None:
         next_t = next_status = time.monotonic()
         while not self._stop.is_set():
+            if not self.ctx.views:
+                self._viewers.clear()
+                if not self.ctx.views:  # looked at again after the clear: a view built between the two sets it
+                    self._viewers.wait()
+                    next_t = next_status = time.monotonic()  # the first browser gets the state at once
+                    continue
             try:
                 self._refresh_live()
                 if time.monotonic() >= next_status:
@@ -167,5 +177,6 @@ class Dashboard:
 
     def stop(self) -> None:
         self._stop.set()
+        self._viewers.set()
         self._thread.join(timeout=2.0)
         self.server.stop()
