@@ -12,6 +12,7 @@ import time
 import httpx
 import pytest
 from browser_session import log_in, outcome, shot, text_input
+from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import expect
 from serve_process import AUTH, Served, wait_status
 
@@ -116,7 +117,13 @@ def test_each_browser_reviews_and_downloads_the_stored_run_it_picked(served: Ser
     newest, older = (r["id"] for r in finished_experiments()[:2])
     for page in (ada, bob):  # a finished run: each picker has it picked, with its link and energy
         page.get_by_role("tab", name="Plotting").click()
-        page.get_by_role("link", name=f"Review run {newest} in the workspace").wait_for()
+        try:
+            page.get_by_role("link", name=f"Review run {newest} in the workspace").wait_for()
+        except PlaywrightError:  # what the page showed instead (ci83, a very loaded host: not found)
+            links = page.get_by_role("link", name=re.compile("^Review run")).all_inner_texts()
+            picked = page.get_by_role("combobox", name="Run").input_value()
+            raise AssertionError(f"{'Ada' if page is ada else 'Bob'}'s picker shows {picked!r}, links {links}, "
+                                 f"controller {api.get('/api/health').json()['controller']}") from None
     bob.get_by_role("combobox", name="Run").click()
     bob.get_by_role("option", name=re.compile(rf"^run {older} · done")).click()
     bob.get_by_role("link", name=f"Review run {older} in the workspace").wait_for()
