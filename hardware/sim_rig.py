@@ -73,9 +73,9 @@ class SimRig(Rig):
     backend = "sim"
     measures_velocity = True
     plant_follows_wall_clock = False  # sim time moves with the ticks: a late tick is only late
-    # Nothing physical to protect: at 20 Hz instead of 50 the idle monitor costs a resting
-    # `ppam serve` 1 % of a core instead of 2.3 % (measured; each wake-up costs ~0.4 ms of CPU on
-    # a small VM, far more than the tick's work).
+    # Nothing physical to protect: at 20 Hz instead of 50 the idle monitor's thread takes 1.35 %
+    # of a core instead of 2.3 % (measured on a small VM, where a tick after a sleep costs ~0.4 ms
+    # of CPU, five times the same tick run back to back).
     idle_period_s = 0.05
 
     def __init__(self, cfg: ExperimentConfig | None = None, seed: int = 0,

@@ -148,7 +148,6 @@ class RigService:
         truth = getattr(self.rig, "truth", None)
         if truth is not None:  # the simulated rig's hidden plant: runs record which one, never its values
             self.versions["sim_truth_sha256"] = truth.sha256
-        self.idle_period_s = self.rig.idle_period_s
         self.heartbeat = Heartbeat()
         self.watchdog = Watchdog(self.heartbeat, self.interlock, self.rig, on_trip=self._watchdog_tripped)
         self._jobs: queue.Queue[_Job] = queue.Queue()
@@ -445,7 +444,7 @@ class RigService:
                 job = self._jobs.get(timeout=max(0.0, next_idle - time.monotonic()))
             except queue.Empty:
                 self._idle_tick()
-                next_idle = max(next_idle + self.idle_period_s, time.monotonic())
+                next_idle = max(next_idle + self.rig.idle_period_s, time.monotonic())
                 continue
             result: Any = None
             error: BaseException | None = None
@@ -479,8 +478,8 @@ class RigService:
 
     def _idle_tick(self) -> None:
         try:
-            self.rig.configure_period(self.idle_period_s)
-            self.interlock.set_tick_period(self.idle_period_s)
+            self.rig.configure_period(self.rig.idle_period_s)
+            self.interlock.set_tick_period(self.rig.idle_period_s)
             m = self.io.measure()
             self.io.apply(self.io.safe_signals if m.tripped else self.io.closed_signals)
         except Exception as exc:  # noqa: BLE001 - a failing rig trips and stays safe
@@ -496,7 +495,7 @@ class RigService:
                 self._status("trip", reason=rec.reason)
         self._idle_ticks += 1
         shown = (self.state, bool(m.tripped))
-        every = max(1, round(1.0 / (IDLE_TELEMETRY_HZ * self.idle_period_s)))
+        every = max(1, round(1.0 / (IDLE_TELEMETRY_HZ * self.rig.idle_period_s)))
         if shown == self._idle_sent and self._idle_ticks % every:
             return
         self._idle_sent = shown

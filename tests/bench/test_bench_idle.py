@@ -3,19 +3,13 @@ and its rig process (the idle monitor at `SimRig.idle_period_s`, idle telemetry 
 own 10 Hz tick). A lab leaves the service running between experiments, and on a small VM every
 wake-up costs far more CPU than the work it does. docs/performance.md ("An idle service")."""
 
-import os
 import time
 
 import httpx
 from serve_process import AUTH, start_serve, stop_serve
+from test_load import cpu_s
 
 WINDOW_S = 20.0
-TICKS_PER_S = os.sysconf("SC_CLK_TCK")
-
-
-def _cpu_s(pid: int) -> float:
-    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS_PER_S  # utime + stime
 
 
 def test_bench_idle_service_without_a_browser(tmp_path, figure):
@@ -24,9 +18,9 @@ def test_bench_idle_service_without_a_browser(tmp_path, figure):
         with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
             rig_pid = c.get("/api/health").json()["controller_pid"]
         time.sleep(3.0)  # past the start-up's own work
-        web0, rig0, t0 = _cpu_s(s.proc.pid), _cpu_s(rig_pid), time.monotonic()
+        web0, rig0, t0 = cpu_s(s.proc.pid), cpu_s(rig_pid), time.monotonic()
         time.sleep(WINDOW_S)
-        web1, rig1, t1 = _cpu_s(s.proc.pid), _cpu_s(rig_pid), time.monotonic()
+        web1, rig1, t1 = cpu_s(s.proc.pid), cpu_s(rig_pid), time.monotonic()
     finally:
         stop_serve(s)
     span = t1 - t0
