@@ -11,10 +11,12 @@ from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry, muscle_geometry_sc
 from ppam_core.pneumatics import (
     PneumaticParams,
-    exergy_rates_w,
     ideal_gas_mass_kg,
     muscle_flows,
     pressure_rate_pa_s,
+    supply_exergy_rate_w,
+    vent_factors,
+    vented_exergy_rate_w,
 )
 from ppam_core.signals import N_SIGNALS, conductance_weighted_counts
 
@@ -57,19 +59,41 @@ def valve_counts(signals, prm: PlantParams) -> tuple[float, float, float, float]
 @kernel(inline="always")
 def _muscle_rates(
     p: float, m: float, v: float, dv_m3_s: float, n_in: float, n_ex: float, pneu: PneumaticParams
-) -> tuple[float, float, float, float, float, float, float]:
-    """(dp/dt, dm/dt, air in, air out, air drawn, exergy in, exergy out) rates of one muscle."""
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """(dp/dt, dm/dt, air in, air out, air drawn, exergy in, and the vent's two `vent_factors`) of
+    one muscle."""
     m_in, m_ex, temp = muscle_flows(pneu, p, m, v, n_in, n_ex)
-    x_in, x_out = exergy_rates_w(pneu, p, temp, m_in, m_ex)
+    flow_factor, pressure_ratio = vent_factors(pneu, p, temp, m_ex)
     return (
         pressure_rate_pa_s(pneu, p, temp, v, dv_m3_s, m_in, m_ex),
         m_in - m_ex,  # (3.20)
         m_in,
         max(m_ex, 0.0),
         max(-m_ex, 0.0),  # neither air in nor air out (SPEC §5)
-        x_in,
-        x_out,
+        supply_exergy_rate_w(pneu, m_in),
+        flow_factor,
+        pressure_ratio,
     )
+
+
+@kernel(inline="always")
+def rates_but_vented_exergy(
+    x: tuple[float, ...], sin_t: float, cos_t: float, counts: tuple[float, float, float, float], prm: PlantParams
+) -> tuple[tuple[float, ...], tuple[float, float, float, float]]:
+    """`_rates` with 0 for the vented exergy (EXERGY_EX1, EXERGY_EX2), and both muscles'
+    `vent_factors` (the lockstep lanes evaluate those apart)."""
+    _, omega, p1, p2, m1, m2 = x
+    atm = prm.pneu.atm_pa
+    _, t1, _, v1, dv1 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 1)
+    _, t2, _, v2, dv2 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 2)
+    torque = joint_torque_nm((p1 - atm) * 1e-5, (p2 - atm) * 1e-5, t1, t2)
+    # SPEC §1: D theta'' = -T - M_g sin(theta) - c_f theta'
+    domega = (-torque - prm.gravity_moment_nm * sin_t - prm.friction_nms * omega) / prm.inertia_kgm2
+    n_in1, n_ex1, n_in2, n_ex2 = counts
+    dp1, dm1, in1, ex1, drawn1, x_in1, f1, r1 = _muscle_rates(p1, m1, v1, dv1 * omega, n_in1, n_ex1, prm.pneu)
+    dp2, dm2, in2, ex2, drawn2, x_in2, f2, r2 = _muscle_rates(p2, m2, v2, dv2 * omega, n_in2, n_ex2, prm.pneu)
+    return ((omega, domega, dp1, dp2, dm1, dm2, in1, ex1, in2, ex2, x_in1, 0.0, x_in2, 0.0, drawn1, drawn2),
+            (f1, r1, f2, r2))
 
 
 # Inlined, and RK4 evaluates it from one place (its stage loop). As a called function, each stage
@@ -82,17 +106,9 @@ def _rates(
     """The right-hand side at the fed-back state x = (theta, omega, p1, p2, m1, m2), with sin and
     cos of its theta, and the valves of `valve_counts`: dy/dt in the state's layout (THETA ...
     AIR_DRAWN2). Values, not stores to an array: RK4 then sums its stages without work arrays."""
-    _, omega, p1, p2, m1, m2 = x
-    atm = prm.pneu.atm_pa
-    _, t1, _, v1, dv1 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 1)
-    _, t2, _, v2, dv2 = muscle_geometry_sc(sin_t, cos_t, prm.joint, 2)
-    torque = joint_torque_nm((p1 - atm) * 1e-5, (p2 - atm) * 1e-5, t1, t2)
-    # SPEC §1: D theta'' = -T - M_g sin(theta) - c_f theta'
-    domega = (-torque - prm.gravity_moment_nm * sin_t - prm.friction_nms * omega) / prm.inertia_kgm2
-    n_in1, n_ex1, n_in2, n_ex2 = counts
-    dp1, dm1, in1, ex1, drawn1, x_in1, x_ex1 = _muscle_rates(p1, m1, v1, dv1 * omega, n_in1, n_ex1, prm.pneu)
-    dp2, dm2, in2, ex2, drawn2, x_in2, x_ex2 = _muscle_rates(p2, m2, v2, dv2 * omega, n_in2, n_ex2, prm.pneu)
-    return (omega, domega, dp1, dp2, dm1, dm2, in1, ex1, in2, ex2, x_in1, x_ex1, x_in2, x_ex2, drawn1, drawn2)
+    d, (f1, r1, f2, r2) = rates_but_vented_exergy(x, sin_t, cos_t, counts, prm)
+    return (d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], d[8], d[9], d[10], vented_exergy_rate_w(f1, r1),
+            d[12], vented_exergy_rate_w(f2, r2), d[14], d[15])
 
 
 @kernel(inline="always")
@@ -137,10 +153,23 @@ def sin_cos_after(a_rad: float, sin_a: float, cos_a: float, delta_rad: float) ->
     delta takes the library's functions."""
     if abs(delta_rad) > ROTATION_SERIES_MAX_RAD:
         return math.sin(a_rad + delta_rad), math.cos(a_rad + delta_rad)
+    return rotated_by_series(sin_a, cos_a, delta_rad)
+
+
+@kernel(inline="always")
+def rotated_by_series(sin_a: float, cos_a: float, delta_rad: float) -> tuple[float, float]:
+    """`sin_cos_after`'s series, for |delta| <= ROTATION_SERIES_MAX_RAD (the caller checks)."""
     d2 = delta_rad * delta_rad
     sin_d = delta_rad * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0))
     cos_d = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0))
     return sin_a * cos_d + cos_a * sin_d, cos_a * cos_d - sin_a * sin_d
+
+
+@kernel(inline="always")
+def rk4_stage(stage: int, dt_s: float) -> tuple[float, float]:
+    """(offset in time, weight) of RK4 stage 0..3: 0, dt/2, dt/2, dt weighted 1, 2, 2, 1."""
+    h = 0.0 if stage == 0 else (dt_s if stage == 3 else 0.5 * dt_s)
+    return h, (1.0 if stage == 0 or stage == 3 else 2.0)
 
 
 @kernel(inline="always")
@@ -155,11 +184,11 @@ def rk4_step(y, sin_0: float, cos_0: float, counts, prm: PlantParams, dt_s: floa
     d = _NO_RATES
     total = _NO_RATES
     for stage in range(4):
-        h = 0.0 if stage == 0 else (dt_s if stage == 3 else 0.5 * dt_s)
+        h, weight = rk4_stage(stage, dt_s)
         xs = x if stage == 0 else _stage(x, h, d)
         sin_t, cos_t = (sin_0, cos_0) if stage == 0 else sin_cos_after(x[0], sin_0, cos_0, h * d[0])
         d = _rates(xs, sin_t, cos_t, counts, prm)
-        total = d if stage == 0 else _plus_scaled(total, 1.0 if stage == 3 else 2.0, d)
+        total = d if stage == 0 else _plus_scaled(total, weight, d)
     for i in range(STATE_SIZE):
         y[i] += dt_s / 6.0 * total[i]
     return sin_cos_after(x[0], sin_0, cos_0, dt_s / 6.0 * total[0])

@@ -67,12 +67,30 @@ def pressure_rate_pa_s(
 
 
 @kernel(inline="always")
+def supply_exergy_rate_w(pp: PneumaticParams, m_in: float) -> float:
+    """Isothermal exergy of the air taken from the supply (3.24)."""
+    return m_in * R_AIR * T_ATM_K * pp.log_supply_ratio if m_in > 0.0 else 0.0
+
+
+@kernel(inline="always")
+def vent_factors(pp: PneumaticParams, p_pa: float, temp_k: float, m_ex: float) -> tuple[float, float]:
+    """(m_ex R T, p / p_atm): the vented exergy rate of (3.25) is `vented_exergy_rate_w` of them.
+    Apart, so that the lockstep lanes take the logarithm only where air leaves (ppam_core/lockstep.py)."""
+    return m_ex * R_AIR * temp_k, p_pa / pp.atm_pa
+
+
+@kernel(inline="always")
+def vented_exergy_rate_w(flow_factor: float, pressure_ratio: float) -> float:
+    """Isothermal exergy of the air vented (3.25); air drawn in from the atmosphere (m_ex < 0)
+    carries none (SPEC §5)."""
+    return flow_factor * math.log(pressure_ratio) if flow_factor > 0.0 else 0.0
+
+
+@kernel(inline="always")
 def exergy_rates_w(pp: PneumaticParams, p_pa: float, temp_k: float, m_in: float, m_ex: float) -> tuple[float, float]:
-    """Isothermal exergy of the air taken from the supply and of the air vented (3.24-3.25);
-    air drawn in from the atmosphere carries none (SPEC §5)."""
-    x_in = m_in * R_AIR * T_ATM_K * pp.log_supply_ratio if m_in > 0.0 else 0.0
-    x_out = m_ex * R_AIR * temp_k * math.log(p_pa / pp.atm_pa) if m_ex > 0.0 else 0.0
-    return x_in, x_out
+    """Isothermal exergy of the air taken from the supply and of the air vented (3.24-3.25)."""
+    flow_factor, pressure_ratio = vent_factors(pp, p_pa, temp_k, m_ex)
+    return supply_exergy_rate_w(pp, m_in), vented_exergy_rate_w(flow_factor, pressure_ratio)
 
 
 def ideal_gas_mass_kg(p_pa: float, v_m3: float, temp_k: float = T_ATM_K) -> float:

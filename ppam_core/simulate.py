@@ -41,6 +41,27 @@ def _store_accumulators(y, acc_row, drawn_row) -> None:
     drawn_row[1] = y[pl.AIR_DRAWN2]
 
 
+@kernel(inline="always")
+def control_sample(
+    pp: PlantParams, cp: ControllerParams, cs, y, k: int, counts_per_rev: int, quantise: bool, rec_row, acc_row,
+    drawn_row, out, signals,
+) -> None:
+    """Sample k of the sample-and-hold loop (§3.4.4): the controller reads the plant state y and
+    writes the valve signals, the sample is recorded."""
+    atm_bar = pp.pneu.atm_pa * 1e-5
+    t = k * cp.sample_time_s
+    theta = y[pl.THETA]
+    measured = quantise_angle(theta, counts_per_rev) if quantise else theta
+    p1 = y[pl.P1] * 1e-5
+    p2 = y[pl.P2] * 1e-5
+    controller_step(cp, cs, t, measured, y[pl.OMEGA], p1, p2, out, signals)
+    _, t1, _, _, _ = muscle_geometry(theta, pp.joint, 1)
+    _, t2, _, _, _ = muscle_geometry(theta, pp.joint, 2)
+    fill_record(rec_row, t, theta, y[pl.OMEGA], p1 - atm_bar, p2 - atm_bar,
+                joint_torque_nm(p1 - atm_bar, p2 - atm_bar, t1, t2), out, signals)
+    _store_accumulators(y, acc_row, drawn_row)
+
+
 @kernel()
 def simulate_kernel(
     pp: PlantParams, cp: ControllerParams, y, n_samples: int, substeps: int, delay_steps: int,
@@ -52,19 +73,8 @@ def simulate_kernel(
     out = np.zeros(OUT_SIZE)
     signals = np.zeros(N_SIGNALS, dtype=np.int64)
     active = np.zeros(N_SIGNALS, dtype=np.int64)
-    atm_bar = pp.pneu.atm_pa * 1e-5
     for k in range(n_samples):
-        t = k * cp.sample_time_s
-        theta = y[pl.THETA]
-        measured = quantise_angle(theta, counts_per_rev) if quantise else theta
-        p1 = y[pl.P1] * 1e-5
-        p2 = y[pl.P2] * 1e-5
-        controller_step(cp, cs, t, measured, y[pl.OMEGA], p1, p2, out, signals)
-        _, t1, _, _, _ = muscle_geometry(theta, pp.joint, 1)
-        _, t2, _, _, _ = muscle_geometry(theta, pp.joint, 2)
-        fill_record(rec[k], t, theta, y[pl.OMEGA], p1 - atm_bar, p2 - atm_bar,
-                    joint_torque_nm(p1 - atm_bar, p2 - atm_bar, t1, t2), out, signals)
-        _store_accumulators(y, acc[k], drawn[k])
+        control_sample(pp, cp, cs, y, k, counts_per_rev, quantise, rec[k], acc[k], drawn[k], out, signals)
         pl.advance(y, active, signals, delay_steps, substeps, step_s, pp)
     _store_accumulators(y, acc[n_samples], drawn[n_samples])
 
@@ -158,18 +168,30 @@ def evaluate(
     return energy, rms, mx, ps_mean
 
 
+def prepared_run(
+    cfg: ExperimentConfig, initial_state: np.ndarray | None = None, plant: PlantParams | None = None
+) -> tuple[ResolvedParams, int, np.ndarray]:
+    """(resolved parameters, samples, initial plant state) of a simulation: `simulate`'s arguments."""
+    rp = resolve(cfg)
+    if plant is not None:
+        rp = ResolvedParams(plant, rp.controller, rp.step_s, rp.substeps, rp.delay_steps)
+    n = int(round(cfg.run.duration_s / cfg.controller.sample_time_s))
+    y = initial_plant_state(cfg, rp) if initial_state is None else np.array(initial_state, dtype=np.float64)
+    return rp, n, y
+
+
+def simulation_result(cfg: ExperimentConfig, rec: np.ndarray, acc: np.ndarray, drawn: np.ndarray) -> SimulationResult:
+    energy, rms, mx, ps_mean = evaluate(cfg, rec, acc, cfg.controller.sample_time_s, drawn)
+    return SimulationResult(cfg, rec, acc, drawn, energy, rms, mx, ps_mean)
+
+
 def simulate(
     cfg: ExperimentConfig, initial_state: np.ndarray | None = None, plant: PlantParams | None = None
 ) -> SimulationResult:
     """`initial_state` (plant state vector) replaces the default start of SPEC §6 when given,
     e.g. closed muscles displaced from their equilibrium (Figure 4.4). `plant` replaces the
     configured plant (a hidden truth, issue 12): the controller keeps the configured model."""
-    rp = resolve(cfg)
-    if plant is not None:
-        rp = ResolvedParams(plant, rp.controller, rp.step_s, rp.substeps, rp.delay_steps)
-    ts = cfg.controller.sample_time_s
-    n = int(round(cfg.run.duration_s / ts))
-    y = initial_plant_state(cfg, rp) if initial_state is None else np.array(initial_state, dtype=np.float64)
+    rp, n, y = prepared_run(cfg, initial_state, plant)
     rec = np.zeros((n, len(COLUMNS)))
     acc = np.zeros((n + 1, 8))
     drawn = np.zeros((n + 1, 2))
@@ -177,5 +199,4 @@ def simulate(
         rp.plant, rp.controller, y, n, rp.substeps, rp.delay_steps, rp.step_s,
         cfg.sensors.encoder_counts_per_rev, not cfg.sensors.ideal, rec, acc, drawn,
     )
-    energy, rms, mx, ps_mean = evaluate(cfg, rec, acc, ts, drawn)
-    return SimulationResult(cfg, rec, acc, drawn, energy, rms, mx, ps_mean)
+    return simulation_result(cfg, rec, acc, drawn)

@@ -119,6 +119,13 @@ def test_chunks_shrink_to_single_tasks_so_no_worker_waits_long_for_the_last():
     assert guided_chunk_sizes(3, 8) == [1, 1, 1]
 
 
+def test_chunks_of_a_batched_task_hold_whole_batches_of_lanes():
+    sizes = guided_chunk_sizes(235, 2, quantum=16)
+    assert sizes[:3] == [64, 48, 32]  # 235/4 = 58.75, 171/4, 123/4: each rounded up to a multiple of 16
+    assert sum(sizes) == 235 and all(size % 16 == 0 for size in sizes[:-1]) and sizes[-1] == 235 % 16
+    assert sizes == sorted(sizes, reverse=True)
+
+
 def test_sweep_is_identical_on_a_process_pool_and_in_process(base):
     grid = ps_grid_nm(30, 36, 3)
     serial = run_sweep(base, [2.0, 2.25], grid)

@@ -20,7 +20,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, as_completed
-from typing import Any, TypeVar
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -34,7 +35,23 @@ ProgressFn = Callable[[int, int], None]  # (tasks just finished, tasks in this b
 GUIDED_SHARE = 0.5
 
 
+@dataclass(frozen=True)
+class Batched(Generic[T, R]):
+    """A task function that also runs a whole chunk at once, cheaper when the chunk holds a
+    multiple of `quantum` tasks: `many(chunk)` equals `[one(item) for item in chunk]` (to rounding).
+    map_tasks then cuts its chunks in multiples of `quantum` (e.g. the simulator's lockstep lanes)."""
+
+    one: Callable[[T], R]
+    many: Callable[[Sequence[T]], list[R]]
+    quantum: int
+
+    def __call__(self, item: T) -> R:
+        return self.one(item)
+
+
 def _run_chunk(fn: Callable[[T], R], chunk: Sequence[T]) -> list[R]:
+    if isinstance(fn, Batched) and len(chunk) > 1:
+        return fn.many(chunk)
     return [fn(item) for item in chunk]
 
 
@@ -63,10 +80,11 @@ def chunked(items: Sequence[T], sizes: Sequence[int]) -> list[list[T]]:
     return out
 
 
-def guided_chunk_sizes(n_tasks: int, workers: int) -> list[int]:
+def guided_chunk_sizes(n_tasks: int, workers: int, quantum: int = 1) -> list[int]:
+    """Each chunk GUIDED_SHARE of what is left per worker, rounded up to a multiple of `quantum`."""
     sizes, left = [], n_tasks
     while left > 0:
-        size = max(1, math.ceil(GUIDED_SHARE * left / workers))
+        size = min(left, quantum * max(1, math.ceil(GUIDED_SHARE * left / workers / quantum)))
         sizes.append(size)
         left -= size
     return sizes
@@ -90,7 +108,7 @@ def map_tasks(
     if chunk_size:
         sizes = [min(chunk_size, len(items) - i) for i in range(0, len(items), chunk_size)]
     else:
-        sizes = guided_chunk_sizes(len(items), worker_count(executor))
+        sizes = guided_chunk_sizes(len(items), worker_count(executor), fn.quantum if isinstance(fn, Batched) else 1)
     chunks = chunked(items, sizes)
     total = len(items)
 

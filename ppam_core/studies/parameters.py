@@ -30,7 +30,7 @@ from ppam_core.studies.chirp import (
     instantaneous_frequency_hz,
 )
 from ppam_core.studies.executor import ProgressFn, map_tasks
-from ppam_core.studies.runs import SimPoint, SimTask, run_simulation
+from ppam_core.studies.runs import SIMULATIONS, SimPoint, SimTask
 from ppam_core.studies.table42 import FREQUENCY_HZ as TABLE_4_2_HZ
 from ppam_core.studies.thesis import TABLE_4_2, TABLE_4_3
 from ppam_core.valve_model import expected_pressure_slope_pa_s, muscle_volume_m3
@@ -187,7 +187,7 @@ def run_parameters(
     tasks = [t for c in configs + pneu_configs for t in table42_tasks(c)]
     n42 = len(tasks)
     tasks += [SimTask(c, keep_records=True) for c in chirps]
-    points = map_tasks(executor, run_simulation, tasks, progress)
+    points = map_tasks(executor, SIMULATIONS, tasks, progress)
     per = len(table_ps)
 
     model = []

@@ -37,7 +37,7 @@ from ppam_core.signals import valve_counts_of
 from ppam_core.studies.executor import ProgressFn, map_tasks
 from ppam_core.studies.free_oscillation import run_and_measure_free_swing
 from ppam_core.studies.grids import PS_RANGE_NM, TABLE_4_5_FREQUENCIES_HZ
-from ppam_core.studies.runs import SimPoint, SimTask, idle_intervals_s, muscle_valves_open, run_simulation
+from ppam_core.studies.runs import SIMULATIONS, SimPoint, SimTask, idle_intervals_s, muscle_valves_open
 from ppam_core.studies.sweep import argmin_ps, ps_grid_nm
 from ppam_core.studies.thesis import FIGURE_4_21_HZ, TABLE_4_5
 
@@ -291,7 +291,7 @@ def run_rig_experiments(
     untuned = (base.controller.kp, base.controller.kd)
     grid = [(kp, kd) for kp in gain_kp for kd in gain_kd]
     grid += [untuned] if untuned not in grid else []
-    tune_pts = map_tasks(executor, run_simulation, [
+    tune_pts = map_tasks(executor, SIMULATIONS, [
         SimTask(experiment_config(rig_conditions(base, kp, kd), f, ps_calc[f]))
         for kp, kd in grid for f in frequencies_hz], progress)
     nf = len(frequencies_hz)
@@ -313,7 +313,7 @@ def run_rig_experiments(
     ]
     velocity_runs = [experiment_config(c, TUNING_HZ, VELOCITY_PS_NM) for *_, c in velocity_cfgs]
     tasks += [SimTask(c, keep_records=True) for c in velocity_runs]
-    points = map_tasks(executor, run_simulation, tasks, progress)
+    points = map_tasks(executor, SIMULATIONS, tasks, progress)
     free_cfgs = [experiment_config(rig, FREE_HZ, ps, sine_s=FREE_CONTROL_S + FREE_OBSERVE_S,
                                    release_after_s=FREE_CONTROL_S) for ps in FREE_PS_NM]
     free = map_tasks(executor, run_and_measure_free_swing, [SimTask(c, keep_records=True) for c in free_cfgs], progress)
@@ -339,7 +339,7 @@ def run_rig_experiments(
                 None)
     ps_420 = list(FIG_4_20_PS_NM) + ([ours] if ours is not None and ours not in FIG_4_20_PS_NM else [])
     cfgs_420 = [experiment_config(rig, FIG_4_20_HZ, ps) for ps in ps_420]
-    pts_420 = map_tasks(executor, run_simulation, [SimTask(c, keep_records=True) for c in cfgs_420], progress)
+    pts_420 = map_tasks(executor, SIMULATIONS, [SimTask(c, keep_records=True) for c in cfgs_420], progress)
     windows = []
     for ps, pt in zip(ps_420, pts_420, strict=True):
         rec = _records(pt)

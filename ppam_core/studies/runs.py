@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,10 +12,12 @@ from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig, load_config
 from ppam_core.controller import holding_pressures_bar
 from ppam_core.joint import muscle_geometry
+from ppam_core.lockstep import LANES, simulate_many
 from ppam_core.params import resolve
 from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.signals import valve_counts_of
-from ppam_core.simulate import simulate
+from ppam_core.simulate import SimulationResult, simulate
+from ppam_core.studies.executor import Batched
 
 
 @dataclass(frozen=True)
@@ -65,10 +68,11 @@ class SimPoint:
         return self.records[:, COLUMNS.index(name)]
 
 
-def run_simulation(task: SimTask) -> SimPoint:
-    """Module-level so that process pools and Dask workers import it by reference."""
-    start = displaced_closed_state(task.config) if task.displaced_closed_start else None
-    result = simulate(task.config, initial_state=start)
+def _initial_state(task: SimTask) -> np.ndarray | None:
+    return displaced_closed_state(task.config) if task.displaced_closed_start else None
+
+
+def _point(task: SimTask, result: SimulationResult) -> SimPoint:
     table = result.energy.table(per_period=True)
     per_period = {q: {k: float(v) for k, v in row.items()} for q, row in table.items()}
     return SimPoint(
@@ -79,10 +83,28 @@ def run_simulation(task: SimTask) -> SimPoint:
     )
 
 
+def run_simulation(task: SimTask) -> SimPoint:
+    """Module-level so that process pools and Dask workers import it by reference."""
+    return _point(task, simulate(task.config, initial_state=_initial_state(task)))
+
+
+def run_simulations(tasks: Sequence[SimTask]) -> list[SimPoint]:
+    """[run_simulation(task) for task in tasks], in lockstep lanes where they share a grid."""
+    results = simulate_many([t.config for t in tasks], [_initial_state(t) for t in tasks])
+    return [_point(task, result) for task, result in zip(tasks, results, strict=True)]
+
+
+# What the studies hand to map_tasks: chunks in multiples of the lanes, each run at once.
+SIMULATIONS = Batched(run_simulation, run_simulations, LANES)
+
+
 def load_kernels() -> None:
-    """Run one 0.1 s simulation, so that this process holds the simulator's compiled kernels:
-    worker processes forked afterwards start with them instead of loading them again."""
-    run_simulation(SimTask(load_config(None, ["run.duration_s=0.1", "energy.start_s=0"])))
+    """Run a 0.1 s simulation alone and in lockstep lanes, so that this process holds the
+    simulator's compiled kernels: worker processes forked afterwards start with them instead of
+    loading them again."""
+    task = SimTask(load_config(None, ["run.duration_s=0.1", "energy.start_s=0"]))
+    run_simulation(task)
+    run_simulations([task] * LANES)
 
 
 def idle_intervals_s(t_s: np.ndarray, any_open: np.ndarray) -> list[tuple[float, float]]:

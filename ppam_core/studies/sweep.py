@@ -15,7 +15,7 @@ from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.params import calculated_ps_for
 from ppam_core.studies.executor import ProgressFn, map_tasks
 from ppam_core.studies.grids import DEFAULT_FREQUENCIES_HZ, DEFAULT_PS_RANGE_NM
-from ppam_core.studies.runs import SimTask, run_simulation
+from ppam_core.studies.runs import SIMULATIONS, SimTask
 
 # The valley floor: the grid p_s whose inlet exergy per period lies within this margin of the
 # minimum. The bang-bang controller makes the curve jump by ~1 J between neighbouring grid
@@ -102,7 +102,7 @@ def run_sweep(
     cancelled between progress reports wants 1, so that little runs on after a cancel."""
     ps_values = list(ps_values_nm) if ps_values_nm is not None else ps_grid_nm(*DEFAULT_PS_RANGE_NM)
     tasks = [SimTask(sweep_config(base, f, ps)) for f in frequencies_hz for ps in ps_values]
-    points = map_tasks(executor, run_simulation, tasks, progress, chunk_size=chunk_size)
+    points = map_tasks(executor, SIMULATIONS, tasks, progress, chunk_size=chunk_size)
     sweeps = []
     for i, f in enumerate(frequencies_hz):
         rows = []
