@@ -127,7 +127,9 @@ def test_chunks_of_a_batched_task_hold_whole_batches_of_lanes():
 
 
 def test_sweep_is_identical_on_a_process_pool_and_in_process(base):
-    grid = ps_grid_nm(30, 36, 3)
+    # 46 runs: in process chunks of 32 and 14, on two workers 16, 16 and 14; either way the same
+    # lockstep batches (chunks come in whole batches) and the same padded tail batch
+    grid = ps_grid_nm(20, 42, 1)
     serial = run_sweep(base, [2.0, 2.25], grid)
     with ProcessPoolExecutor(max_workers=2) as pool:
         pooled = run_sweep(base, [2.0, 2.25], grid, pool)
