@@ -7,7 +7,7 @@ nothing. Here each RK4 stage evaluates the plant's one right-hand side (`plant._
 loop over the lanes, and LLVM turns that loop into vector instructions (8 doubles per AVX-512
 register; the lane is the fastest index of every row of the work array). The valves' branches
 become selects, so a lane pays for the flows of every valve state, and the vented exergy's
-logarithm is taken apart, lane by lane, only where air leaves. A lane costs about 0.4-0.45 of a
+logarithm is taken apart, lane by lane, only where air leaves. A lane costs about 0.36-0.46 of a
 scalar simulation (measured: docs/performance.md, issue 12).
 
 Each lane computes the same operations as `simulate` on its own configuration. The compiler
@@ -30,10 +30,10 @@ from ppam_core.params import ResolvedParams
 from ppam_core.plant import PlantParams
 from ppam_core.records import COLUMNS
 from ppam_core.signals import N_SIGNALS
-from ppam_core.simulate import SimulationResult, control_sample, prepared_run, simulate, simulation_result
+from ppam_core.simulate import SimulationResult, control_sample, prepared_run, simulate_prepared, simulation_result
 
 LANES = 16  # two AVX-512 registers of doubles: cheaper per lane than 8 or 32 (measured)
-# A batch costs all LANES lanes whatever it holds (16 lanes ~ 6.5 scalar simulations, measured):
+# A batch costs all LANES lanes whatever it holds (16 lanes ~ 6 scalar simulations, measured):
 # with fewer simulations than this, `simulate` one after the other is cheaper.
 MIN_BATCH = 7
 
@@ -52,6 +52,24 @@ _ROWS = 56
 @kernel(inline="always")
 def _at(row: int, lane: int) -> int:
     return row * LANES + lane
+
+
+# A 16-entry row group by hand: a tuple indexed in a loop compiles to a switch, which stops the
+# vectoriser.
+@kernel(inline="always")
+def _row16(w, row: int, lane: int) -> tuple[float, ...]:
+    return (w[_at(row, lane)], w[_at(row + 1, lane)], w[_at(row + 2, lane)], w[_at(row + 3, lane)],
+            w[_at(row + 4, lane)], w[_at(row + 5, lane)], w[_at(row + 6, lane)], w[_at(row + 7, lane)],
+            w[_at(row + 8, lane)], w[_at(row + 9, lane)], w[_at(row + 10, lane)], w[_at(row + 11, lane)],
+            w[_at(row + 12, lane)], w[_at(row + 13, lane)], w[_at(row + 14, lane)], w[_at(row + 15, lane)])
+
+
+@kernel(inline="always")
+def _set_row16(w, row: int, lane: int, values: tuple[float, ...]) -> None:
+    (w[_at(row, lane)], w[_at(row + 1, lane)], w[_at(row + 2, lane)], w[_at(row + 3, lane)],
+     w[_at(row + 4, lane)], w[_at(row + 5, lane)], w[_at(row + 6, lane)], w[_at(row + 7, lane)],
+     w[_at(row + 8, lane)], w[_at(row + 9, lane)], w[_at(row + 10, lane)], w[_at(row + 11, lane)],
+     w[_at(row + 12, lane)], w[_at(row + 13, lane)], w[_at(row + 14, lane)], w[_at(row + 15, lane)]) = values
 
 
 @kernel(inline="always")
@@ -108,25 +126,8 @@ def _rk4_lanes(w, prm: PlantParams, dt_s: float) -> None:
             for i in range(6):
                 w[_at(_D + i, j)] = d[i]
             w[_at(_VENT, j)], w[_at(_VENT + 1, j)], w[_at(_VENT + 2, j)], w[_at(_VENT + 3, j)] = vent
-            # unrolled by hand: a tuple indexed in a loop compiles to a switch, which stops the vectoriser
-            if stage == 0:
-                (w[_at(_TOTAL, j)], w[_at(_TOTAL + 1, j)], w[_at(_TOTAL + 2, j)], w[_at(_TOTAL + 3, j)],
-                 w[_at(_TOTAL + 4, j)], w[_at(_TOTAL + 5, j)], w[_at(_TOTAL + 6, j)], w[_at(_TOTAL + 7, j)],
-                 w[_at(_TOTAL + 8, j)], w[_at(_TOTAL + 9, j)], w[_at(_TOTAL + 10, j)], w[_at(_TOTAL + 11, j)],
-                 w[_at(_TOTAL + 12, j)], w[_at(_TOTAL + 13, j)], w[_at(_TOTAL + 14, j)],
-                 w[_at(_TOTAL + 15, j)]) = d
-            else:
-                t = pl._plus_scaled(
-                    (w[_at(_TOTAL, j)], w[_at(_TOTAL + 1, j)], w[_at(_TOTAL + 2, j)], w[_at(_TOTAL + 3, j)],
-                     w[_at(_TOTAL + 4, j)], w[_at(_TOTAL + 5, j)], w[_at(_TOTAL + 6, j)], w[_at(_TOTAL + 7, j)],
-                     w[_at(_TOTAL + 8, j)], w[_at(_TOTAL + 9, j)], w[_at(_TOTAL + 10, j)], w[_at(_TOTAL + 11, j)],
-                     w[_at(_TOTAL + 12, j)], w[_at(_TOTAL + 13, j)], w[_at(_TOTAL + 14, j)],
-                     w[_at(_TOTAL + 15, j)]), weight, d)
-                (w[_at(_TOTAL, j)], w[_at(_TOTAL + 1, j)], w[_at(_TOTAL + 2, j)], w[_at(_TOTAL + 3, j)],
-                 w[_at(_TOTAL + 4, j)], w[_at(_TOTAL + 5, j)], w[_at(_TOTAL + 6, j)], w[_at(_TOTAL + 7, j)],
-                 w[_at(_TOTAL + 8, j)], w[_at(_TOTAL + 9, j)], w[_at(_TOTAL + 10, j)], w[_at(_TOTAL + 11, j)],
-                 w[_at(_TOTAL + 12, j)], w[_at(_TOTAL + 13, j)], w[_at(_TOTAL + 14, j)],
-                 w[_at(_TOTAL + 15, j)]) = t
+            total = d if stage == 0 else pl._plus_scaled(_row16(w, _TOTAL, j), weight, d)
+            _set_row16(w, _TOTAL, j, total)
         _add_vented_exergy(w, weight)
     _rotate_lanes(w, _SIN_S, _COS_S, dt_s / 6.0, _Y, _TOTAL)
     for j in range(LANES):
@@ -206,18 +207,16 @@ def simulate_many(
     groups: dict[tuple, list[int]] = {}
     for i, (cfg, (rp, n, _)) in enumerate(zip(configs, prepared, strict=True)):
         groups.setdefault(_grid_key(cfg, rp, n), []).append(i)
-    results: list[SimulationResult | None] = [None] * len(configs)
+    results: dict[int, SimulationResult] = {}
     for members in groups.values():
         for first in range(0, len(members), LANES):
             batch = members[first:first + LANES]
             if len(batch) < MIN_BATCH:
-                for i in batch:
-                    results[i] = simulate(configs[i], starts[i])
-                continue
-            for i, result in zip(batch, _simulate_batch([configs[i] for i in batch], [prepared[i] for i in batch]),
-                                 strict=True):
-                results[i] = result
-    return [r for r in results if r is not None]
+                results.update((i, simulate_prepared(configs[i], *prepared[i])) for i in batch)
+            else:
+                results.update(zip(batch, _simulate_batch([configs[i] for i in batch], [prepared[i] for i in batch]),
+                                   strict=True))
+    return [results[i] for i in range(len(configs))]
 
 
 def _simulate_batch(

@@ -191,12 +191,16 @@ def simulate(
     """`initial_state` (plant state vector) replaces the default start of SPEC §6 when given,
     e.g. closed muscles displaced from their equilibrium (Figure 4.4). `plant` replaces the
     configured plant (a hidden truth, issue 12): the controller keeps the configured model."""
-    rp, n, y = prepared_run(cfg, initial_state, plant)
-    rec = np.zeros((n, len(COLUMNS)))
-    acc = np.zeros((n + 1, 8))
-    drawn = np.zeros((n + 1, 2))
+    return simulate_prepared(cfg, *prepared_run(cfg, initial_state, plant))
+
+
+def simulate_prepared(cfg: ExperimentConfig, rp: ResolvedParams, n_samples: int, y: np.ndarray) -> SimulationResult:
+    """`simulate` of what `prepared_run` returned."""
+    rec = np.zeros((n_samples, len(COLUMNS)))
+    acc = np.zeros((n_samples + 1, 8))
+    drawn = np.zeros((n_samples + 1, 2))
     simulate_kernel(
-        rp.plant, rp.controller, y, n, rp.substeps, rp.delay_steps, rp.step_s,
+        rp.plant, rp.controller, y, n_samples, rp.substeps, rp.delay_steps, rp.step_s,
         cfg.sensors.encoder_counts_per_rev, not cfg.sensors.ideal, rec, acc, drawn,
     )
     return simulation_result(cfg, rec, acc, drawn)
