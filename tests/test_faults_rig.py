@@ -12,6 +12,7 @@ fault is gone until reset, and a new run or a valve test is refused until then.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from concurrent.futures import Future
 
@@ -158,6 +159,27 @@ def test_estop_input_trips_and_reset_is_refused_while_it_is_held(faulty):
     with pytest.raises(Refused, match="e-stop input"):
         faulty.svc.reset()
     assert_tripped_safe_and_latched(faulty, rec, rows, events, "estop_input")
+
+
+def test_an_estop_is_an_event_of_the_run_it_ended_even_when_the_run_ends_before_it_is_logged(faulty, monkeypatch):
+    # the e-stop's thread is held after its trip until the loop has ended the run: what a loaded
+    # host did to a parent_lost e-stop (its event had no run)
+    trip = faulty.svc.interlock.trip
+
+    def trip_then_lose_the_cpu(reason, **detail):
+        tripped = trip(reason, **detail)
+        assert wait_for(lambda: faulty.svc.health()["activity"] is None, 10)
+        return tripped
+
+    monkeypatch.setattr(faulty.svc.interlock, "trip", trip_then_lose_the_cpu)
+    faulty._pending[INJECT_TICK] = lambda _faults: threading.Thread(
+        target=faulty.svc.estop, kwargs={"source": "parent_lost"}).start()
+    run_id = faulty.svc.start_run(RUN)
+    rec = faulty.svc.wait_run(run_id, timeout=30)
+    assert rec["status"] == "aborted" and rec["summary"]["ended_by"] == "estop"
+    assert wait_for(lambda: any(e.kind == "estop" for e in faulty.store.events(run_id)), 10)
+    estops = [e for e in faulty.store.events(run_id) if e.kind == "estop"]
+    assert [e.detail for e in estops] == [{"source": "parent_lost"}]
 
 
 def test_a_stalled_rig_read_trips_the_watchdog_and_the_run_ends_safe(faulty):

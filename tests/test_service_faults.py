@@ -167,7 +167,8 @@ def kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> dict:
         samples = store.sample_count(run_id)
         store.close()
         assert rec.status == "aborted" and ended_s is not None and exited_s is not None, (rec.status, ended_s)
-        assert any(e.kind == "estop" and e.detail.get("source") == "parent_lost" for e in events)  # vented
+        assert any(e.kind == "estop" and e.detail.get("source") == "parent_lost" for e in events), [  # vented
+            (e.kind, e.detail) for e in events]
         assert samples > 0
     finally:
         stop_serve(s)

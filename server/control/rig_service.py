@@ -304,9 +304,12 @@ class RigService:
 
     def estop(self, source: str = "operator") -> None:
         """Latch the safe state now (from this thread, not waiting for the loop's next tick)."""
+        # the run it ends, read before the trip: the loop may end that run before this thread
+        # logs the event (seen on a loaded host: a parent_lost e-stop recorded with no run)
+        run_id = self._run_id
         if self.interlock.trip("estop", source=source):
             self.rig.go_safe()
-            self._log_event("estop", {"source": source})
+            self._log_event("estop", {"source": source}, run_id)
         self._latch_io.submit(lambda: None).result(5.0)  # the latch is on disk before we answer
         self._status("estop")
 
@@ -667,5 +670,6 @@ class RigService:
     def _watchdog_tripped(self, stalled_s: float) -> None:
         self._status("trip", reason="watchdog", stalled_s=stalled_s)
 
-    def _log_event(self, kind: str, detail: dict) -> None:
-        self.writer.submit("add_event", self._run_id, None, kind, detail)
+    def _log_event(self, kind: str, detail: dict, run_id: int | None = None) -> None:
+        """An event of `run_id`, by default of the run going now (None: of the rig, no run)."""
+        self.writer.submit("add_event", self._run_id if run_id is None else run_id, None, kind, detail)
