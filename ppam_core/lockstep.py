@@ -144,7 +144,10 @@ def _set_counts(w, active, prm: PlantParams) -> None:
          w[_at(_COUNTS + 3, j)]) = pl.valve_counts(active[j], prm)
 
 
-@kernel(inline="always")
+# Called, not inlined, once per sample: numba's inliner copies a callee's whole inlined IR block by
+# block, each block with its own copy of the scope (numba issue #8989), so one more level of
+# inlining here cost 13 s of the kernel's 29 s cold compile (measured); the call costs nothing.
+@kernel()
 def advance_lanes(w, ys, active, pending, delay_steps: int, n_steps: int, dt_s: float, prm: PlantParams) -> None:
     """`plant.advance` for every lane: ys (LANES, STATE_SIZE) integrated n_steps, each lane's
     valves following its row of `active` for delay_steps, then of `pending`."""
