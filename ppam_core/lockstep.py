@@ -30,7 +30,14 @@ from ppam_core.params import ResolvedParams
 from ppam_core.plant import PlantParams
 from ppam_core.records import COLUMNS
 from ppam_core.signals import N_SIGNALS
-from ppam_core.simulate import SimulationResult, control_sample, prepared_run, simulate_prepared, simulation_result
+from ppam_core.simulate import (
+    SimulationResult,
+    control_sample,
+    prepared_run,
+    simulate_prepared,
+    simulation_result,
+    store_accumulators,
+)
 
 LANES = 16  # two AVX-512 registers of doubles: cheaper per lane than 8 or 32 (measured)
 # A batch costs all LANES lanes whatever it holds (16 lanes ~ 6 scalar simulations, measured):
@@ -188,10 +195,7 @@ def simulate_lanes_kernel(
                            out[j], signals[j])
         advance_lanes(w, ys, active, signals, delay_steps, substeps, step_s, pp)
     for j in range(LANES):
-        for i in range(8):
-            acc[j, n_samples, i] = ys[j, pl.AIR_IN1 + i]
-        drawn[j, n_samples, 0] = ys[j, pl.AIR_DRAWN1]
-        drawn[j, n_samples, 1] = ys[j, pl.AIR_DRAWN2]
+        store_accumulators(ys[j], acc[j, n_samples], drawn[j, n_samples])
 
 
 def _grid_key(cfg: ExperimentConfig, rp: ResolvedParams, n_samples: int) -> tuple:

@@ -34,7 +34,7 @@ def quantise_angle(theta: float, counts_per_rev: int) -> float:
 
 
 @kernel(inline="always")
-def _store_accumulators(y, acc_row, drawn_row) -> None:
+def store_accumulators(y, acc_row, drawn_row) -> None:
     for j in range(8):
         acc_row[j] = y[pl.AIR_IN1 + j]
     drawn_row[0] = y[pl.AIR_DRAWN1]
@@ -59,7 +59,7 @@ def control_sample(
     _, t2, _, _, _ = muscle_geometry(theta, pp.joint, 2)
     fill_record(rec_row, t, theta, y[pl.OMEGA], p1 - atm_bar, p2 - atm_bar,
                 joint_torque_nm(p1 - atm_bar, p2 - atm_bar, t1, t2), out, signals)
-    _store_accumulators(y, acc_row, drawn_row)
+    store_accumulators(y, acc_row, drawn_row)
 
 
 @kernel()
@@ -76,7 +76,7 @@ def simulate_kernel(
     for k in range(n_samples):
         control_sample(pp, cp, cs, y, k, counts_per_rev, quantise, rec[k], acc[k], drawn[k], out, signals)
         pl.advance(y, active, signals, delay_steps, substeps, step_s, pp)
-    _store_accumulators(y, acc[n_samples], drawn[n_samples])
+    store_accumulators(y, acc[n_samples], drawn[n_samples])
 
 
 @dataclass(frozen=True)

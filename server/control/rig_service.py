@@ -671,5 +671,5 @@ class RigService:
         self._status("trip", reason="watchdog", stalled_s=stalled_s)
 
     def _log_event(self, kind: str, detail: dict, run_id: int | None = None) -> None:
-        """An event of `run_id`, by default of the run going now (None: of the rig, no run)."""
+        """An event of `run_id` when given, else of the run going now (of none while idle)."""
         self.writer.submit("add_event", self._run_id if run_id is None else run_id, None, kind, detail)
