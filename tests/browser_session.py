@@ -54,15 +54,23 @@ FRAMES_AT_5_HZ = """(() => {
 })();"""
 
 
+# SwiftShader's cost grows with the pixels it fills: a context draws at half the CSS resolution
+# unless it asks for another (a quarter of the pixels; a run's dashboard cost the GPU process
+# 19 % of a core instead of 28 %, and the three browser modules that keep it 15 % less CPU,
+# measured). Layout, text, clicks and bounding boxes are in CSS pixels and do not change; a
+# test that looks at device pixels (the workspace's PNG export) asks for 1.
+DEVICE_SCALE_FACTOR = 0.5
+
+
 class FiveHertzBrowser:
-    """The launched Chromium, whose every context draws animation frames at 5 Hz and waits up
-    to PAGE_TIMEOUT_MS."""
+    """The launched Chromium, whose every context draws animation frames at 5 Hz, at
+    DEVICE_SCALE_FACTOR unless told otherwise, and waits up to PAGE_TIMEOUT_MS."""
 
     def __init__(self, browser: Browser):
         self._browser = browser
 
     def new_context(self, **options: Any) -> BrowserContext:
-        context = self._browser.new_context(**options)
+        context = self._browser.new_context(**{"device_scale_factor": DEVICE_SCALE_FACTOR, **options})
         context.add_init_script(FRAMES_AT_5_HZ)
         context.set_default_timeout(PAGE_TIMEOUT_MS)
         return context

@@ -54,7 +54,7 @@ settings.load_profile("ppam")
 SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser.py", "test_workspace_browser.py",
                 "test_identify_browser.py", "test_rig_check.py", "test_hostile_web.py",
                 "test_service_faults.py", "test_db_integrity.py", "test_load.py", "test_schema_fuzz.py",
-                "test_data_dir_safety.py", "test_identify_api.py")
+                "test_data_dir_safety.py", "test_identify_api.py", "test_workspace_api.py")
 
 
 def _uses_shared_serve(item: pytest.Item) -> bool:

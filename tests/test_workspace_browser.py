@@ -38,7 +38,8 @@ def operator(served: Served) -> httpx.Client:
 
 @pytest.fixture(scope="module")
 def page(served: Served, browser):  # noqa: F811
-    context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+    # device pixels = CSS pixels: the PNG export is at the device pixel ratio
+    context = browser.new_context(viewport=VIEWPORT, accept_downloads=True, device_scale_factor=1)
     pg = context.new_page()
     pg.goto(served.url + "/login")
     pg.get_by_label("Operator name").fill("Wes")
