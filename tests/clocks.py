@@ -20,7 +20,7 @@ class ManualClock(LoopClock):
     def now_ns(self) -> int:
         return self.t_ns
 
-    def wait_until_ns(self, deadline_ns: int) -> int:
+    def wait_until_ns(self, deadline_ns: int, spin: bool = True) -> int:
         self.t_ns = max(self.t_ns, deadline_ns)
         return self.t_ns
 

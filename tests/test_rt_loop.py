@@ -3,6 +3,7 @@ timing kept, the overrun policy and the watchdog. (Timing figures are benchmarks
 here; late ticks and stalls are forced on the test's clock, tests/clocks.py.)"""
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from server.control.rig_service import overrun_trip, rig_interlock
 from server.control.rt_loop import (
     DeadlineClock,
     Heartbeat,
+    LoopClock,
     Watchdog,
     check_period,
     chunk_ticks,
@@ -228,6 +230,38 @@ def test_a_sleeping_disarmed_watchdog_wakes_when_armed_trips_a_stall_and_stops_w
     dog.stop()
     dog.join(timeout=30.0)
     assert not dog.is_alive()  # stop wakes a sleeping watchdog
+
+
+class SpinRecordingClock(ManualClock):
+    """The test's clock, noting whether each of the loop's waits asked to spin."""
+
+    def __init__(self):
+        super().__init__()
+        self.spins: list[bool] = []
+
+    def wait_until_ns(self, deadline_ns: int, spin: bool = True) -> int:
+        self.spins.append(spin)
+        return super().wait_until_ns(deadline_ns, spin)
+
+
+@pytest.mark.parametrize(("rig_class", "spins"), [(LateRig, False), (CardPlant, True)],
+                         ids=["simulated rig", "card policy"])
+def test_the_loop_spins_before_its_deadlines_only_where_the_plant_follows_the_wall_clock(rig_class, spins):
+    cfg = load_config(sets=SHORT)
+    rig = rig_class(cfg, SpinRecordingClock(), late=range(0), late_s=0.0)
+    out, _, _ = loop_on_the_test_clock(cfg, rig, overrun_trip(rig, cfg))
+    assert out.end == "completed" and len(rig.clock.spins) == out.ticks == 750
+    assert set(rig.clock.spins) == {spins}
+
+
+def test_a_deadline_reached_without_spinning_reads_the_clock_only_around_its_sleep(monkeypatch):
+    reads = []
+    real = time.perf_counter_ns
+    monkeypatch.setattr(time, "perf_counter_ns", lambda: reads.append(1) or real())
+    clock = LoopClock()
+    deadline_ns = real() + 2_000_000
+    assert clock.wait_until_ns(deadline_ns, spin=False) >= deadline_ns
+    assert len(reads) <= 3  # before the sleep, after it, and once more only had it woken early
 
 
 def test_deadline_clock_restarts_the_schedule_after_an_overrun_and_period_is_bounded():

@@ -2,7 +2,8 @@
 
 - Fixed period (2 ms default, 1-10 ms allowed), deadline scheduling: sleep until SPIN_NS
   before the deadline, then spin on time.perf_counter_ns (time.sleep alone overshoots by
-  50-100 us on Linux), all of it on an injectable `LoopClock`. On a card with hardware-timed
+  50-100 us on Linux; the simulated rig, whose plant does not follow the wall clock, only
+  sleeps), all of it on an injectable `LoopClock`. On a card with hardware-timed
   single point (rig.timing == "hwtsp") the card's sample clock paces the loop instead
   (SampleClock) and a missed deadline is a sample the driver reported late.
 - No garbage collection inside a run (gc.collect() before, gc.disable() during), a short
@@ -73,11 +74,13 @@ class LoopClock:
     def now_ns(self) -> int:
         return time.perf_counter_ns()
 
-    def wait_until_ns(self, deadline_ns: int) -> int:
-        """Block until deadline_ns; returns the time of the wake-up (>= deadline_ns)."""
+    def wait_until_ns(self, deadline_ns: int, spin: bool = True) -> int:
+        """Block until deadline_ns; returns the time of the wake-up (>= deadline_ns). Without
+        `spin` it sleeps the whole way and wakes by the sleep's overshoot late."""
         remaining = deadline_ns - time.perf_counter_ns()
-        if remaining > self.spin_ns:
-            time.sleep((remaining - self.spin_ns) * 1e-9)
+        margin_ns = self.spin_ns if spin else 0
+        if remaining > margin_ns:
+            time.sleep((remaining - margin_ns) * 1e-9)
         now = time.perf_counter_ns()
         while now < deadline_ns:
             now = time.perf_counter_ns()
@@ -88,11 +91,13 @@ WALL_CLOCK = LoopClock()
 
 
 class DeadlineClock:
-    """Ticks every period_ns from start()."""
+    """Ticks every period_ns from start(); `spin`: reach each deadline by spinning its last
+    spin_ns (see tick_clock)."""
 
-    def __init__(self, period_s: float, clock: LoopClock = WALL_CLOCK):
+    def __init__(self, period_s: float, clock: LoopClock = WALL_CLOCK, spin: bool = True):
         self.period_ns = int(round(period_s * 1e9))
         self.clock = clock
+        self.spin = spin
         self.deadline_ns = 0
         self.rebased = 0
 
@@ -101,7 +106,7 @@ class DeadlineClock:
 
     def wait(self) -> int:
         """Block until the current deadline; returns the lateness (ns) of the wake-up."""
-        return self.clock.wait_until_ns(self.deadline_ns) - self.deadline_ns
+        return self.clock.wait_until_ns(self.deadline_ns, self.spin) - self.deadline_ns
 
     def advance(self, now_ns: int) -> None:
         """Next deadline; more than a period behind (an overrun) the schedule restarts from now
@@ -157,8 +162,14 @@ class SampleClock:
 
 
 def tick_clock(rig: Rig, period_s: float, clock: LoopClock = WALL_CLOCK) -> DeadlineClock | SampleClock:
-    """What paces the loop on this rig: its card's sample clock (hwtsp) or the deadline clock."""
-    return SampleClock(rig, period_s) if rig.timing == "hwtsp" else DeadlineClock(period_s, clock)
+    """What paces the loop on this rig: its card's sample clock (hwtsp) or the deadline clock.
+    The deadline clock spins only where the plant follows the wall clock (a card): a simulated
+    plant advances one period per tick, so a tick woken by the sleep's overshoot late changes
+    nothing there, and the spin cost every running loop an eighth of a core at SCHED_FIFO
+    priority, taken from the web process and the browsers on the same machine."""
+    if rig.timing == "hwtsp":
+        return SampleClock(rig, period_s)
+    return DeadlineClock(period_s, clock, spin=rig.plant_follows_wall_clock)
 
 
 @dataclass
