@@ -64,7 +64,8 @@ def check_period(period_s: float) -> None:
 
 class LoopClock:
     """The loop's time: time.perf_counter_ns, and a deadline reached by sleeping until spin_ns
-    before it, then spinning (time.sleep alone overshoots by 50-100 us on Linux). The deadline
+    before it, then spinning (time.sleep alone overshoots by 50-100 us on Linux), or by sleeping
+    alone when the wait does not ask to spin (the simulated rig: see tick_clock). The deadline
     clock, the heartbeat and the watchdog share one; tests hand them a clock they advance
     themselves (tests/clocks.py), so late ticks and stalls are forced, not waited for."""
 
@@ -165,7 +166,7 @@ def tick_clock(rig: Rig, period_s: float, clock: LoopClock = WALL_CLOCK) -> Dead
     """What paces the loop on this rig: its card's sample clock (hwtsp) or the deadline clock.
     The deadline clock spins only where the plant follows the wall clock (a card): a simulated
     plant advances one period per tick, so a tick woken by the sleep's overshoot late changes
-    nothing there, and the spin cost every running loop an eighth of a core at SCHED_FIFO
+    nothing there, and the spin cost every running loop ~15 % of a core (measured) at SCHED_FIFO
     priority, taken from the web process and the browsers on the same machine."""
     if rig.timing == "hwtsp":
         return SampleClock(rig, period_s)
