@@ -191,6 +191,23 @@ def test_the_3d_view_follows_the_pendulum_but_not_the_sensor_noise_of_a_resting_
         server.stop()
 
 
+def test_the_3d_view_lights_the_pendulum_without_shadow_maps() -> None:
+    import viser
+    from viser._messages import EnableLightsMessage
+
+    from ppam_core.config import load_config
+    from server.web.dashboard.scene3d import PendulumScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        PendulumScene(server, load_config())
+        buffer = server._websock_server.get_message_buffer()  # what every browser that connects is sent
+        lights = [m for m in buffer.message_from_id.values() if isinstance(m, EnableLightsMessage)]
+        assert [(m.enabled, m.cast_shadow) for m in lights] == [(True, False)]
+    finally:
+        server.stop()
+
+
 def test_a_deferred_part_is_computed_once_a_browser_needs_it_and_again_only_after_a_change() -> None:
     import viser
 
