@@ -29,6 +29,28 @@ def test_health_names_backend_and_controller(api: httpx.Client) -> None:
     assert h["controller"]["state"] in ("idle", "tripped")
 
 
+def test_an_idle_connection_outlives_the_clients_keepalive_so_a_reused_one_is_never_reset(served: Served) -> None:
+    """httpx drops a pooled connection after 5 s idle (its keepalive_expiry). Were the server to
+    close idle connections at 5 s as well (uvicorn's default), a request sent on a connection
+    just as the server closes it is reset ("Connection reset by peer", seen on a loaded host).
+    Past the client's expiry, the server still answers on the same connection."""
+    import socket
+    import time
+    from urllib.parse import urlsplit
+
+    url = urlsplit(served.url)
+    request = f"GET /api/health HTTP/1.1\r\nHost: {url.netloc}\r\n\r\n".encode()
+    with socket.create_connection((url.hostname, url.port), timeout=30.0) as sock, sock.makefile("rb") as replies:
+        for attempt in range(2):
+            sock.sendall(request)
+            status = replies.readline()
+            assert status.startswith(b"HTTP/1.1 200"), (attempt, status)  # b"" when the server had closed it
+            headers = dict(line.decode().rstrip().split(": ", 1) for line in iter(replies.readline, b"\r\n"))
+            replies.read(int(headers["content-length"]))
+            if attempt == 0:
+                time.sleep(httpx.Limits().keepalive_expiry + 1.0)  # idle past the client's own expiry
+
+
 @pytest.mark.parametrize(("method", "path", "body"), [
     ("POST", "/api/runs", {}), ("PUT", "/api/config", {}), ("PATCH", "/api/config", {"run": {"duration_s": 9}}),
     ("POST", "/api/runs/1/stop", None), ("POST", "/api/estop", None), ("POST", "/api/reset", None),

@@ -14,6 +14,10 @@ from server.datadir import claim_data_dir
 from server.heap import freeze_loaded_heap
 
 GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to close on shutdown
+# An idle keep-alive connection is kept this long: past the 5 s after which httpx (and most
+# clients' pools) stop reusing one, with room for a stalled loop. At uvicorn's default, also
+# 5 s, a client's request could cross the server's close and be reset (seen on a loaded host).
+KEEP_ALIVE_S = 20.0
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -46,6 +50,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
                     loop="asyncio", http="httptools",
                     proxy_headers=False, server_header=False, timeout_graceful_shutdown=GRACEFUL_S,
+                    timeout_keep_alive=KEEP_ALIVE_S,
                     ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves
     except ServiceStopped as stop:
         print(f"ppam serve: {signal.Signals(stop.signum).name}: shutting down (a run in progress ends aborted)",
