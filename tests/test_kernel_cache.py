@@ -35,3 +35,46 @@ def test_running_a_cached_kernel_leaves_scipy_linalg_unimported_and_np_dot_still
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
     assert done.stdout.split("\n")[:2] == ["False True", "[3.0, 12.0] True"], done.stdout + done.stderr
+
+
+def test_after_the_warm_up_a_study_an_identification_and_a_valve_verdict_compile_nothing() -> None:
+    """`make setup` runs warm_kernels so that no first use pays a compile (seconds of CPU each, in
+    every process that got there first). In a fresh interpreter: the warm-up loads the cache,
+    then the product's Python-side calls of kernels, with other inputs than the warm-up's, and
+    the torque column of a run's one-row last chunk, add no specialisation to any kernel."""
+    script = (
+        "import sys\n"
+        "from numba.core.registry import CPUDispatcher\n"
+        "from server.cli.warm_kernels import warm_kernels\n"
+        "def specialisations():\n"
+        "    return {f'{m}.{n}': len(d.overloads) for m, mod in list(sys.modules.items()) if m.startswith('ppam_core')\n"
+        "            for n, d in vars(mod).items() if isinstance(d, CPUDispatcher)}\n"
+        "warm_kernels()\n"
+        "before = specialisations()\n"
+        "from ppam_core.config import load_config\n"
+        "from ppam_core.identification.record import record_from_columns\n"
+        "from ppam_core.identification.replay import replay, window_starts\n"
+        "from ppam_core.params import calculated_ps_for, plant_params, resolve\n"
+        "from ppam_core.records import COLUMNS\n"
+        "from ppam_core.simulate import simulate\n"
+        "from ppam_core.studies.chirp import chirp_config, stiffness_course\n"
+        "from ppam_core.studies.free_oscillation import linearised_hz\n"
+        "from server.control.plans import ValveTestPlan\n"
+        "from server.control.valve_test import expected_slope_bar_s\n"
+        "cfg = load_config(sets=['trajectory.frequency_hz=1.5', 'run.duration_s=2', 'energy.start_s=0.5'])\n"
+        "calculated_ps_for(cfg)\n"
+        "calculated_ps_for(chirp_config(cfg, 'calculated'))\n"
+        "linearised_hz(cfg, 22.0)\n"
+        "stiffness_course(chirp_config(cfg, 'online'), sample_time_s=0.5)\n"
+        "expected_slope_bar_s(resolve(cfg), ValveTestPlan(muscle=2, signal='exhaust_a'), 3.0, 0.1)\n"
+        "rec = record_from_columns('run', COLUMNS, simulate(cfg).records, cfg)\n"
+        "replay(rec, window_starts(rec), plant_params(cfg), cfg.model.pneumatics.valve_delay_s)\n"
+        "import numpy as np\n"
+        "from ppam_core.params import joint_params\n"
+        "from server.control.rt_loop import _fill_torque\n"
+        "_fill_torque(np.zeros((1, len(COLUMNS))), 0, 1, joint_params(cfg))  # a run's last chunk, one row\n"
+        "after = specialisations()\n"
+        "print(sorted(k for k in after if after[k] != before.get(k, 0)))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout + done.stderr

@@ -1,8 +1,11 @@
 """Compile every numba kernel into its on-disk cache (ppam_core/jit.py): a short offline
 simulation (plant, controller, energy), a few ticks of the real-time loop on the simulated rig
-(its warm-up, the leak and flow-estimate kernels) and the procedures' kernels. `make setup`
+(its warm-up, the leak and flow-estimate kernels), the procedures' kernels, and what the
+studies and the identification call from Python (the calculated p_s of (3.13), the linearised
+frequency of the free oscillation, the chirp's stiffness course, the replay of a record, a valve
+test's expected slope). `make setup`
 runs it once after installing, so that neither the first `ppam serve` nor the test suite pays
-the compile (~25 s of CPU); later calls load the cache in about a second.
+the compile (25–56 s of CPU, with the host); later calls load the cache in 2–3 s.
 
     python -m server.cli.warm_kernels
 """
@@ -30,6 +33,30 @@ def warm_kernels() -> None:
     io = RigIO(rig, rig_interlock(rig, cfg), nominal_calibration(load_channel_map()))
     run_experiment(io, Controller(rp.controller), rp, 10, on_chunk=lambda *chunk: None)
     load_procedure_kernels()
+    _warm_studies_and_identification()
+
+
+def _warm_studies_and_identification() -> None:
+    # Each of these compiled at its first use otherwise: in the first dashboard that showed the
+    # Control tab, the first study, the first identification (in the test suite, ~20 s of CPU,
+    # in several processes at once when they started together).
+    from ppam_core.config import load_config
+    from ppam_core.identification.record import record_from_columns
+    from ppam_core.identification.replay import replay, window_starts
+    from ppam_core.params import calculated_ps_for, plant_params
+    from ppam_core.records import COLUMNS
+    from ppam_core.simulate import simulate
+    from ppam_core.studies.chirp import chirp_config, stiffness_course
+    from ppam_core.studies.free_oscillation import linearised_hz
+    from ppam_core.valve_model import expected_pressure_slope_pa_s
+
+    cfg = load_config(sets=["run.duration_s=1.6", "energy.start_s=0.0"])  # the shortest record identified: 3 windows
+    calculated_ps_for(cfg)
+    expected_pressure_slope_pa_s(plant_params(cfg).pneu, 2e5, 1e-4, 0.0, 1.0, 0.0)  # a valve test's verdict
+    linearised_hz(cfg, 30.0)
+    stiffness_course(chirp_config(cfg, "online"), sample_time_s=1.0)
+    rec = record_from_columns("warm-up", COLUMNS, simulate(cfg).records, cfg)
+    replay(rec, window_starts(rec), plant_params(cfg), cfg.model.pneumatics.valve_delay_s)
 
 
 if __name__ == "__main__":

@@ -457,10 +457,13 @@ def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
     scratch = Controller(rp.controller)
     scratch.step(0.0, 0.0, 0.0, 2.0, 2.0)
     if rows.shape[0]:
-        # Two rows: a one-row block's column views count as contiguous and would compile a
-        # different specialisation from the loop's strided ones (a first-chunk stall).
+        # A one-row block's column views count as contiguous: a specialisation of its own, apart
+        # from the strided one of every longer block. Both are loaded: the loop's chunks are
+        # long (else a first-chunk stall), a run's last chunk may hold one row (else a compile
+        # after the run, seconds of CPU).
         tmp = np.zeros((2, rows.shape[1]))
         _fill_torque(tmp, 0, 2, joint)
+        _fill_torque(tmp, 0, 1, joint)
         fill_record(tmp[0], 0.0, 0.0, math.nan, 0.0, 0.0, math.nan, np.zeros(OUT_SIZE), np.zeros(N_SIGNALS, dtype=np.int64))
     accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(N_SIGNALS, dtype=np.int64), 0.002, np.zeros(8))
     joint_torque_nm(0.0, 0.0, 1.0, 1.0)  # telemetry_message calls it from Python
