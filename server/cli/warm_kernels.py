@@ -43,20 +43,22 @@ def _warm_studies_and_identification() -> None:
     from ppam_core.config import load_config
     from ppam_core.identification.record import record_from_columns
     from ppam_core.identification.replay import replay, window_starts
-    from ppam_core.params import calculated_ps_for, plant_params
+    from ppam_core.params import calculated_ps_for, resolve
     from ppam_core.records import COLUMNS
     from ppam_core.simulate import simulate
     from ppam_core.studies.chirp import chirp_config, stiffness_course
     from ppam_core.studies.free_oscillation import linearised_hz
-    from ppam_core.valve_model import expected_pressure_slope_pa_s
+    from server.control.plans import ValveTestPlan
+    from server.control.valve_test import expected_slope_bar_s
 
     cfg = load_config(sets=["run.duration_s=1.6", "energy.start_s=0.0"])  # the shortest record identified: 3 windows
+    rp = resolve(cfg)
     calculated_ps_for(cfg)
-    expected_pressure_slope_pa_s(plant_params(cfg).pneu, 2e5, 1e-4, 0.0, 1.0, 0.0)  # a valve test's verdict
+    expected_slope_bar_s(rp, ValveTestPlan(muscle=1, signal="inlet_a"), 1.5, 0.0)  # a valve test's verdict
     linearised_hz(cfg, 30.0)
     stiffness_course(chirp_config(cfg, "online"), sample_time_s=1.0)
     rec = record_from_columns("warm-up", COLUMNS, simulate(cfg).records, cfg)
-    replay(rec, window_starts(rec), plant_params(cfg), cfg.model.pneumatics.valve_delay_s)
+    replay(rec, window_starts(rec), rp.plant, cfg.model.pneumatics.valve_delay_s)
 
 
 if __name__ == "__main__":
