@@ -5,13 +5,12 @@ telemetry websocket, relay authentication, size limit, no CORS."""
 from __future__ import annotations
 
 import asyncio
-import io
 import json
 
 import httpx
 import pytest
-import scipy.io
 import websockets
+from mat_reader import load_mat
 from serve_process import TOKEN, Served, wait_status
 
 from ppam_core.records import COLUMNS
@@ -115,8 +114,7 @@ def test_run_to_done_with_summary_and_downloads(api: httpx.Client, op: httpx.Cli
     lines = csv.text.strip().splitlines()
     assert lines[0].split(",") == list(COLUMNS) + list(GAIN_COLUMNS) and len(lines) == 1001
 
-    mat = scipy.io.loadmat(io.BytesIO(api.get(f"/api/runs/{run_id}/data.mat").content), squeeze_me=True,
-                           struct_as_record=False)
+    mat = load_mat(api.get(f"/api/runs/{run_id}/data.mat").content)
     assert mat["theta_rad"].shape == (1000,)
     assert mat["config"].trajectory.frequency_hz == 2.0
 

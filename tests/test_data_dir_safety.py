@@ -18,7 +18,6 @@ docs/reliability.md ("Data directory and service life").
 
 from __future__ import annotations
 
-import io
 import os
 import signal
 import subprocess
@@ -30,7 +29,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import scipy.io
+from mat_reader import load_mat
 from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_status
 
 from hardware.owner_lock import device_lock
@@ -140,7 +139,7 @@ def test_a_mid_run_gain_change_is_a_timed_event_and_in_the_exports_and_reset_dur
     assert before.sum() > 0 and after.sum() > 0
     assert np.all(kp[before] == kp0) and np.all(kp[after] == kp0 + 200.0)
     assert np.all(kd[after] == 45.0) and np.all(ki[after] == 1.0)
-    mat = scipy.io.loadmat(io.BytesIO(op.get(f"/api/runs/{run_id}/data.mat").content), squeeze_me=True)
+    mat = load_mat(op.get(f"/api/runs/{run_id}/data.mat").content)
     assert np.array_equal(mat["kp"], kp) and mat["gains"].shape == (2, 4)
     assert mat["gains"][1].tolist() == [t_change, kp0 + 200.0, 45.0, 1.0]
 

@@ -22,8 +22,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import scipy.io
 import websockets
+from mat_reader import load_mat
 from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_status
 from stored_runs import store_simulated_run
 
@@ -249,7 +249,7 @@ def test_streamed_csv_and_mat_equal_the_stored_samples(served: Served, stored: t
         assert (got[:, len(COLUMNS):] == [400.0, 40.0, 0.0]).all()  # the configured gains (no change in this run)
         r = c.get(f"/api/runs/{run_id}/data.mat")
         assert r.status_code == 200 and "content-length" not in r.headers
-        m = scipy.io.loadmat(io.BytesIO(r.content), squeeze_me=True, struct_as_record=False)
+        m = load_mat(r.content)
         for j, name in enumerate(COLUMNS):
             assert np.array_equal(m[name], expected[:, j]), name  # exact: doubles as stored
         assert (m["kp"] == 400.0).all() and m["kp"].shape == (expected.shape[0],)

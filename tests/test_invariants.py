@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import quad, solve_ivp
 
 from ppam_core import plant as pl
 from ppam_core.config import PLANT_STEP_S
@@ -48,6 +47,8 @@ def _closed_energy(prm, y0, y):
         _, t2, _, v2, _ = muscle_geometry(s, prm.joint, 2)
         return closed_muscle_pressure_bar(p10, v10, v1, n, atm) * t1 - closed_muscle_pressure_bar(p20, v20, v2, n, atm) * t2
 
+    from scipy.integrate import quad  # here: scipy.integrate costs every test worker ~0.8 s to import
+
     th = y[pl.THETA]
     spring = quad(torque, 0.0, th, epsabs=1e-13, epsrel=1e-13)[0]
     return 0.5 * prm.inertia_kgm2 * y[pl.OMEGA] ** 2 + prm.gravity_moment_nm * (1 - math.cos(th)) + spring
@@ -69,6 +70,8 @@ def test_frictionless_closed_oscillation_conserves_energy_over_10_s(default_conf
 
 
 def _rk4_vs_dop853(prm, y0, signals, duration_s):
+    from scipy.integrate import solve_ivp  # see _closed_energy
+
     plant = Plant(prm, y0, PLANT_STEP_S, 0.0)
     plant.advance(signals, duration_s)
 

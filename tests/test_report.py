@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import io
 import re
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-import scipy.io
+from mat_reader import load_mat
 
 from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.records import COLUMNS
@@ -18,8 +16,16 @@ from server.runs.events import timeline
 from server.runs.export import config_toml
 from server.runs.mat_export import mat_bytes
 from server.runs.report import report_json
-from server.runs.report_pdf import CONFIG_LINES_PER_PAGE, report_figures, report_pdf, summary_figure
 from server.runs.tables import LABELS, energy_rows
+
+
+@pytest.fixture(scope="module")
+def pdf():
+    """server.runs.report_pdf, imported here: with it matplotlib, ~0.9 s of CPU for every test
+    worker that collects this module without running it."""
+    from server.runs import report_pdf
+
+    return report_pdf
 
 
 @pytest.fixture(scope="module")
@@ -51,12 +57,12 @@ def doc() -> RunDocument:
     )
 
 
-def test_pdf_is_a_multi_page_pdf(doc: RunDocument) -> None:
-    pdf = report_pdf(doc)
-    assert pdf.startswith(b"%PDF")
+def test_pdf_is_a_multi_page_pdf(pdf, doc: RunDocument) -> None:
+    pdf_bytes = pdf.report_pdf(doc)
+    assert pdf_bytes.startswith(b"%PDF")
     # summary, angle, pressures, p_s/torque, loop timing, then the configuration (as many pages as it needs)
-    config_pages = -(-len(config_toml(doc.config).splitlines()) // CONFIG_LINES_PER_PAGE)
-    assert len(re.findall(rb"/Type\s*/Page\b", pdf)) == 5 + config_pages
+    config_pages = -(-len(config_toml(doc.config).splitlines()) // pdf.CONFIG_LINES_PER_PAGE)
+    assert len(re.findall(rb"/Type\s*/Page\b", pdf_bytes)) == 5 + config_pages
 
 
 def _texts(fig) -> list[str]:
@@ -72,8 +78,8 @@ def _texts(fig) -> list[str]:
     return out
 
 
-def test_energy_table_lies_inside_the_page_with_its_row_labels(doc: RunDocument) -> None:
-    fig = summary_figure(doc, timeline(doc.events))
+def test_energy_table_lies_inside_the_page_with_its_row_labels(pdf, doc: RunDocument) -> None:
+    fig = pdf.summary_figure(doc, timeline(doc.events))
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     (table,) = [t for ax in fig.axes for t in ax.tables]
@@ -91,8 +97,8 @@ def test_energy_table_lies_inside_the_page_with_its_row_labels(doc: RunDocument)
     assert cells[1, 3].get_text().get_text() == f"{per['air_in_mg']['total']:.2f}"
 
 
-def test_report_names_software_outcome_gains_timeline_and_events_in_words(doc: RunDocument) -> None:
-    text = "\n".join(_texts(summary_figure(doc, timeline(doc.events))))
+def test_report_names_software_outcome_gains_timeline_and_events_in_words(pdf, doc: RunDocument) -> None:
+    text = "\n".join(_texts(pdf.summary_figure(doc, timeline(doc.events))))
     assert "PPAM Lab 0.1.0, git commit 0123456789ab" in text
     assert "Outcome: completed" in text
     assert re.search(r"0\.00 s\s+kp 400, kd 40, ki 0\s+\(configuration\)", text)
@@ -107,8 +113,10 @@ def test_report_names_software_outcome_gains_timeline_and_events_in_words(doc: R
 
 
 @pytest.fixture(scope="module")
-def figures(doc: RunDocument):
-    figs = list(report_figures(doc))
+def figures(pdf, doc: RunDocument):
+    import matplotlib.pyplot as plt
+
+    figs = list(pdf.report_figures(doc))
     yield figs
     for fig in figs:
         plt.close(fig)
@@ -157,7 +165,7 @@ def test_report_json_carries_config_and_summary(doc: RunDocument) -> None:
 
 
 def test_mat_loads_back_with_one_variable_per_channel(doc: RunDocument) -> None:
-    mat = scipy.io.loadmat(io.BytesIO(mat_bytes(doc)), squeeze_me=True, struct_as_record=False)
+    mat = load_mat(mat_bytes(doc))
     for name in COLUMNS:
         np.testing.assert_array_equal(mat[name], doc.column(name))
     assert "frequency_hz = 2.0" in str(mat["config_toml"])

@@ -12,7 +12,6 @@ judges them against their targets; docs/reliability.md ("Service-level faults").
 from __future__ import annotations
 
 import asyncio
-import io
 import json
 import os
 import signal
@@ -21,8 +20,8 @@ import time
 from pathlib import Path
 
 import httpx
-import scipy.io
 import websockets
+from mat_reader import load_mat
 from serve_process import TOKEN, start_serve, stop_serve, wait_status
 
 from ppam_core.records import COLUMNS
@@ -70,7 +69,7 @@ def _check_downloads(api: httpx.Client, run_id: int, samples: int) -> None:
     assert t == sorted(t)
     mat = api.get(f"/api/runs/{run_id}/data.mat")
     assert mat.status_code == 200
-    m = scipy.io.loadmat(io.BytesIO(mat.content), squeeze_me=True, struct_as_record=False)
+    m = load_mat(mat.content)
     assert m["theta_rad"].shape == (samples,) and str(m["status"]) == "aborted"
     assert api.get(f"/api/runs/{run_id}/report.json").status_code == 200
     pdf = api.get(f"/api/runs/{run_id}/report.pdf")

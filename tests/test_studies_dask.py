@@ -9,11 +9,11 @@ from ppam_core.studies.executor import worker_count
 from ppam_core.studies.free_oscillation import run_free_oscillation
 from ppam_core.studies.sweep import ps_grid_nm, run_sweep
 
-distributed = pytest.importorskip("distributed")
-
 
 @pytest.fixture(scope="module")
 def client():
+    # imported here, not at collection: distributed costs every test worker ~0.6 s to import
+    distributed = pytest.importorskip("distributed")
     cluster = distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
     )

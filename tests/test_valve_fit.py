@@ -35,7 +35,6 @@ from server.control.rt_loop import Heartbeat
 from server.control.valve_test import run_valve_test
 from server.runs.document import load_run_document
 from server.runs.identification_records import run_records, valve_test_conductance
-from server.runs.report_pdf import loop_figure
 from server.runs.storage import RunStore
 
 CFG = load_config()
@@ -78,6 +77,8 @@ def test_a_valve_test_is_stored_as_a_run_that_identify_replays(weak_valve_test, 
     assert rc == 0, out.err
     assert abs(json.loads(out.out)["parameters"][WEAK]["value"] - TRUTH[WEAK]) <= 0.05 * TRUTH[WEAK]
     # a run like the others, but without the loop timing a test does not keep: the report leaves that page out
+    from server.runs.report_pdf import loop_figure  # here: matplotlib costs every test worker ~0.9 s to import
+
     doc = load_run_document(store, result["run_id"])
     assert np.isnan(doc.compute_s).all() and loop_figure(doc, []) is None
 

@@ -40,9 +40,11 @@ def _warm_studies_and_identification() -> None:
     # Each of these compiled at its first use otherwise: in the first dashboard that showed the
     # Control tab, the first study, the first identification (in the test suite, ~20 s of CPU,
     # in several processes at once when they started together).
+    import numpy as np
+
     from ppam_core.config import load_config
     from ppam_core.identification.record import record_from_columns
-    from ppam_core.identification.replay import replay, window_starts
+    from ppam_core.identification.replay import WindowStarts, replay
     from ppam_core.params import calculated_ps_for, resolve
     from ppam_core.records import COLUMNS
     from ppam_core.simulate import simulate
@@ -58,7 +60,11 @@ def _warm_studies_and_identification() -> None:
     linearised_hz(cfg, 30.0)
     stiffness_course(chirp_config(cfg, "online"), sample_time_s=1.0)
     rec = record_from_columns("warm-up", COLUMNS, simulate(cfg).records, cfg)
-    replay(rec, window_starts(rec), rp.plant, cfg.model.pneumatics.valve_delay_s)
+    # Each window starts from the pendulum at rest at atmospheric pressure: the replay's own types
+    # without window_starts' smoothing, whose scipy.signal costs every process that warms up ~1 s.
+    starts = rec.window_starts()
+    at_rest = np.tile([0.0, 0.0, rp.plant.pneu.atm_pa, rp.plant.pneu.atm_pa], (starts.size, 1))
+    replay(rec, WindowStarts(starts, at_rest), rp.plant, cfg.model.pneumatics.valve_delay_s)
 
 
 if __name__ == "__main__":
