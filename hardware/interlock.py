@@ -8,15 +8,17 @@
   (watchdog) or a lost parent process;
 - an encoder jump is a count step between two checks larger than the joint can move at
   `max_joint_speed_rad_s` in the time between them: the longer of the tick period the owner
-  declares (`set_tick_period`: the run's sample time, the idle monitor's period) and the wall
-  time since the previous check, plus two counts of quantisation slack. So a 2 ms run and the
+  declares (`set_tick_period`: the run's sample time, the idle monitor's period) and the time
+  between the two readings on the rig's own clock (`RigReading.timestamp_s`: the card's read
+  time; on the simulated rig its plant time, which moves one configured period per write
+  whatever the wall clock does), plus two counts of quantisation slack. So a 2 ms run and the
   idle monitor after it are judged by the same physical speed, never by a fixed count;
 - a trip closes the inlets, opens every exhaust, closes supply, opens vent, and latches until
   reset (refused while the cause is still present);
 - no muscle ever has an inlet and an exhaust open together: enforced on every write.
 
-Time comes from an injected nanosecond clock (`clock_ns`, default time.perf_counter_ns), as the
-control lease takes its clock: tests drive it by hand instead of racing the wall clock.
+The interlock reads no clock of its own: time comes with the readings, so tests set it instead of
+racing the wall clock.
 """
 
 from __future__ import annotations
@@ -41,7 +43,6 @@ CLAMP_PRESSURE_BAR_ABS = TRIP_PRESSURE_BAR_ABS - TRIP_MARGIN_BAR
 DEFAULT_TICK_PERIOD_S = 0.002
 OVERRUN_WINDOW_TICKS = 250
 
-ClockNs = Callable[[], int]  # a monotonic clock in nanoseconds
 
 
 class InterlockTripped(RuntimeError):
@@ -102,15 +103,14 @@ class Interlock:
     """Latched software interlock. check() runs on every tick in the loop thread; trip() may be
     called from any thread (watchdog, command handler)."""
 
-    def __init__(self, limits: InterlockLimits | None = None, clock_ns: ClockNs = time.perf_counter_ns):
+    def __init__(self, limits: InterlockLimits | None = None):
         self.limits = limits or InterlockLimits()
-        self._clock_ns = clock_ns
         self._lock = threading.Lock()
         self._trip: TripRecord | None = None
         self.trip_count = 0  # bumps on every new latch; the loop logs one event per bump
         self._misses: deque[int] = deque()  # ticks of the latest missed deadlines (overrun_trip of them)
         self._last_count: int | None = None
-        self._last_count_ns = 0  # clock_ns() of the check that read _last_count
+        self._last_count_t_s = 0.0  # the reading's timestamp at the check that read _last_count
         self._tick_period_s = DEFAULT_TICK_PERIOD_S
         self._estop_input = False
         self._last_p_max_bar_abs = 0.0
@@ -171,22 +171,22 @@ class Interlock:
 
     # -- per-tick checks -----------------------------------------------------------------
     def check(self, p1_abs_bar: float, p2_abs_bar: float, volts: np.ndarray, estop_input: bool,
-              encoder_count: int, theta_rad: float) -> bool:
-        """Check one tick's measurements; returns True when the interlock is (now) tripped."""
+              encoder_count: int, theta_rad: float, t_s: float) -> bool:
+        """Check one tick's measurements, read at `t_s` on the rig's clock; returns True when the
+        interlock is (now) tripped."""
         lim = self.limits
         self._estop_input = estop_input
         bad = not (lim.valid_volts[0][0] <= volts[0] <= lim.valid_volts[0][1]) or \
             not (lim.valid_volts[1][0] <= volts[1] <= lim.valid_volts[1][1])
         self._last_volts_bad = bad
         self._last_p_max_bar_abs = max(p1_abs_bar, p2_abs_bar) if not bad else 0.0
-        now_ns = self._clock_ns()
         if self._last_count is None:
             step, dt_s = 0, self._tick_period_s
         else:
             step = abs(encoder_count - self._last_count)
-            dt_s = max(self._tick_period_s, (now_ns - self._last_count_ns) * 1e-9)
+            dt_s = max(self._tick_period_s, t_s - self._last_count_t_s)
         self._last_count = encoder_count
-        self._last_count_ns = now_ns
+        self._last_count_t_s = t_s
         if self._trip is not None:
             return True
         if estop_input:

@@ -62,7 +62,8 @@ class RigIO:
         m.p1_abs_bar = self._c1.bar_abs(v[0])
         m.p2_abs_bar = self._c2.bar_abs(v[1])
         m.estop = r.estop
-        m.tripped = self.interlock.check(m.p1_abs_bar, m.p2_abs_bar, m.volts, r.estop, r.encoder_count, m.theta_rad)
+        m.tripped = self.interlock.check(m.p1_abs_bar, m.p2_abs_bar, m.volts, r.estop, r.encoder_count, m.theta_rad,
+                                         r.timestamp_s)
         return m
 
     def apply(self, commanded: np.ndarray) -> np.ndarray:

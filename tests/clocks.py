@@ -1,8 +1,8 @@
 """TEST DOUBLE for the wall clock: a clock the test moves by hand.
 
-The real-time loop, its heartbeat and watchdog (server/control/rt_loop.LoopClock) and the
-interlock (`clock_ns`) take their time from it, so late ticks and stalls are forced by the
-test instead of waited for, and a loaded host cannot change the outcome. Waiting for a
+The real-time loop, its heartbeat and watchdog (server/control/rt_loop.LoopClock) take their
+time from it (the interlock takes its time from the readings), so late ticks and stalls are
+forced by the test instead of waited for, and a loaded host cannot change the outcome. Waiting for a
 deadline jumps straight to it; anything else takes no time unless the test says so
 (`advance_s`).
 """

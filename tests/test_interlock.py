@@ -10,6 +10,7 @@ from hardware.channel_map import load_channel_map
 from hardware.interlock import Interlock, InterlockLimits, InterlockTripped, check_pressure_clamp, enforce_exclusive
 from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
+from ppam_core import plant as pl
 from ppam_core.config import ConfigError, load_config
 from ppam_core.signals import SAFE_SIGNALS
 from server.control.rig_service import rig_interlock
@@ -17,8 +18,8 @@ from server.control.rig_service import rig_interlock
 OK_VOLTS = np.array([1.5, 1.5])
 
 
-def healthy(il: Interlock, p1=2.0, p2=2.0, volts=OK_VOLTS, estop=False, count=0, theta=0.0) -> bool:
-    return il.check(p1, p2, volts, estop, count, theta)
+def healthy(il: Interlock, p1=2.0, p2=2.0, volts=OK_VOLTS, estop=False, count=0, theta=0.0, t_s=0.0) -> bool:
+    return il.check(p1, p2, volts, estop, count, theta, t_s)
 
 
 def test_trip_closes_inlets_opens_exhausts_and_latches():
@@ -176,4 +177,23 @@ def test_open_wire_sensor_and_encoder_miscount_trip_the_rig():
     io.interlock.reset()
     io.measure()
     rig.faults.encoder_offset_counts = 200  # a 17.6 deg jump between two 2 ms ticks
+    assert io.measure().tripped and io.interlock.trip_record.reason == "encoder_jump"
+
+
+def test_a_swing_over_the_idle_monitors_50_ms_tick_is_no_encoder_jump_at_a_procedures_first_2_ms_check():
+    # The simulated plant moves one configured period per write, whatever the wall clock does: a
+    # procedure's first check can come 1 ms of wall time after an idle tick whose write moved the
+    # plant 50 ms. Judged by wall time, a vented pendulum's swing after an e-stop was a jump (seen
+    # on a loaded host: the valve test after a reset refused, "interlock tripped: reset first").
+    rig, io = guarded_sim_rig()
+    rig.configure_period(rig.idle_period_s)  # what the rig service's idle tick declares
+    io.interlock.set_tick_period(rig.idle_period_s)
+    io.measure()
+    rig.plant.y[pl.OMEGA] = 3.0  # rad/s: 0.15 rad, ~98 counts, in the 50 ms the idle tick's write moves the plant
+    io.apply(io.safe_signals)
+    io.interlock.set_tick_period(0.002)  # the procedure's ticks
+    assert not io.measure().tripped, io.interlock.trip_record
+    rig.configure_period(0.002)
+    rig.faults.encoder_offset_counts = 200  # and a real jump within one 2 ms tick still trips
+    io.apply(io.closed_signals)
     assert io.measure().tripped and io.interlock.trip_record.reason == "encoder_jump"

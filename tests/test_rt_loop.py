@@ -118,7 +118,7 @@ class LateRig(SimRig):
 
 def loop_on_the_test_clock(cfg, rig: LateRig, overrun_trip: int | None, during=None):
     rp = resolve(cfg)
-    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip), clock_ns=rig.clock.now_ns),
+    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip)),
                nominal_calibration(load_channel_map()))
     hb = Heartbeat(rig.clock)
     n = int(round(cfg.run.duration_s / cfg.controller.sample_time_s))
@@ -176,7 +176,7 @@ def test_the_watchdog_trips_a_stalled_loop_and_makes_the_rig_safe(rig_class):
         looks.append(dog.check())
 
     rig = rig_class(cfg, clock, late=range(100, 101), late_s=1.2, during_read=watchdog_looks)  # hangs 1.2 s
-    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip(rig, cfg)), clock_ns=clock.now_ns),
+    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip(rig, cfg))),
                nominal_calibration(load_channel_map()))
     hb = Heartbeat(clock)
     dog = Watchdog(hb, io.interlock, rig)  # not started: the test makes its looks
@@ -196,7 +196,7 @@ def test_the_watchdog_trips_a_stalled_loop_and_makes_the_rig_safe(rig_class):
 def test_a_watchdog_look_at_fresh_or_unarmed_beats_never_trips():
     clock = ManualClock()
     rig = SimRig()
-    il = Interlock(clock_ns=clock.now_ns)
+    il = Interlock()
     hb = Heartbeat(clock)
     dog = Watchdog(hb, il, rig)
     clock.advance_s(10.0)
@@ -214,7 +214,7 @@ def test_a_watchdog_look_at_fresh_or_unarmed_beats_never_trips():
 def test_a_sleeping_disarmed_watchdog_wakes_when_armed_trips_a_stall_and_stops_when_told():
     clock = ManualClock()
     rig = SimRig()
-    il = Interlock(clock_ns=clock.now_ns)
+    il = Interlock()
     hb = Heartbeat(clock)
     dog = Watchdog(hb, il, rig, check_s=0.001)
     dog.start()
@@ -289,7 +289,7 @@ def test_a_100_ms_stall_trips_a_real_plants_loop_but_not_a_simulated_one(rig_cla
         looks.append(dog.check())
 
     rig = rig_class(cfg, clock, late=range(100, 101), late_s=0.1, during_read=watchdog_looks)
-    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip(rig, cfg)), clock_ns=clock.now_ns),
+    io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=overrun_trip(rig, cfg))),
                nominal_calibration(load_channel_map()))
     hb = Heartbeat(clock)
     dog = Watchdog(hb, io.interlock, rig)

@@ -16,7 +16,7 @@ from ppam_core.params import resolve
 from ppam_core.plant import initial_state
 from ppam_core.pneumatics import R_AIR, RHO0
 from ppam_core.valve_model import apply_leak, expected_pressure_slope_pa_s, muscle_volume_m3
-from server.control.errors import ProcedureRefused
+from server.control.errors import ProcedureRefused, ProcedureTripped
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_service import rig_interlock
 from server.control.rt_loop import Heartbeat
@@ -90,6 +90,16 @@ def test_a_test_that_would_pass_the_pressure_limit_is_refused_before_any_pulse()
     assert rig.plant.t_s == 0.0  # nothing ran
     with pytest.raises(ProcedureRefused):
         check_valve_plan(RP, ValveTestPlan(muscle=1, signal="inlet_a", start_bar_abs=4.0), 0.0)
+
+
+def test_a_procedure_on_a_tripped_rig_is_refused_naming_the_trip_and_opens_no_valve():
+    rig, io = sim_io()
+    io.interlock.trip("sensor_range", volts=[0.1, 1.5])
+    for run in (lambda: valve(io, 1, "inlet_a"),
+                lambda: run_leak_test(io, RP, LeakTestPlan(muscle=1), 0.002, threading.Event(), Heartbeat())):
+        with pytest.raises(ProcedureTripped, match=r"^interlock tripped \(sensor_range\): reset first$"):
+            run()
+    assert rig.plant.t_s == 0.0  # no tick ran
 
 
 @pytest.mark.parametrize("bad", [{"muscle": 3}, {"muscle": True}, {"muscle": 1.0}, {"pulses": 21}, {"pulses": True},

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hardware.interlock import TripRecord
 from hardware.owner_lock import InUse
 from ppam_core.config import ConfigError
 from server.datadir import StartRefused
@@ -24,6 +25,16 @@ class ProcedureTripped(RuntimeError):
     test's ticks until then (run layout) when it had begun, else None."""
 
     record: np.ndarray | None = None
+
+
+def trip_cause(rec: TripRecord | None) -> str:
+    """The latch's cause for a message, e.g. "estop, source=api-token, latched before this service started; ..."."""
+    if rec is None:
+        return "?"
+    parts = [rec.reason] + [f"{k}={rec.detail[k]}" for k in ("source", "error") if k in rec.detail]
+    if rec.detail.get("restored"):
+        parts.append("latched before this service started; POST /api/reset clears it")
+    return ", ".join(parts)
 
 
 class RigUnavailable(RuntimeError):

@@ -52,7 +52,7 @@ from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.signals import SIGNAL_NAMES
 from ppam_core.simulate import recorded_summary
-from server.control.errors import ProcedureRefused, ProcedureTripped, Refused
+from server.control.errors import ProcedureRefused, ProcedureTripped, Refused, trip_cause
 from server.control.latch import NOT_STORED, clear_latch, load_latch, save_latch
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_check import check_channels, check_swing, check_valve
@@ -105,16 +105,6 @@ def overrun_trip(rig: Rig, cfg: ExperimentConfig) -> int | None:
 def rig_interlock(rig: Rig, cfg: ExperimentConfig) -> Interlock:
     """The interlock the service gives this rig: its encoder's resolution and `overrun_trip`'s policy."""
     return Interlock(InterlockLimits(encoder_counts_per_rev=rig.counts_per_rev, overrun_trip=overrun_trip(rig, cfg)))
-
-
-def trip_cause(rec: TripRecord | None) -> str:
-    """The latch's cause for a message, e.g. "estop, source=api-token, latched before this service started; ..."."""
-    if rec is None:
-        return "?"
-    parts = [rec.reason] + [f"{k}={rec.detail[k]}" for k in ("source", "error") if k in rec.detail]
-    if rec.detail.get("restored"):
-        parts.append("latched before this service started; POST /api/reset clears it")
-    return ", ".join(parts)
 
 
 class RigService:
