@@ -44,7 +44,6 @@ DEFAULT_TICK_PERIOD_S = 0.002
 OVERRUN_WINDOW_TICKS = 250
 
 
-
 class InterlockTripped(RuntimeError):
     """An action refused because the interlock is latched (reset first)."""
 
