@@ -37,6 +37,11 @@ def trip_cause(rec: TripRecord | None) -> str:
     return ", ".join(parts)
 
 
+def reset_first(rec: TripRecord | None) -> str:
+    """The refusal of anything that needs an untripped rig, naming the latch's cause."""
+    return f"interlock tripped ({trip_cause(rec)}): reset first"
+
+
 class RigUnavailable(RuntimeError):
     pass
 

@@ -52,7 +52,7 @@ from ppam_core.controller import Controller
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.signals import SIGNAL_NAMES
 from ppam_core.simulate import recorded_summary
-from server.control.errors import ProcedureRefused, ProcedureTripped, Refused, trip_cause
+from server.control.errors import ProcedureRefused, ProcedureTripped, Refused, reset_first
 from server.control.latch import NOT_STORED, clear_latch, load_latch, save_latch
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_check import check_channels, check_swing, check_valve
@@ -236,7 +236,7 @@ class RigService:
 
     def _refuse_if_busy(self) -> None:
         if self.interlock.tripped:
-            raise Refused(f"interlock tripped ({trip_cause(self.interlock.trip_record)}): reset first")
+            raise Refused(reset_first(self.interlock.trip_record))
         if self._activity is not None or not self._jobs.empty():
             raise Refused(f"busy ({self._activity or 'queued job'}): stop it first")
 

@@ -33,7 +33,7 @@ from ppam_core.params import ResolvedParams
 from ppam_core.records import COLUMNS, OMEGA, P1, P2, SIGNAL_COLUMNS, T_S, THETA
 from ppam_core.signals import N_SIGNALS, open_valve_counts, signal_index, write_valve_counts
 from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3, pressure_after_s
-from server.control.errors import ProcedureRefused, ProcedureTripped, trip_cause
+from server.control.errors import ProcedureRefused, ProcedureTripped, reset_first, trip_cause
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rt_loop import Heartbeat, check_period, tick_clock, watchdog_timeout_s
 
@@ -166,7 +166,7 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
     idx = signal_index(plan.muscle, plan.signal)
     m0 = io.measure()
     if m0.tripped:
-        raise ProcedureTripped(f"interlock tripped ({trip_cause(io.interlock.trip_record)}): reset first")
+        raise ProcedureTripped(reset_first(io.interlock.trip_record))
     predicted_end = check_valve_plan(rp, plan, m0.theta_rad)
     tk = Ticker(io, period_s, stop, heartbeat)
     try:
@@ -236,7 +236,7 @@ def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: f
     if not 1.2 <= plan.fill_bar_abs <= CLAMP_PRESSURE_BAR_ABS:
         raise ProcedureRefused(f"leak test fill pressure {plan.fill_bar_abs:g} bar abs outside [1.2, {CLAMP_PRESSURE_BAR_ABS:g}]")
     if io.measure().tripped:
-        raise ProcedureTripped(f"interlock tripped ({trip_cause(io.interlock.trip_record)}): reset first")
+        raise ProcedureTripped(reset_first(io.interlock.trip_record))
     tk = Ticker(io, period_s, stop, heartbeat)
     log: list[tuple[float, float, float, float]] = []
     try:
