@@ -310,3 +310,28 @@ def test_a_dashboard_no_browser_watches_asks_the_rig_for_nothing(tmp_path) -> No
         dashboard.stop()
         svc.shutdown()
     assert not dashboard._thread.is_alive()  # stop() wakes the sleeping updater
+
+
+def test_a_run_still_recorded_as_running_when_the_rig_goes_idle_is_picked_once_its_record_says_done(tmp_path) -> None:
+    """The rig frees itself before it stores how a run ended: the history read at that state
+    change lists the run as running and picks the previous one. The dashboard must read it again
+    until the record is final (a CI run on a loaded host: both pickers kept the older run)."""
+    from server.runs.storage import RunStore
+
+    svc = RigService(make_rig("sim", None, seed=0), tmp_path / "data").start()
+    lab = LabService(svc.data_dir, svc, "sim", refused=(Refused,))
+    dashboard = Dashboard(lab)
+    writer = RunStore.in_dir(svc.data_dir)  # what the rig process's store writer does, step by step
+    try:
+        older = writer.create_run({}, {}, "sim", status="done")
+        newest = writer.create_run({}, {}, "sim", status="running")
+        dashboard._refresh_status()  # the rig is idle, the newest run's record not yet final
+        assert dashboard.plotting._listing[2].startswith(f"run {older} · done")
+        writer.set_status(newest, "done", {"ticks": 1})
+        dashboard._refresh_status()  # the next status tick, no state change since
+        assert dashboard.plotting._listing[2].startswith(f"run {newest} · done")
+        assert dashboard.plotting.settled(None)
+    finally:
+        writer.close()
+        dashboard.stop()
+        svc.shutdown()

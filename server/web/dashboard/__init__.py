@@ -162,7 +162,7 @@ class Dashboard:
         ctl = health.get("controller", {})
         self._busy = ctl.get("activity") is not None
         state = (ctl.get("state"), ctl.get("run_id"))
-        if state != self._last_state:
+        if state != self._last_state or not self.plotting.settled(ctl.get("run_id")):
             self._last_state = state
             self.plotting.refresh_history()
             self.model.identify.refresh_runs()

@@ -114,6 +114,7 @@ class PlottingTab:
         # (run id by label, the picker's options, the label a changed list picks): replaced whole,
         # so a browser connecting during a refresh never sees one list with another's pick
         self._listing: tuple[dict[str, int], tuple[str, ...], str] = ({}, (NO_RUN,), NO_RUN)
+        self._unfinished: frozenset[int] = frozenset()  # listed as queued or running
         self._plotted = (None, -1, 0.0)
         form.on_build.append(self._built)
         self.refresh_button.on_click(lambda _e: self.refresh_history())
@@ -156,9 +157,17 @@ class PlottingTab:
         experiments = [r for r in runs if not _test_kind(r)]
         finished = [r for r in experiments if r["status"] in TERMINAL_STATUSES]
         self._listing = (run_ids, options, run_label((finished or experiments)[0]) if experiments else options[0])
+        self._unfinished = frozenset(r["id"] for r in runs if r["status"] not in TERMINAL_STATUSES)
         shown: dict[int | None, str] = {}  # one read per picked run, however many browsers picked it
         for view in list(self.ctx.views.values()):
             self._show(view, shown)
+
+    def settled(self, active_run_id: int | None) -> bool:
+        """False while the list shows a run as unfinished that the rig no longer runs. The rig
+        frees itself before it stores how a run ended (RigService._execute_run), so the list read when
+        the rig went idle can still say "running"; it is read again until the record says how
+        the run ended, or the newest run would never be picked (CI, 21 Dec 2026)."""
+        return self._unfinished <= {active_run_id}
 
     def _built(self, view: FormView) -> None:
         view.handle("history_run").on_update(lambda event: self._picked(view, {}) if event.client is not None else None)
