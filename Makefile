@@ -22,9 +22,11 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 # The bytecode of our modules and pytest's assertion-rewrite caches, written once before the
-# test workers start (else each of them, and each process they spawn, compiles them again).
+# test workers start (else each of them, and each process they spawn, compiles them again), and
+# the kernels only the tests call (tests/warm_test_kernels.py).
 $(TEST_CACHES): $(STAMP)
 	$(BIN)/python -m compileall -q ppam_core hardware server tests
+	$(BIN)/python tests/warm_test_kernels.py
 	$(BIN)/pytest --collect-only -q -p no:cacheprovider > /dev/null
 	touch $(TEST_CACHES)
 
