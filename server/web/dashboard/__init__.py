@@ -32,7 +32,7 @@ from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.control_tab import ControlTab
 from server.web.dashboard.fields import Form
 from server.web.dashboard.model_tab import ModelTab
-from server.web.dashboard.plotting_tab import PlottingTab
+from server.web.dashboard.plotting_tab import HISTORY_RUNS, PlottingTab
 from server.web.dashboard.safety_bar import SafetyBar
 from server.web.dashboard.scene3d import PendulumScene
 from server.web.dashboard.study_tab import StudyTab
@@ -164,8 +164,9 @@ class Dashboard:
         state = (ctl.get("state"), ctl.get("run_id"))
         if state != self._last_state or not self.plotting.settled(ctl.get("run_id")):
             self._last_state = state
-            self.plotting.refresh_history()
-            self.model.identify.refresh_runs()
+            runs = self.ctx.service.list_runs(HISTORY_RUNS)  # one read for both pickers
+            self.plotting.refresh_history(runs)
+            self.model.identify.refresh_runs(runs)
             if ctl.get("run_id") is None:
                 self.control.run_status.content = "No run active."
             else:

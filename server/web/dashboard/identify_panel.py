@@ -22,7 +22,7 @@ from server.runs.identification_job import MAX_RUNS, RunsIdentification
 from server.runs.storage import TERMINAL_STATUSES
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView
-from server.web.dashboard.plotting_tab import run_label
+from server.web.dashboard.plotting_tab import HISTORY_RUNS, run_label
 from server.web.lab_service import Conflict, Invalid
 
 NO_RUNS = "(no finished run)"
@@ -124,13 +124,16 @@ class IdentifyPanel:
         form.local(f"ident:{key}", lambda g, o: g.add_checkbox(key.rsplit(".", 1)[-1], False, order=o, hint=hint))
 
     # -- the stored runs of each browser's picker ---------------------------------------------------
-    def _options(self) -> tuple[str, ...]:
-        runs = [r for r in self.ctx.service.list_runs(50) if r["status"] in TERMINAL_STATUSES]
-        self._labels = {run_label(r): r["id"] for r in runs}  # a valve test's run says so
+    def _options(self, runs: list[dict] | None = None) -> tuple[str, ...]:
+        """`runs`: the stored runs as the caller just read them, else read here."""
+        if runs is None:
+            runs = self.ctx.service.list_runs(HISTORY_RUNS)
+        finished = [r for r in runs if r["status"] in TERMINAL_STATUSES]
+        self._labels = {run_label(r): r["id"] for r in finished}  # a valve test's run says so
         return tuple(self._labels) or (NO_RUNS,)
 
-    def refresh_runs(self) -> None:
-        options = self._options()
+    def refresh_runs(self, runs: list[dict] | None = None) -> None:
+        options = self._options(runs)
         for view in list(self.ctx.views.values()):
             handle = view.handle("ident_run")
             if tuple(handle.options) != options:

@@ -26,6 +26,7 @@ WORKSPACE_LINK = ("**[Open the plot workspace](/workspace)**: large plots of you
                   "with the simulation.")
 EMPTY = np.zeros(2)
 NO_RUN = "(none)"
+HISTORY_RUNS = 50  # the newest stored runs a picker offers
 
 
 def _series(label: str, stroke: str, scale: str = "y", dash: list[float] | None = None) -> uplot.Series:
@@ -147,11 +148,13 @@ class PlottingTab:
         return True
 
     # -- history -------------------------------------------------------------------------------------
-    def refresh_history(self) -> None:
-        """The stored runs into every browser's picker; a browser whose list changed gets the
-        newest finished experiment picked (a valve test's stored run, for ppam identify, has no
-        energy; a running one has none yet)."""
-        runs = self.ctx.service.list_runs(50)
+    def refresh_history(self, runs: list[dict] | None = None) -> None:
+        """The stored runs (`runs`: as the caller just read them, else read here) into every
+        browser's picker; a browser whose list changed gets the newest finished experiment
+        picked (a valve test's stored run, for ppam identify, has no energy; a running one has
+        none yet)."""
+        if runs is None:
+            runs = self.ctx.service.list_runs(HISTORY_RUNS)
         run_ids = {run_label(r): r["id"] for r in runs}
         options = tuple(run_ids) or (NO_RUN,)
         experiments = [r for r in runs if not _test_kind(r)]
