@@ -20,10 +20,18 @@ from ppam_core.params import calculated_ps_for
 pytestmark = pytest.mark.browser
 
 
-def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def page(browser):
+    """The operator's browser: logged in by the session test, then used for the rig check (each
+    login costs Chromium seconds of CPU: viser's 2.5 MB client unpacked and compiled anew)."""
+    page = browser.new_page(viewport={"width": 1500, "height": 1100}, accept_downloads=True)
+    yield page
+    page.context.close()
+
+
+def test_operator_session_end_to_end(served: Served, op: httpx.Client, page, tmp_path: Path) -> None:
     op.delete("/api/lease")  # the shared service in its starting state, the lease free for the browser's session
     api = httpx.Client(base_url=served.url, timeout=30.0)
-    page = browser.new_page(viewport={"width": 1500, "height": 1100}, accept_downloads=True)
 
     # log in
     page.goto(served.url + "/")
@@ -123,20 +131,15 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, browser, 
 
     page.get_by_role("tab", name="Plotting").click()
     shot(page, "08_dashboard")
-    page.context.close()
     api.close()
 
 
-def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, browser) -> None:
-    """The Valve Test tab's Rig check folder on the simulated rig: the channels at rest, the
-    simulated hand's swing after a confirmation, every valve step skipped (each a failure)."""
-    page = browser.new_page(viewport={"width": 1500, "height": 1100})
-    page.goto(served.url + "/")
-    page.get_by_label("Operator name").fill("Rita")
-    page.get_by_label("Operator token").fill(TOKEN)
-    page.get_by_role("button", name="Log in").click()
+def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, page) -> None:
+    """The Valve Test tab's Rig check folder on the simulated rig, in the operator's browser: the
+    channels at rest, the simulated hand's swing after a confirmation, every valve step skipped
+    (each a failure)."""
     page.get_by_text("Connected").wait_for()
-    # a new browser session: take the control lease from the previous test's session
+    # the lease is this session's since the test above; taken again in case it lapsed (300 s) on a slow host
     assert page.request.post(served.url + "/api/lease", data={"force": True}).ok
     page.get_by_role("tab", name="Valve Test").click()
     page.get_by_text("Rig check", exact=True).click()
@@ -154,4 +157,3 @@ def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, br
     checks = {c["name"]: c for c in table["detail"]["checks"]}
     assert checks["encoder direction"]["pass"] and checks["pressure 2 (simulated)"]["pass"]
     assert checks["m1_inlet_a"]["detail"] == "skipped by the operator"
-    page.context.close()

@@ -71,9 +71,9 @@ def _check_downloads(api: httpx.Client, run_id: int, samples: int) -> None:
     assert mat.status_code == 200
     m = load_mat(mat.content)
     assert m["theta_rad"].shape == (samples,) and str(m["status"]) == "aborted"
+    # the PDF report renders the same stored document as report.json (an aborted run's PDF is
+    # downloaded in test_browser.py, after an e-stop): here, seconds of matplotlib for nothing new
     assert api.get(f"/api/runs/{run_id}/report.json").status_code == 200
-    pdf = api.get(f"/api/runs/{run_id}/report.pdf")
-    assert pdf.status_code == 200 and pdf.content.startswith(b"%PDF")
 
 
 def _state(pid: int) -> str | None:

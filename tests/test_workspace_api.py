@@ -14,7 +14,7 @@ import httpx
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from serve_process import AUTH, Served, start_serve, stop_serve, wait_status
+from serve_process import AUTH, Served, fresh_service, wait_status
 
 from ppam_core.config import build_config
 from ppam_core.records import COL
@@ -25,17 +25,10 @@ SHORT = {"run": {"duration_s": 2.0}, "energy": {"start_s": 0.5}}
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
-    s = start_serve(tmp_path_factory.mktemp("workspace") / "data")
-    yield s
-    stop_serve(s)
-
-
-@pytest.fixture(scope="module")
 def runs(served: Served) -> dict[str, int]:
     """Two completed runs with different gains, and one stopped by the e-stop."""
     with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
-        c.post("/api/lease", json={"force": True})
+        fresh_service(c)
         ids = {}
         for name, extra in (("a", {}), ("b", {"controller": {"kp": 250.0}})):
             ids[name] = c.post("/api/runs", json={**SHORT, **extra}).json()["id"]

@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 from browser_session import shot
-from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_status
+from serve_process import AUTH, TOKEN, Served, fresh_service, wait_status
 
 pytestmark = pytest.mark.browser
 VIEWPORT = {"width": 1600, "height": 1000}
@@ -23,16 +23,10 @@ SHORT_RUN = {"run": {"duration_s": 2.0}, "energy": {"start_s": 0.5}, "controller
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
-    s = start_serve(tmp_path_factory.mktemp("workspace-browser") / "data")
-    yield s
-    stop_serve(s)
-
-
-@pytest.fixture(scope="module")
 def operator(served: Served) -> httpx.Client:
+    """The operator of the worker's shared `ppam serve`, from its starting state."""
     with httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0) as c:
-        c.post("/api/lease", json={"force": True})
+        fresh_service(c)
         yield c
 
 
