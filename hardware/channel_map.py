@@ -9,13 +9,12 @@ point: angular-encoder counter channel, X4, index re-zero; supply, vent, e-stop)
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from ppam_core.config import ConfigError, describe_validation_error
+from ppam_core.config import ConfigError, describe_validation_error, parse_toml, read_toml_text
 from ppam_core.signals import SIGNAL_NAMES
 
 MAPS_DIR = Path(__file__).parent / "channel_maps"
@@ -109,10 +108,7 @@ class ChannelMap(_Strict):
 
 
 def parse_channel_map(toml_text: str) -> ChannelMap:
-    try:
-        data = tomllib.loads(toml_text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([f"channel map: {exc}"]) from None
+    data = parse_toml(toml_text, "channel map")
     try:
         return ChannelMap.model_validate(data)
     except ValidationError as exc:
@@ -124,8 +120,4 @@ def load_channel_map(name_or_path: str | Path = DEFAULT_MAP) -> ChannelMap:
     path = Path(name_or_path)
     if not path.suffix:
         path = MAPS_DIR / f"{name_or_path}.toml"
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError([f"channel map {name_or_path}: {exc.strerror}"]) from None
-    return parse_channel_map(text)
+    return parse_channel_map(read_toml_text(path, f"channel map {name_or_path}"))

@@ -3,12 +3,17 @@ NI device. An OS file lock (the `filelock` package: flock(2) on Linux, released 
 when its holder dies, kill -9 included, so a crashed owner never leaves a stale lock), plus a
 file beside it naming the holder's pid for the message the next claimant prints.
 
+A data directory is also locked itself (flock(2) on the directory, `directory=`): a lock file
+can be deleted from under its holder, and the next claimant would then lock a new file of the
+same name; the directory itself stays while the service's files are in it.
+
 NI devices are claimed in the system's temporary directory (`$PPAM_LOCK_DIR` overrides it), one
 lock per device name (`ppam-nidaq-Dev1.lock`): two data directories cannot both drive Dev1.
 """
 
 from __future__ import annotations
 
+import fcntl
 import os
 import tempfile
 from pathlib import Path
@@ -21,11 +26,15 @@ class InUse(RuntimeError):
 
 
 class OwnerLock:
-    def __init__(self, lock_path: Path | str, what: str):
+    """`directory`: also flock that directory (a data directory's lock file lives in it)."""
+
+    def __init__(self, lock_path: Path | str, what: str, directory: Path | str | None = None):
         self.lock_path = Path(lock_path)
         self.pid_path = self.lock_path.with_name(self.lock_path.name + ".pid")
         self.what = what
+        self.directory = None if directory is None else Path(directory)
         self._lock = FileLock(str(self.lock_path), thread_local=False, blocking=False)
+        self._dir_fd: int | None = None
 
     def acquire(self) -> OwnerLock:
         """Take it now or raise InUse naming the holder; never waits."""
@@ -33,11 +42,20 @@ class OwnerLock:
         try:
             self._lock.acquire()
         except Timeout:
-            raise InUse(f"{self.what} is in use by process {self.holder_pid() or '(unknown)'}") from None
+            raise self._in_use() from None
+        if self.directory is not None:
+            try:
+                self._dir_fd = _flock_directory(self.directory)
+            except BlockingIOError:
+                self._lock.release()
+                raise self._in_use() from None
         tmp = self.pid_path.with_name(self.pid_path.name + ".tmp")
         tmp.write_text(f"{os.getpid()}\n")
         os.replace(tmp, self.pid_path)
         return self
+
+    def _in_use(self) -> InUse:
+        return InUse(f"{self.what} is in use by process {self.holder_pid() or '(unknown)'}")
 
     def holder_pid(self) -> int | None:
         try:
@@ -56,6 +74,9 @@ class OwnerLock:
                     self.pid_path.unlink()
             except OSError:
                 pass
+            if self._dir_fd is not None:
+                os.close(self._dir_fd)  # closing the only descriptor of its open file releases the flock
+                self._dir_fd = None
             self._lock.release()
 
     def __enter__(self) -> OwnerLock:
@@ -63,6 +84,19 @@ class OwnerLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def _flock_directory(directory: Path) -> int:
+    """An open descriptor of `directory` holding its exclusive flock; BlockingIOError if held.
+    flock, not fcntl's record locks: those are dropped as soon as the process closes any other
+    descriptor of the directory (every fsync of it does)."""
+    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
 
 
 def device_lock(device: str) -> OwnerLock:

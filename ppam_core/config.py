@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from pathlib import Path
 from typing import Annotated, Any, Literal, NamedTuple, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -350,6 +351,38 @@ def deep_merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+# What parsing TOML can raise: TOMLDecodeError (a ValueError), and, as the parser recurses once
+# per nesting level, RecursionError or MemoryError on a document nested deeply enough.
+TOML_ERRORS = (ValueError, RecursionError, MemoryError)
+
+
+def toml_problem(exc: BaseException) -> str:
+    """Why a TOML file could not be read (OSError) or parsed (TOML_ERRORS), in a few words."""
+    if isinstance(exc, OSError):
+        return exc.strerror or str(exc)
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not UTF-8 text ({exc})"
+    if isinstance(exc, RecursionError):
+        return f"not valid TOML: nested too deeply ({exc})"
+    return f"not valid TOML: {str(exc) or type(exc).__name__}"
+
+
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    """`text` as a TOML document, or ConfigError "<source>: <why>"."""
+    try:
+        return tomllib.loads(text)
+    except TOML_ERRORS as exc:
+        raise ConfigError([f"{source}: {toml_problem(exc)}"]) from None
+
+
+def read_toml_text(path: Path, source: str) -> str:
+    """A TOML file's text (UTF-8, as TOML requires), or ConfigError "<source>: <why>"."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError([f"{source}: {toml_problem(exc)}"]) from None
+
+
 def parse_set(assignment: str) -> dict[str, Any]:
     """`a.b.c=value` → {"a": {"b": {"c": value}}}; the value is read as TOML, else as text."""
     key, sep, raw = assignment.partition("=")
@@ -359,7 +392,7 @@ def parse_set(assignment: str) -> dict[str, Any]:
     raw = raw.strip()
     try:
         value: Any = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except TOML_ERRORS:
         value = raw
     if isinstance(value, float) and not math.isfinite(value):
         raise ConfigError([f"{key} = {raw}: must be a finite number"])
@@ -390,14 +423,10 @@ def build_config(
 
 
 def load_config(
-    toml_text: str | None = None, sets: list[str] | None = None
+    toml_text: str | None = None, sets: list[str] | None = None, source: str = "config file"
 ) -> ExperimentConfig:
-    base: dict[str, Any] = {}
-    if toml_text is not None:
-        try:
-            base = tomllib.loads(toml_text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError([f"config file: {exc}"]) from None
+    """`source` names the text in a ConfigError (e.g. "--config FILE")."""
+    base = parse_toml(toml_text, source) if toml_text is not None else {}
     return build_config(base, [parse_set(s) for s in sets or []])
 
 

@@ -10,11 +10,10 @@ leaves out follow the configured model.
 from __future__ import annotations
 
 import hashlib
-import tomllib
 from dataclasses import dataclass
 from typing import Any
 
-from ppam_core.config import ConfigError, ExperimentConfig, build_config, with_updates
+from ppam_core.config import ConfigError, ExperimentConfig, build_config, parse_toml, with_updates
 
 
 @dataclass(frozen=True)
@@ -29,10 +28,7 @@ class PlantTruth:
 
 def parse_truth(text: str, source: str = "truth file") -> PlantTruth:
     """Validated by the configuration schema, so a bad key or value is named with its range."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([f"{source}: {exc}"]) from None
+    data = parse_toml(text, source)
     others = sorted(set(data) - {"model"})
     if others:
         raise ConfigError([f"{source}: only [model.*] keys are allowed in a truth, got {', '.join(others)}"])

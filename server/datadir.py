@@ -1,12 +1,14 @@
 """The data directory as a whole: who owns it, and how files in it are replaced.
 
 - One owner: the process that drives the rig on a data directory (`ppam serve`'s web process,
-  which spawns the controller; `ppam run`, `ppam valve-test`, `ppam calibrate`) holds an OS file
-  lock on `DIR/ppam.lock` for its life (hardware.owner_lock). A second one is refused with
+  which spawns the controller; `ppam run`, `ppam valve-test`, `ppam calibrate`) holds OS file
+  locks on `DIR/ppam.lock` and on DIR itself for its life (hardware.owner_lock; the directory's
+  lock holds when ppam.lock is deleted). A second one is refused with
   "data directory DIR is in use by process PID" and the CLI exits 2.
 - Files are replaced atomically and durably: written to a temporary file beside the target,
   fsync'ed, renamed over it, and the directory fsync'ed, so a crash or power cut leaves the old
-  or the new file, never a half-written one.
+  or the new file, never a half-written one (latch.json excepted: it is rewritten in place,
+  server/control/latch.py).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ def claim_data_dir(data_dir: Path | str) -> OwnerLock:
     data_dir = Path(data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
     try:
-        return OwnerLock(data_dir / LOCK_FILE, f"data directory {data_dir}").acquire()
+        return OwnerLock(data_dir / LOCK_FILE, f"data directory {data_dir}", directory=data_dir).acquire()
     except InUse as exc:
         raise StartRefused(str(exc)) from None
 
@@ -65,13 +67,3 @@ def _write_synced(path: Path, data: bytes) -> None:
         fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
-
-
-def remove_durably(path: Path) -> None:
-    """Unlink `path` (if there) and make the removal durable."""
-    path = Path(path)
-    try:
-        path.unlink()
-    except FileNotFoundError:
-        return
-    fsync_dir(path.parent)

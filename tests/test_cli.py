@@ -67,6 +67,34 @@ def test_config_file(tmp_path):
     assert json.loads(proc.stdout)["ps_nm"] == pytest.approx(23.7, rel=0.02)
 
 
+@pytest.mark.parametrize("name, content", [
+    ("arrays.toml", ("a = " + "[" * 5000 + "]" * 5000 + "\n").encode()),  # the parser runs out of stack
+    ("tables.toml", ("a = " + "{b = " * 5000 + "1" + "}" * 5000 + "\n").encode()),
+    ("latin1.toml", '[run]\n# durée\nduration_s = 1.0\n'.encode("latin-1")),
+])
+def test_a_config_file_that_cannot_be_read_exits_2_naming_the_file_not_a_traceback(tmp_path, name, content):
+    path = tmp_path / name
+    path.write_bytes(content)
+    proc = run("simulate", "--config", str(path))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"--config {path}: not " in lines[0], proc.stderr
+
+
+def test_a_truth_file_nested_5000_deep_exits_2_naming_the_file_not_a_traceback(tmp_path):
+    path = tmp_path / "truth.toml"
+    path.write_text("[model.pendulum]\nm1_kg = " + "[" * 5000 + "]" * 5000 + "\n")
+    proc = run("run", "--data", str(tmp_path / "data"), "--truth", str(path))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert f"--truth {path}: not valid TOML: nested too deeply" in proc.stderr
+
+
+def test_a_set_value_nested_5000_deep_exits_2_naming_its_key_not_a_traceback():
+    proc = run("simulate", "--set", "model.pendulum.m1_kg=" + "[" * 5000 + "]" * 5000)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.startswith("ppam: configuration error: model.pendulum.m1_kg = '[[[")
+
+
 def test_bangbang_table_4_4_is_set_by_name_from_the_command_line(tmp_path):
     proc = run("simulate", "--set", "controller.bangbang.table=4.4", "--set", "run.duration_s=1",
                "--set", "energy.start_s=0", "--out", str(tmp_path))

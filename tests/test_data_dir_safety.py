@@ -35,6 +35,8 @@ from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_sta
 from hardware.owner_lock import device_lock
 from ppam_core.records import COL
 from ppam_core.signals import SAFE_SIGNALS
+from server.control.latch import load_latch
+from server.datadir import claim_data_dir
 from server.runs.export import GAIN_COLUMNS
 from server.runs.storage import RunStore
 
@@ -200,10 +202,67 @@ def test_the_estop_latch_survives_kill_9_of_the_controller_and_a_restart_of_ppam
         assert refused.status_code == 409 and "estop, source=api-token" in refused.json()["detail"]
         assert len(c.get("/api/runs").json()) == runs_before  # nothing ran
         assert c.post("/api/reset").status_code == 200
-        assert not (service.data_dir / "latch.json").exists()
+        assert load_latch(service.data_dir) is None
         audit = [e for e in c.get("/api/events").json() if e["kind"] == "audit"]
         assert audit[-1]["detail"]["action"] == "reset" and audit[-1]["detail"]["who"] == "api-token"
         assert c.get("/api/health").json()["controller"]["state"] == "idle"
+
+
+def runs_in(d: Path) -> list:
+    if not (d / "runs.sqlite").exists():
+        return []
+    store = RunStore.in_dir(d, readonly=True)
+    try:
+        return store.list_runs()
+    finally:
+        store.close()
+
+
+CLAIM = """import sys
+from server.datadir import StartRefused, claim_data_dir
+try:
+    claim_data_dir(sys.argv[1])
+except StartRefused as exc:
+    sys.exit(str(exc))
+"""
+
+
+def test_deleting_ppam_lock_does_not_let_another_process_claim_the_data_directory(tmp_path: Path) -> None:
+    d = tmp_path / "data"
+    held = claim_data_dir(d)
+    try:
+        (d / "ppam.lock").unlink()
+        other = subprocess.run([sys.executable, "-c", CLAIM, str(d)], capture_output=True, text=True, timeout=120)
+        assert other.returncode == 1 and f"data directory {d} is in use by process {os.getpid()}" in other.stderr
+        (d / "ppam.lock.pid").unlink()
+        other = subprocess.run([sys.executable, "-c", CLAIM, str(d)], capture_output=True, text=True, timeout=120)
+        assert other.returncode == 1 and f"data directory {d} is in use by process (unknown)" in other.stderr
+    finally:
+        held.release()
+    free = subprocess.run([sys.executable, "-c", CLAIM, str(d)], capture_output=True, text=True, timeout=120)
+    assert free.returncode == 0, free.stderr
+
+
+def test_a_second_ppam_run_is_refused_after_ppam_lock_is_deleted_and_the_first_run_carries_on(tmp_path: Path) -> None:
+    d = tmp_path / "data"
+    first = ppam("run", "--data", str(d), "--set", "run.duration_s=30")
+    try:
+        deadline = time.monotonic() + 120
+        while not [r for r in runs_in(d) if r.status == "running"]:
+            assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+            time.sleep(0.1)
+        (d / "ppam.lock").unlink()
+        second = ppam("run", "--data", str(d), "--set", "run.duration_s=0.5", "--set", "energy.start_s=0.1")
+        err = second.communicate(timeout=120)[1]
+        rc = second.returncode
+        assert rc == 2 and f"data directory {d} is in use by process {first.pid}" in err, (rc, err)
+        (run,) = runs_in(d)
+        assert run.status == "running" and first.poll() is None
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.wait(60)
+    (run,) = runs_in(d)
+    assert run.summary["ended_by"] == "shutdown"  # ended by its own process, not by the second
 
 
 def test_sigterm_of_ppam_serve_mid_run_ends_the_run_aborted_with_a_shutdown_event(op: httpx.Client,

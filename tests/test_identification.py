@@ -13,6 +13,8 @@ import json
 import math
 import subprocess
 import sys
+from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -150,3 +152,15 @@ def test_identify_from_a_run_recorded_on_the_truth_rig(tmp_path):
     m1 = json.loads(done.stdout)["parameters"]["model.pendulum.m1_kg"]
     assert abs(m1["value"] - TRUTH["model.pendulum.m1_kg"]) < 0.02 * TRUTH["model.pendulum.m1_kg"]
     assert abs(m1["value"] - TRUTH["model.pendulum.m1_kg"]) < 3 * m1["stderr"]
+
+
+def test_identification_figures_print_a_record_name_with_dollar_signs_as_typed(tmp_path, tracking):
+    from server.studies.identification_output import figures
+
+    _, rec = tracking
+    odd = replace(rec, name="/data/$\\foo{$/data.csv")  # a CSV's path: mathtext cannot parse it
+    replayed = np.zeros((rec.t_s.size, 3))
+    result = SimpleNamespace(simulated_before=[replayed], simulated_after=[replayed])
+    paths = figures([odd], result, tmp_path)
+    assert [p.name for p in paths] == ["replay_1.png", "residuals_1.png"]
+    assert all(p.read_bytes().startswith(b"\x89PNG") for p in paths)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -183,3 +184,25 @@ def test_interrupted_run_gets_partial_summary_from_its_samples() -> None:
     assert partial is not None and partial["partial"]
     assert 0 < partial["energy"]["periods"] < result.energy.periods
     assert summary_of_recorded(cfg, result.records[:100], result.accumulators[:101]) is None
+
+
+def test_user_text_with_dollar_signs_is_printed_literally_not_parsed_as_mathtext(pdf, doc: RunDocument) -> None:
+    import matplotlib.pyplot as plt
+
+    odd = "$\\foo{$"  # a disc name, an operator's name, a stored note: mathtext cannot parse it
+    cfg = with_updates(doc.config, {"model": {"pendulum": {"discs": [{"name": odd, "mass_kg": 1.0}]}}})
+    audit = {"id": 6, "t_s": None, "wall": "2024-01-01T00:00:01.000", "kind": "audit",
+             "detail": {"action": "reset", "who": odd}}
+    odd_doc = replace(doc, config=cfg, events=[*doc.events, audit], config_problems=[f"discs: {odd} no longer taken"])
+
+    pdf_bytes = pdf.report_pdf(odd_doc)
+    assert pdf_bytes.startswith(b"%PDF") and pdf_bytes.rstrip().endswith(b"%%EOF")
+    figs = list(pdf.report_figures(odd_doc))
+    try:
+        texts = [t for fig in figs for t in _texts(fig)]
+        assert any(f"reset by {odd}" in t for t in texts)
+        assert any(f"NOTE: discs: {odd}" in t for t in texts)
+        assert any('name = "$\\\\foo{$"' in t for t in texts)  # config_toml escapes the backslash
+    finally:
+        for fig in figs:
+            plt.close(fig)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -23,7 +24,10 @@ import pytest
 import websockets
 from serve_process import AUTH, start_serve, stop_serve, wait_status
 
+from hardware.sim_rig import SimRig
 from ppam_core.signals import SAFE_SIGNALS
+from server.control.rig_service import RigService
+from server.datadir import StartRefused
 
 FS_BYTES = 4 * 1024 * 1024
 RUN = {"run": {"duration_s": 10.0}, "controller": {"sample_time_s": 0.005}}  # 2000 ticks, ~0.7 MB
@@ -131,3 +135,33 @@ def test_a_full_disk_fails_the_run_at_once_keeps_its_record_and_answers_507(smal
                   f"{run['summary']['ticks']} ticks; storage ok {recovered_s:.1f} s after the space returned")
     finally:
         stop_serve(s)
+
+
+def test_the_estop_latch_is_recorded_on_a_full_disk_and_the_next_service_starts_tripped(small_fs: Path) -> None:
+    data = small_fs / "data"
+    svc = RigService(SimRig(), data).start()
+    try:
+        fill(small_fs)
+        assert shutil.disk_usage(small_fs).free == 0
+        svc.estop("api-token")
+        stored = json.loads((data / "latch.json").read_text())  # on disk when estop() returns
+        assert stored["reason"] == "estop" and stored["detail"] == {"source": "api-token"}
+    finally:
+        svc.shutdown()
+
+    svc = RigService(SimRig(), data)  # the disk still full
+    try:
+        h = svc.health()
+        assert h["state"] == "tripped" and h["trip"]["reason"] == "estop"
+        assert h["trip"]["detail"]["source"] == "api-token" and h["trip"]["detail"]["restored"] is True
+    finally:
+        svc.shutdown()
+
+
+def test_a_service_refuses_to_start_when_the_disk_has_no_room_for_its_latch(small_fs: Path) -> None:
+    data = small_fs / "data"
+    data.mkdir()
+    fill(small_fs)
+    with pytest.raises(StartRefused, match=f"cannot reserve {data / 'latch.json'} .*: the disk is full"):
+        RigService(SimRig(), data, claim=False)  # as in ppam serve's rig process: the web process holds the lock
+    assert not (data / "latch.json").exists() and not (data / "runs.sqlite").exists()

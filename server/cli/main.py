@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from hardware.owner_lock import InUse
-from ppam_core.config import ConfigError, ExperimentConfig, load_config
+from ppam_core.config import ConfigError, ExperimentConfig, load_config, read_toml_text
 from server.cli.executors import WorkerCrashed
 from server.datadir import StartRefused
 
@@ -23,13 +23,10 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace) -> ExperimentConfig:
-    text = None
-    if args.config is not None:
-        try:
-            text = args.config.read_text()
-        except OSError as exc:
-            raise ConfigError([f"--config {args.config}: {exc.strerror}"]) from None
-    return load_config(text, args.set)
+    if args.config is None:
+        return load_config(None, args.set)
+    source = f"--config {args.config}"
+    return load_config(read_toml_text(args.config, source), args.set, source)
 
 
 def data_dir(arg: Path | str | None) -> Path:

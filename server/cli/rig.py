@@ -40,17 +40,15 @@ def truth_option(p: argparse.ArgumentParser) -> None:
 
 def load_truth(args: argparse.Namespace):
     """The --truth file, validated like a configuration (exit 2 naming the key on a bad one)."""
+    from ppam_core.config import read_toml_text
     from ppam_core.truth import parse_truth
 
     if args.truth is None:
         return None
     if args.backend != "sim":
         raise ConfigError([f"--truth needs --backend sim (a card's plant is the real rig), got --backend {args.backend}"])
-    try:
-        text = args.truth.read_text()
-    except OSError as exc:
-        raise ConfigError([f"--truth {args.truth}: {exc.strerror}"]) from None
-    return parse_truth(text, f"--truth {args.truth}")
+    source = f"--truth {args.truth}"
+    return parse_truth(read_toml_text(args.truth, source), source)
 
 
 def _data_dir(args: argparse.Namespace) -> Path:
@@ -121,18 +119,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _procedure_config(args: argparse.Namespace, preset: dict):
     """The procedure's settings under the user's: --config file, then --set, win over the preset."""
-    import tomllib
-
-    from ppam_core.config import build_config, parse_set
+    from ppam_core.config import build_config, parse_set, parse_toml, read_toml_text
 
     layers = []
     if args.config is not None:
-        try:
-            layers.append(tomllib.loads(args.config.read_text()))
-        except OSError as exc:
-            raise ConfigError([f"--config {args.config}: {exc.strerror}"]) from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError([f"--config {args.config}: {exc}"]) from None
+        source = f"--config {args.config}"
+        layers.append(parse_toml(read_toml_text(args.config, source), source))
     return build_config(preset, layers + [parse_set(s) for s in args.set])
 
 

@@ -146,15 +146,14 @@ def _import_figures() -> None:
 
 
 def _identification_study(args: argparse.Namespace, cfg: ExperimentConfig) -> int:
+    from ppam_core.config import read_toml_text
     from ppam_core.truth import parse_truth
     from server.studies.identification_study import run_identification_study, write_study_output
 
     if args.truth is None or args.out is None:
         raise ConfigError(["study identification needs --truth TRUTH.toml (the simulated rig's plant) and --out DIR"])
-    try:
-        truth = parse_truth(args.truth.read_text(), f"--truth {args.truth}")
-    except OSError as exc:
-        raise ConfigError([f"--truth {args.truth}: {exc.strerror}"]) from None
+    source = f"--truth {args.truth}"
+    truth = parse_truth(read_toml_text(args.truth, source), source)
     started = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
     with open_executor(args.workers, args.dask) as executor, progress_bar(args.name) as progress:

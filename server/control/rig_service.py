@@ -53,7 +53,7 @@ from ppam_core.params import ResolvedParams, resolve
 from ppam_core.signals import SIGNAL_NAMES
 from ppam_core.simulate import recorded_summary
 from server.control.errors import ProcedureRefused, ProcedureTripped, Refused, reset_first
-from server.control.latch import NOT_STORED, clear_latch, load_latch, save_latch
+from server.control.latch import NOT_STORED, clear_latch, load_latch, reserve_latch, save_latch
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_check import check_channels, check_swing, check_valve
 from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
@@ -128,6 +128,7 @@ class RigService:
             raise
 
     def _open(self, emit: Callable[[dict], None] | None, channel_map: ChannelMap | None) -> None:
+        reserve_latch(self.data_dir)  # first: a trip must be storable even once the disk is full
         self.emit = emit or (lambda msg: None)
         self.channel_map = channel_map or load_channel_map()
         self.interlock = rig_interlock(self.rig, ExperimentConfig())

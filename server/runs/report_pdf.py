@@ -43,6 +43,9 @@ MARK_COLORS = {TRIP: "#d62728", GAIN: "#ff7f0e", STOP: "#9467bd", VALVE_TEST: "#
 EVENTS_ON_PAGE_1 = 12
 DESIRED = {"color": "#1f77b4", "ls": "--", "lw": 1.0}
 ACTUAL = {"color": "#d62728", "ls": "-", "lw": 1.0}
+# The pages' texts carry user text (disc names, operator names, notes, events): "$...$" in it is
+# printed as typed, never parsed as mathtext (which fails the whole report on e.g. "$\\foo{$")
+AS_TYPED = {"parse_math": False}
 
 
 
@@ -61,7 +64,7 @@ def _fmt_t(t: float | None, estimated: bool) -> str:
 def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     """Page 1 (the events that do not fit go to the events page)."""
     fig = plt.figure(figsize=A4_IN)
-    fig.text(0.07, 0.955, f"PPAM Lab energy report: run {doc.id}", fontsize=16, weight="bold")
+    fig.text(0.07, 0.955, f"PPAM Lab energy report: run {doc.id}", fontsize=16, weight="bold", **AS_TYPED)
     cfg = doc.config
     tr, ctl = cfg.trajectory, cfg.controller
     lines = [
@@ -90,7 +93,7 @@ def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     if loop:
         lines.append(loop_line(loop))
     wrapped = [w for line in lines for w in textwrap.wrap(line, 100, subsequent_indent="    ")]
-    fig.text(0.07, 0.935, "\n".join(wrapped), fontsize=8.5, va="top", family="monospace")
+    fig.text(0.07, 0.935, "\n".join(wrapped), fontsize=8.5, va="top", family="monospace", **AS_TYPED)
 
     rows = energy_rows(s)
     if rows:
@@ -122,7 +125,7 @@ def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
                                subsequent_indent="             ")
     if len(events) > len(shown):
         block.append(f"  ... {len(events) - len(shown)} more on the events page")
-    fig.text(0.07, 0.52, "\n".join(block), fontsize=8, va="top", family="monospace")
+    fig.text(0.07, 0.52, "\n".join(block), fontsize=8, va="top", family="monospace", **AS_TYPED)
     return fig
 
 
@@ -254,8 +257,9 @@ CONFIG_LINES_PER_PAGE = 95
 def text_figures(title: str, lines: list[str], fontsize: float = 6.5, per_page: int = CONFIG_LINES_PER_PAGE) -> Iterator[Figure]:
     for start in range(0, max(len(lines), 1), per_page):
         fig = plt.figure(figsize=A4_IN)
-        fig.text(0.06, 0.97, title + (" (continued)" if start else ""), fontsize=12, weight="bold")
-        fig.text(0.06, 0.95, "\n".join(lines[start:start + per_page]), fontsize=fontsize, va="top", family="monospace")
+        fig.text(0.06, 0.97, title + (" (continued)" if start else ""), fontsize=12, weight="bold", **AS_TYPED)
+        fig.text(0.06, 0.95, "\n".join(lines[start:start + per_page]), fontsize=fontsize, va="top", family="monospace",
+                 **AS_TYPED)
         yield fig
 
 

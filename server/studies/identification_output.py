@@ -66,7 +66,8 @@ def figures(records: list[Record], result: Identification, out_dir: Path) -> lis
             ax.plot(t, result.simulated_before[i][:, j] * scale, lw=0.8, label="nominal model")
             ax.plot(t, result.simulated_after[i][:, j] * scale, lw=0.8, label="identified model")
             _label_axes(ax, "time (s)" if j == 2 else "", labels[j])
-        axes[0].set_title(f"{rec.name}: measured and replayed (windows restart from the measured state)")
+        # the record's name is the user's (a CSV's path): "$...$" in it is no mathtext
+        axes[0].set_title(f"{rec.name}: measured and replayed (windows restart from the measured state)", parse_math=False)
         paths.append(_save(fig, out_dir / f"replay_{i + 1}.png"))
         fig, axes = _subplots(3, 1, figsize=(9, 7), sharex=True)
         for j, ax in enumerate(axes):
@@ -74,7 +75,7 @@ def figures(records: list[Record], result: Identification, out_dir: Path) -> lis
             ax.plot(t, (result.simulated_before[i][:, j] - measured[j] / scale) * scale, lw=0.6, label="nominal")
             ax.plot(t, (result.simulated_after[i][:, j] - measured[j] / scale) * scale, lw=0.6, label="identified")
             _label_axes(ax, "time (s)" if j == 2 else "", "residual " + labels[j])
-        axes[0].set_title(f"{rec.name}: residuals, simulated − measured")
+        axes[0].set_title(f"{rec.name}: residuals, simulated − measured", parse_math=False)
         paths.append(_save(fig, out_dir / f"residuals_{i + 1}.png"))
     return paths
 
