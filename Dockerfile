@@ -16,6 +16,6 @@ RUN pip install ".[cluster]" \
     && python -m server.cli.warm_kernels
 
 VOLUME ["/data"]
-EXPOSE 8000
+EXPOSE 8000 8001
 # Binding beyond loopback needs an explicit PPAM_TOKEN (the service refuses to start without it).
 CMD ["ppam", "serve", "--backend", "sim", "--host", "0.0.0.0", "--port", "8000", "--data", "/data"]

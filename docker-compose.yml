@@ -13,6 +13,7 @@ services:
       PPAM_ALLOWED_HOSTS: ${PPAM_ALLOWED_HOSTS:-}  # DNS names the dashboard is reached under (others: 421)
     ports:
       - "127.0.0.1:8000:8000"
+      - "127.0.0.1:8001:8001"  # the rig process's e-stop listener (the dashboard's button posts to it)
     volumes:
       - ppam-data:/data
     restart: unless-stopped

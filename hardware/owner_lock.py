@@ -35,9 +35,14 @@ class OwnerLock:
         self.directory = None if directory is None else Path(directory)
         self._lock = FileLock(str(self.lock_path), thread_local=False, blocking=False)
         self._dir_fd: int | None = None
+        self._depth = 0
 
     def acquire(self) -> OwnerLock:
-        """Take it now or raise InUse naming the holder; never waits."""
+        """Take it now or raise InUse naming the holder; never waits. Re-entrant: taken again by
+        its holder (`with claim_data_dir(d):` takes it twice), it counts, and the last release frees it."""
+        if self._depth:
+            self._depth += 1
+            return self
         self.lock_path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self._lock.acquire()
@@ -52,6 +57,7 @@ class OwnerLock:
         tmp = self.pid_path.with_name(self.pid_path.name + ".tmp")
         tmp.write_text(f"{os.getpid()}\n")
         os.replace(tmp, self.pid_path)
+        self._depth = 1
         return self
 
     def _in_use(self) -> InUse:
@@ -68,6 +74,10 @@ class OwnerLock:
         return self._lock.is_locked
 
     def release(self) -> None:
+        if self._depth > 1:
+            self._depth -= 1
+            return
+        self._depth = 0
         if self._lock.is_locked:
             try:
                 if self.holder_pid() == os.getpid():

@@ -20,9 +20,22 @@ STARTUP_S = 90.0
 
 
 def free_port() -> int:
+    """A free port whose next one is free too: `ppam serve` puts its e-stop listener there."""
+    while True:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port < 65535 and _port_free(port + 1):
+            return port
+
+
+def _port_free(port: int) -> bool:
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        return True
 
 
 @dataclass
@@ -35,9 +48,30 @@ class Served:
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
 
+    @property
+    def port(self) -> int:
+        return int(self.url.rsplit(":", 1)[1])
 
-def start_serve(data_dir: Path, token: str | None = TOKEN, env_extra: dict[str, str] | None = None) -> Served:
-    """`env_extra`: more environment for the service (e.g. PPAM_MAX_VIEWERS, PPAM_ALLOWED_HOSTS)."""
+    @property
+    def cookie(self) -> str:
+        """The session cookie's name: one per port (server.web.auth.cookie_name)."""
+        return f"ppam_session_{self.port}"
+
+    @property
+    def estop_url(self) -> str:
+        return f"http://127.0.0.1:{self.port + 1}/estop"
+
+
+# The suite's services give their web process's event loop 2 s before the deadman ends a run: on a
+# loaded CI host (3 workers, Chromium, the load test) that loop can stall for longer than the
+# default 0.25 s. The deadman's own tests (tests/test_estop_path.py) run at the default.
+SUITE_DEADMAN_S = 2.0
+
+
+def start_serve(data_dir: Path, token: str | None = TOKEN, env_extra: dict[str, str] | None = None,
+                deadman_s: float | None = SUITE_DEADMAN_S, args: tuple[str, ...] = ()) -> Served:
+    """`env_extra`: more environment for the service (e.g. PPAM_MAX_VIEWERS, PPAM_ALLOWED_HOSTS);
+    `deadman_s` None: the service's default; `args`: more `ppam serve` options."""
     port = free_port()
     env = dict(os.environ)
     env.pop("PPAM_TOKEN", None)
@@ -47,7 +81,8 @@ def start_serve(data_dir: Path, token: str | None = TOKEN, env_extra: dict[str, 
     log_path = data_dir.parent / f"serve-{port}.log"
     fh = log_path.open("w")
     exe = Path(sys.executable).with_name("ppam")
-    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir)],
+    extra = [*(() if deadman_s is None else ("--deadman-s", str(deadman_s))), *args]
+    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir), *extra],
                             stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + STARTUP_S
@@ -90,8 +125,14 @@ def wait_status(client: httpx.Client, run_id: int, statuses: tuple[str, ...], ti
 
 
 def fresh_service(c: httpx.Client) -> None:
-    """No run going, the lease ours, the rig reset, the default configuration (operator client)."""
-    c.post("/api/lease", json={"force": True})
+    """No run going, the lease ours, the rig reset, the default configuration (operator client).
+    A test before may have sent wrong tokens from this address: they are limited (429 with
+    Retry-After, server/web/login_limit.py), so wait that out first, as any script would."""
+    for _ in range(100):
+        r = c.post("/api/lease", json={"force": True})
+        if r.status_code != 429:
+            break
+        time.sleep(min(2.0, float(r.headers.get("retry-after", "1"))))
     health: dict = {}
     for _ in range(1200):  # a run, a procedure or a sweep of an earlier test may still be ending
         health = c.get("/api/health").json()

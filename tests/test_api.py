@@ -11,7 +11,7 @@ import httpx
 import pytest
 import websockets
 from mat_reader import load_mat
-from serve_process import TOKEN, Served, wait_status
+from serve_process import AUTH, TOKEN, Served, wait_status
 
 from ppam_core.records import COLUMNS
 from server.runs.export import GAIN_COLUMNS
@@ -61,7 +61,8 @@ def test_changes_need_the_token(api: httpx.Client, method: str, path: str, body:
     before_state = api.get("/api/health").json()["controller"]["state"]
     for headers in ({}, {"Authorization": "Bearer wrong-token-wrong-token"}, {"Authorization": TOKEN}):
         r = api.request(method, path, json=body, headers=headers)
-        assert r.status_code == 401, (method, path, headers, r.text)
+        # wrong tokens are limited: past a few, 429 (refused before the token is even compared)
+        assert r.status_code == 401 or (headers and r.status_code == 429), (method, path, headers, r.text)
     assert run_count(api) == before_runs
     assert api.get("/api/config").json() == before_cfg
     assert api.get("/api/health").json()["controller"]["state"] == before_state
@@ -118,7 +119,8 @@ def test_run_to_done_with_summary_and_downloads(api: httpx.Client, op: httpx.Cli
     assert mat["theta_rad"].shape == (1000,)
     assert mat["config"].trajectory.frequency_hz == 2.0
 
-    pdf = api.get(f"/api/runs/{run_id}/report.pdf")
+    assert api.get(f"/api/runs/{run_id}/report.pdf").status_code == 401  # a report is logged-in work
+    pdf = api.get(f"/api/runs/{run_id}/report.pdf", headers=AUTH)
     assert pdf.status_code == 200 and pdf.content.startswith(b"%PDF")
     rep = api.get(f"/api/runs/{run_id}/report.json").json()
     assert rep["run"]["id"] == run_id and rep["summary"]["tracking"]["rms_error_deg"] >= 0
@@ -217,11 +219,11 @@ def test_login_page_and_dashboard_need_the_session(served: Served) -> None:
         assert "Operator token" in c.get("/login").text
         assert "Operator name" in c.get("/login").text
         bad = c.post("/login", data={"token": "nope", "name": "Ada"}, follow_redirects=False)
-        assert bad.status_code == 401 and "ppam_session" not in bad.headers.get("set-cookie", "")
+        assert bad.status_code == 401 and served.cookie not in bad.headers.get("set-cookie", "")
         for name in ("", "   ", "<script>", "x" * 41):
             nameless = c.post("/login", data={"token": TOKEN, "name": name}, follow_redirects=False)
             assert nameless.status_code == 422 and "Operator name: 1-40 characters" in nameless.text
-            assert "ppam_session" not in nameless.headers.get("set-cookie", "")
+            assert served.cookie not in nameless.headers.get("set-cookie", "")
         ok = c.post("/login", data={"token": TOKEN, "name": "Ada Lovelace"}, follow_redirects=False)
         assert ok.status_code == 303
         cookie = ok.headers["set-cookie"]
@@ -237,7 +239,7 @@ def test_relay_websocket_needs_the_cookie_and_passes_the_subprotocol(served: Ser
     proto = f"viser-v{viser.__version__}"
 
     async def attempt(cookie: str | None) -> str | None:
-        headers = {"Cookie": f"ppam_session={cookie}"} if cookie else {}
+        headers = {"Cookie": f"{served.cookie}={cookie}"} if cookie else {}
         try:
             async with websockets.connect(ws_url, subprotocols=[proto], additional_headers=headers, open_timeout=10) as ws:
                 await asyncio.wait_for(ws.recv(), 10)  # viser sends its initial state
@@ -248,7 +250,7 @@ def test_relay_websocket_needs_the_cookie_and_passes_the_subprotocol(served: Ser
     assert asyncio.run(attempt(None)) is None
     assert asyncio.run(attempt("forged-session-id")) is None
     with httpx.Client(base_url=served.url) as c:
-        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies["ppam_session"]
+        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies[served.cookie]
     assert asyncio.run(attempt(sid)) == proto
 
 

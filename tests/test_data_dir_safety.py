@@ -172,6 +172,17 @@ def test_config_rewrites_keep_a_backup_and_a_bad_config_toml_refuses_to_start(
     assert not (bad / "runs.sqlite").exists()  # refused before any controller started
 
 
+def test_a_config_toml_nested_5000_deep_refuses_to_start_ppam_serve_naming_the_file(tmp_path: Path) -> None:
+    bad = tmp_path / "deep"
+    bad.mkdir()
+    (bad / "config.toml").write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
+    p = ppam("serve", "--port", "0", "--data", str(bad))
+    err = p.communicate(timeout=120)[1]  # not wait(): a traceback this deep would fill the pipe
+    assert p.returncode == 2 and "Traceback" not in err, err[-3000:]
+    assert f"{bad / 'config.toml'}: not valid TOML: nested too deeply" in err
+    assert not (bad / "runs.sqlite").exists()
+
+
 def test_the_estop_latch_survives_kill_9_of_the_controller_and_a_restart_of_ppam_serve(service: Service) -> None:
     s = service.served
     with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:

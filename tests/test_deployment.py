@@ -5,7 +5,6 @@ outside Docker."""
 import json
 import os
 import shlex
-import socket
 import subprocess
 import sys
 import time
@@ -14,6 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
+from serve_process import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,12 +60,6 @@ def test_dockerfile_installs_the_cluster_extra_and_exposes_the_port():
     assert dockerfile_cmd() == compose()["services"]["ppam"]["command"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _image_command(port: int, data_dir: Path) -> list[str]:
     cmd = dockerfile_cmd()
     cmd[cmd.index("--port") + 1] = str(port)
@@ -76,13 +70,13 @@ def _image_command(port: int, data_dir: Path) -> list[str]:
 
 def test_image_command_refuses_to_start_without_a_token(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "PPAM_TOKEN"}
-    proc = subprocess.run(_image_command(_free_port(), tmp_path), env=env, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(_image_command(free_port(), tmp_path), env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
     assert "PPAM_TOKEN" in proc.stderr + proc.stdout
 
 
 def test_image_command_serves_health_outside_docker(tmp_path):
-    port = _free_port()
+    port = free_port()
     env = dict(os.environ, PPAM_TOKEN="deploy-test-token-0123456789")
     cmd = _image_command(port, tmp_path)
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -57,7 +57,7 @@ def _ws(served: Served, path: str = "/ws/telemetry") -> str:
 
 def _session(served: Served) -> str:
     with httpx.Client(base_url=served.url) as c:
-        return c.post("/login", data={"token": TOKEN, "name": "Mallory"}, follow_redirects=False).cookies["ppam_session"]
+        return c.post("/login", data={"token": TOKEN, "name": "Mallory"}, follow_redirects=False).cookies[served.cookie]
 
 
 def _web_rss_mb(pid: int) -> float:
@@ -89,10 +89,10 @@ async def _first_message(url: str, headers: dict, **connect: object) -> dict | i
 
 def test_telemetry_needs_the_session_or_token_and_this_origin(served: Served) -> None:
     url, sid = _ws(served), _session(served)
-    for refused in ({}, {"Authorization": "Bearer " + TOKEN[::-1]}, {"Cookie": "ppam_session=forged"},
-                    {"Cookie": f"ppam_session={sid}", "Origin": "http://evil.example"}):
+    for refused in ({}, {"Authorization": "Bearer " + TOKEN[::-1]}, {"Cookie": f"{served.cookie}=forged"},
+                    {"Cookie": f"{served.cookie}={sid}", "Origin": "http://evil.example"}):
         assert asyncio.run(_first_message(url, refused)) == 403, refused
-    for allowed in (AUTH, {"Cookie": f"ppam_session={sid}", "Origin": served.url}):
+    for allowed in (AUTH, {"Cookie": f"{served.cookie}={sid}", "Origin": served.url}):
         msg = asyncio.run(_first_message(url, allowed))
         assert isinstance(msg, dict) and msg["kind"] in ("telemetry", "status"), allowed
 
@@ -216,7 +216,7 @@ def test_foreign_host_names_are_refused_on_http_and_websocket_routes(served: Ser
             return exc.response.status_code
 
     assert asyncio.run(_first_message(evil + "/ws/telemetry", {**origin, **AUTH}, **to_us)) == 421
-    assert asyncio.run(relay({**origin, "Cookie": f"ppam_session={sid}"})) == 421
+    assert asyncio.run(relay({**origin, "Cookie": f"{served.cookie}={sid}"})) == 421
 
 
 def test_a_refused_host_changes_nothing(served: Served) -> None:
@@ -264,7 +264,7 @@ def test_parallel_pdf_reports_are_rendered_one_at_a_time_and_all_answer(served: 
     run_id = stored[1]
 
     async def two() -> list[httpx.Response]:
-        async with httpx.AsyncClient(base_url=served.url, timeout=180.0) as c:
+        async with httpx.AsyncClient(base_url=served.url, timeout=180.0, headers=AUTH) as c:
             return await asyncio.gather(*[c.get(f"/api/runs/{run_id}/report.pdf") for _ in range(2)])
 
     for r in asyncio.run(two()):
@@ -287,7 +287,7 @@ def test_failed_logins_are_rate_limited_per_client_and_audited(served: Served) -
         assert codes == [401] * 5
         locked = c.post("/login", data={"token": TOKEN, "name": "Mallory"}, follow_redirects=False)  # even the right token
         assert locked.status_code == 429 and 1 <= int(locked.headers["retry-after"]) <= 60
-        assert "ppam_session" not in locked.headers.get("set-cookie", "")
+        assert served.cookie not in locked.headers.get("set-cookie", "")
     assert httpx.post(served.url + "/login", data={"token": TOKEN, "name": "Mallory"}, follow_redirects=False).status_code == 303
     failed = [a for a in _audits(httpx.get(served.url + "/api/events?limit=1000").json(), "login_failed")
               if a["client"] == "127.0.0.2"]

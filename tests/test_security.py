@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 import websockets
-from serve_process import TOKEN, Served, free_port, wait_status
+from serve_process import AUTH, TOKEN, Served, free_port, wait_status
 
 from server.web import auth as auth_mod
 from server.web.auth import Authenticator, OperatorToken, SessionStore
@@ -38,12 +38,16 @@ def test_every_changing_route_of_the_app_needs_the_principal(served: Served) -> 
 
 @pytest.mark.parametrize(("method", "path"), CHANGING)
 @pytest.mark.parametrize("body", [b'{"not json', b"\xff\xfe", b"[]", b'{"muscle": 7, "unknown": 1}'])
-def test_unauthenticated_is_401_before_the_body_is_parsed(api: httpx.Client, method: str, path: str, body: bytes) -> None:
+def test_unauthenticated_is_401_before_the_body_is_parsed(served: Served, api: httpx.Client, method: str, path: str,
+                                                          body: bytes) -> None:
     before = (api.get("/api/config").json(), len(api.get("/api/runs").json()), api.get("/api/lease").json()["holder"])
     state = api.get("/api/health").json()["controller"]["state"]
     for headers in ({}, {"Authorization": "Bearer " + TOKEN[:-1]}, {"Authorization": "Basic " + TOKEN},
-                    {"Cookie": "ppam_session=forged"}):
+                    {"Cookie": f"{served.cookie}=forged"}):
         r = api.request(method, path.format(run_id=1), content=body, headers={"Content-Type": "application/json", **headers})
+        if "Authorization" in headers and r.status_code == 429:  # wrong tokens are limited: refused before the token
+            assert int(r.headers["retry-after"]) >= 1
+            continue
         assert r.status_code == 401, (method, path, headers, r.status_code, r.text)
         assert r.headers.get("www-authenticate") == "Bearer"
     after = (api.get("/api/config").json(), len(api.get("/api/runs").json()), api.get("/api/lease").json()["holder"])
@@ -103,7 +107,7 @@ def test_dashboard_websocket_needs_the_cookie_and_this_origin(served: Served) ->
     ws_url = served.url.replace("http://", "ws://") + "/"
     proto = f"viser-v{viser.__version__}"
     with httpx.Client(base_url=served.url) as c:
-        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies["ppam_session"]
+        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies[served.cookie]
 
     async def attempt(headers: dict) -> bool:
         try:
@@ -115,8 +119,8 @@ def test_dashboard_websocket_needs_the_cookie_and_this_origin(served: Served) ->
 
     assert not asyncio.run(attempt({}))
     assert not asyncio.run(attempt({"Authorization": "Bearer " + TOKEN[::-1]}))
-    assert not asyncio.run(attempt({"Cookie": f"ppam_session={sid}", "Origin": "http://evil.example"}))
-    assert asyncio.run(attempt({"Cookie": f"ppam_session={sid}", "Origin": served.url}))
+    assert not asyncio.run(attempt({"Cookie": f"{served.cookie}={sid}", "Origin": "http://evil.example"}))
+    assert asyncio.run(attempt({"Cookie": f"{served.cookie}={sid}", "Origin": served.url}))
 
 
 def test_no_cors_headers_even_for_credentialed_preflight(api: httpx.Client) -> None:
@@ -171,3 +175,54 @@ def test_operator_actions_are_audited_in_the_run_and_rig_events(served: Served, 
     rig = api.get("/api/events").json()
     assert any(e["kind"] == "estop" and e["detail"]["source"] == "api-token" for e in rig)
     assert _audits(rig, "reset")[-1]["who"] == session
+
+
+# -- cross-site requests and wrong tokens ----------------------------------------------------------------------
+def _login(served: Served, name: str = "Ada") -> str:
+    with httpx.Client(base_url=served.url) as c:
+        return c.post("/login", data={"token": TOKEN, "name": name}, follow_redirects=False).cookies[served.cookie]
+
+
+def test_a_page_of_another_port_cannot_clear_the_latch_or_stop_anything(served: Served, op: httpx.Client) -> None:
+    """A form on http://127.0.0.1:9999 posting with the operator's cookie: SameSite does not
+    separate ports, the Origin check does, bodiless POSTs included."""
+    sid = _login(served)
+    assert op.post("/api/lease", json={"force": True}).status_code == 200
+    assert op.post("/api/estop").status_code == 200
+    evil = {"Cookie": f"{served.cookie}={sid}", "Origin": "http://127.0.0.1:9999"}
+    with httpx.Client(base_url=served.url, timeout=30.0) as c:
+        for path in ("/api/reset", "/api/estop", "/api/lease", "/api/runs/1/stop", "/logout"):
+            r = c.post(path, headers=evil)
+            assert r.status_code == 403 and "cross-origin request refused" in r.text, (path, r.status_code, r.text)
+        r = c.post("/api/reset", headers={"Cookie": f"{served.cookie}={sid}", "Sec-Fetch-Site": "same-site"})
+        assert r.status_code == 403
+        r = c.post("/api/runs", json={}, headers={**evil, "Origin": "null"})
+        assert r.status_code == 403
+    health = op.get("/api/health").json()
+    assert health["controller"]["state"] == "tripped"  # the latch held
+    assert op.get("/api/lease").json()["holder"] == "api-token"
+    same = {"Cookie": f"{served.cookie}={sid}", "Origin": served.url}
+    with httpx.Client(base_url=served.url, timeout=30.0) as c:
+        assert c.post("/api/lease", json={"force": True}, headers=same).status_code == 200
+        assert c.post("/api/reset", headers=same).status_code == 200  # this service's own page may
+
+
+def test_the_session_cookie_is_named_for_the_port(served: Served) -> None:
+    with httpx.Client(base_url=served.url) as c:
+        r = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False)
+    assert r.headers["set-cookie"].startswith(f"ppam_session_{served.port}=")
+
+
+def test_wrong_bearer_tokens_are_limited_and_audited(served: Served, op: httpx.Client) -> None:
+    guesser = httpx.Client(base_url=served.url, transport=httpx.HTTPTransport(local_address="127.0.0.9"), timeout=30.0)
+    with guesser:
+        codes = [guesser.get("/api/runs/1/report.pdf", headers={"Authorization": f"Bearer guess-{i}"}).status_code
+                 for i in range(40)]
+        assert codes[0] == 401 and 429 in codes and codes.count(401) < 20, codes
+        locked = guesser.get("/api/runs/1/report.pdf", headers=AUTH)  # even the right one: checked first
+        assert locked.status_code == 429 and int(locked.headers["retry-after"]) >= 1
+    assert op.get("/api/health").status_code == 200  # another address is not locked out
+    events = op.get("/api/events", params={"limit": 200}).json()
+    failed = [e for e in events if e["kind"] == "audit" and e["detail"].get("action") == "token_failed"
+              and e["detail"].get("client") == "127.0.0.9"]
+    assert failed and failed[0]["detail"]["failures"] >= 1

@@ -120,7 +120,8 @@ def test_review_gives_outcome_configuration_energy_table_and_events_in_words(api
 
 def test_compare_with_simulation_matches_an_independent_simulation_of_the_stored_config(api, runs) -> None:
     run = api.get(f"/api/runs/{runs['a']}").json()
-    cmp = api.get(f"/api/runs/{runs['a']}/compare-simulation", params={"max_points": 20000}).json()
+    assert api.get(f"/api/runs/{runs['a']}/compare-simulation").status_code == 401  # expensive: logged in only
+    cmp = api.get(f"/api/runs/{runs['a']}/compare-simulation", params={"max_points": 20000}, headers=AUTH).json()
     sim = simulate(build_config(run["config"]))
     ref = stored(api, runs["a"])
     n = min(ref["t_s"].size, sim.records.shape[0])
@@ -140,7 +141,8 @@ def test_compare_with_simulation_matches_an_independent_simulation_of_the_stored
 
 
 def test_two_runs_compare_side_by_side(api, runs) -> None:
-    cmp = api.get(f"/api/runs/{runs['a']}/compare/{runs['b']}").json()
+    assert api.get(f"/api/runs/{runs['a']}/compare/{runs['b']}").status_code == 401
+    cmp = api.get(f"/api/runs/{runs['a']}/compare/{runs['b']}", headers=AUTH).json()
     a, b = stored(api, runs["a"]), stored(api, runs["b"])
     diff = np.degrees(a["theta_rad"] - b["theta_rad"])
     assert cmp["differences"]["angle_deg"]["rms"] == pytest.approx(float(np.sqrt(np.mean(diff**2))), rel=1e-6)

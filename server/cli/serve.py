@@ -6,18 +6,14 @@ import argparse
 import logging
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from server.cli.main import data_dir
 from server.cli.rig import load_truth, truth_option
+from server.control.deadman import DEADMAN_RANGE_S, DEFAULT_DEADMAN_S
 from server.datadir import claim_data_dir
 from server.heap import freeze_loaded_heap
-
-GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) get this long to close on shutdown
-# An idle keep-alive connection is kept this long: past the 5 s after which httpx (and most
-# clients' pools) stop reusing one, with room for a stalled loop. At uvicorn's default, also
-# 5 s, a client's request could cross the server's close and be reset (seen on a loaded host).
-KEEP_ALIVE_S = 20.0
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -28,38 +24,37 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except BaseException:
         owner.release()
         raise
-    import uvicorn
+    from server.web.uvicorn_server import run_server
 
     try:
         host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
-        where = {"env": "from PPAM_TOKEN", "file": f"from {data / 'token'}",
-                 "generated": f"generated into {data / 'token'}"}[token.source]
         print(f"PPAM Lab dashboard ({args.backend} rig): open http://{host_shown}:{args.port}/", flush=True)
-        if token.source == "env":
-            print(f"Operator token: {where}", flush=True)
-        else:
-            print(f"Operator token ({where}): {token.value}", flush=True)
+        print(f"Operator token: {token_line(token, data)}", flush=True)
+        print(f"Emergency stop for scripts: POST {wp.client.estop_url} with 'Authorization: Bearer <token>'",
+              flush=True)
         print(f"API docs: http://{host_shown}:{args.port}/docs   rig process pid {wp.client.pid}", flush=True)
         for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, _stopped)
+            signal.signal(sig, _stopped(wp.client.request_safe_stop))
         freeze_loaded_heap()
-        # httptools (C) instead of h11 (pure Python) parses HTTP: the API and hostile-client tests
-        # used ~7 % less CPU (measured). asyncio's loop, not uvloop: no gain measured, and libuv
-        # runs due timers before reading, so on a stalled loop the keep-alive timeout closed a
-        # connection whose next request had already arrived (a client saw "disconnected").
-        uvicorn.run(wp.app, host=args.host, port=args.port, log_level="warning", ws_max_size=64 * 1024 * 1024,
-                    loop="asyncio", http="httptools",
-                    proxy_headers=False, server_header=False, timeout_graceful_shutdown=GRACEFUL_S,
-                    timeout_keep_alive=KEEP_ALIVE_S,
-                    ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more than it saves
+        run_server(wp.app, args.host, args.port, wp.client.request_safe_stop)
     except ServiceStopped as stop:
-        print(f"ppam serve: {signal.Signals(stop.signum).name}: shutting down (a run in progress ends aborted)",
+        print(f"ppam serve: {signal.Signals(stop.signum).name}: shutting down (a run in progress ended aborted)",
               file=sys.stderr, flush=True)
     finally:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, signal.SIG_IGN)  # a second Ctrl-C must not cut the shutdown short
         wp.close()
     return 0
+
+
+def token_line(token, data: Path) -> str:
+    """The token itself only when it was just generated: afterwards it sits in a 0600 file and
+    does not belong in logs and terminal scrollback."""
+    if token.source == "env":
+        return "from PPAM_TOKEN"
+    if token.source == "generated":
+        return f"{token.value} (generated into {data / 'token'})"
+    return f"in {data / 'token'}"
 
 
 def _start(args: argparse.Namespace, data: Path, owner):
@@ -74,7 +69,8 @@ def _start(args: argparse.Namespace, data: Path, owner):
     max_viewers_from_env()  # a bad PPAM_MAX_VIEWERS is a ValueError: one line, exit 2
     from server.web.process import build_web_process  # after the checks: a bad setting is refused before this import
 
-    return build_web_process(data, args.backend, token, owner=owner, bind_host=args.host, truth=truth), token
+    return build_web_process(data, args.backend, token, owner=owner, bind_host=args.host, truth=truth, port=args.port,
+                             estop_port=args.estop_port, deadman_s=args.deadman_s), token
 
 
 class ServiceStopped(Exception):
@@ -83,12 +79,18 @@ class ServiceStopped(Exception):
         self.signum = signum
 
 
-def _stopped(signum: int, frame: object) -> None:
-    """SIGTERM/SIGINT after uvicorn's graceful stop: uvicorn re-raises the signal it caught once it
-    has restored the previous handler, which was the default (die at once: no run ended, the
-    controller left to notice its parent gone, the queues' semaphores leaked). This handler turns
-    it into an exception, so `wp.close()` ends the run (`shutdown` event) and stops the controller."""
-    raise ServiceStopped(signum)
+def _stopped(safe_stop: Callable[[], None]) -> Callable[[int, object], None]:
+    """The handler of SIGTERM/SIGINT outside uvicorn's own (before it starts, and after its
+    graceful stop: uvicorn re-raises the signal it caught once it has restored the previous
+    handler, which was the default: die at once, no run ended, the controller left to notice its
+    parent gone, the queues' semaphores leaked). The rig goes safe at once; the exception makes
+    `wp.close()` stop the controller."""
+
+    def handler(signum: int, frame: object) -> None:
+        safe_stop()
+        raise ServiceStopped(signum)
+
+    return handler
 
 
 def register(sub: argparse._SubParsersAction, common) -> None:
@@ -97,5 +99,23 @@ def register(sub: argparse._SubParsersAction, common) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; others need PPAM_TOKEN)")
     p.add_argument("--port", type=int, default=8000, help="public port (default 8000)")
     p.add_argument("--data", default=None, help="data directory: runs, config, token (default $PPAM_DATA or ./data)")
+    p.add_argument("--estop-port", type=int, default=None,
+                   help="the rig process's e-stop listener (default: --port + 1; 0 = any free port; "
+                        "GET /api/health names it as estop_url)")
+    p.add_argument("--deadman-s", type=deadman_seconds, default=DEFAULT_DEADMAN_S,
+                   help=f"a run or procedure ends aborted (web_lost) when this process's event loop stops "
+                        f"beating for this long (default {DEFAULT_DEADMAN_S:g} s; "
+                        f"{DEADMAN_RANGE_S[0]:g}-{DEADMAN_RANGE_S[1]:g})")
     truth_option(p)
     p.set_defaults(func=cmd_serve)
+
+
+def deadman_seconds(text: str) -> float:
+    lo, hi = DEADMAN_RANGE_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not lo <= value <= hi:
+        raise argparse.ArgumentTypeError(f"--deadman-s = {text}: allowed {lo:g}-{hi:g} s")
+    return value

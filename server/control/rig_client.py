@@ -33,6 +33,9 @@ RigClient API (thread-safe; any number of threads may call it at once)
   `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
   as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
   `shutdown()` (safe state, run aborted, process joined).
+- `estop=EstopEndpoint(...)`: the rig process serves its own e-stop listener (`.estop_url` once
+  started); `deadman_s`: the rig goes safe when `.beat()` stops for that long while something
+  drives the rig, and at once on `.request_safe_stop()` (server/control/deadman.py).
 - Errors: `ConfigError` (bad config: .problems name key and range; HTTP 422), `Refused` (not
   allowed now: tripped, busy, unsafe test; HTTP 409), `RigUnavailable` (process dead or
   not answering; HTTP 503), `RigError` (anything else, message included).
@@ -64,7 +67,9 @@ from pathlib import Path
 from typing import Any
 
 from ppam_core.truth import PlantTruth
+from server.control.deadman import DEFAULT_DEADMAN_S, DeadmanChannel
 from server.control.errors import RigError, RigUnavailable, decode_error
+from server.control.estop_listener import EstopEndpoint
 
 TELEMETRY_QUEUE_SIZE = 1000
 RIG_PROCESS_MAIN = "server.control.rig_process:rig_process_main"
@@ -86,10 +91,14 @@ class RigClient:
     service for the directory)."""
 
     def __init__(self, backend: str = "sim", data_dir: Path | str = "data", channel_map: str | None = None,
-                 seed: int = 0, claim: bool = True, truth: PlantTruth | None = None):
+                 seed: int = 0, claim: bool = True, truth: PlantTruth | None = None,
+                 estop: EstopEndpoint | None = None, deadman_s: float | None = None):
         self.backend, self.data_dir, self.claim, self.truth = backend, Path(data_dir), claim, truth
         self.channel_map, self.seed = channel_map, seed
+        self.estop_endpoint, self.deadman_s = estop, deadman_s
+        self.estop_url: str | None = None  # the rig process's e-stop listener, once started
         self._ctx = mp.get_context("spawn")  # no fork of a threaded web process
+        self._deadman = DeadmanChannel.create(self._ctx) if deadman_s is not None else None
         self._proc = None
         self._conn = None
         self._tq = None
@@ -111,6 +120,8 @@ class RigClient:
         parent, child = self._ctx.Pipe(duplex=True)
         tq = self._ctx.Queue(TELEMETRY_QUEUE_SIZE)
         ready: Future = Future()
+        if self._deadman is not None:
+            self._deadman.rearm()
         with self._plock:
             stale, self._pending = self._pending, {0: ready}
         for fut in stale.values():  # calls to the previous process that it will never answer
@@ -119,7 +130,8 @@ class RigClient:
         proc = self._ctx.Process(
             target=_spawned, name="ppam-rig", daemon=True,
             args=(child, tq, self.backend, str(self.data_dir), self.channel_map, self.seed, os.getpid(),
-                  self.claim, self.truth),
+                  self.claim, self.truth, self.estop_endpoint, self._deadman,
+                  DEFAULT_DEADMAN_S if self.deadman_s is None else self.deadman_s),
         )
         proc.start()
         child.close()
@@ -127,7 +139,7 @@ class RigClient:
         threading.Thread(target=self._read_replies, args=(parent, gen), name="ppam-client-replies", daemon=True).start()
         threading.Thread(target=self._read_telemetry, args=(tq, gen), name="ppam-client-telemetry", daemon=True).start()
         try:
-            ready.result(timeout_s)
+            self.estop_url = (ready.result(timeout_s) or {}).get("estop_url")
         except FutureTimeout:
             self._kill()
             raise RigUnavailable(f"the rig process was not ready within {timeout_s:g} s") from None
@@ -163,6 +175,29 @@ class RigClient:
             self._conn.close()
         self._proc = None
         self._generation += 1  # stops this process's reader threads
+
+    # -- the deadman (server/control/deadman.py) -------------------------------------------------------
+    def beat(self) -> None:
+        """This process is alive (call at a fixed rate from the loop whose liveness matters)."""
+        if self._deadman is not None:
+            self._deadman.beat()
+
+    def request_safe_stop(self) -> None:
+        """This process is stopping: the rig process puts the rig in the safe state within ~10 ms.
+        Async-signal-safe (one store into shared memory): call it from a signal handler."""
+        if self._deadman is not None:
+            self._deadman.request_stop()
+
+    def set_estop_sessions(self, sessions: list[tuple[str, str, float]]) -> None:
+        """The login sessions the e-stop listener accepts ([(sha256 of the id, name, expiry wall
+        time)]). Sent without waiting for the answer: a session change never waits on the rig."""
+        if self.estop_endpoint is None or not self.alive():
+            return
+        try:
+            with self._send_lock:
+                self._conn.send((next(self._ids), "estop_sessions", {"sessions": sessions}))
+        except (OSError, BrokenPipeError, AttributeError):
+            pass  # the process is gone: its successor gets the sessions when it starts
 
     # -- plumbing -------------------------------------------------------------------------------------
     def _read_replies(self, conn, gen: int) -> None:

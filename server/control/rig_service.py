@@ -177,7 +177,7 @@ class RigService:
         if self._shutdown.is_set():
             return
         if self._activity is not None:
-            if self._activity == "run":
+            if self._activity == "run" and not self.interlock.tripped:  # else its trip is the run's end event
                 t_s = self.heartbeat.tick * self._config.controller.sample_time_s
                 self.writer.submit("add_event", self._run_id, t_s, "shutdown", {"reason": reason, "pid": os.getpid()})
             self.interlock.trip(reason)
@@ -202,13 +202,22 @@ class RigService:
             return "tripped"
         return "running" if self._activity == "run" else "idle"
 
-    def health(self) -> dict:
+    @property
+    def activity(self) -> str | None:
+        """What drives the rig now (run, valve_test, leak_test, rig_check, calibration), None when idle."""
+        return self._activity
+
+    def safety_state(self) -> dict:
+        """The rig's state in a few fields (the e-stop listener's GET /state and part of health())."""
         rec = self.interlock.trip_record
+        return {"state": self.state, "activity": self._activity, "run_id": self._run_id,
+                "trip": None if rec is None else {"reason": rec.reason, "detail": rec.detail,
+                                                  "wall_time_s": rec.wall_time_s}}
+
+    def health(self) -> dict:
         m = self.io.m
         return {
-            "state": self.state, "activity": self._activity, "backend": self.backend, "pid": os.getpid(),
-            "run_id": self._run_id,
-            "trip": None if rec is None else {"reason": rec.reason, "detail": rec.detail, "wall_time_s": rec.wall_time_s},
+            **self.safety_state(), "backend": self.backend, "pid": os.getpid(),
             "loop": self._last_loop, "calibration": self.calibration.source,
             "storage": self.storage_health(),
             "channel_map": self.channel_map.name if self.backend == "nidaq" else None,
@@ -295,14 +304,31 @@ class RigService:
 
     def estop(self, source: str = "operator") -> None:
         """Latch the safe state now (from this thread, not waiting for the loop's next tick)."""
+        self._go_safe_now("estop", {"source": source})
+        self._latch_io.submit(lambda: None).result(5.0)  # the latch is on disk before we answer
+
+    def web_lost(self, stalled_s: float) -> None:
+        """The deadman (server/control/deadman.py): the web process stopped proving it is alive
+        while something drives the rig. Latched like an e-stop: nobody may be watching."""
+        self._go_safe_now("web_lost", {"stalled_s": round(stalled_s, 3)})
+
+    def stop_requested(self) -> None:
+        """The web process is shutting down (its SIGTERM): the safe state now, before it drains
+        its connections; the run ends aborted (`shutdown`). Not stored as a latch: no fault."""
+        if self._activity is not None:
+            self._go_safe_now("shutdown", {"source": "the web process is stopping", "pid": os.getpid()})
+
+    def _go_safe_now(self, reason: str, detail: dict) -> bool:
         # the run it ends, read before the trip: the loop may end that run before this thread
         # logs the event (seen on a loaded host: a parent_lost e-stop recorded with no run)
         run_id = self._run_id
-        if self.interlock.trip("estop", source=source):
+        latched = self.interlock.trip(reason, **detail)
+        if latched:
             self.rig.go_safe()
-            self._log_event("estop", {"source": source}, run_id)
-        self._latch_io.submit(lambda: None).result(5.0)  # the latch is on disk before we answer
-        self._status("estop")
+            t_s = self.heartbeat.tick * self._config.controller.sample_time_s if run_id is not None else None
+            self.writer.submit("add_event", run_id, t_s, reason, detail)
+        self._status(reason)
+        return latched
 
     def reset(self) -> None:
         """Unlatch the interlock (and its stored copy); refused (Refused) while its cause persists

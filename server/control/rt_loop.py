@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import gc
 import math
-import os
 import sys
 import threading
 import time
@@ -43,6 +42,7 @@ from ppam_core.plant import joint_torque_nm
 from ppam_core.records import COLUMNS, fill_record
 from ppam_core.signals import N_SIGNALS
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
+from server.control.rt_priority import elevated_priority
 from server.runs.storage import N_EXTRA
 
 MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
@@ -54,7 +54,6 @@ CHUNK_S = 0.09  # rows handed to storage every 90 ms of data: with the commit ti
 TELEMETRY_HZ = 50.0
 JITTER_BINS_US = (0, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, math.inf)
 SWITCH_INTERVAL_S = 1e-4
-DEFAULT_RT_PRIORITY = 20
 
 
 def check_period(period_s: float) -> None:
@@ -209,43 +208,21 @@ class LoopTiming:
         }
 
 
-def rt_priority() -> int:
-    """SCHED_FIFO priority for the loop thread: $PPAM_RT_PRIORITY, default 20; 0 = do not ask."""
-    try:
-        return max(0, min(99, int(os.environ.get("PPAM_RT_PRIORITY", DEFAULT_RT_PRIORITY))))
-    except ValueError:
-        return 0
-
-
 @contextmanager
 def realtime_section():
-    """gc collected then disabled, short GIL switch interval, and (where the OS allows it) the
-    calling thread on SCHED_FIFO: on a shared machine this is what keeps the p99 wake-up
-    lateness in microseconds rather than hundreds of them. Everything is restored afterwards.
+    """gc collected then disabled, short GIL switch interval, and the calling thread at
+    elevated_priority(): on a shared machine this is what keeps the p99 wake-up lateness in
+    microseconds rather than hundreds of them. Everything is restored afterwards.
     Yields the scheduling policy obtained ("SCHED_FIFO <prio>" or "SCHED_OTHER")."""
     gc_was = gc.isenabled()
     switch = sys.getswitchinterval()
     gc.collect()
     gc.disable()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
-    policy = "SCHED_OTHER"
-    previous = None
-    prio = rt_priority()
-    if prio and hasattr(os, "sched_setscheduler"):
-        try:
-            previous = (os.sched_getscheduler(0), os.sched_getparam(0))
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0 = this thread
-            policy = f"SCHED_FIFO {prio}"
-        except (OSError, PermissionError):
-            previous = None  # not permitted: run at normal priority
     try:
-        yield policy
+        with elevated_priority() as policy:
+            yield policy
     finally:
-        if previous is not None:
-            try:
-                os.sched_setscheduler(0, previous[0], previous[1])
-            except OSError:
-                pass
         sys.setswitchinterval(switch)
         if gc_was:
             gc.enable()

@@ -1,19 +1,25 @@
 """The public FastAPI application of the web process: REST API, telemetry websocket, login
 page and the relayed viser dashboard, all on one port (DESIGN.md, "HTTP").
 
-Reads are open to anyone who can reach the port (observers); every request that changes
-anything depends on `require_principal` (bearer token or session cookie) and, except the
-e-stop, on holding the control lease. The routes are APIRouters in `server.web.routes`, one per
-area, whose endpoints take the lab service and the caller as dependencies (`server.web.deps`,
-overridable in tests) and check credentials before the body is read. No CORS middleware:
-browsers on other origins cannot call the API with the operator's cookie (SameSite=Strict) nor
-read its answers.
+Reads are open to anyone who can reach the port (observers), except the expensive ones
+(comparisons with the simulation, PDF reports: logged in, a few at a time); every request that
+changes anything depends on `require_principal` (bearer token or session cookie) and, except the
+e-stop, on holding the control lease; a browser may send those only from this service's own
+pages (`SameOriginWrites`: Origin checked, bodiless POSTs included). The routes are APIRouters
+in `server.web.routes`, one per area, whose endpoints take the lab service and the caller as
+dependencies (`server.web.deps`, overridable in tests) and check credentials before the body is
+read. No CORS middleware: browsers on other origins cannot read the API's answers.
 
 Every documented status has a response model (schemathesis checks the answers against them):
 401/409/413/422/503 are `Message` (`detail` a string or a list of strings naming the key).
 """
 
 from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request, status
 from fastapi.exception_handlers import http_exception_handler
@@ -28,31 +34,43 @@ from server.web.body_limit import BodySizeLimit
 from server.web.host_check import AllowedHosts, TrustedHost
 from server.web.lab_service import Conflict, Invalid, LabService, NotFound, StorageFailed, Unavailable
 from server.web.lease import LeaseHeld
+from server.web.origin_check import SameOriginWrites
 from server.web.relay import ViserRelay
 from server.web.routes.config import config_router
 from server.web.routes.control import control_router
 from server.web.routes.identify import identify_router
-from server.web.routes.pages import SWAGGER_URL, WEB_DIR, pages_router
+from server.web.routes.pages import ANONYMOUS, SWAGGER_URL, WEB_DIR, pages_router
 from server.web.routes.runs import runs_router
 from server.web.routes.service import service_router
 from server.web.routes.telemetry import telemetry_router
 from server.web.routes.workspace import workspace_router
 from server.web.schemas import PARTIAL_CONFIG_EXAMPLE
+from server.web.work_gate import Busy
 
 MAX_BODY_BYTES = 256 * 1024  # a full configuration is ~3 kB
 
 
 def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | None = None,
-               secure_cookie: bool = False, allowed_hosts: AllowedHosts | None = None) -> FastAPI:
+               secure_cookie: bool = False, allowed_hosts: AllowedHosts | None = None,
+               heartbeat: tuple[Callable[[], None], float] | None = None) -> FastAPI:
+    """`heartbeat`: (beat, period_s), called on the event loop at that rate for the app's life: the
+    rig process's deadman (server/control/deadman.py) then sees this loop stop, whatever stops it."""
     app = FastAPI(
         title="PPAM Lab", version="1.0", docs_url=None, redoc_url=None,  # /docs is ours, below
+        lifespan=_beating(*heartbeat) if heartbeat is not None else None,
         description="Configure experiments on the PPAM pendulum, run them, watch them live, test valves, "
                     "download data and energy reports. State-changing requests need "
                     "`Authorization: Bearer <token>` or the dashboard's session cookie.",
     )
     app.state.auth = auth
     app.state.lab_service = service
+    # wrong tokens are audited (the first, then their count at most every 10 s per client), on a
+    # thread of its own: the check runs on the event loop, which must not wait on the rig process
+    audits = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppam-audit")
+    app.state.on_token_failure = lambda client, failures: audits.submit(
+        service.audit, "token_failed", ANONYMOUS, client=client, failures=failures)
     app.add_middleware(BodySizeLimit, max_bytes=MAX_BODY_BYTES)
+    app.add_middleware(SameOriginWrites)  # a page of another origin changes nothing, body or not
     # added last = outermost: a foreign Host is refused before anything else looks at it
     app.add_middleware(TrustedHost, allowed=allowed_hosts or AllowedHosts("127.0.0.1"))
     _errors(app)
@@ -62,6 +80,23 @@ def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | Non
     app.mount(SWAGGER_URL, StaticFiles(directory=WEB_DIR / "swagger-ui"), name="swagger-ui")
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app
+
+
+def _beating(beat: Callable[[], None], period_s: float):
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        async def beat_forever() -> None:
+            while True:
+                beat()
+                await asyncio.sleep(period_s)
+
+        task = asyncio.create_task(beat_forever())
+        try:
+            yield
+        finally:
+            task.cancel()
+
+    return lifespan
 
 
 CONFIG_BODY_OPERATIONS = (("/api/config", "put"), ("/api/config", "patch"), ("/api/runs", "post"))
@@ -128,6 +163,11 @@ def _errors(app: FastAPI) -> None:
     @app.exception_handler(Invalid)
     async def _invalid(_: Request, exc: Invalid) -> JSONResponse:
         return JSONResponse({"detail": exc.problems}, 422)
+
+    @app.exception_handler(Busy)
+    async def _busy(_: Request, exc: Busy) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status.HTTP_503_SERVICE_UNAVAILABLE,
+                            headers={"Retry-After": str(exc.retry_after_s)})
 
     def _as_status(code: int):
         async def handler(_: Request, exc: Exception) -> JSONResponse:

@@ -18,6 +18,7 @@ import re
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -26,6 +27,7 @@ from fastapi import Depends, HTTPException, Request, WebSocket, status
 from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
 
 from server.datadir import StartRefused
+from server.web.login_limit import FailedLogins, FailedTokens
 
 TOKEN_ENV = "PPAM_TOKEN"
 TOKEN_FILE = "token"
@@ -108,12 +110,27 @@ class SessionStore:
         self._ttl_s = ttl_s
         self._live: dict[str, tuple[float, str]] = {}  # sid -> (expiry, operator name)
         self._lock = threading.Lock()
+        # called with digests() after every change: the rig process's e-stop listener checks
+        # cookies against them without asking this process
+        self.on_change: Callable[[list[tuple[str, str, float]]], None] | None = None
 
     def create(self, name: str = "operator") -> str:
         sid = secrets.token_urlsafe(32)
         with self._lock:
             self._live[sid] = (time.monotonic() + self._ttl_s, name)
+        self._changed()
         return sid
+
+    def digests(self) -> list[tuple[str, str, float]]:
+        """[(sha256 hex of each live session id, operator name, expiry as wall time)]."""
+        offset = time.time() - time.monotonic()
+        with self._lock:
+            return [(hashlib.sha256(sid.encode()).hexdigest(), name, expires + offset)
+                    for sid, (expires, name) in self._live.items()]
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change(self.digests())
 
     def name_of(self, sid: str | None) -> str | None:
         """The operator name of a live session, None if unknown or expired."""
@@ -138,7 +155,9 @@ class SessionStore:
 
     def revoke(self, sid: str | None) -> None:
         with self._lock:
-            self._live.pop(sid or "", None)
+            gone = self._live.pop(sid or "", None)
+        if gone is not None:
+            self._changed()
 
     def revoke_principal(self, principal_id: str) -> int:
         """End every session whose principal id is `principal_id` (the dashboard's Log out,
@@ -147,6 +166,8 @@ class SessionStore:
             gone = [sid for sid in self._live if session_principal(sid).id == principal_id]
             for sid in gone:
                 del self._live[sid]
+        if gone:
+            self._changed()
         return len(gone)
 
     def has_principal(self, principal_id: str) -> bool:
@@ -161,10 +182,19 @@ def session_principal(sid: str, name: str = "") -> Principal:
     return Principal("session", "session-" + hashlib.sha256(sid.encode()).hexdigest()[:10], name)
 
 
+def cookie_name(port: int | None) -> str:
+    """The session cookie of the service on `port`: browsers send a host's cookies to all its
+    ports, so two services on one machine must not read (or overwrite) each other's."""
+    return COOKIE_NAME if port is None else f"{COOKIE_NAME}_{port}"
+
+
 class Authenticator:
-    def __init__(self, token: OperatorToken, sessions: SessionStore | None = None):
+    def __init__(self, token: OperatorToken, sessions: SessionStore | None = None, port: int | None = None):
         self.token = token
         self.sessions = sessions or SessionStore()
+        self.cookie_name = cookie_name(port)
+        self.failed_logins = FailedLogins()
+        self.failed_tokens = FailedTokens()  # as `Authorization` (scripts)
 
     def still_valid(self, who: Principal) -> bool:
         """A principal seen earlier (e.g. when a dashboard websocket opened): logged out since?"""
@@ -178,7 +208,7 @@ class Authenticator:
         scheme, _, value = auth.partition(" ")
         if scheme.lower() == "bearer" and value and self.token_matches(value.strip()):
             return Principal("bearer", "api-token")
-        sid = cookies.get(COOKIE_NAME)
+        sid = cookies.get(self.cookie_name)
         name = self.sessions.name_of(sid)
         if sid and name is not None:
             return session_principal(sid, name)
@@ -199,8 +229,24 @@ def require_principal(request: Request,
                       _bearer: HTTPAuthorizationCredentials | None = Depends(bearer_scheme),  # noqa: B008
                       _cookie: str | None = Depends(cookie_scheme)) -> Principal:  # noqa: B008
     """FastAPI dependency: the caller's identity, or 401 before anything happens (the app's
-    AuthFirstRoute calls it with the request alone, before the body is read)."""
-    who = authenticator(request).principal(request.headers, request.cookies)
+    AuthFirstRoute calls it with the request alone, before the body is read). Wrong tokens are
+    limited (server/web/login_limit.py FailedTokens): 429 with Retry-After while over the limit,
+    checked before the token so that a locked-out client learns nothing from trying."""
+    auth = authenticator(request)
+    presented = bool(request.headers.get("authorization"))
+    client = request.client.host if request.client else "?"
+    if presented:
+        wait_s = auth.failed_tokens.retry_after_s(client)
+        if wait_s:
+            raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
+                                detail=f"too many wrong tokens: try again in {wait_s} s",
+                                headers={"Retry-After": str(wait_s)})
+    who = auth.principal(request.headers, request.cookies)
+    if who is None and presented:
+        report = auth.failed_tokens.record_failure(client)
+        on_failure = getattr(request.app.state, "on_token_failure", None)
+        if report is not None and on_failure is not None:
+            on_failure(client, report)
     if who is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,

@@ -51,20 +51,28 @@ def _needs_principal(dependant: Any) -> bool:
 
 
 ERROR_TEXT = {
-    401: "no or wrong token / session", 404: "no such run",
+    401: "no or wrong token / session",
+    403: "a browser page of another origin (Origin or Sec-Fetch-Site): cross-site requests change nothing",
+    404: "no such run",
+    429: "too many wrong tokens from this client (or from all): Retry-After says when to try again",
     409: "not now: busy, e-stop latched, or the control lease is held by someone else",
     413: "request body over 256 KiB", 422: "bad input: each item names the key, the value and the allowed range",
-    503: "the rig process is not answering (it is being restarted)",
+    503: "the rig process is not answering (it is being restarted), or too many expensive requests at once "
+         "(Retry-After says when to try again)",
     507: "the data directory cannot be written (disk full), or the run would not fit in its free space; "
          "nothing was changed",
 }
 
 
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """OpenAPI entries for the error statuses a route may answer (all of them `Message`)."""
+    """OpenAPI entries for the error statuses a route may answer (all of them `Message`); a route that
+    takes credentials (401) may also answer 429 (wrong tokens limited)."""
+    codes = (*codes, 429) if 401 in codes and 429 not in codes else codes
     return {c: {"model": Message, "description": ERROR_TEXT[c]} for c in codes}
 
 
 # what a state-changing endpoint may answer besides success
-CONTROL = error_responses(401, 409, 413, 422, 503, 507)
+CONTROL = error_responses(401, 403, 409, 413, 422, 503, 507)
 RUN_READ = error_responses(404, 422)
+# a comparison or report: logged-in callers only, a few at a time (server/web/work_gate.py)
+EXPENSIVE_READ = error_responses(401, 404, 422, 503)

@@ -28,7 +28,15 @@ from typing import Any, Protocol
 import numpy as np
 from pydantic import ValidationError
 
-from ppam_core.config import ConfigError, ExperimentConfig, build_config, deep_merge, describe_validation_error
+from ppam_core.config import (
+    TOML_ERRORS,
+    ConfigError,
+    ExperimentConfig,
+    build_config,
+    deep_merge,
+    describe_validation_error,
+    toml_problem,
+)
 from ppam_core.identification.menu import entry_for, with_values
 from ppam_core.records import COLUMNS
 from server.control.plans import LeakTestPlan, ValveTestPlan
@@ -41,9 +49,11 @@ from server.runs.mcap_export import mcap_bytes
 from server.runs.report import report_json_text
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
+from server.web.health_cache import HealthCache
 from server.web.lease import ControlLease, LeaseHeld, LeaseState
 from server.web.study_pool import StudyPool
 from server.web.telemetry_hub import TelemetryHub
+from server.web.work_gate import WorkGate
 
 log = logging.getLogger("ppam.web")
 CONFIG_FILE = "config.toml"
@@ -151,6 +161,8 @@ class LabService:
         self._activity: WebActivity | None = None
         self._activity_lock = threading.Lock()
         self.health_extras: Callable[[], dict] | None = None  # e.g. the supervisor's restart count
+        self.health_cache = HealthCache(lambda: self.controller.health())  # started by build_web_process
+        self.expensive = WorkGate()  # comparisons with the simulation, PDF reports
 
     # -- configuration ----------------------------------------------------------------------------
     def _load_config(self) -> ExperimentConfig:
@@ -161,9 +173,9 @@ class LabService:
         if not path.is_file():
             return ExperimentConfig()
         try:
-            return build_config(tomllib.loads(path.read_text()))
-        except (ConfigError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            problems = exc.problems if isinstance(exc, ConfigError) else [f"not valid TOML: {exc}"]
+            return build_config(tomllib.loads(path.read_text(encoding="utf-8")))
+        except (OSError, *TOML_ERRORS) as exc:  # ConfigError is a ValueError
+            problems = exc.problems if isinstance(exc, ConfigError) else [toml_problem(exc)]
             backup = path.with_name(path.name + ".bak")
             hint = f" (the previous version is {backup})" if backup.is_file() else ""
             raise StartRefused(f"{path}: " + "; ".join(problems) + f". Fix the file{hint}, or move it "
@@ -328,6 +340,8 @@ class LabService:
             raise Unavailable(str(exc)) from None
         except self._storage_failed as exc:
             raise StorageFailed(str(exc)) from None
+        finally:
+            self.health_cache.refresh_now()  # whoever reads health next sees what this command did
 
     def start_run(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> int:
         """Validate the current config + `partial` completely before anything starts."""
@@ -507,11 +521,7 @@ class LabService:
 
     # -- reading ------------------------------------------------------------------------------------
     def health(self) -> dict:
-        try:
-            ctl = self.controller.health()
-            ok = True
-        except Exception as exc:  # noqa: BLE001 - health must answer whatever the controller does
-            ctl, ok = {"error": f"{type(exc).__name__}: {exc}"}, False
+        ctl, ok = self.health_cache.get()
         lease = self.lease.state()
         if self.storage_error is not None:
             self._probe_storage()
@@ -524,6 +534,7 @@ class LabService:
             "backend": self.backend,
             "web_pid": os.getpid(),
             "controller_pid": ctl.get("pid"),
+            "estop_url": ctl.get("estop_url"),
             "controller": ctl,
             "telemetry": {"rate_hz": round(self.hub.rate_hz(), 2), "received": self.hub.received,
                           "websocket_viewers": self.hub.subscriber_count(), "max_viewers": self.hub.max_viewers,
@@ -682,6 +693,7 @@ class LabService:
         return self._stream(run_id, pieces)
 
     def close(self) -> None:
+        self.health_cache.stop()
         self.study_pool.close()
         with self._store_lock:
             if self._store is not None:

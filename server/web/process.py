@@ -17,12 +17,14 @@ from fastapi import FastAPI
 
 from hardware.owner_lock import OwnerLock
 from ppam_core.truth import PlantTruth
+from server.control.deadman import DEFAULT_DEADMAN_S, beat_period_s
 from server.control.errors import Refused, RigUnavailable
+from server.control.estop_listener import EstopEndpoint
 from server.control.rig_client import RigClient
 from server.datadir import StartRefused, claim_data_dir
 from server.runs.storage import DB_FILE, StorageError, check_database, damaged_message
 from server.web.app import create_app
-from server.web.auth import Authenticator, OperatorToken
+from server.web.auth import Authenticator, OperatorToken, cookie_name
 from server.web.dashboard import Dashboard
 from server.web.host_check import AllowedHosts
 from server.web.lab_service import LabService
@@ -59,6 +61,13 @@ class WebProcess:
                 except Exception:  # noqa: BLE001 - try again next round
                     self.restarts -= 1
                     log.exception("controller restart failed")
+                    continue
+                self.push_sessions()
+
+    def push_sessions(self) -> None:
+        """The login sessions, to the e-stop listener of the (new) rig process."""
+        auth = self.app.state.auth
+        self.client.set_estop_sessions(auth.sessions.digests())
 
     def close(self) -> None:
         if self._stop is not None:
@@ -73,14 +82,23 @@ class WebProcess:
 
 def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
                       seed: int = 0, owner: OwnerLock | None = None, bind_host: str = "127.0.0.1",
-                      truth: PlantTruth | None = None) -> WebProcess:
+                      truth: PlantTruth | None = None, port: int = 8000, estop_port: int | None = None,
+                      deadman_s: float = DEFAULT_DEADMAN_S) -> WebProcess:
     """Refuses (StartRefused) before anything runs when the data directory is in use or its
     config.toml does not validate, and when the controller cannot start on it (damaged runs.sqlite).
     `owner`: the directory's lock if the caller took it already; this process owns the directory,
-    its rig processes work under it. `truth`: the simulated rig's hidden plant model."""
+    its rig processes work under it. `truth`: the simulated rig's hidden plant model. `port`: the
+    public port; `estop_port`: the rig process's e-stop listener (default port + 1, 0 = any free);
+    `deadman_s`: how long the rig process waits for this process's event loop while a run goes."""
     owner = owner or claim_data_dir(data_dir)
+    hosts = AllowedHosts.from_env(bind_host)
+    default_estop = port + 1 if port else 0  # --port 0 (any free one): the listener takes any free one too
+    endpoint = EstopEndpoint(host=bind_host, port=default_estop if estop_port is None else estop_port,
+                             dashboard_port=port, token=token.value, cookie_name=cookie_name(port),
+                             allowed_hosts=hosts.names, any_ip=hosts.any_ip)
     try:
-        client = RigClient(backend=backend, data_dir=data_dir, seed=seed, claim=False, truth=truth)
+        client = RigClient(backend=backend, data_dir=data_dir, seed=seed, claim=False, truth=truth,
+                           estop=endpoint, deadman_s=deadman_s)
         hub = TelemetryHub(max_viewers=max_viewers_from_env())
         service = LabService(data_dir, client, backend, hub, refused=(Refused,), unavailable=(RigUnavailable,),
                              storage_failed=(StorageError,))
@@ -93,13 +111,17 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
         owner.release()
         raise
     client.add_listener(hub.publish)
+    client.add_listener(lambda msg: service.health_cache.poke() if msg.get("kind") == "status" else None)
+    service.health_cache.start()
     sessions = ViserSessions()
-    auth = Authenticator(token)
+    auth = Authenticator(token, port=port)
+    auth.sessions.on_change = client.set_estop_sessions
     dashboard = (Dashboard(service, sessions, still_valid=auth.still_valid,
                            logout=lambda who: auth.sessions.revoke_principal(who.id))
                  if with_dashboard else None)
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
-    app = create_app(service, auth, relay, allowed_hosts=AllowedHosts.from_env(bind_host))
+    app = create_app(service, auth, relay, allowed_hosts=hosts,
+                     heartbeat=(client.beat, beat_period_s(deadman_s)))
     wp = WebProcess(app, service, client, dashboard, owner)
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,

@@ -158,6 +158,9 @@ class Health(BaseModel):
     backend: str
     controller_pid: int | None
     controller: dict[str, Any]
+    estop_url: str | None = Field(None, description="the e-stop path of its own (the rig process's listener): "
+                                  "POST it with 'Authorization: Bearer <token>'; no load on this web process "
+                                  "delays it")
 
 
 PARTIAL_CONFIG_EXAMPLE = {"trajectory": {"frequency_hz": 2.0}, "run": {"duration_s": 4}}

@@ -1,6 +1,8 @@
-"""Always visible above the tabs: emergency stop, reset, the rig's state in one line, a red
-banner while the interlock is tripped (cause and time, until Reset), and who has control:
-each browser's own line with Take control and Log out."""
+"""Always visible above the tabs: reset, the rig's state in one line, a red banner while the
+interlock is tripped (cause and time, until Reset), and who has control: each browser's own
+line with Take control and Log out. The emergency stop is not a viser button: it is fixed on the
+page itself (server/web/estop_button.py), so it never scrolls away and no websocket round trip
+through this process stands between a click and the rig."""
 
 from __future__ import annotations
 
@@ -44,15 +46,12 @@ class SafetyBar:
         self._logout_session = logout
         gui = ctx.server.gui
         self.banner = gui.add_html("", visible=False)
-        self.estop = gui.add_button("EMERGENCY STOP", color="red", hint="latch the safe state now: inlets closed, "
-                                    "exhausts open, supply off (any logged-in browser may press it)")
         self.reset = gui.add_button("Reset", color="gray", hint="unlatch the e-stop/interlock once its cause is gone")
         self.status = gui.add_markdown("Connecting to the controller...")
         form.local("lease_line", lambda g, o: g.add_markdown("", order=o), leased=False)
         self.take = gui.add_button("Take control", hint="become the operator: your form is applied, the previous "
                                    "holder's becomes read-only (asks first if someone has control)")
         self.logout = gui.add_button("Log out", color="gray", hint="release control and end this login session")
-        self.estop.on_click(self._estop)
         self.reset.on_click(self._reset)
         self.take.on_click(self._take)
         self.logout.on_click(self._logout)
@@ -60,13 +59,6 @@ class SafetyBar:
         self._last_banner = ""
 
     # -- actions ------------------------------------------------------------------------------------
-    def _estop(self, event: Any) -> None:
-        def do(who: Any) -> None:
-            self.ctx.service.estop(who)
-            self.ctx.notify(event.client, "Emergency stop", "Safe state latched. Press Reset to continue.", "red", 8.0)
-
-        self.ctx.act(event, "Emergency stop", do)
-
     def _reset(self, event: Any) -> None:
         def do(who: Any) -> None:
             self.ctx.service.reset(who)

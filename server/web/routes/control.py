@@ -29,7 +29,7 @@ def control_router() -> APIRouter:
     # the e-stop's own threads: a worker pool busy with downloads and reports must not delay a stop
     estop_threads = ThreadPoolExecutor(max_workers=2, thread_name_prefix="ppam-estop")
 
-    @router.post("/api/estop", response_model=Estopped, responses=error_responses(401, 413, 422, 503))
+    @router.post("/api/estop", response_model=Estopped, responses=error_responses(401, 403, 413, 422, 503))
     async def estop(svc: Lab, who: Operator) -> dict:
         """Latch the safe state now (inlets closed, exhausts open, supply off). Needs no lease."""
         await asyncio.get_running_loop().run_in_executor(estop_threads, svc.estop, who)
@@ -63,13 +63,13 @@ def control_router() -> APIRouter:
         st = svc.lease.state()
         return {"holder": st.holder, "remaining_s": st.remaining_s}
 
-    @router.post("/api/lease", response_model=LeaseTaken, responses=error_responses(401, 409, 413, 422))
+    @router.post("/api/lease", response_model=LeaseTaken, responses=error_responses(401, 403, 409, 413, 422))
     def take_lease(svc: Lab, who: Operator, body: LeaseBody | None = None) -> dict:
         """Take the control lease (renew it if yours); `force` takes it over from its holder (audited)."""
         svc.take_lease(who, force=bool(body and body.force))
         return {"holder": who.name}
 
-    @router.delete("/api/lease", response_model=LeaseReleased, responses=error_responses(401, 413))
+    @router.delete("/api/lease", response_model=LeaseReleased, responses=error_responses(401, 403, 413))
     def release_lease(svc: Lab, who: Operator) -> dict:
         return {"released": svc.release_lease(who)}
 

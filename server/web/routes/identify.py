@@ -26,7 +26,7 @@ def identify_router() -> APIRouter:
     # def endpoints: they run in the threadpool (an identification takes seconds to minutes), the
     # replays themselves in one worker process, so the event loop and the e-stop never wait for them.
     @router.post("/api/identify", response_model=IdentificationView,
-                 responses=error_responses(401, 404, 409, 413, 422))
+                 responses=error_responses(401, 403, 404, 409, 413, 422))
     def identify(svc: Lab, who: Operator, body: IdentifyBody) -> dict:
         """Replay the runs' recorded valve commands through the plant and fit `params` to the measured
         angle and pressures (docs/identification.md), starting from the current configuration's model.

@@ -10,7 +10,6 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
 from server.web.auth import (
-    COOKIE_NAME,
     OPERATOR_NAME_RULE,
     SESSION_TTL_S,
     Principal,
@@ -18,8 +17,8 @@ from server.web.auth import (
     operator_name,
     session_principal,
 )
-from server.web.deps import Lab
-from server.web.login_limit import FailedLogins
+from server.web.deps import Lab, lab_service
+from server.web.estop_button import with_estop_button
 from server.web.relay import ViserRelay, viser_index_html
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "static"
@@ -38,7 +37,6 @@ def _client(request: Request) -> str:
 def pages_router(relay: ViserRelay | None, secure_cookie: bool) -> APIRouter:
     """`relay`: the dashboard's viser server behind our auth (None: no dashboard in this process)."""
     router = APIRouter(include_in_schema=False)
-    failed = FailedLogins()
 
     @router.get("/login", response_class=HTMLResponse)
     def login_form() -> HTMLResponse:
@@ -49,12 +47,12 @@ def pages_router(relay: ViserRelay | None, secure_cookie: bool) -> APIRouter:
               name: Annotated[str, Form()] = "") -> Response:
         auth = authenticator(request)
         client = _client(request)
-        wait_s = failed.retry_after_s(client)
+        wait_s = auth.failed_logins.retry_after_s(client)
         if wait_s:  # checked before the token: a locked-out client learns nothing from trying
             return HTMLResponse(_login_page(f"Too many wrong tokens: try again in {wait_s} s."),
                                 status.HTTP_429_TOO_MANY_REQUESTS, headers={"Retry-After": str(wait_s)})
         if not auth.token_matches(token.strip()):
-            locked = failed.record_failure(client)
+            locked = auth.failed_logins.record_failure(client)
             svc.audit("login_failed", ANONYMOUS, client=client, locked_out=locked)
             return HTMLResponse(_login_page("That token is not the operator token."), status.HTTP_401_UNAUTHORIZED)
         operator = operator_name(name)
@@ -63,20 +61,20 @@ def pages_router(relay: ViserRelay | None, secure_cookie: bool) -> APIRouter:
         sid = auth.sessions.create(operator)
         svc.audit("login", session_principal(sid, operator), client=client)
         resp = RedirectResponse("/", status.HTTP_303_SEE_OTHER)
-        resp.set_cookie(COOKIE_NAME, sid, max_age=int(SESSION_TTL_S), httponly=True, samesite="strict",
+        resp.set_cookie(auth.cookie_name, sid, max_age=int(SESSION_TTL_S), httponly=True, samesite="strict",
                         secure=secure_cookie, path="/")
         return resp
 
     @router.post("/logout")
     def logout(svc: Lab, request: Request) -> Response:
         auth = authenticator(request)
-        sid = request.cookies.get(COOKIE_NAME)
+        sid = request.cookies.get(auth.cookie_name)
         name = auth.sessions.name_of(sid)
         if sid and name is not None:
             svc.logout(session_principal(sid, name))
         auth.sessions.revoke(sid)
         resp = RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
-        resp.delete_cookie(COOKIE_NAME, path="/")
+        resp.delete_cookie(auth.cookie_name, path="/")
         return resp
 
     @router.get("/docs")
@@ -95,7 +93,8 @@ def pages_router(relay: ViserRelay | None, secure_cookie: bool) -> APIRouter:
             return RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
         if relay is None:
             return HTMLResponse("<p>The dashboard is not running in this process.</p>", status.HTTP_503_SERVICE_UNAVAILABLE)
-        return HTMLResponse(viser_index_html(), headers={"Cache-Control": "no-store"})
+        page = with_estop_button(viser_index_html(), lab_service(request).health_cache.get()[0].get("estop_url"))
+        return HTMLResponse(page, headers={"Cache-Control": "no-store"})
 
     @router.websocket("/")
     async def dashboard_socket(ws: WebSocket) -> None:

@@ -9,7 +9,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query
 from fastapi.responses import Response, StreamingResponse
 
-from server.web.deps import CONTROL, RUN_READ, AuthFirstRoute, Lab, Operator, error_responses
+from server.web.deps import CONTROL, EXPENSIVE_READ, RUN_READ, AuthFirstRoute, Lab, Operator, error_responses
 from server.web.lab_service import Download
 from server.web.routes.config import PartialConfig
 from server.web.schemas import RunCreated, RunDetail, RunId, RunStopping, RunView
@@ -58,10 +58,12 @@ def runs_router() -> APIRouter:
     pdf_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppam-report")
 
     @router.get("/api/runs/{run_id}/report.pdf", tags=["downloads"], response_class=Response,
-                responses={200: {"content": {"application/pdf": {}}}, **RUN_READ})
-    async def report_pdf_route(svc: Lab, run_id: RunId) -> Response:
-        """Rendered one at a time (queued); plots of long runs show every k-th tick."""
-        file = await asyncio.get_running_loop().run_in_executor(pdf_thread, svc.download, run_id, "pdf")
+                responses={200: {"content": {"application/pdf": {}}}, **EXPENSIVE_READ})
+    async def report_pdf_route(svc: Lab, who: Operator, run_id: RunId) -> Response:
+        """Rendered one at a time (a few queued: 503 with Retry-After beyond); plots of long runs show
+        every k-th tick. Logged-in callers only."""
+        with svc.expensive.admitted("a PDF report"):
+            file = await asyncio.get_running_loop().run_in_executor(pdf_thread, svc.download, run_id, "pdf")
         return download(file)
 
     @router.get("/api/runs/{run_id}/report.json", tags=["downloads"], response_class=Response,

@@ -14,8 +14,10 @@ def service_router() -> APIRouter:
     router = APIRouter(route_class=AuthFirstRoute, tags=["service"])
 
     @router.get("/api/health", response_model=Health)
-    def health(svc: Lab) -> dict:
-        """Backend, web and controller pids, the controller's state and loop health, telemetry rate."""
+    async def health(svc: Lab) -> dict:
+        """Backend, web and controller pids, the controller's state and loop health, telemetry rate,
+        and `estop_url`. Answered from the rig's state as last heard (`controller.health_age_s`), on
+        the event loop: no round trip to the rig process, no worker thread."""
         return svc.health()
 
     @router.get("/api/events", response_model=list[Event], responses=error_responses(422))

@@ -28,7 +28,8 @@ from server.runs.export import config_toml
 from server.runs.storage import TERMINAL_STATUSES
 from server.runs.tables import energy_rows
 from server.web.auth import authenticator
-from server.web.deps import RUN_READ, AuthFirstRoute, Lab
+from server.web.deps import EXPENSIVE_READ, RUN_READ, AuthFirstRoute, Lab, Operator, lab_service
+from server.web.estop_button import with_estop_button
 from server.web.lab_service import Invalid
 from server.web.routes.pages import WEB_DIR
 from server.web.routes.runs import download
@@ -187,7 +188,9 @@ def workspace_router() -> APIRouter:
     def workspace_page(request: Request) -> Response:
         if authenticator(request).principal(request.headers, request.cookies) is None:
             return RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
-        return HTMLResponse((WEB_DIR / "workspace.html").read_text(), headers={"Cache-Control": "no-store"})
+        page = with_estop_button((WEB_DIR / "workspace.html").read_text(),
+                                 lab_service(request).health_cache.get()[0].get("estop_url"))
+        return HTMLResponse(page, headers={"Cache-Control": "no-store"})
 
     @router.get("/workspace/assets/{name}", include_in_schema=False)
     def workspace_asset(name: str) -> Response:
@@ -234,22 +237,26 @@ def workspace_router() -> APIRouter:
         return timeline(svc.get_run(run_id)["events"])
 
     @router.get("/api/runs/{run_id}/compare-simulation", response_model=SimulationComparison, tags=["workspace"],
-             responses=RUN_READ)
-    def compare_simulation(svc: Lab, run_id: RunId, t0: T0 = None, t1: T1 = None, max_points: MaxPoints = 2000,
-                           channels: Channels = None) -> Response:
+             responses=EXPENSIVE_READ)
+    def compare_simulation(svc: Lab, who: Operator, run_id: RunId, t0: T0 = None, t1: T1 = None,
+                           max_points: MaxPoints = 2000, channels: Channels = None) -> Response:
         """The offline simulation (ppam_core.simulate) of the run's stored configuration: RMS and
         max differences of angle and pressures, per-period air, exergy and valve action side by
-        side, and the simulated channels over [t0, t1] for the overlay."""
+        side, and the simulated channels over [t0, t1] for the overlay. Logged-in callers only,
+        a few at a time (503 with Retry-After beyond)."""
         _checked_window(t0, t1)
         names = _names(channels)
-        numbers, sim_rows = sims.get(svc.run_document(run_id))
+        with svc.expensive.admitted("a comparison with the simulation"):
+            numbers, sim_rows = sims.get(svc.run_document(run_id))
         return _json({**numbers, "overlay": sample_window(None, sim_rows, t0, t1, max_points, names)})
 
     @router.get("/api/runs/{run_id}/compare/{other_id}", response_model=Comparison, tags=["workspace"],
-             responses=RUN_READ)
-    def compare_two(svc: Lab, run_id: RunId, other_id: RunId) -> dict:
-        """Two runs: angle and pressure differences (same sample time), energy side by side."""
-        return compare_runs(svc.run_document(run_id), svc.run_document(other_id))
+             responses=EXPENSIVE_READ)
+    def compare_two(svc: Lab, who: Operator, run_id: RunId, other_id: RunId) -> dict:
+        """Two runs: angle and pressure differences (same sample time), energy side by side.
+        Logged-in callers only, a few at a time (503 with Retry-After beyond)."""
+        with svc.expensive.admitted("a comparison of two runs"):
+            return compare_runs(svc.run_document(run_id), svc.run_document(other_id))
 
     @router.get("/api/runs/{run_id}/data.mcap", tags=["downloads"], response_class=Response,
              responses={200: {"content": {"application/octet-stream": {}}}, **RUN_READ})
