@@ -3,7 +3,9 @@
 functionally). Figures for docs/reliability.md ("The web process unwell") and docs/performance.md.
 
 - e-stop to rig tripped through `estop_url` (the answer of a POST on a fresh connection, bearer
-  token) and through the dashboard's button (Chromium's click to the trip record's wall time),
+  token) and through the dashboard's button (the page's pointerdown, as it records it, to the
+  trip record's wall time: Playwright's own actionability checks before the click are not the
+  rig's),
   quiet and under each flood of tests/hostile_clients.py at its full size, at normal priority:
   2000 keep-alive health requests, 2000 websocket upgrades, 19 000 idle connections (this
   machine's descriptor limit is 20 000, the flood's own included), 16 unauthenticated
@@ -21,10 +23,12 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
@@ -79,13 +83,27 @@ def _flood(served: Served, kind: str, in_flight: int, run_id: int) -> subprocess
     return proc
 
 
+def _post_estop(url: str) -> tuple[float, bytes]:
+    """One POST on a fresh TCP connection, as a script's curl would: seconds from connect to the
+    whole answer (an httpx.Client alone takes ~35 ms to build here: not the e-stop's time)."""
+    parts = urlsplit(url)
+    request = (f"POST {parts.path} HTTP/1.1\r\nHost: {parts.netloc}\r\nAuthorization: Bearer {TOKEN}\r\n"
+               "Content-Length: 0\r\n\r\n").encode()
+    t0 = time.perf_counter()
+    with socket.create_connection((parts.hostname, parts.port), timeout=30.0) as sock:
+        sock.sendall(request)
+        answer = b""
+        while chunk := sock.recv(65536):
+            answer += chunk
+    return time.perf_counter() - t0, answer
+
+
 def _api_estops(served: Served, operator: httpx.Client) -> list[float]:
     out = []
     for _ in range(API_SAMPLES):
-        t0 = time.perf_counter()
-        r = httpx.post(served.estop_url, headers=AUTH, timeout=30.0)
-        out.append(time.perf_counter() - t0)
-        assert r.status_code == 200 and r.json()["state"] == "tripped"
+        elapsed, answer = _post_estop(served.estop_url)
+        out.append(elapsed)
+        assert answer.startswith(b"HTTP/1.1 200") and b'"tripped"' in answer, answer[:200]
         _reset(operator)
         time.sleep(0.05)
     return out
@@ -95,13 +113,13 @@ def _button_estops(served: Served, page, operator: httpx.Client) -> list[float]:
     out = []
     button = page.get_by_role("button", name="EMERGENCY STOP")
     for _ in range(BUTTON_SAMPLES):
-        t0 = time.time()
         button.click()
         deadline = time.monotonic() + 10
         while (st := _state(served))["state"] != "tripped":
-            assert time.monotonic() < deadline
+            assert time.monotonic() < deadline, page.locator("#ppam-estop-said").text_content()
             time.sleep(0.005)
-        out.append(st["trip"]["wall_time_s"] - t0)
+        pressed_s = float(button.get_attribute("data-pressed-at")) / 1e3  # the page's own press time
+        out.append(st["trip"]["wall_time_s"] - pressed_s)
         _reset(operator)
         time.sleep(0.2)
     return out
