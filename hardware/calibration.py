@@ -116,18 +116,3 @@ def load_calibration(data_dir: Path, fallback: Calibration) -> Calibration:
         return ChannelCalibration(**entry["calibration"])
 
     return Calibration(pick(1), pick(2), str(path))
-
-
-def collect_calibration(rig, pressures_bar_abs: list[float], set_reference, samples: int = 100) -> list[ChannelFit]:
-    """For each known pressure: set_reference(p) (the operator or a simulated regulator puts
-    both muscles there), average `samples` readings of each channel, then fit each channel."""
-    if samples < 1:
-        raise ValueError("samples must be >= 1")
-    volts = np.zeros((len(pressures_bar_abs), 2))
-    for i, p in enumerate(pressures_bar_abs):
-        set_reference(p)
-        acc = np.zeros(2)
-        for _ in range(samples):
-            acc += rig.read().ai_volts
-        volts[i] = acc / samples
-    return [fit_channel(m, pressures_bar_abs, volts[:, m - 1]) for m in (1, 2)]

@@ -45,6 +45,9 @@ class Rig(ABC):
     # "hwtsp": the card's sample clock paces the loop (start_sample_clock / wait_for_sample /
     # stop_sample_clock); "software": the loop's own deadline clock does
     timing: str = "software"
+    # a regulator that holds both muscles at a known pressure (`hold_reference_pressures`): the
+    # simulated rig's stand-in for the operator's reference gauge during `ppam calibrate`
+    has_reference_regulator: bool = False
     # Between runs a monitor reads the rig and holds the valves closed this often: the card's
     # e-stop input and an overpressure (a stuck valve) are acted on within 20 ms.
     idle_period_s: float = 0.02

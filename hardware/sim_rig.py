@@ -73,6 +73,7 @@ class SimRig(Rig):
     backend = "sim"
     measures_velocity = True
     plant_follows_wall_clock = False  # sim time moves with the ticks: a late tick is only late
+    has_reference_regulator = True
     # Nothing physical to protect: at 20 Hz instead of 50 the idle monitor's thread takes 1.35 %
     # of a core instead of 2.3 % (measured on a small VM, where a tick after a sleep costs ~0.4 ms
     # of CPU, five times the same tick run back to back).

@@ -7,11 +7,9 @@ import pytest
 
 from hardware.calibration import (
     ChannelCalibration,
-    collect_calibration,
     fit_channel,
     load_calibration,
     nominal_calibration,
-    save_calibration,
 )
 from hardware.channel_map import load_channel_map
 from hardware.sim_rig import SensorModel, SimRig
@@ -30,18 +28,29 @@ def test_fit_recovers_offset_and_sensitivity_and_reports_residuals():
 
 
 def test_calibrating_the_sim_rig_finds_each_channels_own_sensor(tmp_path):
+    """`ppam calibrate`'s path: each known pressure held, the channels read on the rig service's
+    executor (calibration_point), the fits stored and used."""
+    from server.control.rig_service import RigService
+
     sensors = (SensorModel(0.31, 0.66, 0.002), SensorModel(0.18, 0.74, 0.002))
-    rig = SimRig(load_config(), sensors=sensors)
-    fits = collect_calibration(rig, [1.0, 2.0, 3.0, 4.0], lambda p: rig.hold_reference_pressures(p, p), samples=50)
-    for fit, s in zip(fits, sensors, strict=True):
-        assert fit.calibration.offset_v == pytest.approx(s.offset_v, abs=0.003)
-        assert fit.calibration.sensitivity_v_per_bar == pytest.approx(s.sensitivity_v_per_bar, abs=0.002)
-    path = save_calibration(tmp_path, fits, "sim")
+    svc = RigService(SimRig(load_config(), sensors=sensors), tmp_path).start()
+    try:
+        pressures = [1.0, 2.0, 3.0, 4.0]
+        points = [svc.calibration_point(p, samples=50) for p in pressures]
+        doc = svc.store_calibration(pressures, [pt["volts"] for pt in points])
+    finally:
+        svc.shutdown()
+    assert all(pt["loop"]["ticks"] == 51 for pt in points)  # timed like any program on the executor
+    for name, s in zip(("muscle1", "muscle2"), sensors, strict=True):
+        assert doc["channels"][name]["offset_v"] == pytest.approx(s.offset_v, abs=0.003)
+        assert doc["channels"][name]["sensitivity_v_per_bar"] == pytest.approx(s.sensitivity_v_per_bar, abs=0.002)
+    path = tmp_path / "calibration.json"
     assert json.loads(path.read_text())["channels"]["muscle2"]["residuals_bar"]
     nominal = nominal_calibration(load_channel_map())
     cal = load_calibration(tmp_path, nominal)
     assert cal.muscle2.offset_v == pytest.approx(0.18, abs=0.003) and cal.source == str(path)
     assert load_calibration(tmp_path / "none", nominal) is nominal
+    fit_channel(1, pressures, [pt["volts"][0] for pt in points])  # the same fit the service stored
 
 
 def test_calibration_converts_both_ways():

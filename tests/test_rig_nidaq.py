@@ -21,7 +21,7 @@ from ppam_core.config import ConfigError, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import resolve
 from ppam_core.signals import SAFE_SIGNALS
-from server.control.rt_loop import run_experiment
+from server.control.programs import run_experiment
 
 CI_COUNT_EDGES_DIR_TERM = 0x21E1  # DAQmx_CI_CountEdges_DirTerm
 THESIS_INPUTS = {"Dev1/ai6": 1.6, "Dev1/ai7": 1.7, "Dev1/ctr0": 12}

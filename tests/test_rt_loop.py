@@ -19,6 +19,7 @@ from ppam_core.controller import Controller
 from ppam_core.params import resolve
 from ppam_core.records import COL
 from ppam_core.simulate import simulate
+from server.control.programs import run_experiment
 from server.control.rig_service import overrun_trip, rig_interlock
 from server.control.rt_loop import (
     DeadlineClock,
@@ -27,7 +28,6 @@ from server.control.rt_loop import (
     Watchdog,
     check_period,
     chunk_ticks,
-    run_experiment,
     watchdog_timeout_s,
 )
 

@@ -29,9 +29,9 @@ from ppam_core.records import COL, COLUMNS, SIGNAL_COLUMNS
 from ppam_core.truth import PlantTruth
 from server.cli.main import main
 from server.control.errors import ProcedureTripped
+from server.control.executor import Executor
 from server.control.plans import ValveTestPlan
 from server.control.rig_service import RigService, rig_interlock
-from server.control.rt_loop import Heartbeat
 from server.control.valve_test import run_valve_test
 from server.runs.document import load_run_document
 from server.runs.identification_records import run_records, valve_test_conductance
@@ -76,11 +76,12 @@ def test_a_valve_test_is_stored_as_a_run_that_identify_replays(weak_valve_test, 
     out = capsys.readouterr()
     assert rc == 0, out.err
     assert abs(json.loads(out.out)["parameters"][WEAK]["value"] - TRUTH[WEAK]) <= 0.05 * TRUTH[WEAK]
-    # a run like the others, but without the loop timing a test does not keep: the report leaves that page out
+    # a run like the others, its every tick timed by the executor like a run's: the report shows the loop
     from server.runs.report_pdf import loop_figure  # here: matplotlib costs every test worker ~0.9 s to import
 
     doc = load_run_document(store, result["run_id"])
-    assert np.isnan(doc.compute_s).all() and loop_figure(doc, []) is None
+    assert np.isfinite(doc.compute_s).all() and loop_figure(doc, []) is not None
+    assert run.loop["ticks"] == rows.shape[0] and result["loop"]["ticks"] == rows.shape[0]
 
 
 def test_the_weak_valves_conductance_from_its_valve_test_is_within_5_percent_of_the_truth(weak_valve_test):
@@ -100,9 +101,9 @@ def inlet_test_rows():
     rig = truth_rig({"pneumatics": {"valve_c": 21.0, "valve_b": 0.35}})
     io = RigIO(rig, rig_interlock(rig, CFG), nominal_calibration(load_channel_map()))
     plan = ValveTestPlan(muscle=1, signal="inlet_a", pulses=6)  # 6: the pulses alone fill the 0.6 s a fit needs
-    r = run_valve_test(io, resolve(CFG), plan, 0.002, threading.Event(), Heartbeat())
+    r = run_valve_test(Executor(io), resolve(CFG), plan, 0.002, threading.Event())
     first_pulse = int(round(r["samples"]["t_s"][0] / 0.002)) - 1  # the row of the first pulse tick
-    return r["record"], first_pulse
+    return r["outcome"].records, first_pulse
 
 
 def test_c_and_b_from_choked_flow_only_flag_b_and_an_unchoked_part_separates_them(inlet_test_rows):

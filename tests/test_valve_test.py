@@ -17,9 +17,9 @@ from ppam_core.plant import initial_state
 from ppam_core.pneumatics import R_AIR, RHO0
 from ppam_core.valve_model import apply_leak, expected_pressure_slope_pa_s, muscle_volume_m3
 from server.control.errors import ProcedureRefused, ProcedureTripped
+from server.control.executor import Executor
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.control.rig_service import rig_interlock
-from server.control.rt_loop import Heartbeat
 from server.control.valve_test import check_valve_plan, run_leak_test, run_valve_test
 
 CFG = load_config()
@@ -32,7 +32,7 @@ def sim_io():
 
 
 def valve(io, muscle, signal, **plan):
-    return run_valve_test(io, RP, ValveTestPlan(muscle=muscle, signal=signal, **plan), 0.002, threading.Event(), Heartbeat())
+    return run_valve_test(Executor(io), RP, ValveTestPlan(muscle=muscle, signal=signal, **plan), 0.002, threading.Event())
 
 
 def test_expected_slope_is_n_r_t_mdot_over_v_for_a_closed_muscle_filling():
@@ -96,7 +96,7 @@ def test_a_procedure_on_a_tripped_rig_is_refused_naming_the_trip_and_opens_no_va
     rig, io = sim_io()
     io.interlock.trip("sensor_range", volts=[0.1, 1.5])
     for run in (lambda: valve(io, 1, "inlet_a"),
-                lambda: run_leak_test(io, RP, LeakTestPlan(muscle=1), 0.002, threading.Event(), Heartbeat())):
+                lambda: run_leak_test(Executor(io), RP, LeakTestPlan(muscle=1), 0.002, threading.Event())):
         with pytest.raises(ProcedureTripped, match=r"^interlock tripped \(sensor_range\): reset first$"):
             run()
     assert rig.plant.t_s == 0.0  # no tick ran
@@ -114,9 +114,9 @@ def test_a_plan_outside_its_ranges_or_of_the_wrong_type_is_refused_naming_the_fi
 def test_leak_test_passes_a_tight_rig_and_finds_a_leak():
     rig, io = sim_io()
     plan = LeakTestPlan(hold_s=1.0)
-    tight = run_leak_test(io, RP, plan, 0.002, threading.Event(), Heartbeat())
+    tight = run_leak_test(Executor(io), RP, plan, 0.002, threading.Event())
     assert tight["pass"]
     rig.faults.leak_c_std_l_min_bar = [0.0, 0.5]
-    leaky = run_leak_test(io, RP, plan, 0.002, threading.Event(), Heartbeat())
+    leaky = run_leak_test(Executor(io), RP, plan, 0.002, threading.Event())
     assert not leaky["pass"] and leaky["muscle1"]["pass"] and not leaky["muscle2"]["pass"]
     assert leaky["muscle2"]["decay_bar_s"] > 3 * plan.tolerance_bar_s

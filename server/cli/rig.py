@@ -191,38 +191,26 @@ def cmd_leak_test(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from server.datadir import claim_data_dir
-
+    """Each known pressure held (the simulated rig's regulator, or the operator on the reference
+    gauge), the channels' mean volts read on the rig service's executor, then the linear fits."""
     pressures = [float(x) for x in args.pressures.split(",") if x.strip()]
-    owner = claim_data_dir(_data_dir(args))  # the calibration belongs to this directory's rig
+    if args.samples < 1:
+        raise ConfigError([f"calibrate: --samples {args.samples}: must be >= 1"])
+    svc = _service(args)
     try:
-        return _calibrate(args, pressures)
-    finally:
-        owner.release()
-
-
-def _calibrate(args: argparse.Namespace, pressures: list[float]) -> int:
-    from hardware.calibration import collect_calibration, fits_summary, save_calibration
-    from hardware.factory import make_rig
-
-    rig = make_rig(args.backend, args.channel_map, args.seed, load_truth(args))
-    try:
-        if args.backend == "sim":
-            def reference(p_bar_abs: float) -> None:
-                rig.hold_reference_pressures(p_bar_abs, p_bar_abs)
-        else:
-            def reference(p_bar_abs: float) -> None:
-                input(f"Set both muscles to {p_bar_abs:g} bar abs on the reference gauge, then press Enter: ")
-        fits = collect_calibration(rig, pressures, reference, args.samples)
+        volts = []
+        for p in pressures:
+            if args.backend != "sim":
+                input(f"Set both muscles to {p:g} bar abs on the reference gauge, then press Enter: ")
+            volts.append(svc.calibration_point(p, samples=args.samples)["volts"])
+        doc = svc.store_calibration(pressures, volts)
     except ValueError as exc:
         raise ConfigError([f"calibrate: {exc}"]) from None
     finally:
-        rig.close()
-    path = save_calibration(_data_dir(args), fits, args.backend)
-    doc = {"path": str(path), "channels": fits_summary(fits)}
-    lines = [f"calibration written to {path}"] + [
-        f"  muscle {f.muscle}: V = {f.calibration.offset_v:.4f} V + {f.calibration.sensitivity_v_per_bar:.4f} V/bar * p; "
-        f"max residual {f.max_abs_residual_bar * 1e3:.1f} mbar" for f in fits]
+        svc.shutdown()
+    lines = [f"calibration written to {doc['path']}"] + [
+        f"  muscle {name[-1]}: V = {c['offset_v']:.4f} V + {c['sensitivity_v_per_bar']:.4f} V/bar * p; "
+        f"max residual {c['max_abs_residual_bar'] * 1e3:.1f} mbar" for name, c in doc["channels"].items()]
     _print(args, doc, "\n".join(lines))
     return 0
 

@@ -22,8 +22,8 @@ def warm_kernels() -> None:
     from ppam_core.controller import Controller
     from ppam_core.params import resolve
     from ppam_core.studies.runs import load_kernels as load_simulator_kernels
+    from server.control.programs import run_experiment
     from server.control.rig_service import rig_interlock
-    from server.control.rt_loop import run_experiment
     from server.control.valve_test import load_kernels as load_procedure_kernels
 
     load_simulator_kernels()

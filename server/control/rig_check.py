@@ -21,18 +21,17 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from hardware.channel_map import ChannelMap
-from hardware.rig_io import RigIO
+from ppam_core.params import ResolvedParams
 from ppam_core.signals import N_SIGNALS, SIGNAL_NAMES, signal_index
 from server.control.errors import ProcedureTripped
+from server.control.executor import Executor, ProgramOutcome
+from server.control.programs import ProcedureContext, ProcedureProgram, Steps, run_procedure
 from server.control.rig_check_plan import FILL_BAR_ABS, SWING_RECORD_S, check
-from server.control.rt_loop import Heartbeat, realtime_section
-from server.control.valve_test import Ticker
 
 VENT_S = 0.6  # every exhaust open before the rest readings
 VALVE_VENT_S = 0.3  # ... and before and after each valve pulse
@@ -57,26 +56,37 @@ class Readings:
     estop: np.ndarray  # (n,) bool, the e-stop input held
 
 
-def _readings(io: RigIO, duration_s: float, period_s: float) -> Readings:
-    """The rig read every period_s with every exhaust open (the safe signals, through the
-    interlock like every write)."""
-    n = max(1, int(round(duration_s / period_s)))
-    volts, p, count, estop = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n), np.zeros(n, dtype=bool)
-    io.rig.configure_period(period_s)
-    io.interlock.set_tick_period(period_s)
-    for k in range(n):
-        m = io.measure()
-        io.apply(io.safe_signals)
-        volts[k], p[k], count[k], estop[k] = m.volts[:2], (m.p1_abs_bar, m.p2_abs_bar), m.count, m.estop
-        time.sleep(period_s)
-    return Readings(volts, p, count, estop)
+def _readings(ctx: ProcedureContext, duration_s: float, out: list) -> Steps:
+    """The rig read every tick with every exhaust open (the safe signals, through the interlock
+    like every write); each tick's (volts, p1, p2 abs, count, e-stop input) appended to `out`."""
+    for _ in range(ctx.ticks(duration_s)):
+        m = yield ctx.io.safe_signals
+        out.append((float(m.volts[0]), float(m.volts[1]), m.p1_abs_bar, m.p2_abs_bar, m.count, bool(m.estop)))
 
 
-def check_channels(io: RigIO, cm: ChannelMap, atm_bar_abs: float, period_s: float, on_card: bool = True) -> list[dict]:
+def _as_readings(log: list) -> Readings:
+    a = np.array(log, dtype=np.float64).reshape(-1, 6)
+    return Readings(a[:, 0:2], a[:, 2:4], a[:, 4], a[:, 5].astype(bool))
+
+
+def _read_only(kind: str, steps, executor: Executor, rp: ResolvedParams, period_s: float, max_s: float):
+    """A read-only step: runs with the interlock tripped too (it holds the rig safe throughout)."""
+    program = ProcedureProgram(kind, steps, rp, period_s, max_s, executor.io, ends_on_trip=False)
+    return run_procedure(executor, program)
+
+
+def check_channels(executor: Executor, rp: ResolvedParams, cm: ChannelMap, atm_bar_abs: float, period_s: float,
+                   on_card: bool = True) -> tuple[list[dict], ProgramOutcome]:
     """`on_card`: name the card's channels (a simulated rig has none)."""
     where = cm.qualified if on_card else (lambda name: "simulated")
-    _readings(io, VENT_S, period_s)
-    rows = _readings(io, REST_S, period_s)
+    log: list = []
+
+    def steps(ctx: ProcedureContext) -> Steps:
+        yield from _readings(ctx, VENT_S, [])
+        yield from _readings(ctx, REST_S, log)
+
+    _, outcome = _read_only("rig_check", steps, executor, rp, period_s, VENT_S + REST_S + 1.0)
+    rows = _as_readings(log)
     out = []
     for muscle in (1, 2):
         ch = cm.pressure_for(muscle)
@@ -101,14 +111,19 @@ def check_channels(io: RigIO, cm: ChannelMap, atm_bar_abs: float, period_s: floa
     held = bool(rows.estop.any())
     line = where(cm.estop.line) if cm.estop is not None else ("not wired to the card" if on_card else "simulated")
     out.append(check(f"e-stop input ({line})", not held, "held: release it" if held else "released"))
-    return out
+    return out, outcome
 
 
-def check_swing(io: RigIO, swing_deg: float, period_s: float, record_s: float = SWING_RECORD_S) -> list[dict]:
+def check_swing(executor: Executor, rp: ResolvedParams, swing_deg: float, period_s: float,
+                record_s: float = SWING_RECORD_S) -> tuple[list[dict], ProgramOutcome]:
+    io = executor.io
     counts_per_rev = io.rig.counts_per_rev
     # a simulated rig moves itself (its whole swing takes 4.5 moves); a real one needs the operator
     io.rig.assist_hand_swing(math.radians(swing_deg), move_s=record_s / 8.0)
-    counts = _readings(io, record_s, period_s).count
+    log: list = []
+    _, outcome = _read_only("rig_check", lambda ctx: _readings(ctx, record_s, log), executor, rp, period_s,
+                            record_s + 1.0)
+    counts = _as_readings(log).count
     base = float(np.median(counts[: max(1, int(0.25 / period_s))]))
     k = int(np.argmax(np.abs(counts - base)))
     excursion = counts[k] - base
@@ -116,7 +131,7 @@ def check_swing(io: RigIO, swing_deg: float, period_s: float, record_s: float = 
     if abs(excursion_deg) < SWING_MIN_DEG:
         msg = (f"the angle moved {excursion_deg:+.1f} deg (less than {SWING_MIN_DEG:g}): no swing seen; encoder not "
                "counting (wiring, counter, power)?")
-        return [check("encoder direction", False, msg), check("encoder counts per revolution", False, msg)]
+        return [check("encoder direction", False, msg), check("encoder counts per revolution", False, msg)], outcome
     direction_ok = excursion > 0
     estimate = abs(excursion) * 360.0 / swing_deg
     cpr_ok = abs(estimate / counts_per_rev - 1.0) <= SWING_TOLERANCE
@@ -127,59 +142,64 @@ def check_swing(io: RigIO, swing_deg: float, period_s: float, record_s: float = 
         check("encoder counts per revolution", cpr_ok,
               f"{abs(excursion):.0f} counts for {swing_deg:g} deg: {estimate:.0f} counts/rev, configured {counts_per_rev} "
               f"(± {SWING_TOLERANCE * 100:.0f} %)" + ("" if cpr_ok else ": decoding (X1/X2/X4) or pulses per rev wrong?")),
-    ]
+    ], outcome
 
 
 # -- the valve pulses (deadline- or card-clocked, watched by the watchdog) ------------------------------
-def check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) -> dict:
-    """One valve signal's pulse, ticked like a run (no garbage collection pause under the watchdog)."""
-    with realtime_section():
-        return _check_valve(io, signal, period_s, heartbeat)
-
-
-def _check_valve(io: RigIO, signal: str, period_s: float, heartbeat: Heartbeat) -> dict:
+def check_valve(executor: Executor, rp: ResolvedParams, signal: str, period_s: float,
+                stop: threading.Event | None = None) -> tuple[dict, ProgramOutcome | None]:
+    """One valve signal's pulse, ticked like a run."""
+    io = executor.io
     idx = SIGNAL_NAMES.index(signal)
     muscle = int(signal[1])
     own, other = muscle - 1, 2 - muscle
     is_inlet = "inlet" in signal
     if io.interlock.tripped:
         rec = io.interlock.trip_record
-        return check(signal, False, f"not pulsed: the interlock is tripped ({rec.reason if rec else '?'}); reset it first")
-    tk = Ticker(io, period_s, threading.Event(), heartbeat)
-    ticks = lambda s: max(1, int(round(s / period_s)))  # noqa: E731
-    try:
-        for _ in range(ticks(VALVE_VENT_S)):
-            m = tk.tick(io.safe_signals)
+        return check(signal, False, f"not pulsed: the interlock is tripped ({rec.reason if rec else '?'}); "
+                                    "reset it first"), None
+
+    def steps(ctx: ProcedureContext) -> Steps:
+        for _ in range(ctx.ticks(VALVE_VENT_S)):
+            m = yield io.safe_signals
         cmd = np.zeros(N_SIGNALS, dtype=np.int64)
         if not is_inlet:  # fill both muscles (the pendulum stays near the middle), each to FILL_BAR_ABS
-            for _ in range(ticks(FILL_TIMEOUT_S)):
+            for _ in range(ctx.ticks(FILL_TIMEOUT_S)):
                 p = (m.p1_abs_bar, m.p2_abs_bar)
                 for k in (1, 2):
                     cmd[signal_index(k, "inlet_a")] = cmd[signal_index(k, "inlet_b")] = int(p[k - 1] < FILL_BAR_ABS)
                 if not cmd.any():
                     break
-                m = tk.tick(cmd)
-            for _ in range(ticks(SETTLE_S)):
-                m = tk.tick(io.closed_signals)
+                m = yield cmd
+            for _ in range(ctx.ticks(SETTLE_S)):
+                m = yield io.closed_signals
             filled = (m.p1_abs_bar, m.p2_abs_bar)
             if min(filled) < FILL_BAR_ABS - 0.3:
                 return check(signal, False, f"the muscles did not fill through their inlets ({filled[0]:.2f}, "
                                             f"{filled[1]:.2f} bar abs): check the inlet lines and the supply first")
-        m = tk.tick(io.closed_signals)
+        m = yield io.closed_signals
         before = (m.p1_abs_bar, m.p2_abs_bar)
         cmd[:] = 0
         cmd[idx] = 1
-        for _ in range(ticks(PULSE_S)):
-            tk.tick(cmd)
-        for _ in range(ticks(SETTLE_S)):
-            m = tk.tick(io.closed_signals)
+        for _ in range(ctx.ticks(PULSE_S)):
+            yield cmd
+        for _ in range(ctx.ticks(SETTLE_S)):
+            m = yield io.closed_signals
         after = (m.p1_abs_bar, m.p2_abs_bar)
-        for _ in range(ticks(VALVE_VENT_S)):
-            tk.tick(io.safe_signals)
+        for _ in range(ctx.ticks(VALVE_VENT_S)):
+            yield io.safe_signals
+        return _judge(signal, muscle, own, other, is_inlet, before, after)
+
+    max_s = 2 * VALVE_VENT_S + FILL_TIMEOUT_S + 2 * SETTLE_S + PULSE_S + 1.0
+    program = ProcedureProgram("rig_check", steps, rp, period_s, max_s, io)
+    try:
+        return run_procedure(executor, program, stop)
     except ProcedureTripped as exc:
-        return check(signal, False, str(exc))
-    finally:
-        tk.close()
+        return check(signal, False, str(exc)), getattr(exc, "outcome", None)
+
+
+def _judge(signal: str, muscle: int, own: int, other: int, is_inlet: bool, before: tuple[float, float],
+           after: tuple[float, float]) -> dict:
     d_own, d_other = after[own] - before[own], after[other] - before[other]
     sign = 1.0 if is_inlet else -1.0
     moved = f"muscle {muscle} {d_own:+.2f} bar, muscle {other + 1} {d_other:+.2f} bar"

@@ -53,15 +53,24 @@ from ppam_core.params import ResolvedParams, resolve
 from ppam_core.signals import SIGNAL_NAMES
 from ppam_core.simulate import recorded_summary
 from server.control.errors import ProcedureRefused, ProcedureTripped, Refused, reset_first
+from server.control.executor import Executor, ProgramOutcome
 from server.control.latch import NOT_STORED, clear_latch, load_latch, reserve_latch, save_latch
 from server.control.plans import LeakTestPlan, ValveTestPlan
+from server.control.programs import (
+    ExperimentProgram,
+    IdleProgram,
+    ProcedureContext,
+    ProcedureProgram,
+    Steps,
+    run_procedure,
+)
 from server.control.rig_check import check_channels, check_swing, check_valve
 from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
 from server.control.rig_check_plan import summary as rig_check_summary
-from server.control.rt_loop import Heartbeat, LoopOutcome, Watchdog, chunk_ticks, realtime_section, run_experiment
+from server.control.rt_loop import Heartbeat, Watchdog, check_period, chunk_ticks
 from server.control.valve_test import run_leak_test, run_valve_test
 from server.datadir import claim_data_dir
-from server.runs.storage import N_EXTRA, TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
+from server.runs.storage import TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
 
 # The rig at rest read by a procedure (the rig check's channels and swing, calibration points)
 READ_PERIOD_S = 0.02
@@ -140,6 +149,7 @@ class RigService:
         if truth is not None:  # the simulated rig's hidden plant: runs record which one, never its values
             self.versions["sim_truth_sha256"] = truth.sha256
         self.heartbeat = Heartbeat()
+        self.executor = Executor(self.io, self.heartbeat)  # the only caller of the rig's read and write
         self.watchdog = Watchdog(self.heartbeat, self.interlock, self.rig, on_trip=self._watchdog_tripped)
         self._jobs: queue.Queue[_Job] = queue.Queue()
         self._lock = threading.Lock()
@@ -458,13 +468,12 @@ class RigService:
 
     # -- the real-time thread ------------------------------------------------------------------------
     def _rt_main(self) -> None:
-        next_idle = time.monotonic()
+        """The executor's thread: the idle monitor between jobs, each job's programs in turn."""
         while not self._shutdown.is_set():
             try:
-                job = self._jobs.get(timeout=max(0.0, next_idle - time.monotonic()))
+                job = self._jobs.get_nowait()
             except queue.Empty:
-                self._idle_tick()
-                next_idle = max(next_idle + self.rig.idle_period_s, time.monotonic())
+                self._idle()
                 continue
             result: Any = None
             error: BaseException | None = None
@@ -492,37 +501,42 @@ class RigService:
                     job.future.set_result(result)
                 else:
                     job.future.set_exception(error)
-            next_idle = time.monotonic()
         # leaving: whatever happens, the rig ends safe
         self.rig.go_safe()
 
-    def _idle_tick(self) -> None:
-        try:
-            self.rig.configure_period(self.rig.idle_period_s)
-            self.interlock.set_tick_period(self.rig.idle_period_s)
-            m = self.io.measure()
-            self.io.apply(self.io.safe_signals if m.tripped else self.io.closed_signals)
-        except Exception as exc:  # noqa: BLE001 - a failing rig trips and stays safe
-            if self.interlock.trip("rig_error", error=f"{type(exc).__name__}: {exc}"):
-                self._log_event("trip", {"reason": "rig_error", "error": str(exc)})
+    def _idle(self) -> None:
+        """One segment of the idle monitor on the executor, until a job is queued (or shutdown)."""
+        program = IdleProgram(self.io, resolve(self._config), self.rig.idle_period_s,
+                              until=lambda: not self._jobs.empty() or self._shutdown.is_set(),
+                              message=self._idle_message, on_tick=self._idle_seen)
+        outcome = self.executor.run(program, on_telemetry=self.emit)
+        if outcome.end == "failed":  # a failing rig trips and stays safe
+            if self.interlock.trip("rig_error", error=outcome.error):
+                self._log_event("trip", {"reason": "rig_error", "error": outcome.error})
             self.rig.go_safe()
-            return
+            self._shutdown.wait(self.rig.idle_period_s)
+
+    def _idle_seen(self, m: Any) -> None:
+        """Each idle tick: a trip that happened at rest (e-stop input, a sensor) is logged once."""
         if self.interlock.trip_count != self._last_trip_count:
             self._last_trip_count = self.interlock.trip_count
             rec = self.interlock.trip_record
             if rec is not None:
                 self._log_event("trip", {"reason": rec.reason, **rec.detail})
                 self._status("trip", reason=rec.reason)
+
+    def _idle_message(self, m: Any) -> dict | None:
+        """Idle telemetry at IDLE_TELEMETRY_HZ, and at once when the state or the trip flag changes."""
         self._idle_ticks += 1
         shown = (self.state, bool(m.tripped))
         every = max(1, round(1.0 / (IDLE_TELEMETRY_HZ * self.rig.idle_period_s)))
         if shown == self._idle_sent and self._idle_ticks % every:
-            return
+            return None
         self._idle_sent = shown
-        self.emit({"kind": "telemetry", "run_id": None, "tick": None, "t_s": m.t_s,
-                   "theta_deg": math.degrees(m.theta_rad), "p1_bar": m.p1_abs_bar - self._atm_bar(),
-                   "p2_bar": m.p2_abs_bar - self._atm_bar(), "signals": [int(x) for x in self.io.out],
-                   "tripped": bool(m.tripped), "state": self.state})
+        return {"kind": "telemetry", "run_id": None, "tick": None, "t_s": m.t_s,
+                "theta_deg": math.degrees(m.theta_rad), "p1_bar": m.p1_abs_bar - self._atm_bar(),
+                "p2_bar": m.p2_abs_bar - self._atm_bar(), "signals": [int(x) for x in self.io.out],
+                "tripped": bool(m.tripped), "state": self.state}
 
     def _atm_bar(self) -> float:
         return self._config.model.pneumatics.atm_bar_abs
@@ -533,82 +547,95 @@ class RigService:
         cfg = job.args.get("config") or self._config
         rp = resolve(cfg)
         period = cfg.controller.sample_time_s
-        self.interlock.set_tick_period(period)
-        if job.kind == "valve_test":
+        if job.kind in ("valve_test", "leak_test"):
             plan = job.args["plan"]
+            run = run_valve_test if job.kind == "valve_test" else run_leak_test
             try:
-                with realtime_section():  # watched like a run: a busy host must not starve it into a watchdog trip
-                    result = run_valve_test(self.io, rp, plan, period, self._stop_run, self.heartbeat)
+                result = run(self.executor, rp, plan, period, self._stop_run)
             except ProcedureTripped as exc:
-                if exc.record is not None and exc.record.shape[0]:
-                    self._store_test_run(cfg, exc.record, "valve_test",
-                                         {"muscle": plan.muscle, "signal": plan.signal, "error": str(exc)}, "aborted")
+                outcome = getattr(exc, "outcome", None)
+                if outcome is not None and outcome.ticks:
+                    self._store_program_run(cfg, outcome, job.kind, {**plan.model_dump(), "error": str(exc)}, "aborted")
                 raise
-            doc = {k: v for k, v in result.items() if k not in ("samples", "record")}
-            result["run_id"] = self._store_test_run(cfg, result.pop("record"), "valve_test", doc)
-            self._log_event("valve_test", {**doc, "run_id": result["run_id"]})
-            return result
-        if job.kind == "leak_test":
-            with realtime_section():
-                result = run_leak_test(self.io, rp, job.args["plan"], period, self._stop_run, self.heartbeat)
-            self._log_event("leak_test", {k: v for k, v in result.items() if k != "samples"})
+            outcome = result.pop("outcome")
+            doc = {k: v for k, v in result.items() if k not in ("samples",)}
+            result["run_id"] = self._store_program_run(cfg, outcome, job.kind, doc)
+            self._log_event(job.kind, {**{k: v for k, v in doc.items() if k != "loop"}, "run_id": result["run_id"]})
             return result
         if job.kind == "rig_check":
-            return self._execute_rig_check(cfg, job.args["step"], job.args["signal"], job.args["swing_deg"],
+            return self._execute_rig_check(cfg, rp, job.args["step"], job.args["signal"], job.args["swing_deg"],
                                            job.args["record_s"])
         if job.kind == "read_channels":
-            n = int(job.args["samples"])
-            reference = job.args.get("reference_bar_abs")
-            # the simulated reference regulator holds both muscles at the known pressure throughout
-            hold = getattr(self.rig, "hold_reference_pressures", None) if reference is not None else None
-            acc = np.zeros(2)
-            self.rig.configure_period(READ_PERIOD_S)
-            self.interlock.set_tick_period(READ_PERIOD_S)
-            for _ in range(n):
-                if hold is not None:
-                    hold(reference, reference)
-                m = self.io.measure()
-                self.io.apply(self.io.closed_signals)
-                acc += m.volts
-            return {"volts": (acc / n).tolist()}
+            return self._calibration_hold(cfg, rp, int(job.args["samples"]), job.args.get("reference_bar_abs"))
         raise ValueError(f"unknown job {job.kind}")
 
-    def _store_test_run(self, cfg: ExperimentConfig, rows: np.ndarray, kind: str, result: dict,
-                        status: str = "done") -> int | None:
-        """A test's every tick as a run (summary `kind` names the test, `result` is its verdict;
-        `aborted` with the error when the interlock tripped during it), so that `ppam identify
-        --run ID` replays it like any run. Written before the test answers, so the caller can
-        read it at once. The test computes no air or timing accounting: those columns are NaN.
-        None when the disk refuses it (the verdict stands; the writer's failure state reports
-        the disk)."""
+    def _calibration_hold(self, cfg: ExperimentConfig, rp: ResolvedParams, samples: int,
+                          reference_bar_abs: float | None) -> dict:
+        """Mean volts of both pressure channels over `samples` ticks with the valves closed."""
+        volts: list = []
+        # the simulated reference regulator holds both muscles at the known pressure throughout
+        hold = self.rig.hold_reference_pressures if reference_bar_abs is not None and self.rig.has_reference_regulator \
+            else None
+
+        def steps(ctx: ProcedureContext) -> Steps:
+            for i in range(samples + 1):
+                if hold is not None:
+                    hold(reference_bar_abs, reference_bar_abs)
+                m = yield ctx.io.closed_signals
+                if i:  # the first tick was read before the reference was held
+                    volts.append(m.volts[:2].copy())
+
+        program = ProcedureProgram("calibration", steps, rp, READ_PERIOD_S, (samples + 1) * READ_PERIOD_S + 1.0, self.io,
+                                   ends_on_trip=False)
+        _, outcome = run_procedure(self.executor, program, self._stop_run)
+        mean = np.mean(np.array(volts), axis=0)
+        self._store_program_run(cfg, outcome, "calibration", {"reference_bar_abs": reference_bar_abs,
+                                                               "volts": mean.tolist()})
+        return {"volts": mean.tolist(), "loop": outcome.loop}
+
+    def _store_program_run(self, cfg: ExperimentConfig, outcome: ProgramOutcome, kind: str, result: dict,
+                           status: str = "done") -> int | None:
+        """A procedure's every tick as a run (summary `kind` names it, `result` is its verdict,
+        `loop` its timing; `aborted` with the error when the interlock tripped during it), so
+        that `ppam identify --run ID` replays it like any run. Written before the procedure
+        answers, so the caller can read it at once. None when the disk refuses it (the verdict
+        stands; the writer's failure state reports the disk)."""
         w = self.writer
         try:
             run_id = w.call("create_run", cfg.model_dump(mode="json"), self.versions, self.backend, "running")
         except StorageError:
             return None
-        per_chunk = chunk_ticks(cfg.controller.sample_time_s)
-        extra = np.full((rows.shape[0], N_EXTRA), np.nan)
+        rows, extra = outcome.records, outcome.extra
+        per_chunk = chunk_ticks(outcome.timing.period_s)
         for chunk, tick0 in enumerate(range(0, rows.shape[0], per_chunk)):
             w.submit("append_chunk", run_id, chunk, tick0, rows[tick0:tick0 + per_chunk], extra[tick0:tick0 + per_chunk])
         trip = self.interlock.trip_record
         ended_by = "completed" if status == "done" else trip.reason if trip is not None else "tripped"
-        summary = {"kind": kind, kind: result, "energy": None, "tracking": None, "ps": None, "ticks": rows.shape[0],
-                   "samples": rows.shape[0], "end": "completed" if status == "done" else "tripped", "ended_by": ended_by}
-        w.call("set_status", run_id, status, summary)
+        summary = {"kind": kind, kind: {k: v for k, v in result.items() if k != "loop"}, "energy": None,
+                   "tracking": None, "ps": None, "ticks": rows.shape[0], "samples": rows.shape[0],
+                   "end": "completed" if status == "done" else "tripped", "ended_by": ended_by}
+        w.call("set_status", run_id, status, summary, outcome.loop)
         return run_id
 
-    def _execute_rig_check(self, cfg: ExperimentConfig, step: str, signal: str | None, swing_deg: float,
-                           record_s: float) -> list[dict]:
+    def _execute_rig_check(self, cfg: ExperimentConfig, rp: ResolvedParams, step: str, signal: str | None,
+                           swing_deg: float, record_s: float) -> list[dict]:
         if step == "channels":
             # a simulated rig starts hanging at rest (a real one: the operator lets it settle)
             self.rig.prepare_run(build_config(cfg.model_dump(mode="json"),
                                               [{"trajectory": {"initial_angle_deg": 0.0, "approach_s": 1.0}}]))
             self.interlock.rebase_encoder()
-            return check_channels(self.io, self.channel_map, cfg.model.pneumatics.atm_bar_abs, READ_PERIOD_S,
-                                  on_card=self.backend != "sim")
-        if step == "swing":
-            return check_swing(self.io, swing_deg, READ_PERIOD_S, record_s)
-        return [check_valve(self.io, signal, cfg.controller.sample_time_s, self.heartbeat)]
+            checks, outcome = check_channels(self.executor, rp, self.channel_map, cfg.model.pneumatics.atm_bar_abs,
+                                             READ_PERIOD_S, on_card=self.backend != "sim")
+        elif step == "swing":
+            checks, outcome = check_swing(self.executor, rp, swing_deg, READ_PERIOD_S, record_s)
+        else:
+            result, outcome = check_valve(self.executor, rp, signal, cfg.controller.sample_time_s, self._stop_run)
+            checks = [result]
+        if outcome is not None:
+            status = "done" if outcome.end == "completed" else "aborted"
+            self._store_program_run(cfg, outcome, "rig_check", {"step": step, "signal": signal, "checks": checks},
+                                    status)
+        return checks
 
     def _execute_run(self, cfg: ExperimentConfig, rp: ResolvedParams, run_id: int) -> dict:
         w = self.writer
@@ -630,10 +657,9 @@ class RigService:
         def on_chunk(chunk: int, tick0: int, rows: np.ndarray, extra: np.ndarray) -> None:
             w.submit("append_chunk", run_id, chunk, tick0, rows, extra)
 
-        outcome: LoopOutcome = run_experiment(
-            self.io, controller, rp, n_ticks, on_chunk=on_chunk, on_telemetry=self.emit,
-            stop=self._stop_run, heartbeat=self.heartbeat, run_id=run_id,
-        )
+        check_period(cfg.controller.sample_time_s)
+        outcome = self.executor.run(ExperimentProgram(controller, rp, n_ticks, run_id), stop=self._stop_run,
+                                    on_chunk=on_chunk, on_telemetry=self.emit)
         with self._lock:  # the loop has ended: the rig is free before its record is written, so
             self._activity = None  # whoever sees the run ended in the database may reset at once
             self._controller = None

@@ -1,4 +1,5 @@
-"""The real-time loop: read -> convert -> interlocks -> controller step -> write -> record.
+"""The real-time loop's timing: its clocks, the heartbeat and the watchdog, and the per-tick
+timing figures. The loop itself is the executor (server/control/executor.py).
 
 - Fixed period (2 ms default, 1-10 ms allowed), deadline scheduling: sleep until SPIN_NS
   before the deadline, then spin on time.perf_counter_ns (time.sleep alone overshoots by
@@ -6,16 +7,14 @@
   sleeps), all of it on an injectable `LoopClock`. On a card with hardware-timed
   single point (rig.timing == "hwtsp") the card's sample clock paces the loop instead
   (SampleClock) and a missed deadline is a sample the driver reported late.
-- No garbage collection inside a run (gc.collect() before, gc.disable() during), a short
-  GIL switch interval so the store and telemetry threads cannot hold the loop up, and no
-  per-tick allocation beyond Python floats: rows go into a preallocated array.
+- No garbage collection inside a watched program (gc.collect() before, gc.disable() during)
+  and a short GIL switch interval, so the store and telemetry threads cannot hold the loop up
+  (`realtime_section`).
 - Every tick's lateness (its start minus its deadline) and compute time (read to write) are
-  kept; a missed deadline is a tick that ends after the next one should have started. Every
-  one is counted (`missed` in the loop figures) and handed to the interlock, whose overrun
-  policy decides whether it trips (on the card) or not (on the simulated rig).
+  kept (`LoopTiming`); a missed deadline is a tick that ends after the next one should have
+  started.
 - A watchdog thread trips the interlock (and puts the rig in the safe state itself) when the
   loop stops beating.
-- The controller object is ppam_core's `Controller`, the one the offline simulator runs.
 """
 
 from __future__ import annotations
@@ -33,17 +32,7 @@ import numpy as np
 
 from hardware.interlock import Interlock
 from hardware.rig import Rig
-from hardware.rig_io import Measurement, RigIO
-from ppam_core import records as rec
-from ppam_core.controller import OUT_SIZE, Controller
-from ppam_core.joint import muscle_geometry
-from ppam_core.params import ResolvedParams
-from ppam_core.plant import joint_torque_nm
-from ppam_core.records import COLUMNS, fill_record
-from ppam_core.signals import N_SIGNALS
-from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.control.rt_priority import elevated_priority
-from server.runs.storage import N_EXTRA
 
 MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
 SPIN_NS = 250_000  # spin the last 250 us before each deadline
@@ -307,155 +296,5 @@ class Watchdog(threading.Thread):
         self.heartbeat.wake.set()
 
 
-@dataclass
-class LoopOutcome:
-    ticks: int
-    end: str  # completed | stopped | tripped | failed
-    records: np.ndarray  # (ticks, len(COLUMNS))
-    accumulators: np.ndarray  # (ticks + 1, 8), zero at the start
-    timing: LoopTiming
-    error: str | None = None
-
-
-ChunkSink = Callable[[int, int, np.ndarray, np.ndarray], None]  # (chunk index, tick0, rows, extra)
-TelemetrySink = Callable[[dict], None]
-
-
 def chunk_ticks(period_s: float) -> int:
     return max(1, int(math.floor(CHUNK_S / period_s + 1e-9)))
-
-
-def run_experiment(
-    io: RigIO, controller: Controller, rp: ResolvedParams, n_ticks: int, *,
-    on_chunk: ChunkSink, on_telemetry: TelemetrySink | None = None,
-    stop: threading.Event | None = None, heartbeat: Heartbeat | None = None,
-    run_id: int | None = None,
-) -> LoopOutcome:
-    """Run one experiment of n_ticks at the controller's sample time through the rig."""
-    period_s = rp.controller.sample_time_s
-    check_period(period_s)
-    rig = io.rig
-    rig.configure_period(period_s)
-    stop = stop or threading.Event()
-    hb = heartbeat or Heartbeat()
-    timing = LoopTiming.allocate(period_s, n_ticks)
-    rows = np.zeros((n_ticks, len(COLUMNS)))
-    extra = np.zeros((n_ticks, N_EXTRA))
-    acc_now = np.zeros(8)
-    rig_acc = rig.accumulators()
-    acc0 = None if rig_acc is None else rig_acc.copy()
-    per_chunk = chunk_ticks(period_s)
-    per_telemetry = max(1, int(round(1.0 / (TELEMETRY_HZ * period_s))))
-    joint = rp.plant.joint
-    pneu = rp.plant.pneu
-    atm_bar = pneu.atm_pa * 1e-5
-    out = controller.out
-    _warm_up(rp, rows, joint, pneu)
-    clock = tick_clock(rig, period_s, hb.clock)
-    timing.timing = rig.timing
-    now_ns = hb.clock.now_ns
-    end, error = "completed", None
-    k = 0
-    chunk_i, chunk_start = 0, 0
-    with realtime_section() as policy:
-        timing.scheduler = policy
-        hb.arm(watchdog_timeout_s(rig, period_s))
-        try:
-            clock.start()
-            while k < n_ticks:
-                lateness = clock.wait()
-                t0 = now_ns()
-                m = io.measure()
-                t = k * period_s
-                if m.tripped or stop.is_set():
-                    written = io.apply(io.safe_signals if m.tripped else io.closed_signals)
-                    end = "tripped" if m.tripped else "stopped"
-                else:
-                    signals = controller.step(t, m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar)
-                    written = io.apply(signals)
-                t1 = now_ns()
-                hb.ns = t1
-                timing.lateness_ns[k] = lateness
-                timing.compute_ns[k] = t1 - t0
-                if clock.missed(t1):
-                    timing.missed[k] = True
-                    io.interlock.note_overrun(k)
-                # record (after the write: it is not time-critical)
-                fill_record(rows[k], t, m.theta_rad, m.omega_rad_s, m.p1_abs_bar - atm_bar, m.p2_abs_bar - atm_bar,
-                            math.nan, out, written)
-                if acc0 is not None:
-                    np.subtract(rig_acc, acc0, out=acc_now)
-                else:
-                    accumulate_estimated_flows(pneu, m.p1_abs_bar * 1e5, m.p2_abs_bar * 1e5, written, period_s, acc_now)
-                e = extra[k]
-                e[:8] = acc_now
-                e[8] = lateness * 1e-9
-                e[9] = (t1 - t0) * 1e-9
-                k += 1
-                timing.ticks = k
-                hb.tick = k
-                if k - chunk_start >= per_chunk:
-                    _fill_torque(rows, chunk_start, k, joint)
-                    on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
-                    chunk_i, chunk_start = chunk_i + 1, k
-                if on_telemetry is not None and k % per_telemetry == 0:
-                    on_telemetry(telemetry_message(rows[k - 1], run_id, k, m, joint))
-                if end != "completed":
-                    break
-                clock.advance(now_ns())
-        except Exception as exc:  # every error path ends in the safe state
-            end, error = "failed", f"{type(exc).__name__}: {exc}"
-            io.interlock.trip("loop_error", error=error)
-            rig.go_safe()
-        finally:
-            hb.disarm()
-            try:
-                clock.stop()
-            except Exception as exc:  # noqa: BLE001 - the run's own outcome is already decided
-                if error is None:
-                    end, error = "failed", f"{type(exc).__name__}: {exc}"
-                io.interlock.trip("loop_error", error=f"{type(exc).__name__}: {exc}")
-                rig.go_safe()
-    if k > chunk_start:
-        _fill_torque(rows, chunk_start, k, joint)
-        on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
-    acc = np.vstack([np.zeros((1, 8)), extra[:k, :8]])
-    return LoopOutcome(k, end, rows[:k], acc, timing, error)
-
-
-def _fill_torque(rows: np.ndarray, a: int, b: int, joint) -> None:
-    block = rows[a:b]
-    fill_joint_torque_nm(block[:, rec.THETA], block[:, rec.P1], block[:, rec.P2], joint, block[:, rec.TORQUE])
-
-
-def _warm_up(rp: ResolvedParams, rows: np.ndarray, joint, pneu) -> None:
-    """Load every compiled kernel the loop calls before the first deadline (a first call reads
-    the on-disk cache: milliseconds)."""
-    scratch = Controller(rp.controller)
-    scratch.step(0.0, 0.0, 0.0, 2.0, 2.0)
-    if rows.shape[0]:
-        # A one-row block's column views count as contiguous: a specialisation of its own, apart
-        # from the strided one of every longer block. Both are loaded: the loop's chunks are
-        # long (else a first-chunk stall), a run's last chunk may hold one row (else a compile
-        # after the run, seconds of CPU).
-        tmp = np.zeros((2, rows.shape[1]))
-        _fill_torque(tmp, 0, 2, joint)
-        _fill_torque(tmp, 0, 1, joint)
-        fill_record(tmp[0], 0.0, 0.0, math.nan, 0.0, 0.0, math.nan, np.zeros(OUT_SIZE), np.zeros(N_SIGNALS, dtype=np.int64))
-    accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(N_SIGNALS, dtype=np.int64), 0.002, np.zeros(8))
-    joint_torque_nm(0.0, 0.0, 1.0, 1.0)  # telemetry_message calls it from Python
-
-
-def telemetry_message(row: np.ndarray, run_id: int | None, tick: int, m: Measurement, joint) -> dict:
-    """The decimated live sample (~50 Hz) sent to the web process; see RigClient."""
-    t1 = muscle_geometry(row[rec.THETA], joint, 1)[1]
-    t2 = muscle_geometry(row[rec.THETA], joint, 2)[1]
-    return {
-        "kind": "telemetry", "run_id": run_id, "tick": tick, "t_s": float(row[rec.T_S]),
-        "theta_deg": math.degrees(row[rec.THETA]), "theta_des_deg": math.degrees(row[rec.THETA_DES]),
-        "p1_bar": float(row[rec.P1]), "p2_bar": float(row[rec.P2]),
-        "p1_des_bar": float(row[rec.P1_DES]), "p2_des_bar": float(row[rec.P2_DES]),
-        "ps_nm": float(row[rec.PS]), "torque_des_nm": float(row[rec.TORQUE_DES]),
-        "torque_nm": float(joint_torque_nm(row[rec.P1], row[rec.P2], t1, t2)),
-        "signals": [int(x) for x in row[rec.SIGNAL_COLUMNS]], "tripped": bool(m.tripped),
-    }

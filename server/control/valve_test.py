@@ -16,7 +16,10 @@ is the leak, in bar/s at the start volume. `pressure_slope_bar_s` and `pass` jud
 muscle (both when it names none: the steeper slope, pass only if both pass).
 
 Both are refused while a run is active (by the caller) and when the plan would take a muscle
-past the 4 bar abs clamp; they stop at the clamp if the model was optimistic.
+past the 4 bar abs clamp; they stop at the clamp if the model was optimistic. Both run on the
+executor (server/control/programs.py): their steps are generators of signals, every tick paced,
+watched and recorded like a run's, and both return their `loop` figures and `outcome` (the
+ticks as rows of the run layout, which the rig service stores as a run of their kind).
 """
 
 from __future__ import annotations
@@ -27,67 +30,20 @@ import threading
 import numpy as np
 
 from hardware.interlock import CLAMP_PRESSURE_BAR_ABS
-from hardware.rig_io import Measurement, RigIO
 from ppam_core.bangbang import BangBangLevels, bangbang_update
 from ppam_core.params import ResolvedParams
-from ppam_core.records import COLUMNS, OMEGA, P1, P2, SIGNAL_COLUMNS, T_S, THETA
 from ppam_core.signals import N_SIGNALS, open_valve_counts, signal_index, write_valve_counts
 from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3, pressure_after_s
-from server.control.errors import ProcedureRefused, ProcedureTripped, reset_first, trip_cause
+from server.control.errors import ProcedureRefused, ProcedureTripped, reset_first
+from server.control.executor import Executor
 from server.control.plans import LeakTestPlan, ValveTestPlan
-from server.control.rt_loop import Heartbeat, check_period, tick_clock, watchdog_timeout_s
+from server.control.programs import ProcedureContext, ProcedureProgram, Steps, run_procedure
 
-
-class Ticker:
-    """Deadline-scheduled ticks through the guarded rig, with the watchdog's heartbeat."""
-
-    def __init__(self, io: RigIO, period_s: float, stop: threading.Event, heartbeat: Heartbeat):
-        check_period(period_s)
-        self.io, self.period_s, self.stop, self.hb = io, period_s, stop, heartbeat
-        io.rig.configure_period(period_s)
-        load_kernels()  # a first call compiles or loads from the cache: never under the watchdog
-        self.clock = tick_clock(io.rig, period_s, heartbeat.clock)
-        self.hb.arm(watchdog_timeout_s(io.rig, period_s))
-        self.clock.start()
-        self.k = 0
-        self._log: list[tuple] = []  # per tick: measured theta, omega, p1, p2 (abs) and the 8 signals written
-
-
-    def tick(self, signals: np.ndarray) -> Measurement:
-        self.clock.wait()
-        m = self.io.measure()
-        if m.tripped:
-            self.io.apply(self.io.safe_signals)
-            raise ProcedureTripped(f"interlock tripped during the test: {trip_cause(self.io.interlock.trip_record)}")
-        if self.stop.is_set():
-            self.io.apply(self.io.closed_signals)
-            raise ProcedureRefused("test stopped")
-        out = self.io.apply(signals)
-        self._log.append((m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar, *out.tolist()))
-        self.hb.beat()
-        self.clock.advance(self.hb.ns)
-        self.k += 1
-        return m
-
-    def close(self) -> None:
-        self.hb.disarm()
-        self.clock.stop()
-
-    def record(self, atm_bar_abs: float) -> np.ndarray:
-        """Every tick so far as rows of the run layout (ppam_core.records: measured angle, gauge
-        pressures, the signals as written; what the test did not compute is NaN), so that the
-        test stores as a run that `ppam identify` replays."""
-        log = np.array(self._log, dtype=np.float64).reshape(-1, 12)
-        rows = np.full((log.shape[0], len(COLUMNS)), np.nan)
-        rows[:, T_S] = np.arange(log.shape[0]) * self.period_s
-        rows[:, THETA], rows[:, OMEGA] = log[:, 0], log[:, 1]
-        rows[:, P1], rows[:, P2] = log[:, 2] - atm_bar_abs, log[:, 3] - atm_bar_abs
-        rows[:, SIGNAL_COLUMNS] = log[:, 4:]
-        return rows
+PRESET_TIMEOUT_S = 4.0
 
 
 def load_kernels() -> None:
-    """Call once, outside the watched ticks, every compiled kernel the procedures call per tick."""
+    """Call before the watched ticks every compiled kernel the procedures' steps call per tick."""
     bangbang_update(0.0, 1.0, 0, 0, _preset_levels(0.03))
     write_valve_counts(np.zeros(N_SIGNALS, dtype=np.int64), 1, 0, 0)
 
@@ -97,15 +53,16 @@ def _preset_levels(band_bar: float) -> BangBangLevels:
     return BangBangLevels(lv, lv, math.inf)
 
 
-def _preset(tk: Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 0.03, timeout_s: float = 4.0) -> None:
+def preset(ctx: ProcedureContext, targets_bar_abs: tuple[float, float], band_bar: float = 0.03,
+           timeout_s: float = PRESET_TIMEOUT_S) -> Steps:
     """Bring both muscles to the target absolute pressures with the bang-bang of Figure 3.2,
     its levels set to the band (one valve group within 0.15 bar, both beyond)."""
     levels = _preset_levels(band_bar)
     sig = np.zeros(N_SIGNALS, dtype=np.int64)
     counts = [(0, 0), (0, 0)]
     settled = 0
-    for _ in range(int(timeout_s / tk.period_s)):
-        m = tk.io.m if tk.k else tk.io.measure()
+    m = ctx.m
+    for _ in range(int(timeout_s / ctx.period_s)):
         ok = True
         for k, p in enumerate((m.p1_abs_bar, m.p2_abs_bar)):
             err = targets_bar_abs[k] - p
@@ -116,17 +73,17 @@ def _preset(tk: Ticker, targets_bar_abs: tuple[float, float], band_bar: float = 
         settled = settled + 1 if ok else 0
         if settled >= 10:
             return
-        tk.tick(sig)
+        m = yield sig
     raise ProcedureRefused(f"could not reach the start pressures {targets_bar_abs} bar abs within {timeout_s:g} s "
-                      f"(now {tk.io.m.p1_abs_bar:.2f}, {tk.io.m.p2_abs_bar:.2f}): supply or valves?")
+                           f"(now {m.p1_abs_bar:.2f}, {m.p2_abs_bar:.2f}): supply or valves?")
 
 
-def _hold(tk: Ticker, duration_s: float, log: list | None = None) -> None:
-    closed = tk.io.closed_signals
-    for _ in range(max(1, int(round(duration_s / tk.period_s)))):
-        m = tk.tick(closed)
+def hold(ctx: ProcedureContext, duration_s: float, log: list | None = None) -> Steps:
+    closed = ctx.io.closed_signals
+    for _ in range(ctx.ticks(duration_s)):
+        m = yield closed
         if log is not None:
-            log.append((tk.k * tk.period_s, m.theta_rad, m.p1_abs_bar, m.p2_abs_bar))
+            log.append((ctx.k * ctx.period_s, m.theta_rad, m.p1_abs_bar, m.p2_abs_bar))
 
 
 def _slope(t: np.ndarray, y: np.ndarray) -> float:
@@ -161,33 +118,34 @@ def check_valve_plan(rp: ResolvedParams, plan: ValveTestPlan, theta_rad: float,
     return p
 
 
-def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s: float,
-                   stop: threading.Event, heartbeat: Heartbeat) -> dict:
+def run_valve_test(executor: Executor, rp: ResolvedParams, plan: ValveTestPlan, period_s: float,
+                   stop: threading.Event) -> dict:
+    io = executor.io
     idx = signal_index(plan.muscle, plan.signal)
-    m0 = io.measure()
-    if m0.tripped:
+    if io.interlock.tripped:
         raise ProcedureTripped(reset_first(io.interlock.trip_record))
-    predicted_end = check_valve_plan(rp, plan, m0.theta_rad)
-    tk = Ticker(io, period_s, stop, heartbeat)
-    try:
-        p0 = plan.start_pressure()
-        _preset(tk, (p0, p0))
-        _hold(tk, 0.1)
-        on_ticks = max(3, int(round(plan.pulse_s / period_s)))
-        off_ticks = max(1, int(round(plan.gap_s / period_s)))
+    predicted_end = check_valve_plan(rp, plan, io.m.theta_rad)  # the last measurement (the idle monitor's)
+    load_kernels()
+    p0 = plan.start_pressure()
+    on_ticks = max(3, int(round(plan.pulse_s / period_s)))
+    off_ticks = max(1, int(round(plan.gap_s / period_s)))
+    log_t, log_theta, log_p, log_sig = [], [], [], []
+    windows = []
+
+    def steps(ctx: ProcedureContext) -> Steps:
+        yield from preset(ctx, (p0, p0))
+        yield from hold(ctx, 0.1)
         pulse = np.zeros(N_SIGNALS, dtype=np.int64)
         pulse[idx] = 1
         closed = io.closed_signals
-        log_t, log_theta, log_p, log_sig = [], [], [], []
-        windows = []
         stopped_at_limit = False
         for _ in range(plan.pulses):
             start = len(log_t)
             for j in range(on_ticks + off_ticks):
                 is_on = j < on_ticks and not stopped_at_limit
-                m = tk.tick(pulse if is_on else closed)
+                m = yield pulse if is_on else closed
                 p = m.p1_abs_bar if plan.muscle == 1 else m.p2_abs_bar
-                log_t.append(tk.k * period_s)
+                log_t.append(ctx.k * period_s)
                 log_theta.append(m.theta_rad)
                 log_p.append(p)
                 log_sig.append(1 if is_on else 0)
@@ -198,13 +156,12 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
             windows.append((start + 1, start + on_ticks + 1))
             if stopped_at_limit:
                 break
-        _hold(tk, 0.05)
-    except ProcedureTripped as exc:
-        exc.record = tk.record(rp.plant.pneu.atm_pa * 1e-5)  # an aborted test keeps its data
-        raise
-    finally:
-        tk.close()
-    record = tk.record(rp.plant.pneu.atm_pa * 1e-5)
+        yield from hold(ctx, 0.05)
+        return stopped_at_limit
+
+    max_s = PRESET_TIMEOUT_S + 0.15 + plan.pulses * (on_ticks + off_ticks) * period_s + 1.0
+    program = ProcedureProgram("valve_test", steps, rp, period_s, max_s, io)
+    stopped_at_limit, outcome = run_procedure(executor, program, stop)
     t = np.array(log_t)
     th = np.array(log_theta)
     p = np.array(log_p)
@@ -227,24 +184,27 @@ def run_valve_test(io: RigIO, rp: ResolvedParams, plan: ValveTestPlan, period_s:
         "start_bar_abs": plan.start_pressure(), "predicted_end_bar_abs": predicted_end,
         "stopped_at_limit": stopped_at_limit, "pulses": pulses,
         "samples": {"t_s": t.tolist(), "p_bar_abs": p.tolist(), "signal": log_sig},
-        "record": record,
+        "loop": outcome.loop, "outcome": outcome,
     }
 
 
-def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: float,
-                  stop: threading.Event, heartbeat: Heartbeat) -> dict:
+def run_leak_test(executor: Executor, rp: ResolvedParams, plan: LeakTestPlan, period_s: float,
+                  stop: threading.Event) -> dict:
+    io = executor.io
     if not 1.2 <= plan.fill_bar_abs <= CLAMP_PRESSURE_BAR_ABS:
         raise ProcedureRefused(f"leak test fill pressure {plan.fill_bar_abs:g} bar abs outside [1.2, {CLAMP_PRESSURE_BAR_ABS:g}]")
-    if io.measure().tripped:
+    if io.interlock.tripped:
         raise ProcedureTripped(reset_first(io.interlock.trip_record))
-    tk = Ticker(io, period_s, stop, heartbeat)
+    load_kernels()
     log: list[tuple[float, float, float, float]] = []
-    try:
-        _preset(tk, (plan.fill_bar_abs, plan.fill_bar_abs))
-        _hold(tk, plan.settle_s)
-        _hold(tk, plan.hold_s, log)
-    finally:
-        tk.close()
+
+    def steps(ctx: ProcedureContext) -> Steps:
+        yield from preset(ctx, (plan.fill_bar_abs, plan.fill_bar_abs))
+        yield from hold(ctx, plan.settle_s)
+        yield from hold(ctx, plan.hold_s, log)
+
+    max_s = PRESET_TIMEOUT_S + plan.settle_s + plan.hold_s + 1.0
+    _, outcome = run_procedure(executor, ProcedureProgram("leak_test", steps, rp, period_s, max_s, io), stop)
     t, th, p1, p2 = np.array(log).T  # the log's (t, theta, p1, p2 abs) per tick
     n = rp.plant.pneu.n
     result: dict = {"fill_bar_abs": plan.fill_bar_abs, "hold_s": plan.hold_s, "tolerance_bar_s": plan.tolerance_bar_s}
@@ -265,4 +225,5 @@ def run_leak_test(io: RigIO, rp: ResolvedParams, plan: LeakTestPlan, period_s: f
     result["pressure_slope_bar_s"] = slope
     result["pass"] = bool(passed)
     result["samples"] = {"t_s": t.tolist(), "p1_bar_abs": p1.tolist(), "p2_bar_abs": p2.tolist()}
+    result["loop"], result["outcome"] = outcome.loop, outcome
     return result

@@ -1,0 +1,200 @@
+"""The one real-time executor: every tick on the rig, whatever drives it, goes through here.
+
+The shape of ros2_control's controller manager: wait for the tick (the deadline clock on the
+simulated rig, the card's sample clock on the card) -> read (through the interlock) -> the
+running program's update -> write (through the interlock) -> record -> telemetry. The executor
+alone
+
+- paces the ticks and keeps every tick's lateness and compute time (`LoopTiming`);
+- counts missed deadlines and hands each to the interlock, whose overrun policy trips a loop
+  driving a real plant (`loop.overrun_trip` on the card), for every program alike;
+- beats and arms the watchdog;
+- passes every measurement and every write through the interlock (`RigIO`);
+- records every tick in the record layout (ppam_core/records.py) into rows allocated before
+  the first tick, with the extra columns (air accounting, lateness, compute);
+- decimates telemetry.
+
+What runs on it is a `Program` (server/control/programs.py: the experiment, the procedures'
+steps, the idle monitor). Programs follow one another on the same executor without leaving it.
+
+A tick whose measurement shows the interlock tripped writes the safe signals and ends the
+program (`tripped`), except for a program that holds the rig at rest (`ends_on_trip` False: the
+idle monitor); a stop asked by the operator writes the closed signals and ends it (`stopped`).
+Every error path ends in the safe state.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from hardware.rig_io import Measurement, RigIO
+from ppam_core import records as rec
+from ppam_core.params import ResolvedParams
+from ppam_core.records import COLUMNS
+from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
+from server.control.rt_loop import (
+    Heartbeat,
+    LoopTiming,
+    chunk_ticks,
+    realtime_section,
+    tick_clock,
+    watchdog_timeout_s,
+)
+from server.runs.storage import N_EXTRA
+
+ChunkSink = Callable[[int, int, np.ndarray, np.ndarray], None]  # (chunk index, tick0, rows, extra)
+TelemetrySink = Callable[[dict], None]
+
+
+class Program(Protocol):
+    """What runs on the executor. `period_s`: its tick; `capacity`: at most this many ticks
+    (rows are allocated for them before the first); `ends_on_trip`; `watched`: the watchdog is
+    armed while it runs; `telemetry_every`: a telemetry message every this many ticks (0: none)."""
+
+    kind: str
+    rp: ResolvedParams  # the model its record's derived columns (torque, estimated air) are computed with
+    period_s: float
+    capacity: int
+    ends_on_trip: bool
+    watched: bool
+    telemetry_every: int
+
+    def update(self, tick: int, m: Measurement) -> np.ndarray:
+        """The signals to command this tick (int64, 8), from this tick's measurement."""
+
+    def after(self, tick: int, m: Measurement, written: np.ndarray, row: np.ndarray, ended: bool) -> None:
+        """After the write (not time-critical): fill this tick's record row, and advance unless
+        the tick `ended` the program (tripped, stopped)."""
+
+    def finished(self) -> bool: ...
+
+    def telemetry(self, row: np.ndarray, tick: int, m: Measurement) -> dict | None: ...
+
+
+@dataclass
+class ProgramOutcome:
+    kind: str
+    ticks: int
+    end: str  # completed | stopped | tripped | failed
+    records: np.ndarray  # (ticks, len(COLUMNS))
+    extra: np.ndarray  # (ticks, N_EXTRA)
+    accumulators: np.ndarray  # (ticks + 1, 8), zero at the start
+    timing: LoopTiming
+    error: str | None = None
+
+    @property
+    def loop(self) -> dict:
+        return self.timing.summary()
+
+
+class Executor:
+    """One per rig service: the only caller of the rig's read and write (through `io`)."""
+
+    def __init__(self, io: RigIO, heartbeat: Heartbeat | None = None):
+        self.io = io
+        self.heartbeat = heartbeat or Heartbeat()
+
+    def run(self, program: Program, *, stop: threading.Event | None = None, on_chunk: ChunkSink | None = None,
+            on_telemetry: TelemetrySink | None = None) -> ProgramOutcome:
+        """Run `program` until it finishes, trips, is stopped or reaches its capacity."""
+        io, hb = self.io, self.heartbeat
+        period_s = program.period_s
+        rig = io.rig
+        rig.configure_period(period_s)
+        io.interlock.set_tick_period(period_s)
+        stop = stop or threading.Event()
+        capacity = program.capacity
+        timing = LoopTiming.allocate(period_s, capacity)
+        rows = np.full((capacity, len(COLUMNS)), math.nan)
+        extra = np.zeros((capacity, N_EXTRA))
+        acc_now = np.zeros(8)
+        rig_acc = rig.accumulators()
+        acc0 = None if rig_acc is None else rig_acc.copy()
+        pneu, joint = program.rp.plant.pneu, program.rp.plant.joint
+        per_chunk = chunk_ticks(period_s)
+        clock = tick_clock(rig, period_s, hb.clock)
+        timing.timing = rig.timing
+        now_ns = hb.clock.now_ns
+        telemetry_every = program.telemetry_every if on_telemetry is not None else 0
+        end, error = "completed", None
+        k = 0
+        chunk_i, chunk_start = 0, 0
+        with realtime_section() if program.watched else nullcontext("SCHED_OTHER") as policy:
+            timing.scheduler = policy
+            if program.watched:
+                hb.arm(watchdog_timeout_s(rig, period_s))
+            try:
+                clock.start()
+                while k < capacity and not program.finished():
+                    lateness = clock.wait()
+                    t0 = now_ns()
+                    m = io.measure()
+                    if (m.tripped and program.ends_on_trip) or stop.is_set():
+                        written = io.apply(io.safe_signals if m.tripped else io.closed_signals)
+                        end = "tripped" if m.tripped else "stopped"
+                    else:
+                        written = io.apply(io.safe_signals if m.tripped else program.update(k, m))
+                    t1 = now_ns()
+                    hb.ns = t1
+                    timing.lateness_ns[k] = lateness
+                    timing.compute_ns[k] = t1 - t0
+                    if clock.missed(t1):
+                        timing.missed[k] = True
+                        io.interlock.note_overrun(k)
+                    row = rows[k]
+                    program.after(k, m, written, row, end != "completed")
+                    if acc0 is not None:
+                        np.subtract(rig_acc, acc0, out=acc_now)
+                    else:
+                        accumulate_estimated_flows(pneu, m.p1_abs_bar * 1e5, m.p2_abs_bar * 1e5, written, period_s,
+                                                   acc_now)
+                    e = extra[k]
+                    e[:8] = acc_now
+                    e[8] = lateness * 1e-9
+                    e[9] = (t1 - t0) * 1e-9
+                    k += 1
+                    timing.ticks = k
+                    hb.tick = k
+                    if on_chunk is not None and k - chunk_start >= per_chunk:
+                        _fill_torque(rows, chunk_start, k, joint)
+                        on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
+                        chunk_i, chunk_start = chunk_i + 1, k
+                    if telemetry_every and k % telemetry_every == 0:
+                        msg = program.telemetry(row, k, m)
+                        if msg is not None:
+                            on_telemetry(msg)
+                    if end != "completed":
+                        break
+                    clock.advance(now_ns())
+            except Exception as exc:  # every error path ends in the safe state
+                end, error = "failed", f"{type(exc).__name__}: {exc}"
+                io.interlock.trip("loop_error", error=error)
+                rig.go_safe()
+            finally:
+                if program.watched:
+                    hb.disarm()
+                try:
+                    clock.stop()
+                except Exception as exc:  # noqa: BLE001 - the program's own outcome is already decided
+                    if error is None:
+                        end, error = "failed", f"{type(exc).__name__}: {exc}"
+                    io.interlock.trip("loop_error", error=f"{type(exc).__name__}: {exc}")
+                    rig.go_safe()
+        if k > chunk_start:
+            _fill_torque(rows, chunk_start, k, joint)
+            if on_chunk is not None:
+                on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
+        acc = np.vstack([np.zeros((1, 8)), extra[:k, :8]])
+        return ProgramOutcome(program.kind, k, end, rows[:k], extra[:k], acc, timing, error)
+
+
+def _fill_torque(rows: np.ndarray, a: int, b: int, joint) -> None:
+    block = rows[a:b]
+    fill_joint_torque_nm(block[:, rec.THETA], block[:, rec.P1], block[:, rec.P2], joint, block[:, rec.TORQUE])
