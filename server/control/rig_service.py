@@ -67,7 +67,7 @@ from server.control.programs import (
 from server.control.rig_check import check_channels, check_swing, check_valve
 from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
 from server.control.rig_check_plan import summary as rig_check_summary
-from server.control.rt_loop import Heartbeat, Watchdog, check_period, chunk_ticks
+from server.control.rt_loop import WALL_CLOCK, Heartbeat, LoopClock, Watchdog, check_period, chunk_ticks
 from server.control.valve_test import run_leak_test, run_valve_test
 from server.datadir import claim_data_dir
 from server.runs.storage import TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
@@ -123,12 +123,13 @@ class RigService:
     rig process of `ppam serve`)."""
 
     def __init__(self, rig: Rig, data_dir: Path | str, emit: Callable[[dict], None] | None = None,
-                 channel_map: ChannelMap | None = None, claim: bool | OwnerLock = True):
+                 channel_map: ChannelMap | None = None, claim: bool | OwnerLock = True, clock: LoopClock | None = None):
         self.rig = rig
         self.backend = rig.backend
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self._owner = claim if isinstance(claim, OwnerLock) else claim_data_dir(self.data_dir) if claim else None
+        self._clock = clock or WALL_CLOCK  # the executor's, the heartbeat's and the watchdog's time (tests: their own)
         try:
             self._open(emit, channel_map)
         except BaseException:
@@ -148,7 +149,7 @@ class RigService:
         truth = getattr(self.rig, "truth", None)
         if truth is not None:  # the simulated rig's hidden plant: runs record which one, never its values
             self.versions["sim_truth_sha256"] = truth.sha256
-        self.heartbeat = Heartbeat()
+        self.heartbeat = Heartbeat(self._clock)
         self.executor = Executor(self.io, self.heartbeat)  # the only caller of the rig's read and write
         self.watchdog = Watchdog(self.heartbeat, self.interlock, self.rig, on_trip=self._watchdog_tripped)
         self._jobs: queue.Queue[_Job] = queue.Queue()
@@ -611,6 +612,9 @@ class RigService:
             w.submit("append_chunk", run_id, chunk, tick0, rows[tick0:tick0 + per_chunk], extra[tick0:tick0 + per_chunk])
         trip = self.interlock.trip_record
         ended_by = "completed" if status == "done" else trip.reason if trip is not None else "tripped"
+        if status != "done" and trip is not None:  # what ended it, on its own time axis
+            w.submit("add_event", run_id, rows.shape[0] * outcome.timing.period_s, "trip", {"reason": trip.reason,
+                                                                                             **trip.detail})
         summary = {"kind": kind, kind: {k: v for k, v in result.items() if k != "loop"}, "energy": None,
                    "tracking": None, "ps": None, "ticks": rows.shape[0], "samples": rows.shape[0],
                    "end": "completed" if status == "done" else "tripped", "ended_by": ended_by}
