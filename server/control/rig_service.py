@@ -2,17 +2,21 @@
 
 `RigService` runs inside the rig process (server/control/rig_process.py) and,
 without a process around it, in `ppam run` / `ppam valve-test`. Commands come from any thread;
-everything that touches the rig runs on the one "ppam-rt" thread:
+everything that touches the rig runs on the one "ppam-rt" thread, as programs on the one
+executor (server/control/executor.py, programs in server/control/programs.py):
 
-- idle: a monitor ticks every `Rig.idle_period_s` (interlocks stay live: e-stop, overpressure,
-  sensors), holding the valves closed (or safe when tripped), and publishes telemetry at
-  IDLE_TELEMETRY_HZ;
-- a run: the deadline-scheduled loop of rt_loop.run_experiment, chunks to the store;
-- a valve or leak test: server/control/valve_test.py on the same guarded rig (a valve test's
-  every tick is then stored as a done run, summary `kind` = "valve_test", for `ppam identify`).
+- idle: the idle monitor ticks every `Rig.idle_period_s` (interlocks stay live: e-stop,
+  overpressure, sensors), holding the valves closed (or safe when tripped), and publishes
+  telemetry at IDLE_TELEMETRY_HZ;
+- a run: the experiment, chunks to the store as it goes;
+- a valve or leak test (server/control/valve_test.py), a rig-check step
+  (server/control/rig_check.py), a calibration hold: their steps on the same executor, each
+  stored as a run of its kind (summary `kind`: valve_test, leak_test, rig_check, calibration;
+  `ppam identify --run` replays a valve test) with its `loop` figures.
 
-Messages published through `emit(dict)`: {"kind": "telemetry", ...} (see rt_loop.telemetry_message)
-and {"kind": "status", "state", "run_id", "event", ...} on every state change.
+Messages published through `emit(dict)`: {"kind": "telemetry", ...} (see
+programs.telemetry_message) and {"kind": "status", "state", "run_id", "event", ...} on every
+state change.
 """
 
 from __future__ import annotations
