@@ -21,7 +21,8 @@ from ppam_core.config import ConfigError
 from ppam_core.signals import SIGNAL_KINDS
 from server.control.plans import LeakTestPlan, ValveTestPlan
 
-LOOP_KEYS = ("timing", "period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p99_s", "scheduler")
+LOOP_KEYS = ("timing", "period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p50_s", "compute_p99_s",
+             "scheduler")
 
 
 def _rig_options(p: argparse.ArgumentParser) -> None:
