@@ -61,6 +61,10 @@ class OutputLine(_Strict):
     line: str
     on_v: float = 5.0  # ao used as a digital line
     off_v: float = 0.0
+    # do: the line is low when the valve is open. For a normally-open valve (exhaust, vent)
+    # on a driver that energises on a high line: then a line that is low or undriven (power-up,
+    # cable off, card off) leaves the valve de-energised, i.e. open, which is its safe state.
+    active_low: bool = False
 
 
 class EstopLine(_Strict):
@@ -71,6 +75,9 @@ class EstopLine(_Strict):
 class ChannelMap(_Strict):
     name: str
     device: str = "Dev1"
+    # the NI product types (DAQmx Dev.ProductType) this wiring was written for; the rig check's
+    # device check refuses any other
+    product_types: tuple[str, ...] = ()
     # hwtsp: the card's sample clock paces the loop (PCIe/PXIe X-series); software: on-demand I/O
     # paced by the loop's own deadline clock (USB X-series and devices without HWTSP)
     timing: Literal["hwtsp", "software"] = "hwtsp"

@@ -9,11 +9,22 @@ Timing (the channel map's `timing`):
 - "hwtsp" (default; PCIe/PXIe X-series): during a run or a valve test the AI task runs
   hardware-timed single point at the loop's rate and the counter, valve DO and AO tasks are
   clocked from its sample clock (`/Dev1/ai/SampleClock`). The card paces the loop:
-  `wait_for_sample()` blocks in the driver until the next sample is in, and a read that comes
-  after the following clock edge is a missed sample the driver reports (DAQmx -209800).
+  `wait_for_sample()` is DAQmxWaitForNextSampleClock on the AI task (hardware/daqmx_c.py) and
+  returns its isLate flag. Lateness as NI documents it: the wait reports missed clocks (its
+  late errors converted to warnings, so the task runs on), Report Missed Samples makes the
+  counter's read report them too, and the warm-up iterations (100 by default, during which
+  the driver reports nothing) are set to 0. A late status on any clocked task (analog,
+  counter, valve output) is a missed sample, counted once per tick; never a failure.
   Between runs (the idle monitor) every task is on-demand (software-timed).
 - "software" (USB X-series, or any device without HWTSP): on-demand reads and writes paced
   by the loop's own deadline clock.
+
+Safe on every exit: close() first stops the sample clock (a hardware-timed write would only
+come out at a clock edge that never comes once the task stops), then writes the safe pattern
+on demand, reads the valve lines back and only then clears the tasks. The DO lines are set
+not to tristate, so they keep driving the safe pattern after the tasks are cleared and after
+the process exits (until the card loses power; the power-up state is the card's and the valve
+driver board's: docs/rig.md).
 
 Per tick: one AI read, one counter read, one DO write, plus one AO write and one e-stop read
 where mapped — all through the stream readers/writers with shape checks off (a shape check is
@@ -36,6 +47,7 @@ from types import ModuleType
 import numpy as np
 
 from hardware.channel_map import ChannelMap, OutputLine
+from hardware.daqmx_c import LATE_CODES, DaqmxC, DaqmxCError, loaded_library
 from hardware.interlock import enforce_exclusive
 from hardware.owner_lock import OwnerLock
 from hardware.rig import Rig, RigReading
@@ -43,9 +55,10 @@ from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS, SIGNAL_NAMES
 
 NEEDS_DAQMX = ("the nidaq backend needs NI-DAQmx: NI's driver (ni.com/downloads, Linux or Windows) and its "
                "Python package (pip install -e '.[nidaq]')")
-# DAQmx status codes of a hardware-timed read or wait that came after the next sample clock
-LATE_CODES = frozenset({-209800, -209802, -201027, -200843})
-MAX_LATE_RETRIES = 3  # then the loop cannot keep up: an error (the loop trips, the rig goes safe)
+MAX_LATE_RETRIES = 3  # late reads in a row: the loop cannot keep up, an error (the loop trips, the rig goes safe)
+# DO.Tristate refused as a property this device does not have (AttributeNotSupportedInTaskContext,
+# SpecifiedAttrNotValid): its lines then keep driving after a task ends anyway, DAQmx's default
+NO_TRISTATE_PROPERTY = frozenset({-200452, -200233})
 
 
 class NidaqError(RuntimeError):
@@ -59,7 +72,7 @@ class NidaqUnavailable(NidaqError):
 def import_nidaqmx() -> ModuleType:
     try:
         module = importlib.import_module("nidaqmx")
-        for sub in ("constants", "errors", "stream_readers", "stream_writers"):
+        for sub in ("constants", "errors", "stream_readers", "stream_writers", "system", "_lib"):
             importlib.import_module(f"nidaqmx.{sub}")
     except ImportError as exc:
         raise NidaqUnavailable(NEEDS_DAQMX) from exc
@@ -67,11 +80,14 @@ def import_nidaqmx() -> ModuleType:
 
 
 def driver_message(exc: BaseException) -> str:
-    """NI's message on one line: its first paragraph (the rest repeats task, channel and code)."""
-    text = str(exc).strip()
-    first = " ".join(text.split("\n\n", 1)[0].split())
+    """NI's message on one line: its first paragraph, then the paragraphs that name what it is
+    about (channel, terminal, device, values; not the task name or status code, which we give)."""
+    first, *rest = str(exc).strip().split("\n\n")
+    details = [", ".join(" ".join(line.split()) for line in p.splitlines())
+               for p in rest if ":" in p and not p.lstrip().startswith(("Task Name", "Status Code"))]
+    text = " ".join([" ".join(first.split()), *details])
     code = getattr(exc, "error_code", None)
-    return f"{first} (DAQmx {code})" if code is not None else first
+    return f"{text} (DAQmx {code})" if code is not None else text
 
 
 class NidaqRig(Rig):
@@ -94,6 +110,7 @@ class NidaqRig(Rig):
         self._index = {n: i for i, n in enumerate(SIGNAL_NAMES)}
         # every attribute close() and go_safe() look at exists before the first driver call
         self._ai = self._ci = self._do = self._ao = self._di = self._static = None
+        self._c: DaqmxC | None = None
         self._do_names: list[str] = []
         self._ao_names: list[str] = []
         self._static_names: list[str] = []
@@ -101,6 +118,7 @@ class NidaqRig(Rig):
         self._static_written: tuple[bool, ...] | None = None
         self._ai_fresh = False
         self._clocked = False
+        self._late_pending = False  # a clocked read or write since the last wait came late
         self._rate_hz = 0.0
         self._timeout_s = 1.0
         self.missed_samples = 0
@@ -108,6 +126,8 @@ class NidaqRig(Rig):
         self.closed = False
         try:
             self._open_tasks()
+            if self.timing == "hwtsp":
+                self._c = self._call("loading the NI-DAQmx C library", lambda: DaqmxC(loaded_library(self._nx)))
             self.opened = True
             self.go_safe()
         except BaseException:
@@ -124,7 +144,7 @@ class NidaqRig(Rig):
         """Set-up calls: any driver error becomes one line naming `what`."""
         try:
             return fn(*args, **kwargs)
-        except self._nx.errors.Error as exc:
+        except (self._nx.errors.Error, DaqmxCError) as exc:
             raise self._fail(what, exc) from exc
 
     def _task(self, name: str, what: str):
@@ -136,7 +156,20 @@ class NidaqRig(Rig):
     def _name(self, task) -> str:
         return self._names[id(task)]
 
+    def _is_late(self, exc: BaseException) -> bool:
+        """A late status on a clocked task: a missed sample, not a failure."""
+        return self._clocked and getattr(exc, "error_code", None) in LATE_CODES
+
     # -- set-up -------------------------------------------------------------------------------------
+    def _add_do_line(self, task, line: str, what: str) -> None:
+        c = self._nx.constants
+        chan = self._call(what, task.do_channels.add_do_chan, line, line_grouping=c.LineGrouping.CHAN_PER_LINE)
+        try:  # keep driving the last pattern (the safe one, on close) after the task is cleared
+            chan.do_tristate = False
+        except self._nx.errors.DaqError as exc:
+            if exc.error_code not in NO_TRISTATE_PROPERTY:
+                raise self._fail(f"{what}: tristate off", exc) from exc
+
     def _open_tasks(self) -> None:
         c = self._nx.constants
         sr, sw = self._nx.stream_readers, self._nx.stream_writers
@@ -173,8 +206,7 @@ class NidaqRig(Rig):
             self._do = self._task("valves_do", "valve DO task")
             for n in self._do_names:
                 line = q(self._lines[n].line)
-                self._call(f"{line} ({n})", self._do.do_channels.add_do_chan, line,
-                           line_grouping=c.LineGrouping.CHAN_PER_LINE)
+                self._add_do_line(self._do, line, f"{line} ({n})")
         if self._ao_names:
             self._ao = self._task("valves_ao", "valve AO task")
             for n in self._ao_names:
@@ -187,8 +219,7 @@ class NidaqRig(Rig):
             for n, o in static:
                 self._lines[n] = o
                 self._static_names.append(n)
-                self._call(f"{q(o.line)} ({n})", self._static.do_channels.add_do_chan, q(o.line),
-                           line_grouping=c.LineGrouping.CHAN_PER_LINE)
+                self._add_do_line(self._static, q(o.line), f"{q(o.line)} ({n})")
         if cm.estop is not None:
             self._di = self._task("estop", "e-stop task")
             self._call(f"{q(cm.estop.line)} (e-stop)", self._di.di_channels.add_di_chan, q(cm.estop.line),
@@ -199,10 +230,13 @@ class NidaqRig(Rig):
         self._ai_buf = np.zeros(2)
         readers = [self._ai_reader, self._ci_reader]
         writers = []
+        self._readback: list[tuple[object, object, np.ndarray, list[str]]] = []  # (task, reader, buffer, signals)
         if self._do is not None:
             self._do_writer = sw.DigitalMultiChannelWriter(self._do.out_stream, auto_start=False)
             self._do_buf = np.zeros(len(self._do_names), dtype=bool)
             writers.append(self._do_writer)
+            self._readback.append((self._do, sr.DigitalMultiChannelReader(self._do.in_stream),
+                                   np.zeros(len(self._do_names), dtype=bool), self._do_names))
         if self._ao is not None:
             self._ao_writer = sw.AnalogMultiChannelWriter(self._ao.out_stream, auto_start=False)
             self._ao_buf = np.zeros(len(self._ao_names))
@@ -211,11 +245,13 @@ class NidaqRig(Rig):
             self._static_writer = sw.DigitalMultiChannelWriter(self._static.out_stream, auto_start=False)
             self._static_buf = np.zeros(len(self._static_names), dtype=bool)
             writers.append(self._static_writer)
+            self._readback.append((self._static, sr.DigitalMultiChannelReader(self._static.in_stream),
+                                   np.zeros(len(self._static_names), dtype=bool), self._static_names))
         if self._di is not None:
             self._di_reader = sr.DigitalMultiChannelReader(self._di.in_stream)
             self._di_buf = np.zeros(1, dtype=bool)
             readers.append(self._di_reader)
-        for rw in readers + writers:
+        for rw in readers + writers + [r for _, r, _, _ in self._readback]:
             rw.verify_array_shape = False
         for task in self._tasks:
             self._call(f"starting task {self._name(task)}", task.start)
@@ -224,6 +260,20 @@ class NidaqRig(Rig):
     def _clocked_followers(self) -> list:
         """The tasks that sample or update on the AI sample clock (the static ones never do)."""
         return [t for t in (self._ci, self._do, self._ao) if t is not None]
+
+    def _report_lateness(self) -> None:
+        """NI's real-time properties, set while the tasks are stopped (not settable while an HWTSP
+        task runs): the AI task's wait and the counter's read report every missed clock from the
+        first tick (no warm-up), the wait's as a warning (isLate) so that the task runs on; the
+        counter's stays an error, which is how nidaqmx lets us see it."""
+        c = self._c
+        ai = self._ai._handle
+        self._call("pressure task: report missed samples", c.report_missed_samples, ai, True)
+        self._call("pressure task: late errors to warnings", c.convert_late_errors_to_warnings, ai, True)
+        self._call("pressure task: no warm-up iterations", c.set_warmup_iterations, ai, 0)
+        ci = self._ci._handle
+        self._call("encoder task: report missed samples", c.report_missed_samples, ci, True)
+        self._call("encoder task: no warm-up iterations", c.set_warmup_iterations, ci, 0)
 
     def start_sample_clock(self, period_s: float) -> None:
         """HWTSP at 1/period_s: AI on its own sample clock, counter and valve outputs on the AI's;
@@ -241,64 +291,88 @@ class NidaqRig(Rig):
                 clock = self.map.sample_clock_source
                 self._call(f"task {self._name(task)}: sample clock {clock}", task.timing.cfg_samp_clk_timing, rate,
                            source=clock, sample_mode=c.AcquisitionType.HW_TIMED_SINGLE_POINT)
+            self._report_lateness()
             for task in [*followers, self._ai]:
                 self._call(f"starting task {self._name(task)}", task.start)
-            self._clocked, self._rate_hz, self._ai_fresh = True, rate, False
+            self._clocked, self._rate_hz, self._ai_fresh, self._late_pending = True, rate, False, False
             self._write_locked(self._out, self._static_written_or_safe())
+
+    def _to_on_demand(self) -> BaseException | None:
+        """Every clocked task stopped, on-demand and started again, each even if another fails;
+        the first error is returned. Stopping drops a hardware-timed sample not yet clocked out."""
+        c = self._nx.constants
+        first = None
+        self._clocked, self._ai_fresh = False, False
+        for task in [self._ai, *self._clocked_followers()]:
+            for what, step in ((f"stopping task {self._name(task)}", task.stop),
+                               (f"task {self._name(task)}: on-demand timing",
+                                lambda t=task: setattr(t.timing, "samp_timing_type", c.SampleTimingType.ON_DEMAND)),
+                               (f"starting task {self._name(task)}", task.start)):
+                try:
+                    self._call(what, step)
+                except NidaqError as exc:
+                    first = first or exc
+        return first
 
     def stop_sample_clock(self) -> None:
-        """Back to on-demand (software-timed) I/O, for the idle monitor."""
+        """Back to on-demand (software-timed) I/O, for the idle monitor; the valves as they were
+        asked to be, now written on demand."""
         if not self._clocked:
             return
-        c = self._nx.constants
         with self._lock:
-            self._clocked, self._ai_fresh = False, False
-            for task in [self._ai, *self._clocked_followers()]:
-                self._call(f"stopping task {self._name(task)}", task.stop)
-                self._call(f"task {self._name(task)}: on-demand timing", setattr, task.timing, "samp_timing_type",
-                           c.SampleTimingType.ON_DEMAND)
-                self._call(f"starting task {self._name(task)}", task.start)
+            first = self._to_on_demand()
             self._write_locked(self._out, self._static_written_or_safe())
+        if first is not None:
+            raise first
 
     def wait_for_sample(self) -> bool:
-        """Block until the sample of the next clock edge is in (the card paces the loop). True when
-        the driver reported this read late: the previous tick overran, a sample was missed, and
-        the next clock's sample is read instead."""
-        late = False
-        for _ in range(MAX_LATE_RETRIES):
-            try:
-                self._ai_reader.read_one_sample(self._ai_buf, timeout=self._timeout_s)
-                self._ai_fresh = True
-                return late
-            except self._nx.errors.DaqError as exc:
-                if exc.error_code not in LATE_CODES:
-                    raise self._fail(self._ai_what(), exc) from exc
-                late = True
-                self.missed_samples += 1
-        raise NidaqError(f"nidaq {self._ai_what()}: {MAX_LATE_RETRIES} hardware-timed reads in a row came after "
-                         "their sample clock: the loop cannot keep up with the card")
+        """Block until the sample clock's next edge (DAQmxWaitForNextSampleClock), then read its
+        sample. True when this tick was late: the wait saw a missed clock, or a clocked read or
+        write since the previous wait (counter, valves) reported one, or this read did."""
+        try:
+            late = self._c.wait_for_next_sample_clock(self._ai._handle, self._timeout_s)
+        except DaqmxCError as exc:
+            raise self._fail(f"{self._ai_what()}: wait for the sample clock", exc) from exc
+        late = self._read_ai() or late or self._late_pending
+        self._late_pending = False
+        self._ai_fresh = True
+        if late:
+            self.missed_samples += 1
+        return late
 
     def _ai_what(self) -> str:
         return "pressure " + ", ".join(self.map.qualified(self.map.pressure_for(m).channel) for m in (1, 2))
 
-    def _read_ai(self) -> None:
-        try:
-            self._ai_reader.read_one_sample(self._ai_buf, timeout=self._timeout_s)
-        except self._nx.errors.Error as exc:
-            raise self._fail(self._ai_what(), exc) from exc
+    def _clocked_read(self, what: str, read):
+        """read() with late reads retried (each retry is the next clock's sample); returns
+        (value, late)."""
+        late = False
+        for _ in range(MAX_LATE_RETRIES):
+            try:
+                return read(), late
+            except self._nx.errors.Error as exc:
+                if not self._is_late(exc):
+                    raise self._fail(what, exc) from exc
+                late = True
+        raise NidaqError(f"nidaq {what}: {MAX_LATE_RETRIES} hardware-timed reads in a row came after their "
+                         "sample clock: the loop cannot keep up with the card")
+
+    def _read_ai(self) -> bool:
+        _, late = self._clocked_read(self._ai_what(),
+                                     lambda: self._ai_reader.read_one_sample(self._ai_buf, timeout=self._timeout_s))
+        return late
 
     # -- the Rig interface -------------------------------------------------------------------------
     def read(self) -> RigReading:
         r = self._reading
         if not self._ai_fresh:
-            self._read_ai()
+            self._late_pending |= self._read_ai()
         self._ai_fresh = False
         r.ai_volts[0] = self._ai_buf[0]
         r.ai_volts[1] = self._ai_buf[1]
-        try:
-            raw = self._ci_reader.read_one_sample_double(timeout=self._timeout_s)
-        except self._nx.errors.Error as exc:
-            raise self._fail(f"encoder {self.map.qualified(self.map.encoder.counter)}", exc) from exc
+        raw, late = self._clocked_read(f"encoder {self.map.qualified(self.map.encoder.counter)}",
+                                       lambda: self._ci_reader.read_one_sample_double(timeout=self._timeout_s))
+        self._late_pending |= late
         count = int(round(raw))
         bits = self.map.encoder.counter_bits
         if self.map.encoder.kind == "count_edges" and count >= 1 << (bits - 1):
@@ -324,55 +398,82 @@ class NidaqRig(Rig):
     def _static_written_or_safe(self) -> tuple[bool, bool]:
         return self._static_written if self._static_written is not None else (False, True)
 
+    def _level(self, name: str, on: bool) -> bool:
+        """The DO line's level for the valve `name` open (on) or closed."""
+        return on != self._lines[name].active_low
+
+    def _lines_what(self, names: list[str]) -> str:
+        return ", ".join(self.map.qualified(self._lines[n].line) for n in names)
+
+    def _clocked_write(self, what: str, write) -> None:
+        """A late hardware-timed write still goes out (at the following clock): a missed sample."""
+        try:
+            write()
+        except self._nx.errors.Error as exc:
+            if not self._is_late(exc):
+                raise self._fail(what, exc) from exc
+            self._late_pending = True
+
     def _write_locked(self, signals: np.ndarray, supply_vent: tuple[bool, bool], force: bool = False) -> None:
         if self._do is not None:
             buf = self._do_buf
             for i, n in enumerate(self._do_names):
-                buf[i] = bool(signals[self._index[n]])
-            try:
-                self._do_writer.write_one_sample_one_line(buf, timeout=self._timeout_s)
-            except self._nx.errors.Error as exc:
-                raise self._fail("valves " + ", ".join(self.map.qualified(self._lines[n].line) for n in self._do_names),
-                                 exc) from exc
+                buf[i] = self._level(n, bool(signals[self._index[n]]))
+            self._clocked_write("valves " + self._lines_what(self._do_names),
+                                lambda: self._do_writer.write_one_sample_one_line(buf, timeout=self._timeout_s))
         if self._ao is not None:
             buf_ao = self._ao_buf
             for i, n in enumerate(self._ao_names):
                 o = self._lines[n]
                 buf_ao[i] = o.on_v if signals[self._index[n]] else o.off_v
-            try:
-                self._ao_writer.write_one_sample(buf_ao, timeout=self._timeout_s)
-            except self._nx.errors.Error as exc:
-                raise self._fail("valves " + ", ".join(self.map.qualified(self._lines[n].line) for n in self._ao_names),
-                                 exc) from exc
+            self._clocked_write("valves " + self._lines_what(self._ao_names),
+                                lambda: self._ao_writer.write_one_sample(buf_ao, timeout=self._timeout_s))
         if self._static is not None and (force or supply_vent != self._static_written):
             values = dict(zip(("supply", "vent"), supply_vent, strict=True))
             for i, n in enumerate(self._static_names):
-                self._static_buf[i] = values[n]
+                self._static_buf[i] = self._level(n, values[n])
             try:
                 self._static_writer.write_one_sample_one_line(self._static_buf, timeout=self._timeout_s)
             except self._nx.errors.Error as exc:
-                raise self._fail("supply/vent " + ", ".join(self.map.qualified(self._lines[n].line)
-                                                            for n in self._static_names), exc) from exc
+                raise self._fail("supply/vent " + self._lines_what(self._static_names), exc) from exc
             self._static_written = tuple(supply_vent)
 
     def go_safe(self) -> None:
+        """Safe pattern now (on demand) or, while the sample clock runs, at its next edge."""
         with self._lock:
             self._out[:] = self._safe
             self._write_locked(self._safe, (False, True), force=True)
 
+    def _read_back_safe(self) -> None:
+        """The DO lines as the card drives them must be the safe pattern; a device that cannot
+        read its output lines back says so with an error, and is taken at its word."""
+        expected = {n: bool(v) for n, v in zip(SIGNAL_NAMES, SAFE_SIGNALS, strict=True)} | {"supply": False, "vent": True}
+        for task, reader, buf, names in self._readback:
+            try:
+                reader.read_one_sample_one_line(buf, timeout=self._timeout_s)
+            except self._nx.errors.DaqError:
+                continue
+            wrong = [n for i, n in enumerate(names) if bool(buf[i]) != self._level(n, expected[n])]
+            if wrong:
+                raise NidaqError(f"nidaq closing task {self._name(task)}: valve lines did not read back safe: "
+                                 + ", ".join(f"{self.map.qualified(self._lines[n].line)} ({n})" for n in wrong))
+
     def close(self, quiet: bool = False) -> None:
-        """Safe state first, then stop and release every task, even if one of them fails. The
-        first error is raised after everything is released (unless `quiet`: the caller is
-        already reporting the error that made it close)."""
+        """Sample clock stopped, the safe pattern written on demand and read back, then every task
+        released, each step even if one fails. The first error is raised after everything is
+        released (unless `quiet`: the caller is already reporting the error that made it close)."""
         if self.closed:
             return
         self.closed = True
         first: BaseException | None = None
         if self.opened:
-            try:
-                self.go_safe()
-            except Exception as exc:  # noqa: BLE001 - release the tasks regardless
-                first = exc
+            with self._lock:
+                first = self._to_on_demand() if self._clocked else None
+            for step in (self.go_safe, self._read_back_safe):
+                try:
+                    step()
+                except Exception as exc:  # noqa: BLE001 - release the tasks regardless
+                    first = first or exc
         for task in reversed(self._tasks):
             for step in (task.stop, task.close):
                 try:

@@ -1,15 +1,16 @@
 """NidaqRig through NI's real `nidaqmx` package with its C layer replaced by a recorder (TEST
-DOUBLE, tests/doubles/fake_nidaqmx.py), plus tests for a real or NI-simulated device
-(`pytest -m nidaq`, deselected by default; they skip with the reason when there is none)."""
+DOUBLE, tests/doubles/fake_nidaqmx.py) that models a PCIe-6321 (or the AT-MIO-16E-10's limits
+for the thesis's map). The same rig against a real or NI-simulated device:
+tests/test_nidaq_device.py (`pytest -m nidaq`)."""
 
 import inspect
-import os
+import re
 
 import nidaqmx
 import nidaqmx.errors
 import numpy as np
 import pytest
-from doubles.fake_nidaqmx import FakeNidaqmx, RecordingInterpreter
+from doubles.fake_nidaqmx import DO_TRISTATE_ATTR, FakeNidaqmx, RecordingInterpreter
 from nidaqmx._base_interpreter import BaseInterpreter
 from nidaqmx.constants import CountDirection, EncoderType, LineGrouping, TerminalConfiguration
 
@@ -28,10 +29,13 @@ THESIS_INPUTS = {"Dev1/ai6": 1.6, "Dev1/ai7": 1.7, "Dev1/ctr0": 12}
 MODERN_INPUTS = {"Dev1/ai0": 1.0, "Dev1/ai1": 1.0, "Dev1/ctr0": 3.0, "Dev1/port1/line2": True}
 
 
-def make_rig(name="thesis_at_mio_16e_10", inputs=THESIS_INPUTS):
-    fake = FakeNidaqmx()
+PRODUCT = {"thesis_at_mio_16e_10": "AT-MIO-16E-10", "modern_x_series": "PCIe-6321"}
+
+
+def make_rig(name="thesis_at_mio_16e_10", inputs=THESIS_INPUTS, cm=None):
+    fake = FakeNidaqmx(PRODUCT[name])
     fake.inputs.update(inputs)
-    return fake, NidaqRig(load_channel_map(name), nidaqmx_module=fake)
+    return fake, NidaqRig(cm or load_channel_map(name), nidaqmx_module=fake)
 
 
 def test_the_double_has_the_real_packages_signatures_constants_and_readers():
@@ -124,7 +128,8 @@ def test_modern_map_angular_encoder_x4_with_index_rezero_supply_vent_and_estop()
 
 @pytest.mark.parametrize("name, inputs, per_tick, once", [
     ("thesis_at_mio_16e_10", THESIS_INPUTS, 4, 0),  # AI, counter, DO, AO
-    ("modern_x_series", MODERN_INPUTS, 4, 1),  # AI, counter, e-stop DI, DO; supply/vent once, when they change
+    # the wait for the sample clock, AI, counter, e-stop DI, DO; supply/vent once, when they change
+    ("modern_x_series", MODERN_INPUTS, 5, 1),
 ])
 def test_a_tick_makes_at_most_six_driver_calls(name, inputs, per_tick, once):
     fake, rig = make_rig(name, inputs)
@@ -159,13 +164,6 @@ def test_hwtsp_clocks_ai_and_makes_counter_and_valves_follow_its_sample_clock_th
     assert all(t.started for t in fake.tasks)
 
 
-def test_a_late_hardware_timed_read_is_a_missed_sample_and_the_next_one_is_read():
-    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
-    rig.start_sample_clock(0.002)
-    assert rig.wait_for_sample() is False
-    fake.late_reads = 1
-    assert rig.wait_for_sample() is True
-    assert rig.missed_samples == 1 and rig.read().ai_volts.tolist() == [1.0, 1.0]
 
 
 @pytest.mark.parametrize("map_name, inputs", [("modern_x_series", MODERN_INPUTS), ("thesis_at_mio_16e_10", THESIS_INPUTS)])
@@ -176,7 +174,8 @@ def test_a_short_run_through_the_card_reports_which_timing_paced_it(map_name, in
     # no overrun trip: the software-paced double's deadlines are the host's (the policy's own tests
     # drive a clock, test_rt_loop); the two late samples below must be counted, not trip the run
     io = RigIO(rig, Interlock(InterlockLimits(overrun_trip=None)), _nominal(rig))
-    fake.late_reads = 2 if rig.timing == "hwtsp" else 0
+    if rig.timing == "hwtsp":
+        fake.late["ppam_pressure"] = 2
     outcome = run_experiment(io, Controller(rp.controller), rp, 100, on_chunk=lambda *a: None)
     loop = outcome.timing.summary()
     assert outcome.end == "completed" and outcome.ticks == 100, outcome.error
@@ -213,7 +212,7 @@ def _daq_error(message, code=-200220):
 
 
 def test_a_channel_failing_after_the_valve_task_exists_is_one_line_naming_it_and_releases_everything():
-    fake = FakeNidaqmx()
+    fake = FakeNidaqmx("PCIe-6321")
     fake.fail["create_di_chan"] = _daq_error("Device identifier is invalid.")
     with pytest.raises(NidaqError) as info:
         NidaqRig(load_channel_map("modern_x_series"), nidaqmx_module=fake)
@@ -248,34 +247,181 @@ def test_channel_map_errors_name_the_key():
         parse_channel_map(text.replace('timing = "software"', 'timing = "hardware"'))
 
 
-def _device_rig():
-    """The rig on the device PPAM_NIDAQ_MAP names (default the modern map on Dev1), or a skip
-    saying why there is none."""
-    cm = load_channel_map(os.environ.get("PPAM_NIDAQ_MAP", "modern_x_series"))
-    try:
-        import nidaqmx.system
-
-        names = nidaqmx.system.System.local().devices.device_names
-    except nidaqmx.errors.Error as exc:
-        pytest.skip(f"no NI-DAQmx driver: {str(exc).splitlines()[0]}")
-    if cm.device not in names:
-        pytest.skip(f"no device {cm.device} (NI-DAQmx sees {names or 'none'}): create one in NI MAX or set PPAM_NIDAQ_MAP")
-    return NidaqRig(cm)
+# -- late samples, as NI documents them ----------------------------------------------------------------
+def test_starting_the_clock_has_the_wait_and_the_counter_report_every_missed_clock_from_the_first_tick():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    rig.start_sample_clock(0.002)
+    ai, ci = fake.task("ppam_pressure"), fake.task("ppam_encoder")
+    assert (ai.report_missed, ai.late_to_warnings, ai.warmup) == (True, True, 0)
+    assert (ci.report_missed, ci.warmup) == (True, 0)
 
 
-@pytest.mark.nidaq
-def test_real_or_ni_simulated_device_opens_reads_and_closes_safe():
-    """Needs NI-DAQmx with a device (a simulated PCIe-6321 from NI MAX will do)."""
-    rig = _device_rig()
-    try:
-        r = rig.read()
-        assert r.ai_volts.shape == (2,)
-        rig.write(np.zeros(8, dtype=np.int64), True, False)
-        if rig.timing == "hwtsp":
-            rig.start_sample_clock(0.002)
-            for _ in range(10):
-                rig.wait_for_sample()
-                rig.read()
-            rig.stop_sample_clock()
-    finally:
+def test_wait_for_sample_is_the_c_wait_on_the_ai_task_and_returns_its_is_late():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    rig.start_sample_clock(0.002)
+    assert rig.wait_for_sample() is False
+    fake.late["ppam_pressure"] = 1
+    assert rig.wait_for_sample() is True
+    assert rig.wait_for_sample() is False
+    waits = [a for c, _, a in fake.log if c == "DAQmxWaitForNextSampleClock"]
+    assert len(waits) == 3 and {a[0] for a in waits} == {ai_handle(fake)}
+    assert rig.missed_samples == 1 and rig.read().ai_volts.tolist() == [1.0, 1.0]
+
+
+def ai_handle(fake):
+    return fake.task("ppam_pressure").handle
+
+
+def _run(fake, rig, limits=None, duration_s=0.2):
+    cfg = build_config({"sensors": {"ideal": False}, "run": {"duration_s": duration_s}, "energy": {"start_s": 0.1}})
+    rp = resolve(cfg)
+    io = RigIO(rig, Interlock(limits or InterlockLimits(overrun_trip=None)), _nominal(rig))
+    return run_experiment(io, Controller(rp.controller), rp, int(round(duration_s / 0.002)), on_chunk=lambda *a: None), io
+
+
+@pytest.mark.parametrize("task, code", [
+    ("ppam_pressure", None),  # the wait's missed clock, as a warning
+    ("ppam_pressure", -209802), ("ppam_pressure", -209803), ("ppam_pressure", -201027),
+    ("ppam_encoder", None), ("ppam_encoder", -200843), ("ppam_encoder", -201027),
+    ("ppam_valves_do", None),  # -209801: the write came after its clock
+])
+def test_a_late_sample_on_any_clocked_task_counts_as_missed_and_the_run_completes(task, code):
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    fake.late[task] = 2
+    if code is not None:
+        fake.late_code[task] = code
+    outcome, _ = _run(fake, rig)
+    assert outcome.end == "completed" and outcome.ticks == 100, outcome.error
+    assert outcome.timing.summary()["missed"] == 2
+    assert fake.late[task] == 0
+
+
+def test_overrun_trip_late_ticks_in_the_window_trip_the_run_and_leave_the_rig_safe():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    fake.late["ppam_encoder"] = 50
+    outcome, io = _run(fake, rig, InterlockLimits(overrun_trip=5))
+    assert outcome.end == "tripped" and io.interlock.trip_record.reason == "overrun"
+    assert outcome.timing.summary()["missed"] >= 5
+    assert fake.line_levels([f"Dev1/port0/line{i}" for i in range(8)]) == [bool(x) for x in SAFE_SIGNALS]
+
+
+# -- safe on every exit ----------------------------------------------------------------------------------
+VALVE_LINES = [f"Dev1/port0/line{i}" for i in range(8)]
+OPEN_PATTERN = np.array([1, 1, 0, 0, 1, 1, 0, 0])  # both muscles filling
+
+
+def test_a_hardware_timed_valve_write_comes_out_at_the_next_clock_edge():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    rig.start_sample_clock(0.002)
+    rig.wait_for_sample()
+    rig.write(OPEN_PATTERN, True, False)
+    assert fake.line_levels(VALVE_LINES) == [bool(x) for x in SAFE_SIGNALS]  # not yet
+    rig.wait_for_sample()
+    assert fake.line_levels(VALVE_LINES) == [bool(x) for x in OPEN_PATTERN]
+
+
+def test_close_with_the_clock_running_leaves_the_lines_driving_the_safe_pattern():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    rig.start_sample_clock(0.002)
+    rig.write(OPEN_PATTERN, True, False)
+    rig.wait_for_sample()
+    assert fake.line_levels(VALVE_LINES) == [bool(x) for x in OPEN_PATTERN]
+    rig.close()
+    assert fake.line_levels(VALVE_LINES) == [bool(x) for x in SAFE_SIGNALS]
+    assert fake.line_levels(["Dev1/port1/line0", "Dev1/port1/line1"]) == [False, True]  # supply closed, vent open
+    log = [(c, t) for c, t, _ in fake.log]
+    stop = log.index(("stop_task", "ppam_valves_do"))
+    safe_write = max(i for i, e in enumerate(log) if e == ("write_digital_lines", "ppam_valves_do"))
+    read_back = log.index(("read_digital_lines", "ppam_valves_do"))
+    assert stop < safe_write < read_back < log.index(("clear_task", "ppam_valves_do"))
+
+
+def test_a_valve_line_that_does_not_read_back_safe_on_close_is_an_error_naming_it():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    fake.stuck["Dev1/port0/line2"] = False  # m1_exhaust_a's line held low
+    with pytest.raises(NidaqError, match=r"did not read back safe: Dev1/port0/line2 \(m1_exhaust_a\)"):
         rig.close()
+    assert all(t.closed for t in fake.tasks)
+
+
+def test_the_valve_lines_are_set_to_keep_driving_after_their_task_is_cleared():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    for name in ("ppam_valves_do", "ppam_supply_vent"):
+        assert all(c.attributes[DO_TRISTATE_ATTR] is False for c in fake.task(name).channels)
+
+
+def test_an_active_low_line_is_low_when_its_valve_is_open():
+    cm = load_channel_map("pcie6321_scb68a")
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS, cm=cm)
+    # safe: inlets closed (low), exhausts open (active low: low), supply closed (low), vent open (low)
+    assert fake.line_levels(VALVE_LINES) == [False] * 8
+    assert fake.line_levels(["Dev1/port1/line0", "Dev1/port1/line1"]) == [False, False]
+    rig.write(np.array([1, 0, 0, 0, 0, 0, 1, 1]), True, False)
+    assert fake.line_levels(VALVE_LINES) == [True, False, True, True, False, False, False, False]
+    assert fake.line_levels(["Dev1/port1/line0", "Dev1/port1/line1"]) == [True, True]
+    rig.close()
+    assert fake.line_levels(VALVE_LINES) == [False] * 8
+
+
+# -- the double refuses what the card refuses -------------------------------------------------------------
+def _modern(**changes):
+    text = load_channel_map.__globals__["MAPS_DIR"].joinpath("modern_x_series.toml").read_text()
+    for old, new in changes.items():
+        assert old in text, old
+        text = text.replace(old, new)
+    return parse_channel_map(text)
+
+
+@pytest.mark.parametrize("changes, named", [
+    ({'channel = "ai0"': 'channel = "ai99"'}, "Dev1/ai99"),
+    ({'device = "Dev1"': 'device = "Dev9"'}, "Dev9/ai0"),
+    ({"range_min_v = 0.0\nrange_max_v = 10.0": "range_min_v = -100.0\nrange_max_v = 100.0"}, "100.0 V"),
+    ({'counter = "ctr0"': 'counter = "ctr7"'}, "Dev1/ctr7"),
+    ({'line = "port1/line2"': 'line = "port3/line0"'}, "Dev1/port3/line0"),
+    ({'"port0/line7"': '"port0/line8"'}, "Dev1/port0/line8"),  # a PCIe-6321's port0 has 8 lines
+])
+def test_the_double_refuses_a_channel_or_range_the_pcie_6321_does_not_have_naming_it(changes, named):
+    with pytest.raises(NidaqError, match=re.escape(named)):
+        NidaqRig(_modern(**changes), nidaqmx_module=FakeNidaqmx("PCIe-6321"))
+
+
+def test_a_pcie_6323_has_32_lines_on_port0():
+    NidaqRig(_modern(**{'"port0/line7"': '"port0/line31"'}), nidaqmx_module=FakeNidaqmx("PCIe-6323")).close()
+
+
+@pytest.mark.parametrize("changes, named", [
+    ({'"port0/line7"': '"port1/line7"'}, "Dev1/port1/line7"),  # X-series: only port0 is hardware-timed
+    ({'timing = "hwtsp"': 'timing = "hwtsp"\nsample_clock = "/Dev1/NoSuchClock"'}, "/Dev1/NoSuchClock"),
+])
+def test_the_double_refuses_hardware_timing_the_x_series_cannot_do_naming_the_line_or_clock(changes, named):
+    fake = FakeNidaqmx("PCIe-6321")
+    fake.inputs.update(MODERN_INPUTS)
+    rig = NidaqRig(_modern(**changes), nidaqmx_module=fake)  # on demand: fine
+    with pytest.raises(NidaqError, match=re.escape(named)):
+        rig.start_sample_clock(0.002)
+    rig.close(quiet=True)
+
+
+def test_on_e_series_limits_the_counter_and_the_dio_lines_cannot_follow_a_sample_clock():
+    text = load_channel_map.__globals__["MAPS_DIR"].joinpath("thesis_at_mio_16e_10.toml").read_text()
+    fake = FakeNidaqmx("AT-MIO-16E-10")
+    fake.inputs.update(THESIS_INPUTS)
+    rig = NidaqRig(parse_channel_map(text.replace('timing = "software"', 'timing = "hwtsp"')), nidaqmx_module=fake)
+    with pytest.raises(NidaqError, match=r"Dev1/(ctr0|port0/line0)"):
+        rig.start_sample_clock(0.002)
+    rig.close(quiet=True)
+    with pytest.raises(NidaqError, match="Dev1/ai16"):  # 16 inputs
+        NidaqRig(parse_channel_map(text.replace('"ai7"', '"ai16"')), nidaqmx_module=FakeNidaqmx("AT-MIO-16E-10"))
+
+
+def test_chan_per_line_makes_one_channel_per_line_as_the_driver_does():
+    task = FakeNidaqmx().Task("ppam_lines")
+    task.do_channels.add_do_chan("Dev1/port0/line0:1", line_grouping=LineGrouping.CHAN_PER_LINE)
+    task.do_channels.add_do_chan("Dev1/port0/line2:4", line_grouping=LineGrouping.CHAN_FOR_ALL_LINES)
+    assert task.number_of_channels == 3
+
+
+def test_a_c_function_the_double_does_not_model_fails_loudly():
+    task = FakeNidaqmx().Task("ppam_strict")
+    with pytest.raises(AssertionError, match="does not model"):
+        task.is_task_done()

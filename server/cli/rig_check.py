@@ -1,5 +1,7 @@
 """`ppam rig-check`: the bring-up check of a new rig (server/control/rig_check.py) from the
-command line. It reads every channel, asks before each step that needs a hand or opens a
+command line. On the card (`--backend nidaq`) it first checks the device against the channel
+map (hardware/device_check.py) and stops there, before opening anything, when that fails.
+It reads every channel, asks before each step that needs a hand or opens a
 valve (`--yes` answers every question: scripts and the simulated rig, which then swings its
 pendulum itself), prints the pass/fail table and stores it as a `rig_check` event in the data
 directory's runs.sqlite. Exit status 0 when every check passed, 1 otherwise.
@@ -27,13 +29,26 @@ def table(doc: dict, backend: str) -> str:
     return "\n".join(lines)
 
 
+def device_rows(args: argparse.Namespace) -> list[dict]:
+    """The card against the channel map (no task opened)."""
+    from hardware.channel_map import DEFAULT_MAP, load_channel_map
+    from hardware.device_check import check_device
+    from hardware.nidaq_rig import import_nidaqmx
+
+    return check_device(load_channel_map(args.channel_map or DEFAULT_MAP), import_nidaqmx())
+
+
 def cmd_rig_check(args: argparse.Namespace) -> int:
     from server.cli.main import _config
     from server.control.rig_check_plan import steps
 
     cfg = _config(args)
+    checks: list[dict] = device_rows(args) if args.backend == "nidaq" else []
+    if not all(c["pass"] for c in checks):
+        doc = {"pass": False, "checks": checks}
+        _print(args, doc, table(doc, args.backend) + "\n  (the device does not match the channel map: no step was run)")
+        return 1
     svc = _service(args)
-    checks: list[dict] = []
     try:
         for step in steps(args.swing_deg, args.record_s):
             if step.needs_confirmation and not args.yes and not _ask(step.prompt):
