@@ -7,7 +7,8 @@ alone
 
 - paces the ticks and keeps every tick's lateness and compute time (`LoopTiming`);
 - counts missed deadlines and hands each to the interlock, whose overrun policy trips a loop
-  driving a real plant (`loop.overrun_trip` on the card), for every program alike;
+  driving a real plant (`loop.overrun_trip` on the card), for every program that drives the rig
+  (all but the idle monitor, which holds it at rest);
 - beats and arms the watchdog;
 - passes every measurement and every write through the interlock (`RigIO`);
 - records every tick in the record layout (ppam_core/records.py) into rows allocated before
@@ -40,6 +41,7 @@ from ppam_core.params import ResolvedParams
 from ppam_core.records import COLUMNS
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.control.rt_loop import (
+    DeadlineClock,
     Heartbeat,
     LoopTiming,
     chunk_ticks,
@@ -119,8 +121,10 @@ class Executor:
         acc0 = None if rig_acc is None else rig_acc.copy()
         pneu, joint = program.rp.plant.pneu, program.rp.plant.joint
         per_chunk = chunk_ticks(period_s)
-        clock = tick_clock(rig, period_s, hb.clock)
-        timing.timing = rig.timing
+        # an unwatched program (the idle monitor) holds a rig at rest: the deadline clock, no spin,
+        # and its late ticks are its own figures, not the interlock's (nothing moves to protect)
+        clock = tick_clock(rig, period_s, hb.clock) if program.watched else DeadlineClock(period_s, hb.clock, spin=False)
+        timing.timing = rig.timing if program.watched else "software"
         now_ns = hb.clock.now_ns
         telemetry_every = program.telemetry_every if on_telemetry is not None else 0
         end, error = "completed", None
@@ -147,7 +151,8 @@ class Executor:
                     timing.compute_ns[k] = t1 - t0
                     if clock.missed(t1):
                         timing.missed[k] = True
-                        io.interlock.note_overrun(k)
+                        if program.watched:
+                            io.interlock.note_overrun(k)
                     row = rows[k]
                     program.after(k, m, written, row, end != "completed")
                     if acc0 is not None:
