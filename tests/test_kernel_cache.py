@@ -71,7 +71,7 @@ def test_after_the_warm_up_a_study_an_identification_and_a_valve_verdict_compile
         "replay(rec, window_starts(rec), plant_params(cfg), cfg.model.pneumatics.valve_delay_s)\n"
         "import numpy as np\n"
         "from ppam_core.params import joint_params\n"
-        "from server.control.rt_loop import _fill_torque\n"
+        "from server.control.executor import _fill_torque\n"
         "_fill_torque(np.zeros((1, len(COLUMNS))), 0, 1, joint_params(cfg))  # a run's last chunk, one row\n"
         "after = specialisations()\n"
         "print(sorted(k for k in after if after[k] != before.get(k, 0)))\n"
