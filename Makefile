@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_CACHES := $(VENV)/.test-caches
 
-.PHONY: setup system-deps run test bench lint clean
+.PHONY: setup system-deps run test check bench lint clean
 
 # Python writes its bytecode caches (some images set PYTHONDONTWRITEBYTECODE=1): without them every
 # process of the suite (each `ppam`, each test worker) compiles our modules from source again, and
@@ -43,6 +43,14 @@ test: setup system-deps $(TEST_CACHES)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 	$(BIN)/pytest -q -p no:cacheprovider -n 3 --dist loadfile --no-loadscope-reorder --durations=15 --ignore=tests/bench
+
+# The fast tier while you work (~1 min): ruff, the layer contracts and every test that starts no
+# process of its own (no `ppam serve`, no ppam command, no Chromium: the `processes` marker,
+# tests/conftest.py). `make test` stays the whole suite, and what CI runs.
+check: setup $(TEST_CACHES)
+	$(BIN)/ruff check .
+	$(BIN)/lint-imports
+	$(BIN)/pytest -q -p no:cacheprovider -n 4 -m "not nidaq and not browser and not slow and not processes" --ignore=tests/bench
 
 # Every timing figure, printed beside its target (a MISS is reported, never failed): see
 # tests/bench/conftest.py and docs/performance.md.

@@ -72,8 +72,20 @@ def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> 
     fixturedef.finish(item._request)  # type: ignore[attr-defined]  # its teardown: stop_serve
 
 
+# Modules whose tests start real processes of their own (`ppam` commands, a service, a rig
+# process, a compiler): with the tests that use `served` or Chromium they are the `processes`
+# tier, which `make check` leaves to `make test`.
+PROCESS_MODULES = ("test_cli.py", "test_cli_rig.py", "test_controller_process.py", "test_data_dir_safety.py",
+                   "test_db_integrity.py", "test_deployment.py", "test_estop_path.py", "test_faults_processes.py",
+                   "test_install.py", "test_kernel_cache.py", "test_power_cut.py", "test_service_faults.py",
+                   "test_storage_full.py", "test_daqmx_c.py", "test_identification.py", "test_truth.py",
+                   "test_latch.py", "test_hostile_web.py")
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
+        if item.path.name in PROCESS_MODULES or {"served", "browser"} & set(item.fixturenames):
+            item.add_marker(pytest.mark.processes)
         # schemathesis gives its per-operation items one shared node id, and xdist's --dist loadfile
         # keys its work queue by node id: it would run one operation of the fuzz, not all of them
         label = getattr(item, "operation_label", None)

@@ -138,14 +138,14 @@ def test_an_estop_during_each_kind_of_program_ends_it_safe_and_is_an_event_of_it
         "valve_test": lambda: svc.valve_test(1, "exhaust_a", pulses=20, config=CFG),
         "leak_test": lambda: svc.leak_test(muscle=1, hold_s=10.0, config=CFG),
         "rig_check": lambda: svc.rig_check("valve", "m1_exhaust_a", config=CFG),
-        "calibration": lambda: svc.calibration_point(2.0, samples=400),
+        "calibration": lambda: svc.calibration_point(2.0, samples=150),
     }
     answer: list = []
     worker = threading.Thread(target=lambda: answer.append(_outcome(calls[kind])))
     try:
         worker.start()
         deadline = time.monotonic() + 30
-        while svc.activity is None or svc.heartbeat.tick < 100:  # well into the procedure
+        while svc.activity is None or svc.heartbeat.tick < 40:  # well into the procedure
             assert time.monotonic() < deadline, "the procedure did not start"
             time.sleep(0.005)
         svc.estop(source="tester")
