@@ -114,7 +114,6 @@ class Interlock:
         self._estop_input = False
         self._last_p_max_bar_abs = 0.0
         self._last_volts_bad = False
-        self.corrections = 0  # inlet+exhaust conflicts removed on writes
         # called (outside the lock, on the tripping thread) with each new latch: the owner keeps
         # it durably (server/control/latch.py); it must not block the loop
         self.on_latch: Callable[[TripRecord], None] | None = None
@@ -229,5 +228,5 @@ class Interlock:
             out[:] = SAFE_SIGNALS
             return False, True
         out[:] = commanded
-        self.corrections += enforce_exclusive(out)
+        enforce_exclusive(out)
         return True, False

@@ -1,5 +1,5 @@
 """Simulations in lockstep: up to LANES simulations that share the plant and the time grid, each
-with its own controller, state and valves, stepped together (issue 12: batch simulation).
+with its own controller, state and valves, stepped together (batch simulation).
 
 A 6 s simulation's RK4 step is throughput-bound: its divisions, square roots and polynomials
 keep the core's floating-point units busy, so interleaving two scalar simulations gained
@@ -8,7 +8,7 @@ loop over the lanes, and LLVM turns that loop into vector instructions (8 double
 register; the lane is the fastest index of every row of the work array). The valves' branches
 become selects, so a lane pays for the flows of every valve state, and the vented exergy's
 logarithm is taken apart, lane by lane, only where air leaves. A lane costs about 0.36-0.46 of a
-scalar simulation (measured: docs/performance.md, issue 12).
+scalar simulation (measured: docs/performance.md).
 
 Each lane computes the same operations as `simulate` on its own configuration. The compiler
 may fuse them differently in vector form, so a lane's results match `simulate`'s to rounding

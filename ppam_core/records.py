@@ -42,7 +42,6 @@ COLUMN_SPECS: tuple[Column, ...] = (
     *(Column(name, "0/1", "valve signal (an exhaust signal drives a pair of valves)") for name in SIGNAL_NAMES),
 )
 COLUMNS = tuple(c.name for c in COLUMN_SPECS)
-UNITS = {c.name: c.unit for c in COLUMN_SPECS}
 COL = {name: i for i, name in enumerate(COLUMNS)}
 (T_S, THETA, OMEGA, OMEGA_USED, THETA_DES, OMEGA_DES, P1, P2, P1_DES, P2_DES, PS, TORQUE_DES, TORQUE) = range(13)
 SIGNAL0 = COL[SIGNAL_NAMES[0]]

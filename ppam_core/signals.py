@@ -19,7 +19,6 @@ SignalKind = Literal["inlet_a", "inlet_b", "exhaust_a", "exhaust_b"]
 SIGNALS_PER_MUSCLE = 4
 N_SIGNALS = 2 * SIGNALS_PER_MUSCLE
 INLET_A, INLET_B, EXHAUST_A, EXHAUST_B = range(SIGNALS_PER_MUSCLE)
-VALVES_PER_SIGNAL = (1, 1, 2, 2)
 SIGNAL_NAMES = tuple(f"m{m}_{kind}" for m in (1, 2) for kind in SIGNAL_KINDS)
 # The safe state (SPEC §11, the safety board): inlets closed, every exhaust open.
 SAFE_SIGNALS = (0, 0, 1, 1, 0, 0, 1, 1)
@@ -33,10 +32,6 @@ def signal_index(muscle: int, kind: str) -> int:
         raise ValueError(f"no valve signal '{kind}' on muscle {muscle}: muscle in 1|2, signal in "
                          + "|".join(SIGNAL_KINDS))
     return (muscle - 1) * SIGNALS_PER_MUSCLE + SIGNAL_KINDS.index(kind)
-
-
-def is_exhaust(index: int) -> bool:
-    return index % SIGNALS_PER_MUSCLE >= EXHAUST_A
 
 
 @kernel(inline="always")

@@ -190,7 +190,7 @@ def simulate(
 ) -> SimulationResult:
     """`initial_state` (plant state vector) replaces the default start of SPEC §6 when given,
     e.g. closed muscles displaced from their equilibrium (Figure 4.4). `plant` replaces the
-    configured plant (a hidden truth, issue 12): the controller keeps the configured model."""
+    configured plant (a hidden truth): the controller keeps the configured model."""
     return simulate_prepared(cfg, *prepared_run(cfg, initial_state, plant))
 
 

@@ -1,2 +1,2 @@
-"""Model identification from recorded runs (issue 12): the parameter menu, the recorded data,
+"""Model identification from recorded runs: the parameter menu, the recorded data,
 the replay of the recorded valve commands through the plant, and the bounded least-squares fit."""

@@ -1,4 +1,4 @@
-"""One valve's conductance from its valve test (issue 12): the test's record (every tick of it,
+"""One valve's conductance from its valve test: the test's record (every tick of it,
 the preset included) replayed through the plant like any other record, with only the pulsed
 signal's `model.pneumatics.valve_c_scale[i]` free, then judged against the configuration's
 nominal C (`valve_c` x `valve_c_scale[i]`, per valve; an exhaust signal drives a pair of them).

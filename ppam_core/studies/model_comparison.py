@@ -1,4 +1,4 @@
-"""Does the identified model pay off? (issue 12 §3) Control of the truth rig with each model.
+"""Does the identified model pay off? Control of the truth rig with each model.
 
 For each model (nominal, identified, truth) in the controller, the plant being the truth: the
 calculated p_s of (3.13) for a 2 Hz sine, and that experiment's tracking error and exergy per

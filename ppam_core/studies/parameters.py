@@ -1,4 +1,4 @@
-"""Single plausible changes of the model against the thesis's numbers (docs/results.md, issue 13).
+"""Single plausible changes of the model against the thesis's numbers (docs/results.md).
 
 1. Against Tables 4.2 and 4.3 together: our calculated p_s is ~10 % above the thesis's (Table
    4.3) while Table 4.2's air and exergy agree; a change that closes the first gap must not

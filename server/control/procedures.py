@@ -1,8 +1,8 @@
-"""Identification procedures (issue 12): runs that give `ppam identify` well-conditioned data."""
+"""Identification procedures: runs that give `ppam identify` well-conditioned data."""
 
 from __future__ import annotations
 
-# Recordings that give `ppam identify` well-conditioned data (issue 12): each a run with these
+# Recordings that give `ppam identify` well-conditioned data: each a run with these
 # settings under the configuration (--config and --set still apply on top).
 PROCEDURES: dict[str, tuple[dict, str]] = {
     "tracking": ({"run": {"duration_s": 10.0}},

@@ -1,4 +1,4 @@
-"""`ppam study identification --truth TRUTH.toml --out DIR` (issue 12 §3).
+"""`ppam study identification --truth TRUTH.toml --out DIR`.
 
 Record the procedures on the simulated rig with that hidden truth (non-ideal sensors: 4096
 encoder counts, filtered velocity, 3 mbar noise and a 12-bit converter on the pressures),

@@ -452,7 +452,7 @@ class LabService:
         self.audit("rig_check", who, passed=doc["pass"])
         return doc
 
-    # -- model identification (issue 12) --------------------------------------------------------------
+    # -- model identification --------------------------------------------------------------
     def identify(self, run_ids: Sequence[int], params: Sequence[str], bounds: Mapping[str, Sequence[float]],
                  who: Principal, progress: Callable[[int, int], None] | None = None) -> RunsIdentification:
         """`ppam identify --run` on this data directory, the current configuration as the nominal

@@ -166,7 +166,7 @@ class Health(BaseModel):
 PARTIAL_CONFIG_EXAMPLE = {"trajectory": {"frequency_hz": 2.0}, "run": {"duration_s": 4}}
 
 
-# -- model identification (issue 12) ----------------------------------------------------------------
+# -- model identification ----------------------------------------------------------------
 _MENU_TEXT = ", ".join(MENU)
 
 

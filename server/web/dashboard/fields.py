@@ -6,7 +6,7 @@ typing in all of them. So the tabs only *declare* their inputs (`Form.number`, `
 order. When a browser connects, `Form.build` makes that browser's own handles with
 `client.gui`, nested in the shared tabs and folders, as a `FormView`.
 
-Rules (issue 11, item 1):
+Rules:
 - Only the control-lease holder's edits are applied. Mantine number inputs report every
   keystroke, so a change is checked after a short pause (DEBOUNCE_S): a valid value becomes the
   configuration at once (GET /api/config shows it); a refused one reverts to the applied value,

@@ -1,4 +1,4 @@
-"""Model tab, "Identify from runs" (issue 12 §4): pick stored runs and menu parameters (each
+"""Model tab, "Identify from runs": pick stored runs and menu parameters (each
 browser its own picks), Identify runs `ppam identify --run`'s code path (LabService.identify,
 off the GUI thread, the replays in a worker process) with a progress bar; then the result table
 (value ± stderr, initial, bounds, correlations and the parameters the runs cannot separate) and

@@ -169,7 +169,7 @@ class PlottingTab:
         """False while the list shows a run as unfinished that the rig no longer runs. The rig
         frees itself before it stores how a run ended (RigService._execute_run), so the list read when
         the rig went idle can still say "running"; it is read again until the record says how
-        the run ended, or the newest run would never be picked (CI, 21 Dec 2026)."""
+        the run ended, or the newest run would never be picked."""
         return self._unfinished <= {active_run_id}
 
     def _built(self, view: FormView) -> None:
