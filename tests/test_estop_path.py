@@ -18,6 +18,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from browser_session import log_in
 from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve
 from websockets.sync.client import connect
 
@@ -139,14 +140,8 @@ def test_an_idle_rig_does_not_trip_when_the_web_process_freezes(service: Served)
 
 
 def test_the_dashboard_button_stops_the_rig_through_the_listener(service: Served, browser) -> None:
-    context = browser.new_context(viewport={"width": 1366, "height": 768})
-    page = context.new_page()
+    page = log_in(browser, service.url, "Grace", {"width": 1366, "height": 768})
     try:
-        page.goto(service.url + "/login")
-        page.get_by_label("Operator name").fill("Grace")
-        page.get_by_label("Operator token").fill(TOKEN)
-        page.get_by_role("button", name="Log in").click()
-        page.get_by_text("Connected").wait_for()
         button = page.get_by_role("button", name="EMERGENCY STOP")
         box = button.bounding_box()
         assert box is not None and box["y"] >= 0 and box["y"] + box["height"] <= 768  # on screen, fixed
@@ -161,7 +156,7 @@ def test_the_dashboard_button_stops_the_rig_through_the_listener(service: Served
             assert c.post("/api/lease", json={"force": True}).status_code == 200
             assert c.post("/api/reset").status_code == 200
     finally:
-        context.close()
+        page.context.close()
 
 
 def test_a_logged_out_session_cannot_use_the_listener(service: Served) -> None:

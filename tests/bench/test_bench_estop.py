@@ -33,6 +33,7 @@ from urllib.parse import urlsplit
 import httpx
 import numpy as np
 import pytest
+from browser_session import log_in
 from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve
 from stored_runs import store_simulated_run
 
@@ -138,14 +139,8 @@ def test_bench_estop_under_each_flood(benchmark, figure, browser, tmp_path: Path
     served = start_serve(data, deadman_s=None)
     operator = httpx.Client(base_url=served.url, headers=AUTH, timeout=60.0,
                             transport=httpx.HTTPTransport(local_address="127.0.0.2"))
-    context = browser.new_context(viewport={"width": 1366, "height": 768})
-    page = context.new_page()
+    page = log_in(browser, served.url, "Bench", {"width": 1366, "height": 768})
     try:
-        page.goto(served.url + "/login")
-        page.get_by_label("Operator name").fill("Bench")
-        page.get_by_label("Operator token").fill(TOKEN)
-        page.get_by_role("button", name="Log in").click()
-        page.get_by_text("Connected").wait_for()
         for label, kind, in_flight in FLOODS:
             flood = _flood(served, kind, in_flight, run_id) if kind else None
             try:
@@ -161,7 +156,7 @@ def test_bench_estop_under_each_flood(benchmark, figure, browser, tmp_path: Path
         log_mb = served.log_path.stat().st_size / 1e6
         figure("service log after every flood", log_mb, "MB", at_most=5.0)
     finally:
-        context.close()
+        page.context.close()
         operator.close()
         stop_serve(served)
 
