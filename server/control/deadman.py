@@ -5,7 +5,7 @@ when it stops (SIGSTOP, a deadlocked or starved event loop, a crash), the rig go
 The proof travels through shared memory, not the command pipe, so that neither side ever waits
 on the other: the web process's event loop increments `beats` every `beat_period_s(timeout_s)`
 (a frozen loop freezes the count), and its SIGTERM handler sets `stop` (async-signal-safe: one
-store, no lock, no pipe), which the rig process acts on within one poll (10 ms) — before uvicorn
+store, no lock, no pipe), which the rig process acts on within one poll (25 ms) — before uvicorn
 drains a single connection.
 
 A rig process whose parent never beats (`ppam run`, a bare RigClient in a script) is not armed:
@@ -23,7 +23,8 @@ from typing import Any
 
 from server.control.rt_priority import elevated_priority
 
-DEADMAN_POLL_S = 0.01
+DEADMAN_POLL_S = 0.025
+IDLE_POLL_S = 0.25
 DEFAULT_DEADMAN_S = 0.25
 DEADMAN_RANGE_S = (0.05, 30.0)
 
@@ -104,7 +105,9 @@ class Deadman:
 
     def _main(self) -> None:
         with elevated_priority():
-            while not self._quit.wait(DEADMAN_POLL_S):
+            # at rest nothing is to be done in time: it looks 4 times a second (its wake-ups are
+            # part of an idle service's CPU), every DEADMAN_POLL_S while something drives the rig
+            while not self._quit.wait(DEADMAN_POLL_S if self._busy() else IDLE_POLL_S):
                 try:
                     self.poll()
                 except Exception as exc:  # noqa: BLE001 - the deadman must outlive a failing callback

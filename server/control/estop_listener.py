@@ -41,7 +41,7 @@ MAX_HEAD_BYTES = 8192
 MAX_BODY_BYTES = 4096
 HEAD_TIMEOUT_S = 2.0
 SEND_TIMEOUT_S = 1.0
-SELECT_S = 0.1
+SELECT_S = 0.5
 AUTH_FAILURE_REPORT_S = 60.0  # failed credentials are audited at most once a minute (with their count)
 
 

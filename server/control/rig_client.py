@@ -183,7 +183,7 @@ class RigClient:
             self._deadman.beat()
 
     def request_safe_stop(self) -> None:
-        """This process is stopping: the rig process puts the rig in the safe state within ~10 ms.
+        """This process is stopping: the rig process puts the rig in the safe state within ~25 ms.
         Async-signal-safe (one store into shared memory): call it from a signal handler."""
         if self._deadman is not None:
             self._deadman.request_stop()

@@ -14,7 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 
-HEALTH_PERIOD_S = 0.25
+HEALTH_PERIOD_S = 1.0
 HEALTH_STALE_S = 2.0
 
 
