@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def cmd_db(args: argparse.Namespace) -> int:
-    from server.cli.main import data_dir as resolve_data_dir
+    from server.cli.common import data_dir as resolve_data_dir
     from server.runs.storage import DB_FILE, check_database, damaged_message
 
     data_dir = resolve_data_dir(args.data)

@@ -65,8 +65,8 @@ def _progress() -> tuple[Callable[[int, int], None], Callable[[], None]]:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    from server.cli.common import _config
     from server.cli.executors import open_executor
-    from server.cli.main import _config
     from server.runs.identification_job import NEEDS, IdentificationRequest, identify_records, identify_runs
 
     request = IdentificationRequest.parse(args.params, args.bounds)
@@ -76,7 +76,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     try:
         with open_executor(args.workers, args.dask) as executor:
             if args.run:
-                from server.cli.rig import _data_dir
+                from server.cli.common import _data_dir
 
                 done = identify_runs(_data_dir(args), args.run, request, executor, update, args.set,
                                      _config(args) if args.config is not None else None)

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import os
 import sys
 from pathlib import Path
-from typing import Any
 
 from hardware.owner_lock import InUse
-from ppam_core.config import ConfigError, ExperimentConfig, load_config, read_toml_text
+from ppam_core.config import ConfigError
+from server.cli.common import _config, _print
 from server.cli.executors import WorkerCrashed
 from server.datadir import StartRefused
 
@@ -20,22 +19,6 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="experiment configuration (TOML)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
-
-
-def _config(args: argparse.Namespace) -> ExperimentConfig:
-    if args.config is None:
-        return load_config(None, args.set)
-    source = f"--config {args.config}"
-    return load_config(read_toml_text(args.config, source), args.set, source)
-
-
-def data_dir(arg: Path | str | None) -> Path:
-    """The data directory: --data, else $PPAM_DATA, else ./data."""
-    return Path(arg) if arg is not None else Path(os.environ.get("PPAM_DATA", "./data"))
-
-
-def _emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
-    print(json.dumps(doc) if args.json else text)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -52,7 +35,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         write_result_dir(args.out, cfg, COLUMNS, result.records, summary)
     for warning in summary["warnings"]:
         print(f"ppam: warning: {warning}", file=sys.stderr)
-    _emit(args, summary, energy_table(summary))
+    _print(args, summary, energy_table(summary))
     return 0
 
 
@@ -61,7 +44,7 @@ def cmd_stiffness(args: argparse.Namespace) -> int:
 
     cfg = _config(args)
     ps = calculated_ps_for(cfg)
-    _emit(args, {"ps_nm": ps}, f"Calculated stiffness parameter p_s (3.13): {ps:.2f} Nm")
+    _print(args, {"ps_nm": ps}, f"Calculated stiffness parameter p_s (3.13): {ps:.2f} Nm")
     return 0
 
 

@@ -8,10 +8,8 @@ rig process runs under `ppam serve`). Data goes to --data, else $PPAM_DATA, else
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
@@ -19,81 +17,14 @@ from pydantic import ValidationError
 from hardware.calibration import DEFAULT_PRESSURES_BAR_ABS
 from ppam_core.config import ConfigError
 from ppam_core.signals import SIGNAL_KINDS
+from server.cli.common import _config, _data_dir, _print, _rig_errors, _rig_options, _service
 from server.control.plans import LeakTestPlan, ValveTestPlan
 
 LOOP_KEYS = ("timing", "period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p50_s", "compute_p99_s",
              "scheduler")
 
 
-def _rig_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--backend", choices=("sim", "nidaq"), default="sim", help="simulated rig or NI-DAQmx card")
-    p.add_argument("--data", type=Path, default=None, help="data directory (default $PPAM_DATA or ./data)")
-    p.add_argument("--channel-map", default=None, help="channel map name or TOML path (nidaq backend)")
-    p.add_argument("--seed", type=int, default=0, help="simulated rig noise seed")
-    truth_option(p)
-
-
-def truth_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--truth", type=Path, default=None, metavar="TRUTH.toml",
-                   help="sim backend: [model.*] values the simulated rig's plant uses instead of the configured "
-                        "model (hidden from the controller and the API; runs record its sha256)")
-
-
-def load_truth(args: argparse.Namespace):
-    """The --truth file, validated like a configuration (exit 2 naming the key on a bad one)."""
-    from ppam_core.config import read_toml_text
-    from ppam_core.truth import parse_truth
-
-    if args.truth is None:
-        return None
-    if args.backend != "sim":
-        raise ConfigError([f"--truth needs --backend sim (a card's plant is the real rig), got --backend {args.backend}"])
-    source = f"--truth {args.truth}"
-    return parse_truth(read_toml_text(args.truth, source), source)
-
-
-def _data_dir(args: argparse.Namespace) -> Path:
-    from server.cli.main import data_dir
-
-    return data_dir(args.data)
-
-
-def _service(args: argparse.Namespace):
-    from server.datadir import claim_data_dir
-
-    owner = claim_data_dir(_data_dir(args))  # first: a directory in use is refused before the rig loads
-    try:
-        from hardware.channel_map import DEFAULT_MAP, load_channel_map
-        from hardware.factory import make_rig
-        from server.control.rig_service import RigService
-
-        rig = make_rig(args.backend, args.channel_map, args.seed, load_truth(args))
-        return RigService(rig, _data_dir(args), channel_map=load_channel_map(args.channel_map or DEFAULT_MAP),
-                          claim=owner).start()
-    except BaseException:
-        owner.release()
-        raise
-
-
-def _rig_errors(fn):
-    """A backend that cannot start (no NI driver, no device) is a message and exit code 2."""
-    def wrapped(args: argparse.Namespace) -> int:
-        from hardware.nidaq_rig import NidaqError
-
-        try:
-            return fn(args)
-        except NidaqError as exc:  # one line: the channel and NI's message
-            print(f"ppam: {exc}", file=sys.stderr)
-            return 2
-    return wrapped
-
-
-def _print(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
-    print(json.dumps(doc) if args.json else text)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
-    from server.cli.main import _config
     from server.control.procedures import PROCEDURES
     from server.runs.tables import energy_table, loop_line
 
@@ -157,7 +88,6 @@ def _procedure(args: argparse.Namespace, what: str, call: Callable[[Any], dict],
 
 
 def cmd_valve_test(args: argparse.Namespace) -> int:
-    from server.cli.main import _config
 
     cfg = _config(args)
     plan = _plan(ValveTestPlan, "valve test", muscle=args.muscle, signal=args.signal, pulses=args.pulses,
@@ -178,7 +108,6 @@ def cmd_valve_test(args: argparse.Namespace) -> int:
 
 
 def cmd_leak_test(args: argparse.Namespace) -> int:
-    from server.cli.main import _config
 
     cfg = _config(args)
     plan = _plan(LeakTestPlan, "leak test", muscle=args.muscle, fill_bar_abs=args.fill_bar_abs, hold_s=args.hold_s,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from server.cli.rig import _print, _rig_errors, _rig_options, _service
+from server.cli.common import _print, _rig_errors, _rig_options, _service
 
 
 def _ask(prompt: str) -> bool:
@@ -39,7 +39,7 @@ def device_rows(args: argparse.Namespace) -> list[dict]:
 
 
 def cmd_rig_check(args: argparse.Namespace) -> int:
-    from server.cli.main import _config
+    from server.cli.common import _config
     from server.control.rig_check_plan import steps
 
     cfg = _config(args)

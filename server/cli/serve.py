@@ -9,8 +9,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from server.cli.main import data_dir
-from server.cli.rig import load_truth, truth_option
+from server.cli.common import data_dir, load_truth, truth_option
 from server.control.deadman import DEADMAN_RANGE_S, DEFAULT_DEADMAN_S
 from server.datadir import claim_data_dir
 from server.heap import freeze_loaded_heap

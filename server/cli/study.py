@@ -108,7 +108,7 @@ def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, 
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    from server.cli.main import _config
+    from server.cli.common import _config
     from server.studies.output import json_document, markdown, write_study
 
     cfg = _config(args)
