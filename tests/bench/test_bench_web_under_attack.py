@@ -49,12 +49,19 @@ def _ms(samples: list[float]) -> str:
     return f"p50 {np.percentile(a, 50):.1f} ms, p95 {np.percentile(a, 95):.1f} ms, max {a.max():.1f} ms (n={a.size})"
 
 
+def _from_another_address(limits: httpx.Limits | None = None) -> httpx.HTTPTransport:
+    return httpx.HTTPTransport(local_address="127.0.0.2", **({"limits": limits} if limits else {}))
+
+
 def _estops(url: str, seconds: float) -> tuple[list[float], list[float]]:
     """E-stop round trips on a kept-alive connection and on a new TCP connection each."""
     kept, fresh = [], []
     no_reuse = httpx.Limits(max_keepalive_connections=0)
-    with httpx.Client(base_url=url, headers=AUTH, timeout=60.0) as op, \
-            httpx.Client(base_url=url, headers=AUTH, timeout=60.0, limits=no_reuse) as each:
+    # from 127.0.0.2: the flood from 127.0.0.1 holds that address's share of the connections
+    # (server/web/bounded_http.py); what is measured is the web process's own handling of it
+    with httpx.Client(base_url=url, headers=AUTH, timeout=60.0, transport=_from_another_address()) as op, \
+            httpx.Client(base_url=url, headers=AUTH, timeout=60.0, limits=no_reuse,
+                         transport=_from_another_address(no_reuse)) as each:
         op.get("/api/health")
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -120,15 +127,20 @@ class _RssSampler:
 
 
 async def _parallel_downloads(url: str, path: str) -> list[int]:
+    """Each download's size; 0 for one the service turned away at once (a PDF report beyond
+    server/web/work_gate.py's 2 running + 4 waiting: 503 with Retry-After)."""
     async def one(c: httpx.AsyncClient) -> int:
         n = 0
         async with c.stream("GET", path) as r:
+            if r.status_code == 503 and path.endswith(".pdf"):
+                assert int(r.headers["retry-after"]) >= 1
+                return 0
             assert r.status_code == 200
             async for part in r.aiter_bytes():
                 n += len(part)
         return n
 
-    async with httpx.AsyncClient(base_url=url, timeout=1800.0) as c:
+    async with httpx.AsyncClient(base_url=url, timeout=1800.0, headers=AUTH) as c:
         return await asyncio.gather(*[one(c) for _ in range(PARALLEL)])
 
 
@@ -146,12 +158,13 @@ def test_bench_8_parallel_downloads_of_a_600_s_1_ms_run(benchmark, tmp_path: Pat
             t0 = time.perf_counter()
             with _RssSampler(web) as rss:
                 sizes = asyncio.run(_parallel_downloads(s.url, f"/api/runs/{run_id}/{name}"))
-            figures[name] = (base, rss.peak, rss.peak - base, time.perf_counter() - t0, sizes[0])
-            assert len(set(sizes)) == 1
+            served = [n for n in sizes if n]
+            figures[name] = (base, rss.peak, rss.peak - base, time.perf_counter() - t0, served[0], len(served))
+            assert len(set(served)) == 1
         benchmark.pedantic(lambda: None, rounds=1, iterations=1)
     finally:
         stop_serve(s)
-    for name, (base, peak, growth, wall, size) in figures.items():
-        print(f"FIGURE {PARALLEL} parallel {name} of a 600 s run at 1 ms ({size / 1e6:.0f} MB each): web RSS "
-              f"{base:.0f} -> peak {peak:.0f} MB (+{growth:.0f}; target <= {RSS_TARGET_MB:g}), {wall:.0f} s")
+    for name, (base, peak, growth, wall, size, answered) in figures.items():
+        print(f"FIGURE {PARALLEL} parallel {name} of a 600 s run at 1 ms ({size / 1e6:.0f} MB each, {answered} served): "
+              f"web RSS {base:.0f} -> peak {peak:.0f} MB (+{growth:.0f}; target <= {RSS_TARGET_MB:g}), {wall:.0f} s")
         benchmark.extra_info[f"{name}_rss_growth_mb"] = growth
