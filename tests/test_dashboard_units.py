@@ -335,3 +335,21 @@ def test_a_run_still_recorded_as_running_when_the_rig_goes_idle_is_picked_once_i
         writer.close()
         dashboard.stop()
         svc.shutdown()
+
+
+@pytest.mark.parametrize(("summary", "words"), [
+    (None, ""),
+    ({"kind": "valve_test", "valve_test": {"muscle": 1, "signal": "inlet_a"}}, " · valve test m1 inlet_a"),
+    ({"kind": "leak_test", "leak_test": {"muscle": None, "fill_bar_abs": 2.5}}, " · leak test both muscles"),
+    ({"kind": "leak_test", "leak_test": {"muscle": 2}}, " · leak test m2"),
+    ({"kind": "rig_check", "rig_check": {"step": "valve", "signal": "m1_exhaust_a", "checks": []}},
+     " · rig check valve m1_exhaust_a"),
+    ({"kind": "rig_check", "rig_check": {"step": "channels", "signal": None}}, " · rig check channels"),
+    ({"kind": "calibration", "calibration": {"reference_bar_abs": 2.5, "volts": [1.9, 1.9]}},
+     " · calibration 2.5 bar abs"),
+])
+def test_every_kind_of_stored_run_has_a_label_naming_what_made_it(summary, words) -> None:
+    from server.web.dashboard.plotting_tab import run_label
+
+    run = {"id": 7, "status": "done", "created": "2026-12-24T18:00:00.123", "summary": summary}
+    assert run_label(run) == f"run 7{words} · done · 2026-12-24T18:00:00"

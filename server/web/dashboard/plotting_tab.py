@@ -43,14 +43,31 @@ def _axes(right_label: str | None = None) -> tuple:
     return tuple(axes)
 
 
-def _test_kind(run: dict) -> str | None:
-    """"valve_test" for the run a valve test stored (server/control/rig_service.py), else None."""
+def _program_kind(run: dict) -> str | None:
+    """The procedure that stored the run (valve_test, leak_test, rig_check, calibration:
+    server/control/rig_service.py), None for an experiment."""
     return (run.get("summary") or {}).get("kind")
 
 
+def _program_words(kind: str, detail: dict) -> str:
+    """What the procedure did, in a few words: its muscle and signal, step, or pressure."""
+    muscle = detail.get("muscle")
+    parts = [kind.replace("_", " ")]
+    if kind == "leak_test":
+        parts.append(f"m{muscle}" if muscle else "both muscles")
+    elif muscle is not None:
+        parts.append(f"m{muscle}")
+    for key in ("step", "signal"):
+        if detail.get(key):
+            parts.append(str(detail[key]))
+    if detail.get("reference_bar_abs") is not None:
+        parts.append(f"{detail['reference_bar_abs']:g} bar abs")
+    return " ".join(parts)
+
+
 def run_label(run: dict) -> str:
-    test = _test_kind(run)
-    what = f" · {test.replace('_', ' ')} m{run['summary'][test]['muscle']} {run['summary'][test]['signal']}" if test else ""
+    kind = _program_kind(run)
+    what = f" · {_program_words(kind, run['summary'].get(kind) or {})}" if kind else ""
     return f"run {run['id']}{what} · {run['status']} · {run['created'][:19]}"
 
 
@@ -157,7 +174,7 @@ class PlottingTab:
             runs = self.ctx.service.list_runs(HISTORY_RUNS)
         run_ids = {run_label(r): r["id"] for r in runs}
         options = tuple(run_ids) or (NO_RUN,)
-        experiments = [r for r in runs if not _test_kind(r)]
+        experiments = [r for r in runs if not _program_kind(r)]
         finished = [r for r in experiments if r["status"] in TERMINAL_STATUSES]
         self._listing = (run_ids, options, run_label((finished or experiments)[0]) if experiments else options[0])
         self._unfinished = frozenset(r["id"] for r in runs if r["status"] not in TERMINAL_STATUSES)
