@@ -168,6 +168,10 @@ def test_valve_test_reports_slope_and_verdict(api: httpx.Client, op: httpx.Clien
     assert abs(c["c_std_l_min_bar"] - 25.0) <= 0.05 * 25.0 and c["verdict"] == "within tolerance", c
     stored = api.get(f"/api/runs/{res['run_id']}").json()  # every tick of the test, for ppam identify
     assert stored["summary"]["kind"] == "valve_test" and stored["samples"] > 10
+    assert stored["kind"] == "valve_test" and res["loop"]["ticks"] == stored["samples"]  # timed like a run
+    listed = {r["id"]: r["kind"] for r in api.get("/api/runs").json()}
+    assert listed[res["run_id"]] == "valve_test" and set(listed.values()) <= {"run", "valve_test", "leak_test",
+                                                                              "rig_check", "calibration"}
 
 
 def test_leak_test_reports_the_closed_muscle_pressure_slope_and_verdict(api: httpx.Client, op: httpx.Client) -> None:

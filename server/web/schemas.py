@@ -44,11 +44,13 @@ class RunView(_Open):
     ended: str | None
     backend: str
     status: RUN_STATUS
+    kind: str = Field("run", description="what made it: run (an experiment), or the procedure that stored its ticks: "
+                      "valve_test, leak_test, rig_check, calibration")
     ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
                                  "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
                                  "null while queued or running")
     summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended); the run "
-                                           "a valve test stored: `kind` valve_test and its verdict under `valve_test`")
+                                           "a procedure stored: `kind` and its verdict under that kind's name")
     loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")
 
 

@@ -522,7 +522,10 @@ async function refreshRuns() {
     const keep = sel.value;
     const first = sel.options[0];
     sel.replaceChildren(first);
-    for (const r of S.runs) sel.append(el("option", { value: String(r.id), text: `run ${r.id} · ${r.status} · ${r.created.slice(0, 19)}` }));
+    for (const r of S.runs) {
+      const kind = r.kind && r.kind !== "run" ? ` · ${r.kind.replace("_", " ")}` : "";  // a procedure's stored ticks
+      sel.append(el("option", { value: String(r.id), text: `run ${r.id}${kind} · ${r.status} · ${r.created.slice(0, 19)}` }));
+    }
     sel.value = [...sel.options].some((o) => o.value === keep) ? keep : first.value;
   }
 }
