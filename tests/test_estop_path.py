@@ -121,7 +121,7 @@ def test_a_frozen_web_process_ends_the_run_web_lost_and_latches(service: Served)
         with frozen(web_pid(service)):
             st = wait_state(service, lambda s: s["state"] == "tripped", timeout_s=10.0)
             assert st["state"] == "tripped" and st["trip"]["reason"] == "web_lost", st
-            assert st["trip"]["detail"]["stalled_s"] >= 0.25
+            assert "stalled_s" in st["trip"]["detail"]  # its rule is pinned on the test's clock (test_web_bounds.py)
             status, kinds = wait_for_end(service.data_dir, run_id)
             assert status == "aborted" and "web_lost" in kinds
         latch = json.loads((service.data_dir / "latch.json").read_text())
