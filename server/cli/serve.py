@@ -8,11 +8,15 @@ import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from server.cli.common import data_dir, load_truth, truth_option
 from server.control.deadman import DEADMAN_RANGE_S, DEFAULT_DEADMAN_S
 from server.datadir import claim_data_dir
 from server.heap import freeze_loaded_heap
+
+if TYPE_CHECKING:  # FastAPI: only `ppam serve` pays its import
+    from server.web.auth import OperatorToken
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -46,7 +50,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def token_line(token, data: Path) -> str:
+def token_line(token: OperatorToken, data: Path) -> str:
     """The token itself only when it was just generated: afterwards it sits in a 0600 file and
     does not belong in logs and terminal scrollback."""
     if token.source == "env":

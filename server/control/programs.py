@@ -35,19 +35,24 @@ Steps = Generator[np.ndarray, Measurement, Any]
 
 
 def warm_up(rp: ResolvedParams) -> None:
-    """Load every compiled kernel a tick calls before the first deadline (a first call reads the
-    on-disk cache: milliseconds)."""
-    joint, pneu = rp.plant.joint, rp.plant.pneu
-    Controller(rp.controller).step(0.0, 0.0, 0.0, 2.0, 2.0)
+    """Load every compiled kernel the executor calls per tick before the first deadline (a first
+    call reads the on-disk cache: milliseconds)."""
     # A one-row block's column views count as contiguous: a specialisation of its own, apart from
     # the strided one of every longer block. Both are loaded: a program's chunks are long (else a
     # first-chunk stall), its last chunk may hold one row (else a compile after it, seconds of CPU).
     tmp = np.zeros((2, len(rec.COLUMNS)))
     for b in (2, 1):
         block = tmp[0:b]
-        fill_joint_torque_nm(block[:, rec.THETA], block[:, rec.P1], block[:, rec.P2], joint, block[:, rec.TORQUE])
-    fill_record(tmp[0], 0.0, 0.0, math.nan, 0.0, 0.0, math.nan, np.zeros(OUT_SIZE), np.zeros(N_SIGNALS, dtype=np.int64))
-    accumulate_estimated_flows(pneu, 2e5, 2e5, np.zeros(N_SIGNALS, dtype=np.int64), 0.002, np.zeros(8))
+        fill_joint_torque_nm(block[:, rec.THETA], block[:, rec.P1], block[:, rec.P2], rp.plant.joint, block[:, rec.TORQUE])
+    accumulate_estimated_flows(rp.plant.pneu, 2e5, 2e5, np.zeros(N_SIGNALS, dtype=np.int64), 0.002, np.zeros(8))
+
+
+def _warm_up_experiment(rp: ResolvedParams) -> None:
+    """...and those the experiment adds: the controller, the record fill, telemetry's torque."""
+    warm_up(rp)
+    Controller(rp.controller).step(0.0, 0.0, 0.0, 2.0, 2.0)
+    fill_record(np.zeros(len(rec.COLUMNS)), 0.0, 0.0, math.nan, 0.0, 0.0, math.nan, np.zeros(OUT_SIZE),
+                np.zeros(N_SIGNALS, dtype=np.int64))
     joint_torque_nm(0.0, 0.0, 1.0, 1.0)  # telemetry_message calls it from Python
 
 
@@ -75,7 +80,7 @@ class ExperimentProgram:
         self.telemetry_every = max(1, int(round(1.0 / (TELEMETRY_HZ * self.period_s))))
         self._atm_bar = rp.plant.pneu.atm_pa * 1e-5
         self._joint = rp.plant.joint
-        warm_up(rp)
+        _warm_up_experiment(rp)
 
     def update(self, tick: int, m: Measurement) -> np.ndarray:
         return self.controller.step(tick * self.period_s, m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar)
