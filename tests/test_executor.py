@@ -214,3 +214,17 @@ def test_a_procedure_stored_as_a_run_keeps_its_rows_extras_and_loop(tmp_path: Pa
         assert np.isfinite(extras.lateness_s).all()
     finally:
         store.close()
+
+
+def test_a_programs_missed_deadlines_are_its_own_not_the_previous_programs() -> None:
+    """Each program counts its ticks from 0: the misses of a run just ended must not fill the next
+    procedure's overrun window."""
+    clock = ManualClock()
+    rig = CardPlant(CFG, clock, late=range(0, 10**9), late_s=3 * 0.002)
+    io = guarded(rig)
+    for tick in range(900, 906):  # 6 misses late in an earlier run: one short of loop.overrun_trip = 7
+        io.interlock.note_overrun(tick)
+    rig.late = range(10, 11)  # the procedure itself: one late tick
+    out = run_it("leak test", Executor(io, Heartbeat(clock)))
+    assert not isinstance(out, ProcedureTripped) and not io.interlock.tripped
+    assert out["loop"]["missed"] == 1

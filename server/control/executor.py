@@ -111,6 +111,8 @@ class Executor:
         rig = io.rig
         rig.configure_period(period_s)
         io.interlock.set_tick_period(period_s)
+        if program.watched:
+            io.interlock.clear_overruns()  # its ticks count from 0: an earlier program's misses are not its own
         stop = stop or threading.Event()
         capacity = program.capacity
         timing = LoopTiming.allocate(period_s, capacity)

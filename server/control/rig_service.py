@@ -193,8 +193,8 @@ class RigService:
             return
         if self._activity is not None:
             if self._activity == "run" and not self.interlock.tripped:  # else its trip is the run's end event
-                t_s = self.heartbeat.tick * self._config.controller.sample_time_s
-                self.writer.submit("add_event", self._run_id, t_s, "shutdown", {"reason": reason, "pid": os.getpid()})
+                self.writer.submit("add_event", self._run_id, self._run_time_s(), "shutdown",
+                                   {"reason": reason, "pid": os.getpid()})
             self.interlock.trip(reason)
         self._stop_run.set()
         self._shutdown.set()
@@ -333,6 +333,10 @@ class RigService:
         if self._activity is not None:
             self._go_safe_now("shutdown", {"source": "the web process is stopping", "pid": os.getpid()})
 
+    def _run_time_s(self) -> float:
+        """The running run's time: its ticks so far at its sample time."""
+        return self.heartbeat.tick * self._config.controller.sample_time_s
+
     def _go_safe_now(self, reason: str, detail: dict) -> bool:
         # the run it ends, read before the trip: the loop may end that run before this thread
         # logs the event (seen on a loaded host: a parent_lost e-stop recorded with no run)
@@ -340,8 +344,7 @@ class RigService:
         latched = self.interlock.trip(reason, **detail)
         if latched:
             self.rig.go_safe()
-            t_s = self.heartbeat.tick * self._config.controller.sample_time_s if run_id is not None else None
-            self.writer.submit("add_event", run_id, t_s, reason, detail)
+            self.writer.submit("add_event", run_id, self._run_time_s() if run_id is not None else None, reason, detail)
         self._status(reason)
         return latched
 
@@ -372,7 +375,7 @@ class RigService:
             # the first tick to run with them (give or take the one in progress): the run's record
             # of the gains actually used (docs/reliability.md, "gain changes")
             tick = self.heartbeat.tick
-            t_s = tick * self._config.controller.sample_time_s
+            t_s = self._run_time_s()
         self._config = self._config.model_copy(update={"controller": self._config.controller.model_copy(
             update={"kp": c.kp, "kd": c.kd, "ki": c.ki})})
         detail = {"kp": c.kp, "kd": c.kd, "ki": c.ki} | ({} if tick is None else {"tick": tick})
@@ -650,8 +653,6 @@ class RigService:
         self._config = cfg
         self.rig.prepare_run(cfg)
         self.interlock.rebase_encoder()
-        self.interlock.set_tick_period(cfg.controller.sample_time_s)
-        self.interlock.clear_overruns()  # this run's ticks start at 0
         self.interlock.limits = replace(self.interlock.limits, encoder_counts_per_rev=self.rig.counts_per_rev,
                                         overrun_trip=overrun_trip(self.rig, cfg))
         controller = Controller(rp.controller)
