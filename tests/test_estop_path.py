@@ -232,3 +232,25 @@ def test_a_generated_token_is_printed_once_then_only_its_file(tmp_path: Path) ->
             assert f"Operator token: {token} (generated into {data / 'token'})" in served.log()
         else:
             assert token not in served.log() and f"Operator token: in {data / 'token'}" in served.log()
+
+
+def test_the_estop_listener_comes_back_with_a_restarted_rig_process_and_knows_the_sessions(service: Served) -> None:
+    with httpx.Client(base_url=service.url, timeout=30.0) as c:
+        sid = c.post("/login", data={"token": TOKEN, "name": "Ada"}, follow_redirects=False).cookies[service.cookie]
+    old = httpx.get(service.url + "/api/health").json()["controller_pid"]
+    os.kill(old, signal.SIGKILL)
+    deadline = time.monotonic() + 60
+    while True:  # the supervisor starts a new rig process on the same listener port
+        health = httpx.get(service.url + "/api/health").json()
+        if health["controller_pid"] not in (None, old) and health["status"] == "ok":
+            break
+        assert time.monotonic() < deadline, health
+        time.sleep(0.1)
+    cookie = {"Cookie": f"{service.cookie}={sid}", "Origin": service.url}
+    while (r := httpx.post(service.estop_url, headers=cookie)).status_code != 200:  # the sessions, pushed again
+        assert time.monotonic() < deadline, r.text
+        time.sleep(0.1)
+    assert r.json()["trip"]["detail"]["source"] == "Ada"
+    with httpx.Client(base_url=service.url, headers=AUTH, timeout=30.0) as c:
+        c.post("/api/lease", json={"force": True})
+        assert c.post("/api/reset").status_code == 200
