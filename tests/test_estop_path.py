@@ -51,6 +51,17 @@ def frozen(pid: int):
         os.kill(pid, signal.SIGCONT)
 
 
+def health_until(c: httpx.Client, predicate, timeout_s: float = 5.0) -> dict:
+    """The web process's health once it shows what the rig did: it is the rig's state as last heard,
+    at most one refresh old (server/web/health_cache.py), not a round trip."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        controller = c.get("/api/health").json()["controller"]
+        if predicate(controller) or time.monotonic() > deadline:
+            return controller
+        time.sleep(0.05)
+
+
 def stored_run(data: Path, run_id: int) -> tuple[str, list[str]]:
     """The run's status and event kinds, read from runs.sqlite directly (the web process may be frozen)."""
     with sqlite3.connect(f"file:{data / 'runs.sqlite'}?mode=ro", uri=True, timeout=10.0) as db:
@@ -61,8 +72,6 @@ def stored_run(data: Path, run_id: int) -> tuple[str, list[str]]:
 
 def start_long_run(c: httpx.Client) -> int:
     assert c.post("/api/lease", json={"force": True}).status_code == 200
-    if c.get("/api/health").json()["controller"]["state"] == "tripped":
-        assert c.post("/api/reset").status_code == 200
     r = c.post("/api/runs", json=LONG_RUN)
     assert r.status_code == 201, r.text
     run_id = r.json()["id"]
@@ -79,6 +88,15 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Served:
     s = start_serve(tmp_path_factory.mktemp("estop") / "data", deadman_s=None)
     yield s
     stop_serve(s)
+
+
+@pytest.fixture(autouse=True)
+def idle_rig(service: Served) -> None:
+    """Each test starts on an idle rig, whatever the one before it left."""
+    with httpx.Client(base_url=service.url, headers=AUTH, timeout=30.0) as c:
+        if c.get("/api/health").json()["controller"]["state"] == "tripped":
+            assert c.post("/api/lease", json={"force": True}).status_code == 200
+            assert c.post("/api/reset").status_code == 200
 
 
 def test_health_names_the_estop_url_and_the_banner_prints_it(service: Served) -> None:
@@ -111,7 +129,7 @@ def test_the_estop_url_stops_a_run_while_the_web_process_is_frozen(service: Serv
             # health, still frozen, would not answer; the rig's own answer is the listener's
         status, kinds = wait_for_end(service.data_dir, run_id)
         assert status == "aborted" and "estop" in kinds
-        assert c.get("/api/health").json()["controller"]["trip"]["reason"] == "estop"
+        assert (health_until(c, lambda h: h["trip"] is not None)["trip"] or {}).get("reason") == "estop"
         assert c.post("/api/reset").status_code == 200
 
 
@@ -128,7 +146,7 @@ def test_a_frozen_web_process_ends_the_run_web_lost_and_latches(service: Served)
         assert latch["reason"] == "web_lost"  # a restart comes up tripped too
         run = c.get(f"/api/runs/{run_id}").json()
         assert run["summary"]["ended_by"] == "web_lost"
-        assert c.get("/api/health").json()["controller"]["state"] == "tripped"
+        assert health_until(c, lambda h: h["state"] == "tripped")["state"] == "tripped"
         assert c.post("/api/reset").status_code == 200
 
 
@@ -169,10 +187,6 @@ def test_a_logged_out_session_cannot_use_the_listener(service: Served) -> None:
         assert time.monotonic() < deadline, "a revoked session still stops the rig"
         time.sleep(0.05)
     assert listener_state(service)["state"] in ("idle", "tripped")
-    with httpx.Client(base_url=service.url, headers=AUTH, timeout=30.0) as c:
-        if c.get("/api/health").json()["controller"]["state"] == "tripped":
-            c.post("/api/lease", json={"force": True})
-            assert c.post("/api/reset").status_code == 200
 
 
 def test_health_answers_from_the_last_state_while_the_rig_process_is_frozen(service: Served) -> None:

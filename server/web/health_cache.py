@@ -5,17 +5,22 @@ process only its own work, and the rig process nothing.
 One thread asks the rig process every `period_s`, and at once when poked (a command answered, a
 status message in the telemetry: the state changed). A command's caller refreshes before it
 answers (`refresh_now`), so a client that reads health right after its own e-stop sees the trip.
-An answer older than `stale_s` is reported as not answering.
+An answer older than `stale_s` is reported as not answering. A reader that finds the answer
+older than one missed refresh (the web process was frozen, or the rig process was slow) waits,
+without holding the event loop, up to `catch_up_s` for the refresh it pokes: a process that
+resumes never reports the rig's state from before its freeze as current.
 """
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
 from collections.abc import Callable
 
 HEALTH_PERIOD_S = 1.0
 HEALTH_STALE_S = 2.0
+HEALTH_CATCH_UP_S = 1.0
 
 
 class HealthCache:
@@ -68,6 +73,15 @@ class HealthCache:
         if not current:
             out["error"] = self._error or f"no answer from the rig process for {age:.1f} s"
         return out, current
+
+    async def until_current(self, catch_up_s: float = HEALTH_CATCH_UP_S) -> None:
+        """Return once the answer is no older than 1.5 refresh periods, or after `catch_up_s`."""
+        if self._thread is None or self._clock() - self._at <= 1.5 * self.period_s:
+            return
+        self.poke()
+        deadline = self._clock() + catch_up_s
+        while self._clock() - self._at > 1.5 * self.period_s and self._clock() < deadline:
+            await asyncio.sleep(0.01)
 
     def _main(self) -> None:
         while not self._quit.is_set():

@@ -17,7 +17,9 @@ def service_router() -> APIRouter:
     async def health(svc: Lab) -> dict:
         """Backend, web and controller pids, the controller's state and loop health, telemetry rate,
         and `estop_url`. Answered from the rig's state as last heard (`controller.health_age_s`), on
-        the event loop: no round trip to the rig process, no worker thread."""
+        the event loop: no round trip to the rig process, no worker thread. An answer older than a
+        missed refresh (after a freeze) is brought up to date first, within 1 s."""
+        await svc.health_cache.until_current()
         return svc.health()
 
     @router.get("/api/events", response_model=list[Event], responses=error_responses(422))
