@@ -31,8 +31,9 @@ class JointParams(NamedTuple):
     eps_c_pct: float
     length_c1_m: float  # |B1D1| at theta_c = 0
     length_c2_m: float
-    force_scale: float  # 1 for the plant; 1 + deviation for the controller's model
+    force_scale: float  # model.muscle.force_scale; times 1 + deviation.force for the controller's model
     dead_volume_m3: float
+    volume_scale: float  # the muscle's own volume (2.3) over the fit's; 1 = Table 2.2
 
 
 @kernel(inline="always")
@@ -80,7 +81,7 @@ def muscle_geometry_sc(
     f = force_function(eps)
     t = jp.force_scale * l02 * f * r  # (2.4)-(2.5)
     dt = jp.force_scale * l02 * (force_function_slope(eps) * deps * r + f * dr)
-    l03_m3 = jp.l0_m * jp.l0_m * jp.l0_m * 1e-6  # ml -> m^3
+    l03_m3 = jp.volume_scale * jp.l0_m * jp.l0_m * jp.l0_m * 1e-6  # ml -> m^3
     vol = l03_m3 * volume_function(eps) + jp.dead_volume_m3
     dvol = l03_m3 * volume_function_slope(eps) * deps
     return eps, t, dt, vol, dvol
