@@ -180,6 +180,14 @@ class JointConfig(_Section):
 
 class MuscleConfig(_Section):
     l0_mm: float = Field(110.0, ge=50.0, le=300.0, description="muscle full length l0 (mm)")
+    force_scale: float = Field(
+        1.0, ge=0.5, le=1.5, description="the muscle's force function over the fit of Table 2.1 (plant and model)"
+    )
+    volume_scale: float = Field(
+        1.0, ge=0.5, le=1.5,
+        description="the muscle's enclosed volume over the fit of Table 2.2 (plant and model; the fit's offset "
+                    "is a constant volume, model.pneumatics.dead_volume_ml)",
+    )
 
 
 class PneumaticsConfig(_Section):

@@ -20,7 +20,8 @@ from ppam_core.velocity_filter import PASS_THROUGH, lowpass_coefficients
 CALCULATED_PS_POINTS = 200  # z of (3.13); SPEC §8 asks z >= 100
 
 
-def joint_params(cfg: ExperimentConfig, force_scale: float = 1.0) -> JointParams:
+def joint_params(cfg: ExperimentConfig, force_error: float = 0.0) -> JointParams:
+    """The joint of the plant; with `force_error` (deviation.force) the controller's model of it."""
     j, m = cfg.model.joint, cfg.model.muscle
     b, lb, d, alpha = j.b_mm * 1e-3, j.lb_mm * 1e-3, j.d_mm * 1e-3, math.radians(j.alpha_deg)
     lc = central_rod_length_m(b, lb, d, alpha)  # symmetric design: both rods equal at theta_c
@@ -28,7 +29,8 @@ def joint_params(cfg: ExperimentConfig, force_scale: float = 1.0) -> JointParams
         l0_m=m.l0_mm * 1e-3, b1_m=b, b2_m=b, lb_m=lb, d1_m=d, d2_m=d,
         sin_alpha1=math.sin(alpha), cos_alpha1=math.cos(alpha), sin_alpha2=math.sin(alpha),
         cos_alpha2=math.cos(alpha), eps_c_pct=j.eps_c_pct, length_c1_m=lc, length_c2_m=lc,
-        force_scale=force_scale, dead_volume_m3=cfg.model.pneumatics.dead_volume_ml * 1e-6,
+        force_scale=m.force_scale * (1.0 + force_error), dead_volume_m3=cfg.model.pneumatics.dead_volume_ml * 1e-6,
+        volume_scale=m.volume_scale,
     )
 
 
@@ -77,7 +79,7 @@ def calculated_ps_for(cfg: ExperimentConfig) -> float:
     est = estimated_model(cfg.model.pendulum, cfg.deviation)
     span = tp.sweep_s if tp.kind == CHIRP else 1.0 / tp.f0_hz
     return float(calculated_ps_nm(
-        joint_params(cfg, 1.0 + cfg.deviation.force), cfg.model.pneumatics.polytropic_n,
+        joint_params(cfg, cfg.deviation.force), cfg.model.pneumatics.polytropic_n,
         cfg.model.pneumatics.atm_bar_abs, est.inertia_kgm2, est.gravity_moment_nm, tp,
         tp.approach_s + tp.hold_s, span, CALCULATED_PS_POINTS,
     ))
@@ -96,7 +98,7 @@ def controller_params(cfg: ExperimentConfig) -> ControllerParams:
         velocity_filter=(lowpass_coefficients(c.velocity_cutoff_hz, c.sample_time_s) if c.velocity_filter
                          else PASS_THROUGH),
         levels=levels_from_config(c.bangbang), inertia_hat=est.inertia_kgm2,
-        gravity_moment_hat=est.gravity_moment_nm, joint_hat=joint_params(cfg, 1.0 + cfg.deviation.force),
+        gravity_moment_hat=est.gravity_moment_nm, joint_hat=joint_params(cfg, cfg.deviation.force),
         n=cfg.model.pneumatics.polytropic_n, p_atm_bar=cfg.model.pneumatics.atm_bar_abs,
         release_s=tp.release_s, trajectory=tp, ps_online_scale=1.0 + cfg.deviation.ps,
         release_vent=cfg.trajectory.release_valves == "vented",
