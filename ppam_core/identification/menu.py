@@ -1,8 +1,10 @@
 """The parameters `ppam identify` can estimate: dotted config keys with their search bounds.
 
 The thesis leaves exactly these to be measured on the rig (L1397, L1444, L1013-1015, L1536,
-L1568-1572): the mass at the link end, joint friction, the polytropic exponent, the dead volume
-of fittings and tubing, and the valves' ISO 6358 conductance and critical pressure ratio.
+L1568-1572): the mass at the link end, joint friction, the muscle's force and volume functions
+(scale factors on the fits of Tables 2.1/2.2: "no experimental data on the volume", L1536), the
+polytropic exponent, the dead volume of fittings and tubing, and the valves' ISO 6358 conductance
+and critical pressure ratio.
 """
 
 from __future__ import annotations
@@ -30,8 +32,13 @@ ANGLE = ("theta_rad",)
 MENU: dict[str, MenuEntry] = {e.key: e for e in (
     MenuEntry("model.pendulum.m1_kg", (1.0, 12.0), "kg", "point mass at the link end (inertia and gravity moment)", ANGLE),
     MenuEntry("model.pendulum.friction_nms", (0.0, 2.0), "N m s/rad", "viscous joint friction", ANGLE),
+    MenuEntry("model.muscle.force_scale", (0.5, 1.5), "", "the muscle's force function / the fit of Table 2.1",
+              ANGLE + PRESSURES_AND_VALVES),
+    MenuEntry("model.muscle.volume_scale", (0.5, 1.5), "", "the muscle's volume function / the fit of Table 2.2",
+              PRESSURES_AND_VALVES),
     MenuEntry("model.pneumatics.polytropic_n", (1.0, 1.4), "", "polytropic exponent of (3.17)", PRESSURES_AND_VALVES),
-    MenuEntry("model.pneumatics.dead_volume_ml", (0.0, 50.0), "ml", "dead volume of fittings and tubing per muscle",
+    MenuEntry("model.pneumatics.dead_volume_ml", (0.0, 50.0), "ml",
+              "dead volume of fittings and tubing per muscle (with the volume fit's offset: both are a constant volume)",
               PRESSURES_AND_VALVES),
     MenuEntry("model.pneumatics.valve_c", (5.0, 80.0), "Std.l/min/bar", "ISO 6358 conductance per valve",
               PRESSURES_AND_VALVES),
