@@ -1,5 +1,9 @@
 """Writing runs and simulations to files: CSV time series, the resolved config as TOML, JSON.
 
+A CSV's header cells are `name [unit]` (`p1_bar [bar gauge]`, `kp [1/s^2]`): the name as the
+stored column (ppam_core.records.COLUMN_SPECS), the unit in brackets, pressures saying gauge or
+abs; `csv_column_names` reads the names back.
+
 A run's exports carry the PID gains in force at every tick (columns kp, kd, ki after
 ppam_core.simulate.COLUMNS): the run's configured gains from t = 0, then each `set_gains`
 event of the run from its run time `t_s` on (docs/reliability.md, "gain changes"). The column
@@ -18,8 +22,30 @@ import numpy as np
 import tomli_w
 
 from ppam_core.config import ExperimentConfig
+from ppam_core.records import COLUMN_SPECS, Column
 
 GAIN_COLUMNS = ("kp", "kd", "ki")
+# u of (3.4), an angular acceleration: kp e + kd de/dt + ki integral(e dt) with e in rad, so 1/s^2, 1/s, 1/s^3
+GAIN_SPECS = (
+    Column("kp", "1/s^2", "proportional gain in force"),
+    Column("kd", "1/s", "derivative gain in force"),
+    Column("ki", "1/s^3", "integral gain in force"),
+)
+EXPORT_SPECS = {c.name: c for c in (*COLUMN_SPECS, *GAIN_SPECS)}
+
+
+def column_spec(name: str) -> Column:
+    """Unit and description of an exported column (KeyError for a name no export writes)."""
+    return EXPORT_SPECS[name]
+
+
+def csv_header(columns: tuple[str, ...] | list[str]) -> list[str]:
+    return [f"{name} [{column_spec(name).unit}]" for name in columns]
+
+
+def csv_column_names(header: list[str]) -> list[str]:
+    """The column names of a CSV header, with or without its `[unit]` suffixes."""
+    return [cell.split(" [", 1)[0].strip() for cell in header]
 
 
 def config_toml(cfg: ExperimentConfig) -> str:
@@ -30,11 +56,11 @@ PIECE_CHARS = 256 * 1024  # a streamed CSV piece: small next to the web process,
 
 
 def csv_chunks(columns: tuple[str, ...] | list[str], batches: Iterable[np.ndarray]) -> Iterator[str]:
-    """The CSV text (header, then one line per row, 9 significant digits) in pieces of about
-    PIECE_CHARS: a streamed download holds one batch of rows and one piece, not the run."""
+    """The CSV text (header `name [unit]`, then one line per row, 9 significant digits) in pieces
+    of about PIECE_CHARS: a streamed download holds one batch of rows and one piece, not the run."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(columns)
+    writer.writerow(csv_header(columns))
     for rows in batches:
         for row in rows:
             writer.writerow([f"{v:.9g}" for v in row])

@@ -1,16 +1,19 @@
 """MAT-file export of one run (MATLAB 5 format: MATLAB, Octave and scipy.io.loadmat read it).
 
 One variable per channel (column vectors named as the CSV columns, kp/kd/ki included), `gains`
-(one row per change: t_s, kp, kd, ki), the configuration twice:
-`config_toml` (text, exact) and `config` (a struct of structs, for `config.trajectory.frequency_hz`
-in MATLAB), plus `summary` when the run has one and `run_id`/`status`.
+(one row per change: t_s, kp, kd, ki; its columns named with units in `gains_columns`), the
+configuration twice: `config_toml` (text, exact) and `config` (a struct of structs, for
+`config.trajectory.frequency_hz` in MATLAB), plus `summary` when the run has one and
+`run_id`/`status`. `units` (a struct: `units.p1_bar` is 'bar gauge', `units.kp` '1/s^2') gives
+every column's unit, and `descriptions` says in words what every variable holds, unit included.
+docs/dashboard.md ("Downloads") lists the layout.
 
 Written incrementally, so that a download holds one batch of samples, not the run (a 600 s run
 at 1 ms is 96 MB of samples): a MAT v5 file is a 128-byte header followed by independent data
 elements, and a channel's element (an uncompressed n x 1 double matrix) has a size known from
 the sample count alone, so its tag is written first and its values streamed after it, batch by
-batch. The small variables (config, summary, ids) are written by scipy.io.savemat into a buffer
-whose header is the file's header and whose elements follow the channels.
+batch. The small variables (config, summary, ids, units) are written by scipy.io.savemat into a
+buffer whose header is the file's header and whose elements follow the channels.
 """
 
 from __future__ import annotations
@@ -24,13 +27,29 @@ from typing import Any
 import numpy as np
 
 from ppam_core.config import ExperimentConfig
+from ppam_core.records import COLUMNS
 from server.runs.document import RunDocument
-from server.runs.export import GAIN_COLUMNS, config_toml, gain_schedule, with_gains
+from server.runs.export import GAIN_COLUMNS, column_spec, config_toml, csv_header, gain_schedule, with_gains
 
 # MAT v5 data types and array class (MATLAB "MAT-File Format", Table 1-1 and 1-3)
 MI_INT8, MI_INT32, MI_UINT32, MI_DOUBLE, MI_MATRIX = 1, 5, 6, 9, 14
 MX_DOUBLE_CLASS = 6
 HEADER_BYTES = 128
+EXPORTED_COLUMNS = COLUMNS + GAIN_COLUMNS  # what a run's MAT file holds as column vectors
+GAIN_TABLE_COLUMNS = ("t_s", *GAIN_COLUMNS)
+# what the non-column variables hold, for `descriptions`
+VARIABLE_DESCRIPTIONS = {
+    "gains": "the gain schedule, one row per change (columns in gains_columns): the configured gains "
+             "from t_s = 0, then each change from the run time it took effect",
+    "gains_columns": "the columns of gains, name [unit]",
+    "config_toml": "the run's configuration as TOML text (exact)",
+    "config": "the run's configuration as a struct of structs (config.trajectory.frequency_hz)",
+    "summary": "the run's energy, tracking and loop summary (names carry their units: exergy_in_j, rms_error_deg)",
+    "run_id": "the run's id in runs.sqlite",
+    "status": "the run's status when the file was written: running, done, aborted or failed",
+    "units": "every column's unit, by column name",
+    "descriptions": "what every variable holds, unit included",
+}
 
 
 def _matlab_struct(value: Any) -> Any:
@@ -49,12 +68,22 @@ def _matlab_struct(value: Any) -> Any:
     return value
 
 
+def column_descriptions(columns: tuple[str, ...]) -> dict[str, str]:
+    return {name: f"{column_spec(name).description} ({column_spec(name).unit})" for name in columns}
+
+
 def small_variables_mat(run_id: int, status: str, config: ExperimentConfig, summary: dict | None,
-                        gains: np.ndarray) -> bytes:
+                        gains: np.ndarray, columns: tuple[str, ...] = EXPORTED_COLUMNS) -> bytes:
     """A complete MAT file of the run's non-sample variables (its header is reused); `gains` is
-    the run's gain schedule (export.gain_schedule)."""
+    the run's gain schedule (export.gain_schedule), `columns` the column vectors the file holds."""
+    described = {**column_descriptions(columns), **VARIABLE_DESCRIPTIONS}
+    if not summary:
+        del described["summary"]
     variables: dict[str, Any] = {
         "gains": gains,
+        "gains_columns": np.array(csv_header(GAIN_TABLE_COLUMNS), dtype=object),
+        "units": {name: column_spec(name).unit for name in columns},
+        "descriptions": described,
         "config_toml": config_toml(config),
         "config": _matlab_struct(config.model_dump(exclude_none=True)),
         "run_id": run_id,
@@ -106,6 +135,6 @@ def mat_chunks(small_mat: bytes, columns: tuple[str, ...], n_rows: int,
 
 def mat_bytes(doc: RunDocument) -> bytes:
     schedule = gain_schedule(doc.config, doc.events)
-    small = small_variables_mat(doc.id, doc.status, doc.config, doc.summary, schedule)
-    return b"".join(mat_chunks(small, tuple(doc.columns) + GAIN_COLUMNS, doc.rows.shape[0],
-                               lambda: [with_gains(doc.rows, schedule)]))
+    columns = tuple(doc.columns) + GAIN_COLUMNS
+    small = small_variables_mat(doc.id, doc.status, doc.config, doc.summary, schedule, columns)
+    return b"".join(mat_chunks(small, columns, doc.rows.shape[0], lambda: [with_gains(doc.rows, schedule)]))
