@@ -14,7 +14,7 @@ from mat_reader import load_mat
 from serve_process import AUTH, TOKEN, Served, wait_status
 
 from ppam_core.records import COLUMNS
-from server.runs.export import GAIN_COLUMNS
+from server.runs.export import GAIN_COLUMNS, csv_header
 
 
 def run_count(api: httpx.Client) -> int:
@@ -113,7 +113,7 @@ def test_run_to_done_with_summary_and_downloads(api: httpx.Client, op: httpx.Cli
     csv = api.get(f"/api/runs/{run_id}/data.csv")
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
     lines = csv.text.strip().splitlines()
-    assert lines[0].split(",") == list(COLUMNS) + list(GAIN_COLUMNS) and len(lines) == 1001
+    assert lines[0].split(",") == csv_header(COLUMNS + GAIN_COLUMNS) and len(lines) == 1001
 
     mat = load_mat(api.get(f"/api/runs/{run_id}/data.mat").content)
     assert mat["theta_rad"].shape == (1000,)

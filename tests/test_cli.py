@@ -42,7 +42,7 @@ def test_simulate_out_writes_csv_and_resolved_config(tmp_path):
     assert proc.returncode == 0, proc.stderr
     with open(tmp_path / "data.csv") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0][:2] == ["t_s", "theta_rad"]
+    assert rows[0][:2] == ["t_s [s]", "theta_rad [rad]"]
     assert len(rows) == 1 + 500
     config = tomllib.loads((tmp_path / "config.toml").read_text())
     assert config["run"]["duration_s"] == 1.0 and config["controller"]["kp"] == 400.0

@@ -37,7 +37,6 @@ from ppam_core.records import COL
 from ppam_core.signals import SAFE_SIGNALS
 from server.control.latch import load_latch
 from server.datadir import claim_data_dir
-from server.runs.export import GAIN_COLUMNS
 from server.runs.storage import RunStore
 
 PPAM = Path(sys.executable).with_name("ppam")
@@ -134,7 +133,7 @@ def test_a_mid_run_gain_change_is_a_timed_event_and_in_the_exports_and_reset_dur
 
     lines = op.get(f"/api/runs/{run_id}/data.csv").text.strip().splitlines()
     header = lines[0].split(",")
-    assert header[-3:] == list(GAIN_COLUMNS)
+    assert header[-3:] == ["kp [1/s^2]", "kd [1/s]", "ki [1/s^3]"]
     table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
     t, kp, kd, ki = table[:, 0], table[:, -3], table[:, -2], table[:, -1]
     before, after = t < t_change - 1e-9, t >= t_change - 1e-9

@@ -34,7 +34,7 @@ from ppam_core.signals import SAFE_SIGNALS
 from server.control.rig_client import RigClient, wait_for
 from server.control.rt_loop import chunk_ticks
 from server.runs.document import load_run_document
-from server.runs.export import csv_text
+from server.runs.export import csv_column_names, csv_text
 from server.runs.mat_export import mat_bytes
 from server.runs.storage import RunStore
 
@@ -104,7 +104,7 @@ def kill_9_of_the_controller_mid_run(tmp_path: Path) -> dict:
         doc = load_run_document(store, run_id)
         assert doc.status == "aborted" and np.array_equal(doc.rows, rows)
         parsed = list(csv.reader(io.StringIO(csv_text(doc.columns, doc.rows))))
-        assert tuple(parsed[0]) == COLUMNS and len(parsed) == rows.shape[0] + 1
+        assert tuple(csv_column_names(parsed[0])) == COLUMNS and len(parsed) == rows.shape[0] + 1
         assert np.allclose(np.array(parsed[1:], dtype=float), rows, rtol=1e-8, atol=1e-12)
         assert mat_bytes(doc)[:6] == b"MATLAB"
 

@@ -26,7 +26,7 @@ from serve_process import TOKEN, start_serve, stop_serve, wait_status
 
 from ppam_core.records import COLUMNS
 from server.control.rig_client import wait_for
-from server.runs.export import GAIN_COLUMNS
+from server.runs.export import GAIN_COLUMNS, csv_header
 from server.runs.storage import RunStore
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -64,7 +64,7 @@ def _check_downloads(api: httpx.Client, run_id: int, samples: int) -> None:
     csv = api.get(f"/api/runs/{run_id}/data.csv")
     assert csv.status_code == 200
     lines = csv.text.strip().splitlines()
-    assert lines[0].split(",") == list(COLUMNS) + list(GAIN_COLUMNS) and len(lines) == samples + 1
+    assert lines[0].split(",") == csv_header(COLUMNS + GAIN_COLUMNS) and len(lines) == samples + 1
     t = [float(line.split(",")[0]) for line in lines[1:]]
     assert t == sorted(t)
     mat = api.get(f"/api/runs/{run_id}/data.mat")

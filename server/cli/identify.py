@@ -32,13 +32,14 @@ def parse_bounds(text: str) -> tuple[str, tuple[float, float]]:
 
 def _csv_records(args: argparse.Namespace, cfg: ExperimentConfig, needs: tuple[str, ...]) -> list[Record]:
     from ppam_core.identification.record import record_from_columns
+    from server.runs.export import csv_column_names
 
     records = []
     for path in args.csv:
         try:
             with path.open(newline="") as f:
                 reader = csv.reader(f)
-                header = next(reader, [])
+                header = csv_column_names(next(reader, []))
                 rows = np.array([[float(x) for x in row] for row in reader if row], dtype=np.float64)
         except OSError as exc:
             raise ConfigError([f"--csv {path}: {exc.strerror}"]) from None
