@@ -28,6 +28,7 @@ from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_sta
 from stored_runs import store_simulated_run
 
 from ppam_core.records import COLUMNS
+from server.runs.export import GAIN_COLUMNS, csv_header
 from server.runs.storage import RunStore
 
 MAX_VIEWERS = 3
@@ -243,7 +244,7 @@ def test_streamed_csv_and_mat_equal_the_stored_samples(served: Served, stored: t
         r = c.get(f"/api/runs/{run_id}/data.csv")
         assert r.status_code == 200 and "content-length" not in r.headers  # streamed (chunked)
         lines = list(csv.reader(io.StringIO(r.text)))
-        assert lines[0] == [*COLUMNS, "kp", "kd", "ki"] and len(lines) == expected.shape[0] + 1
+        assert lines[0] == csv_header(COLUMNS + GAIN_COLUMNS) and len(lines) == expected.shape[0] + 1
         got = np.array(lines[1:], dtype=float)
         np.testing.assert_allclose(got[:, :len(COLUMNS)], expected, rtol=1e-8, atol=1e-300)  # 9 significant digits
         assert (got[:, len(COLUMNS):] == [400.0, 40.0, 0.0]).all()  # the configured gains (no change in this run)

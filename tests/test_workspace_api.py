@@ -20,6 +20,7 @@ from ppam_core.config import build_config
 from ppam_core.records import COL
 from ppam_core.simulate import simulate
 from server.runs.decimate import minmax
+from server.runs.export import csv_column_names
 
 SHORT = {"run": {"duration_s": 2.0}, "energy": {"start_s": 0.5}}
 
@@ -48,7 +49,7 @@ def runs(served: Served) -> dict[str, int]:
 def stored(api: httpx.Client, run_id: int) -> dict[str, np.ndarray]:
     rows = list(csv.reader(io.StringIO(api.get(f"/api/runs/{run_id}/data.csv").text)))
     data = np.array(rows[1:], dtype=float)
-    return {name: data[:, i] for i, name in enumerate(rows[0])}
+    return {name: data[:, i] for i, name in enumerate(csv_column_names(rows[0]))}
 
 
 def test_minmax_decimation_keeps_each_buckets_extremes_in_the_order_they_occur() -> None:

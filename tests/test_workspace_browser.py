@@ -173,7 +173,7 @@ def test_stored_runs_review_overlay_compare_with_simulation_and_download(page, l
     shot(page, "workspace_simulation")
 
     # every download format of the reviewed run
-    signatures = {"CSV": (".csv", b"t_s,"), "MAT": (".mat", b"MATLAB 5.0"), "MCAP": (".mcap", b"\x89MCAP0\r\n"),
+    signatures = {"CSV": (".csv", b"t_s [s],"), "MAT": (".mat", b"MATLAB 5.0"), "MCAP": (".mcap", b"\x89MCAP0\r\n"),
                   "PDF report": ("_report.pdf", b"%PDF"), "JSON report": ("_report.json", b"{")}
     for name, (suffix, magic) in signatures.items():
         with page.expect_download() as dl:
