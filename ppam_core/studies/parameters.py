@@ -50,6 +50,9 @@ MODEL_CHANGES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("muscle length l0 115 mm (+5 mm)", {"model": {"muscle": {"l0_mm": 115.0}}}),
     ("dead volume 10 ml", {"model": {"pneumatics": {"dead_volume_ml": 10.0}}}),
     ("polytropic n 1.2", {"model": {"pneumatics": {"polytropic_n": 1.2}}}),
+    ("force function −10 %", {"model": {"muscle": {"force_scale": 0.9}}}),
+    ("force function +10 %", {"model": {"muscle": {"force_scale": 1.1}}}),
+    ("volume function +10 %", {"model": {"muscle": {"volume_scale": 1.1}}}),
 )
 TABLE_4_3_HZ = tuple(sorted(TABLE_4_3))
 
