@@ -68,13 +68,17 @@ from server.control.programs import (
     Steps,
     run_procedure,
 )
+from server.control.rest import Rest, rest_steps
 from server.control.rig_check import check_channels, check_swing, check_valve
 from server.control.rig_check_plan import SWING_DEG, SWING_RECORD_S
 from server.control.rig_check_plan import summary as rig_check_summary
 from server.control.rt_loop import WALL_CLOCK, Heartbeat, LoopClock, Watchdog, check_period, chunk_ticks
 from server.control.valve_test import run_leak_test, run_valve_test
 from server.datadir import claim_data_dir
+from server.runs.series_store import RESUMABLE
 from server.runs.storage import TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
+from server.series.plan import SeriesPlan, plan_from_body
+from server.series.progress import next_run, objective_of, optimum_document, tracking_of
 
 # The rig at rest read by a procedure (the rig check's channels and swing, calibration points)
 READ_PERIOD_S = 0.02
@@ -160,6 +164,8 @@ class RigService:
         self._lock = threading.Lock()
         self._activity: str | None = None
         self._run_id: int | None = None
+        self._series_id: int | None = None
+        self._series_end: str | None = None  # how an operator ended the series: cancelled | stopped
         self._stop_run = threading.Event()
         self._shutdown = threading.Event()
         self._controller: Controller | None = None
@@ -173,6 +179,7 @@ class RigService:
         self._thread = threading.Thread(target=self._rt_main, name="ppam-rt", daemon=True)
         stale = self.writer.call("abort_unfinished", "rig process restarted (the previous one died)")
         self.stale_runs_aborted = stale
+        self.writer.call("stop_unfinished_series", "the rig process restarted (the previous one stopped or died)")
         # the latch outlives the process: start tripped with the stored cause, until reset
         stored = load_latch(self.data_dir)
         if stored is not None:
@@ -192,7 +199,7 @@ class RigService:
         if self._shutdown.is_set():
             return
         if self._activity is not None:
-            if self._activity == "run" and not self.interlock.tripped:  # else its trip is the run's end event
+            if self._run_id is not None and not self.interlock.tripped:  # else its trip is the run's end event
                 self.writer.submit("add_event", self._run_id, self._run_time_s(), "shutdown",
                                    {"reason": reason, "pid": os.getpid()})
             self.interlock.trip(reason)
@@ -215,17 +222,17 @@ class RigService:
     def state(self) -> str:
         if self.interlock.tripped:
             return "tripped"
-        return "running" if self._activity == "run" else "idle"
+        return "running" if self._activity in ("run", "series") else "idle"
 
     @property
     def activity(self) -> str | None:
-        """What drives the rig now (run, valve_test, leak_test, rig_check, calibration), None when idle."""
+        """What drives the rig now (run, series, valve_test, leak_test, rig_check, calibration), None when idle."""
         return self._activity
 
     def safety_state(self) -> dict:
         """The rig's state in a few fields (the e-stop listener's GET /state and part of health())."""
         rec = self.interlock.trip_record
-        return {"state": self.state, "activity": self._activity, "run_id": self._run_id,
+        return {"state": self.state, "activity": self._activity, "run_id": self._run_id, "series_id": self._series_id,
                 "trip": None if rec is None else {"reason": rec.reason, "detail": rec.detail,
                                                   "wall_time_s": rec.wall_time_s}}
 
@@ -311,9 +318,55 @@ class RigService:
             time.sleep(0.02)
 
     def stop_run(self) -> bool:
-        """End the active run at the next tick (status done, valves closed); False if none."""
-        if self._activity != "run":
+        """End the active run at the next tick (status done, valves closed); False if none. A
+        run of a series ends its series `stopped` (resumable)."""
+        if self._run_id is None or self._activity not in ("run", "series"):
             return False
+        self._series_end = self._series_end or "stopped"
+        self._stop_run.set()
+        return True
+
+    # -- series ----------------------------------------------------------------------------------
+    def start_series(self, plan: dict | SeriesPlan) -> int:
+        """Validate the whole plan, store it, hand it to the loop; returns the series id at once.
+        `plan.config` is the complete configuration of its runs but for the varied keys."""
+        p = plan if isinstance(plan, SeriesPlan) else plan_from_body(plan, {})
+        with self._lock:
+            self._refuse_if_storage_failed()
+            self._refuse_if_busy()
+            series_id = self.writer.call("create_series", p.model_dump(mode="json"))
+            self._queue_series(series_id, p)
+        self._status("series_queued", series_id=series_id)
+        return series_id
+
+    def resume_series(self, series_id: int) -> int:
+        """Continue a stopped series (a trip, Ctrl-C, a restart) with the runs it has not made."""
+        with self._lock:
+            self._refuse_if_storage_failed()
+            self._refuse_if_busy()
+            rec = self.writer.call("get_series", series_id)
+            if rec is None:
+                raise ValueError(f"no series {series_id}")
+            if rec.status not in RESUMABLE:
+                raise Refused(f"series {series_id} is {rec.status}: only a stopped series resumes")
+            p = SeriesPlan.model_validate(rec.plan)
+            self.writer.call("set_series", series_id, "running", None)
+            self._queue_series(series_id, p)
+        self._status("series_queued", series_id=series_id)
+        return series_id
+
+    def _queue_series(self, series_id: int, plan: SeriesPlan) -> None:
+        self._begin("series")
+        self._series_id = series_id
+        self._series_end = None
+        self._jobs.put(_Job("series", {"series_id": series_id, "plan": plan}))
+
+    def end_series(self, how: str = "stopped") -> bool:
+        """End the running series: its current run ends `stopped` (`done`, its data kept) and the
+        series `stopped` (resumable: Ctrl-C, SIGTERM) or `cancelled`; False if none runs."""
+        if self._activity != "series":
+            return False
+        self._series_end = how
         self._stop_run.set()
         return True
 
@@ -500,8 +553,8 @@ class RigService:
                 with self._lock:
                     self._activity = None
                     self._controller = None
-                    if job.kind == "run":
-                        self._run_id = None
+                    self._run_id = None
+                    self._series_id = None
                 self._status(f"{job.kind}_ended")
                 # Answered only now: a caller that starts its next step at once (the rig check's
                 # steps, a script's valve tests) must find this activity ended, not "busy".
@@ -552,6 +605,8 @@ class RigService:
     def _execute(self, job: _Job) -> Any:
         if job.kind == "run":
             return self._execute_run(job.args["cfg"], job.args["rp"], job.args["run_id"])
+        if job.kind == "series":
+            return self._execute_series(job.args["series_id"], job.args["plan"])
         cfg = job.args.get("config") or self._config
         rp = resolve(cfg)
         period = cfg.controller.sample_time_s
@@ -648,7 +703,78 @@ class RigService:
                                     status)
         return checks
 
-    def _execute_run(self, cfg: ExperimentConfig, rp: ResolvedParams, run_id: int) -> dict:
+    def _execute_series(self, series_id: int, plan: SeriesPlan) -> dict:
+        """The series' runs in turn on the loop, each after a rest; the plan's next run is read
+        from the runs stored so far, so a resumed series makes only those it has not made."""
+        try:
+            return self._series_runs(series_id, plan)
+        except BaseException as exc:  # the rig is made safe by the caller; the series says why it ended
+            status = "stopped" if isinstance(exc, StorageError | Refused) else "failed"
+            self._end_series(series_id, plan, status, {"reason": type(exc).__name__, "detail": str(exc)})
+            raise
+
+    def _series_runs(self, series_id: int, plan: SeriesPlan) -> dict:
+        w = self.writer
+        self._status("series_started", series_id=series_id)
+        while True:
+            runs = w.call("series_runs", series_id)
+            nxt = next_run(plan, runs)
+            if nxt is None:
+                return self._end_series(series_id, plan, "done", None)
+            if self._stop_run.is_set() or self.interlock.tripped:
+                return self._end_series(series_id, plan, self._series_end or "stopped",
+                                        self._series_cause("before its next run"))
+            cfg = plan.run_config({}, nxt.values)
+            rest = self._rest(plan, cfg)
+            if rest is None:
+                return self._end_series(series_id, plan, self._series_end or "stopped", self._series_cause("at rest"))
+            self._refuse_if_it_cannot_fit(cfg)
+            run_id = w.call("create_run", cfg.model_dump(mode="json"), self.versions, self.backend, "queued")
+            with self._lock:
+                self._run_id = run_id
+            tag = {"id": series_id, "index": nxt.index, "rest": rest.as_dict()}
+            result = self._execute_run(cfg, resolve(cfg), run_id, series=tag)
+            summary = result["summary"]
+            counted = result["status"] == "done" and summary.get("end") == "completed"
+            w.call("add_series_run", series_id, {
+                "run_id": run_id, "index": nxt.index, "point": nxt.point, "values": nxt.values,
+                "objective": objective_of(summary, plan.objective), "tracking_rms_deg": tracking_of(summary),
+                "counted": counted})
+            self._status("series_progress", series_id=series_id, run_id=run_id, index=nxt.index)
+            if not counted:
+                return self._end_series(series_id, plan, self._series_end or "stopped",
+                                        self._series_cause(f"in run {run_id}", summary.get("ended_by")))
+
+    def _series_cause(self, where: str, ended_by: str | None = None) -> dict:
+        trip = self.interlock.trip_record
+        if trip is not None:
+            return {"reason": trip.reason, "detail": f"the rig tripped {where}", **{"trip": trip.detail}}
+        if self._series_end is not None:
+            return {"reason": self._series_end, "detail": f"ended by the operator {where}"}
+        return {"reason": ended_by or "stopped", "detail": f"the run ended {ended_by or 'early'} {where}"}
+
+    def _end_series(self, series_id: int, plan: SeriesPlan, status: str, cause: dict | None) -> dict:
+        runs = self.writer.call("series_runs", series_id)
+        optimum = optimum_document(plan, runs)
+        self.writer.call("set_series", series_id, status, cause, optimum)
+        self._status("series_ended", series_id=series_id, series_status=status)
+        return {"series_id": series_id, "status": status, "cause": cause, "optimum": optimum,
+                "n_runs": sum(1 for r in runs if r.counted)}
+
+    def _rest(self, plan: SeriesPlan, cfg: ExperimentConfig) -> Rest | None:
+        """Vent and wait until still, at most plan.rest_s; None when a trip or a stop ended it."""
+        if plan.rest_s <= 0.0:
+            return Rest(0.0, 0.0, False)
+        program = ProcedureProgram("rest", rest_steps(plan.rest_s, plan.settle_deg, READ_PERIOD_S), resolve(cfg),
+                                   READ_PERIOD_S, plan.rest_s + 1.0, self.io, telemetry_every=1)
+        try:
+            rest, _ = run_procedure(self.executor, program, self._stop_run)
+        except (ProcedureTripped, ProcedureRefused):
+            return None
+        return rest
+
+    def _execute_run(self, cfg: ExperimentConfig, rp: ResolvedParams, run_id: int, series: dict | None = None) -> dict:
+        """`series`: the run is one of a series ({"id", "index"}); the series keeps the rig."""
         w = self.writer
         self._config = cfg
         self.rig.prepare_run(cfg)
@@ -670,7 +796,8 @@ class RigService:
         outcome = self.executor.run(ExperimentProgram(controller, rp, n_ticks, run_id), stop=self._stop_run,
                                     on_chunk=on_chunk, on_telemetry=self.emit)
         with self._lock:  # the loop has ended: the rig is free before its record is written, so
-            self._activity = None  # whoever sees the run ended in the database may reset at once
+            if series is None:  # whoever sees the run ended in the database may reset at once
+                self._activity = None
             self._controller = None
             self._run_id = None
         loop = outcome.timing.summary()
@@ -693,6 +820,8 @@ class RigService:
         figures = recorded_summary(cfg, outcome.records, outcome.accumulators) or {"energy": None, "tracking": None,
                                                                                    "ps": None}
         summary = {**figures, "ticks": outcome.ticks, "samples": samples, "end": outcome.end, "ended_by": ended_by}
+        if series is not None:
+            summary["series"] = series
         if outcome.end == "stopped":
             w.submit("add_event", run_id, t_end, "operator_stop", {})
         if outcome.error:

@@ -9,7 +9,8 @@ Tables
   ticks. `data` is the chunk's (n, len(columns)) float64 array in the run's column layout;
   `extra` is (n, len(EXTRA_COLUMNS)): the air/exergy accumulators at the end of each
   tick (plant layout, zero at the run's start) and the tick's timing;
-- events(id, run_id or NULL for rig-level events, t_s, wall, kind, detail JSON).
+- events(id, run_id or NULL for rig-level events, t_s, wall, kind, detail JSON);
+- series and series_runs: a series' plan and progress (server/runs/series_store.py).
 
 Only the rig process writes (through StoreWriter, one thread, one transaction per
 chunk); any process may read at the same time (WAL). `RunStore.read_samples(id)` returns the
@@ -39,6 +40,7 @@ import numpy as np
 
 from ppam_core.records import COLUMN_SPECS, COLUMNS, LEGACY_COLUMNS, to_current_layout
 from server.datadir import StartRefused
+from server.runs.series_store import SERIES_SCHEMA, SeriesTables
 
 DB_FILE = "runs.sqlite"
 BATCH_ROWS = 8192  # rows per batch of iter_samples: ~1.3 MB of samples
@@ -49,8 +51,10 @@ ACCUMULATOR_COLUMNS = ("air_in1_kg", "air_ex1_kg", "air_in2_kg", "air_ex2_kg",
                        "exergy_in1_j", "exergy_ex1_j", "exergy_in2_j", "exergy_ex2_j")
 EXTRA_COLUMNS = ACCUMULATOR_COLUMNS + ("lateness_s", "compute_s")
 N_COLUMNS, N_EXTRA = len(COLUMNS), len(EXTRA_COLUMNS)
-WRITES = frozenset({"create_run", "set_status", "add_event", "abort_unfinished", "append_chunk"})
-KEPT = frozenset({"set_status", "add_event"})  # never dropped: kept in memory until the disk takes them
+WRITES = frozenset({"create_run", "set_status", "add_event", "abort_unfinished", "append_chunk", "create_series",
+                    "set_series", "add_series_run", "stop_unfinished_series"})
+# never dropped: kept in memory until the disk takes them
+KEPT = frozenset({"set_status", "add_event", "set_series", "add_series_run"})
 STORAGE_ERRORS = (sqlite3.OperationalError, OSError)  # full disk, I/O error, file too large
 RETRY_S = 1.0
 # Disk use of a run: its sample and extra columns as float64, in SQLite pages: the database
@@ -101,7 +105,7 @@ CREATE TABLE IF NOT EXISTS events (
     detail TEXT NOT NULL
 );
 CREATE INDEX IF NOT EXISTS events_run ON events(run_id);
-"""
+""" + SERIES_SCHEMA
 
 
 def check_database(path: Path) -> list[str]:
@@ -171,7 +175,7 @@ class RunExtras:
     compute_s: np.ndarray  # (n,) read -> write time
 
 
-class RunStore:
+class RunStore(SeriesTables):
     """One SQLite connection. Open it read-only in any process that only reads (the web)."""
 
     def __init__(self, path: Path | str, readonly: bool = False):
