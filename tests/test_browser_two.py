@@ -101,6 +101,75 @@ def test_the_observers_typing_never_reaches_the_operators_form_or_the_run(served
     api.close()
 
 
+# (typed, what the field says under it; None: a number, applied)
+TYPED = (("4e", "not a number: 4e"), ("1.7x", "not a number: 1.7x"), ("", "empty: type a number"),
+         ("abc", "not a number: abc"), ("nan", "not a number: nan"), ("inf", "not a number: inf"),
+         (" 5 ", None), ("1e3", None))
+
+
+def test_a_number_field_applies_its_whole_text_or_nothing(served: Served, two) -> None:
+    """A live gain, a trajectory field and a sweep field: a text that is not entirely a number is
+    never applied (viser's own number input applied 4 for "4e" and 1.7 for "1.7x"); the field keeps
+    it with the reason under it, and an action that reads the field is refused naming it."""
+    ada, _ = two
+    api = httpx.Client(base_url=served.url, timeout=30.0)
+    start = api.get("/api/config").json()
+    tabs = {"kp (1/s^2)": "Control", "Duration (s)": "Trajectory", "p_s from (Nm)": "Study"}
+    fields = {}
+    for label, tab in tabs.items():
+        ada.get_by_role("tab", name=tab).click()
+        fields[label] = ada.get_by_label(label, exact=True)
+        fields[label].wait_for()
+    applied = (start["controller"]["kp"], start["run"]["duration_s"])
+    for typed, reason in TYPED:
+        for label, tab in tabs.items():
+            ada.get_by_role("tab", name=tab).click()
+            fields[label].fill(typed)
+        for label, tab in tabs.items():
+            ada.get_by_role("tab", name=tab).click()
+            if reason is None:  # applied (or refused by its range) and shown as the number applied
+                shown = {"kp (1/s^2)": "1000" if typed == "1e3" else "5", "Duration (s)": "5", "p_s from (Nm)": typed}
+                expect(fields[label]).to_have_value(shown[label])
+                continue
+            message = ada.get_by_text(f"Not applied: {reason}", exact=True).filter(visible=True)
+            expect(message).to_be_visible()
+            expect(fields[label]).to_have_value(typed)  # the user's text stays until corrected
+            field_box, message_box = fields[label].bounding_box(), message.bounding_box()
+            assert 0 <= message_box["y"] - (field_box["y"] + field_box["height"]) < 40  # right under it
+        if typed == "1e3":  # the duration's range (at most 600 s) refuses 1000 s, and the field reverts
+            ada.get_by_role("tab", name="Trajectory").click()
+            ada.get_by_text(re.compile(r"Not applied: run\.duration_s = 1000")).filter(visible=True).wait_for()
+        cfg = api.get("/api/config").json()  # an applied number was written back to its field after its apply
+        now = (cfg["controller"]["kp"], cfg["run"]["duration_s"])
+        if reason is not None:  # nothing applied: the configuration holds what it held
+            assert now == applied, typed
+        else:
+            assert now == ((1000.0 if typed == "1e3" else 5.0), 5.0), typed
+        applied = now
+
+    # an action reading a field whose text is not a number is refused, naming it; nothing starts
+    runs = len(api.get("/api/runs").json())
+    ada.get_by_role("tab", name="Trajectory").click()
+    fields["Duration (s)"].fill("3s")
+    ada.get_by_text("Not applied: not a number: 3s", exact=True).wait_for()
+    ada.get_by_role("tab", name="Control").click()
+    ada.get_by_role("button", name="Start", exact=True).click()
+    ada.get_by_text("Duration (s): not a number: 3s").first.wait_for()
+    ada.get_by_role("tab", name="Study").click()
+    fields["p_s from (Nm)"].fill("4e")
+    ada.get_by_role("button", name="Run stiffness sweep").click()
+    ada.get_by_text("p_s from (Nm): not a number: 4e").first.wait_for()
+    assert len(api.get("/api/runs").json()) == runs and api.get("/api/health").json()["web_activity"] is None
+    fields["p_s from (Nm)"].fill("6")
+    ada.get_by_role("tab", name="Trajectory").click()
+    fields["Duration (s)"].fill("3")
+    ada.get_by_role("tab", name="Control").click()
+    fields["kp (1/s^2)"].fill(f"{start['controller']['kp']:g}")
+    cfg = wait_config(api, lambda c: c["run"]["duration_s"] == 3 and c["controller"]["kp"] == start["controller"]["kp"])
+    assert cfg["run"]["duration_s"] == 3
+    api.close()
+
+
 def test_each_browser_reviews_and_downloads_the_stored_run_it_picked(served: Served, two, tmp_path) -> None:
     ada, bob = two
     api = httpx.Client(base_url=served.url, timeout=30.0)

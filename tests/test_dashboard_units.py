@@ -31,7 +31,7 @@ from server.web.auth import (
     resolve_token,
 )
 from server.web.dashboard import Dashboard
-from server.web.dashboard.fields import field_info, nest
+from server.web.dashboard.fields import NotANumber, field_info, nest, parse_number
 from server.web.dashboard.identify_panel import parse_run_ids
 from server.web.dashboard.safety_bar import trip_banner_html, trip_text
 from server.web.dashboard.study_tab import curves, parse_frequencies
@@ -240,16 +240,16 @@ def test_a_value_typed_in_a_browser_survives_a_config_echo_that_comes_before_its
     from viser._messages import GuiUpdateMessage
 
     from ppam_core.config import load_config
-    from server.web.dashboard.fields import BoundField, Slot
+    from server.web.dashboard.fields import BoundField, Slot, number_text
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         key = "trajectory.frequency_hz"
         cfg = load_config()
-        handle = server.gui.add_number("Frequency (Hz)", cfg.trajectory.frequency_hz)
-        slot = Slot(key, "Frequency (Hz)", "root", 0.0, lambda gui, order: handle, key=key)
+        handle = server.gui.add_text("Frequency (Hz)", number_text(cfg.trajectory.frequency_hz))
+        slot = Slot(key, "Frequency (Hz)", "root", 0.0, lambda gui, order: handle, key=key, numeric=True)
         field = BoundField(None, slot, handle, None)  # type: ignore[arg-type] - mirror needs no view
-        typed = cfg.trajectory.frequency_hz + 1.0
+        typed = number_text(cfg.trajectory.frequency_hz + 1.0)
         # the browser's message, handled as viser handles it; no browser of that id, so no callback yet
         asyncio.run(server.gui._handle_gui_updates(4242, GuiUpdateMessage(handle._impl.uuid, {"value": typed})))
         assert handle.value == typed and field.editing()
@@ -257,12 +257,29 @@ def test_a_value_typed_in_a_browser_survives_a_config_echo_that_comes_before_its
         field.mirror(other)  # another input's apply: this one is left alone
         assert handle.value == typed
         field.mirror(other, force=True)  # a refusal reverts it to the applied value
-        assert handle.value == cfg.trajectory.frequency_hz and not field.editing()
+        assert handle.value == number_text(cfg.trajectory.frequency_hz) and not field.editing()
         moved = cfg.model_copy(update={"trajectory": cfg.trajectory.model_copy(update={"frequency_hz": 2.5})})
         field.mirror(moved)  # and it follows the configuration again
-        assert handle.value == 2.5
+        assert handle.value == "2.5"
     finally:
         server.stop()
+
+
+@pytest.mark.parametrize(("typed", "number"), [("1e3", 1000.0), (" 2 ", 2.0), ("-0.5", -0.5), (".25", 0.25),
+                                               ("+3.", 3.0), ("2.5E-1", 0.25)])
+def test_a_number_field_reads_its_whole_text(typed: str, number: float) -> None:
+    assert parse_number(typed) == number
+
+
+@pytest.mark.parametrize(("typed", "reason"), [("4e", "not a number: 4e"), ("1.7x", "not a number: 1.7x"),
+                                               ("", "empty: type a number"), ("abc", "not a number: abc"),
+                                               ("nan", "not a number: nan"), ("inf", "not a number: inf"),
+                                               ("1_000", "not a number: 1_000"), ("1e999", "not a finite number: 1e999"),
+                                               ("1.2.3", "not a number: 1.2.3"), ("0x10", "not a number: 0x10")])
+def test_a_number_field_refuses_any_text_that_is_not_entirely_a_number(typed: str, reason: str) -> None:
+    with pytest.raises(NotANumber) as err:
+        parse_number(typed)
+    assert str(err.value) == reason
 
 
 def test_a_viser_callback_later_than_the_relay_waited_never_gets_the_next_browsers_login() -> None:

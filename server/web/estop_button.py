@@ -10,11 +10,12 @@ from urllib.parse import urlsplit
 BUTTON_HTML = Path(__file__).resolve().parent / "static" / "estop.html"
 
 
-def with_estop_button(page: str | bytes, estop_url: str | None) -> str:
-    """`page` with the button inserted before its </body>; `estop_url` None: the button posts to
-    /api/estop only (the rig process has not named its listener yet)."""
+def with_estop_button(page: str | bytes, estop_url: str | None, more: str = "") -> str:
+    """`page` with the button (and `more`, the page's own additions) inserted before its </body>;
+    `estop_url` None: the button posts to /api/estop only (the rig process has not named its
+    listener yet)."""
     text = page.decode() if isinstance(page, bytes) else page
     port = urlsplit(estop_url).port if estop_url else None
-    snippet = BUTTON_HTML.read_text().replace("{{ESTOP_PORT}}", str(port or 0))
+    snippet = more + BUTTON_HTML.read_text().replace("{{ESTOP_PORT}}", str(port or 0))
     at = text.rfind("</body>")
     return text + snippet if at < 0 else text[:at] + snippet + text[at:]

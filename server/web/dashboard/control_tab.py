@@ -25,23 +25,23 @@ class ControlTab:
                 self.start = gui.add_button("Start", color="green", hint="validate every field, then start a run")
                 self.stop = gui.add_button("Stop", hint="end the active run now (valves closed)")
                 self.run_status = gui.add_markdown("No run yet.")
-                form.number(gui, "Sample time (ms)", "controller.sample_time_s", scale=1e3, unit="ms", step=0.05)
-                form.number(gui, "Acquisition time (s)", "run.duration_s", unit="s", step=0.5)
-                form.number(gui, "Energy from (s)", "energy.start_s", unit="s", step=0.5)
+                form.number(gui, "Sample time (ms)", "controller.sample_time_s", scale=1e3, unit="ms")
+                form.number(gui, "Acquisition time (s)", "run.duration_s", unit="s")
+                form.number(gui, "Energy from (s)", "energy.start_s", unit="s")
             with gui.add_folder("PID gains (live)"):
-                for label, key, step in (("kp (1/s^2)", "controller.kp", 10.0), ("kd (1/s)", "controller.kd", 1.0),
-                                         ("ki (1/s^3)", "controller.ki", 10.0)):
-                    form.number(gui, label, key, step=step, apply=self._apply_gains)
+                for label, key in (("kp (1/s^2)", "controller.kp"), ("kd (1/s)", "controller.kd"),
+                                   ("ki (1/s^3)", "controller.ki")):
+                    form.number(gui, label, key, apply=self._apply_gains)
             with gui.add_folder("Stiffness parameter p_s"):
                 form.dropdown(gui, "p_s mode", "controller.ps_mode")
-                form.number(gui, "p_s (Nm)", "controller.ps_nm", unit="Nm", step=0.5)
+                form.number(gui, "p_s (Nm)", "controller.ps_nm", unit="Nm")
                 self.calculated = gui.add_markdown("")
                 form.number(gui, "Online p_s min (Nm)", "controller.ps_min_nm", unit="Nm")
                 form.number(gui, "Online p_s max (Nm)", "controller.ps_max_nm", unit="Nm")
             with gui.add_folder("Bang-bang levels (mbar of pressure error)", expand_by_default=False):
                 form.dropdown(gui, "Level table", "controller.bangbang.table")
                 for letter in "abcdef":
-                    form.number(gui, f"Level {letter} (mbar)", f"controller.bangbang.{letter}_mbar", unit="mbar", step=5.0)
+                    form.number(gui, f"Level {letter} (mbar)", f"controller.bangbang.{letter}_mbar", unit="mbar")
             with gui.add_folder("Velocity filter", expand_by_default=False):
                 form.checkbox(gui, "Ideal sensors (true velocity)", "sensors.ideal")
                 form.number(gui, "Velocity cut-off (Hz)", "controller.velocity_cutoff_hz", unit="Hz")
@@ -75,7 +75,7 @@ class ControlTab:
         self.ctx.act(event, "Stop", do)
 
     def _apply_gains(self, view: FormView, who: Principal) -> None:
-        kp, kd, ki = (float(view.value(k)) for k in GAINS)
+        kp, kd, ki = (view.number(k) for k in GAINS)
         out = self.ctx.service.set_gains(kp, kd, ki, who)
         if out.get("applied_to_run"):
             self.ctx.notify(view.client, "PID gains", "Applied to the running controller.", "green", 3.0)

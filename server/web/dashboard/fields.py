@@ -17,6 +17,12 @@ Rules:
   applied, until its own apply or refusal; losing the control lease drops that typing.
 - Start reads the holder's inputs again and validates the whole configuration, so no half-typed
   value can start.
+- A number is typed as text and read whole (`parse_number`): a text that is not entirely one finite
+  number, or is empty, is never applied; the field keeps it, with the reason under it ("not a
+  number: 4e"), until it is corrected, and Start (any action reading the field) is refused
+  naming it. (viser's number input applies what is left of a text after dropping the letters
+  it cannot show: "4e" became 4, "1.7x" 1.7.) What is applied is written back as the field's
+  text, so the field always shows the applied number.
 Every number's allowed range comes from the pydantic schema (ppam_core/config.py) and is shown
 in its hint; inputs carry no min/max (a bound would silently clamp what was typed).
 """
@@ -24,6 +30,8 @@ in its hint; inputs carry no min/max (a bound would silently clamp what was type
 from __future__ import annotations
 
 import contextlib
+import math
+import re
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -35,9 +43,40 @@ from viser._gui_api import _apply_default_order  # pinned viser: the order a new
 from ppam_core.config import ExperimentConfig, deep_merge, field_choices, field_range, nest
 from server.web.auth import Principal
 from server.web.dashboard.context import DashboardContext
+from server.web.lab_service import Invalid
 
 DEBOUNCE_S = 0.6
 MESSAGE_PREFIX = "**Not applied:** "
+# one decimal number, optionally signed, with an optional exponent: nothing else (no "nan", "inf", "1_0", "0x1")
+NUMBER_TEXT = re.compile(r"[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?")
+MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]()#+\-.!|<>~])")
+
+
+class NotANumber(ValueError):
+    """A field's text that is not one finite number; its message is the reason in words."""
+
+
+def parse_number(text: Any) -> float:
+    """The number a field's whole text says (spaces around it allowed), or NotANumber."""
+    typed = str(text).strip()
+    if not typed:
+        raise NotANumber("empty: type a number")
+    if NUMBER_TEXT.fullmatch(typed) is None:
+        raise NotANumber(f"not a number: {typed}")
+    value = float(typed)
+    if not math.isfinite(value):
+        raise NotANumber(f"not a finite number: {typed}")
+    return value
+
+
+def number_text(value: float) -> str:
+    """How a field shows a number: as short as it is exact to 10 significant digits."""
+    return f"{float(value):.10g}"
+
+
+def markdown_text(text: str) -> str:
+    """`text` shown literally in a markdown element (a typed "4*e" is not emphasis)."""
+    return MARKDOWN_SPECIAL.sub(r"\\\1", text)
 
 
 def field_info(dotted: str) -> tuple[str, float | None, float | None]:
@@ -67,7 +106,8 @@ class Slot:
     """One declared input. `key`: the config key it edits (None: a local input, e.g. the valve
     test's pulse count, never applied to the configuration). `shown(cfg)` / `partial(view)`
     override the plain key <-> value mapping for inputs that are not one key each;
-    `apply(view, who)` replaces update_config (the live PID gains)."""
+    `apply(view, who)` replaces update_config (the live PID gains). `numeric`: a number typed as
+    text, read whole (parse_number)."""
 
     name: str
     label: str
@@ -80,10 +120,15 @@ class Slot:
     shown: Callable[[ExperimentConfig], Any] | None = None
     partial: Callable[[FormView], dict[str, Any]] | None = None
     apply: Callable[[FormView, Principal], Any] | None = None
+    numeric: bool = False
 
     @property
     def bound(self) -> bool:
         return self.key is not None or self.partial is not None
+
+    @property
+    def has_message(self) -> bool:
+        return self.bound or self.numeric
 
 
 class Form:
@@ -98,21 +143,27 @@ class Form:
     # -- declaring (at start, inside the tabs' `with tab:` / `with folder:` blocks) ------------------
     def _declare(self, name: str, label: str, make: Callable[[Any, float], Any], **kw: Any) -> Slot:
         slot = Slot(name, label, self.ctx.server.gui._get_container_uuid(), _apply_default_order(None), make, **kw)
-        if slot.bound:
+        if slot.has_message:
             _apply_default_order(None)  # room for the message line under the input
         self.slots.append(slot)
         return slot
 
-    def number(self, gui: Any, label: str, key: str, scale: float = 1.0, unit: str = "", step: float | None = None,
-               **kw: Any) -> Slot:
+    def number(self, gui: Any, label: str, key: str, scale: float = 1.0, unit: str = "", **kw: Any) -> Slot:
         desc, _, _ = field_info(key)
         hint = f"{key}: {desc}{range_text(key, scale, unit)}"
         shown = kw.get("shown")
 
         def make(g: Any, order: float) -> Any:
-            return g.add_number(label, self._initial(key, scale, shown), step=step, hint=hint, order=order)
+            return g.add_text(label, number_text(self._initial(key, scale, shown)), hint=hint, order=order)
 
-        return self._declare(kw.pop("name", key), label, make, key=key, scale=scale, **kw)
+        return self._declare(kw.pop("name", key), label, make, key=key, scale=scale, numeric=True, **kw)
+
+    def local_number(self, name: str, label: str, initial: float, hint: str, leased: bool = True) -> Slot:
+        """A number of this browser's own, not a configuration key (read with view.number(name))."""
+        def make(g: Any, order: float) -> Any:
+            return g.add_text(label, number_text(initial), hint=hint, order=order)
+
+        return self._declare(name, label, make, leased=leased, numeric=True)
 
     def checkbox(self, gui: Any, label: str, key: str, hint: str | None = None, **kw: Any) -> Slot:
         desc, _, _ = field_info(key)
@@ -150,7 +201,7 @@ class Form:
             with self._container(slot.container):
                 handle = slot.make(client.gui, slot.order)
                 message = (client.gui.add_markdown("", order=slot.order + 0.5, visible=False)
-                           if slot.bound else None)
+                           if slot.has_message else None)
             view.add(slot, handle, message)
         view.mirror(self.ctx.service.config)
         for wire in self.on_build:
@@ -187,17 +238,26 @@ class BoundField:
         self._agreed = handle.value if slot.bound else None
         if slot.bound:
             handle.on_update(self._changed)
+        elif slot.numeric:
+            handle.on_update(self._typed)
+
+    def number(self) -> float:
+        """The number the field shows, or Invalid naming the field and why."""
+        try:
+            return parse_number(self.handle.value)
+        except NotANumber as exc:
+            raise Invalid([f"{self.slot.label}: {exc}"]) from None
 
     def config_value(self) -> Any:
-        v = self.handle.value
-        if self.slot.scale != 1.0 and isinstance(v, int | float) and not isinstance(v, bool):
-            return float(v) / self.slot.scale
-        return v
+        if self.slot.numeric:
+            v: Any = self.number()
+            return v / self.slot.scale if self.slot.scale != 1.0 else v
+        return self.handle.value
 
     def display(self, cfg: ExperimentConfig) -> Any:
         v = self.slot.shown(cfg) if self.slot.shown is not None else get_key(cfg, self.slot.key or "")
-        if self.slot.scale != 1.0 and isinstance(v, int | float) and not isinstance(v, bool):
-            return round(v * self.slot.scale, 9)
+        if self.slot.numeric:
+            return number_text(round(float(v) * self.slot.scale, 9))
         return v
 
     def partial(self) -> dict[str, Any]:
@@ -221,8 +281,21 @@ class BoundField:
         if self.message is None:
             return
         if text:
-            self.message.content = MESSAGE_PREFIX + text
-        self.message.visible = bool(text)
+            content = MESSAGE_PREFIX + markdown_text(text)
+            if self.message.content != content:
+                self.message.content = content
+        if self.message.visible != bool(text):
+            self.message.visible = bool(text)
+
+    def typing_problem(self) -> str:
+        """Why the field's text is not a number ("" when it is one, or the field is not numeric)."""
+        if not self.slot.numeric:
+            return ""
+        try:
+            parse_number(self.handle.value)
+        except NotANumber as exc:
+            return str(exc)
+        return ""
 
     def revert(self, reason: str) -> None:
         """Back to the applied value, with the reason beside the field."""
@@ -234,6 +307,20 @@ class BoundField:
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
+
+    def _typed(self, event: Any) -> None:
+        """A local number: its reason under it while its text is not a number (after a pause, so
+        that the "1e" on the way to "1e3" is not flashed)."""
+        if event.client is None:
+            return
+        self._cancel()
+        self._timer = threading.Timer(DEBOUNCE_S, self._check_typed)
+        self._timer.daemon = True
+        self._timer.start()
+
+    def _check_typed(self) -> None:
+        self._timer = None
+        self.say(self.typing_problem())
 
     def _changed(self, event: Any) -> None:
         if event.client is None:
@@ -250,16 +337,19 @@ class BoundField:
     def _apply(self, event: Any) -> None:
         self._timer = None
         form, slot = self.view.form, self.slot
+        problem = self.typing_problem()
+        if problem:  # kept as typed, with the reason: the applied value stays what it was
+            self.say(problem)
+            return
 
         def do(who: Principal) -> None:
-            typed = self.handle.value
             with form._lock:
                 if slot.apply is not None:
                     slot.apply(self.view, who)
                 else:
                     form.ctx.service.update_config(self.partial(), who)
-            self._agreed = typed
             self.say("")
+            self.mirror(form.ctx.service.config, force=True)  # the applied number, as the field shows it
             form.ctx.config_changed()
 
         form.ctx.act(event, slot.label, do, on_refused=self.revert)
@@ -282,6 +372,10 @@ class FormView:
     def value(self, name: str) -> Any:
         return self.fields[name].handle.value
 
+    def number(self, name: str) -> float:
+        """A numeric field's number, or Invalid naming the field and why."""
+        return self.fields[name].number()
+
     def who(self) -> Principal | None:
         return self.form.ctx.principal(self.client.client_id)
 
@@ -294,6 +388,11 @@ class FormView:
         return st.holder
 
     def partial(self, extra: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+        """Every bound input's keys; Invalid naming every numeric field whose text is not a number."""
+        problems = [f"{f.slot.label}: {f.typing_problem()}" for f in self.fields.values()
+                    if f.slot.bound and f.typing_problem()]
+        if problems:
+            raise Invalid(problems)
         out: dict[str, Any] = {}
         for f in self.fields.values():
             if f.slot.bound:

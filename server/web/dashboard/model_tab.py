@@ -12,6 +12,7 @@ from ppam_core.pendulum import inertia_from_free_period_kgm2, mounted_mass_kg, p
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView
 from server.web.dashboard.identify_panel import IdentifyPanel
+from server.web.lab_service import Invalid
 
 DEVIATIONS = (("Inertia D error (%)", "deviation.inertia"), ("Centre-of-gravity error (%)", "deviation.cog"),
               ("Mass error (%)", "deviation.mass"), ("Muscle force error (%)", "deviation.force"),
@@ -34,32 +35,30 @@ class ModelTab:
                     form.checkbox(gui, f"{d.name} ({d.mass_kg:.3f} kg)", "model.pendulum.discs", name=f"disc{i}",
                                   hint="mounted on the pendulum", shown=lambda cfg, i=i: _mounted(cfg, i),
                                   partial=self.mass_partial)
-                form.number(gui, "Other masses (kg)", "model.pendulum.other_masses_kg", unit="kg", step=0.01,
+                form.number(gui, "Other masses (kg)", "model.pendulum.other_masses_kg", unit="kg",
                             partial=self.mass_partial)
                 self.m1_text = gui.add_markdown("")
             with gui.add_folder("Link"):
-                form.number(gui, "m1 distance l1 (m)", "model.pendulum.l1_m", unit="m", step=0.005)
-                form.number(gui, "Link mass m2 (kg)", "model.pendulum.m2_kg", unit="kg", step=0.01)
-                form.number(gui, "Link length l2 (m)", "model.pendulum.l2_m", unit="m", step=0.005)
-                form.number(gui, "Link inertia I2 (kg m^2)", "model.pendulum.i2_kgm2", unit="kg m^2", step=0.001)
-                form.number(gui, "Link CoG alpha", "model.pendulum.alpha", step=0.01)
+                form.number(gui, "m1 distance l1 (m)", "model.pendulum.l1_m", unit="m")
+                form.number(gui, "Link mass m2 (kg)", "model.pendulum.m2_kg", unit="kg")
+                form.number(gui, "Link length l2 (m)", "model.pendulum.l2_m", unit="m")
+                form.number(gui, "Link inertia I2 (kg m^2)", "model.pendulum.i2_kgm2", unit="kg m^2")
+                form.number(gui, "Link CoG alpha", "model.pendulum.alpha")
             with gui.add_folder("Free oscillation"):
                 # a calculator of this browser's own, not a configuration key
-                form.local("period", lambda g, order: g.add_number(
-                    "Free-oscillation period (s)", 1.28, step=0.01, order=order,
-                    hint="measured with deflated muscles; implies D = M_g (T / 2 pi)^2"), leased=False)
+                form.local_number("period", "Free-oscillation period (s)", 1.28,
+                                  hint="measured with deflated muscles; implies D = M_g (T / 2 pi)^2", leased=False)
                 form.local("inertia_text", lambda g, order: g.add_markdown("", order=order), leased=False)
             with gui.add_folder("Pneumatics"):
-                form.number(gui, "Atmospheric pressure (bar abs)", "model.pneumatics.atm_bar_abs", unit="bar abs",
-                            step=0.01)
-                form.number(gui, "Supply pressure (bar abs)", "model.pneumatics.supply_bar_abs", unit="bar abs", step=0.1)
-                form.number(gui, "Polytropic exponent n", "model.pneumatics.polytropic_n", step=0.05)
-                form.number(gui, "Dead volume (ml)", "model.pneumatics.dead_volume_ml", unit="ml", step=1.0)
+                form.number(gui, "Atmospheric pressure (bar abs)", "model.pneumatics.atm_bar_abs", unit="bar abs")
+                form.number(gui, "Supply pressure (bar abs)", "model.pneumatics.supply_bar_abs", unit="bar abs")
+                form.number(gui, "Polytropic exponent n", "model.pneumatics.polytropic_n")
+                form.number(gui, "Dead volume (ml)", "model.pneumatics.dead_volume_ml", unit="ml")
             with gui.add_folder("Controller-model errors", expand_by_default=False):
                 gui.add_markdown("Fractional errors of the controller's model against the plant (§3.4.1); "
                                  "the simulated rig keeps the true values.")
                 for label, key in DEVIATIONS:
-                    form.number(gui, label, key, scale=100.0, unit="%", step=1.0)
+                    form.number(gui, label, key, scale=100.0, unit="%")
             self.identify = IdentifyPanel(ctx, form)
         form.on_build.append(self._built)
         ctx.config_listeners.append(self.refresh)
@@ -70,7 +69,7 @@ class ModelTab:
         pend = self.ctx.service.config.model.pendulum
         discs = [d.model_copy(update={"mounted": bool(view.value(f"disc{i}")) if f"disc{i}" in view.fields
                                       else d.mounted}) for i, d in enumerate(pend.discs)]
-        other = float(view.value("model.pendulum.other_masses_kg"))
+        other = view.number("model.pendulum.other_masses_kg")
         trial = pend.model_copy(update={"discs": discs, "other_masses_kg": other})
         return {"model": {"pendulum": {
             "discs": [d.model_dump() for d in discs], "other_masses_kg": other,
@@ -83,8 +82,13 @@ class ModelTab:
 
     def _inertia(self, view: FormView) -> None:
         model = pendulum_model(self.ctx.service.config.model.pendulum)
-        period = float(view.value("period"))
-        if period > 0:
+        try:
+            period = view.number("period")
+        except Invalid:
+            period = None  # the field says why under it
+        if period is None:
+            text = "Type the free-oscillation period (s) to see the inertia it implies."
+        elif period > 0:
             d_est = inertia_from_free_period_kgm2(period, model.gravity_moment_nm)
             text = (f"Implied inertia D_est = **{d_est:.4f} kg m^2** beside the model's D = "
                     f"**{model.inertia_kgm2:.4f} kg m^2** ({(d_est / model.inertia_kgm2 - 1) * 100:+.1f} %); "

@@ -76,9 +76,9 @@ class StudyTab:
                 hint=f"comma-separated, up to {MAX_FREQUENCIES}, each trajectory.frequency_hz"
                      + range_text("trajectory.frequency_hz", unit="Hz")))
             start, stop, step = DEFAULT_PS_RANGE_NM  # the grid of `ppam study sweep`
-            form.local("ps_start", lambda g, o: g.add_number("p_s from (Nm)", start, step=1.0, order=o, hint=ps_range))
-            form.local("ps_stop", lambda g, o: g.add_number("p_s to (Nm)", stop, step=1.0, order=o, hint=ps_range))
-            form.local("ps_step", lambda g, o: g.add_number("p_s step (Nm)", step, step=0.5, order=o))
+            form.local_number("ps_start", "p_s from (Nm)", start, ps_range)
+            form.local_number("ps_stop", "p_s to (Nm)", stop, ps_range)
+            form.local_number("ps_step", "p_s step (Nm)", step, "the grid's spacing (Nm)")
             self.start = gui.add_button("Run stiffness sweep")
             self.cancel = gui.add_button("Cancel sweep", color="gray", disabled=True,
                                          hint="stop the running sweep after the simulations in progress")
@@ -95,7 +95,7 @@ class StudyTab:
     @staticmethod
     def _grid(view: FormView) -> list[float]:
         try:
-            grid = ps_grid_nm(float(view.value("ps_start")), float(view.value("ps_stop")), float(view.value("ps_step")))
+            grid = ps_grid_nm(view.number("ps_start"), view.number("ps_stop"), view.number("ps_step"))
         except ValueError as exc:
             raise Invalid([f"p_s range: {exc}"]) from None
         _, lo, hi = field_info("controller.ps_nm")

@@ -30,7 +30,7 @@ def preview_series(cfg: ExperimentConfig, points: int = PREVIEW_POINTS) -> tuple
 def release_partial(view: FormView) -> dict:
     """trajectory.release_s: the release time while Free oscillation is ticked, else None."""
     on = bool(view.value("release_on"))
-    return {"trajectory": {"release_s": float(view.value("trajectory.release_s")) if on else None}}
+    return {"trajectory": {"release_s": view.number("trajectory.release_s") if on else None}}
 
 
 class TrajectoryTab:
@@ -39,23 +39,23 @@ class TrajectoryTab:
         gui = ctx.server.gui
         with tab:
             form.dropdown(gui, "Trajectory kind", "trajectory.kind")
-            form.number(gui, "Amplitude (deg)", "trajectory.amplitude_deg", unit="deg", step=0.5)
-            form.number(gui, "Offset (deg)", "trajectory.offset_deg", unit="deg", step=0.5)
-            form.number(gui, "Frequency (Hz)", "trajectory.frequency_hz", unit="Hz", step=0.05)
-            form.number(gui, "End frequency (Hz)", "trajectory.frequency_end_hz", unit="Hz", step=0.05)
+            form.number(gui, "Amplitude (deg)", "trajectory.amplitude_deg", unit="deg")
+            form.number(gui, "Offset (deg)", "trajectory.offset_deg", unit="deg")
+            form.number(gui, "Frequency (Hz)", "trajectory.frequency_hz", unit="Hz")
+            form.number(gui, "End frequency (Hz)", "trajectory.frequency_end_hz", unit="Hz")
             form.number(gui, "Chirp sweep time (s)", "trajectory.sweep_s", unit="s")
-            form.number(gui, "Duration (s)", "run.duration_s", unit="s", step=0.5)
+            form.number(gui, "Duration (s)", "run.duration_s", unit="s")
             with gui.add_folder("Smooth start", expand_by_default=False):
                 form.number(gui, "Initial angle (deg)", "trajectory.initial_angle_deg", unit="deg")
                 form.number(gui, "Approach time (s)", "trajectory.approach_s", unit="s")
-                form.number(gui, "Hold at the start (s)", "trajectory.hold_s", unit="s", step=0.1)
+                form.number(gui, "Hold at the start (s)", "trajectory.hold_s", unit="s")
                 form.number(gui, "Approach p_s (Nm)", "trajectory.approach_ps_nm", unit="Nm")
             with gui.add_folder("Free oscillation"):
                 form.checkbox(gui, "Free oscillation (release)", "trajectory.release_s", name="release_on",
                               hint="close every valve at the release time and let the pendulum swing "
                                    "(trajectory.release_s; off = driven for the whole run)",
                               shown=lambda cfg: cfg.trajectory.release_s is not None, partial=release_partial)
-                form.number(gui, "Release time (s)", "trajectory.release_s", unit="s", step=0.5,
+                form.number(gui, "Release time (s)", "trajectory.release_s", unit="s",
                             shown=lambda cfg: cfg.trajectory.release_s if cfg.trajectory.release_s is not None
                             else round(cfg.run.duration_s / 2, 3),
                             partial=release_partial)

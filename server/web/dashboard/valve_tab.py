@@ -23,16 +23,15 @@ from server.web.dashboard.rig_check_panel import RigCheckPanel
 from server.web.lab_service import Conflict, Invalid
 
 
-def plan_number(plan: type[BaseModel], label: str, key: str, scale: float = 1.0, unit: str = "",
-                step: float = 1.0):
-    """(gui, order) -> a number input whose default, range and hint are the plan's (scaled for
-    display). No min/max on the input: a bound would silently clamp what was typed; the plan's
-    validation names the field and its range instead."""
+def plan_number(form: Form, name: str, plan: type[BaseModel], label: str, key: str, scale: float = 1.0,
+                unit: str = "") -> None:
+    """A number field whose default, range and hint are the plan's (scaled for display). No bound
+    on the field: the plan's validation names the field and its range instead."""
     info = plan.model_fields[key]
     lo = next(m.ge for m in info.metadata if hasattr(m, "ge")) * scale
     hi = next(m.le for m in info.metadata if hasattr(m, "le")) * scale
     hint = f"{info.description}: {key} [{lo:g}, {hi:g}]{(' ' + unit) if unit else ''}"
-    return lambda g, order: g.add_number(label, info.default * scale, step=step, hint=hint, order=order)
+    form.local_number(name, label, info.default * scale, hint)
 
 
 def verdict_markdown(r: dict) -> str:
@@ -94,14 +93,13 @@ class ValveTestTab:
             with gui.add_folder("Valve test"):
                 form.local("signal", lambda g, o: g.add_dropdown("Valve signal", SIGNAL_KINDS, initial_value="inlet_a",
                                                                  order=o))
-                form.local("pulses", plan_number(ValveTestPlan, "Pulses", "pulses"))
-                form.local("pulse_ms", plan_number(ValveTestPlan, "Pulse length (ms)", "pulse_s", 1e3, "ms"))
-                form.local("gap_ms", plan_number(ValveTestPlan, "Gap (ms)", "gap_s", 1e3, "ms", step=5.0))
+                plan_number(form, "pulses", ValveTestPlan, "Pulses", "pulses")
+                plan_number(form, "pulse_ms", ValveTestPlan, "Pulse length (ms)", "pulse_s", 1e3, "ms")
+                plan_number(form, "gap_ms", ValveTestPlan, "Gap (ms)", "gap_s", 1e3, "ms")
                 self.start = gui.add_button("Start valve test", hint="refused while a run is active or the e-stop is latched")
             with gui.add_folder("Leak test"):
-                form.local("fill_bar_abs", plan_number(LeakTestPlan, "Fill pressure (bar abs)", "fill_bar_abs",
-                                                       unit="bar abs", step=0.1))
-                form.local("hold_s", plan_number(LeakTestPlan, "Hold closed (s)", "hold_s", unit="s", step=0.5))
+                plan_number(form, "fill_bar_abs", LeakTestPlan, "Fill pressure (bar abs)", "fill_bar_abs", unit="bar abs")
+                plan_number(form, "hold_s", LeakTestPlan, "Hold closed (s)", "hold_s", unit="s")
                 self.leak = gui.add_button("Leak test", hint="fill both muscles, close every valve, judge the picked "
                                            "muscle's pressure slope; refused while a run is active")
             self.verdict = gui.add_markdown("No test yet.")
@@ -121,18 +119,21 @@ class ValveTestTab:
 
     @staticmethod
     def request(view: FormView) -> ValveTestPlan:
+        pulses = view.number("pulses")
+        if not pulses.is_integer():
+            raise Invalid([f"Pulses: a whole number, not {pulses:g}"])
         try:
             return ValveTestPlan(muscle=int(view.value("muscle")), signal=view.value("signal"),
-                                 pulses=int(view.value("pulses")), pulse_s=float(view.value("pulse_ms")) / 1e3,
-                                 gap_s=float(view.value("gap_ms")) / 1e3)
+                                 pulses=int(pulses), pulse_s=view.number("pulse_ms") / 1e3,
+                                 gap_s=view.number("gap_ms") / 1e3)
         except ValidationError as exc:
             raise Invalid(_problems(exc, {"pulses": "Pulses", "pulse_s": "Pulse length", "gap_s": "Gap"})) from None
 
     @staticmethod
     def leak_request(view: FormView) -> LeakTestPlan:
         try:
-            return LeakTestPlan(muscle=int(view.value("muscle")), fill_bar_abs=float(view.value("fill_bar_abs")),
-                                hold_s=float(view.value("hold_s")))
+            return LeakTestPlan(muscle=int(view.value("muscle")), fill_bar_abs=view.number("fill_bar_abs"),
+                                hold_s=view.number("hold_s"))
         except ValidationError as exc:
             raise Invalid(_problems(exc, {"fill_bar_abs": "Fill pressure", "hold_s": "Hold closed"})) from None
 

@@ -22,6 +22,7 @@ from server.web.estop_button import with_estop_button
 from server.web.relay import ViserRelay, viser_index_html
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "static"
+DASHBOARD_ADDITIONS = WEB_DIR / "dashboard_page.html"  # label links and layout for viser's page
 SWAGGER_URL = "/static/swagger-ui"
 ANONYMOUS = Principal("anonymous", "anonymous")
 
@@ -93,7 +94,8 @@ def pages_router(relay: ViserRelay | None, secure_cookie: bool) -> APIRouter:
             return RedirectResponse("/login", status.HTTP_303_SEE_OTHER)
         if relay is None:
             return HTMLResponse("<p>The dashboard is not running in this process.</p>", status.HTTP_503_SERVICE_UNAVAILABLE)
-        page = with_estop_button(viser_index_html(), lab_service(request).health_cache.get()[0].get("estop_url"))
+        page = with_estop_button(viser_index_html(), lab_service(request).health_cache.get()[0].get("estop_url"),
+                                 DASHBOARD_ADDITIONS.read_text())
         return HTMLResponse(page, headers={"Cache-Control": "no-store"})
 
     @router.websocket("/")
