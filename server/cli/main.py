@@ -72,10 +72,11 @@ def _extensions() -> list:
     from server.cli.identify import register as identify
     from server.cli.rig import register as rig
     from server.cli.rig_check import register as rig_check
+    from server.cli.series import register as series
     from server.cli.serve import register as serve
     from server.cli.study import register as study
 
-    return [study, rig, rig_check, serve, db, identify]
+    return [study, rig, series, rig_check, serve, db, identify]
 
 
 def main(argv: list[str] | None = None) -> int:

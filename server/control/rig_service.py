@@ -229,6 +229,10 @@ class RigService:
         """What drives the rig now (run, series, valve_test, leak_test, rig_check, calibration), None when idle."""
         return self._activity
 
+    def pending_jobs(self) -> int:
+        """Jobs queued for the loop and not yet begun."""
+        return self._jobs.qsize()
+
     def safety_state(self) -> dict:
         """The rig's state in a few fields (the e-stop listener's GET /state and part of health())."""
         rec = self.interlock.trip_record

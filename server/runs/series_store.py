@@ -129,6 +129,12 @@ class SeriesTables:
             "WHERE series_id = ? ORDER BY run_id", (series_id,)).fetchall()
         return [SeriesRun(int(r[0]), int(r[1]), int(r[2]), json.loads(r[3]), r[4], r[5], bool(r[6])) for r in rows]
 
+    def series_run_times(self, series_id: int) -> dict[int, tuple[str, str | None]]:
+        """run id -> (created, ended) of the series' runs."""
+        return {int(r[0]): (r[1], r[2]) for r in self._db.execute(
+            "SELECT runs.id, runs.created, runs.ended FROM runs JOIN series_runs ON series_runs.run_id = runs.id "
+            "WHERE series_runs.series_id = ?", (series_id,))}
+
     def series_of_runs(self) -> dict[int, tuple[int, int]]:
         """run id -> (series id, index) of every run a series made."""
         return {int(r[0]): (int(r[1]), int(r[2]))

@@ -19,7 +19,7 @@ from ppam_core.params import calculated_ps_for
 from server.runs.series_store import SeriesRecord, SeriesRun
 from server.series.plan import OBJECTIVE_UNITS, PS_KEY, SeriesPlan
 
-OFFLINE_MAX_POINTS = 60  # offline points per curve: the rig's values, or this many across their range
+OFFLINE_MAX_POINTS = 24  # offline points per curve across the rig's range, beside the rig's own values
 
 
 @dataclass
@@ -114,15 +114,16 @@ def curves_of(plan: SeriesPlan, runs: list[SeriesRun]) -> list[Curve]:
 
 
 def _offline_xs(curve: Curve, plan: SeriesPlan) -> list[float]:
+    """The rig's values and an even spread over their range (at most OFFLINE_MAX_POINTS)."""
     if plan.kind == "tune":
         lo, hi = plan.tune[curve.x_key]
+        rig = [r.x for r in curve.rows]
     else:
-        xs = [r.x for r in curve.rows] or list(plan.grid[curve.x_key])
-        lo, hi = min(xs), max(xs)
-        if len(xs) <= OFFLINE_MAX_POINTS:
-            return sorted(set(xs) | set(plan.grid[curve.x_key]))
-    n = OFFLINE_MAX_POINTS if hi > lo else 1
-    return [lo + (hi - lo) * i / max(n - 1, 1) for i in range(n)]
+        rig = list(plan.grid[curve.x_key])
+        lo, hi = min(rig), max(rig)
+    n = min(OFFLINE_MAX_POINTS, int(round((hi - lo) / max(plan.resolution, 1e-9))) + 1) if hi > lo else 1
+    spread = [round(lo + (hi - lo) * i / max(n - 1, 1), 6) for i in range(n)]
+    return sorted(set(spread) | set(rig)) if len(rig) + n <= 2 * OFFLINE_MAX_POINTS else spread
 
 
 def add_offline(curves: list[Curve], plan: SeriesPlan, model_labels: dict[str, ExperimentConfig] | None = None) -> None:
