@@ -11,6 +11,7 @@ from matplotlib.figure import Figure
 
 from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.signals import valve_counts_of
+from ppam_core.studies.bangbang_levels import BangBangLevelsResult
 from ppam_core.studies.chirp import ENERGY_START_S, ChirpResult, instantaneous_frequency_hz
 from ppam_core.studies.free_oscillation import FreeOscillationResult
 from ppam_core.studies.rig_experiments import SINE_START_S, RigExperimentsResult
@@ -504,3 +505,22 @@ def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path
     ax.set_title("Figure 4.21, rig conditions: free swing after 10 s of control (1.75 Hz)", fontsize=10)
     paths.append(_save(fig, out / "fig_4_21_free_swing.png"))
     return paths
+
+
+# ---- bang-bang levels (future work: L1185, L1479, L1572) -------------------------------------
+
+def bangbang_levels_figure(result: BangBangLevelsResult, path: Path) -> Path:
+    """Every level set tried: inlet exergy against tracking, per frequency; the bound dashed."""
+    n = len(result.frequencies)
+    fig, axes = _subplots(1, n, figsize=(4.2 * n, 4.2), squeeze=False)
+    for ax, f in zip(axes[0], result.frequencies, strict=True):
+        tried = [t for t in f.trials if t.levels_mbar is not None]
+        ax.plot([t.rms_error_deg for t in tried], [t.exergy_in_j for t in tried], "o", color="C0", ms=4,
+                alpha=0.6, label="levels tried")
+        ax.plot(f.table_4_4.rms_error_deg, f.table_4_4.exergy_in_j, "ks", label="Table 4.4")
+        ax.plot(f.best.rms_error_deg, f.best.exergy_in_j, "r*", ms=12, label="best within bound")
+        ax.axvline(f.table_4_4.rms_error_deg, color="grey", ls="--", lw=1, label="tracking bound")
+        ax.set_title(f"{f.frequency_hz:g} Hz, p_s = {f.ps_nm:.1f} Nm")
+        _label_axes(ax, "RMS tracking error (deg)", "inlet exergy (J/period)")
+    fig.suptitle("Bang-bang levels a…f under the rig's conditions: exergy against tracking")
+    return _save(fig, path)

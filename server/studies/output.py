@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ppam_core.studies.bangbang_levels import LEVEL_NAMES, BangBangLevelsResult, LevelsTrial
 from ppam_core.studies.chirp import ChirpResult
 from ppam_core.studies.free_oscillation import FreeOscillationResult
 from ppam_core.studies.parameters import ParametersResult
@@ -22,7 +23,7 @@ from ppam_core.studies.thesis import FIGURE_4_3_IDLE_S, FIGURE_4_7_ERROR_MBAR, F
 from server.runs.tables import LABELS
 
 StudyResult = (SweepResult | Table42Result | ChirpResult | RobustnessResult | FreeOscillationResult
-               | RigExperimentsResult | ParametersResult)
+               | RigExperimentsResult | ParametersResult | BangBangLevelsResult)
 
 
 def _num(x: float | None, digits: int = 1) -> str:
@@ -204,10 +205,33 @@ def parameters_markdown(result: ParametersResult) -> str:
     return "\n\n".join(parts)
 
 
+def _levels(trial: LevelsTrial) -> str:
+    if trial.levels_mbar is None:
+        return "Table 4.4"
+    return " / ".join(f"{v:g}" for v in trial.levels_mbar)
+
+
+def bangbang_levels_markdown(result: BangBangLevelsResult) -> str:
+    parts = [f"### Bang-bang levels of least inlet exergy, RMS error within Table 4.4's (kp = {result.kp:g} 1/s², "
+             f"kd = {result.kd:g} 1/s, {result.rounds} rounds, factors {', '.join(f'{x:g}' for x in result.factors)})"]
+    rows = []
+    for f in result.frequencies:
+        for label, t in (("Table 4.4", f.table_4_4), ("start", f.start), ("best", f.best)):
+            rows.append([f"{f.frequency_hz:g}", f"{f.ps_nm:.1f}", label, _levels(t), f"{t.exergy_in_j:.2f}",
+                         f"{t.rms_error_deg:.3f}", f"{t.valve_ms:.1f}"])
+    parts.append(_table(["frequency (Hz)", "p_s (Nm)", "levels", f"{'/'.join(LEVEL_NAMES)} (mbar)",
+                         "exergy in (J/period)", "RMS error (deg)", "valve action (ms/period)"], rows))
+    parts.append(_table(["frequency (Hz)", "search started from Table 4.4", "levels tried", "saving against Table 4.4"],
+                        [[f"{f.frequency_hz:g}", f.start_set, str(len(f.trials) - 1), f"{f.saving * 100:.0f} %"]
+                         for f in result.frequencies]))
+    return "\n\n".join(parts)
+
+
 MARKDOWN = {
     SweepResult: sweep_markdown, Table42Result: table42_markdown, ChirpResult: chirp_markdown,
     RobustnessResult: robustness_markdown, FreeOscillationResult: free_oscillation_markdown,
     RigExperimentsResult: rig_experiments_markdown, ParametersResult: parameters_markdown,
+    BangBangLevelsResult: bangbang_levels_markdown,
 }
 
 
@@ -246,6 +270,8 @@ def figures(result: StudyResult, out_dir: Path) -> list[Path]:
         return sf.rig_experiment_figures(result, out_dir)
     if isinstance(result, ParametersResult):
         return []  # tables only
+    if isinstance(result, BangBangLevelsResult):
+        return [sf.bangbang_levels_figure(result, out_dir / "fig_bangbang_levels.png")]
     return sf.free_oscillation_figures(result, out_dir)
 
 
