@@ -36,6 +36,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"Emergency stop for scripts: POST {wp.client.estop_url} with 'Authorization: Bearer <token>'",
               flush=True)
         print(f"API docs: http://{host_shown}:{args.port}/docs   rig process pid {wp.client.pid}", flush=True)
+        if wp.foxglove is not None:
+            print(f"Live telemetry for Foxglove / PlotJuggler (Foxglove WebSocket protocol, read-only, no login): "
+                  f"{wp.foxglove.url}", flush=True)
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, _stopped(wp.client.request_safe_stop))
         freeze_loaded_heap()
@@ -73,7 +76,8 @@ def _start(args: argparse.Namespace, data: Path, owner):
     from server.web.process import build_web_process  # after the checks: a bad setting is refused before this import
 
     return build_web_process(data, args.backend, token, owner=owner, bind_host=args.host, truth=truth, port=args.port,
-                             estop_port=args.estop_port, deadman_s=args.deadman_s), token
+                             estop_port=args.estop_port, deadman_s=args.deadman_s,
+                             foxglove_port=args.foxglove_port), token
 
 
 class ServiceStopped(Exception):
@@ -109,8 +113,21 @@ def register(sub: argparse._SubParsersAction, common) -> None:
                    help=f"a run or procedure ends aborted (web_lost) when this process's event loop stops "
                         f"beating for this long (default {DEFAULT_DEADMAN_S:g} s; "
                         f"{DEADMAN_RANGE_S[0]:g}-{DEADMAN_RANGE_S[1]:g})")
+    p.add_argument("--foxglove-port", type=port_number, default=None, metavar="N",
+                   help="also stream the live telemetry over Foxglove's WebSocket protocol on this port, on --host "
+                        "(read-only, no login; for Foxglove or PlotJuggler; 0 = any free port; default: off)")
     truth_option(p)
     p.set_defaults(func=cmd_serve)
+
+
+def port_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text}: expected a port number 0-65535")
+    return value
 
 
 def deadman_seconds(text: str) -> float:

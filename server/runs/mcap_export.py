@@ -6,6 +6,9 @@ bar gauge), `/valves` (the 8 valve signals), `/p_s`, `/torques`. The run's event
 `foxglove.Log` messages on `/events`, in words. Log times are the run's start (its `created`
 wall time) plus t_s; every message also carries `t_s`. The configuration (TOML) and the run's
 metadata are MCAP metadata records.
+
+The live stream of `ppam serve --foxglove-port` (server.web.foxglove_bridge) publishes the same
+topics with the same schemas (`topic_schema`, `log_message`).
 """
 
 from __future__ import annotations
@@ -40,15 +43,27 @@ LOG_SCHEMA = {  # foxglove.Log (https://docs.foxglove.dev/docs/visualization/mes
 INFO, ERROR = 2, 4
 
 
-def _schema(topic: str, fields: tuple[str, ...]) -> dict:
+def topic_schema(topic: str) -> dict:
+    """The JSON schema of a GROUP_FIELDS topic: t_s and its fields, each with its unit."""
     props: dict = {"t_s": {"type": "number", "description": "time since the run's start (s)"}}
-    for f in fields:
+    for f in GROUP_FIELDS[topic]:
         if f in BY_NAME:
             ch = BY_NAME[f]
             props[f] = {"type": "number", "description": f"{ch.label} ({ch.unit})"}
         else:
             props[f] = {"type": "integer", "description": f"valve signal {f} (1 open, 0 closed)"}
     return {"title": f"ppam{topic.replace('/', '.')}", "type": "object", "properties": props}
+
+
+def schema_data(schema: dict) -> bytes:
+    """A schema as stored: the MCAP file and the live stream send these same bytes."""
+    return json.dumps(schema).encode()
+
+
+def log_message(ns: int, kind: str, category: str, text: str) -> dict:
+    """A foxglove.Log message for an event (events.category and events.describe) at `ns`."""
+    return {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "level": ERROR if category == TRIP else INFO,
+            "message": text if category == OTHER else f"{category}: {text}", "name": kind, "file": "", "line": 0}
 
 
 def _values(doc: RunDocument, field: str) -> np.ndarray:
@@ -63,8 +78,8 @@ def mcap_bytes(doc: RunDocument) -> bytes:
     t = doc.column("t_s")
     log_ns = start_ns + np.round(t * 1e9).astype(np.int64)
     for topic, fields in GROUP_FIELDS.items():
-        schema_id = w.register_schema(_schema(topic, fields)["title"], "jsonschema",
-                                      json.dumps(_schema(topic, fields)).encode())
+        schema = topic_schema(topic)
+        schema_id = w.register_schema(schema["title"], "jsonschema", schema_data(schema))
         channel_id = w.register_channel(topic, "json", schema_id)
         cols = [t] + [_values(doc, f) for f in fields]
         fmt = "{" + ", ".join(f'"{name}": %s' for name in ("t_s", *fields)) + "}"
@@ -73,13 +88,11 @@ def mcap_bytes(doc: RunDocument) -> bytes:
         for seq, (row, ns) in enumerate(zip(table.tolist(), log_ns.tolist(), strict=True)):
             text = fmt % tuple(str(int(v)) if i else repr(v) for v, i in zip(row, as_int, strict=True))
             w.add_message(channel_id, ns, text.encode(), ns, seq)
-    log_schema = w.register_schema("foxglove.Log", "jsonschema", json.dumps(LOG_SCHEMA).encode())
+    log_schema = w.register_schema(LOG_SCHEMA["title"], "jsonschema", schema_data(LOG_SCHEMA))
     log_channel = w.register_channel("/events", "json", log_schema)
     for seq, e in enumerate(ev for ev in timeline(doc.events) if ev["t_s"] is not None):
         ns = start_ns + int(round(e["t_s"] * 1e9))
-        text = e["text"] if e["category"] == OTHER else f"{e['category']}: {e['text']}"
-        msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "level": ERROR if e["category"] == TRIP else INFO,
-               "message": text, "name": e["kind"], "file": "", "line": 0}
+        msg = log_message(ns, e["kind"], e["category"], e["text"])
         w.add_message(log_channel, ns, json.dumps(msg).encode(), ns, seq)
     w.add_metadata("run", {k: str(v) for k, v in doc.metadata().items()})
     w.add_metadata("config", {"toml": config_toml(doc.config)})

@@ -12,6 +12,7 @@ import logging
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fastapi import FastAPI
 
@@ -31,6 +32,9 @@ from server.web.lab_service import LabService
 from server.web.relay import ViserRelay, ViserSessions
 from server.web.telemetry_hub import TelemetryHub, max_viewers_from_env
 
+if TYPE_CHECKING:  # the SDK's native library: only a service with --foxglove-port loads it
+    from server.web.foxglove_bridge import FoxgloveBridge
+
 log = logging.getLogger("ppam.web")
 SUPERVISE_S = 0.5
 
@@ -43,6 +47,7 @@ class WebProcess:
     dashboard: Dashboard | None
     owner: OwnerLock | None = None  # the data directory's lock, held for this process's life
     restarts: int = 0
+    foxglove: FoxgloveBridge | None = None  # `--foxglove-port`: the live telemetry for Foxglove/PlotJuggler
     _stop: threading.Event | None = None
 
     def supervise(self) -> None:
@@ -72,6 +77,8 @@ class WebProcess:
     def close(self) -> None:
         if self._stop is not None:
             self._stop.set()
+        if self.foxglove is not None:
+            self.foxglove.close()
         if self.dashboard is not None:
             self.dashboard.stop()
         self.client.shutdown()
@@ -83,16 +90,19 @@ class WebProcess:
 def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_dashboard: bool = True,
                       seed: int = 0, owner: OwnerLock | None = None, bind_host: str = "127.0.0.1",
                       truth: PlantTruth | None = None, port: int = 8000, estop_port: int | None = None,
-                      deadman_s: float = DEFAULT_DEADMAN_S) -> WebProcess:
+                      deadman_s: float = DEFAULT_DEADMAN_S, foxglove_port: int | None = None) -> WebProcess:
     """Refuses (StartRefused) before anything runs when the data directory is in use or its
     config.toml does not validate, and when the controller cannot start on it (damaged runs.sqlite).
     `owner`: the directory's lock if the caller took it already; this process owns the directory,
     its rig processes work under it. `truth`: the simulated rig's hidden plant model. `port`: the
     public port; `estop_port`: the rig process's e-stop listener (default port + 1, 0 = any free);
-    `deadman_s`: how long the rig process waits for this process's event loop while a run goes."""
+    `deadman_s`: how long the rig process waits for this process's event loop while a run goes;
+    `foxglove_port`: serve the live telemetry over Foxglove's WebSocket protocol there, on `bind_host`
+    (None: not at all; 0: any free port)."""
     owner = owner or claim_data_dir(data_dir)
     hosts = AllowedHosts.from_env(bind_host)
     default_estop = port + 1 if port else 0  # --port 0 (any free one): the listener takes any free one too
+    bridge: FoxgloveBridge | None = None
     endpoint = EstopEndpoint(host=bind_host, port=default_estop if estop_port is None else estop_port,
                              dashboard_port=port, token=token.value, cookie_name=cookie_name(port),
                              allowed_hosts=hosts.names, any_ip=hosts.any_ip)
@@ -106,8 +116,14 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
         problems = check_database(db)  # before a controller is spawned (it checks again, for itself)
         if problems:
             raise StartRefused(damaged_message(db, problems))
+        if foxglove_port is not None:  # before the rig process: a port in use is refused with nothing started
+            from server.web.foxglove_bridge import FoxgloveBridge
+
+            bridge = FoxgloveBridge(hub, bind_host, foxglove_port)
         client.start()
     except BaseException:
+        if bridge is not None:
+            bridge.close()
         owner.release()
         raise
     client.add_listener(hub.publish)
@@ -122,7 +138,7 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
     relay = ViserRelay(dashboard.port, sessions) if dashboard is not None else None
     app = create_app(service, auth, relay, allowed_hosts=hosts,
                      heartbeat=(client.beat, beat_period_s(deadman_s)))
-    wp = WebProcess(app, service, client, dashboard, owner)
+    wp = WebProcess(app, service, client, dashboard, owner, foxglove=bridge)
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,
         "dashboard_plot_updates": dashboard.refreshes if dashboard is not None else None,
