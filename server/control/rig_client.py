@@ -268,6 +268,17 @@ class RigClient:
     def start_run(self, config: dict | None = None, timeout_s: float = 10.0) -> int:
         return int(self._call("start_run", {"config": config or {}}, timeout_s))
 
+    def start_series(self, plan: dict, timeout_s: float = 10.0) -> int:
+        """A validated series plan (server/series/plan.py) whose `config` is complete; its id at once."""
+        return int(self._call("start_series", {"plan": plan}, timeout_s))
+
+    def resume_series(self, series_id: int, timeout_s: float = 10.0) -> int:
+        return int(self._call("resume_series", {"series_id": series_id}, timeout_s))
+
+    def end_series(self, how: str = "stopped", timeout_s: float = 10.0) -> bool:
+        """`how`: stopped (resumable) or cancelled; False when no series runs."""
+        return bool(self._call("end_series", {"how": how}, timeout_s))
+
     def stop_run(self, timeout_s: float = 10.0) -> bool:
         return bool(self._call("stop_run", {}, timeout_s))
 

@@ -89,6 +89,7 @@ def rig_process_main(conn, telemetry_q, backend: str, data_dir: str, channel_map
         "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
         "audit": svc.audit, "calibration_point": svc.calibration_point, "store_calibration": svc.store_calibration,
         "rig_check": svc.rig_check, "record_rig_check": svc.record_rig_check,
+        "start_series": svc.start_series, "resume_series": svc.resume_series, "end_series": svc.end_series,
         "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked,
                            "estop_url": estop_url, "deadman_s": deadman_s if watch is not None else None},
     }

@@ -244,7 +244,7 @@ def write_result_dir(out: Path, doc: dict[str, Any]) -> list[Path]:
     import json
 
     out.mkdir(parents=True, exist_ok=True)
-    curves_csv = result_csv([_curve_from(c) for c in doc["curves"]])
+    curves_csv = result_csv([curve_from(c) for c in doc["curves"]])
     files = {"result.json": json.dumps(doc, indent=1), "result.csv": curves_csv, "result.md": result_markdown(doc)}
     paths = []
     for name, text in files.items():
@@ -254,7 +254,7 @@ def write_result_dir(out: Path, doc: dict[str, Any]) -> list[Path]:
     return [*paths, out / "result.png"]
 
 
-def _curve_from(c: dict[str, Any]) -> Curve:
+def curve_from(c: dict[str, Any]) -> Curve:
     curve = Curve(c["fixed"], c["x_key"], c["objective"], [CurveRow(**r) for r in c["rows"]])
     curve.tuned = c["optimum"]
     return curve

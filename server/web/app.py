@@ -41,6 +41,7 @@ from server.web.routes.control import control_router
 from server.web.routes.identify import identify_router
 from server.web.routes.pages import ANONYMOUS, SWAGGER_URL, WEB_DIR, pages_router
 from server.web.routes.runs import runs_router
+from server.web.routes.series import series_router
 from server.web.routes.service import service_router
 from server.web.routes.telemetry import telemetry_router
 from server.web.routes.workspace import workspace_router
@@ -75,7 +76,7 @@ def create_app(service: LabService, auth: Authenticator, relay: ViserRelay | Non
     app.add_middleware(TrustedHost, allowed=allowed_hosts or AllowedHosts("127.0.0.1"))
     _errors(app)
     for router in (service_router(), config_router(), runs_router(), control_router(), identify_router(),
-                   telemetry_router(), workspace_router(), pages_router(relay, secure_cookie)):
+                   telemetry_router(), workspace_router(), series_router(), pages_router(relay, secure_cookie)):
         app.include_router(router)
     app.mount(SWAGGER_URL, StaticFiles(directory=WEB_DIR / "swagger-ui"), name="swagger-ui")
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
