@@ -7,10 +7,14 @@ from __future__ import annotations
 import asyncio
 import io
 import json
+import os
 import re
 import socket
 import struct
+import subprocess
+import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import httpx
 import pytest
@@ -200,6 +204,29 @@ def test_the_bridge_forwards_the_hub_to_a_client_while_another_never_reads() -> 
 
 
 # -- a real `ppam serve --foxglove-port` -----------------------------------------------------------------
+PPAM = Path(sys.executable).with_name("ppam")
+
+
+def _ppam_serve(*args: str, tmp_path: Path) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "PPAM_TOKEN"}
+    return subprocess.run([str(PPAM), "serve", "--data", str(tmp_path / "data"), *args], env=env,
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.processes
+def test_serve_help_lists_the_foxglove_port_off_by_default(tmp_path: Path) -> None:
+    out = _ppam_serve("--help", tmp_path=tmp_path).stdout
+    assert "--foxglove-port N" in out and "default: off" in " ".join(out.split())
+
+
+@pytest.mark.processes
+def test_a_bad_foxglove_port_and_a_public_host_without_a_token_are_refused(tmp_path: Path) -> None:
+    bad = _ppam_serve("--foxglove-port", "70000", tmp_path=tmp_path)
+    assert bad.returncode == 2 and "--foxglove-port" in bad.stderr and "0-65535" in bad.stderr
+    public = _ppam_serve("--host", "0.0.0.0", "--foxglove-port", "0", tmp_path=tmp_path)
+    assert public.returncode == 2 and "PPAM_TOKEN" in public.stderr, public.stderr
+
+
 @pytest.fixture(scope="module")
 def foxglove_served(tmp_path_factory: pytest.TempPathFactory) -> tuple[Served, str]:
     s = start_serve(tmp_path_factory.mktemp("foxglove") / "data", args=("--foxglove-port", "0"))
