@@ -20,7 +20,7 @@ from ppam_core.studies.grids import DEFAULT_FREQUENCIES_HZ, DEFAULT_PS_RANGE_NM,
 from server.cli.executors import open_executor
 
 STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation", "rig-experiments",
-               "parameters", "identification", "bangbang-levels")
+               "parameters", "identification", "bangbang-levels", "design")
 
 
 def _csv(values: tuple[float, ...]) -> str:
@@ -97,6 +97,10 @@ def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, 
         from ppam_core.studies.parameters import run_parameters
 
         return run_parameters(cfg, executor=executor, progress=progress)
+    if name == "design":
+        from ppam_core.studies.design import run_design
+
+        return run_design(cfg)
     if name == "bangbang-levels":
         from ppam_core.studies.bangbang_levels import run_bangbang_levels
 

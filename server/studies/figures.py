@@ -13,6 +13,7 @@ from ppam_core.records import COLUMNS, SIGNAL_COLUMNS
 from ppam_core.signals import valve_counts_of
 from ppam_core.studies.bangbang_levels import BangBangLevelsResult
 from ppam_core.studies.chirp import ENERGY_START_S, ChirpResult, instantaneous_frequency_hz
+from ppam_core.studies.design import DesignResult
 from ppam_core.studies.free_oscillation import FreeOscillationResult
 from ppam_core.studies.rig_experiments import SINE_START_S, RigExperimentsResult
 from ppam_core.studies.robustness import RobustnessResult
@@ -524,3 +525,44 @@ def bangbang_levels_figure(result: BangBangLevelsResult, path: Path) -> Path:
         _label_axes(ax, "RMS tracking error (deg)", "inlet exergy (J/period)")
     fig.suptitle("Bang-bang levels a…f under the rig's conditions: exergy against tracking")
     return _save(fig, path)
+
+
+# ---- the joint's design characteristics (§2.2.2.3, Figures 2.7-2.9) ---------------------------
+
+def _curves(ax: Axes, angles: tuple[float, ...], curves, styles: str = "-") -> None:
+    for c in curves:
+        ax.plot(angles, c.values, styles, label=c.label)
+
+
+def design_figures(result: DesignResult, out: Path) -> list[Path]:
+    a = result.angles_deg
+    fig, (ax_d, ax_a) = _subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    for ax, curves, title in ((ax_d, result.contraction_d, "changing d_i (α = 60°)"),
+                              (ax_a, result.contraction_alpha, "changing α_i (d = 30 mm)")):
+        _curves(ax, a, curves)
+        for limit in (5.0, 35.0):
+            ax.axhline(limit, color="k", ls=":", lw=1)
+        ax.set_title(title)
+        _label_axes(ax, "joint angle θ (deg)", "contraction of muscle 1 ε1 (%)")
+    fig.suptitle("Figure 2.7: influence of d_i and α_i on the muscle contraction (limits 5 % and 35 %)")
+    paths = [_save(fig, out / "fig_2_7_contraction.png")]
+
+    def torque_pair(static, closed, title: str, path: Path) -> Path:
+        fig, (ax_s, ax_c) = _subplots(1, 2, figsize=(11, 4.5))
+        _curves(ax_s, a, static)
+        ax_s.plot(a, np.abs(result.gravity.values), "k--", label="|M_g sin θ| (gravity)")
+        ax_s.set_title("static torque, one muscle at the given pressure")
+        _label_axes(ax_s, "joint angle θ (deg)", "torque (Nm)")
+        _curves(ax_c, a, closed)
+        ax_c.set_title("closed muscles, closed at 0°")
+        _label_axes(ax_c, "joint angle θ (deg)", "restoring torque T (Nm)")
+        fig.suptitle(title)
+        return _save(fig, path)
+
+    paths.append(torque_pair(result.static_d, result.closed_d,
+                             "Figure 2.8: static (muscle 1 at 3 bar) and closed-muscle (3 bar) torque, changing d_i",
+                             out / "fig_2_8_torque_d.png"))
+    paths.append(torque_pair(result.static_design, result.closed_design,
+                             "Figure 2.9: static and closed-muscle torque at 1, 2 and 3 bar (d = 30 mm, α = 60°, ε0 = 19 %)",
+                             out / "fig_2_9_torque_design.png"))
+    return paths

@@ -9,6 +9,7 @@ from typing import Any
 
 from ppam_core.studies.bangbang_levels import LEVEL_NAMES, BangBangLevelsResult, LevelsTrial
 from ppam_core.studies.chirp import ChirpResult
+from ppam_core.studies.design import LINEAR_RANGE_DEG, THESIS_RANGE_DEG, DesignResult
 from ppam_core.studies.free_oscillation import FreeOscillationResult
 from ppam_core.studies.parameters import ParametersResult
 from ppam_core.studies.rig_experiments import (
@@ -23,7 +24,7 @@ from ppam_core.studies.thesis import FIGURE_4_3_IDLE_S, FIGURE_4_7_ERROR_MBAR, F
 from server.runs.tables import LABELS
 
 StudyResult = (SweepResult | Table42Result | ChirpResult | RobustnessResult | FreeOscillationResult
-               | RigExperimentsResult | ParametersResult | BangBangLevelsResult)
+               | RigExperimentsResult | ParametersResult | BangBangLevelsResult | DesignResult)
 
 
 def _num(x: float | None, digits: int = 1) -> str:
@@ -227,11 +228,31 @@ def bangbang_levels_markdown(result: BangBangLevelsResult) -> str:
     return "\n\n".join(parts)
 
 
+def design_markdown(result: DesignResult) -> str:
+    ends = (min(result.angles_deg), max(result.angles_deg))
+
+    def edge(angle: float) -> str:  # the grid's end: the usable range goes on beyond it
+        return (f"≤ {angle:g}" if angle == ends[0] else f"≥ {angle:g}") if angle in ends else _num(angle)
+
+    parts = [f"### Figure 2.7: muscle 1's contraction over ±{THESIS_RANGE_DEG:g}° and the angles within 5–35 %",
+             _table(["design", "contraction min (%)", "contraction max (%)", "5–35 % from (deg)", "to (deg)"],
+                    [[r.label, f"{r.min_pct:.1f}", f"{r.max_pct:.1f}", edge(r.usable_from_deg), edge(r.usable_to_deg)]
+                     for r in result.ranges]),
+             f"### Figures 2.8/2.9: closed-muscle torque, closed at 0° (least-squares line over ±{LINEAR_RANGE_DEG:g}°)",
+             _table(["pressure at closing (bar gauge)", "stiffness, slope (Nm/rad)", "largest deviation from the line"],
+                    [[f"{c.pressure_bar:g}", f"{c.stiffness_nm_rad:.1f}", f"{c.worst_deviation_pct:.1f} %"]
+                     for c in result.linearity]),
+             f"Static torque at 3 bar: the muscle that must pull (the more contracted one) lifts the mass "
+             f"(M_g sin θ, at most {result.max_gravity_nm:.1f} Nm over ±{THESIS_RANGE_DEG:g}°) within "
+             f"±{result.lift_limit_deg:g}°."]
+    return "\n\n".join(parts)
+
+
 MARKDOWN = {
     SweepResult: sweep_markdown, Table42Result: table42_markdown, ChirpResult: chirp_markdown,
     RobustnessResult: robustness_markdown, FreeOscillationResult: free_oscillation_markdown,
     RigExperimentsResult: rig_experiments_markdown, ParametersResult: parameters_markdown,
-    BangBangLevelsResult: bangbang_levels_markdown,
+    BangBangLevelsResult: bangbang_levels_markdown, DesignResult: design_markdown,
 }
 
 
@@ -270,6 +291,8 @@ def figures(result: StudyResult, out_dir: Path) -> list[Path]:
         return sf.rig_experiment_figures(result, out_dir)
     if isinstance(result, ParametersResult):
         return []  # tables only
+    if isinstance(result, DesignResult):
+        return sf.design_figures(result, out_dir)
     if isinstance(result, BangBangLevelsResult):
         return [sf.bangbang_levels_figure(result, out_dir / "fig_bangbang_levels.png")]
     return sf.free_oscillation_figures(result, out_dir)
