@@ -20,7 +20,7 @@ def test_at_the_design_values_the_contraction_stays_near_5_to_35_percent_over_35
     chosen = next(r for r in design.ranges if r.label == "d = 30 mm, α = 60°")
     assert chosen.min_pct == pytest.approx(7.3, abs=0.05) and chosen.max_pct == pytest.approx(35.1, abs=0.05)
     # a longer leverage arm widens the swing of the contraction (Figure 2.7, left)
-    spans = [r.max_pct - r.min_pct for r in design.ranges if r.label.endswith("α = 60°")]
+    spans = [r.max_pct - r.min_pct for r in design.ranges[:len(design.contraction_d)]]
     assert spans == sorted(spans)
 
 
