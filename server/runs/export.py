@@ -27,9 +27,9 @@ from ppam_core.records import COLUMN_SPECS, Column
 GAIN_COLUMNS = ("kp", "kd", "ki")
 # u of (3.4), an angular acceleration: kp e + kd de/dt + ki integral(e dt) with e in rad, so 1/s^2, 1/s, 1/s^3
 GAIN_SPECS = (
-    Column("kp", "1/s^2", "proportional gain in force"),
-    Column("kd", "1/s", "derivative gain in force"),
-    Column("ki", "1/s^3", "integral gain in force"),
+    Column("kp", "1/s^2", "proportional gain in effect at this tick"),
+    Column("kd", "1/s", "derivative gain in effect at this tick"),
+    Column("ki", "1/s^3", "integral gain in effect at this tick"),
 )
 EXPORT_SPECS = {c.name: c for c in (*COLUMN_SPECS, *GAIN_SPECS)}
 
