@@ -170,6 +170,59 @@ def test_a_number_field_applies_its_whole_text_or_nothing(served: Served, two) -
     api.close()
 
 
+# the observer's own inputs: the period calculator and the run history's picker change nothing shared
+OBSERVER_MAY_USE = {"Free-oscillation period (s)", "Run"}
+
+
+def test_an_observer_disturbs_no_one_and_reads_who_has_control(served: Served, two, browser) -> None:
+    ada, bob = two
+    for page in (ada, bob):
+        page.get_by_role("tab", name="Valve Test").click()
+    verdict = ada.get_by_text(re.compile(r"^(No test yet\.|PASS|FAIL|Leak test)")).first.inner_text()
+
+    # his controls look disabled, and say why in words beside them
+    for name in ("Start valve test", "Leak test"):
+        expect(bob.get_by_role("button", name=name, exact=True)).to_be_disabled()
+        expect(ada.get_by_role("button", name=name, exact=True)).to_be_enabled()
+    expect(bob.get_by_text("Ada has control — press Take control (top of the panel) to use these.").first).to_be_visible()
+    assert ada.get_by_text("has control — press Take control").filter(visible=True).count() == 0
+
+    # clicked anyway: nothing happens, in his view or in Ada's (an observer's refused test
+    # overwrote the shared verdict with "Testing muscle 1 …")
+    for name in ("Start valve test", "Leak test"):
+        bob.get_by_role("button", name=name, exact=True).click(force=True)
+    time.sleep(1.0)  # several status refreshes
+    assert ada.get_by_text(re.compile(r"^(No test yet\.|PASS|FAIL|Leak test)")).first.inner_text() == verdict
+    assert ada.get_by_text("Testing muscle").count() == 0 and bob.get_by_text("Testing muscle").count() == 0
+    for page in (ada, bob):  # no message sends a person to the HTTP API
+        assert "/api/" not in page.locator("body").inner_text()
+
+    # every field of every tab is disabled for him (the Control tab's duration was missed: one key in two tabs)
+    ada.get_by_role("tab", name="Trajectory").click()
+    ada.get_by_label("Duration (s)", exact=True).fill("4")
+    for tab in ("Control", "Model", "Trajectory", "Plotting", "Valve Test", "Study"):
+        bob.get_by_role("tab", name=tab).click()
+        enabled = bob.evaluate("""() => [...document.querySelectorAll('[role=tabpanel]:not([style*="display: none"]) input')]
+            .filter(i => !i.disabled && i.type !== 'hidden' && i.offsetParent !== null)
+            .map(i => { const l = document.querySelector(`label[for="${i.id}"]`) || i.closest('.mantine-Flex-root');
+                        return (l ? l.textContent : i.getAttribute('aria-label') || i.id).trim(); })""")
+        assert set(enabled) <= OBSERVER_MAY_USE, (tab, enabled)
+    bob.get_by_role("tab", name="Control").click()
+    expect(bob.get_by_label("Acquisition time (s)", exact=True)).to_have_value("4")  # and it follows the applied value
+    expect(bob.get_by_role("button", name="Start", exact=True)).to_be_disabled()
+
+    # Ada logging in again in a new browser is asked whether to take her session over, not made her own observer
+    again = log_in(browser, served.url, "Ada")
+    again.get_by_text("You have control in another browser").wait_for()
+    again.get_by_role("button", name="Take over here").click()
+    again.get_by_text("Ada, you have control").wait_for()
+    ada.get_by_text("Ada, you are an observer: Ada has control in another browser").wait_for()
+    again.context.close()
+    ada.get_by_role("button", name="Take control").click()
+    ada.get_by_role("button", name="Yes, take control").click()
+    ada.get_by_text("Ada, you have control").wait_for()
+
+
 def test_each_browser_reviews_and_downloads_the_stored_run_it_picked(served: Served, two, tmp_path) -> None:
     ada, bob = two
     api = httpx.Client(base_url=served.url, timeout=30.0)

@@ -112,6 +112,7 @@ class Dashboard:
         view = self.form.build(client)
         self.ctx.views[client.client_id] = view
         self.safety.refresh_views()
+        self.safety.offer_take_over(view)
         self.ctx.show_deferred()
         self._viewers.set()
 

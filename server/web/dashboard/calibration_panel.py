@@ -52,8 +52,8 @@ class CalibrationPanel:
             form.local("cal_pressures", lambda g, o: g.add_text(
                 "Known pressures (bar abs)", DEFAULT_PRESSURES, order=o,
                 hint="at least 2 distinct, each in [1, 4] bar abs; both muscles are held at each"))
-            self.run = gui.add_button("Run calibration", hint="ppam calibrate's procedure: refused during a run or test")
-        self.run.on_click(self._run)
+            form.button("calibrate", "Run calibration", self._run,
+                        hint="ppam calibrate's procedure: refused during a run or test")
 
     def refresh(self, source: str | None = None) -> None:
         self.stored.content = calibration_markdown(self.ctx.service.stored_calibration(), source)
@@ -83,6 +83,8 @@ class CalibrationPanel:
                 raise Conflict("this browser's form is still loading: try again in a moment")
             pressures = parse_pressures(view.value("cal_pressures"))
             prompt = None if self.ctx.service.backend == "sim" else (lambda p: self._confirm(event.client, p))
+            self.ctx.service.require_lease(who)  # before the shared panel changes: an observer's press changes nothing
+            self.ctx.service.refuse_if_busy()
             self.stored.content = f"Calibrating at {', '.join(f'{p:g}' for p in pressures)} bar abs..."
             try:
                 result = self.ctx.service.calibrate(pressures, who, before_point=prompt)

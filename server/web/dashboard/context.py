@@ -109,7 +109,12 @@ class DashboardContext:
             self.notify(client, f"{title}: invalid input", "\n".join(exc.problems), "red", 15.0)
             if on_refused is not None:
                 on_refused("; ".join(exc.problems))
-        except (Conflict, LeaseHeld, NotFound, Unavailable) as exc:
+        except LeaseHeld as exc:  # in words, with the dashboard's own way to take over
+            reason = f"{exc.holder} has control — press Take control (top of the panel) to take over"
+            self.notify(client, f"{title}: refused", reason + ".", "red", 10.0)
+            if on_refused is not None:
+                on_refused(reason)
+        except (Conflict, NotFound, Unavailable) as exc:
             self.notify(client, f"{title}: refused", str(exc), "red", 10.0)
             if on_refused is not None:
                 on_refused(str(exc))

@@ -22,8 +22,8 @@ class ControlTab:
         gui = ctx.server.gui
         with tab:
             with gui.add_folder("Run"):
-                self.start = gui.add_button("Start", color="green", hint="validate every field, then start a run")
-                self.stop = gui.add_button("Stop", hint="end the active run now (valves closed)")
+                form.button("start", "Start", self._start, color="green", hint="validate every field, then start a run")
+                form.button("stop", "Stop", self._stop, hint="end the active run now (valves closed)")
                 self.run_status = gui.add_markdown("No run yet.")
                 form.number(gui, "Sample time (ms)", "controller.sample_time_s", scale=1e3, unit="ms")
                 form.number(gui, "Acquisition time (s)", "run.duration_s", unit="s")
@@ -45,8 +45,6 @@ class ControlTab:
             with gui.add_folder("Velocity filter", expand_by_default=False):
                 form.checkbox(gui, "Ideal sensors (true velocity)", "sensors.ideal")
                 form.number(gui, "Velocity cut-off (Hz)", "controller.velocity_cutoff_hz", unit="Hz")
-        self.start.on_click(self._start)
-        self.stop.on_click(self._stop)
         ctx.defer(self._show_calculated)
 
     # -- actions ---------------------------------------------------------------------------------

@@ -12,7 +12,8 @@ Rules:
   configuration at once (GET /api/config shows it); a refused one reverts to the applied value,
   with the reason beside the field (and a notification).
 - An observer's inputs are disabled and follow the applied configuration live; an edit that
-  reaches the server anyway (a race with a take-over) is reverted, never applied.
+  reaches the server anyway (a race with a take-over) is reverted, never applied. So are the
+  buttons of controlling actions (`Form.button`), each folder's with a line saying who has control.
 - A configuration change mirrored into the forms leaves alone an input that holds typing not yet
   applied, until its own apply or refusal; losing the control lease drops that typing.
 - Start reads the holder's inputs again and validates the whole configuration, so no half-typed
@@ -121,6 +122,7 @@ class Slot:
     partial: Callable[[FormView], dict[str, Any]] | None = None
     apply: Callable[[FormView, Principal], Any] | None = None
     numeric: bool = False
+    observer_note: bool = False  # the line an observer reads beside the disabled buttons
 
     @property
     def bound(self) -> bool:
@@ -139,10 +141,16 @@ class Form:
         self.slots: list[Slot] = []
         self.on_build: list[Callable[[FormView], None]] = []  # per-browser wiring of the tabs
         self._lock = threading.Lock()
+        self._noted: set[str] = set()  # the containers that have an observer note
 
     # -- declaring (at start, inside the tabs' `with tab:` / `with folder:` blocks) ------------------
     def _declare(self, name: str, label: str, make: Callable[[Any, float], Any], **kw: Any) -> Slot:
-        slot = Slot(name, label, self.ctx.server.gui._get_container_uuid(), _apply_default_order(None), make, **kw)
+        taken = {s.name for s in self.slots}
+        unique, n = name, 1
+        while unique in taken:  # one key in two tabs (the run's duration): two inputs, both followed
+            n += 1
+            unique = f"{name}#{n}"
+        slot = Slot(unique, label, self.ctx.server.gui._get_container_uuid(), _apply_default_order(None), make, **kw)
         if slot.has_message:
             _apply_default_order(None)  # room for the message line under the input
         self.slots.append(slot)
@@ -184,6 +192,18 @@ class Form:
                                   hint=f"{key}: {desc}", order=order)
 
         return self._declare(key, label, make, key=key)
+
+    def button(self, name: str, label: str, on_click: Callable[[Any], None], **kw: Any) -> Slot:
+        """A button of a controlling action, each browser's own: disabled for an observer, with a
+        line saying who has control (one per folder, above its first such button)."""
+        container = self.ctx.server.gui._get_container_uuid()
+        if container not in self._noted:
+            self._noted.add(container)
+            self._declare(f"observer_note:{container}", "", lambda g, o: g.add_markdown("", order=o, visible=False),
+                          leased=False, observer_note=True)
+        slot = self._declare(name, label, lambda g, o: g.add_button(label, order=o, **kw))
+        self.on_build.append(lambda view: view.handle(slot.name).on_click(on_click))
+        return slot
 
     def local(self, name: str, make: Callable[[Any, float], Any], leased: bool = True) -> Slot:
         """An input of this browser's own that is not a configuration key (read with view.value(name))."""
@@ -286,6 +306,13 @@ class BoundField:
                 self.message.content = content
         if self.message.visible != bool(text):
             self.message.visible = bool(text)
+
+    def say_plain(self, text: str) -> None:
+        """The element itself shows `text` (markdown), hidden when empty."""
+        if text and self.handle.content != text:
+            self.handle.content = text
+        if self.handle.visible != bool(text):
+            self.handle.visible = bool(text)
 
     def typing_problem(self) -> str:
         """Why the field's text is not a number ("" when it is one, or the field is not numeric)."""
@@ -406,7 +433,11 @@ class FormView:
             if f.slot.bound:
                 f.mirror(cfg)
 
-    def set_read_only(self, read_only: bool) -> None:
+    def set_read_only(self, read_only: bool, note: str = "") -> None:
+        """`note`: what an observer reads beside the disabled buttons (who has control, how to take it)."""
+        for f in self.fields.values():
+            if f.slot.observer_note:
+                f.say_plain(note if read_only else "")
         if read_only == self.read_only:
             return
         self.read_only = read_only

@@ -26,6 +26,10 @@ from server.web.dashboard.plotting_tab import HISTORY_RUNS, run_label
 from server.web.lab_service import Conflict, Invalid
 
 NO_RUNS = "(no finished run)"
+
+
+class IdentificationCancelled(Exception):
+    """Raised from the fit's progress callback: the fit stops at its next batch of replays."""
 MAX_PLOT_POINTS = 4000  # per residual plot: the records one after another, every k-th sample
 CHANNELS = (("angle (deg)", math.degrees(1.0)), ("p1 (bar gauge)", 1.0), ("p2 (bar gauge)", 1.0))
 
@@ -63,6 +67,23 @@ def _num(x: float | None, digits: int = 4) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{x:.{digits}g}"
 
 
+def unmoved_reasons(res: Identification) -> list[str]:
+    """Why a parameter came out at its initial guess (a user reads "identified" as "changed")."""
+    out = []
+    for p in res.parameters:
+        if p.value is None or not math.isclose(p.value, p.initial, rel_tol=1e-6, abs_tol=1e-12):
+            continue
+        name = p.key.rsplit(".", 1)[-1]
+        if not p.identifiable:
+            out.append(f"**{name}** stays at its initial value: these runs cannot determine it "
+                       f"({p.note or 'not identifiable'}); the other parameters' fit does not need it.")
+        else:
+            out.append(f"**{name}** stays at its initial value: the residuals hardly change with it in these "
+                       "runs, so no step of the fit lowered them by moving it (the initial value fits as well as "
+                       "any nearby); runs that excite it more (larger swings, other p_s) can move it.")
+    return out
+
+
 def result_markdown(res: Identification) -> str:
     """Narrow enough for the panel: value ± stderr, initial, bounds; correlations; residual RMS; warnings."""
     lines = ["| parameter | value ± stderr | initial | bounds |", "|---|---|---|---|"]
@@ -77,6 +98,7 @@ def result_markdown(res: Identification) -> str:
     lines += ["", "| residual RMS | nominal | identified |", "|---|---|---|"]
     lines += [f"| {ch} | {_num(res.rms_before[ch])} | {_num(res.rms_after[ch])} |" for ch in res.rms_before]
     lines += [f"\n**Warning:** {w}" for w in res.warnings]
+    lines += [f"\n{why}" for why in unmoved_reasons(res)]
     applied = res.values(identifiable_only=True)
     use = (", ".join(f"`{k}` = {v:.4g}" for k, v in applied.items()) if applied
            else "nothing: no parameter is identifiable from these runs")
@@ -103,17 +125,20 @@ class IdentifyPanel:
                 with gui.add_folder("Single valves and muscles", expand_by_default=False):
                     for key in (k for k in MENU if "[" in k):
                         self._checkbox(form, key)
-            self.start = gui.add_button("Identify", hint="needs control; the rig takes no run meanwhile")
+            form.button("identify", "Identify", self._identify, hint="needs control; the rig takes no run meanwhile")
+            form.button("identify_cancel", "Cancel identification", self._cancel, color="gray",
+                        hint="stop the fit after the replays in flight; nothing is identified")
             self.progress = gui.add_progress_bar(0.0, animated=False)
             self.status = gui.add_markdown("No identification yet.")
             self.table = gui.add_markdown("")
             self.use = gui.add_button("Use as model", disabled=True,
                                       hint="the identifiable values into the configuration (needs control; audited)")
         self.plots: list[Any] = []
+        self._cancelled = threading.Event()
+        self._running = threading.Event()
         self._identified: dict[str, float] = {}
         self._labels: dict[str, int] = {}
         form.on_build.append(self._built)
-        self.start.on_click(self._identify)
         self.use.on_click(self._use)
 
     @staticmethod
@@ -162,32 +187,70 @@ class IdentifyPanel:
             params = [k for k in MENU if view.value(f"ident:{k}")]
             if not params:
                 raise Invalid(["Parameters: tick at least one"])
-            most = MAX_ITERATIONS * (len(params) + 4)  # replays: a function and a Jacobian per iteration at most
-            replays = 0
+            # refused before the shared panel changes: an observer's press changes no one's view
+            self.ctx.service.require_lease(who)
+            self.ctx.service.refuse_if_busy()
+            # The fit stops when it converges, usually long before its iteration limit: a share of
+            # that limit would creep and then jump to 100 %. So the bar only says "working" and the
+            # line counts what was done.
+            replays = iterations = 0
             started = time.monotonic()
-            self.progress.animated = True
-            self.progress.value = 0.0
-            self.status.content = f"Identifying {', '.join(params)} from runs {', '.join(map(str, runs))}..."
+            self._cancelled.clear()
+            self._running.set()
+            with self.ctx.server.atomic():  # the last result goes as this one starts
+                self._remove_plots()
+                self.table.content = ""
+                self._identified = {}
+                self.use.disabled = True
+                self.progress.animated = True
+                self.progress.value = 100.0
+                self.status.content = f"Identifying {', '.join(params)} from runs {', '.join(map(str, runs))}..."
 
             def progress(n: int, _batch: int) -> None:
-                nonlocal replays
+                nonlocal replays, iterations
+                if self._cancelled.is_set():
+                    raise IdentificationCancelled
                 replays += n
-                self.progress.value = min(99.0, 100.0 * replays / most)
-                self.status.content = (f"Identifying: {replays} replays (at most ~{most}), "
-                                       f"{time.monotonic() - started:.0f} s")
+                iterations += n > 1  # a Jacobian: one per iteration of the fit
+                self.status.content = (f"Identifying: iteration {iterations} (it stops on convergence, at most "
+                                       f"{MAX_ITERATIONS}), {replays} replays, {time.monotonic() - started:.0f} s")
 
             try:
                 done = self.ctx.service.identify(runs, params, {}, who, progress=progress)
+            except IdentificationCancelled:
+                with self.ctx.server.atomic():
+                    self.progress.value = 0.0
+                    self.status.content = (f"Identification cancelled after {replays} replays "
+                                           f"({time.monotonic() - started:.0f} s): nothing identified.")
+                self.ctx.notify(event.client, "Identify", "Cancelled.", "yellow", 4.0)
+                return
             finally:
+                self._running.clear()
                 self.progress.animated = False
             self.show(runs, done)
             self.ctx.notify(event.client, "Identify", f"Done in {done.result.wall_s:.1f} s.", "green", 4.0)
 
         def refused(reason: str) -> None:
-            self.progress.value = 0.0
-            self.status.content = f"Not identified: {reason}"
+            if self.status.content.startswith("Identifying"):  # it had started (else nobody's view changes)
+                self.progress.value = 0.0
+                self.status.content = f"Not identified: {reason}"
 
         threading.Thread(target=self.ctx.act, args=(event, "Identify", do, "identify", refused), daemon=True).start()
+
+    def _cancel(self, event: Any) -> None:
+        def do(who: Any) -> None:
+            self.ctx.service.require_lease(who)
+            if not self._running.is_set():
+                raise Conflict("no identification is running")
+            self._cancelled.set()
+            self.ctx.notify(event.client, "Identify", "Cancelling after the replays in flight...", "blue", 3.0)
+
+        self.ctx.act(event, "Cancel identification", do)
+
+    def _remove_plots(self) -> None:
+        for plot in self.plots:
+            plot.remove()
+        self.plots = []
 
     def show(self, runs: list[int], done: RunsIdentification) -> None:
         gui = self.ctx.server.gui
@@ -195,8 +258,7 @@ class IdentifyPanel:
         curves = residual_curves(done)
         scales = {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)}
         with self.ctx.server.atomic():
-            for plot in self.plots:
-                plot.remove()
+            self._remove_plots()
             with self.folder:
                 self.plots = [gui.add_uplot(
                     (t, before, after),

@@ -10,6 +10,7 @@ from typing import Any
 
 from server.control.rig_check_plan import Step, steps
 from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.fields import Form
 
 
 def table_markdown(checks: list[dict]) -> str:
@@ -20,13 +21,13 @@ def table_markdown(checks: list[dict]) -> str:
 
 
 class RigCheckPanel:
-    def __init__(self, ctx: DashboardContext, tab: Any):
+    def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
         with tab, gui.add_folder("Rig check", expand_by_default=False):
             gui.add_markdown("The first thing to run on a new rig: every channel at rest, a hand-moved swing for "
                              "the encoder, then each valve signal pulsed once you confirm it.")
-            self.start = gui.add_button("Start rig check", hint="needs the control lease; refused during a run")
+            form.button("rig_check", "Start rig check", self._start, hint="needs the control lease; refused during a run")
             self.prompt = gui.add_markdown("")
             self.confirm = gui.add_button("Confirm and run this step", disabled=True)
             self.skip = gui.add_button("Skip this step", disabled=True)
@@ -35,13 +36,14 @@ class RigCheckPanel:
         self.plan: list[Step] = steps()
         self.next = len(self.plan)  # nothing in progress
         self.checks: list[dict] = []
-        self.start.on_click(self._start)
         self.confirm.on_click(self._confirm)
         self.skip.on_click(self._skip)
 
     # -- the walk ---------------------------------------------------------------------------------
     def _start(self, event: Any) -> None:
         def do(who: Any) -> None:
+            self.ctx.service.require_lease(who)  # before the shared panel changes: an observer's press changes nothing
+            self.ctx.service.refuse_if_busy()
             self.checks, self.next = [], 0
             self.verdict.content = ""
             self._run(who)  # the channel readings need no confirmation

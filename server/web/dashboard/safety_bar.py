@@ -46,13 +46,12 @@ class SafetyBar:
         self._logout_session = logout
         gui = ctx.server.gui
         self.banner = gui.add_html("", visible=False)
-        self.reset = gui.add_button("Reset", color="gray", hint="unlatch the e-stop/interlock once its cause is gone")
+        form.button("reset", "Reset", self._reset, color="gray", hint="unlatch the e-stop/interlock once its cause is gone")
         self.status = gui.add_markdown("Connecting to the controller...")
         form.local("lease_line", lambda g, o: g.add_markdown("", order=o), leased=False)
         self.take = gui.add_button("Take control", hint="become the operator: your form is applied, the previous "
                                    "holder's becomes read-only (asks first if someone has control)")
         self.logout = gui.add_button("Log out", color="gray", hint="release control and end this login session")
-        self.reset.on_click(self._reset)
         self.take.on_click(self._take)
         self.logout.on_click(self._logout)
         self._last = ""
@@ -72,21 +71,37 @@ class SafetyBar:
             if st.holder_id is None or st.holder_id == who.id:
                 self._take_over(event, who)
                 return
-            client = event.client
-            with client.gui.add_modal("Take control?") as modal:
-                client.gui.add_markdown(f"**{st.holder}** has control (for another {st.remaining_s:.0f} s of "
-                                        "inactivity). Taking over makes their form read-only and tells them.")
-                yes = client.gui.add_button("Yes, take control", color="red")
-                no = client.gui.add_button("Cancel")
-
-            def confirmed(e: Any) -> None:
-                modal.close()
-                self.ctx.act(e, "Take control", lambda w: self._take_over(e, w))
-
-            yes.on_click(confirmed)
-            no.on_click(lambda _e: modal.close())
+            self._ask_take_over(event.client, "Take control?",
+                                f"**{st.holder}** has control (for another {st.remaining_s:.0f} s of "
+                                "inactivity). Taking over makes their form read-only and tells them.",
+                                "Yes, take control", "Cancel")
 
         self.ctx.act(event, "Take control", do)
+
+    def _ask_take_over(self, client: Any, title: str, text: str, yes_label: str, no_label: str) -> None:
+        with client.gui.add_modal(title) as modal:
+            client.gui.add_markdown(text)
+            yes = client.gui.add_button(yes_label, color="red")
+            no = client.gui.add_button(no_label)
+
+        def confirmed(e: Any) -> None:
+            modal.close()
+            self.ctx.act(e, "Take control", lambda w: self._take_over(e, w))
+
+        yes.on_click(confirmed)
+        no.on_click(lambda _e: modal.close())
+
+    def offer_take_over(self, view: FormView) -> None:
+        """A login under the name of whoever has control, in another browser (a new tab, another
+        machine): the same person, asked whether to move control here rather than made an observer
+        of themselves."""
+        who, st = view.who(), self.ctx.service.lease.state()
+        if who is None or st.holder_id in (None, who.id) or st.holder != who.name:
+            return
+        self._ask_take_over(view.client, "You have control in another browser",
+                            f"**{who.name}** has control in another browser (another login). Take the session "
+                            "over here? That browser's form becomes read-only and is told.",
+                            "Take over here", "Only watch here")
 
     def _take_over(self, event: Any, who: Principal) -> None:
         before = self.ctx.service.take_lease(who, force=True)
@@ -150,16 +165,20 @@ class SafetyBar:
 
     def _refresh_view(self, view: FormView, st: Any) -> None:
         who = view.who()
+        note = ""
         if who is None:
             line, read_only = "**Logged out**: reload the page to log in again.", True
+            note = "Logged out: reload the page to log in again."
         elif st.holder_id == who.id:
             line, read_only = f"**{who.name}**, you have control: your form is applied.", False
         elif st.holder_id is None:
             line, read_only = f"**{who.name}**: nobody has control; your first change takes it.", False
         else:
-            line, read_only = (f"**{who.name}**, you are an observer: **{st.holder}** has control. "
+            where = " in another browser" if st.holder == who.name else ""
+            line, read_only = (f"**{who.name}**, you are an observer: **{st.holder}** has control{where}. "
                                "Your form follows theirs (read-only)."), True
+            note = f"**{st.holder}** has control{where} — press **Take control** (top of the panel) to use these."
         handle = view.handle("lease_line")
         if handle.content != line:
             handle.content = line
-        view.set_read_only(read_only)
+        view.set_read_only(read_only, note)

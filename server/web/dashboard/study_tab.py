@@ -79,7 +79,7 @@ class StudyTab:
             form.local_number("ps_start", "p_s from (Nm)", start, ps_range)
             form.local_number("ps_stop", "p_s to (Nm)", stop, ps_range)
             form.local_number("ps_step", "p_s step (Nm)", step, "the grid's spacing (Nm)")
-            self.start = gui.add_button("Run stiffness sweep")
+            form.button("sweep", "Run stiffness sweep", self._start, hint="needs control; refused during a run")
             self.cancel = gui.add_button("Cancel sweep", color="gray", disabled=True,
                                          hint="stop the running sweep after the simulations in progress")
             self.progress = gui.add_progress_bar(0.0, animated=False)
@@ -89,7 +89,6 @@ class StudyTab:
             self.valve_plot = None
             self._tab = tab
         self._cancelled = threading.Event()
-        self.start.on_click(self._start)
         self.cancel.on_click(self._cancel)
 
     @staticmethod
@@ -144,9 +143,11 @@ class StudyTab:
         total = len(freqs) * len(grid)
         done = 0
         self._cancelled.clear()
-        self.progress.value = 0.0
-        self.text.content = f"Running {total} simulations..."
-        self.cancel.disabled = False
+        with self.ctx.server.atomic():  # the last sweep's curves go as this one starts
+            self._remove_plots()
+            self.progress.value = 0.0
+            self.text.content = f"Running {total} simulations..."
+            self.cancel.disabled = False
 
         def progress(n: int, _batch: int) -> None:
             nonlocal done
@@ -164,6 +165,12 @@ class StudyTab:
             self.text.content = f"Sweep cancelled after {done} of {total} simulations."
             return None
 
+    def _remove_plots(self) -> None:
+        for plot in (self.exergy_plot, self.valve_plot):
+            if plot is not None:
+                plot.remove()
+        self.exergy_plot = self.valve_plot = None
+
     def show(self, result: SweepResult) -> None:
         gui = self.ctx.server.gui
         labels = [f"{f.frequency_hz:g} Hz" for f in result.frequencies]
@@ -180,9 +187,7 @@ class StudyTab:
         va, _ = curves(result, "valve_total_ms")
         scales = {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)}
         with self.ctx.server.atomic():
-            for plot in (self.exergy_plot, self.valve_plot):
-                if plot is not None:
-                    plot.remove()
+            self._remove_plots()
             with self._tab:
                 self.exergy_plot = gui.add_uplot(ex, series("J/period"), title="Inlet exergy per period", aspect=1.6,
                                                  scales=scales)

@@ -96,12 +96,13 @@ class ValveTestTab:
                 plan_number(form, "pulses", ValveTestPlan, "Pulses", "pulses")
                 plan_number(form, "pulse_ms", ValveTestPlan, "Pulse length (ms)", "pulse_s", 1e3, "ms")
                 plan_number(form, "gap_ms", ValveTestPlan, "Gap (ms)", "gap_s", 1e3, "ms")
-                self.start = gui.add_button("Start valve test", hint="refused while a run is active or the e-stop is latched")
+                form.button("valve_test", "Start valve test", self._start,
+                            hint="refused while a run is active or the e-stop is latched")
             with gui.add_folder("Leak test"):
                 plan_number(form, "fill_bar_abs", LeakTestPlan, "Fill pressure (bar abs)", "fill_bar_abs", unit="bar abs")
                 plan_number(form, "hold_s", LeakTestPlan, "Hold closed (s)", "hold_s", unit="s")
-                self.leak = gui.add_button("Leak test", hint="fill both muscles, close every valve, judge the picked "
-                                           "muscle's pressure slope; refused while a run is active")
+                form.button("leak_test", "Leak test", self._leak, hint="fill both muscles, close every valve, judge the "
+                            "picked muscle's pressure slope; refused while a run is active")
             self.verdict = gui.add_markdown("No test yet.")
             self.plot = gui.add_uplot(
                 (np.zeros(2),) * 3,
@@ -113,9 +114,7 @@ class ValveTestTab:
                 axes=(uplot.Axis(), uplot.Axis(scale="y", label="bar abs"),
                       uplot.Axis(scale="v", side=1, grid={"show": False})),
             )
-        self.start.on_click(self._start)
-        self.leak.on_click(self._leak)
-        self.rig_check = RigCheckPanel(ctx, tab)
+        self.rig_check = RigCheckPanel(ctx, form, tab)
 
     @staticmethod
     def request(view: FormView) -> ValveTestPlan:
@@ -158,7 +157,12 @@ class ValveTestTab:
         and a PASS/FAIL notification (one procedure at a time, from any browser)."""
         def do(who: Any) -> None:
             req = request(self._view(event))
-            self.verdict.content = running(req)
+            # refused before the shared verdict changes: an observer's press changes no one's view
+            self.ctx.service.require_lease(who)
+            self.ctx.service.refuse_if_busy()
+            with self.ctx.server.atomic():  # the last result goes as the new test starts
+                self.verdict.content = running(req)
+                self.plot.data = (np.zeros(0),) * 3
             result = call(req, who)
             show(result)
             self.ctx.notify(event.client, title, "PASS" if result["pass"] else "FAIL",
