@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ppam_core.config import ConfigError
-from ppam_core.signals import SAFE_SIGNALS, open_valve_counts, write_valve_counts
+from ppam_core.gating import exclusive_signals, gate_signals
+from ppam_core.signals import SAFE_SIGNALS
 
 TRIP_PRESSURE_BAR_ABS = 4.5
 # The controller's clamp keeps this far under the trip, so that a pressure overshoot of the
@@ -64,13 +65,7 @@ def check_pressure_clamp(pressure_max_bar: float, atm_bar_abs: float,
 def enforce_exclusive(signals: np.ndarray) -> int:
     """Close the inlets of any muscle whose inlet and exhaust are both commanded open (the safe
     side wins); returns how many muscles needed it (0 for a correct controller)."""
-    corrected = 0
-    for muscle in (1, 2):
-        n_in, n_ex = open_valve_counts(signals, muscle)
-        if n_in and n_ex:
-            write_valve_counts(signals, muscle, 0, int(n_ex))
-            corrected += 1
-    return corrected
+    return int(exclusive_signals(signals))
 
 
 @dataclass(frozen=True)
@@ -107,6 +102,7 @@ class Interlock:
         self._lock = threading.Lock()
         self._trip: TripRecord | None = None
         self.trip_count = 0  # bumps on every new latch; the loop logs one event per bump
+        self.kernel_calls = 0  # gate()'s compiled calls so far (the executor's loop figures)
         self._misses: deque[int] = deque()  # ticks of the latest missed deadlines (overrun_trip of them)
         self._last_count: int | None = None
         self._last_count_t_s = 0.0  # the reading's timestamp at the check that read _last_count
@@ -227,6 +223,14 @@ class Interlock:
         if self._trip is not None:
             out[:] = SAFE_SIGNALS
             return False, True
-        out[:] = commanded
-        enforce_exclusive(out)
+        gate_signals(commanded, out)
+        self.kernel_calls += 1
         return True, False
+
+    def gated(self, signals: np.ndarray, safe: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        """What may be written for `signals` that already passed `close_conflicting_inlets` (the
+        compiled tick applies it inline, ppam_core/gating.py): `safe` once tripped, else
+        `signals` as they are; returns (the signals to write, supply, vent)."""
+        if self._trip is not None:
+            return safe, False, True
+        return signals, True, False

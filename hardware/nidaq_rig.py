@@ -28,7 +28,11 @@ driver board's: docs/rig.md).
 
 Per tick: one AI read, one counter read, one DO write, plus one AO write and one e-stop read
 where mapped — all through the stream readers/writers with shape checks off (a shape check is
-a driver query per call).
+a driver query per call); `driver_calls` counts them (loop.driver_calls_per_tick). A late read
+or write after a tick's wait is reported by the next wait; the last tick's, which no wait
+follows, by `late_since_wait` (the loop asks it after the last tick). Besides the interlock's
+gate, the card applies the exclusivity rule itself to every write: the last guard before the
+valve lines.
 
 Every driver error becomes a `NidaqError` of one line: the channel (or task) and NI's message
 with its status code. Without NI's driver, `NidaqUnavailable`. `nidaqmx` is imported lazily so
@@ -92,6 +96,7 @@ def driver_message(exc: BaseException) -> str:
 
 class NidaqRig(Rig):
     backend = "nidaq"
+    has_driver = True
 
     def __init__(self, channel_map: ChannelMap, nidaqmx_module: ModuleType | None = None,
                  claim: OwnerLock | None = None):
@@ -329,6 +334,7 @@ class NidaqRig(Rig):
         """Block until the sample clock's next edge (DAQmxWaitForNextSampleClock), then read its
         sample. True when this tick was late: the wait saw a missed clock, or a clocked read or
         write since the previous wait (counter, valves) reported one, or this read did."""
+        self.driver_calls += 1
         try:
             late = self._c.wait_for_next_sample_clock(self._ai._handle, self._timeout_s)
         except DaqmxCError as exc:
@@ -336,6 +342,15 @@ class NidaqRig(Rig):
         late = self._read_ai() or late or self._late_pending
         self._late_pending = False
         self._ai_fresh = True
+        if late:
+            self.missed_samples += 1
+        return late
+
+    def late_since_wait(self) -> bool:
+        """A clocked read or write since the last wait came late (the counter's read, the valves'
+        write): the next wait would report it; after the last tick nothing waits, so the loop
+        asks here."""
+        late, self._late_pending = self._late_pending, False
         if late:
             self.missed_samples += 1
         return late
@@ -348,6 +363,7 @@ class NidaqRig(Rig):
         (value, late)."""
         late = False
         for _ in range(MAX_LATE_RETRIES):
+            self.driver_calls += 1
             try:
                 return read(), late
             except self._nx.errors.Error as exc:
@@ -379,6 +395,7 @@ class NidaqRig(Rig):
             count -= 1 << bits  # an up/down register below zero wraps around
         r.encoder_count = count
         if self._di is not None:
+            self.driver_calls += 1
             try:
                 self._di_reader.read_one_sample_one_line(self._di_buf, timeout=self._timeout_s)
             except self._nx.errors.Error as exc:
@@ -392,7 +409,7 @@ class NidaqRig(Rig):
     def write(self, signals: np.ndarray, supply: bool, vent: bool) -> None:
         with self._lock:
             self._out[:] = signals
-            enforce_exclusive(self._out)
+            enforce_exclusive(self._out)  # the last guard before the valve lines
             self._write_locked(self._out, (supply, vent))
 
     def _static_written_or_safe(self) -> tuple[bool, bool]:
@@ -407,6 +424,7 @@ class NidaqRig(Rig):
 
     def _clocked_write(self, what: str, write) -> None:
         """A late hardware-timed write still goes out (at the following clock): a missed sample."""
+        self.driver_calls += 1
         try:
             write()
         except self._nx.errors.Error as exc:
@@ -432,6 +450,7 @@ class NidaqRig(Rig):
             values = dict(zip(("supply", "vent"), supply_vent, strict=True))
             for i, n in enumerate(self._static_names):
                 self._static_buf[i] = self._level(n, values[n])
+            self.driver_calls += 1
             try:
                 self._static_writer.write_one_sample_one_line(self._static_buf, timeout=self._timeout_s)
             except self._nx.errors.Error as exc:

@@ -51,6 +51,12 @@ class Rig(ABC):
     # Between runs a monitor reads the rig and holds the valves closed this often: the card's
     # e-stop input and an overpressure (a stuck valve) are acted on within 20 ms.
     idle_period_s: float = 0.02
+    # Calls made so far from Python into compiled kernels (the simulated rig's plant) and into the
+    # card's driver: the executor reports them per tick (loop.kernel_calls_per_tick,
+    # loop.driver_calls_per_tick), the cost a tick pays at the language boundaries.
+    kernel_calls: int = 0
+    driver_calls: int = 0
+    has_driver: bool = False  # a card: its driver calls per tick are a loop figure
 
     def start_sample_clock(self, period_s: float) -> None:
         """hwtsp rigs: sample (and update the outputs) on the card's clock at 1/period_s."""
@@ -62,6 +68,11 @@ class Rig(ABC):
 
     def stop_sample_clock(self) -> None:  # noqa: B027 - optional hook
         """hwtsp rigs: back to on-demand (software-timed) I/O."""
+
+    def late_since_wait(self) -> bool:
+        """hwtsp rigs: whether a clocked read or write since the last wait_for_sample came late
+        (then cleared). The next wait reports it; the loop asks here after its last tick."""
+        return False
 
     def assist_hand_swing(self, target_rad: float, move_s: float = 1.0) -> bool:
         """The rig check's hand-moved swing: a real rig needs a person (False); a simulated rig

@@ -25,14 +25,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hardware.interlock import enforce_exclusive
 from hardware.rig import Rig, RigReading
 from ppam_core import plant as pl
 from ppam_core.config import ExperimentConfig
 from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
 from ppam_core.params import ResolvedParams, plant_params, resolve
 from ppam_core.pneumatics import ideal_gas_mass_kg
-from ppam_core.signals import EXHAUST_SIGNALS, INLET_SIGNALS, N_SIGNALS, SAFE_SIGNALS
+from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS
+from ppam_core.sim_plant import bind_plant, sim_write
 from ppam_core.simulate import initial_plant_state
 from ppam_core.truth import PlantTruth
 from ppam_core.valve_model import apply_leak
@@ -89,7 +89,7 @@ class SimRig(Rig):
         self.period_s = period_s
         self._lock = threading.Lock()  # go_safe may come from the watchdog thread
         self._commanded = np.zeros(N_SIGNALS, dtype=np.int64)
-        self._effective = np.zeros(N_SIGNALS, dtype=np.int64)
+        self._faulted = np.zeros(N_SIGNALS, dtype=np.int64)  # the commanded signals through the valve faults
         self._safe = np.array(SAFE_SIGNALS, dtype=np.int64)
         self._reading = RigReading()
         self._hand: tuple[float, float, float, float] | None = None  # (t0_s, from_rad, to_rad, move_s)
@@ -112,16 +112,20 @@ class SimRig(Rig):
         self.counts_per_rev = cfg.sensors.encoder_counts_per_rev
         self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
         self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, valve_delay_s)
+        self._bound = bind_plant(self.plant)  # the plant's parameters converted once, not on every write
+        self._n_steps = int(round(self.period_s / self.plant.step_s))
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.empty((NOISE_BLOCK, 2))
         self._refill_noise()
-        # Compile the leak and plant kernels here (a cold numba cache after a model change costs
-        # seconds), not on the first tick inside a watched loop.
+        # Load the write's and the leak's kernels here (a cold numba cache after a model change
+        # costs seconds), not on the first tick inside a watched loop.
         apply_leak(self.plant.y.copy(), rp.plant.pneu, rp.plant.joint, 0.0, 0.0, self.period_s)
-        pl.Plant(rp.plant, self.plant.y, rp.step_s, 0.0).advance(self._commanded, 0.0)
+        sim_write(bind_plant(pl.Plant(rp.plant, self.plant.y, rp.step_s, 0.0)), self._commanded, True, False, 0,
+                  0.0, 0.0, self.period_s)
 
     def configure_period(self, period_s: float) -> None:
         self.period_s = period_s
+        self._n_steps = int(round(period_s / self.plant.step_s))
 
     def _refill_noise(self) -> None:
         self._noise[:, 0] = self._rng.normal(0.0, self.sensors[0].noise_v, NOISE_BLOCK)
@@ -159,7 +163,6 @@ class SimRig(Rig):
     def write(self, signals: np.ndarray, supply: bool, vent: bool) -> None:
         with self._lock:
             self._commanded[:] = signals
-            enforce_exclusive(self._commanded)
             self.supply, self.vent = supply, vent
             self._advance()
 
@@ -179,27 +182,34 @@ class SimRig(Rig):
 
     # -- plant ------------------------------------------------------------------------------
     def _advance(self) -> None:
-        eff = self._effective
-        eff[:] = self._commanded
+        """One kernel call (ppam_core/sim_plant.py): the signals through the supply and vent
+        valves, the plant advanced one period, the injected leak. Valve faults and the hand of
+        the rig check (test and bring-up paths) are applied around it in Python."""
         f = self.faults
+        issued = self._commanded
         if f.any_valve():
+            issued = self._faulted
+            issued[:] = self._commanded
             for i, j in f.swapped_lines:
-                eff[i], eff[j] = self._commanded[j], self._commanded[i]
+                issued[i], issued[j] = self._commanded[j], self._commanded[i]
             for i in f.stuck_open:
-                eff[i] = 1
+                issued[i] = 1
             for i in f.stuck_closed:
-                eff[i] = 0
-        if not self.supply:  # the 3/2 supply valve is closed: inlets have no source
-            eff[list(INLET_SIGNALS)] = 0
-        if self.vent:  # the depressurising valve, modelled as a full exhaust set per muscle
-            eff[list(EXHAUST_SIGNALS)] = 1
-        self.plant.advance(eff, self.period_s)
-        if self._hand is not None:
-            self._hand_step()
+                issued[i] = 0
         c1, c2 = f.leak_c_std_l_min_bar
-        if c1 > 0.0 or c2 > 0.0:
-            apply_leak(self.plant.y, self.plant.prm.pneu, self.plant.prm.joint,
-                       std_l_min_bar_to_m3_s_pa(c1), std_l_min_bar_to_m3_s_pa(c2), self.period_s)
+        leak1 = std_l_min_bar_to_m3_s_pa(c1) if c1 > 0.0 else 0.0
+        leak2 = std_l_min_bar_to_m3_s_pa(c2) if c2 > 0.0 else 0.0
+        hand = self._hand is not None
+        # the hand moves the pendulum after the plant's step and before the leak
+        sim_write(self._bound, issued, self.supply, self.vent, self._n_steps, 0.0 if hand else leak1,
+                  0.0 if hand else leak2, self.period_s)
+        self.kernel_calls += 1
+        self.plant.t_s += self._n_steps * self.plant.step_s
+        if hand:
+            self._hand_step()
+            if leak1 > 0.0 or leak2 > 0.0:
+                apply_leak(self.plant.y, self.plant.prm.pneu, self.plant.prm.joint, leak1, leak2, self.period_s)
+                self.kernel_calls += 1
 
     # -- the rig check's hand ------------------------------------------------------------------
     def assist_hand_swing(self, target_rad: float, move_s: float = 1.0) -> bool:

@@ -148,6 +148,8 @@ class Controller:
         self.state = np.zeros(STATE_SIZE)
         self.out = np.zeros(OUT_SIZE)
         self.signals = np.zeros(N_SIGNALS, dtype=np.int64)
+        # the parameters bound once for a compiled tick (ppam_core/tick.py), kept in step by set_gains
+        self.binding = None
 
     def reset(self) -> None:
         self.state[:] = 0.0
@@ -156,6 +158,8 @@ class Controller:
     def set_gains(self, kp: float, kd: float, ki: float) -> None:
         """Gains may change during a run (the Control tab); the state is kept."""
         self.params = self.params._replace(kp=kp, kd=kd, ki=ki)
+        if self.binding is not None:
+            self.binding.set_controller(self.params)
 
     def step(self, t_s: float, theta_rad: float, omega_rad_s: float, p1_abs_bar: float, p2_abs_bar: float) -> np.ndarray:
         """Run one sample; returns the 8 valve signals (an internal buffer, copy to keep)."""

@@ -13,7 +13,10 @@ alone
 - passes every measurement and every write through the interlock (`RigIO`);
 - records every tick in the record layout (ppam_core/records.py) into rows allocated before
   the first tick, with the extra columns (air accounting, lateness, compute);
-- decimates telemetry.
+- decimates telemetry;
+- counts the calls a tick makes from Python into compiled kernels (program, interlock,
+  simulated plant) and into the card's driver (loop.kernel_calls_per_tick,
+  loop.driver_calls_per_tick).
 
 What runs on it is a `Program` (server/control/programs.py: the experiment, the procedures'
 steps, the idle monitor). Programs follow one another on the same executor without leaving it.
@@ -58,7 +61,11 @@ TelemetrySink = Callable[[dict], None]
 class Program(Protocol):
     """What runs on the executor. `period_s`: its tick; `capacity`: at most this many ticks
     (rows are allocated for them before the first); `ends_on_trip`; `watched`: the watchdog is
-    armed while it runs; `telemetry_every`: a telemetry message every this many ticks (0: none)."""
+    armed while it runs; `telemetry_every`: a telemetry message every this many ticks (0: none);
+    `gated`: its update's signals already passed the exclusivity rule (a compiled tick applies it
+    inline, ppam_core/gating.py), so the interlock only overrides them once tripped;
+    `records_torque`: its rows hold the muscle torque already (else filled per chunk here);
+    `kernel_calls`: its own calls from Python into compiled kernels so far."""
 
     kind: str
     rp: ResolvedParams  # the model its record's derived columns (torque, estimated air) are computed with
@@ -67,17 +74,26 @@ class Program(Protocol):
     ends_on_trip: bool
     watched: bool
     telemetry_every: int
+    gated: bool
+    records_torque: bool
+    kernel_calls: int
+
+    def start(self, rows: np.ndarray, estimate_flows: bool) -> np.ndarray | None:
+        """Before the first tick: the rows it records into (one per tick). With `estimate_flows`
+        (a rig that measures no flow) it may estimate the air itself: it returns the 8
+        accumulators it fills, else None (the executor estimates them)."""
 
     def update(self, tick: int, m: Measurement) -> np.ndarray:
         """The signals to command this tick (int64, 8), from this tick's measurement."""
 
-    def after(self, tick: int, m: Measurement, written: np.ndarray, row: np.ndarray, ended: bool) -> None:
-        """After the write (not time-critical): fill this tick's record row, and advance unless
-        the tick `ended` the program (tripped, stopped)."""
+    def after(self, tick: int, m: Measurement, written: np.ndarray, ended: bool) -> None:
+        """After the write (not time-critical): complete this tick's record row, and advance
+        unless the tick `ended` the program (tripped, stopped: `update` was not called)."""
 
     def finished(self) -> bool: ...
 
-    def telemetry(self, row: np.ndarray, tick: int, m: Measurement) -> dict | None: ...
+    def telemetry(self, tick: int, m: Measurement) -> dict | None:
+        """The live sample after `tick` ticks (its last row recorded), or None."""
 
 
 @dataclass
@@ -96,6 +112,14 @@ class ProgramOutcome:
         return self.timing.summary()
 
 
+def write_gated(io: RigIO, signals: np.ndarray) -> np.ndarray:
+    """Write signals that already passed the exclusivity rule: the interlock overrides them
+    with the safe signals once tripped. Returns what was written."""
+    out, io.supply, io.vent = io.interlock.gated(signals, io.safe_signals)
+    io.rig.write(out, io.supply, io.vent)
+    return out
+
+
 class Executor:
     """One per rig service: the only caller of the rig's read and write (through `io`)."""
 
@@ -105,14 +129,17 @@ class Executor:
 
     def run(self, program: Program, *, stop: threading.Event | None = None, on_chunk: ChunkSink | None = None,
             on_telemetry: TelemetrySink | None = None) -> ProgramOutcome:
-        """Run `program` until it finishes, trips, is stopped or reaches its capacity."""
+        """Run `program` until it finishes, trips, is stopped or reaches its capacity. Everything
+        a tick touches is allocated here, before the first; chunks are handed over as views of
+        the rows (each row is written once, by its own tick)."""
         io, hb = self.io, self.heartbeat
+        interlock = io.interlock
         period_s = program.period_s
         rig = io.rig
         rig.configure_period(period_s)
-        io.interlock.set_tick_period(period_s)
+        interlock.set_tick_period(period_s)
         if program.watched:
-            io.interlock.clear_overruns()  # its ticks count from 0: an earlier program's misses are not its own
+            interlock.clear_overruns()  # its ticks count from 0: an earlier program's misses are not its own
         stop = stop or threading.Event()
         capacity = program.capacity
         timing = LoopTiming.allocate(period_s, capacity)
@@ -121,8 +148,16 @@ class Executor:
         acc_now = np.zeros(8)
         rig_acc = rig.accumulators()
         acc0 = None if rig_acc is None else rig_acc.copy()
+        program_acc = program.start(rows, acc0 is None)
+        estimate_here = acc0 is None and program_acc is None
         pneu, joint = program.rp.plant.pneu, program.rp.plant.joint
+        fill_torque = not program.records_torque
+        gated = program.gated
+        closed, safe = io.closed_signals, io.safe_signals
         per_chunk = chunk_ticks(period_s)
+        own_calls = 0
+        calls0 = rig.kernel_calls + interlock.kernel_calls
+        driver_calls0 = rig.driver_calls
         # an unwatched program (the idle monitor) holds a rig at rest: the deadline clock, no spin,
         # and its late ticks are its own figures, not the interlock's (nothing moves to protect)
         clock = tick_clock(rig, period_s, hb.clock) if program.watched else DeadlineClock(period_s, hb.clock, spin=False)
@@ -143,10 +178,14 @@ class Executor:
                     t0 = now_ns()
                     m = io.measure()
                     if (m.tripped and program.ends_on_trip) or stop.is_set():
-                        written = io.apply(io.safe_signals if m.tripped else io.closed_signals)
+                        written = io.apply(safe if m.tripped else closed)
                         end = "tripped" if m.tripped else "stopped"
+                    elif m.tripped:
+                        written = io.apply(safe)
+                    elif gated:
+                        written = write_gated(io, program.update(k, m))
                     else:
-                        written = io.apply(io.safe_signals if m.tripped else program.update(k, m))
+                        written = io.apply(program.update(k, m))
                     t1 = now_ns()
                     hb.ns = t1
                     timing.lateness_ns[k] = lateness
@@ -154,14 +193,16 @@ class Executor:
                     if clock.missed(t1):
                         timing.missed[k] = True
                         if program.watched:
-                            io.interlock.note_overrun(k)
-                    row = rows[k]
-                    program.after(k, m, written, row, end != "completed")
+                            interlock.note_overrun(k)
+                    program.after(k, m, written, end != "completed")
                     if acc0 is not None:
                         np.subtract(rig_acc, acc0, out=acc_now)
-                    else:
+                    elif estimate_here:
                         accumulate_estimated_flows(pneu, m.p1_abs_bar * 1e5, m.p2_abs_bar * 1e5, written, period_s,
                                                    acc_now)
+                        own_calls += 1
+                    else:
+                        acc_now[:] = program_acc
                     e = extra[k]
                     e[:8] = acc_now
                     e[8] = lateness * 1e-9
@@ -170,11 +211,13 @@ class Executor:
                     timing.ticks = k
                     hb.tick = k
                     if on_chunk is not None and k - chunk_start >= per_chunk:
-                        _fill_torque(rows, chunk_start, k, joint)
-                        on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
+                        if fill_torque:
+                            _fill_torque(rows, chunk_start, k, joint)
+                            own_calls += 1
+                        on_chunk(chunk_i, chunk_start, rows[chunk_start:k], extra[chunk_start:k])
                         chunk_i, chunk_start = chunk_i + 1, k
                     if telemetry_every and k % telemetry_every == 0:
-                        msg = program.telemetry(row, k, m)
+                        msg = program.telemetry(k, m)
                         if msg is not None:
                             on_telemetry(msg)
                     if end != "completed":
@@ -182,22 +225,28 @@ class Executor:
                     clock.advance(now_ns())
             except Exception as exc:  # every error path ends in the safe state
                 end, error = "failed", f"{type(exc).__name__}: {exc}"
-                io.interlock.trip("loop_error", error=error)
+                interlock.trip("loop_error", error=error)
                 rig.go_safe()
             finally:
                 if program.watched:
                     hb.disarm()
                 try:
+                    if k and clock.missed_after_last():
+                        timing.missed[k - 1] = True
                     clock.stop()
                 except Exception as exc:  # noqa: BLE001 - the program's own outcome is already decided
                     if error is None:
                         end, error = "failed", f"{type(exc).__name__}: {exc}"
-                    io.interlock.trip("loop_error", error=f"{type(exc).__name__}: {exc}")
+                    interlock.trip("loop_error", error=f"{type(exc).__name__}: {exc}")
                     rig.go_safe()
         if k > chunk_start:
-            _fill_torque(rows, chunk_start, k, joint)
+            if fill_torque:
+                _fill_torque(rows, chunk_start, k, joint)
+                own_calls += 1
             if on_chunk is not None:
-                on_chunk(chunk_i, chunk_start, rows[chunk_start:k].copy(), extra[chunk_start:k].copy())
+                on_chunk(chunk_i, chunk_start, rows[chunk_start:k], extra[chunk_start:k])
+        timing.kernel_calls = rig.kernel_calls + interlock.kernel_calls - calls0 + program.kernel_calls + own_calls
+        timing.driver_calls = rig.driver_calls - driver_calls0 if rig.has_driver else None
         acc = np.vstack([np.zeros((1, 8)), extra[:k, :8]])
         return ProgramOutcome(program.kind, k, end, rows[:k], extra[:k], acc, timing, error)
 

@@ -20,16 +20,16 @@ import numpy as np
 
 from hardware.rig_io import Measurement, RigIO
 from ppam_core import records as rec
-from ppam_core.controller import OUT_SIZE, Controller
-from ppam_core.joint import muscle_geometry
+from ppam_core.controller import Controller
+from ppam_core.gating import gate_signals
 from ppam_core.params import ResolvedParams
-from ppam_core.plant import joint_torque_nm
-from ppam_core.records import fill_record
 from ppam_core.signals import N_SIGNALS
+from ppam_core.tick import bind_experiment, experiment_record, experiment_tick
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.control.errors import ProcedureRefused, ProcedureTripped, trip_cause
 from server.control.executor import ChunkSink, Executor, ProgramOutcome, TelemetrySink
 from server.control.rt_loop import TELEMETRY_HZ, Heartbeat
+from server.runs.channels import RowTelemetry
 
 Steps = Generator[np.ndarray, Measurement, Any]
 
@@ -45,55 +45,83 @@ def warm_up(rp: ResolvedParams) -> None:
         block = tmp[0:b]
         fill_joint_torque_nm(block[:, rec.THETA], block[:, rec.P1], block[:, rec.P2], rp.plant.joint, block[:, rec.TORQUE])
     accumulate_estimated_flows(rp.plant.pneu, 2e5, 2e5, np.zeros(N_SIGNALS, dtype=np.int64), 0.002, np.zeros(8))
+    signals = np.zeros(N_SIGNALS, dtype=np.int64)
+    gate_signals(signals, signals.copy())  # the interlock's gate
 
 
-def _warm_up_experiment(rp: ResolvedParams) -> None:
-    """...and those the experiment adds: the controller, the record fill, telemetry's torque."""
+def _warm_up_experiment(controller: Controller, rp: ResolvedParams) -> None:
+    """...and the experiment's: its compiled tick and its record of a tick without a step."""
     warm_up(rp)
-    Controller(rp.controller).step(0.0, 0.0, 0.0, 2.0, 2.0)
-    fill_record(np.zeros(len(rec.COLUMNS)), 0.0, 0.0, math.nan, 0.0, 0.0, math.nan, np.zeros(OUT_SIZE),
-                np.zeros(N_SIGNALS, dtype=np.int64))
-    joint_torque_nm(0.0, 0.0, 1.0, 1.0)  # telemetry_message calls it from Python
+    c = Controller(controller.params)
+    rows = np.zeros((1, len(rec.COLUMNS)))
+    b = bind_experiment(c.params, rp.plant.joint, rp.plant.pneu, c.state, c.out, c.signals, np.zeros(8), 1.0,
+                        rp.controller.sample_time_s, True)
+    experiment_tick(b, rows, 0, 0.0, 0.0, 0.0, 2.0, 2.0)
+    experiment_record(b, rows, 0, 0.0, 0.0, 0.0, 2.0, 2.0, c.signals)
+    b.set_controller(c.params)
 
 
-def fill_measured(row: np.ndarray, t_s: float, m: Measurement, atm_bar: float, written: np.ndarray) -> None:
-    """The record row of a tick that computed nothing but its signals: time, measured angle and
-    velocity, gauge pressures, the signals as written (the rest stays NaN)."""
-    row[rec.T_S] = t_s
-    row[rec.THETA] = m.theta_rad
-    row[rec.OMEGA] = m.omega_rad_s
-    row[rec.P1] = m.p1_abs_bar - atm_bar
-    row[rec.P2] = m.p2_abs_bar - atm_bar
-    row[rec.SIGNAL_COLUMNS] = written
+def fill_measured(rows: np.ndarray, k: int, t_s: float, m: Measurement, atm_bar: float, written: np.ndarray) -> None:
+    """The record row k of a tick that computed nothing but its signals: time, measured angle
+    and velocity, gauge pressures, the signals as written (the rest stays NaN)."""
+    rows[k, rec.T_S] = t_s
+    rows[k, rec.THETA] = m.theta_rad
+    rows[k, rec.OMEGA] = m.omega_rad_s
+    rows[k, rec.P1] = m.p1_abs_bar - atm_bar
+    rows[k, rec.P2] = m.p2_abs_bar - atm_bar
+    rows[k, rec.SIGNAL_COLUMNS] = written
 
 
 class ExperimentProgram:
-    """A run: the controller (ppam_core's, the one the offline simulator runs) for n_ticks."""
+    """A run: the controller (ppam_core's, the one the offline simulator runs) for n_ticks, on
+    the compiled tick (ppam_core/tick.py): one kernel call per tick steps the controller, gates
+    its signals and fills the tick's record row, torque (and, on the card, estimated air)
+    included. Its parameters are bound at start(); set_gains reaches the binding."""
 
     kind = "run"
     ends_on_trip = True
     watched = True
+    gated = True
+    records_torque = True
 
     def __init__(self, controller: Controller, rp: ResolvedParams, n_ticks: int, run_id: int | None = None):
         self.controller, self.rp, self.capacity, self.run_id = controller, rp, n_ticks, run_id
         self.period_s = rp.controller.sample_time_s
         self.telemetry_every = max(1, int(round(1.0 / (TELEMETRY_HZ * self.period_s))))
         self._atm_bar = rp.plant.pneu.atm_pa * 1e-5
-        self._joint = rp.plant.joint
-        _warm_up_experiment(rp)
+        self.kernel_calls = 0
+        self._acc = np.zeros(8)
+        self._rows = np.zeros((0, len(rec.COLUMNS)))
+        self._binding = None
+        _warm_up_experiment(controller, rp)
+
+    def start(self, rows: np.ndarray, estimate_flows: bool) -> np.ndarray | None:
+        c = self.controller
+        self._rows = rows
+        self._binding = bind_experiment(c.params, self.rp.plant.joint, self.rp.plant.pneu, c.state, c.out, c.signals,
+                                        self._acc, self._atm_bar, self.period_s, estimate_flows)
+        c.binding = self._binding
+        return self._acc if estimate_flows else None
 
     def update(self, tick: int, m: Measurement) -> np.ndarray:
-        return self.controller.step(tick * self.period_s, m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar)
+        experiment_tick(self._binding, self._rows, tick, tick * self.period_s, m.theta_rad, m.omega_rad_s,
+                        m.p1_abs_bar, m.p2_abs_bar)
+        self.kernel_calls += 1
+        return self.controller.signals
 
-    def after(self, tick: int, m: Measurement, written: np.ndarray, row: np.ndarray, ended: bool) -> None:
-        fill_record(row, tick * self.period_s, m.theta_rad, m.omega_rad_s, m.p1_abs_bar - self._atm_bar,
-                    m.p2_abs_bar - self._atm_bar, math.nan, self.controller.out, written)
+    def after(self, tick: int, m: Measurement, written: np.ndarray, ended: bool) -> None:
+        if ended:  # no step this tick: its row with the signals the interlock wrote
+            experiment_record(self._binding, self._rows, tick, tick * self.period_s, m.theta_rad, m.omega_rad_s,
+                              m.p1_abs_bar, m.p2_abs_bar, written)
+            self.kernel_calls += 1
+        elif written is not self.controller.signals:  # tripped from another thread since the measurement
+            self._rows[tick, rec.SIGNAL_COLUMNS] = written
 
     def finished(self) -> bool:
         return False  # its capacity ends it
 
-    def telemetry(self, row: np.ndarray, tick: int, m: Measurement) -> dict:
-        return telemetry_message(row, self.run_id, tick, m, self._joint)
+    def telemetry(self, tick: int, m: Measurement) -> dict:
+        return telemetry_message(self._rows[tick - 1], self.run_id, tick, m)
 
 
 @dataclass
@@ -123,11 +151,15 @@ class ProcedureProgram:
     ends_on_trip: bool = True
     watched: bool = True
     telemetry_every: int = 0
+    gated: bool = False
+    records_torque: bool = False
+    kernel_calls: int = 0  # its steps call kernels' Python originals (`.py_func`), none compiled
     result: Any = None
     error: BaseException | None = None
     _done: bool = False
     _pending: np.ndarray | None = None
     _gen: Steps | None = field(default=None, repr=False)
+    _rows: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.capacity = int(math.ceil(self.max_s / self.period_s)) + 1
@@ -135,39 +167,43 @@ class ProcedureProgram:
         self._atm_bar = self.rp.plant.pneu.atm_pa * 1e-5
         warm_up(self.rp)
 
+    def start(self, rows: np.ndarray, estimate_flows: bool) -> np.ndarray | None:
+        self._rows = rows
+        return None
+
     def update(self, tick: int, m: Measurement) -> np.ndarray:
         if self._gen is None:
             self._start(m)
         return self.io.closed_signals if self._pending is None else self._pending
 
-    def after(self, tick: int, m: Measurement, written: np.ndarray, row: np.ndarray, ended: bool) -> None:
-        fill_measured(row, tick * self.period_s, m, self._atm_bar, written)
+    def after(self, tick: int, m: Measurement, written: np.ndarray, ended: bool) -> None:
+        fill_measured(self._rows, tick, tick * self.period_s, m, self._atm_bar, written)
         if ended or self._done:
             return
         self.ctx.k, self.ctx.m = tick + 1, m
         if self._gen is None:  # a tick the interlock held safe before the steps began (read-only steps)
             self._start(m)
             return
-        self._pending = self._advance(lambda: self._gen.send(m))
+        self._advance(m)
 
     def _start(self, m: Measurement) -> None:
         self.ctx.m = m
         self._gen = self.steps(self.ctx)
-        self._pending = self._advance(lambda: next(self._gen))
+        self._advance(None)
 
-    def _advance(self, step: Callable[[], np.ndarray]) -> np.ndarray | None:
+    def _advance(self, m: Measurement | None) -> None:
+        """The steps' signals for the next tick (None: their first); `_done` once they end."""
         try:
-            return step()
+            self._pending = self._gen.send(m)
         except StopIteration as stop:
-            self.result, self._done = stop.value, True
+            self._pending, self.result, self._done = None, stop.value, True
         except Exception as exc:  # noqa: BLE001 - a procedure's own refusal: raised again by run_procedure
-            self.error, self._done = exc, True
-        return None
+            self._pending, self.error, self._done = None, exc, True
 
     def finished(self) -> bool:
         return self._done
 
-    def telemetry(self, row: np.ndarray, tick: int, m: Measurement) -> dict | None:
+    def telemetry(self, tick: int, m: Measurement) -> dict | None:
         return None
 
 
@@ -200,6 +236,9 @@ class IdleProgram:
     ends_on_trip = False
     watched = False
     telemetry_every = 1
+    gated = False
+    records_torque = False
+    kernel_calls = 0
 
     def __init__(self, io: RigIO, rp: ResolvedParams, period_s: float, until: Callable[[], bool],
                  message: Callable[[Measurement], dict | None], on_tick: Callable[[Measurement], None],
@@ -208,34 +247,31 @@ class IdleProgram:
         self.capacity = max(1, int(round(segment_s / period_s)))
         self._until, self._message, self._on_tick = until, message, on_tick
         self._atm_bar = rp.plant.pneu.atm_pa * 1e-5
+        self._rows: np.ndarray | None = None
+
+    def start(self, rows: np.ndarray, estimate_flows: bool) -> np.ndarray | None:
+        self._rows = rows
+        return None
 
     def update(self, tick: int, m: Measurement) -> np.ndarray:
         return self.io.closed_signals
 
-    def after(self, tick: int, m: Measurement, written: np.ndarray, row: np.ndarray, ended: bool) -> None:
-        fill_measured(row, tick * self.period_s, m, self._atm_bar, written)
+    def after(self, tick: int, m: Measurement, written: np.ndarray, ended: bool) -> None:
+        fill_measured(self._rows, tick, tick * self.period_s, m, self._atm_bar, written)
         self._on_tick(m)
 
     def finished(self) -> bool:
         return self._until()
 
-    def telemetry(self, row: np.ndarray, tick: int, m: Measurement) -> dict | None:
+    def telemetry(self, tick: int, m: Measurement) -> dict | None:
         return self._message(m)
 
 
-def telemetry_message(row: np.ndarray, run_id: int | None, tick: int, m: Measurement, joint) -> dict:
-    """The decimated live sample (~50 Hz) sent to the web process; see RigClient."""
-    t1 = muscle_geometry(row[rec.THETA], joint, 1)[1]
-    t2 = muscle_geometry(row[rec.THETA], joint, 2)[1]
-    return {
-        "kind": "telemetry", "run_id": run_id, "tick": tick, "t_s": float(row[rec.T_S]),
-        "theta_deg": math.degrees(row[rec.THETA]), "theta_des_deg": math.degrees(row[rec.THETA_DES]),
-        "p1_bar": float(row[rec.P1]), "p2_bar": float(row[rec.P2]),
-        "p1_des_bar": float(row[rec.P1_DES]), "p2_des_bar": float(row[rec.P2_DES]),
-        "ps_nm": float(row[rec.PS]), "torque_des_nm": float(row[rec.TORQUE_DES]),
-        "torque_nm": float(joint_torque_nm(row[rec.P1], row[rec.P2], t1, t2)),
-        "signals": [int(x) for x in row[rec.SIGNAL_COLUMNS]], "tripped": bool(m.tripped),
-    }
+def telemetry_message(row: np.ndarray, run_id: int | None, tick: int, m: Measurement) -> RowTelemetry:
+    """The decimated live sample (~50 Hz) sent to the web process: the tick's record row as it
+    is (server/runs/channels.py's RowTelemetry; the web process puts it in display units)."""
+    return RowTelemetry(kind="telemetry", run_id=run_id, tick=tick, t_s=float(row[rec.T_S]), row=row.tolist(),
+                        tripped=bool(m.tripped))
 
 
 def run_experiment(io: RigIO, controller: Controller, rp: ResolvedParams, n_ticks: int, *,

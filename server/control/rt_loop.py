@@ -109,6 +109,10 @@ class DeadlineClock:
         """The tick that ended at end_ns ran past the start of the next one."""
         return end_ns > self.deadline_ns + self.period_ns
 
+    def missed_after_last(self) -> bool:
+        """A lateness of the last tick found only after it (the card's late write)."""
+        return False
+
     def stop(self) -> None:
         pass
 
@@ -117,7 +121,8 @@ class SampleClock:
     """The card's sample clock paces the loop (hardware-timed single point): wait() blocks in the
     driver until the next sample is in. Lateness is how much a wake-up interval exceeded the
     period (the clock edge itself is not visible to software); a tick is missed when the driver
-    reports its read late (the previous tick overran and one sample was lost)."""
+    reports its wait or a read late, or a read or write of the previous tick came late; the
+    last tick's, which no wait follows, is asked after it (`missed_after_last`)."""
 
     timing = "hwtsp"
 
@@ -146,6 +151,9 @@ class SampleClock:
     def missed(self, end_ns: int) -> bool:
         return self._late
 
+    def missed_after_last(self) -> bool:
+        return self.rig.late_since_wait()
+
     def stop(self) -> None:
         self.rig.stop_sample_clock()
 
@@ -170,6 +178,10 @@ class LoopTiming:
     ticks: int = 0
     scheduler: str = "SCHED_OTHER"
     timing: str = "software"  # what paced the loop: "hwtsp" (the card's sample clock) or "software"
+    # calls from Python into compiled kernels (program, interlock, simulated plant) and into the
+    # card's driver over the ticks, counted by the executor (None: the rig has no driver)
+    kernel_calls: int = 0
+    driver_calls: int | None = None
 
     @classmethod
     def allocate(cls, period_s: float, capacity: int) -> LoopTiming:
@@ -192,6 +204,8 @@ class LoopTiming:
             "jitter_max_s": float(late.max()) if n else 0.0,
             "compute_p50_s": q(comp, 50), "compute_p99_s": q(comp, 99),
             "compute_max_s": float(comp.max()) if n else 0.0,
+            "kernel_calls_per_tick": self.kernel_calls / n if n else 0.0,
+            **({} if self.driver_calls is None else {"driver_calls_per_tick": self.driver_calls / n if n else 0.0}),
             "jitter_histogram": {"edges_us": [b if math.isfinite(b) else None for b in JITTER_BINS_US],
                                  "counts": counts.astype(int).tolist()},
         }

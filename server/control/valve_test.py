@@ -19,7 +19,10 @@ Both are refused while a run is active (by the caller) and when the plan would t
 past the 4 bar abs clamp; they stop at the clamp if the model was optimistic. Both run on the
 executor (server/control/programs.py): their steps are generators of signals, every tick paced,
 watched and recorded like a run's, and both return their `loop` figures and `outcome` (the
-ticks as rows of the run layout, which the rig service stores as a run of their kind).
+ticks as rows of the run layout, which the rig service stores as a run of their kind). Their
+steps log into arrays allocated before the first tick and call the bang-bang's and the signal
+layout's Python originals (no compiled call of their own: the interlock's gate and the rig's
+write are a tick's only ones).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import numpy as np
 
 from hardware.interlock import CLAMP_PRESSURE_BAR_ABS
 from ppam_core.bangbang import BangBangLevels, bangbang_update
+from ppam_core.gating import exclusive_signals, gate_signals
 from ppam_core.params import ResolvedParams
 from ppam_core.signals import N_SIGNALS, open_valve_counts, signal_index, write_valve_counts
 from ppam_core.valve_model import closed_muscle_invariant_pa, expected_pressure_slope_pa_s, muscle_volume_m3, pressure_after_s
@@ -43,9 +47,16 @@ PRESET_TIMEOUT_S = 4.0
 
 
 def load_kernels() -> None:
-    """Call before the watched ticks every compiled kernel the procedures' steps call per tick."""
-    bangbang_update(0.0, 1.0, 0, 0, _preset_levels(0.03))
-    write_valve_counts(np.zeros(N_SIGNALS, dtype=np.int64), 1, 0, 0)
+    """Load every compiled kernel a procedure's tick calls (the interlock's gate, the
+    exclusivity rule) before the watched ticks."""
+    signals = np.zeros(N_SIGNALS, dtype=np.int64)
+    gate_signals(signals, signals.copy())
+    exclusive_signals(signals)
+
+
+# the kernels' Python originals: a tick's few comparisons, without a call into numba each
+bangbang_step = bangbang_update.py_func
+set_valve_counts = write_valve_counts.py_func
 
 
 def _preset_levels(band_bar: float) -> BangBangLevels:
@@ -66,8 +77,8 @@ def preset(ctx: ProcedureContext, targets_bar_abs: tuple[float, float], band_bar
         ok = True
         for k, p in enumerate((m.p1_abs_bar, m.p2_abs_bar)):
             err = targets_bar_abs[k] - p
-            counts[k] = bangbang_update(err, p, counts[k][0], counts[k][1], levels)
-            write_valve_counts(sig, k + 1, counts[k][0], counts[k][1])
+            counts[k] = bangbang_step(err, p, counts[k][0], counts[k][1], levels)
+            set_valve_counts(sig, k + 1, counts[k][0], counts[k][1])
             if abs(err) > band_bar:
                 ok = False
         settled = settled + 1 if ok else 0
@@ -78,12 +89,17 @@ def preset(ctx: ProcedureContext, targets_bar_abs: tuple[float, float], band_bar
                            f"(now {m.p1_abs_bar:.2f}, {m.p2_abs_bar:.2f}): supply or valves?")
 
 
-def hold(ctx: ProcedureContext, duration_s: float, log: list | None = None) -> Steps:
+def hold(ctx: ProcedureContext, duration_s: float, log: np.ndarray | None = None) -> Steps:
+    """Every valve closed for duration_s; each tick's (t, theta, p1, p2 abs) into a row of `log`
+    (ctx.ticks(duration_s) rows)."""
     closed = ctx.io.closed_signals
-    for _ in range(ctx.ticks(duration_s)):
+    for i in range(ctx.ticks(duration_s)):
         m = yield closed
         if log is not None:
-            log.append((ctx.k * ctx.period_s, m.theta_rad, m.p1_abs_bar, m.p2_abs_bar))
+            log[i, 0] = ctx.k * ctx.period_s
+            log[i, 1] = m.theta_rad
+            log[i, 2] = m.p1_abs_bar
+            log[i, 3] = m.p2_abs_bar
 
 
 def _slope(t: np.ndarray, y: np.ndarray) -> float:
@@ -125,12 +141,14 @@ def run_valve_test(executor: Executor, rp: ResolvedParams, plan: ValveTestPlan, 
     if io.interlock.tripped:
         raise ProcedureTripped(reset_first(io.interlock.trip_record))
     predicted_end = check_valve_plan(rp, plan, io.m.theta_rad)  # the last measurement (the idle monitor's)
-    load_kernels()
     p0 = plan.start_pressure()
     on_ticks = max(3, int(round(plan.pulse_s / period_s)))
     off_ticks = max(1, int(round(plan.gap_s / period_s)))
-    log_t, log_theta, log_p, log_sig = [], [], [], []
-    windows = []
+    n_log = plan.pulses * (on_ticks + off_ticks)
+    log_t, log_theta, log_p = np.zeros(n_log), np.zeros(n_log), np.zeros(n_log)
+    log_sig = np.zeros(n_log, dtype=np.int64)
+    windows = np.zeros((plan.pulses, 2), dtype=np.int64)
+    logged = np.zeros(2, dtype=np.int64)  # (samples, pulses) logged
 
     def steps(ctx: ProcedureContext) -> Steps:
         yield from preset(ctx, (p0, p0))
@@ -139,21 +157,24 @@ def run_valve_test(executor: Executor, rp: ResolvedParams, plan: ValveTestPlan, 
         pulse[idx] = 1
         closed = io.closed_signals
         stopped_at_limit = False
-        for _ in range(plan.pulses):
-            start = len(log_t)
+        n = 0
+        for pulse_i in range(plan.pulses):
+            start = n
             for j in range(on_ticks + off_ticks):
                 is_on = j < on_ticks and not stopped_at_limit
                 m = yield pulse if is_on else closed
                 p = m.p1_abs_bar if plan.muscle == 1 else m.p2_abs_bar
-                log_t.append(ctx.k * period_s)
-                log_theta.append(m.theta_rad)
-                log_p.append(p)
-                log_sig.append(1 if is_on else 0)
+                log_t[n] = ctx.k * period_s
+                log_theta[n] = m.theta_rad
+                log_p[n] = p
+                log_sig[n] = 1 if is_on else 0
+                n += 1
                 if p >= CLAMP_PRESSURE_BAR_ABS:
                     stopped_at_limit = True
             # samples taken while the valve was fully open: the ones after the first command
             # tick (valve delay < one period) up to the tick after the last command
-            windows.append((start + 1, start + on_ticks + 1))
+            windows[pulse_i, 0], windows[pulse_i, 1] = start + 1, start + on_ticks + 1
+            logged[0], logged[1] = n, pulse_i + 1
             if stopped_at_limit:
                 break
         yield from hold(ctx, 0.05)
@@ -162,12 +183,11 @@ def run_valve_test(executor: Executor, rp: ResolvedParams, plan: ValveTestPlan, 
     max_s = PRESET_TIMEOUT_S + 0.15 + plan.pulses * (on_ticks + off_ticks) * period_s + 1.0
     program = ProcedureProgram("valve_test", steps, rp, period_s, max_s, io)
     stopped_at_limit, outcome = run_procedure(executor, program, stop)
-    t = np.array(log_t)
-    th = np.array(log_theta)
-    p = np.array(log_p)
+    n, n_pulses = (int(x) for x in logged)
+    t, th, p = log_t[:n], log_theta[:n], log_p[:n]
     omega = np.gradient(th, t) if t.size > 1 else np.zeros_like(t)
     pulses = []
-    for a, b in windows:
+    for a, b in windows[:n_pulses].tolist():
         b = min(b, t.size)
         if b - a < 2:
             continue
@@ -183,7 +203,7 @@ def run_valve_test(executor: Executor, rp: ResolvedParams, plan: ValveTestPlan, 
         "expected_slope_bar_s": expected, "ratio": ratio, "tolerance": plan.tolerance, "pass": passed,
         "start_bar_abs": plan.start_pressure(), "predicted_end_bar_abs": predicted_end,
         "stopped_at_limit": stopped_at_limit, "pulses": pulses,
-        "samples": {"t_s": t.tolist(), "p_bar_abs": p.tolist(), "signal": log_sig},
+        "samples": {"t_s": t.tolist(), "p_bar_abs": p.tolist(), "signal": log_sig[:n].tolist()},
         "loop": outcome.loop, "outcome": outcome,
     }
 
@@ -195,17 +215,17 @@ def run_leak_test(executor: Executor, rp: ResolvedParams, plan: LeakTestPlan, pe
         raise ProcedureRefused(f"leak test fill pressure {plan.fill_bar_abs:g} bar abs outside [1.2, {CLAMP_PRESSURE_BAR_ABS:g}]")
     if io.interlock.tripped:
         raise ProcedureTripped(reset_first(io.interlock.trip_record))
-    load_kernels()
-    log: list[tuple[float, float, float, float]] = []
+    program = ProcedureProgram("leak_test", lambda ctx: steps(ctx), rp, period_s,
+                               PRESET_TIMEOUT_S + plan.settle_s + plan.hold_s + 1.0, io)
+    log = np.zeros((program.ctx.ticks(plan.hold_s), 4))  # (t, theta, p1, p2 abs) per tick of the hold
 
     def steps(ctx: ProcedureContext) -> Steps:
         yield from preset(ctx, (plan.fill_bar_abs, plan.fill_bar_abs))
         yield from hold(ctx, plan.settle_s)
         yield from hold(ctx, plan.hold_s, log)
 
-    max_s = PRESET_TIMEOUT_S + plan.settle_s + plan.hold_s + 1.0
-    _, outcome = run_procedure(executor, ProcedureProgram("leak_test", steps, rp, period_s, max_s, io), stop)
-    t, th, p1, p2 = np.array(log).T  # the log's (t, theta, p1, p2 abs) per tick
+    _, outcome = run_procedure(executor, program, stop)
+    t, th, p1, p2 = log.T
     n = rp.plant.pneu.n
     result: dict = {"fill_bar_abs": plan.fill_bar_abs, "hold_s": plan.hold_s, "tolerance_bar_s": plan.tolerance_bar_s}
     judged = (1, 2) if plan.muscle is None else (plan.muscle,)

@@ -4,14 +4,20 @@ endpoint and the MCAP export share, computed from the stored columns (ppam_core.
 The names are those of the live telemetry window (server.web.telemetry_hub.WINDOW_CHANNELS),
 so a live plot and a stored run's plot pick channels by the same name. Pressures are the
 controller's gauge pressures (SPEC: "Controller-level pressures are gauge pressures in bar").
+
+A run's live sample leaves the loop as its record row, untouched (`RowTelemetry`); it is put in
+display units (`telemetry_in_units`) in the web process: where it is unpickled (the rig
+process's telemetry queue) or, handed over within one process, by the telemetry hub.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ppam_core import records as rec
 from ppam_core.records import COL, SIGNAL_COLUMNS
 from ppam_core.signals import N_SIGNALS, SIGNAL_NAMES, valve_counts_of
 
@@ -89,3 +95,28 @@ def parse_channels(text: str | None) -> tuple[str, ...]:
 
 def catalog() -> list[dict]:
     return [{"name": c.name, "label": c.label, "unit": c.unit, "group": c.group} for c in CHANNELS]
+
+
+class RowTelemetry(dict):
+    """A run's live sample as the loop sends it: kind, run_id, tick, t_s, tripped and `row`, the
+    tick's record row (ppam_core.records.COLUMNS, their units). Pickled (to the web process) it
+    is rebuilt by `telemetry_in_units`, so the receiver gets the sample in display units."""
+
+    def __reduce__(self):  # noqa: ANN204 - pickle's protocol
+        return telemetry_in_units, (dict(self),)
+
+
+def telemetry_in_units(msg: dict) -> dict:
+    """A live sample in display units: theta_deg, theta_des_deg, p1_bar, p2_bar, p1_des_bar,
+    p2_des_bar (gauge bar), ps_nm, torque_des_nm, torque_nm, signals (8 ints) from its `row`
+    (removed); a message without a row (the idle monitor's, already in these units) as it is."""
+    row = msg.pop("row", None)
+    if row is None:
+        return msg
+    msg.update({
+        "t_s": row[rec.T_S], "theta_deg": math.degrees(row[rec.THETA]), "theta_des_deg": math.degrees(row[rec.THETA_DES]),
+        "p1_bar": row[rec.P1], "p2_bar": row[rec.P2], "p1_des_bar": row[rec.P1_DES], "p2_des_bar": row[rec.P2_DES],
+        "ps_nm": row[rec.PS], "torque_des_nm": row[rec.TORQUE_DES], "torque_nm": row[rec.TORQUE],
+        "signals": [int(x) for x in row[rec.SIGNAL0:rec.SIGNAL0 + N_SIGNALS]],
+    })
+    return msg

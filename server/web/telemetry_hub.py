@@ -1,7 +1,8 @@
 """Fan-out of the controller's decimated telemetry inside the web process.
 
-The controller publishes ~50 Hz messages (rt_loop.telemetry_message during a run, the idle
-monitor's between runs). The hub keeps the latest message, a rolling window of the current
+The controller publishes ~50 Hz messages (programs.telemetry_message during a run: the tick's
+record row, put in display units here in the web process, server/runs/channels.py's
+`telemetry_in_units`; the idle monitor's between runs). The hub keeps the latest message, a rolling window of the current
 run for the live plots, and a bounded queue per websocket subscriber: a slow browser never
 slows the hub, let alone the loop.
 
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from server.runs.channels import VALVE_CHANNELS, with_valve_counts
+from server.runs.channels import VALVE_CHANNELS, telemetry_in_units, with_valve_counts
 
 WINDOW_S = 10.0  # what the live plots show
 MAX_RATE_HZ = 100.0  # ring capacity headroom over the 50 Hz stream
@@ -95,7 +96,7 @@ class TelemetryHub:
         kind = msg.get("kind")
         with self._lock:
             if kind == "telemetry":
-                with_valve_counts(msg)
+                with_valve_counts(telemetry_in_units(msg))
                 self.received += 1
                 self._arrivals.append(time.monotonic())
                 self._latest = msg
