@@ -20,7 +20,7 @@ from ppam_core.studies.grids import DEFAULT_FREQUENCIES_HZ, DEFAULT_PS_RANGE_NM,
 from server.cli.executors import open_executor
 
 STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation", "rig-experiments",
-               "parameters", "identification", "bangbang-levels", "design")
+               "parameters", "identification", "bangbang-levels", "design", "inverted")
 
 
 def _csv(values: tuple[float, ...]) -> str:
@@ -97,6 +97,12 @@ def run_named_study(name: str, args: argparse.Namespace, cfg: ExperimentConfig, 
         from ppam_core.studies.parameters import run_parameters
 
         return run_parameters(cfg, executor=executor, progress=progress)
+    if name == "inverted":
+        from ppam_core.studies.inverted import PS_RANGE_NM as INVERTED_PS_RANGE_NM
+        from ppam_core.studies.inverted import run_inverted
+
+        return run_inverted(cfg, frequencies_hz=args.frequencies or TABLE_4_5_FREQUENCIES_HZ,
+                            ps_range_nm=args.ps_range or INVERTED_PS_RANGE_NM, executor=executor, progress=progress)
     if name == "design":
         from ppam_core.studies.design import run_design
 

@@ -15,6 +15,7 @@ from ppam_core.studies.bangbang_levels import BangBangLevelsResult
 from ppam_core.studies.chirp import ENERGY_START_S, ChirpResult, instantaneous_frequency_hz
 from ppam_core.studies.design import DesignResult
 from ppam_core.studies.free_oscillation import FreeOscillationResult
+from ppam_core.studies.inverted import InvertedResult
 from ppam_core.studies.rig_experiments import SINE_START_S, RigExperimentsResult
 from ppam_core.studies.robustness import RobustnessResult
 from ppam_core.studies.sweep import SweepResult
@@ -566,3 +567,18 @@ def design_figures(result: DesignResult, out: Path) -> list[Path]:
                              "Figure 2.9: static and closed-muscle torque at 1, 2 and 3 bar (d = 30 mm, α = 60°, ε0 = 19 %)",
                              out / "fig_2_9_torque_design.png"))
     return paths
+
+
+# ---- the inverted pendulum (L1574) -----------------------------------------------------------
+
+def inverted_figure(result: InvertedResult, path: Path) -> Path:
+    fig, (ax_e, ax_r) = _subplots(2, 1, figsize=(8, 7), sharex=True)
+    for k, f in enumerate(result.frequencies):
+        ps = [p.ps_nm for p in f.points]
+        ax_e.plot(ps, [p.exergy_in_j for p in f.points], "o-", color=f"C{k}", label=f"{f.frequency_hz:g} Hz")
+        ax_e.axvline(f.ps_calculated_nm, color=f"C{k}", ls=":", lw=1)
+        ax_r.plot(ps, [p.rms_error_deg for p in f.points], "o-", color=f"C{k}", label=f"{f.frequency_hz:g} Hz")
+    ax_e.set_title("Inverted pendulum: inlet exergy and tracking against p_s (dotted: calculated p_s)")
+    _label_axes(ax_e, "", "inlet exergy (J/period)")
+    _label_axes(ax_r, "stiffness parameter p_s (Nm)", "RMS tracking error (deg)")
+    return _save(fig, path)

@@ -11,6 +11,7 @@ from ppam_core.studies.bangbang_levels import LEVEL_NAMES, BangBangLevelsResult,
 from ppam_core.studies.chirp import ChirpResult
 from ppam_core.studies.design import LINEAR_RANGE_DEG, THESIS_RANGE_DEG, DesignResult
 from ppam_core.studies.free_oscillation import FreeOscillationResult
+from ppam_core.studies.inverted import GAIN_TEST_HZ, HOLD_MAX_ERROR_DEG, InvertedResult
 from ppam_core.studies.parameters import ParametersResult
 from ppam_core.studies.rig_experiments import (
     FIG_4_20_WINDOW_S,
@@ -24,7 +25,7 @@ from ppam_core.studies.thesis import FIGURE_4_3_IDLE_S, FIGURE_4_7_ERROR_MBAR, F
 from server.runs.tables import LABELS
 
 StudyResult = (SweepResult | Table42Result | ChirpResult | RobustnessResult | FreeOscillationResult
-               | RigExperimentsResult | ParametersResult | BangBangLevelsResult | DesignResult)
+               | RigExperimentsResult | ParametersResult | BangBangLevelsResult | DesignResult | InvertedResult)
 
 
 def _num(x: float | None, digits: int = 1) -> str:
@@ -248,11 +249,32 @@ def design_markdown(result: DesignResult) -> str:
     return "\n\n".join(parts)
 
 
+def inverted_markdown(result: InvertedResult) -> str:
+    rows = []
+    for f in result.frequencies:
+        best = next(p for p in f.points if p.ps_nm == f.ps_optimal_nm)
+        rows.append([f"{f.frequency_hz:g}", f"{f.ps_calculated_nm:.1f}", f"{f.ps_calculated_upright_nm:.1f}",
+                     f"{f.ps_optimal_nm:g}", f"{best.exergy_in_j:.2f}", f"{best.rms_error_deg:.3f}",
+                     f"{best.valve_ms:.1f}"])
+    parts = ["### Inverted pendulum, sine 5°, constant p_s (least inlet exergy among the runs within "
+             f"{HOLD_MAX_ERROR_DEG:g}° of the trajectory)",
+             _table(["frequency (Hz)", "p_s calculated, inverted (Nm)", "p_s calculated, hanging (Nm)",
+                     "p_s min. exergy (Nm)", "exergy in (J/period)", "RMS error (deg)", "valve action (ms/period)"], rows),
+             f"### Which gains hold it ({GAIN_TEST_HZ:g} Hz, every p_s of the grid)",
+             _table(["kp (1/s²)", "kd (1/s)", f"p_s held within {HOLD_MAX_ERROR_DEG:g}° (Nm)", "worst max error (deg)"],
+                    [[f"{g.kp:g}", f"{g.kd:g}", ", ".join(f"{p:g}" for p in g.held_ps_nm) or "none",
+                      f"{g.worst_max_error_deg:.2f}"] for g in result.gains]),
+             "Least p_s of the grid with a statically stable closed-muscle joint: "
+             + (f"{result.least_stable_ps_nm:g} Nm." if result.least_stable_ps_nm is not None else "none.")]
+    return "\n\n".join(parts)
+
+
 MARKDOWN = {
     SweepResult: sweep_markdown, Table42Result: table42_markdown, ChirpResult: chirp_markdown,
     RobustnessResult: robustness_markdown, FreeOscillationResult: free_oscillation_markdown,
     RigExperimentsResult: rig_experiments_markdown, ParametersResult: parameters_markdown,
     BangBangLevelsResult: bangbang_levels_markdown, DesignResult: design_markdown,
+    InvertedResult: inverted_markdown,
 }
 
 
@@ -291,6 +313,8 @@ def figures(result: StudyResult, out_dir: Path) -> list[Path]:
         return sf.rig_experiment_figures(result, out_dir)
     if isinstance(result, ParametersResult):
         return []  # tables only
+    if isinstance(result, InvertedResult):
+        return [sf.inverted_figure(result, out_dir / "fig_inverted_sweep.png")]
     if isinstance(result, DesignResult):
         return sf.design_figures(result, out_dir)
     if isinstance(result, BangBangLevelsResult):
