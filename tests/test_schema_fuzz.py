@@ -7,7 +7,8 @@ the server's configuration (0.5 s) so that a generated `POST /api/runs {}` ends 
 valve and leak tests are left out (a schema-valid plan may run for up to 24 or 30 s; their
 validation is tested in test_api, test_security and test_valve_test), and so is `POST /api/identify`
 (a schema-valid request identifies up to 20 runs: seconds to minutes of CPU each; its refusals
-are tested in test_identify_api), and so is the PDF report
+are tested in test_identify_api), and so is `POST /api/series` (a schema-valid series may make
+hundreds of runs; its validation is tested in test_series_api), and so is the PDF report
 (seconds of rendering per request; its
 run id is the same validated path parameter as the other downloads', and test_api checks the
 PDF), and the telemetry websocket (not an HTTP operation). The server is the module's own.
@@ -66,7 +67,8 @@ def _static_openapi() -> dict:
 
 SPEC = _static_openapi()
 schema = schemathesis.openapi.from_dict(SPEC).exclude(path="/api/valve-test").exclude(
-    path="/api/leak-test").exclude(path="/api/identify").exclude(path="/api/runs/{run_id}/report.pdf")
+    path="/api/leak-test").exclude(path="/api/identify").exclude(path="/api/series", method="POST").exclude(
+    path="/api/runs/{run_id}/report.pdf")
 if not DEEP:
     # schemathesis builds its coverage phase (every boundary and negative case the schema
     # defines) while pytest collects, ~10 s of CPU in every xdist worker: the deep run only

@@ -22,7 +22,8 @@ from server.web.auth import Authenticator, OperatorToken, SessionStore
 CHANGING = [("POST", "/api/runs"), ("PUT", "/api/config"), ("PATCH", "/api/config"), ("POST", "/api/runs/{run_id}/stop"),
             ("POST", "/api/estop"), ("POST", "/api/reset"), ("POST", "/api/valve-test"), ("POST", "/api/gains"),
             ("POST", "/api/lease"), ("DELETE", "/api/lease"), ("POST", "/api/leak-test"), ("POST", "/api/identify"),
-            ("POST", "/api/identify/apply")]
+            ("POST", "/api/identify/apply"), ("POST", "/api/series"), ("POST", "/api/series/{series_id}/cancel"),
+            ("POST", "/api/series/{series_id}/resume")]
 
 
 def test_every_changing_route_of_the_app_needs_the_principal(served: Served) -> None:
@@ -44,7 +45,7 @@ def test_unauthenticated_is_401_before_the_body_is_parsed(served: Served, api: h
     state = api.get("/api/health").json()["controller"]["state"]
     for headers in ({}, {"Authorization": "Bearer " + TOKEN[:-1]}, {"Authorization": "Basic " + TOKEN},
                     {"Cookie": f"{served.cookie}=forged"}):
-        r = api.request(method, path.format(run_id=1), content=body, headers={"Content-Type": "application/json", **headers})
+        r = api.request(method, path.format(run_id=1, series_id=1), content=body, headers={"Content-Type": "application/json", **headers})
         if "Authorization" in headers and r.status_code == 429:  # wrong tokens are limited: refused before the token
             assert int(r.headers["retry-after"]) >= 1
             continue

@@ -3,21 +3,20 @@ and its result as JSON, CSV or PNG."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Body, Path, Query
 from fastapi.responses import Response
 
+from server.series.plan import SeriesPlan
 from server.series.result import curve_from, result_csv, result_png
 from server.web import series_service as series
 from server.web.deps import CONTROL, EXPENSIVE_READ, RUN_READ, AuthFirstRoute, Lab, Operator, error_responses
 
 SeriesId = Annotated[int, Path(ge=1, le=2**62, description="series id")]
-SeriesBody = Annotated[dict[str, Any], Body(
-    description='{"kind": "grid", "grid": {KEY: [v1, v2, ...]}, "repeat": 1, "config": {...}} or '
-                '{"kind": "tune", "tune": {KEY: [lo, hi]}, "objective": "exergy_in_j", "config": {...}}; '
-                "optional: tracking_max_deg, max_runs, resolution, rest_s, settle_deg. `config` is a partial "
-                "configuration over the current one, as for POST /api/runs.",
+SeriesBody = Annotated[SeriesPlan, Body(
+    description="`config` is a partial configuration over the current one, as for POST /api/runs; each "
+                "varied key's values are checked against that key's own range (422 naming it).",
     examples=[{"kind": "tune", "tune": {"controller.ps_nm": [6, 52]}, "objective": "exergy_in_j",
                "config": {"trajectory": {"frequency_hz": 1.75}}}])]
 
@@ -30,7 +29,7 @@ def series_router() -> APIRouter:
         """Validate the whole plan (422 naming each bad key, range or type), then start it; 409
         while another activity runs or the e-stop is latched. Other activities are refused while
         it runs."""
-        series_id = series.start_series(svc, body, who)
+        series_id = series.start_series(svc, body.model_dump(mode="json"), who)
         return {"id": series_id, **series.get_series(svc, series_id)}
 
     @router.get("/api/series", responses=error_responses(422))
