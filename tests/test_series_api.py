@@ -4,6 +4,7 @@ and a restart of the service mid-series, then resume (docs/series.md)."""
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from serve_process import AUTH, Served, start_serve, stop_serve
+from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve
 
 SHORT = {"run": {"duration_s": 1.5}, "energy": {"start_s": 0.5}, "trajectory": {"kind": "sine", "frequency_hz": 1.75}}
 QUICK_REST = {"rest_s": 0.6, "settle_deg": 180.0}
@@ -128,3 +129,18 @@ def test_a_restart_of_the_service_mid_series_then_resume_completes_it(tmp_path: 
             assert counted == [0, 1, 2]
     finally:
         stop_serve(served)
+
+
+def test_the_python_clients_examples_in_docs_series_md_run_against_the_service(service: Served, capsys) -> None:
+    """docs/series.md's ```python blocks, in order, in one namespace: what a student copies works."""
+    text = (Path(__file__).parents[1] / "docs" / "series.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert len(blocks) == 3
+    namespace: dict = {"URL": service.url, "TOKEN": TOKEN}
+    for block in blocks:
+        exec(compile(block, "docs/series.md", "exec"), namespace)  # noqa: S102 - our own documentation
+    out = capsys.readouterr().out
+    assert "done" in out and "422" in out and "controller.ps_nm = 99.0" in out
+    assert namespace["run"].status == "done" and len(namespace["data"]) == 750
+    assert namespace["series"].status == "done" and namespace["series"].progress["done"] == 2
+    assert namespace["lab"].health()["controller"]["state"] == "idle"  # estop, then reset
