@@ -101,8 +101,9 @@ def _text_frame(s: socket.socket) -> str:
 def stalled_client(port: int) -> socket.socket:
     """A client that completes the handshake, subscribes to every advertised channel and then never
     reads, with the smallest receive buffer the kernel allows."""
-    s = socket.create_connection(("127.0.0.1", port))
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)  # before connecting: the window it advertises
+    s.connect(("127.0.0.1", port))
     s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
                "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
                f"Sec-WebSocket-Protocol: {SUBPROTOCOL}\r\n\r\n").encode())
