@@ -95,7 +95,7 @@ class FoxgloveBridge:
     @property
     def url(self) -> str:
         shown = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
-        return f"ws://{shown}:{self.port}"
+        return f"ws://[{shown}]:{self.port}" if ":" in shown else f"ws://{shown}:{self.port}"
 
     def publish(self, msg: dict[str, Any]) -> None:
         """One hub message to the subscribed Foxglove clients (nothing is encoded for a topic none
