@@ -282,7 +282,9 @@ def test_a_foxglove_client_watches_a_run_on_the_topics_and_schemas_of_its_mcap(f
     with httpx.Client(base_url=served.url, timeout=60.0) as api:
         run = api.get(f"/api/runs/{run_id}").json()
         mcap = api.get(f"/api/runs/{run_id}/data.mcap")
+        health = api.get("/api/health").json()
     assert run["status"] == "done", run
+    assert health["foxglove_url"] == url
     schemas, stored = _mcap(mcap.content)
 
     # the same topics with the same schemas as the run's MCAP download
