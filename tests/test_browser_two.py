@@ -11,7 +11,7 @@ import time
 
 import httpx
 import pytest
-from browser_session import log_in, outcome, shot, text_input
+from browser_session import VIEWPORT, log_in, outcome, shot, text_input
 from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import expect
 from serve_process import AUTH, Served, wait_status
@@ -266,7 +266,9 @@ def test_leak_test_and_calibration_buttons(served: Served, two) -> None:
     ada.get_by_label("Hold closed (s)").fill("0.5")
     verdict = outcome(ada, "Leak test", re.compile(r"Leak test (PASS|FAIL): muscle 1"), "Leak test")
     assert "Leak test PASS: muscle 1" in verdict  # the simulated muscles are tight
-    ada.get_by_text(re.compile(r"pressure slope of P \(V/V0\)\^n [+-]\d")).wait_for()
+    # the leak in physical units, and what was judged in words (the pressure's own fall is the air cooling)
+    ada.get_by_text(re.compile(r"leak \d+\.\d{3} Std\.l/min at \d\.\d\d bar abs \(slope of P \(V/V0\)\^n [+-]\d")).wait_for()
+    ada.get_by_text(re.compile(r"that fall is the temperature settling, not a leak")).wait_for()
     shot(ada, "12_leak_test")
 
     text_input(ada, "Known pressures (bar abs)").fill("1.5, 2.5, 3.5")
@@ -293,6 +295,48 @@ def test_a_trip_shows_a_red_banner_with_cause_and_time_until_reset(served: Serve
     ada.get_by_role("button", name="Reset").click()
     for page in (ada, bob):
         expect(page.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
+
+
+TABS = ("Control", "Model", "Trajectory", "Plotting", "Valve Test", "Study")
+ESTOP_ON_TOP = """() => {
+    const b = document.getElementById('ppam-estop').getBoundingClientRect();
+    const hit = document.elementFromPoint(b.x + b.width / 2, b.y + b.height / 2);
+    return b.top >= 0 && b.left >= 0 && b.bottom <= innerHeight && b.right <= innerWidth && !!hit && !!hit.closest('#ppam-estop');
+}"""
+SCROLL_EVERYTHING_DOWN = """() => { for (const e of document.querySelectorAll('*'))
+    if (e.scrollHeight > e.clientHeight + 1) e.scrollTop = e.scrollHeight; window.scrollTo(0, document.body.scrollHeight); }"""
+
+
+def test_the_emergency_stop_is_in_reach_at_1024x600_on_every_tab_and_page_and_on_the_keyboard(served: Served, two) -> None:
+    ada, bob = two
+    bob.set_viewport_size({"width": 1024, "height": 600})
+    try:
+        for tab in TABS:  # each tab scrolled to its end: the button stays on screen, on top of everything
+            bob.get_by_role("tab", name=tab).click()
+            bob.evaluate(SCROLL_EVERYTHING_DOWN)
+            assert bob.evaluate(ESTOP_ON_TOP), tab
+        tabs = bob.evaluate("""() => [...document.querySelectorAll('[role=tablist] > [role=tab]')].map(t => {
+            const r = t.getBoundingClientRect(), label = t.firstElementChild;
+            return {top: r.top, right: r.right, clipped: label.scrollWidth > label.clientWidth + 1}; })""")
+        assert len({round(t["top"]) for t in tabs}) == 1 and not any(t["clipped"] for t in tabs), tabs  # one row
+        workspace = bob.context.new_page()
+        workspace.goto(served.url + "/workspace")
+        workspace.get_by_role("button", name="EMERGENCY STOP").wait_for()
+        workspace.evaluate(SCROLL_EVERYTHING_DOWN)
+        assert workspace.evaluate(ESTOP_ON_TOP)
+        workspace.close()
+
+        # the keyboard, wherever the focus is: here in a field of the Model tab
+        bob.get_by_role("tab", name="Model").click()
+        bob.get_by_label("Free-oscillation period (s)", exact=True).focus()
+        bob.keyboard.press("Control+Shift+E")
+        for page in (ada, bob):
+            page.get_by_role("alert").filter(has_text="TRIPPED: estop, by Bob").wait_for()
+        expect(bob.get_by_label("Free-oscillation period (s)", exact=True)).to_have_value("1.28")  # nothing typed
+        ada.get_by_role("button", name="Reset").click()
+        expect(ada.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
+    finally:
+        bob.set_viewport_size(VIEWPORT)
 
 
 def test_start_is_refused_while_a_sweep_runs_and_the_sweep_cancels(served: Served, two) -> None:

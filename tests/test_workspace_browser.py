@@ -7,6 +7,7 @@ the simulation and the downloads of every format."""
 from __future__ import annotations
 
 import json
+import re
 import struct
 import time
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 import httpx
 import pytest
 from browser_session import shot
+from playwright.sync_api import expect
 from serve_process import AUTH, TOKEN, Served, fresh_service, wait_status
 
 pytestmark = pytest.mark.browser
@@ -159,6 +161,13 @@ def test_stored_runs_review_overlay_compare_with_simulation_and_download(page, l
     diffs.get_by_role("row").filter(has_text="angle (deg)").wait_for()
     assert f"run {live_run['id']} minus run {other}" in diffs.inner_text()
     page.locator(".u-legend").first.get_by_text(f"run {other} angle measured").wait_for()
+    # the figures of the window follow the zoom (they were the whole run's from the energy window's start)
+    in_view = diffs.get_by_role("columnheader", name=re.compile(r"^RMS in view \("))
+    expect(in_view).to_have_text(re.compile(r"\d–\d"))
+    expect(diffs.locator('[data-in-view="theta_deg"]')).to_have_text(re.compile(r"^\d+\.\d{3}$"))
+    whole = in_view.inner_text()
+    page.get_by_role("button", name="Zoom in").click()
+    expect(in_view).not_to_have_text(whole)  # (past the shorter run's end: "–", no common samples)
     shot(page, "workspace_overlay")
 
     # compare with simulation

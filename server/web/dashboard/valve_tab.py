@@ -15,7 +15,9 @@ import numpy as np
 import viser.uplot as uplot
 from pydantic import BaseModel, ValidationError
 
+from ppam_core.params import plant_params
 from ppam_core.signals import SIGNAL_KINDS
+from ppam_core.valve_model import muscle_volume_m3
 from server.control.plans import LeakTestPlan, ValveTestPlan
 from server.web.dashboard.context import DashboardContext
 from server.web.dashboard.fields import Form, FormView
@@ -68,15 +70,38 @@ def conductance_markdown(c: dict, run_id: int | None) -> str:
     ])
 
 
-def leak_markdown(r: dict) -> str:
+STANDARD_BAR_ABS = 1.01325  # a standard litre: at 1.01325 bar and 20 °C (ISO 6358)
+
+
+def leak_flow_std_l_min(decay_bar_s: float, volume_m3: float) -> float:
+    """The air a closed muscle loses, in standard litres per minute, from its pressure decay at
+    the volume it was closed with (the hold's temperature taken as the standard's)."""
+    return decay_bar_s * volume_m3 / STANDARD_BAR_ABS * 1e3 * 60.0
+
+
+def leak_markdown(r: dict, volume_m3: float) -> str:
+    """The verdict, the leak in physical units, and what was judged: not the pressure itself,
+    which also falls as the air heated by the fill cools back to the wall's temperature."""
     m = r["muscle"]
     one = r[f"muscle{m}"]
-    return "\n\n".join([
-        f"**Leak test {'PASS' if r['pass'] else 'FAIL'}**: muscle {m}",
-        f"Closed at {one['start_bar_abs']:.2f} bar abs for {r['hold_s']:g} s (ended at {one['end_bar_abs']:.2f} bar abs); "
-        f"pressure slope of P (V/V0)^n {r['pressure_slope_bar_s'] * 1e3:+.2f} mbar/s, "
-        f"allowed down to {-r['tolerance_bar_s'] * 1e3:g} mbar/s",
-    ])
+    slope = r["pressure_slope_bar_s"]
+    fall = one["start_bar_abs"] - one["end_bar_abs"]
+    lines = [
+        f"**Leak test {'PASS' if r['pass'] else 'FAIL'}**: muscle {m}, leak "
+        f"**{max(0.0, leak_flow_std_l_min(-slope, volume_m3)):.3f} Std.l/min** at {one['start_bar_abs']:.2f} bar abs "
+        f"(slope of P (V/V0)^n {slope * 1e3:+.2f} mbar/s, allowed down to {-r['tolerance_bar_s'] * 1e3:g} mbar/s; "
+        f"the muscle's volume at the hanging angle {volume_m3 * 1e6:.0f} ml)",
+        f"Closed at {one['start_bar_abs']:.2f} bar abs for {r['hold_s']:g} s, ended at {one['end_bar_abs']:.2f} bar abs "
+        f"({fall * 1e3:+.0f} mbar). What is judged is P (V/V0)^n, which stays constant in a tight closed muscle "
+        "however the pendulum moves. The pressure itself also falls while the air the fill compressed and heated "
+        "cools back to the muscle's wall: that fall is the temperature settling, not a leak, and a leak would show "
+        "as a steady fall of P (V/V0)^n.",
+    ]
+    if one["start_bar_abs"] > r["fill_bar_abs"] + 0.05:
+        lines.append(f"The fill ended at {one['start_bar_abs']:.2f} bar abs, above the {r['fill_bar_abs']:g} asked: "
+                     "the inlet closes once the measured pressure reaches the target, and the pressure read then "
+                     "is that of air still hot from its compression (it falls as it cools, above).")
+    return "\n\n".join(lines)
 
 
 def _problems(exc: ValidationError, names: dict[str, str]) -> list[str]:
@@ -187,4 +212,5 @@ class ValveTestTab:
         with self.ctx.server.atomic():
             if t.size >= 2:
                 self.plot.data = (t, p, np.zeros_like(t))
-            self.verdict.content = leak_markdown(r)
+            joint = plant_params(self.ctx.service.config).joint
+            self.verdict.content = leak_markdown(r, muscle_volume_m3(0.0, joint, int(r["muscle"]))[0])

@@ -419,6 +419,7 @@ async function fetchWindow() {
     if (S.simulation) renderComparison(o);
   } else S.over = null;
   if (hadOverlay !== !!S.over) S.plots.forEach(build); else redraw();
+  renderInView();
   $("hint").textContent = `${d.decimated ? `Min/max decimated: ${d.samples_in_window} samples shown as ${d.t_s.length} points`
     : `Full resolution: ${d.samples_in_window} samples`} between ${fmt(d.t0_s, 3)} and ${fmt(d.t1_s, 3)} s.`;
 }
@@ -478,6 +479,33 @@ function renderEnergy() {
   if (s.tracking) box.append(el("p", { text: `Tracking error RMS ${fmt(s.tracking.rms_error_deg, 3)} deg, max ${fmt(s.tracking.max_error_deg, 3)} deg; mean p_s ${fmt(s.ps.mean_nm, 2)} Nm.` }));
 }
 
+const DIFF_CHANNELS = [["angle_deg", "angle (deg)", "theta_deg"], ["p1_bar_gauge", "muscle 1 pressure (bar gauge)", "p1_bar"],
+  ["p2_bar_gauge", "muscle 2 pressure (bar gauge)", "p2_bar"]];
+
+// The differences over the time axis as zoomed (the table's other columns are the whole run's):
+// the other curve interpolated at this run's samples in view, recomputed with every zoom and pan.
+function renderInView() {
+  const head = document.getElementById("in-view-head");
+  if (!head || !S.over || !S.data) return;
+  const t = S.data.t, o = S.over.t;
+  const t0 = S.view ? S.view.min : t[0], t1 = S.view ? S.view.max : t[t.length - 1];
+  head.textContent = `RMS in view (${fmt(t0, 2)}–${fmt(t1, 2)} s${S.data.decimated ? ", of the points shown" : ""})`;
+  for (const [, , ch] of DIFF_CHANNELS) {
+    const a = S.data.ch[ch], b = S.over.ch[ch];
+    let sum = 0, n = 0, worst = 0, j = 0;
+    for (let i = 0; a && b && i < t.length; i++) {
+      if (t[i] < t0 || t[i] > t1 || a[i] === null) continue;
+      while (j + 1 < o.length && o[j + 1] < t[i]) j++;
+      if (j + 1 >= o.length || o[j] > t[i] || b[j] === null || b[j + 1] === null) continue;
+      const w = o[j + 1] > o[j] ? (t[i] - o[j]) / (o[j + 1] - o[j]) : 0;
+      const diff = a[i] - (b[j] + w * (b[j + 1] - b[j]));
+      sum += diff * diff; n++; worst = Math.max(worst, Math.abs(diff));
+    }
+    document.querySelector(`[data-in-view="${ch}"]`).textContent = n ? fmt(Math.sqrt(sum / n), 3) : "–";
+    document.querySelector(`[data-in-view-max="${ch}"]`).textContent = n ? fmt(worst, 3) : "–";
+  }
+}
+
 function renderComparison(c) {
   const sec = $("diff-section"), box = $("differences");
   sec.hidden = false;
@@ -486,10 +514,13 @@ function renderComparison(c) {
   if (d) {
     const t = el("table", { "aria-label": "Differences" },
       el("caption", { text: `${c.energy_columns.a} minus ${c.energy_columns.b}, over ${d.ticks_compared} common samples (to ${fmt(d.t_end_s, 2)} s)` }),
-      el("thead", {}, el("tr", {}, el("th", { text: "" }), el("th", { text: "RMS" }), el("th", { text: "max |Δ|" }), el("th", { text: "RMS in window" }))));
+      el("thead", {}, el("tr", {}, el("th", { text: "" }), el("th", { text: "RMS" }), el("th", { text: "max |Δ|" }),
+        el("th", { text: `RMS from ${fmt(S.review?.config?.energy?.start_s ?? 0, 3)} s` }),
+        el("th", { id: "in-view-head", text: "RMS in view" }), el("th", { text: "max |Δ| in view" }))));
     const b = el("tbody");
-    for (const [k, label] of [["angle_deg", "angle (deg)"], ["p1_bar_gauge", "muscle 1 pressure (bar gauge)"], ["p2_bar_gauge", "muscle 2 pressure (bar gauge)"]]) {
-      b.append(el("tr", {}, el("th", { text: label }), el("td", { text: fmt(d[k].rms, 3) }), el("td", { text: fmt(d[k].max_abs, 3) }), el("td", { text: fmt(d[k].rms_from_start_s, 3) })));
+    for (const [k, label, ch] of DIFF_CHANNELS) {
+      b.append(el("tr", {}, el("th", { text: label }), el("td", { text: fmt(d[k].rms, 3) }), el("td", { text: fmt(d[k].max_abs, 3) }),
+        el("td", { text: fmt(d[k].rms_from_start_s, 3) }), el("td", { "data-in-view": ch, text: "…" }), el("td", { "data-in-view-max": ch, text: "…" })));
     }
     t.append(b);
     box.append(t);
