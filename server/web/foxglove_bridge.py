@@ -9,8 +9,9 @@ process's wall clock when the message arrived; every message carries `t_s` too.
 
 The bridge is one subscriber of the web process's telemetry hub, as a `/ws/telemetry` viewer is,
 on a thread and event loop of its own: it never touches the rig process. The SDK's server sends
-to each Foxglove client from its own tasks through a bounded backlog (BACKLOG_MESSAGES), dropping
-that client's oldest messages when it reads too slowly: a slow client delays nobody else.
+to each Foxglove client from its own tasks through a bounded backlog (BACKLOG_MESSAGES, behind
+the socket's kernel buffer), dropping that client's oldest messages when it reads too slowly: a
+slow client delays nobody else and holds a bounded amount of memory.
 """
 
 from __future__ import annotations
