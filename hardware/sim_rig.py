@@ -32,7 +32,7 @@ from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
 from ppam_core.params import ResolvedParams, plant_params, resolve
 from ppam_core.pneumatics import ideal_gas_mass_kg
 from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS
-from ppam_core.sim_plant import bind_plant, sim_write
+from ppam_core.sim_plant import PlantBinding, sim_write
 from ppam_core.simulate import initial_plant_state
 from ppam_core.truth import PlantTruth
 from ppam_core.valve_model import apply_leak
@@ -112,7 +112,7 @@ class SimRig(Rig):
         self.counts_per_rev = cfg.sensors.encoder_counts_per_rev
         self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
         self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, valve_delay_s)
-        self._bound = bind_plant(self.plant)  # the plant's parameters converted once, not on every write
+        self._bound = PlantBinding(self.plant)  # the plant's parameters converted once, not on every write
         self._n_steps = int(round(self.period_s / self.plant.step_s))
         self._rng = np.random.default_rng(self.seed)
         self._noise = np.empty((NOISE_BLOCK, 2))
@@ -120,7 +120,7 @@ class SimRig(Rig):
         # Load the write's and the leak's kernels here (a cold numba cache after a model change
         # costs seconds), not on the first tick inside a watched loop.
         apply_leak(self.plant.y.copy(), rp.plant.pneu, rp.plant.joint, 0.0, 0.0, self.period_s)
-        sim_write(bind_plant(pl.Plant(rp.plant, self.plant.y, rp.step_s, 0.0)), self._commanded, True, False, 0,
+        sim_write(PlantBinding(pl.Plant(rp.plant, self.plant.y, rp.step_s, 0.0)), self._commanded, True, False, 0,
                   0.0, 0.0, self.period_s)
 
     def configure_period(self, period_s: float) -> None:

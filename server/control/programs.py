@@ -24,7 +24,7 @@ from ppam_core.controller import Controller
 from ppam_core.gating import gate_signals
 from ppam_core.params import ResolvedParams
 from ppam_core.signals import N_SIGNALS
-from ppam_core.tick import bind_experiment, experiment_record, experiment_tick
+from ppam_core.tick import ExperimentBinding, record_row, step
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.control.errors import ProcedureRefused, ProcedureTripped, trip_cause
 from server.control.executor import ChunkSink, Executor, ProgramOutcome, TelemetrySink
@@ -54,11 +54,10 @@ def _warm_up_experiment(controller: Controller, rp: ResolvedParams) -> None:
     warm_up(rp)
     c = Controller(controller.params)
     rows = np.zeros((1, len(rec.COLUMNS)))
-    b = bind_experiment(c.params, rp.plant.joint, rp.plant.pneu, c.state, c.out, c.signals, np.zeros(8), 1.0,
-                        rp.controller.sample_time_s, True)
-    experiment_tick(b, rows, 0, 0.0, 0.0, 0.0, 2.0, 2.0)
-    experiment_record(b, rows, 0, 0.0, 0.0, 0.0, 2.0, 2.0, c.signals)
-    b.set_controller(c.params)
+    b = ExperimentBinding(c.params, rp.plant, c.state, c.out, c.signals, np.zeros(8), 1.0, rp.controller.sample_time_s,
+                          True)
+    step(b, rows, 0, 0.0, 0.0, 0.0, 2.0, 2.0)
+    record_row(b, rows, 0, 0.0, 0.0, 0.0, 2.0, 2.0, c.signals)
 
 
 def fill_measured(rows: np.ndarray, k: int, t_s: float, m: Measurement, atm_bar: float, written: np.ndarray) -> None:
@@ -98,21 +97,20 @@ class ExperimentProgram:
     def start(self, rows: np.ndarray, estimate_flows: bool) -> np.ndarray | None:
         c = self.controller
         self._rows = rows
-        self._binding = bind_experiment(c.params, self.rp.plant.joint, self.rp.plant.pneu, c.state, c.out, c.signals,
-                                        self._acc, self._atm_bar, self.period_s, estimate_flows)
+        self._binding = ExperimentBinding(c.params, self.rp.plant, c.state, c.out, c.signals, self._acc, self._atm_bar,
+                                          self.period_s, estimate_flows)
         c.binding = self._binding
         return self._acc if estimate_flows else None
 
     def update(self, tick: int, m: Measurement) -> np.ndarray:
-        experiment_tick(self._binding, self._rows, tick, tick * self.period_s, m.theta_rad, m.omega_rad_s,
-                        m.p1_abs_bar, m.p2_abs_bar)
+        step(self._binding, self._rows, tick, tick * self.period_s, m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar)
         self.kernel_calls += 1
         return self.controller.signals
 
     def after(self, tick: int, m: Measurement, written: np.ndarray, ended: bool) -> None:
         if ended:  # no step this tick: its row with the signals the interlock wrote
-            experiment_record(self._binding, self._rows, tick, tick * self.period_s, m.theta_rad, m.omega_rad_s,
-                              m.p1_abs_bar, m.p2_abs_bar, written)
+            record_row(self._binding, self._rows, tick, tick * self.period_s, m.theta_rad, m.omega_rad_s,
+                       m.p1_abs_bar, m.p2_abs_bar, written)
             self.kernel_calls += 1
         elif written is not self.controller.signals:  # tripped from another thread since the measurement
             self._rows[tick, rec.SIGNAL_COLUMNS] = written
