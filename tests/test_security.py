@@ -45,7 +45,8 @@ def test_unauthenticated_is_401_before_the_body_is_parsed(served: Served, api: h
     state = api.get("/api/health").json()["controller"]["state"]
     for headers in ({}, {"Authorization": "Bearer " + TOKEN[:-1]}, {"Authorization": "Basic " + TOKEN},
                     {"Cookie": f"{served.cookie}=forged"}):
-        r = api.request(method, path.format(run_id=1, series_id=1), content=body, headers={"Content-Type": "application/json", **headers})
+        r = api.request(method, path.format(run_id=1, series_id=1), content=body,
+                        headers={"Content-Type": "application/json", **headers})
         if "Authorization" in headers and r.status_code == 429:  # wrong tokens are limited: refused before the token
             assert int(r.headers["retry-after"]) >= 1
             continue
