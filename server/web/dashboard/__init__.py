@@ -1,5 +1,5 @@
 """The viser dashboard (replacing the thesis's Visual C++ GUI, §2.4): safety bar above five
-tabs (Control, Model, Trajectory, Plotting, Valve Test) and a Study tab, a 3D pendulum view.
+tabs (Control, Model, Trajectory, Plotting, Valve Test), a Study and a Series tab, a 3D pendulum view.
 
 What every browser sees alike (buttons, status, plots, the 3D view) lives in `server.gui`;
 each browser's inputs are its own (`client.gui`, built when it connects: fields.py), so one
@@ -35,6 +35,7 @@ from server.web.dashboard.model_tab import ModelTab
 from server.web.dashboard.plotting_tab import HISTORY_RUNS, PlottingTab
 from server.web.dashboard.safety_bar import SafetyBar
 from server.web.dashboard.scene3d import PendulumScene
+from server.web.dashboard.series_tab import SeriesTab
 from server.web.dashboard.study_tab import StudyTab
 from server.web.dashboard.trajectory_tab import TrajectoryTab
 from server.web.dashboard.valve_tab import ValveTestTab
@@ -72,6 +73,7 @@ class Dashboard:
         self.valves = ValveTestTab(self.ctx, self.form, valve_tab)
         self.calibration = CalibrationPanel(self.ctx, self.form, valve_tab)
         self.study = StudyTab(self.ctx, self.form, tabs.add_tab("Study"))
+        self.series = SeriesTab(self.ctx, self.form, tabs.add_tab("Series"))
         self.scene = PendulumScene(self.server, service.config)
         self.ctx.config_listeners.append(self._mirror_views)
         # viser's infra-level hooks (private attribute, pinned viser version): see _connected
@@ -172,6 +174,7 @@ class Dashboard:
                 self.control.run_status.content = "No run active."
             else:
                 self.control.run_status.content = f"Run **{ctl['run_id']}** is {ctl.get('state')}."
+        self.series.refresh()
         cfg = self.ctx.service.config
         if cfg is not self._config_seen:  # changed by the REST API or another browser
             self._config_seen = cfg
