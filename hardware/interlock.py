@@ -170,10 +170,12 @@ class Interlock:
         interlock is (now) tripped."""
         lim = self.limits
         self._estop_input = estop_input
-        bad = not (lim.valid_volts[0][0] <= volts[0] <= lim.valid_volts[0][1]) or \
-            not (lim.valid_volts[1][0] <= volts[1] <= lim.valid_volts[1][1])
+        v1, v2 = volts.item(0), volts.item(1)  # Python floats: less code per tick than numpy scalars
+        (lo1, hi1), (lo2, hi2) = lim.valid_volts
+        bad = not (lo1 <= v1 <= hi1) or not (lo2 <= v2 <= hi2)
         self._last_volts_bad = bad
-        self._last_p_max_bar_abs = max(p1_abs_bar, p2_abs_bar) if not bad else 0.0
+        p_max = max(p1_abs_bar, p2_abs_bar)
+        self._last_p_max_bar_abs = p_max if not bad else 0.0
         if self._last_count is None:
             step, dt_s = 0, self._tick_period_s
         else:
@@ -186,9 +188,8 @@ class Interlock:
         if estop_input:
             self.trip("estop_input")
         elif bad:
-            self.trip("sensor_range", volts=[float(volts[0]), float(volts[1])],
-                      valid_volts=[list(lim.valid_volts[0]), list(lim.valid_volts[1])])
-        elif max(p1_abs_bar, p2_abs_bar) >= lim.trip_pressure_bar_abs:
+            self.trip("sensor_range", volts=[v1, v2], valid_volts=[list(lim.valid_volts[0]), list(lim.valid_volts[1])])
+        elif p_max >= lim.trip_pressure_bar_abs:
             self.trip("overpressure", p1_bar_abs=p1_abs_bar, p2_bar_abs=p2_abs_bar,
                       limit_bar_abs=lim.trip_pressure_bar_abs)
         elif step and step > self.encoder_step_limit_counts(dt_s):

@@ -137,27 +137,31 @@ class SimRig(Rig):
         if self.faults.stall_next_read_s > 0.0:
             stall, self.faults.stall_next_read_s = self.faults.stall_next_read_s, 0.0
             time.sleep(stall)
+        # Python floats (ndarray.item), not numpy scalars: the same doubles, in a fraction of the
+        # code a tick runs after its sleep, with cold caches
         y = self.plant.y
         r = self._reading
         r.timestamp_s = self.plant.t_s
-        count = int(math.floor(y[pl.THETA] / self._rad_per_count + 0.5))
+        count = int(math.floor(y.item(pl.THETA) / self._rad_per_count + 0.5))
         r.encoder_count = (-count if self.faults.encoder_reversed else count) + self.faults.encoder_offset_counts
         if self._noise_i >= NOISE_BLOCK:
             self._refill_noise()
         i = self._noise_i
         self._noise_i = i + 1
         s1, s2 = self.sensors
-        r.ai_volts[0] = s1.offset_v + s1.sensitivity_v_per_bar * y[pl.P1] * 1e-5 + self._noise[i, 0]
-        r.ai_volts[1] = s2.offset_v + s2.sensitivity_v_per_bar * y[pl.P2] * 1e-5 + self._noise[i, 1]
+        v1 = s1.offset_v + s1.sensitivity_v_per_bar * y.item(pl.P1) * 1e-5 + self._noise.item(i, 0)
+        v2 = s2.offset_v + s2.sensitivity_v_per_bar * y.item(pl.P2) * 1e-5 + self._noise.item(i, 1)
         if s1.adc_lsb_v > 0.0:
-            r.ai_volts[0] = round(r.ai_volts[0] / s1.adc_lsb_v) * s1.adc_lsb_v
+            v1 = round(v1 / s1.adc_lsb_v) * s1.adc_lsb_v
         if s2.adc_lsb_v > 0.0:
-            r.ai_volts[1] = round(r.ai_volts[1] / s2.adc_lsb_v) * s2.adc_lsb_v
+            v2 = round(v2 / s2.adc_lsb_v) * s2.adc_lsb_v
+        r.ai_volts[0] = v1
+        r.ai_volts[1] = v2
         if self.faults.open_wire:
             for muscle in self.faults.open_wire:
                 r.ai_volts[muscle - 1] = OPEN_WIRE_V
         r.estop = self.faults.estop_input
-        r.omega_rad_s = y[pl.OMEGA]
+        r.omega_rad_s = y.item(pl.OMEGA)
         return r
 
     def write(self, signals: np.ndarray, supply: bool, vent: bool) -> None:

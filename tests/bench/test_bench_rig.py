@@ -4,7 +4,10 @@ missed deadlines <= 0.1 %; the energy summary within 5 % of `ppam simulate` (ide
 a correctness check and asserted. Twice: as the simulated rig runs (its deadline clock sleeps
 all the way) and with the card's timing policy on the simulated plant (the last 250 us before
 each deadline spun, overruns and the 50 ms watchdog tripping), the loop's real-time figure.
-With 50 viewers: test_bench_load.py. docs/performance.md ("Real-time loop")."""
+The compiled tick's figures: compute per tick (read to write, the plant included) p50 <= 25 us
+and p99 <= 60 us on the simulated rig, at most 2 calls from Python into kernels per tick
+(allocations per tick: test_bench_tick.py). With 50 viewers: test_bench_load.py.
+docs/performance.md ("Real-time loop")."""
 
 import tempfile
 
@@ -43,7 +46,13 @@ def test_bench_rig_loop_2ms(figure, rig_class, how):
     figure(f"rig loop 2 ms, no viewers, {how}: jitter p99", loop["jitter_p99_s"] * 1e6, "us", at_most=200)
     figure(f"rig loop 2 ms, no viewers, {how}: jitter max", loop["jitter_max_s"] * 1e6, "us")
     figure(f"rig loop 2 ms, no viewers, {how}: missed deadlines", 100 * loop["missed_fraction"], "%", at_most=0.1)
-    figure(f"rig loop 2 ms, no viewers, {how}: compute p99", loop["compute_p99_s"] * 1e6, "us")
+    sim = rig_class is SimRig  # the compiled tick's targets are the simulated rig's
+    figure(f"rig loop 2 ms, no viewers, {how}: compute p50", loop["compute_p50_s"] * 1e6, "us",
+           at_most=25 if sim else None)
+    figure(f"rig loop 2 ms, no viewers, {how}: compute p99", loop["compute_p99_s"] * 1e6, "us",
+           at_most=60 if sim else None)
+    figure(f"rig loop 2 ms, no viewers, {how}: calls into kernels per tick", loop["kernel_calls_per_tick"], "",
+           at_most=2)
     figure(f"rig loop 2 ms, no viewers, {how}: scheduler {loop['scheduler']} (1 = FIFO)",
            float(loop["scheduler"].startswith("SCHED_FIFO")), "")
     if rec["status"] == "done":
