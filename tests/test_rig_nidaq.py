@@ -296,6 +296,34 @@ def test_a_late_sample_on_any_clocked_task_counts_as_missed_and_the_run_complete
     assert fake.late[task] == 0
 
 
+def test_a_late_valve_write_on_the_last_tick_counts_in_loop_missed():
+    """No wait follows the last tick to report its late write: the loop asks the card after it."""
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    write, writes = rig.write, []
+
+    def write_late_the_last(signals, supply, vent):
+        writes.append(1)
+        if len(writes) == 100:  # the run's last tick (100 ticks)
+            fake.late["ppam_valves_do"] = 1
+        write(signals, supply, vent)
+
+    rig.write = write_late_the_last
+    outcome, _ = _run(fake, rig)
+    assert outcome.end == "completed" and outcome.ticks == 100 and fake.late["ppam_valves_do"] == 0
+    assert outcome.timing.missed.nonzero()[0].tolist() == [99]
+    assert outcome.loop["missed"] == 1
+
+
+def test_the_loop_summary_counts_the_cards_driver_calls_per_tick():
+    fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
+    before = len(fake.calls())
+    outcome, _ = _run(fake, rig)
+    io_calls = [c for c in fake.calls()[before:] if c.startswith(("read_", "write_", "DAQmxWaitForNextSampleClock"))]
+    # per tick: the wait, the pressures, the encoder, the e-stop input, the valves (and the clock's start and stop)
+    assert outcome.loop["driver_calls_per_tick"] == len(io_calls) / outcome.ticks
+    assert 5 <= outcome.loop["driver_calls_per_tick"] < 5.1
+
+
 def test_overrun_trip_late_ticks_in_the_window_trip_the_run_and_leave_the_rig_safe():
     fake, rig = make_rig("modern_x_series", MODERN_INPUTS)
     fake.late["ppam_encoder"] = 50
