@@ -78,6 +78,8 @@ def test_a_grid_series_runs_to_its_result_and_refuses_other_activities_meanwhile
         assert doc["optimum"]["values"]["controller.ps_nm"] in (14.0, 26.0)
         run = c.get(f"/api/runs/{doc['runs'][0]['run_id']}").json()
         assert run["status"] == "done" and run["summary"]["series"]["id"] == sid
+        listed = {r["id"]: r for r in c.get("/api/runs").json()}
+        assert [listed[r["run_id"]]["series"]["index"] for r in doc["runs"]] == [0, 1]  # the run pickers mark them
         assert c.get(f"/api/runs/{doc['runs'][0]['run_id']}/data.csv").status_code == 200
         result = c.get(f"/api/series/{sid}/result.json").json()
         curve = result["curves"][0]

@@ -732,6 +732,7 @@ def ended_by(rec: dict) -> str | None:
 def _run_view(rec: dict, with_config: bool) -> dict:
     view = {k: rec[k] for k in ("id", "created", "ended", "backend", "status")}
     view["kind"] = (rec.get("summary") or {}).get("kind") or "run"
+    view["series"] = (rec.get("summary") or {}).get("series")
     view["ended_by"] = ended_by(rec)
     if rec["status"] in TERMINAL_STATUSES:
         view["summary"] = rec.get("summary")

@@ -46,6 +46,7 @@ class RunView(_Open):
     status: RUN_STATUS
     kind: str = Field("run", description="what made it: run (an experiment), or the procedure that stored its ticks: "
                       "valve_test, leak_test, rig_check, calibration")
+    series: dict[str, Any] | None = Field(None, description="the series that made it: {id, index, rest} (ended runs)")
     ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
                                  "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
                                  "null while queued or running")
