@@ -20,7 +20,7 @@ from ppam_core.studies.grids import DEFAULT_FREQUENCIES_HZ, DEFAULT_PS_RANGE_NM,
 from server.cli.executors import open_executor
 
 STUDY_NAMES = ("sweep", "table-4.2", "chirp", "robustness", "free-oscillation", "rig-experiments",
-               "parameters", "identification", "bangbang-levels", "design", "inverted")
+               "parameters", "identification", "bangbang-levels", "design", "inverted", "closed-loop")
 
 
 def _csv(values: tuple[float, ...]) -> str:
@@ -129,8 +129,10 @@ def cmd_study(args: argparse.Namespace) -> int:
     cfg = _config(args)
     if args.name == "identification":
         return _identification_study(args, cfg)
+    if args.name == "closed-loop":
+        return _closed_loop_study(args, cfg)
     if args.truth is not None:
-        raise ConfigError(["--truth: only the identification study takes a hidden truth"])
+        raise ConfigError(["--truth: only the identification and closed-loop studies take a hidden truth"])
     from ppam_core.studies.runs import load_kernels
 
     started = time.perf_counter()
@@ -185,6 +187,26 @@ def _identification_study(args: argparse.Namespace, cfg: ExperimentConfig) -> in
     return 0
 
 
+def _closed_loop_study(args: argparse.Namespace, cfg: ExperimentConfig) -> int:
+    from ppam_core.config import read_toml_text
+    from ppam_core.studies.grids import TABLE_4_5_FREQUENCIES_HZ
+    from ppam_core.truth import parse_truth
+    from server.studies.closed_loop import closed_loop_markdown, run_closed_loop, write_closed_loop
+
+    if args.truth is None or args.out is None:
+        raise ConfigError(["study closed-loop needs --truth TRUTH.toml (the simulated rig's plant) and --out DIR"])
+    source = f"--truth {args.truth}"
+    truth = parse_truth(read_toml_text(args.truth, source), source)
+    started = time.perf_counter()
+    with open_executor(args.workers, args.dask) as executor:
+        result = run_closed_loop(truth, cfg, args.out, list(args.frequencies or TABLE_4_5_FREQUENCIES_HZ),
+                                 args.ps_range or (6.0, 52.0, 1.0), executor)
+    write_closed_loop(args.out, result)
+    print(json.dumps(result.to_json()) if args.json else closed_loop_markdown(result))
+    print(f"study closed-loop: {time.perf_counter() - started:.1f} s wall", file=sys.stderr)
+    return 0
+
+
 def register(sub: argparse._SubParsersAction, common: Callable[[argparse.ArgumentParser], None]) -> None:
     p = sub.add_parser("study", help="reproduce a study of the thesis (chapter 4.2; rig-experiments: §4.3 in simulation)",
                        description="Run one of the thesis's simulation studies; figures, JSON and a "
@@ -203,5 +225,5 @@ def register(sub: argparse._SubParsersAction, common: Callable[[argparse.Argumen
     p.add_argument("--ps-values", type=parse_float_list, metavar="P1,P2,...",
                    help="free-oscillation: the p_s values (Nm) to release from")
     p.add_argument("--truth", type=Path, metavar="TRUTH.toml",
-                   help="identification: the simulated rig's hidden [model.*] values")
+                   help="identification, closed-loop: the simulated rig's hidden [model.*] values")
     p.set_defaults(func=cmd_study)
