@@ -410,6 +410,7 @@ class NidaqRig(Rig):
         with self._lock:
             self._out[:] = signals
             enforce_exclusive(self._out)  # the last guard before the valve lines
+            self.kernel_calls += 1
             self._write_locked(self._out, (supply, vent))
 
     def _static_written_or_safe(self) -> tuple[bool, bool]:

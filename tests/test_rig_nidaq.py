@@ -322,6 +322,7 @@ def test_the_loop_summary_counts_the_cards_driver_calls_per_tick():
     # per tick: the wait, the pressures, the encoder, the e-stop input, the valves (and the clock's start and stop)
     assert outcome.loop["driver_calls_per_tick"] == len(io_calls) / outcome.ticks
     assert 5 <= outcome.loop["driver_calls_per_tick"] < 5.1
+    assert outcome.loop["kernel_calls_per_tick"] == 2  # the compiled tick, the card's own exclusivity guard
 
 
 def test_overrun_trip_late_ticks_in_the_window_trip_the_run_and_leave_the_rig_safe():
