@@ -713,7 +713,7 @@ class RigService:
         try:
             return self._series_runs(series_id, plan)
         except BaseException as exc:  # the rig is made safe by the caller; the series says why it ended
-            status = "stopped" if isinstance(exc, StorageError | Refused) else "failed"
+            status = "stopped" if isinstance(exc, StorageError) else "failed"
             self._end_series(series_id, plan, status, {"reason": type(exc).__name__, "detail": str(exc)})
             raise
 
@@ -732,7 +732,10 @@ class RigService:
             rest = self._rest(plan, cfg)
             if rest is None:
                 return self._end_series(series_id, plan, self._series_end or "stopped", self._series_cause("at rest"))
-            self._refuse_if_it_cannot_fit(cfg)
+            try:
+                self._refuse_if_it_cannot_fit(cfg)
+            except StorageError as exc:  # resumable once there is room
+                return self._end_series(series_id, plan, "stopped", {"reason": "storage", "detail": str(exc)})
             run_id = w.call("create_run", cfg.model_dump(mode="json"), self.versions, self.backend, "queued")
             with self._lock:
                 self._run_id = run_id
