@@ -268,8 +268,9 @@ class LabService:
         with self._activity_lock:
             if self._activity is not None:
                 raise Conflict(self._busy_text())
-            if self.active_run_id() is not None:
-                raise Conflict(f"a run is active: the {what} would compete with the real-time loop; wait for it to end")
+            if self.active_run_id() is not None or self.series_running():
+                raise Conflict(f"a run or series is active: the {what} would compete with the real-time loop; "
+                               "wait for it to end")
             self._activity = WebActivity(what, who.name, time.time(), cancel_hint)
 
     def end_activity(self) -> None:
@@ -544,6 +545,13 @@ class LabService:
                 "what": self._activity.what, "who": self._activity.who, "started": self._activity.started},
             **(self.health_extras() if self.health_extras else {}),
         }
+
+    def series_running(self) -> bool:
+        """A series holds the rig (between its runs too, while the pendulum rests)."""
+        try:
+            return self.controller.health().get("activity") == "series"
+        except Exception:  # noqa: BLE001
+            return False
 
     def active_run_id(self) -> int | None:
         try:
