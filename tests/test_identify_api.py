@@ -106,7 +106,7 @@ def test_identify_is_refused_with_409_while_a_run_is_active(op, api, recorded) -
         assert wait_status(api, run_id, ("running",))["status"] == "running"
         refused = op.post("/api/identify", json={"runs": [recorded["run"]], "params": [M1]})
         assert refused.status_code == 409, refused.text
-        assert "a run is active" in refused.json()["detail"]
+        assert "a run or series is active" in refused.json()["detail"]
     finally:
         op.post(f"/api/runs/{run_id}/stop")
     assert wait_status(api, run_id, ("done", "aborted", "failed"))["status"] == "done"
