@@ -177,3 +177,42 @@ def outcome(page, button: str, done: re.Pattern, title: str, timeout_ms: float =
         shot(page, f"refused_{title.replace(' ', '_')}")
         pytest.fail(f"{title} refused: {texts}")
     raise AssertionError("unreachable")
+
+
+# Text a page cuts off, in words: an element (a legend entry, a plot's title, a tab, a label) that
+# its own box or a clipping ancestor cuts, or a legend that scrolls. Elements scrolled out of view
+# (below the fold of a panel) are not cut: only what is on screen is looked at.
+CUT_TEXT = """(selector) => {
+  const cut = [];
+  const clips = (s) => ['hidden', 'clip'].includes(s.overflowX) || ['hidden', 'clip'].includes(s.overflowY);
+  const scrolls = (s) => ['auto', 'scroll'].includes(s.overflowX) || ['auto', 'scroll'].includes(s.overflowY);
+  const inside = (r, b) => r.left >= b.left - 1 && r.right <= b.right + 1 && r.top >= b.top - 1 && r.bottom <= b.bottom + 1;
+  for (const e of document.querySelectorAll(selector)) {
+    const r = e.getBoundingClientRect();
+    if (!e.textContent.trim() || r.width === 0 || r.height === 0) continue;
+    if (!inside(r, {left: 0, top: 0, right: innerWidth, bottom: innerHeight})) continue;
+    const own = getComputedStyle(e);
+    if (clips(own) && (e.scrollWidth > e.clientWidth + 1 || e.scrollHeight > e.clientHeight + 1)) {
+      cut.push(`${e.textContent.trim()} (cut by its own box)`);
+      continue;
+    }
+    for (let a = e.parentElement; a && a !== document.body; a = a.parentElement) {
+      const s = getComputedStyle(a);
+      if (scrolls(s)) { if (!inside(r, a.getBoundingClientRect())) break; continue; }
+      if (clips(s) && !inside(r, a.getBoundingClientRect())) {
+        cut.push(`${e.textContent.trim()} (cut by its container)`);
+        break;
+      }
+    }
+  }
+  for (const l of document.querySelectorAll('.u-legend')) {
+    if (l.offsetParent && l.scrollHeight > l.clientHeight + 1) cut.push(`legend scrolls: ${l.textContent.trim().slice(0, 80)}`);
+  }
+  return cut;
+}"""
+LEGENDS_TITLES_TABS_LABELS = ".u-legend .u-series, .u-title, [role=tab] > span, label"
+
+
+def cut_text(page, selector: str = LEGENDS_TITLES_TABS_LABELS) -> list[str]:
+    """What of `selector` the page shows cut off (empty: nothing)."""
+    return page.evaluate(CUT_TEXT, selector)

@@ -11,7 +11,7 @@ import time
 
 import httpx
 import pytest
-from browser_session import VIEWPORT, log_in, outcome, shot, text_input
+from browser_session import VIEWPORT, cut_text, log_in, outcome, shot, text_input
 from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import expect
 from serve_process import AUTH, Served, wait_status
@@ -337,6 +337,34 @@ def test_the_emergency_stop_is_in_reach_at_1024x600_on_every_tab_and_page_and_on
         expect(ada.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
     finally:
         bob.set_viewport_size(VIEWPORT)
+
+
+def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x1080(two) -> None:
+    """The panel (its plots) grows with the viewport; no legend entry, title, tab or label is cut;
+    the tabs sit on one row. (The plots stayed 345 px wide at 1920, "Study" wrapped to a second row.)"""
+    ada, _ = two
+    widths = {}
+    try:
+        for width, height in ((1366, 768), (1920, 1080)):
+            ada.set_viewport_size({"width": width, "height": height})
+            for tab in TABS:
+                ada.get_by_role("tab", name=tab).click()
+                ada.evaluate("() => new Promise(r => setTimeout(r, 1000))")  # its layout, a few (5 Hz) frames on
+                assert cut_text(ada) == [], (width, tab)
+                tops = ada.evaluate("() => [...document.querySelectorAll('[role=tablist] > [role=tab]')]"
+                                    ".map(t => Math.round(t.getBoundingClientRect().top))")
+                assert len(set(tops)) == 1, (width, tops)
+            ada.get_by_role("tab", name="Plotting").click()
+            # the plots follow their panel's width a few animation frames later (5 Hz in these tests)
+            ada.wait_for_function("""w => [...document.querySelectorAll('.u-title')]
+                .some(t => t.textContent === 'Angle' && t.offsetParent && t.closest('.uplot').offsetWidth > w)""",
+                                  arg=0.25 * width)
+            widths[width] = ada.evaluate("() => Math.max(...[...document.querySelectorAll('.u-title')]"
+                                         ".filter(t => t.textContent === 'Angle' && t.offsetParent)"
+                                         ".map(t => t.closest('.uplot').getBoundingClientRect().width))")
+        assert widths[1920] >= 0.3 * 1920 and widths[1920] > 1.2 * widths[1366], widths
+    finally:
+        ada.set_viewport_size(VIEWPORT)
 
 
 def test_start_is_refused_while_a_sweep_runs_and_the_sweep_cancels(served: Served, two) -> None:

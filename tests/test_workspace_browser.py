@@ -14,7 +14,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from browser_session import shot
+from browser_session import cut_text, shot
 from playwright.sync_api import expect
 from serve_process import AUTH, TOKEN, Served, fresh_service, wait_status
 
@@ -180,6 +180,15 @@ def test_stored_runs_review_overlay_compare_with_simulation_and_download(page, l
     assert float(rms) >= 0.0
     page.locator(".u-legend").first.get_by_text("simulation angle measured").wait_for()
     shot(page, "workspace_simulation")
+    # every legend entry of the run and its simulation, every title, shown whole on a laptop and a desktop
+    # (the legend scrolled, the overlay's entries cut off, at both sizes)
+    size = page.viewport_size
+    for width, height in ((1366, 768), (1920, 1080)):
+        page.set_viewport_size({"width": width, "height": height})
+        page.wait_for_function("w => document.querySelector('.uplot').offsetWidth < w", arg=width)
+        page.evaluate("() => new Promise(r => setTimeout(r, 1000))")  # the plots' resize, a few (5 Hz) frames on
+        assert cut_text(page) == [], width
+    page.set_viewport_size(size)
 
     # every download format of the reviewed run
     signatures = {"CSV": (".csv", b"t_s [s],"), "MAT": (".mat", b"MATLAB 5.0"), "MCAP": (".mcap", b"\x89MCAP0\r\n"),

@@ -91,8 +91,10 @@ class PlottingTab:
     def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
-        opts = {"aspect": 2.2, "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
-                                          "v": uplot.Scale(auto=False, range=(-4.5, 2.5))}}
+        # room above the plot for the top tick's label (uPlot's own is cut at the canvas's edge)
+        opts = {"aspect": 2.2, "padding": (12, 8, 0, 0),
+                "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
+                           "v": uplot.Scale(auto=False, range=(-4.5, 2.5))}}
         with tab:
             gui.add_markdown(WORKSPACE_LINK)
             with gui.add_folder("Live (last 10 s)"):

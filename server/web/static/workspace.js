@@ -116,7 +116,9 @@ function layout() {
 
 function chartSize(plot) {
   const r = plot.chart.getBoundingClientRect();
-  const legend = 46;  // .plot .u-legend has a fixed height (it scrolls when an overlay doubles the series)
+  // the legend as drawn (every entry shown: an overlay doubles them), 46 px before the first draw
+  const drawn = plot.chart.querySelector(".u-legend");
+  const legend = drawn ? drawn.getBoundingClientRect().height : 46;
   return { width: Math.max(200, Math.floor(r.width)), height: Math.max(120, Math.floor(r.height - legend - 4)) };
 }
 function resize(plot) { if (plot.u) plot.u.setSize(chartSize(plot)); }
@@ -173,7 +175,8 @@ function build(plot) {
   if (S.over) for (const c of plot.channels) if (c in S.over.ch) series.push(seriesFor(c, true));
   const hasValves = plot.channels.some(isValve);
   const axes = [{ label: "time (s)" }, { label: unitsOf(plot), scale: "y" }];
-  if (hasValves) axes.push({ label: "valves open (exhausts negative)", scale: "v", side: 1, grid: { show: false } });
+  // short enough for the axis's height at any size (the legend says the exhausts are negative)
+  if (hasValves) axes.push({ label: "valves open", scale: "v", side: 1, grid: { show: false } });
   const opts = {
     ...chartSize(plot), series, axes,
     scales: { x: { time: false, auto: true }, y: { auto: true }, v: { auto: false, range: [-4.5, 2.5] } }, // inlets 0-2 up, exhausts 0/2/4 down
@@ -184,6 +187,7 @@ function build(plot) {
     hooks: { setSelect: [onSelect] },
   };
   plot.u = new uPlot(opts, plotData(plot), plot.chart);
+  resize(plot);  // the legend's own height is known once drawn
   applyView(plot);
 }
 
