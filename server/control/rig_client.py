@@ -20,18 +20,13 @@ RigClient API (thread-safe; any number of threads may call it at once)
   Call `.start()` again after the process died (e.g. kill -9): it spawns a fresh one, which
   marks the dead one's unfinished runs `aborted`.
 - `.pid -> int | None`, `.alive() -> bool`.
-- Commands (each returns when the process has answered; `timeout_s` keyword, default 10 s):
-  `start_run(config: dict) -> int` (partial nested config; the run is stored `queued` then
-  `running`; read its data and summary from `RunStore`), `stop_run() -> bool`,
-  `estop() -> None`, `reset() -> None`, `set_gains(kp, kd, ki) -> dict`,
-  `valve_test(muscle, signal, **plan) -> dict` (plan: pulses, pulse_s, gap_s, start_bar_abs,
-  tolerance), `leak_test(**plan) -> dict` (muscle, fill_bar_abs, settle_s, hold_s, tolerance_bar_s),
-  `calibration_point(p_bar_abs, samples) -> {"volts": [v1, v2]}` and
-  `store_calibration(pressures_bar_abs, volts) -> {"path", "channels"}` (`ppam calibrate`'s steps),
-  `rig_check(step, signal=None, **options) -> list[dict]` (one bring-up step: "channels",
-  "swing", "valve"; see server/control/rig_check.py), `record_rig_check(checks) -> dict`,
-  `health() -> dict`, `audit(kind, detail, run_id=None) -> int | None` (store an operator action
-  as an event of run `run_id`, else of the active run, else rig-level; returns the run id used),
+- Commands: one method per declaration of server/control/commands.py (its arguments, reply and
+  default `timeout_s`; each returns when the process has answered): `start_run(config) -> int`,
+  `stop_run() -> bool`, `estop(source)`, `reset()`, `set_gains(kp, kd, ki) -> dict`,
+  `valve_test(muscle, signal, **plan)`, `leak_test(**plan)`, `calibration_point(p_bar_abs,
+  samples)`, `store_calibration(pressures_bar_abs, volts)`, `rig_check(step, signal, **options)`,
+  `record_rig_check(checks)`, `audit(kind, detail, run_id)`, `start_series(plan) -> int`,
+  `resume_series(series_id) -> int`, `end_series(how) -> bool`, `health() -> dict`; and
   `shutdown()` (safe state, run aborted, process joined).
 - `estop=EstopEndpoint(...)`: the rig process serves its own e-stop listener (`.estop_url` once
   started); `deadman_s`: the rig goes safe when `.beat()` stops for that long while something
@@ -67,6 +62,7 @@ from pathlib import Path
 from typing import Any
 
 from ppam_core.truth import PlantTruth
+from server.control.commands import COMMANDS, Command, bind
 from server.control.deadman import DEFAULT_DEADMAN_S, DeadmanChannel
 from server.control.errors import RigError, RigUnavailable, decode_error
 from server.control.estop_listener import EstopEndpoint
@@ -264,62 +260,7 @@ class RigClient:
                 self._pending.pop(req_id, None)
             raise RigUnavailable(f"no answer to '{name}' within {timeout_s:g} s") from None
 
-    # -- commands -------------------------------------------------------------------------------------
-    def start_run(self, config: dict | None = None, timeout_s: float = 10.0) -> int:
-        return int(self._call("start_run", {"config": config or {}}, timeout_s))
-
-    def start_series(self, plan: dict, timeout_s: float = 10.0) -> int:
-        """A validated series plan (server/series/plan.py) whose `config` is complete; its id at once."""
-        return int(self._call("start_series", {"plan": plan}, timeout_s))
-
-    def resume_series(self, series_id: int, timeout_s: float = 10.0) -> int:
-        return int(self._call("resume_series", {"series_id": series_id}, timeout_s))
-
-    def end_series(self, how: str = "stopped", timeout_s: float = 10.0) -> bool:
-        """`how`: stopped (resumable) or cancelled; False when no series runs."""
-        return bool(self._call("end_series", {"how": how}, timeout_s))
-
-    def stop_run(self, timeout_s: float = 10.0) -> bool:
-        return bool(self._call("stop_run", {}, timeout_s))
-
-    def estop(self, source: str = "operator", timeout_s: float = 10.0) -> None:
-        """`source` names who pressed it in the run's events (the web process passes the session)."""
-        self._call("estop", {"source": source}, timeout_s)
-
-    def reset(self, timeout_s: float = 10.0) -> None:
-        self._call("reset", {}, timeout_s)
-
-    def set_gains(self, kp: float, kd: float, ki: float, timeout_s: float = 10.0) -> dict:
-        return self._call("set_gains", {"kp": kp, "kd": kd, "ki": ki}, timeout_s)
-
-    def valve_test(self, muscle: int, signal: str, timeout_s: float = 60.0, **plan: Any) -> dict:
-        return self._call("valve_test", {"muscle": muscle, "signal": signal, **plan}, timeout_s)
-
-    def leak_test(self, timeout_s: float = 60.0, **plan: Any) -> dict:
-        return self._call("leak_test", plan, timeout_s)
-
-    def calibration_point(self, p_bar_abs: float, samples: int = 50, timeout_s: float = 40.0) -> dict:
-        return self._call("calibration_point", {"p_bar_abs": p_bar_abs, "samples": samples}, timeout_s)
-
-    def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]],
-                          timeout_s: float = 10.0) -> dict:
-        return self._call("store_calibration", {"pressures_bar_abs": pressures_bar_abs, "volts": volts}, timeout_s)
-
-    def rig_check(self, step: str, signal: str | None = None, timeout_s: float = 90.0, **options: Any) -> list[dict]:
-        """One step of the bring-up check ("channels", "swing", "valve" with `signal`; options
-        swing_deg, record_s): its checks [{"name", "pass", "detail"}]."""
-        return self._call("rig_check", {"step": step, "signal": signal, **options}, timeout_s)
-
-    def record_rig_check(self, checks: list[dict], timeout_s: float = 5.0) -> dict:
-        """Store the table as a rig-level `rig_check` event; returns {"pass", "checks"}."""
-        return self._call("record_rig_check", {"checks": checks}, timeout_s)
-
-    def health(self, timeout_s: float = 5.0) -> dict:
-        return self._call("health", {}, timeout_s)
-
-    def audit(self, kind: str, detail: dict, run_id: int | None = None, timeout_s: float = 5.0) -> int | None:
-        """Store an operator action as an event (this process is not a database writer)."""
-        return self._call("audit", {"kind": kind, "detail": detail, "run_id": run_id}, timeout_s)
+    # -- commands: one method per declaration of server/control/commands.py (added below the class) --
 
     # -- telemetry ------------------------------------------------------------------------------------
     def subscribe(self, maxlen: int = 500) -> queue.Queue:
@@ -375,3 +316,17 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.
             return True
         time.sleep(poll_s)
     return predicate()
+
+
+def _command_method(cmd: Command) -> Callable[..., Any]:
+    def method(self: RigClient, *args: Any, timeout_s: float = cmd.timeout_s, **kwargs: Any) -> Any:
+        answer = self._call(cmd.name, bind(cmd, args, kwargs), timeout_s)
+        return answer if cmd.reply is None else cmd.reply(answer)
+
+    method.__name__ = method.__qualname__ = cmd.name
+    method.__doc__ = f"{cmd.name}({', '.join(cmd.args)}{', **options' if cmd.extra_kwargs else ''}): {cmd.doc}"
+    return method
+
+
+for _cmd in COMMANDS:
+    setattr(RigClient, _cmd.name, _command_method(_cmd))

@@ -25,6 +25,7 @@ from typing import Any
 
 from hardware.factory import make_rig
 from ppam_core.truth import PlantTruth
+from server.control.commands import COMMANDS
 from server.control.deadman import DEFAULT_DEADMAN_S, Deadman, DeadmanChannel
 from server.control.errors import encode_error
 from server.control.estop_listener import EstopEndpoint, EstopListener
@@ -84,18 +85,12 @@ def rig_process_main(conn, telemetry_q, backend: str, data_dir: str, channel_map
     send((0, True, {"pid": os.getpid(), "stale_runs_aborted": svc.stale_runs_aborted, "memory_locked": locked,
                     "estop_url": estop_url}))
 
-    commands: dict[str, Callable[..., Any]] = {
-        "start_run": svc.start_run, "stop_run": svc.stop_run, "estop": svc.estop, "reset": svc.reset,
-        "set_gains": svc.set_gains, "valve_test": svc.valve_test, "leak_test": svc.leak_test,
-        "audit": svc.audit, "calibration_point": svc.calibration_point, "store_calibration": svc.store_calibration,
-        "rig_check": svc.rig_check, "record_rig_check": svc.record_rig_check,
-        "start_series": svc.start_series, "resume_series": svc.resume_series, "end_series": svc.end_series,
-        "health": lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked,
-                           "estop_url": estop_url, "deadman_s": deadman_s if watch is not None else None},
-    }
+    commands: dict[str, Callable[..., Any]] = {c.name: getattr(svc, c.name) for c in COMMANDS}
+    commands["health"] = lambda: {**svc.health(), "telemetry_dropped": dropped[0], "memory_locked": locked,
+                                  "estop_url": estop_url, "deadman_s": deadman_s if watch is not None else None}
     if listener is not None:
         commands["estop_sessions"] = listener.set_sessions
-    long_running = {"valve_test", "leak_test", "calibration_point", "rig_check"}
+    long_running = {c.name for c in COMMANDS if c.long_running}
 
     def answer(req_id: int, fn: Callable[..., Any], kwargs: dict) -> None:
         try:

@@ -23,7 +23,7 @@ import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
@@ -101,22 +101,10 @@ class Unavailable(Exception):
     """The rig process is not answering (HTTP 503); the supervisor restarts it."""
 
 
-class Controller(Protocol):
-    """The rig process as the web process sees it (server.control.rig_client.RigClient)."""
-
-    def start_run(self, config: dict) -> int: ...
-    def stop_run(self) -> bool: ...
-    def estop(self, source: str = "operator") -> None: ...
-    def reset(self) -> None: ...
-    def set_gains(self, kp: float, kd: float, ki: float) -> dict: ...
-    def valve_test(self, muscle: int, signal: str, **plan: Any) -> dict: ...
-    def leak_test(self, **plan: Any) -> dict: ...
-    def calibration_point(self, p_bar_abs: float, samples: int = 50) -> dict: ...
-    def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]]) -> dict: ...
-    def rig_check(self, step: str, signal: str | None = None, **options: Any) -> list[dict]: ...
-    def record_rig_check(self, checks: list[dict]) -> dict: ...
-    def health(self) -> dict: ...
-    def audit(self, kind: str, detail: dict, run_id: int | None = None) -> int | None: ...
+# The rig as the web process drives it: a RigClient (the rig process, `ppam serve`) or a
+# RigService in this process (tests, scripts); either has one method per command of
+# server/control/commands.py, the one list of them.
+RigCommands = Any
 
 
 @dataclass(frozen=True)
@@ -137,7 +125,7 @@ MAX_IDENTIFY_S = 60.0
 
 
 class LabService:
-    def __init__(self, data_dir: Path, controller: Controller, backend: str, hub: TelemetryHub | None = None,
+    def __init__(self, data_dir: Path, controller: RigCommands, backend: str, hub: TelemetryHub | None = None,
                  lease: ControlLease | None = None, refused: tuple[type[BaseException], ...] = (),
                  unavailable: tuple[type[BaseException], ...] = (),
                  storage_failed: tuple[type[BaseException], ...] = ()):
@@ -548,10 +536,7 @@ class LabService:
 
     def series_running(self) -> bool:
         """A series holds the rig (between its runs too, while the pendulum rests)."""
-        try:
-            return self.controller.health().get("activity") == "series"
-        except Exception:  # noqa: BLE001
-            return False
+        return self.health_cache.get()[0].get("activity") == "series"
 
     def active_run_id(self) -> int | None:
         try:
