@@ -123,6 +123,11 @@ class SimRig(Rig):
         sim_write(PlantBinding(pl.Plant(rp.plant, self.plant.y, rp.step_s, 0.0)), self._commanded, True, False, 0,
                   0.0, 0.0, self.period_s)
 
+    @property
+    def _effective(self) -> np.ndarray:
+        """The signals the plant was last issued (through the faults and the supply and vent valves)."""
+        return self._bound.eff
+
     def configure_period(self, period_s: float) -> None:
         self.period_s = period_s
         self._n_steps = int(round(period_s / self.plant.step_s))
