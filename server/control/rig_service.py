@@ -34,7 +34,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -106,11 +106,58 @@ def versions() -> dict:
     return v
 
 
-@dataclass
-class _Job:
-    kind: str  # run | valve_test | leak_test | calibrate_read
-    args: dict
-    future: Future = field(default_factory=Future)
+@dataclass(kw_only=True)
+class Job:
+    """What the loop's thread runs next; `kind` names it in the status messages ("<kind>_ended")."""
+
+    kind: ClassVar[str] = "job"
+    future: Future = field(default_factory=Future, init=False)
+
+
+@dataclass(kw_only=True)
+class RunJob(Job):
+    kind: ClassVar[str] = "run"
+    cfg: ExperimentConfig
+    rp: ResolvedParams
+    run_id: int
+
+
+@dataclass(kw_only=True)
+class SeriesJob(Job):
+    kind: ClassVar[str] = "series"
+    series_id: int
+    plan: SeriesPlan
+
+
+@dataclass(kw_only=True)
+class ValveTestJob(Job):
+    kind: ClassVar[str] = "valve_test"
+    plan: ValveTestPlan
+    config: ExperimentConfig | None = None
+
+
+@dataclass(kw_only=True)
+class LeakTestJob(Job):
+    kind: ClassVar[str] = "leak_test"
+    plan: LeakTestPlan
+    config: ExperimentConfig | None = None
+
+
+@dataclass(kw_only=True)
+class RigCheckJob(Job):
+    kind: ClassVar[str] = "rig_check"
+    step: str
+    signal: str | None
+    swing_deg: float
+    record_s: float
+    config: ExperimentConfig | None = None
+
+
+@dataclass(kw_only=True)
+class CalibrationHoldJob(Job):
+    kind: ClassVar[str] = "calibration"
+    samples: int
+    reference_bar_abs: float | None = None
 
 
 def overrun_trip(rig: Rig, cfg: ExperimentConfig) -> int | None:
@@ -160,7 +207,7 @@ class RigService:
         self.heartbeat = Heartbeat(self._clock)
         self.executor = Executor(self.io, self.heartbeat)  # the only caller of the rig's read and write
         self.watchdog = Watchdog(self.heartbeat, self.interlock, self.rig, on_trip=self._watchdog_tripped)
-        self._jobs: queue.Queue[_Job] = queue.Queue()
+        self._jobs: queue.Queue[Job] = queue.Queue()
         self._lock = threading.Lock()
         self._activity: str | None = None
         self._run_id: int | None = None
@@ -293,7 +340,7 @@ class RigService:
             run_id = self.writer.call("create_run", cfg.model_dump(mode="json"), self.versions, self.backend, "queued")
             self._begin("run")
             self._run_id = run_id
-            job = _Job("run", {"cfg": cfg, "rp": rp, "run_id": run_id})
+            job = RunJob(cfg=cfg, rp=rp, run_id=run_id)
             self._jobs.put(job)
         self._status("queued")
         return run_id
@@ -363,7 +410,7 @@ class RigService:
         self._begin("series")
         self._series_id = series_id
         self._series_end = None
-        self._jobs.put(_Job("series", {"series_id": series_id, "plan": plan}))
+        self._jobs.put(SeriesJob(series_id=series_id, plan=plan))
 
     def end_series(self, how: str = "stopped") -> bool:
         """End the running series: its current run ends `stopped` (`done`, its data kept) and the
@@ -449,10 +496,11 @@ class RigService:
     def valve_test(self, muscle: int, signal: str, timeout: float = 30.0, config: ExperimentConfig | None = None,
                    **plan: Any) -> dict:
         """`config` (default: the last run's) is the model the expected slope is computed with."""
-        return self._test("valve_test", ValveTestPlan(muscle=muscle, signal=signal, **plan), timeout, config)
+        return self._submit(ValveTestJob(plan=ValveTestPlan(muscle=muscle, signal=signal, **plan), config=config)
+                            ).result(timeout)
 
     def leak_test(self, timeout: float = 30.0, config: ExperimentConfig | None = None, **plan: Any) -> dict:
-        return self._test("leak_test", LeakTestPlan(**plan), timeout, config)
+        return self._submit(LeakTestJob(plan=LeakTestPlan(**plan), config=config)).result(timeout)
 
     def rig_check(self, step: str, signal: str | None = None, swing_deg: float = SWING_DEG,
                   record_s: float = SWING_RECORD_S, timeout: float = 60.0,
@@ -472,8 +520,7 @@ class RigService:
             if self._activity is not None or not self._jobs.empty():
                 raise Refused(f"busy ({self._activity or 'queued job'}): stop it first")
             self._begin("rig_check")
-            job = _Job("rig_check", {"step": step, "signal": signal, "swing_deg": swing_deg, "record_s": record_s,
-                                     "config": config})
+            job = RigCheckJob(step=step, signal=signal, swing_deg=swing_deg, record_s=record_s, config=config)
             self._jobs.put(job)
         return job.future.result(timeout)
 
@@ -486,7 +533,7 @@ class RigService:
 
     def read_channels(self, samples: int = 50) -> dict:
         """Mean volts of both pressure channels over `samples` idle ticks (for calibration)."""
-        return self._submit("read_channels", {"samples": samples}, "calibration").result(30.0)
+        return self._submit(CalibrationHoldJob(samples=samples)).result(30.0)
 
     def calibration_point(self, p_bar_abs: float, samples: int = 50) -> dict:
         """`ppam calibrate`'s step: mean volts of both channels with both muscles at a known
@@ -494,8 +541,7 @@ class RigService:
         operator has set it on the reference gauge before asking)."""
         if not 1.0 <= p_bar_abs <= 4.0:
             raise Refused(f"calibration pressure {p_bar_abs:g} bar abs outside [1, 4] bar abs")
-        return self._submit("read_channels", {"samples": samples, "reference_bar_abs": p_bar_abs},
-                            "calibration").result(30.0)
+        return self._submit(CalibrationHoldJob(samples=samples, reference_bar_abs=p_bar_abs)).result(30.0)
 
     def store_calibration(self, pressures_bar_abs: list[float], volts: list[list[float]]) -> dict:
         """Fit each channel's volts against the known pressures, store calibration.json, use it."""
@@ -513,21 +559,17 @@ class RigService:
         self.calibration = calibration
         self.io.set_calibration(calibration)
 
-    def _test(self, kind: str, plan: Any, timeout: float, config: ExperimentConfig | None = None) -> dict:
-        return self._submit(kind, {"plan": plan, "config": config}, kind).result(timeout)
-
     def _begin(self, activity: str) -> None:
         """A new activity (under the lock): a stop asked of the one before, e.g. one that came as
         that run ended by itself, must not stop this one."""
         self._activity = activity
         self._stop_run.clear()
 
-    def _submit(self, kind: str, args: dict, activity: str) -> Future:
+    def _submit(self, job: Job) -> Future:
         with self._lock:
             self._refuse_if_storage_failed()
             self._refuse_if_busy()
-            self._begin(activity)
-            job = _Job(kind, args)
+            self._begin(job.kind)
             self._jobs.put(job)
         return job.future
 
@@ -549,8 +591,8 @@ class RigService:
                 if not isinstance(exc, ProcedureRefused | Refused | ProcedureTripped | ValueError):
                     self.interlock.trip("job_error", error=f"{type(exc).__name__}: {exc}")
                     self.rig.go_safe()
-                if job.kind == "run":
-                    run_id = job.args["run_id"]
+                if isinstance(job, RunJob):
+                    run_id = job.run_id
                     self.writer.submit("add_event", run_id, None, "error", {"error": f"{type(exc).__name__}: {exc}"})
                     self.writer.submit("set_status", run_id, "failed")
             finally:
@@ -606,35 +648,38 @@ class RigService:
     def _atm_bar(self) -> float:
         return self._config.model.pneumatics.atm_bar_abs
 
-    def _execute(self, job: _Job) -> Any:
-        if job.kind == "run":
-            return self._execute_run(job.args["cfg"], job.args["rp"], job.args["run_id"])
-        if job.kind == "series":
-            return self._execute_series(job.args["series_id"], job.args["plan"])
-        cfg = job.args.get("config") or self._config
+    def _execute(self, job: Job) -> Any:
+        match job:
+            case RunJob():
+                return self._execute_run(job.cfg, job.rp, job.run_id)
+            case SeriesJob():
+                return self._execute_series(job.series_id, job.plan)
+            case ValveTestJob() | LeakTestJob():
+                return self._execute_test(job)
+            case RigCheckJob():
+                cfg = job.config or self._config
+                return self._execute_rig_check(cfg, resolve(cfg), job.step, job.signal, job.swing_deg, job.record_s)
+            case CalibrationHoldJob():
+                cfg = self._config
+                return self._calibration_hold(cfg, resolve(cfg), job.samples, job.reference_bar_abs)
+        raise TypeError(f"no such job: {type(job).__name__}")
+
+    def _execute_test(self, job: ValveTestJob | LeakTestJob) -> dict:
+        cfg = job.config or self._config
         rp = resolve(cfg)
-        period = cfg.controller.sample_time_s
-        if job.kind in ("valve_test", "leak_test"):
-            plan = job.args["plan"]
-            run = run_valve_test if job.kind == "valve_test" else run_leak_test
-            try:
-                result = run(self.executor, rp, plan, period, self._stop_run)
-            except ProcedureTripped as exc:
-                outcome = getattr(exc, "outcome", None)
-                if outcome is not None and outcome.ticks:
-                    self._store_program_run(cfg, outcome, job.kind, {**plan.model_dump(), "error": str(exc)}, "aborted")
-                raise
-            outcome = result.pop("outcome")
-            doc = {k: v for k, v in result.items() if k not in ("samples",)}
-            result["run_id"] = self._store_program_run(cfg, outcome, job.kind, doc)
-            self._log_event(job.kind, {**{k: v for k, v in doc.items() if k != "loop"}, "run_id": result["run_id"]})
-            return result
-        if job.kind == "rig_check":
-            return self._execute_rig_check(cfg, rp, job.args["step"], job.args["signal"], job.args["swing_deg"],
-                                           job.args["record_s"])
-        if job.kind == "read_channels":
-            return self._calibration_hold(cfg, rp, int(job.args["samples"]), job.args.get("reference_bar_abs"))
-        raise ValueError(f"unknown job {job.kind}")
+        run = run_valve_test if isinstance(job, ValveTestJob) else run_leak_test
+        try:
+            result = run(self.executor, rp, job.plan, cfg.controller.sample_time_s, self._stop_run)
+        except ProcedureTripped as exc:
+            outcome = getattr(exc, "outcome", None)
+            if outcome is not None and outcome.ticks:
+                self._store_program_run(cfg, outcome, job.kind, {**job.plan.model_dump(), "error": str(exc)}, "aborted")
+            raise
+        outcome = result.pop("outcome")
+        doc = {k: v for k, v in result.items() if k not in ("samples",)}
+        result["run_id"] = self._store_program_run(cfg, outcome, job.kind, doc)
+        self._log_event(job.kind, {**{k: v for k, v in doc.items() if k != "loop"}, "run_id": result["run_id"]})
+        return result
 
     def _calibration_hold(self, cfg: ExperimentConfig, rp: ResolvedParams, samples: int,
                           reference_bar_abs: float | None) -> dict:
