@@ -11,11 +11,13 @@ BUTTON_HTML = Path(__file__).resolve().parent / "static" / "estop.html"
 
 
 def with_estop_button(page: str | bytes, estop_url: str | None, more: str = "") -> str:
-    """`page` with the button (and `more`, the page's own additions) inserted before its </body>;
-    `estop_url` None: the button posts to /api/estop only (the rig process has not named its
-    listener yet)."""
+    """`page` with the button (and `more`, the page's own additions) first in its <body>: on screen
+    as soon as the page's head has arrived, before the browser has read (and run) the rest, viser's
+    2.5 MB client included. `estop_url` None: the button posts to /api/estop only (the rig process
+    has not named its listener yet)."""
     text = page.decode() if isinstance(page, bytes) else page
     port = urlsplit(estop_url).port if estop_url else None
-    snippet = more + BUTTON_HTML.read_text().replace("{{ESTOP_PORT}}", str(port or 0))
-    at = text.rfind("</body>")
-    return text + snippet if at < 0 else text[:at] + snippet + text[at:]
+    snippet = BUTTON_HTML.read_text().replace("{{ESTOP_PORT}}", str(port or 0)) + more
+    body = text.find("<body")
+    at = text.find(">", body) + 1 if body >= 0 else -1
+    return snippet + text if at <= 0 else text[:at] + snippet + text[at:]

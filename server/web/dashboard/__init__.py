@@ -115,7 +115,9 @@ class Dashboard:
         self.ctx.views[client.client_id] = view
         self.safety.refresh_views()
         self.safety.offer_take_over(view)
-        self.ctx.show_deferred()
+        # the parts computed with numba's kernels (~1 s of CPU the first time) off this callback:
+        # the browser's form and status are not held up behind them
+        threading.Thread(target=self.ctx.show_deferred, name="ppam-deferred", daemon=True).start()
         self._viewers.set()
 
     def _drop_view(self, client: viser.ClientHandle) -> None:
