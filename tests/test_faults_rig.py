@@ -25,7 +25,6 @@ from ppam_core.config import build_config
 from ppam_core.params import resolve
 from ppam_core.records import COL, COLUMNS
 from ppam_core.signals import SAFE_SIGNALS
-from server.control import rig_service
 from server.control.errors import Refused
 from server.control.rig_client import wait_for
 from server.control.rig_service import RigService
@@ -244,8 +243,13 @@ def test_a_procedure_answers_only_once_its_activity_has_ended(faulty, monkeypatc
             activity_when_answered.append(faulty.svc.health()["activity"])
             super().set_result(result)
 
-    job = rig_service._Job
-    monkeypatch.setattr(rig_service, "_Job", lambda kind, args: job(kind, args, Answer()))
+    put = faulty.svc._jobs.put
+
+    def put_answered(job, *args, **kwargs) -> None:
+        job.future = Answer()  # before the loop's thread can take it
+        put(job, *args, **kwargs)
+
+    monkeypatch.setattr(faulty.svc._jobs, "put", put_answered)
     assert faulty.svc.valve_test(1, "inlet_a")["pass"] is True
     assert faulty.svc.rig_check("channels")  # at once, as the rig check's next step
     assert activity_when_answered == [None, None]
