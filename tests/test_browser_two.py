@@ -247,12 +247,12 @@ def test_each_browser_reviews_and_downloads_the_stored_run_it_picked(served: Ser
             raise AssertionError(f"{'Ada' if page is ada else 'Bob'}'s picker shows {picked!r}, links {links}, "
                                  f"controller {api.get('/api/health').json()['controller']}") from None
     bob.get_by_role("combobox", name="Run").click()
-    bob.get_by_role("option", name=re.compile(rf"^run {older} · done")).click()
+    bob.get_by_role("option", name=re.compile(rf"^run {older} · experiment · done")).click()
     bob.get_by_role("link", name=f"Review run {older} in the workspace").wait_for()
     bob.get_by_text(f"Run {older} (done), per period").wait_for()
     time.sleep(1.0)  # several status refreshes: Bob's pick reaches no other browser
     expect(ada.get_by_role("link", name=f"Review run {newest} in the workspace")).to_be_visible()
-    expect(ada.get_by_role("combobox", name="Run")).to_have_value(re.compile(rf"^run {newest} · done"))
+    expect(ada.get_by_role("combobox", name="Run")).to_have_value(re.compile(rf"^run {newest} · experiment · done"))
     for page, run_id in ((ada, newest), (bob, older)):  # and each downloads its own pick
         with page.expect_download() as dl:
             page.get_by_role("button", name="Download report (JSON)").click()

@@ -343,10 +343,10 @@ def test_a_run_still_recorded_as_running_when_the_rig_goes_idle_is_picked_once_i
         older = writer.create_run({}, {}, "sim", status="done")
         newest = writer.create_run({}, {}, "sim", status="running")
         dashboard._refresh_status()  # the rig is idle, the newest run's record not yet final
-        assert dashboard.plotting._listing[2].startswith(f"run {older} · done")
+        assert dashboard.plotting._listing[2].startswith(f"run {older} · experiment · done")
         writer.set_status(newest, "done", {"ticks": 1})
         dashboard._refresh_status()  # the next status tick, no state change since
-        assert dashboard.plotting._listing[2].startswith(f"run {newest} · done")
+        assert dashboard.plotting._listing[2].startswith(f"run {newest} · experiment · done")
         assert dashboard.plotting.settled(None)
     finally:
         writer.close()
@@ -355,7 +355,8 @@ def test_a_run_still_recorded_as_running_when_the_rig_goes_idle_is_picked_once_i
 
 
 @pytest.mark.parametrize(("summary", "words"), [
-    (None, ""),
+    (None, " · experiment"),
+    ({"series": {"id": 3, "index": 1, "rest": {}}}, " · series 3 run 2"),
     ({"kind": "valve_test", "valve_test": {"muscle": 1, "signal": "inlet_a"}}, " · valve test m1 inlet_a"),
     ({"kind": "leak_test", "leak_test": {"muscle": None, "fill_bar_abs": 2.5}}, " · leak test both muscles"),
     ({"kind": "leak_test", "leak_test": {"muscle": 2}}, " · leak test m2"),

@@ -142,6 +142,11 @@ def test_stored_runs_review_overlay_compare_with_simulation_and_download(page, l
 
     # review: the stopped run, whole (decimated), then zoomed to full resolution
     t0 = time.monotonic()
+    # every stored run in the picker says what made it
+    page.get_by_label("Run to show").locator(f'option[value="{live_run["id"]}"]').wait_for(state="attached")
+    labels = page.get_by_label("Run to show").locator("option").all_inner_texts()[1:]  # after "Live"
+    assert labels and all(re.match(r"run \d+ · (experiment|series \d+ run \d+|valve test|leak test|rig check|calibration)",
+                                   label) for label in labels), labels
     page.get_by_label("Run to show").select_option(str(live_run["id"]))
     status.filter(has_text=f"Run {live_run['id']}: stopped.").wait_for()
     page.get_by_text("Min/max decimated").wait_for()

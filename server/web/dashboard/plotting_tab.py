@@ -66,9 +66,17 @@ def _program_words(kind: str, detail: dict) -> str:
 
 
 def run_label(run: dict) -> str:
+    """The run's id, what made it (an experiment, a series' run, or a procedure in a few words),
+    its status and start: every picker says what each stored run is."""
     kind = _program_kind(run)
-    what = f" · {_program_words(kind, run['summary'].get(kind) or {})}" if kind else ""
-    return f"run {run['id']}{what} · {run['status']} · {run['created'][:19]}"
+    series = (run.get("summary") or {}).get("series")
+    if kind:
+        what = _program_words(kind, run["summary"].get(kind) or {})
+    elif series:
+        what = f"series {series['id']} run {series['index'] + 1}"
+    else:
+        what = "experiment"
+    return f"run {run['id']} · {what} · {run['status']} · {run['created'][:19]}"
 
 
 def energy_markdown(run: dict | None) -> str:

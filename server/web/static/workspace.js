@@ -558,8 +558,10 @@ async function refreshRuns() {
     const first = sel.options[0];
     sel.replaceChildren(first);
     for (const r of S.runs) {
-      const kind = r.kind && r.kind !== "run" ? ` · ${r.kind.replace("_", " ")}` : "";  // a procedure's stored ticks
-      sel.append(el("option", { value: String(r.id), text: `run ${r.id}${kind} · ${r.status} · ${r.created.slice(0, 19)}` }));
+      // what made it: an experiment, a series' run, or a procedure's stored ticks
+      const kind = r.kind && r.kind !== "run" ? r.kind.replaceAll("_", " ")
+        : r.series ? `series ${r.series.id} run ${r.series.index + 1}` : "experiment";
+      sel.append(el("option", { value: String(r.id), text: `run ${r.id} · ${kind} · ${r.status} · ${r.created.slice(0, 19)}` }));
     }
     sel.value = [...sel.options].some((o) => o.value === keep) ? keep : first.value;
   }
