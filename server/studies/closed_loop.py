@@ -73,6 +73,7 @@ class ClosedLoopResult:
     identification_runs: list[int]
     identified: dict[str, float]
     rows: list[FrequencyRow]
+    identified_config: ExperimentConfig | None = None  # the model the identification gave (not in the JSON)
 
     def to_json(self) -> dict[str, Any]:
         return {"ps_grid_nm": self.ps_grid_nm, "grid_series_id": self.grid_series_id,
@@ -151,7 +152,7 @@ def run_closed_loop(truth: PlantTruth, base: ExperimentConfig, out_dir: Path, fr
         tune, tune_j, tune_runs = tune_best[f]
         rows.append(FrequencyRow(f, calculated_ps_for(sweep_config(base, f, grid[0])), nom, nom_j, idf, idf_j, rig, rig_j,
                                  tune, tune_j, tune_runs, abs(idf - rig) <= step + 1e-9, abs(nom - rig) <= step + 1e-9))
-    return ClosedLoopResult(grid, grid_id, tune_id, ident_runs, ident.values(identifiable_only=True), rows)
+    return ClosedLoopResult(grid, grid_id, tune_id, ident_runs, ident.values(identifiable_only=True), rows, identified)
 
 
 def closed_loop_markdown(result: ClosedLoopResult) -> str:
@@ -172,8 +173,8 @@ def closed_loop_markdown(result: ClosedLoopResult) -> str:
 
 
 def write_closed_loop(out_dir: Path, result: ClosedLoopResult) -> list[Path]:
-    """closed-loop.json, closed-loop.md, and the grid series' result (objective against p_s per
-    frequency, with the offline curves) as series-result.png/.csv."""
+    """closed-loop.json, closed-loop.md, and the grid series' result in grid-series/ (objective
+    against p_s per frequency, with the offline curves of the nominal and the identified model)."""
     from server.runs.storage import RunStore
     from server.series.plan import SeriesPlan
     from server.series.result import add_offline, curves_of, result_document, write_result_dir
@@ -189,6 +190,8 @@ def write_closed_loop(out_dir: Path, result: ClosedLoopResult) -> list[Path]:
         store.close()
     plan = SeriesPlan.model_validate(rec.plan)
     curves = curves_of(plan, runs)
-    add_offline(curves, plan)
+    nominal = plan.run_config({}, {})
+    add_offline(curves, plan, {"nominal": nominal, **({"identified": result.identified_config}
+                                                      if result.identified_config is not None else {})})
     written = write_result_dir(out_dir / "grid-series", result_document(rec, plan, runs, curves))
     return [out_dir / "closed-loop.json", out_dir / "closed-loop.md", *written]
