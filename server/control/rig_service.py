@@ -531,10 +531,6 @@ class RigService:
                                       "channel_map": self.channel_map.name if self.backend == "nidaq" else None})
         return doc
 
-    def read_channels(self, samples: int = 50) -> dict:
-        """Mean volts of both pressure channels over `samples` idle ticks (for calibration)."""
-        return self._submit(CalibrationHoldJob(samples=samples)).result(30.0)
-
     def calibration_point(self, p_bar_abs: float, samples: int = 50) -> dict:
         """`ppam calibrate`'s step: mean volts of both channels with both muscles at a known
         absolute pressure, which the simulated rig's reference regulator sets (on the real rig the

@@ -135,11 +135,6 @@ class SeriesTables:
             "SELECT runs.id, runs.created, runs.ended FROM runs JOIN series_runs ON series_runs.run_id = runs.id "
             "WHERE series_runs.series_id = ?", (series_id,))}
 
-    def series_of_runs(self) -> dict[int, tuple[int, int]]:
-        """run id -> (series id, index) of every run a series made."""
-        return {int(r[0]): (int(r[1]), int(r[2]))
-                for r in self._db.execute("SELECT run_id, series_id, idx FROM series_runs")}
-
 
 def _series(row: tuple) -> SeriesRecord:
     return SeriesRecord(int(row[0]), row[1], row[2], json.loads(row[3]), row[4],
