@@ -32,7 +32,7 @@ from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
 from ppam_core.params import ResolvedParams, plant_params, resolve
 from ppam_core.pneumatics import ideal_gas_mass_kg
 from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS
-from ppam_core.sim_plant import PlantBinding, sim_write
+from ppam_core.sim_plant import PlantBinding, sim_write, sim_write_kernel
 from ppam_core.simulate import initial_plant_state
 from ppam_core.truth import PlantTruth
 from ppam_core.valve_model import apply_leak
@@ -210,8 +210,9 @@ class SimRig(Rig):
         leak2 = std_l_min_bar_to_m3_s_pa(c2) if c2 > 0.0 else 0.0
         hand = self._hand is not None
         # the hand moves the pendulum after the plant's step and before the leak
-        sim_write(self._bound, issued, self.supply, self.vent, self._n_steps, 0.0 if hand else leak1,
-                  0.0 if hand else leak2, self.period_s)
+        b = self._bound
+        sim_write_kernel(b.prm, b.y, b.active, b.eff, issued, b.delay_steps, b.step_s, self.supply, self.vent,
+                         self._n_steps, 0.0 if hand else leak1, 0.0 if hand else leak2, self.period_s)
         self.kernel_calls += 1
         self.plant.t_s += self._n_steps * self.plant.step_s
         if hand:

@@ -24,7 +24,7 @@ from ppam_core.controller import Controller
 from ppam_core.gating import gate_signals
 from ppam_core.params import ResolvedParams
 from ppam_core.signals import N_SIGNALS
-from ppam_core.tick import ExperimentBinding, record_row, step
+from ppam_core.tick import ExperimentBinding, experiment_tick, record_row, step
 from ppam_core.valve_model import accumulate_estimated_flows, fill_joint_torque_nm
 from server.control.errors import ProcedureRefused, ProcedureTripped, trip_cause
 from server.control.executor import ChunkSink, Executor, ProgramOutcome, TelemetrySink
@@ -103,7 +103,9 @@ class ExperimentProgram:
         return self._acc if estimate_flows else None
 
     def update(self, tick: int, m: Measurement) -> np.ndarray:
-        step(self._binding, self._rows, tick, tick * self.period_s, m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar)
+        b = self._binding
+        experiment_tick(b.cp, b.plant, b.state, b.out, b.signals, b.acc, self._rows, tick, tick * self.period_s,
+                        m.theta_rad, m.omega_rad_s, m.p1_abs_bar, m.p2_abs_bar, b.atm_bar, b.period_s, b.estimate_flows)
         self.kernel_calls += 1
         return self.controller.signals
 
