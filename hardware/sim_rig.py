@@ -256,6 +256,7 @@ class SimRig(Rig):
             y = self.plant.y
             for k, p_bar in enumerate((p1_abs_bar, p2_abs_bar)):
                 volume = pl.muscle_geometry(y[pl.THETA], self.plant.prm.joint, k + 1)[3]
+                self.kernel_calls += 1
                 y[pl.P1 + k] = p_bar * 1e5
                 y[pl.M1 + k] = ideal_gas_mass_kg(p_bar * 1e5, volume)
             y[pl.OMEGA] = 0.0

@@ -153,7 +153,7 @@ class ProcedureProgram:
     telemetry_every: int = 0
     gated: bool = False
     records_torque: bool = False
-    kernel_calls: int = 0  # its steps call kernels' Python originals (`.py_func`), none compiled
+    kernel_calls: int = 0  # none of its own: the procedures' steps call the kernels' Python originals (`.py_func`)
     result: Any = None
     error: BaseException | None = None
     _done: bool = False
