@@ -124,7 +124,7 @@ def test_a_mid_run_gain_change_is_a_timed_event_and_in_the_exports_and_reset_dur
     assert op.post(f"/api/runs/{run_id}/stop").status_code == 200
     stopped = wait_status(op, run_id, ("done", "aborted", "failed"))
     assert stopped["status"] == "done" and stopped["ended_by"] == "stopped"
-    assert stopped["summary"]["samples"] == stopped["samples"]
+    assert stopped["stop"]["samples"] == stopped["samples"]
 
     (change,) = [e for e in stopped["events"] if e["kind"] == "set_gains"]
     t_change = change["t_s"]
@@ -272,7 +272,7 @@ def test_a_second_ppam_run_is_refused_after_ppam_lock_is_deleted_and_the_first_r
         first.send_signal(signal.SIGINT)
         first.wait(60)
     (run,) = runs_in(d)
-    assert run.summary["ended_by"] == "shutdown"  # ended by its own process, not by the second
+    assert run.stop["reason"] == "shutdown"  # ended by its own process, not by the second
 
 
 def test_sigterm_of_ppam_serve_mid_run_ends_the_run_aborted_with_a_shutdown_event(op: httpx.Client,
@@ -292,11 +292,11 @@ def test_sigterm_of_ppam_serve_mid_run_ends_the_run_aborted_with_a_shutdown_even
         rec, events, rows = store.get_run(run_id), store.events(run_id), store.read_samples(run_id)
     finally:
         store.close()
-    assert rec.status == "aborted" and rec.summary["ended_by"] == "shutdown"
+    assert rec.status == "aborted" and rec.stop["reason"] == "shutdown"
     kinds = [e.kind for e in events]
     assert "shutdown" in kinds and not any(e.kind == "estop" for e in events), kinds
     assert tuple(rows[-1, SIG].astype(int)) == SAFE_SIGNALS
-    assert rec.summary["samples"] == rows.shape[0]
+    assert rec.stop["samples"] == rows.shape[0]
     shutdown_t = next(e.t_s for e in events if e.kind == "shutdown")
     print(f"FIGURE SIGTERM mid-run: exit {rc}, run aborted ended_by=shutdown at t_s = {shutdown_t:.3f} s, "
           f"{rows.shape[0]} samples, last valve signals {rows[-1, SIG].astype(int).tolist()}")

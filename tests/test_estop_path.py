@@ -145,7 +145,7 @@ def test_a_frozen_web_process_ends_the_run_web_lost_and_latches(service: Served)
         latch = json.loads((service.data_dir / "latch.json").read_text())
         assert latch["reason"] == "web_lost"  # a restart comes up tripped too
         run = c.get(f"/api/runs/{run_id}").json()
-        assert run["summary"]["ended_by"] == "web_lost"
+        assert run["ended_by"] == run["stop"]["reason"] == "web_lost"
         assert health_until(c, lambda h: h["state"] == "tripped")["state"] == "tripped"
         assert c.post("/api/reset").status_code == 200
 

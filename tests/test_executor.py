@@ -162,7 +162,7 @@ def test_an_estop_during_each_kind_of_program_ends_it_safe_and_is_an_event_of_it
         events = store.events(run.id)
         trips = [e for e in events if e.kind == "trip"]
         if kind != "calibration":  # a calibration hold reads through a trip: it completes, its volts useless
-            assert run.status == "aborted" and run.summary["ended_by"] == "estop"
+            assert run.status == "aborted" and run.stop["reason"] == "estop"
             assert trips and trips[0].detail["reason"] == "estop" and trips[0].detail["source"] == "tester"
             rows = store.read_samples(run.id)
             assert rows[-1, COL["m1_inlet_a"]:].tolist() == SAFE_ROW

@@ -183,7 +183,7 @@ def sigkill_of_the_owning_process(tmp_path: Path) -> dict:
         # the last tick wrote the safe state: inlets closed, exhausts open (supply off, vent on)
         assert rows[-1, SIG].tolist() == list(SAFE_SIGNALS)
         rec = store.get_run(info["run_id"])
-        assert rec.summary["end"] == "tripped" and rec.summary["ticks"] == rows.shape[0]
+        assert rec.stop["exit_status"] == "aborted" and rec.stop["ticks"] == rows.shape[0]
         assert rec.loop["ticks"] == rows.shape[0]
         return {"run_time_to_end_s": t_end - t_kill, "wall_to_aborted_s": aborted_after_s, "ticks": rows.shape[0]}
     finally:

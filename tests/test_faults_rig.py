@@ -71,7 +71,7 @@ def faulty(tmp_path):
 
 def assert_tripped_safe_and_latched(f: FaultyRig, rec: dict, rows: np.ndarray, events: list, reason: str) -> dict:
     """The common end of every trip; returns the trip event's detail."""
-    assert rec["status"] == "aborted" and rec["summary"]["end"] == "tripped"
+    assert rec["status"] == "aborted" and rec["stop"]["exit_status"] == "aborted"
     trips = [e for e in events if e.kind == "trip"]
     assert len(trips) == 1 and trips[0].detail["reason"] == reason, [(e.kind, e.detail) for e in events]
     assert trips[0].t_s == pytest.approx(rows.shape[0] * rec["config"]["controller"]["sample_time_s"])
@@ -175,7 +175,7 @@ def test_an_estop_is_an_event_of_the_run_it_ended_even_when_the_run_ends_before_
         target=faulty.svc.estop, kwargs={"source": "parent_lost"}).start()
     run_id = faulty.svc.start_run(RUN)
     rec = faulty.svc.wait_run(run_id, timeout=30)
-    assert rec["status"] == "aborted" and rec["summary"]["ended_by"] == "estop"
+    assert rec["status"] == "aborted" and rec["stop"]["reason"] == "estop"
     assert wait_for(lambda: any(e.kind == "estop" for e in faulty.store.events(run_id)), 10)
     estops = [e for e in faulty.store.events(run_id) if e.kind == "estop"]
     assert [e.detail for e in estops] == [{"source": "parent_lost"}]

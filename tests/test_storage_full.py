@@ -116,7 +116,7 @@ def test_a_full_disk_fails_the_run_at_once_keeps_its_record_and_answers_507(smal
 
             run = c.get(f"/api/runs/{run_id}").json()
             assert run["status"] == "failed" and run["ended_by"] == "storage_error"
-            assert run["summary"]["samples"] == run["samples"] < run["summary"]["ticks"]
+            assert run["stop"]["samples"] == run["samples"] < run["stop"]["ticks"]
             trips = [e for e in run["events"] if e["kind"] == "trip"]
             assert len(trips) == 1 and trips[0]["detail"]["reason"] == "storage_error"
             assert "database or disk is full" in trips[0]["detail"]["error"]
@@ -132,7 +132,7 @@ def test_a_full_disk_fails_the_run_at_once_keeps_its_record_and_answers_507(smal
             print(f"FIGURE full disk: filled with {filled / 1e6:.2f} MB after {stored_at_fill} stored ticks; trip "
                   f"at run time {trips[0]['t_s']:.3f} s (<= {late_s * 1e3:.0f} ms of run time after the fill); "
                   f"controller idle {ended_s * 1e3:.0f} ms (wall, polled) after; stored {run['samples']} of "
-                  f"{run['summary']['ticks']} ticks; storage ok {recovered_s:.1f} s after the space returned")
+                  f"{run['stop']['ticks']} ticks; storage ok {recovered_s:.1f} s after the space returned")
     finally:
         stop_serve(s)
 

@@ -146,6 +146,6 @@ def test_a_valve_test_the_interlock_trips_is_stored_as_an_aborted_run_with_its_t
     store = RunStore.in_dir(tmp_path, readonly=True)
     (run,) = store.list_runs()
     assert run.status == "aborted" and run.summary["kind"] == "valve_test"
-    assert run.summary["ended_by"] == "overpressure" and "interlock tripped" in run.summary["valve_test"]["error"]
+    assert run.stop["reason"] == "overpressure" and "interlock tripped" in run.summary["valve_test"]["error"]
     rows = store.read_samples(run.id)
     assert rows.shape[0] > 10 and (rows[:, COL["p1_bar"]] + 1.0).max() > 4.0  # it kept the rise to the trip

@@ -76,6 +76,7 @@ from server.control.rt_loop import WALL_CLOCK, Heartbeat, LoopClock, Watchdog, c
 from server.control.valve_test import run_leak_test, run_valve_test
 from server.datadir import claim_data_dir
 from server.runs.series_store import RESUMABLE
+from server.runs.stop_document import StopDocument, stop_of
 from server.runs.storage import TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
 from server.series.plan import SeriesPlan, plan_from_body
 from server.series.progress import next_run, objective_of, optimum_document, tracking_of
@@ -590,7 +591,7 @@ class RigService:
                 if isinstance(job, RunJob):
                     run_id = job.run_id
                     self.writer.submit("add_event", run_id, None, "error", {"error": f"{type(exc).__name__}: {exc}"})
-                    self.writer.submit("set_status", run_id, "failed")
+                    self.writer.submit("end_run", run_id, StopDocument("failed", "failed", 0, 0).as_dict())
             finally:
                 with self._lock:
                     self._activity = None
@@ -718,14 +719,13 @@ class RigService:
         for chunk, tick0 in enumerate(range(0, rows.shape[0], per_chunk)):
             w.submit("append_chunk", run_id, chunk, tick0, rows[tick0:tick0 + per_chunk], extra[tick0:tick0 + per_chunk])
         trip = self.interlock.trip_record
-        ended_by = "completed" if status == "done" else trip.reason if trip is not None else "tripped"
         if status != "done" and trip is not None:  # what ended it, on its own time axis
             w.submit("add_event", run_id, rows.shape[0] * outcome.timing.period_s, "trip", {"reason": trip.reason,
                                                                                              **trip.detail})
+        stop = stop_of("completed" if status == "done" else "tripped", trip, rows.shape[0], rows.shape[0])
         summary = {"kind": kind, kind: {k: v for k, v in result.items() if k != "loop"}, "energy": None,
-                   "tracking": None, "ps": None, "ticks": rows.shape[0], "samples": rows.shape[0],
-                   "end": "completed" if status == "done" else "tripped", "ended_by": ended_by}
-        w.call("set_status", run_id, status, summary, outcome.loop)
+                   "tracking": None, "ps": None}
+        w.call("end_run", run_id, stop.as_dict(), summary, outcome.loop)
         return run_id
 
     def _execute_rig_check(self, cfg: ExperimentConfig, rp: ResolvedParams, step: str, signal: str | None,
@@ -783,7 +783,7 @@ class RigService:
             tag = {"id": series_id, "index": nxt.index, "rest": rest.as_dict()}
             result = self._execute_run(cfg, resolve(cfg), run_id, series=tag)
             summary = result["summary"]
-            counted = result["status"] == "done" and summary.get("end") == "completed"
+            counted = result["stop"]["exit_status"] == "completed"
             w.call("add_series_run", series_id, {
                 "run_id": run_id, "index": nxt.index, "point": nxt.point, "values": nxt.values,
                 "objective": objective_of(summary, plan.objective), "tracking_rms_deg": tracking_of(summary),
@@ -791,7 +791,7 @@ class RigService:
             self._status("series_progress", series_id=series_id, run_id=run_id, index=nxt.index)
             if not counted:
                 return self._end_series(series_id, plan, self._series_end or "stopped",
-                                        self._series_cause(f"in run {run_id}", summary.get("ended_by")))
+                                        self._series_cause(f"in run {run_id}", result["stop"]["reason"]))
 
     def _series_cause(self, where: str, ended_by: str | None = None) -> dict:
         trip = self.interlock.trip_record
@@ -856,26 +856,22 @@ class RigService:
             self._last_trip_count = self.interlock.trip_count
             if rec is not None:
                 w.submit("add_event", run_id, t_end, "trip", {"reason": rec.reason, **rec.detail})
-        status = {"completed": "done", "stopped": "done", "tripped": "aborted", "failed": "failed"}[outcome.end]
-        trip = self.interlock.trip_record
-        if outcome.end == "tripped" and trip is not None and trip.reason == "storage_error":
-            status = "failed"  # not the rig's fault: the run could not be recorded
         samples = w.call("sample_count", run_id)  # after every chunk: the writer runs in order
-        # who ended it: completed | stopped (operator) | failed (loop error) | the trip's reason
-        # (estop, shutdown, storage_error, overpressure, watchdog, ...)
-        ended_by = trip.reason if outcome.end == "tripped" and trip is not None else outcome.end
+        stop = stop_of(outcome.end, self.interlock.trip_record if outcome.end == "tripped" else None, outcome.ticks,
+                       samples)
         # ended before the energy accounting window: no energy figures
         figures = recorded_summary(cfg, outcome.records, outcome.accumulators) or {"energy": None, "tracking": None,
                                                                                    "ps": None}
-        summary = {**figures, "ticks": outcome.ticks, "samples": samples, "end": outcome.end, "ended_by": ended_by}
+        summary = dict(figures)
         if series is not None:
             summary["series"] = series
         if outcome.end == "stopped":
             w.submit("add_event", run_id, t_end, "operator_stop", {})
         if outcome.error:
             w.submit("add_event", run_id, t_end, "error", {"error": outcome.error})
-        w.call("set_status", run_id, status, summary, loop)
-        self._last_result = {"run_id": run_id, "status": status, "summary": summary, "loop": loop}
+        w.call("end_run", run_id, stop.as_dict(), summary, loop)
+        self._last_result = {"run_id": run_id, "status": stop.status, "stop": stop.as_dict(), "summary": summary,
+                             "loop": loop}
         return self._last_result
 
     def _storage_failed(self, error: str) -> None:

@@ -32,6 +32,7 @@ class RunDocument:
     rows: np.ndarray  # (ticks, len(COLUMNS))
     summary: dict[str, Any] | None = None
     loop: dict[str, Any] | None = None
+    stop: dict[str, Any] | None = None  # how it ended (server/runs/stop_document.py)
     lateness_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     compute_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     events: list[dict[str, Any]] = field(default_factory=list)
@@ -89,7 +90,7 @@ def load_run_document(store: Any, run_id: int, max_rows: int | None = None) -> R
               for e in store.events(run_id)]
     return RunDocument(
         id=rec.id, status=rec.status, backend=rec.backend, created=rec.created, ended=rec.ended,
-        config=cfg, rows=rows, summary=summary, loop=rec.loop, lateness_s=lateness_s,
+        config=cfg, rows=rows, summary=summary, loop=rec.loop, stop=rec.stop, lateness_s=lateness_s,
         compute_s=compute_s, events=events, stored_columns=store.stored_columns(run_id),
         config_stored=rec.config, config_problems=problems, samples=count, stride=stride, versions=rec.versions,
     )

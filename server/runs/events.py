@@ -149,14 +149,16 @@ def timeline(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ])
 
 
-def outcome(status: str, summary: dict[str, Any] | None, events: list[dict[str, Any]]) -> str:
-    """completed / stopped / aborted (cause) / failed (error) / queued / running."""
-    if status == "done":
-        stopped = (summary or {}).get("end") == "stopped" or any(e["kind"] == "operator_stop" for e in events)
-        return "stopped" if stopped else "completed"
-    if status == "aborted":
+def outcome(status: str, stop: dict[str, Any] | None, events: list[dict[str, Any]]) -> str:
+    """completed / stopped / aborted (cause) / failed (error) / queued / running, from the run's
+    stop document, in words from its events."""
+    if stop is None:
+        return status
+    if stop["exit_status"] in ("completed", "stopped"):
+        return stop["exit_status"]
+    if stop["exit_status"] == "aborted":
         cause = next((e for e in events if e["kind"] in ("trip", "estop", "aborted", "shutdown")), None)
-        return f"aborted ({describe(cause['kind'], cause.get('detail') or {})})" if cause else "aborted"
+        return f"aborted ({describe(cause['kind'], cause.get('detail') or {})})" if cause else f"aborted ({stop['reason']})"
     if status == "failed":
         err = next((e for e in events if e["kind"] == "error"), None)
         return f"failed ({describe('error', err.get('detail') or {})})" if err else "failed"

@@ -19,7 +19,7 @@ from server.runs.export import gain_schedule
 def report_json(doc: RunDocument) -> dict[str, Any]:
     """Everything the PDF states, machine-readable."""
     return {
-        "run": {**doc.metadata(), "outcome": outcome(doc.status, doc.summary, doc.events)},
+        "run": {**doc.metadata(), "outcome": outcome(doc.status, doc.stop, doc.events)},
         "software": doc.versions,
         "summary": doc.summary,
         "loop": doc.loop,

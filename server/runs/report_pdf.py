@@ -68,7 +68,7 @@ def summary_figure(doc: RunDocument, events: list[dict[str, Any]]) -> Figure:
     cfg = doc.config
     tr, ctl = cfg.trajectory, cfg.controller
     lines = [
-        f"Outcome: {outcome(doc.status, doc.summary, doc.events)}",
+        f"Outcome: {outcome(doc.status, doc.stop, doc.events)}",
         f"Backend: {doc.backend}    Samples: {doc.stored_samples} ({doc.stored_samples * ctl.sample_time_s:.2f} s)"
         + (f"  (plots: every {doc.stride}th)" if doc.stride > 1 else ""),
         f"Started {doc.created}, ended {doc.ended or '-'}",

@@ -3,8 +3,9 @@ together (Bluesky's run documents in miniature).
 
 Tables
 - runs(id, created, ended, backend, config JSON, versions JSON, status, summary JSON, loop JSON,
-  columns JSON) with status in queued|running|done|aborted|failed; `columns` names the run's
-  sample columns with their units (ppam_core.records), so a run keeps its own layout;
+  columns JSON, stop JSON) with status in queued|running|done|aborted|failed; `columns` names the
+  run's sample columns with their units (ppam_core.records), so a run keeps its own layout; `stop`
+  is how it ended (server/runs/stop_document.py), written once by `end_run`, its status with it;
 - samples(run_id, chunk, tick0, n, data BLOB, extra BLOB): one row per chunk of <= 100 ms of
   ticks. `data` is the chunk's (n, len(columns)) float64 array in the run's column layout;
   `extra` is (n, len(EXTRA_COLUMNS)): the air/exergy accumulators at the end of each
@@ -41,6 +42,7 @@ import numpy as np
 from ppam_core.records import COLUMN_SPECS, COLUMNS, LEGACY_COLUMNS, to_current_layout
 from server.datadir import StartRefused
 from server.runs.series_store import SERIES_SCHEMA, SeriesTables
+from server.runs.stop_document import StopDocument, lost, stop_from_legacy
 
 DB_FILE = "runs.sqlite"
 BATCH_ROWS = 8192  # rows per batch of iter_samples: ~1.3 MB of samples
@@ -51,10 +53,10 @@ ACCUMULATOR_COLUMNS = ("air_in1_kg", "air_ex1_kg", "air_in2_kg", "air_ex2_kg",
                        "exergy_in1_j", "exergy_ex1_j", "exergy_in2_j", "exergy_ex2_j")
 EXTRA_COLUMNS = ACCUMULATOR_COLUMNS + ("lateness_s", "compute_s")
 N_COLUMNS, N_EXTRA = len(COLUMNS), len(EXTRA_COLUMNS)
-WRITES = frozenset({"create_run", "set_status", "add_event", "abort_unfinished", "append_chunk", "create_series",
+WRITES = frozenset({"create_run", "set_status", "end_run", "add_event", "abort_unfinished", "append_chunk", "create_series",
                     "set_series", "add_series_run", "stop_unfinished_series"})
 # never dropped: kept in memory until the disk takes them
-KEPT = frozenset({"set_status", "add_event", "set_series", "add_series_run"})
+KEPT = frozenset({"set_status", "end_run", "add_event", "set_series", "add_series_run"})
 STORAGE_ERRORS = (sqlite3.OperationalError, OSError)  # full disk, I/O error, file too large
 RETRY_S = 1.0
 # Disk use of a run: its sample and extra columns as float64, in SQLite pages: the database
@@ -85,7 +87,8 @@ CREATE TABLE IF NOT EXISTS runs (
     status TEXT NOT NULL CHECK (status IN {STATUSES!r}),
     summary TEXT,
     loop TEXT,
-    columns TEXT
+    columns TEXT,
+    stop TEXT
 );
 CREATE TABLE IF NOT EXISTS samples (
     run_id INTEGER NOT NULL REFERENCES runs(id),
@@ -153,6 +156,7 @@ class RunRecord:
     status: str
     summary: dict | None
     loop: dict | None
+    stop: dict | None = None  # how it ended (server/runs/stop_document.py); None until it has
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -194,9 +198,18 @@ class RunStore(SeriesTables):
             # commits but never corrupts the database.
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.executescript(SCHEMA)
-            if "columns" not in {r[1] for r in self._db.execute("PRAGMA table_info(runs)")}:
+            have = {r[1] for r in self._db.execute("PRAGMA table_info(runs)")}
+            if "columns" not in have:
                 self._db.execute("ALTER TABLE runs ADD COLUMN columns TEXT")  # a database from before layouts were kept
+            if "stop" not in have:  # a database from before stop documents: each ended run gets its own
+                self._db.execute("ALTER TABLE runs ADD COLUMN stop TEXT")
+                for run_id, status, summary in self._db.execute(
+                        "SELECT id, status, summary FROM runs WHERE status IN ('done', 'aborted', 'failed')").fetchall():
+                    stop = stop_from_legacy(status, None if summary is None else json.loads(summary))
+                    self._db.execute("UPDATE runs SET stop = ? WHERE id = ?", (json.dumps(stop), run_id))
             self._db.commit()
+        self._stop_column = "stop" if "stop" in {r[1] for r in self._db.execute("PRAGMA table_info(runs)")} \
+            else "NULL"  # a read-only look at a database from before stop documents
 
     @classmethod
     def in_dir(cls, data_dir: Path | str, readonly: bool = False) -> RunStore:
@@ -234,25 +247,36 @@ class RunStore(SeriesTables):
         )
         self._db.commit()
 
+    def end_run(self, run_id: int, stop: dict, summary: dict | None = None, loop: dict | None = None,
+                wall: str | None = None) -> None:
+        """The run's stop document and, with it, its status (written once: a second is ignored)."""
+        doc = StopDocument(**stop)
+        self._db.execute(
+            "UPDATE runs SET status = ?, ended = ?, stop = ?, summary = COALESCE(?, summary), "
+            "loop = COALESCE(?, loop) WHERE id = ? AND stop IS NULL",
+            (doc.status, wall or _now(), json.dumps(doc.as_dict()), None if summary is None else json.dumps(summary),
+             None if loop is None else json.dumps(loop), run_id),
+        )
+        self._db.commit()
+
+    def _select(self) -> str:
+        return f"SELECT id, created, ended, backend, config, versions, status, summary, loop, {self._stop_column} FROM runs"
+
     def get_run(self, run_id: int) -> RunRecord | None:
-        row = self._db.execute(
-            "SELECT id, created, ended, backend, config, versions, status, summary, loop FROM runs WHERE id = ?",
-            (run_id,),
-        ).fetchone()
+        row = self._db.execute(self._select() + " WHERE id = ?", (run_id,)).fetchone()
         return None if row is None else _run(row)
 
     def list_runs(self, limit: int = 100) -> list[RunRecord]:
-        rows = self._db.execute(
-            "SELECT id, created, ended, backend, config, versions, status, summary, loop FROM runs "
-            "ORDER BY id DESC LIMIT ?", (limit,),
-        ).fetchall()
+        rows = self._db.execute(self._select() + " ORDER BY id DESC LIMIT ?", (limit,)).fetchall()
         return [_run(r) for r in rows]
 
     def abort_unfinished(self, reason: str) -> list[int]:
-        """Runs left queued/running by a process that died: aborted, with an event saying why."""
+        """Runs left queued/running by a process that died: aborted (stop reason controller_lost),
+        with an event saying why."""
         ids = [r[0] for r in self._db.execute("SELECT id FROM runs WHERE status IN ('queued', 'running')")]
         for run_id in ids:
-            self._db.execute("UPDATE runs SET status = 'aborted', ended = ? WHERE id = ?", (_now(), run_id))
+            self._db.execute("UPDATE runs SET status = 'aborted', ended = ?, stop = ? WHERE id = ?",
+                             (_now(), json.dumps(lost().as_dict()), run_id))
             self._insert_event(run_id, None, "aborted", {"reason": reason})
         self._db.commit()
         return ids
@@ -358,10 +382,10 @@ def _jsonable(x: Any) -> Any:
 
 
 def _run(row: tuple) -> RunRecord:
-    return RunRecord(
-        int(row[0]), row[1], row[2], row[3], json.loads(row[4]), json.loads(row[5]), row[6],
-        None if row[7] is None else json.loads(row[7]), None if row[8] is None else json.loads(row[8]),
-    )
+    summary = None if row[7] is None else json.loads(row[7])
+    stop = json.loads(row[9]) if row[9] is not None else stop_from_legacy(row[6], summary)
+    return RunRecord(int(row[0]), row[1], row[2], row[3], json.loads(row[4]), json.loads(row[5]), row[6], summary,
+                     None if row[8] is None else json.loads(row[8]), stop)
 
 
 class StoreWriter:

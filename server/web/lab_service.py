@@ -716,10 +716,8 @@ def ended_by(rec: dict) -> str | None:
     """What ended a finished run: `completed`, `stopped` (an operator), `failed` (a loop error),
     a trip's reason (`estop`, `shutdown`, `storage_error`, `overpressure`, ...), or
     `controller_lost` for a run its rig process never finished (killed, power cut)."""
-    if rec["status"] not in TERMINAL_STATUSES:
-        return None
-    summary = rec.get("summary") or {}
-    return summary.get("ended_by") or summary.get("end") or "controller_lost"
+    stop = rec.get("stop")
+    return None if stop is None else stop["reason"]
 
 
 def _run_view(rec: dict, with_config: bool) -> dict:
@@ -727,6 +725,7 @@ def _run_view(rec: dict, with_config: bool) -> dict:
     view["kind"] = (rec.get("summary") or {}).get("kind") or "run"
     view["series"] = (rec.get("summary") or {}).get("series")
     view["ended_by"] = ended_by(rec)
+    view["stop"] = rec.get("stop")
     if rec["status"] in TERMINAL_STATUSES:
         view["summary"] = rec.get("summary")
         view["loop"] = rec.get("loop")

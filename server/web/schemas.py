@@ -50,6 +50,8 @@ class RunView(_Open):
     ended_by: str | None = Field(None, description="completed | stopped (an operator) | failed | a trip's reason "
                                  "(estop, shutdown, storage_error, overpressure, ...) | controller_lost; "
                                  "null while queued or running")
+    stop: dict[str, Any] | None = Field(None, description="how it ended (once it has): exit_status completed|stopped|"
+                                        "aborted|failed, reason, ticks, samples, who")
     summary: dict[str, Any] | None = Field(None, description="energy per period, tracking, p_s (when ended); the run "
                                            "a procedure stored: `kind` and its verdict under that kind's name")
     loop: dict[str, Any] | None = Field(None, description="loop timing: ticks, missed, jitter (when ended)")

@@ -143,7 +143,7 @@ def review(run: dict[str, Any], summary: dict[str, Any] | None) -> dict[str, Any
     cfg, config_notes = config_as_stored(run["config"])
     n = int(run["samples"])
     return {
-        "id": run["id"], "status": run["status"], "outcome": outcome(run["status"], summary, run["events"]),
+        "id": run["id"], "status": run["status"], "outcome": outcome(run["status"], run.get("stop"), run["events"]),
         "created": run["created"], "ended": run["ended"], "backend": run["backend"],
         "duration_s": n * cfg.controller.sample_time_s, "samples": n, "config": cfg.model_dump(mode="json"),
         "config_notes": config_notes, "config_toml": config_toml(cfg), "summary": summary,
