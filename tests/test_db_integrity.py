@@ -41,6 +41,10 @@ def test_a_damaged_runs_sqlite_refuses_to_start_and_recover_keeps_the_runs_that_
         store.add_event(run_id, 0.0, "start", {"n": r})
         store.set_status(run_id, "done", {"ticks": CHUNKS * ROWS}, {})
         originals[run_id] = store.read_samples(run_id)
+    series_id = store.create_series({"kind": "grid", "grid": {"controller.ps_nm": [10.0, 20.0, 30.0, 40.0]}})
+    for i, run_id in enumerate(originals):
+        store.add_series_run(series_id, {"run_id": run_id, "index": i, "point": i, "values": {"controller.ps_nm": 10.0 * (i + 1)},
+                                         "objective": 1.0, "tracking_rms_deg": 0.1, "counted": True})
     store.close()
     db = data / "runs.sqlite"
     with open(db, "r+b") as fh:  # 8 KiB of random bytes into the middle of the file
@@ -70,6 +74,8 @@ def test_a_damaged_runs_sqlite_refuses_to_start_and_recover_keeps_the_runs_that_
             assert store.get_run(run_id).status == "done" and store.events(run_id)[0].detail == {"n": run_id - 1}
         for run_id in doc["runs_unreadable"]:
             assert store.get_run(run_id) is None
+        assert doc["series_recovered"] == 1  # the series and its recovered runs: a resume makes the lost ones again
+        assert [r.run_id for r in store.series_runs(series_id)] == sorted(doc["runs_recovered"])
     finally:
         store.close()
     assert ppam("db", "check", "--data", str(data)).returncode == 0

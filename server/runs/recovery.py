@@ -63,6 +63,30 @@ def _copy_rig_events(old: sqlite3.Connection, new: sqlite3.Connection) -> int:
     return len(rows)
 
 
+def _copy_series(old: sqlite3.Connection, new: sqlite3.Connection, runs: set[int]) -> int:
+    """The series that still read, with their runs that were recovered (a series keeps its plan:
+    a lost run is made again on resume)."""
+    copied = 0
+    try:
+        series = old.execute("SELECT id, created, updated, plan, status, cause, optimum FROM series ORDER BY id").fetchall()
+    except sqlite3.DatabaseError:  # none (an older file) or unreadable
+        return 0
+    for row in series:
+        try:
+            members = old.execute("SELECT series_id, run_id, idx, point, run_values, objective, tracking_rms_deg, "
+                                  "counted FROM series_runs WHERE series_id = ?", (row[0],)).fetchall()
+        except sqlite3.DatabaseError:
+            members = []
+        with new:
+            new.execute("INSERT INTO series (id, created, updated, plan, status, cause, optimum) VALUES "
+                        "(?, ?, ?, ?, ?, ?, ?)", row)
+            new.executemany("INSERT INTO series_runs (series_id, run_id, idx, point, run_values, objective, "
+                            "tracking_rms_deg, counted) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                            [m for m in members if m[1] in runs])
+        copied += 1
+    return copied
+
+
 def recover_database(data_dir: Path) -> dict:
     """Move DIR/runs.sqlite aside and rebuild it from what reads. The caller holds the
     directory's owner lock (no other process may have the file open)."""
@@ -87,9 +111,10 @@ def recover_database(data_dir: Path) -> dict:
             listed, run_columns = [], ""
         recovered = [rid for rid in listed if _copy_run(old, new, rid, run_columns)]
         rig_events = _copy_rig_events(old, new)
+        series = _copy_series(old, new, set(recovered))
     finally:
         old.close()
         new.close()
     return {"damaged": str(aside), "problems": problems, "database": str(path), "runs_listed": len(listed),
             "runs_recovered": recovered, "runs_unreadable": [rid for rid in listed if rid not in recovered],
-            "rig_events_recovered": rig_events}
+            "rig_events_recovered": rig_events, "series_recovered": series}
