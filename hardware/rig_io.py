@@ -57,10 +57,11 @@ class RigIO:
         m.theta_rad = (r.encoder_count - self.zero_count) * (2.0 * math.pi / self.rig.counts_per_rev)
         m.omega_rad_s = r.omega_rad_s
         v = r.ai_volts
-        m.volts[0] = v[0]
-        m.volts[1] = v[1]
-        m.p1_abs_bar = self._c1.bar_abs(v[0])
-        m.p2_abs_bar = self._c2.bar_abs(v[1])
+        v0, v1 = v.item(0), v.item(1)  # Python floats: the calibration's arithmetic without numpy scalars
+        m.volts[0] = v0
+        m.volts[1] = v1
+        m.p1_abs_bar = self._c1.bar_abs(v0)
+        m.p2_abs_bar = self._c2.bar_abs(v1)
         m.estop = r.estop
         m.tripped = self.interlock.check(m.p1_abs_bar, m.p2_abs_bar, m.volts, r.estop, r.encoder_count, m.theta_rad,
                                          r.timestamp_s)

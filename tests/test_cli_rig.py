@@ -22,6 +22,7 @@ def test_ppam_run_prints_the_simulate_keys_loop_and_run_id(tmp_path):
                                                  "valve_in_ms", "valve_out_ms"}
     assert {"period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s"} <= set(doc["loop"])
     assert doc["loop"]["ticks"] == 750
+    assert doc["loop"]["kernel_calls_per_tick"] == 2 and 0 < doc["loop"]["compute_p50_s"] <= doc["loop"]["compute_p99_s"]
     assert RunStore.in_dir(tmp_path, readonly=True).get_run(doc["run_id"]).status == "done"
 
 

@@ -21,6 +21,7 @@ from server.cli.common import _config, _data_dir, _print, _rig_errors, _rig_opti
 from server.control.plans import LeakTestPlan, ValveTestPlan
 
 LOOP_KEYS = ("timing", "period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p50_s", "compute_p99_s",
+             "kernel_calls_per_tick", "driver_calls_per_tick",
              "scheduler")
 
 
@@ -40,7 +41,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         svc.shutdown()
     summary = rec["summary"] or {}
     doc = {k: summary[k] for k in ("energy", "tracking", "ps") if k in summary}
-    doc["loop"] = {k: rec["loop"][k] for k in LOOP_KEYS} if rec["loop"] else None
+    doc["loop"] = {k: rec["loop"][k] for k in LOOP_KEYS if k in rec["loop"]} if rec["loop"] else None
     doc["run_id"] = run_id
     doc["status"] = rec["status"]
     loop = doc["loop"] or {}
