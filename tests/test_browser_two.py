@@ -172,6 +172,12 @@ def test_a_number_field_applies_its_whole_text_or_nothing(served: Served, two) -
 
 # the observer's own inputs: the period calculator and the run history's picker change nothing shared
 OBSERVER_MAY_USE = {"Free-oscillation period (s)", "Run"}
+CONTROLLING_BUTTONS = {"Control": ("Start", "Stop", "Reset"),
+                       "Model": ("Identify", "Cancel identification", "Use as model"),
+                       "Valve Test": ("Start valve test", "Leak test", "Run calibration", "Start rig check",
+                                      "Confirm and run this step", "Skip this step"),
+                       "Study": ("Run stiffness sweep", "Cancel sweep")}
+FOLDED = {"Model": "Identify from runs", "Valve Test": "Rig check"}
 
 
 def test_an_observer_disturbs_no_one_and_reads_who_has_control(served: Served, two, browser) -> None:
@@ -209,7 +215,15 @@ def test_an_observer_disturbs_no_one_and_reads_who_has_control(served: Served, t
         assert set(enabled) <= OBSERVER_MAY_USE, (tab, enabled)
     bob.get_by_role("tab", name="Control").click()
     expect(bob.get_by_label("Acquisition time (s)", exact=True)).to_have_value("4")  # and it follows the applied value
-    expect(bob.get_by_role("button", name="Start", exact=True)).to_be_disabled()
+    for tab, names in CONTROLLING_BUTTONS.items():  # and every button of a controlling action
+        for page in (ada, bob):
+            page.get_by_role("tab", name=tab).click()
+        if tab in FOLDED:  # its folder opened in his browser
+            bob.get_by_text(FOLDED[tab], exact=True).click()
+        for name in names:
+            expect(bob.get_by_role("button", name=name, exact=True)).to_be_disabled()
+    expect(ada.get_by_role("button", name="Run stiffness sweep")).to_be_enabled()
+    expect(ada.get_by_role("button", name="Cancel sweep")).to_be_disabled()  # nothing to cancel
 
     # Ada logging in again in a new browser is asked whether to take her session over, not made her own observer
     again = log_in(browser, served.url, "Ada")

@@ -123,6 +123,7 @@ class Slot:
     apply: Callable[[FormView, Principal], Any] | None = None
     numeric: bool = False
     observer_note: bool = False  # the line an observer reads beside the disabled buttons
+    available: Callable[[], bool] | None = None  # a button's action possible now (else disabled for all)
 
     @property
     def bound(self) -> bool:
@@ -193,17 +194,28 @@ class Form:
 
         return self._declare(key, label, make, key=key)
 
-    def button(self, name: str, label: str, on_click: Callable[[Any], None], **kw: Any) -> Slot:
+    def button(self, name: str, label: str, on_click: Callable[[Any], None],
+               available: Callable[[], bool] | None = None, **kw: Any) -> Slot:
         """A button of a controlling action, each browser's own: disabled for an observer, with a
-        line saying who has control (one per folder, above its first such button)."""
+        line saying who has control (one per folder, above its first such button). `available`:
+        whether the action is possible at all now (a Cancel while nothing runs is not): disabled for
+        everyone while it says no; call `refresh_buttons()` when its answer may have changed."""
         container = self.ctx.server.gui._get_container_uuid()
         if container not in self._noted:
             self._noted.add(container)
             self._declare(f"observer_note:{container}", "", lambda g, o: g.add_markdown("", order=o, visible=False),
                           leased=False, observer_note=True)
-        slot = self._declare(name, label, lambda g, o: g.add_button(label, order=o, **kw))
+        def make(g: Any, order: float) -> Any:
+            return g.add_button(label, order=order, disabled=available is not None and not available(), **kw)
+
+        slot = self._declare(name, label, make, available=available)
         self.on_build.append(lambda view: view.handle(slot.name).on_click(on_click))
         return slot
+
+    def refresh_buttons(self) -> None:
+        """Every browser's buttons enabled or not, as the lease and their actions' availability say."""
+        for view in list(self.ctx.views.values()):
+            view.refresh_disabled()
 
     def local(self, name: str, make: Callable[[Any, float], Any], leased: bool = True) -> Slot:
         """An input of this browser's own that is not a configuration key (read with view.value(name))."""
@@ -441,13 +453,19 @@ class FormView:
         if read_only == self.read_only:
             return
         self.read_only = read_only
+        self.refresh_disabled()
+        for f in self.fields.values():
+            if f.slot.leased and read_only:  # someone else took control: typing not yet applied is dropped
+                f._cancel()
+                if f.slot.bound:
+                    f.mirror(self.form.ctx.service.config, force=True)
+
+    def refresh_disabled(self) -> None:
         for f in self.fields.values():
             if f.slot.leased:
-                f.handle.disabled = read_only
-                if read_only:  # someone else took control: typing not yet applied is dropped
-                    f._cancel()
-                    if f.slot.bound:
-                        f.mirror(self.form.ctx.service.config, force=True)
+                want = bool(self.read_only) or (f.slot.available is not None and not f.slot.available())
+                if f.handle.disabled != want:
+                    f.handle.disabled = want
 
     def close(self) -> None:
         for f in self.fields.values():

@@ -108,7 +108,10 @@ def result_markdown(res: Identification) -> str:
 class IdentifyPanel:
     def __init__(self, ctx: DashboardContext, form: Form):
         """Declared inside the Model tab (the caller's open container)."""
-        self.ctx = ctx
+        self.ctx, self.form = ctx, form
+        self._cancelled = threading.Event()
+        self._running = threading.Event()  # an identification runs (its Cancel is enabled)
+        self._identified: dict[str, float] = {}  # what Use as model would write (it is enabled while any)
         gui = ctx.server.gui
         self.folder = gui.add_folder("Identify from runs", expand_by_default=False)
         with self.folder:
@@ -126,20 +129,16 @@ class IdentifyPanel:
                     for key in (k for k in MENU if "[" in k):
                         self._checkbox(form, key)
             form.button("identify", "Identify", self._identify, hint="needs control; the rig takes no run meanwhile")
-            form.button("identify_cancel", "Cancel identification", self._cancel, color="gray",
-                        hint="stop the fit after the replays in flight; nothing is identified")
+            form.button("identify_cancel", "Cancel identification", self._cancel, available=self._running.is_set,
+                        color="gray", hint="stop the fit after the replays in flight; nothing is identified")
             self.progress = gui.add_progress_bar(0.0, animated=False)
             self.status = gui.add_markdown("No identification yet.")
             self.table = gui.add_markdown("")
-            self.use = gui.add_button("Use as model", disabled=True,
-                                      hint="the identifiable values into the configuration (needs control; audited)")
+            form.button("identify_use", "Use as model", self._use, available=lambda: bool(self._identified),
+                        hint="the identifiable values into the configuration (needs control; audited)")
         self.plots: list[Any] = []
-        self._cancelled = threading.Event()
-        self._running = threading.Event()
-        self._identified: dict[str, float] = {}
         self._labels: dict[str, int] = {}
         form.on_build.append(self._built)
-        self.use.on_click(self._use)
 
     @staticmethod
     def _checkbox(form: Form, key: str) -> None:
@@ -201,10 +200,10 @@ class IdentifyPanel:
                 self._remove_plots()
                 self.table.content = ""
                 self._identified = {}
-                self.use.disabled = True
                 self.progress.animated = True
                 self.progress.value = 100.0
                 self.status.content = f"Identifying {', '.join(params)} from runs {', '.join(map(str, runs))}..."
+            self.form.refresh_buttons()
 
             def progress(n: int, _batch: int) -> None:
                 nonlocal replays, iterations
@@ -226,6 +225,7 @@ class IdentifyPanel:
                 return
             finally:
                 self._running.clear()
+                self.form.refresh_buttons()
                 self.progress.animated = False
             self.show(runs, done)
             self.ctx.notify(event.client, "Identify", f"Done in {done.result.wall_s:.1f} s.", "green", 4.0)
@@ -271,7 +271,7 @@ class IdentifyPanel:
                                    f"({res.evaluations} replays).")
             self.progress.value = 100.0
             self._identified = res.values(identifiable_only=True)
-            self.use.disabled = not self._identified
+        self.form.refresh_buttons()
 
     # -- use as model -----------------------------------------------------------------------------
     def _use(self, event: Any) -> None:

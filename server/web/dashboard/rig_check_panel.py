@@ -6,6 +6,7 @@ interlock gates every valve); the finished pass/fail table is stored as a `rig_c
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 from server.control.rig_check_plan import Step, steps
@@ -22,22 +23,21 @@ def table_markdown(checks: list[dict]) -> str:
 
 class RigCheckPanel:
     def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
-        self.ctx = ctx
+        self.ctx, self.form = ctx, form
+        self._awaiting = threading.Event()  # a step waits for Confirm or Skip
         gui = ctx.server.gui
         with tab, gui.add_folder("Rig check", expand_by_default=False):
             gui.add_markdown("The first thing to run on a new rig: every channel at rest, a hand-moved swing for "
                              "the encoder, then each valve signal pulsed once you confirm it.")
             form.button("rig_check", "Start rig check", self._start, hint="needs the control lease; refused during a run")
             self.prompt = gui.add_markdown("")
-            self.confirm = gui.add_button("Confirm and run this step", disabled=True)
-            self.skip = gui.add_button("Skip this step", disabled=True)
+            form.button("rig_check_confirm", "Confirm and run this step", self._confirm, available=self._awaiting.is_set)
+            form.button("rig_check_skip", "Skip this step", self._skip, available=self._awaiting.is_set)
             self.verdict = gui.add_markdown("")
             self.table = gui.add_markdown("")
         self.plan: list[Step] = steps()
         self.next = len(self.plan)  # nothing in progress
         self.checks: list[dict] = []
-        self.confirm.on_click(self._confirm)
-        self.skip.on_click(self._skip)
 
     # -- the walk ---------------------------------------------------------------------------------
     def _start(self, event: Any) -> None:
@@ -67,7 +67,7 @@ class RigCheckPanel:
             return
         step = self.plan[self.next]
         self.prompt.content = f"Running: {step.prompt}"
-        self.confirm.disabled = self.skip.disabled = True
+        self._await_step(False)
         try:
             self.checks += self.ctx.service.rig_check(step.kind, step.signal, who)
         except Exception:  # refused or failed (the notification says why): offer the same step again
@@ -82,12 +82,20 @@ class RigCheckPanel:
         if self.next < len(self.plan):
             step = self.plan[self.next]
             self.prompt.content = f"**Next ({self.next + 1}/{len(self.plan)}):** {step.prompt}"
-            self.confirm.disabled = self.skip.disabled = False
+            self._await_step(True)
             return
         self.prompt.content = ""
-        self.confirm.disabled = self.skip.disabled = True
+        self._await_step(False)
         doc = self.ctx.service.record_rig_check(self.checks, who)
         self.show(doc)
+
+    def _await_step(self, awaiting: bool) -> None:
+        """Confirm and Skip enabled (for the lease holder) while a step waits for the operator."""
+        if awaiting:
+            self._awaiting.set()
+        else:
+            self._awaiting.clear()
+        self.form.refresh_buttons()
 
     def show(self, doc: dict) -> None:
         failed = sum(not c["pass"] for c in doc["checks"])

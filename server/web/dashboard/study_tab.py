@@ -67,7 +67,8 @@ def curves(result: SweepResult, quantity: str) -> tuple[tuple[np.ndarray, ...], 
 
 class StudyTab:
     def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
-        self.ctx = ctx
+        self.ctx, self.form = ctx, form
+        self._sweeping = threading.Event()  # a sweep of this dashboard runs (its Cancel is enabled)
         gui = ctx.server.gui
         ps_range = "controller.ps_nm" + range_text("controller.ps_nm", unit="Nm")
         with tab:
@@ -80,8 +81,8 @@ class StudyTab:
             form.local_number("ps_stop", "p_s to (Nm)", stop, ps_range)
             form.local_number("ps_step", "p_s step (Nm)", step, "the grid's spacing (Nm)")
             form.button("sweep", "Run stiffness sweep", self._start, hint="needs control; refused during a run")
-            self.cancel = gui.add_button("Cancel sweep", color="gray", disabled=True,
-                                         hint="stop the running sweep after the simulations in progress")
+            form.button("sweep_cancel", "Cancel sweep", self._cancel, available=self._sweeping.is_set, color="gray",
+                        hint="stop the running sweep after the simulations in progress")
             self.progress = gui.add_progress_bar(0.0, animated=False)
             self.text = gui.add_markdown("Exergy and valve action per period against a constant p_s; "
                                          "the calculated p_s (3.13) is marked.")
@@ -89,7 +90,6 @@ class StudyTab:
             self.valve_plot = None
             self._tab = tab
         self._cancelled = threading.Event()
-        self.cancel.on_click(self._cancel)
 
     @staticmethod
     def _grid(view: FormView) -> list[float]:
@@ -118,7 +118,8 @@ class StudyTab:
                 result = self._run(freqs, grid)
             finally:
                 self.ctx.service.end_activity()
-                self.cancel.disabled = True
+                self._sweeping.clear()
+                self.form.refresh_buttons()
             if result is None:
                 self.ctx.notify(event.client, "Stiffness sweep", "Cancelled.", "yellow", 4.0)
             else:
@@ -147,7 +148,8 @@ class StudyTab:
             self._remove_plots()
             self.progress.value = 0.0
             self.text.content = f"Running {total} simulations..."
-            self.cancel.disabled = False
+        self._sweeping.set()
+        self.form.refresh_buttons()
 
         def progress(n: int, _batch: int) -> None:
             nonlocal done
