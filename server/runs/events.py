@@ -10,6 +10,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from server.runs.stop_document import stop_from_legacy
+
 # what the workspace marks on the time axis, by category
 TRIP, GAIN, STOP, VALVE_TEST, OTHER = "trip", "gain change", "stop", "valve test", "other"
 GAIN_KINDS = ("set_gains",)  # the rig service logs each change with the run time it took effect
@@ -151,7 +153,8 @@ def timeline(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def outcome(status: str, stop: dict[str, Any] | None, events: list[dict[str, Any]]) -> str:
     """completed / stopped / aborted (cause) / failed (error) / queued / running, from the run's
-    stop document, in words from its events."""
+    stop document (one derived from the status for a run stored without one), in words from its events."""
+    stop = stop or stop_from_legacy(status, None)
     if stop is None:
         return status
     if stop["exit_status"] in ("completed", "stopped"):
