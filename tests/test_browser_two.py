@@ -317,6 +317,28 @@ ESTOP_ON_TOP = """() => {
     const hit = document.elementFromPoint(b.x + b.width / 2, b.y + b.height / 2);
     return b.top >= 0 && b.left >= 0 && b.bottom <= innerHeight && b.right <= innerWidth && !!hit && !!hit.closest('#ppam-estop');
 }"""
+# the numbers of the labels on screen that the page breaks across two lines ("red disc A (1." / "250 kg)")
+NUMBERS_BROKEN = """() => {
+  const broken = [];
+  for (const label of document.querySelectorAll('label')) {
+    if (!label.offsetParent) continue;
+    const text = label.textContent;
+    for (const m of text.matchAll(/\\d+\\.\\d+/g)) {
+      const range = document.createRange(), tops = new Set();
+      let at = 0;
+      for (const node of [...label.childNodes].filter(n => n.nodeType === 3)) {
+        const end = at + node.length;
+        for (let i = Math.max(m.index, at); i < Math.min(m.index + m[0].length, end); i++) {
+          range.setStart(node, i - at); range.setEnd(node, i - at + 1);
+          tops.add(Math.round(range.getBoundingClientRect().top));
+        }
+        at = end;
+      }
+      if (tops.size > 1) broken.push(`${text}: ${m[0]}`);
+    }
+  }
+  return broken;
+}"""
 SCROLL_EVERYTHING_DOWN = """() => { for (const e of document.querySelectorAll('*'))
     if (e.scrollHeight > e.clientHeight + 1) e.scrollTop = e.scrollHeight; window.scrollTo(0, document.body.scrollHeight); }"""
 
@@ -365,6 +387,7 @@ def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x108
                 ada.get_by_role("tab", name=tab).click()
                 ada.evaluate("() => new Promise(r => setTimeout(r, 1000))")  # its layout, a few (5 Hz) frames on
                 assert cut_text(ada) == [], (width, tab)
+                assert ada.evaluate(NUMBERS_BROKEN) == [], (width, tab)
                 tops = ada.evaluate("() => [...document.querySelectorAll('[role=tablist] > [role=tab]')]"
                                     ".map(t => Math.round(t.getBoundingClientRect().top))")
                 assert len(set(tops)) == 1, (width, tops)
