@@ -15,6 +15,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ppam_core.config import ConfigError, describe_validation_error, parse_toml, read_toml_text
+from ppam_core.sensors import NOMINAL_OFFSET_V, NOMINAL_RANGE_V, NOMINAL_SENSITIVITY_V_PER_BAR
 from ppam_core.signals import SIGNAL_NAMES
 
 MAPS_DIR = Path(__file__).parent / "channel_maps"
@@ -48,12 +49,13 @@ class PressureChannel(_Strict):
     muscle: Literal[1, 2]
     channel: str
     terminal: Literal["NRSE", "RSE", "DIFF"] = "NRSE"
-    range_min_v: float = 0.0
-    range_max_v: float = 10.0
+    range_min_v: float = NOMINAL_RANGE_V[0]
+    range_max_v: float = NOMINAL_RANGE_V[1]
     valid_min_v: float = Field(0.4, description="below: open wire or dead sensor")
     valid_max_v: float = Field(9.5, description="above: short or saturated amplifier")
-    offset_v: float = Field(0.25, description="nominal volts at 0 bar abs (until calibrated)")
-    sensitivity_v_per_bar: float = Field(0.7, gt=0.0, description="nominal volts per bar (until calibrated)")
+    offset_v: float = Field(NOMINAL_OFFSET_V, description="nominal volts at 0 bar abs (until calibrated)")
+    sensitivity_v_per_bar: float = Field(NOMINAL_SENSITIVITY_V_PER_BAR, gt=0.0,
+                                         description="nominal volts per bar (until calibrated)")
 
 
 class OutputLine(_Strict):

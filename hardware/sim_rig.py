@@ -18,6 +18,7 @@ with the configured model) and everything the service reports keep the configure
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -31,6 +32,7 @@ from ppam_core.config import ExperimentConfig
 from ppam_core.iso6358 import std_l_min_bar_to_m3_s_pa
 from ppam_core.params import ResolvedParams, plant_params, resolve
 from ppam_core.pneumatics import ideal_gas_mass_kg
+from ppam_core.sensors import NOMINAL_OFFSET_V, NOMINAL_SENSITIVITY_V_PER_BAR, accuracy_offsets_bar, adc_lsb_v
 from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS
 from ppam_core.sim_plant import PlantBinding, sim_write, sim_write_kernel
 from ppam_core.simulate import initial_plant_state
@@ -42,12 +44,23 @@ NOISE_BLOCK = 65536  # noise samples drawn at once, so no tick allocates
 
 @dataclass(frozen=True)
 class SensorModel:
-    """The amplified CPC100AFC: volts = offset + sensitivity * p_abs_bar + noise."""
+    """The amplified CPC100AFC: volts = offset + sensitivity * p_abs_bar + noise. The run's
+    configuration adds to it (`for_run`): sensors.pressure_noise_mbar, pressure_accuracy_mbar and
+    adc_bits."""
 
-    offset_v: float = 0.25
-    sensitivity_v_per_bar: float = 0.7
-    noise_v: float = 0.002  # ~3 mbar rms, well inside the sensor's 20 mbar accuracy
+    offset_v: float = NOMINAL_OFFSET_V
+    sensitivity_v_per_bar: float = NOMINAL_SENSITIVITY_V_PER_BAR
+    noise_v: float = 0.002  # the amplifier's, ~3 mbar rms
     adc_lsb_v: float = 0.0  # converter step; 20 / 4096 = the AT-MIO-16E-10's 12 bits on +-10 V (0 = ideal)
+
+    def for_run(self, noise_mbar: float, offset_bar: float, adc_bits: int | None) -> SensorModel:
+        """This sensor with the configured sensor noise (independent of the amplifier's: the
+        variances add), its fixed error of this run (`accuracy_offsets_bar`) and the card's
+        converter over the nominal input range."""
+        s = self.sensitivity_v_per_bar
+        return dataclasses.replace(
+            self, noise_v=math.hypot(self.noise_v, s * noise_mbar * 1e-3), offset_v=self.offset_v + s * offset_bar,
+            adc_lsb_v=self.adc_lsb_v if adc_bits is None else adc_lsb_v(adc_bits))
 
 
 OPEN_WIRE_V = 0.02  # an NRSE input with its signal wire cut sits near the sense ground
@@ -59,7 +72,7 @@ class SimRigFaults:
     stuck_closed: set[int] = field(default_factory=set)  # signal indices that never open
     swapped_lines: list[tuple[int, int]] = field(default_factory=list)  # (i, j): signal i drives valve j and back
     open_wire: set[int] = field(default_factory=set)  # muscles (1, 2) whose sensor wire is cut
-    encoder_offset_counts: int = 0  # accumulated miscounts added to every read
+    encoder_offset_counts: int = 0  # accumulated miscounts added to every read (sensors.encoder_index: until the index)
     encoder_reversed: bool = False  # A and B (or the up/down line) swapped: counts run backwards
     leak_c_std_l_min_bar: list[float] = field(default_factory=lambda: [0.0, 0.0])  # per muscle
     estop_input: bool = False
@@ -110,6 +123,12 @@ class SimRig(Rig):
             rp = ResolvedParams(plant_params(plant_cfg), rp.controller, rp.step_s, rp.substeps, rp.delay_steps)
             valve_delay_s = plant_cfg.model.pneumatics.valve_delay_s
         self.counts_per_rev = cfg.sensors.encoder_counts_per_rev
+        se = cfg.sensors
+        offsets = accuracy_offsets_bar(se.pressure_accuracy_mbar, self.seed)
+        self.run_sensors = tuple(s.for_run(se.pressure_noise_mbar, o, se.adc_bits)
+                                 for s, o in zip(self.sensors, offsets, strict=True))
+        self.encoder_index = se.encoder_index
+        self._last_count: int | None = None
         self._rad_per_count = 2.0 * math.pi / self.counts_per_rev
         self.plant = pl.Plant(rp.plant, initial_plant_state(cfg, rp), rp.step_s, valve_delay_s)
         self._bound = PlantBinding(self.plant)  # the plant's parameters converted once, not on every write
@@ -133,8 +152,8 @@ class SimRig(Rig):
         self._n_steps = int(round(period_s / self.plant.step_s))
 
     def _refill_noise(self) -> None:
-        self._noise[:, 0] = self._rng.normal(0.0, self.sensors[0].noise_v, NOISE_BLOCK)
-        self._noise[:, 1] = self._rng.normal(0.0, self.sensors[1].noise_v, NOISE_BLOCK)
+        self._noise[:, 0] = self._rng.normal(0.0, self.run_sensors[0].noise_v, NOISE_BLOCK)
+        self._noise[:, 1] = self._rng.normal(0.0, self.run_sensors[1].noise_v, NOISE_BLOCK)
         self._noise_i = 0
 
     # -- the Rig interface -----------------------------------------------------------------
@@ -148,12 +167,14 @@ class SimRig(Rig):
         r = self._reading
         r.timestamp_s = self.plant.t_s
         count = int(math.floor(y.item(pl.THETA) / self._rad_per_count + 0.5))
+        if self.encoder_index:
+            self._index_reset(count)
         r.encoder_count = (-count if self.faults.encoder_reversed else count) + self.faults.encoder_offset_counts
         if self._noise_i >= NOISE_BLOCK:
             self._refill_noise()
         i = self._noise_i
         self._noise_i = i + 1
-        s1, s2 = self.sensors
+        s1, s2 = self.run_sensors
         v1 = s1.offset_v + s1.sensitivity_v_per_bar * y.item(pl.P1) * 1e-5 + self._noise.item(i, 0)
         v2 = s2.offset_v + s2.sensitivity_v_per_bar * y.item(pl.P2) * 1e-5 + self._noise.item(i, 1)
         if s1.adc_lsb_v > 0.0:
@@ -168,6 +189,13 @@ class SimRig(Rig):
         r.estop = self.faults.estop_input
         r.omega_rad_s = y.item(pl.OMEGA)
         return r
+
+    def _index_reset(self, count: int) -> None:
+        """The index pulse at the reference angle (count 0): crossing it between two reads resets
+        the counter to the absolute count, so the miscounts accumulated so far are gone (L1467)."""
+        last, self._last_count = self._last_count, count
+        if last is not None and (last < 0) != (count < 0):
+            self.faults.encoder_offset_counts = 0
 
     def write(self, signals: np.ndarray, supply: bool, vent: bool) -> None:
         with self._lock:

@@ -199,6 +199,15 @@ class PneumaticsConfig(_Section):
     valve_b: float = Field(0.30, ge=0.05, le=0.6, description="ISO 6358 critical pressure ratio")
     supply_bar_abs: float = Field(7.0, ge=2.0, le=10.0, description="supply pressure (bar abs)")
     atm_bar_abs: float = Field(1.0, ge=0.8, le=1.1, description="atmospheric pressure (bar abs)")
+    exhaust_silencer_c: float | None = Field(
+        None, ge=1.0, le=2000.0,
+        description="ISO 6358 conductance of the silencer in series with each muscle's exhausts "
+                    "(Std.l/min/bar, L742-747); none = no silencer",
+    )
+    exhaust_valves_per_muscle: int = Field(
+        4, ge=2, le=16, multiple_of=2,
+        description="outlet valves per muscle, half on each exhaust signal (the thesis's 2 signals x 2 valves)",
+    )
     valve_delay_s: float = Field(0.001, ge=0.0, le=0.005, description="valve switching delay (s)")
     valve_c_scale: list[Annotated[float, Field(ge=0.0, le=2.0)]] = Field(
         default_factory=lambda: [1.0] * 8, min_length=8, max_length=8,
@@ -219,8 +228,26 @@ class ModelConfig(_Section):
 
 
 class SensorsConfig(_Section):
-    ideal: bool = Field(True, description="true angle and velocity (thesis simulation)")
+    ideal: bool = Field(
+        True, description="true angle, velocity and pressures (thesis simulation); false: the encoder's "
+                          "quantised angle and the pressure readings of the keys below"
+    )
     encoder_counts_per_rev: int = Field(4096, ge=256, le=1_048_576)
+    encoder_index: bool = Field(
+        False, description="simulated rig: the encoder's index pulse resets the count to its absolute value "
+                           "at the reference angle (0 deg), so a miscount lasts until the next crossing",
+    )
+    pressure_noise_mbar: float = Field(
+        0.0, ge=0.0, le=200.0, description="white noise on each pressure reading, standard deviation (mbar)"
+    )
+    pressure_accuracy_mbar: float = Field(
+        0.0, ge=0.0, le=200.0,
+        description="each pressure sensor's fixed error, drawn once per run within +-this (mbar)",
+    )
+    adc_bits: int | None = Field(
+        None, ge=8, le=24, description="the card's converter resolution over the pressure channels' range; none = ideal"
+    )
+    noise_seed: int = Field(0, ge=0, le=2**31 - 1, description="offline simulation: seed of the sensor noise and offsets")
 
 
 class DeviationConfig(_Section):

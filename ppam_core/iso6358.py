@@ -46,5 +46,18 @@ def valve_mass_flow_at_kg_s(
     return choked * _subsonic_factor(LAMINAR_RATIO, b) * (1.0 - ratio) / (1.0 - LAMINAR_RATIO)
 
 
+@kernel(inline="always")
+def through_series_conductance(n_valves: float, valve_over_series_c: float) -> float:
+    """n parallel valves of conductance C (n C, the flow of (3.18) being linear in C) in series
+    with one element of conductance C_s, in valves of C: n / sqrt(1 + (n C / C_s)^2), from
+    1/C_total^2 = 1/(n C)^2 + 1/C_s^2. An approximation (exact for choked restrictions whose
+    flow is quadratic in their pressure drop); the combination keeps the valves' b.
+    `valve_over_series_c` = C / C_s; 0 = no series element."""
+    if valve_over_series_c <= 0.0:
+        return n_valves
+    r = n_valves * valve_over_series_c
+    return n_valves / math.sqrt(1.0 + r * r)
+
+
 def std_l_min_bar_to_m3_s_pa(c_std_l_min_bar: float) -> float:
     return c_std_l_min_bar * 1e-3 / 60.0 / 1e5

@@ -13,6 +13,7 @@ from ppam_core.joint import JointParams, central_rod_length_m
 from ppam_core.pendulum import estimated_model, pendulum_model
 from ppam_core.plant import PlantParams
 from ppam_core.pneumatics import T_ATM_K, PneumaticParams
+from ppam_core.sensors import pressure_sensor_params
 from ppam_core.stiffness import calculated_ps_nm
 from ppam_core.trajectory import CHIRP, SINE, TrajectoryParams
 from ppam_core.velocity_filter import PASS_THROUGH, lowpass_coefficients
@@ -49,8 +50,13 @@ def pneumatic_params(cfg: ExperimentConfig) -> PneumaticParams:
 def plant_params(cfg: ExperimentConfig) -> PlantParams:
     pm = pendulum_model(cfg.model.pendulum)
     pn = cfg.model.pneumatics
+    se = cfg.sensors
     return PlantParams(joint_params(cfg), pneumatic_params(cfg), pm.inertia_kgm2, pm.gravity_moment_nm, pm.friction_nms,
-                       tuple(float(c) for c in pn.valve_c_scale), (pn.leak_c[0] / pn.valve_c, pn.leak_c[1] / pn.valve_c))
+                       tuple(float(c) for c in pn.valve_c_scale), (pn.leak_c[0] / pn.valve_c, pn.leak_c[1] / pn.valve_c),
+                       pn.exhaust_valves_per_muscle / 4.0,
+                       0.0 if pn.exhaust_silencer_c is None else pn.valve_c / pn.exhaust_silencer_c,
+                       pressure_sensor_params(se.pressure_noise_mbar, se.pressure_accuracy_mbar, se.adc_bits,
+                                              se.noise_seed))
 
 
 def trajectory_params(cfg: ExperimentConfig) -> TrajectoryParams:

@@ -7,6 +7,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ppam_core.iso6358 import through_series_conductance
 from ppam_core.jit import kernel
 from ppam_core.joint import JointParams, muscle_geometry, muscle_geometry_sc
 from ppam_core.pneumatics import (
@@ -18,6 +19,7 @@ from ppam_core.pneumatics import (
     vent_factors,
     vented_exergy_rate_w,
 )
+from ppam_core.sensors import PressureSensorParams
 from ppam_core.signals import N_SIGNALS, conductance_weighted_counts
 
 # State vector layout
@@ -38,6 +40,12 @@ class PlantParams(NamedTuple):
     # A leak per muscle as an always-open orifice to the atmosphere, in nominal exhaust valves
     # (leak C / valve C): the same ISO 6358 flow, both ways (SPEC §5), counted as air out.
     leak_valves: tuple[float, float] = (0.0, 0.0)
+    # Outlet valves per muscle over the signals' 4 (model.pneumatics.exhaust_valves_per_muscle / 4)
+    exhaust_valve_scale: float = 1.0
+    # valve C over the exhaust silencer's C (model.pneumatics.exhaust_silencer_c); 0 = no silencer
+    valve_over_silencer_c: float = 0.0
+    # the pressure readings of non-ideal sensors (offline simulation)
+    sensors: PressureSensorParams = PressureSensorParams()
 
 
 @kernel(inline="always")
@@ -48,11 +56,15 @@ def joint_torque_nm(p1_bar: float, p2_bar: float, t1: float, t2: float) -> float
 
 @kernel(inline="always")
 def valve_counts(signals, prm: PlantParams) -> tuple[float, float, float, float]:
-    """(inlets of muscle 1, its exhausts, inlets of muscle 2, its exhausts) in nominal valves, each
-    leak counted as exhausts: all the right-hand side takes from the signals. They change only
-    when the valves switch, so `advance` evaluates them once per command, not per stage."""
+    """(inlets of muscle 1, its exhausts, inlets of muscle 2, its exhausts) in nominal valves: the
+    open outlet valves (each exhaust signal driving exhaust_valve_scale x 2 of them) through the
+    muscle's silencer, then each leak (an orifice of its own, past the silencer) counted as
+    exhausts: all the right-hand side takes from the signals. They change only when the valves
+    switch, so `advance` evaluates them once per command, not per stage."""
     n_in1, n_ex1 = conductance_weighted_counts(signals, prm.valve_c_scale, 1)
     n_in2, n_ex2 = conductance_weighted_counts(signals, prm.valve_c_scale, 2)
+    n_ex1 = through_series_conductance(n_ex1 * prm.exhaust_valve_scale, prm.valve_over_silencer_c)
+    n_ex2 = through_series_conductance(n_ex2 * prm.exhaust_valve_scale, prm.valve_over_silencer_c)
     return n_in1, n_ex1 + prm.leak_valves[0], n_in2, n_ex2 + prm.leak_valves[1]
 
 

@@ -23,6 +23,7 @@ from ppam_core.muscle import USABLE_CONTRACTION_PCT
 from ppam_core.params import ResolvedParams, resolve
 from ppam_core.plant import PlantParams, joint_torque_nm
 from ppam_core.records import COL, COLUMNS, SIGNAL_COLUMNS, fill_record
+from ppam_core.sensors import measured_pressures_bar
 from ppam_core.signals import N_SIGNALS
 from ppam_core.trajectory import periods_between
 
@@ -46,15 +47,19 @@ def control_sample(
     pp: PlantParams, cp: ControllerParams, cs, y, k: int, counts_per_rev: int, quantise: bool, rec_row, acc_row,
     drawn_row, out, signals,
 ) -> None:
-    """Sample k of the sample-and-hold loop (§3.4.4): the controller reads the plant state y and
-    writes the valve signals, the sample is recorded."""
+    """Sample k of the sample-and-hold loop (§3.4.4): the controller reads the plant state y
+    (through the sensors' model when `quantise`, i.e. sensors.ideal = false) and writes the
+    valve signals; the sample is recorded with the true state."""
     atm_bar = pp.pneu.atm_pa * 1e-5
     t = k * cp.sample_time_s
     theta = y[pl.THETA]
     measured = quantise_angle(theta, counts_per_rev) if quantise else theta
     p1 = y[pl.P1] * 1e-5
     p2 = y[pl.P2] * 1e-5
-    controller_step(cp, cs, t, measured, y[pl.OMEGA], p1, p2, out, signals)
+    p1_read, p2_read = p1, p2
+    if quantise and pp.sensors.active:
+        p1_read, p2_read = measured_pressures_bar(pp.sensors, k, p1, p2)
+    controller_step(cp, cs, t, measured, y[pl.OMEGA], p1_read, p2_read, out, signals)
     _, t1, _, _, _ = muscle_geometry(theta, pp.joint, 1)
     _, t2, _, _, _ = muscle_geometry(theta, pp.joint, 2)
     fill_record(rec_row, t, theta, y[pl.OMEGA], p1 - atm_bar, p2 - atm_bar,
