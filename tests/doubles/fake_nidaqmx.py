@@ -29,6 +29,10 @@ wait reports it (isLate; a warning with Convert Late Errors To Warnings, else th
 read only with Report Missed Samples on (default off here: the header gives no default), a
 write always (-209801); nothing during the task's first Number Of Warmup Iterations (100
 unless set). Any C function the rig calls that is not modelled here fails the test loudly.
+
+The encoder's shaft is modelled by `turn_encoder`: its counter register moves with the shaft
+(plus any miscount), and an angular-encoder channel created with its Z index enabled loads
+the index value into the register when the shaft passes the index pulse, as the card does.
 """
 
 from __future__ import annotations
@@ -614,6 +618,22 @@ class FakeNidaqmx:
             Device=lambda name: self._with_recorder(nidaqmx.system.Device, name),
             PhysicalChannel=lambda name: self._with_recorder(nidaqmx.system.PhysicalChannel, name))
         self._last_error = ""
+        self.shaft_ticks: dict[str, int] = {}  # counter -> the shaft's true position, in counter ticks
+
+    def turn_encoder(self, counter: str, to_ticks: int, miscount_ticks: int = 0, index_ticks: int = 0) -> None:
+        """Turn the shaft on `counter` (e.g. "Dev1/ctr0") to `to_ticks`, the register miscounting
+        `miscount_ticks` on the way; the Z pulse sits at `index_ticks` of the shaft. With Z index
+        enabled on the counter's channel, passing it loads zidx_val: the register then reads
+        zidx_val + the ticks turned since, whatever it had miscounted before."""
+        start = self.shaft_ticks.get(counter, 0)
+        register = int(self.inputs.get(counter, 0)) + (to_ticks - start) + miscount_ticks
+        chan = next((c for t in self.tasks if not t.closed for c in t.channels
+                     if c.physical == counter and c.method == "create_ci_ang_encoder_chan"), None)
+        crossed = min(start, to_ticks) <= index_ticks <= max(start, to_ticks) and start != index_ticks
+        if chan is not None and chan.options["zidx_enable"] and crossed:
+            register = int(chan.options["zidx_val"]) + (to_ticks - index_ticks)
+        self.shaft_ticks[counter] = to_ticks
+        self.inputs[counter] = register
 
     # -- the C functions beside nidaqmx -----------------------------------------------------------------
     def _task_of(self, handle: int | None) -> TaskRecord:
