@@ -11,13 +11,21 @@ What the rig had and the thesis's simulations did not:
   calculated p_s, the stable pair of least summed valve action among those whose worst RMS
   tracking error is no larger than that of the untuned gains (the base configuration's kp,
   kd, always part of the grid) under the same conditions;
+- the pressure sensors' accuracy, "about 20 mbar" (L794): a fixed error per sensor, drawn once
+  per run within +-20 mbar; the card's 12-bit converter (the AT-MIO-16E-10's) over the 0-10 V
+  input range. The thesis gives no figure for the sensors' noise (L1403 only says there is
+  some): none is added, and the `sensor_noise` runs show what white noise would do;
 - the initial trajectory of Figure 4.18: from rest at 0 deg to the start point over
   `APPROACH_S` with a raised p_s, held for `HOLD_S`, then the sine (L1459-1461). Times below
   are counted from the start of the sine, as the thesis's figures are.
 
 The experiments: Table 4.5 (optimal p_s from a sweep), Figure 4.19 (the amplitude's effect),
 Figure 4.20 (valve action at 19 and 30 Nm), Figure 4.21 (free swing after 10 s), Figures
-4.15/4.16 (unfiltered against filtered velocity) and Figure 4.18 (the initial trajectory).
+4.15/4.16 (unfiltered against filtered velocity) and Figure 4.18 (the initial trajectory);
+and the exhaust silencer (L742-747, L1446-1457: it "obstructs the dynamic performance of the
+muscle deflation") with the thesis's remedies, more outlet valves or a lower initial pressure.
+The thesis prints no conductance for its silencer, so two are tried against the four outlet
+valves' 4 x 25 = 100 Std.l/min/bar.
 """
 
 from __future__ import annotations
@@ -63,6 +71,17 @@ FREE_PS_NM = tuple(sorted(FIGURE_4_21_HZ))
 FREE_CONTROL_S = 10.0  # "after a controlled period of 10 seconds"
 FREE_OBSERVE_S = 2.5
 VELOCITY_PS_NM = 14.0  # Figure 4.15: "a sine wave with a frequency of 1.75 Hz ... p_s = 14 Nm" (L1405)
+PRESSURE_ACCURACY_MBAR = 20.0  # CPC100AFC: "an accuracy of about 20 mbar" (L794)
+ADC_BITS = 12  # the AT-MIO-16E-10's converter
+SENSOR_NOISE_HZ = 1.75
+SENSOR_NOISE_MBAR = (0.0, 5.0, 10.0, 20.0)
+# Figure 4.17's experiment (Figure 4.15's: 1.75 Hz, p_s 14 Nm), whose first period the silencer
+# spoilt: from the approach's raised pressure "a pressure much lower ... is needed" (L1446-1450)
+SILENCER_HZ = TUNING_HZ
+SILENCER_PS_NM = VELOCITY_PS_NM
+SILENCER_C = (None, 100.0, 50.0)  # Std.l/min/bar; None = no silencer
+OUTLET_VALVES = (4, 8)  # the thesis's 2 signals x 2 valves, and twice as many (L1457)
+LOW_APPROACH_PS_NM = 15.0  # the other remedy: a lower initial pressure (L1457)
 
 
 def rig_conditions(base: ExperimentConfig, kp: float, kd: float) -> ExperimentConfig:
@@ -70,7 +89,7 @@ def rig_conditions(base: ExperimentConfig, kp: float, kd: float) -> ExperimentCo
     return with_updates(base, {
         "controller": {"bangbang": {"table": "4.4"}, "kp": kp, "kd": kd, "ki": 0.0,
                        "velocity_filter": True, "velocity_cutoff_hz": 10.0},
-        "sensors": {"ideal": False},
+        "sensors": {"ideal": False, "pressure_accuracy_mbar": PRESSURE_ACCURACY_MBAR, "adc_bits": ADC_BITS},
         "trajectory": {"initial_angle_deg": 0.0, "approach_s": APPROACH_S, "hold_s": HOLD_S,
                        "approach_ps_nm": APPROACH_PS_NM, "offset_deg": 0.0},
     })
@@ -175,6 +194,27 @@ class InitialTrajectory:
 
 
 @dataclass(frozen=True)
+class SensorNoiseCase:
+    noise_mbar: float
+    rms_error_deg: float
+    valve_total_ms: float  # per period
+    exergy_in_j: float  # per period
+
+
+@dataclass(frozen=True)
+class SilencerCase:
+    silencer_c: float | None  # Std.l/min/bar, None = no silencer
+    outlet_valves: int  # per muscle
+    approach_ps_nm: float
+    ps_nm: float
+    first_period_max_error_deg: float
+    regime_rms_error_deg: float
+    full_exhaust_s_first_period: float  # muscle 1 with both exhaust signals (all its outlet valves) open
+    exergy_in_j: float  # per period, accounted window
+    valve_total_ms: float
+
+
+@dataclass(frozen=True)
 class RigExperimentsResult:
     gains: list[GainTrial]
     kp: float  # the retuned gains
@@ -187,6 +227,8 @@ class RigExperimentsResult:
     free_swings: list[FreeSwing]
     velocity: list[VelocityCase]
     initial: InitialTrajectory
+    sensor_noise: list[SensorNoiseCase]
+    silencer: list[SilencerCase]
     records: dict[str, np.ndarray] = field(repr=False)  # plotted runs -> records (COLUMNS)
 
     def to_json(self) -> dict[str, Any]:
@@ -275,6 +317,38 @@ def _initial(rec: np.ndarray, cfg: ExperimentConfig, frequency_hz: float) -> Ini
                              float(_col(rec, "p1_des_bar")[k0 + 1]), float(np.sum(ex[first] == 4) * ts))
 
 
+def sensor_noise_cases(rig: ExperimentConfig, ps_nm: float | None, executor: Any = None,
+                       progress: ProgressFn | None = None) -> list[SensorNoiseCase]:
+    """The SENSOR_NOISE_HZ experiment at ps_nm (None: the calculated p_s) with each white noise
+    on the pressure readings."""
+    ps = calculated_ps_for(experiment_config(rig, SENSOR_NOISE_HZ, 20.0)) if ps_nm is None else ps_nm
+    pts = map_tasks(executor, SIMULATIONS, [
+        SimTask(experiment_config(with_updates(rig, {"sensors": {"pressure_noise_mbar": n}}), SENSOR_NOISE_HZ, ps))
+        for n in SENSOR_NOISE_MBAR], progress)
+    return [SensorNoiseCase(n, p.rms_error_deg, p.total("valve_in_ms") + p.total("valve_out_ms"), p.total("exergy_in_j"))
+            for n, p in zip(SENSOR_NOISE_MBAR, pts, strict=True)]
+
+
+def silencer_cases(rig: ExperimentConfig, ps: float = SILENCER_PS_NM, executor: Any = None,
+                   progress: ProgressFn | None = None, silencer_c: Sequence[float | None] = SILENCER_C,
+                   outlet_valves: Sequence[int] = OUTLET_VALVES) -> list[SilencerCase]:
+    """The SILENCER_HZ experiment at p_s `ps` with each silencer and outlet-valve count, and
+    with each silencer from a lower initial pressure (L1457)."""
+    variants = [(c, v, APPROACH_PS_NM) for c in silencer_c for v in outlet_valves]
+    variants += [(c, outlet_valves[0], LOW_APPROACH_PS_NM) for c in silencer_c if c is not None]
+    cfgs = [experiment_config(with_updates(rig, {
+        "model": {"pneumatics": {"exhaust_silencer_c": c, "exhaust_valves_per_muscle": v}},
+        "trajectory": {"approach_ps_nm": ps0}}), SILENCER_HZ, ps) for c, v, ps0 in variants]
+    pts = map_tasks(executor, SIMULATIONS, [SimTask(c, keep_records=True) for c in cfgs], progress)
+    cases = []
+    for (c, v, ps0), cfg, pt in zip(variants, cfgs, pts, strict=True):
+        first = _initial(_records(pt), cfg, SILENCER_HZ)
+        cases.append(SilencerCase(c, v, ps0, ps, first.first_period_max_error_deg, pt.rms_error_deg,
+                                  first.full_exhaust_s_first_period, pt.total("exergy_in_j"),
+                                  pt.total("valve_in_ms") + pt.total("valve_out_ms")))
+    return cases
+
+
 def run_rig_experiments(
     base: ExperimentConfig,
     gain_kp: Sequence[float] = GAIN_KP,
@@ -346,9 +420,15 @@ def run_rig_experiments(
         records[f"fig_4_20_ps{ps:g}"] = rec
         windows.append(_valve_window(ps, rec, base.model.pneumatics.atm_bar_abs))
     initial = _initial(records[f"fig_4_20_ps{ps_420[0]:g}"], cfgs_420[0], FIG_4_20_HZ)
+
+    # 4. white noise on the pressures, and the silencer with the thesis's remedies, at our optima
+    optimum = {o.frequency_hz: o.ps_optimal_exergy_nm for o in optima if o.amplitude_deg == 5.0}
+    noise = sensor_noise_cases(rig, optimum.get(SENSOR_NOISE_HZ), executor, progress)
+    silencer = silencer_cases(rig, SILENCER_PS_NM, executor, progress)
     return RigExperimentsResult(
         gains=trials, kp=chosen.kp, kd=chosen.kd, untuned_kp=untuned[0], untuned_kd=untuned[1],
         table45=[o for o in optima if o.amplitude_deg == 5.0],
         amplitudes=[o for o in optima if o.frequency_hz == AMPLITUDE_HZ],
-        valve_windows=windows, free_swings=swings, velocity=velocity, initial=initial, records=records,
+        valve_windows=windows, free_swings=swings, velocity=velocity, initial=initial, sensor_noise=noise,
+        silencer=silencer, records=records,
     )
