@@ -37,7 +37,7 @@ from server.web.dashboard.safety_bar import trip_banner_html, trip_text
 from server.web.dashboard.study_tab import curves, parse_frequencies
 from server.web.lab_service import Invalid, LabService
 from server.web.lease import ControlLease, LeaseHeld
-from server.web.relay import ViserSessions, claim_or_close
+from server.web.relay import CLAIM_PARAM, ViserSessions, claim_nonce, claim_or_close
 from server.web.telemetry_hub import WINDOW_CHANNELS, TelemetryHub
 
 
@@ -282,24 +282,25 @@ def test_a_number_field_refuses_any_text_that_is_not_entirely_a_number(typed: st
     assert str(err.value) == reason
 
 
-def test_a_viser_callback_later_than_the_relay_waited_never_gets_the_next_browsers_login() -> None:
+def test_each_viser_connection_is_tied_to_its_login_by_its_nonce_in_any_order() -> None:
     ada, bob = Principal("session", "session-a", "Ada"), Principal("session", "session-b", "Bob")
     sessions = ViserSessions()
-    claimed_ada, _ = sessions.expect(ada)
-    sessions.cancel(claimed_ada, callback_may_follow=True)  # viser accepted it, its callback is late
-    claimed_bob, slot_bob = sessions.expect(bob)
-    assert sessions.bind(7) is None  # Ada's late callback takes her placeholder: the relay closes it
-    assert sessions.principal_of(7) is None and not claimed_bob.is_set()
-    assert sessions.bind(8) == bob and slot_bob == [8] and claimed_bob.is_set()
+    claim_ada, claim_bob = sessions.expect(ada), sessions.expect(bob)
+    bob_path = f"/?{CLAIM_PARAM}={claim_bob.nonce}"
+    assert sessions.bind(8, claim_nonce(bob_path)) == bob  # Bob's connection came first
+    assert sessions.bind(7, claim_ada.nonce) == ada
+    assert sessions.principal_of(7) == ada and sessions.principal_of(8) == bob
+    assert claim_ada.claimed.is_set() and claim_bob.claimed.is_set()
 
 
-def test_a_claim_viser_refused_leaves_no_placeholder() -> None:
+def test_a_connection_without_a_registered_nonce_gets_no_login() -> None:
     ada = Principal("session", "session-a", "Ada")
     sessions = ViserSessions()
-    claimed, _ = sessions.expect(ada)
-    sessions.cancel(claimed, callback_may_follow=False)  # closed by viser: no callback will come
-    claimed_again, _ = sessions.expect(ada)
-    assert sessions.bind(9) == ada and claimed_again.is_set()
+    claim = sessions.expect(ada)
+    assert sessions.bind(5, None) is None and sessions.bind(6, "guessed") is None  # the loopback port, found
+    sessions.cancel(claim)  # the relay gave up on it: its late callback gets nothing
+    assert sessions.bind(7, claim.nonce) is None and sessions.principal_of(7) is None
+    assert claim_nonce("/") is None and claim_nonce(None) is None
 
 
 def test_the_relay_waits_for_a_slow_connect_callback_and_stops_when_viser_closes() -> None:

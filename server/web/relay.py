@@ -7,22 +7,24 @@ on loopback on a private port and the public FastAPI process stands in front of 
   the upstream websocket to viser with the subprotocol the browser offered (`viser-v<version>`;
   viser refuses a mismatch) and pumps frames both ways until either side closes.
 - `ViserSessions` remembers which login session each viser client id belongs to, so the
-  dashboard can apply the control lease and write who did what into the audit log. viser
-  numbers clients in connection order and does not expose the handshake, so the relay opens
-  upstream connections one at a time and waits for viser's connect callback to claim it. On a
-  loaded machine that callback can take seconds: the relay waits for it (or for viser closing
-  the connection) as long as a hang takes, never a host's scheduling delay, and a claim given up
-  on stays in the queue as a placeholder, so that a late callback takes the placeholder, not the
-  next browser's login.
+  dashboard can apply the control lease and write who did what into the audit log. The tie is an
+  explicit handshake: the relay opens its upstream websocket at `/?ppam_claim=<nonce>`, a random
+  nonce it registered for this login, and viser's connect callback reads the nonce from that
+  connection's request and claims it (`bind`). Connections may open in any order and at once;
+  one that carries no registered nonce (not through the relay, or given up on) gets no login.
+  On a loaded machine the callback can take seconds: the relay waits for it (or for viser
+  closing the connection) as long as a hang takes, never a host's scheduling delay.
 """
 
 from __future__ import annotations
 
 import asyncio
+import secrets
 import threading
-from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import viser
 import websockets
@@ -37,10 +39,28 @@ UPSTREAM_MAX_BYTES = 50 * 1024 * 1024  # as viser's own server: scene messages c
 BIND_HANG_S = 60.0  # viser's connect callback this late: viser is hung, not slow
 CLAIM_POLL_S = 0.05
 WS_POLICY_VIOLATION = 1008
+CLAIM_PARAM = "ppam_claim"
 
 
 def viser_index_html() -> bytes:
     return VISER_INDEX.read_bytes()
+
+
+@dataclass
+class Claim:
+    """One login's upstream connection, waiting for viser's connect callback."""
+
+    who: Principal
+    nonce: str = field(default_factory=lambda: secrets.token_urlsafe(18))
+    claimed: threading.Event = field(default_factory=threading.Event)
+
+
+def claim_nonce(request_path: str | None) -> str | None:
+    """The nonce of an upstream websocket's request path (`/?ppam_claim=...`), if it carries one."""
+    if not request_path:
+        return None
+    values = parse_qs(urlsplit(request_path).query).get(CLAIM_PARAM)
+    return values[0] if values else None
 
 
 class ViserSessions:
@@ -48,38 +68,30 @@ class ViserSessions:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._pending: deque[tuple[Principal | None, threading.Event, list[int]]] = deque()
+        self._pending: dict[str, Claim] = {}
         self._by_client: dict[int, Principal] = {}
 
-    def expect(self, who: Principal) -> tuple[threading.Event, list[int]]:
-        claimed, slot = threading.Event(), []
+    def expect(self, who: Principal) -> Claim:
+        claim = Claim(who)
         with self._lock:
-            self._pending.append((who, claimed, slot))
-        return claimed, slot
+            self._pending[claim.nonce] = claim
+        return claim
 
-    def cancel(self, claimed: threading.Event, callback_may_follow: bool) -> None:
-        """Give up on a claim. `callback_may_follow`: viser accepted the connection, so its connect
-        callback can still come: the claim stays in the queue as a placeholder (no principal) for
-        it to take, and the callbacks behind it stay matched to their own logins."""
+    def cancel(self, claim: Claim) -> None:
+        """Give up on a claim: a callback that still comes with its nonce gets no login."""
         with self._lock:
-            if callback_may_follow:
-                self._pending = deque((None, c, sl) if c is claimed else (w, c, sl) for w, c, sl in self._pending)
-            else:
-                self._pending = deque(p for p in self._pending if p[1] is not claimed)
+            self._pending.pop(claim.nonce, None)
 
-    def bind(self, client_id: int) -> Principal | None:
-        """Called from viser's on_client_connect; None = the connection did not come through the
-        relay (or came so late that the relay gave up on it)."""
+    def bind(self, client_id: int, nonce: str | None) -> Principal | None:
+        """Called from viser's connect callback with the nonce of the connection's request; None =
+        the connection did not come through the relay (or came after the relay gave up on it)."""
         with self._lock:
-            if not self._pending:
+            claim = self._pending.pop(nonce, None) if nonce else None
+            if claim is None:
                 return None
-            who, claimed, slot = self._pending.popleft()
-            if who is None:
-                return None
-            self._by_client[client_id] = who
-        slot.append(client_id)
-        claimed.set()
-        return who
+            self._by_client[client_id] = claim.who
+        claim.claimed.set()
+        return claim.who
 
     def principal_of(self, client_id: int) -> Principal | None:
         with self._lock:
@@ -106,7 +118,6 @@ class ViserRelay:
     def __init__(self, viser_port: int, sessions: ViserSessions, host: str = "127.0.0.1"):
         self.upstream_url = f"ws://{host}:{viser_port}"
         self.sessions = sessions
-        self._connect_lock = asyncio.Lock()
 
     async def serve(self, ws: WebSocket) -> None:
         who = websocket_principal(ws)
@@ -114,20 +125,18 @@ class ViserRelay:
             await ws.close(code=WS_POLICY_VIOLATION, reason="log in first")
             return
         offered = [p for p in ws.scope.get("subprotocols", []) if p.startswith("viser-v")]
-        async with self._connect_lock:
-            claimed, _ = self.sessions.expect(who)
-            try:
-                upstream = await ws_connect(
-                    self.upstream_url, subprotocols=offered or None, max_size=UPSTREAM_MAX_BYTES,
-                    compression=None, open_timeout=BIND_HANG_S,
-                )
-            except (OSError, websockets.InvalidHandshake, TimeoutError):
-                self.sessions.cancel(claimed, callback_may_follow=False)
-                await ws.close(code=1011, reason="dashboard unavailable")
-                return
-            if not await claim_or_close(claimed, lambda: upstream.state is State.OPEN):
-                # viser closed it (e.g. a version mismatch: passed on below), or hangs
-                self.sessions.cancel(claimed, callback_may_follow=upstream.state is State.OPEN)
+        claim = self.sessions.expect(who)
+        try:
+            upstream = await ws_connect(
+                f"{self.upstream_url}/?{CLAIM_PARAM}={claim.nonce}", subprotocols=offered or None,
+                max_size=UPSTREAM_MAX_BYTES, compression=None, open_timeout=BIND_HANG_S,
+            )
+        except (OSError, websockets.InvalidHandshake, TimeoutError):
+            self.sessions.cancel(claim)
+            await ws.close(code=1011, reason="dashboard unavailable")
+            return
+        if not await claim_or_close(claim.claimed, lambda: upstream.state is State.OPEN):
+            self.sessions.cancel(claim)  # viser closed it (e.g. a version mismatch: passed on below), or hangs
         await ws.accept(subprotocol=upstream.subprotocol)
         await self._pump(ws, upstream)
 

@@ -40,7 +40,7 @@ from server.web.dashboard.study_tab import StudyTab
 from server.web.dashboard.trajectory_tab import TrajectoryTab
 from server.web.dashboard.valve_tab import ValveTestTab
 from server.web.lab_service import LabService
-from server.web.relay import ViserSessions
+from server.web.relay import ViserSessions, claim_nonce
 
 log = logging.getLogger("ppam.dashboard")
 REFRESH_HZ = 25.0
@@ -100,10 +100,11 @@ class Dashboard:
     async def _connected(self, conn: Any) -> None:
         """At the websocket handshake (viser's own on_client_connect waits for the first camera
         message, too late for the relay, which waits for this claim before it answers the browser)."""
-        if self.sessions.bind(conn.client_id) is None:
+        live = self.server._websock_server._live_connections.get(conn.client_id)
+        request = getattr(live, "request", None)
+        if self.sessions.bind(conn.client_id, claim_nonce(getattr(request, "path", None))) is None:
             # Not through the relay (someone on this machine found the loopback port): no access.
             log.warning("viser client %s did not come through the relay: closing it", conn.client_id)
-            live = self.server._websock_server._live_connections.get(conn.client_id)
             if live is not None:
                 asyncio.get_running_loop().create_task(live.close(1008, "open the dashboard through PPAM Lab"))
 
