@@ -78,3 +78,24 @@ def test_after_the_warm_up_a_study_an_identification_and_a_valve_verdict_compile
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
     assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout + done.stderr
+
+
+def test_the_numba_internals_ppam_core_jit_extends_are_the_ones_of_the_pinned_range() -> None:
+    """ppam_core/jit.py adds cache locators and wraps numba's BLAS probe through numba internals;
+    pyproject.toml pins numba to the range they were written against. A numba that moved them
+    fails here, by name, before any kernel misbehaves."""
+    import inspect
+
+    import numba
+    from numba.core import caching
+    from numba.np import linalg
+
+    major_minor = tuple(int(x) for x in numba.__version__.split(".")[:2])
+    assert (0, 68) <= major_minor < (0, 69), f"numba {numba.__version__}: outside the range ppam_core/jit.py was tested on"
+    assert isinstance(caching.CacheImpl._locator_classes, list)
+    for base in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator):
+        assert list(inspect.signature(base.from_function).parameters) == ["py_func", "py_file"], base
+        assert list(inspect.signature(base.get_source_stamp).parameters) == ["self"], base
+    ours = [c for c in caching.CacheImpl._locator_classes if c.__name__.startswith("PackageStamped")]
+    assert len(ours) == 3 and caching.CacheImpl._locator_classes[:3] == ours  # tried before numba's own
+    assert callable(linalg.ensure_blas) and list(inspect.signature(linalg.ensure_blas).parameters) == []
