@@ -1,6 +1,7 @@
 """What the web process can do, in one place, for both the REST API and the viser dashboard:
-the current configuration, runs (through the rig process), valve tests, the e-stop,
-run documents for downloads, the control lease and the audit trail.
+runs, series' commands and procedures through the rig process, the e-stop, the control lease
+and the audit trail, over the configuration store (config_store.py) and the run repository
+(run_repository.py, the downloads).
 
 Audit: every operator action (config change, lease take-over, start, stop, reset, gains,
 valve test, identification, use as model) is sent to the rig process, the only database writer, as an `audit` event
@@ -19,92 +20,32 @@ import logging
 import os
 import threading
 import time
-import tomllib
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from pydantic import ValidationError
-
 from ppam_core.config import (
-    TOML_ERRORS,
     ConfigError,
     ExperimentConfig,
-    build_config,
-    deep_merge,
-    describe_validation_error,
-    toml_problem,
 )
 from ppam_core.identification.menu import entry_for, with_values
-from ppam_core.records import COLUMNS
 from server.control.plans import LeakTestPlan, ValveTestPlan
-from server.datadir import StartRefused, atomic_write_text
-from server.runs.document import RunDocument, config_as_stored, load_run_document
-from server.runs.export import GAIN_COLUMNS, config_toml, csv_chunks, gain_schedule, with_gains
 from server.runs.identification_job import MAX_RUNS, IdentificationRequest, RunsIdentification, identify_runs, web_problems
-from server.runs.mat_export import mat_chunks, small_variables_mat
-from server.runs.mcap_export import mcap_bytes
-from server.runs.report import report_json_text
-from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.auth import Principal
+from server.web.config_store import ConfigStore
+from server.web.errors import Conflict, Invalid, NotFound, StorageFailed, Unavailable
 from server.web.health_cache import HealthCache
 from server.web.lease import ControlLease, LeaseHeld, LeaseState
+from server.web.run_repository import RunRepository
 from server.web.study_pool import StudyPool
 from server.web.telemetry_hub import TelemetryHub
 from server.web.work_gate import WorkGate
 
-log = logging.getLogger("ppam.web")
-CONFIG_FILE = "config.toml"
-CALIBRATION_FILE = "calibration.json"  # written by the rig process (hardware/calibration.py)
-# kind -> (file name, media type) of a run's downloads
-DOWNLOADS = {
-    "csv": ("run{run_id}.csv", "text/csv"),
-    "mat": ("run{run_id}.mat", "application/x-matlab-data"),
-    "mcap": ("run{run_id}.mcap", "application/octet-stream"),
-    "pdf": ("run{run_id}_report.pdf", "application/pdf"),
-    "json": ("run{run_id}_report.json", "application/json"),
-}
-
-
-@dataclass(frozen=True)
-class Download:
-    filename: str
-    media_type: str
-    body: Iterator[bytes]
-
-
-REPORT_MAX_ROWS = 20_000  # points per plotted line in a PDF report: more than a page can show
 __all__ = ["Conflict", "Invalid", "LabService", "LeaseHeld", "NotFound", "StorageFailed", "Unavailable"]
 
-
-class Invalid(Exception):
-    def __init__(self, problems: list[str]):
-        self.problems = problems
-        super().__init__("; ".join(problems))
-
-
-class Conflict(Exception):
-    pass
-
-
-class NotFound(Exception):
-    pass
-
-
-class StorageFailed(Exception):
-    """The data directory cannot be written (a full disk): HTTP 507, nothing changed."""
-
-
-class Unavailable(Exception):
-    """The rig process is not answering (HTTP 503); the supervisor restarts it."""
-
-
-# The rig as the web process drives it: a RigClient (the rig process, `ppam serve`) or a
-# RigService in this process (tests, scripts); either has one method per command of
-# server/control/commands.py, the one list of them.
-RigCommands = Any
+log = logging.getLogger("ppam.web")
+CALIBRATION_FILE = "calibration.json"  # written by the rig process (hardware/calibration.py)
 
 
 @dataclass(frozen=True)
@@ -118,18 +59,29 @@ class WebActivity:
     cancel_hint: str = ""  # how to stop it early, if it can be
 
 
+# The rig as the web process drives it: a RigClient (the rig process, `ppam serve`) or a
+# RigService in this process (tests, scripts); either has one method per command of
+# server/control/commands.py, the one list of them.
+RigCommands = Any
+
+
 IDENTIFICATION = "model identification"
 # Records per identification from the web: the fit's dense Jacobian has 3 rows per sample and 3
 # columns per 0.5 s window, ~72 kB x T^2 (T s of records at 2 ms): 260 MB at 60 s, in this process.
 MAX_IDENTIFY_S = 60.0
 
 
-class LabService:
+class LabService(ConfigStore, RunRepository):
+    """The rig facade (commands leased and audited), the web-side activities, the lease and the
+    audit, over the configuration store (server/web/config_store.py) and the run repository
+    (server/web/run_repository.py)."""
+
     def __init__(self, data_dir: Path, controller: RigCommands, backend: str, hub: TelemetryHub | None = None,
                  lease: ControlLease | None = None, refused: tuple[type[BaseException], ...] = (),
                  unavailable: tuple[type[BaseException], ...] = (),
                  storage_failed: tuple[type[BaseException], ...] = ()):
-        self.data_dir = Path(data_dir)
+        ConfigStore.__init__(self, data_dir)
+        RunRepository.__init__(self, data_dir)
         self.controller = controller
         self.backend = backend
         self.hub = hub or TelemetryHub()
@@ -139,80 +91,13 @@ class LabService:
         self._unavailable = unavailable  # e.g. controller_process.RigUnavailable -> 503
         self._storage_failed = storage_failed  # e.g. storage.StorageError (a full disk) -> 507
         self._lock = threading.Lock()
-        self.storage_error: str | None = None  # the last config write failed (cleared by the next success)
-        self._config = self._load_config()
-        self._store: RunStore | None = None
-        self._store_lock = threading.Lock()
         self.study_pool = StudyPool()  # the dashboard's sweeps and the identifications
-        self._render_lock = threading.Lock()  # one PDF report at a time (matplotlib is memory-hungry)
         self.last_valve_test: dict | None = None
         self._activity: WebActivity | None = None
         self._activity_lock = threading.Lock()
         self.health_extras: Callable[[], dict] | None = None  # e.g. the supervisor's restart count
         self.health_cache = HealthCache(lambda: self.controller.health())  # started by build_web_process
         self.expensive = WorkGate()  # comparisons with the simulation, PDF reports
-
-    # -- configuration ----------------------------------------------------------------------------
-    def _load_config(self) -> ExperimentConfig:
-        """The operator's config.toml, or the defaults when there is none. A file that does not
-        validate is never replaced by defaults (the next change would overwrite the operator's
-        file): the service refuses to start, naming the file, the key and the allowed range."""
-        path = self.data_dir / CONFIG_FILE
-        if not path.is_file():
-            return ExperimentConfig()
-        try:
-            return build_config(tomllib.loads(path.read_text(encoding="utf-8")))
-        except (OSError, *TOML_ERRORS) as exc:  # ConfigError is a ValueError
-            problems = exc.problems if isinstance(exc, ConfigError) else [toml_problem(exc)]
-            backup = path.with_name(path.name + ".bak")
-            hint = f" (the previous version is {backup})" if backup.is_file() else ""
-            raise StartRefused(f"{path}: " + "; ".join(problems) + f". Fix the file{hint}, or move it "
-                               "away to start from the defaults.") from None
-
-    def _save_config(self, cfg: ExperimentConfig) -> None:
-        """Atomically and durably, keeping the previous file as config.toml.bak; a write that
-        fails (a full disk) changes nothing and answers 507."""
-        try:
-            atomic_write_text(self.data_dir / CONFIG_FILE, config_toml(cfg), backup=True)
-        except OSError as exc:
-            self.storage_error = f"{self.data_dir / CONFIG_FILE}: {exc.strerror or exc}"
-            raise StorageFailed(f"the configuration was not changed: {self.storage_error}") from None
-        self.storage_error = None
-
-    def _probe_storage(self) -> None:
-        """After a failed config write: is the directory writable again? (a small durable write)"""
-        probe = self.data_dir / ".write-probe"
-        try:
-            atomic_write_text(probe, "ok\n")
-            probe.unlink()
-        except OSError:
-            return
-        self.storage_error = None
-
-    @property
-    def config(self) -> ExperimentConfig:
-        return self._config
-
-    @staticmethod
-    def validate(document: dict[str, Any], strict: bool = False) -> ExperimentConfig:
-        """A whole configuration document, validated; `strict` (the HTTP API) takes JSON types as
-        they are: no "2.0" strings for numbers, no 0/1 for booleans."""
-        if not isinstance(document, dict):
-            raise Invalid([f"the configuration must be a JSON object, not {type(document).__name__}"])
-        try:
-            if not strict:
-                return build_config(document)
-            return ExperimentConfig.model_validate(document, strict=True)
-        except ConfigError as exc:
-            raise Invalid(exc.problems) from None
-        except ValidationError as exc:
-            raise Invalid(describe_validation_error(exc)) from None
-
-    def preview_update(self, partial: dict[str, Any], strict: bool = False) -> ExperimentConfig:
-        """The current config with `partial` applied, validated; nothing is changed."""
-        if not isinstance(partial, dict):
-            raise Invalid([f"the configuration must be a JSON object, not {type(partial).__name__}"])
-        return self.validate(deep_merge(self._config.model_dump(), partial), strict)
 
     def update_config(self, partial: dict[str, Any], who: Principal, strict: bool = False) -> ExperimentConfig:
         self.require_lease(who)
@@ -545,153 +430,10 @@ class LabService:
             return None
         return None if rid is None else int(rid)
 
-    def store(self) -> RunStore | None:
-        """Read-only: the rig process is the only writer (it creates the file)."""
-        with self._store_lock:
-            if self._store is None and (self.data_dir / DB_FILE).exists():
-                self._store = RunStore.in_dir(self.data_dir, readonly=True)
-            return self._store
-
-    def list_runs(self, limit: int = 100) -> list[dict]:
-        st = self.store()
-        if st is None:
-            return []
-        with self._store_lock:
-            return [_run_view(r.as_dict(), with_config=False) for r in st.list_runs(limit)]
-
-    def _run_record(self, run_id: int) -> tuple[RunStore, Any]:
-        """The shared store and the run's record, or NotFound."""
-        st = self.store()
-        rec = None
-        if st is not None:
-            with self._store_lock:
-                rec = st.get_run(run_id)
-        if rec is None:
-            raise NotFound(f"no run {run_id}")
-        return st, rec
-
-    def get_run(self, run_id: int) -> dict:
-        st, rec = self._run_record(run_id)
-        view = _run_view(rec.as_dict(), with_config=True)
-        with self._store_lock:
-            view["samples"] = st.sample_count(run_id)
-            view["events"] = [{"t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail}
-                              for e in st.events(run_id)]
-        return view
-
-    def rig_events(self, limit: int = 100) -> list[dict]:
-        """The newest `limit` rig-level events (those written while no run was active), oldest first."""
-        st = self.store()
-        if st is None:
-            return []
-        with self._store_lock:
-            events = st.events(None)[-limit:]
-        return [{"t_s": e.t_s, "wall": e.wall, "kind": e.kind, "detail": e.detail} for e in events]
-
-    def _reader(self) -> RunStore:
-        """A private read-only connection: a long read (download, report) never holds the shared
-        store's lock, so listing and polling go on meanwhile."""
-        if not (self.data_dir / DB_FILE).exists():
-            raise NotFound("no runs yet")
-        return RunStore.in_dir(self.data_dir, readonly=True)
-
-    def run_document(self, run_id: int, max_rows: int | None = None) -> RunDocument:
-        """The whole run in memory; with `max_rows`, every k-th tick (see load_run_document)."""
-        st = self._reader()
-        try:
-            doc = load_run_document(st, run_id, max_rows)
-        finally:
-            st.close()
-        if doc is None:
-            raise NotFound(f"no run {run_id}")
-        return doc
-
-    def run_rows(self, run_id: int, t0_s: float | None = None, t1_s: float | None = None) -> tuple[float, np.ndarray]:
-        """(sample time, the stored rows covering [t0, t1]) of a run, reading only the chunks
-        that overlap the window (a zoom into a 600 s run reads a few of its 6000 chunks)."""
-        st, rec = self._run_record(run_id)
-        ts = float(rec.config.get("controller", {}).get("sample_time_s", ExperimentConfig().controller.sample_time_s))
-        lo = 0 if t0_s is None else max(0, int(t0_s / ts) - 1)
-        hi = 2**62 if t1_s is None else int(t1_s / ts) + 2
-        with self._store_lock:
-            return ts, st.read_samples(run_id, lo, hi)
-
-    def report_pdf(self, run_id: int) -> bytes:
-        """The energy report, rendered one at a time, from at most REPORT_MAX_ROWS ticks."""
-        from server.runs.report_pdf import report_pdf  # matplotlib: loaded by the first PDF, not at every start
-
-        with self._render_lock:
-            return report_pdf(self.run_document(run_id, max_rows=REPORT_MAX_ROWS))
-
-    def download(self, run_id: int, kind: str) -> Download:
-        """One run's file of `kind` (DOWNLOADS), the one path of the HTTP downloads and the
-        dashboard's: its name, media type and body in pieces (CSV and MAT streamed from SQLite)."""
-        name, media_type = DOWNLOADS[kind]
-        if kind == "csv":
-            body = self.csv_stream(run_id)
-        elif kind == "mat":
-            body = self.mat_stream(run_id)
-        elif kind == "pdf":
-            body = iter((self.report_pdf(run_id),))
-        elif kind == "mcap":
-            body = iter((mcap_bytes(self.run_document(run_id)),))
-        else:  # the report states no samples, only their count
-            body = iter((report_json_text(self.run_document(run_id, max_rows=1)).encode(),))
-        return Download(name.format(run_id=run_id), media_type, body)
-
-    def _stream(self, run_id: int, pieces: Callable[[RunStore], Iterator[bytes]]) -> Iterator[bytes]:
-        """NotFound now (before a response starts); then the pieces, read from one snapshot."""
-        st = self._reader()
-        try:
-            if st.get_run(run_id) is None:
-                raise NotFound(f"no run {run_id}")
-        except BaseException:
-            st.close()
-            raise
-        st.begin_snapshot()
-
-        def gen() -> Iterator[bytes]:
-            try:
-                yield from pieces(st)
-            finally:
-                st.close()
-        return gen()
-
-    @staticmethod
-    def _gain_schedule(st: RunStore, run_id: int) -> np.ndarray:
-        rec = st.get_run(run_id)
-        events = [{"kind": e.kind, "t_s": e.t_s, "detail": e.detail} for e in st.events(run_id)]
-        return gain_schedule(config_as_stored(rec.config)[0], events)
-
-    def csv_stream(self, run_id: int) -> Iterator[bytes]:
-        """data.csv (samples, then kp, kd, ki in force) in pieces of ~256 kB, straight from SQLite."""
-        def pieces(st: RunStore) -> Iterator[bytes]:
-            schedule = self._gain_schedule(st, run_id)
-            batches = (with_gains(b, schedule) for b in st.iter_samples(run_id))
-            return (t.encode() for t in csv_chunks(COLUMNS + GAIN_COLUMNS, batches))
-        return self._stream(run_id, pieces)
-
-    def mat_stream(self, run_id: int) -> Iterator[bytes]:
-        """data.mat in pieces (server.runs.mat_export): one column element per pass over the samples."""
-        def pieces(st: RunStore) -> Iterator[bytes]:
-            rec = st.get_run(run_id)
-            summary = rec.summary
-            if summary is None and rec.status in TERMINAL_STATUSES:
-                with self._render_lock:  # re-evaluated over every recorded tick: a whole run in memory
-                    summary = self.run_document(run_id).summary
-            schedule = self._gain_schedule(st, run_id)
-            small = small_variables_mat(rec.id, rec.status, config_as_stored(rec.config)[0], summary, schedule)
-            yield from mat_chunks(small, COLUMNS + GAIN_COLUMNS, st.sample_count(run_id),
-                                  lambda: (with_gains(b, schedule) for b in st.iter_samples(run_id)))
-        return self._stream(run_id, pieces)
-
     def close(self) -> None:
         self.health_cache.stop()
         self.study_pool.close()
-        with self._store_lock:
-            if self._store is not None:
-                self._store.close()
-                self._store = None
+        self.close_store()
 
 
 def who_detail(who: Principal) -> dict[str, str]:
@@ -710,25 +452,3 @@ def config_changes(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
         elif a != b:
             out[name] = [a, b]
     return out
-
-
-def ended_by(rec: dict) -> str | None:
-    """What ended a finished run: `completed`, `stopped` (an operator), `failed` (a loop error),
-    a trip's reason (`estop`, `shutdown`, `storage_error`, `overpressure`, ...), or
-    `controller_lost` for a run its rig process never finished (killed, power cut)."""
-    stop = rec.get("stop")
-    return None if stop is None else stop["reason"]
-
-
-def _run_view(rec: dict, with_config: bool) -> dict:
-    view = {k: rec[k] for k in ("id", "created", "ended", "backend", "status")}
-    view["kind"] = (rec.get("summary") or {}).get("kind") or "run"
-    view["series"] = (rec.get("summary") or {}).get("series")
-    view["ended_by"] = ended_by(rec)
-    view["stop"] = rec.get("stop")
-    if rec["status"] in TERMINAL_STATUSES:
-        view["summary"] = rec.get("summary")
-        view["loop"] = rec.get("loop")
-    if with_config:
-        view["config"] = rec["config"]
-    return view

@@ -10,8 +10,8 @@ from fastapi import APIRouter, Query
 from fastapi.responses import Response, StreamingResponse
 
 from server.web.deps import CONTROL, EXPENSIVE_READ, RUN_READ, AuthFirstRoute, Lab, Operator, error_responses
-from server.web.lab_service import Download
 from server.web.routes.config import PartialConfig
+from server.web.run_repository import Download
 from server.web.schemas import RunCreated, RunDetail, RunId, RunStopping, RunView
 
 
