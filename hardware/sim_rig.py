@@ -4,7 +4,9 @@ Sim time is tied to the loop's tick: every write() issues the valve signals and 
 plant by the loop period (they take effect after the configured 1 ms valve delay, as in the
 offline simulator), and read() samples the state the plant has reached. So a run on the
 simulated rig is the offline simulation seen through a data-acquisition card: quantised angle,
-per-channel offset/sensitivity and seeded noise on the pressures. Same seed, same run.
+per-channel offset/sensitivity and seeded noise on the pressures, with the configured sensors'
+noise, accuracy and converter (sensors.pressure_noise_mbar, pressure_accuracy_mbar, adc_bits)
+and, with sensors.encoder_index, the encoder's index re-zeroing the count. Same seed, same run.
 
 Fault hooks (for the interlock, reliability and rig-check tests): stuck-open or stuck-closed
 valve signals, swapped valve lines, an open-wire pressure sensor, encoder miscounts (a jump), a
