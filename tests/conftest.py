@@ -54,7 +54,8 @@ settings.load_profile("ppam")
 SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser.py", "test_workspace_browser.py",
                 "test_identify_browser.py", "test_rig_check.py", "test_hostile_web.py",
                 "test_service_faults.py", "test_db_integrity.py", "test_load.py", "test_schema_fuzz.py",
-                "test_data_dir_safety.py", "test_identify_api.py", "test_workspace_api.py")
+                "test_data_dir_safety.py", "test_identify_api.py", "test_workspace_api.py", "test_series_api.py",
+                "test_series_browser.py", "test_cli_series.py")
 
 
 def _uses_shared_serve(item: pytest.Item) -> bool:
@@ -79,7 +80,8 @@ PROCESS_MODULES = ("test_cli.py", "test_cli_rig.py", "test_controller_process.py
                    "test_db_integrity.py", "test_deployment.py", "test_estop_path.py", "test_faults_processes.py",
                    "test_install.py", "test_kernel_cache.py", "test_power_cut.py", "test_service_faults.py",
                    "test_storage_full.py", "test_daqmx_c.py", "test_identification.py", "test_truth.py",
-                   "test_latch.py", "test_hostile_web.py")
+                   "test_latch.py", "test_hostile_web.py", "test_series_api.py", "test_cli_series.py",
+                   "test_closed_loop.py", "test_foxglove.py")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
