@@ -9,9 +9,11 @@ import pytest
 
 from hardware.channel_map import PressureChannel
 from hardware.sim_rig import SensorModel, SimRig
-from ppam_core.config import load_config
+from ppam_core.config import load_config, with_updates
+from ppam_core.lockstep import LANES, simulate_many
 from ppam_core.params import plant_params
 from ppam_core.plant import PlantParams
+from ppam_core.records import SIGNAL_COLUMNS
 from ppam_core.sensors import (
     NOMINAL_OFFSET_V,
     NOMINAL_SENSITIVITY_V_PER_BAR,
@@ -20,6 +22,7 @@ from ppam_core.sensors import (
     pressure_sensor_params,
 )
 from ppam_core.simulate import simulate
+from ppam_core.studies.sweep import sweep_config
 
 CLOSED = np.zeros(8, dtype=np.int64)
 SHORT = ["run.duration_s=2.5", "energy.start_s=1"]
@@ -123,3 +126,15 @@ def test_on_the_simulated_rig_the_converter_reads_codes_over_the_channel_range()
     v = _rest_volts(["sensors.adc_bits=12"], n=50)
     codes = v / (10.0 / 4096)
     assert np.allclose(codes, np.round(codes), atol=1e-9)
+
+
+def test_in_lockstep_lanes_each_simulation_reads_its_own_noise():
+    base = load_config(None, ["run.duration_s=2", "energy.start_s=0.5", "sensors.ideal=false",
+                              "sensors.pressure_noise_mbar=10", "sensors.pressure_accuracy_mbar=20", "sensors.adc_bits=12"])
+    configs = [sweep_config(base, 1.75, ps) for ps in np.linspace(8.0, 40.0, LANES)]
+    configs = [with_updates(c, {"trajectory": {"amplitude_deg": 5.0}}) for c in configs]
+    for lane, cfg in zip(simulate_many(configs), configs, strict=True):
+        alone = simulate(cfg)
+        assert np.array_equal(lane.records[:, SIGNAL_COLUMNS], alone.records[:, SIGNAL_COLUMNS])
+        assert lane.energy.as_dict()["accumulated"]["air_in_mg"]["total"] == pytest.approx(
+            alone.energy.as_dict()["accumulated"]["air_in_mg"]["total"], rel=1e-9)
