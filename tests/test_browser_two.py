@@ -170,13 +170,15 @@ def test_a_number_field_applies_its_whole_text_or_nothing(served: Served, two) -
     api.close()
 
 
+TABS = ("Control", "Model", "Trajectory", "Plotting", "Valve Test", "Study", "Series")
 # the observer's own inputs: the period calculator and the run history's picker change nothing shared
 OBSERVER_MAY_USE = {"Free-oscillation period (s)", "Run"}
 CONTROLLING_BUTTONS = {"Control": ("Start", "Stop", "Reset"),
                        "Model": ("Identify", "Cancel identification", "Use as model"),
                        "Valve Test": ("Start valve test", "Leak test", "Run calibration", "Start rig check",
                                       "Confirm and run this step", "Skip this step"),
-                       "Study": ("Run stiffness sweep", "Cancel sweep")}
+                       "Study": ("Run stiffness sweep", "Cancel sweep"),
+                       "Series": ("Start series", "Cancel series", "Resume series")}
 FOLDED = {"Model": "Identify from runs", "Valve Test": "Rig check"}
 
 
@@ -206,7 +208,7 @@ def test_an_observer_disturbs_no_one_and_reads_who_has_control(served: Served, t
     # every field of every tab is disabled for him (the Control tab's duration was missed: one key in two tabs)
     ada.get_by_role("tab", name="Trajectory").click()
     ada.get_by_label("Duration (s)", exact=True).fill("4")
-    for tab in ("Control", "Model", "Trajectory", "Plotting", "Valve Test", "Study"):
+    for tab in TABS:
         bob.get_by_role("tab", name=tab).click()
         enabled = bob.evaluate("""() => [...document.querySelectorAll('[role=tabpanel]:not([style*="display: none"]) input')]
             .filter(i => !i.disabled && i.type !== 'hidden' && i.offsetParent !== null)
@@ -222,6 +224,7 @@ def test_an_observer_disturbs_no_one_and_reads_who_has_control(served: Served, t
             bob.get_by_text(FOLDED[tab], exact=True).click()
         for name in names:
             expect(bob.get_by_role("button", name=name, exact=True)).to_be_disabled()
+    ada.get_by_role("tab", name="Study").click()
     expect(ada.get_by_role("button", name="Run stiffness sweep")).to_be_enabled()
     expect(ada.get_by_role("button", name="Cancel sweep")).to_be_disabled()  # nothing to cancel
 
@@ -311,7 +314,6 @@ def test_a_trip_shows_a_red_banner_with_cause_and_time_until_reset(served: Serve
         expect(page.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
 
 
-TABS = ("Control", "Model", "Trajectory", "Plotting", "Valve Test", "Study")
 ESTOP_ON_TOP = """() => {
     const b = document.getElementById('ppam-estop').getBoundingClientRect();
     const hit = document.elementFromPoint(b.x + b.width / 2, b.y + b.height / 2);
@@ -414,7 +416,7 @@ def test_start_is_refused_while_a_sweep_runs_and_the_sweep_cancels(served: Serve
     ada.get_by_label("Duration (s)", exact=True).fill("60")
     assert wait_config(api, lambda c: c["run"]["duration_s"] == 60)["run"]["duration_s"] == 60
     ada.get_by_role("tab", name="Study").click()
-    text_input(ada, "Frequencies (Hz)").fill("1.5, 1.75, 2, 2.25")
+    ada.get_by_label("Frequencies (Hz)", exact=True).filter(visible=True).fill("1.5, 1.75, 2, 2.25")  # Series has one too
     ada.get_by_label("p_s from (Nm)").fill("6")
     ada.get_by_label("p_s to (Nm)").fill("52")
     ada.get_by_label("p_s step (Nm)").fill("1")
