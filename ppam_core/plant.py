@@ -55,6 +55,13 @@ def joint_torque_nm(p1_bar: float, p2_bar: float, t1: float, t2: float) -> float
 
 
 @kernel(inline="always")
+def exhausts_through_silencer(n_exhaust_valves: float, prm: PlantParams) -> float:
+    """Open exhaust valves (in nominal valves, 2 per exhaust signal) as the muscle's outlet: its
+    exhaust_valve_scale x as many valves, through its silencer (iso6358.through_series_conductance)."""
+    return through_series_conductance(n_exhaust_valves * prm.exhaust_valve_scale, prm.valve_over_silencer_c)
+
+
+@kernel(inline="always")
 def valve_counts(signals, prm: PlantParams) -> tuple[float, float, float, float]:
     """(inlets of muscle 1, its exhausts, inlets of muscle 2, its exhausts) in nominal valves: the
     open outlet valves (each exhaust signal driving exhaust_valve_scale x 2 of them) through the
@@ -63,8 +70,8 @@ def valve_counts(signals, prm: PlantParams) -> tuple[float, float, float, float]
     switch, so `advance` evaluates them once per command, not per stage."""
     n_in1, n_ex1 = conductance_weighted_counts(signals, prm.valve_c_scale, 1)
     n_in2, n_ex2 = conductance_weighted_counts(signals, prm.valve_c_scale, 2)
-    n_ex1 = through_series_conductance(n_ex1 * prm.exhaust_valve_scale, prm.valve_over_silencer_c)
-    n_ex2 = through_series_conductance(n_ex2 * prm.exhaust_valve_scale, prm.valve_over_silencer_c)
+    n_ex1 = exhausts_through_silencer(n_ex1, prm)
+    n_ex2 = exhausts_through_silencer(n_ex2, prm)
     return n_in1, n_ex1 + prm.leak_valves[0], n_in2, n_ex2 + prm.leak_valves[1]
 
 

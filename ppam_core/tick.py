@@ -60,7 +60,7 @@ def _record(plant, out, acc, rows, k: int, t_s: float, theta_rad: float, omega_r
     _, t2, _, _, _ = muscle_geometry(theta_rad, prm.joint, 2)
     fill_record(rows[k], t_s, theta_rad, omega_rad_s, p1, p2, joint_torque_nm(p1, p2, t1, t2), out, written)
     if estimate_flows:
-        accumulate_estimated_flows(prm.pneu, p1_abs_bar * 1e5, p2_abs_bar * 1e5, written, period_s, acc)
+        accumulate_estimated_flows(prm, p1_abs_bar * 1e5, p2_abs_bar * 1e5, written, period_s, acc)
 
 
 @kernel()

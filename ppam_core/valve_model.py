@@ -21,7 +21,7 @@ from ppam_core.signals import open_valve_counts
 
 
 def expected_pressure_slope_pa_s(
-    pneu: PneumaticParams, p_abs_pa: float, volume_m3: float, dvolume_m3_s: float,
+    prm: pl.PlantParams, p_abs_pa: float, volume_m3: float, dvolume_m3_s: float,
     n_inlets: float, n_exhausts: float, t_muscle_k: float = T_ATM_K,
 ) -> float:
     """dp/dt of one muscle with the given open-valve counts (3.17, flows by 3.18).
@@ -30,8 +30,10 @@ def expected_pressure_slope_pa_s(
     filling (or venting) slope n r T m_dot / V that a valve test compares against. The air
     temperature in the muscle is not measured: T_sup (293 K) is the thesis's assumption.
     """
+    pneu = prm.pneu
     m_in = inlet_mass_flow_kg_s(pneu, p_abs_pa, n_inlets)
-    m_ex = exhaust_mass_flow_kg_s(pneu, p_abs_pa, t_muscle_k, n_exhausts)  # < 0 below atmosphere
+    n_ex = pl.exhausts_through_silencer(n_exhausts, prm)
+    m_ex = exhaust_mass_flow_kg_s(pneu, p_abs_pa, t_muscle_k, n_ex)  # < 0 below atmosphere
     return float(pressure_rate_pa_s(pneu, p_abs_pa, t_muscle_k, volume_m3, dvolume_m3_s, m_in, m_ex))
 
 
@@ -82,18 +84,19 @@ def apply_leak(
 
 @kernel()
 def accumulate_estimated_flows(
-    pneu: PneumaticParams, p1_abs_pa: float, p2_abs_pa: float, signals, dt_s: float, acc
+    prm: pl.PlantParams, p1_abs_pa: float, p2_abs_pa: float, signals, dt_s: float, acc
 ) -> None:
     """Air and exergy estimated from measured pressures and the valve signals, added to
     acc = (air_in1, air_ex1, air_in2, air_ex2, x_in1, x_ex1, x_in2, x_ex2) over dt_s.
 
     For a card that measures no flow: the ISO 6358 model at the measured pressure, air
     assumed at 293 K (the same layout as the plant's accumulators)."""
+    pneu = prm.pneu
     for k in range(2):
         p = p1_abs_pa if k == 0 else p2_abs_pa
         n_in, n_ex = open_valve_counts(signals, k + 1)
         m_in = inlet_mass_flow_kg_s(pneu, p, n_in)
-        m_ex = exhaust_mass_flow_kg_s(pneu, p, T_ATM_K, n_ex)
+        m_ex = exhaust_mass_flow_kg_s(pneu, p, T_ATM_K, pl.exhausts_through_silencer(n_ex, prm))
         x_in, x_out = exergy_rates_w(pneu, p, T_ATM_K, m_in, m_ex)
         acc[2 * k] += m_in * dt_s
         # air drawn in (m_ex < 0) is in neither air in nor air out (SPEC §5); this layout has no slot for it
@@ -103,7 +106,7 @@ def accumulate_estimated_flows(
 
 
 def pressure_after_s(
-    pneu: PneumaticParams, p_abs_pa: float, volume_m3: float, open_s: float, n_inlets: float, n_exhausts: float,
+    prm: pl.PlantParams, p_abs_pa: float, volume_m3: float, open_s: float, n_inlets: float, n_exhausts: float,
     step_s: float = 1e-3,
 ) -> float:
     """Pressure of a muscle at constant volume after its valves were open for open_s (3.17 with
@@ -111,7 +114,7 @@ def pressure_after_s(
     passes the pressure limit (the slope falls as the muscle fills, so a linear guess overshoots)."""
     p = p_abs_pa
     for _ in range(int(round(open_s / step_s))):
-        p += expected_pressure_slope_pa_s(pneu, p, volume_m3, 0.0, n_inlets, n_exhausts) * step_s
+        p += expected_pressure_slope_pa_s(prm, p, volume_m3, 0.0, n_inlets, n_exhausts) * step_s
     return p
 
 

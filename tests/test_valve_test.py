@@ -39,7 +39,7 @@ def test_expected_slope_is_n_r_t_mdot_over_v_for_a_closed_muscle_filling():
     pn = RP.plant.pneu
     v, _ = muscle_volume_m3(0.0, RP.plant.joint, 1)
     mdot = valve_mass_flow_kg_s(pn.supply_pa, 293.0, 2e5, pn.valve_c_m3_s_pa, pn.valve_b, RHO0)
-    assert expected_pressure_slope_pa_s(pn, 2e5, v, 0.0, 1.0, 0.0) == pytest.approx(pn.n * R_AIR * 293.0 * mdot / v)
+    assert expected_pressure_slope_pa_s(RP.plant, 2e5, v, 0.0, 1.0, 0.0) == pytest.approx(pn.n * R_AIR * 293.0 * mdot / v)
 
 
 def test_an_open_exhaust_on_a_muscle_below_the_atmosphere_fills_it_from_the_atmosphere():
@@ -48,7 +48,23 @@ def test_an_open_exhaust_on_a_muscle_below_the_atmosphere_fills_it_from_the_atmo
     v, _ = muscle_volume_m3(0.0, RP.plant.joint, 1)
     mdot = valve_mass_flow_kg_s(pn.atm_pa, 293.0, 0.8e5, pn.valve_c_m3_s_pa, pn.valve_b, RHO0)
     assert mdot > 0.0
-    assert expected_pressure_slope_pa_s(pn, 0.8e5, v, 0.0, 0.0, 2.0) == pytest.approx(pn.n * R_AIR * 293.0 * 2 * mdot / v)
+    assert expected_pressure_slope_pa_s(RP.plant, 0.8e5, v, 0.0, 0.0, 2.0) == pytest.approx(pn.n * R_AIR * 293.0 * 2 * mdot / v)
+
+
+def test_a_silencer_slows_the_expected_venting_like_the_plants_exhaust() -> None:
+    """The valve test's expectation and the card's flow estimate go through the same outlet as the
+    plant (plant.exhausts_through_silencer): with a silencer of the valve pair's conductance the
+    pair vents like sqrt(1/2) of itself (1/C^2 = 1/(2C)^2 + 1/(2C)^2)."""
+    from ppam_core.config import with_updates
+    from ppam_core.params import resolve
+
+    cfg = with_updates(CFG, {"model": {"pneumatics": {"exhaust_silencer_c": 2 * CFG.model.pneumatics.valve_c}}})
+    quiet = resolve(cfg).plant
+    v, _ = muscle_volume_m3(0.0, RP.plant.joint, 1)
+    open_pair = expected_pressure_slope_pa_s(RP.plant, 2.5e5, v, 0.0, 0.0, 2.0)
+    assert expected_pressure_slope_pa_s(quiet, 2.5e5, v, 0.0, 0.0, 2.0) == pytest.approx(open_pair / 2 ** 0.5)
+    assert expected_pressure_slope_pa_s(quiet, 2.5e5, v, 0.0, 1.0, 0.0) == \
+        expected_pressure_slope_pa_s(RP.plant, 2.5e5, v, 0.0, 1.0, 0.0)  # the inlets pass no silencer
 
 
 @pytest.mark.parametrize("p_start_pa", [0.8e5, 1.5e5])

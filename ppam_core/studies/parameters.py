@@ -163,7 +163,7 @@ def exhaust_margin(base: ExperimentConfig, records: np.ndarray) -> ExhaustMargin
     volume, dv = muscle_volume_m3(float(_col(records, "theta_rad")[k]), rp.plant.joint, 1)
     p_abs_pa = (float(_col(records, "p1_bar")[k]) + base.model.pneumatics.atm_bar_abs) * 1e5
     omega = float(_col(records, "omega_rad_s")[k])
-    vent = expected_pressure_slope_pa_s(rp.plant.pneu, p_abs_pa, volume, dv * omega, 0.0, 2.0) * 1e-5
+    vent = expected_pressure_slope_pa_s(rp.plant, p_abs_pa, volume, dv * omega, 0.0, 2.0) * 1e-5
     return ExhaustMargin(float(slope[k]), float(vent), float(_col(records, "p1_bar")[k]))
 
 

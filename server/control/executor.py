@@ -150,7 +150,7 @@ class Executor:
         acc0 = None if rig_acc is None else rig_acc.copy()
         program_acc = program.start(rows, acc0 is None)
         estimate_here = acc0 is None and program_acc is None
-        pneu, joint = program.rp.plant.pneu, program.rp.plant.joint
+        plant, joint = program.rp.plant, program.rp.plant.joint
         fill_torque = not program.records_torque
         gated = program.gated
         closed, safe = io.closed_signals, io.safe_signals
@@ -198,7 +198,7 @@ class Executor:
                     if acc0 is not None:
                         np.subtract(rig_acc, acc0, out=acc_now)
                     elif estimate_here:
-                        accumulate_estimated_flows(pneu, m.p1_abs_bar * 1e5, m.p2_abs_bar * 1e5, written, period_s,
+                        accumulate_estimated_flows(plant, m.p1_abs_bar * 1e5, m.p2_abs_bar * 1e5, written, period_s,
                                                    acc_now)
                         own_calls += 1
                     else:

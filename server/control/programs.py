@@ -44,7 +44,7 @@ def warm_up(rp: ResolvedParams) -> None:
     for b in (2, 1):
         block = tmp[0:b]
         fill_joint_torque_nm(block[:, rec.THETA], block[:, rec.P1], block[:, rec.P2], rp.plant.joint, block[:, rec.TORQUE])
-    accumulate_estimated_flows(rp.plant.pneu, 2e5, 2e5, np.zeros(N_SIGNALS, dtype=np.int64), 0.002, np.zeros(8))
+    accumulate_estimated_flows(rp.plant, 2e5, 2e5, np.zeros(N_SIGNALS, dtype=np.int64), 0.002, np.zeros(8))
     signals = np.zeros(N_SIGNALS, dtype=np.int64)
     gate_signals(signals, signals.copy())  # the interlock's gate
 

@@ -109,7 +109,7 @@ def _slope(t: np.ndarray, y: np.ndarray) -> float:
 def expected_slope_bar_s(rp: ResolvedParams, plan: ValveTestPlan, p_abs_bar: float, theta_rad: float,
                          omega_rad_s: float = 0.0) -> float:
     v, dv = muscle_volume_m3(theta_rad, rp.plant.joint, plan.muscle)
-    return expected_pressure_slope_pa_s(rp.plant.pneu, p_abs_bar * 1e5, v, dv * omega_rad_s, *_open_counts(plan)) * 1e-5
+    return expected_pressure_slope_pa_s(rp.plant, p_abs_bar * 1e5, v, dv * omega_rad_s, *_open_counts(plan)) * 1e-5
 
 
 def _open_counts(plan: ValveTestPlan) -> tuple[float, float]:
@@ -127,7 +127,7 @@ def check_valve_plan(rp: ResolvedParams, plan: ValveTestPlan, theta_rad: float,
     if not atm + 0.2 <= p0 <= limit_bar_abs:
         raise ProcedureRefused(f"valve test start pressure {p0:g} bar abs outside [{atm + 0.2:g}, {limit_bar_abs:g}] bar abs")
     volume = muscle_volume_m3(theta_rad, rp.plant.joint, plan.muscle)[0]
-    p = pressure_after_s(rp.plant.pneu, p0 * 1e5, volume, plan.pulses * plan.pulse_s, *_open_counts(plan)) * 1e-5
+    p = pressure_after_s(rp.plant, p0 * 1e5, volume, plan.pulses * plan.pulse_s, *_open_counts(plan)) * 1e-5
     if p > limit_bar_abs:
         raise ProcedureRefused(f"valve test would reach {p:.2f} bar abs > {limit_bar_abs:g} bar abs: "
                           "use fewer or shorter pulses or a lower start pressure")
