@@ -15,6 +15,9 @@ from ppam_core.studies.inverted import GAIN_TEST_HZ, HOLD_MAX_ERROR_DEG, Inverte
 from ppam_core.studies.parameters import ParametersResult
 from ppam_core.studies.rig_experiments import (
     FIG_4_20_WINDOW_S,
+    SENSOR_NOISE_HZ,
+    SILENCER_HZ,
+    SILENCER_PS_NM,
     SINE_START_S,
     RigExperimentsResult,
 )
@@ -180,6 +183,18 @@ def rig_experiments_markdown(result: RigExperimentsResult) -> str:
         f"in the regime; muscle 1 starts the sine at {i.p1_at_sine_start_bar:.2f} bar gauge where "
         f"{i.p1_required_at_sine_start_bar:.2f} bar is required; all four exhausts of muscle 1 open for "
         f"{i.full_exhaust_s_first_period * 1e3:.0f} ms in the first period.")
+    parts.append(f"### Pressure noise ({SENSOR_NOISE_HZ:g} Hz)\n\n" + _table(
+        ["noise (mbar)", "RMS error (deg)", "valve action (ms/period)", "exergy in (J/period)"],
+        [[f"{c.noise_mbar:g}", _num(c.rms_error_deg, 3), _num(c.valve_total_ms, 0), _num(c.exergy_in_j, 2)]
+         for c in result.sensor_noise]))
+    parts.append(f"### The exhaust silencer and the thesis's remedies ({SILENCER_HZ:g} Hz, p_s = {SILENCER_PS_NM:g} Nm)\n\n"
+                 + _table(["silencer C (Std.l/min/bar)", "outlet valves", "approach p_s (Nm)",
+                           "first period max error (deg)", "all exhausts open, first period (ms)", "RMS error (deg)",
+                           "exergy in (J/period)", "valve action (ms/period)"],
+                          [["none" if c.silencer_c is None else f"{c.silencer_c:g}", str(c.outlet_valves),
+                            f"{c.approach_ps_nm:g}", _num(c.first_period_max_error_deg, 2),
+                            _num(c.full_exhaust_s_first_period * 1e3, 0), _num(c.regime_rms_error_deg, 3),
+                            _num(c.exergy_in_j, 2), _num(c.valve_total_ms, 0)] for c in result.silencer]))
     return "\n\n".join(parts)
 
 
