@@ -83,7 +83,8 @@ def test_rig_experiments_write_json_markdown_and_every_figure(study, tmp_path):
     paths = write_study("rig-experiments", study, tmp_path)
     names = {p.name for p in paths}
     assert {"rig-experiments.json", "rig-experiments.md", "fig_4_15_unfiltered_velocity.png",
-            "fig_4_16_filtered_velocity.png", "fig_4_18_initial_trajectory.png", "fig_4_19_optimal_ps.png",
+            "fig_4_16_filtered_velocity.png", "fig_4_17_tracking.png", "fig_4_18_initial_trajectory.png",
+            "fig_4_19_optimal_ps.png",
             "fig_4_20_valve_action.png", "fig_4_21_free_swing.png"} <= names
     for p in paths:
         if p.suffix == ".png":

@@ -413,10 +413,36 @@ def _velocity_figure(result: RigExperimentsResult, k: int, title: str, path: Pat
     return _save(fig, path)
 
 
+def _tracking_figure(result: RigExperimentsResult, path: Path) -> Path:
+    """Figure 4.17: the tracking experiment of Figure 4.16 (1.75 Hz, p_s 14 Nm, filtered velocity,
+    retuned gains) from the approach on: measured and desired angle, muscle 1's pressure; the
+    first period tracks worst, its muscle deflating too slowly (L1446)."""
+    case = result.velocity[2]
+    rec = result.records["velocity_2"]
+    t = _from_sine_start(rec)
+    keep = (t >= -0.5) & (t <= 3.0)
+    fig, (ax_a, ax_p) = _subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax_a.plot(t[keep], np.degrees(col(rec, "theta_rad")[keep]), label="measured")
+    ax_a.plot(t[keep], np.degrees(col(rec, "theta_des_rad")[keep]), "k--", label="desired")
+    ax_a.set_ylabel("joint angle θ (deg)")
+    ax_p.plot(t[keep], col(rec, "p1_bar")[keep] + 1.0, label="measured")
+    ax_p.plot(t[keep], col(rec, "p1_des_bar")[keep] + 1.0, "--", label="required")
+    ax_p.set_ylabel("muscle 1 p (bar abs)")
+    ax_p.set_xlabel("time from the sine start (s)")
+    for ax in (ax_a, ax_p):
+        ax.axvline(0.0, color="grey", ls=":", lw=1)
+        ax.grid(True, alpha=0.3)
+        _legend_in_headroom(ax)
+    ax_a.set_title(f"Figure 4.17: measured and desired joint angle and muscle 1's pressure, 1.75 Hz, p_s 14 Nm\n"
+                   f"({case.label}, kp {case.kp:g}, kd {case.kd:g})", fontsize=10)
+    return _save(fig, path)
+
+
 def rig_experiment_figures(result: RigExperimentsResult, out: Path) -> list[Path]:
     paths = [
         _velocity_figure(result, 0, "Figure 4.15", out / "fig_4_15_unfiltered_velocity.png"),
         _velocity_figure(result, 2, "Figure 4.16", out / "fig_4_16_filtered_velocity.png"),
+        _tracking_figure(result, out / "fig_4_17_tracking.png"),
     ]
 
     rec = result.records[f"fig_4_20_ps{result.valve_windows[0].ps_nm:g}"]
