@@ -111,3 +111,11 @@ def test_wide_table_4_4_levels_below_2_5_bar_flatten_the_1_5_hz_valley(base):
           for name, cfg in (("4.4", rig), ("tight", tight)) for ps in (14.0, 22.0)}
     assert ex[("tight", 14.0)] < 0.7 * ex[("tight", 22.0)]
     assert ex[("4.4", 14.0)] > 1.5 * ex[("tight", 14.0)]
+
+
+def test_the_chirp_with_online_ps_under_rig_conditions_tracks_better_and_switches_less(study):
+    constant, online = study.chirp
+    assert (constant.ps_mode, online.ps_mode) == ("constant", "online")
+    assert online.rms_error_deg < constant.rms_error_deg
+    assert online.valve_total_ms < constant.valve_total_ms
+    assert online.ps_mean_nm > constant.ps_mean_nm  # the online p_s follows the rising frequency up

@@ -215,6 +215,20 @@ class SilencerCase:
 
 
 @dataclass(frozen=True)
+class RigChirpCase:
+    """The chirp of §4.2.2.2 (1.5 -> 2 Hz) under the rig's conditions, after the initial
+    trajectory: constant p_s against online p_s (L1552: done in simulation only)."""
+
+    label: str
+    ps_mode: str
+    ps_mean_nm: float
+    rms_error_deg: float
+    max_error_deg: float
+    exergy_in_j: float  # per period, over the sweep
+    valve_total_ms: float
+
+
+@dataclass(frozen=True)
 class RigExperimentsResult:
     gains: list[GainTrial]
     kp: float  # the retuned gains
@@ -229,6 +243,7 @@ class RigExperimentsResult:
     initial: InitialTrajectory
     sensor_noise: list[SensorNoiseCase]
     silencer: list[SilencerCase]
+    chirp: list[RigChirpCase]
     records: dict[str, np.ndarray] = field(repr=False)  # plotted runs -> records (COLUMNS)
 
     def to_json(self) -> dict[str, Any]:
@@ -349,6 +364,27 @@ def silencer_cases(rig: ExperimentConfig, ps: float = SILENCER_PS_NM, executor: 
     return cases
 
 
+def rig_chirp_config(rig: ExperimentConfig, ps_mode: str) -> ExperimentConfig:
+    """The chirp of ppam_core.studies.chirp after the rig's initial trajectory (approach, hold)."""
+    from ppam_core.studies import chirp
+
+    return with_updates(chirp.chirp_config(rig, ps_mode), {
+        "run": {"duration_s": SINE_START_S + chirp.DURATION_S},
+        "energy": {"start_s": SINE_START_S + chirp.ENERGY_START_S},
+    })
+
+
+def rig_chirp_cases(rig: ExperimentConfig, executor: Any = None, progress: ProgressFn | None = None
+                    ) -> list[RigChirpCase]:
+    from ppam_core.studies.chirp import case_label
+
+    modes = ("constant", "online")
+    pts = map_tasks(executor, SIMULATIONS, [SimTask(rig_chirp_config(rig, m)) for m in modes], progress)
+    return [RigChirpCase(case_label(m, 0.0), m, pt.ps_mean_nm, pt.rms_error_deg, pt.max_error_deg,
+                         pt.total("exergy_in_j"), pt.total("valve_in_ms") + pt.total("valve_out_ms"))
+            for m, pt in zip(modes, pts, strict=True)]
+
+
 def run_rig_experiments(
     base: ExperimentConfig,
     gain_kp: Sequence[float] = GAIN_KP,
@@ -425,10 +461,11 @@ def run_rig_experiments(
     optimum = {o.frequency_hz: o.ps_optimal_exergy_nm for o in optima if o.amplitude_deg == 5.0}
     noise = sensor_noise_cases(rig, optimum.get(SENSOR_NOISE_HZ), executor, progress)
     silencer = silencer_cases(rig, SILENCER_PS_NM, executor, progress)
+    chirp = rig_chirp_cases(rig, executor, progress)
     return RigExperimentsResult(
         gains=trials, kp=chosen.kp, kd=chosen.kd, untuned_kp=untuned[0], untuned_kd=untuned[1],
         table45=[o for o in optima if o.amplitude_deg == 5.0],
         amplitudes=[o for o in optima if o.frequency_hz == AMPLITUDE_HZ],
         valve_windows=windows, free_swings=swings, velocity=velocity, initial=initial, sensor_noise=noise,
-        silencer=silencer, records=records,
+        silencer=silencer, chirp=chirp, records=records,
     )

@@ -195,6 +195,10 @@ def rig_experiments_markdown(result: RigExperimentsResult) -> str:
                             f"{c.approach_ps_nm:g}", _num(c.first_period_max_error_deg, 2),
                             _num(c.full_exhaust_s_first_period * 1e3, 0), _num(c.regime_rms_error_deg, 3),
                             _num(c.exergy_in_j, 2), _num(c.valve_total_ms, 0)] for c in result.silencer]))
+    parts.append("### The chirp (1.5 → 2 Hz) with constant and online p_s, under the rig's conditions\n\n" + _table(
+        ["p_s", "mean p_s (Nm)", "RMS error (deg)", "max error (deg)", "exergy in (J/period)", "valve action (ms/period)"],
+        [[c.label, _num(c.ps_mean_nm, 1), _num(c.rms_error_deg, 3), _num(c.max_error_deg, 2), _num(c.exergy_in_j, 2),
+          _num(c.valve_total_ms, 0)] for c in result.chirp]))
     return "\n\n".join(parts)
 
 
