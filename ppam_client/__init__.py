@@ -21,7 +21,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import httpx
 import numpy as np
@@ -143,14 +143,39 @@ class Lab:
 
 
 @dataclass
-class Run:
+class _Stored:
+    """A run or a series as the service last described it; `refresh()` asks again."""
+
     lab: Lab
     id: int
     doc: dict
+    _path: ClassVar[str] = ""  # the resource, e.g. "/api/runs"
+    _terminal: ClassVar[tuple[str, ...]] = ()
+    _poll_s: ClassVar[float] = 0.5
 
     @property
     def status(self) -> str:
         return self.doc["status"]
+
+    def refresh(self) -> Any:
+        self.doc = self.lab._json("GET", f"{self._path}/{self.id}")
+        return self
+
+    def wait(self, timeout_s: float | None = None) -> Any:
+        """Until it has ended (or TimeoutError after `timeout_s`)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while self.refresh().status not in self._terminal:
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"{self._path.rsplit('/', 1)[-1]} {self.id} still {self.status} after {timeout_s} s")
+            time.sleep(self._poll_s)
+        return self
+
+
+@dataclass
+class Run(_Stored):
+    _path = "/api/runs"
+    _terminal = TERMINAL_RUN
+    _poll_s = 0.2
 
     @property
     def summary(self) -> dict | None:
@@ -159,18 +184,6 @@ class Run:
     @property
     def events(self) -> list[dict]:
         return self.doc.get("events", [])
-
-    def refresh(self) -> Run:
-        self.doc = self.lab._json("GET", f"/api/runs/{self.id}")
-        return self
-
-    def wait(self, timeout_s: float | None = None, poll_s: float = 0.2) -> Run:
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while self.refresh().status not in TERMINAL_RUN:
-            if deadline is not None and time.monotonic() > deadline:
-                raise TimeoutError(f"run {self.id} still {self.status} after {timeout_s} s")
-            time.sleep(poll_s)
-        return self
 
     def stop(self) -> None:
         self.lab.take_control()
@@ -201,14 +214,9 @@ class Run:
 
 
 @dataclass
-class Series:
-    lab: Lab
-    id: int
-    doc: dict
-
-    @property
-    def status(self) -> str:
-        return self.doc["status"]
+class Series(_Stored):
+    _path = "/api/series"
+    _terminal = TERMINAL_SERIES
 
     @property
     def optimum(self) -> dict | None:
@@ -220,18 +228,6 @@ class Series:
 
     def runs(self) -> list[Run]:
         return [self.lab.get_run(r["run_id"]) for r in self.doc["runs"]]
-
-    def refresh(self) -> Series:
-        self.doc = self.lab._json("GET", f"/api/series/{self.id}")
-        return self
-
-    def wait(self, timeout_s: float | None = None, poll_s: float = 0.5) -> Series:
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while self.refresh().status not in TERMINAL_SERIES:
-            if deadline is not None and time.monotonic() > deadline:
-                raise TimeoutError(f"series {self.id} still {self.status} after {timeout_s} s")
-            time.sleep(poll_s)
-        return self
 
     def cancel(self) -> None:
         self.lab.take_control()

@@ -162,15 +162,21 @@ def _import_figures() -> None:
     import server.studies.figures  # noqa: F401
 
 
-def _identification_study(args: argparse.Namespace, cfg: ExperimentConfig) -> int:
+def _hidden_truth(args: argparse.Namespace):
+    """The study's hidden truth (--truth, validated like a configuration) and its --out DIR, both required."""
     from ppam_core.config import read_toml_text
     from ppam_core.truth import parse_truth
-    from server.studies.identification_study import run_identification_study, write_study_output
 
     if args.truth is None or args.out is None:
-        raise ConfigError(["study identification needs --truth TRUTH.toml (the simulated rig's plant) and --out DIR"])
+        raise ConfigError([f"study {args.name} needs --truth TRUTH.toml (the simulated rig's plant) and --out DIR"])
     source = f"--truth {args.truth}"
-    truth = parse_truth(read_toml_text(args.truth, source), source)
+    return parse_truth(read_toml_text(args.truth, source), source)
+
+
+def _identification_study(args: argparse.Namespace, cfg: ExperimentConfig) -> int:
+    from server.studies.identification_study import run_identification_study, write_study_output
+
+    truth = _hidden_truth(args)
     started = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
     with open_executor(args.workers, args.dask) as executor, progress_bar(args.name) as progress:
@@ -188,15 +194,10 @@ def _identification_study(args: argparse.Namespace, cfg: ExperimentConfig) -> in
 
 
 def _closed_loop_study(args: argparse.Namespace, cfg: ExperimentConfig) -> int:
-    from ppam_core.config import read_toml_text
     from ppam_core.studies.grids import TABLE_4_5_FREQUENCIES_HZ
-    from ppam_core.truth import parse_truth
     from server.studies.closed_loop import closed_loop_markdown, run_closed_loop, write_closed_loop
 
-    if args.truth is None or args.out is None:
-        raise ConfigError(["study closed-loop needs --truth TRUTH.toml (the simulated rig's plant) and --out DIR"])
-    source = f"--truth {args.truth}"
-    truth = parse_truth(read_toml_text(args.truth, source), source)
+    truth = _hidden_truth(args)
     started = time.perf_counter()
     with open_executor(args.workers, args.dask) as executor:
         result = run_closed_loop(truth, cfg, args.out, list(args.frequencies or TABLE_4_5_FREQUENCIES_HZ),

@@ -8,6 +8,7 @@ from collections import OrderedDict
 from typing import Any
 
 from ppam_core.config import ConfigError
+from server.runs.series_store import SeriesRecord, SeriesRun
 from server.runs.storage import RunStore
 from server.series.document import series_document
 from server.series.plan import SeriesPlan, plan_from_body
@@ -45,15 +46,20 @@ def _read(svc: LabService) -> RunStore:
         raise NotFound("no series yet") from None
 
 
-def get_series(svc: LabService, series_id: int) -> dict[str, Any]:
+def _stored(svc: LabService, series_id: int) -> tuple[SeriesRecord, list[SeriesRun], dict]:
+    """The series' record, its runs and their times, read on a private connection; NotFound."""
     st = _read(svc)
     try:
         rec = st.get_series(series_id)
         if rec is None:
             raise NotFound(f"no series {series_id}")
-        return series_document(rec, st.series_runs(series_id), st.series_run_times(series_id))
+        return rec, st.series_runs(series_id), st.series_run_times(series_id)
     finally:
         st.close()
+
+
+def get_series(svc: LabService, series_id: int) -> dict[str, Any]:
+    return series_document(*_stored(svc, series_id))
 
 
 def list_series(svc: LabService, limit: int = 100) -> list[dict[str, Any]]:
@@ -88,14 +94,7 @@ def resume_series(svc: LabService, series_id: int, who: Principal) -> None:
 
 def series_result(svc: LabService, series_id: int) -> dict[str, Any]:
     """The result document with its offline curves (simulated once per change of the series)."""
-    st = _read(svc)
-    try:
-        rec = st.get_series(series_id)
-        if rec is None:
-            raise NotFound(f"no series {series_id}")
-        runs = st.series_runs(series_id)
-    finally:
-        st.close()
+    rec, runs, _ = _stored(svc, series_id)
     key = (series_id, rec.updated, len(runs))
     with _results_lock:
         if key in _results:
