@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from test_plant_keys import _pressure_rate_pa_s as _rate
 
-from ppam_core import plant as pl
 from ppam_core.config import load_config
 from ppam_core.iso6358 import through_series_conductance
 from ppam_core.params import plant_params
@@ -18,15 +18,6 @@ from ppam_core.simulate import simulate
 STEP_S = 50e-6
 EXHAUSTS_1 = [0, 0, 1, 1, 0, 0, 0, 0]  # muscle 1's two exhaust signals: its 4 outlet valves
 INLETS_1 = [1, 1, 0, 0, 0, 0, 0, 0]
-
-
-def _rate(sets: list[str], signals: list[int], p_gauge_bar: float) -> float:
-    """dp1/dt over 0.5 ms from rest at theta = 0."""
-    prm = plant_params(load_config(None, sets))
-    plant = pl.Plant(prm, pl.initial_state(prm, 0.0, p_gauge_bar, p_gauge_bar), STEP_S, 0.0)
-    p0 = plant.y[pl.P1]
-    plant.advance(np.array(signals), 0.0005)
-    return (plant.y[pl.P1] - p0) / 0.0005
 
 
 def test_series_conductances_combine_by_the_inverse_squares():
