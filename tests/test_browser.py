@@ -12,7 +12,8 @@ from pathlib import Path
 import httpx
 import pytest
 from browser_session import canvas_png, outcome, shot
-from serve_process import TOKEN, Served, wait_status
+from playwright.sync_api import expect
+from serve_process import AUTH, TOKEN, Served, fresh_service, wait_status
 
 from ppam_core.config import load_config
 from ppam_core.params import calculated_ps_for
@@ -157,3 +158,31 @@ def test_rig_check_panel_walks_the_steps_and_stores_the_table(served: Served, pa
     checks = {c["name"]: c for c in table["detail"]["checks"]}
     assert checks["encoder direction"]["pass"] and checks["pressure 2 (simulated)"]["pass"]
     assert checks["m1_inlet_a"]["detail"] == "skipped by the operator"
+
+
+def test_identify_says_what_it_has_done_and_cancels(served: Served, page) -> None:
+    """In the operator's browser, on a 6 s run: the progress line counts the fit's
+    iterations and replays (a share of the iteration limit crept, then jumped from 7 % to 100 %);
+    Cancel identification stops the fit, nothing identified, and is disabled again."""
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as op:
+        fresh_service(op)  # the lease the token's, the rig idle
+        run_id = op.post("/api/runs", json={"run": {"duration_s": 6.0}}).json()["id"]
+        assert wait_status(op, run_id, ("done", "aborted", "failed"))["status"] == "done"
+    assert page.request.post(served.url + "/api/lease", data={"force": True}).ok
+    page.get_by_role("tab", name="Model").click()
+    page.get_by_text("Identify from runs", exact=True).click()
+    page.get_by_label("Runs to fit", exact=True).fill(str(run_id))
+    for key in ("m1_kg", "friction_nms", "force_scale", "polytropic_n"):
+        page.get_by_label(key, exact=True).check()
+    cancel = page.get_by_role("button", name="Cancel identification")
+    expect(cancel).to_be_disabled()  # nothing to cancel yet
+    page.get_by_role("button", name="Identify", exact=True).click()
+    progress = page.get_by_text(re.compile(r"Identifying: iteration \d+ \(it stops on convergence, at most 30\), \d+ replays"))
+    refused = page.get_by_text(re.compile(r"^Identify: (refused|failed|invalid input)"))
+    progress.or_(refused).first.wait_for()
+    assert not refused.count(), page.locator(".mantine-Notification-root").all_inner_texts()
+    cancel.click()
+    page.get_by_text(re.compile(r"Identification cancelled after \d+ replays .*: nothing identified\.")).wait_for()
+    expect(cancel).to_be_disabled()
+    expect(page.get_by_role("button", name="Use as model")).to_be_disabled()
+    assert httpx.get(served.url + "/api/health", timeout=30.0).json()["web_activity"] is None
