@@ -129,6 +129,11 @@ def test_operator_session_end_to_end(served: Served, op: httpx.Client, page, tmp
     page.get_by_text("least exergy at").wait_for(timeout=90_000)
     page.locator(".u-title", has_text="Inlet exergy per period").wait_for()
     shot(page, "07_study")
+    # a new sweep clears the last one's curves as it starts (a cancelled sweep kept them under its words)
+    page.get_by_role("button", name="Run stiffness sweep").click()
+    page.get_by_text("Running 3 simulations...").wait_for()
+    assert page.locator(".u-title", has_text="Inlet exergy per period").count() == 0
+    page.get_by_text("least exergy at").wait_for(timeout=90_000)
 
     page.get_by_role("tab", name="Plotting").click()
     shot(page, "08_dashboard")
