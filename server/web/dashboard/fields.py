@@ -2,18 +2,20 @@
 
 viser's `server.gui` is shared by every browser: an input made there shows one browser's
 typing in all of them. So the tabs only *declare* their inputs (`Form.number`, `.checkbox`,
-`.dropdown`, `.local`): where they go (the container open at the declaration) and in which
-order. When a browser connects, `Form.build` makes that browser's own handles with
-`client.gui`, nested in the shared tabs and folders, as a `FormView`.
+`.dropdown`, `.local`, `.local_number`) and the buttons of controlling actions (`.button`):
+where they go (the container open at the declaration) and in which order. When a browser
+connects, `Form.build` makes that browser's own handles with `client.gui`, nested in the shared
+tabs and folders, as a `FormView`.
 
 Rules:
-- Only the control-lease holder's edits are applied. Mantine number inputs report every
-  keystroke, so a change is checked after a short pause (DEBOUNCE_S): a valid value becomes the
+- Only the control-lease holder's edits are applied. Inputs report every keystroke, so a
+  change is checked after a short pause (DEBOUNCE_S): a valid value becomes the
   configuration at once (GET /api/config shows it); a refused one reverts to the applied value,
   with the reason beside the field (and a notification).
 - An observer's inputs are disabled and follow the applied configuration live; an edit that
-  reaches the server anyway (a race with a take-over) is reverted, never applied. So are the
-  buttons of controlling actions (`Form.button`), each folder's with a line saying who has control.
+  reaches the server anyway (a race with a take-over) is reverted, never applied. The buttons of
+  controlling actions are disabled for them too, each folder's with a line saying who has
+  control, and for everyone while their action is not possible (`available`).
 - A configuration change mirrored into the forms leaves alone an input that holds typing not yet
   applied, until its own apply or refusal; losing the control lease drops that typing.
 - Start reads the holder's inputs again and validates the whole configuration, so no half-typed
