@@ -147,9 +147,9 @@ def log_in(browser, url: str, name: str, viewport: dict | None = None):
 
 
 def text_input(page, label: str):
-    """A viser text input by its label. viser 1.1.1's text inputs carry a `for` that is not their
-    input's id (numbers and check boxes are linked), so get_by_label cannot find them: the input in
-    the label's row."""
+    """A viser text input by its label: the input in the label's row. (viser 1.1.1's text inputs
+    carry a `for` that is not their input's id; the dashboard's page links them, so get_by_label
+    finds them too once its script has run.)"""
     row = page.locator(".mantine-Flex-root").filter(has=page.locator("label", has_text=re.compile(f"^{re.escape(label)}$")))
     return row.last.locator("input")
 
