@@ -39,6 +39,10 @@ def test_rig_check_passes_on_a_healthy_simulated_rig_and_stores_its_table(tmp_pa
                          "e-stop input (simulated)", "encoder direction", "encoder counts per revolution"]
     assert names[6:] == list(SIGNAL_NAMES)
     assert all(set(c) == {"name", "pass", "detail"} for c in doc["checks"])
+    steps = doc["steps"]  # each step timed like a run: its stored run's loop summary
+    assert [s["step"] for s in steps] == ["channels", "swing"] + ["valve"] * len(SIGNAL_NAMES)
+    assert all({"ticks", "missed", "jitter_p99_s", "compute_p99_s"} <= set(s["loop"]) and s["loop"]["ticks"] > 0
+               for s in steps)
     (event,) = [e for e in RunStore.in_dir(tmp_path, readonly=True).events(None) if e.kind == "rig_check"]
     assert event.detail["pass"] is True and event.detail["checks"] == doc["checks"]
 

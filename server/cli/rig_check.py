@@ -49,15 +49,19 @@ def cmd_rig_check(args: argparse.Namespace) -> int:
         _print(args, doc, table(doc, args.backend) + "\n  (the device does not match the channel map: no step was run)")
         return 1
     svc = _service(args)
+    timed: list[dict] = []  # each step's stored run and its loop summary (ticks, missed, jitter, compute)
     try:
         for step in steps(args.swing_deg, args.record_s):
             if step.needs_confirmation and not args.yes and not _ask(step.prompt):
                 checks.append({"name": step.signal or "encoder swing", "pass": False, "detail": "skipped by the operator"})
                 continue
             checks += svc.rig_check(step.kind, step.signal, swing_deg=args.swing_deg, record_s=args.record_s, config=cfg)
+            (stored,) = svc.writer.call("list_runs", 1)  # the step's ticks, just stored as a run of its kind
+            timed.append({"step": step.kind, "signal": step.signal, "run_id": stored.id, "loop": stored.loop})
         doc = svc.record_rig_check(checks)
     finally:
         svc.shutdown()
+    doc = {**doc, "steps": timed}
     _print(args, doc, table(doc, args.backend))
     return 0 if doc["pass"] else 1
 
