@@ -480,7 +480,7 @@ class RigService:
             # the first tick to run with them (give or take the one in progress): the run's record
             # of the gains actually used (docs/reliability.md, "gain changes")
             tick = self.heartbeat.tick
-            t_s = self._run_time_s()
+            t_s = tick * self._config.controller.sample_time_s  # the same tick: the loop runs on meanwhile
         self._config = self._config.model_copy(update={"controller": self._config.controller.model_copy(
             update={"kp": c.kp, "kd": c.kd, "ki": c.ki})})
         detail = {"kp": c.kp, "kd": c.kd, "ki": c.ki} | ({} if tick is None else {"tick": tick})

@@ -208,8 +208,7 @@ class RunStore(SeriesTables):
                     stop = stop_from_legacy(status, None if summary is None else json.loads(summary))
                     self._db.execute("UPDATE runs SET stop = ? WHERE id = ?", (json.dumps(stop), run_id))
             self._db.commit()
-        self._stop_column = "stop" if "stop" in {r[1] for r in self._db.execute("PRAGMA table_info(runs)")} \
-            else "NULL"  # a read-only look at a database from before stop documents
+        self._stop_column: str | None = None  # found at the first read (the writer may still be creating the tables)
 
     @classmethod
     def in_dir(cls, data_dir: Path | str, readonly: bool = False) -> RunStore:
@@ -259,15 +258,24 @@ class RunStore(SeriesTables):
         )
         self._db.commit()
 
-    def _select(self) -> str:
+    def _select(self) -> str | None:
+        """The runs query, None while the runs table does not exist yet (a read-only look at a file
+        its writer is still creating); `stop` read as NULL from a database from before stop documents."""
+        if self._stop_column is None:
+            columns = {r[1] for r in self._db.execute("PRAGMA table_info(runs)")}
+            if not columns:
+                return None
+            self._stop_column = "stop" if "stop" in columns else "NULL"
         return f"SELECT id, created, ended, backend, config, versions, status, summary, loop, {self._stop_column} FROM runs"
 
     def get_run(self, run_id: int) -> RunRecord | None:
-        row = self._db.execute(self._select() + " WHERE id = ?", (run_id,)).fetchone()
+        query = self._select()
+        row = None if query is None else self._db.execute(query + " WHERE id = ?", (run_id,)).fetchone()
         return None if row is None else _run(row)
 
     def list_runs(self, limit: int = 100) -> list[RunRecord]:
-        rows = self._db.execute(self._select() + " ORDER BY id DESC LIMIT ?", (limit,)).fetchall()
+        query = self._select()
+        rows = [] if query is None else self._db.execute(query + " ORDER BY id DESC LIMIT ?", (limit,)).fetchall()
         return [_run(r) for r in rows]
 
     def abort_unfinished(self, reason: str) -> list[int]:
