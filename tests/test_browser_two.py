@@ -120,32 +120,28 @@ def test_a_number_field_applies_its_whole_text_or_nothing(served: Served, two) -
         ada.get_by_role("tab", name=tab).click()
         fields[label] = ada.get_by_label(label, exact=True)
         fields[label].wait_for()
-    applied = (start["controller"]["kp"], start["run"]["duration_s"])
-    for typed, reason in TYPED:
-        for label, tab in tabs.items():
-            ada.get_by_role("tab", name=tab).click()
+    read = {"kp (1/s^2)": lambda c: c["controller"]["kp"], "Duration (s)": lambda c: c["run"]["duration_s"]}
+    applied = {label: get(start) for label, get in read.items()}
+    for label, tab in tabs.items():  # each field through every text, on its own tab
+        ada.get_by_role("tab", name=tab).click()
+        for typed, reason in TYPED:
             fields[label].fill(typed)
-        for label, tab in tabs.items():
-            ada.get_by_role("tab", name=tab).click()
             if reason is None:  # applied (or refused by its range) and shown as the number applied
                 shown = {"kp (1/s^2)": "1000" if typed == "1e3" else "5", "Duration (s)": "5", "p_s from (Nm)": typed}
                 expect(fields[label]).to_have_value(shown[label])
-                continue
-            message = ada.get_by_text(f"Not applied: {reason}", exact=True).filter(visible=True)
-            expect(message).to_be_visible()
-            expect(fields[label]).to_have_value(typed)  # the user's text stays until corrected
-            field_box, message_box = fields[label].bounding_box(), message.bounding_box()
-            assert 0 <= message_box["y"] - (field_box["y"] + field_box["height"]) < 40  # right under it
-        if typed == "1e3":  # the duration's range (at most 600 s) refuses 1000 s, and the field reverts
-            ada.get_by_role("tab", name="Trajectory").click()
-            ada.get_by_text(re.compile(r"Not applied: run\.duration_s = 1000")).filter(visible=True).wait_for()
-        cfg = api.get("/api/config").json()  # an applied number was written back to its field after its apply
-        now = (cfg["controller"]["kp"], cfg["run"]["duration_s"])
-        if reason is not None:  # nothing applied: the configuration holds what it held
-            assert now == applied, typed
-        else:
-            assert now == ((1000.0 if typed == "1e3" else 5.0), 5.0), typed
-        applied = now
+                if typed == "1e3" and label == "Duration (s)":  # its range (at most 600 s) refuses 1000 s: reverted
+                    ada.get_by_text(re.compile(r"Not applied: run\.duration_s = 1000")).filter(visible=True).wait_for()
+            else:
+                message = ada.get_by_text(f"Not applied: {reason}", exact=True).filter(visible=True)
+                expect(message).to_be_visible()
+                expect(fields[label]).to_have_value(typed)  # the user's text stays until corrected
+                field_box, message_box = fields[label].bounding_box(), message.bounding_box()
+                assert 0 <= message_box["y"] - (field_box["y"] + field_box["height"]) < 40  # right under it
+            if label in read:  # an applied number was written back to its field after its apply
+                expected = applied[label] if reason is not None else (1000.0 if typed == "1e3" and label == "kp (1/s^2)"
+                                                                      else 5.0)
+                assert read[label](api.get("/api/config").json()) == expected, (label, typed)
+                applied[label] = expected
 
     # an action reading a field whose text is not a number is refused, naming it; nothing starts
     runs = len(api.get("/api/runs").json())
