@@ -9,20 +9,9 @@ deadline jumps straight to it; anything else takes no time unless the test says 
 
 from __future__ import annotations
 
-from server.control.rt_loop import LoopClock
+from server.control.rt_loop import UnpacedClock
 
 
-class ManualClock(LoopClock):
-    def __init__(self, start_ns: int = 1_000_000_000):
-        super().__init__()
-        self.t_ns = start_ns
-
-    def now_ns(self) -> int:
-        return self.t_ns
-
-    def wait_until_ns(self, deadline_ns: int, spin: bool = True) -> int:
-        self.t_ns = max(self.t_ns, deadline_ns)
-        return self.t_ns
-
+class ManualClock(UnpacedClock):
     def advance_s(self, dt_s: float) -> None:
         self.t_ns += int(round(dt_s * 1e9))

@@ -7,7 +7,6 @@ model's."""
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -36,11 +35,7 @@ def service(data: Path, truth: PlantTruth | None = TRUTH, emit=None) -> RigServi
 
 
 def wait_series(svc: RigService, series_id: int, timeout_s: float = 120.0):
-    deadline = time.monotonic() + timeout_s
-    while svc.activity == "series" or not svc._jobs.empty():
-        assert time.monotonic() < deadline, "the series did not end"
-        time.sleep(0.02)
-    return svc.writer.call("get_series", series_id), svc.writer.call("series_runs", series_id)
+    return svc.wait_series(series_id, timeout_s), svc.writer.call("series_runs", series_id)
 
 
 def grid_plan(values: list[float], repeat: int = 1) -> dict:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import time
 from typing import Any
 
 from ppam_core.config import ConfigError, parse_set
@@ -87,8 +86,7 @@ def cmd_series(args: argparse.Namespace) -> int:
         except Refused as exc:
             print(f"ppam series: refused: {exc}", file=sys.stderr)
             return 3
-        while svc.activity == "series" or svc.pending_jobs():
-            time.sleep(0.05)
+        svc.wait_series(series_id)  # Ctrl-C and SIGTERM run their handler meanwhile
         w = svc.writer
         doc = series_document(w.call("get_series", series_id), w.call("series_runs", series_id),
                               w.call("series_run_times", series_id))

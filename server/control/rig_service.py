@@ -79,7 +79,8 @@ from server.runs.series_store import RESUMABLE
 from server.runs.stop_document import StopDocument, stop_of
 from server.runs.storage import TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
 from server.series.plan import SeriesPlan, plan_from_body
-from server.series.progress import next_run, objective_of, optimum_document, tracking_of
+from server.series.progress import next_run, objective_of, tracking_of
+from server.series.result import optimum_document
 
 # The rig at rest read by a procedure (the rig check's channels and swing, calibration points)
 READ_PERIOD_S = 0.02
@@ -277,10 +278,6 @@ class RigService:
         """What drives the rig now (run, series, valve_test, leak_test, rig_check, calibration), None when idle."""
         return self._activity
 
-    def pending_jobs(self) -> int:
-        """Jobs queued for the loop and not yet begun."""
-        return self._jobs.qsize()
-
     def safety_state(self) -> dict:
         """The rig's state in a few fields (the e-stop listener's GET /state and part of health())."""
         rec = self.interlock.trip_record
@@ -374,7 +371,8 @@ class RigService:
         run of a series ends its series `stopped` (resumable)."""
         if self._run_id is None or self._activity not in ("run", "series"):
             return False
-        self._series_end = self._series_end or "stopped"
+        if self._activity == "series":
+            self._series_end = self._series_end or "stopped"
         self._stop_run.set()
         return True
 
@@ -406,6 +404,15 @@ class RigService:
             self._queue_series(series_id, p)
         self._status("series_queued", series_id=series_id)
         return series_id
+
+    def wait_series(self, series_id: int, timeout_s: float | None = None) -> Any:
+        """Block until the series has ended (its job done); its stored record."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while self._series_id == series_id:
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"series {series_id} still running after {timeout_s} s")
+            time.sleep(0.05)
+        return self.writer.call("get_series", series_id)
 
     def _queue_series(self, series_id: int, plan: SeriesPlan) -> None:
         self._begin("series")
@@ -770,7 +777,8 @@ class RigService:
                 return self._end_series(series_id, plan, self._series_end or "stopped",
                                         self._series_cause("before its next run"))
             cfg = plan.run_config({}, nxt.values)
-            rest = self._rest(plan, cfg)
+            rp = resolve(cfg)
+            rest = self._rest(plan, rp)
             if rest is None:
                 return self._end_series(series_id, plan, self._series_end or "stopped", self._series_cause("at rest"))
             try:
@@ -781,7 +789,7 @@ class RigService:
             with self._lock:
                 self._run_id = run_id
             tag = {"id": series_id, "index": nxt.index, "rest": rest.as_dict()}
-            result = self._execute_run(cfg, resolve(cfg), run_id, series=tag)
+            result = self._execute_run(cfg, rp, run_id, series=tag)
             summary = result["summary"]
             counted = result["stop"]["exit_status"] == "completed"
             w.call("add_series_run", series_id, {
@@ -796,7 +804,7 @@ class RigService:
     def _series_cause(self, where: str, ended_by: str | None = None) -> dict:
         trip = self.interlock.trip_record
         if trip is not None:
-            return {"reason": trip.reason, "detail": f"the rig tripped {where}", **{"trip": trip.detail}}
+            return {"reason": trip.reason, "detail": f"the rig tripped {where}", "trip": trip.detail}
         if self._series_end is not None:
             return {"reason": self._series_end, "detail": f"ended by the operator {where}"}
         return {"reason": ended_by or "stopped", "detail": f"the run ended {ended_by or 'early'} {where}"}
@@ -809,11 +817,11 @@ class RigService:
         return {"series_id": series_id, "status": status, "cause": cause, "optimum": optimum,
                 "n_runs": sum(1 for r in runs if r.counted)}
 
-    def _rest(self, plan: SeriesPlan, cfg: ExperimentConfig) -> Rest | None:
+    def _rest(self, plan: SeriesPlan, rp: ResolvedParams) -> Rest | None:
         """Vent and wait until still, at most plan.rest_s; None when a trip or a stop ended it."""
         if plan.rest_s <= 0.0:
             return Rest(0.0, 0.0, False)
-        program = ProcedureProgram("rest", rest_steps(plan.rest_s, plan.settle_deg, READ_PERIOD_S), resolve(cfg),
+        program = ProcedureProgram("rest", rest_steps(plan.rest_s, plan.settle_deg, READ_PERIOD_S), rp,
                                    READ_PERIOD_S, plan.rest_s + 1.0, self.io, telemetry_every=1)
         try:
             rest, _ = run_procedure(self.executor, program, self._stop_run)

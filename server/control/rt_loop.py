@@ -79,6 +79,22 @@ class LoopClock:
 WALL_CLOCK = LoopClock()
 
 
+class UnpacedClock(LoopClock):
+    """A deadline is reached at once, nothing else moves the time: for a simulated plant, whose time
+    is its ticks, run as fast as the loop computes (studies); tests move it by hand (tests/clocks.py)."""
+
+    def __init__(self, start_ns: int = 1_000_000_000) -> None:
+        super().__init__()
+        self.t_ns = start_ns
+
+    def now_ns(self) -> int:
+        return self.t_ns
+
+    def wait_until_ns(self, deadline_ns: int, spin: bool = True) -> int:
+        self.t_ns = max(self.t_ns, deadline_ns)
+        return self.t_ns
+
+
 class DeadlineClock:
     """Ticks every period_ns from start(); `spin`: reach each deadline by spinning its last
     spin_ns (see tick_clock)."""

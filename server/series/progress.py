@@ -76,16 +76,3 @@ def optimum_document_of_point(plan: SeriesPlan, runs: list[SeriesRun], point: in
     return {"values": {**plan.points()[point], key: o.value}, "objective": o.objective,
             "uncertainty": {key: o.value_uncertainty, "objective": o.objective_uncertainty},
             "feasible": o.feasible, "n_runs": o.n_runs}
-
-
-def optimum_document(plan: SeriesPlan, runs: list[SeriesRun]) -> dict[str, Any] | None:
-    """The series' `optimum`: with one point (one frequency, say) that point's; with several,
-    `per_point` lists each and the top-level fields are the point of least objective."""
-    from server.series.result import curves_of
-
-    found = [opt for c in curves_of(plan, runs) if (opt := c.optimum_document()) is not None]
-    if not found:
-        return None
-    if len(found) == 1:
-        return found[0]
-    return {**min(found, key=lambda o: o["objective"]), "per_point": found}

@@ -18,6 +18,7 @@ from ppam_core.config import ExperimentConfig, build_config, with_updates
 from ppam_core.params import calculated_ps_for
 from server.runs.series_store import SeriesRecord, SeriesRun
 from server.series.plan import OBJECTIVE_UNITS, PS_KEY, SeriesPlan
+from server.series.progress import objective_of, optimum_document_of_point
 
 OFFLINE_MAX_POINTS = 24  # offline points per curve across the rig's range, beside the rig's own values
 
@@ -106,11 +107,20 @@ def grid_curves(plan: SeriesPlan, runs: list[SeriesRun]) -> list[Curve]:
 def curves_of(plan: SeriesPlan, runs: list[SeriesRun]) -> list[Curve]:
     curves = grid_curves(plan, runs)
     if plan.kind == "tune":
-        from server.series.progress import optimum_document_of_point
-
         for point, curve in enumerate(curves):
             curve.tuned = optimum_document_of_point(plan, runs, point)
     return curves
+
+
+def optimum_document(plan: SeriesPlan, runs: list[SeriesRun]) -> dict[str, Any] | None:
+    """The series' `optimum`: with one point (one frequency, say) that point's; with several,
+    `per_point` lists each and the top-level fields are the point of least objective."""
+    found = [opt for c in curves_of(plan, runs) if (opt := c.optimum_document()) is not None]
+    if not found:
+        return None
+    if len(found) == 1:
+        return found[0]
+    return {**min(found, key=lambda o: o["objective"]), "per_point": found}
 
 
 def _offline_xs(curve: Curve, plan: SeriesPlan) -> list[float]:
@@ -130,7 +140,6 @@ def add_offline(curves: list[Curve], plan: SeriesPlan, model_labels: dict[str, E
     """The offline sweep beside each curve: the nominal model (the thesis's, defaults) and the
     configured model when it differs (values applied from an identification), plus (3.13)."""
     from ppam_core.simulate import simulate
-    from server.series.progress import objective_of
 
     base = plan.run_config({}, {})
     nominal = with_updates(base, {"model": build_config({}).model.model_dump()})

@@ -28,24 +28,9 @@ from ppam_core.config import ExperimentConfig, with_updates
 from ppam_core.params import calculated_ps_for
 from ppam_core.studies.sweep import SweepResult, argmin_ps, ps_grid_nm, run_sweep, sweep_config
 from ppam_core.truth import PlantTruth
-from server.control.rt_loop import LoopClock
+from server.control.rt_loop import UnpacedClock
 
 OBJECTIVE = "exergy_in_j"
-
-
-class UnpacedClock(LoopClock):
-    """A deadline is reached at once: the simulated plant's time is its ticks."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.t_ns = 1_000_000_000
-
-    def now_ns(self) -> int:
-        return self.t_ns
-
-    def wait_until_ns(self, deadline_ns: int, spin: bool = True) -> int:
-        self.t_ns = max(self.t_ns, deadline_ns)
-        return self.t_ns
 
 
 @dataclass(frozen=True)
@@ -110,9 +95,7 @@ def measure_on_rig(truth: PlantTruth, base: ExperimentConfig, data_dir: Path, fr
             body = {**plan, "objective": OBJECTIVE, "config": config}
             series_id = svc.start_series(body)
             _say(f"series {series_id} ({plan['kind']}) on the truth rig")
-            while svc.activity == "series" or svc.pending_jobs():
-                svc._shutdown.wait(0.1)
-            rec = svc.writer.call("get_series", series_id)
+            rec = svc.wait_series(series_id)
             if rec.status != "done":
                 raise RuntimeError(f"series {series_id} ended {rec.status}: {rec.cause}")
             ids.append((series_id, SeriesPlan.model_validate(rec.plan), svc.writer.call("series_runs", series_id),
