@@ -12,14 +12,18 @@ process's telemetry queue) or, handed over within one process, by the telemetry 
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from ppam_core import records as rec
 from ppam_core.records import COL, SIGNAL_COLUMNS
 from ppam_core.signals import N_SIGNALS, SIGNAL_NAMES, valve_counts_of
+
+ANGLE_PLOT = "Angle"
+M1_PLOT = "Muscle 1 pressure and valve actions"
+M2_PLOT = "Muscle 2 pressure and valve actions"
+TORQUE_PLOT = "Torque and stiffness parameter"
 
 
 @dataclass(frozen=True)
@@ -28,28 +32,32 @@ class Channel:
     label: str
     unit: str
     group: str  # MCAP topic / plot family: angle, pressures, valves, p_s, torques
+    color: str  # its line in the workspace: a desired channel blue, its measurement red
+    plot: str | None = None  # the default plot the workspace opens it in, None: only on request
+    desired: bool = False  # a reference (drawn dashed), not a measurement
+    drawn_negative: bool = False  # exhausts below the axis, inlets above: one valve plot reads both
 
 
 CHANNELS = (
-    Channel("theta_des_deg", "angle desired", "deg", "angle"),
-    Channel("theta_deg", "angle measured", "deg", "angle"),
-    Channel("omega_deg_s", "angular velocity (as the controller used it)", "deg/s", "angle"),
-    Channel("p1_des_bar", "muscle 1 pressure desired", "bar gauge", "pressures"),
-    Channel("p1_bar", "muscle 1 pressure measured", "bar gauge", "pressures"),
-    Channel("p2_des_bar", "muscle 2 pressure desired", "bar gauge", "pressures"),
-    Channel("p2_bar", "muscle 2 pressure measured", "bar gauge", "pressures"),
-    Channel("m1_inlets", "muscle 1 inlet valves open", "valves", "valves"),
-    Channel("m1_exhausts", "muscle 1 exhaust valves open", "valves", "valves"),
-    Channel("m2_inlets", "muscle 2 inlet valves open", "valves", "valves"),
-    Channel("m2_exhausts", "muscle 2 exhaust valves open", "valves", "valves"),
-    Channel("ps_nm", "stiffness parameter p_s", "Nm", "p_s"),
-    Channel("torque_des_nm", "torque computed", "Nm", "torques"),
-    Channel("torque_nm", "torque of the muscles", "Nm", "torques"),
+    Channel("theta_des_deg", "angle desired", "deg", "angle", "#1f77b4", ANGLE_PLOT, desired=True),
+    Channel("theta_deg", "angle measured", "deg", "angle", "#d62728", ANGLE_PLOT),
+    Channel("omega_deg_s", "angular velocity (as the controller used it)", "deg/s", "angle", "#8c564b"),
+    Channel("p1_des_bar", "muscle 1 pressure desired", "bar gauge", "pressures", "#1f77b4", M1_PLOT, desired=True),
+    Channel("p1_bar", "muscle 1 pressure measured", "bar gauge", "pressures", "#d62728", M1_PLOT),
+    Channel("p2_des_bar", "muscle 2 pressure desired", "bar gauge", "pressures", "#1f77b4", M2_PLOT, desired=True),
+    Channel("p2_bar", "muscle 2 pressure measured", "bar gauge", "pressures", "#d62728", M2_PLOT),
+    Channel("m1_inlets", "muscle 1 inlet valves open", "valves", "valves", "#2ca02c", M1_PLOT),
+    Channel("m1_exhausts", "muscle 1 exhaust valves open", "valves", "valves", "#9467bd", M1_PLOT, drawn_negative=True),
+    Channel("m2_inlets", "muscle 2 inlet valves open", "valves", "valves", "#2ca02c", M2_PLOT),
+    Channel("m2_exhausts", "muscle 2 exhaust valves open", "valves", "valves", "#9467bd", M2_PLOT, drawn_negative=True),
+    Channel("torque_des_nm", "torque computed", "Nm", "torques", "#1f77b4", TORQUE_PLOT, desired=True),
+    Channel("torque_nm", "torque of the muscles", "Nm", "torques", "#d62728", TORQUE_PLOT),
+    Channel("ps_nm", "stiffness parameter p_s", "Nm", "p_s", "#ff7f0e", TORQUE_PLOT),
 )
 BY_NAME = {c.name: c for c in CHANNELS}
 GROUPS = tuple(dict.fromkeys(c.group for c in CHANNELS))
 VALVE_SIGNALS = SIGNAL_NAMES
-VALVE_CHANNELS = ("m1_inlets", "m1_exhausts", "m2_inlets", "m2_exhausts")
+VALVE_CHANNELS = tuple(c.name for c in CHANNELS if c.group == "valves")
 
 
 def open_valves(signals: np.ndarray) -> dict[str, np.ndarray]:
@@ -94,7 +102,7 @@ def parse_channels(text: str | None) -> tuple[str, ...]:
 
 
 def catalog() -> list[dict]:
-    return [{"name": c.name, "label": c.label, "unit": c.unit, "group": c.group} for c in CHANNELS]
+    return [dataclasses.asdict(c) for c in CHANNELS]
 
 
 class RowTelemetry(dict):
@@ -107,16 +115,14 @@ class RowTelemetry(dict):
 
 
 def telemetry_in_units(msg: dict) -> dict:
-    """A live sample in display units: theta_deg, theta_des_deg, p1_bar, p2_bar, p1_des_bar,
-    p2_des_bar (gauge bar), ps_nm, torque_des_nm, torque_nm, signals (8 ints) from its `row`
-    (removed); a message without a row (the idle monitor's, already in these units) as it is."""
+    """A live sample in display units: t_s, every display channel (CHANNELS) and signals (8 ints)
+    from its `row` (removed); a message without a row (the idle monitor's, already in these
+    units) as it is."""
     row = msg.pop("row", None)
     if row is None:
         return msg
-    msg.update({
-        "t_s": row[rec.T_S], "theta_deg": math.degrees(row[rec.THETA]), "theta_des_deg": math.degrees(row[rec.THETA_DES]),
-        "p1_bar": row[rec.P1], "p2_bar": row[rec.P2], "p1_des_bar": row[rec.P1_DES], "p2_des_bar": row[rec.P2_DES],
-        "ps_nm": row[rec.PS], "torque_des_nm": row[rec.TORQUE_DES], "torque_nm": row[rec.TORQUE],
-        "signals": [int(x) for x in row[rec.SIGNAL0:rec.SIGNAL0 + N_SIGNALS]],
-    })
+    rows = np.asarray(row, dtype=np.float64).reshape(1, -1)
+    msg["t_s"] = float(rows[0, COL["t_s"]])
+    msg.update({c.name: float(channel_values(rows, c.name)[0]) for c in CHANNELS})
+    msg["signals"] = [int(x) for x in rows[0, SIGNAL_COLUMNS]]
     return msg

@@ -22,6 +22,12 @@ def _rms(x: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(x**2))) if x.size else None
 
 
+# (key, label, record column, display channel)
+DIFFERENCES = (("angle_deg", "angle (deg)", "theta_rad", "theta_deg"),
+               ("p1_bar_gauge", "muscle 1 pressure (bar gauge)", "p1_bar", "p1_bar"),
+               ("p2_bar_gauge", "muscle 2 pressure (bar gauge)", "p2_bar", "p2_bar"))
+
+
 def differences(a: np.ndarray, b: np.ndarray, start_s: float) -> dict[str, Any]:
     """RMS and max |a - b| of the angle (deg) and each muscle's pressure (bar gauge), over the
     common ticks and over those from `start_s` (the energy accounting window)."""
@@ -29,13 +35,13 @@ def differences(a: np.ndarray, b: np.ndarray, start_s: float) -> dict[str, Any]:
     a, b = a[:n], b[:n]
     window = a[:, COL["t_s"]] >= start_s - 1e-12
     out: dict[str, Any] = {"ticks_compared": n, "t_end_s": float(a[n - 1, COL["t_s"]]) if n else 0.0}
-    for key, col, scale in (("angle_deg", "theta_rad", np.degrees), ("p1_bar_gauge", "p1_bar", None),
-                            ("p2_bar_gauge", "p2_bar", None)):
+    for key, label, col, channel in DIFFERENCES:
         d = a[:, COL[col]] - b[:, COL[col]]
-        if scale is not None:
-            d = scale(d)
-        out[key] = {"rms": _rms(d), "max_abs": float(np.max(np.abs(d))) if n else None,
-                    "rms_from_start_s": _rms(d[window])}
+        if col == "theta_rad":
+            d = np.degrees(d)
+        # the display channel (GET /api/channels) lets the workspace recompute it over a zoom
+        out[key] = {"label": label, "channel": channel, "rms": _rms(d),
+                    "max_abs": float(np.max(np.abs(d))) if n else None, "rms_from_start_s": _rms(d[window])}
     return out
 
 

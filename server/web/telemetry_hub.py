@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from server.runs.channels import VALVE_CHANNELS, telemetry_in_units, with_valve_counts
+from server.runs.channels import BY_NAME, telemetry_in_units, with_valve_counts
 
 WINDOW_S = 10.0  # what the live plots show
 MAX_RATE_HZ = 100.0  # ring capacity headroom over the 50 Hz stream
@@ -48,10 +48,7 @@ def max_viewers_from_env(environ: dict[str, str] | None = None) -> int:
     return value
 
 # Channels of the live window, in the order of `window()` arrays.
-WINDOW_CHANNELS = (
-    "t_s", "theta_des_deg", "theta_deg", "p1_des_bar", "p1_bar", "p2_des_bar", "p2_bar",
-    "torque_des_nm", "torque_nm", "ps_nm", *VALVE_CHANNELS,
-)
+WINDOW_CHANNELS = ("t_s", *BY_NAME)
 
 
 def _row(msg: dict[str, Any]) -> list[float]:

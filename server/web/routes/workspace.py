@@ -53,6 +53,10 @@ class ChannelInfo(BaseModel):
     label: str
     unit: str
     group: str
+    color: str = Field(description="its line's colour in the plot workspace (#rrggbb)")
+    plot: str | None = Field(description="the title of the default plot that shows it; null: shown only on request")
+    desired: bool = Field(description="a reference (drawn dashed), not a measurement")
+    drawn_negative: bool = Field(description="drawn below the axis (exhaust valves, so one plot reads inlets and exhausts)")
 
 
 class SampleWindow(BaseModel):

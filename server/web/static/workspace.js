@@ -4,19 +4,7 @@
 
 const LIVE_SPAN_S = 10;          // what a live plot follows
 const LIVE_KEEP = 60000;         // live samples kept for scrolling back (~20 min at 50 Hz)
-const COLORS = {
-  theta_des_deg: "#1f77b4", theta_deg: "#d62728", omega_deg_s: "#8c564b",
-  p1_des_bar: "#1f77b4", p1_bar: "#d62728", p2_des_bar: "#1f77b4", p2_bar: "#d62728",
-  m1_inlets: "#2ca02c", m1_exhausts: "#9467bd", m2_inlets: "#2ca02c", m2_exhausts: "#9467bd",
-  ps_nm: "#ff7f0e", torque_des_nm: "#1f77b4", torque_nm: "#d62728",
-};
 const EVENT_COLORS = { "trip": "#d62728", "gain change": "#ff7f0e", "stop": "#9467bd", "valve test": "#17becf" };
-const DEFAULT_PLOTS = [
-  { title: "Angle", channels: ["theta_des_deg", "theta_deg"] },
-  { title: "Muscle 1 pressure and valve actions", channels: ["p1_des_bar", "p1_bar", "m1_inlets", "m1_exhausts"] },
-  { title: "Muscle 2 pressure and valve actions", channels: ["p2_des_bar", "p2_bar", "m2_inlets", "m2_exhausts"] },
-  { title: "Torque and stiffness parameter", channels: ["torque_des_nm", "torque_nm", "ps_nm"] },
-];
 
 const S = {
   catalog: [], byName: {}, runs: [],
@@ -28,7 +16,7 @@ const S = {
   over: null,            // {label, t, ch}
   events: [],
   plots: [], nextPlot: 1,
-  fetchTimer: null, fetchSeq: 0, ws: null, dirty: false, review: null,
+  fetchTimer: null, fetchSeq: 0, ws: null, dirty: false, review: null, differences: null,
 };
 
 const $ = (id) => document.getElementById(id);
@@ -49,8 +37,9 @@ async function getJSON(url) {
 }
 
 // ---- channels and series ------------------------------------------------------------------------
-const isValve = (name) => name.endsWith("_inlets") || name.endsWith("_exhausts");
-const isExhaust = (name) => name.endsWith("_exhausts");
+// what each channel is and how it is drawn comes with the catalog (GET /api/channels)
+const isValve = (name) => S.byName[name]?.group === "valves";
+const isExhaust = (name) => Boolean(S.byName[name]?.drawn_negative);
 function channelLabel(name) {
   const c = S.byName[name];
   if (!c) return name;
@@ -59,11 +48,11 @@ function channelLabel(name) {
 function shown(name, values) { return isExhaust(name) ? values.map((v) => (v === null ? null : -v)) : values; }
 
 function seriesFor(name, overlay) {
-  const dashed = name.includes("_des_");
+  const dashed = Boolean(S.byName[name]?.desired);
   return {
     label: (overlay ? `${S.over.label} ` : "") + channelLabel(name),
     // the overlay: the same hue, translucent and dotted
-    stroke: (COLORS[name] || "#444444") + (overlay ? "99" : ""), width: overlay ? 1.3 : 1.5,
+    stroke: (S.byName[name]?.color || "#444444") + (overlay ? "99" : ""), width: overlay ? 1.3 : 1.5,
     dash: overlay ? [2, 3] : dashed ? [6, 4] : undefined, scale: isValve(name) ? "v" : "y", spanGaps: true,
     value: (u, v) => fmt(v, isValve(name) ? 0 : 3),
   };
@@ -483,8 +472,8 @@ function renderEnergy() {
   if (s.tracking) box.append(el("p", { text: `Tracking error RMS ${fmt(s.tracking.rms_error_deg, 3)} deg, max ${fmt(s.tracking.max_error_deg, 3)} deg; mean p_s ${fmt(s.ps.mean_nm, 2)} Nm.` }));
 }
 
-const DIFF_CHANNELS = [["angle_deg", "angle (deg)", "theta_deg"], ["p1_bar_gauge", "muscle 1 pressure (bar gauge)", "p1_bar"],
-  ["p2_bar_gauge", "muscle 2 pressure (bar gauge)", "p2_bar"]];
+// the differences the server computed, one row per display channel (server/runs/compare.py)
+const differenceRows = (d) => (d ? Object.values(d).filter((v) => v && typeof v === "object" && v.channel) : []);
 
 // The differences over the time axis as zoomed (the table's other columns are the whole run's):
 // the other curve interpolated at this run's samples in view, recomputed with every zoom and pan.
@@ -494,7 +483,7 @@ function renderInView() {
   const t = S.data.t, o = S.over.t;
   const t0 = S.view ? S.view.min : t[0], t1 = S.view ? S.view.max : t[t.length - 1];
   head.textContent = `RMS in view (${fmt(t0, 2)}–${fmt(t1, 2)} s${S.data.decimated ? ", of the points shown" : ""})`;
-  for (const [, , ch] of DIFF_CHANNELS) {
+  for (const { channel: ch } of differenceRows(S.differences)) {
     const a = S.data.ch[ch], b = S.over.ch[ch];
     let sum = 0, n = 0, worst = 0, j = 0;
     for (let i = 0; a && b && i < t.length; i++) {
@@ -515,6 +504,7 @@ function renderComparison(c) {
   sec.hidden = false;
   box.replaceChildren();
   const d = c.differences;
+  S.differences = d || null;
   if (d) {
     const t = el("table", { "aria-label": "Differences" },
       el("caption", { text: `${c.energy_columns.a} minus ${c.energy_columns.b}, over ${d.ticks_compared} common samples (to ${fmt(d.t_end_s, 2)} s)` }),
@@ -522,9 +512,9 @@ function renderComparison(c) {
         el("th", { text: `RMS from ${fmt(S.review?.config?.energy?.start_s ?? 0, 3)} s` }),
         el("th", { id: "in-view-head", text: "RMS in view" }), el("th", { text: "max |Δ| in view" }))));
     const b = el("tbody");
-    for (const [k, label, ch] of DIFF_CHANNELS) {
-      b.append(el("tr", {}, el("th", { text: label }), el("td", { text: fmt(d[k].rms, 3) }), el("td", { text: fmt(d[k].max_abs, 3) }),
-        el("td", { text: fmt(d[k].rms_from_start_s, 3) }), el("td", { "data-in-view": ch, text: "…" }), el("td", { "data-in-view-max": ch, text: "…" })));
+    for (const r of differenceRows(d)) {
+      b.append(el("tr", {}, el("th", { text: r.label }), el("td", { text: fmt(r.rms, 3) }), el("td", { text: fmt(r.max_abs, 3) }),
+        el("td", { text: fmt(r.rms_from_start_s, 3) }), el("td", { "data-in-view": r.channel, text: "…" }), el("td", { "data-in-view-max": r.channel, text: "…" })));
     }
     t.append(b);
     box.append(t);
@@ -585,12 +575,18 @@ function pan(f) {
   userView(r.min + d, r.max + d);
 }
 
+function defaultPlots() {
+  const plots = new Map();  // in the catalog's order: angle, muscle 1, muscle 2, torques
+  for (const c of S.catalog) if (c.plot) plots.set(c.plot, [...(plots.get(c.plot) || []), c.name]);
+  return [...plots].map(([title, channels]) => ({ title, channels }));
+}
+
 // ---- start ----------------------------------------------------------------------------------------------------
 async function main() {
   S.catalog = await getJSON("/api/channels");
   S.byName = Object.fromEntries(S.catalog.map((c) => [c.name, c]));
   liveReset(null);
-  DEFAULT_PLOTS.forEach(addPlot);
+  defaultPlots().forEach(addPlot);
   await refreshRuns();
   $("source").addEventListener("change", (ev) => {
     if (ev.target.value === "live") { S.mode = "live"; S.over = null; S.overlayRun = null; $("pause").disabled = false; setPaused(false); S.plots.forEach(build); refreshLiveEvents(); $("diff-section").hidden = true; }
@@ -610,7 +606,7 @@ async function main() {
   $("pan-left").addEventListener("click", () => pan(-0.25));
   $("pan-right").addEventListener("click", () => pan(0.25));
   $("reset-zoom").addEventListener("click", resetZoom);
-  $("add-plot").addEventListener("click", () => addPlot({ title: "Custom", channels: ["theta_deg"] }));
+  $("add-plot").addEventListener("click", () => addPlot({ title: "Custom", channels: defaultPlots()[0].channels }));
   new ResizeObserver(() => S.plots.forEach(resize)).observe($("plots"));
   const params = new URLSearchParams(location.search);
   if (params.get("run")) {
