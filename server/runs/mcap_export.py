@@ -19,18 +19,14 @@ import json
 import numpy as np
 from mcap.writer import Writer
 
-from server.runs.channels import BY_NAME, VALVE_SIGNALS, channel_values
+from server.runs.channels import BY_NAME, CHANNELS, GROUPS, VALVE_SIGNALS, channel_values
 from server.runs.document import RunDocument
 from server.runs.events import OTHER, TRIP, timeline, wall_seconds
 from server.runs.export import config_toml
 
-GROUP_FIELDS = {
-    "/angle": ("theta_des_deg", "theta_deg", "omega_deg_s"),
-    "/pressures": ("p1_des_bar", "p1_bar", "p2_des_bar", "p2_bar"),
-    "/valves": VALVE_SIGNALS,
-    "/p_s": ("ps_nm",),
-    "/torques": ("torque_des_nm", "torque_nm"),
-}
+# one topic per channel group; the valves' topic carries the 8 signals as stored, not the counts
+GROUP_FIELDS = {f"/{g}": VALVE_SIGNALS if g == "valves" else tuple(c.name for c in CHANNELS if c.group == g)
+                for g in GROUPS}
 LOG_SCHEMA = {  # foxglove.Log (https://docs.foxglove.dev/docs/visualization/message-schemas/log)
     "title": "foxglove.Log", "type": "object",
     "properties": {
