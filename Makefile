@@ -12,6 +12,10 @@ TEST_CACHES := $(VENV)/.test-caches
 # pytest rewrites the asserts of ~430 test and plugin modules in each worker.
 unexport PYTHONDONTWRITEBYTECODE
 
+# One BLAS thread in the test processes too, as the `ppam` console script sets for its own
+# (server/cli/launch.py: OpenBLAS's idle threads spin on the core the loop needs). Yours is kept.
+export OPENBLAS_NUM_THREADS ?= 1
+
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip

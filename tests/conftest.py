@@ -1,11 +1,12 @@
 """Shared fixtures.
 
 - `default_config`, `joint` (session): the default ExperimentConfig and its joint parameters.
-- `served` (session): ONE real `ppam serve` (uvicorn on loopback, the rig process with
-  the simulated rig, SQLite in its own data directory, operator token `serve_process.TOKEN`)
-  for every test that needs the process; started on first use, stopped when the worker's next
-  module needs it no more (`pytest_runtest_teardown`: idle, the pair costs ~2.4 % of a core) or at
-  the end of the session; a later module that needs it starts it again. Tests share it, so a
+- `served` (module): ONE real `ppam serve` per worker (`serve_process.SHARED`: uvicorn on
+  loopback, the rig process with the simulated rig, SQLite in its own data directory, operator
+  token `serve_process.TOKEN`) for every test that needs the process; started on first use,
+  stopped when the worker's next module needs it no more (`pytest_runtest_teardown`: idle, the
+  pair costs ~2.4 % of a core) or at the end of the session; a later module that needs it starts
+  it again. A module with a `served` fixture of its own does not use it. Tests share it, so a
   test leaves it as it found it: no run still going, the rig not tripped (or it resets it
   through `op`). Tests that kill or restart the service start
   their own with `serve_process.start_serve` instead.
@@ -37,7 +38,7 @@ import tempfile
 import httpx
 import pytest
 from hypothesis import HealthCheck, settings
-from serve_process import AUTH, Served, fresh_service, start_serve, stop_serve
+from serve_process import AUTH, SHARED, Served, fresh_service
 
 import server  # noqa: F401  # first: one BLAS thread in the test processes too (server/__init__.py)
 from ppam_core.config import ExperimentConfig, load_config
@@ -59,18 +60,22 @@ SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser.py", "te
 
 
 def _uses_shared_serve(item: pytest.Item) -> bool:
-    fixturedefs = item._fixtureinfo.name2fixturedefs.get("served", ())  # type: ignore[attr-defined]
-    return bool(fixturedefs) and fixturedefs[-1].scope == "session"  # not a module's own `served`
+    """The item needs the shared service: it asks for `served` (itself or through a fixture) and
+    its module has no `served` fixture of its own."""
+    module = getattr(item, "module", None)  # a Python test's (pytest.Function) module
+    return module is not None and "served" in item.fixturenames and not hasattr(module, "served")
 
 
 @pytest.hookimpl(trylast=True)  # after pytest's teardown of the item (and of its module when it was the last)
 def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> None:
     if nextitem is None or nextitem.path == item.path or not _uses_shared_serve(item):
         return
-    if any(_uses_shared_serve(i) for i in item.session.items if i.path == nextitem.path):
-        return
-    fixturedef = item._fixtureinfo.name2fixturedefs["served"][-1]  # type: ignore[attr-defined]
-    fixturedef.finish(item._request)  # type: ignore[attr-defined]  # its teardown: stop_serve
+    if not any(_uses_shared_serve(i) for i in item.session.items if i.path == nextitem.path):
+        SHARED.stop()
+
+
+def pytest_sessionfinish() -> None:
+    SHARED.stop()
 
 
 # Modules whose tests start real processes of their own (`ppam` commands, a service, a rig
@@ -88,11 +93,6 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if item.path.name in PROCESS_MODULES or {"served", "browser"} & set(item.fixturenames):
             item.add_marker(pytest.mark.processes)
-        # schemathesis gives its per-operation items one shared node id, and xdist's --dist loadfile
-        # keys its work queue by node id: it would run one operation of the fuzz, not all of them
-        label = getattr(item, "operation_label", None)
-        if label and label not in item.nodeid and item.parent is not None:
-            item._id = item.parent.id.child(item.name)  # the name carries the operation: "test_...[GET /api/health]"
     rank = {name: i for i, name in enumerate(SLOW_MODULES)}
     # then the other modules that use the shared `served`: handed out early, so that a worker's
     # shared service is stopped once, when the worker moves on to the modules that need none
@@ -118,12 +118,10 @@ def joint(default_config):
     return joint_params(default_config)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
-    """The session's one real `ppam serve` (see the module docstring)."""
-    s = start_serve(tmp_path_factory.mktemp("served") / "data")
-    yield s
-    stop_serve(s)
+    """The worker's one shared real `ppam serve` (see the module docstring)."""
+    return SHARED.get(lambda: tmp_path_factory.mktemp("served") / "data")
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,6 +114,28 @@ def stop_serve(served: Served) -> None:
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
         pass
+
+
+class SharedServe:
+    """The one `ppam serve` that a test process's tests share (tests/conftest.py's `served`):
+    started when a module first needs it, stopped when the next module needs it no more, and
+    started again, in a new data directory, by a later module that needs it."""
+
+    def __init__(self) -> None:
+        self._served: Served | None = None
+
+    def get(self, new_data_dir: Callable[[], Path]) -> Served:
+        if self._served is None:
+            self._served = start_serve(new_data_dir())
+        return self._served
+
+    def stop(self) -> None:
+        if self._served is not None:
+            stop_serve(self._served)
+            self._served = None
+
+
+SHARED = SharedServe()
 
 
 def wait_status(client: httpx.Client, run_id: int, statuses: tuple[str, ...], timeout_s: float = 60.0) -> dict:

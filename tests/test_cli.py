@@ -9,7 +9,7 @@ import tomllib
 
 import pytest
 
-PPAM = [sys.executable, "-m", "server.cli.main"]
+PPAM = [sys.executable, "-m", "server.cli.launch"]
 QUANTITIES = ("air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms")
 
 
@@ -113,7 +113,8 @@ def test_a_bad_environment_value_is_one_line_and_exit_status_2_not_a_traceback(t
 
 
 
-_BLAS_THREADS = ("import server.cli.main, scipy.linalg, numpy, os; "
+# the console script's main, on a command that loads numpy, then scipy's BLAS
+_BLAS_THREADS = ("import os; from server.cli.launch import main; main(['stiffness', '--json']); import scipy.linalg; "
                  "print(os.environ['OPENBLAS_NUM_THREADS'], len(os.listdir('/proc/self/task')))")
 
 
@@ -123,7 +124,7 @@ def _blas_process(user_value: str | None) -> tuple[str, int]:
     if user_value is not None:
         env["OPENBLAS_NUM_THREADS"] = user_value
     out = subprocess.run([sys.executable, "-c", _BLAS_THREADS], capture_output=True, text=True, env=env, check=True)
-    value, threads = out.stdout.split()
+    value, threads = out.stdout.splitlines()[-1].split()
     return value, int(threads)
 
 

@@ -8,7 +8,7 @@ from server.runs.storage import RunStore
 
 
 def ppam(*args, data):
-    proc = subprocess.run([sys.executable, "-m", "server.cli.main", *args, "--data", str(data), "--json"],
+    proc = subprocess.run([sys.executable, "-m", "server.cli.launch", *args, "--data", str(data), "--json"],
                           capture_output=True, text=True, timeout=120)
     return proc.returncode, proc.stdout, proc.stderr
 

@@ -20,7 +20,7 @@ SHORT = ["--set", "run.duration_s=1.5", "--set", "energy.start_s=0.5", "--set", 
 
 
 def ppam_series(*args: str, data: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "server.cli.main", "series", "--data", str(data), *args],
+    return subprocess.run([sys.executable, "-m", "server.cli.launch", "series", "--data", str(data), *args],
                           capture_output=True, text=True, timeout=300)
 
 
@@ -53,7 +53,7 @@ def counted_runs(data: Path) -> int:
 
 def test_ctrl_c_stops_the_series_resumably_and_resume_completes_it_with_its_result(tmp_path: Path) -> None:
     data, out = tmp_path / "data", tmp_path / "result"
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli.main", "series", "--data", str(data), "--truth", str(TRUTH),
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli.launch", "series", "--data", str(data), "--truth", str(TRUTH),
                              "--grid", "controller.ps_nm=16,24,32", *SHORT, "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120

@@ -30,6 +30,6 @@ def test_the_rig_series_find_the_truth_rigs_optimum_where_the_nominal_model_is_a
 
 
 def test_the_closed_loop_study_needs_its_truth_and_an_out_dir(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "server.cli.main", "study", "closed-loop", "--out", str(tmp_path)],
+    proc = subprocess.run([sys.executable, "-m", "server.cli.launch", "study", "closed-loop", "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "needs --truth TRUTH.toml" in proc.stderr

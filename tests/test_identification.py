@@ -137,7 +137,7 @@ def test_identify_from_a_run_recorded_on_the_truth_rig(tmp_path):
     text = f"[model.pendulum]\nm1_kg = {TRUTH['model.pendulum.m1_kg']}\n"
     truth.write_text(text)
     data = tmp_path / "data"
-    ppam = [sys.executable, "-m", "server.cli.main"]
+    ppam = [sys.executable, "-m", "server.cli.launch"]
     run = subprocess.run([*ppam, "run", "--truth", str(truth), "--data", str(data), "--set", "run.duration_s=1.5",
                           "--set", "energy.start_s=0.5", "--set", "sensors.ideal=false", "--json"],
                          capture_output=True, text=True, timeout=120)

@@ -22,7 +22,9 @@ import time
 import httpx
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, find, given, settings
+from hypothesis import strategies as st
+from schemathesis import Case, GenerationMode
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 from serve_process import TOKEN, fresh_service, start_serve, stop_serve
 
@@ -30,7 +32,7 @@ from server.web.app import CONFIG_BODY_OPERATIONS
 from server.web.routes.workspace import WINDOW_OPERATIONS
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-# PPAM_FUZZ_EXAMPLES=200 for a deeper, randomised run by hand; make test: 12, derandomised
+# PPAM_FUZZ_EXAMPLES=200 for a deeper, randomised run by hand; make test: 12 per operation, derandomised
 EXAMPLES = int(os.environ.get("PPAM_FUZZ_EXAMPLES", "12"))
 DEEP = "PPAM_FUZZ_EXAMPLES" in os.environ
 SHORT_RUNS = {"run": {"duration_s": 0.5}, "energy": {"start_s": 0.1}}
@@ -69,10 +71,8 @@ SPEC = _static_openapi()
 schema = schemathesis.openapi.from_dict(SPEC).exclude(path="/api/valve-test").exclude(
     path="/api/leak-test").exclude(path="/api/identify").exclude(path="/api/series", method="POST").exclude(
     path="/api/runs/{run_id}/report.pdf")
-if not DEEP:
-    # schemathesis builds its coverage phase (every boundary and negative case the schema
-    # defines) while pytest collects, ~10 s of CPU in every xdist worker: the deep run only
-    schema.config.phases.update(phases=["examples", "fuzzing"])
+# each operation is a test of its own (its own node id, so xdist's --dist loadfile runs them all)
+OPERATIONS = {operation.label: operation for operation in (result.ok() for result in schema.get_all_operations())}
 # JSON Schema cannot give each identified key its own range: a schema-valid value may get 422
 USE_MODEL = ("/api/identify/apply", "post")
 
@@ -81,9 +81,7 @@ def test_live_schema_is_the_one_fuzzed(fuzz_server) -> None:
     assert httpx.get(fuzz_server.url + "/openapi.json").json() == SPEC
 
 
-@schema.parametrize()
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=not DEEP)
-def test_api_conforms_to_its_schema(case, fuzz_server) -> None:
+def _check(case: Case, url: str) -> None:
     excluded = []
     if (case.path, case.method.lower()) in WINDOW_OPERATIONS:
         excluded.append(positive_data_acceptance)  # t1 <= t0 is refused (documented), schema-valid
@@ -98,8 +96,22 @@ def test_api_conforms_to_its_schema(case, fuzz_server) -> None:
             if isinstance(run.get("duration_s", 0.5), int | float):
                 run["duration_s"] = min(run.get("duration_s", 0.5), 1.0)  # no long runs here
             case.body = {**case.body, "run": run}
-    response = case.call_and_validate(base_url=fuzz_server.url, headers=AUTH, timeout=30, excluded_checks=excluded)
+    response = case.call_and_validate(base_url=url, headers=AUTH, timeout=30, excluded_checks=excluded)
     assert response.status_code < 500, response.text
     if case.method == "PUT" and case.path == "/api/config" and response.status_code == 200:
         # keep generated runs short: a PUT of {} restores the 6 s default duration
-        httpx.put(fuzz_server.url + "/api/config", json=SHORT_RUNS, headers=AUTH, timeout=30)
+        httpx.put(url + "/api/config", json=SHORT_RUNS, headers=AUTH, timeout=30)
+
+
+@pytest.mark.parametrize("label", list(OPERATIONS))
+def test_api_conforms_to_its_schema(label: str, fuzz_server) -> None:
+    operation = OPERATIONS[label]
+    for example in operation.get_strategies_from_examples():  # the schema's own examples, each once
+        _check(find(example, lambda _: True), fuzz_server.url)
+
+    @given(case=st.one_of(operation.as_strategy(GenerationMode.POSITIVE), operation.as_strategy(GenerationMode.NEGATIVE)))
+    @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=not DEEP)
+    def generated(case: Case) -> None:
+        _check(case, fuzz_server.url)
+
+    generated()

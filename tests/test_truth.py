@@ -51,7 +51,7 @@ def test_a_bad_truth_is_refused_naming_the_key(text, named):
 
 
 def _ppam(*args, data):
-    return subprocess.run([sys.executable, "-m", "server.cli.main", *args, "--data", str(data), "--json"],
+    return subprocess.run([sys.executable, "-m", "server.cli.launch", *args, "--data", str(data), "--json"],
                           capture_output=True, text=True, timeout=120)
 
 

@@ -110,7 +110,3 @@ def _run(argv: list[str] | None) -> int:
             raise
         print(f"ppam {args.command}: error: {exc}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -23,7 +23,7 @@ def test_bench_simulate_6_s_experiment(benchmark, figure):
 
 
 def test_bench_warm_cli_start(figure):
-    cmd = [sys.executable, "-m", "server.cli.main", "simulate", "--json"]
+    cmd = [sys.executable, "-m", "server.cli.launch", "simulate", "--json"]
     subprocess.run(cmd, check=True, capture_output=True)  # populate the JIT cache
     walls = []
     for _ in range(5):

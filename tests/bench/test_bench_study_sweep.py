@@ -17,7 +17,7 @@ import sys
 import time
 
 SWEEP = [
-    sys.executable, "-m", "server.cli.main", "study", "sweep",
+    sys.executable, "-m", "server.cli.launch", "study", "sweep",
     "--frequencies", "1.5,1.6,1.75,2,2.25", "--ps-range", "6:52:1", "--json",
 ]
 ONE_RUN = ["--set", "trajectory.frequency_hz=2", "--set", "controller.ps_nm=20"]
@@ -51,8 +51,8 @@ def test_bench_full_sweep_cli(figure, tmp_path):
 
 
 def test_bench_one_run_sweep_against_simulate(figure):
-    simulate = [sys.executable, "-m", "server.cli.main", "simulate", "--json", *ONE_RUN]
-    sweep = [sys.executable, "-m", "server.cli.main", "study", "sweep", "--frequencies", "2", "--ps-range", "20:20:1", "--json"]
+    simulate = [sys.executable, "-m", "server.cli.launch", "simulate", "--json", *ONE_RUN]
+    sweep = [sys.executable, "-m", "server.cli.launch", "study", "sweep", "--frequencies", "2", "--ps-range", "20:20:1", "--json"]
     sims, sweeps = [], []
     for _ in range(RATIO_ROUNDS):  # alternated, so that a change in the host's load hits both alike
         sims.append(_run(simulate))
