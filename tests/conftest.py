@@ -40,7 +40,6 @@ import pytest
 from hypothesis import HealthCheck, settings
 from serve_process import AUTH, SHARED, Served, fresh_service
 
-import server  # noqa: F401  # first: one BLAS thread in the test processes too (server/__init__.py)
 from ppam_core.config import ExperimentConfig, load_config
 from ppam_core.params import joint_params
 
