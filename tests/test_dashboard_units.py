@@ -21,6 +21,7 @@ from server.control.errors import Refused
 from server.control.rig_service import RigService
 from server.datadir import StartRefused
 from server.runs.channels import channel_values
+from server.web import dashboard as dashboard_package
 from server.web.auth import (
     Authenticator,
     OperatorToken,
@@ -311,19 +312,42 @@ def test_the_relay_waits_for_a_slow_connect_callback_and_stops_when_viser_closes
     assert asyncio.run(claim_or_close(threading.Event(), still_open=lambda: True, hang_s=0.0)) is False
 
 
-def test_a_dashboard_no_browser_watches_asks_the_rig_for_nothing(tmp_path) -> None:
-    """An API-only `ppam serve`: the dashboard's updater sleeps until a browser connects, instead
-    of waking 12 times a second to ask the rig process for its health (with a view it asks at
-    once, then at STATUS_HZ; the browser tests cover that path)."""
+class _WaitSeen(threading.Event):
+    """An Event that tells when a thread first waits on it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.waited = threading.Event()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self.waited.set()
+        return super().wait(timeout)
+
+
+class _DashboardThreading:
+    """The dashboard module's `threading`, its Events seen waiting on (the rest is threading's)."""
+
+    Event = _WaitSeen
+
+    def __getattr__(self, name: str):
+        return getattr(threading, name)
+
+
+def test_a_dashboard_no_browser_watches_asks_the_rig_for_nothing(tmp_path, monkeypatch) -> None:
+    """An API-only `ppam serve`: the dashboard's updater sleeps until a browser connects (on the
+    event a browser's view sets), instead of waking 12 times a second to ask the rig process for
+    its health (with a view it asks at once, then at STATUS_HZ; the browser tests cover that path)."""
     svc = RigService(make_rig("sim", None, seed=0), tmp_path / "data").start()
     lab = LabService(svc.data_dir, svc, "sim", refused=(Refused,))
     asked: list[float] = []
     health = lab.health
     lab.health = lambda: asked.append(time.monotonic()) or health()  # type: ignore[method-assign]
+    monkeypatch.setattr(dashboard_package, "threading", _DashboardThreading())
     dashboard = Dashboard(lab)
     try:
-        time.sleep(1.0)  # two status refreshes' worth, had the updater been awake
-        assert asked == [] and dashboard.refreshes == 0
+        # an awake updater would ask at once and then wait on its stop event, never on this one
+        assert dashboard._viewers.waited.wait(30.0), "the updater did not go to sleep"
+        assert asked == [] and dashboard.refreshes == 0 and not dashboard._stop.waited.is_set()
     finally:
         dashboard.stop()
         svc.shutdown()
