@@ -1,4 +1,4 @@
-"""Safety and durability of one data directory under real use (issue 10), through the real
+"""Safety and durability of one data directory under real use, through the real
 `ppam serve` (web process + rig process, simulated rig, SQLite on disk) and the real
 `ppam` commands as subprocesses:
 
@@ -8,7 +8,6 @@
   columns; `POST /api/reset` during a run is 409; a stopped run says `ended_by: stopped`;
 - every rewrite of config.toml keeps the previous one as config.toml.bak, and a bad config.toml
   stops `ppam serve` from starting (exit 2, naming the file, the key and the range);
-- the e-stop latch survives `kill -9` of the controller and a restart of `ppam serve`;
 - SIGTERM of `ppam serve` mid-run ends the run `aborted` with a `shutdown` event, safe valves,
   and no leaked semaphores.
 
@@ -35,7 +34,6 @@ from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve, wait_sta
 from hardware.owner_lock import device_lock
 from ppam_core.records import COL
 from ppam_core.signals import SAFE_SIGNALS
-from server.control.latch import load_latch
 from server.datadir import claim_data_dir
 from server.runs.storage import RunStore
 
@@ -44,28 +42,12 @@ SIG = slice(COL["m1_inlet_a"], COL["m1_inlet_a"] + 8)
 SHORT_RUN = {"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}}
 
 
-class Service:
-    """The module's `ppam serve` on one data directory; the latch test restarts it (a new Served)."""
-
-    def __init__(self, data_dir: Path):
-        self.data_dir = data_dir
-        self.served = start_serve(data_dir)
-
-    def restart(self) -> None:
-        stop_serve(self.served)
-        self.served = start_serve(self.data_dir)
-
-
 @pytest.fixture(scope="module")
-def service(tmp_path_factory: pytest.TempPathFactory) -> Service:
-    svc = Service(tmp_path_factory.mktemp("datadir") / "data")
-    yield svc
-    stop_serve(svc.served)
-
-
-@pytest.fixture()
-def served(service: Service) -> Served:
-    return service.served
+def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
+    """The module's own `ppam serve` on one data directory (the last test stops it)."""
+    s = start_serve(tmp_path_factory.mktemp("datadir") / "data")
+    yield s
+    stop_serve(s)
 
 
 @pytest.fixture()
@@ -180,42 +162,6 @@ def test_a_config_toml_nested_5000_deep_refuses_to_start_ppam_serve_naming_the_f
     assert p.returncode == 2 and "Traceback" not in err, err[-3000:]
     assert f"{bad / 'config.toml'}: not valid TOML: nested too deeply" in err
     assert not (bad / "runs.sqlite").exists()
-
-
-def test_the_estop_latch_survives_kill_9_of_the_controller_and_a_restart_of_ppam_serve(service: Service) -> None:
-    s = service.served
-    with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
-        c.post("/api/lease", json={"force": True})
-        pid0 = c.get("/api/health").json()["controller_pid"]
-        assert c.post("/api/estop").status_code == 200
-        os.kill(pid0, signal.SIGKILL)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            h = c.get("/api/health").json()
-            if h["status"] == "ok" and h["controller_pid"] not in (None, pid0):
-                break
-            time.sleep(0.1)
-        assert h["controller"]["state"] == "tripped" and h["controller"]["trip"]["reason"] == "estop"
-        assert h["controller"]["trip"]["detail"]["restored"] is True
-        refused = c.post("/api/runs", json=SHORT_RUN)
-        assert refused.status_code == 409 and "estop" in refused.json()["detail"]
-        runs_before = len(c.get("/api/runs").json())
-
-    service.restart()  # the whole service, on the same directory
-    s = service.served
-    with httpx.Client(base_url=s.url, headers=AUTH, timeout=30.0) as c:
-        c.post("/api/lease", json={})
-        h = c.get("/api/health").json()["controller"]
-        assert h["state"] == "tripped" and h["trip"]["reason"] == "estop"
-        assert h["trip"]["detail"]["source"] == "api-token"
-        refused = c.post("/api/runs", json=SHORT_RUN)
-        assert refused.status_code == 409 and "estop, source=api-token" in refused.json()["detail"]
-        assert len(c.get("/api/runs").json()) == runs_before  # nothing ran
-        assert c.post("/api/reset").status_code == 200
-        assert load_latch(service.data_dir) is None
-        audit = [e for e in c.get("/api/events").json() if e["kind"] == "audit"]
-        assert audit[-1]["detail"]["action"] == "reset" and audit[-1]["detail"]["who"] == "api-token"
-        assert c.get("/api/health").json()["controller"]["state"] == "idle"
 
 
 def runs_in(d: Path) -> list:

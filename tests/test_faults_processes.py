@@ -1,4 +1,4 @@
-"""Process faults (issue 6): `kill -9` of the rig process mid-run, and the death of the
+"""Process faults: `kill -9` of the rig process mid-run, and the death of the
 process that owns the RigClient (the web process) mid-run. Real processes, real SQLite
 files in tmp_path; every figure is taken from the stored data and the run time of the last
 telemetry received before the kill, not from wall-clock races.

@@ -1,6 +1,8 @@
 """Faults at the service level, through a real `ppam serve` (web process + rig process,
 simulated rig, SQLite on disk): `kill -9` of the controller mid-run, and `kill -9` of the web
-process mid-run followed by a fresh `ppam serve` on the same data directory.
+process mid-run followed by a fresh `ppam serve` on the same data directory, which starts with
+the e-stop latched by the dying controller until an operator resets it. (`kill -9` of the rig
+process under its own client, without the web process: tests/test_faults_processes.py.)
 
 The tests assert what must hold on any host (a new controller, the run aborted and stored
 intact, downloads, the next run done). How fast (the restart, the data lost, the run ended and
@@ -25,6 +27,7 @@ from mat_reader import load_mat
 from serve_process import TOKEN, start_serve, stop_serve, wait_status
 
 from ppam_core.records import COLUMNS
+from server.control.latch import load_latch
 from server.control.rig_client import wait_for
 from server.runs.export import GAIN_COLUMNS, csv_header
 from server.runs.storage import RunStore
@@ -174,15 +177,27 @@ def kill_9_of_the_web_process_mid_run_then_restart(tmp_path: Path) -> dict:
 
     s2 = start_serve(data)  # the service comes back on the same data directory
     try:
-        with httpx.Client(base_url=s2.url, timeout=30.0) as api:
-            run = api.get(f"/api/runs/{run_id}").json()
+        with httpx.Client(base_url=s2.url, headers=AUTH, timeout=30.0) as op:
+            run = op.get(f"/api/runs/{run_id}").json()
             assert run["status"] == "aborted" and run["samples"] == samples
-            _check_downloads(api, run_id, samples)
-            # the controller's parent_lost e-stop is latched in the data directory: the new
-            # service starts tripped with that cause until an operator resets it
-            ctl = api.get("/api/health").json()["controller"]
+            _check_downloads(op, run_id, samples)
+            # the controller's parent_lost e-stop is latched in the data directory (written
+            # when it tripped, nobody was left to write it at a shutdown): the new service
+            # starts tripped with that cause, refuses runs, until an operator resets it
+            ctl = op.get("/api/health").json()["controller"]
             assert ctl["state"] == "tripped" and ctl["trip"]["reason"] == "estop"
             assert ctl["trip"]["detail"]["source"] == "parent_lost" and ctl["trip"]["detail"]["restored"]
+            assert op.post("/api/lease", json={}).status_code == 200
+            runs_before = len(op.get("/api/runs").json())
+            refused = op.post("/api/runs", json={"run": {"duration_s": 1.0}, "energy": {"start_s": 0.5}})
+            assert refused.status_code == 409, refused.text
+            assert "estop, source=parent_lost, latched before this service started" in refused.json()["detail"]
+            assert len(op.get("/api/runs").json()) == runs_before  # nothing ran
+            assert op.post("/api/reset").status_code == 200
+            assert load_latch(data) is None
+            audit = [e for e in op.get("/api/events").json() if e["kind"] == "audit"]
+            assert audit[-1]["detail"]["action"] == "reset" and audit[-1]["detail"]["who"] == "api-token"
+            assert op.get("/api/health").json()["controller"]["state"] == "idle"
         return {"aborted_s": ended_s, "controller_exited_s": exited_s, "samples": samples}
     finally:
         stop_serve(s2)
