@@ -269,7 +269,7 @@ def test_deadline_clock_restarts_the_schedule_after_an_overrun_and_period_is_bou
     clock.start()
     d0 = clock.deadline_ns
     clock.advance(d0 + 10_000_000)  # 10 ms late
-    assert clock.deadline_ns == d0 + 10_000_000 + 2_000_000 and clock.rebased == 1
+    assert clock.deadline_ns == d0 + 10_000_000 + 2_000_000
     check_period(0.001)
     check_period(0.01)
     with pytest.raises(ValueError):

@@ -104,7 +104,6 @@ class DeadlineClock:
         self.clock = clock
         self.spin = spin
         self.deadline_ns = 0
-        self.rebased = 0
 
     def start(self) -> None:
         self.deadline_ns = self.clock.now_ns() + self.period_ns
@@ -119,7 +118,6 @@ class DeadlineClock:
         self.deadline_ns += self.period_ns
         if now_ns > self.deadline_ns + self.period_ns:
             self.deadline_ns = now_ns + self.period_ns
-            self.rebased += 1
 
     def missed(self, end_ns: int) -> bool:
         """The tick that ended at end_ns ran past the start of the next one."""
@@ -146,7 +144,6 @@ class SampleClock:
         self.rig, self.period_s = rig, period_s
         self.period_ns = int(round(period_s * 1e9))
         self.deadline_ns = 0
-        self.rebased = 0
         self._late = False
         self._prev_ns = 0
 
