@@ -124,7 +124,6 @@ class NidaqRig(Rig):
         self._ai_fresh = False
         self._clocked = False
         self._late_pending = False  # a clocked read or write since the last wait came late
-        self._rate_hz = 0.0
         self._timeout_s = 1.0
         self.missed_samples = 0
         self.opened = False
@@ -299,7 +298,7 @@ class NidaqRig(Rig):
             self._report_lateness()
             for task in [*followers, self._ai]:
                 self._call(f"starting task {self._name(task)}", task.start)
-            self._clocked, self._rate_hz, self._ai_fresh, self._late_pending = True, rate, False, False
+            self._clocked, self._ai_fresh, self._late_pending = True, False, False
             self._write_locked(self._out, self._static_written_or_safe())
 
     def _to_on_demand(self) -> BaseException | None:
