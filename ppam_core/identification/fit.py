@@ -29,7 +29,6 @@ from ppam_core.identification.replay import WindowStarts, replay, window_starts
 from ppam_core.params import plant_params
 from ppam_core.studies.executor import map_tasks, worker_count
 
-CHANNEL_NAMES = ("theta_deg", "p1_bar", "p2_bar")
 NULL_DIRECTION = 1e-3  # singular value ratio of the normalised Jacobian below which data cannot tell
 CORRELATED = 0.98
 VAGUE = 0.25  # a standard error above this share of the value (or of a tenth of the bounds) says nothing
