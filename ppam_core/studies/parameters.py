@@ -81,10 +81,6 @@ class ModelChange:
     def worst_ps(self) -> float:
         return max(abs(v) for v in self.ps_relative_to_thesis.values())
 
-    @property
-    def worst_table42(self) -> float:
-        return max(abs(v) for v in self.table42_relative.values())
-
 
 @dataclass(frozen=True)
 class PneumaticChange:
