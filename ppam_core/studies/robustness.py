@@ -53,7 +53,6 @@ class RobustnessResult:
     cases: list[RobustnessCase]
     records: dict[str, np.ndarray] = field(repr=False)
     torque_parts: dict[str, TorqueParts] = field(repr=False)
-    energy_start_s: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         return {"frequency_hz": FREQUENCY_HZ, "amplitude_deg": AMPLITUDE_DEG, "ps_nm": PS_NM,
@@ -106,4 +105,4 @@ def run_robustness(base: ExperimentConfig, executor: Any = None, progress: Progr
         ))
         records[label] = rec
         parts[label] = tq
-    return RobustnessResult(cases, records, parts, energy_start_s=configs[0].energy.start_s)
+    return RobustnessResult(cases, records, parts)
