@@ -97,7 +97,6 @@ class RigClient:
         self._deadman = DeadmanChannel.create(self._ctx) if deadman_s is not None else None
         self._proc = None
         self._conn = None
-        self._tq = None
         self._ids = itertools.count(1)
         self._pending: dict[int, Future] = {}
         self._plock = threading.Lock()
@@ -131,7 +130,7 @@ class RigClient:
         )
         proc.start()
         child.close()
-        self._proc, self._conn, self._tq = proc, parent, tq
+        self._proc, self._conn = proc, parent
         threading.Thread(target=self._read_replies, args=(parent, gen), name="ppam-client-replies", daemon=True).start()
         threading.Thread(target=self._read_telemetry, args=(tq, gen), name="ppam-client-telemetry", daemon=True).start()
         try:
