@@ -43,11 +43,3 @@ def series_document(rec: SeriesRecord, runs: list[SeriesRun], run_times: dict[in
         "progress": {"done": len(counted), "planned": planned, "at_most": plan.kind == "tune"},
         "eta_s": eta_s,
     }
-
-
-def load_series_document(store: Any, series_id: int) -> dict[str, Any] | None:
-    """From a RunStore (or the rig process's writer's store): None when there is no such series."""
-    rec = store.get_series(series_id)
-    if rec is None:
-        return None
-    return series_document(rec, store.series_runs(series_id), store.series_run_times(series_id))
