@@ -150,9 +150,6 @@ class SessionStore:
                 return None
             return match[1][1]
 
-    def valid(self, sid: str | None) -> bool:
-        return self.name_of(sid) is not None
-
     def revoke(self, sid: str | None) -> None:
         with self._lock:
             gone = self._live.pop(sid or "", None)
