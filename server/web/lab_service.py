@@ -92,7 +92,6 @@ class LabService(ConfigStore, RunRepository):
         self._storage_failed = storage_failed  # e.g. storage.StorageError (a full disk) -> 507
         self._lock = threading.Lock()
         self.study_pool = StudyPool()  # the dashboard's sweeps and the identifications
-        self.last_valve_test: dict | None = None
         self._activity: WebActivity | None = None
         self._activity_lock = threading.Lock()
         self.health_extras: Callable[[], dict] | None = None  # e.g. the supervisor's restart count
@@ -164,9 +163,6 @@ class LabService(ConfigStore, RunRepository):
         assert a is not None
         since = time.strftime("%H:%M:%S", time.localtime(a.started))
         return f"a {a.what} started by {a.who} at {since} is running: wait for it to finish{a.cancel_hint}"
-
-    def holds_lease(self, who: Principal) -> bool:
-        return self.lease.state().holder_id == who.id
 
     def take_lease(self, who: Principal, force: bool = False) -> LeaseState:
         """Take (or renew) the control lease; `force` takes it over from its holder. Audited:
@@ -265,7 +261,6 @@ class LabService(ConfigStore, RunRepository):
         from server.runs.identification_records import valve_test_conductance  # scipy: only when needed
 
         result["conductance"] = valve_test_conductance(self.data_dir, result)
-        self.last_valve_test = result
         self.audit("valve_test", who, muscle=req.muscle, signal=req.signal, pulses=req.pulses,
                    pulse_s=req.pulse_s, gap_s=req.gap_s, passed=bool(result.get("pass")))
         return result
