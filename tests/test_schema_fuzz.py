@@ -2,7 +2,9 @@
 operator token so that generated requests reach the handlers: no 5xx, every answer's status
 is documented and its body matches the documented response model, the content types match.
 
-Bounded: a few examples per operation (positive and negative generation), runs kept short by
+One test per operation (schemathesis' public per-operation strategies under hypothesis'
+`@given`, after the schema's own examples, each once). Bounded: a few generated cases per
+operation (positive and negative generation), runs kept short by
 the server's configuration (0.5 s) so that a generated `POST /api/runs {}` ends quickly. The
 valve and leak tests are left out (a schema-valid plan may run for up to 24 or 30 s; their
 validation is tested in test_api, test_security and test_valve_test), and so is `POST /api/identify`
