@@ -142,6 +142,7 @@ def build_web_process(data_dir: Path, backend: str, token: OperatorToken, with_d
     service.health_extras = lambda: {
         "controller_restarts": wp.restarts,
         "dashboard_plot_updates": dashboard.refreshes if dashboard is not None else None,
+        "dashboard_status_refreshes": dashboard.status_refreshes if dashboard is not None else None,
         "foxglove_url": bridge.url if bridge is not None else None,
     }
     wp.supervise()

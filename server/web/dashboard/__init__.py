@@ -90,6 +90,7 @@ class Dashboard:
         self._last_state: tuple[Any, Any] = (None, None)
         self._busy = False  # the rig's activity (run, procedure) as of the last status refresh
         self.refreshes = 0
+        self.status_refreshes = 0  # GET /api/health shows it: how a test knows the browsers were refreshed since
         self._thread = threading.Thread(target=self._updater, name="ppam-dashboard", daemon=True)
         self._thread.start()
 
@@ -182,6 +183,7 @@ class Dashboard:
         if cfg is not self._config_seen:  # changed by the REST API or another browser
             self._config_seen = cfg
             self.ctx.config_changed()
+        self.status_refreshes += 1
 
     def stop(self) -> None:
         self._stop.set()
