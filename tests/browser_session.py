@@ -8,14 +8,16 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 from playwright.sync_api import Browser, BrowserContext, Page, expect
 from playwright.sync_api import Error as PlaywrightError
-from serve_process import TOKEN
+from serve_process import AUTH, TOKEN
 
 CHROMIUM = Path("/usr/bin/chromium")
 # The project's launch flags, and --disable-accelerated-2d-canvas: the dashboard's uPlot charts
@@ -146,6 +148,50 @@ def log_in(browser, url: str, name: str, viewport: dict | None = None):
     return page
 
 
+def free_the_lease(url: str) -> None:
+    """The shared service as a module of two browsers expects it: nobody has control, nothing tripped."""
+    with httpx.Client(base_url=url, headers=AUTH, timeout=30.0) as op:
+        op.post("/api/lease", json={"force": True})
+        op.post("/api/reset")
+        op.delete("/api/lease")
+
+
+@contextlib.contextmanager
+def operator_and_observer(browser, url: str, operator: str = "Ada", observer: str = "Bob") -> Iterator[tuple[Page, Page]]:
+    """Two logins in their own browser contexts: the operator, who has taken control, and an observer."""
+    free_the_lease(url)
+    ada = log_in(browser, url, operator)
+    bob = log_in(browser, url, observer)
+    ada.get_by_role("button", name="Take control").click()
+    ada.get_by_text(f"{operator}, you have control").wait_for()
+    bob.get_by_text(f"{observer}, you are an observer: {operator} has control").wait_for()
+    yield ada, bob
+    for page in (ada, bob):
+        page.context.close()
+
+
+def after_status_refreshes(api: httpx.Client, *pages: Page, count: int = 2) -> None:
+    """Return once the dashboard has refreshed every browser's status line, banner and forms
+    `count` times since the call (GET /api/health's dashboard_status_refreshes; one more, since the
+    refresh under way at the call may have read the state before it) and each of `pages` has drawn
+    two animation frames since. What a test finds unchanged then stayed so through those refreshes:
+    a fixed sleep proves nothing on a host so loaded that no refresh ran during it."""
+    def refreshes() -> int:
+        return api.get("/api/health").json()["dashboard_status_refreshes"]
+
+    target = refreshes() + count + 1
+    deadline = time.monotonic() + PAGE_TIMEOUT_MS / 1000
+    while refreshes() < target:
+        assert time.monotonic() < deadline, f"the dashboard did not refresh {count} times in {PAGE_TIMEOUT_MS / 1000} s"
+        time.sleep(0.1)
+    for page in pages:
+        page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
+# The dashboard's tabs, in their order.
+TABS = ("Control", "Model", "Trajectory", "Plotting", "Valve Test", "Study", "Series")
+
+
 def text_input(page, label: str):
     """A viser text input by its label: the input in the label's row. (viser 1.1.1's text inputs
     carry a `for` that is not their input's id; the dashboard's page links them, so get_by_label
@@ -211,6 +257,23 @@ CUT_TEXT = """(selector) => {
   return cut;
 }"""
 LEGENDS_TITLES_TABS_LABELS = ".u-legend .u-series, .u-title, [role=tab] > span, label"
+# The boxes of what is on screen (texts and plot canvases), the same at two looks `polling` ms
+# apart: a tab's panel laid out, its plots resized (a resize lands an animation frame or two on).
+LAYOUT_UNCHANGED = """(selector) => {
+  const now = [...document.querySelectorAll(selector)].filter(e => e.offsetParent).map(e => {
+    const r = e.getBoundingClientRect();
+    return [r.x, r.y, r.width, r.height].map(Math.round).join(',');
+  }).join(';');
+  const same = window.__ppamLayout === now;
+  window.__ppamLayout = now;
+  return same && now !== '';
+}"""
+
+
+def wait_for_layout(page, polling_ms: float = 400) -> None:
+    """Until the page's layout stops changing (two 5 Hz animation frames between the looks)."""
+    page.evaluate("() => { window.__ppamLayout = null; }")
+    page.wait_for_function(LAYOUT_UNCHANGED, arg=LEGENDS_TITLES_TABS_LABELS + ", canvas", polling=polling_ms)
 
 
 def cut_text(page, selector: str = LEGENDS_TITLES_TABS_LABELS) -> list[str]:

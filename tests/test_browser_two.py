@@ -1,7 +1,9 @@
 """Two browsers on the dashboard at once (operator and observer, two contexts = two logins), in
 headless Debian Chromium through the real `ppam serve`: each has its own form, only the lease
-holder's edits are applied, Take control / Log out, the leak test and calibration buttons, the
-trip banner, and Start refused during a sweep (issue 11)."""
+holder's edits are applied, each reviews the run it picked, Take control / Log out, the leak test
+and calibration buttons, the trip banner, and Start refused during a sweep. (The observer's
+controls: tests/test_browser_observer.py; the number fields: tests/test_browser_inputs.py; the
+layout: tests/test_browser_layout.py.)"""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import time
 
 import httpx
 import pytest
-from browser_session import VIEWPORT, cut_text, log_in, outcome, shot, text_input
+from browser_session import after_status_refreshes, operator_and_observer, outcome, shot, text_input
 from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import expect
 from serve_process import AUTH, Served, wait_status
@@ -36,18 +38,8 @@ def wait_config(api: httpx.Client, pred, timeout_s: float = 15.0) -> dict:
 @pytest.fixture(scope="module")
 def two(served: Served, browser):
     """Ada (the operator) and Bob (an observer), each in their own browser context."""
-    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as op:  # free the lease of earlier tests
-        op.post("/api/lease", json={"force": True})
-        op.post("/api/reset")
-        op.delete("/api/lease")
-    ada = log_in(browser, served.url, "Ada")
-    bob = log_in(browser, served.url, "Bob")
-    ada.get_by_role("button", name="Take control").click()
-    ada.get_by_text("Ada, you have control").wait_for()
-    bob.get_by_text("Bob, you are an observer: Ada has control").wait_for()
-    yield ada, bob
-    for page in (ada, bob):
-        page.context.close()
+    with operator_and_observer(browser, served.url) as pages:
+        yield pages
 
 
 def test_the_observers_typing_never_reaches_the_operators_form_or_the_run(served: Served, two) -> None:
@@ -67,7 +59,7 @@ def test_the_observers_typing_never_reaches_the_operators_form_or_the_run(served
     bob.get_by_text(re.compile(r"Not applied:.*read-only: Ada has control")).wait_for()
     expect(bob_freq).to_have_value(f"{applied:g}")  # reverted to the applied value
     expect(ada_freq).to_have_value(f"{applied:g}")  # never in Ada's form
-    time.sleep(1.5)  # past the debounce: nothing was applied late either
+    after_status_refreshes(api, ada, bob, count=3)  # a second and more, past the debounce: nothing was applied late either
     assert api.get("/api/config").json()["trajectory"]["frequency_hz"] == applied
 
     # Ada's valid edits apply and Bob's form follows live; her rejected value reverts, the reason beside it
@@ -101,141 +93,6 @@ def test_the_observers_typing_never_reaches_the_operators_form_or_the_run(served
     api.close()
 
 
-# (typed, what the field says under it; None: a number, applied)
-TYPED = (("4e", "not a number: 4e"), ("1.7x", "not a number: 1.7x"), ("", "empty: type a number"),
-         ("abc", "not a number: abc"), ("nan", "not a number: nan"), ("inf", "not a number: inf"),
-         (" 5 ", None), ("1e3", None))
-
-
-def test_a_number_field_applies_its_whole_text_or_nothing(served: Served, two) -> None:
-    """A live gain, a trajectory field and a sweep field: a text that is not entirely a number is
-    never applied (viser's own number input applied 4 for "4e" and 1.7 for "1.7x"); the field keeps
-    it with the reason under it, and an action that reads the field is refused naming it."""
-    ada, _ = two
-    api = httpx.Client(base_url=served.url, timeout=30.0)
-    start = api.get("/api/config").json()
-    tabs = {"kp (1/s^2)": "Control", "Duration (s)": "Trajectory", "p_s from (Nm)": "Study"}
-    fields = {}
-    for label, tab in tabs.items():
-        ada.get_by_role("tab", name=tab).click()
-        fields[label] = ada.get_by_label(label, exact=True)
-        fields[label].wait_for()
-    read = {"kp (1/s^2)": lambda c: c["controller"]["kp"], "Duration (s)": lambda c: c["run"]["duration_s"]}
-    applied = {label: get(start) for label, get in read.items()}
-    for label, tab in tabs.items():  # each field through every text, on its own tab
-        ada.get_by_role("tab", name=tab).click()
-        for typed, reason in TYPED:
-            fields[label].fill(typed)
-            if reason is None:  # applied (or refused by its range) and shown as the number applied
-                shown = {"kp (1/s^2)": "1000" if typed == "1e3" else "5", "Duration (s)": "5", "p_s from (Nm)": typed}
-                expect(fields[label]).to_have_value(shown[label])
-                if typed == "1e3" and label == "Duration (s)":  # its range (at most 600 s) refuses 1000 s: reverted
-                    ada.get_by_text(re.compile(r"Not applied: run\.duration_s = 1000")).filter(visible=True).wait_for()
-            else:
-                message = ada.get_by_text(f"Not applied: {reason}", exact=True).filter(visible=True)
-                expect(message).to_be_visible()
-                expect(fields[label]).to_have_value(typed)  # the user's text stays until corrected
-                field_box, message_box = fields[label].bounding_box(), message.bounding_box()
-                assert 0 <= message_box["y"] - (field_box["y"] + field_box["height"]) < 40  # right under it
-            if label in read:  # an applied number was written back to its field after its apply
-                expected = applied[label] if reason is not None else (1000.0 if typed == "1e3" and label == "kp (1/s^2)"
-                                                                      else 5.0)
-                assert read[label](api.get("/api/config").json()) == expected, (label, typed)
-                applied[label] = expected
-
-    # an action reading a field whose text is not a number is refused, naming it; nothing starts
-    runs = len(api.get("/api/runs").json())
-    ada.get_by_role("tab", name="Trajectory").click()
-    fields["Duration (s)"].fill("3s")
-    ada.get_by_text("Not applied: not a number: 3s", exact=True).wait_for()
-    ada.get_by_role("tab", name="Control").click()
-    ada.get_by_role("button", name="Start", exact=True).click()
-    ada.get_by_text("Duration (s): not a number: 3s").first.wait_for()
-    ada.get_by_role("tab", name="Study").click()
-    fields["p_s from (Nm)"].fill("4e")
-    ada.get_by_role("button", name="Run stiffness sweep").click()
-    ada.get_by_text("p_s from (Nm): not a number: 4e").first.wait_for()
-    assert len(api.get("/api/runs").json()) == runs and api.get("/api/health").json()["web_activity"] is None
-    fields["p_s from (Nm)"].fill("6")
-    ada.get_by_role("tab", name="Trajectory").click()
-    fields["Duration (s)"].fill("3")
-    ada.get_by_role("tab", name="Control").click()
-    fields["kp (1/s^2)"].fill(f"{start['controller']['kp']:g}")
-    cfg = wait_config(api, lambda c: c["run"]["duration_s"] == 3 and c["controller"]["kp"] == start["controller"]["kp"])
-    assert cfg["run"]["duration_s"] == 3
-    api.close()
-
-
-TABS = ("Control", "Model", "Trajectory", "Plotting", "Valve Test", "Study", "Series")
-# the observer's own inputs: the period calculator and the run history's picker change nothing shared
-OBSERVER_MAY_USE = {"Free-oscillation period (s)", "Run"}
-CONTROLLING_BUTTONS = {"Control": ("Start", "Stop", "Reset"),
-                       "Model": ("Identify", "Cancel identification", "Use as model"),
-                       "Valve Test": ("Start valve test", "Leak test", "Run calibration", "Start rig check",
-                                      "Confirm and run this step", "Skip this step"),
-                       "Study": ("Run stiffness sweep", "Cancel sweep"),
-                       "Series": ("Start series", "Cancel series", "Resume series")}
-FOLDED = {"Model": "Identify from runs", "Valve Test": "Rig check"}
-
-
-def test_an_observer_disturbs_no_one_and_reads_who_has_control(served: Served, two, browser) -> None:
-    ada, bob = two
-    for page in (ada, bob):
-        page.get_by_role("tab", name="Valve Test").click()
-    verdict = ada.get_by_text(re.compile(r"^(No test yet\.|PASS|FAIL|Leak test)")).first.inner_text()
-
-    # his controls look disabled, and say why in words beside them
-    for name in ("Start valve test", "Leak test"):
-        expect(bob.get_by_role("button", name=name, exact=True)).to_be_disabled()
-        expect(ada.get_by_role("button", name=name, exact=True)).to_be_enabled()
-    expect(bob.get_by_text("Ada has control — press Take control (top of the panel) to use these.").first).to_be_visible()
-    assert ada.get_by_text("has control — press Take control").filter(visible=True).count() == 0
-
-    # clicked anyway: nothing happens, in his view or in Ada's (an observer's refused test
-    # overwrote the shared verdict with "Testing muscle 1 …")
-    for name in ("Start valve test", "Leak test"):
-        bob.get_by_role("button", name=name, exact=True).click(force=True)
-    time.sleep(1.0)  # several status refreshes
-    assert ada.get_by_text(re.compile(r"^(No test yet\.|PASS|FAIL|Leak test)")).first.inner_text() == verdict
-    assert ada.get_by_text("Testing muscle").count() == 0 and bob.get_by_text("Testing muscle").count() == 0
-    for page in (ada, bob):  # no message sends a person to the HTTP API
-        assert "/api/" not in page.locator("body").inner_text()
-
-    # every field of every tab is disabled for him (the Control tab's duration was missed: one key in two tabs)
-    ada.get_by_role("tab", name="Trajectory").click()
-    ada.get_by_label("Duration (s)", exact=True).fill("4")
-    for tab in TABS:
-        bob.get_by_role("tab", name=tab).click()
-        enabled = bob.evaluate("""() => [...document.querySelectorAll('[role=tabpanel]:not([style*="display: none"]) input')]
-            .filter(i => !i.disabled && i.type !== 'hidden' && i.offsetParent !== null)
-            .map(i => { const l = document.querySelector(`label[for="${i.id}"]`) || i.closest('.mantine-Flex-root');
-                        return (l ? l.textContent : i.getAttribute('aria-label') || i.id).trim(); })""")
-        assert set(enabled) <= OBSERVER_MAY_USE, (tab, enabled)
-    bob.get_by_role("tab", name="Control").click()
-    expect(bob.get_by_label("Acquisition time (s)", exact=True)).to_have_value("4")  # and it follows the applied value
-    for tab, names in CONTROLLING_BUTTONS.items():  # and every button of a controlling action
-        for page in (ada, bob):
-            page.get_by_role("tab", name=tab).click()
-        if tab in FOLDED:  # its folder opened in his browser
-            bob.get_by_text(FOLDED[tab], exact=True).click()
-        for name in names:
-            expect(bob.get_by_role("button", name=name, exact=True)).to_be_disabled()
-    ada.get_by_role("tab", name="Study").click()
-    expect(ada.get_by_role("button", name="Run stiffness sweep")).to_be_enabled()
-    expect(ada.get_by_role("button", name="Cancel sweep")).to_be_disabled()  # nothing to cancel
-
-    # Ada logging in again in a new browser is asked whether to take her session over, not made her own observer
-    again = log_in(browser, served.url, "Ada")
-    again.get_by_text("You have control in another browser").wait_for()
-    again.get_by_role("button", name="Take over here").click()
-    again.get_by_text("Ada, you have control").wait_for()
-    ada.get_by_text("Ada, you are an observer: Ada has control in another browser").wait_for()
-    again.context.close()
-    ada.get_by_role("button", name="Take control").click()
-    ada.get_by_role("button", name="Yes, take control").click()
-    ada.get_by_text("Ada, you have control").wait_for()
-
-
 def test_each_browser_reviews_and_downloads_the_stored_run_it_picked(served: Served, two, tmp_path) -> None:
     ada, bob = two
     api = httpx.Client(base_url=served.url, timeout=30.0)
@@ -263,7 +120,7 @@ def test_each_browser_reviews_and_downloads_the_stored_run_it_picked(served: Ser
     bob.get_by_role("option", name=re.compile(rf"^run {older} · experiment · done")).click()
     bob.get_by_role("link", name=f"Review run {older} in the workspace").wait_for()
     bob.get_by_text(f"Run {older} (done), per period").wait_for()
-    time.sleep(1.0)  # several status refreshes: Bob's pick reaches no other browser
+    after_status_refreshes(api, ada, bob)  # Bob's pick reaches no other browser
     expect(ada.get_by_role("link", name=f"Review run {newest} in the workspace")).to_be_visible()
     expect(ada.get_by_role("combobox", name="Run")).to_have_value(re.compile(rf"^run {newest} · experiment · done"))
     for page, run_id in ((ada, newest), (bob, older)):  # and each downloads its own pick
@@ -302,104 +159,13 @@ def test_a_trip_shows_a_red_banner_with_cause_and_time_until_reset(served: Serve
         banner = page.get_by_role("alert").filter(has_text="TRIPPED: estop, by api-token")
         banner.wait_for()
         expect(banner).to_contain_text(re.compile(r"at \d{4}-\d\d-\d\d \d\d:\d\d:\d\d"))
-    time.sleep(2.0)  # it stays (several status refreshes)
+    with httpx.Client(base_url=served.url, timeout=30.0) as api:
+        after_status_refreshes(api, ada, bob, count=3)  # it stays
     expect(bob.get_by_role("alert").filter(has_text="TRIPPED")).to_be_visible()
     shot(bob, "13_trip_banner")
     ada.get_by_role("button", name="Reset").click()
     for page in (ada, bob):
         expect(page.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
-
-
-ESTOP_ON_TOP = """() => {
-    const b = document.getElementById('ppam-estop').getBoundingClientRect();
-    const hit = document.elementFromPoint(b.x + b.width / 2, b.y + b.height / 2);
-    return b.top >= 0 && b.left >= 0 && b.bottom <= innerHeight && b.right <= innerWidth && !!hit && !!hit.closest('#ppam-estop');
-}"""
-# the numbers of the labels on screen that the page breaks across two lines ("red disc A (1." / "250 kg)")
-NUMBERS_BROKEN = """() => {
-  const broken = [];
-  for (const label of document.querySelectorAll('label')) {
-    if (!label.offsetParent) continue;
-    const text = label.textContent;
-    for (const m of text.matchAll(/\\d+\\.\\d+/g)) {
-      const range = document.createRange(), tops = new Set();
-      let at = 0;
-      for (const node of [...label.childNodes].filter(n => n.nodeType === 3)) {
-        const end = at + node.length;
-        for (let i = Math.max(m.index, at); i < Math.min(m.index + m[0].length, end); i++) {
-          range.setStart(node, i - at); range.setEnd(node, i - at + 1);
-          tops.add(Math.round(range.getBoundingClientRect().top));
-        }
-        at = end;
-      }
-      if (tops.size > 1) broken.push(`${text}: ${m[0]}`);
-    }
-  }
-  return broken;
-}"""
-SCROLL_EVERYTHING_DOWN = """() => { for (const e of document.querySelectorAll('*'))
-    if (e.scrollHeight > e.clientHeight + 1) e.scrollTop = e.scrollHeight; window.scrollTo(0, document.body.scrollHeight); }"""
-
-
-def test_the_emergency_stop_is_in_reach_at_1024x600_on_every_tab_and_page_and_on_the_keyboard(served: Served, two) -> None:
-    ada, bob = two
-    bob.set_viewport_size({"width": 1024, "height": 600})
-    try:
-        for tab in TABS:  # each tab scrolled to its end: the button stays on screen, on top of everything
-            bob.get_by_role("tab", name=tab).click()
-            bob.evaluate(SCROLL_EVERYTHING_DOWN)
-            assert bob.evaluate(ESTOP_ON_TOP), tab
-        tabs = bob.evaluate("""() => [...document.querySelectorAll('[role=tablist] > [role=tab]')].map(t => {
-            const r = t.getBoundingClientRect(), label = t.firstElementChild;
-            return {top: r.top, right: r.right, clipped: label.scrollWidth > label.clientWidth + 1}; })""")
-        assert len({round(t["top"]) for t in tabs}) == 1 and not any(t["clipped"] for t in tabs), tabs  # one row
-        workspace = bob.context.new_page()
-        workspace.goto(served.url + "/workspace")
-        workspace.get_by_role("button", name="EMERGENCY STOP").wait_for()
-        workspace.evaluate(SCROLL_EVERYTHING_DOWN)
-        assert workspace.evaluate(ESTOP_ON_TOP)
-        workspace.close()
-
-        # the keyboard, wherever the focus is: here in a field of the Model tab
-        bob.get_by_role("tab", name="Model").click()
-        bob.get_by_label("Free-oscillation period (s)", exact=True).focus()
-        bob.keyboard.press("Control+Shift+E")
-        for page in (ada, bob):
-            page.get_by_role("alert").filter(has_text="TRIPPED: estop, by Bob").wait_for()
-        expect(bob.get_by_label("Free-oscillation period (s)", exact=True)).to_have_value("1.28")  # nothing typed
-        ada.get_by_role("button", name="Reset").click()
-        expect(ada.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
-    finally:
-        bob.set_viewport_size(VIEWPORT)
-
-
-def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x1080(two) -> None:
-    """The panel (its plots) grows with the viewport; no legend entry, title, tab or label is cut;
-    the tabs sit on one row. (The plots stayed 345 px wide at 1920, "Study" wrapped to a second row.)"""
-    ada, _ = two
-    widths = {}
-    try:
-        for width, height in ((1366, 768), (1920, 1080)):
-            ada.set_viewport_size({"width": width, "height": height})
-            for tab in TABS:
-                ada.get_by_role("tab", name=tab).click()
-                ada.evaluate("() => new Promise(r => setTimeout(r, 1000))")  # its layout, a few (5 Hz) frames on
-                assert cut_text(ada) == [], (width, tab)
-                assert ada.evaluate(NUMBERS_BROKEN) == [], (width, tab)
-                tops = ada.evaluate("() => [...document.querySelectorAll('[role=tablist] > [role=tab]')]"
-                                    ".map(t => Math.round(t.getBoundingClientRect().top))")
-                assert len(set(tops)) == 1, (width, tops)
-            ada.get_by_role("tab", name="Plotting").click()
-            # the plots follow their panel's width a few animation frames later (5 Hz in these tests)
-            ada.wait_for_function("""w => [...document.querySelectorAll('.u-title')]
-                .some(t => t.textContent === 'Angle' && t.offsetParent && t.closest('.uplot').offsetWidth > w)""",
-                                  arg=0.25 * width)
-            widths[width] = ada.evaluate("() => Math.max(...[...document.querySelectorAll('.u-title')]"
-                                         ".filter(t => t.textContent === 'Angle' && t.offsetParent)"
-                                         ".map(t => t.closest('.uplot').getBoundingClientRect().width))")
-        assert widths[1920] >= 0.3 * 1920 and widths[1920] > 1.2 * widths[1366], widths
-    finally:
-        ada.set_viewport_size(VIEWPORT)
 
 
 def test_start_is_refused_while_a_sweep_runs_and_the_sweep_cancels(served: Served, two) -> None:

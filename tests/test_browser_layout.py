@@ -1,0 +1,69 @@
+"""The dashboard's layout in headless Debian Chromium through the real `ppam serve`: at 1366x768
+and 1920x1080 the plots grow with the viewport, the tabs sit on one row, and no legend entry,
+title, tab, label, axis label or tick label is cut, nor a number broken across two lines."""
+
+from __future__ import annotations
+
+import pytest
+from browser_session import TABS, VIEWPORT, cut_text, free_the_lease, log_in, wait_for_layout
+from serve_process import Served
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="module")
+def ada(served: Served, browser):
+    free_the_lease(served.url)
+    page = log_in(browser, served.url, "Ada")
+    yield page
+    page.context.close()
+
+
+# the numbers of the labels on screen that the page breaks across two lines ("red disc A (1." / "250 kg)")
+NUMBERS_BROKEN = """() => {
+  const broken = [];
+  for (const label of document.querySelectorAll('label')) {
+    if (!label.offsetParent) continue;
+    const text = label.textContent;
+    for (const m of text.matchAll(/\\d+\\.\\d+/g)) {
+      const range = document.createRange(), tops = new Set();
+      let at = 0;
+      for (const node of [...label.childNodes].filter(n => n.nodeType === 3)) {
+        const end = at + node.length;
+        for (let i = Math.max(m.index, at); i < Math.min(m.index + m[0].length, end); i++) {
+          range.setStart(node, i - at); range.setEnd(node, i - at + 1);
+          tops.add(Math.round(range.getBoundingClientRect().top));
+        }
+        at = end;
+      }
+      if (tops.size > 1) broken.push(`${text}: ${m[0]}`);
+    }
+  }
+  return broken;
+}"""
+def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x1080(ada) -> None:
+    """The panel (its plots) grows with the viewport; no legend entry, title, tab or label is cut;
+    the tabs sit on one row. (The plots stayed 345 px wide at 1920, "Study" wrapped to a second row.)"""
+    widths = {}
+    try:
+        for width, height in ((1366, 768), (1920, 1080)):
+            ada.set_viewport_size({"width": width, "height": height})
+            for tab in TABS:
+                ada.get_by_role("tab", name=tab).click()
+                wait_for_layout(ada)
+                assert cut_text(ada) == [], (width, tab)
+                assert ada.evaluate(NUMBERS_BROKEN) == [], (width, tab)
+                tops = ada.evaluate("() => [...document.querySelectorAll('[role=tablist] > [role=tab]')]"
+                                    ".map(t => Math.round(t.getBoundingClientRect().top))")
+                assert len(set(tops)) == 1, (width, tops)
+            ada.get_by_role("tab", name="Plotting").click()
+            # the plots follow their panel's width a few animation frames later (5 Hz in these tests)
+            ada.wait_for_function("""w => [...document.querySelectorAll('.u-title')]
+                .some(t => t.textContent === 'Angle' && t.offsetParent && t.closest('.uplot').offsetWidth > w)""",
+                                  arg=0.25 * width)
+            widths[width] = ada.evaluate("() => Math.max(...[...document.querySelectorAll('.u-title')]"
+                                         ".filter(t => t.textContent === 'Angle' && t.offsetParent)"
+                                         ".map(t => t.closest('.uplot').getBoundingClientRect().width))")
+        assert widths[1920] >= 0.3 * 1920 and widths[1920] > 1.2 * widths[1366], widths
+    finally:
+        ada.set_viewport_size(VIEWPORT)
