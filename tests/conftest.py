@@ -51,7 +51,8 @@ settings.load_profile("ppam")
 # xdist workers, which take whole modules (--dist loadfile), finish together. `make test` passes
 # --no-loadscope-reorder: by default xdist hands out the modules with the most tests first, which
 # left the one-test install module (3 minutes) to start last, alone, at the end of the run.
-SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser.py", "test_workspace_browser.py",
+SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser_observer.py", "test_browser.py",
+                "test_workspace_browser.py", "test_browser_inputs.py", "test_browser_layout.py",
                 "test_identify_browser.py", "test_rig_check.py", "test_hostile_web.py",
                 "test_service_faults.py", "test_db_integrity.py", "test_load.py", "test_schema_fuzz.py",
                 "test_data_dir_safety.py", "test_identify_api.py", "test_workspace_api.py", "test_series_api.py",
