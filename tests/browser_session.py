@@ -279,3 +279,38 @@ def wait_for_layout(page, polling_ms: float = 400) -> None:
 def cut_text(page, selector: str = LEGENDS_TITLES_TABS_LABELS) -> list[str]:
     """What of `selector` the page shows cut off (empty: nothing)."""
     return page.evaluate(CUT_TEXT, selector)
+
+
+# Text a uPlot chart cuts off: its axes' tick labels and axis labels are drawn into its canvas, so
+# a label longer than its axis's room reaches the canvas's edge and is cut there. Ink (a pixel of
+# some opacity) on the canvas's outermost row or column, outside the plot area (where only the
+# axes draw), is such a label.
+AXIS_TEXT_AT_EDGE = """() => {
+  const cut = [];
+  for (const chart of document.querySelectorAll('.uplot')) {
+    const canvas = chart.querySelector('canvas'), over = chart.querySelector('.u-over');
+    if (!chart.offsetParent || !canvas || !over || !canvas.width || !canvas.height) continue;
+    const c = canvas.getBoundingClientRect(), o = over.getBoundingClientRect();
+    const kx = canvas.width / c.width, ky = canvas.height / c.height, W = canvas.width, H = canvas.height;
+    const plot = {left: (o.left - c.left) * kx, right: (o.right - c.left) * kx, top: (o.top - c.top) * ky,
+                  bottom: (o.bottom - c.top) * ky};
+    const px = canvas.getContext('2d').getImageData(0, 0, W, H).data;
+    const ink = (x, y) => px[(y * W + x) * 4 + 3] > 96;
+    const outside = (x, y) => x < plot.left - 1 || x > plot.right + 1 || y < plot.top - 1 || y > plot.bottom + 1;
+    const edges = [];
+    const column = (x, name) => { for (let y = 0; y < H; y++) if (ink(x, y) && outside(x, y)) return edges.push(name); };
+    const row = (y, name) => { for (let x = 0; x < W; x++) if (ink(x, y) && outside(x, y)) return edges.push(name); };
+    column(0, 'left'); column(W - 1, 'right'); row(0, 'top'); row(H - 1, 'bottom');
+    if (edges.length) {
+      const title = chart.querySelector('.u-title'), card = chart.closest('[aria-label]');
+      const name = title ? title.textContent : card ? card.getAttribute('aria-label') : 'a plot';
+      cut.push(`${name}: an axis's text at its ${edges.join(', ')} edge`);
+    }
+  }
+  return cut;
+}"""
+
+
+def cut_axes(page) -> list[str]:
+    """The uPlot charts on the page whose axis tick labels or axis labels are cut (empty: none)."""
+    return page.evaluate(AXIS_TEXT_AT_EDGE)

@@ -4,17 +4,28 @@ title, tab, label, axis label or tick label is cut, nor a number broken across t
 
 from __future__ import annotations
 
+import re
+
+import httpx
 import pytest
-from browser_session import TABS, VIEWPORT, cut_text, free_the_lease, log_in, wait_for_layout
-from serve_process import Served
+from browser_session import TABS, VIEWPORT, cut_axes, cut_text, log_in, outcome, wait_for_layout
+from serve_process import AUTH, Served, fresh_service, wait_status
 
 pytestmark = pytest.mark.browser
 
 
 @pytest.fixture(scope="module")
 def ada(served: Served, browser):
-    free_the_lease(served.url)
+    """The operator, with control, after a run: the live plots show its last 10 s (their ticks and
+    labels are the data's, not an empty plot's)."""
+    with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as op:
+        fresh_service(op)
+        run_id = op.post("/api/runs", json={"run": {"duration_s": 2.0}, "energy": {"start_s": 0.5}}).json()["id"]
+        assert wait_status(op, run_id, ("done", "aborted", "failed"))["status"] == "done"
+        op.delete("/api/lease")
     page = log_in(browser, served.url, "Ada")
+    page.get_by_role("button", name="Take control").click()
+    page.get_by_text("Ada, you have control").wait_for()
     yield page
     page.context.close()
 
@@ -42,8 +53,12 @@ NUMBERS_BROKEN = """() => {
   return broken;
 }"""
 def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x1080(ada) -> None:
-    """The panel (its plots) grows with the viewport; no legend entry, title, tab or label is cut;
-    the tabs sit on one row. (The plots stayed 345 px wide at 1920, "Study" wrapped to a second row.)"""
+    """The panel (its plots) grows with the viewport; no legend entry, title, tab, label, axis label
+    or tick label is cut; the tabs sit on one row. (The plots stayed 345 px wide at 1920, "Study"
+    wrapped to a second row; the trajectory preview and the valve test's pressure response cut
+    their top tick's label at the canvas's edge.)"""
+    ada.get_by_role("tab", name="Valve Test").click()  # its pressure response drawn
+    outcome(ada, "Start valve test", re.compile(r"(PASS|FAIL): muscle 1 inlet_a"), "Valve test")
     widths = {}
     try:
         for width, height in ((1366, 768), (1920, 1080)):
@@ -52,6 +67,7 @@ def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x108
                 ada.get_by_role("tab", name=tab).click()
                 wait_for_layout(ada)
                 assert cut_text(ada) == [], (width, tab)
+                assert cut_axes(ada) == [], (width, tab)
                 assert ada.evaluate(NUMBERS_BROKEN) == [], (width, tab)
                 tops = ada.evaluate("() => [...document.querySelectorAll('[role=tablist] > [role=tab]')]"
                                     ".map(t => Math.round(t.getBoundingClientRect().top))")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from browser_session import cut_text, shot
+from browser_session import cut_axes, cut_text, shot, wait_for_layout
 from playwright.sync_api import expect
 from serve_process import AUTH, TOKEN, Served, fresh_service, wait_status
 
@@ -110,7 +110,14 @@ def test_workspace_opened_mid_run_shows_the_last_10_s_in_plots_covering_half_the
     page.get_by_role("button", name="Pause").click()
     page.get_by_role("button", name="Resume").wait_for()
     paused_start, paused_end, _ = shown(first)
-    time.sleep(1.5)
+    status = page.get_by_role("status", name="Run status")
+
+    def live_t_s() -> float:  # the newest sample this page has received and drawn, from its status line
+        found = re.search(r"t = (\d+\.\d+) s", status.inner_text())
+        return float(found.group(1)) if found else float("nan")
+
+    # the page goes on receiving and drawing the run for 1.5 s more, while the view stays put
+    wait_until(lambda: live_t_s() >= paused_end + 1.5, what="the run going on while paused")
     assert shown(first)[1] == paused_end
     page.get_by_role("button", name="Pan left").click()
     page.get_by_role("button", name="Pan left").click()
@@ -185,14 +192,15 @@ def test_stored_runs_review_overlay_compare_with_simulation_and_download(page, l
     assert float(rms) >= 0.0
     page.locator(".u-legend").first.get_by_text("simulation angle measured").wait_for()
     shot(page, "workspace_simulation")
-    # every legend entry of the run and its simulation, every title, shown whole on a laptop and a desktop
-    # (the legend scrolled, the overlay's entries cut off, at both sizes)
+    # every legend entry of the run and its simulation, every title, axis label and tick label, shown
+    # whole on a laptop and a desktop (the legend scrolled, the overlay's entries cut off, at both sizes)
     size = page.viewport_size
     for width, height in ((1366, 768), (1920, 1080)):
         page.set_viewport_size({"width": width, "height": height})
         page.wait_for_function("w => document.querySelector('.uplot').offsetWidth < w", arg=width)
-        page.evaluate("() => new Promise(r => setTimeout(r, 1000))")  # the plots' resize, a few (5 Hz) frames on
+        wait_for_layout(page)  # the plots' resize, a frame or two on
         assert cut_text(page) == [], width
+        assert cut_axes(page) == [], width
     page.set_viewport_size(size)
 
     # every download format of the reviewed run

@@ -17,6 +17,9 @@ from server.web.lease import LeaseHeld
 from server.web.relay import ViserSessions
 
 log = logging.getLogger("ppam.dashboard")
+# Every uPlot chart's padding (top, right, bottom, left; px): room above the plot for the top
+# tick's label, which uPlot's own padding leaves cut at the canvas's edge.
+PLOT_PADDING = (12, 8, 0, 0)
 
 
 class Deferred:

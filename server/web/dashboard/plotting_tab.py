@@ -16,7 +16,7 @@ import viser.uplot as uplot
 
 from server.runs.storage import TERMINAL_STATUSES
 from server.runs.tables import energy_rows, loop_line, tracking_line
-from server.web.dashboard.context import DashboardContext
+from server.web.dashboard.context import PLOT_PADDING, DashboardContext
 from server.web.dashboard.fields import Form, FormView
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
@@ -99,8 +99,7 @@ class PlottingTab:
     def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
-        # room above the plot for the top tick's label (uPlot's own is cut at the canvas's edge)
-        opts = {"aspect": 2.2, "padding": (12, 8, 0, 0),
+        opts = {"aspect": 2.2, "padding": PLOT_PADDING,
                 "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
                            "v": uplot.Scale(auto=False, range=(-4.5, 2.5))}}
         with tab:

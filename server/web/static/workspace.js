@@ -100,17 +100,46 @@ function removePlot(plot) {
 
 function layout() {
   $("plots").classList.toggle("single", S.plots.length === 1);
-  requestAnimationFrame(() => S.plots.forEach(resize));
+  requestAnimationFrame(resizeAll);
+}
+
+// the legend as drawn (every entry shown: an overlay doubles them), 46 px before the first draw
+function legendHeight(plot) {
+  const drawn = plot.chart.querySelector(".u-legend");
+  return drawn ? drawn.getBoundingClientRect().height : 46;
+}
+
+// The least height of a chart whose plot area is as tall as its longest value-axis label, drawn
+// along it (in a 28 px plot, beside an overlay's and a simulation's long legend, "valves open"
+// read "lves open"): the top padding, that label, the time axis and its label.
+function leastChartHeight(plot) {
+  const u = plot.u;
+  if (!u) return 120;
+  let longest = 0;
+  for (const a of u.axes) {
+    if (a.side % 2 === 0 || !a.label) continue;
+    u.ctx.font = a.labelFont[0];
+    longest = Math.max(longest, u.ctx.measureText(a.label).width / devicePixelRatio);
+  }
+  const time = u.axes[0];
+  return Math.max(120, Math.ceil(12 + longest + 12 + time._size + (time.label ? time.labelSize : 0)));
 }
 
 function chartSize(plot) {
   const r = plot.chart.getBoundingClientRect();
-  // the legend as drawn (every entry shown: an overlay doubles them), 46 px before the first draw
-  const drawn = plot.chart.querySelector(".u-legend");
-  const legend = drawn ? drawn.getBoundingClientRect().height : 46;
-  return { width: Math.max(200, Math.floor(r.width)), height: Math.max(120, Math.floor(r.height - legend - 4)) };
+  const height = Math.max(leastChartHeight(plot), Math.floor(r.height - legendHeight(plot) - 4));
+  return { width: Math.max(200, Math.floor(r.width)), height };
 }
 function resize(plot) { if (plot.u) plot.u.setSize(chartSize(plot)); }
+
+// every row of plots at least as tall as its tallest card needs (header, least chart, legend):
+// #plots scrolls rather than a card overflowing onto the next
+function resizeAll() {
+  const need = Math.max(0, ...S.plots.map((p) => p.card.querySelector("header").offsetHeight + leastChartHeight(p)
+    + legendHeight(p) + 6));
+  $("plots").style.gridAutoRows = `minmax(${Math.ceil(need)}px, 1fr)`;
+  S.plots.forEach(resize);
+}
 
 function eventsPlugin() {
   return {
@@ -157,17 +186,28 @@ function wheelPlugin() {
   };
 }
 
+// A value axis as wide as its longest tick label (uPlot's fixed 50 px cuts a long one at the
+// canvas's edge); uPlot asks again while the ticks change (cycleNum), settled after the second.
+function axisSize(u, values, axisIdx, cycleNum) {
+  const axis = u.axes[axisIdx];
+  if (cycleNum > 1) return axis._size;
+  const longest = (values ?? []).reduce((a, v) => (String(v).length > a.length ? String(v) : a), "");
+  u.ctx.font = axis.font[0];
+  return Math.ceil(axis.ticks.size + axis.gap + u.ctx.measureText(longest).width / devicePixelRatio + 4);
+}
+
 function build(plot) {
   plot.u?.destroy();
   const series = [{ label: "t (s)", value: (u, v) => fmt(v, 3) }];
   for (const c of plot.channels) series.push(seriesFor(c, false));
   if (S.over) for (const c of plot.channels) if (c in S.over.ch) series.push(seriesFor(c, true));
   const hasValves = plot.channels.some(isValve);
-  const axes = [{ label: "time (s)" }, { label: unitsOf(plot), scale: "y" }];
+  const axes = [{ label: "time (s)" }, { label: unitsOf(plot), scale: "y", size: axisSize }];
   // short enough for the axis's height at any size (the legend says the exhausts are negative)
-  if (hasValves) axes.push({ label: "valves open", scale: "v", side: 1, grid: { show: false } });
+  if (hasValves) axes.push({ label: "valves open", scale: "v", side: 1, grid: { show: false }, size: axisSize });
   const opts = {
     ...chartSize(plot), series, axes,
+    padding: [12, 8, 0, 0],  // room above the plot for the top tick's label (uPlot's own leaves it cut at the edge)
     scales: { x: { time: false, auto: true }, y: { auto: true }, v: { auto: false, range: [-4.5, 2.5] } }, // inlets 0-2 up, exhausts 0/2/4 down
     // a drag selects a time range; we apply it to every plot (uPlot's own zoom would move one)
     cursor: { sync: { key: "ppam", setSeries: false }, drag: { x: true, y: false, setScale: false } },
@@ -176,7 +216,7 @@ function build(plot) {
     hooks: { setSelect: [onSelect] },
   };
   plot.u = new uPlot(opts, plotData(plot), plot.chart);
-  resize(plot);  // the legend's own height is known once drawn
+  layout();  // the legend's own height is known once drawn
   applyView(plot);
 }
 
@@ -607,7 +647,7 @@ async function main() {
   $("pan-right").addEventListener("click", () => pan(0.25));
   $("reset-zoom").addEventListener("click", resetZoom);
   $("add-plot").addEventListener("click", () => addPlot({ title: "Custom", channels: defaultPlots()[0].channels }));
-  new ResizeObserver(() => S.plots.forEach(resize)).observe($("plots"));
+  new ResizeObserver(resizeAll).observe($("plots"));
   const params = new URLSearchParams(location.search);
   if (params.get("run")) {
     $("source").value = params.get("run");
