@@ -215,3 +215,27 @@ def test_stored_runs_review_overlay_compare_with_simulation_and_download(page, l
         assert path.read_bytes().startswith(magic), name
     report = json.loads((tmp_path / f"run{live_run['id']}_report.json").read_text())
     assert report["run"]["outcome"] == "stopped" and report["software"]["git"]
+
+
+def test_a_trip_and_its_reset_reach_the_dashboard_while_the_workspace_shows_the_run(page, operator,
+                                                                                    served: Served) -> None:
+    """The dashboard and the workspace in one browser (a user once waited 8.9 s for Reset with a
+    workspace tab open): the dashboard's e-stop trips the run the workspace is drawing, both show
+    it, and the dashboard's Reset brings the rig back to idle, shown there."""
+    page.goto(served.url + "/workspace")
+    run_id = operator.post("/api/runs", json={**LIVE_RUN, "run": {"duration_s": 30.0}}).json()["id"]
+    page.get_by_role("status", name="Run status").filter(has_text=f"Live: run {run_id}").wait_for()
+    dashboard = page.context.new_page()
+    dashboard.goto(served.url + "/")
+    dashboard.get_by_role("button", name="Take control").click()  # from the API client that started the run
+    dashboard.get_by_role("button", name="Yes, take control").click()
+    dashboard.get_by_text("Wes, you have control").wait_for()
+    dashboard.get_by_role("button", name="EMERGENCY STOP").click()
+    dashboard.get_by_role("alert").filter(has_text="TRIPPED: estop, by Wes").wait_for()
+    page.get_by_role("listitem").filter(has_text="trip").first.wait_for()  # on the workspace's time axis
+    assert wait_status(operator, run_id, ("done", "aborted", "failed"))["status"] == "aborted"
+    dashboard.get_by_role("button", name="Reset").click()
+    dashboard.get_by_text(re.compile(r"State:\s*idle")).wait_for()
+    expect(dashboard.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
+    assert operator.get("/api/health").json()["controller"]["state"] == "idle"
+    dashboard.close()
