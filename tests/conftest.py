@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from pathlib import Path
 
 import httpx
 import pytest
@@ -86,7 +87,15 @@ PROCESS_MODULES = ("test_cli.py", "test_cli_rig.py", "test_controller_process.py
                    "test_install.py", "test_kernel_cache.py", "test_power_cut.py", "test_service_faults.py",
                    "test_storage_full.py", "test_daqmx_c.py", "test_identification.py", "test_truth.py",
                    "test_latch.py", "test_hostile_web.py", "test_series_api.py", "test_cli_series.py",
-                   "test_closed_loop.py", "test_foxglove.py")
+                   "test_closed_loop.py", "test_foxglove.py", "test_schema_fuzz.py", "test_studies_dask.py")
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    # `-m "... not processes"` (make check): such a module is not even imported, in each worker
+    # (~1.5 s of CPU per process for them all)
+    if collection_path.name in PROCESS_MODULES and "not processes" in (config.getoption("markexpr") or ""):
+        return True
+    return None
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

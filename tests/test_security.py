@@ -86,6 +86,7 @@ def test_default_bind_is_loopback() -> None:
     assert build_parser().parse_args(["serve"]).host == "127.0.0.1"
 
 
+@pytest.mark.processes  # a `ppam serve` of its own, refused
 @pytest.mark.parametrize("token_env", [None, "short", "file"])
 def test_binding_beyond_loopback_without_an_explicit_token_is_refused(tmp_path: Path, token_env: str | None) -> None:
     env = {k: v for k, v in os.environ.items() if k != "PPAM_TOKEN"}
