@@ -232,8 +232,10 @@ def test_a_trip_and_its_reset_reach_the_dashboard_while_the_workspace_shows_the_
     dashboard.get_by_text("Wes, you have control").wait_for()
     dashboard.get_by_role("button", name="EMERGENCY STOP").click()
     dashboard.get_by_role("alert").filter(has_text="TRIPPED: estop, by Wes").wait_for()
+    page.bring_to_front()  # the user looks at the workspace
     page.get_by_role("listitem").filter(has_text="trip").first.wait_for()  # on the workspace's time axis
     assert wait_status(operator, run_id, ("done", "aborted", "failed"))["status"] == "aborted"
+    dashboard.bring_to_front()
     dashboard.get_by_role("button", name="Reset").click()
     dashboard.get_by_text(re.compile(r"State:\s*idle")).wait_for()
     expect(dashboard.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)

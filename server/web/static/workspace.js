@@ -339,12 +339,14 @@ function connect() {
   ws.onclose = () => { if (S.ws === ws) setTimeout(connect, 1000); };
 }
 
+const STATUS_EVENT_REFRESH_MS = [0, 1000, 3000, 7000, 15000];
+
 function onTelemetry(msg) {
   if (msg.kind === "status") {
-    // a state change (start, stop, trip): its event is stored just after this message
+    // a state change (start, stop, trip): its event is stored just after this message, later on a
+    // loaded host, and a page in the background draws no frames that would refresh it meanwhile
     const runId = msg.run_id ?? S.live.runId;
-    refreshLiveEvents(runId);
-    setTimeout(() => refreshLiveEvents(runId), 1000);
+    for (const ms of STATUS_EVENT_REFRESH_MS) setTimeout(() => refreshLiveEvents(runId), ms);
     return;
   }
   if (msg.kind !== "telemetry" || msg.run_id === null || msg.run_id === undefined) return;
