@@ -223,13 +223,15 @@ def test_a_trip_and_its_reset_reach_the_dashboard_while_the_workspace_shows_the_
     workspace tab open): the dashboard's e-stop trips the run the workspace is drawing, both show
     it, and the dashboard's Reset brings the rig back to idle, shown there."""
     page.goto(served.url + "/workspace")
-    run_id = operator.post("/api/runs", json={**LIVE_RUN, "run": {"duration_s": 30.0}}).json()["id"]
+    # long enough to outlast a second page's login on a loaded host: the e-stop ends it
+    run_id = operator.post("/api/runs", json={**LIVE_RUN, "run": {"duration_s": 600.0}}).json()["id"]
     page.get_by_role("status", name="Run status").filter(has_text=f"Live: run {run_id}").wait_for()
     dashboard = page.context.new_page()
     dashboard.goto(served.url + "/")
     dashboard.get_by_role("button", name="Take control").click()  # from the API client that started the run
     dashboard.get_by_role("button", name="Yes, take control").click()
     dashboard.get_by_text("Wes, you have control").wait_for()
+    assert operator.get(f"/api/runs/{run_id}").json()["status"] == "running"
     dashboard.get_by_role("button", name="EMERGENCY STOP").click()
     dashboard.get_by_role("alert").filter(has_text="TRIPPED: estop, by Wes").wait_for()
     page.bring_to_front()  # the user looks at the workspace
