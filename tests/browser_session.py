@@ -17,7 +17,7 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, BrowserContext, Page, expect
 from playwright.sync_api import Error as PlaywrightError
-from serve_process import AUTH, TOKEN
+from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve
 
 CHROMIUM = Path("/usr/bin/chromium")
 # The project's launch flags, and --disable-accelerated-2d-canvas: the dashboard's uPlot charts
@@ -95,6 +95,33 @@ def chromium() -> Iterator[FiveHertzBrowser]:
         b = FiveHertzBrowser(p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS))
         yield b
         b.close()
+
+
+@contextlib.contextmanager
+def served_and_chromium_at_its_own_rate(data_dir: Path) -> Iterator[tuple[Served, Browser]]:
+    """The browser benchmarks' `ppam serve` of their own, and a Chromium whose animation frames
+    run at the browser's own rate (the tests' 5 Hz would slow what a user sees)."""
+    data_dir.mkdir()
+    served = start_serve(data_dir)
+    try:
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+            yield served, browser
+            browser.close()
+    finally:
+        stop_serve(served)
+
+
+def wait_config(api: httpx.Client, pred, timeout_s: float = 15.0) -> dict:
+    """The service's configuration once `pred` holds for it, or as it is after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        cfg = api.get("/api/config").json()
+        if pred(cfg) or time.monotonic() > deadline:
+            return cfg
+        time.sleep(0.2)
 
 
 def shot(page, name: str) -> None:

@@ -6,11 +6,10 @@ refused naming it."""
 from __future__ import annotations
 
 import re
-import time
 
 import httpx
 import pytest
-from browser_session import free_the_lease, log_in
+from browser_session import free_the_lease, log_in, wait_config
 from playwright.sync_api import expect
 from serve_process import Served
 
@@ -26,15 +25,6 @@ def ada(served: Served, browser):
     page.get_by_text("Ada, you have control").wait_for()
     yield page
     page.context.close()
-
-
-def wait_config(api: httpx.Client, pred, timeout_s: float = 15.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        cfg = api.get("/api/config").json()
-        if pred(cfg) or time.monotonic() > deadline:
-            return cfg
-        time.sleep(0.2)
 
 
 # (typed, what the field says under it; None: a number, applied)

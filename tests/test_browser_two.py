@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import json
 import re
-import time
 
 import httpx
 import pytest
-from browser_session import after_status_refreshes, operator_and_observer, outcome, shot, text_input
+from browser_session import after_status_refreshes, operator_and_observer, outcome, shot, text_input, wait_config
 from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import expect
 from serve_process import AUTH, Served, wait_status
@@ -24,15 +23,6 @@ pytestmark = pytest.mark.browser
 def audits(api: httpx.Client, action: str) -> list[dict]:
     return [e["detail"] for e in api.get("/api/events").json()
             if e["kind"] == "audit" and e["detail"].get("action") == action]
-
-
-def wait_config(api: httpx.Client, pred, timeout_s: float = 15.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        cfg = api.get("/api/config").json()
-        if pred(cfg) or time.monotonic() > deadline:
-            return cfg
-        time.sleep(0.2)
 
 
 @pytest.fixture(scope="module")

@@ -12,8 +12,8 @@ import time
 
 import httpx
 import pytest
-from browser_session import ARGS, CHROMIUM
-from serve_process import AUTH, TOKEN, start_serve, stop_serve, wait_status
+from browser_session import served_and_chromium_at_its_own_rate
+from serve_process import AUTH, TOKEN, wait_status
 
 TARGET_S, API_TARGET_MS = 1.0, 100.0
 ROUNDS = 3
@@ -52,41 +52,30 @@ def reset_shown_s(page, url: str) -> float:
 def test_bench_reset_shown_with_and_without_the_workspace_open(benchmark, figure, tmp_path) -> None:
     if benchmark.disabled:
         pytest.skip("a browser benchmark: run by `make bench`")
-    data = tmp_path / "data"
-    data.mkdir()
-    served = start_serve(data)
-    try:
-        from playwright.sync_api import sync_playwright
-
-        # animation frames at the browser's own rate (the tests' 5 Hz would slow what a user sees)
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-            page = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
-            page.goto(served.url + "/login")
-            page.get_by_label("Operator name").fill("Ada")
-            page.get_by_label("Operator token").fill(TOKEN)
-            page.get_by_role("button", name="Log in").click()
-            page.get_by_role("button", name="Take control").click()
-            page.get_by_text("Ada, you have control").wait_for()
-            alone = [reset_shown_s(page, served.url) for _ in range(ROUNDS)]
-            workspace = page.context.new_page()
-            workspace.goto(served.url + "/workspace")
-            workspace.get_by_role("region", name="Plots").get_by_role("article").first.wait_for()
-            beside = benchmark.pedantic(lambda: [reset_shown_s(page, served.url) for _ in range(ROUNDS)],
-                                        rounds=1, iterations=1)
-            with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as token:
-                token.post("/api/lease", json={"force": True})
-                api_ms = []
-                for _ in range(ROUNDS):
-                    assert token.post("/api/estop").status_code == 200
-                    while token.get("/api/health").json()["controller"]["state"] != "tripped":
-                        time.sleep(0.05)
-                    t0 = time.perf_counter()
-                    assert token.post("/api/reset").status_code == 200
-                    api_ms.append((time.perf_counter() - t0) * 1000)
-            browser.close()
-    finally:
-        stop_serve(served)
+    with served_and_chromium_at_its_own_rate(tmp_path / "data") as (served, browser):
+        page = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
+        page.goto(served.url + "/login")
+        page.get_by_label("Operator name").fill("Ada")
+        page.get_by_label("Operator token").fill(TOKEN)
+        page.get_by_role("button", name="Log in").click()
+        page.get_by_role("button", name="Take control").click()
+        page.get_by_text("Ada, you have control").wait_for()
+        alone = [reset_shown_s(page, served.url) for _ in range(ROUNDS)]
+        workspace = page.context.new_page()
+        workspace.goto(served.url + "/workspace")
+        workspace.get_by_role("region", name="Plots").get_by_role("article").first.wait_for()
+        beside = benchmark.pedantic(lambda: [reset_shown_s(page, served.url) for _ in range(ROUNDS)],
+                                    rounds=1, iterations=1)
+        with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as token:
+            token.post("/api/lease", json={"force": True})
+            api_ms = []
+            for _ in range(ROUNDS):
+                assert token.post("/api/estop").status_code == 200
+                while token.get("/api/health").json()["controller"]["state"] != "tripped":
+                    time.sleep(0.05)
+                t0 = time.perf_counter()
+                assert token.post("/api/reset").status_code == 200
+                api_ms.append((time.perf_counter() - t0) * 1000)
     figure(f"dashboard: Reset to idle shown (worst of {ROUNDS})", max(alone), "s", at_most=TARGET_S)
     figure(f"dashboard: Reset to idle shown, workspace open (worst of {ROUNDS})", max(beside), "s", at_most=TARGET_S)
     figure(f"POST /api/reset, workspace open (worst of {ROUNDS})", max(api_ms), "ms", at_most=API_TARGET_MS)

@@ -10,8 +10,8 @@ import re
 import time
 
 import pytest
-from browser_session import ARGS, CHROMIUM, VIEWPORT
-from serve_process import TOKEN, start_serve, stop_serve
+from browser_session import VIEWPORT, served_and_chromium_at_its_own_rate
+from serve_process import TOKEN
 
 TARGET_S = 3.0
 
@@ -34,19 +34,8 @@ def login_to_usable_s(browser, url: str, name: str) -> float:
 def test_bench_login_to_a_usable_dashboard(benchmark, figure, tmp_path) -> None:
     if benchmark.disabled:
         pytest.skip("a browser benchmark: run by `make bench`")
-    data = tmp_path / "data"
-    data.mkdir()
-    served = start_serve(data)
-    try:
-        from playwright.sync_api import sync_playwright
-
-        # animation frames at the browser's own rate (the tests' 5 Hz would slow what a user sees)
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-            first = benchmark.pedantic(lambda: login_to_usable_s(browser, served.url, "Ada"), rounds=1, iterations=1)
-            again = [login_to_usable_s(browser, served.url, f"Bob{k}") for k in range(3)]
-            browser.close()
-    finally:
-        stop_serve(served)
+    with served_and_chromium_at_its_own_rate(tmp_path / "data") as (served, browser):
+        first = benchmark.pedantic(lambda: login_to_usable_s(browser, served.url, "Ada"), rounds=1, iterations=1)
+        again = [login_to_usable_s(browser, served.url, f"Bob{k}") for k in range(3)]
     figure("dashboard: login to usable, first browser", first, "s", at_most=TARGET_S)
     figure("dashboard: login to usable, a new browser context (worst of 3)", max(again), "s", at_most=TARGET_S)
