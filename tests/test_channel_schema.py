@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ppam_core.records import COL, COLUMNS, SIGNAL_COLUMNS
-from server.runs.channels import BY_NAME, CHANNELS, catalog, channel_values, telemetry_in_units
+from server.runs.channels import BY_NAME, CHANNELS, catalog, channel_values, idle_telemetry, telemetry_in_units
 from server.runs.compare import DIFFERENCES, differences
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
@@ -57,3 +57,10 @@ def test_each_difference_row_names_a_display_channel_and_its_label() -> None:
     for key, label, _, channel in DIFFERENCES:
         assert out[key]["channel"] in BY_NAME and out[key]["channel"] == channel
         assert out[key]["label"] == label and out[key]["rms"] == 0.0
+
+
+def test_the_idle_sample_carries_only_measured_display_channels() -> None:
+    msg = idle_telemetry(1.5, 0.1, 0.2, 0.3, [0] * 8, False, "idle")
+    shown = {k for k in msg if k in BY_NAME}
+    assert shown == {"theta_deg", "p1_bar", "p2_bar"} and not any(BY_NAME[k].desired for k in shown)
+    assert msg["run_id"] is None and msg["theta_deg"] == np.degrees(0.1)

@@ -75,6 +75,7 @@ from server.control.rig_check_plan import summary as rig_check_summary
 from server.control.rt_loop import WALL_CLOCK, Heartbeat, LoopClock, Watchdog, check_period, chunk_ticks
 from server.control.valve_test import run_leak_test, run_valve_test
 from server.datadir import claim_data_dir
+from server.runs.channels import idle_telemetry
 from server.runs.series_store import RESUMABLE
 from server.runs.stop_document import StopDocument, stop_of
 from server.runs.storage import TERMINAL_STATUSES, StorageError, StoreWriter, estimated_run_bytes
@@ -644,10 +645,9 @@ class RigService:
         if shown == self._idle_sent and self._idle_ticks % every:
             return None
         self._idle_sent = shown
-        return {"kind": "telemetry", "run_id": None, "tick": None, "t_s": m.t_s,
-                "theta_deg": math.degrees(m.theta_rad), "p1_bar": m.p1_abs_bar - self._atm_bar(),
-                "p2_bar": m.p2_abs_bar - self._atm_bar(), "signals": [int(x) for x in self.io.out],
-                "tripped": bool(m.tripped), "state": self.state}
+        atm_bar = self._atm_bar()
+        return idle_telemetry(m.t_s, m.theta_rad, m.p1_abs_bar - atm_bar, m.p2_abs_bar - atm_bar,
+                              [int(x) for x in self.io.out], bool(m.tripped), self.state)
 
     def _atm_bar(self) -> float:
         return self._config.model.pneumatics.atm_bar_abs

@@ -13,6 +13,7 @@ process's telemetry queue) or, handed over within one process, by the telemetry 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,6 +104,14 @@ def parse_channels(text: str | None) -> tuple[str, ...]:
 
 def catalog() -> list[dict]:
     return [dataclasses.asdict(c) for c in CHANNELS]
+
+
+def idle_telemetry(t_s: float, theta_rad: float, p1_gauge_bar: float, p2_gauge_bar: float, signals: list[int],
+                   tripped: bool, state: str) -> dict:
+    """The idle monitor's sample between runs, already in display units: the measured channels
+    only (nothing is desired between runs), no run."""
+    return {"kind": "telemetry", "run_id": None, "tick": None, "t_s": t_s, "theta_deg": math.degrees(theta_rad),
+            "p1_bar": p1_gauge_bar, "p2_bar": p2_gauge_bar, "signals": signals, "tripped": tripped, "state": state}
 
 
 class RowTelemetry(dict):
