@@ -36,7 +36,13 @@ def listener_state(served: Served, timeout_s: float = 2.0) -> dict:
 def wait_state(served: Served, predicate, timeout_s: float = 10.0) -> dict:
     deadline = time.monotonic() + timeout_s
     while True:
-        st = listener_state(served)
+        try:
+            st = listener_state(served)
+        except httpx.TransportError:  # one connection reset on a loaded host: ask again, within the deadline
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.02)
+            continue
         if predicate(st) or time.monotonic() > deadline:
             return st
         time.sleep(0.02)
