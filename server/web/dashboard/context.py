@@ -22,6 +22,11 @@ log = logging.getLogger("ppam.dashboard")
 PLOT_PADDING = (12, 8, 0, 0)
 
 
+def add_plot(gui: Any, data: Any, series: Any, **options: Any) -> Any:
+    """A uPlot chart of the dashboard: viser's `add_uplot` with the dashboard's padding."""
+    return gui.add_uplot(data, series, padding=PLOT_PADDING, **options)
+
+
 class Deferred:
     """A part of the dashboard computed with numba's kernels, which cost the web process ~1 s of
     CPU to load: brought up to date only while a browser is connected, so that a service no

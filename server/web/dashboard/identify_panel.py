@@ -20,7 +20,7 @@ from ppam_core.identification.fit import MAX_ITERATIONS, Identification
 from ppam_core.identification.menu import MENU
 from server.runs.identification_job import MAX_RUNS, RunsIdentification
 from server.runs.storage import TERMINAL_STATUSES
-from server.web.dashboard.context import PLOT_PADDING, DashboardContext
+from server.web.dashboard.context import DashboardContext, add_plot
 from server.web.dashboard.fields import Form, FormView
 from server.web.dashboard.plotting_tab import HISTORY_RUNS, run_label
 from server.web.lab_service import Conflict, Invalid
@@ -260,12 +260,11 @@ class IdentifyPanel:
         with self.ctx.server.atomic():
             self._remove_plots()
             with self.folder:
-                self.plots = [gui.add_uplot(
+                self.plots = [add_plot(gui,
                     (t, before, after),
                     (uplot.Series(label="t (s)"), uplot.Series(label="nominal model", stroke="#1f77b4", width=1.0),
                      uplot.Series(label="identified model", stroke="#d62728", width=1.0)),
-                    title=f"Residual {label}, simulated - measured", aspect=2.2, scales=scales,
-                    padding=PLOT_PADDING)
+                    title=f"Residual {label}, simulated - measured", aspect=2.2, scales=scales)
                     for (label, _), (t, before, after) in zip(CHANNELS, curves, strict=True)]
             self.table.content = result_markdown(res)
             self.status.content = (f"Identified from runs {', '.join(map(str, runs))} in {res.wall_s:.1f} s "

@@ -16,7 +16,7 @@ import viser.uplot as uplot
 
 from server.runs.storage import TERMINAL_STATUSES
 from server.runs.tables import energy_rows, loop_line, tracking_line
-from server.web.dashboard.context import PLOT_PADDING, DashboardContext
+from server.web.dashboard.context import DashboardContext, add_plot
 from server.web.dashboard.fields import Form, FormView
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
@@ -99,30 +99,30 @@ class PlottingTab:
     def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
-        opts = {"aspect": 2.2, "padding": PLOT_PADDING,
+        opts = {"aspect": 2.2,
                 "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
                            "v": uplot.Scale(auto=False, range=(-4.5, 2.5))}}
         with tab:
             gui.add_markdown(WORKSPACE_LINK)
             with gui.add_folder("Live (last 10 s)"):
                 self.live_text = gui.add_markdown("Waiting for a run.")
-                self.angle = gui.add_uplot(
+                self.angle = add_plot(gui,
                     (EMPTY,) * 3, (uplot.Series(label="t (s)"), _series("desired (deg)", "#1f77b4", dash=[6, 4]),
                                    _series("actual (deg)", "#d62728")),
                     title="Angle", axes=_axes(), **opts)
                 self.muscles = []
                 for m in (1, 2):
-                    self.muscles.append(gui.add_uplot(
+                    self.muscles.append(add_plot(gui,
                         (EMPTY,) * 5,
                         (uplot.Series(label="t (s)"), _series("desired (bar gauge)", "#1f77b4", dash=[6, 4]),
                          _series("measured (bar gauge)", "#d62728"), _series("inlets open", "#2ca02c", "v"),
                          _series("exhausts open (neg.)", "#9467bd", "v")),
                         title=f"Muscle {m} pressure and valve actions", axes=_axes("valves"), **opts))
-                self.torque = gui.add_uplot(
+                self.torque = add_plot(gui,
                     (EMPTY,) * 3, (uplot.Series(label="t (s)"), _series("computed (Nm)", "#1f77b4", dash=[6, 4]),
                                    _series("muscles (Nm)", "#d62728")),
                     title="Torque", axes=_axes(), **opts)
-                self.ps = gui.add_uplot(
+                self.ps = add_plot(gui,
                     (EMPTY,) * 2, (uplot.Series(label="t (s)"), _series("p_s (Nm)", "#ff7f0e")),
                     title="Stiffness parameter p_s", axes=_axes(), **opts)
             with gui.add_folder("Run history"):

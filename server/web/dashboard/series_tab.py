@@ -14,7 +14,7 @@ import viser.uplot as uplot
 
 from server.series.plan import OBJECTIVE_UNITS, OBJECTIVES, PS_KEY
 from server.web import series_service
-from server.web.dashboard.context import PLOT_PADDING, DashboardContext
+from server.web.dashboard.context import DashboardContext, add_plot
 from server.web.dashboard.fields import Form, range_text
 from server.web.dashboard.study_tab import COLOURS, MAX_FREQUENCIES, parse_frequencies
 from server.web.lab_service import Conflict, Invalid
@@ -199,8 +199,8 @@ class SeriesTab:
             if self.plot is not None:
                 self.plot.remove()
             with self._tab:
-                self.plot = gui.add_uplot(data, tuple(series), title=f"{doc['objective']} per period, series "
-                                          f"{doc['series_id']}", aspect=1.6, padding=PLOT_PADDING,
+                self.plot = add_plot(gui, data, tuple(series), title=f"{doc['objective']} per period, series "
+                                          f"{doc['series_id']}", aspect=1.6,
                                           scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)})
 
     def _show_result(self, doc: dict) -> None:

@@ -16,7 +16,7 @@ import viser.uplot as uplot
 
 from ppam_core.studies.grids import DEFAULT_PS_RANGE_NM
 from ppam_core.studies.sweep import SweepResult, ps_grid_nm, run_sweep
-from server.web.dashboard.context import PLOT_PADDING, DashboardContext
+from server.web.dashboard.context import DashboardContext, add_plot
 from server.web.dashboard.fields import Form, FormView, field_info, range_text
 from server.web.lab_service import Conflict, Invalid
 
@@ -191,10 +191,10 @@ class StudyTab:
         with self.ctx.server.atomic():
             self._remove_plots()
             with self._tab:
-                self.exergy_plot = gui.add_uplot(ex, series("J/period"), title="Inlet exergy per period", aspect=1.6,
-                                                 scales=scales, padding=PLOT_PADDING)
-                self.valve_plot = gui.add_uplot(va, series("ms/period"), title="Valve action per period", aspect=1.6,
-                                                scales=scales, padding=PLOT_PADDING)
+                self.exergy_plot = add_plot(gui, ex, series("J/period"), title="Inlet exergy per period", aspect=1.6,
+                                                 scales=scales)
+                self.valve_plot = add_plot(gui, va, series("ms/period"), title="Valve action per period", aspect=1.6,
+                                                scales=scales)
             lines = ["| f (Hz) | calculated p_s | least exergy at | least valve action at |", "|---:|---:|---:|---:|"]
             lines += [f"| {f.frequency_hz:g} | {f.ps_calculated_nm:.1f} Nm | {f.ps_optimal_exergy_nm:g} Nm | "
                       f"{f.ps_optimal_valve_nm:g} Nm |" for f in result.frequencies]

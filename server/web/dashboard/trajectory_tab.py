@@ -14,7 +14,7 @@ import viser.uplot as uplot
 from ppam_core.config import ExperimentConfig
 from ppam_core.params import trajectory_params
 from ppam_core.trajectory import desired
-from server.web.dashboard.context import PLOT_PADDING, DashboardContext
+from server.web.dashboard.context import DashboardContext, add_plot
 from server.web.dashboard.fields import Form, FormView
 
 PREVIEW_POINTS = 600
@@ -59,10 +59,10 @@ class TrajectoryTab:
                             shown=lambda cfg: cfg.trajectory.release_s if cfg.trajectory.release_s is not None
                             else round(cfg.run.duration_s / 2, 3),
                             partial=release_partial)
-            self.plot = gui.add_uplot(
+            self.plot = add_plot(gui,
                 (np.zeros(0), np.zeros(0)),  # drawn once a browser shows it (ctx.defer)
                 (uplot.Series(label="time (s)"), uplot.Series(label="desired angle (deg)", stroke="#1f77b4", width=1.5)),
-                title="Desired trajectory (preview)", aspect=1.6, padding=PLOT_PADDING,
+                title="Desired trajectory (preview)", aspect=1.6,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
             )
         ctx.defer(self._show_preview)

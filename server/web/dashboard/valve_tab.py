@@ -19,7 +19,7 @@ from ppam_core.params import plant_params
 from ppam_core.signals import SIGNAL_KINDS
 from ppam_core.valve_model import muscle_volume_m3
 from server.control.plans import LeakTestPlan, ValveTestPlan
-from server.web.dashboard.context import PLOT_PADDING, DashboardContext
+from server.web.dashboard.context import DashboardContext, add_plot
 from server.web.dashboard.fields import Form, FormView
 from server.web.dashboard.rig_check_panel import RigCheckPanel
 from server.web.lab_service import Conflict, Invalid
@@ -129,11 +129,11 @@ class ValveTestTab:
                 form.button("leak_test", "Leak test", self._leak, hint="fill both muscles, close every valve, judge the "
                             "picked muscle's pressure slope; refused while a run is active")
             self.verdict = gui.add_markdown("No test yet.")
-            self.plot = gui.add_uplot(
+            self.plot = add_plot(gui,
                 (np.zeros(2),) * 3,
                 (uplot.Series(label="t (s)"), uplot.Series(label="pressure (bar abs)", stroke="#d62728", width=1.5),
                  uplot.Series(label="valve command", stroke="#2ca02c", width=1.0, scale="v")),
-                title="Pressure response", aspect=2.0, padding=PLOT_PADDING,
+                title="Pressure response", aspect=2.0,
                 scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
                         "v": uplot.Scale(auto=False, range=(0.0, 4.0))},
                 axes=(uplot.Axis(), uplot.Axis(scale="y", label="bar abs"),
