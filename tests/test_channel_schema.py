@@ -10,7 +10,15 @@ from pathlib import Path
 import numpy as np
 
 from ppam_core.records import COL, COLUMNS, SIGNAL_COLUMNS
-from server.runs.channels import BY_NAME, CHANNELS, catalog, channel_values, idle_telemetry, telemetry_in_units
+from server.runs.channels import (
+    BY_NAME,
+    CHANNELS,
+    catalog,
+    channel_values,
+    idle_telemetry,
+    telemetry_in_units,
+    with_valve_counts,
+)
 from server.runs.compare import DIFFERENCES, differences
 from server.web.telemetry_hub import WINDOW_CHANNELS
 
@@ -44,7 +52,7 @@ def test_a_live_sample_carries_every_channel_of_the_window_with_the_stored_runs_
     rng = np.random.default_rng(3)
     row = rng.normal(size=len(COLUMNS))
     row[SIGNAL_COLUMNS] = [1, 0, 1, 0, 0, 1, 0, 1]
-    msg = telemetry_in_units({"kind": "telemetry", "row": row.tolist()})
+    msg = with_valve_counts(telemetry_in_units({"kind": "telemetry", "row": row.tolist()}))  # as the hub does
     assert set(WINDOW_CHANNELS) <= set(msg)
     for c in CHANNELS:
         assert msg[c.name] == channel_values(row.reshape(1, -1), c.name)[0]

@@ -124,14 +124,14 @@ class RowTelemetry(dict):
 
 
 def telemetry_in_units(msg: dict) -> dict:
-    """A live sample in display units: t_s, every display channel (CHANNELS) and signals (8 ints)
-    from its `row` (removed); a message without a row (the idle monitor's, already in these
-    units) as it is."""
+    """A live sample in display units: t_s, every display channel but the valve counts (which
+    `with_valve_counts` adds, once, in the telemetry hub) and signals (8 ints) from its `row`
+    (removed); a message without a row (the idle monitor's, already in these units) as it is."""
     row = msg.pop("row", None)
     if row is None:
         return msg
     rows = np.asarray(row, dtype=np.float64).reshape(1, -1)
     msg["t_s"] = float(rows[0, COL["t_s"]])
-    msg.update({c.name: float(channel_values(rows, c.name)[0]) for c in CHANNELS})
+    msg.update({c.name: float(channel_values(rows, c.name)[0]) for c in CHANNELS if c.name not in VALVE_CHANNELS})
     msg["signals"] = [int(x) for x in rows[0, SIGNAL_COLUMNS]]
     return msg
