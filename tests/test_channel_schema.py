@@ -62,7 +62,7 @@ def test_each_difference_row_names_a_display_channel_and_its_label() -> None:
     rows = np.zeros((5, len(COLUMNS)))
     rows[:, COL["t_s"]] = np.arange(5) * 0.002
     out = differences(rows, rows, 0.0)
-    for key, label, _, channel in DIFFERENCES:
+    for key, label, channel in DIFFERENCES:
         assert out[key]["channel"] in BY_NAME and out[key]["channel"] == channel
         assert out[key]["label"] == label and out[key]["rms"] == 0.0
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from ppam_core.records import COL
 from ppam_core.simulate import simulate
+from server.runs.channels import channel_values
 from server.runs.document import RunDocument
 from server.runs.tables import LABELS
 
@@ -22,10 +23,10 @@ def _rms(x: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(x**2))) if x.size else None
 
 
-# (key, label, record column, display channel)
-DIFFERENCES = (("angle_deg", "angle (deg)", "theta_rad", "theta_deg"),
-               ("p1_bar_gauge", "muscle 1 pressure (bar gauge)", "p1_bar", "p1_bar"),
-               ("p2_bar_gauge", "muscle 2 pressure (bar gauge)", "p2_bar", "p2_bar"))
+# (key, label, display channel)
+DIFFERENCES = (("angle_deg", "angle (deg)", "theta_deg"),
+               ("p1_bar_gauge", "muscle 1 pressure (bar gauge)", "p1_bar"),
+               ("p2_bar_gauge", "muscle 2 pressure (bar gauge)", "p2_bar"))
 
 
 def differences(a: np.ndarray, b: np.ndarray, start_s: float) -> dict[str, Any]:
@@ -35,10 +36,8 @@ def differences(a: np.ndarray, b: np.ndarray, start_s: float) -> dict[str, Any]:
     a, b = a[:n], b[:n]
     window = a[:, COL["t_s"]] >= start_s - 1e-12
     out: dict[str, Any] = {"ticks_compared": n, "t_end_s": float(a[n - 1, COL["t_s"]]) if n else 0.0}
-    for key, label, col, channel in DIFFERENCES:
-        d = a[:, COL[col]] - b[:, COL[col]]
-        if col == "theta_rad":
-            d = np.degrees(d)
+    for key, label, channel in DIFFERENCES:
+        d = channel_values(a, channel) - channel_values(b, channel)
         # the display channel (GET /api/channels) lets the workspace recompute it over a zoom
         out[key] = {"label": label, "channel": channel, "rms": _rms(d),
                     "max_abs": float(np.max(np.abs(d))) if n else None, "rms_from_start_s": _rms(d[window])}
