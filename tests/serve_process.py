@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -170,3 +171,15 @@ def fresh_service(c: httpx.Client) -> None:
     else:
         raise AssertionError(f"the shared service did not come back to idle: {health}")
     assert c.put("/api/config", json={}).status_code == 200
+
+
+@contextmanager
+def slow_upload(served: Served):
+    """A client whose request body is still arriving: the one kind of connection uvicorn's graceful
+    shutdown waits for (a websocket it closes at once with 1012, an idle keep-alive it drops)."""
+    port = int(served.url.rsplit(":", 1)[1])
+    with socket.create_connection(("127.0.0.1", port), timeout=10.0) as sock:
+        sock.sendall(f"POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
+                     f"Authorization: {AUTH['Authorization']}\r\nContent-Type: application/json\r\n"
+                     "Content-Length: 1000\r\n\r\n{".encode())
+        yield sock

@@ -19,8 +19,7 @@ from pathlib import Path
 import httpx
 import pytest
 from browser_session import log_in
-from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve
-from websockets.sync.client import connect
+from serve_process import AUTH, TOKEN, Served, slow_upload, start_serve, stop_serve
 
 LONG_RUN = {"run": {"duration_s": 30.0}}
 
@@ -215,12 +214,9 @@ def test_sigterm_vents_and_aborts_the_run_before_connections_drain(tmp_path: Pat
     try:
         with httpx.Client(base_url=served.url, headers=AUTH, timeout=30.0) as c:
             run_id = start_long_run(c)
-
-        ws_url = served.url.replace("http://", "ws://") + "/ws/telemetry"
-        with connect(ws_url, additional_headers=AUTH, open_timeout=10) as ws:
-            ws.recv()
+        with slow_upload(served):
             served.proc.send_signal(signal.SIGTERM)
-            # uvicorn now waits up to 5 s for this viewer to go: the rig must be safe already
+            # uvicorn now waits up to its graceful 5 s for that upload: the rig must be safe already
             st = wait_state(served, lambda s: s["state"] == "tripped", timeout_s=3.0)
             assert served.proc.poll() is None  # still draining
         assert st["state"] == "tripped" and st["trip"]["reason"] == "shutdown", st

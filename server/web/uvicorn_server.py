@@ -1,7 +1,7 @@
 """uvicorn, as `ppam serve` runs it: HTTP bounded (server/web/bounded_http.py), log lines
 rate-limited (server/web/log_limit.py), and a SIGTERM/SIGINT that puts the rig in the safe
-state before anything else: uvicorn's graceful shutdown then drains downloads and websockets for
-up to GRACEFUL_S while the rig is already vented.
+state before anything else: uvicorn's graceful shutdown then closes websockets (1012) and gives
+requests in flight (downloads, uploads) up to GRACEFUL_S while the rig is already vented.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from fastapi import FastAPI
 from server.web.bounded_http import BoundedHttpProtocol, ConnectionLimits
 from server.web.log_limit import limit_handlers
 
-GRACEFUL_S = 5.0  # open websockets (telemetry, dashboard) and downloads get this long on shutdown
+GRACEFUL_S = 5.0  # requests in flight (a download, an upload) get this long on shutdown
 # An idle keep-alive connection is kept this long: past the 5 s after which httpx (and most
 # clients' pools) stop reusing one, with room for a stalled loop. At uvicorn's default, also
 # 5 s, a client's request could cross the server's close and be reset (seen on a loaded host).

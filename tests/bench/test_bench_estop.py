@@ -13,7 +13,7 @@ functionally). Figures for docs/reliability.md ("The web process unwell") and do
   target p95 <= 100 ms, max <= 250 ms;
 - a frozen web process (SIGSTOP) to the rig safe during a run, at the default deadman
   (0.25 s): target <= 300 ms;
-- SIGTERM of `ppam serve` to the rig safe during a run, with a telemetry viewer open: <= 100 ms.
+- SIGTERM of `ppam serve` to the rig safe during a run, with an upload still arriving (uvicorn waits for it): <= 100 ms.
 
 Between e-stops the bench resets from 127.0.0.2: a flood from 127.0.0.1 fills that address's
 share of the web process's connections (server/web/bounded_http.py), never the listener.
@@ -34,7 +34,7 @@ import httpx
 import numpy as np
 import pytest
 from browser_session import log_in
-from serve_process import AUTH, TOKEN, Served, start_serve, stop_serve
+from serve_process import AUTH, TOKEN, Served, slow_upload, start_serve, stop_serve
 from stored_runs import store_simulated_run
 
 HOSTILE = Path(__file__).resolve().parents[1] / "hostile_clients.py"
@@ -204,15 +204,12 @@ def test_bench_frozen_web_process_to_rig_safe(benchmark, figure, tmp_path: Path)
 
 def test_bench_sigterm_to_rig_safe(benchmark, figure, tmp_path: Path) -> None:
     _skip_unless_bench(benchmark)
-    from websockets.sync.client import connect
-
     delays = []
     for i in range(3):
         served = start_serve(tmp_path / f"data{i}")
         try:
             _start_run(served)
-            with connect(served.url.replace("http://", "ws://") + "/ws/telemetry", additional_headers=AUTH) as ws:
-                ws.recv()
+            with slow_upload(served):
                 t0 = time.time()
                 served.proc.send_signal(signal.SIGTERM)
                 deadline = time.monotonic() + 5
