@@ -89,3 +89,31 @@ def test_a_number_field_applies_its_whole_text_or_nothing(served: Served, ada) -
     cfg = wait_config(api, lambda c: c["run"]["duration_s"] == 3 and c["controller"]["kp"] == start["controller"]["kp"])
     assert cfg["run"]["duration_s"] == 3
     api.close()
+
+
+TYPE_AT_ONCE = """(entries) => {  // each field typed, then nothing: all in one task, no time between
+    const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+    for (const [label, text] of entries) {
+        const input = [...document.querySelectorAll("label[for]")].find(l => l.textContent === label);
+        const el = document.getElementById(input.htmlFor);
+        setter.call(el, text);
+        el.dispatchEvent(new InputEvent("input", {bubbles: true, inputType: "insertText", data: text}));
+    }
+}"""
+
+
+def test_fields_typed_faster_than_the_panel_sends_all_apply(served: Served, ada) -> None:
+    """viser's panel sends through one 50 ms throttle that keeps only its latest message: three
+    fields typed within it lost the middle one. The page's gate sends each in turn."""
+    api = httpx.Client(base_url=served.url, timeout=30.0)
+    start = api.get("/api/config").json()["trajectory"]
+    ada.get_by_role("tab", name="Trajectory").click()
+    ada.get_by_label("Offset (deg)", exact=True).wait_for()
+    typed = {"amplitude_deg": start["amplitude_deg"] + 1.0, "offset_deg": start["offset_deg"] + 1.0,
+             "frequency_hz": round(start["frequency_hz"] + 0.1, 6)}
+    labels = {"amplitude_deg": "Amplitude (deg)", "offset_deg": "Offset (deg)", "frequency_hz": "Frequency (Hz)"}
+    for values in (typed, start):  # and back, the same way
+        ada.evaluate(TYPE_AT_ONCE, [[labels[k], f"{values[k]:g}"] for k in labels])
+        cfg = wait_config(api, lambda c, v=values: all(c["trajectory"][k] == v[k] for k in labels))
+        assert {k: cfg["trajectory"][k] for k in labels} == {k: values[k] for k in labels}
+    api.close()
