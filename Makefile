@@ -54,7 +54,7 @@ test: setup system-deps $(TEST_CACHES)
 check: setup $(TEST_CACHES)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
-	$(BIN)/pytest -q -p no:cacheprovider -n 4 -m "not nidaq and not browser and not slow and not processes" --ignore=tests/bench
+	$(BIN)/pytest -q -p no:cacheprovider -p no:schemathesis -n 4 -m "not nidaq and not browser and not slow and not processes" --ignore=tests/bench
 
 # Every timing figure, printed beside its target (a MISS is reported, never failed): see
 # tests/bench/conftest.py and docs/performance.md.

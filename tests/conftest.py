@@ -57,7 +57,8 @@ SLOW_MODULES = ("test_install.py", "test_browser_two.py", "test_browser_observer
                 "test_identify_browser.py", "test_rig_check.py", "test_hostile_web.py",
                 "test_service_faults.py", "test_db_integrity.py", "test_load.py", "test_schema_fuzz.py",
                 "test_data_dir_safety.py", "test_identify_api.py", "test_workspace_api.py", "test_series_api.py",
-                "test_series_browser.py", "test_cli_series.py")
+                "test_series_browser.py", "test_cli_series.py", "test_series.py", "test_identification_muscle.py",
+                "test_rig_experiments.py", "test_faults_rig.py", "test_studies_output.py", "test_report.py")
 
 
 def _uses_shared_serve(item: pytest.Item) -> bool:

@@ -19,10 +19,16 @@ def test_the_menu_offers_the_muscle_functions_scale_factors():
     assert "offset" in MENU["model.pneumatics.dead_volume_ml"].description
 
 
-def test_identify_recovers_the_force_and_volume_scale_of_a_hidden_truth():
+@pytest.fixture(scope="module")
+def tracked():
+    """The hidden truth's tracking record, and both scale factors identified from it."""
     cfg, rows = measured_rows(TRACKING, MUSCLE_TRUTH)
     rec = as_record("tracking", cfg, rows)
-    result = identify([rec], parse_keys("model.muscle.force_scale,model.muscle.volume_scale"), cfg)
+    return cfg, rec, identify([rec], parse_keys("model.muscle.force_scale,model.muscle.volume_scale"), cfg)
+
+
+def test_identify_recovers_the_force_and_volume_scale_of_a_hidden_truth(tracked):
+    result = tracked[2]
     est = {p.key: p for p in result.parameters}
     assert all(p.identifiable for p in result.parameters), result.warnings
     for key, truth in MUSCLE_TRUTH.items():
@@ -31,11 +37,9 @@ def test_identify_recovers_the_force_and_volume_scale_of_a_hidden_truth():
         assert abs(est[key].value - truth) <= 3.0 * est[key].stderr + 1e-4, (key, est[key].value, est[key].stderr)
 
 
-def test_a_wrong_volume_scale_is_not_absorbed_by_the_force_scale():
+def test_a_wrong_volume_scale_is_not_absorbed_by_the_force_scale(tracked):
     # with only the force free, a hidden 12 % larger volume leaves the pressures unexplained
-    cfg, rows = measured_rows(TRACKING, MUSCLE_TRUTH)
-    rec = as_record("tracking", cfg, rows)
-    both = identify([rec], parse_keys("model.muscle.force_scale,model.muscle.volume_scale"), cfg)
+    cfg, rec, both = tracked
     force_only = identify([rec], parse_keys("model.muscle.force_scale"),
                           with_values(cfg, {"model.muscle.volume_scale": 1.0}))
     assert force_only.rms_after["p1_bar"] > 2.0 * both.rms_after["p1_bar"]
