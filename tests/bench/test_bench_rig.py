@@ -13,10 +13,17 @@ import tempfile
 
 import pytest
 
+from hardware.calibration import nominal_calibration
+from hardware.channel_map import load_channel_map
+from hardware.rig_io import RigIO
 from hardware.sim_rig import SimRig
 from ppam_core.config import load_config
+from ppam_core.controller import Controller
+from ppam_core.params import resolve
 from ppam_core.simulate import simulate
-from server.control.rig_service import RigService
+from server.control.programs import run_experiment
+from server.control.rig_service import RigService, rig_interlock
+from server.control.rt_loop import Heartbeat, LoopClock
 
 QUANTITIES = ("air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms")
 
@@ -61,3 +68,26 @@ def test_bench_rig_loop_2ms(figure, rig_class, how):
         worst = 100 * max(abs(v) for v in deviation.values())
         figure(f"rig run vs ppam simulate, {how}: largest energy deviation", worst, "%", at_most=5)
         assert worst <= 5.0  # correctness, not timing
+
+
+class BackToBack(LoopClock):
+    """Real time, and every deadline already reached: ticks run back to back, so the code and data
+    of a tick are still in the caches when the next starts."""
+
+    def wait_until_ns(self, deadline_ns: int, spin: bool = True) -> int:
+        return self.now_ns()
+
+
+def test_bench_compiled_tick_back_to_back(figure):
+    """The compiled tick's own cost (read to write, the plant's 40 RK4 steps included) with warm
+    caches: what the loop above adds to it is the host's wake-up from each 2 ms sleep."""
+    cfg = load_config(sets=["run.duration_s=10"])
+    rp = resolve(cfg)
+    rig = SimRig(cfg)
+    io = RigIO(rig, rig_interlock(rig, cfg), nominal_calibration(load_channel_map()))
+    outcome = run_experiment(io, Controller(rp.controller), rp, 5000, on_chunk=lambda *chunk: None,
+                             heartbeat=Heartbeat(BackToBack()))
+    loop = outcome.loop
+    assert outcome.end == "completed"
+    figure("compiled tick back to back (warm caches), simulated rig: compute p50", loop["compute_p50_s"] * 1e6, "us")
+    figure("compiled tick back to back (warm caches), simulated rig: compute p99", loop["compute_p99_s"] * 1e6, "us")
