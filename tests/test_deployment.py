@@ -1,4 +1,4 @@
-"""Deployment files (issue 6). There is no Docker engine here: we check that docker-compose.yml
+"""Deployment files. There is no Docker engine here: we check that docker-compose.yml
 and the Dockerfile parse and name what the service needs, and that the image's command works
 outside Docker."""
 

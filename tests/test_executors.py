@@ -1,4 +1,4 @@
-"""The command-line worker pool (issue 12): small batches stay in this process, workers persist
+"""The command-line worker pool: small batches stay in this process, workers persist
 across batches with the kernels forked into them, a dead worker is named and replaced, and
 nothing is left running afterwards. The web process's study pool: spawned, kept, stopped on close;
 a stopped batch leaves nothing queued."""

@@ -1,4 +1,4 @@
-"""Adversarial use of the web process (issue 10, items 3, 6, 7, 10, 11) against a real
+"""Adversarial use of the web process against a real
 `ppam serve` on loopback: telemetry needs credentials and is capped, a viewer that stops reading
 is dropped once, the e-stop answers and trips the rig during a flood of hostile connection
 attempts, foreign Host names are refused (DNS rebinding), downloads are streamed and equal the

@@ -1,4 +1,4 @@
-"""Model identification from recorded runs (issue 12 §2): recover a hidden truth, flag what the
+"""Model identification from recorded runs: recover a hidden truth, flag what the
 data cannot separate, refuse bad input by name.
 
 The records come from the plant running a hidden truth under the nominal controller, seen through

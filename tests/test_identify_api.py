@@ -1,4 +1,4 @@
-"""POST /api/identify and /api/identify/apply (issue 12 §4) against the session's real `ppam serve`
+"""POST /api/identify and /api/identify/apply against the session's real `ppam serve`
 (simulated rig, SQLite, one worker process for the replays): runs recorded through the API,
 identified from the current configuration's model, the answer's structure and the estimate
 against the model the simulated rig ran; each refusal naming its field, changing nothing; 409

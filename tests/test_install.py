@@ -1,4 +1,4 @@
-"""A new student's first session (issue 14, and the empty-JIT-cache guarantee): `pip install .`
+"""A new student's first session (and the empty-JIT-cache guarantee): `pip install .`
 (not editable) into a fresh environment, then `ppam run` and `ppam serve` from a directory that
 is not the checkout, with the data in $PPAM_DATA.
 

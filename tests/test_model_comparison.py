@@ -1,4 +1,4 @@
-"""The payoff of identification (issue 12 §3): on a rig whose model differs from the nominal, the
+"""The payoff of identification: on a rig whose model differs from the nominal, the
 calculated p_s (3.13) of the rig's own model lands on the rig's sweep optimum, the nominal's does
 not, and the rig's model in the controller saves air and tracks better."""
 

@@ -1,4 +1,4 @@
-"""`ppam study parameters` (issue 13): single plausible changes against the thesis's numbers.
+"""`ppam study parameters`: single plausible changes against the thesis's numbers.
 One reduced run (8 simulations) serves every test."""
 
 from __future__ import annotations

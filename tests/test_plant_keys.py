@@ -1,4 +1,4 @@
-"""The plant keys of a weak valve and a leak (issue 12): model.pneumatics.valve_c_scale, leak_c."""
+"""The plant keys of a weak valve and a leak: model.pneumatics.valve_c_scale, leak_c."""
 
 from __future__ import annotations
 

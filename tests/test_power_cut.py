@@ -1,4 +1,4 @@
-"""Power-cut simulation (issue 6): the whole process tree is killed at once with SIGKILL to its
+"""Power-cut simulation: the whole process tree is killed at once with SIGKILL to its
 process group, mid-run, while the controller is committing chunks and a reader polls the
 database. Nothing gets a chance to clean up. Afterwards the database opens, passes
 `PRAGMA integrity_check`, every run reads (record, samples, extras, events), and the next

@@ -1,4 +1,4 @@
-"""Identification procedures (issue 12 §2): what each records, and that the user's settings win."""
+"""Identification procedures: what each records, and that the user's settings win."""
 
 from __future__ import annotations
 

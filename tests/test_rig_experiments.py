@@ -1,4 +1,4 @@
-"""`ppam study rig-experiments` (issue 13): §4.3's experiments on the physical pendulum, simulated
+"""`ppam study rig-experiments`: §4.3's experiments on the physical pendulum, simulated
 under its conditions. One reduced run of the study (about 20 simulations) serves every test."""
 
 from __future__ import annotations

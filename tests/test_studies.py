@@ -1,4 +1,4 @@
-"""The studies of chapter 4.2 (issue 3): what the thesis concludes must hold for our model too.
+"""The studies of chapter 4.2: what the thesis concludes must hold for our model too.
 
 Real simulations with small grids, so the file runs in well under a minute.
 """

@@ -1,4 +1,4 @@
-"""Studies give the same numbers on a real Dask cluster as in-process (issue 3)."""
+"""Studies give the same numbers on a real Dask cluster as in-process."""
 
 from __future__ import annotations
 

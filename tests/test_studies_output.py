@@ -1,4 +1,4 @@
-"""`ppam study NAME`: JSON on stdout, and JSON + Markdown + PNG figures in --out (issue 3)."""
+"""`ppam study NAME`: JSON on stdout, and JSON + Markdown + PNG figures in --out."""
 
 from __future__ import annotations
 

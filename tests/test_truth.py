@@ -1,4 +1,4 @@
-"""The simulated rig's hidden truth (issue 12 §1): only the SimRig's plant sees it."""
+"""The simulated rig's hidden truth: only the SimRig's plant sees it."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A valve's conductance from its valve test (issue 12): the test stores every tick as a run that
+"""A valve's conductance from its valve test: the test stores every tick as a run that
 `ppam identify` replays, the pulsed valve's C is fitted against the nominal with a verdict, and
 C and b fitted from choked flow only are flagged.
 

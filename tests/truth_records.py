@@ -1,4 +1,4 @@
-"""Records of a hidden truth for the identification tests and benchmark (issue 12).
+"""Records of a hidden truth for the identification tests and benchmark.
 
 The plant runs the truth's model under the nominal controller (ppam_core.simulate with a plant
 override), seen through non-ideal sensors: the 4096-count encoder, the controller's filtered

@@ -1,4 +1,4 @@
-"""Identification speed (issue 12): 5 parameters (m1, friction, n, dead volume, the weak valve's
+"""Identification speed: 5 parameters (m1, friction, n, dead volume, the weak valve's
 C) from one 10 s record <= 60 s wall on 2 cores, the replays on the command's persistent worker
 pool (forked once, kept for every solver iteration). Run with `make bench`; the figures go to
 docs/performance.md. Under `make test` it is skipped (CPU that checks nothing the

@@ -1,4 +1,4 @@
-"""The rig loop's figures (issue 4) without viewers: one 10 s, 2 Hz run at 2 ms through
+"""The rig loop's figures without viewers: one 10 s, 2 Hz run at 2 ms through
 RigService on the simulated rig, recording to SQLite. Targets: period jitter p99 <= 200 us,
 missed deadlines <= 0.1 %; the energy summary within 5 % of `ppam simulate` (ideal sensors) is
 a correctness check and asserted. Twice: as the simulated rig runs (its deadline clock sleeps

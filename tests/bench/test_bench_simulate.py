@@ -1,4 +1,4 @@
-"""Simulator speed (issue 2): one 6 s, 2 Hz experiment on one core after warm-up (pytest-benchmark,
+"""Simulator speed: one 6 s, 2 Hz experiment on one core after warm-up (pytest-benchmark,
 20 rounds), and a warm `ppam simulate` process start. Run with `make bench`; figures go to
 docs/performance.md."""
 

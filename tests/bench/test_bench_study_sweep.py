@@ -1,7 +1,7 @@
-"""Study speed (issues 3 and 12): the p_s sweep of Figure 4.8 as a user runs it, process start to exit.
+"""Study speed: the p_s sweep of Figure 4.8 as a user runs it, process start to exit.
 
 `ppam study sweep --frequencies 1.5,1.6,1.75,2,2.25 --ps-range 6:52:1` is 235 simulations of
-6 s; the target is <= 4 s wall on a 2-core machine (issue 12; issue 3 asked for 20 s). A sweep of
+6 s; the target is <= 4 s wall on a 2-core machine. A sweep of
 one run must cost at most 1.3x `ppam simulate` of the same run (no pool start-up for one task).
 Each figure is a median of a few rounds; the CPU seconds (the process and its workers) are
 printed beside the wall time, because on a shared host the wall clock measures the other

@@ -1,4 +1,4 @@
-"""The web process under hostile use (issue 10): figures for docs/reliability.md. Run with
+"""The web process under hostile use: figures for docs/reliability.md. Run with
 `make bench`; skipped under `make test`, where tests/test_hostile_web.py checks the same paths
 functionally (no timing or memory figure is asserted there).
 

@@ -1,4 +1,4 @@
-"""The workspace's figures (issue 11), in headless Chromium on a real `ppam serve`: login to a
+"""The workspace's figures, in headless Chromium on a real `ppam serve`: login to a
 usable dashboard and workspace (target <= 3 s), opening a 600 s run for review (<= 2 s), and the
 comparison with the simulation (<= 3 s). Run with `make bench`; the numbers go to
 docs/performance.md (section "Plot workspace"). Under `make test` (benchmarks disabled) it is
