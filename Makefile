@@ -49,12 +49,15 @@ test: setup system-deps $(TEST_CACHES)
 	$(BIN)/pytest -q -p no:cacheprovider -n 3 --dist loadfile --no-loadscope-reorder --durations=15 --ignore=tests/bench
 
 # The fast tier while you work (~1 min): ruff, the layer contracts and every test that starts no
-# process of its own (no `ppam serve`, no ppam command, no Chromium: the `processes` marker,
-# tests/conftest.py). `make test` stays the whole suite, and what CI runs.
+# process of its own (no `ppam serve`, no ppam command, no worker pool, no Chromium: the
+# `processes` marker, tests/conftest.py). `make test` stays the whole suite, and what CI runs.
+# worksteal: an idle worker takes tests queued on a busy one (xdist's `load` hands each worker a
+# quarter of the first tests, the long ones, and left two workers idle for the last 14 s); no
+# schemathesis plugin: only a `processes` module uses it, and it costs each worker 1.4 s to load.
 check: setup $(TEST_CACHES)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
-	$(BIN)/pytest -q -p no:cacheprovider -p no:schemathesis -n 4 -m "not nidaq and not browser and not slow and not processes" --ignore=tests/bench
+	$(BIN)/pytest -q -p no:cacheprovider -p no:schemathesis -n 4 --dist worksteal -m "not nidaq and not browser and not slow and not processes" --ignore=tests/bench
 
 # Every timing figure, printed beside its target (a MISS is reported, never failed): see
 # tests/bench/conftest.py and docs/performance.md.

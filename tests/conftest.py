@@ -81,14 +81,15 @@ def pytest_sessionfinish() -> None:
 
 
 # Modules whose tests start real processes of their own (`ppam` commands, a service, a rig
-# process, a compiler): with the tests that use `served` or Chromium they are the `processes`
+# process, a pool of worker processes, a compiler): with the tests that use `served` or Chromium they are the `processes`
 # tier, which `make check` leaves to `make test`.
 PROCESS_MODULES = ("test_cli.py", "test_cli_rig.py", "test_controller_process.py", "test_data_dir_safety.py",
                    "test_db_integrity.py", "test_deployment.py", "test_estop_path.py", "test_faults_processes.py",
                    "test_install.py", "test_kernel_cache.py", "test_power_cut.py", "test_service_faults.py",
                    "test_storage_full.py", "test_daqmx_c.py", "test_identification.py", "test_truth.py",
                    "test_latch.py", "test_hostile_web.py", "test_series_api.py", "test_cli_series.py",
-                   "test_closed_loop.py", "test_foxglove.py", "test_schema_fuzz.py", "test_studies_dask.py")
+                   "test_closed_loop.py", "test_foxglove.py", "test_schema_fuzz.py", "test_studies_dask.py",
+                   "test_executors.py")
 
 
 def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:

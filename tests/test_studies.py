@@ -95,6 +95,7 @@ def _square(x: int) -> int:
     return x * x
 
 
+@pytest.mark.processes  # a pool of worker processes
 def test_map_tasks_keeps_order_and_reports_every_task_on_each_kind_of_executor():
     items = list(range(23))
     expected = [x * x for x in items]
@@ -126,6 +127,7 @@ def test_chunks_of_a_batched_task_hold_whole_batches_of_lanes():
     assert sizes == sorted(sizes, reverse=True)
 
 
+@pytest.mark.processes  # a pool of worker processes
 def test_sweep_is_identical_on_a_process_pool_and_in_process(base):
     # 46 runs: in process chunks of 32 and 14, on two workers 16, 16 and 14; either way the same
     # lockstep batches (chunks come in whole batches) and the same padded tail batch
