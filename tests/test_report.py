@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import re
 from dataclasses import replace
 
@@ -188,6 +189,7 @@ def test_interrupted_run_gets_partial_summary_from_its_samples() -> None:
 
 def test_user_text_with_dollar_signs_is_printed_literally_not_parsed_as_mathtext(pdf, doc: RunDocument) -> None:
     import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_pdf import PdfPages
 
     odd = "$\\foo{$"  # a disc name, an operator's name, a stored note: mathtext cannot parse it
     cfg = with_updates(doc.config, {"model": {"pendulum": {"discs": [{"name": odd, "mass_kg": 1.0}]}}})
@@ -195,14 +197,17 @@ def test_user_text_with_dollar_signs_is_printed_literally_not_parsed_as_mathtext
              "detail": {"action": "reset", "who": odd}}
     odd_doc = replace(doc, config=cfg, events=[*doc.events, audit], config_problems=[f"discs: {odd} no longer taken"])
 
-    pdf_bytes = pdf.report_pdf(odd_doc)
-    assert pdf_bytes.startswith(b"%PDF") and pdf_bytes.rstrip().endswith(b"%%EOF")
     figs = list(pdf.report_figures(odd_doc))
     try:
         texts = [t for fig in figs for t in _texts(fig)]
         assert any(f"reset by {odd}" in t for t in texts)
         assert any(f"NOTE: discs: {odd}" in t for t in texts)
         assert any('name = "$\\\\foo{$"' in t for t in texts)  # config_toml escapes the backslash
+        buf = io.BytesIO()
+        with PdfPages(buf) as pages:  # as report_pdf saves them: mathtext would fail here
+            for fig in figs:
+                pages.savefig(fig)
+        assert buf.getvalue().startswith(b"%PDF") and buf.getvalue().rstrip().endswith(b"%%EOF")
     finally:
         for fig in figs:
             plt.close(fig)
