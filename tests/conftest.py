@@ -81,8 +81,8 @@ def pytest_sessionfinish() -> None:
 
 
 # Modules whose tests start real processes of their own (`ppam` commands, a service, a rig
-# process, a pool of worker processes, a compiler): with the tests that use `served` or Chromium they are the `processes`
-# tier, which `make check` leaves to `make test`.
+# process, a pool of worker processes, a compiler): with the tests that use `served` or Chromium
+# they are the `processes` tier, which `make check` leaves to `make test`.
 PROCESS_MODULES = ("test_cli.py", "test_cli_rig.py", "test_controller_process.py", "test_data_dir_safety.py",
                    "test_db_integrity.py", "test_deployment.py", "test_estop_path.py", "test_faults_processes.py",
                    "test_install.py", "test_kernel_cache.py", "test_power_cut.py", "test_service_faults.py",

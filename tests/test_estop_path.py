@@ -35,13 +35,7 @@ def listener_state(served: Served, timeout_s: float = 2.0) -> dict:
 def wait_state(served: Served, predicate, timeout_s: float = 10.0) -> dict:
     deadline = time.monotonic() + timeout_s
     while True:
-        try:
-            st = listener_state(served)
-        except httpx.TransportError:  # one connection reset on a loaded host: ask again, within the deadline
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.02)
-            continue
+        st = listener_state(served)
         if predicate(st) or time.monotonic() > deadline:
             return st
         time.sleep(0.02)

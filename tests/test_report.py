@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import re
 from dataclasses import replace
 
@@ -189,7 +188,6 @@ def test_interrupted_run_gets_partial_summary_from_its_samples() -> None:
 
 def test_user_text_with_dollar_signs_is_printed_literally_not_parsed_as_mathtext(pdf, doc: RunDocument) -> None:
     import matplotlib.pyplot as plt
-    from matplotlib.backends.backend_pdf import PdfPages
 
     odd = "$\\foo{$"  # a disc name, an operator's name, a stored note: mathtext cannot parse it
     cfg = with_updates(doc.config, {"model": {"pendulum": {"discs": [{"name": odd, "mass_kg": 1.0}]}}})
@@ -203,11 +201,8 @@ def test_user_text_with_dollar_signs_is_printed_literally_not_parsed_as_mathtext
         assert any(f"reset by {odd}" in t for t in texts)
         assert any(f"NOTE: discs: {odd}" in t for t in texts)
         assert any('name = "$\\\\foo{$"' in t for t in texts)  # config_toml escapes the backslash
-        buf = io.BytesIO()
-        with PdfPages(buf) as pages:  # as report_pdf saves them: mathtext would fail here
-            for fig in figs:
-                pages.savefig(fig)
-        assert buf.getvalue().startswith(b"%PDF") and buf.getvalue().rstrip().endswith(b"%%EOF")
+        pdf_bytes = pdf.pages_pdf(figs, odd_doc.id)  # report_pdf's rendering: mathtext would fail here
+        assert pdf_bytes.startswith(b"%PDF") and pdf_bytes.rstrip().endswith(b"%%EOF")
     finally:
         for fig in figs:
             plt.close(fig)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import io
 import textwrap
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import matplotlib
@@ -284,9 +284,14 @@ def report_figures(doc: RunDocument) -> Iterator[Figure]:
 
 
 def report_pdf(doc: RunDocument) -> bytes:
+    return pages_pdf(report_figures(doc), doc.id)
+
+
+def pages_pdf(figures: Iterable[Figure], run_id: int | None) -> bytes:
+    """The report's pages, one figure each, as one PDF; each figure is closed once saved."""
     buf = io.BytesIO()
-    with PdfPages(buf, metadata={"Title": f"PPAM Lab run {doc.id}", "Creator": "PPAM Lab"}) as pdf:
-        for fig in report_figures(doc):
+    with PdfPages(buf, metadata={"Title": f"PPAM Lab run {run_id}", "Creator": "PPAM Lab"}) as pdf:
+        for fig in figures:
             pdf.savefig(fig)
             plt.close(fig)
     return buf.getvalue()
