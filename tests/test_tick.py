@@ -26,6 +26,7 @@ from ppam_core.flat import flatten, unflattener
 from ppam_core.params import resolve
 from ppam_core.records import COL, COLUMNS
 from ppam_core.valve_model import fill_joint_torque_nm
+from server.control import executor as executor_module
 from server.control.executor import Executor
 from server.control.plans import ValveTestPlan
 from server.control.programs import ExperimentProgram, run_experiment
@@ -36,6 +37,7 @@ from server.runs.channels import RowTelemetry, telemetry_in_units
 CFG = load_config(sets=["run.duration_s=3", "energy.start_s=0.5"])
 RP = resolve(CFG)
 FIRST, LAST = 300, 1300  # 1000 ticks, after the small ints (a tick number up to 256 is never allocated)
+STACK_FRAMES = 40  # deep enough to reach the executor's run from anything a tick calls
 
 
 class MarkingRig(SimRig):
@@ -72,16 +74,19 @@ def a_valve_test(rig) -> dict:
 
 
 def blocks_allocated_between_the_marks(procedure) -> int:
-    """Memory blocks allocated from read FIRST to read LAST and still held at LAST, wherever
-    allocated, but for the snapshots' own."""
+    """Memory blocks allocated by the loop (the executor's run on the stack) from read FIRST to
+    read LAST and still held at LAST, but for the snapshots' own. Threads that earlier tests of
+    the worker left running (a Dask offload thread, a progress monitor) allocate meanwhile too:
+    tracemalloc sees every thread, and only the stack tells them apart."""
     snapshots = {}
     rig = MarkingRig(CFG, lambda tick: snapshots.__setitem__(tick, tracemalloc.take_snapshot()))
-    tracemalloc.start(1)
+    tracemalloc.start(STACK_FRAMES)
     try:
         procedure(rig)
     finally:
         tracemalloc.stop()
-    not_ours = [tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, __file__)]
+    not_ours = [tracemalloc.Filter(True, executor_module.__file__, all_frames=True),
+                tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, __file__)]
     grown = snapshots[LAST].filter_traces(not_ours).compare_to(snapshots[FIRST].filter_traces(not_ours), "lineno")
     return sum(d.count_diff for d in grown if d.count_diff > 0)
 
