@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -21,13 +22,25 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 STARTUP_S = 90.0
 
 
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(lo), int(hi)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
 def free_port() -> int:
-    """A free port whose next one is free too: `ppam serve` puts its e-stop listener there."""
+    """A free port whose next one is free too: `ppam serve` puts its e-stop listener there.
+    Chosen below the kernel's ephemeral range: a port the kernel hands out (port 0) is in that
+    range, where every outgoing connection of the suite (httpx, Chromium) can take its neighbour
+    between this check and the service's bind."""
+    lo, hi = _ephemeral_range()
+    below = (10000, lo - 2) if lo > 12000 else (hi + 1, 65534)
+    rng = random.SystemRandom()
     while True:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        if port < 65535 and _port_free(port + 1):
+        port = rng.randint(*below)
+        if _port_free(port) and _port_free(port + 1):
             return port
 
 
@@ -73,8 +86,22 @@ SUITE_DEADMAN_S = 2.0
 def start_serve(data_dir: Path, token: str | None = TOKEN, env_extra: dict[str, str] | None = None,
                 deadman_s: float | None = SUITE_DEADMAN_S, args: tuple[str, ...] = ()) -> Served:
     """`env_extra`: more environment for the service (e.g. PPAM_MAX_VIEWERS, PPAM_ALLOWED_HOSTS);
-    `deadman_s` None: the service's default; `args`: more `ppam serve` options."""
-    port = free_port()
+    `deadman_s` None: the service's default; `args`: more `ppam serve` options. A port taken
+    between the check and the service's bind (another test process) is tried again on another."""
+    for _ in range(3):
+        try:
+            return _start_serve_on(free_port(), data_dir, token, env_extra, deadman_s, args)
+        except _PortTaken:
+            continue
+    return _start_serve_on(free_port(), data_dir, token, env_extra, deadman_s, args)
+
+
+class _PortTaken(RuntimeError):
+    pass
+
+
+def _start_serve_on(port: int, data_dir: Path, token: str | None, env_extra: dict[str, str] | None,
+                    deadman_s: float | None, args: tuple[str, ...]) -> Served:
     env = dict(os.environ)
     env.pop("PPAM_TOKEN", None)
     if token is not None:
@@ -90,7 +117,11 @@ def start_serve(data_dir: Path, token: str | None = TOKEN, env_extra: dict[str, 
     deadline = time.monotonic() + STARTUP_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise RuntimeError(f"ppam serve exited with {proc.returncode}:\n{log_path.read_text()}")
+            log = log_path.read_text()
+            if "Address already in use" in log:
+                stop_serve(Served(url, data_dir, proc, log_path))
+                raise _PortTaken(log)
+            raise RuntimeError(f"ppam serve exited with {proc.returncode}:\n{log}")
         try:
             if httpx.get(url + "/api/health", timeout=2.0).status_code == 200:
                 return Served(url, data_dir, proc, log_path)
