@@ -9,7 +9,9 @@ and p99 <= 60 us on the simulated rig, at most 2 calls from Python into kernels 
 (allocations per tick: test_bench_tick.py). With 50 viewers: test_bench_load.py.
 docs/performance.md ("Real-time loop")."""
 
+import statistics
 import tempfile
+import time
 
 import pytest
 
@@ -91,3 +93,27 @@ def test_bench_compiled_tick_back_to_back(figure):
     assert outcome.end == "completed"
     figure("compiled tick back to back (warm caches), simulated rig: compute p50", loop["compute_p50_s"] * 1e6, "us")
     figure("compiled tick back to back (warm caches), simulated rig: compute p99", loop["compute_p99_s"] * 1e6, "us")
+
+
+def _reference_work(values: list[float]) -> float:
+    """A fixed piece of pure Python, none of the tick's code: ~15 us with warm caches."""
+    return sum(v * v for v in values)
+
+
+def test_bench_host_wake_up_penalty(figure):
+    """The host's own share of the loop's compute figure: a fixed workload that shares no code with
+    the tick, timed right after a 1.75 ms sleep (as the loop's tick runs) and back to back. Their
+    ratio is what any code pays on this host for waking from the loop's sleep."""
+    values = [float(i) for i in range(300)]
+    after_sleep, back_to_back = [], []
+    for samples, pause_s in ((after_sleep, 0.00175), (back_to_back, 0.0)):
+        for _ in range(2000):
+            if pause_s:
+                time.sleep(pause_s)
+            t0 = time.perf_counter_ns()
+            _reference_work(values)
+            samples.append(time.perf_counter_ns() - t0)
+    slept, warm = statistics.median(after_sleep) * 1e-3, statistics.median(back_to_back) * 1e-3
+    figure("reference workload (no tick code) after a 1.75 ms sleep: p50", slept, "us")
+    figure("reference workload back to back: p50", warm, "us")
+    figure("host wake-up penalty (after sleep / back to back, p50)", slept / warm, "x")
