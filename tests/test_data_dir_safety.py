@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -89,6 +90,22 @@ def test_a_second_owner_of_the_data_directory_or_the_ni_device_exits_2_naming_th
     assert not (tmp_path / "other" / "runs.sqlite").exists()
     # the service itself carried on
     assert httpx.get(served.url + "/api/health").json()["controller"]["state"] in ("idle", "tripped")
+
+
+def test_a_public_port_in_use_exits_2_naming_it_before_anything_starts(tmp_path: Path) -> None:
+    """uvicorn's own bind came after the rig process had started and the banner had printed a URL
+    that never answered, and exited 3 with its traceback-like log line."""
+    d = tmp_path / "data"
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        p = ppam("serve", "--port", str(port), "--data", str(d))
+        out, err = p.communicate(timeout=120)
+    assert p.returncode == 2, (p.returncode, out, err)
+    assert err.strip() == f"ppam: cannot listen on 127.0.0.1:{port} (Address already in use): pass --port N"
+    assert out == "" and not (d / "runs.sqlite").exists()  # no banner, no rig process, no store
+    claim_data_dir(d).release()  # and the directory is free again
 
 
 def test_a_mid_run_gain_change_is_a_timed_event_and_in_the_exports_and_reset_during_a_run_is_409(

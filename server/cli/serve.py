@@ -14,6 +14,7 @@ from server.cli.common import data_dir, load_truth, truth_option
 from server.control.deadman import DEADMAN_RANGE_S, DEFAULT_DEADMAN_S
 from server.datadir import claim_data_dir
 from server.heap import freeze_loaded_heap
+from server.web.listen_socket import listen_sockets
 
 if TYPE_CHECKING:  # FastAPI: only `ppam serve` pays its import
     from server.web.auth import OperatorToken
@@ -23,9 +24,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
     data = data_dir(args.data)
     owner = claim_data_dir(data)  # first: a directory in use is refused at once
     try:
+        sockets = listen_sockets(args.host, args.port)  # then a port in use, before the rig process starts
+    except BaseException:
+        owner.release()
+        raise
+    try:
         wp, token = _start(args, data, owner)
     except BaseException:
         owner.release()
+        for sock in sockets:
+            sock.close()
         raise
     from server.web.uvicorn_server import run_server
 
@@ -42,7 +50,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, _stopped(wp.client.request_safe_stop))
         freeze_loaded_heap()
-        run_server(wp.app, args.host, args.port, wp.client.request_safe_stop)
+        run_server(wp.app, args.host, args.port, wp.client.request_safe_stop, sockets)
     except ServiceStopped as stop:
         print(f"ppam serve: {signal.Signals(stop.signum).name}: shutting down (a run in progress ended aborted)",
               file=sys.stderr, flush=True)

@@ -7,6 +7,7 @@ requests in flight (downloads, uploads) up to GRACEFUL_S while the rig is alread
 from __future__ import annotations
 
 import logging
+import socket
 from collections.abc import Callable
 from types import FrameType
 
@@ -33,8 +34,9 @@ class SafeStopServer(uvicorn.Server):
         super().handle_exit(sig, frame)
 
 
-def run_server(app: FastAPI, host: str, port: int, safe_stop: Callable[[], None],
+def run_server(app: FastAPI, host: str, port: int, safe_stop: Callable[[], None], sockets: list[socket.socket],
                limits: ConnectionLimits | None = None) -> None:
+    """Serve on `sockets`, bound to host:port already (server/web/listen_socket.py)."""
     # httptools (C) instead of h11 (pure Python) parses HTTP: the API and hostile-client tests used
     # ~7 % less CPU (measured). asyncio's loop, not uvloop: no gain measured, and libuv runs due
     # timers before reading, so on a stalled loop the keep-alive timeout closed a connection whose
@@ -45,4 +47,4 @@ def run_server(app: FastAPI, host: str, port: int, safe_stop: Callable[[], None]
                             timeout_keep_alive=KEEP_ALIVE_S,
                             ws_per_message_deflate=False)  # telemetry is small and frequent: compression costs more
     limit_handlers(logging.getLogger(name) for name in ("", "uvicorn", "uvicorn.error", "uvicorn.access"))
-    SafeStopServer(config, safe_stop).run()
+    SafeStopServer(config, safe_stop).run(sockets=sockets)
