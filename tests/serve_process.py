@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -59,6 +61,7 @@ class Served:
     data_dir: Path
     proc: subprocess.Popen
     log_path: Path
+    estop_url: str = ""
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
@@ -72,10 +75,6 @@ class Served:
         """The session cookie's name: one per port (server.web.auth.cookie_name)."""
         return f"ppam_session_{self.port}"
 
-    @property
-    def estop_url(self) -> str:
-        return f"http://127.0.0.1:{self.port + 1}/estop"
-
 
 # The suite's services give their web process's event loop 2 s before the deadman ends a run: on a
 # loaded CI host (3 workers, Chromium, the load test) that loop can stall for longer than the
@@ -86,50 +85,43 @@ SUITE_DEADMAN_S = 2.0
 def start_serve(data_dir: Path, token: str | None = TOKEN, env_extra: dict[str, str] | None = None,
                 deadman_s: float | None = SUITE_DEADMAN_S, args: tuple[str, ...] = ()) -> Served:
     """`env_extra`: more environment for the service (e.g. PPAM_MAX_VIEWERS, PPAM_ALLOWED_HOSTS);
-    `deadman_s` None: the service's default; `args`: more `ppam serve` options. A port taken
-    between the check and the service's bind (another test process) is tried again on another."""
-    for _ in range(3):
-        try:
-            return _start_serve_on(free_port(), data_dir, token, env_extra, deadman_s, args)
-        except _PortTaken:
-            continue
-    return _start_serve_on(free_port(), data_dir, token, env_extra, deadman_s, args)
-
-
-class _PortTaken(RuntimeError):
-    pass
-
-
-def _start_serve_on(port: int, data_dir: Path, token: str | None, env_extra: dict[str, str] | None,
-                    deadman_s: float | None, args: tuple[str, ...]) -> Served:
+    `deadman_s` None: the service's default; `args`: more `ppam serve` options. The service takes
+    any free ports (`--port 0`: its e-stop listener too) and the banner says which: ports chosen
+    here and bound there could be taken in between by another test process."""
     env = dict(os.environ)
     env.pop("PPAM_TOKEN", None)
     if token is not None:
         env["PPAM_TOKEN"] = token
     env.update(env_extra or {})
-    log_path = data_dir.parent / f"serve-{port}.log"
-    fh = log_path.open("w")
+    fd, name = tempfile.mkstemp(prefix="serve-", suffix=".log", dir=data_dir.parent)
+    log_path = Path(name)
     exe = Path(sys.executable).with_name("ppam")
     extra = [*(() if deadman_s is None else ("--deadman-s", str(deadman_s))), *args]
-    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--data", str(data_dir), *extra],
-                            stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-    url = f"http://127.0.0.1:{port}"
+    with os.fdopen(fd, "w") as fh:
+        proc = subprocess.Popen([str(exe), "serve", "--port", "0", "--data", str(data_dir), *extra],
+                                stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    served = Served("", data_dir, proc, log_path)
     deadline = time.monotonic() + STARTUP_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            log = log_path.read_text()
-            if "Address already in use" in log:
-                stop_serve(Served(url, data_dir, proc, log_path))
-                raise _PortTaken(log)
-            raise RuntimeError(f"ppam serve exited with {proc.returncode}:\n{log}")
-        try:
-            if httpx.get(url + "/api/health", timeout=2.0).status_code == 200:
-                return Served(url, data_dir, proc, log_path)
-        except httpx.HTTPError:
-            pass
+            raise RuntimeError(f"ppam serve exited with {proc.returncode}:\n{log_path.read_text()}")
+        if not served.url:
+            banner = BANNER.search(served.log())
+            if banner:
+                served.url, served.estop_url = banner.group("url"), banner.group("estop")
+        if served.url:
+            try:
+                if httpx.get(served.url + "/api/health", timeout=2.0).status_code == 200:
+                    return served
+            except httpx.HTTPError:
+                pass
         time.sleep(0.25)
-    stop_serve(Served(url, data_dir, proc, log_path))
+    stop_serve(served)
     raise RuntimeError(f"ppam serve did not answer within {STARTUP_S} s:\n{log_path.read_text()}")
+
+
+# `ppam serve`'s banner (server/cli/serve.py): its URL, then its e-stop listener's
+BANNER = re.compile(r"open (?P<url>http://[^\s/]+)/\n(?:.*\n)*?Emergency stop for scripts: POST (?P<estop>\S+) ")
 
 
 def stop_serve(served: Served) -> None:

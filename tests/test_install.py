@@ -110,7 +110,9 @@ def test_a_fresh_non_editable_install_compiles_its_kernels_outside_watched_secti
             created = op.post("/api/runs", json={"run": {"duration_s": 0.3}, "energy": {"start_s": 0.1}})
             assert created.status_code == 201, created.text
             assert wait_status(op, created.json()["id"], ("done", "aborted", "failed"))["status"] == "done"
-            assert op.get("/api/health").json()["controller"]["state"] == "idle"  # nothing tripped
+            health = op.get("/api/health").json()
+            assert health["controller"]["state"] == "idle"  # nothing tripped
+            assert health["estop_url"] == f"http://127.0.0.1:{port + 1}/estop"  # the default: the next port
         assert _compiled(venv) > after_run  # the procedures' kernels compiled in this service
     finally:
         os.killpg(proc.pid, 15)

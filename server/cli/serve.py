@@ -14,7 +14,7 @@ from server.cli.common import data_dir, load_truth, truth_option
 from server.control.deadman import DEADMAN_RANGE_S, DEFAULT_DEADMAN_S
 from server.datadir import claim_data_dir
 from server.heap import freeze_loaded_heap
-from server.web.listen_socket import listen_sockets
+from server.web.listen_socket import bound_port, listen_sockets
 
 if TYPE_CHECKING:  # FastAPI: only `ppam serve` pays its import
     from server.web.auth import OperatorToken
@@ -28,6 +28,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except BaseException:
         owner.release()
         raise
+    if args.port == 0:  # any free port: the one bound, and any free one for the e-stop listener too
+        args.port = bound_port(sockets)
+        args.estop_port = 0 if args.estop_port is None else args.estop_port
     try:
         wp, token = _start(args, data, owner)
     except BaseException:
@@ -112,7 +115,8 @@ def register(sub: argparse._SubParsersAction, common) -> None:
     p = sub.add_parser("serve", help="the web dashboard and HTTP API, with the rig process")
     p.add_argument("--backend", choices=("sim", "nidaq"), default="sim", help="rig backend (default: sim)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; others need PPAM_TOKEN)")
-    p.add_argument("--port", type=int, default=8000, help="public port (default 8000)")
+    p.add_argument("--port", type=int, default=8000,
+                   help="public port (default 8000; 0 = any free port, printed, and the e-stop listener on any free one)")
     p.add_argument("--data", default=None, help="data directory: runs, config, token (default $PPAM_DATA or ./data)")
     p.add_argument("--estop-port", type=int, default=None,
                    help="the rig process's e-stop listener (default: --port + 1; 0 = any free port; "

@@ -48,6 +48,7 @@ RigClient API (thread-safe; any number of threads may call it at once)
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import itertools
 import multiprocessing as mp
@@ -60,6 +61,7 @@ from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from ppam_core.truth import PlantTruth
 from server.control.commands import COMMANDS, Command, bind
@@ -141,6 +143,9 @@ class RigClient:
         except Exception:
             self._kill()
             raise
+        if self.estop_endpoint is not None and self.estop_endpoint.port == 0 and self.estop_url:
+            # "any free port" is chosen once: a restarted rig process listens where scripts were told
+            self.estop_endpoint = dataclasses.replace(self.estop_endpoint, port=urlsplit(self.estop_url).port)
         return self
 
     @property
