@@ -168,8 +168,14 @@ class IdentifyPanel:
         view.handle("ident_add").on_click(lambda _e: self._add(view))
 
     def _add(self, view: FormView) -> None:
-        run_id = self._labels.get(view.value("ident_run"))
+        picked = view.value("ident_run")
+        run_id = self._labels.get(picked)
+        if run_id is None:  # the labels read for another browser or refresh since this picker was filled
+            self._options()
+            run_id = self._labels.get(picked)
         if run_id is None:
+            self.ctx.notify(view.client, "Add run", f"{picked!r} is not a finished stored run: pick one in Stored run",
+                            color="yellow")
             return
         text = view.value("ident_runs")
         ids = [x.strip() for x in text.split(",") if x.strip()]
