@@ -23,15 +23,12 @@ if TYPE_CHECKING:  # FastAPI: only `ppam serve` pays its import
 def cmd_serve(args: argparse.Namespace) -> int:
     data = data_dir(args.data)
     owner = claim_data_dir(data)  # first: a directory in use is refused at once
+    sockets = []
     try:
         sockets = listen_sockets(args.host, args.port)  # then a port in use, before the rig process starts
-    except BaseException:
-        owner.release()
-        raise
-    if args.port == 0:  # any free port: the one bound, and any free one for the e-stop listener too
-        args.port = bound_port(sockets)
-        args.estop_port = 0 if args.estop_port is None else args.estop_port
-    try:
+        if args.port == 0:  # any free port: the one bound, and any free one for the e-stop listener too
+            args.port = bound_port(sockets)
+            args.estop_port = 0 if args.estop_port is None else args.estop_port
         wp, token = _start(args, data, owner)
     except BaseException:
         owner.release()

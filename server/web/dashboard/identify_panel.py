@@ -152,9 +152,11 @@ class IdentifyPanel:
         """`runs`: the stored runs as the caller just read them, else read here."""
         if runs is None:
             runs = self.ctx.service.list_runs(HISTORY_RUNS)
-        finished = [r for r in runs if r["status"] in TERMINAL_STATUSES]
-        self._labels = {run_label(r): r["id"] for r in finished}  # a valve test's run says so
-        return tuple(self._labels) or (NO_RUNS,)
+        fresh = {run_label(r): r["id"] for r in runs if r["status"] in TERMINAL_STATUSES}  # a valve test's run says so
+        # kept, not replaced: a label names its run for good, and another browser's picker may
+        # still show one that this refill no longer lists
+        self._labels.update(fresh)
+        return tuple(fresh) or (NO_RUNS,)
 
     def refresh_runs(self, runs: list[dict] | None = None) -> None:
         options = self._options(runs)
@@ -170,9 +172,6 @@ class IdentifyPanel:
     def _add(self, view: FormView) -> None:
         picked = view.value("ident_run")
         run_id = self._labels.get(picked)
-        if run_id is None:  # the labels read for another browser or refresh since this picker was filled
-            self._options()
-            run_id = self._labels.get(picked)
         if run_id is None:
             self.ctx.notify(view.client, "Add run", f"{picked!r} is not a finished stored run: pick one in Stored run",
                             color="yellow")
