@@ -120,4 +120,5 @@ _ = (
     _.plant_rhs,  # the plant's ODE as one kernel: tests/test_invariants.py integrates it with scipy's DOP853
     _.mat_bytes,  # a document's whole MAT file: the tests' reference for the streamed data.mat
     _.WINDOW_OPERATIONS,  # the window reads whose t0/t1 order JSON Schema cannot state (tests/test_schema_fuzz.py)
+    _.message_event,  # viser's message buffer reads it (server/web/viser_wakeup.py replaces it)
 )

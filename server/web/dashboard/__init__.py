@@ -26,6 +26,7 @@ from typing import Any
 
 import viser
 
+from server.web import viser_wakeup
 from server.web.auth import Principal
 from server.web.dashboard.calibration_panel import CalibrationPanel
 from server.web.dashboard.context import DashboardContext
@@ -55,6 +56,7 @@ class Dashboard:
                  still_valid: Callable[[Principal], bool] | None = None,
                  logout: Callable[[Principal], None] | None = None):
         self.sessions = sessions or ViserSessions()
+        viser_wakeup.install()  # before the server creates its message buffers
         # viser prints its own (private, loopback) address; nobody should open that one.
         with contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
