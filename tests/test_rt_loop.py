@@ -2,6 +2,8 @@
 timing kept, the overrun policy and the watchdog. (Timing figures are benchmarks, not asserted
 here; late ticks and stalls are forced on the test's clock, tests/clocks.py.)"""
 
+import os
+import struct
 import threading
 import time
 
@@ -30,6 +32,7 @@ from server.control.rt_loop import (
     chunk_ticks,
     watchdog_timeout_s,
 )
+from server.control.rt_priority import CPU_LATENCY_DEVICE, cpu_latency_held
 
 SHORT = ["run.duration_s=1.5", "energy.start_s=0.5"]
 
@@ -76,6 +79,53 @@ def test_timing_summary_has_histogram_and_deadline_counts():
     s = out.timing.summary()
     assert sum(s["jitter_histogram"]["counts"]) == s["ticks"] == out.ticks
     assert 0 <= s["missed"] <= s["ticks"] and s["jitter_max_s"] >= s["jitter_p99_s"] >= 0
+
+
+def _open_fds() -> set[str]:
+    return set(os.listdir("/proc/self/fd"))
+
+
+def test_a_cpu_latency_request_is_written_held_while_inside_and_closed_after(tmp_path):
+    device = tmp_path / "cpu_dma_latency"  # a file where the kernel's device would be
+    device.write_bytes(b"")
+    before = _open_fds()
+    with cpu_latency_held(0, str(device)) as held:
+        assert held == 0
+        assert struct.unpack("i", device.read_bytes()) == (0,)  # the 32-bit request the kernel reads
+        assert len(_open_fds() - before) == 1  # held open: closing it drops the request
+    assert _open_fds() == before
+
+
+def test_no_cpu_latency_is_held_when_switched_off_or_not_permitted(tmp_path, monkeypatch):
+    device = tmp_path / "cpu_dma_latency"
+    device.write_bytes(b"")
+    monkeypatch.setenv("PPAM_CPU_LATENCY_US", "off")
+    with cpu_latency_held(device=str(device)) as held:
+        assert held is None and device.read_bytes() == b""
+    monkeypatch.setenv("PPAM_CPU_LATENCY_US", "10")
+    with cpu_latency_held(device=str(device)) as held:
+        assert held == 10
+    before = _open_fds()
+    with cpu_latency_held(0, str(tmp_path / "no" / "such" / "device")) as held:  # as without root
+        assert held is None
+    assert _open_fds() == before
+
+
+@pytest.mark.skipif(not os.access(CPU_LATENCY_DEVICE, os.W_OK), reason="the PM QoS device is root's")
+def test_a_watched_program_holds_the_cpus_awake_while_it_runs_and_reports_it():
+    seen = []
+
+    def on_chunk(*_):  # the kernel's current target, read from the device, during the run
+        with open(CPU_LATENCY_DEVICE, "rb") as f:
+            seen.append(struct.unpack("i", f.read(4))[0])
+
+    cfg = load_config(sets=["run.duration_s=0.3", "energy.start_s=0.1"])
+    rp = resolve(cfg)
+    rig = SimRig(cfg)
+    io = RigIO(rig, rig_interlock(rig, cfg), nominal_calibration(load_channel_map()))
+    out = run_experiment(io, Controller(rp.controller), rp, 150, on_chunk=on_chunk)
+    assert out.timing.summary()["cpu_latency_us"] == 0
+    assert seen[:3] == [0, 0, 0]  # the three full chunks of 45 ticks, handed over inside the loop
 
 
 def test_a_trip_mid_run_ends_it_in_the_safe_state():

@@ -22,7 +22,7 @@ from server.control.plans import LeakTestPlan, ValveTestPlan
 
 LOOP_KEYS = ("timing", "period_s", "ticks", "missed", "jitter_p99_s", "jitter_max_s", "compute_p50_s", "compute_p99_s",
              "kernel_calls_per_tick", "driver_calls_per_tick",
-             "scheduler")
+             "scheduler", "cpu_latency_us")
 
 
 def cmd_run(args: argparse.Namespace) -> int:

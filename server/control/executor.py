@@ -47,6 +47,7 @@ from server.control.rt_loop import (
     DeadlineClock,
     Heartbeat,
     LoopTiming,
+    RealtimeGrant,
     chunk_ticks,
     realtime_section,
     tick_clock,
@@ -167,8 +168,8 @@ class Executor:
         end, error = "completed", None
         k = 0
         chunk_i, chunk_start = 0, 0
-        with realtime_section() if program.watched else nullcontext("SCHED_OTHER") as policy:
-            timing.scheduler = policy
+        with realtime_section() if program.watched else nullcontext(RealtimeGrant()) as grant:
+            timing.scheduler, timing.cpu_latency_us = grant.scheduler, grant.cpu_latency_us
             if program.watched:
                 hb.arm(watchdog_timeout_s(rig, period_s))
             try:

@@ -8,7 +8,8 @@ timing figures. The loop itself is the executor (server/control/executor.py).
   single point (rig.timing == "hwtsp") the card's sample clock paces the loop instead
   (SampleClock) and a missed deadline is a sample the driver reported late.
 - No garbage collection inside a watched program (gc.collect() before, gc.disable() during)
-  and a short GIL switch interval, so the store and telemetry threads cannot hold the loop up
+  and a short GIL switch interval, so the store and telemetry threads cannot hold the loop up;
+  the CPUs kept from deep idle states, so a tick does not start on a cold core
   (`realtime_section`).
 - Every tick's lateness (its start minus its deadline) and compute time (read to write) are
   kept (`LoopTiming`); a missed deadline is a tick that ends after the next one should have
@@ -24,7 +25,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -32,7 +33,7 @@ import numpy as np
 
 from hardware.interlock import Interlock
 from hardware.rig import Rig
-from server.control.rt_priority import elevated_priority
+from server.control.rt_priority import cpu_latency_held, elevated_priority
 
 MIN_PERIOD_S, MAX_PERIOD_S = 0.001, 0.010
 SPIN_NS = 250_000  # spin the last 250 us before each deadline
@@ -190,6 +191,7 @@ class LoopTiming:
     missed: np.ndarray  # bool per tick
     ticks: int = 0
     scheduler: str = "SCHED_OTHER"
+    cpu_latency_us: int | None = None  # the CPU wake-up latency held while it ran (None: none)
     timing: str = "software"  # what paced the loop: "hwtsp" (the card's sample clock) or "software"
     # calls from Python into compiled kernels (program, interlock, simulated plant) and into the
     # card's driver over the ticks, counted by the executor (None: the rig has no driver)
@@ -211,7 +213,8 @@ class LoopTiming:
             return float(np.percentile(a, p)) if a.size else 0.0
 
         return {
-            "period_s": self.period_s, "ticks": n, "missed": missed, "scheduler": self.scheduler, "timing": self.timing,
+            "period_s": self.period_s, "ticks": n, "missed": missed, "scheduler": self.scheduler,
+            "cpu_latency_us": self.cpu_latency_us, "timing": self.timing,
             "missed_fraction": missed / n if n else 0.0,
             "jitter_p50_s": q(late, 50), "jitter_p99_s": q(late, 99),
             "jitter_max_s": float(late.max()) if n else 0.0,
@@ -224,20 +227,28 @@ class LoopTiming:
         }
 
 
+@dataclass(frozen=True)
+class RealtimeGrant:
+    """What a realtime section obtained from the OS."""
+
+    scheduler: str = "SCHED_OTHER"  # "SCHED_FIFO <prio>" or "SCHED_OTHER"
+    cpu_latency_us: int | None = None  # cpu_latency_held()'s
+
+
 @contextmanager
-def realtime_section():
-    """gc collected then disabled, short GIL switch interval, and the calling thread at
-    elevated_priority(): on a shared machine this is what keeps the p99 wake-up lateness in
-    microseconds rather than hundreds of them. Everything is restored afterwards.
-    Yields the scheduling policy obtained ("SCHED_FIFO <prio>" or "SCHED_OTHER")."""
+def realtime_section() -> Iterator[RealtimeGrant]:
+    """gc collected then disabled, short GIL switch interval, the calling thread at
+    elevated_priority() and the CPUs' wake-up latency held (cpu_latency_held): on a shared
+    machine this is what keeps the p99 wake-up lateness in microseconds rather than hundreds of
+    them. Everything is restored afterwards."""
     gc_was = gc.isenabled()
     switch = sys.getswitchinterval()
     gc.collect()
     gc.disable()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
-        with elevated_priority() as policy:
-            yield policy
+        with elevated_priority() as policy, cpu_latency_held() as latency_us:
+            yield RealtimeGrant(policy, latency_us)
     finally:
         sys.setswitchinterval(switch)
         if gc_was:

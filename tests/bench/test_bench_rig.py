@@ -26,6 +26,7 @@ from ppam_core.simulate import simulate
 from server.control.programs import run_experiment
 from server.control.rig_service import RigService, rig_interlock
 from server.control.rt_loop import Heartbeat, LoopClock
+from server.control.rt_priority import cpu_latency_held
 
 QUANTITIES = ("air_in_mg", "air_out_mg", "exergy_in_j", "exergy_out_j", "valve_in_ms", "valve_out_ms")
 
@@ -64,6 +65,8 @@ def test_bench_rig_loop_2ms(figure, rig_class, how):
            at_most=2)
     figure(f"rig loop 2 ms, no viewers, {how}: scheduler {loop['scheduler']} (1 = FIFO)",
            float(loop["scheduler"].startswith("SCHED_FIFO")), "")
+    figure(f"rig loop 2 ms, no viewers, {how}: CPU wake-up latency held {loop['cpu_latency_us']} us (1 = held)",
+           float(loop["cpu_latency_us"] is not None), "")
     if rec["status"] == "done":
         deviation = {q: summary["energy"]["per_period"][q]["total"] / ref["energy"]["per_period"][q]["total"] - 1
                      for q in QUANTITIES}
@@ -102,18 +105,26 @@ def _reference_work(values: list[float]) -> float:
 
 def test_bench_host_wake_up_penalty(figure):
     """The host's own share of the loop's compute figure: a fixed workload that shares no code with
-    the tick, timed right after a 1.75 ms sleep (as the loop's tick runs) and back to back. Their
+    the tick, timed right after a 1.75 ms sleep (as the loop's tick runs) and back to back, then
+    after the same sleep with the CPU wake-up latency the loop holds (cpu_latency_held). Their
     ratio is what any code pays on this host for waking from the loop's sleep."""
     values = [float(i) for i in range(300)]
-    after_sleep, back_to_back = [], []
-    for samples, pause_s in ((after_sleep, 0.00175), (back_to_back, 0.0)):
+
+    def p50_us(pause_s: float) -> float:
+        samples = []
         for _ in range(2000):
             if pause_s:
                 time.sleep(pause_s)
             t0 = time.perf_counter_ns()
             _reference_work(values)
             samples.append(time.perf_counter_ns() - t0)
-    slept, warm = statistics.median(after_sleep) * 1e-3, statistics.median(back_to_back) * 1e-3
+        return statistics.median(samples) * 1e-3
+
+    slept, warm = p50_us(0.00175), p50_us(0.0)
+    with cpu_latency_held() as held:
+        slept_held = p50_us(0.00175)
     figure("reference workload (no tick code) after a 1.75 ms sleep: p50", slept, "us")
     figure("reference workload back to back: p50", warm, "us")
     figure("host wake-up penalty (after sleep / back to back, p50)", slept / warm, "x")
+    if held is not None:
+        figure(f"host wake-up penalty, CPU wake-up latency held at {held} us", slept_held / warm, "x")
