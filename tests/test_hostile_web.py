@@ -261,14 +261,21 @@ def test_streamed_csv_and_mat_equal_the_stored_samples(served: Served, stored: t
         assert c.get("/api/runs/999999/data.mat").status_code == 404
 
 
-def test_parallel_pdf_reports_are_rendered_one_at_a_time_and_all_answer(served: Served, stored: tuple[Path, int]) -> None:
+def test_parallel_pdf_reports_queue_for_their_slots_without_holding_up_the_web_process(
+        served: Served, stored: tuple[Path, int]) -> None:
     run_id = stored[1]
 
-    async def two() -> list[httpx.Response]:
+    async def reports_while_the_service_answers() -> list[httpx.Response]:
+        # three at once: two hold the expensive slots, the third waits for one, and the service
+        # answers everyone else meanwhile
         async with httpx.AsyncClient(base_url=served.url, timeout=180.0, headers=AUTH) as c:
-            return await asyncio.gather(*[c.get(f"/api/runs/{run_id}/report.pdf") for _ in range(2)])
+            pdfs = [asyncio.create_task(c.get(f"/api/runs/{run_id}/report.pdf")) for _ in range(3)]
+            while not all(p.done() for p in pdfs):
+                assert (await c.get("/api/health", timeout=30.0)).status_code == 200
+                await asyncio.wait(pdfs, timeout=0.2)
+            return [p.result() for p in pdfs]
 
-    for r in asyncio.run(two()):
+    for r in asyncio.run(reports_while_the_service_answers()):
         assert r.status_code == 200 and r.content.startswith(b"%PDF")
     rep = httpx.get(f"{served.url}/api/runs/{run_id}/report.json").json()
     assert rep["run"]["samples"] == int(STORED_S / STORED_PERIOD_S)

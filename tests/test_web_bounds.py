@@ -6,11 +6,13 @@ pool of expensive requests, rate-limited log lines, wrong-token limits, and the 
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import socket
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from types import SimpleNamespace
 
@@ -122,6 +124,35 @@ def test_the_expensive_pool_refuses_beyond_its_slots_and_queue() -> None:
     second.join(5)
     with gate.admitted("a report"):  # free again
         pass
+    assert gate.refused == 1
+
+
+def test_an_async_expensive_request_waits_for_its_slot_off_the_event_loop() -> None:
+    gate = WorkGate(slots=1, waiting=2)
+    pool = ThreadPoolExecutor(max_workers=3)
+    release = threading.Event()
+
+    def held() -> str:
+        release.wait(10)
+        return "report"
+
+    async def scenario() -> None:
+        first, second, third = (asyncio.create_task(gate.run("a report", pool, held)) for _ in range(3))
+        await asyncio.sleep(0.05)  # the loop turns while one holds the slot and two wait for it
+        with pytest.raises(Busy, match="try again"):  # 1 slot + 2 waiting: a fourth is refused at once
+            await gate.run("a comparison", pool, held)
+        third.cancel()  # its client gone: its task still runs, then gives its place back
+        release.set()
+        assert await first == await second == "report"
+        with pytest.raises(asyncio.CancelledError):
+            await third
+
+    async def three_again() -> list[str]:
+        return await asyncio.gather(*(gate.run("a report", pool, held) for _ in range(3)))
+
+    asyncio.run(scenario())
+    assert asyncio.run(three_again()) == ["report"] * 3  # every place was given back
+    pool.shutdown(wait=True)
     assert gate.refused == 1
 
 

@@ -8,9 +8,14 @@ none of this work.
 
 from __future__ import annotations
 
+import asyncio
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import Executor
 from contextlib import contextmanager
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 EXPENSIVE_SLOTS = 2
 EXPENSIVE_WAITING = 4
@@ -31,18 +36,48 @@ class WorkGate:
         self._lock = threading.Lock()
         self.refused = 0
 
-    @contextmanager
-    def admitted(self, what: str) -> Iterator[None]:
-        """Hold a slot for the block (waiting for one among the `waiting`), or raise Busy."""
+    def _admit(self, what: str) -> None:
         with self._lock:
             if self._admitted >= self.slots + self.waiting:
                 self.refused += 1
                 raise Busy(f"busy: {self._admitted} expensive requests ({what} among them) are running or "
                            f"waiting; try again in {RETRY_AFTER_S} s")
             self._admitted += 1
+
+    def _release(self) -> None:
+        with self._lock:
+            self._admitted -= 1
+
+    @contextmanager
+    def admitted(self, what: str) -> Iterator[None]:
+        """Hold a slot for the block (waiting for one among the `waiting`), or raise Busy. It
+        blocks while it waits: for a route run in the thread pool, never on the event loop."""
+        self._admit(what)
         try:
             with self._running:
                 yield
         finally:
-            with self._lock:
-                self._admitted -= 1
+            self._release()
+
+    async def run(self, what: str, executor: Executor, fn: Callable[..., T], *args: Any) -> T:
+        """fn(*args) in a slot on `executor`, for a route on the event loop: the loop never waits
+        for the slot (a loop blocked on it could not finish the requests that hold the slots).
+        Busy at once beyond the waiting ones. The request counts as admitted until fn has ended,
+        also when its client has gone meanwhile."""
+        self._admit(what)
+
+        def in_slot() -> T:
+            try:
+                with self._running:
+                    return fn(*args)
+            finally:
+                self._release()
+
+        try:
+            future = executor.submit(in_slot)
+        except BaseException:
+            self._release()
+            raise
+        # shielded: a cancelled request must not cancel a task queued on the executor, whose
+        # release would then never run
+        return await asyncio.shield(asyncio.wrap_future(future))

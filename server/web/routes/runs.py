@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 from concurrent.futures import ThreadPoolExecutor
 from typing import Annotated
 
@@ -62,9 +61,7 @@ def runs_router() -> APIRouter:
     async def report_pdf_route(svc: Lab, who: Operator, run_id: RunId) -> Response:
         """Rendered one at a time (a few queued: 503 with Retry-After beyond); plots of long runs show
         every k-th tick. Logged-in callers only."""
-        with svc.expensive.admitted("a PDF report"):
-            file = await asyncio.get_running_loop().run_in_executor(pdf_thread, svc.download, run_id, "pdf")
-        return download(file)
+        return download(await svc.expensive.run("a PDF report", pdf_thread, svc.download, run_id, "pdf"))
 
     @router.get("/api/runs/{run_id}/report.json", tags=["downloads"], response_class=Response,
                 responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}}, **RUN_READ})
