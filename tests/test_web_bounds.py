@@ -9,6 +9,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -154,6 +156,28 @@ def test_an_async_expensive_request_waits_for_its_slot_off_the_event_loop() -> N
     assert asyncio.run(three_again()) == ["report"] * 3  # every place was given back
     pool.shutdown(wait=True)
     assert gate.refused == 1
+
+
+FREED_HEAP_PROBE = """
+from server.web.heap import return_freed_heap
+def rss_mb():
+    return int(open("/proc/self/statm").read().split()[1]) * 4096 / 1e6
+passing = [bytes(2000) + bytes([i % 256]) for i in range(100_000)]  # ~200 MB from malloc, as a report's
+kept = [bytearray(600) for _ in range(1000)]  # allocated after it: glibc cannot shrink its heap's top
+before = rss_mb()
+del passing
+freed = rss_mb()
+return_freed_heap()
+print(before, freed, rss_mb())
+"""
+
+
+def test_the_web_process_gives_a_passing_allocation_back_to_the_os() -> None:
+    out = subprocess.run([sys.executable, "-c", FREED_HEAP_PROBE], capture_output=True, text=True, check=True,
+                         timeout=60).stdout
+    before, freed, trimmed = (float(v) for v in out.split())
+    assert freed > before - 50  # freed by Python, still held by the allocator
+    assert trimmed < freed - 150  # given back
 
 
 def test_repeated_log_lines_are_held_back_and_counted() -> None:

@@ -23,6 +23,7 @@ from server.runs.mcap_export import mcap_bytes
 from server.runs.report import report_json_text
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.errors import NotFound
+from server.web.heap import return_freed_heap
 
 
 @dataclass(frozen=True)
@@ -129,7 +130,10 @@ class RunRepository:
         from server.runs.report_pdf import report_pdf  # matplotlib: loaded by the first PDF, not at every start
 
         with self._render_lock:
-            return report_pdf(self.run_document(run_id, max_rows=REPORT_MAX_ROWS))
+            try:
+                return report_pdf(self.run_document(run_id, max_rows=REPORT_MAX_ROWS))
+            finally:
+                return_freed_heap()
 
     def download(self, run_id: int, kind: str) -> Download:
         """One run's file of `kind` (DOWNLOADS), the one path of the HTTP downloads and the
@@ -163,6 +167,7 @@ class RunRepository:
                 yield from pieces(st)
             finally:
                 st.close()
+                return_freed_heap()
         return gen()
 
     @staticmethod

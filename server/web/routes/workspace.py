@@ -30,6 +30,7 @@ from server.runs.tables import energy_rows
 from server.web.auth import authenticator
 from server.web.deps import EXPENSIVE_READ, RUN_READ, AuthFirstRoute, Lab, Operator, lab_service
 from server.web.estop_button import with_estop_button
+from server.web.heap import return_freed_heap
 from server.web.lab_service import Invalid
 from server.web.routes.pages import WEB_DIR
 from server.web.routes.runs import download
@@ -171,7 +172,10 @@ class _Simulations:
             if hit is not None:
                 self._kept.move_to_end(doc.id)
                 return hit
-        result = compare_with_simulation(doc)
+        try:
+            result = compare_with_simulation(doc)
+        finally:
+            return_freed_heap()  # the simulation's passing arrays, not the result kept
         with self._lock:
             self._kept[doc.id] = result
             while len(self._kept) > SIMULATIONS_KEPT:
