@@ -152,8 +152,14 @@ def test_an_async_expensive_request_waits_for_its_slot_off_the_event_loop() -> N
     async def three_again() -> list[str]:
         return await asyncio.gather(*(gate.run("a report", pool, held) for _ in range(3)))
 
+    async def blocking_wait_on_the_loop() -> None:
+        with gate.admitted("a report"):
+            pass
+
     asyncio.run(scenario())
     assert asyncio.run(three_again()) == ["report"] * 3  # every place was given back
+    with pytest.raises(RuntimeError, match="block the event loop"):
+        asyncio.run(blocking_wait_on_the_loop())
     pool.shutdown(wait=True)
     assert gate.refused == 1
 

@@ -51,7 +51,10 @@ class WorkGate:
     @contextmanager
     def admitted(self, what: str) -> Iterator[None]:
         """Hold a slot for the block (waiting for one among the `waiting`), or raise Busy. It
-        blocks while it waits: for a route run in the thread pool, never on the event loop."""
+        blocks while it waits: for a route run in the thread pool, never on the event loop (refused
+        there: `run`)."""
+        if _on_an_event_loop():
+            raise RuntimeError("WorkGate.admitted would block the event loop: await WorkGate.run there")
         self._admit(what)
         try:
             with self._running:
@@ -81,3 +84,11 @@ class WorkGate:
         # shielded: a cancelled request must not cancel a task queued on the executor, whose
         # release would then never run
         return await asyncio.shield(asyncio.wrap_future(future))
+
+
+def _on_an_event_loop() -> bool:
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        return False
+    return True
