@@ -106,3 +106,9 @@ if "numba.np.arraymath" not in sys.modules:
     sys.meta_path.insert(0, _CheapBlasProbe())
 
 kernel = partial(njit, cache=True, error_model="numpy", fastmath={"contract", "arcp"})
+# A kernel that runs a whole simulation or replay (seconds for a long run) lets go of the GIL, so
+# the other threads of its process keep running meanwhile: in the web process, the event loop and
+# the beats the rig's deadman watches (a comparison with the simulation of a 600 s run held it
+# 3.6 s, past the deadman's 0.25 s). The rig's per-tick kernels keep the GIL: a tick must not hand
+# it to another thread halfway.
+long_kernel = partial(kernel, nogil=True)

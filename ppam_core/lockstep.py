@@ -25,7 +25,7 @@ from ppam_core import plant as pl
 from ppam_core import pneumatics as pnm
 from ppam_core.config import ExperimentConfig
 from ppam_core.controller import OUT_SIZE, STATE_SIZE
-from ppam_core.jit import kernel
+from ppam_core.jit import kernel, long_kernel
 from ppam_core.params import ResolvedParams
 from ppam_core.plant import PlantParams
 from ppam_core.records import COLUMNS
@@ -177,7 +177,7 @@ def advance_lanes(w, ys, active, pending, delay_steps: int, n_steps: int, dt_s: 
             ys[j, i] = w[_at(_Y + i, j)]
 
 
-@kernel()
+@long_kernel()
 def simulate_lanes_kernel(
     pp: PlantParams, cps, ys, n_samples: int, substeps: int, delay_steps: int, step_s: float,
     counts_per_rev: int, quantise: bool, rec, acc, drawn,

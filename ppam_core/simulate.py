@@ -17,7 +17,7 @@ from ppam_core.controller import (
     holding_pressures_bar,
 )
 from ppam_core.energy import EnergySummary, summarise
-from ppam_core.jit import kernel
+from ppam_core.jit import kernel, long_kernel
 from ppam_core.joint import muscle_geometry
 from ppam_core.muscle import USABLE_CONTRACTION_PCT
 from ppam_core.params import ResolvedParams, resolve
@@ -67,7 +67,7 @@ def control_sample(
     store_accumulators(y, acc_row, drawn_row)
 
 
-@kernel()
+@long_kernel()
 def simulate_kernel(
     pp: PlantParams, cp: ControllerParams, y, n_samples: int, substeps: int, delay_steps: int,
     step_s: float, counts_per_rev: int, quantise: bool, rec, acc, drawn,

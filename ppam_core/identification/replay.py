@@ -19,7 +19,7 @@ import numpy as np
 from ppam_core import plant as pl
 from ppam_core.config import PLANT_STEP_S
 from ppam_core.identification.record import Record
-from ppam_core.jit import kernel
+from ppam_core.jit import long_kernel
 from ppam_core.joint import muscle_geometry
 from ppam_core.plant import PlantParams
 from ppam_core.pneumatics import R_AIR, T_ATM_K
@@ -49,7 +49,7 @@ def window_starts(rec: Record) -> WindowStarts:
     return WindowStarts(starts, np.ascontiguousarray(states))
 
 
-@kernel()
+@long_kernel()
 def replay_kernel(pp: PlantParams, signals, starts, states, substeps: int, delay_steps: int, step_s: float, out) -> None:
     """out[k] = simulated (theta rad, p1 bar gauge, p2 bar gauge) at each sample k."""
     n = signals.shape[0]

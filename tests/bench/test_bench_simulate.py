@@ -1,10 +1,14 @@
 """Simulator speed: one 6 s, 2 Hz experiment on one core after warm-up (pytest-benchmark,
-20 rounds), and a warm `ppam simulate` process start. Run with `make bench`; figures go to
+20 rounds), and a warm `ppam simulate` process start; the longest an asyncio loop in the same
+process waits while another thread simulates a 600 s run (the web process's comparison with the
+simulation; target <= 50 ms, the deadman trips at 250 ms). Run with `make bench`; figures go to
 docs/performance.md."""
 
+import asyncio
 import statistics
 import subprocess
 import sys
+import threading
 import time
 
 from ppam_core.config import load_config
@@ -31,3 +35,21 @@ def test_bench_warm_cli_start(figure):
         subprocess.run(cmd, check=True, capture_output=True)
         walls.append(time.perf_counter() - t0)
     figure("warm `ppam simulate --json`, start to exit (median of 5)", statistics.median(walls), "s", at_most=2)
+
+
+def test_bench_event_loop_while_a_600_s_run_simulates(figure):
+    cfg = load_config(sets=["run.duration_s=600"])
+    simulate(load_config(sets=["run.duration_s=3"]))  # loaded, not compiled, in the measurement
+
+    async def longest_gap_s() -> float:
+        done = threading.Event()
+        threading.Thread(target=lambda: (simulate(cfg), done.set())).start()
+        worst, last = 0.0, time.perf_counter()
+        while not done.is_set():
+            await asyncio.sleep(0.005)
+            now = time.perf_counter()
+            worst, last = max(worst, now - last), now
+        return worst
+
+    figure("asyncio loop beside a 600 s simulation in another thread: longest wait", asyncio.run(longest_gap_s()) * 1e3,
+           "ms", at_most=50)
