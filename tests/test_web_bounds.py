@@ -165,7 +165,7 @@ def test_an_async_expensive_request_waits_for_its_slot_off_the_event_loop() -> N
 
 
 FREED_HEAP_PROBE = """
-from server.web.heap import return_freed_heap
+from server.heap import return_freed_heap
 def rss_mb():
     return int(open("/proc/self/statm").read().split()[1]) * 4096 / 1e6
 passing = [bytes(2000) + bytes([i % 256]) for i in range(100_000)]  # ~200 MB from malloc, as a report's

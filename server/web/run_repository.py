@@ -16,6 +16,7 @@ import numpy as np
 
 from ppam_core.config import ExperimentConfig
 from ppam_core.records import COLUMNS
+from server.heap import return_freed_heap
 from server.runs.document import RunDocument, config_as_stored, load_run_document
 from server.runs.export import GAIN_COLUMNS, csv_chunks, gain_schedule, with_gains
 from server.runs.mat_export import mat_chunks, small_variables_mat
@@ -23,7 +24,6 @@ from server.runs.mcap_export import mcap_bytes
 from server.runs.report import report_json_text
 from server.runs.storage import DB_FILE, TERMINAL_STATUSES, RunStore
 from server.web.errors import NotFound
-from server.web.heap import return_freed_heap
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from pydantic import BaseModel, Field
 
+from server.heap import return_freed_heap
 from server.runs.channels import BY_NAME, catalog, channel_values, parse_channels
 from server.runs.compare import compare_runs, compare_with_simulation
 from server.runs.decimate import minmax, window
@@ -30,7 +31,6 @@ from server.runs.tables import energy_rows
 from server.web.auth import authenticator
 from server.web.deps import EXPENSIVE_READ, RUN_READ, AuthFirstRoute, Lab, Operator, lab_service
 from server.web.estop_button import with_estop_button
-from server.web.heap import return_freed_heap
 from server.web.lab_service import Invalid
 from server.web.routes.pages import WEB_DIR
 from server.web.routes.runs import download
