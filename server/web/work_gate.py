@@ -49,6 +49,15 @@ class WorkGate:
             self._admitted -= 1
 
     @contextmanager
+    def _slot(self) -> Iterator[None]:
+        """For an admitted request: wait for a slot, hold it for the block, then give the place back."""
+        try:
+            with self._running:
+                yield
+        finally:
+            self._release()
+
+    @contextmanager
     def admitted(self, what: str) -> Iterator[None]:
         """Hold a slot for the block (waiting for one among the `waiting`), or raise Busy. It
         blocks while it waits: for a route run in the thread pool, never on the event loop (refused
@@ -56,11 +65,8 @@ class WorkGate:
         if _on_an_event_loop():
             raise RuntimeError("WorkGate.admitted would block the event loop: await WorkGate.run there")
         self._admit(what)
-        try:
-            with self._running:
-                yield
-        finally:
-            self._release()
+        with self._slot():
+            yield
 
     async def run(self, what: str, executor: Executor, fn: Callable[..., T], *args: Any) -> T:
         """fn(*args) in a slot on `executor`, for a route on the event loop: the loop never waits
@@ -70,11 +76,8 @@ class WorkGate:
         self._admit(what)
 
         def in_slot() -> T:
-            try:
-                with self._running:
-                    return fn(*args)
-            finally:
-                self._release()
+            with self._slot():
+                return fn(*args)
 
         try:
             future = executor.submit(in_slot)
