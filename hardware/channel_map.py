@@ -90,6 +90,13 @@ class ChannelMap(_Strict):
     supply: OutputLine | None = None
     vent: OutputLine | None = None
     estop: EstopLine | None = None
+    # The card's own watchdog timer (X-series): if the loop stops resetting it for this long (the
+    # rig process frozen, hung in the driver, its threads starved), the card itself drives every
+    # valve line, the supply and the vent to their safe levels and ignores writes until the rig
+    # re-arms it. Longer than the loop's own watchdog (20 periods, at most 0.2 s), which acts
+    # first while the process still runs. None: the device has no watchdog timer (E-series).
+    card_watchdog_s: float | None = Field(None, ge=0.25, le=30.0,
+                                          description="the card's watchdog timer timeout (s); None: none")
 
     @model_validator(mode="after")
     def _complete(self) -> ChannelMap:
@@ -100,7 +107,16 @@ class ChannelMap(_Strict):
                              + (f"; missing {missing}" if missing else "") + (f"; unknown {extra}" if extra else ""))
         if sorted(p.muscle for p in self.pressure) != [1, 2]:
             raise ValueError("pressure must list muscle 1 and muscle 2 once each")
+        analog = [f"{n} ({o.line})" for n, o in self.outputs() if o.kind == "ao"]
+        if self.card_watchdog_s is not None and analog:
+            raise ValueError("card_watchdog_s: the card's watchdog timer holds digital lines only, and these outputs "
+                             f"are analog: {', '.join(analog)} (move them to DO lines, or set no card_watchdog_s)")
         return self
+
+    def outputs(self) -> list[tuple[str, OutputLine]]:
+        """Every output the rig drives: the 8 valve signals, then supply and vent where mapped."""
+        return [*((s, self.valves[s]) for s in SIGNAL_NAMES),
+                *((n, o) for n, o in (("supply", self.supply), ("vent", self.vent)) if o is not None)]
 
     @property
     def sample_clock_source(self) -> str:

@@ -62,9 +62,7 @@ def check_device(cm: ChannelMap, nx: ModuleType | Any) -> list[dict]:
                      f"the {product} has no terminal {', '.join(missing)}" if missing else enc.kind))
     do_lines = set(dev.do_lines.channel_names)
     ao = set(dev.ao_physical_chans.channel_names)
-    outputs = [(n, o) for n, o in cm.valves.items()] + [(n, o) for n, o in (("supply", cm.supply), ("vent", cm.vent))
-                                                       if o is not None]
-    for n, o in outputs:
+    for n, o in cm.outputs():
         have = do_lines if o.kind == "do" else ao
         kind = "digital output line" if o.kind == "do" else "analog output"
         ok = q(o.line) in have

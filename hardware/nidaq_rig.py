@@ -26,6 +26,15 @@ not to tristate, so they keep driving the safe pattern after the tasks are clear
 the process exits (until the card loses power; the power-up state is the card's and the valve
 driver board's: docs/rig.md).
 
+The card's watchdog timer (the channel map's `card_watchdog_s`, X-series): a watchdog timer task
+whose expiration states are the safe levels of every valve line, the supply and the vent. It runs
+while a program runs on the executor (`arm_card_watchdog` .. `disarm_card_watchdog`); write()
+resets it every tenth of its timeout. If the loop stops writing for longer (the process frozen,
+hung in the driver, starved), the card drives the safe pattern by itself and ignores writes until
+the expiration is cleared; the next write then raises `CardWatchdogExpired`, which trips the
+interlock, and disarming clears the expiration. Between programs (a kernel compiling, a run being
+stored) it is stopped and the lines hold what was last written.
+
 Per tick: one AI read, one counter read, one DO write, plus one AO write and one e-stop read
 where mapped — all through the stream readers/writers with shape checks off (a shape check is
 a driver query per call); `driver_calls` counts them (loop.driver_calls_per_tick). A late read
@@ -54,7 +63,7 @@ from hardware.channel_map import ChannelMap, OutputLine
 from hardware.daqmx_c import LATE_CODES, DaqmxC, DaqmxCError, loaded_library
 from hardware.interlock import enforce_exclusive
 from hardware.owner_lock import OwnerLock
-from hardware.rig import Rig, RigReading
+from hardware.rig import CardWatchdogExpired, Rig, RigReading
 from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS, SIGNAL_NAMES
 
 NEEDS_DAQMX = ("the nidaq backend needs NI-DAQmx: NI's driver (ni.com/downloads, Linux or Windows) and its "
@@ -125,6 +134,11 @@ class NidaqRig(Rig):
         self._clocked = False
         self._late_pending = False  # a clocked read or write since the last wait came late
         self._timeout_s = 1.0
+        self.card_watchdog_s = channel_map.card_watchdog_s
+        self._wd = None  # the watchdog timer task
+        self._wd_armed = False
+        self._wd_expired = False  # seen expired (and reported) since it was armed
+        self._wd_reset_s = 0.0  # time.monotonic() of its last reset
         self.missed_samples = 0
         self.opened = False
         self.closed = False
@@ -259,6 +273,64 @@ class NidaqRig(Rig):
             rw.verify_array_shape = False
         for task in self._tasks:
             self._call(f"starting task {self._name(task)}", task.start)
+        if cm.card_watchdog_s is not None:
+            self._open_watchdog(cm.card_watchdog_s)
+
+    def _safe_levels(self) -> dict[str, bool]:
+        """Each output's line level in the safe state (inlets and supply closed, exhausts and vent open)."""
+        safe = dict(zip(SIGNAL_NAMES, (bool(v) for v in SAFE_SIGNALS), strict=True)) | {"supply": False, "vent": True}
+        return {n: self._level(n, safe[n]) for n in self._lines}
+
+    def _open_watchdog(self, timeout_s: float) -> None:
+        """The watchdog timer task, created stopped; expiration states: the safe levels."""
+        c, q = self._nx.constants, self.map.qualified
+        self._wd = self._call("card watchdog timer", self._nx.system.WatchdogTask, self.map.device, "ppam_watchdog",
+                              timeout=timeout_s)
+        self._tasks.append(self._wd)
+        self._names[id(self._wd)] = "ppam_watchdog"
+        levels = self._safe_levels()
+        states = [self._nx.system.DOExpirationState(q(self._lines[n].line), c.Level.HIGH if level else c.Level.LOW)
+                  for n, level in levels.items()]
+        self._call(f"card watchdog timer: expiration states of {self._lines_what(list(levels))}",
+                   self._wd.cfg_watchdog_do_expir_states, states)
+
+    # -- the card's watchdog timer --------------------------------------------------------------------
+    def arm_card_watchdog(self) -> None:
+        if self._wd is None or self._wd_armed:
+            return
+        with self._lock:
+            self._call("starting the card watchdog timer", self._wd.start)
+            self._wd_armed, self._wd_expired, self._wd_reset_s = True, False, time.monotonic()
+
+    def _expired_message(self, since_s: float) -> str:
+        return (f"the card's watchdog timer expired: the loop did not reset it for {since_s:.2f} s (its timeout is "
+                f"{self.card_watchdog_s:g} s), and the card drove the valve lines to their safe levels")
+
+    def _reset_watchdog(self, now_s: float) -> None:
+        """write()'s reset of the watchdog timer, every tenth of its timeout. Only this rig resets
+        it, so after a gap near the timeout it asks the card whether it expired meanwhile."""
+        since_s = now_s - self._wd_reset_s
+        if since_s > 0.9 * self.card_watchdog_s:
+            self.driver_calls += 1
+            if self._call("card watchdog timer: expired?", lambda: self._wd.expired):
+                self._wd_expired = True
+                raise CardWatchdogExpired(self._expired_message(since_s))
+        self.driver_calls += 1
+        self._call("card watchdog timer: reset", self._wd.reset_timer)
+        self._wd_reset_s = now_s
+
+    def disarm_card_watchdog(self) -> None:
+        if not self._wd_armed:
+            return
+        self._wd_armed = False
+        with self._lock:
+            since_s = time.monotonic() - self._wd_reset_s
+            expired = self._wd_expired or self._call("card watchdog timer: expired?", lambda: self._wd.expired)
+            if expired:
+                self._call("card watchdog timer: clear its expiration", self._wd.clear_expiration)
+            self._call("stopping the card watchdog timer", self._wd.stop)
+        if expired and not self._wd_expired:
+            raise CardWatchdogExpired(self._expired_message(since_s))
 
     # -- hardware-timed single point ---------------------------------------------------------------
     def _clocked_followers(self) -> list:
@@ -407,6 +479,12 @@ class NidaqRig(Rig):
 
     def write(self, signals: np.ndarray, supply: bool, vent: bool) -> None:
         with self._lock:
+            if self._wd_armed:
+                now_s = time.monotonic()
+                if self._wd_expired or now_s - self._wd_reset_s >= 0.1 * self.card_watchdog_s:
+                    if self._wd_expired:
+                        raise CardWatchdogExpired(self._expired_message(now_s - self._wd_reset_s))
+                    self._reset_watchdog(now_s)
             self._out[:] = signals
             enforce_exclusive(self._out)  # the last guard before the valve lines
             self.kernel_calls += 1
@@ -466,13 +544,13 @@ class NidaqRig(Rig):
     def _read_back_safe(self) -> None:
         """The DO lines as the card drives them must be the safe pattern; a device that cannot
         read its output lines back says so with an error, and is taken at its word."""
-        expected = {n: bool(v) for n, v in zip(SIGNAL_NAMES, SAFE_SIGNALS, strict=True)} | {"supply": False, "vent": True}
+        expected = self._safe_levels()
         for task, reader, buf, names in self._readback:
             try:
                 reader.read_one_sample_one_line(buf, timeout=self._timeout_s)
             except self._nx.errors.DaqError:
                 continue
-            wrong = [n for i, n in enumerate(names) if bool(buf[i]) != self._level(n, expected[n])]
+            wrong = [n for i, n in enumerate(names) if bool(buf[i]) != expected[n]]
             if wrong:
                 raise NidaqError(f"nidaq closing task {self._name(task)}: valve lines did not read back safe: "
                                  + ", ".join(f"{self.map.qualified(self._lines[n].line)} ({n})" for n in wrong))
@@ -488,7 +566,7 @@ class NidaqRig(Rig):
         if self.opened:
             with self._lock:
                 first = self._to_on_demand() if self._clocked else None
-            for step in (self.go_safe, self._read_back_safe):
+            for step in (self.disarm_card_watchdog, self.go_safe, self._read_back_safe):
                 try:
                     step()
                 except Exception as exc:  # noqa: BLE001 - release the tasks regardless

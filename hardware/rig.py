@@ -17,6 +17,11 @@ import numpy as np
 N_PRESSURE_CHANNELS = 2  # muscle 1, muscle 2
 
 
+class CardWatchdogExpired(RuntimeError):
+    """The card's own watchdog timer expired: the loop did not reset it in time, and the card
+    drove every valve line to its safe level by itself."""
+
+
 @dataclass(slots=True)
 class RigReading:
     """One read of the raw inputs. Rigs refill one instance per tick (no allocation in the loop).
@@ -57,6 +62,17 @@ class Rig(ABC):
     kernel_calls: int = 0
     driver_calls: int = 0
     has_driver: bool = False  # a card: its driver calls per tick are a loop figure
+
+    # the card's own watchdog timer (s), or None: armed while a program runs on the executor,
+    # reset by the loop's writes; the card makes the rig safe by itself if they stop
+    card_watchdog_s: float | None = None
+
+    def arm_card_watchdog(self) -> None:  # noqa: B027 - optional hook
+        """Start the card's watchdog timer (rigs that have one); each write() resets it."""
+
+    def disarm_card_watchdog(self) -> None:  # noqa: B027 - optional hook
+        """Stop the card's watchdog timer; raises CardWatchdogExpired if it expired unreported
+        (its expiration is cleared first: the lines stay at their safe levels until written)."""
 
     def start_sample_clock(self, period_s: float) -> None:
         """hwtsp rigs: sample (and update the outputs) on the card's clock at 1/period_s."""

@@ -4,6 +4,7 @@ says how to create a simulated PCIe-6321 on Linux (`nidaqmxconfig --import`).
 PPAM_NIDAQ_MAP names the channel map (default pcie6321_scb68a)."""
 
 import os
+import time
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ import nidaqmx.system  # noqa: E402
 
 from hardware.device_check import check_device  # noqa: E402
 from hardware.nidaq_rig import NidaqRig  # noqa: E402
+from hardware.rig import CardWatchdogExpired  # noqa: E402
 
 
 @pytest.fixture
@@ -54,3 +56,19 @@ def test_the_rig_opens_reads_runs_on_the_sample_clock_and_closes_safe(channel_ma
             rig.write(np.array([1, 0, 0, 0, 1, 0, 0, 0]), True, False)
     finally:
         rig.close()  # stops the clock first, writes the safe pattern on demand, reads it back
+
+
+def test_the_cards_watchdog_timer_vents_a_rig_whose_loop_stops_and_is_cleared_on_disarm(channel_map):
+    if channel_map.card_watchdog_s is None:
+        pytest.skip(f"the channel map '{channel_map.name}' uses no card watchdog timer")
+    rig = NidaqRig(channel_map)
+    try:
+        rig.arm_card_watchdog()
+        rig.write(np.zeros(8, dtype=np.int64), True, False)
+        time.sleep(channel_map.card_watchdog_s * 1.5)  # no reset: the card's timer expires
+        with pytest.raises(CardWatchdogExpired):
+            rig.write(np.zeros(8, dtype=np.int64), True, False)
+        rig.disarm_card_watchdog()
+        rig.write(np.zeros(8, dtype=np.int64), True, False)  # accepted again once cleared
+    finally:
+        rig.close()

@@ -5,6 +5,8 @@ tests/test_nidaq_device.py (`pytest -m nidaq`)."""
 
 import inspect
 import re
+import threading
+import time
 
 import nidaqmx
 import nidaqmx.errors
@@ -17,12 +19,16 @@ from nidaqmx.constants import CountDirection, EncoderType, LineGrouping, Termina
 from hardware.channel_map import load_channel_map, parse_channel_map
 from hardware.interlock import Interlock, InterlockLimits
 from hardware.nidaq_rig import NidaqError, NidaqRig, NidaqUnavailable
+from hardware.rig import CardWatchdogExpired
 from hardware.rig_io import RigIO
 from ppam_core.config import ConfigError, build_config
 from ppam_core.controller import Controller
 from ppam_core.params import resolve
 from ppam_core.signals import SAFE_SIGNALS
+from server.control.latch import load_latch
 from server.control.programs import run_experiment
+from server.control.rig_service import RigService
+from server.runs.storage import RunStore
 
 CI_COUNT_EDGES_DIR_TERM = 0x21E1  # DAQmx_CI_CountEdges_DirTerm
 THESIS_INPUTS = {"Dev1/ai6": 1.6, "Dev1/ai7": 1.7, "Dev1/ctr0": 12}
@@ -161,7 +167,7 @@ def test_hwtsp_clocks_ai_and_makes_counter_and_valves_follow_its_sample_clock_th
     assert starts[-3:] == ["ppam_encoder", "ppam_valves_do", "ppam_pressure"]  # followers before the clock
     rig.stop_sample_clock()
     assert all(t.timing == {"type": "on_demand"} for t in fake.tasks)
-    assert all(t.started for t in fake.tasks)
+    assert all(t.started for t in fake.tasks if t.watchdog is None)  # the watchdog timer runs only with a program
 
 
 
@@ -454,3 +460,154 @@ def test_a_c_function_the_double_does_not_model_fails_loudly():
     task = FakeNidaqmx().Task("ppam_strict")
     with pytest.raises(AssertionError, match="does not model"):
         task.is_task_done()
+
+
+# -- the card's own watchdog timer ------------------------------------------------------------------------
+SUPPLY_VENT_LINES = ["Dev1/port1/line0", "Dev1/port1/line1"]
+SCB68A_INPUTS = {"Dev1/ai0": 1.0, "Dev1/ai1": 1.0, "Dev1/ctr0": 3.0, "Dev1/port1/line2": True}
+SAFE_LEVELS = [bool(x) for x in SAFE_SIGNALS] + [False, True]  # + supply closed, vent open (active high lines)
+
+
+def _short_watchdog(name="modern_x_series", timeout_s=0.25):
+    text = load_channel_map.__globals__["MAPS_DIR"].joinpath(f"{name}.toml").read_text()
+    assert "card_watchdog_s = 0.5" in text
+    return parse_channel_map(text.replace("card_watchdog_s = 0.5", f"card_watchdog_s = {timeout_s}"))
+
+
+def test_the_cards_watchdog_timer_holds_every_output_at_its_safe_level_once_expired():
+    fake = FakeNidaqmx("PCIe-6321")
+    fake.inputs.update(SCB68A_INPUTS)
+    rig = NidaqRig(load_channel_map("pcie6321_scb68a"), nidaqmx_module=fake)
+    wd = fake.watchdog()
+    assert wd.timeout_s == 0.5 and not fake.task("ppam_watchdog").started  # armed only while a program runs
+    # inlets and supply closed (high = energised = open), exhausts and vent open (active low: line low)
+    assert wd.states == {**{f"Dev1/port0/line{i}": False for i in range(8)},
+                         "Dev1/port1/line0": False, "Dev1/port1/line1": False}
+    rig.close()
+    assert fake.task("ppam_watchdog").closed
+
+
+def test_a_loop_that_stops_writing_leaves_the_card_to_vent_the_rig_by_itself_and_the_next_write_trips():
+    fake = FakeNidaqmx("PCIe-6321")
+    fake.inputs.update(MODERN_INPUTS)
+    rig = NidaqRig(_short_watchdog(), nidaqmx_module=fake)
+    rig.arm_card_watchdog()
+    rig.write(OPEN_PATTERN, True, False)
+    assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == [bool(x) for x in OPEN_PATTERN] + [True, False]
+    time.sleep(0.35)  # the loop frozen: nothing of the rig's runs, the card's timer does
+    assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == SAFE_LEVELS
+    with pytest.raises(CardWatchdogExpired, match=r"did not reset it for 0\.3\d s \(its timeout is 0\.25 s\)"):
+        rig.write(OPEN_PATTERN, True, False)
+    assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == SAFE_LEVELS  # the card ignores writes meanwhile
+    rig.disarm_card_watchdog()  # reported once: disarming clears the expiration without raising again
+    assert not fake.watchdog().expired and not fake.task("ppam_watchdog").started
+    rig.write(OPEN_PATTERN, True, False)  # the lines obey the rig again
+    assert fake.line_levels(VALVE_LINES) == [bool(x) for x in OPEN_PATTERN]
+    rig.close()
+    assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == SAFE_LEVELS
+
+
+def test_the_loops_writes_reset_the_cards_watchdog_so_a_healthy_run_never_meets_it():
+    fake = FakeNidaqmx("PCIe-6321")
+    fake.inputs.update(MODERN_INPUTS)
+    rig = NidaqRig(_short_watchdog(), nidaqmx_module=fake)
+    read = rig.read
+
+    def read_at_the_cards_pace():  # the double's clock edges do not wait: a tick takes 2 ms here
+        time.sleep(0.002)
+        return read()
+
+    rig.read = read_at_the_cards_pace
+    t0 = time.monotonic()
+    outcome, _ = _run(fake, rig, duration_s=0.6)  # 300 ticks: more than twice the timer's 0.25 s
+    elapsed_s = time.monotonic() - t0
+    assert outcome.end == "completed" and outcome.ticks == 300, outcome.error
+    assert elapsed_s > 0.5 and fake.watchdog().expirations == 0
+    calls = fake.calls()
+    resets = calls.count("control_watchdog_task")
+    assert 0.5 * elapsed_s / 0.025 <= resets <= elapsed_s / 0.025 + 1  # every tenth of the timeout, not every tick
+    starts = [i for i, (c, t, _) in enumerate(fake.log) if c in ("start_task", "stop_task") and t == "ppam_watchdog"]
+    first_wait = calls.index("DAQmxWaitForNextSampleClock")
+    last_write = max(i for i, (c, t, _) in enumerate(fake.log) if c == "write_digital_lines" and t == "ppam_valves_do")
+    assert len(starts) == 2 and starts[0] < first_wait and starts[1] > last_write  # armed around the program
+    assert outcome.loop["driver_calls_per_tick"] < 5.2
+
+
+def test_a_program_stalled_past_the_cards_watchdog_finds_the_rig_vented_and_ends_failed_card_watchdog():
+    fake = FakeNidaqmx("PCIe-6321")
+    fake.inputs.update(MODERN_INPUTS)
+    rig = NidaqRig(_short_watchdog(), nidaqmx_module=fake)
+    read, seen = rig.read, []
+
+    def stall_at_tick_50():
+        r = read()
+        if fake.calls().count("read_counter_scalar_f64") == 50:
+            time.sleep(0.35)  # the process frozen; no software watchdog runs in this test
+            seen.append(fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES))
+        return r
+
+    rig.read = stall_at_tick_50
+    outcome, io = _run(fake, rig)
+    assert seen == [SAFE_LEVELS]  # the card vented the rig by itself during the stall
+    assert outcome.end == "failed" and outcome.ticks == 49
+    assert outcome.error.startswith("CardWatchdogExpired: the card's watchdog timer expired")
+    assert io.interlock.trip_record.reason == "card_watchdog"
+    assert not fake.watchdog().expired and not fake.task("ppam_watchdog").started  # cleared and disarmed
+    assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == SAFE_LEVELS
+    rig.close()
+
+
+def test_the_card_watchdog_needs_digital_outputs_and_a_device_that_has_one():
+    thesis = load_channel_map.__globals__["MAPS_DIR"].joinpath("thesis_at_mio_16e_10.toml").read_text()
+    with pytest.raises(ConfigError, match=r"card_watchdog_s: .*analog: m2_exhaust_b \(ao0\)"):
+        parse_channel_map(thesis.replace('timing = "software"', 'timing = "software"\ncard_watchdog_s = 0.5'))
+    with pytest.raises(ConfigError, match="card_watchdog_s"):
+        _short_watchdog(timeout_s=0.1)  # shorter than the loop's own watchdog may be (0.2 s at 10 ms)
+    digital = thesis.replace('timing = "software"', 'timing = "software"\ncard_watchdog_s = 0.5')
+    digital = re.sub(r'm2_exhaust_b = \{[^}]*\}', 'm2_exhaust_b = { kind = "do", line = "port0/line6" }', digital)
+    fake = FakeNidaqmx("AT-MIO-16E-10")
+    with pytest.raises(NidaqError, match=r"card watchdog timer: .*the AT-MIO-16E-10 has no watchdog timer"):
+        NidaqRig(parse_channel_map(digital), nidaqmx_module=fake)
+    assert all(t.closed for t in fake.tasks)
+
+
+def _until(condition, timeout_s=10.0):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "condition not met in time"
+        time.sleep(0.01)
+
+
+def test_an_idle_service_whose_loop_stalls_past_the_cards_watchdog_is_tripped_card_watchdog_latched_and_resets(tmp_path):
+    fake = FakeNidaqmx("PCIe-6321")
+    fake.inputs.update(MODERN_INPUTS)
+    cm = _short_watchdog()
+    rig = NidaqRig(cm, nidaqmx_module=fake)
+    read, stall = rig.read, threading.Event()
+
+    def read_stalling_once_when_asked():
+        if stall.is_set():
+            stall.clear()
+            time.sleep(0.35)
+        return read()
+
+    rig.read = read_stalling_once_when_asked
+    svc = RigService(rig, tmp_path, channel_map=cm).start()
+    try:
+        _until(lambda: fake.task("ppam_watchdog").started)  # the idle monitor runs with the card's timer armed
+        stall.set()
+        _until(lambda: svc.state == "tripped")
+        trip = svc.interlock.trip_record
+        assert trip.reason == "card_watchdog" and "did not reset it for 0.3" in trip.detail["error"]
+        assert fake.watchdog().expirations == 1
+        assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == SAFE_LEVELS
+        store = RunStore(tmp_path / "runs.sqlite")
+        _until(lambda: [e.detail["reason"] for e in store.events(None) if e.kind == "trip"] == ["card_watchdog"])
+        _until(lambda: (load_latch(tmp_path) or {}).get("reason") == "card_watchdog")
+        svc.reset()
+        assert svc.state == "idle"
+        _until(lambda: fake.task("ppam_watchdog").started and not fake.watchdog().expired)  # armed again
+        time.sleep(0.3)
+        assert svc.state == "idle" and fake.watchdog().expirations == 1  # a healthy idle monitor keeps resetting it
+    finally:
+        svc.shutdown()

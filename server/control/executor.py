@@ -9,7 +9,7 @@ alone
 - counts missed deadlines and hands each to the interlock, whose overrun policy trips a loop
   driving a real plant (`loop.overrun_trip` on the card), for every program that drives the rig
   (all but the idle monitor, which holds it at rest);
-- beats and arms the watchdog;
+- beats and arms the watchdog, and arms the card's own watchdog timer where the rig has one;
 - passes every measurement and every write through the interlock (`RigIO`);
 - records every tick in the record layout (ppam_core/records.py) into rows allocated before
   the first tick, with the extra columns (air accounting, lateness, compute);
@@ -38,6 +38,7 @@ from typing import Protocol
 
 import numpy as np
 
+from hardware.rig import CardWatchdogExpired
 from hardware.rig_io import Measurement, RigIO
 from ppam_core import records as rec
 from ppam_core.params import ResolvedParams
@@ -173,6 +174,7 @@ class Executor:
             if program.watched:
                 hb.arm(watchdog_timeout_s(rig, period_s))
             try:
+                rig.arm_card_watchdog()
                 clock.start()
                 while k < capacity and not program.finished():
                     lateness = clock.wait()
@@ -225,9 +227,7 @@ class Executor:
                         break
                     clock.advance(now_ns())
             except Exception as exc:  # every error path ends in the safe state
-                end, error = "failed", f"{type(exc).__name__}: {exc}"
-                interlock.trip("loop_error", error=error)
-                rig.go_safe()
+                end, error = _failed(io, exc, end, None)
             finally:
                 if program.watched:
                     hb.disarm()
@@ -236,10 +236,11 @@ class Executor:
                         timing.missed[k - 1] = True
                     clock.stop()
                 except Exception as exc:  # noqa: BLE001 - the program's own outcome is already decided
-                    if error is None:
-                        end, error = "failed", f"{type(exc).__name__}: {exc}"
-                    interlock.trip("loop_error", error=f"{type(exc).__name__}: {exc}")
-                    rig.go_safe()
+                    end, error = _failed(io, exc, end, error)
+                try:
+                    rig.disarm_card_watchdog()
+                except Exception as exc:  # noqa: BLE001 - as above
+                    end, error = _failed(io, exc, end, error)
         if k > chunk_start:
             if fill_torque:
                 _fill_torque(rows, chunk_start, k, joint)
@@ -250,6 +251,15 @@ class Executor:
         timing.driver_calls = rig.driver_calls - driver_calls0 if rig.has_driver else None
         acc = np.vstack([np.zeros((1, 8)), extra[:k, :8]])
         return ProgramOutcome(program.kind, k, end, rows[:k], extra[:k], acc, timing, error)
+
+
+def _failed(io: RigIO, exc: Exception, end: str, error: str | None) -> tuple[str, str]:
+    """A failing step trips the interlock (reason `card_watchdog` when the card's own watchdog
+    timer expired) and makes the rig safe; the first error is the program's outcome."""
+    text = f"{type(exc).__name__}: {exc}"
+    io.interlock.trip("card_watchdog" if isinstance(exc, CardWatchdogExpired) else "loop_error", error=text)
+    io.rig.go_safe()
+    return ("failed", text) if error is None else (end, error)
 
 
 def _fill_torque(rows: np.ndarray, a: int, b: int, joint) -> None:

@@ -622,10 +622,8 @@ class RigService:
                               until=lambda: not self._jobs.empty() or self._shutdown.is_set(),
                               message=self._idle_message, on_tick=self._idle_seen)
         outcome = self.executor.run(program, on_telemetry=self.emit)
-        if outcome.end == "failed":  # a failing rig trips and stays safe
-            if self.interlock.trip("rig_error", error=outcome.error):
-                self._log_event("trip", {"reason": "rig_error", "error": outcome.error})
-            self.rig.go_safe()
+        if outcome.end == "failed":  # the executor tripped it (its cause: loop_error, card_watchdog) and made it safe
+            self._idle_seen(None)  # that trip, logged once
             self._shutdown.wait(self.rig.idle_period_s)
 
     def _idle_seen(self, m: Any) -> None:

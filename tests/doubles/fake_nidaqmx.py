@@ -18,7 +18,9 @@ thesis's map) and refuses, naming the channel or setting, what that device refus
 - a physical channel, line or terminal it does not have; an input range outside its ranges;
 - sample-clock timing on lines that are static only (X-series: all but port0; E-series: all),
   a counter on a sample clock where the device has none for it, a clock source it cannot route;
-- CHAN_PER_LINE makes one channel per line (`port0/line0:1` is two), as the driver does.
+- CHAN_PER_LINE makes one channel per line (`port0/line0:1` is two), as the driver does;
+- a watchdog timer task on a device without a watchdog timer (E-series), or expiration states
+  on lines it does not have.
 Hardware-timed outputs change at the next clock edge (each wait for, or blocking read of, the
 master AI task's sample clock is an edge); a task stopped before that edge never puts its
 pending sample out. `outputs` is what the lines drive.
@@ -29,6 +31,12 @@ wait reports it (isLate; a warning with Convert Late Errors To Warnings, else th
 read only with Report Missed Samples on (default off here: the header gives no default), a
 write always (-209801); nothing during the task's first Number Of Warmup Iterations (100
 unless set). Any C function the rig calls that is not modelled here fails the test loudly.
+
+The card's watchdog timer (a watchdog timer task) runs on `clock` (time.monotonic unless a test
+sets it): started and not reset within its timeout, it expires and every line with an
+expiration state drives that state at once, and the card ignores writes to those lines (the
+writes are logged, the lines do not move) until the expiration is cleared, as the X-series
+manual describes.
 
 The encoder's shaft is modelled by `turn_encoder`: its counter register moves with the shaft
 (plus any miscount), and an angular-encoder channel created with its Z index enabled loads
@@ -41,6 +49,7 @@ import ctypes
 import inspect
 import itertools
 import re
+import time
 import warnings
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -56,7 +65,15 @@ import nidaqmx.stream_writers
 import nidaqmx.system
 import nidaqmx.utils
 from nidaqmx._base_interpreter import BaseInterpreter
-from nidaqmx.constants import AcquisitionType, LineGrouping, SampleTimingType, TaskMode, TerminalConfiguration
+from nidaqmx.constants import (
+    AcquisitionType,
+    Level,
+    LineGrouping,
+    SampleTimingType,
+    TaskMode,
+    TerminalConfiguration,
+    WDTTaskAction,
+)
 from nidaqmx.utils import flatten_channel_string, unflatten_channel_string
 
 # DAQmx attribute ids the recorder interprets (NIDAQmx.h; nidaqmx/task, nidaqmx/system)
@@ -77,6 +94,7 @@ DEV_TERMINALS_ATTR = 0x2A40
 DEV_AI_VOLTAGE_RNGS_ATTR = 0x2990
 PHYS_DO_SAMP_CLK_SUPPORTED_ATTR = 0x29A8
 PHYS_DI_SAMP_CLK_SUPPORTED_ATTR = 0x29A5
+WATCHDOG_HAS_EXPIRED_ATTR = 0x21A8
 
 # DAQmx status codes (NIDAQmx.h)
 INVALID_TASK = -200088
@@ -95,6 +113,8 @@ NOT_RUNNING = -200474
 READ_LATE = -209800
 WRITE_LATE = -209801
 WAIT_LATE = -209802
+WATCHDOG_TIMEOUT_OUT_OF_RANGE = -200668
+ATTRIBUTE_NOT_SUPPORTED = -200452
 DEFAULT_WARMUP_ITERATIONS = 100  # DAQmx_RealTime_NumOfWarmupIters' default
 
 
@@ -111,6 +131,7 @@ class DeviceModel:
     ai_ranges_v: tuple[tuple[float, float], ...]
     pfi: int
     counter_hwtsp: bool  # a counter can sample on another task's sample clock
+    watchdog: bool  # a watchdog timer for its digital lines (X-series: every DIO and PFI line)
     extra_terminals: tuple[str, ...] = ()
 
     def physical(self, device: str) -> dict[str, list[str]]:
@@ -130,16 +151,16 @@ class DeviceModel:
 X_SERIES_AI_RANGES_V = ((-10.0, 10.0), (-5.0, 5.0), (-1.0, 1.0), (-0.2, 0.2))
 DEVICES = {
     "PCIe-6321": DeviceModel("PCIe-6321", ai=16, ao=2, counters=4, port_lines=(8, 8, 8), clocked_ports=(0,),
-                             ai_ranges_v=X_SERIES_AI_RANGES_V, pfi=16, counter_hwtsp=True),
+                             ai_ranges_v=X_SERIES_AI_RANGES_V, pfi=16, counter_hwtsp=True, watchdog=True),
     "PCIe-6323": DeviceModel("PCIe-6323", ai=32, ao=4, counters=4, port_lines=(32, 8, 8), clocked_ports=(0,),
-                             ai_ranges_v=X_SERIES_AI_RANGES_V, pfi=16, counter_hwtsp=True),
+                             ai_ranges_v=X_SERIES_AI_RANGES_V, pfi=16, counter_hwtsp=True, watchdog=True),
     # E-series (DAQ-STC): static DIO only, two 24-bit counters that cannot follow an AI clock; the
     # counter's up/down input is DIO6, which the thesis's map names as the terminal P0.6
     "AT-MIO-16E-10": DeviceModel(
         "AT-MIO-16E-10", ai=16, ao=2, counters=2, port_lines=(8,), clocked_ports=(),
         ai_ranges_v=((-10.0, 10.0), (-5.0, 5.0), (-2.5, 2.5), (-1.0, 1.0), (-0.5, 0.5), (-0.25, 0.25), (-0.1, 0.1),
                      (-0.05, 0.05), (0.0, 10.0), (0.0, 5.0), (0.0, 2.0), (0.0, 1.0), (0.0, 0.5), (0.0, 0.2), (0.0, 0.1)),
-        pfi=10, counter_hwtsp=False, extra_terminals=tuple(f"P0.{i}" for i in range(8))),
+        pfi=10, counter_hwtsp=False, watchdog=False, extra_terminals=tuple(f"P0.{i}" for i in range(8))),
 }
 
 
@@ -151,6 +172,17 @@ class ChannelRecord:
     options: dict[str, Any]
     name: str = ""  # the virtual channel name nidaqmx addresses it by
     attributes: dict[int, Any] = field(default_factory=dict)
+
+
+@dataclass
+class WatchdogTimer:
+    """A watchdog timer task's state on the card."""
+
+    timeout_s: float
+    states: dict[str, bool | None] = field(default_factory=dict)  # line -> its level once expired (None: tristate)
+    reset_at_s: float = 0.0
+    expired: bool = False
+    expirations: int = 0
 
 
 @dataclass
@@ -168,6 +200,7 @@ class TaskRecord:
     warmup: int = DEFAULT_WARMUP_ITERATIONS
     iterations: int = 0  # clocked waits, reads or writes since the task started
     late_edge: int = -1  # the clock edge of its last late call
+    watchdog: WatchdogTimer | None = None  # a watchdog timer task
 
     @property
     def clocked(self) -> bool:
@@ -200,6 +233,7 @@ class RecordingInterpreter:
 
     def _record(self, name: str, bound: inspect.BoundArguments) -> TaskRecord | None:
         args = {k: v for k, v in bound.arguments.items() if k != "self"}
+        self._m.expire_due()
         rec = self._m.by_handle.get(args.get("task"))
         self._m.log.append((name, rec.name if rec else None, args))
         fail = self._m.fail.pop(name, None)
@@ -243,6 +277,66 @@ class RecordingInterpreter:
         rec, _ = self._checked("start_task", task)
         self._verify(rec)
         rec.started, rec.iterations, rec.pending = True, 0, None
+        if rec.watchdog is not None:
+            rec.watchdog.reset_at_s = self._m.clock()
+
+    # -- the watchdog timer ----------------------------------------------------------------------------
+    def create_watchdog_timer_task_ex(self, device_name, session_name, timeout):
+        self._checked("create_watchdog_timer_task_ex", device_name, session_name, timeout)
+        dev = self._device(device_name)
+        if not dev.watchdog:
+            raise _error(f"Specified property is not supported by the device: the {dev.product_type} has no watchdog "
+                         f"timer.\n\nDevice: {device_name}", ATTRIBUTE_NOT_SUPPORTED, session_name)
+        if not (timeout > 0 or timeout == -1):
+            raise _error(f"Watchdog timer timeout is out of range and not a special value.\n\nValue: {timeout}",
+                         WATCHDOG_TIMEOUT_OUT_OF_RANGE, session_name)
+        handle = next(self._handles)
+        rec = TaskRecord(handle, session_name, watchdog=WatchdogTimer(timeout))
+        self._m.by_handle[handle] = rec
+        self._m.tasks.append(rec)
+        return handle, True
+
+    def _watchdog(self, rec: TaskRecord) -> WatchdogTimer:
+        if rec.watchdog is None:
+            raise AssertionError(f"recorder: watchdog call on {rec.name}, which is not a watchdog timer task")
+        return rec.watchdog
+
+    def cfg_watchdog_do_expir_states(self, task, channel_names, expir_state_array):
+        rec, _ = self._checked("cfg_watchdog_do_expir_states", task, channel_names, expir_state_array)
+        wd = self._watchdog(rec)
+        if rec.started:
+            raise _error("Specified operation cannot be performed while the task is running.", RUNNING_CHANNEL_CHANGE,
+                         rec.name)
+        lines = self._expand(rec, "do", channel_names)
+        if len(lines) != len(expir_state_array):
+            raise _error(f"{len(expir_state_array)} expiration states for {len(lines)} lines", -200524, rec.name)
+        levels = {Level.HIGH.value: True, Level.LOW.value: False, Level.TRISTATE.value: None}
+        for line, state in zip(lines, expir_state_array, strict=True):
+            if int(state) == Level.NO_CHANGE.value:
+                wd.states.pop(line, None)
+            elif int(state) in levels:
+                wd.states[line] = levels[int(state)]
+            else:
+                raise _error(f"Invalid expiration state {state}.\n\nPhysical Channel: {line}", INVALID_ATTRIBUTE_VALUE,
+                             rec.name)
+
+    def control_watchdog_task(self, task, action):
+        rec, _ = self._checked("control_watchdog_task", task, action)
+        wd = self._watchdog(rec)
+        self._running(rec)
+        if action == WDTTaskAction.RESET_TIMER.value:
+            if not wd.expired:
+                wd.reset_at_s = self._m.clock()
+        elif action == WDTTaskAction.CLEAR_EXPIRATION.value:
+            wd.expired, wd.reset_at_s = False, self._m.clock()
+        else:
+            raise AssertionError(f"recorder: watchdog action {action} not modelled")
+
+    def get_watchdog_attribute_bool(self, task, lines, attribute):
+        rec, _ = self._checked("get_watchdog_attribute_bool", task, lines, attribute)
+        if attribute != WATCHDOG_HAS_EXPIRED_ATTR:
+            raise AssertionError(f"recorder: watchdog bool attribute {attribute:#x} not modelled")
+        return self._watchdog(rec).expired
 
     def stop_task(self, task):
         rec, _ = self._checked("stop_task", task)
@@ -468,8 +562,11 @@ class RecordingInterpreter:
         return read_array, 1, 1
 
     def _apply(self, rec: TaskRecord, values: list) -> None:
+        self._m.expire_due()
+        held = self._m.held_by_watchdog()
         for ch, v in zip(rec.channels, values, strict=True):
-            self._m.outputs[ch.physical] = self._m.stuck.get(ch.physical, v)
+            if ch.physical not in held:
+                self._m.outputs[ch.physical] = self._m.stuck.get(ch.physical, v)
 
     def _write(self, name: str, task, num_samps_per_chan, auto_start, timeout, data_layout, write_array, cast) -> int:
         rec, _ = self._checked(name, task, num_samps_per_chan, auto_start, timeout, data_layout, write_array)
@@ -616,8 +713,11 @@ class FakeNidaqmx:
         self.system = SimpleNamespace(
             System=SimpleNamespace(local=lambda: self._with_recorder(nidaqmx.system.System)),
             Device=lambda name: self._with_recorder(nidaqmx.system.Device, name),
-            PhysicalChannel=lambda name: self._with_recorder(nidaqmx.system.PhysicalChannel, name))
+            PhysicalChannel=lambda name: self._with_recorder(nidaqmx.system.PhysicalChannel, name),
+            WatchdogTask=lambda *args, **kwargs: self._with_recorder(nidaqmx.system.WatchdogTask, *args, **kwargs),
+            DOExpirationState=nidaqmx.system.DOExpirationState)
         self._last_error = ""
+        self.clock: Callable[[], float] = time.monotonic  # the watchdog timer's time
         self.shaft_ticks: dict[str, int] = {}  # counter -> the shaft's true position, in counter ticks
 
     def turn_encoder(self, counter: str, to_ticks: int, miscount_ticks: int = 0, index_ticks: int = 0) -> None:
@@ -634,6 +734,31 @@ class FakeNidaqmx:
             register = int(chan.options["zidx_val"]) + (to_ticks - index_ticks)
         self.shaft_ticks[counter] = to_ticks
         self.inputs[counter] = register
+
+    # -- the watchdog timer -----------------------------------------------------------------------------
+    def _watchdogs(self) -> list[WatchdogTimer]:
+        return [t.watchdog for t in self.tasks if t.watchdog is not None and not t.closed]
+
+    def expire_due(self) -> None:
+        """A started watchdog timer not reset within its timeout expires now: its lines drive
+        their expiration states."""
+        now = self.clock()
+        for t in self.tasks:
+            wd = t.watchdog
+            if wd is None or t.closed or not t.started or wd.expired or wd.timeout_s == -1:
+                continue
+            if now - wd.reset_at_s > wd.timeout_s:
+                wd.expired = True
+                wd.expirations += 1
+                self.outputs.update(wd.states)
+
+    def held_by_watchdog(self) -> set[str]:
+        """The lines an expired watchdog holds at their expiration states (writes to them are ignored)."""
+        return {line for wd in self._watchdogs() if wd.expired for line in wd.states}
+
+    def watchdog(self) -> WatchdogTimer:
+        (wd,) = self._watchdogs()
+        return wd
 
     # -- the C functions beside nidaqmx -----------------------------------------------------------------
     def _task_of(self, handle: int | None) -> TaskRecord:
@@ -677,9 +802,9 @@ class FakeNidaqmx:
         finally:
             nidaqmx.utils._select_interpreter = real
 
-    def _with_recorder(self, cls: type, *args: Any) -> Any:
+    def _with_recorder(self, cls: type, *args: Any, **kwargs: Any) -> Any:
         with self._recorder_selected():
-            return cls(*args)
+            return cls(*args, **kwargs)
 
     def Task(self, new_task_name="", *, grpc_options=None):  # noqa: N802 - mirrors nidaqmx.Task
         with self._recorder_selected():
@@ -693,4 +818,5 @@ class FakeNidaqmx:
 
     def line_levels(self, lines: list[str]) -> list[bool]:
         """What the output lines drive now (the "hardware")."""
+        self.expire_due()
         return [self.outputs[line] for line in lines]
