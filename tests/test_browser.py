@@ -174,6 +174,9 @@ def test_identify_says_what_it_has_done_and_cancels(served: Served, page) -> Non
         run_id = op.post("/api/runs", json={"run": {"duration_s": 6.0}}).json()["id"]
         assert wait_status(op, run_id, ("done", "aborted", "failed"))["status"] == "done"
     assert page.request.post(served.url + "/api/lease", data={"force": True}).ok
+    # the form turns editable, and the lines above it rewrap, on the dashboard's next refresh: a
+    # click before that lands on a disabled or moving checkbox
+    page.get_by_text("Ada, you have control").wait_for()
     page.get_by_role("tab", name="Model").click()
     page.get_by_text("Identify from runs", exact=True).click()
     page.get_by_label("Runs to fit", exact=True).fill(str(run_id))
