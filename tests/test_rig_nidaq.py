@@ -468,10 +468,23 @@ SCB68A_INPUTS = {"Dev1/ai0": 1.0, "Dev1/ai1": 1.0, "Dev1/ctr0": 3.0, "Dev1/port1
 SAFE_LEVELS = [bool(x) for x in SAFE_SIGNALS] + [False, True]  # + supply closed, vent open (active high lines)
 
 
-def _short_watchdog(name="modern_x_series", timeout_s=0.25):
+def _watchdog_map(timeout_s: float, name: str = "modern_x_series"):
     text = load_channel_map.__globals__["MAPS_DIR"].joinpath(f"{name}.toml").read_text()
     assert "card_watchdog_s = 0.5" in text
     return parse_channel_map(text.replace("card_watchdog_s = 0.5", f"card_watchdog_s = {timeout_s}"))
+
+
+# The timer and the rig run on real time here: the maps' own 0.5 s timeout, so that a test thread
+# descheduled on a loaded host for a good fraction of it does not meet it, and stalls well past it.
+WATCHDOG_S = 0.5
+STALL_S = 0.75
+
+
+def _unreset_for_s(message: str) -> float:
+    """The gap an expiry's message reports, checked against the timeout it names."""
+    m = re.search(r"did not reset it for (\d+\.\d+) s \(its timeout is (\d+(\.\d+)?) s\)", message)
+    assert m is not None and float(m.group(2)) == WATCHDOG_S, message
+    return float(m.group(1))
 
 
 def test_the_cards_watchdog_timer_holds_every_output_at_its_safe_level_once_expired():
@@ -490,14 +503,15 @@ def test_the_cards_watchdog_timer_holds_every_output_at_its_safe_level_once_expi
 def test_a_loop_that_stops_writing_leaves_the_card_to_vent_the_rig_by_itself_and_the_next_write_trips():
     fake = FakeNidaqmx("PCIe-6321")
     fake.inputs.update(MODERN_INPUTS)
-    rig = NidaqRig(_short_watchdog(), nidaqmx_module=fake)
+    rig = NidaqRig(load_channel_map("modern_x_series"), nidaqmx_module=fake)
     rig.arm_card_watchdog()
     rig.write(OPEN_PATTERN, True, False)
     assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == [bool(x) for x in OPEN_PATTERN] + [True, False]
-    time.sleep(0.35)  # the loop frozen: nothing of the rig's runs, the card's timer does
+    time.sleep(STALL_S)  # the loop frozen: nothing of the rig's runs, the card's timer does
     assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == SAFE_LEVELS
-    with pytest.raises(CardWatchdogExpired, match=r"did not reset it for 0\.3\d s \(its timeout is 0\.25 s\)"):
+    with pytest.raises(CardWatchdogExpired) as expired:
         rig.write(OPEN_PATTERN, True, False)
+    assert _unreset_for_s(str(expired.value)) >= STALL_S
     assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == SAFE_LEVELS  # the card ignores writes meanwhile
     rig.disarm_card_watchdog()  # reported once: disarming clears the expiration without raising again
     assert not fake.watchdog().expired and not fake.task("ppam_watchdog").started
@@ -510,7 +524,7 @@ def test_a_loop_that_stops_writing_leaves_the_card_to_vent_the_rig_by_itself_and
 def test_the_loops_writes_reset_the_cards_watchdog_so_a_healthy_run_never_meets_it():
     fake = FakeNidaqmx("PCIe-6321")
     fake.inputs.update(MODERN_INPUTS)
-    rig = NidaqRig(_short_watchdog(), nidaqmx_module=fake)
+    rig = NidaqRig(load_channel_map("modern_x_series"), nidaqmx_module=fake)
     read = rig.read
 
     def read_at_the_cards_pace():  # the double's clock edges do not wait: a tick takes 2 ms here
@@ -519,13 +533,14 @@ def test_the_loops_writes_reset_the_cards_watchdog_so_a_healthy_run_never_meets_
 
     rig.read = read_at_the_cards_pace
     t0 = time.monotonic()
-    outcome, _ = _run(fake, rig, duration_s=0.6)  # 300 ticks: more than twice the timer's 0.25 s
+    outcome, _ = _run(fake, rig, duration_s=1.2)  # 600 ticks: more than twice the timer's timeout
     elapsed_s = time.monotonic() - t0
-    assert outcome.end == "completed" and outcome.ticks == 300, outcome.error
-    assert elapsed_s > 0.5 and fake.watchdog().expirations == 0
+    assert outcome.end == "completed" and outcome.ticks == 600, outcome.error
+    assert elapsed_s > 2 * WATCHDOG_S and fake.watchdog().expirations == 0
     calls = fake.calls()
     resets = calls.count("control_watchdog_task")
-    assert 0.5 * elapsed_s / 0.025 <= resets <= elapsed_s / 0.025 + 1  # every tenth of the timeout, not every tick
+    reset_every_s = 0.1 * WATCHDOG_S  # every tenth of the timeout, not every tick
+    assert 0.5 * elapsed_s / reset_every_s <= resets <= elapsed_s / reset_every_s + 1
     starts = [i for i, (c, t, _) in enumerate(fake.log) if c in ("start_task", "stop_task") and t == "ppam_watchdog"]
     first_wait = calls.index("DAQmxWaitForNextSampleClock")
     last_write = max(i for i, (c, t, _) in enumerate(fake.log) if c == "write_digital_lines" and t == "ppam_valves_do")
@@ -536,13 +551,13 @@ def test_the_loops_writes_reset_the_cards_watchdog_so_a_healthy_run_never_meets_
 def test_a_program_stalled_past_the_cards_watchdog_finds_the_rig_vented_and_ends_failed_card_watchdog():
     fake = FakeNidaqmx("PCIe-6321")
     fake.inputs.update(MODERN_INPUTS)
-    rig = NidaqRig(_short_watchdog(), nidaqmx_module=fake)
+    rig = NidaqRig(load_channel_map("modern_x_series"), nidaqmx_module=fake)
     read, seen = rig.read, []
 
     def stall_at_tick_50():
         r = read()
         if fake.calls().count("read_counter_scalar_f64") == 50:
-            time.sleep(0.35)  # the process frozen; no software watchdog runs in this test
+            time.sleep(STALL_S)  # the process frozen; no software watchdog runs in this test
             seen.append(fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES))
         return r
 
@@ -562,7 +577,7 @@ def test_the_card_watchdog_needs_digital_outputs_and_a_device_that_has_one():
     with pytest.raises(ConfigError, match=r"card_watchdog_s: .*analog: m2_exhaust_b \(ao0\)"):
         parse_channel_map(thesis.replace('timing = "software"', 'timing = "software"\ncard_watchdog_s = 0.5'))
     with pytest.raises(ConfigError, match="card_watchdog_s"):
-        _short_watchdog(timeout_s=0.1)  # shorter than the loop's own watchdog may be (0.2 s at 10 ms)
+        _watchdog_map(timeout_s=0.1)  # shorter than the loop's own watchdog may be (0.2 s at 10 ms)
     digital = thesis.replace('timing = "software"', 'timing = "software"\ncard_watchdog_s = 0.5')
     digital = re.sub(r'm2_exhaust_b = \{[^}]*\}', 'm2_exhaust_b = { kind = "do", line = "port0/line6" }', digital)
     fake = FakeNidaqmx("AT-MIO-16E-10")
@@ -581,14 +596,14 @@ def _until(condition, timeout_s=10.0):
 def test_an_idle_service_whose_loop_stalls_past_the_cards_watchdog_is_tripped_card_watchdog_latched_and_resets(tmp_path):
     fake = FakeNidaqmx("PCIe-6321")
     fake.inputs.update(MODERN_INPUTS)
-    cm = _short_watchdog()
+    cm = load_channel_map("modern_x_series")
     rig = NidaqRig(cm, nidaqmx_module=fake)
     read, stall = rig.read, threading.Event()
 
     def read_stalling_once_when_asked():
         if stall.is_set():
             stall.clear()
-            time.sleep(0.35)
+            time.sleep(STALL_S)
         return read()
 
     rig.read = read_stalling_once_when_asked
@@ -598,7 +613,7 @@ def test_an_idle_service_whose_loop_stalls_past_the_cards_watchdog_is_tripped_ca
         stall.set()
         _until(lambda: svc.state == "tripped")
         trip = svc.interlock.trip_record
-        assert trip.reason == "card_watchdog" and "did not reset it for 0.3" in trip.detail["error"]
+        assert trip.reason == "card_watchdog" and _unreset_for_s(trip.detail["error"]) >= STALL_S
         assert fake.watchdog().expirations == 1
         assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == SAFE_LEVELS
         store = RunStore(tmp_path / "runs.sqlite")
@@ -607,7 +622,7 @@ def test_an_idle_service_whose_loop_stalls_past_the_cards_watchdog_is_tripped_ca
         svc.reset()
         assert svc.state == "idle"
         _until(lambda: fake.task("ppam_watchdog").started and not fake.watchdog().expired)  # armed again
-        time.sleep(0.3)
+        time.sleep(1.5 * WATCHDOG_S)
         assert svc.state == "idle" and fake.watchdog().expirations == 1  # a healthy idle monitor keeps resetting it
     finally:
         svc.shutdown()
