@@ -149,18 +149,19 @@ def test_an_async_expensive_request_waits_for_its_slot_off_the_event_loop() -> N
         with pytest.raises(asyncio.CancelledError):
             await third
 
-    async def three_again() -> list[str]:
-        return await asyncio.gather(*(gate.run("a report", pool, held) for _ in range(3)))
+    async def three_again(again: ThreadPoolExecutor) -> list[str]:
+        return await asyncio.gather(*(gate.run("a report", again, held) for _ in range(3)))
 
     async def blocking_wait_on_the_loop() -> None:
         with gate.admitted("a report"):
             pass
 
     asyncio.run(scenario())
-    assert asyncio.run(three_again()) == ["report"] * 3  # every place was given back
+    pool.shutdown(wait=True)  # the cancelled request's work too: it holds its place until it has ended
+    with ThreadPoolExecutor(max_workers=3) as again:
+        assert asyncio.run(three_again(again)) == ["report"] * 3  # every place was given back
     with pytest.raises(RuntimeError, match="block the event loop"):
         asyncio.run(blocking_wait_on_the_loop())
-    pool.shutdown(wait=True)
     assert gate.refused == 1
 
 
