@@ -474,10 +474,11 @@ def _watchdog_map(timeout_s: float, name: str = "modern_x_series"):
     return parse_channel_map(text.replace("card_watchdog_s = 0.5", f"card_watchdog_s = {timeout_s}"))
 
 
-# The timer and the rig run on real time here: the maps' own 0.5 s timeout, so that a test thread
-# descheduled on a loaded host for a good fraction of it does not meet it, and stalls well past it.
-WATCHDOG_S = 0.5
-STALL_S = 0.75
+# The timer and the rig run on real time here, so the timeout has a margin over how long a loaded
+# host deschedules the test's loop (0.65 s seen under `make check` with a core busy), and the
+# stalls that must meet it go well past it.
+WATCHDOG_S = 1.0
+STALL_S = 1.3
 
 
 def _unreset_for_s(message: str) -> float:
@@ -503,7 +504,7 @@ def test_the_cards_watchdog_timer_holds_every_output_at_its_safe_level_once_expi
 def test_a_loop_that_stops_writing_leaves_the_card_to_vent_the_rig_by_itself_and_the_next_write_trips():
     fake = FakeNidaqmx("PCIe-6321")
     fake.inputs.update(MODERN_INPUTS)
-    rig = NidaqRig(load_channel_map("modern_x_series"), nidaqmx_module=fake)
+    rig = NidaqRig(_watchdog_map(WATCHDOG_S), nidaqmx_module=fake)
     rig.arm_card_watchdog()
     rig.write(OPEN_PATTERN, True, False)
     assert fake.line_levels(VALVE_LINES + SUPPLY_VENT_LINES) == [bool(x) for x in OPEN_PATTERN] + [True, False]
@@ -524,7 +525,7 @@ def test_a_loop_that_stops_writing_leaves_the_card_to_vent_the_rig_by_itself_and
 def test_the_loops_writes_reset_the_cards_watchdog_so_a_healthy_run_never_meets_it():
     fake = FakeNidaqmx("PCIe-6321")
     fake.inputs.update(MODERN_INPUTS)
-    rig = NidaqRig(load_channel_map("modern_x_series"), nidaqmx_module=fake)
+    rig = NidaqRig(_watchdog_map(WATCHDOG_S), nidaqmx_module=fake)
     read = rig.read
 
     def read_at_the_cards_pace():  # the double's clock edges do not wait: a tick takes 2 ms here
@@ -533,9 +534,9 @@ def test_the_loops_writes_reset_the_cards_watchdog_so_a_healthy_run_never_meets_
 
     rig.read = read_at_the_cards_pace
     t0 = time.monotonic()
-    outcome, _ = _run(fake, rig, duration_s=1.2)  # 600 ticks: more than twice the timer's timeout
+    outcome, _ = _run(fake, rig, duration_s=2.2)  # 1100 ticks: more than twice the timer's timeout
     elapsed_s = time.monotonic() - t0
-    assert outcome.end == "completed" and outcome.ticks == 600, outcome.error
+    assert outcome.end == "completed" and outcome.ticks == 1100, outcome.error
     assert elapsed_s > 2 * WATCHDOG_S and fake.watchdog().expirations == 0
     calls = fake.calls()
     resets = calls.count("control_watchdog_task")
@@ -551,7 +552,7 @@ def test_the_loops_writes_reset_the_cards_watchdog_so_a_healthy_run_never_meets_
 def test_a_program_stalled_past_the_cards_watchdog_finds_the_rig_vented_and_ends_failed_card_watchdog():
     fake = FakeNidaqmx("PCIe-6321")
     fake.inputs.update(MODERN_INPUTS)
-    rig = NidaqRig(load_channel_map("modern_x_series"), nidaqmx_module=fake)
+    rig = NidaqRig(_watchdog_map(WATCHDOG_S), nidaqmx_module=fake)
     read, seen = rig.read, []
 
     def stall_at_tick_50():
@@ -596,7 +597,7 @@ def _until(condition, timeout_s=10.0):
 def test_an_idle_service_whose_loop_stalls_past_the_cards_watchdog_is_tripped_card_watchdog_latched_and_resets(tmp_path):
     fake = FakeNidaqmx("PCIe-6321")
     fake.inputs.update(MODERN_INPUTS)
-    cm = load_channel_map("modern_x_series")
+    cm = _watchdog_map(WATCHDOG_S)
     rig = NidaqRig(cm, nidaqmx_module=fake)
     read, stall = rig.read, threading.Event()
 
