@@ -38,9 +38,11 @@ def test_a_run_is_stored_with_its_samples_summary_and_loop_figures(client):
     assert store.read_samples(run_id).shape == (500, len(COLUMNS))
     assert rec.loop["ticks"] == 500 and "jitter_p99_s" in rec.loop
     assert rec.summary["energy"]["periods"] == pytest.approx(1.0)
-    msgs = []
-    while not sub.empty():
-        msgs.append(sub.get())
+    # the run's messages up to the status that ends it: its record is stored before that status is
+    # sent, so the last telemetry may still be on its way when the run reads as ended
+    msgs = [sub.get(timeout=30)]
+    while not (msgs[-1]["kind"] == "status" and msgs[-1]["event"] == "run_ended"):
+        msgs.append(sub.get(timeout=30))
     run_telemetry = [m for m in msgs if m["kind"] == "telemetry" and m["run_id"] == run_id]
     # decimated by tick, not by wall time: every 10th of the 500 ticks (50 Hz at 2 ms), in order;
     # the loop drops (and counts) telemetry rather than wait when the process queue is full
