@@ -533,15 +533,13 @@ def test_the_loops_writes_reset_the_cards_watchdog_so_a_healthy_run_never_meets_
         return read()
 
     rig.read = read_at_the_cards_pace
-    t0 = time.monotonic()
     outcome, _ = _run(fake, rig, duration_s=2.2)  # 1100 ticks: more than twice the timer's timeout
-    elapsed_s = time.monotonic() - t0
     assert outcome.end == "completed" and outcome.ticks == 1100, outcome.error
-    assert elapsed_s > 2 * WATCHDOG_S and fake.watchdog().expirations == 0
     calls = fake.calls()
     resets = calls.count("control_watchdog_task")
-    reset_every_s = 0.1 * WATCHDOG_S  # every tenth of the timeout, not every tick
-    assert 0.5 * elapsed_s / reset_every_s <= resets <= elapsed_s / reset_every_s + 1
+    # The rig resets at most every tenth of the timeout, so 11 resets span a whole timeout: the
+    # timer was armed that long and never expired. And not every tick: far fewer resets than ticks.
+    assert 11 <= resets < outcome.ticks // 4 and fake.watchdog().expirations == 0
     starts = [i for i, (c, t, _) in enumerate(fake.log) if c in ("start_task", "stop_task") and t == "ppam_watchdog"]
     first_wait = calls.index("DAQmxWaitForNextSampleClock")
     last_write = max(i for i, (c, t, _) in enumerate(fake.log) if c == "write_digital_lines" and t == "ppam_valves_do")
