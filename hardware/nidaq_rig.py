@@ -306,10 +306,15 @@ class NidaqRig(Rig):
         return (f"the card's watchdog timer expired: the loop did not reset it for {since_s:.2f} s (its timeout is "
                 f"{self.card_watchdog_s:g} s), and the card drove the valve lines to their safe levels")
 
-    def _reset_watchdog(self, now_s: float) -> None:
-        """write()'s reset of the watchdog timer, every tenth of its timeout. Only this rig resets
-        it, so after a gap near the timeout it asks the card whether it expired meanwhile."""
+    def _beat_watchdog(self, now_s: float) -> None:
+        """write()'s part: an expiry already seen raises again; else the timer is reset every tenth
+        of its timeout. Only this rig resets it, so after a gap near the timeout it asks the card
+        whether it expired meanwhile."""
         since_s = now_s - self._wd_reset_s
+        if self._wd_expired:
+            raise CardWatchdogExpired(self._expired_message(since_s))
+        if since_s < 0.1 * self.card_watchdog_s:
+            return
         if since_s > 0.9 * self.card_watchdog_s:
             self.driver_calls += 1
             if self._call("card watchdog timer: expired?", lambda: self._wd.expired):
@@ -480,11 +485,7 @@ class NidaqRig(Rig):
     def write(self, signals: np.ndarray, supply: bool, vent: bool) -> None:
         with self._lock:
             if self._wd_armed:
-                now_s = time.monotonic()
-                if self._wd_expired or now_s - self._wd_reset_s >= 0.1 * self.card_watchdog_s:
-                    if self._wd_expired:
-                        raise CardWatchdogExpired(self._expired_message(now_s - self._wd_reset_s))
-                    self._reset_watchdog(now_s)
+                self._beat_watchdog(time.monotonic())
             self._out[:] = signals
             enforce_exclusive(self._out)  # the last guard before the valve lines
             self.kernel_calls += 1
