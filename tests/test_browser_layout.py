@@ -80,6 +80,7 @@ def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x108
             widths[width] = ada.evaluate("() => Math.max(...[...document.querySelectorAll('.u-title')]"
                                          ".filter(t => t.textContent === 'Angle' && t.offsetParent)"
                                          ".map(t => t.closest('.uplot').getBoundingClientRect().width))")
+        print(f"the Angle plot's width in px by viewport width: {widths}")
         assert widths[1920] >= 0.3 * 1920 and widths[1920] > 1.2 * widths[1366], widths
     finally:
         ada.set_viewport_size(VIEWPORT)

@@ -48,6 +48,9 @@ def test_an_observer_disturbs_no_one_and_reads_who_has_control(served: Served, t
         expect(ada.get_by_role("button", name=name, exact=True)).to_be_enabled()
     expect(bob.get_by_text("Ada has control — press Take control (top of the panel) to use these.").first).to_be_visible()
     assert ada.get_by_text("has control — press Take control").filter(visible=True).count() == 0
+    # Take control is his to press, not hers: she has it
+    expect(bob.get_by_role("button", name="Take control")).to_be_enabled()
+    expect(ada.get_by_role("button", name="Take control")).to_be_disabled()
 
     # clicked anyway: nothing happens, in his view or in Ada's (an observer's refused test
     # overwrote the shared verdict with "Testing muscle 1 …")

@@ -39,7 +39,7 @@ from server.web.dashboard.study_tab import curves, parse_frequencies
 from server.web.lab_service import Invalid, LabService
 from server.web.lease import ControlLease, LeaseHeld
 from server.web.relay import CLAIM_PARAM, ViserSessions, claim_nonce, claim_or_close
-from server.web.telemetry_hub import WINDOW_CHANNELS, TelemetryHub
+from server.web.telemetry_hub import WINDOW_CHANNELS, WINDOW_S, TelemetryHub
 
 
 def test_field_info_reads_schema_ranges() -> None:
@@ -396,3 +396,14 @@ def test_every_kind_of_stored_run_has_a_label_naming_what_made_it(summary, words
 
     run = {"id": 7, "status": "done", "created": "2026-12-24T18:00:00.123", "summary": summary}
     assert run_label(run) == f"run 7{words} · done · 2026-12-24T18:00:00"
+
+
+def test_the_live_plots_window_is_the_last_10_s_while_the_hub_keeps_more_for_the_workspace() -> None:
+    hub = TelemetryHub()
+    for k in range(1000):  # 20 s at 50 Hz: what the ring holds
+        hub.publish({"kind": "telemetry", "run_id": 1, "t_s": k * 0.02, "theta_deg": 0.0})
+    _, whole = hub.window()
+    _, last = hub.window(span_s=WINDOW_S)
+    assert whole[0, 0] == 0.0 and whole[-1, 0] == pytest.approx(19.98)
+    assert last[-1, 0] == whole[-1, 0] and last[0, 0] >= whole[-1, 0] - WINDOW_S
+    assert last[0, 0] - 0.02 < whole[-1, 0] - WINDOW_S  # nothing of the last 10 s left out

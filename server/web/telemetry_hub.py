@@ -145,12 +145,16 @@ class TelemetryHub:
     def latest_status(self) -> dict[str, Any] | None:
         return self._latest_status
 
-    def window(self) -> tuple[int | None, np.ndarray]:
-        """(run id, array (samples, len(WINDOW_CHANNELS))) of the current or last run."""
+    def window(self, span_s: float | None = None) -> tuple[int | None, np.ndarray]:
+        """(run id, array (samples, len(WINDOW_CHANNELS))) of the current or last run: all the ring
+        holds (up to twice WINDOW_S at 50 Hz: the workspace scrolls back into it), or its last
+        `span_s` seconds (the dashboard's plots show what their title says)."""
         with self._lock:
             rows = list(self._window)
             run_id = self._window_run
         arr = np.array(rows, dtype=np.float64) if rows else np.zeros((0, len(WINDOW_CHANNELS)))
+        if span_s is not None and len(arr):
+            arr = arr[arr[:, 0] >= arr[-1, 0] - span_s]
         return run_id, arr
 
     def rate_hz(self) -> float:

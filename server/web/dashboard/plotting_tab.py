@@ -18,7 +18,7 @@ from server.runs.storage import TERMINAL_STATUSES
 from server.runs.tables import energy_rows, loop_line, tracking_line
 from server.web.dashboard.context import DashboardContext, add_plot
 from server.web.dashboard.fields import Form, FormView
-from server.web.telemetry_hub import WINDOW_CHANNELS
+from server.web.telemetry_hub import WINDOW_CHANNELS, WINDOW_S
 
 C = {name: i for i, name in enumerate(WINDOW_CHANNELS)}
 WORKSPACE_LINK = ("**[Open the plot workspace](/workspace)**: large plots of your channels, zoom and pan, "
@@ -99,12 +99,14 @@ class PlottingTab:
     def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
         gui = ctx.server.gui
-        opts = {"aspect": 2.2,
+        # wide and low: the panel takes half a wide screen, and the live plots should
+        # stand in it two at a time rather than one per screen height
+        opts = {"aspect": 2.8,
                 "scales": {"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True),
                            "v": uplot.Scale(auto=False, range=(-4.5, 2.5))}}
         with tab:
             gui.add_markdown(WORKSPACE_LINK)
-            with gui.add_folder("Live (last 10 s)"):
+            with gui.add_folder(f"Live (last {WINDOW_S:g} s)"):
                 self.live_text = gui.add_markdown("Waiting for a run.")
                 self.angle = add_plot(gui,
                     (EMPTY,) * 3, (uplot.Series(label="t (s)"), _series("desired (deg)", "#1f77b4", dash=[6, 4]),
@@ -155,7 +157,7 @@ class PlottingTab:
     # -- live ----------------------------------------------------------------------------------------
     def update_live(self) -> bool:
         """Push the hub's window into the plots if it moved; True when it did."""
-        run_id, w = self.ctx.service.hub.window()
+        run_id, w = self.ctx.service.hub.window(span_s=WINDOW_S)
         n = w.shape[0]
         last_t = float(w[-1, 0]) if n else 0.0
         key = (run_id, n, last_t)

@@ -49,10 +49,12 @@ class SafetyBar:
         form.button("reset", "Reset", self._reset, color="gray", hint="unlatch the e-stop/interlock once its cause is gone")
         self.status = gui.add_markdown("Connecting to the controller...")
         form.local("lease_line", lambda g, o: g.add_markdown("", order=o), leased=False)
-        self.take = gui.add_button("Take control", hint="become the operator: your form is applied, the previous "
-                                   "holder's becomes read-only (asks first if someone has control)")
+        # each browser's own: disabled in the one that has control (nothing to take there)
+        form.local("take_control", lambda g, o: g.add_button(
+            "Take control", order=o, hint="become the operator: your form is applied, the previous holder's "
+            "becomes read-only (asks first if someone has control)"), leased=False)
+        form.on_build.append(lambda view: view.handle("take_control").on_click(self._take))
         self.logout = gui.add_button("Log out", color="gray", hint="release control and end this login session")
-        self.take.on_click(self._take)
         self.logout.on_click(self._logout)
         self._last = ""
         self._last_banner = ""
@@ -181,4 +183,8 @@ class SafetyBar:
         handle = view.handle("lease_line")
         if handle.content != line:
             handle.content = line
+        take = view.handle("take_control")
+        holding = who is not None and st.holder_id == who.id
+        if take.disabled != holding:
+            take.disabled = holding
         view.set_read_only(read_only, note)

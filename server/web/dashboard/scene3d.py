@@ -35,7 +35,7 @@ def _rotation_wxyz(theta_rad: float) -> tuple[float, float, float, float]:
 SCENE_DEADBAND = (0.2, 0.02, 0.02)
 
 
-CAMERA_SHIFT_M = 0.25
+CAMERA_SHIFT_M = 0.8
 
 class PendulumScene:
     def __init__(self, server: viser.ViserServer, cfg: ExperimentConfig):
@@ -65,8 +65,8 @@ class PendulumScene:
         # WebGL on the CPU (SwiftShader, a lab PC without a GPU) a run's dashboard cost Chromium
         # ~15 % less with them off (measured), and a schematic pendulum needs no shadows.
         scene.configure_default_lights(enabled=True, cast_shadow=False)
-        # looking 0.25 m to the pendulum's right: it and its label sit in the middle of the page's
-        # part the panel (a third of the width, on the right) leaves free
+        # looking CAMERA_SHIFT_M to the pendulum's right: it and its label sit in the middle of the
+        # page's part the panel (half the width, on the right) leaves free
         server.initial_camera.position = (0.35 + CAMERA_SHIFT_M, -1.1, 0.05)
         server.initial_camera.look_at = (CAMERA_SHIFT_M, 0.0, -0.18)
         server.initial_camera.up = (0.0, 0.0, 1.0)

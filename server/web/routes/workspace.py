@@ -214,8 +214,8 @@ def workspace_router() -> APIRouter:
 
     @router.get("/api/telemetry/window", response_model=LiveWindow, tags=["workspace"])
     def live_window(svc: Lab) -> Response:
-        """The telemetry of the current (or last) run the web process holds: its last ~10-20 s at
-        ~50 Hz, so that a plot opened mid-run starts full."""
+        """The telemetry of the current (or last) run the web process holds: its last ~20 s at
+        ~50 Hz, so that a plot opened mid-run starts full and can scroll back."""
         run_id, w = svc.hub.window()
         return _json({"run_id": run_id, "t_s": w[:, 0].tolist(),
                       "channels": {name: _floats(w[:, i]) for i, name in enumerate(WINDOW_CHANNELS) if name != "t_s"}})
