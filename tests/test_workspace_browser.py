@@ -105,6 +105,9 @@ def test_workspace_opened_mid_run_shows_the_last_10_s_in_plots_covering_half_the
     # a gain change mid-run is marked on the time axis and listed
     assert operator.post("/api/gains", json={"kp": 350.0, "kd": 40.0, "ki": 0.0}).status_code == 200
     page.get_by_role("listitem").filter(has_text="gain change: gains changed to kp 350").wait_for()
+    # an event the time axis does not mark reads as its text alone ("other: run started" said nothing)
+    expect(page.get_by_role("listitem").filter(has_text=re.compile(r"· run started: \d+ ticks"))).to_have_count(1)
+    assert page.get_by_role("listitem").filter(has_text="other:").count() == 0
 
     # pause: the view stops following while the run goes on; scroll back; resume
     page.get_by_role("button", name="Pause").click()

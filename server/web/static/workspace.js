@@ -576,7 +576,9 @@ function renderEvents() {
   list.replaceChildren();
   for (const e of S.events) {
     const when = e.t_s === null ? "–" : `${e.estimated ? "≈" : ""}${fmt(e.t_s, 2)} s`;
-    const li = el("li", { class: e.category.replace(" ", "-"), text: `${when} · ${e.category}: ${e.text}` });
+    // the category names what the time axis marks; "other" would say nothing the text does not
+    const label = e.category === "other" ? "" : `${e.category}: `;
+    const li = el("li", { class: e.category.replace(" ", "-"), text: `${when} · ${label}${e.text}` });
     if (e.t_s !== null) li.addEventListener("click", () => { const r = currentRange(); const h = r ? (r.max - r.min) / 2 : 1; userView(e.t_s - h, e.t_s + h); });
     list.append(li);
   }
