@@ -239,6 +239,8 @@ def test_a_trip_and_its_reset_reach_the_dashboard_while_the_workspace_shows_the_
     dashboard.get_by_role("alert").filter(has_text="TRIPPED: estop, by Wes").wait_for()
     page.bring_to_front()  # the user looks at the workspace
     page.get_by_role("listitem").filter(has_text="trip").first.wait_for()  # on the workspace's time axis
+    # and its status line no longer reads as a run going on
+    page.get_by_role("status", name="Run status").filter(has_text=f"Live: run {run_id} (ended)").wait_for()
     assert wait_status(operator, run_id, ("done", "aborted", "failed"))["status"] == "aborted"
     dashboard.bring_to_front()
     dashboard.get_by_role("button", name="Reset").click()
@@ -246,3 +248,5 @@ def test_a_trip_and_its_reset_reach_the_dashboard_while_the_workspace_shows_the_
     expect(dashboard.get_by_role("alert").filter(has_text="TRIPPED")).to_have_count(0)
     assert operator.get("/api/health").json()["controller"]["state"] == "idle"
     dashboard.close()
+    page.reload()  # opened after the run: its last window, told as ended
+    page.get_by_role("status", name="Run status").filter(has_text=f"Live: run {run_id} (ended)").wait_for()

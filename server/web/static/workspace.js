@@ -313,7 +313,7 @@ const sourceSlug = () => (S.mode === "live" ? `live_run${S.live.runId ?? ""}` : 
 
 // ---- live ---------------------------------------------------------------------------------------------
 function liveReset(runId) {
-  S.live = { runId, t: [], ch: Object.fromEntries(S.catalog.map((c) => [c.name, []])) };
+  S.live = { runId, running: false, t: [], ch: Object.fromEntries(S.catalog.map((c) => [c.name, []])) };
 }
 
 async function startLive() {
@@ -324,6 +324,8 @@ async function startLive() {
       S.live.t = w.t_s;
       for (const [k, v] of Object.entries(w.channels)) if (k in S.live.ch) S.live.ch[k] = v;
       S.catalog.forEach((c) => { if (S.live.ch[c.name].length !== w.t_s.length) S.live.ch[c.name] = w.t_s.map(() => null); });
+      const ctl = (await getJSON("/api/health")).controller || {};
+      S.live.running = ctl.state === "running" && ctl.run_id === w.run_id;
       refreshLiveEvents();
     }
   } catch (err) { setStatus(`live window: ${err.message}`, true); }
@@ -347,6 +349,7 @@ function onTelemetry(msg) {
     // loaded host, and a page in the background draws no frames that would refresh it meanwhile
     const runId = msg.run_id ?? S.live.runId;
     for (const ms of STATUS_EVENT_REFRESH_MS) setTimeout(() => refreshLiveEvents(runId), ms);
+    if (runId === S.live.runId) { S.live.running = msg.state === "running" && msg.run_id === S.live.runId; liveStatus(); }
     return;
   }
   if (msg.kind !== "telemetry" || msg.run_id === null || msg.run_id === undefined) return;
@@ -358,6 +361,7 @@ function onTelemetry(msg) {
   }
   const row = msg; // the web process adds the valve channels (valves open) to each message
   const L = S.live;
+  L.running = true;
   if (L.t.length && msg.t_s <= L.t[L.t.length - 1]) return;
   L.t.push(msg.t_s);
   for (const c of S.catalog) L.ch[c.name].push(c.name in row ? row[c.name] : null);
@@ -389,7 +393,8 @@ function liveStatus() {
   const t = S.live.t;
   const span = t.length > 1 ? t[t.length - 1] - t[0] : 0;
   setStatus(S.live.runId === null ? "Live: waiting for a run."
-    : `Live: run ${S.live.runId}, t = ${fmt(t[t.length - 1] ?? 0, 2)} s, ${fmt(span, 1)} s of data held${S.paused ? " (paused)" : ""}.`);
+    : `Live: run ${S.live.runId}${S.live.running ? "" : " (ended)"}, t = ${fmt(t[t.length - 1] ?? 0, 2)} s, `
+      + `${fmt(span, 1)} s of data held${S.paused ? " (paused)" : ""}.`);
   setDownloads(S.live.runId);
 }
 
