@@ -316,6 +316,14 @@ function liveReset(runId) {
   S.live = { runId, running: false, t: [], ch: Object.fromEntries(S.catalog.map((c) => [c.name, []])) };
 }
 
+// whether the run the window holds is still going on (at open: later, the status stream says)
+async function runGoesOn(runId) {
+  try {
+    const ctl = (await getJSON("/api/health")).controller || {};
+    return ctl.state === "running" && ctl.run_id === runId;
+  } catch { return true; }  // not known: told as live, as the stream's next status will correct
+}
+
 async function startLive() {
   try {
     const w = await getJSON("/api/telemetry/window");
@@ -324,8 +332,7 @@ async function startLive() {
       S.live.t = w.t_s;
       for (const [k, v] of Object.entries(w.channels)) if (k in S.live.ch) S.live.ch[k] = v;
       S.catalog.forEach((c) => { if (S.live.ch[c.name].length !== w.t_s.length) S.live.ch[c.name] = w.t_s.map(() => null); });
-      const ctl = (await getJSON("/api/health")).controller || {};
-      S.live.running = ctl.state === "running" && ctl.run_id === w.run_id;
+      S.live.running = await runGoesOn(w.run_id);
       refreshLiveEvents();
     }
   } catch (err) { setStatus(`live window: ${err.message}`, true); }
