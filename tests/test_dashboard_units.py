@@ -36,6 +36,7 @@ from server.web.dashboard.fields import NotANumber, field_info, nest, parse_numb
 from server.web.dashboard.identify_panel import parse_run_ids
 from server.web.dashboard.safety_bar import trip_banner_html, trip_text
 from server.web.dashboard.study_tab import curves, parse_frequencies
+from server.web.dashboard.valve_tab import leak_markdown
 from server.web.lab_service import Invalid, LabService
 from server.web.lease import ControlLease, LeaseHeld
 from server.web.relay import CLAIM_PARAM, ViserSessions, claim_nonce, claim_or_close
@@ -407,3 +408,14 @@ def test_the_live_plots_window_is_the_last_10_s_while_the_hub_keeps_more_for_the
     assert whole[0, 0] == 0.0 and whole[-1, 0] == pytest.approx(19.98)
     assert last[-1, 0] == whole[-1, 0] and last[0, 0] >= whole[-1, 0] - WINDOW_S
     assert last[0, 0] - 0.02 < whole[-1, 0] - WINDOW_S  # nothing of the last 10 s left out
+
+
+def test_the_leak_result_gives_the_pressure_change_over_the_hold_with_its_own_sign() -> None:
+    """A muscle whose pressure rose over the hold (the pendulum settled, squeezing it) read
+    "ended at 2.50 bar abs (-154 mbar)": the fall's sign, beside the rise it named."""
+    result = {"muscle": 1, "pass": True, "pressure_slope_bar_s": -1e-5, "tolerance_bar_s": 0.02, "hold_s": 2.0,
+              "fill_bar_abs": 2.5, "muscle1": {"start_bar_abs": 2.346, "end_bar_abs": 2.500}}
+    text = leak_markdown(result, volume_m3=367e-6)
+    assert "Closed at 2.35 bar abs for 2 s, ended at 2.50 bar abs (+154 mbar)" in text
+    result["muscle1"] = {"start_bar_abs": 2.560, "end_bar_abs": 2.480}
+    assert "ended at 2.48 bar abs (-80 mbar)" in leak_markdown(result, volume_m3=367e-6)

@@ -85,17 +85,18 @@ def leak_markdown(r: dict, volume_m3: float) -> str:
     m = r["muscle"]
     one = r[f"muscle{m}"]
     slope = r["pressure_slope_bar_s"]
-    fall = one["start_bar_abs"] - one["end_bar_abs"]
+    change = one["end_bar_abs"] - one["start_bar_abs"]
     lines = [
         f"**Leak test {'PASS' if r['pass'] else 'FAIL'}**: muscle {m}, leak "
         f"**{max(0.0, leak_flow_std_l_min(-slope, volume_m3)):.3f} Std.l/min** at {one['start_bar_abs']:.2f} bar abs "
         f"(slope of P (V/V0)^n {slope * 1e3:+.2f} mbar/s, allowed down to {-r['tolerance_bar_s'] * 1e3:g} mbar/s; "
         f"the muscle's volume at the hanging angle {volume_m3 * 1e6:.0f} ml)",
         f"Closed at {one['start_bar_abs']:.2f} bar abs for {r['hold_s']:g} s, ended at {one['end_bar_abs']:.2f} bar abs "
-        f"({fall * 1e3:+.0f} mbar). What is judged is P (V/V0)^n, which stays constant in a tight closed muscle "
-        "however the pendulum moves. The pressure itself also falls while the air the fill compressed and heated "
-        "cools back to the muscle's wall: that fall is the temperature settling, not a leak, and a leak would show "
-        "as a steady fall of P (V/V0)^n.",
+        f"({change * 1e3:+.0f} mbar). What is judged is P (V/V0)^n, which stays constant in a tight closed muscle "
+        "however the pendulum moves: the pressure itself changes with the muscle's volume as the pendulum settles "
+        "between the two closed muscles. It also falls while the air the fill compressed and heated cools back to "
+        "the muscle's wall: that fall is the temperature settling, not a leak, and a leak would show as a steady "
+        "fall of P (V/V0)^n.",
     ]
     if one["start_bar_abs"] > r["fill_bar_abs"] + 0.05:
         lines.append(f"The fill ended at {one['start_bar_abs']:.2f} bar abs, above the {r['fill_bar_abs']:g} asked: "
