@@ -52,6 +52,15 @@ NUMBERS_BROKEN = """() => {
   }
   return broken;
 }"""
+# the notifications on screen whose box the EMERGENCY STOP's overlaps
+NOTIFICATIONS_UNDER_THE_ESTOP = """() => {
+  const b = document.getElementById('ppam-estop').getBoundingClientRect();
+  return [...document.querySelectorAll('.mantine-Notification-root')].map(n => [n, n.getBoundingClientRect()])
+    .filter(([, r]) => r.width && r.left < b.right && r.right > b.left && r.top < b.bottom && r.bottom > b.top)
+    .map(([n]) => n.textContent);
+}"""
+
+
 def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x1080(ada) -> None:
     """The panel (its plots) grows with the viewport; no legend entry, title, tab, label, axis label
     or tick label is cut; the tabs sit on one row. (The plots stayed 345 px wide at 1920, "Study"
@@ -59,6 +68,8 @@ def test_the_dashboard_uses_the_screen_and_cuts_no_text_at_1366x768_and_1920x108
     their top tick's label at the canvas's edge.)"""
     ada.get_by_role("tab", name="Valve Test").click()  # its pressure response drawn
     outcome(ada, "Start valve test", re.compile(r"(PASS|FAIL): muscle 1 inlet_a"), "Valve test")
+    # its notification stands clear of the EMERGENCY STOP (both at the top left: the button hid its title)
+    assert ada.evaluate(NOTIFICATIONS_UNDER_THE_ESTOP) == [], "a notification under the EMERGENCY STOP"
     widths = {}
     try:
         for width, height in ((1366, 768), (1920, 1080)):
