@@ -35,6 +35,7 @@ from server.web.dashboard import Dashboard
 from server.web.dashboard.fields import NotANumber, field_info, nest, parse_number
 from server.web.dashboard.identify_panel import parse_run_ids
 from server.web.dashboard.safety_bar import trip_banner_html, trip_text
+from server.web.dashboard.series_tab import series_plot_data
 from server.web.dashboard.study_tab import curves, parse_frequencies
 from server.web.dashboard.valve_tab import leak_markdown
 from server.web.lab_service import Invalid, LabService
@@ -419,3 +420,14 @@ def test_the_leak_result_gives_the_pressure_change_over_the_hold_with_its_own_si
     assert "Closed at 2.35 bar abs for 2 s, ended at 2.50 bar abs (+154 mbar)" in text
     result["muscle1"] = {"start_bar_abs": 2.560, "end_bar_abs": 2.480}
     assert "ended at 2.48 bar abs (-80 mbar)" in leak_markdown(result, volume_m3=367e-6)
+
+
+def test_a_series_plot_shows_the_rigs_measured_points_only_and_the_model_at_its_own() -> None:
+    """The rig's 4 runs were drawn as 30 points, read off a line between them at every value of the
+    offline sweep: each curve has its own points, NaN (no point, the line joined) elsewhere."""
+    curve = {"rows": [{"x": 15.0, "mean": 40.0}, {"x": 20.0, "mean": 30.0}, {"x": 25.0, "mean": None}],
+             "offline": {"nominal": [[15.0, 41.0], [17.5, 36.0], [20.0, 31.0]]}}
+    x, rig, model = series_plot_data([curve], "nominal")
+    assert x.tolist() == [15.0, 17.5, 20.0]
+    assert rig[0] == 40.0 and np.isnan(rig[1]) and rig[2] == 30.0
+    assert model.tolist() == [41.0, 36.0, 31.0]

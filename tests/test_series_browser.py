@@ -37,7 +37,7 @@ def test_a_series_runs_from_the_series_tab_to_its_result(service: Served, browse
         page.get_by_text(re.compile(r"Series 1 \(grid\): running")).or_(
             page.get_by_text(re.compile(r"Series 1 \(grid\): done"))).first.wait_for(timeout=60_000)
         page.get_by_text(re.compile(r"Series 1 \(grid\): done, 2 of 2 runs")).wait_for(timeout=120_000)
-        page.get_by_text(re.compile(r"Optimum so far: .*controller\.ps_nm = (14|26)")).wait_for()
+        page.get_by_text(re.compile(r"Optimum: .*controller\.ps_nm = (14|26)")).wait_for()
         page.get_by_role("link", name="result.png").wait_for(timeout=120_000)  # offline curves simulated
         shot(page, "series_result")
         with httpx.Client(base_url=service.url, headers=AUTH, timeout=30.0) as c:

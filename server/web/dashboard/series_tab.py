@@ -22,18 +22,27 @@ from server.web.lab_service import Conflict, Invalid
 TERMINAL = ("done", "stopped", "cancelled", "failed")
 
 
-def _uplot_data(curves: list[dict], key: str) -> tuple[np.ndarray, ...]:
-    """One shared x (every value measured or simulated), each curve interpolated onto it."""
+def series_plot_data(curves: list[dict], key: str) -> tuple[np.ndarray, ...]:
+    """One shared x (every value measured or simulated); each curve has its own points there and
+    NaN at the others' (uPlot draws no point at NaN and joins its line across): a rig curve shows
+    only the values its runs measured, never values read off a line between them."""
     xs = sorted({r["x"] for c in curves for r in c["rows"] if r["mean"] is not None}
                 | {p[0] for c in curves for p in c.get("offline", {}).get(key, [])})
     x = np.array(xs or [0.0])
+    index = {v: i for i, v in enumerate(xs)}
+
+    def on_x(points: list[tuple[float, float]]) -> np.ndarray:
+        y = np.full(x.shape, np.nan)
+        for px, py in points:
+            y[index[px]] = py
+        return y
+
     out = [x]
     for c in curves:
-        rows = [r for r in c["rows"] if r["mean"] is not None]
-        out.append(np.interp(x, [r["x"] for r in rows], [r["mean"] for r in rows]) if rows else np.zeros_like(x))
+        out.append(on_x([(r["x"], r["mean"]) for r in c["rows"] if r["mean"] is not None]))
         pts = c.get("offline", {}).get(key, [])
         if key and pts:
-            out.append(np.interp(x, [p[0] for p in pts], [p[1] for p in pts]))
+            out.append(on_x([(p[0], p[1]) for p in pts]))
     return tuple(out)
 
 
@@ -162,7 +171,8 @@ class SeriesTab:
         opt = doc.get("optimum")
         if opt:
             values = ", ".join(f"{k} = {v:g}" for k, v in opt["values"].items())
-            line += f"\n\nOptimum so far: {values}: {opt['objective']:.3f} {unit} per period"
+            so_far = "" if doc["status"] in TERMINAL else " so far"
+            line += f"\n\nOptimum{so_far}: {values}: {opt['objective']:.3f} {unit} per period"
         self.progress.value = 100.0 * p["done"] / max(1, p["planned"])
         self.text.content = line
 
@@ -187,13 +197,13 @@ class SeriesTab:
         x_key = curves[0]["x_key"]
         series = [uplot.Series(label="p_s (Nm)" if x_key == PS_KEY else x_key)]
         for i, c in enumerate(curves):
-            name = ", ".join(f"{v:g} Hz" if k == "trajectory.frequency_hz" else f"{k} {v:g}"
-                             for k, v in c["fixed"].items()) or "rig"
-            series.append(uplot.Series(label=f"{name} rig ({unit})", stroke=COLOURS[i % len(COLOURS)], width=2.0))
+            name = "".join(f"{v:g} Hz " if k == "trajectory.frequency_hz" else f"{k} {v:g} "
+                           for k, v in c["fixed"].items())
+            series.append(uplot.Series(label=f"{name}rig ({unit})", stroke=COLOURS[i % len(COLOURS)], width=2.0))
             if offline and c.get("offline", {}).get(offline):
-                series.append(uplot.Series(label=f"{name} {offline} model", stroke=COLOURS[i % len(COLOURS)],
+                series.append(uplot.Series(label=f"{name}{offline} model", stroke=COLOURS[i % len(COLOURS)],
                                            width=1.0, dash=(4.0, 4.0)))
-        data = _uplot_data(curves, offline or "")
+        data = series_plot_data(curves, offline or "")
         gui = self.ctx.server.gui
         with self.ctx.server.atomic():
             if self.plot is not None:
