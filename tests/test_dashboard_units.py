@@ -35,7 +35,7 @@ from server.web.dashboard import Dashboard
 from server.web.dashboard.fields import NotANumber, field_info, nest, parse_number
 from server.web.dashboard.identify_panel import parse_run_ids
 from server.web.dashboard.safety_bar import trip_banner_html, trip_text
-from server.web.dashboard.series_tab import series_plot_data
+from server.web.dashboard.series_tab import series_plot_data, series_y_range
 from server.web.dashboard.study_tab import curves, parse_frequencies
 from server.web.dashboard.valve_tab import leak_markdown
 from server.web.lab_service import Invalid, LabService
@@ -431,3 +431,12 @@ def test_a_series_plot_shows_the_rigs_measured_points_only_and_the_model_at_its_
     assert x.tolist() == [15.0, 17.5, 20.0]
     assert rig[0] == 40.0 and np.isnan(rig[1]) and rig[2] == 30.0
     assert model.tolist() == [41.0, 36.0, 31.0]
+
+
+def test_the_series_plots_objective_axis_spans_every_finite_value_whatever_curve_starts_with_a_gap() -> None:
+    x = np.array([10.0, 15.0, 20.0])
+    rig = np.array([np.nan, 4.0, np.nan])  # a tune's one run, at none of the sweep's first values
+    model = np.array([6.0, 3.0, 8.0])
+    lo, hi = series_y_range((x, rig, model))
+    assert lo < 3.0 and hi > 8.0 and hi - lo < 6.0
+    assert series_y_range((x, np.full(3, np.nan))) is None

@@ -46,6 +46,19 @@ def series_plot_data(curves: list[dict], key: str) -> tuple[np.ndarray, ...]:
     return tuple(out)
 
 
+def series_y_range(data: tuple[np.ndarray, ...]) -> tuple[float, float] | None:
+    """The objective axis's range over the curves' finite values, padded 5 %: uPlot's own range
+    starts from a curve's first value, and a curve whose first value is a NaN gap (a tune's runs
+    at other values than the offline sweep's first) would leave the axis without one."""
+    ys = np.concatenate([np.asarray(y, dtype=float) for y in data[1:]]) if len(data) > 1 else np.zeros(0)
+    ys = ys[np.isfinite(ys)]
+    if not ys.size:
+        return None
+    lo, hi = float(ys.min()), float(ys.max())
+    pad = 0.05 * (hi - lo) if hi > lo else max(1.0, 0.05 * abs(hi))
+    return lo - pad, hi + pad
+
+
 class SeriesTab:
     def __init__(self, ctx: DashboardContext, form: Form, tab: Any):
         self.ctx = ctx
@@ -204,6 +217,8 @@ class SeriesTab:
                 series.append(uplot.Series(label=f"{name}{offline} model", stroke=COLOURS[i % len(COLOURS)],
                                            width=1.0, dash=(4.0, 4.0)))
         data = series_plot_data(curves, offline or "")
+        y_range = series_y_range(data)
+        y_scale = uplot.Scale(auto=True) if y_range is None else uplot.Scale(auto=False, range=y_range)
         gui = self.ctx.server.gui
         with self.ctx.server.atomic():
             if self.plot is not None:
@@ -211,7 +226,7 @@ class SeriesTab:
             with self._tab:
                 self.plot = add_plot(gui, data, tuple(series), title=f"{doc['objective']} per period, series "
                                           f"{doc['series_id']}", aspect=1.6,
-                                          scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)})
+                                          scales={"x": uplot.Scale(time=False, auto=True), "y": y_scale})
 
     def _show_result(self, doc: dict) -> None:
         try:
