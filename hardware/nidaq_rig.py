@@ -66,6 +66,7 @@ from hardware.owner_lock import OwnerLock
 from hardware.rig import CardWatchdogExpired, Rig, RigReading
 from ppam_core.signals import N_SIGNALS, SAFE_SIGNALS, SIGNAL_NAMES
 
+SAFE_SUPPLY_VENT = (False, True)  # the safe state's supply (closed) and vent (open)
 NEEDS_DAQMX = ("the nidaq backend needs NI-DAQmx: NI's driver (ni.com/downloads, Linux or Windows) and its "
                "Python package (pip install -e '.[nidaq]')")
 MAX_LATE_RETRIES = 3  # late reads in a row: the loop cannot keep up, an error (the loop trips, the rig goes safe)
@@ -278,7 +279,8 @@ class NidaqRig(Rig):
 
     def _safe_levels(self) -> dict[str, bool]:
         """Each output's line level in the safe state (inlets and supply closed, exhausts and vent open)."""
-        safe = dict(zip(SIGNAL_NAMES, (bool(v) for v in SAFE_SIGNALS), strict=True)) | {"supply": False, "vent": True}
+        safe = dict(zip((*SIGNAL_NAMES, "supply", "vent"), (*(bool(v) for v in SAFE_SIGNALS), *SAFE_SUPPLY_VENT),
+                        strict=True))
         return {n: self._level(n, safe[n]) for n in self._lines}
 
     def _open_watchdog(self, timeout_s: float) -> None:
@@ -492,7 +494,7 @@ class NidaqRig(Rig):
             self._write_locked(self._out, (supply, vent))
 
     def _static_written_or_safe(self) -> tuple[bool, bool]:
-        return self._static_written if self._static_written is not None else (False, True)
+        return self._static_written if self._static_written is not None else SAFE_SUPPLY_VENT
 
     def _level(self, name: str, on: bool) -> bool:
         """The DO line's level for the valve `name` open (on) or closed."""
@@ -540,7 +542,7 @@ class NidaqRig(Rig):
         """Safe pattern now (on demand) or, while the sample clock runs, at its next edge."""
         with self._lock:
             self._out[:] = self._safe
-            self._write_locked(self._safe, (False, True), force=True)
+            self._write_locked(self._safe, SAFE_SUPPLY_VENT, force=True)
 
     def _read_back_safe(self) -> None:
         """The DO lines as the card drives them must be the safe pattern; a device that cannot
